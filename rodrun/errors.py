@@ -1,0 +1,37 @@
+"""One exception hierarchy; the CLI maps it to exit codes in one place."""
+
+from __future__ import annotations
+
+
+class RodrunError(Exception):
+    """Base class of every error rodrun raises on purpose.
+
+    ``exit_code`` is what the CLI exits with; the message is one line that
+    names the offending field or file and its value.
+    """
+
+    exit_code: int = 1
+
+
+class ParameterError(RodrunError, ValueError):
+    """An invalid model, controller or integrator parameter (names the field)."""
+
+    exit_code = 2
+
+
+class SpecError(RodrunError, ValueError):
+    """An invalid experiment spec or --set override."""
+
+    exit_code = 2
+
+
+class LogError(RodrunError):
+    """An unreadable, truncated or corrupt MCAP log."""
+
+    exit_code = 2
+
+
+class ViewerError(RodrunError):
+    """Rerun viewer could not be spawned / connected / served."""
+
+    exit_code = 1
