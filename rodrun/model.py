@@ -1,0 +1,381 @@
+"""Planar discrete Kirchhoff rod in maximal coordinates (paper section II).
+
+Unknowns of the KKT system (eq. 11) are interleaved per link so the matrix is
+banded: for link i (1-based, 0-based j = i - 1) the block is
+``[lambda_i (2), p_i (2), theta_i (1)]`` at indices ``5 j .. 5 j + 4``; rows
+are ordered the same way (constraint i, momentum of node i, moment of link i).
+With the implicit stiffness/damping term the half-bandwidth is 5, so one LU
+factorization with partial pivoting (LAPACK ``dgbtrf``) costs O(N).
+
+Sign convention: ``lambda = -n`` (the paper's internal force n of eq. 7 with
+the constraint phi_i = h t_i - p_i + p_{i-1} of eq. 10), so ``n_i = -lambda_i``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.linalg import lapack
+
+from .errors import ParameterError
+
+KL = KU = 5  # half-bandwidths of the interleaved KKT matrix
+_LDAB = 2 * KL + KU + 1  # LAPACK band storage rows (kl extra rows for pivoting fill)
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value <= 0:
+        raise ParameterError(f"{name} must be a positive finite number, got {value!r}")
+    return value
+
+
+def _non_negative(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value < 0:
+        raise ParameterError(f"{name} must be a non-negative finite number, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class RodParams:
+    """Constants of one discrete rod (paper Table I); validated on construction.
+
+    EI: N m^2, BI: N m^2 s (Kelvin-Voigt damping, eq. 3), rhoA: kg/m, rhoI: kg m,
+    L: m, N: links. base: clamped pose (x m, y m, theta_0 rad). actuators:
+    1-based link numbers receiving the point moments u (matrix B of eq. 11).
+    gravity: in-plane acceleration (m/s^2).
+    """
+
+    EI: float = 0.14
+    BI: float = 0.003
+    rhoA: float = 0.8
+    rhoI: float = 0.0
+    L: float = 0.275
+    N: int = 20
+    base: tuple[float, float, float] = (0.0, 0.0, np.pi / 2)
+    actuators: tuple[int, ...] = (20, 10)
+    gravity: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
+        if isinstance(self.N, bool) or int(self.N) != self.N or int(self.N) < 1:
+            raise ParameterError(f"N must be an integer >= 1, got {self.N!r}")
+        set_("N", int(self.N))
+        set_("EI", _positive("EI", self.EI))
+        set_("rhoA", _positive("rhoA", self.rhoA))
+        set_("L", _positive("L", self.L))
+        set_("BI", _non_negative("BI", self.BI))
+        set_("rhoI", _non_negative("rhoI", self.rhoI))
+        base = tuple(float(b) for b in np.ravel(self.base))
+        if len(base) != 3 or not all(np.isfinite(base)):
+            raise ParameterError(f"base must be (x, y, theta_0) finite, got {self.base!r}")
+        set_("base", base)
+        g = tuple(float(v) for v in np.ravel(self.gravity))
+        if len(g) != 2 or not all(np.isfinite(g)):
+            raise ParameterError(f"gravity must be an in-plane vector (gx, gy), got {self.gravity!r}")
+        set_("gravity", g)
+        acts = tuple(self.actuators)
+        if len(acts) < 1:
+            raise ParameterError("actuators must name at least one link, got []")
+        for a in acts:
+            if isinstance(a, bool) or int(a) != a or not 1 <= int(a) <= self.N:
+                raise ParameterError(f"actuators: link {a!r} is not in 1..N = 1..{self.N}")
+        if len(set(int(a) for a in acts)) != len(acts):
+            raise ParameterError(f"actuators: duplicate links in {list(acts)}")
+        set_("actuators", tuple(int(a) for a in acts))
+
+    # ---- derived constants (eq. 7) ----
+    @property
+    def h(self) -> float:
+        """Link length L/N (m)."""
+        return self.L / self.N
+
+    @property
+    def m(self) -> int:
+        """Number of actuators."""
+        return len(self.actuators)
+
+    @property
+    def k(self) -> float:
+        """Joint stiffness EI/h (N m/rad)."""
+        return self.EI / self.h
+
+    @property
+    def b(self) -> float:
+        """Joint damping BI/h (N m s/rad)."""
+        return self.BI / self.h
+
+    @property
+    def J(self) -> float:
+        """Link rotary inertia h rhoI (kg m^2)."""
+        return self.h * self.rhoI
+
+    @cached_property
+    def node_mass(self) -> np.ndarray:
+        """(N,) kg, nodes 1..N: h rhoA, with half of it at the free tip (eq. 8)."""
+        mass = np.full(self.N, self.h * self.rhoA)
+        mass[-1] *= 0.5
+        return mass
+
+    @cached_property
+    def structure(self) -> "_KKTStructure":
+        return _KKTStructure(self)
+
+    def replace(self, **changes) -> "RodParams":
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
+# ------------------------------------------------------------------ kinematics
+def tangents(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.cos(theta), np.sin(theta)
+
+
+def node_positions(rod: RodParams, theta: np.ndarray) -> np.ndarray:
+    """Node positions p_0..p_N, (N+1, 2) m, by the recursion of eq. (6)."""
+    c, s = tangents(theta)
+    p = np.empty((rod.N + 1, 2))
+    p[0] = rod.base[:2]
+    p[1:, 0] = rod.base[0] + rod.h * np.cumsum(c)
+    p[1:, 1] = rod.base[1] + rod.h * np.cumsum(s)
+    return p
+
+
+def node_velocities(rod: RodParams, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
+    """Node velocities pdot_0..pdot_N, (N+1, 2) m/s, eq. (6) differentiated (base at rest)."""
+    c, s = tangents(theta)
+    v = np.zeros((rod.N + 1, 2))
+    v[1:, 0] = -rod.h * np.cumsum(s * theta_dot)
+    v[1:, 1] = rod.h * np.cumsum(c * theta_dot)
+    return v
+
+
+def mass_times(rod: RodParams, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Reduced mass matrix times v: M_eff(theta) v = T^T M T v, O(N).
+
+    T (3N x N) maps link rates to maximal velocities; v is (N,) or (N, k).
+    """
+    c, s = tangents(theta)
+    h = rod.h
+    v2 = v if v.ndim == 2 else v[:, None]
+    vx = -h * np.cumsum(s[:, None] * v2, axis=0)  # node velocities from link rates
+    vy = h * np.cumsum(c[:, None] * v2, axis=0)
+    mx = rod.node_mass[:, None] * vx
+    my = rod.node_mass[:, None] * vy
+    # T^T: link j collects the momentum of all nodes i >= j
+    rx = np.cumsum(mx[::-1], axis=0)[::-1]
+    ry = np.cumsum(my[::-1], axis=0)[::-1]
+    out = h * (-s[:, None] * rx + c[:, None] * ry) + rod.J * v2
+    return out if v.ndim == 2 else out[:, 0]
+
+
+def stiffness_times(rod: RodParams, x: np.ndarray, coeff: float) -> np.ndarray:
+    """coeff * Kt x, with Kt = tridiag(-1, 2, -1) and Kt[N-1, N-1] = 1 (eqs. 7-8)."""
+    x2 = x if x.ndim == 2 else x[:, None]
+    out = 2.0 * x2
+    out[-1] = x2[-1]
+    out[1:] -= x2[:-1]
+    out[:-1] -= x2[1:]
+    out *= coeff
+    return out if x.ndim == 2 else out[:, 0]
+
+
+def joint_matrix(N: int) -> np.ndarray:
+    """Dense Kt (N x N) of stiffness_times (tests, modal analysis)."""
+    Kt = 2.0 * np.eye(N) - np.eye(N, k=1) - np.eye(N, k=-1)
+    Kt[-1, -1] = 1.0
+    return Kt
+
+
+# ------------------------------------------------------------------ KKT system
+class _KKTStructure:
+    """Index maps and the constant part of the banded KKT matrix of one rod."""
+
+    def __init__(self, rod: RodParams) -> None:
+        N = rod.N
+        self.n = n = 5 * N
+        j = np.arange(N)
+        self.lam = np.stack([5 * j, 5 * j + 1], axis=1)  # (N, 2)
+        self.p = np.stack([5 * j + 2, 5 * j + 3], axis=1)  # (N, 2)
+        self.th = 5 * j + 4  # (N,)
+
+        def flat(r, c):
+            r = np.asarray(r)
+            c = np.asarray(c)
+            return (KL + KU + r - c) * n + c
+
+        rows, cols, vals = [], [], []
+
+        def sym(r, c, v):
+            rows.extend([r, c]), cols.extend([c, r]), vals.extend([v, v])
+
+        # -I on (lambda_i, p_i): d phi_i / d p_i
+        for a in range(2):
+            sym(self.lam[:, a], self.p[:, a], np.full(N, -1.0))
+            # +I on (lambda_i, p_{i-1}), i >= 2
+            sym(self.lam[1:, a], self.p[:-1, a], np.ones(N - 1))
+        rows.append(self.p[:, 0]), cols.append(self.p[:, 0]), vals.append(rod.node_mass)
+        rows.append(self.p[:, 1]), cols.append(self.p[:, 1]), vals.append(rod.node_mass)
+        template = np.zeros((_LDAB, n))
+        template.flat[flat(np.concatenate(rows), np.concatenate(cols))] = np.concatenate(vals)
+        self.template = template
+        # state-dependent entries: (lambda_i, theta_i) = h (-sin, cos), both triangles
+        self.geo_x = np.concatenate([flat(self.lam[:, 0], self.th), flat(self.th, self.lam[:, 0])])
+        self.geo_y = np.concatenate([flat(self.lam[:, 1], self.th), flat(self.th, self.lam[:, 1])])
+        # theta-theta block: diagonal and first off-diagonals (links i, i+1)
+        self.th_diag = flat(self.th, self.th)
+        self.th_off = np.concatenate([flat(self.th[:-1], self.th[1:]), flat(self.th[1:], self.th[:-1])])
+        self.kt_diag = np.full(N, 2.0)
+        self.kt_diag[-1] = 1.0
+        B = np.zeros((N, rod.m))
+        for col, link in enumerate(rod.actuators):
+            B[link - 1, col] = 1.0
+        self.B = B  # (N, m), theta rows of the B matrix of eq. (11)
+
+
+def assemble_banded(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) -> np.ndarray:
+    """Banded KKT matrix of eq. (11) in LAPACK gbtrf layout, (2 KL + KU + 1, 5N).
+
+    ``implicit`` = c adds (c b + c^2 k) Kt to the theta-theta block: the
+    linearly-implicit treatment of stiffness and damping over a step of size c.
+    """
+    st = rod.structure
+    ab = st.template.copy()
+    h = rod.h
+    ab.flat[st.geo_x] = np.tile(-h * np.sin(theta), 2)
+    ab.flat[st.geo_y] = np.tile(h * np.cos(theta), 2)
+    w = implicit * rod.b + implicit * implicit * rod.k
+    ab.flat[st.th_diag] = rod.J + w * st.kt_diag
+    if rod.N > 1 and w != 0.0:
+        ab.flat[st.th_off] = -w
+    return ab
+
+
+class KKTFactor:
+    """LU factors of one banded KKT matrix; solve() takes several right-hand sides."""
+
+    __slots__ = ("rod", "lu", "piv", "theta", "implicit")
+
+    def __init__(self, rod: RodParams, theta: np.ndarray, implicit: float = 0.0) -> None:
+        self.rod = rod
+        self.theta = theta
+        self.implicit = implicit
+        lu, piv, info = lapack.dgbtrf(assemble_banded(rod, theta, implicit), KL, KU, overwrite_ab=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"KKT matrix is singular (dgbtrf info={info})")
+        self.lu, self.piv = lu, piv
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """Solve for (5N,) or (5N, k) right-hand sides in the interleaved ordering."""
+        x, info = lapack.dgbtrs(self.lu, KL, KU, rhs, self.piv)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dgbtrs failed (info={info})")
+        return x
+
+    def solve_theta(self, b: np.ndarray) -> np.ndarray:
+        """theta-part of the solution for a right-hand side b (N,) or (N, k) on the theta rows only.
+
+        Returns (M_eff + P)^{-1} b with P the implicit theta-theta term (see assemble_banded).
+        """
+        st = self.rod.structure
+        rhs = np.zeros((st.n,) + b.shape[1:])
+        rhs[st.th] = b
+        return self.solve(rhs)[st.th]
+
+
+def generalized_forces(
+    rod: RodParams,
+    theta: np.ndarray,
+    theta_dot: np.ndarray,
+    u: np.ndarray | None = None,
+    f_ext: np.ndarray | None = None,
+    l_ext: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Right-hand side blocks of eq. (11): node forces (N, 2), link moments (N,), gamma (N, 2).
+
+    Link moments include stiffness and damping (eqs. 7-8, theta_0 and its rate
+    prescribed by the base), B u, and l_ext (N,). Node forces are gravity
+    plus f_ext (N, 2) on nodes 1..N.
+    """
+    theta0 = rod.base[2]
+    d = np.diff(theta, prepend=theta0)  # theta_i - theta_{i-1}
+    dd = np.diff(theta_dot, prepend=0.0)
+    # -dV/dtheta: k (theta_{i-1} - 2 theta_i + theta_{i+1}); last link one-sided (eq. 8)
+    moment = -rod.k * d - rod.b * dd
+    moment[:-1] += rod.k * d[1:] + rod.b * dd[1:]
+    if u is not None:
+        moment = moment + rod.structure.B @ np.asarray(u, dtype=float)
+    if l_ext is not None:
+        moment = moment + l_ext
+    force = np.outer(rod.node_mass, rod.gravity)
+    if f_ext is not None:
+        force = force + f_ext
+    c, s = tangents(theta)
+    gamma = rod.h * (theta_dot**2)[:, None] * np.stack([c, s], axis=1)  # base at rest: p0_ddot = 0
+    return force, moment, gamma
+
+
+def kkt_rhs(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, theta_extra=None) -> np.ndarray:
+    """Interleaved right-hand side [F; gamma] + [B; 0] u of eq. (11), (5N,).
+
+    theta_extra (N,) is added to the theta rows (used by implicit steps)."""
+    st = rod.structure
+    force, moment, gamma = generalized_forces(rod, theta, theta_dot, u, f_ext, l_ext)
+    rhs = np.empty(st.n)
+    rhs[st.lam] = gamma
+    rhs[st.p] = force
+    rhs[st.th] = moment if theta_extra is None else moment + theta_extra
+    return rhs
+
+
+@dataclass(frozen=True)
+class Accelerations:
+    """Solution of eq. (11): theta_ddot (N,) rad/s^2, p_ddot (N, 2) m/s^2 of nodes 1..N,
+    lam (N, 2) N (internal link forces, n_i = -lam_i)."""
+
+    theta_ddot: np.ndarray
+    p_ddot: np.ndarray
+    lam: np.ndarray
+
+
+def unpack(rod: RodParams, z: np.ndarray) -> Accelerations:
+    st = rod.structure
+    return Accelerations(theta_ddot=z[st.th], p_ddot=z[st.p], lam=z[st.lam])
+
+
+def accelerations(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None) -> Accelerations:
+    """Forward dynamics: one banded factorization and solve of eq. (11)."""
+    theta = np.asarray(theta, dtype=float)
+    theta_dot = np.asarray(theta_dot, dtype=float)
+    z = KKTFactor(rod, theta).solve(kkt_rhs(rod, theta, theta_dot, u, f_ext, l_ext))
+    return unpack(rod, z)
+
+
+# ------------------------------------------------------------------ energy
+def energy(rod: RodParams, theta, theta_dot) -> float:
+    """Total mechanical energy (J): kinetic + elastic (eq. 10) + gravitational."""
+    v = node_velocities(rod, theta, theta_dot)[1:]
+    p = node_positions(rod, theta)[1:]
+    T = 0.5 * np.sum(rod.node_mass * np.sum(v * v, axis=1)) + 0.5 * rod.J * np.sum(theta_dot**2)
+    d = np.diff(theta, prepend=rod.base[2])
+    V = 0.5 * rod.k * np.sum(d * d) - np.sum(rod.node_mass * (p @ np.asarray(rod.gravity)))
+    return float(T + V)
+
+
+def energy_rate(rod: RodParams, theta, theta_dot, acc: Accelerations) -> float:
+    """dE/dt (W) from the state and the accelerations of eq. (11)."""
+    v = node_velocities(rod, theta, theta_dot)[1:]
+    g = np.asarray(rod.gravity)
+    d = np.diff(theta, prepend=rod.base[2])
+    dV = rod.k * d
+    dV[:-1] -= rod.k * d[1:]
+    return float(
+        np.sum(rod.node_mass * np.sum(v * acc.p_ddot, axis=1))
+        + rod.J * theta_dot @ acc.theta_ddot
+        + dV @ theta_dot
+        - np.sum(rod.node_mass * (v @ g))
+    )
