@@ -1,0 +1,292 @@
+"""Metrics on synthetic channels with known answers; baselines: check, update, bad files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rodrun.channels import RunEnd
+from rodrun.errors import RodrunError
+from rodrun.metrics import (
+    BaselineError,
+    check,
+    compute_metrics,
+    interpolate_polyline,
+    load_baseline,
+    metrics_json,
+    settle_time,
+    update_baseline,
+)
+
+DT = 1e-3  # s, synthetic control period
+
+
+def straight_rod(N: int, L: float, T: int, bend: float = 0.0):
+    """(T, N+1) node x, y of a straight vertical rod from the origin (bend tilts it by angle bend)."""
+    s = np.linspace(0.0, L, N + 1)
+    x = np.tile(np.sin(bend) * s, (T, 1))
+    y = np.tile(np.cos(bend) * s, (T, 1))
+    return x, y
+
+
+def synthetic(error: np.ndarray, u: np.ndarray | None = None, s: np.ndarray | None = None, *, Np=4, Nm=4, dt=DT):
+    """Channels in the rodrun.channels layout, one sample per control tick t = k dt."""
+    T = error.shape[0]
+    t = np.arange(T) * dt
+    m = error.shape[1]
+    u = np.zeros((T, m)) if u is None else u
+    s = np.zeros((T, m)) if s is None else s
+    px, py = straight_rod(Np, 0.2, T)
+    ex, ey = straight_rod(Nm, 0.2, T)
+    zeros = np.zeros((T, m))
+    return {
+        "/plant": {"t": t, "theta": np.zeros((T, Np)), "theta_dot": np.zeros((T, Np)), "x": px, "y": py},
+        "/estimate": {"t": t, "theta": np.zeros((T, Nm)), "theta_dot": np.zeros((T, Nm)), "x": ex, "y": ey},
+        "/reference": {"t": t, "r": zeros, "r_dot": zeros, "r_ddot": zeros},
+        "/output": {"t": t, "y": error, "y_dot": zeros, "y_true": error, "error": error},
+        "/control": {"t": t, "u": u, "u_cmd": u, "a": zeros, "s": s, "ydd0": zeros, "J": np.zeros((T, m * m))},
+    }
+
+
+def end_for(channels, status="completed", wall=0.5):
+    t = channels["/output"]["t"]
+    return RunEnd(status=status, sim_time=float(t[-1]), wall_time=wall, steps=int(t.size) * 10)
+
+
+# ---------------------------------------------------------------- known answers
+def test_constant_error_rms_equals_max():
+    T = 1001
+    err = np.tile([0.6e-3, 0.8e-3], (T, 1))  # |e| = 1 mm everywhere
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch))
+    assert m["tip_error_rms"] == pytest.approx(1e-3, rel=1e-12)
+    assert m["tip_error_max"] == pytest.approx(1e-3, rel=1e-12)
+    assert m["window"] == [0.3, None]
+    assert m["window_samples"] == 701  # t = 0.300 .. 1.000 s
+    assert m["status"] == "completed"
+    assert m["realtime_factor"] == pytest.approx(1.0 / 0.5)
+    assert m["reasons"] == {}
+
+
+def test_rms_and_max_of_a_known_signal_in_window():
+    T = 1001
+    t = np.arange(T) * DT
+    err = np.zeros((T, 2))
+    err[:, 0] = 2e-3 * np.where(t >= 0.5, 1.0, 0.5)  # 1 mm on [0.3, 0.5), 2 mm on [0.5, 0.8]
+    m = compute_metrics(synthetic(err), end_for(synthetic(err)), window=(0.3, 0.8))
+    n1, n2 = 200, 301  # samples at 1 mm and 2 mm
+    assert m["tip_error_rms"] == pytest.approx(math.sqrt((n1 * 1e-6 + n2 * 4e-6) / (n1 + n2)), rel=1e-12)
+    assert m["tip_error_max"] == pytest.approx(2e-3, rel=1e-12)
+    assert m["window_samples"] == n1 + n2
+
+
+def test_settle_time_of_exponential_decay():
+    """|e| = 10 mm exp(-t/tau) drops below 1 mm at tau ln 10; linear interpolation is O(dt^2)."""
+    tau = 0.05
+    T = 1001
+    t = np.arange(T) * DT
+    err = np.zeros((T, 2))
+    err[:, 1] = 10e-3 * np.exp(-t / tau)
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch))
+    assert m["settle_time"] == pytest.approx(tau * math.log(10.0), abs=DT**2 / tau)
+    assert m["tip_error_max"] < 1e-3
+
+
+def test_settle_time_zero_when_never_above_and_none_when_never_settled():
+    t = np.arange(100) * DT
+    assert settle_time(t, np.full(100, 0.5e-3)) == 0.0
+    assert settle_time(t, np.full(100, 2e-3)) is None
+    norm = np.where(t < 0.0405, 2e-3, 0.0)  # last exceedance at t = 0.040, next sample 0
+    assert settle_time(t, norm) == pytest.approx(0.040 + 0.5 * DT)
+    ch = synthetic(np.full((1001, 2), 5e-3))
+    m = compute_metrics(ch, end_for(ch))
+    assert m["settle_time"] is None and "not settled" in m["reasons"]["settle_time"]
+
+
+def test_torque_metrics_of_known_signals():
+    T = 2001
+    dt = 1e-4
+    t = np.arange(T) * dt
+    w = 2 * np.pi * 5.0
+    u = np.stack([0.3 * np.sin(w * t), 0.4 * np.ones(T)], axis=1)
+    ch = synthetic(np.zeros((T, 2)), u=u, dt=dt)
+    m = compute_metrics(ch, end_for(ch), window=(0.0, None))  # 0.2 s = one full period of 5 Hz
+    # mean over time of sin^2 over whole periods is 1/2; pooled over two actuators
+    assert m["torque_rms"] == pytest.approx(math.sqrt((0.3**2 / 2 + 0.4**2) / 2), rel=1e-3)
+    assert m["torque_max"] == pytest.approx(0.4)
+    assert m["torque_peak"] == pytest.approx(0.4)
+    assert m["torque_peak_time"] == 0.0
+    # du/dt = 0.3 w cos(w t) on actuator 1, 0 on actuator 2
+    assert m["torque_rate_rms"] == pytest.approx(math.sqrt((0.3 * w) ** 2 / 2 / 2), rel=1e-3)
+
+
+def test_torque_metrics_invariant_under_mirror_image():
+    """Mirror image: u -> -u and the actuators swapped must not change any torque metric."""
+    rng = np.random.default_rng(1)
+    T = 800
+    u = rng.normal(size=(T, 2)) * [0.1, 0.3]
+    err = rng.normal(size=(T, 2)) * 1e-3
+    a = compute_metrics(synthetic(err, u=u), end_for(synthetic(err)))
+    b = compute_metrics(synthetic(err * [-1, 1], u=-u[:, ::-1]), end_for(synthetic(err)))
+    for name in ("torque_rms", "torque_max", "torque_peak", "torque_peak_time", "torque_rate_rms", "tip_error_rms"):
+        assert a[name] == pytest.approx(b[name], rel=1e-14), name
+
+
+def test_sliding_rms():
+    T = 1001
+    s = np.tile([3e-3, -4e-3], (T, 1))
+    ch = synthetic(np.zeros((T, 2)), s=s)
+    m = compute_metrics(ch, end_for(ch))
+    assert m["sliding_rms"] == pytest.approx(math.sqrt((9e-6 + 16e-6) / 2))
+
+
+def test_estimation_error_with_different_N():
+    """Plant N=7 straight, estimate N=3 identical shape: interpolated error 0; shifted by 2 mm: 2 mm."""
+    T = 500
+    ch = synthetic(np.zeros((T, 2)), Np=7, Nm=3)
+    m = compute_metrics(ch, end_for(ch), window=(0.0, None))
+    assert m["estimation_error_rms"] == pytest.approx(0.0, abs=1e-15)
+    ch["/estimate"]["x"] = ch["/estimate"]["x"] + 2e-3
+    m = compute_metrics(ch, end_for(ch), window=(0.0, None))
+    assert m["estimation_error_rms"] == pytest.approx(2e-3, rel=1e-12)
+
+
+def test_interpolate_polyline_at_fractions():
+    x = np.array([[0.0, 1.0, 3.0]])
+    y = np.array([[0.0, 0.0, 2.0]])
+    ix, iy = interpolate_polyline(x, y, np.array([0.0, 0.25, 0.5, 0.75, 1.0]))
+    np.testing.assert_allclose(ix, [[0.0, 0.5, 1.0, 2.0, 3.0]])
+    np.testing.assert_allclose(iy, [[0.0, 0.0, 0.0, 1.0, 2.0]])
+
+
+# ---------------------------------------------------------------- bad runs
+def test_diverged_short_run_gives_none_with_reasons_not_a_crash():
+    T = 120  # ends at 0.119 s, before the window opens
+    err = np.full((T, 2), 1e-2)
+    err[-1] = np.nan
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch, status="diverged"))
+    for name in ("tip_error_rms", "tip_error_max", "torque_rms", "estimation_error_rms", "sliding_rms"):
+        assert m[name] is None and "no samples in window" in m["reasons"][name]
+    assert m["settle_time"] is None and "non-finite" in m["reasons"]["settle_time"]
+    assert m["status"] == "diverged"
+    text = metrics_json(m)  # strict JSON: None -> null, never NaN
+    assert "NaN" not in text and json.loads(text)["tip_error_rms"] is None
+
+
+def test_nonfinite_samples_in_window_are_reported():
+    err = np.zeros((1000, 2))
+    err[900] = np.inf
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch))
+    assert m["tip_error_rms"] is None and "non-finite" in m["reasons"]["tip_error_rms"]
+
+
+def test_zero_wall_time_and_bad_window():
+    ch = synthetic(np.zeros((500, 2)))
+    m = compute_metrics(ch, RunEnd("completed", 0.499, 0.0, 10))
+    assert m["realtime_factor"] is None
+    with pytest.raises(BaselineError):
+        compute_metrics(ch, RunEnd("completed", 0.499, 0.0, 10), window=(0.5, 0.1))
+
+
+def test_json_round_trip_is_exact():
+    rng = np.random.default_rng(3)
+    ch = synthetic(rng.normal(size=(1000, 2)) * 1e-3, u=rng.normal(size=(1000, 2)))
+    m = compute_metrics(ch, end_for(ch, wall=0.123456789))
+    assert json.loads(metrics_json(m)) == m
+
+
+# ---------------------------------------------------------------- baselines
+def baseline_for(metrics, **tols):
+    entries = {"status": {"value": metrics["status"], "why": "exact"}}
+    for name, (a, r) in tols.items():
+        entries[name] = {"value": metrics[name], "abs_tol": a, "rel_tol": r, "why": "test"}
+    return {"spec": "configs/circle.yaml", "set": ["sim.duration=1.0"], "metrics": entries}
+
+
+@pytest.fixture
+def run_metrics():
+    T = 1001
+    err = np.tile([0.6e-3, 0.8e-3], (T, 1))
+    ch = synthetic(err, u=np.full((T, 2), 0.2))
+    return compute_metrics(ch, end_for(ch))
+
+
+def test_check_pass_fail_and_tolerance_rule(run_metrics):
+    base = baseline_for(run_metrics, tip_error_rms=(1e-6, 0.1), torque_rms=(0.0, 0.0))
+    rep = check(run_metrics, base)
+    assert rep.passed and len(rep.rows) == 3
+    row = next(r for r in rep.rows if r.metric == "tip_error_rms")
+    assert row.tolerance == pytest.approx(1e-4)  # max(1e-6, 0.1 * 1e-3)
+    worse = dict(run_metrics, tip_error_rms=run_metrics["tip_error_rms"] * 1.11)
+    rep = check(worse, base)
+    assert not rep.passed and [r.metric for r in rep.failures] == ["tip_error_rms"]
+    just_in = dict(run_metrics, tip_error_rms=run_metrics["tip_error_rms"] * 1.09)
+    assert check(just_in, base).passed
+    # abs_tol wins when the value is tiny
+    base2 = baseline_for(run_metrics, tip_error_rms=(5e-3, 0.0))
+    assert check(dict(run_metrics, tip_error_rms=5.5e-3), base2).passed
+
+
+def test_check_status_exact_and_none_values(run_metrics):
+    base = baseline_for(run_metrics, tip_error_rms=(1.0, 1.0))
+    assert not check(dict(run_metrics, status="diverged"), base).passed
+    assert not check(dict(run_metrics, tip_error_rms=None), base).passed
+    assert not check({k: v for k, v in run_metrics.items() if k != "tip_error_rms"}, base).passed
+    none_base = baseline_for(dict(run_metrics, settle_time=None), settle_time=(1e-3, 0.0))
+    assert check(dict(run_metrics, settle_time=None), none_base).passed
+    assert not check(dict(run_metrics, settle_time=0.1), none_base).passed
+
+
+def test_load_and_update_baseline_keeps_tolerances(tmp_path, run_metrics):
+    path = tmp_path / "b.json"
+    base = baseline_for(run_metrics, tip_error_rms=(1e-6, 0.05), steps=(0, 0))
+    base["metrics"]["tip_error_rms"]["why"] = "measured spread x3"
+    path.write_text(json.dumps(base))
+    assert load_baseline(path) == base
+    new = dict(run_metrics, tip_error_rms=2.5e-3, steps=77)
+    update_baseline(path, new)
+    back = load_baseline(path)
+    assert back["metrics"]["tip_error_rms"] == {"value": 2.5e-3, "abs_tol": 1e-6, "rel_tol": 0.05, "why": "measured spread x3"}
+    assert back["metrics"]["steps"]["value"] == 77
+    assert back["spec"] == base["spec"] and back["set"] == base["set"]
+    assert check(new, back).passed and not check(run_metrics, back).passed
+
+
+@pytest.mark.parametrize(
+    "mutate, words",
+    [
+        (lambda b: b["metrics"].pop("status"), "metrics.status is missing"),
+        (lambda b: b["metrics"]["tip_error_rms"].pop("value"), "metrics.tip_error_rms.value is missing"),
+        (lambda b: b["metrics"]["tip_error_rms"].pop("abs_tol"), "abs_tol is missing"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(rel_tol=-1), "rel_tol must be"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(value="big"), "value must be a finite number"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(why=""), "why must say"),
+        (lambda b: b["metrics"].update(tip_eror_rms=dict(b["metrics"]["tip_error_rms"])), "unknown metric"),
+        (lambda b: b.update(metrics={}), "'metrics' must be a non-empty object"),
+        (lambda b: b.update(set="sim.duration=1"), "'set' must be a list"),
+    ],
+)
+def test_malformed_baseline_is_a_one_line_error(tmp_path, run_metrics, mutate, words):
+    base = baseline_for(run_metrics, tip_error_rms=(1e-6, 0.05))
+    mutate(base)
+    path = tmp_path / "b.json"
+    path.write_text(json.dumps(base))
+    with pytest.raises(BaselineError) as exc:
+        load_baseline(path)
+    assert words in str(exc.value) and "\n" not in str(exc.value)
+    assert isinstance(exc.value, RodrunError) and exc.value.exit_code == 2
+
+
+def test_missing_and_non_json_baseline(tmp_path):
+    with pytest.raises(BaselineError, match="not found"):
+        load_baseline(tmp_path / "nope.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(BaselineError, match="not valid JSON"):
+        load_baseline(bad)
