@@ -222,7 +222,9 @@ class _KKTStructure:
         rows.append(self.p[:, 1]), cols.append(self.p[:, 1]), vals.append(rod.node_mass)
         template = np.zeros((_LDAB, n))
         template.flat[flat(np.concatenate(rows), np.concatenate(cols))] = np.concatenate(vals)
-        self.template = template
+        template.flat[flat(self.th, self.th)] = rod.J
+        self.template = np.asfortranarray(template)
+        self.gravity_force = np.outer(rod.node_mass, rod.gravity)  # (N, 2) N
         # state-dependent entries: (lambda_i, theta_i) = h (-sin, cos), both triangles
         self.geo_x = np.concatenate([flat(self.lam[:, 0], self.th), flat(self.th, self.lam[:, 0])])
         self.geo_y = np.concatenate([flat(self.lam[:, 1], self.th), flat(self.th, self.lam[:, 1])])
@@ -238,20 +240,30 @@ class _KKTStructure:
 
 
 def assemble_banded(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) -> np.ndarray:
-    """Banded KKT matrix of eq. (11) in LAPACK gbtrf layout, (2 KL + KU + 1, 5N).
+    """Banded KKT matrix of eq. (11) in LAPACK gbtrf layout, (2 KL + KU + 1, 5N), Fortran order.
 
     ``implicit`` = c adds (c b + c^2 k) Kt to the theta-theta block: the
     linearly-implicit treatment of stiffness and damping over a step of size c.
+    Entry (r, c) of the matrix lives at ab[KL + KU + r - c, c]; the
+    state-dependent entries are written through strided views (fast).
     """
     st = rod.structure
-    ab = st.template.copy()
+    ab = st.template.copy(order="F")
     h = rod.h
-    ab.flat[st.geo_x] = np.tile(-h * np.sin(theta), 2)
-    ab.flat[st.geo_y] = np.tile(h * np.cos(theta), 2)
+    hs = h * np.sin(theta)
+    hc = h * np.cos(theta)
+    d = KL + KU
+    # (lambda_i, theta_i) = h (-sin, cos): rows 5j, 5j+1 vs column 5j+4, and the transposes
+    ab[d - 4, 4::5] = -hs
+    ab[d - 3, 4::5] = hc
+    ab[d + 4, 0::5] = -hs
+    ab[d + 3, 1::5] = hc
     w = implicit * rod.b + implicit * implicit * rod.k
-    ab.flat[st.th_diag] = rod.J + w * st.kt_diag
-    if rod.N > 1 and w != 0.0:
-        ab.flat[st.th_off] = -w
+    if w != 0.0:
+        ab[d, 4::5] = rod.J + w * st.kt_diag
+        if rod.N > 1:
+            ab[d - 5, 9::5] = -w  # (theta_i, theta_{i+1})
+            ab[d + 5, 4:-1:5] = -w  # (theta_{i+1}, theta_i)
     return ab
 
 
@@ -287,6 +299,29 @@ class KKTFactor:
         return self.solve(rhs)[st.th]
 
 
+def _link_moments(rod: RodParams, theta, theta_dot, u, l_ext, out: np.ndarray) -> None:
+    """Stiffness + damping moments (eqs. 7-8, theta_0 prescribed, base at rest) + B u + l_ext into out (N,)."""
+    k, b = rod.k, rod.b
+    # d_i = theta_i - theta_{i-1}; moment_i = -k d_i + k d_{i+1} (no d_{N+1}: free tip, eq. 8)
+    d = np.empty(rod.N + 1)
+    d[0] = theta[0] - rod.base[2]
+    np.subtract(theta[1:], theta[:-1], out=d[1:-1])
+    d[-1] = 0.0
+    dd = np.empty(rod.N + 1)
+    dd[0] = theta_dot[0]
+    np.subtract(theta_dot[1:], theta_dot[:-1], out=dd[1:-1])
+    dd[-1] = 0.0
+    d *= k
+    dd *= b
+    d += dd
+    np.subtract(d[1:], d[:-1], out=out)
+    if u is not None:
+        for col, link in enumerate(rod.actuators):
+            out[link - 1] += u[col]
+    if l_ext is not None:
+        out += l_ext
+
+
 def generalized_forces(
     rod: RodParams,
     theta: np.ndarray,
@@ -301,35 +336,32 @@ def generalized_forces(
     prescribed by the base), B u, and l_ext (N,). Node forces are gravity
     plus f_ext (N, 2) on nodes 1..N.
     """
-    theta0 = rod.base[2]
-    d = np.diff(theta, prepend=theta0)  # theta_i - theta_{i-1}
-    dd = np.diff(theta_dot, prepend=0.0)
-    # -dV/dtheta: k (theta_{i-1} - 2 theta_i + theta_{i+1}); last link one-sided (eq. 8)
-    moment = -rod.k * d - rod.b * dd
-    moment[:-1] += rod.k * d[1:] + rod.b * dd[1:]
-    if u is not None:
-        moment = moment + rod.structure.B @ np.asarray(u, dtype=float)
-    if l_ext is not None:
-        moment = moment + l_ext
-    force = np.outer(rod.node_mass, rod.gravity)
-    if f_ext is not None:
-        force = force + f_ext
-    c, s = tangents(theta)
-    gamma = rod.h * (theta_dot**2)[:, None] * np.stack([c, s], axis=1)  # base at rest: p0_ddot = 0
-    return force, moment, gamma
+    r = kkt_rhs(rod, theta, theta_dot, u, f_ext, l_ext).reshape(rod.N, 5)
+    return r[:, 2:4].copy(), r[:, 4].copy(), r[:, 0:2].copy()
 
 
 def kkt_rhs(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, theta_extra=None) -> np.ndarray:
     """Interleaved right-hand side [F; gamma] + [B; 0] u of eq. (11), (5N,).
 
-    theta_extra (N,) is added to the theta rows (used by implicit steps)."""
-    st = rod.structure
-    force, moment, gamma = generalized_forces(rod, theta, theta_dot, u, f_ext, l_ext)
-    rhs = np.empty(st.n)
-    rhs[st.lam] = gamma
-    rhs[st.p] = force
-    rhs[st.th] = moment if theta_extra is None else moment + theta_extra
-    return rhs
+    Per link i the rows are [gamma_i (2), force on node i (2), moment on link i].
+    gamma_i = h theta_dot_i^2 (cos, sin) (base at rest, so p0_ddot = 0).
+    theta_extra (N,) is added to the theta rows (used by implicit steps).
+    """
+    N = rod.N
+    r = np.empty((N, 5))
+    w2 = rod.h * theta_dot * theta_dot
+    np.multiply(w2, np.cos(theta), out=r[:, 0])
+    np.multiply(w2, np.sin(theta), out=r[:, 1])
+    if f_ext is None:
+        r[:, 2:4] = rod.structure.gravity_force
+    else:
+        np.add(rod.structure.gravity_force, f_ext, out=r[:, 2:4])
+    moment = np.empty(N)
+    _link_moments(rod, theta, theta_dot, u, l_ext, moment)
+    if theta_extra is not None:
+        moment += theta_extra
+    r[:, 4] = moment
+    return r.reshape(-1)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,115 @@
+"""Statics and linearized modal analysis of the discrete rod.
+
+Both work on the reduced (minimal) coordinates theta: the static equations
+are the theta rows of eq. (11) with the constraint forces eliminated,
+g(theta) = -Kt_k theta + k theta_0 e_1 + T(theta)^T f + l + B u = 0, where
+T^T f sums the node forces distal to each link (virtual work).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import eigh
+
+from .errors import ParameterError
+from .model import RodParams, accelerations, joint_matrix, mass_times
+
+
+def _static_residual(rod: RodParams, theta, force, moment):
+    """g(theta) (N,) N m and its Jacobian dg/dtheta (N, N) for dead loads."""
+    c, s = np.cos(theta), np.sin(theta)
+    d = np.diff(theta, prepend=rod.base[2])
+    g = -rod.k * d
+    g[:-1] += rod.k * d[1:]
+    distal = np.cumsum(force[::-1], axis=0)[::-1]  # (N, 2): sum of forces on nodes i >= j
+    g += rod.h * (-s * distal[:, 0] + c * distal[:, 1]) + moment
+    jac = -rod.k * joint_matrix(rod.N) + np.diag(rod.h * (-c * distal[:, 0] - s * distal[:, 1]))
+    return g, jac
+
+
+def static_equilibrium(
+    rod: RodParams,
+    u=None,
+    f_ext=None,
+    l_ext=None,
+    theta_guess=None,
+    tol: float = 1e-12,
+    max_iter: int = 50,
+    load_steps: int = 1,
+) -> np.ndarray:
+    """Equilibrium link angles (N,) rad under gravity, torques u (m,), node forces
+    f_ext (N, 2) on nodes 1..N and link moments l_ext (N,), by Newton's method.
+
+    Dead loads are applied in ``load_steps`` increments (continuation) and the
+    load is doubled in resolution automatically if Newton fails to converge.
+    """
+    N = rod.N
+    force_full = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
+    moment_full = np.zeros(N)
+    if u is not None:
+        moment_full += rod.structure.B @ np.asarray(u, float)
+    if l_ext is not None:
+        moment_full += np.asarray(l_ext, float)
+    theta = np.full(N, rod.base[2]) if theta_guess is None else np.array(theta_guess, float)
+    scale = rod.k * max(1.0, np.abs(theta).max())
+    for attempt in range(6):
+        steps = load_steps * 2**attempt
+        th = theta.copy()
+        ok = True
+        for lam in np.linspace(0, 1, steps + 1)[1:]:
+            for _ in range(max_iter):
+                g, jac = _static_residual(rod, th, lam * force_full, lam * moment_full)
+                dth = np.linalg.solve(jac, -g)
+                th = th + dth
+                if np.max(np.abs(dth)) < tol * max(1.0, np.max(np.abs(th))) or np.max(np.abs(g)) < tol * scale:
+                    break
+            else:
+                ok = False
+                break
+            if not np.all(np.isfinite(th)):
+                ok = False
+                break
+        if ok:
+            return th
+    raise ParameterError("statics: Newton did not converge for the given loads (try load_steps > 1)")
+
+
+def reduced_mass_matrix(rod: RodParams, theta) -> np.ndarray:
+    """Dense M_eff(theta) = T^T M T (N, N) kg m^2 (analysis only)."""
+    return mass_times(rod, np.asarray(theta, float), np.eye(rod.N))
+
+
+def modal_analysis(rod: RodParams, theta_eq=None, fd_step: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Natural frequencies (Hz) and damping ratios of the rod linearized about an equilibrium.
+
+    theta_eq defaults to the static equilibrium under the rod's gravity (the
+    straight rod when unloaded). The tangent stiffness K_eff = -dg/dtheta
+    (elastic + geometric) comes from central differences of the forward
+    dynamics, K_eff = -M_eff d(theta_ddot)/d(theta) (exact at an equilibrium,
+    where g = 0). Frequencies are the undamped ones, K_eff phi = w^2 M_eff phi;
+    damping ratios are modal, zeta = phi^T D phi / (2 w) with mass-normalized
+    phi and D = b Kt, exact when D is proportional to K_eff (the unloaded
+    Kelvin-Voigt rod) and the usual modal approximation otherwise.
+    """
+    if theta_eq is None:
+        theta_eq = static_equilibrium(rod)
+    theta_eq = np.asarray(theta_eq, float)
+    N = rod.N
+    Meff = reduced_mass_matrix(rod, theta_eq)
+    zero = np.zeros(N)
+    dadth = np.empty((N, N))
+    for j in range(N):
+        e = np.zeros(N)
+        e[j] = fd_step
+        ap = accelerations(rod, theta_eq + e, zero).theta_ddot
+        am = accelerations(rod, theta_eq - e, zero).theta_ddot
+        dadth[:, j] = (ap - am) / (2 * fd_step)
+    Keff = -Meff @ dadth
+    Keff = 0.5 * (Keff + Keff.T)
+    w2, phi = eigh(Keff, Meff)  # phi^T Meff phi = I
+    w = np.sqrt(np.clip(w2, 0.0, None))
+    D = rod.b * joint_matrix(N)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zeta = np.einsum("ij,ik,kj->j", phi, D, phi) / (2 * w)
+    order = np.argsort(w)
+    return w[order] / (2 * np.pi), zeta[order]

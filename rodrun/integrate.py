@@ -1,0 +1,285 @@
+"""Time integration of the rod in its minimal state (theta, theta_dot).
+
+Positions are always recovered from theta (eq. 6), so there is no constraint
+drift. The rod is very stiff (Kelvin-Voigt damping: the fastest modes decay
+at ~1.7e6 1/s for N = 20, growing like N^4), so the linear stiffness and
+damping terms are treated implicitly; they only add (c b + c^2 k) Kt to the
+theta-theta block of the banded KKT matrix of eq. (11), so a step costs a few
+banded solves whatever N and dt.
+
+Protocol: an integrator's ``begin(rod, theta, theta_dot, dt)`` returns a
+:class:`StepContext` that owns the factorizations at the current state;
+``ctx.advance(u, f_ext, l_ext)`` returns the next state with inputs held over
+the step, and ``ctx.output_map(output)`` returns (ydd0, J) of the *discrete*
+step (the integrator-consistent feedback linearization; see control.py).
+
+Methods (registry METHODS):
+- ``euler``: linearly-implicit Euler (implicit Euler on the linear stiff part,
+  first order, L-stable), one factorization per step.
+- ``ros2``: the two-stage Rosenbrock-W method ROS2 of Verwer et al. (1999),
+  gamma = 1 + 1/sqrt(2): second order for any approximate Jacobian W, L-stable
+  for the exact one. W is the linear stiffness/damping part with the reduced
+  mass frozen at the step start. Two factorizations per step. Default.
+- ``radau``: scipy's adaptive Radau IIA (order 5) over each step at tight
+  tolerances: the reference for validation, not for production.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, ClassVar, Protocol
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .errors import ParameterError
+from .model import (
+    KKTFactor,
+    RodParams,
+    accelerations,
+    kkt_rhs,
+    mass_times,
+    stiffness_times,
+)
+from .outputs import OutputMap
+
+
+class StepContext(Protocol):
+    def advance(self, u=None, f_ext=None, l_ext=None) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def output_map(self, out: OutputMap, f_ext=None, l_ext=None) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class Integrator(Protocol):
+    name: ClassVar[str]
+    order: ClassVar[int]
+
+    def begin(self, rod: RodParams, theta: np.ndarray, theta_dot: np.ndarray, dt: float) -> StepContext: ...
+
+
+def _instantaneous_output_map(fac: KKTFactor, rod, theta, theta_dot, out: OutputMap, f_ext, l_ext, extra=None):
+    """ydd0 = [C 0] K^-1 [F; gamma], J = [C 0] K^-1 [B; 0] (eq. 12) with one factorization, m + 1 RHS."""
+    st = rod.structure
+    rhs = np.zeros((st.n, 1 + rod.m))
+    rhs[:, 0] = kkt_rhs(rod, theta, theta_dot, None, f_ext, l_ext, extra)
+    rhs[st.th, 1:] = st.B
+    z = fac.solve(rhs)
+    rows = out.kkt_rows
+    return z[rows, 0], z[rows, 1:]
+
+
+# --------------------------------------------------------------- linearly-implicit Euler
+class _EulerStep:
+    __slots__ = ("rod", "theta", "theta_dot", "dt", "fac", "extra")
+
+    def __init__(self, rod, theta, theta_dot, dt):
+        self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, dt
+        self.fac = KKTFactor(rod, theta, implicit=dt)
+        # F(theta_{n+1}, w_{n+1}) = F_n - K (dt w_n + dt^2 a) - D dt a: the -dt K w_n part
+        self.extra = -stiffness_times(rod, theta_dot, dt * rod.k)
+
+    def advance(self, u=None, f_ext=None, l_ext=None):
+        rod = self.rod
+        z = self.fac.solve(kkt_rhs(rod, self.theta, self.theta_dot, u, f_ext, l_ext, self.extra))
+        w1 = self.theta_dot + self.dt * z[rod.structure.th]
+        return self.theta + self.dt * w1, w1
+
+    def output_map(self, out, f_ext=None, l_ext=None):
+        # C q_ddot of the implicit step's KKT system: consistent with advance() to O(dt)
+        return _instantaneous_output_map(self.fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext, self.extra)
+
+
+class LinearlyImplicitEuler:
+    name: ClassVar[str] = "euler"
+    order: ClassVar[int] = 1
+
+    def begin(self, rod, theta, theta_dot, dt):
+        return _EulerStep(rod, theta, theta_dot, dt)
+
+
+# --------------------------------------------------------------- ROS2 (Rosenbrock-W)
+_GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
+
+
+class _Ros2Step:
+    __slots__ = ("rod", "theta", "theta_dot", "dt", "c", "S")
+
+    def __init__(self, rod, theta, theta_dot, dt):
+        self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, dt
+        self.c = _GAMMA * dt
+        # S = M_eff + c D + c^2 K, the W-matrix (I - gamma dt W) in KKT form
+        self.S = KKTFactor(rod, theta, implicit=self.c)
+
+    def _stages(self, u, f_ext, l_ext):
+        rod, th, w, dt, c = self.rod, self.theta, self.theta_dot, self.dt, self.c
+        k = rod.k
+        # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
+        z = self.S.solve(kkt_rhs(rod, th, w, u, f_ext, l_ext, -stiffness_times(rod, w, c * k)))
+        k1w = z[rod.structure.th]
+        k1t = w + c * k1w
+        th_s = th + dt * k1t
+        w_s = w + dt * k1w
+        # stage 2: F at y_n + dt k1 exactly (new factorization), then the same W-solve
+        a_s = accelerations(rod, th_s, w_s, u, f_ext, l_ext).theta_ddot
+        rt = w_s - 2.0 * k1t
+        rw = a_s - 2.0 * k1w
+        k2w = self.S.solve_theta(mass_times(rod, th, rw) - stiffness_times(rod, rt, c * k))
+        k2t = rt + c * k2w
+        return k1t, k1w, k2t, k2w
+
+    def advance(self, u=None, f_ext=None, l_ext=None):
+        k1t, k1w, k2t, k2w = self._stages(u, f_ext, l_ext)
+        dt = self.dt
+        return self.theta + dt * (1.5 * k1t + 0.5 * k2t), self.theta_dot + dt * (1.5 * k1w + 0.5 * k2w)
+
+    def output_map(self, out, f_ext=None, l_ext=None):
+        """Effective output acceleration of one ROS2 step, y_dot_{n+1} = y_dot_n + dt (ydd0 + J u).
+
+        ydd0 comes from the step itself with u = 0 (exact); J from the step's
+        sensitivity to u, linear in u except for the geometry of stage 2,
+        which is frozen at the step start (an O(dt) relative error in J).
+        """
+        rod, th, w, dt, c = self.rod, self.theta, self.theta_dot, self.dt, self.c
+        th1, w1 = self.advance(None, f_ext, l_ext)
+        ydd0 = (out.velocity(th1, w1) - out.velocity(th, w)) / dt
+        B = rod.structure.B
+        K1w = self.S.solve_theta(B)
+        K1t = c * K1w
+        Ts, Ws = dt * K1t, dt * K1w
+        Rt = Ws - 2.0 * K1t
+        MRw = B - stiffness_times(rod, Ts, rod.k) - stiffness_times(rod, Ws, rod.b) - 2.0 * mass_times(rod, th, K1w)
+        K2w = self.S.solve_theta(MRw - stiffness_times(rod, Rt, c * rod.k))
+        K2t = Rt + c * K2w
+        dth = dt * (1.5 * K1t + 0.5 * K2t)
+        dw = dt * (1.5 * K1w + 0.5 * K2w)
+        Cv, Ct = out.velocity_jacobians(th1, w1)
+        return ydd0, (Cv @ dw + Ct @ dth) / dt
+
+
+class Ros2:
+    name: ClassVar[str] = "ros2"
+    order: ClassVar[int] = 2
+
+    def begin(self, rod, theta, theta_dot, dt):
+        return _Ros2Step(rod, theta, theta_dot, dt)
+
+
+# --------------------------------------------------------------- adaptive reference
+def rhs_function(rod: RodParams, u=None, f_ext=None, l_ext=None) -> Callable[[float, np.ndarray], np.ndarray]:
+    """First-order form y = [theta, theta_dot], y' = [theta_dot, theta_ddot] with inputs held."""
+    N = rod.N
+
+    def f(t, y):
+        return np.concatenate([y[N:], accelerations(rod, y[:N], y[N:], u, f_ext, l_ext).theta_ddot])
+
+    return f
+
+
+class _RadauStep:
+    def __init__(self, integ, rod, theta, theta_dot, dt):
+        self.integ, self.rod, self.theta, self.theta_dot, self.dt = integ, rod, theta, theta_dot, dt
+
+    def advance(self, u=None, f_ext=None, l_ext=None):
+        N = self.rod.N
+        sol = solve_ivp(
+            rhs_function(self.rod, u, f_ext, l_ext),
+            (0.0, self.dt),
+            np.concatenate([self.theta, self.theta_dot]),
+            method="Radau",
+            rtol=self.integ.rtol,
+            atol=self.integ.atol,
+        )
+        if not sol.success:
+            raise ParameterError(f"sim.method 'radau' failed: {sol.message}")
+        y = sol.y[:, -1]
+        return y[:N], y[N:]
+
+    def output_map(self, out, f_ext=None, l_ext=None):
+        fac = KKTFactor(self.rod, self.theta)
+        return _instantaneous_output_map(fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext)
+
+
+class RadauReference:
+    """Adaptive Radau IIA on each step (validation only; slow)."""
+
+    name: ClassVar[str] = "radau"
+    order: ClassVar[int] = 5
+
+    def __init__(self, rtol: float = 1e-10, atol: float = 1e-12):
+        self.rtol, self.atol = rtol, atol
+
+    def begin(self, rod, theta, theta_dot, dt):
+        return _RadauStep(self, rod, theta, theta_dot, dt)
+
+
+def reference_solution(rod: RodParams, theta0, theta_dot0, t_eval, u=None, f_ext=None, l_ext=None,
+                       rtol: float = 1e-10, atol: float = 1e-12):
+    """Adaptive Radau solution at times t_eval: (theta (T, N), theta_dot (T, N))."""
+    N = rod.N
+    t_eval = np.asarray(t_eval, float)
+    sol = solve_ivp(
+        rhs_function(rod, u, f_ext, l_ext),
+        (0.0, float(t_eval[-1])),
+        np.concatenate([theta0, theta_dot0]),
+        method="Radau",
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+    )
+    if not sol.success:  # pragma: no cover
+        raise RuntimeError(f"reference Radau failed: {sol.message}")
+    return sol.y[:N].T, sol.y[N:].T
+
+
+METHODS: dict[str, type] = {"euler": LinearlyImplicitEuler, "ros2": Ros2, "radau": RadauReference}
+DEFAULT_METHOD = "ros2"
+
+
+def get_integrator(name: str) -> Integrator:
+    try:
+        return METHODS[name]()
+    except KeyError:
+        raise ParameterError(f"sim.method: unknown integrator {name!r} (known: {', '.join(METHODS)})") from None
+
+
+def check_step(dt: float, duration: float, substeps: int = 1) -> int:
+    """Validate the step settings; return the number of steps covering `duration`."""
+    dt, duration = float(dt), float(duration)
+    if not np.isfinite(duration) or duration <= 0:
+        raise ParameterError(f"sim.duration must be > 0 s, got {duration!r}")
+    if not np.isfinite(dt) or dt <= 0:
+        raise ParameterError(f"sim.dt must be > 0 s, got {dt!r}")
+    if dt > duration:
+        raise ParameterError(f"sim.dt = {dt!r} s exceeds sim.duration = {duration!r} s")
+    if int(substeps) != substeps or substeps < 1:
+        raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
+    return int(round(duration / dt))
+
+
+def integrate_fixed(
+    integrator: Integrator,
+    rod: RodParams,
+    theta0,
+    theta_dot0,
+    dt: float,
+    duration: float,
+    u=None,
+    f_ext=None,
+    l_ext=None,
+    substeps: int = 1,
+):
+    """Fixed-step driver: `substeps` plant steps of dt/substeps per output interval dt.
+
+    Returns t (S+1,), theta (S+1, N), theta_dot (S+1, N) at the output instants.
+    """
+    n = check_step(dt, duration, substeps)
+    h = dt / substeps
+    th = np.array(theta0, float)
+    w = np.array(theta_dot0, float)
+    thetas = np.empty((n + 1, rod.N))
+    rates = np.empty((n + 1, rod.N))
+    thetas[0], rates[0] = th, w
+    for i in range(n):
+        for _ in range(substeps):
+            th, w = integrator.begin(rod, th, w, h).advance(u, f_ext, l_ext)
+        thetas[i + 1], rates[i + 1] = th, w
+    return dt * np.arange(n + 1), thetas, rates
