@@ -1,0 +1,382 @@
+"""MCAP run log: writer sink -> file -> reader round trip, plain-mcap readability,
+metadata/attachment, determinism, interrupted/truncated/corrupt files."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+
+import numpy as np
+import pytest
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+import rodrun
+from rodrun.channels import CHANNELS, RunEnd, RunInfo
+from rodrun.errors import LogError, ParameterError
+from rodrun.log import (
+    METADATA_END,
+    METADATA_RUN,
+    METRICS_TOPIC,
+    SPEC_ATTACHMENT,
+    McapSink,
+    format_summary,
+    read_run,
+    summarize,
+)
+
+NP, NM, M, K = 6, 4, 2, 2  # plant links, model links, outputs, sensed nodes
+TICKS = 200
+DT = 1e-4
+SPEC = "name: fake\nseed: 7\nplant:\n  N: 6\nmodel:\n  N: 4\n"
+
+
+def field_length(topic: str, name: str) -> int:
+    n = NP if topic == "/plant" else NM
+    if topic in ("/plant", "/estimate"):
+        return n + 1 if name in ("x", "y") else n
+    if topic == "/sensors":
+        return 2 * K
+    return M * M if name == "J" else M
+
+
+def fake_run(seed: int = 3, ticks: int = TICKS) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+    """Times (T,) and channels[topic][field] (T, len) of a small fake run."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(ticks) * DT
+    chans = {
+        topic: {name: rng.standard_normal((ticks, field_length(topic, name))) for name in fields}
+        for topic, fields in CHANNELS.items()
+    }
+    return t, chans
+
+
+def sample_at(chans, k):
+    return {topic: {name: arr[k] for name, arr in fields.items()} for topic, fields in chans.items()}
+
+
+def make_info(spec_yaml: str = SPEC) -> RunInfo:
+    return RunInfo(
+        name="fake",
+        seed=7,
+        N_plant=NP,
+        N_model=NM,
+        L_plant=0.5,
+        L_model=0.5,
+        base=(0.0, 0.0, -math.pi / 2),
+        actuators_plant=(3, 6),
+        actuators_model=(2, 4),
+        sensed_nodes_plant=(3, 6),
+        sensed_nodes_model=(2, 4),
+        output="tip_position",
+        m=M,
+        dt=DT,
+        control_dt=DT,
+        duration=TICKS * DT,
+        method="ros2",
+        spec_yaml=spec_yaml,
+    )
+
+
+def write_run(path, t, chans, *, status="completed", ticks=None, metrics=None, **kw) -> McapSink:
+    ticks = len(t) if ticks is None else ticks
+    sink = McapSink(path, **kw)
+    try:
+        sink.start(make_info())
+        for k in range(ticks):
+            sink.write(float(t[k]), sample_at(chans, k))
+        sink.finish(RunEnd(status=status, sim_time=float(t[ticks - 1]), wall_time=0.25, steps=ticks, message="m"))
+        if metrics is not None:
+            sink.write_metrics(metrics)
+    finally:
+        sink.close()
+    return sink
+
+
+@pytest.fixture
+def logged(tmp_path):
+    t, chans = fake_run()
+    path = tmp_path / "run.mcap"
+    metrics = {"rmse": 1.25e-3, "max_error": np.float64(0.01), "per_axis": np.array([1.0, 2.0]), "bad": math.inf}
+    write_run(path, t, chans, metrics=metrics)
+    return path, t, chans
+
+
+def test_round_trip_exact(logged):
+    path, t, chans = logged
+    run = read_run(path)
+    assert set(run.channels) == set(CHANNELS)
+    for topic, fields in CHANNELS.items():
+        got = run.channels[topic]
+        assert list(got) == ["t", *fields]
+        assert got["t"].dtype == np.float64
+        np.testing.assert_array_equal(got["t"], t)
+        for name in fields:
+            assert got[name].dtype == np.float64
+            assert got[name].shape == chans[topic][name].shape
+            np.testing.assert_array_equal(got[name], chans[topic][name])
+    assert not run.truncated
+
+
+def test_info_end_metrics_spec(logged):
+    path, t, _ = logged
+    run = read_run(path)
+    assert run.info == make_info()
+    assert run.spec_yaml == SPEC
+    assert run.end == RunEnd(status="completed", sim_time=float(t[-1]), wall_time=0.25, steps=TICKS, message="m")
+    assert run.metrics == {"rmse": 1.25e-3, "max_error": 0.01, "per_axis": [1.0, 2.0], "bad": math.inf}
+    md = run.metadata[METADATA_RUN]
+    assert md["rodrun_version"] == rodrun.__version__
+    assert md["spec_sha256"] == hashlib.sha256(SPEC.encode()).hexdigest()
+    assert md["seed"] == "7" and md["name"] == "fake"
+    assert md["start_time"].endswith("+00:00")
+    assert json.loads(md["info.base"]) == [0.0, 0.0, -math.pi / 2]
+    assert run.metadata[METADATA_END]["status"] == "completed"
+
+
+def test_plain_mcap_reader(logged):
+    """The file is finalized: the stock reader finds summary, statistics and every message,
+    and the stock protobuf decoder decodes our runtime schemas."""
+    path, t, chans = logged
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.chunk_indexes and all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+        topics = {ch.id: ch.topic for ch in summary.channels.values()}
+        counts = {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
+        assert counts == {**{topic: TICKS for topic in CHANNELS}, METRICS_TOPIC: 1}
+        schema_names = {summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+        assert schema_names == {"rodrun.Plant", "rodrun.Estimate", "rodrun.Sensors", "rodrun.Reference",
+                                "rodrun.Output", "rodrun.Control", "rodrun.Metrics"}
+        plant_schema = next(s for s in summary.schemas.values() if s.name == "rodrun.Plant")
+        fds = FileDescriptorSet.FromString(plant_schema.data)
+        assert [f.name for f in fds.file[0].message_type[0].field] == ["t", *CHANNELS["/plant"]]
+
+        n_plant = 0
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=["/plant"]):
+            assert message.log_time == message.publish_time == round(t[n_plant] * 1e9)
+            assert decoded.t == t[n_plant]
+            np.testing.assert_array_equal(np.asarray(decoded.theta), chans["/plant"]["theta"][n_plant])
+            np.testing.assert_array_equal(np.asarray(decoded.y), chans["/plant"]["y"][n_plant])
+            n_plant += 1
+        assert n_plant == TICKS
+        assert sum(1 for _ in reader.iter_messages()) == 6 * TICKS + 1
+
+        (att,) = list(reader.iter_attachments())
+        assert att.name == SPEC_ATTACHMENT and att.media_type == "application/yaml"
+        assert att.data.decode() == SPEC
+        names = [m.name for m in reader.iter_metadata()]
+        assert names == [METADATA_RUN, METADATA_END]
+        (metrics_msg,) = [m for _, ch, m in reader.iter_messages(topics=[METRICS_TOPIC])]
+        assert json.loads(metrics_msg.data)["bad"] == "Infinity"  # strict JSON for Foxglove
+
+
+def test_determinism(tmp_path):
+    t, chans = fake_run(seed=11)
+    payloads = []
+    for i in range(2):
+        path = tmp_path / f"run{i}.mcap"
+        write_run(path, t, chans)
+        with open(path, "rb") as f:
+            payloads.append([(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()])
+    assert len(payloads[0]) == 6 * TICKS
+    assert payloads[0] == payloads[1]
+
+
+def test_interrupted_file_is_valid(tmp_path):
+    t, chans = fake_run()
+    path = tmp_path / "run.mcap"
+    write_run(path, t, chans, status="interrupted", ticks=57)
+    run = read_run(path)
+    assert run.end is not None and run.end.status == "interrupted" and run.end.steps == 57
+    assert not run.truncated
+    for topic, fields in CHANNELS.items():
+        np.testing.assert_array_equal(run.channels[topic]["t"], t[:57])
+        for name in fields:
+            np.testing.assert_array_equal(run.channels[topic][name], chans[topic][name][:57])
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary is not None and summary.statistics.message_count == 6 * 57
+
+
+def test_close_idempotent_and_in_finally(tmp_path):
+    """KeyboardInterrupt mid-run -> CLI path finish(interrupted) + close() in finally."""
+    t, chans = fake_run()
+    path = tmp_path / "run.mcap"
+    sink = McapSink(path)
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            sink.start(make_info())
+            for k in range(TICKS):
+                if k == 20:
+                    raise KeyboardInterrupt
+                sink.write(float(t[k]), sample_at(chans, k))
+        except KeyboardInterrupt:
+            sink.finish(RunEnd(status="interrupted", sim_time=float(t[19]), wall_time=0.1, steps=20))
+            raise
+        finally:
+            sink.close()
+    sink.close()  # second close: no-op
+    sink.finish(RunEnd(status="completed", sim_time=1.0, wall_time=1.0, steps=1))  # after close: ignored
+    assert sink.closed
+    run = read_run(path)
+    assert run.end.status == "interrupted"
+    assert run.channels["/control"]["J"].shape == (20, M * M)
+    with pytest.raises(LogError, match="closed"):
+        sink.write(0.0, sample_at(chans, 0))
+
+
+def test_first_finish_wins_and_no_finish(tmp_path):
+    t, chans = fake_run(ticks=5)
+    path = tmp_path / "a.mcap"
+    with McapSink(path) as sink:
+        sink.start(make_info())
+        sink.write(0.0, sample_at(chans, 0))
+        sink.finish(RunEnd(status="diverged", sim_time=0.0, wall_time=0.0, steps=1, message="|theta_dot| > 1e3"))
+        sink.finish(RunEnd(status="interrupted", sim_time=0.0, wall_time=0.0, steps=1))
+    run = read_run(path)
+    assert run.end.status == "diverged" and run.end.message == "|theta_dot| > 1e3"
+
+    path = tmp_path / "b.mcap"
+    with McapSink(path) as sink:  # an exception escaping simulate: closed without finish
+        sink.start(make_info())
+        sink.write(0.0, sample_at(chans, 0))
+    run = read_run(path)
+    assert run.end is None and run.channels["/plant"]["theta"].shape == (1, NP)
+    assert "unknown" in format_summary(summarize(path))
+
+
+def test_truncated_file(tmp_path):
+    t, chans = fake_run(ticks=2000)
+    path = tmp_path / "run.mcap"
+    # small chunks so that half of the file holds several complete chunks
+    write_run(path, t, chans, chunk_size=16 * 1024)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogError, match="truncated or corrupt.*allow_truncated=True") as exc:
+        read_run(cut)
+    assert "\n" not in str(exc.value)
+    run = read_run(cut, allow_truncated=True)
+    assert run.truncated
+    assert run.info == make_info() and run.spec_yaml == SPEC  # written before any chunk
+    assert run.end is None and run.metrics is None
+    n = len(run.channels["/plant"]["t"])
+    assert 0 < n < 2000
+    for topic, fields in CHANNELS.items():
+        got = run.channels[topic]
+        # every channel of a complete tick lands in the same chunk or an earlier one
+        assert abs(len(got["t"]) - n) <= 1
+        m = len(got["t"])
+        np.testing.assert_array_equal(got["t"], t[:m])
+        for name in fields:
+            np.testing.assert_array_equal(got[name], chans[topic][name][:m])
+    d = summarize(cut, allow_truncated=True)
+    assert d["truncated"] and "TRUNCATED" in format_summary(d)
+    with pytest.raises(LogError):
+        summarize(cut)
+
+
+def test_corrupt_chunk(tmp_path):
+    t, chans = fake_run()
+    path = tmp_path / "run.mcap"
+    write_run(path, t, chans, chunk_size=8 * 1024)
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:
+        ci = make_reader(f).get_summary().chunk_indexes[1]
+    mid = ci.chunk_start_offset + ci.chunk_length // 2
+    data[mid : mid + 64] = bytes(64)  # zero out compressed bytes inside chunk 2
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(LogError, match="corrupt"):
+        read_run(bad)
+    run = read_run(bad, allow_truncated=True)
+    assert run.truncated and 0 < len(run.channels["/plant"]["t"]) < TICKS
+
+
+def test_garbage_missing_and_empty(tmp_path):
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(LogError, match="not an MCAP file"):
+        read_run(garbage)
+    with pytest.raises(LogError, match="not an MCAP file"):
+        read_run(garbage, allow_truncated=True)
+    with pytest.raises(LogError, match="not found"):
+        read_run(tmp_path / "nope.mcap")
+    with pytest.raises(LogError, match="not a file"):
+        read_run(tmp_path)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LogError, match="not an MCAP file"):
+        read_run(empty)
+    magic_only = tmp_path / "magic.mcap"
+    magic_only.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 7)
+    with pytest.raises(LogError):
+        read_run(magic_only)
+
+
+def test_summarize(logged):
+    path, t, _ = logged
+    d = summarize(path)
+    json.dumps(d)  # serializable for `rodrun info --json`
+    assert not d["truncated"]
+    assert d["message_count"] == 6 * TICKS + 1
+    counts = {c["topic"]: c["message_count"] for c in d["channels"]}
+    assert counts == {**{topic: TICKS for topic in CHANNELS}, METRICS_TOPIC: 1}
+    schemas = {c["topic"]: c["schema"] for c in d["channels"]}
+    assert schemas["/plant"] == "rodrun.Plant" and schemas[METRICS_TOPIC] == "rodrun.Metrics"
+    assert d["start_time"] == 0.0 and d["duration"] == pytest.approx(t[-1], abs=1e-9)
+    assert d["compression"] == ["zstd"]
+    assert d["attachments"] == [{"name": SPEC_ATTACHMENT, "media_type": "application/yaml", "size_bytes": len(SPEC)}]
+    assert d["metadata"][METADATA_END]["status"] == "completed"
+    text = format_summary(d)
+    assert "rodrun.Plant" in text and "completed" in text and "spec.resolved.yaml" in text
+
+
+def test_other_compressions_and_bad_options(tmp_path):
+    t, chans = fake_run(ticks=10)
+    for comp in ("lz4", "none"):
+        path = tmp_path / f"{comp}.mcap"
+        write_run(path, t, chans, compression=comp)
+        np.testing.assert_array_equal(read_run(path).channels["/output"]["error"], chans["/output"]["error"])
+    with pytest.raises(ParameterError, match="compression"):
+        McapSink(tmp_path / "x.mcap", compression="gzip")
+    with pytest.raises(ParameterError, match="chunk_size"):
+        McapSink(tmp_path / "x.mcap", chunk_size=0)
+
+
+def test_bad_sample_names_field(tmp_path):
+    t, chans = fake_run(ticks=2)
+    sample = sample_at(chans, 0)
+    del sample["/control"]["J"]
+    with McapSink(tmp_path / "x.mcap") as sink:
+        sink.start(make_info())
+        with pytest.raises(LogError, match="'J'"):
+            sink.write(0.0, sample)
+        sink.write(0.0, sample_at(chans, 1))  # nothing half-written: the next tick is fine
+    run = read_run(tmp_path / "x.mcap")
+    assert run.channels["/plant"]["t"].shape == (1,)
+
+
+def test_generic_decoder_path_matches(tmp_path):
+    """Messages whose layout varies (t = 0.0 omitted, as protobuf itself serializes) go
+    through the per-message decoder and give the same arrays."""
+    from rodrun.log import _decode_channel, _ChannelEncoder, channel_schema
+    from mcap.records import Message, Schema
+
+    t, chans = fake_run(ticks=4)
+    fields = CHANNELS["/reference"]
+    enc = _ChannelEncoder("/reference", fields)
+    datas = [enc.encode(float(t[k]), sample_at(chans, k)["/reference"]) for k in range(4)]
+    datas[0] = datas[0][9:]  # drop the explicit t = 0.0 (key + 8 bytes)
+    schema = Schema(id=1, name="rodrun.Reference", encoding="protobuf",
+                    data=channel_schema("/reference", fields).SerializeToString())
+    msgs = [Message(channel_id=1, log_time=round(t[k] * 1e9), data=d, publish_time=0, sequence=k)
+            for k, d in enumerate(datas)]
+    out = _decode_channel("/reference", schema, msgs)
+    np.testing.assert_array_equal(out["t"], t[:4])
+    for name in fields:
+        np.testing.assert_array_equal(out[name], chans["/reference"][name][:4])
