@@ -170,9 +170,10 @@ class Circle(_Planar):
     def _xy(self, t: np.ndarray) -> Triple:
         omega = 2.0 * np.pi * self.frequency
         phi = omega * t + self.phase
-        c, s = np.cos(phi), self.direction * np.sin(phi)
-        unit = np.stack([c, s], axis=1)  # (T, 2)
-        tangent = np.stack([-s, c], axis=1)
+        c, s = np.cos(phi), np.sin(phi)
+        d = self.direction
+        unit = np.stack([c, d * s], axis=1)  # (T, 2)
+        tangent = np.stack([-s, d * c], axis=1)  # d(unit)/d(phi)
         r = np.asarray(self.center) + self.radius * unit
         return r, self.radius * omega * tangent, -self.radius * omega**2 * unit
 
@@ -264,11 +265,15 @@ class Setpoint(_Planar):
 
 
 # -------------------------------------------------------------- spline paths
-def _spline_xy(spline: CubicSpline, t0: float, tn: float, t: np.ndarray) -> Triple:
-    """Spline inside [t0, tn]; held at the end points with zero derivatives outside."""
+def _spline_xy(spline: CubicSpline, times: tuple[float, ...], points: tuple[tuple[float, float], ...],
+               t: np.ndarray) -> Triple:
+    """Spline inside [t0, tn]; outside, exactly the first/last point with zero derivatives."""
+    t0, tn = times[0], times[-1]
     tc = np.clip(t, t0, tn)
-    inside = ((t >= t0) & (t <= tn))[:, None]
-    return spline(tc), np.where(inside, spline(tc, 1), 0.0), np.where(inside, spline(tc, 2), 0.0)
+    before, after = (t < t0)[:, None], (t > tn)[:, None]
+    inside = ~(before | after)
+    r = np.where(before, np.asarray(points[0]), np.where(after, np.asarray(points[-1]), spline(tc)))
+    return r, np.where(inside, spline(tc, 1), 0.0), np.where(inside, spline(tc, 2), 0.0)
 
 
 def _validated_samples(owner: str, times: object, points: object) -> tuple[np.ndarray, np.ndarray]:
@@ -284,8 +289,8 @@ def _validated_samples(owner: str, times: object, points: object) -> tuple[np.nd
     bad = np.flatnonzero(np.diff(t) <= 0.0)
     if bad.size:
         k = int(bad[0]) + 1
-        raise ParameterError(f"{owner}.times must be strictly increasing, got times[{k}]={t[k]!r} "
-                             f"after times[{k - 1}]={t[k - 1]!r}")
+        raise ParameterError(f"{owner}.times must be strictly increasing, got times[{k}]={float(t[k])!r} "
+                             f"after times[{k - 1}]={float(t[k - 1])!r}")
     try:
         p = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError):
@@ -324,7 +329,7 @@ class Waypoints(_Planar):
         object.__setattr__(self, "_spline", CubicSpline(t, p, axis=0, bc_type=self.bc))
 
     def _xy(self, t: np.ndarray) -> Triple:
-        return _spline_xy(self._spline, self.times[0], self.times[-1], t)
+        return _spline_xy(self._spline, self.times, self.points, t)
 
 
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -412,7 +417,7 @@ class CsvTrajectory(_Planar):
         return Waypoints(self.times, self.points, bc=self.bc, angle=self.angle)
 
     def _xy(self, t: np.ndarray) -> Triple:
-        return _spline_xy(self._spline, self.times[0], self.times[-1], t)
+        return _spline_xy(self._spline, self.times, self.points, t)
 
 
 # ------------------------------------------------------------------- ramp-in
