@@ -1,0 +1,201 @@
+"""Paper-style figures of logged runs (cf. the paper's Figs. 4-7), with matplotlib.
+
+:func:`plot_runs` takes runs read back from their MCAP logs
+(``rodrun.log.read_run``; anything with ``.info``, ``.channels`` in the
+:mod:`rodrun.channels` layout works, e.g. a ``SimResult``) and writes three
+PNGs:
+
+``shapes.png``    one panel per run: plant shapes (and, lighter, the observer's
+                  estimate) at evenly spaced instants over the last reference
+                  period of the run, with the reference path; equal axes, m
+                  (paper Figs. 4-5).
+``tracking.png``  reference vs output x(t) and y(t), and the tip-error norm on a
+                  log scale (paper Figs. 6-7, top).
+``torques.png``   one panel per actuator: control torque u_j(t), N m
+                  (paper Figs. 6-7, bottom).
+
+Several runs are overlaid (tracking, torques) with a legend. Figures are
+built on :class:`matplotlib.figure.Figure` directly (Agg canvas, no pyplot, no
+window), 7 in wide at 150 dpi: readable at README size.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .errors import RodrunError
+
+DPI = 150
+WIDTH = 7.0  # in
+SNAPSHOTS = 8  # shapes drawn over one period
+FALLBACK_PERIOD = 0.2  # s, when the spec has no reference frequency
+COLORS = ("C0", "C3", "C2", "C1", "C4", "C5", "C6", "C7")
+
+
+class PlotError(RodrunError, ValueError):
+    """Bad plot request (no runs, label count mismatch)."""
+
+    exit_code = 2
+
+
+def reference_period(spec_yaml: str) -> float | None:
+    """Period (s) of the spec's reference: 1 / the lowest positive ``reference.frequency``, or None."""
+    if not spec_yaml:
+        return None
+    import yaml
+
+    try:
+        spec = yaml.safe_load(spec_yaml)
+    except yaml.YAMLError:
+        return None
+    ref = spec.get("reference") if isinstance(spec, dict) else None
+    while isinstance(ref, dict) and "frequency" not in ref and isinstance(ref.get("base"), dict):
+        ref = ref["base"]  # a wrapped reference (e.g. ramp-in)
+    if not isinstance(ref, dict) or "frequency" not in ref:
+        return None
+    freqs = np.ravel(np.asarray(ref["frequency"], dtype=float))
+    freqs = freqs[np.isfinite(freqs) & (freqs > 0)]
+    return float(1.0 / freqs.min()) if freqs.size else None
+
+
+def _get(run: Any, channel: str, fld: str) -> np.ndarray | None:
+    ch = run.channels.get(channel)
+    if ch is None or fld not in ch:
+        return None
+    a = np.asarray(ch[fld], dtype=float)
+    return a.reshape(a.shape[0], -1) if fld != "t" else a
+
+
+def _style(ax, xlabel: str, ylabel: str) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+
+
+def _new_figure(height: float) -> Figure:
+    fig = Figure(figsize=(WIDTH, height), dpi=DPI, layout="constrained")
+    return fig
+
+
+def _snapshot_indices(t: np.ndarray, period: float) -> np.ndarray:
+    """Indices of SNAPSHOTS samples evenly spread over the last ``period`` of t."""
+    finite = np.flatnonzero(np.isfinite(t))
+    if finite.size == 0:
+        return np.array([], dtype=int)
+    t_end = t[finite[-1]]
+    start = max(t[finite[0]], t_end - period)
+    targets = np.linspace(start, t_end, SNAPSHOTS, endpoint=False) + (t_end - start) / SNAPSHOTS
+    return np.unique(np.clip(np.searchsorted(t, targets), 0, finite[-1]))
+
+
+def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
+    n = len(runs)
+    fig = _new_figure(4.0)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, run, label in zip(axes, runs, labels):
+        t = _get(run, "/plant", "t")
+        period = reference_period(getattr(run.info, "spec_yaml", "")) or FALLBACK_PERIOD
+        px, py = _get(run, "/plant", "x"), _get(run, "/plant", "y")
+        ex, ey = _get(run, "/estimate", "x"), _get(run, "/estimate", "y")
+        idx = _snapshot_indices(t, period) if t is not None and px is not None else np.array([], int)
+        shades = np.linspace(0.35, 1.0, max(len(idx), 1))
+        for j, k in enumerate(idx):
+            ax.plot(px[k], py[k], "-", color=(0.1, 0.2, 0.6, shades[j]), lw=1.6,
+                    label="plant" if j == 0 else None)
+            ax.plot(px[k, -1], py[k, -1], "o", color=(0.1, 0.2, 0.6, shades[j]), ms=3)
+            if ex is not None and ey is not None and k < ex.shape[0]:
+                ax.plot(ex[k], ey[k], "--", color="0.55", lw=0.9, alpha=0.7,
+                        label="estimate" if j == 0 else None)
+        r, tr = _get(run, "/reference", "r"), _get(run, "/reference", "t")
+        if r is not None and tr is not None and len(idx):
+            t0 = t[idx[0]] - period / SNAPSHOTS
+            sel = tr >= t0
+            ax.plot(r[sel, 0], r[sel, 1], "-", color="red", lw=1.2, label="reference")
+        base = getattr(run.info, "base", (0.0, 0.0, 0.0))
+        ax.plot(base[0], base[1], "ks", ms=5)
+        ax.set_aspect("equal", adjustable="datalim")
+        _style(ax, "x (m)", "y (m)")
+        ax.set_title(f"{label}: last {period:g} s", fontsize=9)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.savefig(path)
+    return path
+
+
+def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
+    fig = _new_figure(5.0)
+    ax_x, ax_y, ax_e = fig.subplots(3, 1, sharex=True)
+    for i, (run, label) in enumerate(zip(runs, labels)):
+        color = COLORS[i % len(COLORS)]
+        t = _get(run, "/output", "t")
+        y = _get(run, "/output", "y_true")
+        err = _get(run, "/output", "error")
+        if i == 0:
+            tr, r = _get(run, "/reference", "t"), _get(run, "/reference", "r")
+            if r is not None and tr is not None:
+                ax_x.plot(tr, r[:, 0], "k--", lw=1.0, label="reference")
+                ax_y.plot(tr, r[:, 1], "k--", lw=1.0, label="reference")
+        if t is None:
+            continue
+        if y is not None:
+            ax_x.plot(t, y[:, 0], color=color, lw=1.2, label=label)
+            ax_y.plot(t, y[:, 1], color=color, lw=1.2, label=label)
+        if err is not None:
+            norm = np.sqrt(np.sum(err[:, :2] ** 2, axis=1))
+            norm = np.where(norm > 0, norm, np.nan)  # log scale: hide exact zeros
+            ax_e.semilogy(t, norm, color=color, lw=1.0, label=label)
+    ax_e.axhline(1e-3, color="0.5", lw=0.8, ls=":", label="1 mm")
+    _style(ax_x, "", "tip x (m)")
+    _style(ax_y, "", "tip y (m)")
+    _style(ax_e, "time (s)", "|error| (m)")
+    ax_e.set_yscale("log")
+    ax_x.legend(fontsize=7, loc="upper right", ncol=min(len(runs) + 1, 4))
+    ax_e.legend(fontsize=7, loc="upper right", ncol=min(len(runs) + 1, 4))
+    fig.savefig(path)
+    return path
+
+
+def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
+    m = max((_get(r, "/control", "u").shape[1] for r in runs if _get(r, "/control", "u") is not None),
+            default=1)
+    fig = _new_figure(4.0)
+    axes = fig.subplots(m, 1, sharex=True, squeeze=False)[:, 0]
+    for i, (run, label) in enumerate(zip(runs, labels)):
+        t, u = _get(run, "/control", "t"), _get(run, "/control", "u")
+        if t is None or u is None:
+            continue
+        acts = getattr(run.info, "actuators_plant", ())
+        for j in range(u.shape[1]):
+            axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=label)
+            link = f" (link {acts[j]})" if j < len(acts) else ""
+            axes[j].set_ylabel(f"$\\tau_{j + 1}${link} (N m)", fontsize=8)
+    for j, ax in enumerate(axes):
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=7, loc="upper right", ncol=min(len(runs), 4))
+    fig.savefig(path)
+    return path
+
+
+def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | Path) -> list[Path]:
+    """Write shapes.png, tracking.png and torques.png for one or several runs into out_dir.
+
+    labels: one per run (None -> each run's ``info.name``). Returns the written paths.
+    """
+    runs = list(runs)
+    if not runs:
+        raise PlotError("plot: no runs given")
+    if labels is None or len(labels) == 0:
+        labels = [getattr(r.info, "name", f"run {i + 1}") for i, r in enumerate(runs)]
+    if len(labels) != len(runs):
+        raise PlotError(f"plot: {len(labels)} labels for {len(runs)} runs (give one --label per run)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_shapes(runs, labels, out / "shapes.png"),
+        plot_tracking(runs, labels, out / "tracking.png"),
+        plot_torques(runs, labels, out / "torques.png"),
+    ]

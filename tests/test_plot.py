@@ -1,0 +1,127 @@
+"""Figures of synthetic runs written to MCAP and read back by the real reader."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+
+from rodrun.channels import RunEnd, RunInfo
+from rodrun.log import McapSink, read_run
+import rodrun.plot as plot
+from rodrun.plot import PlotError, plot_runs, reference_period
+
+SPEC = """name: synthetic
+reference:
+  kind: circle
+  center: [0.0, 0.24]
+  radius: 0.03
+  frequency: 5.0
+"""
+
+
+def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml=SPEC):
+    """A rod swinging so its tip circles (0, 0.24) at 5 Hz with a decaying error; logged to MCAP."""
+    L = 0.275
+    info = RunInfo(name=path.stem, seed=0, N_plant=N, N_model=N, L_plant=L, L_model=L,
+                   base=(0.0, 0.0, np.pi / 2), actuators_plant=(N, N // 2), actuators_model=(N, N // 2),
+                   sensed_nodes_plant=(N,), sensed_nodes_model=(N,), output="tip_position", m=2,
+                   dt=1e-4, control_dt=dt, duration=duration, method="ros2", spec_yaml=spec_yaml)
+    sink = McapSink(path)
+    sink.start(info)
+    t_all = np.arange(int(round(duration / dt)) + 1) * dt
+    for t in t_all:
+        w = 2 * np.pi * 5.0 * t
+        bend = sign * 0.4 * np.sin(w)
+        theta = np.pi / 2 + bend * np.arange(1, N + 1) / N
+        x = np.concatenate([[0.0], L / N * np.cumsum(np.cos(theta))])
+        y = np.concatenate([[0.0], L / N * np.cumsum(np.sin(theta))])
+        r = np.array([0.03 * np.cos(w), 0.24 + 0.03 * np.sin(w)])
+        e = 0.02 * np.exp(-t / 0.05) * np.array([1.0, -0.5]) + 1e-5
+        u = sign * np.array([0.05 * np.sin(w), 0.1 * np.cos(w)])
+        zeros = np.zeros(2)
+        sample = {
+            "/plant": {"theta": theta, "theta_dot": np.zeros(N), "x": x, "y": y},
+            "/estimate": {"theta": theta, "theta_dot": np.zeros(N), "x": x + 1e-3, "y": y},
+            "/sensors": {"position": np.array([x[-1], y[-1]]), "velocity": zeros},
+            "/reference": {"r": r, "r_dot": zeros, "r_ddot": zeros},
+            "/output": {"y": r + e, "y_dot": zeros, "y_true": r + e, "error": e},
+            "/control": {"u": u, "u_cmd": u, "a": zeros, "s": zeros, "ydd0": zeros, "J": np.zeros(4)},
+        }
+        sink.write(float(t), sample)
+    sink.finish(RunEnd("completed", float(t_all[-1]), 0.1, t_all.size * 20))
+    sink.close()
+    return path
+
+
+def assert_png(path, min_pixels=(500, 900)):
+    assert path.exists() and path.stat().st_size > 10_000
+    with open(path, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    img = mpimg.imread(path)
+    assert img.shape[0] >= min_pixels[0] and img.shape[1] >= min_pixels[1]  # 7 in x 150 dpi = 1050 px
+    assert img[..., :3].std() > 0.01  # not a blank canvas
+
+
+def test_reference_period_from_spec():
+    assert reference_period(SPEC) == pytest.approx(0.2)
+    assert reference_period("reference:\n  kind: lissajous\n  frequency: [2.0, 4.0]\n") == pytest.approx(0.5)
+    assert reference_period("reference:\n  kind: setpoint\n  point: [0, 0.2]\n") is None
+    assert reference_period("") is None
+
+
+def test_single_run_figures(tmp_path):
+    run = read_run(write_synthetic_run(tmp_path / "smc.mcap"))
+    paths = plot_runs([run], None, tmp_path / "fig")
+    assert [p.name for p in paths] == ["shapes.png", "tracking.png", "torques.png"]
+    for p in paths:
+        assert_png(p)
+
+
+def test_overlaid_runs_axes_and_legends(tmp_path, monkeypatch):
+    """Two runs: shapes get one panel each; tracking 3 axes and torques m = 2 axes, both overlaid."""
+    figures = []
+    real = plot._new_figure
+
+    def spy(height):
+        fig = real(height)
+        figures.append(fig)
+        return fig
+
+    monkeypatch.setattr(plot, "_new_figure", spy)
+    a = read_run(write_synthetic_run(tmp_path / "a.mcap"))
+    b = read_run(write_synthetic_run(tmp_path / "b.mcap", sign=-1.0, N=9))
+    paths = plot_runs([a, b], ["SMC", "PD"], tmp_path / "fig")
+    for p in paths:
+        assert_png(p)
+    shapes, tracking, torques = figures
+    assert len(shapes.axes) == 2
+    assert all(ax.get_aspect() == 1.0 for ax in shapes.axes)
+    assert [ax.get_title().split(":")[0] for ax in shapes.axes] == ["SMC", "PD"]
+    assert len(tracking.axes) == 3 and tracking.axes[2].get_yscale() == "log"
+    assert tracking.axes[2].get_xlabel() == "time (s)" and "(m)" in tracking.axes[0].get_ylabel()
+    assert len(torques.axes) == 2 and "(N m)" in torques.axes[0].get_ylabel()
+    legend = [t.get_text() for t in torques.axes[0].get_legend().get_texts()]
+    assert legend == ["SMC", "PD"]
+    assert {"reference", "SMC", "PD"} <= {t.get_text() for t in tracking.axes[0].get_legend().get_texts()}
+    # snapshots over the last reference period (0.2 s at 5 Hz): 8 plant shapes per panel
+    assert sum(1 for ln in shapes.axes[0].get_lines() if ln.get_label() == "plant") == 1
+    plant_lines = [ln for ln in shapes.axes[0].get_lines() if ln.get_linestyle() == "-" and len(ln.get_xdata()) == 7]
+    assert len(plant_lines) == 8
+
+
+def test_snapshot_instants_span_the_last_period():
+    t = np.arange(501) * 2e-3
+    idx = plot._snapshot_indices(t, 0.2)
+    assert idx.size == plot.SNAPSHOTS
+    assert t[idx].min() > t[-1] - 0.2 and t[idx].max() == t[-1]
+    np.testing.assert_allclose(np.diff(t[idx]), 0.2 / plot.SNAPSHOTS, atol=2e-3)
+
+
+def test_fallback_period_and_bad_labels(tmp_path):
+    run = read_run(write_synthetic_run(tmp_path / "r.mcap", spec_yaml="name: nofreq\n"))
+    assert len(plot_runs([run], ["r"], tmp_path / "f")) == 3
+    with pytest.raises(PlotError, match="2 labels for 1 runs"):
+        plot_runs([run], ["a", "b"], tmp_path / "g")
+    with pytest.raises(PlotError):
+        plot_runs([], None, tmp_path / "g")
