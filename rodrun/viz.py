@@ -1,0 +1,586 @@
+"""Rerun streaming (live, during ``rodrun sim``) and replay (from a run's MCAP).
+
+Both callers go through ONE mapping, :func:`log_frames`, from stacked samples
+(``channels[name][field]`` (T, ...) arrays, the :mod:`rodrun.channels` layout)
+to Rerun entities, sent column-wise with ``rr.send_columns`` on the duration
+timeline ``sim_time``:
+
+* :class:`RerunSink` (the Sink protocol) decimates to ``fps`` frames per
+  simulated second and sends each kept frame as a one-row column batch;
+* :func:`replay` reads only the MCAP (``rodrun.log.read_run``), never
+  re-simulates, and sends the whole (windowed) run as a few column batches.
+
+Entity paths (2D scene in the rod's plane, m; logged per frame unless noted)
+
+======================== ============= ==============================================
+path                     archetype     content
+======================== ============= ==============================================
+/world                   Transform3D   static y-flip, so the 2D view shows +y upward
+/world/plant             LineStrips2D  plant rod through nodes p_0..p_N (one strip)
+/world/plant/nodes       Points2D      plant nodes p_0..p_N (N+1 points)
+/world/plant/actuated    LineStrips2D  actuated plant links i (p_{i-1}->p_i), one strip each
+/world/estimate          LineStrips2D  observer's rod (model nodes 0..Nm), eq. (16)
+/world/estimate/nodes    Points2D      observer's nodes
+/world/sensors           Points2D      measured positions of the sensed nodes (with noise)
+/world/reference         Points2D      current reference point r[:2]
+/world/reference/path    LineStrips2D  reference path: static whole path on replay,
+                                       path so far (per frame) when streaming live
+/world/tip_trace         LineStrips2D  output point's trace over the last TRACE_SECONDS
+/plots/tip/x, /y         Scalars       true output y_true[0], y_true[1], m
+/plots/tip/x_ref, /y_ref Scalars       reference r[0], r[1], m
+/plots/tip/angle[_ref]   Scalars       tip angle and its reference (output tip_pose only), rad
+/plots/error/norm        Scalars       |y_true[:2] - r[:2]|, m
+/plots/torque/link_<i>   Scalars       torque u on actuated plant link i, N m
+/plots/sliding/<c>       Scalars       sliding variable s per output component c (eq. 15)
+/plots/estimation/tip    Scalars       |p_N(plant) - p_N(estimate)|, m
+/plots/estimation/shape  Scalars       RMS over model nodes of the distance to the plant
+                                       rod at the same arc-length fraction, m
+/run/status              TextLog       static: how the run ended (completed/diverged/...)
+======================== ============= ==============================================
+
+"Output point" is the tip (or the chosen node for ``node_position``): the
+first two output components are always planar x, y.
+:func:`default_blueprint` puts the 2D view beside a column of time-series views.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Mapping
+
+import numpy as np
+
+from .channels import RunEnd, RunInfo, Sample
+from .errors import LogError, ViewerError
+
+TIMELINE = "sim_time"
+APPLICATION_ID = "rodrun"
+TRACE_SECONDS = 0.5  # s of output-point trace shown behind the tip
+TRACE_POINTS = 40  # at most this many points per trace strip
+PATH_POINTS = 2000  # at most this many points in the reference path strip
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+
+Mode = Literal["spawn", "connect", "serve", "save"]
+MODES: tuple[str, ...] = ("spawn", "connect", "serve", "save")
+
+# colours (RGB)
+PLANT_COLOR = (70, 130, 230)
+ESTIMATE_COLOR = (240, 150, 40)
+ACTUATED_COLOR = (220, 40, 60)
+SENSOR_COLOR = (40, 190, 90)
+REFERENCE_COLOR = (150, 150, 150)
+TRACE_COLOR = (170, 90, 220)
+
+OUTPUT_COMPONENTS = {"tip_position": ("x", "y"), "node_position": ("x", "y"), "tip_pose": ("x", "y", "angle")}
+
+
+def _rr():
+    import rerun as rr  # imported lazily: `rodrun --help` should not pay for it
+
+    return rr
+
+
+# ------------------------------------------------------------------ pure parts
+def output_components(info: RunInfo) -> tuple[str, ...]:
+    """Names of the output components (x, y[, angle]) for ``info.output``, length ``info.m``."""
+    names = OUTPUT_COMPONENTS.get(info.output, ())
+    if len(names) != info.m:
+        names = tuple(f"y{j}" for j in range(info.m))
+    return names
+
+
+def rod_points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Node positions x, y (T, N+1) m -> (T, N+1, 2) points."""
+    return np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
+
+
+def estimation_errors(
+    plant: np.ndarray, estimate: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Observer errors per frame.
+
+    plant: (T, Np+1, 2), estimate: (T, Nm+1, 2) node positions, m. Returns
+    (tip (T,), shape (T,)): the tip distance |p_Np - p_Nm| and the RMS over
+    model nodes of the distance to the plant polyline at the same arc-length
+    fraction (nodes are equally spaced, so node j sits at fraction j/Nm).
+    """
+    tip = np.linalg.norm(plant[:, -1] - estimate[:, -1], axis=-1)
+    n_p, n_m = plant.shape[1] - 1, estimate.shape[1] - 1
+    frac = np.arange(n_m + 1) / n_m * n_p  # model nodes in plant-node units
+    lo = np.minimum(np.floor(frac).astype(int), n_p - 1)
+    w = (frac - lo)[None, :, None]
+    plant_at = (1.0 - w) * plant[:, lo] + w * plant[:, lo + 1]
+    shape = np.sqrt(np.mean(np.sum((estimate - plant_at) ** 2, axis=-1), axis=-1))
+    return tip, shape
+
+
+def trace_strips(t: np.ndarray, points: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray]:
+    """Trailing traces for frames ``first..T-1``.
+
+    t: (T,) s non-decreasing, points: (T, 2). For each frame k >= first, the
+    points with t in [t_k - TRACE_SECONDS, t_k], subsampled to at most
+    TRACE_POINTS (always including both ends). Returns (flat points (P, 2),
+    lengths (T - first,)) ready for a partitioned LineStrips2D column.
+    """
+    k = np.arange(first, len(t))
+    start = np.searchsorted(t, t[k] - TRACE_SECONDS, side="left")
+    span = k - start
+    n = np.minimum(TRACE_POINTS, span + 1)
+    offsets = np.concatenate([[0], np.cumsum(n)[:-1]])
+    j = np.arange(int(n.sum())) - np.repeat(offsets, n)  # 0..n_k-1 within each strip
+    denom = np.repeat(np.maximum(n - 1, 1), n)
+    idx = np.repeat(start, n) + np.rint(j * np.repeat(span, n) / denom).astype(int)
+    return points[idx], n
+
+
+def path_strip(points: np.ndarray) -> np.ndarray:
+    """(T, 2) -> at most PATH_POINTS points along the path (both ends kept)."""
+    if len(points) <= PATH_POINTS:
+        return points
+    idx = np.rint(np.linspace(0, len(points) - 1, PATH_POINTS)).astype(int)
+    return points[idx]
+
+
+def select_window(
+    channels: Mapping[str, Mapping[str, np.ndarray]], t_from: float | None, t_to: float | None
+) -> dict[str, dict[str, np.ndarray]]:
+    """Rows with t_from <= t <= t_to of every channel (None = open end)."""
+    if t_from is not None and t_to is not None and t_to < t_from:
+        raise LogError(f"--to {t_to} s is before --from {t_from} s")
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name, fields in channels.items():
+        t = np.asarray(fields["t"])
+        keep = np.ones(len(t), bool)
+        if t_from is not None:
+            keep &= t >= t_from
+        if t_to is not None:
+            keep &= t <= t_to
+        out[name] = {f: np.asarray(a)[keep] for f, a in fields.items()}
+    return out
+
+
+# ------------------------------------------------------------------ Rerun mapping
+def log_static(rec, info: RunInfo) -> None:
+    """Styles and names that do not change over a run (static, logged once)."""
+    rr = _rr()
+    pt = rr.Radius.ui_points
+    rec.log("/world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+    rec.log("/world/plant", rr.LineStrips2D.from_fields(colors=PLANT_COLOR, radii=pt(2.5), draw_order=30.0), static=True)
+    rec.log(
+        "/world/plant/nodes", rr.Points2D.from_fields(colors=PLANT_COLOR, radii=pt(3.5), draw_order=31.0), static=True
+    )
+    rec.log(
+        "/world/plant/actuated",
+        rr.LineStrips2D.from_fields(colors=ACTUATED_COLOR, radii=pt(5.0), draw_order=32.0),
+        static=True,
+    )
+    rec.log(
+        "/world/estimate", rr.LineStrips2D.from_fields(colors=ESTIMATE_COLOR, radii=pt(1.5), draw_order=33.0), static=True
+    )
+    rec.log(
+        "/world/estimate/nodes",
+        rr.Points2D.from_fields(colors=ESTIMATE_COLOR, radii=pt(2.5), draw_order=34.0),
+        static=True,
+    )
+    rec.log("/world/sensors", rr.Points2D.from_fields(colors=SENSOR_COLOR, radii=pt(5.0), draw_order=35.0), static=True)
+    rec.log(
+        "/world/reference", rr.Points2D.from_fields(colors=REFERENCE_COLOR, radii=pt(6.0), draw_order=36.0), static=True
+    )
+    rec.log(
+        "/world/reference/path",
+        rr.LineStrips2D.from_fields(colors=REFERENCE_COLOR, radii=pt(1.0), draw_order=10.0),
+        static=True,
+    )
+    rec.log("/world/tip_trace", rr.LineStrips2D.from_fields(colors=TRACE_COLOR, radii=pt(1.5), draw_order=20.0), static=True)
+    for path, name, color in _series(info):
+        rec.log(path, rr.SeriesLines(names=name, colors=color), static=True)
+
+
+def _series(info: RunInfo) -> list[tuple[str, str, tuple[int, int, int]]]:
+    comps = output_components(info)
+    out: list[tuple[str, str, tuple[int, int, int]]] = []
+    for c in comps:
+        out.append((f"/plots/tip/{c}", f"tip {c}", PLANT_COLOR))
+        out.append((f"/plots/tip/{c}_ref", f"reference {c}", REFERENCE_COLOR))
+    out.append(("/plots/error/norm", "|y - r| (m)", ACTUATED_COLOR))
+    palette = [(70, 130, 230), (220, 40, 60), (40, 190, 90), (240, 150, 40), (150, 90, 220)]
+    for j, link in enumerate(info.actuators_plant):
+        out.append((f"/plots/torque/link_{link}", f"u link {link} (N m)", palette[j % len(palette)]))
+    for j, c in enumerate(comps):
+        out.append((f"/plots/sliding/{c}", f"s {c}", palette[j % len(palette)]))
+    out.append(("/plots/estimation/tip", "tip estimation error (m)", ESTIMATE_COLOR))
+    out.append(("/plots/estimation/shape", "shape RMS error (m)", PLANT_COLOR))
+    return out
+
+
+@dataclass
+class TraceHistory:
+    """Output-point and reference positions of frames already sent (live streaming)."""
+
+    t: np.ndarray
+    tip: np.ndarray  # (H, 2) m
+    ref: np.ndarray  # (H, 2) m
+
+    @classmethod
+    def empty(cls) -> "TraceHistory":
+        return cls(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
+
+
+def log_frames(
+    rec,
+    info: RunInfo,
+    channels: Mapping[str, Mapping[str, np.ndarray]],
+    *,
+    history: TraceHistory | None = None,
+) -> TraceHistory:
+    """THE mapping: send T frames of stacked samples column-wise on ``sim_time``.
+
+    channels: the rodrun.channels layout, every field (T, len) and "t" (T,) s,
+    all channels sharing the same times. ``history`` (live streaming) holds the
+    frames already sent, so traces continue across calls; with ``history=None``
+    (replay) the reference path is logged once as a static strip instead of a
+    per-frame growing one. Returns the history extended by these frames.
+    """
+    rr = _rr()
+    t = np.asarray(channels["/plant"]["t"], float)
+    T = len(t)
+    if T == 0:
+        return history if history is not None else TraceHistory.empty()
+    idx = [rr.TimeColumn(TIMELINE, duration=t)]
+
+    def send(path: str, columns) -> None:
+        rec.send_columns(path, indexes=idx, columns=columns, strict=True)
+
+    def scalars(path: str, values: np.ndarray) -> None:
+        send(path, rr.Scalars.columns(scalars=np.asarray(values, float)))
+
+    plant = rod_points(channels["/plant"]["x"], channels["/plant"]["y"])  # (T, Np+1, 2)
+    estimate = rod_points(channels["/estimate"]["x"], channels["/estimate"]["y"])
+    n_p, n_m = plant.shape[1], estimate.shape[1]
+    send("/world/plant", rr.LineStrips2D.columns(strips=plant))
+    send("/world/plant/nodes", rr.Points2D.columns(positions=plant.reshape(-1, 2)).partition(np.full(T, n_p)))
+    links = np.asarray(info.actuators_plant, int)
+    if len(links):
+        act = np.stack([plant[:, links - 1], plant[:, links]], axis=2)  # (T, a, 2 nodes, 2)
+        send("/world/plant/actuated", rr.LineStrips2D.columns(strips=act.reshape(-1, 2, 2)).partition(np.full(T, len(links))))
+    send("/world/estimate", rr.LineStrips2D.columns(strips=estimate))
+    send("/world/estimate/nodes", rr.Points2D.columns(positions=estimate.reshape(-1, 2)).partition(np.full(T, n_m)))
+    sensed = np.asarray(channels["/sensors"]["position"], float)
+    if sensed.shape[1]:
+        send(
+            "/world/sensors",
+            rr.Points2D.columns(positions=sensed.reshape(-1, 2)).partition(np.full(T, sensed.shape[1] // 2)),
+        )
+
+    r = np.asarray(channels["/reference"]["r"], float)
+    y_true = np.asarray(channels["/output"]["y_true"], float)
+    send("/world/reference", rr.Points2D.columns(positions=r[:, :2]))
+
+    hist = history if history is not None else TraceHistory.empty()
+    all_t = np.concatenate([hist.t, t])
+    all_tip = np.concatenate([hist.tip, y_true[:, :2]])
+    all_ref = np.concatenate([hist.ref, r[:, :2]])
+    pts, lengths = trace_strips(all_t, all_tip, len(hist.t))
+    send("/world/tip_trace", rr.LineStrips2D.columns(strips=np.split(pts, np.cumsum(lengths)[:-1])))
+    if history is None:
+        rec.log("/world/reference/path", rr.LineStrips2D(strips=[path_strip(r[:, :2])]), static=True)
+    else:
+        strips = [path_strip(all_ref[: len(hist.t) + k + 1]) for k in range(T)]
+        send("/world/reference/path", rr.LineStrips2D.columns(strips=strips))
+
+    for j, c in enumerate(output_components(info)):
+        scalars(f"/plots/tip/{c}", y_true[:, j])
+        scalars(f"/plots/tip/{c}_ref", r[:, j])
+    error = np.asarray(channels["/output"]["error"], float)
+    scalars("/plots/error/norm", np.linalg.norm(error[:, :2], axis=-1))
+    u = np.asarray(channels["/control"]["u"], float)
+    for j, link in enumerate(info.actuators_plant[: u.shape[1]]):
+        scalars(f"/plots/torque/link_{link}", u[:, j])
+    s = np.asarray(channels["/control"]["s"], float)
+    for j, c in enumerate(output_components(info)[: s.shape[1]]):
+        scalars(f"/plots/sliding/{c}", s[:, j])
+    tip_err, shape_err = estimation_errors(plant, estimate)
+    scalars("/plots/estimation/tip", tip_err)
+    scalars("/plots/estimation/shape", shape_err)
+    return TraceHistory(all_t, all_tip, all_ref)
+
+
+def log_end(rec, end: RunEnd) -> None:
+    """How the run ended, as a static text entry at /run/status."""
+    text = f"{end.status} at t = {end.sim_time:.4f} s ({end.steps} plant steps)"
+    if end.message:
+        text += f": {end.message}"
+    level = "INFO" if end.status == "completed" else "WARN"
+    rec.log("/run/status", _rr().TextLog(text, level=level), static=True)
+
+
+def log_run(rec, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]], end: RunEnd) -> None:
+    """A whole finished run (replay): every frame column-wise, static reference path, end status."""
+    log_frames(rec, info, channels)
+    log_end(rec, end)
+
+
+def default_blueprint(info: RunInfo):
+    """2D rod view on the left, time-series views stacked on the right."""
+    import rerun.blueprint as rrb
+
+    L = max(info.L_plant, info.L_model)
+    bx, by = float(info.base[0]), float(info.base[1])
+    # /world is y-flipped, so the view's y range is the negated plane range
+    bounds = rrb.VisualBounds2D(x_range=[bx - 1.1 * L, bx + 1.1 * L], y_range=[-(by + 1.15 * L), -(by - 0.3 * L)])
+    comps = output_components(info)
+    plots = [
+        rrb.TimeSeriesView(
+            name=f"tip {c} vs reference", origin="/plots/tip", contents=[f"/plots/tip/{c}", f"/plots/tip/{c}_ref"]
+        )
+        for c in comps
+    ]
+    plots += [
+        rrb.TimeSeriesView(name="tracking error", origin="/plots/error"),
+        rrb.TimeSeriesView(name="torques", origin="/plots/torque"),
+        rrb.TimeSeriesView(name="sliding variable", origin="/plots/sliding"),
+        rrb.TimeSeriesView(name="estimation error", origin="/plots/estimation"),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="rod (plant blue, estimate orange)", origin="/", contents="/world/**", visual_bounds=bounds),
+            rrb.Vertical(*plots),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+# ------------------------------------------------------------------ sinks / modes
+def display_available() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def viewer_executable() -> str | None:
+    """Path of the native `rerun` viewer binary (shipped by rerun-sdk), or None."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.is_file() and os.access(exe, os.X_OK):
+            return str(exe)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def resolve_mode(mode: str | None) -> str:
+    """None -> 'spawn' when a display and the viewer exist; otherwise a ViewerError saying how to view."""
+    if mode is not None:
+        if mode not in MODES:
+            raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+        return mode
+    if not display_available():
+        raise ViewerError("no display (DISPLAY/WAYLAND_DISPLAY unset): use --save out.rrd or --serve (web viewer)")
+    if viewer_executable() is None:
+        raise ViewerError("Rerun viewer binary not found: use --save out.rrd or --serve (web viewer)")
+    return "spawn"
+
+
+@dataclass
+class Connection:
+    """An open recording and what the user needs to know to see it."""
+
+    rec: object  # rerun.RecordingStream
+    mode: str
+    url: str | None = None  # web viewer URL (serve) or gRPC URL (connect)
+    path: str | None = None  # .rrd file (save)
+
+
+def open_recording(
+    info: RunInfo,
+    mode: str,
+    target: str | None,
+    *,
+    web_port: int = DEFAULT_WEB_PORT,
+    grpc_port: int = DEFAULT_GRPC_PORT,
+    open_browser: bool = False,
+) -> Connection:
+    """Create a RecordingStream, attach the sink for ``mode`` and send the blueprint + statics.
+
+    mode: spawn (native viewer; target = gRPC port, optional), connect (target
+    = gRPC URL, default rerun+http://127.0.0.1:9876/proxy), serve (web viewer
+    on ``web_port`` plus gRPC on ``grpc_port``), save (target = .rrd path).
+    """
+    rr = _rr()
+    import uuid
+
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+    blueprint = default_blueprint(info)
+    conn = Connection(rec, mode)
+    try:
+        if mode == "save":
+            if not target:
+                raise ViewerError("save mode needs an output path (save=PATH or --save PATH)")
+            out = Path(target)
+            if out.parent and not out.parent.exists():
+                raise ViewerError(f"cannot save Rerun recording to {target}: directory {out.parent} does not exist")
+            rec.save(str(out), default_blueprint=blueprint)
+            conn.path = str(out)
+        elif mode == "connect":
+            url = target or f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
+            if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+                raise ViewerError(f"connect URL {url!r} must look like rerun+http://HOST:PORT/proxy")
+            rec.connect_grpc(url, default_blueprint=blueprint)
+            conn.url = url
+        elif mode == "spawn":
+            exe = viewer_executable()
+            if exe is None:
+                raise ViewerError("Rerun viewer binary not found: use --save out.rrd or --serve")
+            if not display_available():
+                raise ViewerError("no display (DISPLAY/WAYLAND_DISPLAY unset) to spawn the viewer: use --save or --serve")
+            port = int(target) if target else grpc_port
+            rec.spawn(port=port, executable_path=exe, default_blueprint=blueprint)
+            conn.url = f"rerun+http://127.0.0.1:{port}/proxy"
+        elif mode == "serve":
+            for port, what in ((grpc_port, "gRPC"), (web_port, "web viewer")):
+                if not _port_free(port):
+                    raise ViewerError(f"cannot serve the Rerun {what}: port {port} is in use")
+            grpc_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint)
+            rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=grpc_url)
+            conn.url = f"http://127.0.0.1:{web_port}/?url={grpc_url}"
+        else:
+            raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+    except ViewerError:
+        raise
+    except (RuntimeError, ValueError, OSError) as exc:  # rerun_bindings raise these
+        raise ViewerError(f"Rerun {mode} failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from exc
+    rec.send_recording_name(info.name)
+    log_static(rec, info)
+    return conn
+
+
+def parse_rerun_option(value: str) -> tuple[str, str | None]:
+    """``--rerun`` value -> (mode, target): spawn | connect[=URL] | serve | save=PATH."""
+    mode, _, target = value.partition("=")
+    mode = mode.strip()
+    if mode not in MODES:
+        raise ViewerError(f"--rerun {value!r}: expected spawn, connect[=URL], serve or save=PATH")
+    if mode == "save" and not target:
+        raise ViewerError(f"--rerun {value!r}: save needs a path, e.g. save=run.rrd")
+    if mode in ("serve",) and target:
+        raise ViewerError(f"--rerun {value!r}: serve takes no value")
+    return mode, (target or None)
+
+
+class RerunSink:
+    """Sink (rodrun.channels.Sink) that streams a running simulation to Rerun.
+
+    Frames are decimated to ``fps`` per simulated second: a sample is sent only
+    when its sim time reaches the next frame time (the first and the last
+    sample are always sent). Each kept frame goes through :func:`log_frames`.
+    """
+
+    def __init__(self, mode: str = "spawn", target: str | None = None, fps: float = 60.0, *, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT):
+        if mode not in MODES:
+            raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+        if not (fps > 0 and np.isfinite(fps)):
+            raise ViewerError(f"rerun fps must be a positive number, got {fps}")
+        self.mode, self.target, self.fps = mode, target, float(fps)
+        self.web_port, self.grpc_port = web_port, grpc_port
+        self.connection: Connection | None = None
+        self._info: RunInfo | None = None
+        self._history = TraceHistory.empty()
+        self._next_t = -np.inf
+        self._pending: tuple[float, Sample] | None = None  # last sample not sent yet
+        self.frames_sent = 0
+
+    def start(self, info: RunInfo) -> None:
+        self._info = info
+        self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port)
+        if self.connection.url and self.mode == "serve":
+            print(f"Rerun web viewer: {self.connection.url}", flush=True)
+
+    def write(self, t: float, sample: Sample) -> None:
+        if t + 1e-12 < self._next_t:
+            self._pending = (t, sample)
+            return
+        self._send(t, sample)
+        period = 1.0 / self.fps
+        self._next_t = (np.floor(t / period + 1e-9) + 1.0) * period
+
+    def _send(self, t: float, sample: Sample) -> None:
+        assert self.connection is not None and self._info is not None, "RerunSink.write before start"
+        frame = {
+            name: {"t": np.array([t]), **{f: np.asarray(v, float)[None, :] for f, v in fields.items()}}
+            for name, fields in sample.items()
+        }
+        self._history = log_frames(self.connection.rec, self._info, frame, history=self._history)
+        self._pending = None
+        self.frames_sent += 1
+
+    def finish(self, end: RunEnd) -> None:
+        if self.connection is None:
+            return
+        if self._pending is not None:
+            self._send(*self._pending)
+        rec = self.connection.rec
+        log_end(rec, end)
+        rec.flush()
+        if self.mode == "save":
+            rec.disconnect()
+
+
+# ------------------------------------------------------------------ replay
+def replay(
+    path: str | Path,
+    *,
+    mode: str | None = None,
+    target: str | None = None,
+    t_from: float | None = None,
+    t_to: float | None = None,
+    web_port: int = DEFAULT_WEB_PORT,
+    grpc_port: int = DEFAULT_GRPC_PORT,
+    block: bool = True,
+) -> Connection:
+    """Log a finished run to Rerun from its MCAP alone (never re-simulates).
+
+    mode None = spawn when a display and the viewer exist, else ViewerError.
+    t_from/t_to (s) select a window of sim time. In serve mode with ``block``
+    the call serves until Ctrl-C. Raises LogError (MCAP) / ViewerError (Rerun).
+    """
+    from .log import read_run
+
+    mode = resolve_mode(mode)
+    run = read_run(path)
+    channels = select_window(run.channels, t_from, t_to)
+    if len(channels["/plant"]["t"]) == 0:
+        raise LogError(f"{path}: no samples in the window [{t_from}, {t_to}] s (run covers {_span(run.channels)})")
+    conn = open_recording(run.info, mode, target, web_port=web_port, grpc_port=grpc_port)
+    log_run(conn.rec, run.info, channels, run.end)
+    conn.rec.flush()
+    if mode == "save":
+        conn.rec.disconnect()
+    elif mode == "serve" and block:
+        print(f"Rerun web viewer: {conn.url}  (Ctrl-C to stop)", flush=True)
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+    return conn
+
+
+def _span(channels: Mapping[str, Mapping[str, np.ndarray]]) -> str:
+    t = np.asarray(channels["/plant"]["t"])
+    return f"{t[0]:.4g}..{t[-1]:.4g} s" if len(t) else "no samples"

@@ -1,0 +1,241 @@
+"""Rerun mapping: replay/live recordings written to .rrd and read back with rerun's own RrdReader."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from rodrun import viz
+from rodrun.channels import CHANNELS, RunEnd, RunInfo
+from rodrun.errors import LogError, ViewerError
+
+N = 20
+L = 0.24
+
+
+def synthetic_run(n_links: int = N, duration: float = 0.5, dt: float = 1e-3, seed: int = 0):
+    """A rod of n_links+1 nodes swaying in the plane, tip near (0, 0.24) m, m = 2, in the channels layout."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(round(duration / dt)) + 1) * dt
+    T = len(t)
+    ell = L / n_links
+    s = np.arange(1, n_links + 1) / n_links
+    bend = 0.4 * np.sin(2 * np.pi * 1.5 * t)[:, None] * s[None, :]  # (T, N) rad
+    theta = np.pi / 2 + bend
+    theta_dot = 0.4 * 2 * np.pi * 1.5 * np.cos(2 * np.pi * 1.5 * t)[:, None] * s[None, :]
+    x = np.concatenate([np.zeros((T, 1)), np.cumsum(ell * np.cos(theta), axis=1)], axis=1)
+    y = np.concatenate([np.zeros((T, 1)), np.cumsum(ell * np.sin(theta), axis=1)], axis=1)
+    ex, ey = x + 1e-3 * np.cos(5 * t)[:, None], y + 1e-3 * np.sin(5 * t)[:, None]
+    sensed = (10, 20)
+    pos = np.stack([x[:, sensed], y[:, sensed]], axis=-1).reshape(T, -1) + rng.normal(0, 1e-4, (T, 4))
+    r = np.stack([0.02 * np.cos(2 * np.pi * t), 0.22 + 0.02 * np.sin(2 * np.pi * t)], axis=1)
+    y_true = np.stack([x[:, -1], y[:, -1]], axis=1)
+    u = np.stack([0.01 * np.sin(3 * t), -0.02 * np.cos(3 * t)], axis=1)
+    e = y_true - r
+    ch = {
+        "/plant": {"theta": theta, "theta_dot": theta_dot, "x": x, "y": y},
+        "/estimate": {"theta": theta, "theta_dot": theta_dot, "x": ex, "y": ey},
+        "/sensors": {"position": pos, "velocity": np.zeros_like(pos)},
+        "/reference": {"r": r, "r_dot": np.gradient(r, dt, axis=0), "r_ddot": np.zeros_like(r)},
+        "/output": {"y": y_true, "y_dot": np.zeros_like(r), "y_true": y_true, "error": e},
+        "/control": {"u": u, "u_cmd": u, "a": np.zeros_like(r), "s": 5 * e, "ydd0": np.zeros_like(r),
+                     "J": np.tile(np.eye(2).ravel(), (T, 1))},
+    }
+    for name in ch:
+        assert set(ch[name]) == set(CHANNELS[name])
+        ch[name]["t"] = t
+    info = RunInfo(name="synthetic", seed=seed, N_plant=n_links, N_model=n_links, L_plant=L, L_model=L,
+                   base=(0.0, 0.0, math.pi / 2), actuators_plant=(10, 20), actuators_model=(10, 20),
+                   sensed_nodes_plant=sensed, sensed_nodes_model=sensed, output="tip_position", m=2,
+                   dt=dt, control_dt=dt, duration=duration, method="synthetic")
+    end = RunEnd(status="completed", sim_time=float(t[-1]), wall_time=0.1, steps=T - 1)
+    return info, end, ch
+
+
+def read_rrd(path: Path) -> dict[str, dict[str, tuple[np.ndarray | None, list]]]:
+    """entity -> component -> (sim_time ns (rows,) or None if static, list of per-row python values)."""
+    store = rr.chunk.RrdReader(path).stream().collect()
+    rows: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for chunk in store.stream():
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        times = None if chunk.is_static else batch.column(names.index(viz.TIMELINE)).cast(pa.int64()).to_numpy()
+        for name in names:
+            if name in ("rerun.controls.RowId", viz.TIMELINE):
+                continue
+            values = batch.column(names.index(name)).to_pylist()
+            rows[chunk.entity_path][name].append((times, values))
+    out: dict[str, dict[str, tuple]] = {}
+    for entity, comps in rows.items():
+        out[entity] = {}
+        for comp, parts in comps.items():
+            if parts[0][0] is None:
+                out[entity][comp] = (None, [v for _, vals in parts for v in vals])
+                continue
+            t = np.concatenate([p[0] for p in parts])
+            vals = [v for _, vs in parts for v in vs]
+            order = np.argsort(t, kind="stable")
+            out[entity][comp] = (t[order], [vals[i] for i in order])
+    return out
+
+
+def channels_to_rrd(tmp_path: Path, info, end, ch, name="direct.rrd") -> Path:
+    """The replay path minus the MCAP: log_run on a save-mode recording."""
+    out = tmp_path / name
+    conn = viz.open_recording(info, "save", str(out))
+    viz.log_run(conn.rec, info, ch, end)
+    conn.rec.flush()
+    conn.rec.disconnect()
+    return out
+
+
+EXPECTED_ENTITIES = {
+    "/world/plant", "/world/plant/nodes", "/world/plant/actuated", "/world/estimate", "/world/estimate/nodes",
+    "/world/sensors", "/world/reference", "/world/reference/path", "/world/tip_trace",
+    "/plots/tip/x", "/plots/tip/x_ref", "/plots/tip/y", "/plots/tip/y_ref", "/plots/error/norm",
+    "/plots/torque/link_10", "/plots/torque/link_20", "/plots/sliding/x", "/plots/sliding/y",
+    "/plots/estimation/tip", "/plots/estimation/shape",
+}
+
+
+def test_replay_mapping_round_trips_through_rrd(tmp_path):
+    info, end, ch = synthetic_run()
+    data = read_rrd(channels_to_rrd(tmp_path, info, end, ch))
+    assert EXPECTED_ENTITIES <= set(data)
+    T = len(ch["/plant"]["t"])
+    t_ns, strips = data["/world/plant"]["LineStrips2D:strips"]
+    assert len(strips) == T  # one frame per logged sample
+    np.testing.assert_array_equal(t_ns, np.rint(ch["/plant"]["t"] * 1e9).astype(np.int64))
+    pts = np.array([row[0] for row in strips])  # each frame: exactly one strip
+    assert all(len(row) == 1 for row in strips)
+    assert pts.shape == (T, N + 1, 2)
+    np.testing.assert_allclose(pts[..., 0], ch["/plant"]["x"], rtol=0, atol=1e-7)  # float32 storage
+    np.testing.assert_allclose(pts[..., 1], ch["/plant"]["y"], rtol=0, atol=1e-7)
+    _, nodes = data["/world/plant/nodes"]["Points2D:positions"]
+    assert [len(row) for row in nodes] == [N + 1] * T
+    np.testing.assert_allclose(np.array(nodes), pts, atol=0)
+    _, est = data["/world/estimate"]["LineStrips2D:strips"]
+    np.testing.assert_allclose(np.array([row[0] for row in est])[..., 0], ch["/estimate"]["x"], atol=1e-7)
+    _, act = data["/world/plant/actuated"]["LineStrips2D:strips"]
+    a = np.array(act)  # (T, 2 links, 2 nodes, 2)
+    np.testing.assert_allclose(a[:, 1, 1], pts[:, 20], atol=0)
+    np.testing.assert_allclose(a[:, 0, 0], pts[:, 9], atol=0)
+    _, sensed = data["/world/sensors"]["Points2D:positions"]
+    np.testing.assert_allclose(np.array(sensed).reshape(T, 4), ch["/sensors"]["position"], atol=1e-7)
+    _, tip_x = data["/plots/tip/x"]["Scalars:scalars"]
+    np.testing.assert_array_equal(np.array(tip_x)[:, 0], ch["/output"]["y_true"][:, 0])  # float64 scalars
+    _, torque = data["/plots/torque/link_20"]["Scalars:scalars"]
+    np.testing.assert_array_equal(np.array(torque)[:, 0], ch["/control"]["u"][:, 1])
+    _, err = data["/plots/error/norm"]["Scalars:scalars"]
+    np.testing.assert_allclose(np.array(err)[:, 0], np.linalg.norm(ch["/output"]["error"], axis=1), rtol=1e-12)
+    # names/colours of the series are static, logged once
+    t_static, names = data["/plots/tip/x_ref"]["SeriesLines:names"]
+    assert t_static is None and names == [["reference x"]]
+    # reference path is one static strip on replay
+    t_static, path = data["/world/reference/path"]["LineStrips2D:strips"]
+    assert t_static is None and len(path) == 1 and len(path[0][0]) == T
+    # the recording carries a default blueprint
+    assert rr.chunk.RrdReader(tmp_path / "direct.rrd").blueprints()
+
+
+def test_tip_trace_covers_recent_window(tmp_path):
+    info, end, ch = synthetic_run()
+    data = read_rrd(channels_to_rrd(tmp_path, info, end, ch))
+    t = ch["/plant"]["t"]
+    _, trace = data["/world/tip_trace"]["LineStrips2D:strips"]
+    tip = ch["/output"]["y_true"]
+    for k in (0, 3, len(t) // 2, len(t) - 1):
+        strip = np.array(trace[k][0])
+        np.testing.assert_allclose(strip[-1], tip[k], atol=1e-7)  # ends at the current tip
+        start = np.searchsorted(t, t[k] - viz.TRACE_SECONDS)
+        np.testing.assert_allclose(strip[0], tip[start], atol=1e-7)  # starts TRACE_SECONDS back
+        assert len(strip) == min(viz.TRACE_POINTS, k - start + 1)
+
+
+def test_estimation_errors_match_direct_formula():
+    rng = np.random.default_rng(1)
+    plant = rng.normal(size=(5, 21, 2))
+    est = plant + 0.01
+    tip, shape = viz.estimation_errors(plant, est)
+    np.testing.assert_allclose(tip, np.full(5, math.sqrt(2) * 0.01))
+    np.testing.assert_allclose(shape, np.full(5, math.sqrt(2) * 0.01))
+    # a coarser model rod compares at equal arc-length fractions: nodes 0, 2, 4, ... of the plant
+    coarse = plant[:, ::2]
+    _, shape_c = viz.estimation_errors(plant, coarse)
+    np.testing.assert_allclose(shape_c, 0, atol=1e-15)
+
+
+def test_live_sink_in_save_mode_gives_same_layout_decimated(tmp_path):
+    info, end, ch = synthetic_run(duration=0.5, dt=1e-3)
+    replayed = read_rrd(channels_to_rrd(tmp_path, info, end, ch))
+    out = tmp_path / "live.rrd"
+    sink = viz.RerunSink("save", str(out), fps=60.0)
+    sink.start(info)
+    t = ch["/plant"]["t"]
+    for k, tk in enumerate(t):
+        sink.write(float(tk), {name: {f: v[k] for f, v in fields.items() if f != "t"} for name, fields in ch.items()})
+    sink.finish(end)
+    live = read_rrd(out)
+    assert set(live) == set(replayed)
+    for entity in EXPECTED_ENTITIES:
+        assert set(live[entity]) == set(replayed[entity]), entity
+    t_ns, strips = live["/world/plant"]["LineStrips2D:strips"]
+    times = t_ns / 1e9
+    # first sample, then one frame each time sim time passes k/60 s, plus the final sample
+    expected = [t[0]] + [t[np.searchsorted(t, k / 60 - 1e-12)] for k in range(1, int(t[-1] * 60) + 1)]
+    if expected[-1] != t[-1]:
+        expected.append(t[-1])
+    np.testing.assert_allclose(times, expected, atol=1e-9)
+    assert sink.frames_sent == len(expected)
+    for tk, row in zip(times, strips):
+        k = int(np.argmin(np.abs(t - tk)))
+        np.testing.assert_allclose(np.array(row[0])[:, 0], ch["/plant"]["x"][k], atol=1e-7)
+    # live reference path grows frame by frame
+    _, path = live["/world/reference/path"]["LineStrips2D:strips"]
+    assert [len(p[0]) for p in path] == list(range(1, len(expected) + 1))
+
+
+def test_select_window_and_bad_window():
+    _, _, ch = synthetic_run()
+    w = viz.select_window(ch, 0.1, 0.2)
+    assert w["/plant"]["t"][0] >= 0.1 and w["/plant"]["t"][-1] <= 0.2
+    assert w["/control"]["u"].shape == (len(w["/control"]["t"]), 2)
+    with pytest.raises(LogError, match="before"):
+        viz.select_window(ch, 0.3, 0.1)
+
+
+def test_mode_errors_are_viewer_errors(monkeypatch, tmp_path):
+    info, _, _ = synthetic_run(duration=0.01)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ViewerError, match="--save"):
+        viz.resolve_mode(None)
+    with pytest.raises(ViewerError, match="display"):
+        viz.open_recording(info, "spawn", None)
+    with pytest.raises(ViewerError, match="does not exist"):
+        viz.open_recording(info, "save", str(tmp_path / "nope" / "x.rrd"))
+    with pytest.raises(ViewerError, match="rerun"):
+        viz.parse_rerun_option("bogus")
+    assert viz.parse_rerun_option("save=a.rrd") == ("save", "a.rrd")
+    assert viz.parse_rerun_option("connect") == ("connect", None)
+    assert viz.parse_rerun_option("connect=rerun+http://127.0.0.1:9877/proxy") == (
+        "connect", "rerun+http://127.0.0.1:9877/proxy")
+
+
+def test_serve_on_busy_port_is_a_viewer_error():
+    import socket
+
+    info, _, _ = synthetic_run(duration=0.01)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        with pytest.raises(ViewerError, match=f"port {busy} is in use"):
+            viz.open_recording(info, "serve", None, grpc_port=busy, web_port=busy)
