@@ -238,6 +238,12 @@ def compute_metrics(
     Never raises on a short, diverged or non-finite run.
     """
     window = normalize_window(window)
+    # a diverged run may hold huge values: let them overflow to inf, which is reported, not raised
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _compute(channels, end, window, settle_threshold)
+
+
+def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None], settle_threshold: float) -> dict:
     out: dict[str, Any] = {}
     reasons: dict[str, str] = {}
 

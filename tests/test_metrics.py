@@ -290,3 +290,59 @@ def test_missing_and_non_json_baseline(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(BaselineError, match="not valid JSON"):
         load_baseline(bad)
+
+
+def test_overflowing_diverged_run_is_reported_not_raised():
+    err = np.zeros((1000, 2))
+    err[800:] = 1e200  # squares overflow
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch, status="diverged"))
+    assert m["tip_error_rms"] is None and "non-finite" in m["reasons"]["tip_error_rms"]
+    assert m["settle_time"] is None
+
+
+# ---------------------------------------------------------------- from the MCAP log
+def write_mcap(path, channels, end, spec_yaml=""):
+    """Log synthetic channels with the real McapSink (one sample per row)."""
+    from rodrun.channels import CHANNELS, RunInfo
+    from rodrun.log import McapSink
+
+    Np = channels["/plant"]["theta"].shape[1]
+    Nm = channels["/estimate"]["theta"].shape[1]
+    info = RunInfo(name="synthetic", seed=0, N_plant=Np, N_model=Nm, L_plant=0.2, L_model=0.2,
+                   base=(0.0, 0.0, np.pi / 2), actuators_plant=(Np, 1), actuators_model=(Nm, 1),
+                   sensed_nodes_plant=(Np,), sensed_nodes_model=(Nm,), output="tip_position", m=2,
+                   dt=1e-4, control_dt=DT, duration=float(channels["/output"]["t"][-1]), method="ros2",
+                   spec_yaml=spec_yaml)
+    T = channels["/output"]["t"].size
+    full = dict(channels)
+    full["/sensors"] = {"t": channels["/output"]["t"], "position": np.zeros((T, 2)), "velocity": np.zeros((T, 2))}
+    with McapSink(path) as sink:
+        sink.start(info)
+        for k in range(T):
+            sink.write(float(full["/output"]["t"][k]), {c: {f: full[c][f][k] for f in CHANNELS[c]} for c in CHANNELS})
+        sink.finish(end)
+        sink.write_metrics(compute_metrics(channels, end))
+    return path
+
+
+def test_metrics_from_mcap_equal_in_memory_exactly(tmp_path):
+    from rodrun.log import read_run
+    from rodrun.metrics import metrics_from_run
+
+    rng = np.random.default_rng(7)
+    T = 600
+    err = 1e-3 * np.exp(-np.arange(T) * DT / 0.1)[:, None] * rng.normal(size=(T, 2))
+    ch = synthetic(err, u=rng.normal(size=(T, 2)), s=rng.normal(size=(T, 2)), Np=9, Nm=4)
+    ch["/estimate"]["x"] = ch["/estimate"]["x"] + rng.normal(size=ch["/estimate"]["x"].shape) * 1e-3
+    end = RunEnd("completed", float(ch["/output"]["t"][-1]), 0.0123456789, 6000)
+    run = read_run(write_mcap(tmp_path / "run.mcap", ch, end))
+    again = metrics_from_run(run)
+    assert again == compute_metrics(ch, end)  # exact, not approx
+    assert json.loads(metrics_json(again)) == run.metrics  # what was logged at the end of the run
+    # window: explicit beats the spec; the spec's metrics.window beats the default
+    assert metrics_from_run(run, window=(0.1, 0.2))["window"] == [0.1, 0.2]
+    spec = "name: s\nmetrics:\n  window: [0.2, 0.5]\n"
+    run2 = read_run(write_mcap(tmp_path / "run2.mcap", ch, end, spec_yaml=spec))
+    assert metrics_from_run(run2)["window"] == [0.2, 0.5]
+    assert metrics_from_run(run2) == compute_metrics(ch, end, (0.2, 0.5))
