@@ -320,10 +320,13 @@ def log_end(rec, end: RunEnd) -> None:
     rec.log("/run/status", _rr().TextLog(text, level=level), static=True)
 
 
-def log_run(rec, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]], end: RunEnd) -> None:
+def log_run(rec, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]], end: RunEnd | None) -> None:
     """A whole finished run (replay): every frame column-wise, static reference path, end status."""
     log_frames(rec, info, channels)
-    log_end(rec, end)
+    if end is not None:
+        log_end(rec, end)
+    else:
+        rec.log("/run/status", _rr().TextLog("log has no end record (run was cut short)", level="WARN"), static=True)
 
 
 def default_blueprint(info: RunInfo):
@@ -563,6 +566,12 @@ def replay(
 
     mode = resolve_mode(mode)
     run = read_run(path)
+    missing = [name for name in _REQUIRED if name not in run.channels]
+    if missing:
+        raise LogError(f"{path}: MCAP log has no {', '.join(missing)} channel(s); cannot replay")
+    lengths = {name: len(run.channels[name]["t"]) for name in _REQUIRED}
+    if len(set(lengths.values())) != 1:
+        raise LogError(f"{path}: channels have different sample counts {lengths}; cannot replay")
     channels = select_window(run.channels, t_from, t_to)
     if len(channels["/plant"]["t"]) == 0:
         raise LogError(f"{path}: no samples in the window [{t_from}, {t_to}] s (run covers {_span(run.channels)})")
@@ -579,6 +588,9 @@ def replay(
         except KeyboardInterrupt:
             pass
     return conn
+
+
+_REQUIRED = ("/plant", "/estimate", "/sensors", "/reference", "/output", "/control")
 
 
 def _span(channels: Mapping[str, Mapping[str, np.ndarray]]) -> str:

@@ -96,6 +96,18 @@ def channels_to_rrd(tmp_path: Path, info, end, ch, name="direct.rrd") -> Path:
     return out
 
 
+def write_mcap(path: Path, info, end, ch) -> Path:
+    """Write the synthetic run with the project's real MCAP writer."""
+    from rodrun.log import McapSink
+
+    with McapSink(path) as sink:
+        sink.start(info)
+        for k, tk in enumerate(ch["/plant"]["t"]):
+            sink.write(float(tk), {n: {f: v[k] for f, v in fs.items() if f != "t"} for n, fs in ch.items()})
+        sink.finish(end)
+    return path
+
+
 EXPECTED_ENTITIES = {
     "/world/plant", "/world/plant/nodes", "/world/plant/actuated", "/world/estimate", "/world/estimate/nodes",
     "/world/sensors", "/world/reference", "/world/reference/path", "/world/tip_trace",
@@ -143,6 +155,48 @@ def test_replay_mapping_round_trips_through_rrd(tmp_path):
     assert t_static is None and len(path) == 1 and len(path[0][0]) == T
     # the recording carries a default blueprint
     assert rr.chunk.RrdReader(tmp_path / "direct.rrd").blueprints()
+
+
+def test_replay_from_mcap_equals_direct_mapping(tmp_path):
+    info, end, ch = synthetic_run()
+    mcap = write_mcap(tmp_path / "run.mcap", info, end, ch)
+    out = tmp_path / "replay.rrd"
+    viz.replay(mcap, mode="save", target=str(out))
+    replayed = read_rrd(out)
+    direct = read_rrd(channels_to_rrd(tmp_path, info, end, ch))
+    assert EXPECTED_ENTITIES | {"/run/status"} <= set(replayed)
+    for entity in EXPECTED_ENTITIES:
+        for comp, (t_ns, rows) in direct[entity].items():
+            t2, rows2 = replayed[entity][comp]
+            assert (t_ns is None) == (t2 is None), (entity, comp)
+            if t_ns is not None:
+                np.testing.assert_array_equal(t2, t_ns)
+            assert rows2 == rows, (entity, comp)
+    _, status = replayed["/run/status"]["TextLog:text"]
+    assert status[0][0].startswith("completed")
+
+
+def test_replay_window_selects_frames(tmp_path):
+    info, end, ch = synthetic_run()
+    mcap = write_mcap(tmp_path / "run.mcap", info, end, ch)
+    out = tmp_path / "window.rrd"
+    viz.replay(mcap, mode="save", target=str(out), t_from=0.1, t_to=0.25)
+    t = ch["/plant"]["t"]
+    keep = (t >= 0.1) & (t <= 0.25)
+    t_ns, strips = read_rrd(out)["/world/plant"]["LineStrips2D:strips"]
+    np.testing.assert_array_equal(t_ns, np.rint(t[keep] * 1e9).astype(np.int64))
+    np.testing.assert_allclose(np.array([r[0] for r in strips])[..., 1], ch["/plant"]["y"][keep], atol=1e-7)
+    with pytest.raises(LogError, match="no samples in the window"):
+        viz.replay(mcap, mode="save", target=str(tmp_path / "empty.rrd"), t_from=5.0)
+
+
+def test_replay_of_unreadable_mcap_is_a_log_error(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"this is not an mcap file")
+    with pytest.raises(LogError):
+        viz.replay(bad, mode="save", target=str(tmp_path / "x.rrd"))
+    with pytest.raises(LogError):
+        viz.replay(tmp_path / "missing.mcap", mode="save", target=str(tmp_path / "x.rrd"))
 
 
 def test_tip_trace_covers_recent_window(tmp_path):
