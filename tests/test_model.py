@@ -418,3 +418,25 @@ def test_invalid_parameter_raises_naming_the_field(field, changes):
     message = str(info.value)
     assert field in message
     assert "\n" not in message
+
+
+NON_FINITE_INTEGERS = [
+    ("N", {"N": math.nan}),
+    ("N", {"N": math.inf}),
+    ("actuators", {"actuators": (math.nan,)}),
+    ("actuators", {"actuators": (math.inf,)}),
+]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="model bug: RodParams calls int() on N / actuator links before checking finiteness, "
+    "so NaN/inf escape as a bare ValueError/OverflowError that does not name the field",
+)
+@pytest.mark.parametrize(
+    "field,changes", NON_FINITE_INTEGERS, ids=[f"{f}={list(c.values())[0]!r}" for f, c in NON_FINITE_INTEGERS]
+)
+def test_non_finite_integer_field_raises_naming_the_field(field, changes):
+    with pytest.raises(ParameterError) as info:
+        RodParams(**changes)
+    assert field in str(info.value)
