@@ -552,3 +552,42 @@ def update_baseline(path: str | Path, metrics: Mapping) -> dict:
     validate_baseline(data, str(path))
     path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return data
+
+
+# ------------------------------------------------------------------ presentation (CLI tables)
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def metrics_table(metrics: Mapping, title: str = "metrics"):
+    """A rich Table of a metrics dict: metric, value, unit, note (why a value is null)."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("metric", "value", "unit", "note"):
+        table.add_column(col, justify="right" if col == "value" else "left")
+    reasons = metrics.get("reasons", {})
+    for name, value in metrics.items():
+        if name == "reasons":
+            continue
+        table.add_row(name, _fmt(value), UNITS.get(name, ""), reasons.get(name, ""))
+    return table
+
+
+def report_table(report: CheckReport, title: str = "baseline check"):
+    """A rich Table of a CheckReport: metric, baseline, now, tolerance, verdict."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("metric", "baseline", "now", "tolerance", "verdict"):
+        table.add_column(col, justify="left" if col in ("metric", "verdict") else "right")
+    for r in report.rows:
+        verdict = "[green]pass[/green]" if r.verdict == "pass" else f"[bold red]{r.verdict}[/bold red]"
+        tol = "exact" if r.tolerance is None else f"±{r.tolerance:.3g}"
+        now = _fmt(r.now) + (f" ({r.note})" if r.note else "")
+        table.add_row(r.metric, _fmt(r.baseline), now, tol, verdict)
+    return table
