@@ -32,6 +32,7 @@ the loaded samples).
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 import numbers
@@ -103,7 +104,9 @@ def _check_bc(owner: str, bc: object) -> str:
 # ------------------------------------------------------------------ base class
 @dataclass(frozen=True)
 class _Planar:
-    """Shared machinery: subclasses implement ``_xy(t (T,)) -> three (T, 2)``.
+    """Shared machinery: subclasses implement ``_xy(t (T,)) -> three (T, 2)``
+    (vectorized, for evaluate_many) and ``_xy1(t float) -> three (2,)`` (the
+    closed loop calls evaluate once per tick, so it avoids array overhead).
 
     ``angle`` (rad, keyword-only) appends a constant third component.
     """
@@ -123,6 +126,9 @@ class _Planar:
     def _xy(self, t: np.ndarray) -> Triple:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _xy1(self, t: float) -> Triple:  # pragma: no cover - abstract
+        raise NotImplementedError
+
     def evaluate_many(self, t: np.ndarray) -> Triple:
         """t: (T,) s -> r, r_dot, r_ddot: (T, m) in m, m/s, m/s^2 (angle: rad, 0, 0)."""
         t = _times_array(t)
@@ -135,8 +141,10 @@ class _Planar:
 
     def evaluate(self, t: float) -> Triple:
         """t: s -> r, r_dot, r_ddot: (m,) each."""
-        r, r_dot, r_ddot = self.evaluate_many(np.array([t], dtype=np.float64))
-        return r[0], r_dot[0], r_ddot[0]
+        r, r_dot, r_ddot = self._xy1(float(t))
+        if self.angle is None:
+            return r, r_dot, r_ddot
+        return np.append(r, self.angle), np.append(r_dot, 0.0), np.append(r_ddot, 0.0)
 
 
 # ------------------------------------------------------------- periodic paths
@@ -177,6 +185,14 @@ class Circle(_Planar):
         r = np.asarray(self.center) + self.radius * unit
         return r, self.radius * omega * tangent, -self.radius * omega**2 * unit
 
+    def _xy1(self, t: float) -> Triple:
+        omega = 2.0 * math.pi * self.frequency
+        phi = omega * t + self.phase
+        c, s, d, a = math.cos(phi), math.sin(phi), self.direction, self.radius
+        return (np.array([self.center[0] + a * c, self.center[1] + a * d * s]),
+                np.array([-a * omega * s, a * omega * d * c]),
+                np.array([-a * omega**2 * c, -a * omega**2 * d * s]))
+
 
 @dataclass(frozen=True)
 class Line(_Planar):
@@ -216,6 +232,15 @@ class Line(_Planar):
         return (r, self.amplitude * omega * np.cos(phi) * u,
                 -self.amplitude * omega**2 * np.sin(phi) * u)
 
+    def _xy1(self, t: float) -> Triple:
+        omega = 2.0 * math.pi * self.frequency
+        phi = omega * t + self.phase
+        ux, uy = self.direction
+        x, v, acc = (self.amplitude * math.sin(phi), self.amplitude * omega * math.cos(phi),
+                     -self.amplitude * omega**2 * math.sin(phi))
+        return (np.array([self.center[0] + x * ux, self.center[1] + x * uy]),
+                np.array([v * ux, v * uy]), np.array([acc * ux, acc * uy]))
+
 
 @dataclass(frozen=True)
 class Lissajous(_Planar):
@@ -248,6 +273,17 @@ class Lissajous(_Planar):
         s = np.sin(phi)
         return (np.asarray(self.center) + amp * s, amp * omega * np.cos(phi), -amp * omega**2 * s)
 
+    def _xy1(self, t: float) -> Triple:
+        r, r_dot, r_ddot = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+        for k in range(2):
+            omega = 2.0 * math.pi * self.frequency[k]
+            phi = omega * t + self.phase[k]
+            a = self.amplitude[k]
+            r[k] = self.center[k] + a * math.sin(phi)
+            r_dot[k] = a * omega * math.cos(phi)
+            r_ddot[k] = -a * omega**2 * math.sin(phi)
+        return np.array(r), np.array(r_dot), np.array(r_ddot)
+
 
 @dataclass(frozen=True)
 class Setpoint(_Planar):
@@ -263,6 +299,9 @@ class Setpoint(_Planar):
         zeros = np.zeros((t.shape[0], 2))
         return np.broadcast_to(np.asarray(self.point), (t.shape[0], 2)).copy(), zeros, zeros.copy()
 
+    def _xy1(self, t: float) -> Triple:
+        return np.array(self.point), np.zeros(2), np.zeros(2)
+
 
 # -------------------------------------------------------------- spline paths
 def _spline_xy(spline: CubicSpline, times: tuple[float, ...], points: tuple[tuple[float, float], ...],
@@ -274,6 +313,32 @@ def _spline_xy(spline: CubicSpline, times: tuple[float, ...], points: tuple[tupl
     inside = ~(before | after)
     r = np.where(before, np.asarray(points[0]), np.where(after, np.asarray(points[-1]), spline(tc)))
     return r, np.where(inside, spline(tc, 1), 0.0), np.where(inside, spline(tc, 2), 0.0)
+
+
+def _spline_xy1(coef: list, times: tuple[float, ...],
+                points: tuple[tuple[float, float], ...], t: float) -> Triple:
+    """Scalar :func:`_spline_xy`: Horner on the piece's coefficients (PPoly's interval rule).
+
+    coef: nested list [piece][axis] -> (c0, c1, c2, c3), the spline's ``c``
+    reordered; plain floats because per-tick numpy calls on (2,) arrays cost more
+    than the arithmetic.
+    """
+    if t < times[0] or t > times[-1]:
+        p = points[0] if t < times[0] else points[-1]
+        return np.array(p), np.zeros(2), np.zeros(2)
+    i = min(bisect.bisect_right(times, t) - 1, len(times) - 2)
+    dt = t - times[i]
+    (ax, bx, cx, dx), (ay, by, cy, dy) = coef[i]  # a dt^3 + b dt^2 + c dt + d
+    return (np.array([((ax * dt + bx) * dt + cx) * dt + dx, ((ay * dt + by) * dt + cy) * dt + dy]),
+            np.array([(3.0 * ax * dt + 2.0 * bx) * dt + cx, (3.0 * ay * dt + 2.0 * by) * dt + cy]),
+            np.array([6.0 * ax * dt + 2.0 * bx, 6.0 * ay * dt + 2.0 * by]))
+
+
+def _cache_spline(ref: object, t: np.ndarray, p: np.ndarray) -> None:
+    # Caches, not fields: they stay out of eq/hash/repr/asdict.
+    spline = CubicSpline(t, p, axis=0, bc_type=ref.bc)
+    object.__setattr__(ref, "_spline", spline)
+    object.__setattr__(ref, "_coef", np.transpose(spline.c, (1, 2, 0)).tolist())
 
 
 def _validated_samples(owner: str, times: object, points: object) -> tuple[np.ndarray, np.ndarray]:
@@ -325,11 +390,13 @@ class Waypoints(_Planar):
         object.__setattr__(self, "times", tuple(float(v) for v in t))
         object.__setattr__(self, "points", tuple((float(x), float(y)) for x, y in p))
         object.__setattr__(self, "bc", _check_bc("Waypoints", self.bc))
-        # A cache, not a field: stays out of eq/hash/repr/asdict.
-        object.__setattr__(self, "_spline", CubicSpline(t, p, axis=0, bc_type=self.bc))
+        _cache_spline(self, t, p)
 
     def _xy(self, t: np.ndarray) -> Triple:
         return _spline_xy(self._spline, self.times, self.points, t)
+
+    def _xy1(self, t: float) -> Triple:
+        return _spline_xy1(self._coef, self.times, self.points, t)
 
 
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -410,7 +477,7 @@ class CsvTrajectory(_Planar):
         t, p = _read_csv(Path(self.path))
         object.__setattr__(self, "times", tuple(float(v) for v in t))
         object.__setattr__(self, "points", tuple((float(x), float(y)) for x, y in p))
-        object.__setattr__(self, "_spline", CubicSpline(t, p, axis=0, bc_type=self.bc))
+        _cache_spline(self, t, p)
 
     def as_waypoints(self) -> Waypoints:
         """The identical reference as :class:`Waypoints` (no file needed)."""
@@ -418,6 +485,9 @@ class CsvTrajectory(_Planar):
 
     def _xy(self, t: np.ndarray) -> Triple:
         return _spline_xy(self._spline, self.times, self.points, t)
+
+    def _xy1(self, t: float) -> Triple:
+        return _spline_xy1(self._coef, self.times, self.points, t)
 
 
 # ------------------------------------------------------------------- ramp-in
@@ -485,8 +555,15 @@ class RampIn:
 
     def evaluate(self, t: float) -> Triple:
         """t: s -> r, r_dot, r_ddot: (m,) each."""
-        r, r_dot, r_ddot = self.evaluate_many(np.array([t], dtype=np.float64))
-        return r[0], r_dot[0], r_ddot[0]
+        rb, rb_dot, rb_ddot = self.base.evaluate(t)
+        s = min(max(t / self.duration, 0.0), 1.0)
+        w = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
+        w_dot = 30.0 * s**2 * (1.0 - s) ** 2 / self.duration
+        w_ddot = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / self.duration**2
+        start = np.asarray(self.start)
+        offset = rb - start
+        return ((1.0 - w) * start + w * rb, w_dot * offset + w * rb_dot,
+                w_ddot * offset + 2.0 * w_dot * rb_dot + w * rb_ddot)
 
 
 REFERENCES: dict[str, type] = {

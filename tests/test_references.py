@@ -109,8 +109,11 @@ def test_finite_differences_converge_to_analytic_at_second_order(name):
 
 @pytest.mark.parametrize("name", CASES)
 def test_evaluate_many_matches_evaluate(name):
+    """Two code paths (vectorized numpy vs the scalar per-tick path) agree to rounding."""
     ref, times = CASES[name]
-    times = np.concatenate([[-0.5, 0.0], times, [0.5, 3.0]])  # includes hold regions
+    # hold regions, and spline knots exactly (the scalar path picks the piece itself)
+    knots = getattr(ref, "times", getattr(getattr(ref, "base", None), "times", ()))
+    times = np.concatenate([[-0.5, 0.0], times, knots, [0.5, 3.0]])
     many = ref.evaluate_many(times)
     m = ref.m
     for k, t in enumerate(times):
