@@ -45,6 +45,7 @@ import math
 import os
 import struct
 import typing
+import zlib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -56,9 +57,25 @@ from google.protobuf.descriptor_pool import DescriptorPool
 from google.protobuf.message_factory import GetMessageClass
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, IndexType, Writer
 
 from . import __version__
 from .channels import CHANNELS, RunEnd, RunInfo, Sample
@@ -71,7 +88,7 @@ SPEC_ATTACHMENT = "spec.resolved.yaml"
 SPEC_MEDIA_TYPE = "application/yaml"
 SCHEMA_PACKAGE = "rodrun"
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_COMPRESSIONS = ("zstd", "lz4", "none")
 _MAGIC = b"\x89MCAP0\r\n"
 _F64 = np.dtype("<f8")
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
@@ -211,6 +228,229 @@ def run_metadata(info: RunInfo, start_time: str) -> dict[str, str]:
     return md
 
 
+# Message record header: opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31 bytes = 9 record framing + 22
+_INDEX_HEADER = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, records length
+
+
+class _ChunkedWriter:
+    """A lean chunked MCAP writer (https://mcap.dev/spec) for one run.
+
+    Why not ``mcap.writer.Writer``: it builds every message record in pure
+    Python (a dataclass, five struct.pack calls, BytesIO seeks, per-message
+    index and statistics bookkeeping), ~10 us per message, i.e. ~60 us per
+    control tick here, three times the cost of encoding the tick. This writer
+    frames a whole tick with one ``struct.pack`` per message and one
+    ``bytes.join``; every other record (header, schema, channel, chunk,
+    metadata, attachment, indexes, statistics, summary offsets, footer) is
+    written with mcap's own record classes, and the file is read by the stock
+    ``mcap.reader`` in the tests (CRCs validated).
+
+    Schemas and channels are written in the data section (before the first
+    chunk) and repeated in the summary, so a linear scan of a truncated file
+    can still decode every complete chunk.
+
+    Interrupt safety: a tick is committed to the open chunk with a single
+    ``list.append``, and a chunk is detached from the writer before it is
+    written, so a KeyboardInterrupt anywhere in ``add_tick`` or
+    ``flush_chunk`` never leaves a half-built record for ``finish`` to write
+    (at worst the tick or chunk in flight is lost).
+    """
+
+    def __init__(self, f: io.BufferedWriter, *, chunk_size: int, compression: str, library: str):
+        self._f = f
+        self._chunk_size = chunk_size
+        self._compression = compression
+        if compression == "zstd":
+            import zstandard
+
+            self._compress = zstandard.ZstdCompressor().compress
+        elif compression == "lz4":
+            import lz4.frame
+
+            self._compress = lz4.frame.compress
+        else:
+            self._compress = None
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._pending: list[tuple[bytes, tuple]] = []  # (tick bytes, ((cid, ns, offset in tick), ...))
+        self._pending_bytes = 0
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._counts: dict[int, int] = {}
+        self._start_ns: int | None = None
+        self._end_ns = 0
+        f.write(_MAGIC)
+        self._record(Header(profile="", library=library))
+
+    def _record(self, record: Any) -> tuple[int, int]:
+        """Write one record to the data section; returns (file offset, length)."""
+        rb = RecordBuilder()
+        record.write(rb)
+        data = rb.end()
+        offset = self._f.tell()
+        self._f.write(data)
+        return offset, len(data)
+
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._record(schema)
+        return schema.id
+
+    def add_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        channel = Channel(
+            id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata={}
+        )
+        self._channels.append(channel)
+        self._counts[channel.id] = 0
+        self._record(channel)
+        return channel.id
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        offset, length = self._record(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, *, create_time: int, log_time: int) -> None:
+        att = Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type, data=data)
+        offset, length = self._record(att)
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=offset,
+                length=length,
+                log_time=log_time,
+                create_time=create_time,
+                data_size=len(data),
+                name=name,
+                media_type=media_type,
+            )
+        )
+
+    def add_tick(self, ns: int, seq: int, messages: list[tuple[int, bytes]]) -> None:
+        """Append the messages (channel id, payload) of one time ``ns`` to the open chunk."""
+        parts = []
+        entries = []
+        offset = 0
+        pack = _MESSAGE_HEADER.pack
+        for cid, data in messages:
+            n = len(data)
+            parts.append(pack(0x05, 22 + n, cid, seq, ns, ns))
+            parts.append(data)
+            entries.append((cid, offset))
+            offset += _MESSAGE_HEADER_SIZE + n
+        self._pending.append((ns, b"".join(parts), entries))  # the commit point
+        self._pending_bytes += offset
+        if self._pending_bytes >= self._chunk_size:
+            self.flush_chunk()
+
+    def flush_chunk(self) -> None:
+        """Compress the open chunk and write it with its message indexes."""
+        pending, self._pending, self._pending_bytes = self._pending, [], 0
+        if not pending:
+            return
+        index: dict[int, list[int]] = {}  # cid -> [ns, offset, ns, offset, ...]
+        base = 0
+        t0, t1 = pending[0][0], pending[0][0]
+        for ns, tick, entries in pending:
+            for cid, off in entries:
+                lst = index.get(cid)
+                if lst is None:
+                    lst = index[cid] = []
+                lst.append(ns)
+                lst.append(base + off)
+            base += len(tick)
+            t0, t1 = min(t0, ns), max(t1, ns)
+        records = b"".join(tick for _, tick, _ in pending)
+        compressed = self._compress(records) if self._compress is not None else records
+        chunk = Chunk(
+            compression=self._compression if self._compress is not None else "",
+            data=compressed,
+            message_start_time=t0,
+            message_end_time=t1,
+            uncompressed_crc=zlib.crc32(records),
+            uncompressed_size=len(records),
+        )
+        rb = RecordBuilder()
+        chunk.write(rb)
+        chunk_bytes = rb.end()
+        index_parts, index_offsets, pos = [], {}, 0
+        for cid in sorted(index):
+            pairs = np.asarray(index[cid], dtype="<u8").tobytes()
+            index_offsets[cid] = pos
+            rec = _INDEX_HEADER.pack(0x07, 6 + len(pairs), cid, len(pairs)) + pairs
+            index_parts.append(rec)
+            pos += len(rec)
+        chunk_offset = self._f.tell()
+        self._f.write(chunk_bytes)
+        index_start = chunk_offset + len(chunk_bytes)
+        self._f.write(b"".join(index_parts))
+        for cid, lst in index.items():
+            self._counts[cid] = self._counts.get(cid, 0) + len(lst) // 2
+        self._start_ns = t0 if self._start_ns is None else min(self._start_ns, t0)
+        self._end_ns = max(self._end_ns, t1)
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=t0,
+                message_end_time=t1,
+                chunk_start_offset=chunk_offset,
+                chunk_length=len(chunk_bytes),
+                message_index_offsets={cid: index_start + off for cid, off in index_offsets.items()},
+                message_index_length=pos,
+                compression=chunk.compression,
+                compressed_size=len(compressed),
+                uncompressed_size=len(records),
+            )
+        )
+
+    def finish(self) -> None:
+        """Flush the open chunk, write DataEnd, summary (with offsets) and footer."""
+        self.flush_chunk()
+        self._record(DataEnd(data_section_crc=0))
+        summary_start = self._f.tell()
+        rb = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: int, records: Iterable[Any]) -> None:
+            start = rb.count
+            for r in records:
+                r.write(rb)
+            if rb.count > start:
+                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                             group_length=rb.count - start))
+
+        stats = Statistics(
+            message_count=sum(self._counts.values()),
+            schema_count=len(self._schemas),
+            channel_count=len(self._channels),
+            attachment_count=len(self._attachment_indexes),
+            metadata_count=len(self._metadata_indexes),
+            chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start_ns or 0,
+            message_end_time=self._end_ns,
+            channel_message_counts=dict(self._counts),
+        )
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + rb.count
+        for o in offsets:
+            o.write(rb)
+        summary = rb.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
+        self._f.write(summary)
+        rb = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(rb)
+        self._f.write(rb.end())
+        self._f.write(_MAGIC)
+        self._f.flush()
+
+
 class McapSink:
     """Sink (rodrun.channels.Sink) that writes a run to one MCAP file.
 
@@ -225,19 +465,19 @@ class McapSink:
 
     ``path``: output file (parent directories are created).
     ``compression``: 'zstd' (default), 'lz4' or 'none'.
-    ``chunk_size``: bytes of messages per chunk before compression.
+    ``chunk_size``: bytes of message records per chunk before compression.
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str = "zstd", chunk_size: int = 4 << 20):
-        if compression not in _COMPRESSION:
-            raise ParameterError(f"McapSink compression must be one of {sorted(_COMPRESSION)}, got {compression!r}")
-        if not isinstance(chunk_size, int) or chunk_size <= 0:
+        if compression not in _COMPRESSIONS:
+            raise ParameterError(f"McapSink compression must be one of {list(_COMPRESSIONS)}, got {compression!r}")
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
             raise ParameterError(f"McapSink chunk_size must be a positive int (bytes), got {chunk_size!r}")
         self.path = Path(path)
         self.compression = compression
         self.chunk_size = chunk_size
         self._file: io.BufferedWriter | None = None
-        self._writer: Writer | None = None
+        self._writer: _ChunkedWriter | None = None
         self._encoders: list[tuple[str, int, _ChannelEncoder]] = []
         self._metrics_channel = 0
         self._seq = 0
@@ -252,55 +492,44 @@ class McapSink:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
-        except OSError as e:
-            raise LogError(f"cannot create MCAP log {self.path}: {e.strerror or e}") from None
-        w = Writer(
-            self._file,
-            chunk_size=self.chunk_size,
-            compression=_COMPRESSION[self.compression],
-            index_types=IndexType.ALL,
-        )
-        self._writer = w
-        w.start(profile="", library=f"rodrun/{__version__}")
-        for topic, fields in CHANNELS.items():
-            fds = channel_schema(topic, fields)
-            sid = w.register_schema(
-                name=f"{SCHEMA_PACKAGE}.{message_name(topic)}", encoding="protobuf", data=fds.SerializeToString()
+            w = _ChunkedWriter(
+                self._file, chunk_size=self.chunk_size, compression=self.compression, library=f"rodrun/{__version__}"
             )
-            cid = w.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
-            self._encoders.append((topic, cid, _ChannelEncoder(topic, fields)))
-        msid = w.register_schema(name="rodrun.Metrics", encoding="jsonschema", data=_METRICS_JSONSCHEMA)
-        self._metrics_channel = w.register_channel(topic=METRICS_TOPIC, message_encoding="json", schema_id=msid)
-        now = datetime.now(timezone.utc)
-        w.add_metadata(METADATA_RUN, run_metadata(info, now.isoformat(timespec="milliseconds")))
-        w.add_attachment(
-            create_time=int(now.timestamp() * 1e9),
-            log_time=0,
-            name=SPEC_ATTACHMENT,
-            media_type=SPEC_MEDIA_TYPE,
-            data=info.spec_yaml.encode(),
-        )
+            for topic, fields in CHANNELS.items():
+                sid = w.add_schema(
+                    f"{SCHEMA_PACKAGE}.{message_name(topic)}", "protobuf", channel_schema(topic, fields).SerializeToString()
+                )
+                cid = w.add_channel(topic, "protobuf", sid)
+                self._encoders.append((topic, cid, _ChannelEncoder(topic, fields)))
+            msid = w.add_schema("rodrun.Metrics", "jsonschema", _METRICS_JSONSCHEMA)
+            self._metrics_channel = w.add_channel(METRICS_TOPIC, "json", msid)
+            now = datetime.now(timezone.utc)
+            w.add_metadata(METADATA_RUN, run_metadata(info, now.isoformat(timespec="milliseconds")))
+            w.add_attachment(
+                SPEC_ATTACHMENT, SPEC_MEDIA_TYPE, info.spec_yaml.encode(), create_time=int(now.timestamp() * 1e9), log_time=0
+            )
+        except OSError as e:
+            raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+        self._writer = w
 
     def write(self, t: float, sample: Sample) -> None:
         w = self._writer
-        if w is None or self._closed:
+        if w is None:
             raise LogError(f"McapSink.write on {self.path}: sink is not started or already closed")
-        ns = _time_ns(t)
-        seq = self._seq
         try:
-            # encode every channel before handing any to the writer, so a bad
-            # sample never leaves a half-written tick behind
-            payloads = [(cid, enc.encode(t, sample[topic])) for topic, cid, enc in self._encoders]
+            messages = [(cid, enc.encode(t, sample[topic])) for topic, cid, enc in self._encoders]
         except KeyError as e:
             raise LogError(f"McapSink.write at t = {t!r}: sample lacks channel/field {e.args[0]!r}") from None
-        add = w.add_message
-        for cid, data in payloads:
-            add(cid, ns, data, ns, seq)
-        self._seq = seq + 1
+        ns = _time_ns(t)
+        try:
+            w.add_tick(ns, self._seq, messages)
+        except OSError as e:
+            raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+        self._seq += 1
         self._last_ns = ns
 
     def finish(self, end: RunEnd) -> None:
-        if self._writer is None or self._closed or self._end is not None:
+        if self._writer is None or self._end is not None:
             return
         self._end = end
         self._writer.add_metadata(
@@ -318,14 +547,14 @@ class McapSink:
     # -- extras
     def write_metrics(self, metrics: Mapping[str, Any]) -> None:
         """Write the final metrics as one JSON message on /metrics (log time = end of run)."""
-        if self._writer is None or self._closed:
+        if self._writer is None:
             raise LogError(f"McapSink.write_metrics on {self.path}: sink is not started or already closed")
         try:
             data = json.dumps(_json_safe(metrics), sort_keys=True, allow_nan=False).encode()
         except (TypeError, ValueError) as e:
             raise LogError(f"metrics for {self.path} are not JSON-serializable: {e}") from None
         ns = self._last_ns if self._end is None else max(self._last_ns, _time_ns(self._end.sim_time))
-        self._writer.add_message(self._metrics_channel, ns, data, ns, 0)
+        self._writer.add_tick(ns, 0, [(self._metrics_channel, data)])
 
     def close(self) -> None:
         """Finalize (summary, indexes, footer) and close the file. Idempotent."""
@@ -371,19 +600,39 @@ class LoggedRun:
     truncated: bool = False  # True: no valid summary/footer; channels hold the readable prefix
 
 
+class _Messages:
+    """Log times (ns) and payloads of one channel, in file order."""
+
+    __slots__ = ("log_ns", "data")
+
+    def __init__(self) -> None:
+        self.log_ns: list[int] = []
+        self.data: list[bytes] = []
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
 @dataclass
 class _Raw:
     """Records gathered from a file, by either the indexed or the linear path."""
 
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
-    messages: dict[int, list[Message]] = field(default_factory=dict)
+    messages: dict[int, _Messages] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
     attachments: list[Attachment] = field(default_factory=list)
     truncated: bool = False
     stop_reason: str = ""
     summary: Any = None
     header_library: str = ""
+
+    def add(self, cid: int, log_ns: int, data: bytes) -> None:
+        m = self.messages.get(cid)
+        if m is None:
+            m = self.messages[cid] = _Messages()
+        m.log_ns.append(log_ns)
+        m.data.append(data)
 
 
 def _check_file(path: Path) -> None:
@@ -414,15 +663,53 @@ def _read_indexed(f: io.BufferedReader) -> _Raw:
     raw.summary = summary
     raw.schemas = dict(summary.schemas)
     raw.channels = dict(summary.channels)
-    msgs = raw.messages
-    for _schema, channel, message in reader.iter_messages(log_time_order=False):
-        lst = msgs.get(channel.id)
-        if lst is None:
-            lst = msgs[channel.id] = []
-        lst.append(message)
+    for ci in sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
+        _read_chunk_messages(f, ci, raw)
     raw.metadata = list(reader.iter_metadata())
     raw.attachments = list(reader.iter_attachments())
     return raw
+
+
+_RECORD = struct.Struct("<BQ")
+_MESSAGE_BODY = struct.Struct("<HIQ")  # channel id, sequence, log time
+
+
+def _read_chunk_messages(f: io.BufferedReader, ci: ChunkIndex, raw: _Raw) -> None:
+    """Decompress one chunk (CRC checked) and collect its messages.
+
+    The chunk record is read with mcap's ``Chunk.read``; the records inside are
+    split with ``struct.unpack_from`` on the decompressed bytes, ~10x faster
+    than ``McapReader.iter_messages`` (which builds a Message dataclass through
+    five reads per record).
+    """
+    f.seek(ci.chunk_start_offset + 9)
+    chunk = Chunk.read(ReadDataStream(f))
+    if chunk.compression == "zstd":
+        import zstandard
+
+        buf = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        buf = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        buf = chunk.data
+    else:
+        raise LogError(f"unsupported chunk compression {chunk.compression!r}")
+    if len(buf) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(buf) != chunk.uncompressed_crc):
+        raise McapError(f"chunk at offset {ci.chunk_start_offset} fails its size/CRC check")
+    record, body = _RECORD.unpack_from, _MESSAGE_BODY.unpack_from
+    off, n = 0, len(buf)
+    while off < n:
+        op, length = record(buf, off)
+        start = off + 9
+        off = start + length
+        if off > n:
+            raise McapError(f"record overruns chunk at offset {ci.chunk_start_offset}")
+        if op == 0x05:
+            cid, _seq, log_ns = body(buf, start)
+            raw.add(cid, log_ns, buf[start + 22 : off])
+        # schema/channel records inside chunks are also in the summary
 
 
 def _read_linear(f: io.BufferedReader, *, tolerant: bool) -> _Raw:
@@ -449,7 +736,7 @@ def _read_linear(f: io.BufferedReader, *, tolerant: bool) -> _Raw:
         elif isinstance(record, Channel):
             raw.channels[record.id] = record
         elif isinstance(record, Message):
-            raw.messages.setdefault(record.channel_id, []).append(record)
+            raw.add(record.channel_id, record.log_time, record.data)
         elif isinstance(record, Metadata):
             raw.metadata.append(record)
         elif isinstance(record, Attachment):
@@ -623,14 +910,14 @@ def _decode_generic(topic: str, layout: _Layout, cls: Any, payloads: list[bytes]
     return out
 
 
-def _decode_channel(topic: str, schema: Schema | None, messages: list[Message]) -> dict[str, np.ndarray]:
+def _decode_channel(topic: str, schema: Schema | None, messages: _Messages) -> dict[str, np.ndarray]:
     layout, cls = _schema_layout(topic, schema)
-    log_ns = np.fromiter((m.log_time for m in messages), dtype=np.int64, count=len(messages))
+    log_ns = np.asarray(messages.log_ns, dtype=np.int64)
+    payloads = messages.data
     if np.any(np.diff(log_ns) < 0):
         order = np.argsort(log_ns, kind="stable")
-        messages = [messages[i] for i in order]
+        payloads = [payloads[i] for i in order]
         log_ns = log_ns[order]
-    payloads = [m.data for m in messages]
     if not payloads:
         out = {name: np.zeros((0, 0)) for name, _ in layout.fields}
     else:
@@ -701,11 +988,11 @@ def read_run(path: str | os.PathLike, *, allow_truncated: bool = False) -> Logge
     channels: dict[str, dict[str, np.ndarray]] = {}
     metrics = None
     for cid, ch in sorted(raw.channels.items()):
-        msgs = raw.messages.get(cid, [])
+        msgs = raw.messages.get(cid, _Messages())
         if ch.topic == METRICS_TOPIC:
             if msgs:
                 try:
-                    metrics = _from_json_safe(json.loads(msgs[-1].data))
+                    metrics = _from_json_safe(json.loads(msgs.data[-1]))
                 except (json.JSONDecodeError, UnicodeDecodeError) as e:
                     raise LogError(f"MCAP log {path}: {METRICS_TOPIC} message is not JSON ({e})") from None
             continue
@@ -752,7 +1039,7 @@ def summarize(path: str | os.PathLike, *, allow_truncated: bool = False) -> dict
                 "message_count": int(counts.get(cid, 0)),
             }
         )
-    all_ns = [m.log_time for msgs in raw.messages.values() for m in msgs]
+    all_ns = [ns for msgs in raw.messages.values() for ns in msgs.log_ns]
     if stats is not None and stats.message_count:
         start_ns, end_ns = stats.message_start_time, stats.message_end_time
     elif all_ns:

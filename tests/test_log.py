@@ -141,7 +141,7 @@ def test_plain_mcap_reader(logged):
     and the stock protobuf decoder decodes our runtime schemas."""
     path, t, chans = logged
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         assert summary.chunk_indexes and all(ci.compression == "zstd" for ci in summary.chunk_indexes)
@@ -364,8 +364,9 @@ def test_bad_sample_names_field(tmp_path):
 def test_generic_decoder_path_matches(tmp_path):
     """Messages whose layout varies (t = 0.0 omitted, as protobuf itself serializes) go
     through the per-message decoder and give the same arrays."""
-    from rodrun.log import _decode_channel, _ChannelEncoder, channel_schema
-    from mcap.records import Message, Schema
+    from mcap.records import Schema
+
+    from rodrun.log import _ChannelEncoder, _decode_channel, _Messages, channel_schema
 
     t, chans = fake_run(ticks=4)
     fields = CHANNELS["/reference"]
@@ -374,8 +375,10 @@ def test_generic_decoder_path_matches(tmp_path):
     datas[0] = datas[0][9:]  # drop the explicit t = 0.0 (key + 8 bytes)
     schema = Schema(id=1, name="rodrun.Reference", encoding="protobuf",
                     data=channel_schema("/reference", fields).SerializeToString())
-    msgs = [Message(channel_id=1, log_time=round(t[k] * 1e9), data=d, publish_time=0, sequence=k)
-            for k, d in enumerate(datas)]
+    msgs = _Messages()
+    for k in (2, 0, 3, 1):  # out of time order: sorted by log time on read
+        msgs.log_ns.append(round(t[k] * 1e9))
+        msgs.data.append(datas[k])
     out = _decode_channel("/reference", schema, msgs)
     np.testing.assert_array_equal(out["t"], t[:4])
     for name in fields:
