@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
+
+# One BLAS thread unless the caller says otherwise: the tests' matrices are small, and
+# on the shared 2-core machine OpenBLAS' thread pool makes a 200 x 200 solve ~30x slower.
+# (Must happen before numpy is imported.)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
