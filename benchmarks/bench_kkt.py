@@ -1,0 +1,163 @@
+"""Time one forward-dynamics solve of eq. (11): banded LAPACK vs scipy's sparse spsolve.
+
+    python benchmarks/bench_kkt.py [--sizes 20 40 160 640 2560] [--repeats 7] [--profile]
+
+For each N it prints the median wall time per call of
+
+  banded       rodrun.model.accelerations (rhs + assembly + dgbtrf + dgbtrs + unpack)
+  spsolve      scipy.sparse.linalg.spsolve on the same KKT matrix, already in CSC
+               (converted once, outside the timing): the solve alone
+  coo+spsolve  CSC assembly from COO triplets + spsolve
+
+and the stage breakdown of the banded call. Targets (issue 2): t(2560)/t(40) <= 80
+(O(N) scaling) and banded faster than spsolve at every N.
+BLAS runs single-threaded unless OPENBLAS_NUM_THREADS is set (the KKT band is too
+narrow for threads to help; on a shared machine the pool only adds contention).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import pstats  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+from scipy.linalg import lapack  # noqa: E402
+from scipy.sparse.linalg import spsolve  # noqa: E402
+
+from rodrun.model import KL, KU, RodParams, accelerations, assemble_banded, kkt_rhs, unpack  # noqa: E402
+
+
+def median_time(fn, repeats: int, min_batch_s: float = 0.02) -> float:
+    """Median over `repeats` batches of the per-call wall time (s); batch size adapts to >= min_batch_s."""
+    fn()  # warm caches (RodParams.structure, imports)
+    n = 1
+    while True:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        if time.perf_counter() - t0 >= min_batch_s or n >= 1 << 16:
+            break
+        n *= 2
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        samples.append((time.perf_counter() - t0) / n)
+    return float(np.median(samples))
+
+
+def band_to_coo(ab: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of the nonzeros of a LAPACK gbtrf band (row KL+KU+i-j holds A[i, j])."""
+    r, j = np.nonzero(ab)
+    return r - KL - KU + j, j, ab[r, j]
+
+
+def state(rod: RodParams, rng: np.random.Generator):
+    N = rod.N
+    theta = rod.base[2] + np.cumsum(rng.normal(0.0, 1.5 / np.sqrt(N), N))
+    theta_dot = rng.normal(0.0, 3.0, N)
+    u = rng.normal(0.0, 0.05, rod.m)
+    return theta, theta_dot, u
+
+
+def bench_size(N: int, repeats: int, rng: np.random.Generator) -> dict[str, float]:
+    rod = RodParams(N=N, actuators=(N, (N + 1) // 2))
+    theta, theta_dot, u = state(rod, rng)
+    n = 5 * N
+    rhs = kkt_rhs(rod, theta, theta_dot, u)
+    ab = assemble_banded(rod, theta)
+    rows, cols, vals = band_to_coo(ab)
+    K = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
+
+    # agreement first: the timings compare the same answer
+    z_banded = np.empty(n)
+    acc = accelerations(rod, theta, theta_dot, u)
+    st = rod.structure
+    z_banded[st.th], z_banded[st.p], z_banded[st.lam] = acc.theta_ddot, acc.p_ddot, acc.lam
+    z_sparse = spsolve(K, rhs)
+    agree = float(np.linalg.norm(z_sparse - z_banded) / np.linalg.norm(z_banded))
+
+    out = {"N": N, "agree": agree}
+    out["banded"] = median_time(lambda: accelerations(rod, theta, theta_dot, u), repeats)
+    out["spsolve"] = median_time(lambda: spsolve(K, rhs), repeats)
+    out["coo+spsolve"] = median_time(
+        lambda: spsolve(sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsc(), rhs), repeats
+    )
+    # stage breakdown of the banded call
+    lu, piv, _ = lapack.dgbtrf(assemble_banded(rod, theta), KL, KU)
+    out["rhs"] = median_time(lambda: kkt_rhs(rod, theta, theta_dot, u), repeats)
+    out["assemble"] = median_time(lambda: assemble_banded(rod, theta), repeats)
+    out["dgbtrf"] = median_time(lambda: lapack.dgbtrf(ab.copy(), KL, KU, overwrite_ab=1), repeats)
+    out["copy"] = median_time(lambda: ab.copy(), repeats)  # subtracted below: dgbtrf overwrites its input
+    out["dgbtrf"] = max(out["dgbtrf"] - out["copy"], 0.0)
+    out["dgbtrs"] = median_time(lambda: lapack.dgbtrs(lu, KL, KU, rhs, piv), repeats)
+    z = lapack.dgbtrs(lu, KL, KU, rhs, piv)[0]
+    out["unpack"] = median_time(lambda: unpack(rod, z), repeats)
+    return out
+
+
+def fmt_us(t: float) -> str:
+    return f"{t * 1e6:10.1f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[20, 40, 160, 640, 2560])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--profile", action="store_true", help="cProfile accelerations() at the smallest N")
+    args = parser.parse_args()
+    rng = np.random.default_rng(args.seed)
+
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
+    rows = [bench_size(N, args.repeats, rng) for N in args.sizes]
+
+    print("\nmedian time per call (us)")
+    print(f"{'N':>6} {'banded':>10} {'spsolve':>10} {'coo+spsolve':>12} {'spsolve/banded':>15} {'rel.diff':>9}")
+    for r in rows:
+        print(
+            f"{r['N']:>6} {fmt_us(r['banded'])} {fmt_us(r['spsolve'])} {fmt_us(r['coo+spsolve']):>12}"
+            f" {r['spsolve'] / r['banded']:>15.2f} {r['agree']:>9.1e}"
+        )
+    print("\nbanded stages (us): rhs = kkt_rhs, assemble = assemble_banded, dgbtrf/dgbtrs = LAPACK, unpack")
+    print(f"{'N':>6} {'rhs':>10} {'assemble':>10} {'dgbtrf':>10} {'dgbtrs':>10} {'unpack':>10} {'LAPACK %':>9}")
+    for r in rows:
+        lapack_share = (r["dgbtrf"] + r["dgbtrs"]) / r["banded"]
+        print(
+            f"{r['N']:>6} {fmt_us(r['rhs'])} {fmt_us(r['assemble'])} {fmt_us(r['dgbtrf'])}"
+            f" {fmt_us(r['dgbtrs'])} {fmt_us(r['unpack'])} {100 * lapack_share:>8.0f}%"
+        )
+
+    by_n = {r["N"]: r for r in rows}
+    if 40 in by_n and 2560 in by_n:
+        ratio = by_n[2560]["banded"] / by_n[40]["banded"]
+        print(f"\nt(2560)/t(40) = {ratio:.1f}  (target <= 80: {'met' if ratio <= 80 else 'NOT met'})")
+    beats = all(r["banded"] < r["spsolve"] for r in rows)
+    print(f"banded faster than spsolve (solve only) at every N: {'yes' if beats else 'no'}")
+
+    if args.profile:
+        N = min(args.sizes)
+        rod = RodParams(N=N, actuators=(N, (N + 1) // 2))
+        theta, theta_dot, u = state(rod, rng)
+        accelerations(rod, theta, theta_dot, u)
+        prof = cProfile.Profile()
+        prof.enable()
+        for _ in range(20000):
+            accelerations(rod, theta, theta_dot, u)
+        prof.disable()
+        print(f"\ncProfile of 20000 accelerations() calls at N = {N} (tottime-sorted):")
+        pstats.Stats(prof).sort_stats("tottime").print_stats(14)
+
+
+if __name__ == "__main__":
+    main()
