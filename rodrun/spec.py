@@ -692,9 +692,8 @@ def dump_resolved(spec: ExperimentSpec) -> str:
 
 
 def spec_hash(spec: ExperimentSpec) -> str:
-    """sha256 (hex) of the canonical JSON of the resolved spec: equal specs, equal hashes."""
-    canon = json.dumps(spec.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(canon.encode()).hexdigest()
+    """sha256 (hex) of dump_resolved(spec): the MCAP metadata's spec_sha256 of the same run."""
+    return hashlib.sha256(dump_resolved(spec).encode()).hexdigest()
 
 
 def json_schema() -> dict:
@@ -732,8 +731,10 @@ def build_model(spec: ExperimentSpec) -> RodParams:
 
 
 def plant_actuators(model_actuators: tuple[int, ...], n_model: int, n_plant: int) -> tuple[int, ...]:
-    """Model links mapped to the plant's links at the same arc-length fraction a / Nm."""
-    return tuple(min(max(int(math.floor(a * n_plant / n_model + 0.5)), 1), n_plant) for a in model_actuators)
+    """Model links mapped to plant links at the same arc-length fraction: round(a Np / Nm), in 1..Np."""
+    from .sim import map_node
+
+    return tuple(max(map_node(a, n_model, n_plant), 1) for a in model_actuators)
 
 
 def build_plant(spec: ExperimentSpec, model: RodParams | None = None) -> RodParams:
@@ -790,17 +791,6 @@ def _initial(init, rod: RodParams, where: str) -> InitialCondition:
     return Explicit(theta=rates(init.theta, "theta"), theta_dot=rates(init.theta_dot, "theta_dot"))
 
 
-def initial_theta(init: InitialCondition, rod: RodParams) -> np.ndarray:
-    """Link angles (N,) rad of an initial condition on `rod`."""
-    theta0 = rod.base[2]
-    if isinstance(init, Straight):
-        return np.full(rod.N, theta0)
-    if isinstance(init, Arc):
-        frac = np.arange(rod.N) / (rod.N - 1) if rod.N > 1 else np.zeros(1)
-        return theta0 + init.tip_angle * frac
-    return np.asarray(init.theta, dtype=float)
-
-
 def _outer(o) -> PD | SlidingMode:
     if isinstance(o, PDSpec):
         return PD(kp=o.kp, kd=o.kd)
@@ -846,7 +836,10 @@ def build_reference(spec: ExperimentSpec, plant: RodParams, plant_initial: Initi
     try:
         reference = references.REFERENCES[ref.kind](**ref.model_dump(exclude={"kind", "ramp_in"}))
         if ref.ramp_in is not None:
-            start = output_start(plant, initial_theta(plant_initial, plant), output, n_model)
+            from .sim import initial_state
+
+            theta, _ = initial_state(plant, plant_initial, "plant.initial")
+            start = output_start(plant, theta, output, n_model)
             reference = references.RampIn(reference, start=tuple(float(v) for v in start), duration=ref.ramp_in)
     except ParameterError as err:
         # 'Circle.radius must be ...' / 'CsvTrajectory.path ...: ...' -> 'reference.radius: ...'

@@ -1,0 +1,5 @@
+"""`python -m rodrun` = the `rodrun` command."""
+
+from .cli import main
+
+main()

@@ -1,0 +1,216 @@
+"""The `rodrun` command line: thin Typer commands over the library.
+
+Every command body runs inside :func:`_run_cli`, the one place that turns
+errors into exit codes: a RodrunError exits with its ``exit_code`` after one
+line on stderr (``spec error: model.N: ...``); stray pydantic/YAML/OS errors
+are converted at this edge; no traceback ever reaches the user (set
+RODRUN_DEBUG=1 to see one for an internal error).
+
+Exit codes: 0 ok, 1 internal or I/O error, 2 bad input (spec, --set, file,
+log), 3 the run diverged, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Callable, Optional, Sequence
+
+import typer
+
+from . import __version__
+from .errors import LogError, ParameterError, RodrunError, SpecError, ViewerError
+
+app = typer.Typer(
+    name="rodrun",
+    help="Task-space control experiments for planar continuum robots on discrete Kirchhoff rod models.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+_PREFIX: dict[type, str] = {SpecError: "spec error", ParameterError: "parameter error", LogError: "log error",
+                            ViewerError: "viewer error"}
+
+
+def _prefix(err: RodrunError) -> str:
+    return next((_PREFIX[c] for c in type(err).__mro__ if c in _PREFIX), "error")
+
+
+def _fail(prefix: str, message: str, code: int) -> typer.Exit:
+    line = " ".join(str(message).split())  # one line, always
+    print(f"{prefix}: {line}", file=sys.stderr)
+    return typer.Exit(code)
+
+
+def _run_cli(fn: Callable[[], int | None]) -> None:
+    """Run a command body; map every error to one stderr line and an exit code."""
+    import pydantic
+    import yaml
+
+    try:
+        code = fn() or 0
+    except typer.Exit:
+        raise
+    except RodrunError as err:
+        raise _fail(_prefix(err), str(err), err.exit_code) from None
+    except pydantic.ValidationError as err:
+        from .spec import format_validation_error
+
+        raise _fail("spec error", format_validation_error(err), SpecError.exit_code) from None
+    except yaml.YAMLError as err:
+        raise _fail("spec error", f"not valid YAML: {err}", SpecError.exit_code) from None
+    except KeyboardInterrupt:
+        raise _fail("interrupted", "stopped by a second signal; the log may lack its end record", 130) from None
+    except OSError as err:
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        raise _fail("error", f"{where}{err.strerror or err}", 1) from None
+    except Exception as err:  # a bug: still one line, unless debugging
+        if os.environ.get("RODRUN_DEBUG"):
+            raise
+        raise _fail("internal error", f"{type(err).__name__}: {err} (RODRUN_DEBUG=1 shows the traceback)", 1) from None
+    if code:
+        raise typer.Exit(code)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"rodrun {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """Task-space control experiments for planar continuum robots on discrete Kirchhoff rod models."""
+
+
+SpecArg = Annotated[Path, typer.Argument(help="Experiment spec (YAML), or a run.mcap to re-run its attached spec.")]
+SetOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--set", metavar="PATH=VALUE", help="Override a spec field before validation, e.g. "
+                 "--set sim.duration=0.5 (VALUE is YAML; repeatable)."),
+]
+
+
+# ----------------------------------------------------------------- sim
+def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, extra_sinks: Sequence = ()) -> int:
+    from .runner import run_sim, summary_rows
+    from .spec import load_spec
+
+    spec = load_spec(spec_path, list(overrides))
+    progress = not quiet and sys.stderr.isatty()
+    outcome = run_sim(spec, out=out, progress=progress, extra_sinks=extra_sinks)
+    print(outcome.run_dir)
+    if not quiet:
+        width = max(len(k) for k, _ in summary_rows(outcome))
+        for key, value in summary_rows(outcome):
+            print(f"  {key:<{width}}  {value}")
+    return outcome.exit_code
+
+
+@app.command()
+def sim(
+    spec: SpecArg,
+    set_: SetOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run directory to create "
+                                                "(default runs/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the run directory.")] = False,
+) -> None:
+    """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
+
+    Exit code 0 completed, 2 bad spec (nothing written), 3 diverged, 130 interrupted
+    (SIGINT/SIGTERM: the log is finalized with status interrupted).
+    """
+    _run_cli(lambda: _sim(spec, set_ or [], out, quiet))
+
+
+# ------------------------------------------------------------ validate
+@app.command()
+def validate(spec: SpecArg, set_: SetOpt = None) -> None:
+    """Validate a spec (and build the experiment); print it resolved, every default filled in."""
+
+    def body() -> None:
+        from .spec import build_experiment, dump_resolved, load_spec
+
+        resolved = load_spec(spec, set_ or [])
+        build_experiment(resolved)
+        sys.stdout.write(dump_resolved(resolved))
+
+    _run_cli(body)
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of experiment specs."""
+
+    def body() -> None:
+        from .spec import json_schema
+
+        print(json.dumps(json_schema(), indent=2))
+
+    _run_cli(body)
+
+
+# --------------------------------------------------------------- modes
+def _finite_or_none(values) -> list[float | None]:
+    return [float(v) if math.isfinite(v) else None for v in values]
+
+
+@app.command()
+def modes(
+    spec: Annotated[Optional[Path], typer.Argument(help="Spec (YAML or run.mcap); default: the paper's rod.")] = None,
+    set_: SetOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON {frequencies_hz, damping_ratios}.")] = False,
+) -> None:
+    """Natural frequencies and damping ratios of the spec's PLANT about its static equilibrium."""
+
+    def body() -> None:
+        from .analysis import modal_analysis
+        from .spec import build_plant, load_spec
+
+        plant = build_plant(load_spec(spec, set_ or []))
+        freqs, zetas = modal_analysis(plant)
+        if as_json:
+            print(json.dumps({"frequencies_hz": _finite_or_none(freqs), "damping_ratios": _finite_or_none(zetas)}))
+            return
+        print(f"plant: N = {plant.N}, L = {plant.L:g} m, EI = {plant.EI:g} N m^2, BI = {plant.BI:g} N m^2 s, "
+              f"rhoA = {plant.rhoA:g} kg/m, gravity = {list(plant.gravity)} m/s^2")
+        print(f"{'mode':>4}  {'frequency (Hz)':>14}  {'damping ratio':>13}")
+        for i, (f, z) in enumerate(zip(freqs, zetas), start=1):
+            print(f"{i:>4}  {f:>14.6g}  {z:>13.4g}")
+
+    _run_cli(body)
+
+
+# ---------------------------------------------------------------- info
+@app.command()
+def info(
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """Summarize a run log: status, metadata, channels, message counts."""
+
+    def body() -> None:
+        from .log import format_summary, summarize
+
+        summary = summarize(run)
+        print(json.dumps(summary, indent=2, default=str) if as_json else format_summary(summary))
+
+    _run_cli(body)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
