@@ -88,27 +88,27 @@ class RodParams:
         set_("actuators", tuple(int(a) for a in acts))
 
     # ---- derived constants (eq. 7) ----
-    @property
+    @cached_property
     def h(self) -> float:
         """Link length L/N (m)."""
         return self.L / self.N
 
-    @property
+    @cached_property
     def m(self) -> int:
         """Number of actuators."""
         return len(self.actuators)
 
-    @property
+    @cached_property
     def k(self) -> float:
         """Joint stiffness EI/h (N m/rad)."""
         return self.EI / self.h
 
-    @property
+    @cached_property
     def b(self) -> float:
         """Joint damping BI/h (N m s/rad)."""
         return self.BI / self.h
 
-    @property
+    @cached_property
     def J(self) -> float:
         """Link rotary inertia h rhoI (kg m^2)."""
         return self.h * self.rhoI
