@@ -28,7 +28,11 @@ One ``.mcap`` file per run (https://mcap.dev/spec). Layout:
 - attachment ``spec.resolved.yaml`` (``application/yaml``): the resolved spec,
   enough to re-run the experiment.
 - chunked (``chunk_size`` bytes before compression), zstd-compressed, with
-  summary, statistics, chunk/message/metadata/attachment indexes.
+  summary, statistics, chunk/message/metadata/attachment indexes and summary
+  offsets. Written by a lean chunk writer (:class:`_ChunkedWriter`, ~3x cheaper
+  per tick than ``mcap.writer.Writer``) on top of mcap's record classes, and
+  read back through ``mcap.reader.make_reader`` (summary, metadata,
+  attachments) plus a struct-based split of each decompressed chunk.
 
 The metadata and the attachment are written at start, before any chunk, so a
 run that dies without ``close()`` still carries its spec and description;
@@ -55,10 +59,10 @@ import numpy as np
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor_pool import DescriptorPool
 from google.protobuf.message_factory import GetMessageClass
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
+from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     AttachmentIndex,
@@ -168,7 +172,10 @@ class _ChannelEncoder:
         prefix = self._prefix
         for i, fname in enumerate(self.fields):
             a = values[fname]
-            raw = a.tobytes() if getattr(a, "dtype", None) == _F64 else np.asarray(a, _F64).tobytes()
+            try:  # builtin dtypes are singletons: `is` is the cheap exact test
+                raw = a.tobytes() if a.dtype is _F64 else np.asarray(a, _F64).tobytes()
+            except AttributeError:  # a list or a Python float
+                raw = np.asarray(a, _F64).tobytes()
             n = len(raw)
             if n:
                 p = prefix.get((i, n))
@@ -910,6 +917,20 @@ def _decode_generic(topic: str, layout: _Layout, cls: Any, payloads: list[bytes]
     return out
 
 
+def field_lengths(info: RunInfo) -> dict[str, dict[str, int]]:
+    """Per-tick length of every field of CHANNELS for a run (the table in rodrun.channels)."""
+    k, m = len(info.sensed_nodes_model), info.m
+    rod = lambda n: {"theta": n, "theta_dot": n, "x": n + 1, "y": n + 1}  # noqa: E731
+    return {
+        "/plant": rod(info.N_plant),
+        "/estimate": rod(info.N_model),
+        "/sensors": {"position": 2 * k, "velocity": 2 * k},
+        "/reference": {"r": m, "r_dot": m, "r_ddot": m},
+        "/output": {"y": m, "y_dot": m, "y_true": m, "error": m},
+        "/control": {"u": m, "u_cmd": m, "a": m, "s": m, "ydd0": m, "J": m * m},
+    }
+
+
 def _decode_channel(topic: str, schema: Schema | None, messages: _Messages) -> dict[str, np.ndarray]:
     layout, cls = _schema_layout(topic, schema)
     log_ns = np.asarray(messages.log_ns, dtype=np.int64)
@@ -998,7 +1019,11 @@ def read_run(path: str | os.PathLike, *, allow_truncated: bool = False) -> Logge
             continue
         if ch.message_encoding != "protobuf":
             continue  # not one of ours; leave foreign channels alone
-        channels[ch.topic] = _decode_channel(ch.topic, raw.schemas.get(ch.schema_id), msgs)
+        arrays = _decode_channel(ch.topic, raw.schemas.get(ch.schema_id), msgs)
+        if not msgs and ch.topic in CHANNELS:  # no tick recorded: give the fields their widths
+            widths = field_lengths(info)[ch.topic]
+            arrays = {"t": arrays["t"], **{f: np.zeros((0, widths.get(f, 0))) for f in arrays if f != "t"}}
+        channels[ch.topic] = arrays
     return LoggedRun(
         path=path,
         info=info,

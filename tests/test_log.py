@@ -249,6 +249,29 @@ def test_first_finish_wins_and_no_finish(tmp_path):
     assert "unknown" in format_summary(summarize(path))
 
 
+def test_run_without_ticks(tmp_path):
+    """A run that ends before its first recorded tick still reads as (0, len) arrays."""
+    path = tmp_path / "empty.mcap"
+    with McapSink(path) as sink:
+        sink.start(make_info())
+        sink.finish(RunEnd(status="diverged", sim_time=0.0, wall_time=0.0, steps=0, message="NaN at t = 0"))
+    run = read_run(path)
+    assert run.end.status == "diverged"
+    for topic, fields in CHANNELS.items():
+        assert run.channels[topic]["t"].shape == (0,)
+        for name in fields:
+            assert run.channels[topic][name].shape == (0, field_length(topic, name))
+    assert summarize(path)["message_count"] == 0
+
+
+def test_field_lengths_match_contract():
+    from rodrun.log import field_lengths
+
+    widths = field_lengths(make_info())
+    assert {topic: tuple(w) for topic, w in widths.items()} == CHANNELS
+    assert all(widths[topic][name] == field_length(topic, name) for topic, fields in CHANNELS.items() for name in fields)
+
+
 def test_truncated_file(tmp_path):
     t, chans = fake_run(ticks=2000)
     path = tmp_path / "run.mcap"
@@ -359,6 +382,27 @@ def test_bad_sample_names_field(tmp_path):
         sink.write(0.0, sample_at(chans, 1))  # nothing half-written: the next tick is fine
     run = read_run(tmp_path / "x.mcap")
     assert run.channels["/plant"]["t"].shape == (1,)
+
+
+def test_strided_and_non_float64_inputs(tmp_path):
+    """The simulator hands column views (p[:, 0]); other dtypes and lists are converted."""
+    t, chans = fake_run(ticks=3)
+    nodes = np.random.default_rng(5).standard_normal((3, NP + 1, 2))
+    path = tmp_path / "x.mcap"
+    with McapSink(path) as sink:
+        sink.start(make_info())
+        for k in range(3):
+            sample = sample_at(chans, k)
+            sample["/plant"] = {**sample["/plant"], "x": nodes[k][:, 0], "y": nodes[k][:, 1]}
+            sample["/reference"] = {**sample["/reference"], "r": [1.0, 2.0], "r_dot": np.array([3, 4])}
+            sample["/control"] = {**sample["/control"], "u": sample["/control"]["u"].astype(np.float32)}
+            sink.write(float(t[k]), sample)
+    run = read_run(path)
+    np.testing.assert_array_equal(run.channels["/plant"]["x"], nodes[:, :, 0])
+    np.testing.assert_array_equal(run.channels["/plant"]["y"], nodes[:, :, 1])
+    np.testing.assert_array_equal(run.channels["/reference"]["r"], [[1.0, 2.0]] * 3)
+    np.testing.assert_array_equal(run.channels["/reference"]["r_dot"], [[3.0, 4.0]] * 3)
+    np.testing.assert_array_equal(run.channels["/control"]["u"], chans["/control"]["u"].astype(np.float32))
 
 
 def test_generic_decoder_path_matches(tmp_path):
