@@ -1,0 +1,240 @@
+"""Closed loop (issue 4): the paper's experiments reproduced, and the loop's options.
+
+Paper runs are 2 s at dt = 1e-4 (20,000 ticks); each is simulated once per
+session (module-scoped fixtures) and shared by the assertions.
+Bounds (issue 4): tip error RMS over [0.3, 2] s <= 0.5 mm, max <= 1.0 mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rodrun.errors import ParameterError
+from rodrun.experiment import (
+    PD,
+    Arc,
+    ControllerParams,
+    Disturbance,
+    Explicit,
+    ObserverParams,
+    Output,
+    SensorParams,
+    SlidingMode,
+    Straight,
+)
+from rodrun.model import RodParams
+from rodrun.paper import SMC, paper_experiment
+from rodrun.references import Circle, Setpoint
+from rodrun.sim import simulate
+
+WINDOW = 0.3
+PD_PAPER = PD(kp=1600.0, kd=80.0)  # critically damped at 40 rad/s
+
+
+def tip_error(res, t0=WINDOW):
+    t = res.channels["/output"]["t"]
+    e = np.linalg.norm(res.channels["/output"]["error"], axis=1)
+    w = t >= t0
+    return t, e, w
+
+
+def rms_max(res, t0=WINDOW):
+    _, e, w = tip_error(res, t0)
+    return float(np.sqrt(np.mean(e[w] ** 2))), float(e[w].max())
+
+
+@pytest.fixture(scope="module")
+def circle():
+    return simulate(paper_experiment("circle"))
+
+
+@pytest.fixture(scope="module")
+def line():
+    return simulate(paper_experiment("line"))
+
+
+@pytest.mark.parametrize("task", ["circle", "line"])
+def test_paper_tracking(task, circle, line):
+    res = {"circle": circle, "line": line}[task]
+    assert res.end.status == "completed"
+    assert res.end.sim_time == pytest.approx(2.0)
+    rms, mx = rms_max(res)
+    print(f"{task}: RMS {rms * 1e3:.3f} mm, max {mx * 1e3:.3f} mm")
+    assert rms <= 0.5e-3
+    assert mx <= 1.0e-3
+    # the error stays below 1 mm after 0.3 s (checked at every tick, not just on average)
+    _, e, w = tip_error(res)
+    assert np.all(e[w] < 1e-3)
+
+
+def test_result_carries_every_channel(circle):
+    ch = circle.channels
+    T = len(ch["/plant"]["t"])
+    assert T == 20000
+    assert ch["/plant"]["x"].shape == (T, 21)
+    assert ch["/estimate"]["theta"].shape == (T, 20)
+    assert ch["/control"]["J"].shape == (T, 4)
+    assert ch["/sensors"]["position"].shape == (T, 2)
+    # the sensors see the plant tip, noiselessly
+    np.testing.assert_array_equal(ch["/sensors"]["position"][:, 0], ch["/plant"]["x"][:, -1])
+    # torque peak of the transient is visible in the log (consistent form: large, brief)
+    u = np.abs(ch["/control"]["u"])
+    assert u.max() > 20.0
+
+
+def test_observer_bounded_not_vanishing_under_mismatch(circle):
+    """Paper: the estimate does not converge under mismatch, but stays bounded."""
+    ch = circle.channels
+    d = np.hypot(ch["/plant"]["x"] - ch["/estimate"]["x"], ch["/plant"]["y"] - ch["/estimate"]["y"])
+    late = ch["/plant"]["t"] >= 1.0
+    assert np.all(np.isfinite(d))
+    assert d[late].max() < 0.05  # bounded: well below the rod length (0.275 m)
+    assert d[late].mean() > 1e-4  # but not vanishing: > 0.1 mm on average
+
+
+def test_observer_converges_without_mismatch():
+    """Same model in plant and observer, no control input: the virtual springs pull the estimate in."""
+    exp = paper_experiment("circle", mismatch=False, duration=1.0)
+    exp = replace(exp, reference=Setpoint(point=(0.0, 0.275)), controller=replace(exp.controller, torque_limit=(1e-12, 1e-12)))
+    res = simulate(exp)
+    ch = res.channels
+    d = np.hypot(ch["/plant"]["x"] - ch["/estimate"]["x"], ch["/plant"]["y"] - ch["/estimate"]["y"]).max(axis=1)
+    assert d[0] > 0.01  # starts 0.3 rad off: centimetres at the tip
+    assert d[-1] < 0.05 * d[0]
+    # and monotone on average: each 0.2 s window is better than the last
+    blocks = d[: len(d) // 5 * 5].reshape(5, -1).mean(axis=1)
+    assert np.all(np.diff(blocks) < 0)
+
+
+def test_pd_is_much_worse_or_unstable(circle):
+    """Paper III-C: FBL + PD is not robust to the 10 % mismatch; SMC is (>= 10x better or PD diverges)."""
+    smc_rms, _ = rms_max(circle)
+    for form in ("consistent", "instantaneous"):
+        res = simulate(paper_experiment("circle", outer=PD_PAPER, linearization=form))
+        if res.end.status == "diverged":
+            print(f"PD, {form}: diverged ({res.end.message})")
+            continue
+        rms, _ = rms_max(res)
+        print(f"PD, {form}: RMS {rms * 1e3:.2f} mm = {rms / smc_rms:.0f}x SMC")
+        assert rms >= 10 * smc_rms
+
+
+def test_zoh_sampled_control_is_deterministic_and_held():
+    exp = paper_experiment("circle", duration=0.05, rate_hz=2000.0)
+    a, b = simulate(exp), simulate(exp)
+    u = a.channels["/control"]["u"]
+    assert len(a.channels["/control"]["t"]) == 100  # one sample per control tick (5 plant steps each)
+    np.testing.assert_array_equal(u, b.channels["/control"]["u"])
+    assert a.end.steps == 500
+
+
+def test_torque_limit_and_lag():
+    exp = paper_experiment("circle", duration=0.1, torque_limit=(5.0, 5.0), actuator_lag=0.01)
+    res = simulate(exp)
+    u_cmd, u = res.channels["/control"]["u_cmd"], res.channels["/control"]["u"]
+    assert np.abs(u_cmd).max() <= 5.0 + 1e-12
+    assert np.abs(u_cmd).max() == pytest.approx(5.0)  # the limit is reached in the transient
+    assert np.all(u[0] == 0.0)  # lag: the actuator starts from rest
+    assert np.abs(u - u_cmd).max() > 0.1
+
+
+def test_noise_is_seeded():
+    exp = replace(paper_experiment("circle", duration=0.02), sensors=SensorParams(position_noise=1e-4, velocity_noise=5e-3))
+    a, b = simulate(exp), simulate(exp)
+    c = simulate(replace(exp, seed=1))
+    za, zb, zc = (r.channels["/sensors"]["position"] for r in (a, b, c))
+    np.testing.assert_array_equal(za, zb)
+    assert not np.array_equal(za, zc)
+    noise = za[:, 0] - a.channels["/plant"]["x"][:, -1]
+    assert 0.5e-4 < noise.std() < 2e-4
+
+
+def test_disturbance_moves_plant():
+    base = paper_experiment("circle", duration=0.05)
+    pushed = replace(base, disturbances=(Disturbance(node=20, force=(0.5, 0.0), t_start=0.0, t_end=0.05),))
+    a, b = simulate(base), simulate(pushed)
+    assert np.abs(a.channels["/plant"]["x"][-1] - b.channels["/plant"]["x"][-1]).max() > 1e-5
+
+
+def test_finer_plant_than_model():
+    """A plant with N = 60 controlled by the N = 20 model; actuators at the same arc-length fractions."""
+    exp = paper_experiment("circle", duration=0.3)
+    plant = exp.plant.replace(N=60, actuators=(60, 30))
+    res = simulate(replace(exp, plant=plant))
+    assert res.end.status == "completed"
+    assert res.channels["/plant"]["x"].shape[1] == 61
+    assert res.info.sensed_nodes_plant == (60,)
+
+
+def test_tip_pose_output_three_actuators():
+    model = RodParams(actuators=(20, 14, 7))
+    exp = paper_experiment("circle", duration=0.05)
+    ref = Circle(center=(0.0, 0.24), radius=0.03, frequency=5.0, angle=np.pi / 2)
+    exp = replace(exp, model=model, plant=model, reference=ref,
+                  controller=replace(exp.controller, output=Output(kind="tip_pose")))
+    res = simulate(exp)
+    assert res.end.status == "completed"
+    assert res.channels["/control"]["J"].shape[1] == 9
+
+
+def test_divergence_stops_cleanly():
+    """An absurd gain blows the loop up: the run ends with status diverged and a time, no exception."""
+    exp = paper_experiment("circle", duration=0.5, outer=SlidingMode(alpha=4e4, k=8e6, c=4e4))
+    res = simulate(exp)
+    assert res.end.status == "diverged"
+    assert 0 < res.end.sim_time < 0.5
+    assert "t =" in res.end.message
+    for fields in res.channels.values():
+        assert all(np.all(np.isfinite(v)) for v in fields.values())
+
+
+def test_stop_callable_interrupts():
+    calls = iter(range(10**9))
+    res = simulate(paper_experiment("circle", duration=0.5), stop=lambda: next(calls) >= 50)
+    assert res.end.status == "interrupted"
+    assert len(res.channels["/plant"]["t"]) == 50
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(rate_hz=3000.0), "whole number of plant steps"),
+        (dict(rate_hz=-1.0), "rate_hz"),
+        (dict(torque_limit=(0.0, 1.0)), "torque_limit"),
+        (dict(actuator_lag=0.0), "actuator_lag"),
+        (dict(output=Output(kind="tip_pose")), "3 outputs but the model has 2 actuators"),
+        (dict(output=Output(kind="node_position", node=25)), "output.node"),
+    ],
+)
+def test_invalid_controller_settings(change, match):
+    exp = paper_experiment("circle", duration=0.01)
+    with pytest.raises(ParameterError, match=match):
+        simulate(replace(exp, controller=replace(exp.controller, **change)))
+
+
+def test_invalid_initial_and_sensing():
+    exp = paper_experiment("circle", duration=0.01)
+    with pytest.raises(ParameterError, match="plant.initial.theta"):
+        simulate(replace(exp, plant_initial=Explicit(theta=(1.0, 2.0))))
+    with pytest.raises(ParameterError, match="sensed_nodes"):
+        simulate(replace(exp, observer=ObserverParams(sensed_nodes=(0,))))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("N", [40, 80])
+def test_finer_models_track_with_consistent_form(N):
+    """Acceptance: the circle with model N = 40 and 80 at default settings meets the bounds."""
+    res = simulate(paper_experiment("circle", N=N))
+    rms, mx = rms_max(res)
+    print(f"N = {N}: RMS {rms * 1e3:.3f} mm, max {mx * 1e3:.3f} mm")
+    assert rms <= 0.5e-3 and mx <= 1.0e-3
+
+
+def test_n40_consistent_short():
+    """N = 40 in the default suite, shortened: transient and first periods within the bounds."""
+    res = simulate(paper_experiment("circle", N=40, duration=0.6))
+    rms, mx = rms_max(res)
+    assert rms <= 0.5e-3 and mx <= 1.0e-3
