@@ -427,3 +427,37 @@ def test_generic_decoder_path_matches(tmp_path):
     np.testing.assert_array_equal(out["t"], t[:4])
     for name in fields:
         np.testing.assert_array_equal(out[name], chans["/reference"][name][:4])
+
+
+def test_real_run_round_trip_and_rerun_from_log(tmp_path):
+    """A (very short) closed-loop circle run: the log equals SimResult exactly, and the
+    spec attached to the log alone re-runs it to byte-identical messages."""
+    from pathlib import Path
+
+    from rodrun.sim import simulate
+    from rodrun.spec import build_experiment, dump_resolved, load_spec, spec_hash
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "circle.yaml"
+    spec = load_spec(config, ["sim.duration=0.003"])
+    first = tmp_path / "first.mcap"
+    with McapSink(first) as sink:
+        result = simulate(build_experiment(spec), [sink], name=spec.name, spec_yaml=dump_resolved(spec))
+    run = read_run(first)
+    assert run.info == result.info and run.end.status == result.end.status == "completed"
+    assert run.metadata[METADATA_RUN]["spec_sha256"] == spec_hash(spec)
+    for topic, fields in result.channels.items():
+        assert list(run.channels[topic]) == list(fields)
+        for name, arr in fields.items():
+            np.testing.assert_array_equal(run.channels[topic][name], arr, err_msg=f"{topic} {name}")
+
+    again = load_spec(first)  # the attached resolved spec
+    second = tmp_path / "second.mcap"
+    with McapSink(second) as sink:
+        simulate(build_experiment(again), [sink], name=again.name, spec_yaml=dump_resolved(again))
+
+    def payloads(path):
+        with open(path, "rb") as f:
+            return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+
+    assert len(payloads(first)) == 6 * len(result.channels["/plant"]["t"]) > 0
+    assert payloads(first) == payloads(second)
