@@ -229,6 +229,34 @@ def test_close_idempotent_and_in_finally(tmp_path):
         sink.write(0.0, sample_at(chans, 0))
 
 
+def test_interrupt_inside_write_leaves_valid_file(tmp_path):
+    """A KeyboardInterrupt raised while a tick is being encoded loses that tick only."""
+
+    class Interrupting:
+        @property
+        def dtype(self):
+            raise KeyboardInterrupt
+
+    t, chans = fake_run(ticks=10)
+    path = tmp_path / "run.mcap"
+    sink = McapSink(path, chunk_size=1024)  # several chunks already flushed
+    try:
+        sink.start(make_info())
+        for k in range(6):
+            sink.write(float(t[k]), sample_at(chans, k))
+        bad = sample_at(chans, 6)
+        bad["/control"]["J"] = Interrupting()
+        with pytest.raises(KeyboardInterrupt):
+            sink.write(float(t[6]), bad)
+        sink.finish(RunEnd(status="interrupted", sim_time=float(t[5]), wall_time=0.0, steps=6))
+    finally:
+        sink.close()
+    run = read_run(path)
+    assert run.end.status == "interrupted" and not run.truncated
+    for topic in CHANNELS:
+        np.testing.assert_array_equal(run.channels[topic]["t"], t[:6])
+
+
 def test_first_finish_wins_and_no_finish(tmp_path):
     t, chans = fake_run(ticks=5)
     path = tmp_path / "a.mcap"
@@ -291,12 +319,10 @@ def test_truncated_file(tmp_path):
     assert 0 < n < 2000
     for topic, fields in CHANNELS.items():
         got = run.channels[topic]
-        # every channel of a complete tick lands in the same chunk or an earlier one
-        assert abs(len(got["t"]) - n) <= 1
-        m = len(got["t"])
-        np.testing.assert_array_equal(got["t"], t[:m])
+        # a tick is committed to a chunk as a whole: every channel has the same ticks
+        np.testing.assert_array_equal(got["t"], t[:n])
         for name in fields:
-            np.testing.assert_array_equal(got[name], chans[topic][name][:m])
+            np.testing.assert_array_equal(got[name], chans[topic][name][:n])
     d = summarize(cut, allow_truncated=True)
     assert d["truncated"] and "TRUNCATED" in format_summary(d)
     with pytest.raises(LogError):
