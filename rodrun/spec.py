@@ -468,7 +468,9 @@ def _allowed_fields(loc: tuple, data: Any) -> list[str]:
             continue
         if not (isinstance(cls, type) and issubclass(cls, BaseModel)) or el not in cls.model_fields:
             return []
-        cls = _models_in(cls.model_fields[el].annotation)
+        annotation = cls.model_fields[el].annotation
+        element = _is_sequence_of_models(annotation)
+        cls = [element] if element is not None else _models_in(annotation)
         cls = cls[0] if len(cls) == 1 else cls
         node = node.get(el) if isinstance(node, dict) else None
     if isinstance(cls, type) and issubclass(cls, BaseModel):

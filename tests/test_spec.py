@@ -270,6 +270,7 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
         ({"sensors": {"position_noise": -1e-3}}, "sensors.position_noise: Input should be greater than or equal to 0 (got -0.001)"),
         ({"disturbances": [{"node": 21, "force": [0, 1], "t_end": 1}]}, "disturbances[0].node: node 21 is not in 1..N = 1..20 (plant)"),
         ({"disturbances": [{"node": 2, "force": [0, 1], "t_start": 1, "t_end": 0.5}]}, "disturbances[0]: t_end (0.5) must be after t_start (1.0)"),
+        ({"disturbances": [{"node": 2, "force": [0, 1], "t_end": 1, "f": 2}]}, "disturbances[0].f: unknown field (expected one of: node, force, t_start, t_end) (got 2)"),
         ({"reference": {"kind": "spiral"}}, "reference.kind: unknown kind 'spiral'"),
         ({"reference": {"kind": "circle", "radius": 0}}, "reference.radius: Input should be greater than 0 (got 0)"),
         ({"reference": {"kind": "line", "direction": [0, 0]}}, "reference.direction: must be a non-zero vector, got (0.0, 0.0)"),

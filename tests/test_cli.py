@@ -1,0 +1,262 @@
+"""The `rodrun` CLI through a real subprocess (python -m rodrun) and typer's CliRunner.
+
+Bad input: exit 2, one stderr line naming the field and the value, no traceback,
+nothing written. Runs: the three files, exit 0 / 3 / 130, logs read back by the
+real reader (rodrun.log.read_run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from rodrun.cli import app
+from rodrun.log import read_run
+from rodrun.metrics import metrics_from_run
+from rodrun.spec import dump_resolved, load_spec, spec_hash
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
+CIRCLE = ROOT / "configs" / "circle.yaml"
+SHORT = ["--set", "sim.duration=0.02", "--set", "metrics.window=[0.0, null]"]
+
+
+def rodrun(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    """A real `python -m rodrun` process."""
+    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def invoke(*args: str) -> "CliRunner.Result":
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def assert_one_line_error(stderr: str, *needles: str) -> None:
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+# ----------------------------------------------------------- bad input: subprocess
+def test_subprocess_bad_inputs_exit_2_and_leave_nothing(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nmodel:\n  N: 0\n")
+    notyaml = tmp_path / "notyaml.yaml"
+    notyaml.write_text("model: {N: [20\n")
+    cases = [
+        (["sim", bad], ["spec error: model.N: Input should be greater than or equal to 1 (got 0)"]),
+        (["sim", CIRCLE, "--set", "model.actuators=[25, 10]"], ["spec error: model.actuators: link 25 is not in 1..N = 1..20"]),
+        (["sim", notyaml], ["spec error:", str(notyaml), "not valid YAML"]),
+        (["sim", CIRCLE, "--set", "controller.gain=3"], ["spec error: --set controller.gain:", "not a spec field"]),
+    ]
+    for args, needles in cases:
+        for with_out in (True, False):
+            out = tmp_path / "out"
+            extra = ["--out", out] if with_out else []
+            proc = rodrun(*args, *extra, cwd=tmp_path)
+            assert proc.returncode == 2, (args, proc.stderr)
+            assert proc.stdout == ""
+            assert_one_line_error(proc.stderr, *needles)
+            assert not out.exists() and not (tmp_path / "runs").exists()
+            if not with_out:
+                break  # the default run directory: checked once per case is enough
+
+
+# ----------------------------------------------------------- bad input: in-process
+@pytest.mark.parametrize(
+    "yaml_text, sets, needles",
+    [
+        ("model: {EI: 0.14, stiffness: 2}\n", [], ["model.stiffness: unknown field", "(got 2)"]),
+        ("controller: {beta: high}\n", [], ["controller.beta: Input should be a valid number", "(got 'high')"]),
+        ("sim: {dt: -1.0e-4}\n", [], ["sim.dt: Input should be greater than 0", "(got -0.0001)"]),
+        ("", ["observer.sensed_nodes=[25]"], ["observer.sensed_nodes: node 25 is not in 1..N = 1..20"]),
+        ("", ["plant.N=abc"], ["plant.N: Input should be a valid integer", "(got 'abc')"]),
+        ("", ["plant.initial.tip_angle=0.1"], ["--set plant.initial.tip_angle:", "is not a spec field"]),
+        ("- just\n- a list\n", [], ["expected a mapping of spec fields"]),
+    ],
+)
+def test_bad_inputs_through_the_cli(tmp_path, yaml_text, sets, needles):
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml_text)
+    out = tmp_path / "out"
+    args = ["sim", spec, "--out", out]
+    for s in sets:
+        args += ["--set", s]
+    for command in (args, ["validate", spec, *args[4:]]):
+        result = invoke(*command)
+        assert result.exit_code == 2, result.output
+        assert_one_line_error(result.stderr, "spec error:", *needles)
+        assert result.stdout == ""
+        assert not out.exists()
+
+
+def test_unreadable_spec_and_directory(tmp_path):
+    for path, needle in ((tmp_path / "missing.yaml", "No such file"), (tmp_path, "Is a directory")):
+        result = invoke("sim", path, "--out", tmp_path / "out")
+        assert result.exit_code == 2
+        assert_one_line_error(result.stderr, "spec error: cannot read spec", str(path), needle)
+        assert not (tmp_path / "out").exists()
+
+
+def test_out_dir_holding_a_run_is_refused(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.mcap").write_text("old")
+    result = invoke("sim", CIRCLE, "--out", out)
+    assert result.exit_code == 2
+    assert_one_line_error(result.stderr, f"--out {out}: exists and is not an empty directory")
+    assert (out / "run.mcap").read_text() == "old"
+
+
+def test_info_on_a_non_mcap_file(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("not an mcap")
+    result = invoke("info", junk)
+    assert result.exit_code == 2
+    assert_one_line_error(result.stderr, "log error:", str(junk))
+
+
+# ----------------------------------------------------------- validate / schema / modes
+@pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
+def test_every_config_validates(config, tmp_path):
+    result = invoke("validate", config)
+    assert result.exit_code == 0, result.stderr
+    resolved = tmp_path / "resolved.yaml"
+    resolved.write_text(result.stdout)
+    assert load_spec(resolved) == load_spec(config)
+    assert result.stdout == dump_resolved(load_spec(config))
+
+
+def test_validate_applies_sets():
+    result = invoke("validate", CIRCLE, "--set", "model.N=30", "--set", "reference.radius=0.02")
+    assert result.exit_code == 0
+    data = yaml.safe_load(result.stdout)
+    assert data["model"]["N"] == 30 and data["reference"]["radius"] == 0.02
+
+
+def test_schema_is_json_schema_of_the_spec():
+    result = invoke("schema")
+    assert result.exit_code == 0
+    schema = json.loads(result.stdout)
+    assert schema["title"] == "ExperimentSpec" and schema["additionalProperties"] is False
+    assert set(schema["properties"]) >= {"model", "plant", "observer", "controller", "reference", "sim"}
+
+
+def test_modes_of_the_plant_not_the_model():
+    model = json.loads(invoke("modes", "--json").stdout)  # the paper's rod, RodParams()
+    plant = json.loads(invoke("modes", CIRCLE, "--json").stdout)  # density x1.1, stiffness and damping x0.9
+    f_m, f_p = np.array(model["frequencies_hz"]), np.array(plant["frequencies_hz"])
+    z_m, z_p = np.array(model["damping_ratios"]), np.array(plant["damping_ratios"])
+    assert f_m.shape == f_p.shape == z_p.shape == (20,)
+    assert np.all(np.diff(f_m) > 0)
+    # rhoI = 0: every frequency scales with sqrt(EI / rhoA), every ratio with BI / sqrt(EI rhoA)
+    np.testing.assert_allclose(f_p / f_m, math.sqrt(0.9 / 1.1), rtol=1e-6)
+    np.testing.assert_allclose(z_p / z_m, 0.9 / math.sqrt(0.9 * 1.1), rtol=1e-6)
+    fine = json.loads(invoke("modes", CIRCLE, "--set", "plant.N=30", "--json").stdout)
+    assert len(fine["frequencies_hz"]) == 30
+
+
+def test_modes_table_and_version():
+    result = invoke("modes")
+    assert result.exit_code == 0 and "frequency (Hz)" in result.stdout and len(result.stdout.splitlines()) == 22
+    version = invoke("--version")
+    assert version.exit_code == 0 and version.stdout.startswith("rodrun ")
+
+
+# ----------------------------------------------------------- runs
+def test_sim_end_to_end_subprocess(tmp_path):
+    out = tmp_path / "run1"
+    proc = rodrun("sim", CIRCLE, *SHORT, "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[0] == str(out)
+    assert "completed" in proc.stdout and "tip_error_rms" in proc.stdout
+    assert "Traceback" not in proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "run.mcap", "spec.resolved.yaml"]
+
+    run = read_run(out / "run.mcap")
+    spec = load_spec(CIRCLE, SHORT[1::2])
+    assert run.end.status == "completed" and run.end.sim_time == pytest.approx(0.02)
+    assert run.spec_yaml == (out / "spec.resolved.yaml").read_text() == dump_resolved(spec)
+    assert run.metadata["rodrun"]["spec_sha256"] == spec_hash(spec)
+    assert run.channels["/plant"]["theta"].shape == (200, 20)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics == run.metrics  # the same record in the log
+    assert metrics == json.loads(json.dumps(metrics_from_run(run)))  # and recomputable from the log alone
+    assert metrics["status"] == "completed" and metrics["tip_error_rms"] > 0
+
+    # re-run from the log's attached spec: same spec, same (deterministic) samples
+    again = invoke("sim", out / "run.mcap", "--out", tmp_path / "run2", "--quiet")
+    assert again.exit_code == 0, again.stderr
+    assert again.stdout.strip() == str(tmp_path / "run2")
+    rerun = read_run(tmp_path / "run2" / "run.mcap")
+    assert rerun.spec_yaml == run.spec_yaml
+    for channel, fields in run.channels.items():
+        for name, values in fields.items():
+            np.testing.assert_array_equal(rerun.channels[channel][name], values, err_msg=f"{channel}.{name}")
+
+    info = invoke("info", out / "run.mcap")
+    assert info.exit_code == 0 and "completed" in info.stdout and "/plant" in info.stdout
+
+
+def test_default_run_directory_is_unique(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    first = invoke("sim", CIRCLE, *SHORT, "--set", "sim.duration=0.001", "-q")
+    second = invoke("sim", CIRCLE, *SHORT, "--set", "sim.duration=0.001", "-q")
+    assert first.exit_code == second.exit_code == 0
+    a, b = Path(first.stdout.strip()), Path(second.stdout.strip())
+    assert a != b and a.parent == b.parent == Path("runs") / "circle"
+    assert (tmp_path / a / "run.mcap").is_file() and (tmp_path / b / "run.mcap").is_file()
+
+
+def test_diverged_run_exits_3_with_a_valid_log(tmp_path):
+    out = tmp_path / "boom"
+    result = invoke("sim", CIRCLE, *SHORT, "--set", "controller.outer.k=1.0e4", "--out", out)  # absurd switching gain
+    assert result.exit_code == 3, result.stderr
+    assert "diverged" in result.stdout
+    run = read_run(out / "run.mcap")
+    assert run.end.status == "diverged" and "theta_dot" in run.end.message
+    assert 0 < run.end.sim_time < 0.02
+    n = run.channels["/control"]["u"].shape[0]
+    assert n >= 1 and n == run.channels["/plant"]["theta"].shape[0]  # every tick up to the divergence
+    assert json.loads((out / "metrics.json").read_text())["status"] == "diverged"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_interrupts_with_a_finalized_log(tmp_path, signum):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--out", str(out)],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "run.mcap").exists():  # the loop has started once the log exists
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(0.3)
+        proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "interrupted" in stdout
+    run = read_run(out / "run.mcap")  # strict read: summary and footer present
+    assert run.end.status == "interrupted" and 0 < run.end.sim_time < 2.0
+    n = run.channels["/plant"]["t"].shape[0]
+    assert n >= 1 and run.channels["/plant"]["t"][-1] < run.end.sim_time + 1e-12
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted" and metrics == run.metrics
