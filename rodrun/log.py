@@ -716,13 +716,16 @@ def _read_chunk_messages(f: io.BufferedReader, ci: ChunkIndex, raw: _Raw) -> Non
         if op == 0x05:
             cid, _seq, log_ns = body(buf, start)
             raw.add(cid, log_ns, buf[start + 22 : off])
-        # schema/channel records inside chunks are also in the summary
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):  # other writers may keep these only in chunks
+            rec = (Schema if op == Opcode.SCHEMA else Channel).read(ReadDataStream(io.BytesIO(buf[start:off])))
+            known = raw.schemas if op == Opcode.SCHEMA else raw.channels
+            known.setdefault(rec.id, rec)
 
 
 def _read_linear(f: io.BufferedReader, *, tolerant: bool) -> _Raw:
     """Scan records from the start; with ``tolerant`` stop quietly at the first unreadable one."""
     raw = _Raw()
-    records = StreamReader(f, skip_magic=False).records
+    records = StreamReader(f, skip_magic=False, validate_crcs=True).records
     saw_footer = False
     while True:
         try:

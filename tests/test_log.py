@@ -487,3 +487,41 @@ def test_real_run_round_trip_and_rerun_from_log(tmp_path):
 
     assert len(payloads(first)) == 6 * len(result.channels["/plant"]["t"]) > 0
     assert payloads(first) == payloads(second)
+
+
+@pytest.mark.parametrize("repeat_in_summary", [True, False])
+def test_reads_file_from_stock_mcap_writer(tmp_path, repeat_in_summary):
+    """A file written by mcap.writer.Writer (schemas/channels inside chunks, optionally not
+    repeated in the summary) with protobuf's own serializer reads to the same arrays."""
+    from google.protobuf.descriptor_pool import DescriptorPool
+    from google.protobuf.message_factory import GetMessageClass
+    from mcap.writer import Writer
+
+    from rodrun.log import channel_schema, message_name, run_metadata
+
+    t, chans = fake_run(ticks=30)
+    path = tmp_path / "stock.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=4096, repeat_channels=repeat_in_summary, repeat_schemas=repeat_in_summary)
+        w.start()
+        classes = {}
+        for topic, fields in CHANNELS.items():
+            fds = channel_schema(topic, fields)
+            pool = DescriptorPool()
+            pool.Add(fds.file[0])
+            classes[topic] = GetMessageClass(pool.FindMessageTypeByName(f"rodrun.{message_name(topic)}"))
+            sid = w.register_schema(f"rodrun.{message_name(topic)}", "protobuf", fds.SerializeToString())
+            classes[topic].cid = w.register_channel(topic, "protobuf", sid)
+        w.add_metadata(METADATA_RUN, run_metadata(make_info(), "2024-01-01T00:00:00+00:00"))
+        for k in range(30):
+            for topic, fields in CHANNELS.items():
+                msg = classes[topic](t=t[k], **{name: chans[topic][name][k] for name in fields})
+                ns = round(t[k] * 1e9)
+                w.add_message(classes[topic].cid, ns, msg.SerializeToString(), ns)  # t = 0.0 omitted at k = 0
+        w.finish()
+    run = read_run(path)
+    assert run.spec_yaml == "" and run.info == make_info("")
+    for topic, fields in CHANNELS.items():
+        np.testing.assert_array_equal(run.channels[topic]["t"], t)
+        for name in fields:
+            np.testing.assert_array_equal(run.channels[topic][name], chans[topic][name])
