@@ -79,14 +79,14 @@ def reduced_mass_matrix(rod: RodParams, theta) -> np.ndarray:
     return mass_times(rod, np.asarray(theta, float), np.eye(rod.N))
 
 
-def modal_analysis(rod: RodParams, theta_eq=None, fd_step: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+def modal_analysis(rod: RodParams, theta_eq=None) -> tuple[np.ndarray, np.ndarray]:
     """Natural frequencies (Hz) and damping ratios of the rod linearized about an equilibrium.
 
     theta_eq defaults to the static equilibrium under the rod's gravity (the
     straight rod when unloaded). The tangent stiffness K_eff = -dg/dtheta
-    (elastic + geometric) comes from central differences of the forward
-    dynamics, K_eff = -M_eff d(theta_ddot)/d(theta) (exact at an equilibrium,
-    where g = 0). Frequencies are the undamped ones, K_eff phi = w^2 M_eff phi;
+    (elastic + geometric, from the rod's gravity) is exact: the Jacobian of
+    the static equations. (At an equilibrium g = 0, so this equals
+    -M_eff d(theta_ddot)/d(theta) of the forward dynamics; tests check it.) Frequencies are the undamped ones, K_eff phi = w^2 M_eff phi;
     damping ratios are modal, zeta = phi^T D phi / (2 w) with mass-normalized
     phi and D = b Kt, exact when D is proportional to K_eff (the unloaded
     Kelvin-Voigt rod) and the usual modal approximation otherwise.
@@ -96,16 +96,9 @@ def modal_analysis(rod: RodParams, theta_eq=None, fd_step: float = 1e-6) -> tupl
     theta_eq = np.asarray(theta_eq, float)
     N = rod.N
     Meff = reduced_mass_matrix(rod, theta_eq)
-    zero = np.zeros(N)
-    dadth = np.empty((N, N))
-    for j in range(N):
-        e = np.zeros(N)
-        e[j] = fd_step
-        ap = accelerations(rod, theta_eq + e, zero).theta_ddot
-        am = accelerations(rod, theta_eq - e, zero).theta_ddot
-        dadth[:, j] = (ap - am) / (2 * fd_step)
-    Keff = -Meff @ dadth
-    Keff = 0.5 * (Keff + Keff.T)
+    # exact tangent stiffness of the static equations (elastic + geometric from the dead loads)
+    _, jac = _static_residual(rod, theta_eq, np.outer(rod.node_mass, rod.gravity), np.zeros(N))
+    Keff = -0.5 * (jac + jac.T)
     w2, phi = eigh(Keff, Meff)  # phi^T Meff phi = I
     w = np.sqrt(np.clip(w2, 0.0, None))
     D = rod.b * joint_matrix(N)

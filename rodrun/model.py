@@ -39,6 +39,17 @@ def _non_negative(name: str, value: float) -> float:
     return value
 
 
+def _is_whole(value) -> bool:
+    """True for an integral number (not bool, NaN or inf)."""
+    if isinstance(value, bool):
+        return False
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return False
+    return bool(np.isfinite(f)) and f == int(f)
+
+
 @dataclass(frozen=True)
 class RodParams:
     """Constants of one discrete rod (paper Table I); validated on construction.
@@ -61,7 +72,7 @@ class RodParams:
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
-        if isinstance(self.N, bool) or int(self.N) != self.N or int(self.N) < 1:
+        if not _is_whole(self.N) or int(self.N) < 1:
             raise ParameterError(f"N must be an integer >= 1, got {self.N!r}")
         set_("N", int(self.N))
         set_("EI", _positive("EI", self.EI))
@@ -81,7 +92,7 @@ class RodParams:
         if len(acts) < 1:
             raise ParameterError("actuators must name at least one link, got []")
         for a in acts:
-            if isinstance(a, bool) or int(a) != a or not 1 <= int(a) <= self.N:
+            if not _is_whole(a) or not 1 <= int(a) <= self.N:
                 raise ParameterError(f"actuators: link {a!r} is not in 1..N = 1..{self.N}")
         if len(set(int(a) for a in acts)) != len(acts):
             raise ParameterError(f"actuators: duplicate links in {list(acts)}")

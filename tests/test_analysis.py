@@ -89,11 +89,6 @@ def test_frequencies_equal_exact_linearization():
     np.testing.assert_allclose(unloaded_modes(20)[0][:3], exact_unloaded_frequencies(rod)[:3], rtol=1e-6)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="analysis bug: modal_analysis takes K_eff by central differences with a fixed fd_step = 1e-6; "
-    "the truncation error grows like fd_step^2 N^4 (f_1 off by 8e-5 at N = 160, 1.3e-3 at 320, 2e-2 at 640)",
-)
 def test_frequencies_equal_exact_linearization_at_large_N():
     rod = paper_rod(160)
     np.testing.assert_allclose(unloaded_modes(160)[0][:3], exact_unloaded_frequencies(rod)[:3], rtol=1e-6)

@@ -428,11 +428,6 @@ NON_FINITE_INTEGERS = [
 ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="model bug: RodParams calls int() on N / actuator links before checking finiteness, "
-    "so NaN/inf escape as a bare ValueError/OverflowError that does not name the field",
-)
 @pytest.mark.parametrize(
     "field,changes", NON_FINITE_INTEGERS, ids=[f"{f}={list(c.values())[0]!r}" for f, c in NON_FINITE_INTEGERS]
 )
