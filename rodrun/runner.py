@@ -237,9 +237,7 @@ def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:
     rows.append(("simulated", f"{end.sim_time:.4g} s in {end.wall_time:.3g} s wall, {end.steps} steps"))
     for name in ("tip_error_rms", "tip_error_max", "settle_time", "torque_rms", "torque_peak",
                  "estimation_error_rms", "realtime_factor"):
-        value = outcome.metrics.get(name)
-        if name not in outcome.metrics:
-            continue
-        unit = UNITS.get(name, "")
-        rows.append((name, "-" if value is None else f"{value:.4g} {unit}".rstrip()))
+        if name in outcome.metrics:
+            value = outcome.metrics[name]
+            rows.append((name, "-" if value is None else f"{value:.4g} {UNITS.get(name, '')}".rstrip()))
     return rows

@@ -28,7 +28,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
 
-from .errors import ParameterError, RodrunError, SpecError
+from .errors import ParameterError, SpecError
 from .experiment import (
     PD,
     Arc,
@@ -58,9 +58,6 @@ __all__ = [
     "json_schema",
     "format_validation_error",
 ]
-
-# Integrators accepted until rodrun.integrate.METHODS exists (the lead's registry).
-_FALLBACK_METHODS = ("ros2", "euler", "radau")
 
 Vec2 = tuple[float, float]
 
@@ -448,8 +445,6 @@ def _format_loc(loc: tuple, data: Any) -> str:
             continue
         if el in _TAGS and not (isinstance(node, dict) and el in node):
             continue  # discriminated-union member name, not a field
-        if el in ("function-after", "function-before") or "[" in str(el):
-            continue
         parts.append(("." if parts else "") + str(el))
         node = node.get(el) if isinstance(node, dict) else None
     return "".join(parts) or "(top level)"
@@ -517,14 +512,10 @@ def parse_spec(data: Any, source: str = "spec") -> ExperimentSpec:
 
 
 def _check_method(method: str) -> None:
-    try:
-        from .integrate import METHODS  # the lead's integrator registry
+    from .integrate import METHODS  # the integrator registry
 
-        names = tuple(METHODS)
-    except ImportError:
-        names = _FALLBACK_METHODS
-    if method not in names:
-        raise SpecError(f"sim.method: unknown integrator {method!r} (expected one of: {', '.join(names)})")
+    if method not in METHODS:
+        raise SpecError(f"sim.method: unknown integrator {method!r} (expected one of: {', '.join(METHODS)})")
 
 
 def _models_in(annotation: Any) -> list[type[BaseModel]]:

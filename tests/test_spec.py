@@ -12,7 +12,7 @@ import yaml
 from rodrun.errors import SpecError
 from rodrun.experiment import PD, Arc, SlidingMode, Straight
 from rodrun.model import RodParams, node_positions
-from rodrun.references import Circle, Line, RampIn, Waypoints
+from rodrun.references import Line, RampIn, Waypoints
 from rodrun.spec import (
     ExperimentSpec,
     apply_overrides,
