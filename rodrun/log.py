@@ -879,7 +879,8 @@ def _decode_fast(layout: _Layout, payloads: list[bytes]) -> dict[str, np.ndarray
     out: dict[str, np.ndarray] = {}
 
     def take(off: int, length: int) -> np.ndarray:
-        return np.ascontiguousarray(rows[:, off : off + length]).view(_F64).reshape(T, length // 8)
+        # always a fresh, aligned, writable copy (rows is a read-only view of the payload bytes)
+        return np.array(rows[:, off : off + length], order="C").view(_F64).reshape(T, length // 8)
 
     if layout.t_number is not None and layout.t_number in by_number:
         _, _, off, length = by_number[layout.t_number]

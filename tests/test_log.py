@@ -114,7 +114,7 @@ def test_round_trip_exact(logged):
         assert got["t"].dtype == np.float64
         np.testing.assert_array_equal(got["t"], t)
         for name in fields:
-            assert got[name].dtype == np.float64
+            assert got[name].dtype == np.float64 and got[name].flags.writeable
             assert got[name].shape == chans[topic][name].shape
             np.testing.assert_array_equal(got[name], chans[topic][name])
     assert not run.truncated
