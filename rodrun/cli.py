@@ -207,6 +207,112 @@ def info(
     _run_cli(body)
 
 
+# ------------------------------------------------- metrics, check, plot
+def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> dict:
+    """Metrics of a run log (recomputed from the MCAP), or of a fresh run of a spec."""
+    from .metrics import metrics_from_run
+
+    if target.suffix == ".mcap":
+        if overrides:
+            raise SpecError(f"--set applies to a SPEC, not to the run log {target}")
+        from .log import read_run
+
+        return metrics_from_run(read_run(target))
+    from .runner import run_sim
+    from .spec import load_spec
+
+    outcome = run_sim(load_spec(target, list(overrides)), out=out)
+    print(f"ran {target} -> {outcome.run_dir}", file=sys.stderr)
+    return outcome.metrics
+
+
+@app.command()
+def metrics(
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
+    window: Annotated[Optional[tuple[float, float]], typer.Option(
+        "--window", metavar="T0 T1", help="Metrics window in s (T1 = inf: to the end); default: the spec's.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+) -> None:
+    """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
+
+    def body() -> None:
+        from rich.console import Console
+
+        from .log import read_run
+        from .metrics import metrics_from_run, metrics_json, metrics_table
+
+        win = None if window is None else (window[0], None if math.isinf(window[1]) else window[1])
+        values = metrics_from_run(read_run(run), win)
+        if as_json:
+            sys.stdout.write(metrics_json(values))
+        else:
+            Console().print(metrics_table(values, title=str(run)))
+
+    _run_cli(body)
+
+
+@app.command()
+def check(
+    target: Annotated[Path, typer.Argument(help="A run log (run.mcap), or a SPEC to run first.")],
+    baseline: Annotated[Path, typer.Option("--baseline", "-b", help="Baseline JSON (baselines/NAME.json).")],
+    update: Annotated[bool, typer.Option("--update", help="Rewrite the baseline's values from this run "
+                                         "(tolerances and whys kept).")] = False,
+    set_: SetOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run directory when TARGET is a spec "
+                                                "(default runs/<name>/<stamp>/).")] = None,
+) -> None:
+    """Regression check of a run's metrics against a baseline: exit 0 pass, 1 regression.
+
+    Given a SPEC, runs it first with the baseline's "set" overrides, then any --set.
+    A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
+    """
+
+    def body() -> int:
+        from rich.console import Console
+
+        from .metrics import check as check_metrics
+        from .metrics import load_baseline, report_table, update_baseline
+
+        base = load_baseline(baseline)  # a bad baseline fails before any simulation
+        overrides = [] if target.suffix == ".mcap" else list(base.get("set", [])) + list(set_ or [])
+        if target.suffix == ".mcap" and set_:
+            raise SpecError(f"--set applies to a SPEC, not to the run log {target}")
+        values = _run_metrics(target, overrides, out)
+        console = Console()
+        if update:
+            new = update_baseline(baseline, values)
+            console.print(report_table(check_metrics(values, new), title=f"updated {baseline}"))
+            return 0
+        report = check_metrics(values, base)
+        console.print(report_table(report, title=f"{target} vs {baseline}"))
+        fails = report.failures
+        print("PASS" if report.passed else f"REGRESSION: {', '.join(r.metric for r in fails)}")
+        return 0 if report.passed else 1
+
+    _run_cli(body)
+
+
+@app.command()
+def plot(
+    runs: Annotated[list[Path], typer.Argument(help="One or more run logs (run.mcap), overlaid.")],
+    out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output directory "
+                                                "(default: figures/ next to the first run).")] = None,
+    label: Annotated[Optional[list[str]], typer.Option("--label", help="Legend label per run, in order "
+                                                       "(default: the run names).")] = None,
+) -> None:
+    """Paper-style figures: shapes.png (snapshots), tracking.png (x, y, error), torques.png."""
+
+    def body() -> None:
+        from .log import read_run
+        from .plot import plot_runs
+
+        logged = [read_run(p) for p in runs]
+        for path in plot_runs(logged, label or None, out or runs[0].parent / "figures"):
+            print(path)
+
+    _run_cli(body)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()
