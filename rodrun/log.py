@@ -1131,7 +1131,7 @@ def format_summary(d: Mapping[str, Any]) -> str:
     comp = ", ".join(d["compression"]) or "-"
     chunks = "?" if d["chunk_count"] is None else d["chunk_count"]
     lines.append(
-        f"messages:    {d['message_count']} in {chunks} chunks ({comp}); "
+        f"messages:    {d['message_count']} in {chunks} chunk{'' if chunks == 1 else 's'} ({comp}); "
         f"t = {d['start_time']:.6g} .. {d['end_time']:.6g} s (duration {d['duration']:.6g} s)"
     )
     lines.append("channels:")
