@@ -26,7 +26,7 @@ from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator, model_validator
 
 from .errors import ParameterError, SpecError
 from .experiment import (
@@ -335,13 +335,6 @@ class WaypointsSpec(_RefSpec):
         "clamped", description="Spline end conditions (clamped: at rest at the first and last waypoint)."
     )
 
-    @model_validator(mode="after")
-    def _aligned(self) -> "WaypointsSpec":
-        if len(self.times) != len(self.points):
-            raise ValueError(f"times has {len(self.times)} entries but points has {len(self.points)}")
-        if any(b <= a for a, b in zip(self.times, self.times[1:])):
-            raise ValueError(f"times must be strictly increasing, got {list(self.times)}")
-        return self
 
 
 class CsvSpec(_RefSpec):
@@ -382,12 +375,13 @@ class MetricsSpec(_Spec):
         (0.3, None), description="Metrics time window [start, end], s; end null = end of the run (default: after the transient)."
     )
 
-    @model_validator(mode="after")
-    def _ordered(self) -> "MetricsSpec":
-        start, end = self.window
+    @field_validator("window")
+    @classmethod
+    def _ordered(cls, window: tuple[float, float | None]) -> tuple[float, float | None]:
+        start, end = window
         if start < 0 or (end is not None and end <= start):
-            raise ValueError(f"window must satisfy 0 <= start < end, got {list(self.window)}")
-        return self
+            raise ValueError("must satisfy 0 <= start < end (s)")
+        return window
 
 
 class LogSpec(_Spec):
@@ -426,9 +420,6 @@ class ExperimentSpec(_Spec):
 
 
 # ---------------------------------------------------------- error messages
-_TAGS = {"straight", "arc", "explicit", "pd", "sliding_mode", "circle", "line", "lissajous", "setpoint", "waypoints", "csv"}
-
-
 def _short(value: Any, limit: int = 60) -> str:
     text = json.dumps(value, default=str) if not isinstance(value, str) else repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
@@ -450,13 +441,11 @@ def _format_loc(loc: tuple, data: Any) -> str:
     return "".join(parts) or "(top level)"
 
 
-def _allowed_fields(loc: tuple, data: Any) -> list[str]:
+def _allowed_fields(loc: tuple) -> list[str]:
     """Field names of the model that reported an extra field at `loc` (for the message)."""
     cls: Any = ExperimentSpec
-    node = data
     for el in loc[:-1]:
         if isinstance(el, int):
-            node = node[el] if isinstance(node, (list, tuple)) and -len(node) <= el < len(node) else None
             continue
         if el in _TAGS and isinstance(cls, list):
             cls = next((c for c in cls if _tag_of(c) == el), None)
@@ -467,7 +456,6 @@ def _allowed_fields(loc: tuple, data: Any) -> list[str]:
         element = _is_sequence_of_models(annotation)
         cls = [element] if element is not None else _models_in(annotation)
         cls = cls[0] if len(cls) == 1 else cls
-        node = node.get(el) if isinstance(node, dict) else None
     if isinstance(cls, type) and issubclass(cls, BaseModel):
         return list(cls.model_fields)
     return []
@@ -480,7 +468,7 @@ def format_validation_error(err: ValidationError, data: Any = None) -> str:
     loc = _format_loc(tuple(first["loc"]), data)
     kind = first["type"]
     if kind == "extra_forbidden":
-        allowed = _allowed_fields(tuple(first["loc"]), data)
+        allowed = _allowed_fields(tuple(first["loc"]))
         msg = "unknown field" + (f" (expected one of: {', '.join(allowed)})" if allowed else "")
     elif kind == "union_tag_invalid":
         ctx = first.get("ctx", {})
@@ -538,6 +526,10 @@ def _tag_of(cls: type[BaseModel]) -> str | None:
         if key in cls.model_fields:
             return cls.model_fields[key].default
     return None
+
+
+#: Member names of the discriminated unions: they appear in pydantic error locations, not in the YAML.
+_TAGS = {_tag_of(m) for union in (InitialSpec, OuterSpec, ReferenceSpec) for m in _models_in(union)}
 
 
 def _is_sequence_of_models(annotation: Any) -> type[BaseModel] | None:
