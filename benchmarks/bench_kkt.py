@@ -1,8 +1,9 @@
 """Time one forward-dynamics solve of eq. (11): banded LAPACK vs scipy's sparse spsolve.
 
-    python benchmarks/bench_kkt.py [--sizes 20 40 160 640 2560] [--repeats 7] [--profile]
+    python benchmarks/bench_kkt.py [--sizes 20 40 160 640 2560] [--repeats 9] [--clock wall|cpu] [--profile]
 
-For each N it prints the median wall time per call of
+For each N it prints the median time per call (wall clock, or process CPU time
+with --clock cpu) of
 
   banded       rodrun.model.accelerations (rhs + assembly + dgbtrf + dgbtrs + unpack)
   spsolve      scipy.sparse.linalg.spsolve on the same KKT matrix, already in CSC
@@ -35,24 +36,39 @@ from scipy.sparse.linalg import spsolve  # noqa: E402
 from rodrun.model import KL, KU, RodParams, accelerations, assemble_banded, kkt_rhs, unpack  # noqa: E402
 
 
-def median_time(fn, repeats: int, min_batch_s: float = 0.02) -> float:
-    """Median over `repeats` batches of the per-call wall time (s); batch size adapts to >= min_batch_s."""
+CLOCK = time.perf_counter  # --clock cpu switches to time.process_time
+
+
+def batch_size(fn, min_batch_s: float) -> int:
+    """Calls per timed batch so that one batch lasts >= min_batch_s."""
     fn()  # warm caches (RodParams.structure, imports)
     n = 1
-    while True:
-        t0 = time.perf_counter()
+    while n < 1 << 16:
+        t0 = CLOCK()
         for _ in range(n):
             fn()
-        if time.perf_counter() - t0 >= min_batch_s or n >= 1 << 16:
+        if CLOCK() - t0 >= min_batch_s:
             break
         n *= 2
-    samples = []
+    return n
+
+
+def median_times(fns: dict, repeats: int, min_batch_s: float = 0.02) -> dict[str, float]:
+    """Median per-call wall time (s) of each function over `repeats` rounds.
+
+    Each round times one batch of every function in turn, so a change in the
+    machine's load hits all of them alike and their ratios stay meaningful.
+    """
+    sizes = {name: batch_size(fn, min_batch_s) for name, fn in fns.items()}
+    samples = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        samples.append((time.perf_counter() - t0) / n)
-    return float(np.median(samples))
+        for name, fn in fns.items():
+            n = sizes[name]
+            t0 = CLOCK()
+            for _ in range(n):
+                fn()
+            samples[name].append((CLOCK() - t0) / n)
+    return {name: float(np.median(v)) for name, v in samples.items()}
 
 
 def band_to_coo(ab: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -86,22 +102,25 @@ def bench_size(N: int, repeats: int, rng: np.random.Generator) -> dict[str, floa
     z_sparse = spsolve(K, rhs)
     agree = float(np.linalg.norm(z_sparse - z_banded) / np.linalg.norm(z_banded))
 
-    out = {"N": N, "agree": agree}
-    out["banded"] = median_time(lambda: accelerations(rod, theta, theta_dot, u), repeats)
-    out["spsolve"] = median_time(lambda: spsolve(K, rhs), repeats)
-    out["coo+spsolve"] = median_time(
-        lambda: spsolve(sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsc(), rhs), repeats
-    )
-    # stage breakdown of the banded call
     lu, piv, _ = lapack.dgbtrf(assemble_banded(rod, theta), KL, KU)
-    out["rhs"] = median_time(lambda: kkt_rhs(rod, theta, theta_dot, u), repeats)
-    out["assemble"] = median_time(lambda: assemble_banded(rod, theta), repeats)
-    out["dgbtrf"] = median_time(lambda: lapack.dgbtrf(ab.copy(), KL, KU, overwrite_ab=1), repeats)
-    out["copy"] = median_time(lambda: ab.copy(), repeats)  # subtracted below: dgbtrf overwrites its input
-    out["dgbtrf"] = max(out["dgbtrf"] - out["copy"], 0.0)
-    out["dgbtrs"] = median_time(lambda: lapack.dgbtrs(lu, KL, KU, rhs, piv), repeats)
     z = lapack.dgbtrs(lu, KL, KU, rhs, piv)[0]
-    out["unpack"] = median_time(lambda: unpack(rod, z), repeats)
+    times = median_times(
+        {
+            "banded": lambda: accelerations(rod, theta, theta_dot, u),
+            "spsolve": lambda: spsolve(K, rhs),
+            "coo+spsolve": lambda: spsolve(sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsc(), rhs),
+            # stage breakdown of the banded call
+            "rhs": lambda: kkt_rhs(rod, theta, theta_dot, u),
+            "assemble": lambda: assemble_banded(rod, theta),
+            "dgbtrf+copy": lambda: lapack.dgbtrf(ab.copy(order="F"), KL, KU, overwrite_ab=1),
+            "copy": lambda: ab.copy(order="F"),  # subtracted: dgbtrf overwrites its input
+            "dgbtrs": lambda: lapack.dgbtrs(lu, KL, KU, rhs, piv),
+            "unpack": lambda: unpack(rod, z),
+        },
+        repeats,
+    )
+    out = {"N": N, "agree": agree, **times}
+    out["dgbtrf"] = max(times["dgbtrf+copy"] - times["copy"], 0.0)
     return out
 
 
@@ -112,14 +131,19 @@ def fmt_us(t: float) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[20, 40, 160, 640, 2560])
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--profile", action="store_true", help="cProfile accelerations() at the smallest N")
+    parser.add_argument(
+        "--clock", choices=["wall", "cpu"], default="wall", help="cpu: process CPU time, robust on a shared machine"
+    )
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = time.perf_counter if args.clock == "wall" else time.process_time
     rng = np.random.default_rng(args.seed)
 
     load = os.getloadavg()
-    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}; clock={args.clock}")
     rows = [bench_size(N, args.repeats, rng) for N in args.sizes]
 
     print("\nmedian time per call (us)")
@@ -129,14 +153,14 @@ def main() -> None:
             f"{r['N']:>6} {fmt_us(r['banded'])} {fmt_us(r['spsolve'])} {fmt_us(r['coo+spsolve']):>12}"
             f" {r['spsolve'] / r['banded']:>15.2f} {r['agree']:>9.1e}"
         )
-    print("\nbanded stages (us): rhs = kkt_rhs, assemble = assemble_banded, dgbtrf/dgbtrs = LAPACK, unpack")
-    print(f"{'N':>6} {'rhs':>10} {'assemble':>10} {'dgbtrf':>10} {'dgbtrs':>10} {'unpack':>10} {'LAPACK %':>9}")
+    print("\nbanded stages (us): rhs = kkt_rhs, assemble = assemble_banded, dgbtrf/dgbtrs = LAPACK,")
+    print("unpack = Accelerations from the solution, glue = the rest of accelerations() (asarray, KKTFactor, checks)")
+    stages = ("rhs", "assemble", "dgbtrf", "dgbtrs", "unpack")
+    print(f"{'N':>6}" + "".join(f" {s:>10}" for s in stages) + f" {'glue':>10} {'LAPACK %':>9}")
     for r in rows:
+        glue = r["banded"] - sum(r[s] for s in stages)
         lapack_share = (r["dgbtrf"] + r["dgbtrs"]) / r["banded"]
-        print(
-            f"{r['N']:>6} {fmt_us(r['rhs'])} {fmt_us(r['assemble'])} {fmt_us(r['dgbtrf'])}"
-            f" {fmt_us(r['dgbtrs'])} {fmt_us(r['unpack'])} {100 * lapack_share:>8.0f}%"
-        )
+        print(f"{r['N']:>6}" + "".join(f" {fmt_us(r[s])}" for s in stages) + f" {fmt_us(glue)} {100 * lapack_share:>8.0f}%")
 
     by_n = {r["N"]: r for r in rows}
     if 40 in by_n and 2560 in by_n:
