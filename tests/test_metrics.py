@@ -346,3 +346,83 @@ def test_metrics_from_mcap_equal_in_memory_exactly(tmp_path):
     run2 = read_run(write_mcap(tmp_path / "run2.mcap", ch, end, spec_yaml=spec))
     assert metrics_from_run(run2)["window"] == [0.2, 0.5]
     assert metrics_from_run(run2) == compute_metrics(ch, end, (0.2, 0.5))
+
+
+# ---------------------------------------------------------------- CLI: metrics, check
+@pytest.fixture
+def logged(tmp_path):
+    """A synthetic run logged with the real McapSink: 1 mm constant error after a decay."""
+    T = 800
+    t = np.arange(T) * DT
+    err = np.zeros((T, 2))
+    err[:, 0] = 1e-3 + 9e-3 * np.exp(-t / 0.02)
+    ch = synthetic(err, u=np.tile([0.2, -0.1], (T, 1)))
+    end = RunEnd("completed", float(t[-1]), 0.25, 8000)
+    return write_mcap(tmp_path / "run.mcap", ch, end), compute_metrics(ch, end)
+
+
+def invoke(*args):
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_cli_metrics_json_table_and_window(logged):
+    path, expected = logged
+    res = invoke("metrics", path, "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout) == expected
+    res = invoke("metrics", path)
+    assert res.exit_code == 0 and "tip_error_rms" in res.stdout and "N m" in res.stdout
+    res = invoke("metrics", path, "--json", "--window", "0.1", "inf")
+    assert res.exit_code == 0 and json.loads(res.stdout)["window"] == [0.1, None]
+
+
+def test_cli_check_pass_regress_update(tmp_path, logged):
+    path, m = logged
+    base = tmp_path / "b.json"
+    entries = baseline_for(m, tip_error_rms=(1e-6, 0.02), torque_rms=(1e-6, 0.02), settle_time=(3e-3, 0.0))
+    base.write_text(json.dumps(entries))
+    res = invoke("check", path, "--baseline", base)
+    assert res.exit_code == 0, res.output
+    assert "PASS" in res.stdout and "tip_error_rms" in res.stdout
+    # tighten the baseline 10 % away from the run: a regression, exit 1
+    entries["metrics"]["tip_error_rms"]["value"] = m["tip_error_rms"] * 0.9
+    base.write_text(json.dumps(entries))
+    res = invoke("check", path, "--baseline", base)
+    assert res.exit_code == 1 and "REGRESSION: tip_error_rms" in res.stdout
+    # --update rewrites the value from the run, keeps tolerances; then it passes
+    res = invoke("check", path, "--baseline", base, "--update")
+    assert res.exit_code == 0, res.output
+    back = load_baseline(base)
+    assert back["metrics"]["tip_error_rms"]["value"] == m["tip_error_rms"]
+    assert back["metrics"]["tip_error_rms"]["rel_tol"] == 0.02
+    assert invoke("check", path, "--baseline", base).exit_code == 0
+
+
+def test_cli_bad_inputs_exit_nonzero_with_one_line(tmp_path, logged):
+    path, m = logged
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(baseline_for(m, tip_error_rms=(1e-6, 0.02))))
+    not_mcap = tmp_path / "fake.mcap"
+    not_mcap.write_text("hello")
+    bad_base = tmp_path / "bad.json"
+    bad_base.write_text(json.dumps({"metrics": {"status": {"value": "completed", "why": "x"},
+                                                "tip_error_rms": {"abs_tol": 1, "rel_tol": 0, "why": "x"}}}))
+    cases = [
+        (("metrics", tmp_path / "missing.mcap"), "not found"),
+        (("metrics", not_mcap), "not an MCAP file"),
+        (("check", tmp_path / "missing.mcap", "--baseline", good), "not found"),
+        (("check", not_mcap, "--baseline", good), "not an MCAP file"),
+        (("check", path, "--baseline", tmp_path / "nobase.json"), "baseline file not found"),
+        (("check", path, "--baseline", bad_base), "metrics.tip_error_rms.value is missing"),
+        (("check", path, "--baseline", good, "--set", "sim.dt=1e-4"), "--set applies to a SPEC"),
+        (("plot", not_mcap), "not an MCAP file"),
+    ]
+    for args, words in cases:
+        res = invoke(*args)
+        assert res.exit_code == 2, (args, res.output)
+        assert words in res.stderr and len(res.stderr.strip().splitlines()) == 1, (args, res.stderr)
+        assert "Traceback" not in res.output

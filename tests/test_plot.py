@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from matplotlib import image as mpimg
@@ -125,3 +127,21 @@ def test_fallback_period_and_bad_labels(tmp_path):
         plot_runs([run], ["a", "b"], tmp_path / "g")
     with pytest.raises(PlotError):
         plot_runs([], None, tmp_path / "g")
+
+
+def test_cli_plot_writes_three_pngs(tmp_path):
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    a = write_synthetic_run(tmp_path / "a.mcap")
+    b = write_synthetic_run(tmp_path / "b.mcap", sign=-1.0)
+    res = CliRunner().invoke(app, ["plot", str(a), str(b), "-o", str(tmp_path / "figs"),
+                                   "--label", "SMC", "--label", "PD"])
+    assert res.exit_code == 0, res.output
+    printed = [line for line in res.stdout.splitlines() if line.endswith(".png")]
+    assert len(printed) == 3
+    for p in printed:
+        assert_png(Path(p))
+    res = CliRunner().invoke(app, ["plot", str(a), "--label", "x", "--label", "y"])
+    assert res.exit_code == 2 and "2 labels for 1 runs" in res.stderr
