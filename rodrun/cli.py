@@ -123,13 +123,28 @@ def sim(
     out: Annotated[Optional[Path], typer.Option("--out", help="Run directory to create "
                                                 "(default runs/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the run directory.")] = False,
+    rerun: Annotated[Optional[str], typer.Option("--rerun", metavar="MODE", help="Also stream live to Rerun "
+                     "(60 frames per simulated second): spawn | connect[=URL] | serve | save=PATH.")] = None,
 ) -> None:
     """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
     Exit code 0 completed, 2 bad spec (nothing written), 3 diverged, 130 interrupted
     (SIGINT/SIGTERM: the log is finalized with status interrupted).
     """
-    _run_cli(lambda: _sim(spec, set_ or [], out, quiet))
+
+    def body() -> int:
+        if rerun is None:
+            return _sim(spec, set_ or [], out, quiet)
+        from .viz import RerunSink, parse_rerun_option, serve_until_interrupted
+
+        mode, target = parse_rerun_option(rerun)
+        sink = RerunSink(mode, target)
+        code = _sim(spec, set_ or [], out, quiet, extra_sinks=[sink])
+        if mode == "serve" and sink.connection is not None:
+            serve_until_interrupted(sink.connection)
+        return code
+
+    _run_cli(body)
 
 
 # ------------------------------------------------------------ validate
@@ -203,6 +218,45 @@ def info(
 
         summary = summarize(run)
         print(json.dumps(summary, indent=2, default=str) if as_json else format_summary(summary))
+
+    _run_cli(body)
+
+
+# -------------------------------------------------------------- replay
+@app.command()
+def replay(
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap); only this file is read, nothing is re-simulated.")],
+    save: Annotated[Optional[Path], typer.Option("--save", metavar="OUT.rrd", help="Write a Rerun recording file.")] = None,
+    serve: Annotated[bool, typer.Option("--serve", help="Serve the web viewer on localhost until Ctrl-C.")] = False,
+    connect: Annotated[Optional[str], typer.Option("--connect", metavar="URL", help="Send to a running viewer, "
+                       "e.g. rerun+http://127.0.0.1:9876/proxy.")] = None,
+    spawn: Annotated[bool, typer.Option("--spawn", help="Spawn the native viewer (default when a display exists).")] = False,
+    t_from: Annotated[Optional[float], typer.Option("--from", metavar="T", help="Start of the time window, s.")] = None,
+    t_to: Annotated[Optional[float], typer.Option("--to", metavar="T", help="End of the time window, s.")] = None,
+    web_port: Annotated[int, typer.Option("--web-port", help="HTTP port of the web viewer (--serve).")] = 9090,
+    grpc_port: Annotated[int, typer.Option("--grpc-port", help="gRPC port (--serve, --spawn).")] = 9876,
+) -> None:
+    """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time.
+
+    Without a mode flag the native viewer is spawned when a display is available;
+    otherwise it exits 1 saying to use --save or --serve.
+    """
+
+    def body() -> None:
+        from .viz import replay as replay_run
+
+        chosen = [(m, t) for m, t, on in (("save", str(save) if save else None, save is not None),
+                                           ("serve", None, serve), ("connect", connect, connect is not None),
+                                           ("spawn", None, spawn)) if on]
+        if len(chosen) > 1:
+            raise ViewerError("choose one of --save, --serve, --connect, --spawn")
+        mode, target = chosen[0] if chosen else (None, None)
+        conn = replay_run(run, mode=mode, target=target, t_from=t_from, t_to=t_to,
+                          web_port=web_port, grpc_port=grpc_port)
+        if conn.mode == "save":
+            print(conn.path)
+        elif conn.mode in ("connect", "spawn"):
+            print(f"sent to the Rerun viewer at {conn.url}")
 
     _run_cli(body)
 

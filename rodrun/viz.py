@@ -48,6 +48,7 @@ from __future__ import annotations
 import os
 import shutil
 import socket
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -112,11 +113,15 @@ def estimation_errors(
     """
     tip = np.linalg.norm(plant[:, -1] - estimate[:, -1], axis=-1)
     n_p, n_m = plant.shape[1] - 1, estimate.shape[1] - 1
-    frac = np.arange(n_m + 1) / n_m * n_p  # model nodes in plant-node units
-    lo = np.minimum(np.floor(frac).astype(int), n_p - 1)
-    w = (frac - lo)[None, :, None]
-    plant_at = (1.0 - w) * plant[:, lo] + w * plant[:, lo + 1]
-    shape = np.sqrt(np.mean(np.sum((estimate - plant_at) ** 2, axis=-1), axis=-1))
+    if n_p % n_m == 0:  # model nodes coincide with plant nodes (the usual case): no interpolation
+        plant_at = plant[:, :: n_p // n_m]
+    else:
+        frac = np.arange(n_m + 1) / n_m * n_p  # model nodes in plant-node units
+        lo = np.minimum(np.floor(frac).astype(int), n_p - 1)
+        w = (frac - lo)[None, :, None]
+        plant_at = (1.0 - w) * plant[:, lo] + w * plant[:, lo + 1]
+    d = estimate - plant_at
+    shape = np.sqrt(np.einsum("tnk,tnk->t", d, d) / (n_m + 1))
     return tip, shape
 
 
@@ -232,6 +237,28 @@ class TraceHistory:
         return cls(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
 
 
+def _strips_column(points: np.ndarray, strip_lengths: np.ndarray, strips_per_row: int = 1):
+    """A LineStrips2D:strips column built straight in Arrow (rerun's per-strip Python path is slow).
+
+    points: (P, 2) m, all strips back to back; strip_lengths: (S,) points per
+    strip; strips_per_row: strips in each frame (S must be a multiple).
+    """
+    import pyarrow as pa
+
+    rr = _rr()
+    from rerun.components import LineStrip2DBatch
+
+    arrow_type = LineStrip2DBatch._ARROW_DATATYPE  # list<fixed_size_list<float32 not null>[2] not null>
+    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1))
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=arrow_type.value_type)
+    offsets = np.concatenate([[0], np.cumsum(strip_lengths)]).astype(np.int32)
+    strips = pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
+    rows = len(strip_lengths) // strips_per_row
+    return rr.ComponentColumn(
+        rr.LineStrips2D.descriptor_strips(), LineStrip2DBatch(strips), lengths=np.full(rows, strips_per_row)
+    )
+
+
 def log_frames(
     rec,
     info: RunInfo,
@@ -263,13 +290,13 @@ def log_frames(
     plant = rod_points(channels["/plant"]["x"], channels["/plant"]["y"])  # (T, Np+1, 2)
     estimate = rod_points(channels["/estimate"]["x"], channels["/estimate"]["y"])
     n_p, n_m = plant.shape[1], estimate.shape[1]
-    send("/world/plant", rr.LineStrips2D.columns(strips=plant))
+    send("/world/plant", [_strips_column(plant.reshape(-1, 2), np.full(T, n_p))])
     send("/world/plant/nodes", rr.Points2D.columns(positions=plant.reshape(-1, 2)).partition(np.full(T, n_p)))
     links = np.asarray(info.actuators_plant, int)
     if len(links):
         act = np.stack([plant[:, links - 1], plant[:, links]], axis=2)  # (T, a, 2 nodes, 2)
-        send("/world/plant/actuated", rr.LineStrips2D.columns(strips=act.reshape(-1, 2, 2)).partition(np.full(T, len(links))))
-    send("/world/estimate", rr.LineStrips2D.columns(strips=estimate))
+        send("/world/plant/actuated", [_strips_column(act.reshape(-1, 2), np.full(T * len(links), 2), len(links))])
+    send("/world/estimate", [_strips_column(estimate.reshape(-1, 2), np.full(T, n_m))])
     send("/world/estimate/nodes", rr.Points2D.columns(positions=estimate.reshape(-1, 2)).partition(np.full(T, n_m)))
     sensed = np.asarray(channels["/sensors"]["position"], float)
     if sensed.shape[1]:
@@ -287,12 +314,12 @@ def log_frames(
     all_tip = np.concatenate([hist.tip, y_true[:, :2]])
     all_ref = np.concatenate([hist.ref, r[:, :2]])
     pts, lengths = trace_strips(all_t, all_tip, len(hist.t))
-    send("/world/tip_trace", rr.LineStrips2D.columns(strips=np.split(pts, np.cumsum(lengths)[:-1])))
+    send("/world/tip_trace", [_strips_column(pts, lengths)])
     if history is None:
         rec.log("/world/reference/path", rr.LineStrips2D(strips=[path_strip(r[:, :2])]), static=True)
     else:
         strips = [path_strip(all_ref[: len(hist.t) + k + 1]) for k in range(T)]
-        send("/world/reference/path", rr.LineStrips2D.columns(strips=strips))
+        send("/world/reference/path", [_strips_column(np.concatenate(strips), np.array([len(p) for p in strips]))])
 
     for j, c in enumerate(output_components(info)):
         scalars(f"/plots/tip/{c}", y_true[:, j])
@@ -499,6 +526,11 @@ class RerunSink:
             raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
         if not (fps > 0 and np.isfinite(fps)):
             raise ViewerError(f"rerun fps must be a positive number, got {fps}")
+        if mode == "spawn":  # fail before the run starts, not at its first sample
+            if not display_available():
+                raise ViewerError("no display (DISPLAY/WAYLAND_DISPLAY unset) to spawn the viewer: use --rerun save=PATH or --rerun serve")
+            if viewer_executable() is None:
+                raise ViewerError("Rerun viewer binary not found: use --rerun save=PATH or --rerun serve")
         self.mode, self.target, self.fps = mode, target, float(fps)
         self.web_port, self.grpc_port = web_port, grpc_port
         self.connection: Connection | None = None
@@ -512,7 +544,7 @@ class RerunSink:
         self._info = info
         self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port)
         if self.connection.url and self.mode == "serve":
-            print(f"Rerun web viewer: {self.connection.url}", flush=True)
+            print(f"Rerun web viewer: {self.connection.url}", file=sys.stderr, flush=True)
 
     def write(self, t: float, sample: Sample) -> None:
         if t + 1e-12 < self._next_t:
@@ -581,13 +613,18 @@ def replay(
     if mode == "save":
         conn.rec.disconnect()
     elif mode == "serve" and block:
-        print(f"Rerun web viewer: {conn.url}  (Ctrl-C to stop)", flush=True)
-        try:
-            while True:
-                time.sleep(3600)
-        except KeyboardInterrupt:
-            pass
+        serve_until_interrupted(conn)
     return conn
+
+
+def serve_until_interrupted(conn: Connection) -> None:
+    """Keep this process (and so the gRPC + web servers) alive until Ctrl-C."""
+    print(f"Rerun web viewer: {conn.url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        print("stopped serving", flush=True)
 
 
 _REQUIRED = ("/plant", "/estimate", "/sensors", "/reference", "/output", "/control")
