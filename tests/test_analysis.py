@@ -84,23 +84,18 @@ def exact_unloaded_frequencies(rod: RodParams) -> np.ndarray:
     return np.sqrt(w2) / (2 * math.pi)
 
 
-def test_frequencies_equal_exact_linearization():
-    rod = paper_rod(20)
-    np.testing.assert_allclose(unloaded_modes(20)[0][:3], exact_unloaded_frequencies(rod)[:3], rtol=1e-6)
+@pytest.mark.parametrize("N", [20, 160])
+def test_frequencies_equal_exact_linearization(N):
+    """modal_analysis solves the exact linearized problem; 1e-6 leaves room for the
+    eigensolver's conditioning (~ N^4 eps) and catches a finite-difference stiffness
+    (its error grows like step^2 N^4: 8e-5 at N = 160 with step 1e-6)."""
+    rod = paper_rod(N)
+    np.testing.assert_allclose(unloaded_modes(N)[0][:3], exact_unloaded_frequencies(rod)[:3], rtol=1e-6)
 
 
-def test_frequencies_equal_exact_linearization_at_large_N():
-    rod = paper_rod(160)
-    np.testing.assert_allclose(unloaded_modes(160)[0][:3], exact_unloaded_frequencies(rod)[:3], rtol=1e-6)
-
-
-def test_damping_ratios_are_stiffness_proportional():
-    """Kelvin-Voigt damping D = (BI/EI) K on the unloaded rod: zeta_n = (BI/EI) omega_n / 2.
-
-    (modal_analysis' own omega enters both sides; their ratio is phi^T K phi / phi^T K_fd phi,
-    so the tolerance is that of its finite-difference stiffness at N = 20, see above.)
-    """
-    N = 20
+@pytest.mark.parametrize("N", [20, 160])
+def test_damping_ratios_are_stiffness_proportional(N):
+    """Kelvin-Voigt damping D = (BI/EI) K on the unloaded rod: zeta_n = (BI/EI) omega_n / 2."""
     f, zeta = unloaded_modes(N)
     rod = paper_rod(N)
     omega = 2 * math.pi * f
