@@ -10,7 +10,8 @@ with --clock cpu) of
                (converted once, outside the timing): the solve alone
   coo+spsolve  CSC assembly from COO triplets + spsolve
 
-and the stage breakdown of the banded call. Targets (issue 2): t(2560)/t(40) <= 80
+and the stage breakdown of the banded call (public API: kkt_rhs, KKTFactor, solve,
+unpack), with LAPACK dgbtrf + dgbtrs on assemble_banded's matrix for reference. Targets (issue 2): t(2560)/t(40) <= 80
 (O(N) scaling) and banded faster than spsolve at every N.
 BLAS runs single-threaded unless OPENBLAS_NUM_THREADS is set (the KKT band is too
 narrow for threads to help; on a shared machine the pool only adds contention).
@@ -33,7 +34,16 @@ import scipy.sparse as sp  # noqa: E402
 from scipy.linalg import lapack  # noqa: E402
 from scipy.sparse.linalg import spsolve  # noqa: E402
 
-from rodrun.model import KL, KU, RodParams, accelerations, assemble_banded, kkt_rhs, unpack  # noqa: E402
+from rodrun.model import (  # noqa: E402
+    KL,
+    KU,
+    KKTFactor,
+    RodParams,
+    accelerations,
+    assemble_banded,
+    kkt_rhs,
+    unpack,
+)
 
 
 CLOCK = time.perf_counter  # --clock cpu switches to time.process_time
@@ -103,24 +113,28 @@ def bench_size(N: int, repeats: int, rng: np.random.Generator) -> dict[str, floa
     agree = float(np.linalg.norm(z_sparse - z_banded) / np.linalg.norm(z_banded))
 
     lu, piv, _ = lapack.dgbtrf(assemble_banded(rod, theta), KL, KU)
-    z = lapack.dgbtrs(lu, KL, KU, rhs, piv)[0]
+    factor = KKTFactor(rod, theta)
+    z = factor.solve(rhs)
     times = median_times(
         {
             "banded": lambda: accelerations(rod, theta, theta_dot, u),
             "spsolve": lambda: spsolve(K, rhs),
             "coo+spsolve": lambda: spsolve(sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsc(), rhs),
-            # stage breakdown of the banded call
+            # stages of accelerations(), through the public API
             "rhs": lambda: kkt_rhs(rod, theta, theta_dot, u),
+            "factor": lambda: KKTFactor(rod, theta),
+            "solve": lambda: factor.solve(rhs),
+            "unpack": lambda: unpack(rod, z),
+            # reference: LAPACK on assemble_banded's matrix (dgbtrf overwrites its input: copy subtracted)
             "assemble": lambda: assemble_banded(rod, theta),
             "dgbtrf+copy": lambda: lapack.dgbtrf(ab.copy(order="F"), KL, KU, overwrite_ab=1),
-            "copy": lambda: ab.copy(order="F"),  # subtracted: dgbtrf overwrites its input
+            "copy": lambda: ab.copy(order="F"),
             "dgbtrs": lambda: lapack.dgbtrs(lu, KL, KU, rhs, piv),
-            "unpack": lambda: unpack(rod, z),
         },
         repeats,
     )
     out = {"N": N, "agree": agree, **times}
-    out["dgbtrf"] = max(times["dgbtrf+copy"] - times["copy"], 0.0)
+    out["lapack"] = max(times["dgbtrf+copy"] - times["copy"], 0.0) + times["dgbtrs"]
     return out
 
 
@@ -153,14 +167,17 @@ def main() -> None:
             f"{r['N']:>6} {fmt_us(r['banded'])} {fmt_us(r['spsolve'])} {fmt_us(r['coo+spsolve']):>12}"
             f" {r['spsolve'] / r['banded']:>15.2f} {r['agree']:>9.1e}"
         )
-    print("\nbanded stages (us): rhs = kkt_rhs, assemble = assemble_banded, dgbtrf/dgbtrs = LAPACK,")
-    print("unpack = Accelerations from the solution, glue = the rest of accelerations() (asarray, KKTFactor, checks)")
-    stages = ("rhs", "assemble", "dgbtrf", "dgbtrs", "unpack")
-    print(f"{'N':>6}" + "".join(f" {s:>10}" for s in stages) + f" {'glue':>10} {'LAPACK %':>9}")
+    print("\nstages of accelerations() (us): rhs = kkt_rhs, factor = KKTFactor() (assembly + LU),")
+    print("solve = KKTFactor.solve, unpack = Accelerations from z, glue = the rest (asarray, calls);")
+    print("reference: assemble = assemble_banded, lapack = dgbtrf + dgbtrs on that matrix")
+    stages = ("rhs", "factor", "solve", "unpack")
+    print(f"{'N':>6}" + "".join(f" {s:>10}" for s in stages) + f" {'glue':>10} {'glue %':>7} {'assemble':>10} {'lapack':>10}")
     for r in rows:
         glue = r["banded"] - sum(r[s] for s in stages)
-        lapack_share = (r["dgbtrf"] + r["dgbtrs"]) / r["banded"]
-        print(f"{r['N']:>6}" + "".join(f" {fmt_us(r[s])}" for s in stages) + f" {fmt_us(glue)} {100 * lapack_share:>8.0f}%")
+        print(
+            f"{r['N']:>6}" + "".join(f" {fmt_us(r[s])}" for s in stages)
+            + f" {fmt_us(glue)} {100 * glue / r['banded']:>6.0f}% {fmt_us(r['assemble'])} {fmt_us(r['lapack'])}"
+        )
 
     by_n = {r["N"]: r for r in rows}
     if 40 in by_n and 2560 in by_n:
