@@ -193,13 +193,13 @@ def log_static(rec, info: RunInfo) -> None:
         rr.Points2D.from_fields(colors=ESTIMATE_COLOR, radii=pt(2.5), draw_order=34.0),
         static=True,
     )
-    rec.log("/world/sensors", rr.Points2D.from_fields(colors=SENSOR_COLOR, radii=pt(5.0), draw_order=35.0), static=True)
+    rec.log("/world/sensors", rr.Points2D.from_fields(colors=SENSOR_COLOR, radii=pt(4.0), draw_order=37.0), static=True)
     rec.log(
-        "/world/reference", rr.Points2D.from_fields(colors=REFERENCE_COLOR, radii=pt(6.0), draw_order=36.0), static=True
+        "/world/reference", rr.Points2D.from_fields(colors=REFERENCE_COLOR, radii=pt(5.5), draw_order=36.0), static=True
     )
     rec.log(
         "/world/reference/path",
-        rr.LineStrips2D.from_fields(colors=REFERENCE_COLOR, radii=pt(1.0), draw_order=10.0),
+        rr.LineStrips2D.from_fields(colors=REFERENCE_COLOR, radii=pt(1.0), draw_order=25.0),
         static=True,
     )
     rec.log("/world/tip_trace", rr.LineStrips2D.from_fields(colors=TRACE_COLOR, radii=pt(1.5), draw_order=20.0), static=True)
@@ -516,29 +516,50 @@ def parse_rerun_option(value: str) -> tuple[str, str | None]:
 class RerunSink:
     """Sink (rodrun.channels.Sink) that streams a running simulation to Rerun.
 
-    Frames are decimated to ``fps`` per simulated second: a sample is sent only
-    when its sim time reaches the next frame time (the first and the last
-    sample are always sent). Each kept frame goes through :func:`log_frames`.
+    Frames are decimated to ``fps`` per simulated second: a sample becomes a
+    frame only when its sim time reaches the next frame time (the first and
+    the last sample always do). Frames go out through :func:`log_frames`, in
+    one column batch per ``min_interval`` of wall time (default 0.1 s): the
+    cost of a send barely depends on its row count, so this bounds the
+    overhead on fast runs while a slow run still sends every frame at once.
+
+    mode/target: as :func:`open_recording`. Construction fails (ViewerError)
+    before the run when spawn cannot work (no display or no viewer binary).
     """
 
-    def __init__(self, mode: str = "spawn", target: str | None = None, fps: float = 60.0, *, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT):
+    def __init__(
+        self,
+        mode: str = "spawn",
+        target: str | None = None,
+        fps: float = 60.0,
+        *,
+        min_interval: float = 0.1,
+        web_port: int = DEFAULT_WEB_PORT,
+        grpc_port: int = DEFAULT_GRPC_PORT,
+    ):
         if mode not in MODES:
             raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
         if not (fps > 0 and np.isfinite(fps)):
             raise ViewerError(f"rerun fps must be a positive number, got {fps}")
         if mode == "spawn":  # fail before the run starts, not at its first sample
             if not display_available():
-                raise ViewerError("no display (DISPLAY/WAYLAND_DISPLAY unset) to spawn the viewer: use --rerun save=PATH or --rerun serve")
+                raise ViewerError(
+                    "no display (DISPLAY/WAYLAND_DISPLAY unset) to spawn the viewer: use --rerun save=PATH or --rerun serve"
+                )
             if viewer_executable() is None:
                 raise ViewerError("Rerun viewer binary not found: use --rerun save=PATH or --rerun serve")
         self.mode, self.target, self.fps = mode, target, float(fps)
+        self.min_interval = float(min_interval)
         self.web_port, self.grpc_port = web_port, grpc_port
         self.connection: Connection | None = None
         self._info: RunInfo | None = None
         self._history = TraceHistory.empty()
         self._next_t = -np.inf
-        self._pending: tuple[float, Sample] | None = None  # last sample not sent yet
+        self._last_sample: tuple[float, Sample] | None = None  # newest sample, if it is not a frame
+        self._frames: list[tuple[float, Sample]] = []  # frames not sent yet
+        self._last_send = -np.inf  # wall clock
         self.frames_sent = 0
+        self.sends = 0
 
     def start(self, info: RunInfo) -> None:
         self._info = info
@@ -548,27 +569,41 @@ class RerunSink:
 
     def write(self, t: float, sample: Sample) -> None:
         if t + 1e-12 < self._next_t:
-            self._pending = (t, sample)
+            self._last_sample = (t, sample)
             return
-        self._send(t, sample)
+        self._last_sample = None
+        self._frames.append((t, {name: {f: np.array(v, float) for f, v in fields.items()} for name, fields in sample.items()}))
         period = 1.0 / self.fps
         self._next_t = (np.floor(t / period + 1e-9) + 1.0) * period
+        if time.perf_counter() - self._last_send >= self.min_interval:
+            self._flush()
 
-    def _send(self, t: float, sample: Sample) -> None:
+    def _flush(self) -> None:
+        if not self._frames:
+            return
         assert self.connection is not None and self._info is not None, "RerunSink.write before start"
-        frame = {
-            name: {"t": np.array([t]), **{f: np.asarray(v, float)[None, :] for f, v in fields.items()}}
-            for name, fields in sample.items()
+        first = self._frames[0][1]
+        stacked = {
+            name: {
+                "t": np.array([t for t, _ in self._frames]),
+                **{f: np.stack([np.atleast_1d(s[name][f]) for _, s in self._frames]) for f in fields},
+            }
+            for name, fields in first.items()
         }
-        self._history = log_frames(self.connection.rec, self._info, frame, history=self._history)
-        self._pending = None
-        self.frames_sent += 1
+        self._history = log_frames(self.connection.rec, self._info, stacked, history=self._history)
+        self.frames_sent += len(self._frames)
+        self.sends += 1
+        self._frames = []
+        self._last_send = time.perf_counter()
 
     def finish(self, end: RunEnd) -> None:
         if self.connection is None:
             return
-        if self._pending is not None:
-            self._send(*self._pending)
+        if self._last_sample is not None:  # the final state is always shown
+            t, sample = self._last_sample
+            self._frames.append((t, sample))
+            self._last_sample = None
+        self._flush()
         rec = self.connection.rec
         log_end(rec, end)
         rec.flush()

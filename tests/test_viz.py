@@ -226,11 +226,12 @@ def test_estimation_errors_match_direct_formula():
     np.testing.assert_allclose(shape_c, 0, atol=1e-15)
 
 
-def test_live_sink_in_save_mode_gives_same_layout_decimated(tmp_path):
+@pytest.mark.parametrize("min_interval", [0.0, 1e9], ids=["frame-by-frame", "batched"])
+def test_live_sink_in_save_mode_gives_same_layout_decimated(tmp_path, min_interval):
     info, end, ch = synthetic_run(duration=0.5, dt=1e-3)
     replayed = read_rrd(channels_to_rrd(tmp_path, info, end, ch))
     out = tmp_path / "live.rrd"
-    sink = viz.RerunSink("save", str(out), fps=60.0)
+    sink = viz.RerunSink("save", str(out), fps=60.0, min_interval=min_interval)
     sink.start(info)
     t = ch["/plant"]["t"]
     for k, tk in enumerate(t):
@@ -248,6 +249,7 @@ def test_live_sink_in_save_mode_gives_same_layout_decimated(tmp_path):
         expected.append(t[-1])
     np.testing.assert_allclose(times, expected, atol=1e-9)
     assert sink.frames_sent == len(expected)
+    assert sink.sends == (len(expected) if min_interval == 0.0 else 2)  # batched: first frame, then the rest
     for tk, row in zip(times, strips):
         k = int(np.argmin(np.abs(t - tk)))
         np.testing.assert_allclose(np.array(row[0])[:, 0], ch["/plant"]["x"][k], atol=1e-7)
@@ -273,6 +275,8 @@ def test_mode_errors_are_viewer_errors(monkeypatch, tmp_path):
         viz.resolve_mode(None)
     with pytest.raises(ViewerError, match="display"):
         viz.open_recording(info, "spawn", None)
+    with pytest.raises(ViewerError, match="display"):
+        viz.RerunSink("spawn")  # before the run starts
     with pytest.raises(ViewerError, match="does not exist"):
         viz.open_recording(info, "save", str(tmp_path / "nope" / "x.rrd"))
     with pytest.raises(ViewerError, match="rerun"):
