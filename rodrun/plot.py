@@ -12,7 +12,9 @@ PNGs:
 ``tracking.png``  reference vs output x(t) and y(t), and the tip-error norm on a
                   log scale (paper Figs. 6-7, top).
 ``torques.png``   one panel per actuator: control torque u_j(t), N m
-                  (paper Figs. 6-7, bottom).
+                  (paper Figs. 6-7, bottom); the y range covers the torques from
+                  the metrics window's start on, a larger start-up peak is clipped
+                  (and its size printed in the panel).
 
 Several runs are overlaid (tracking, torques) with a legend. Figures are
 built on :class:`matplotlib.figure.Figure` directly (Agg canvas, no pyplot, no
@@ -90,6 +92,18 @@ def _snapshot_indices(t: np.ndarray, period: float) -> np.ndarray:
     start = max(t[finite[0]], t_end - period)
     targets = np.linspace(start, t_end, SNAPSHOTS, endpoint=False) + (t_end - start) / SNAPSHOTS
     return np.unique(np.clip(np.searchsorted(t, targets), 0, finite[-1]))
+
+
+def _view_start(run: Any) -> float:
+    """Start of the metrics window recorded in the run's spec (default 0.3 s), capped to the run's end."""
+    from .metrics import DEFAULT_WINDOW, window_from_spec
+
+    try:
+        t0 = (window_from_spec(getattr(run.info, "spec_yaml", "")) or DEFAULT_WINDOW)[0]
+    except RodrunError:
+        t0 = DEFAULT_WINDOW[0]
+    t = _get(run, "/control", "t")
+    return min(t0, float(t[-1])) if t is not None and t.size else t0
 
 
 def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
@@ -172,8 +186,30 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path
             axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=label)
             link = f" (link {acts[j]})" if j < len(acts) else ""
             axes[j].set_ylabel(f"$\\tau_{j + 1}${link} (N m)", fontsize=8)
+    # the start-up transient can peak 100x above the steady torques: scale the axes to the
+    # post-transient part (t >= the metrics window start) and say what was clipped
+    t_view = min(_view_start(r) for r in runs)
     for j, ax in enumerate(axes):
         ax.grid(True, alpha=0.3)
+        steady, peak = [], 0.0
+        for run in runs:
+            t, u = _get(run, "/control", "t"), _get(run, "/control", "u")
+            if t is None or u is None or j >= u.shape[1]:
+                continue
+            uj = u[:, j][np.isfinite(u[:, j])]
+            tj = t[np.isfinite(u[:, j])]
+            if uj.size:
+                peak = max(peak, float(np.max(np.abs(uj))))
+                steady.append(uj[tj >= t_view])
+        steady = np.concatenate(steady) if steady else np.array([])
+        if steady.size:
+            lo, hi = float(steady.min()), float(steady.max())
+            pad = 0.15 * max(hi - lo, 1e-9)
+            if peak > max(abs(lo), abs(hi)) + 2 * pad:
+                ax.set_ylim(lo - pad, hi + pad)
+                ax.text(0.01, 0.97, f"start-up peak {peak:.3g} N m clipped", transform=ax.transAxes,
+                        fontsize=7, va="top", color="0.35",
+                        bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.0))
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(fontsize=7, loc="upper right", ncol=min(len(runs), 4))
     fig.savefig(path)

@@ -22,7 +22,7 @@ reference:
 """
 
 
-def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml=SPEC):
+def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml=SPEC, spike=0.0):
     """A rod swinging so its tip circles (0, 0.24) at 5 Hz with a decaying error; logged to MCAP."""
     L = 0.275
     info = RunInfo(name=path.stem, seed=0, N_plant=N, N_model=N, L_plant=L, L_model=L,
@@ -41,6 +41,8 @@ def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml
         r = np.array([0.03 * np.cos(w), 0.24 + 0.03 * np.sin(w)])
         e = 0.02 * np.exp(-t / 0.05) * np.array([1.0, -0.5]) + 1e-5
         u = sign * np.array([0.05 * np.sin(w), 0.1 * np.cos(w)])
+        if abs(t - 0.01) < dt / 2:
+            u = u + spike  # a start-up transient
         zeros = np.zeros(2)
         sample = {
             "/plant": {"theta": theta, "theta_dot": np.zeros(N), "x": x, "y": y},
@@ -145,3 +147,16 @@ def test_cli_plot_writes_three_pngs(tmp_path):
         assert_png(Path(p))
     res = CliRunner().invoke(app, ["plot", str(a), "--label", "x", "--label", "y"])
     assert res.exit_code == 2 and "2 labels for 1 runs" in res.stderr
+
+
+def test_torque_axes_clip_a_start_up_spike(tmp_path, monkeypatch):
+    figures = []
+    real = plot._new_figure
+    monkeypatch.setattr(plot, "_new_figure", lambda h: figures.append(real(h)) or figures[-1])
+    run = read_run(write_synthetic_run(tmp_path / "s.mcap", spike=50.0))
+    plot_runs([run], ["spiky"], tmp_path / "fig")
+    torques = figures[2]
+    for ax, amplitude in zip(torques.axes, (0.05, 0.1)):
+        lo, hi = ax.get_ylim()
+        assert hi < 2 * amplitude and lo > -2 * amplitude  # scaled to the steady torques, not the 50 N m spike
+        assert any("start-up peak 50" in t.get_text() for t in ax.texts)
