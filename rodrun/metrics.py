@@ -264,7 +264,7 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
         a = _as_2d(a)
         mask = _window_mask(t[: a.shape[0]], window)
         if not mask.any():
-            last = f"{t[-1]!r} s" if t.size else "no samples"
+            last = f"{float(t[-1])!r} s" if t.size else "no samples"
             return None, f"no samples in window {window_txt} (last sample {last}, status {end.status})"
         w = a[: mask.size][mask]
         if not np.all(np.isfinite(w)):
@@ -296,7 +296,7 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
             put(
                 "settle_time",
                 st,
-                f"error norm above {settle_threshold!r} m at the last sample (t = {t_all[norm_all.size - 1]!r} s): not settled",
+                f"error norm above {settle_threshold!r} m at the last sample (t = {float(t_all[norm_all.size - 1])!r} s): not settled",
             )
 
     # -- torques (pooled over actuators: symmetric under mirror images)
@@ -560,6 +560,8 @@ def _fmt(value: Any) -> str:
         return "null"
     if isinstance(value, float):
         return f"{value:.6g}"
+    if isinstance(value, (list, tuple)):  # the window: [t0, t1], t1 None = end of run
+        return "[" + ", ".join("end" if v is None else _fmt(v) for v in value) + "]"
     return str(value)
 
 
@@ -585,9 +587,16 @@ def report_table(report: CheckReport, title: str = "baseline check"):
     table = Table(title=title)
     for col in ("metric", "baseline", "now", "tolerance", "verdict"):
         table.add_column(col, justify="left" if col in ("metric", "verdict") else "right")
+    notes: list[str] = []
     for r in report.rows:
         verdict = "[green]pass[/green]" if r.verdict == "pass" else f"[bold red]{r.verdict}[/bold red]"
         tol = "exact" if r.tolerance is None else f"±{r.tolerance:.3g}"
-        now = _fmt(r.now) + (f" ({r.note})" if r.note else "")
+        now = _fmt(r.now)
+        if r.note:
+            if r.note not in notes:
+                notes.append(r.note)
+            now += f" [{notes.index(r.note) + 1}]"
         table.add_row(r.metric, _fmt(r.baseline), now, tol, verdict)
+    if notes:
+        table.caption = "  ".join(f"[{i}] {n}" for i, n in enumerate(notes, 1))
     return table
