@@ -112,7 +112,11 @@ def test_damping_ratio_holds_with_rotary_inertia_and_other_damping():
 
 
 def state_space_jacobian(rod: RodParams, theta_eq: np.ndarray, step: float = 1e-6) -> np.ndarray:
-    """d(theta_dot, theta_ddot)/d(theta, theta_dot) (2N, 2N) by central differences of accelerations."""
+    """d(theta_dot, theta_ddot)/d(theta, theta_dot) (2N, 2N) by central differences of accelerations.
+
+    Exact in theta_dot (gamma is even in theta_dot); in theta the truncation error grows
+    like step^2 N^4 relative to the first mode (~2e-8 at N = 20, step = 1e-6).
+    """
     N = rod.N
     Jac = np.zeros((2 * N, 2 * N))
     Jac[:N, N:] = np.eye(N)
