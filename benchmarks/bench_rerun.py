@@ -31,6 +31,13 @@ def best_of(n: int, fn) -> float:
     return min(times)
 
 
+def timed(fn) -> tuple[float, float]:
+    """(wall s, process CPU s): CPU time includes Rerun's own threads and is robust to a shared machine."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
 def bench_replay(mcap: Path, tmp: Path) -> None:
     from rodrun import viz
     from rodrun.log import read_run
@@ -78,16 +85,20 @@ def bench_live(spec_path: Path, duration: float, tmp: Path) -> None:
         sinks.append(sink)
         simulate(exp, [sink], name=spec.name)
 
+    import rerun  # noqa: F401  (import once, outside the timings)
+
     # interleave to share the machine's load fairly between the two
-    t_without, t_with = [], []
+    runs_without, runs_with = [], []
     for _ in range(2):
-        t_without.append(best_of(1, without))
-        t_with.append(best_of(1, with_rerun))
-    a, b = min(t_without), min(t_with)
+        runs_without.append(timed(without))
+        runs_with.append(timed(with_rerun))
+    (wa, ca), (wb, cb) = min(runs_without), min(runs_with)
     print(f"live streaming, {spec_path.name} for {duration:g} s simulated (best of 2, interleaved):")
-    print(f"  simulate, no sinks                 {a:7.2f} s")
-    print(f"  simulate + RerunSink(save, 60 fps) {b:7.2f} s   ({sinks[-1].frames_sent} frames sent)")
-    print(f"  overhead                           {100 * (b - a) / a:+7.1f} %   (target < 25 %)")
+    print(f"  simulate, no sinks                 {wa:7.2f} s wall  {ca:7.2f} s CPU")
+    print(f"  simulate + RerunSink(save, 60 fps) {wb:7.2f} s wall  {cb:7.2f} s CPU"
+          f"   ({sinks[-1].frames_sent} frames in {sinks[-1].sends} sends)")
+    print(f"  overhead                           {100 * (wb - wa) / wa:+7.1f} % wall {100 * (cb - ca) / ca:+7.1f} % CPU"
+          "   (target < 25 %)")
 
 
 def main() -> int:
