@@ -297,3 +297,27 @@ def test_serve_on_busy_port_is_a_viewer_error():
         busy = s.getsockname()[1]
         with pytest.raises(ViewerError, match=f"port {busy} is in use"):
             viz.open_recording(info, "serve", None, grpc_port=busy, web_port=busy)
+
+
+def test_cli_replay_save_window_and_errors(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    info, end, ch = synthetic_run(duration=0.2)
+    mcap = write_mcap(tmp_path / "run.mcap", info, end, ch)
+    out = tmp_path / "cli.rrd"
+    runner = CliRunner()
+    res = runner.invoke(app, ["replay", str(mcap), "--save", str(out), "--from", "0.05", "--to", "0.1"])
+    assert res.exit_code == 0, res.output
+    t_ns, _ = read_rrd(out)["/world/plant"]["LineStrips2D:strips"]
+    t = ch["/plant"]["t"]
+    np.testing.assert_array_equal(t_ns, np.rint(t[(t >= 0.05) & (t <= 0.1)] * 1e9).astype(np.int64))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    res = runner.invoke(app, ["replay", str(mcap)])
+    assert res.exit_code == 1 and "--save" in res.output and "Traceback" not in res.output
+    res = runner.invoke(app, ["replay", str(tmp_path / "missing.mcap"), "--save", str(out)])
+    assert res.exit_code == 2 and "log error" in res.output
+    res = runner.invoke(app, ["replay", str(mcap), "--save", str(out), "--serve"])
+    assert res.exit_code == 1 and "choose one of" in res.output
