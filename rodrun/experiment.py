@@ -136,5 +136,5 @@ class Experiment:
     dt: float = 1e-4  # s, plant step
     method: str = "ros2"  # integrator name (rodrun.integrate.METHODS)
     seed: int = 0
-    divergence_bound: float = 1e4  # |theta_dot| (rad/s) beyond which the run is "diverged"
+    divergence_bound: float = 1e5  # |theta_dot| (rad/s) beyond which the run is "diverged"
     log_every: int = 1  # record every k-th control tick

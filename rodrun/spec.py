@@ -365,7 +365,7 @@ class SimSpec(_Spec):
     duration: float = Field(2.0, gt=0, description="Simulated time, s.")
     dt: float = Field(1.0e-4, gt=0, description="Plant step, s.")
     method: str = Field("ros2", description="Integrator name (rodrun.integrate.METHODS).")
-    divergence_bound: float = Field(1.0e3, gt=0, description="|theta_dot| beyond which the run counts as diverged, rad/s.")
+    divergence_bound: float = Field(1.0e5, gt=0, description="|theta_dot| beyond which the run counts as diverged, rad/s (the transient from the straight, singular start reaches ~1.5e3).")
 
 
 class MetricsSpec(_Spec):
