@@ -35,3 +35,9 @@ class ViewerError(RodrunError):
     """Rerun viewer could not be spawned / connected / served."""
 
     exit_code = 1
+
+
+class ViewerUsageError(ViewerError):
+    """A malformed Rerun option (--rerun value, mode, URL, fps): bad input."""
+
+    exit_code = 2

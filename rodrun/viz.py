@@ -57,7 +57,7 @@ from typing import Literal, Mapping
 import numpy as np
 
 from .channels import RunEnd, RunInfo, Sample
-from .errors import LogError, ViewerError
+from .errors import LogError, ViewerError, ViewerUsageError
 
 TIMELINE = "sim_time"
 APPLICATION_ID = "rodrun"
@@ -418,7 +418,7 @@ def resolve_mode(mode: str | None) -> str:
     """None -> 'spawn' when a display and the viewer exist; otherwise a ViewerError saying how to view."""
     if mode is not None:
         if mode not in MODES:
-            raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+            raise ViewerUsageError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
         return mode
     if not display_available():
         raise ViewerError("no display (DISPLAY/WAYLAND_DISPLAY unset): use --save out.rrd or --serve (web viewer)")
@@ -461,7 +461,7 @@ def open_recording(
     try:
         if mode == "save":
             if not target:
-                raise ViewerError("save mode needs an output path (save=PATH or --save PATH)")
+                raise ViewerUsageError("save mode needs an output path (save=PATH or --save PATH)")
             out = Path(target)
             if out.parent and not out.parent.exists():
                 raise ViewerError(f"cannot save Rerun recording to {target}: directory {out.parent} does not exist")
@@ -470,7 +470,7 @@ def open_recording(
         elif mode == "connect":
             url = target or f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
             if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-                raise ViewerError(f"connect URL {url!r} must look like rerun+http://HOST:PORT/proxy")
+                raise ViewerUsageError(f"connect URL {url!r} must look like rerun+http://HOST:PORT/proxy")
             rec.connect_grpc(url, default_blueprint=blueprint)
             conn.url = url
         elif mode == "spawn":
@@ -490,7 +490,7 @@ def open_recording(
             rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=grpc_url)
             conn.url = f"http://127.0.0.1:{web_port}/?url={grpc_url}"
         else:
-            raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+            raise ViewerUsageError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
     except ViewerError:
         raise
     except (RuntimeError, ValueError, OSError) as exc:  # rerun_bindings raise these
@@ -505,11 +505,11 @@ def parse_rerun_option(value: str) -> tuple[str, str | None]:
     mode, _, target = value.partition("=")
     mode = mode.strip()
     if mode not in MODES:
-        raise ViewerError(f"--rerun {value!r}: expected spawn, connect[=URL], serve or save=PATH")
+        raise ViewerUsageError(f"--rerun {value!r}: expected spawn, connect[=URL], serve or save=PATH")
     if mode == "save" and not target:
-        raise ViewerError(f"--rerun {value!r}: save needs a path, e.g. save=run.rrd")
+        raise ViewerUsageError(f"--rerun {value!r}: save needs a path, e.g. save=run.rrd")
     if mode in ("serve",) and target:
-        raise ViewerError(f"--rerun {value!r}: serve takes no value")
+        raise ViewerUsageError(f"--rerun {value!r}: serve takes no value")
     return mode, (target or None)
 
 
@@ -538,9 +538,9 @@ class RerunSink:
         grpc_port: int = DEFAULT_GRPC_PORT,
     ):
         if mode not in MODES:
-            raise ViewerError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+            raise ViewerUsageError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
         if not (fps > 0 and np.isfinite(fps)):
-            raise ViewerError(f"rerun fps must be a positive number, got {fps}")
+            raise ViewerUsageError(f"rerun fps must be a positive number, got {fps}")
         if mode == "spawn":  # fail before the run starts, not at its first sample
             if not display_available():
                 raise ViewerError(
