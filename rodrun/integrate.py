@@ -31,16 +31,23 @@ from typing import Callable, ClassVar, Protocol
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from . import kernels as _kern
 from .errors import ParameterError
 from .model import (
     KKTFactor,
     RodParams,
+    _load_args,
+    _vector_arg,
     accelerations,
     kkt_rhs,
     mass_times,
     stiffness_times,
 )
 from .outputs import OutputMap
+
+
+def _singular(info: int) -> np.linalg.LinAlgError:
+    return np.linalg.LinAlgError(f"KKT matrix is singular (dgbtrf info={info})")
 
 
 class StepContext(Protocol):
@@ -72,6 +79,8 @@ class _EulerStep:
     __slots__ = ("rod", "theta", "theta_dot", "dt", "fac", "extra")
 
     def __init__(self, rod, theta, theta_dot, dt):
+        if _kern.ENABLED:  # the fused kernel takes contiguous float64 state
+            theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
         self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, dt
         self.fac = KKTFactor(rod, theta, implicit=dt)
         # F(theta_{n+1}, w_{n+1}) = F_n - K (dt w_n + dt^2 a) - D dt a: the -dt K w_n part
@@ -79,6 +88,13 @@ class _EulerStep:
 
     def advance(self, u=None, f_ext=None, l_ext=None):
         rod = self.rod
+        if _kern.ENABLED:  # rhs, solve and update in one compiled call
+            st = rod.structure
+            ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
+            th1, w1 = np.empty(rod.N), np.empty(rod.N)
+            _kern.euler_advance(self.fac.abT, self.fac.piv, st.consts, st.gravity_force, st.act, self.theta,
+                                self.theta_dot, float(self.dt), ua, fa, la, self.extra, th1, w1)
+            return th1, w1
         z = self.fac.solve(kkt_rhs(rod, self.theta, self.theta_dot, u, f_ext, l_ext, self.extra))
         w1 = self.theta_dot + self.dt * z[rod.structure.th]
         return self.theta + self.dt * w1, w1
@@ -104,6 +120,8 @@ class _Ros2Step:
     __slots__ = ("rod", "theta", "theta_dot", "dt", "c", "S")
 
     def __init__(self, rod, theta, theta_dot, dt):
+        if _kern.ENABLED:  # the fused kernels take contiguous float64 state
+            theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
         self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, dt
         self.c = _GAMMA * dt
         # S = M_eff + c D + c^2 K, the W-matrix (I - gamma dt W) in KKT form
@@ -127,6 +145,16 @@ class _Ros2Step:
         return k1t, k1w, k2t, k2w
 
     def advance(self, u=None, f_ext=None, l_ext=None):
+        if _kern.ENABLED:  # both stages (incl. the stage-2 factorization) in one compiled call
+            rod = self.rod
+            st = rod.structure
+            ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
+            th1, w1 = np.empty(rod.N), np.empty(rod.N)
+            info = _kern.ros2_advance(self.S.abT, self.S.piv, st.consts, st.node_mass, st.gravity_force, st.act,
+                                      self.theta, self.theta_dot, float(self.dt), float(self.c), ua, fa, la, th1, w1)
+            if info != 0:
+                raise _singular(info)
+            return th1, w1
         k1t, k1w, k2t, k2w = self._stages(u, f_ext, l_ext)
         dt = self.dt
         return self.theta + dt * (1.5 * k1t + 0.5 * k2t), self.theta_dot + dt * (1.5 * k1w + 0.5 * k2w)
@@ -139,6 +167,14 @@ class _Ros2Step:
         which is frozen at the step start (an O(dt) relative error in J).
         """
         rod, th, w, dt, c = self.rod, self.theta, self.theta_dot, self.dt, self.c
+        if _kern.ENABLED and type(out) is OutputMap and out.rod is rod:
+            # the same computation in two compiled calls (OutputMap's velocity and Jacobians inlined)
+            st = rod.structure
+            th1, w1 = self.advance(None, f_ext, l_ext)
+            ydd0, J = np.empty(out.m), np.empty((out.m, rod.m))
+            _kern.ros2_output_sensitivity(self.S.abT, self.S.piv, st.consts, st.node_mass, st.act, th, w, th1, w1,
+                                          float(dt), float(c), int(out.node), bool(out.with_angle), ydd0, J)
+            return ydd0, J
         th1, w1 = self.advance(None, f_ext, l_ext)
         ydd0 = (out.velocity(th1, w1) - out.velocity(th, w)) / dt
         B = rod.structure.B

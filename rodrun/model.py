@@ -19,10 +19,58 @@ from functools import cached_property
 import numpy as np
 from scipy.linalg import lapack
 
+from . import kernels as _kern
 from .errors import ParameterError
 
 KL = KU = 5  # half-bandwidths of the interleaved KKT matrix
 _LDAB = 2 * KL + KU + 1  # LAPACK band storage rows (kl extra rows for pivoting fill)
+# Each public numerical function below has two implementations with the same arithmetic:
+# compiled kernels (rodrun.kernels, when kernels.ENABLED) and the numpy/LAPACK reference
+# (_*_reference), which the tests compare and RODRUN_NO_JIT=1 selects.
+
+
+def _f64(x) -> np.ndarray:
+    """x as a C-contiguous float64 array (no copy when it already is one): the kernels' only type."""
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def _vector_arg(rod: "RodParams", x) -> np.ndarray:
+    """theta / theta_dot (N,) for a kernel; anything else fails loudly (kernels do not bounds-check)."""
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    if a.shape != (rod.N,):
+        raise ValueError(f"expected a link vector of shape ({rod.N},), got shape {a.shape}")
+    return a
+
+
+def _load_args(rod: "RodParams", u, f_ext, l_ext, extra=None):
+    """Optional loads as kernel arguments: (m,), (N, 2), (N,), (N,) arrays, empty when absent.
+
+    Broadcasting follows the reference's numpy arithmetic (e.g. one (2,) force on every node).
+    """
+    N = rod.N
+    if u is None:
+        ua = _kern.EMPTY1
+    else:
+        ua = np.asarray(u, dtype=np.float64)
+        if ua.ndim != 1 or ua.shape[0] < rod.m:
+            raise ValueError(f"u must hold {rod.m} actuator moments, got shape {ua.shape}")
+        ua = np.ascontiguousarray(ua[: rod.m])
+    fa = _kern.EMPTY2 if f_ext is None else _broadcast(f_ext, (N, 2))
+    la = _kern.EMPTY1 if l_ext is None else _broadcast(l_ext, (N,))
+    ea = _kern.EMPTY1 if extra is None else _broadcast(extra, (N,))
+    return ua, fa, la, ea
+
+
+def _broadcast(x, shape) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != shape:
+        a = np.broadcast_to(a, shape)
+    return np.ascontiguousarray(a)
+
+
+def _implicit_weight(rod: "RodParams", implicit: float) -> float:
+    """w = c b + c^2 k of the implicit theta-theta term (see assemble_banded)."""
+    return implicit * rod.b + implicit * implicit * rod.k
 
 
 def _positive(name: str, value: float) -> float:
@@ -148,6 +196,14 @@ def tangents(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def node_positions(rod: RodParams, theta: np.ndarray) -> np.ndarray:
     """Node positions p_0..p_N, (N+1, 2) m, by the recursion of eq. (6)."""
+    if _kern.ENABLED:
+        p = np.empty((rod.N + 1, 2))
+        _kern.node_positions(_vector_arg(rod, theta), rod.structure.consts, rod.base[0], rod.base[1], p)
+        return p
+    return _node_positions_reference(rod, theta)
+
+
+def _node_positions_reference(rod: RodParams, theta: np.ndarray) -> np.ndarray:
     c, s = tangents(theta)
     p = np.empty((rod.N + 1, 2))
     p[0] = rod.base[:2]
@@ -158,6 +214,14 @@ def node_positions(rod: RodParams, theta: np.ndarray) -> np.ndarray:
 
 def node_velocities(rod: RodParams, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
     """Node velocities pdot_0..pdot_N, (N+1, 2) m/s, eq. (6) differentiated (base at rest)."""
+    if _kern.ENABLED:
+        v = np.empty((rod.N + 1, 2))
+        _kern.node_velocities(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), rod.structure.consts, v)
+        return v
+    return _node_velocities_reference(rod, theta, theta_dot)
+
+
+def _node_velocities_reference(rod: RodParams, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
     c, s = tangents(theta)
     v = np.zeros((rod.N + 1, 2))
     v[1:, 0] = -rod.h * np.cumsum(s * theta_dot)
@@ -170,6 +234,19 @@ def mass_times(rod: RodParams, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
 
     T (3N x N) maps link rates to maximal velocities; v is (N,) or (N, k).
     """
+    if _kern.ENABLED:
+        v = np.asarray(v, dtype=np.float64)
+        V = _f64(v if v.ndim == 2 else v.reshape(-1, 1))
+        if V.shape[0] != rod.N:
+            raise ValueError(f"mass_times: v must have {rod.N} rows, got shape {v.shape}")
+        out = np.empty(V.shape)
+        st = rod.structure
+        _kern.mass_times(_vector_arg(rod, theta), V, st.consts, st.node_mass, out)
+        return out if v.ndim == 2 else out[:, 0]
+    return _mass_times_reference(rod, theta, v)
+
+
+def _mass_times_reference(rod: RodParams, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
     c, s = tangents(theta)
     h = rod.h
     v2 = v if v.ndim == 2 else v[:, None]
@@ -186,6 +263,18 @@ def mass_times(rod: RodParams, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def stiffness_times(rod: RodParams, x: np.ndarray, coeff: float) -> np.ndarray:
     """coeff * Kt x, with Kt = tridiag(-1, 2, -1) and Kt[N-1, N-1] = 1 (eqs. 7-8)."""
+    if _kern.ENABLED:
+        x = np.asarray(x, dtype=np.float64)
+        X = _f64(x if x.ndim == 2 else x.reshape(-1, 1))
+        if X.shape[0] < 1:
+            raise ValueError("stiffness_times: x must have at least one row")
+        out = np.empty(X.shape)
+        _kern.stiffness_times(X, float(coeff), out)
+        return out if x.ndim == 2 else out[:, 0]
+    return _stiffness_times_reference(rod, x, coeff)
+
+
+def _stiffness_times_reference(rod: RodParams, x: np.ndarray, coeff: float) -> np.ndarray:
     x2 = x if x.ndim == 2 else x[:, None]
     out = 2.0 * x2
     out[-1] = x2[-1]
@@ -248,6 +337,10 @@ class _KKTStructure:
         for col, link in enumerate(rod.actuators):
             B[link - 1, col] = 1.0
         self.B = B  # (N, m), theta rows of the B matrix of eq. (11)
+        # constants in the kernels' packed form (rodrun.kernels.H, K, B, J, THETA0)
+        self.consts = np.array([rod.h, rod.k, rod.b, rod.J, rod.base[2]])
+        self.node_mass = np.ascontiguousarray(rod.node_mass)
+        self.act = np.array(rod.actuators, dtype=np.int64) - 1  # 0-based actuated links
 
 
 def assemble_banded(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) -> np.ndarray:
@@ -258,6 +351,15 @@ def assemble_banded(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) ->
     Entry (r, c) of the matrix lives at ab[KL + KU + r - c, c]; the
     state-dependent entries are written through strided views (fast).
     """
+    if _kern.ENABLED:
+        st = rod.structure
+        abT = np.empty((st.n, _LDAB))
+        _kern.assemble(abT, _vector_arg(rod, theta), st.consts, st.node_mass, _implicit_weight(rod, implicit))
+        return abT.T
+    return _assemble_banded_reference(rod, theta, implicit)
+
+
+def _assemble_banded_reference(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) -> np.ndarray:
     st = rod.structure
     ab = st.template.copy(order="F")
     h = rod.h
@@ -269,7 +371,7 @@ def assemble_banded(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) ->
     ab[d - 3, 4::5] = hc
     ab[d + 4, 0::5] = -hs
     ab[d + 3, 1::5] = hc
-    w = implicit * rod.b + implicit * implicit * rod.k
+    w = _implicit_weight(rod, implicit)
     if w != 0.0:
         ab[d, 4::5] = rod.J + w * st.kt_diag
         if rod.N > 1:
@@ -279,21 +381,48 @@ def assemble_banded(rod: RodParams, theta: np.ndarray, implicit: float = 0.0) ->
 
 
 class KKTFactor:
-    """LU factors of one banded KKT matrix; solve() takes several right-hand sides."""
+    """LU factors of one banded KKT matrix; solve() takes several right-hand sides.
 
-    __slots__ = ("rod", "lu", "piv", "theta", "implicit")
+    lu (2 KL + KU + 1, 5N) Fortran-ordered and piv (5N,) int32 0-based are in
+    LAPACK dgbtrf form on either path (the kernels port dgbtf2/dgbtrs); abT = lu.T
+    is the C-ordered view the kernels take.
+    """
+
+    __slots__ = ("rod", "lu", "piv", "theta", "implicit", "abT")
 
     def __init__(self, rod: RodParams, theta: np.ndarray, implicit: float = 0.0) -> None:
         self.rod = rod
         self.theta = theta
         self.implicit = implicit
-        lu, piv, info = lapack.dgbtrf(assemble_banded(rod, theta, implicit), KL, KU, overwrite_ab=1)
+        if _kern.ENABLED:
+            st = rod.structure
+            abT = np.empty((st.n, _LDAB))
+            piv = np.empty(st.n, dtype=np.int32)
+            info = _kern.assemble_factor(
+                abT, piv, _vector_arg(rod, theta), st.consts, st.node_mass, _implicit_weight(rod, implicit)
+            )
+            lu = abT.T
+        else:
+            lu, piv, info = lapack.dgbtrf(_assemble_banded_reference(rod, theta, implicit), KL, KU, overwrite_ab=1)
+            abT = lu.T
         if info != 0:
             raise np.linalg.LinAlgError(f"KKT matrix is singular (dgbtrf info={info})")
-        self.lu, self.piv = lu, piv
+        self.lu, self.piv, self.abT = lu, piv, abT
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve for (5N,) or (5N, k) right-hand sides in the interleaved ordering."""
+        if _kern.ENABLED:
+            rhs = np.asarray(rhs, dtype=np.float64)
+            n = self.abT.shape[0]
+            if rhs.ndim not in (1, 2) or rhs.shape[0] != n:
+                raise ValueError(f"KKTFactor.solve: right-hand side must have {n} rows, got shape {rhs.shape}")
+            if rhs.ndim == 1:
+                x = rhs.copy()
+                _kern.gbtrs_vec(self.abT, self.piv, x)
+                return x
+            X = rhs.T.copy()  # (k, 5N) C-ordered: one contiguous right-hand side per row, never the caller's
+            _kern.gbtrs(self.abT, self.piv, X)
+            return X.T
         x, info = lapack.dgbtrs(self.lu, KL, KU, rhs, self.piv)
         if info != 0:
             raise np.linalg.LinAlgError(f"dgbtrs failed (info={info})")
@@ -358,6 +487,17 @@ def kkt_rhs(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, th
     gamma_i = h theta_dot_i^2 (cos, sin) (base at rest, so p0_ddot = 0).
     theta_extra (N,) is added to the theta rows (used by implicit steps).
     """
+    if _kern.ENABLED:
+        st = rod.structure
+        ua, fa, la, ea = _load_args(rod, u, f_ext, l_ext, theta_extra)
+        r = np.empty(st.n)
+        _kern.kkt_rhs(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.gravity_force, st.act,
+                      ua, fa, la, ea, r)
+        return r
+    return _kkt_rhs_reference(rod, theta, theta_dot, u, f_ext, l_ext, theta_extra)
+
+
+def _kkt_rhs_reference(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, theta_extra=None):
     N = rod.N
     r = np.empty((N, 5))
     w2 = rod.h * theta_dot * theta_dot
