@@ -129,8 +129,9 @@ def test_factor_and_solve_equal_lapack_and_dense(rng, N, rhoI, implicit):
     b = rng.normal(size=(N, 2))
     rhs = np.zeros((5 * N, 2))
     rhs[4::5] = b
-    assert rel(on_path(True, fac.solve_theta, b), X_from := np.linalg.solve(A, rhs)[4::5]) <= TOL
-    assert rel(on_path(True, fac.solve_theta, b[:, 0]), X_from[:, 0]) <= TOL
+    theta_dense = np.linalg.solve(A, rhs)[4::5]
+    assert rel(on_path(True, fac.solve_theta, b), theta_dense) <= TOL
+    assert rel(on_path(True, fac.solve_theta, b[:, 0]), theta_dense[:, 0]) <= TOL
 
 
 @pytest.mark.parametrize("n", [1, 4, 11, 12, 60])
