@@ -47,8 +47,13 @@ def outer_loop(outer: OuterLoop, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.nd
 
 def damped_pseudo_inverse(J: np.ndarray, residual: np.ndarray, beta: float) -> np.ndarray:
     """u = (J^T J + beta I)^-1 J^T (a - ydd0), eq. (13); J (m, m), residual (m,)."""
-    m = J.shape[1]
-    return np.linalg.solve(J.T @ J + beta * np.eye(m), J.T @ residual)
+    A = J.T @ J
+    b = J.T @ residual
+    if A.shape == (2, 2):  # closed form: the common case, and ~10x cheaper than a LAPACK call
+        a11, a12, a21, a22 = A[0, 0] + beta, A[0, 1], A[1, 0], A[1, 1] + beta
+        det = a11 * a22 - a12 * a21
+        return np.array([a22 * b[0] - a12 * b[1], a11 * b[1] - a21 * b[0]]) / det
+    return np.linalg.solve(A + beta * np.eye(A.shape[0]), b)
 
 
 def observer_forces(
@@ -63,10 +68,10 @@ def observer_forces(
 ) -> np.ndarray:
     """Virtual forces g_i = Ld (z_dot_i - p~dot_i) + Lp (z_i - p~_i) of eq. (16), as (N, 2) on nodes 1..N.
 
-    sensed_nodes (k,) model node numbers 1..N; est_pos/est_vel (N+1, 2) estimated
+    sensed_nodes (k,) distinct model node numbers 1..N; est_pos/est_vel (N+1, 2) estimated
     node positions/velocities; z_pos/z_vel (k, 2) measurements.
     """
     f = np.zeros((N, 2))
     idx = np.asarray(sensed_nodes)
-    np.add.at(f, idx - 1, Ld * (z_vel - est_vel[idx]) + Lp * (z_pos - est_pos[idx]))
+    f[idx - 1] = Ld * (z_vel - est_vel[idx]) + Lp * (z_pos - est_pos[idx])  # nodes are distinct
     return f

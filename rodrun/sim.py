@@ -102,8 +102,8 @@ def simulate(
         raise ParameterError(f"plant.actuators: the plant has {plant.m} actuators, the model {m}")
     out_plant = OutputMap(plant, map_node(out_model.node, model.N, plant.N), out_model.with_angle)
     sensed_model = np.array(obs.sensed_nodes or (model.N,), dtype=int)
-    if np.any(sensed_model < 1) or np.any(sensed_model > model.N):
-        raise ParameterError(f"observer.sensed_nodes must be model nodes in 1..{model.N}, got {list(sensed_model)}")
+    if np.any(sensed_model < 1) or np.any(sensed_model > model.N) or len(set(sensed_model)) != len(sensed_model):
+        raise ParameterError(f"observer.sensed_nodes must be distinct model nodes in 1..{model.N}, got {list(sensed_model)}")
     sensed_plant = np.array([map_node(i, model.N, plant.N) for i in sensed_model], dtype=int)
     limit = None
     if ctrl.torque_limit is not None:
@@ -180,7 +180,7 @@ def simulate(
                     v_pl = node_velocities(plant, theta, theta_dot)
                     z_pos = p_pl[sensed_plant] + sens.position_noise * rng.standard_normal((k, 2)) if sens.position_noise else p_pl[sensed_plant]
                     z_vel = v_pl[sensed_plant] + sens.velocity_noise * rng.standard_normal((k, 2)) if sens.velocity_noise else v_pl[sensed_plant]
-                    y_true_now = out_plant.value(theta)
+                    y_true_now = p_pl[out_plant.node] if not out_model.with_angle else np.append(p_pl[out_plant.node], theta[out_plant.node - 1])
                     if out_sensed.size:
                         y_meas = z_pos[out_sensed[0]].copy()
                         y_dot_meas = z_vel[out_sensed[0]].copy()
@@ -192,7 +192,7 @@ def simulate(
                         y_dot_meas = out_plant.velocity(theta, theta_dot)
                         if sens.velocity_noise:
                             y_dot_meas = y_dot_meas + np.concatenate([sens.velocity_noise * rng.standard_normal(2), np.zeros(m - 2)])
-                y_true = out_plant.value(theta)
+                y_true = p_pl[out_plant.node] if not out_model.with_angle else np.append(p_pl[out_plant.node], theta[out_plant.node - 1])
                 r, r_dot, r_ddot = exp.reference.evaluate(t)
                 # --- outer loop on the measured output
                 a, s = outer_loop(ctrl.outer, y_meas - r, y_dot_meas - r_dot, r_ddot)
@@ -244,8 +244,8 @@ def simulate(
                             f_ext[node] += force
                     theta, theta_dot = integ.begin(plant, theta, theta_dot, exp.dt).advance(u_applied, f_ext)
                     steps += 1
-                if not (np.all(np.isfinite(theta_dot)) and np.max(np.abs(theta_dot)) <= exp.divergence_bound
-                        and np.all(np.isfinite(est_dot)) and np.max(np.abs(est_dot)) <= exp.divergence_bound):
+                # NaN fails every comparison, so one reduction per state catches non-finite values too
+                if not (np.abs(theta_dot).max() <= exp.divergence_bound and np.abs(est_dot).max() <= exp.divergence_bound):
                     status = "diverged"
                     message = f"state left the bound |theta_dot| <= {exp.divergence_bound:g} rad/s at t = {t + Tc:.6g} s"
                     t += Tc

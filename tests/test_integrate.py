@@ -155,10 +155,12 @@ def test_output_map_matches_step(name):
     rel = np.abs(J - J_fd).max() / np.abs(J_fd).max()
     print(f"{name}: |J - J_fd| / |J_fd| = {rel:.2e}")
     assert rel < 1e-3
-    if name == "ros2":  # ydd0 is the step itself with u = 0
-        np.testing.assert_allclose(ydd0, ydd(np.zeros(rod.m)), rtol=1e-9, atol=1e-9)
-    else:  # C q_ddot of the implicit system vs the velocity difference: O(dt)
-        np.testing.assert_allclose(ydd0, ydd(np.zeros(rod.m)), rtol=2e-2, atol=1e-3 * np.abs(ydd0).max())
+    # ydd0 is the step itself with u = 0 (velocity level, both methods)
+    np.testing.assert_allclose(ydd0, ydd(np.zeros(rod.m)), rtol=1e-9, atol=1e-9)
+    if name == "euler":  # the paper-style C q_ddot of the same implicit KKT system agrees to O(dt)
+        ydd0_kkt, J_kkt = ctx.kkt_output_map(out)
+        assert np.abs(J_kkt - J_fd).max() / np.abs(J_fd).max() < 1e-3
+        np.testing.assert_allclose(ydd0_kkt, ydd0, rtol=2e-2, atol=1e-3 * np.abs(ydd0).max())
 
 
 def test_no_constraint_drift():
