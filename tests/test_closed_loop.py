@@ -223,7 +223,6 @@ def test_invalid_initial_and_sensing():
         simulate(replace(exp, observer=ObserverParams(sensed_nodes=(0,))))
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("N", [40, 80])
 def test_finer_models_track_with_consistent_form(N):
     """Acceptance: the circle with model N = 40 and 80 at default settings meets the bounds."""
@@ -233,8 +232,19 @@ def test_finer_models_track_with_consistent_form(N):
     assert rms <= 0.5e-3 and mx <= 1.0e-3
 
 
-def test_n40_consistent_short():
-    """N = 40 in the default suite, shortened: transient and first periods within the bounds."""
-    res = simulate(paper_experiment("circle", N=40, duration=0.6))
+def test_instantaneous_form_needs_smaller_steps_as_N_grows():
+    """The paper's instantaneous linearization at N = 40, dt = 1e-4: loses the bounds (measured ~5.7 mm RMS),
+    where the integrator-consistent form tracks at 0.055 mm (test above). Known fact of issue 4."""
+    res = simulate(paper_experiment("circle", N=40, linearization="instantaneous"))
+    rms, _ = rms_max(res)
+    print(f"N = 40 instantaneous, dt = 1e-4: RMS {rms * 1e3:.2f} mm")
+    assert rms > 1e-3
+
+
+@pytest.mark.slow
+def test_instantaneous_form_recovers_at_small_step():
+    """... and recovers with a 4x smaller step (issue 4: 2.5e-5 s for ~0.1 mm)."""
+    res = simulate(paper_experiment("circle", N=40, linearization="instantaneous", dt=2.5e-5))
     rms, mx = rms_max(res)
-    assert rms <= 0.5e-3 and mx <= 1.0e-3
+    print(f"N = 40 instantaneous, dt = 2.5e-5: RMS {rms * 1e3:.3f} mm")
+    assert rms <= 0.5e-3 and mx <= 1e-3

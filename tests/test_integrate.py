@@ -55,10 +55,8 @@ def test_convergence_order(name, reference_tip):
 
 @pytest.mark.parametrize("N", [20, 80, 320])
 @pytest.mark.parametrize("dt", [1e-3, 1e-4])
-def test_stable_and_dissipative(N, dt, request):
+def test_stable_and_dissipative(N, dt):
     """2 s of damped free response from a bent rod: finite, and energy never increases (to round-off)."""
-    if dt == 1e-4 and N == 320 and not request.config.getoption("-m") == "slow":
-        pytest.skip("N = 320 at dt = 1e-4 (20,000 steps) runs in the slow study: pytest -m slow")
     rod = RodParams(N=N, actuators=(N,))
     integ = get_integrator("ros2")
     th, w = bent(rod), np.zeros(N)
