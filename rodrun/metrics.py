@@ -368,8 +368,8 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
     return out
 
 
-def window_from_spec(spec_yaml: str) -> tuple[float, float | None] | None:
-    """The metrics window recorded in a resolved spec (``metrics: {window: [t0, t1]}``), or None."""
+def spec_mapping(spec_yaml: str) -> dict | None:
+    """The resolved spec recorded with a run as a plain mapping, or None if absent or unreadable."""
     if not spec_yaml:
         return None
     import yaml
@@ -378,7 +378,13 @@ def window_from_spec(spec_yaml: str) -> tuple[float, float | None] | None:
         spec = yaml.safe_load(spec_yaml)
     except yaml.YAMLError:
         return None
-    if not isinstance(spec, dict):
+    return spec if isinstance(spec, dict) else None
+
+
+def window_from_spec(spec_yaml: str) -> tuple[float, float | None] | None:
+    """The metrics window recorded in a resolved spec (``metrics: {window: [t0, t1]}``), or None."""
+    spec = spec_mapping(spec_yaml)
+    if spec is None:
         return None
     section = spec.get("metrics")
     if isinstance(section, dict) and section.get("window") is not None:

@@ -30,6 +30,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .errors import RodrunError
+from .metrics import spec_mapping
 
 DPI = 150
 WIDTH = 7.0  # in
@@ -46,15 +47,8 @@ class PlotError(RodrunError, ValueError):
 
 def reference_period(spec_yaml: str) -> float | None:
     """Period (s) of the spec's reference: 1 / the lowest positive ``reference.frequency``, or None."""
-    if not spec_yaml:
-        return None
-    import yaml
-
-    try:
-        spec = yaml.safe_load(spec_yaml)
-    except yaml.YAMLError:
-        return None
-    ref = spec.get("reference") if isinstance(spec, dict) else None
+    spec = spec_mapping(spec_yaml)
+    ref = spec.get("reference") if spec is not None else None
     while isinstance(ref, dict) and "frequency" not in ref and isinstance(ref.get("base"), dict):
         ref = ref["base"]  # a wrapped reference (e.g. ramp-in)
     if not isinstance(ref, dict) or "frequency" not in ref:
