@@ -9,7 +9,7 @@ T^T f sums the node forces distal to each link (virtual work).
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import eigh
+from scipy.linalg import eigh, solve_banded
 
 from .errors import ParameterError
 from .model import RodParams, accelerations, joint_matrix, mass_times
@@ -36,12 +36,18 @@ def static_equilibrium(
     tol: float = 1e-12,
     max_iter: int = 50,
     load_steps: int = 1,
+    max_rotation: float = 0.3,
 ) -> np.ndarray:
     """Equilibrium link angles (N,) rad under gravity, torques u (m,), node forces
     f_ext (N, 2) on nodes 1..N and link moments l_ext (N,), by Newton's method.
 
-    Dead loads are applied in ``load_steps`` increments (continuation) and the
-    load is doubled in resolution automatically if Newton fails to converge.
+    The loads are applied by continuation from the unloaded (or guessed) shape,
+    starting with ``load_steps`` equal increments; an increment is accepted
+    when Newton converges and no link turns by more than ``max_rotation`` rad
+    over it, and halved otherwise. This follows the branch connected to the
+    start: a single full-load Newton solve can land on another equilibrium
+    (measured: a looped shape at alpha = 10, N = 25). The Jacobian is
+    tridiagonal, so each Newton step is an O(N) banded solve.
     """
     N = rod.N
     force_full = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
@@ -52,26 +58,34 @@ def static_equilibrium(
         moment_full += np.asarray(l_ext, float)
     theta = np.full(N, rod.base[2]) if theta_guess is None else np.array(theta_guess, float)
     scale = rod.k * max(1.0, np.abs(theta).max())
-    for attempt in range(6):
-        steps = load_steps * 2**attempt
-        th = theta.copy()
-        ok = True
-        for lam in np.linspace(0, 1, steps + 1)[1:]:
-            for _ in range(max_iter):
-                g, jac = _static_residual(rod, th, lam * force_full, lam * moment_full)
-                dth = np.linalg.solve(jac, -g)
-                th = th + dth
-                if np.max(np.abs(dth)) < tol * max(1.0, np.max(np.abs(th))) or np.max(np.abs(g)) < tol * scale:
-                    break
-            else:
-                ok = False
-                break
+
+    def newton(th, lam):
+        for _ in range(max_iter):
+            g, jac = _static_residual(rod, th, lam * force_full, lam * moment_full)
+            ab = np.zeros((3, N))
+            ab[0, 1:] = np.diag(jac, 1)
+            ab[1] = np.diag(jac)
+            ab[2, :-1] = np.diag(jac, -1)
+            dth = solve_banded((1, 1), ab, -g)
+            th = th + dth
             if not np.all(np.isfinite(th)):
-                ok = False
-                break
-        if ok:
-            return th
-    raise ParameterError("statics: Newton did not converge for the given loads (try load_steps > 1)")
+                return None
+            if np.max(np.abs(dth)) < tol * max(1.0, np.max(np.abs(th))) or np.max(np.abs(g)) < tol * scale:
+                return th
+        return None
+
+    lam, step = 0.0, 1.0 / max(int(load_steps), 1)
+    while lam < 1.0:
+        target = min(1.0, lam + step)
+        th = newton(theta, target)
+        if th is not None and np.max(np.abs(th - theta)) <= max_rotation:
+            theta, lam = th, target
+            step *= 2.0 if step < 0.25 else 1.0
+            continue
+        step *= 0.5
+        if step < 1e-6:
+            raise ParameterError("statics: Newton continuation did not converge for the given loads")
+    return theta
 
 
 def reduced_mass_matrix(rod: RodParams, theta) -> np.ndarray:

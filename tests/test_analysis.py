@@ -225,3 +225,16 @@ def test_point_moments_bend_joints_exactly(rng, N):
     links = np.arange(1, N + 1)
     carried = sum(tau * (links <= a) for tau, a in zip(u, rod.actuators))
     np.testing.assert_allclose(np.diff(theta, prepend=rod.base[2]) * rod.EI / rod.h, carried, rtol=1e-10, atol=1e-14)
+
+
+def test_statics_default_continuation_follows_the_connected_branch():
+    """alpha = 10 at N = 25 with default settings: the cantilever branch (not the looped equilibrium a
+    single full-load Newton solve finds), within 3 % of L of the elastica at this coarse N."""
+    from rodrun.analysis import static_equilibrium
+    from rodrun.model import RodParams, node_positions
+
+    rod = RodParams(N=25, base=(0.0, 0.0, 0.0), actuators=(25,))
+    f = np.zeros((25, 2))
+    f[-1, 1] = -10.0 * rod.EI / rod.L**2
+    tip = node_positions(rod, static_equilibrium(rod, f_ext=f))[-1] / rod.L
+    np.testing.assert_allclose(np.abs(tip), [0.445004, 0.810609], atol=0.03)
