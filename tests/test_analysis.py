@@ -20,7 +20,10 @@ from scipy.linalg import eigh
 from rodrun.analysis import modal_analysis, static_equilibrium
 from rodrun.model import RodParams, accelerations, node_positions
 
-REFERENCE = Path(__file__).resolve().parents[1] / ".." / "shared" / "reference"
+# The project's copy of ../shared/reference/elastica_tip_load.csv (so the suite runs from any clone);
+# test_reference_copy_is_current checks it against the shared original when that is present.
+REFERENCE = Path(__file__).resolve().parent / "data"
+SHARED_REFERENCE = Path(__file__).resolve().parents[1] / ".." / "shared" / "reference"
 BETA_L = (1.8751040687, 4.6940911330, 7.8547574382, 10.9955407349)  # clamped-free roots
 MODE_SIZES = (20, 40, 80, 160)
 
@@ -238,3 +241,10 @@ def test_statics_default_continuation_follows_the_connected_branch():
     f[-1, 1] = -10.0 * rod.EI / rod.L**2
     tip = node_positions(rod, static_equilibrium(rod, f_ext=f))[-1] / rod.L
     np.testing.assert_allclose(np.abs(tip), [0.445004, 0.810609], atol=0.03)
+
+
+def test_reference_copy_is_current():
+    shared = SHARED_REFERENCE / "elastica_tip_load.csv"
+    if not shared.exists():
+        pytest.skip("../shared/reference is not beside this clone")
+    assert (REFERENCE / "elastica_tip_load.csv").read_bytes() == shared.read_bytes()
