@@ -12,7 +12,7 @@ import numpy as np
 from scipy.linalg import eigh, solve_banded
 
 from .errors import ParameterError
-from .model import RodParams, accelerations, joint_matrix, mass_times
+from .model import RodParams, joint_matrix, mass_times
 
 
 def _static_residual(rod: RodParams, theta, force, moment):

@@ -7,12 +7,9 @@ Units are SI, angles in radians; links 1..N and nodes 0..N as in the paper.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal, Union
 
-import numpy as np
-
-from .errors import ParameterError
 from .model import RodParams
 
 

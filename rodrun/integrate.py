@@ -63,7 +63,7 @@ class Integrator(Protocol):
     def begin(self, rod: RodParams, theta: np.ndarray, theta_dot: np.ndarray, dt: float) -> StepContext: ...
 
 
-def _instantaneous_output_map(fac: KKTFactor, rod, theta, theta_dot, out: OutputMap, f_ext, l_ext, extra=None):
+def kkt_output_map(fac: KKTFactor, rod, theta, theta_dot, out: OutputMap, f_ext, l_ext, extra=None):
     """ydd0 = [C 0] K^-1 [F; gamma], J = [C 0] K^-1 [B; 0] (eq. 12) with one factorization, m + 1 RHS."""
     st = rod.structure
     rhs = np.zeros((st.n, 1 + rod.m))
@@ -119,7 +119,7 @@ class _EulerStep:
 
     def kkt_output_map(self, out, f_ext=None, l_ext=None):
         """C q_ddot and C K^-1 [B; 0] of the implicit step's KKT system (consistent to O(dt))."""
-        return _instantaneous_output_map(self.fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext, self.extra)
+        return kkt_output_map(self.fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext, self.extra)
 
 
 class LinearlyImplicitEuler:
@@ -249,7 +249,7 @@ class _RadauStep:
 
     def output_map(self, out, f_ext=None, l_ext=None):
         fac = KKTFactor(self.rod, self.theta)
-        return _instantaneous_output_map(fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext)
+        return kkt_output_map(fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext)
 
 
 class RadauReference:

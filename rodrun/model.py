@@ -13,7 +13,7 @@ the constraint phi_i = h t_i - p_i + p_{i-1} of eq. 10), so ``n_i = -lambda_i``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np

@@ -21,12 +21,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .channels import CHANNELS, RunEnd, RunInfo, Sample, SimResult, Sink
+from .channels import CHANNELS, RunEnd, RunInfo, SimResult, Sink
 from .control import damped_pseudo_inverse, observer_forces, outer_loop
 from .errors import ParameterError
 from .experiment import Arc, Experiment, Explicit, InitialCondition, Straight
-from .integrate import KKTFactor, _instantaneous_output_map, check_step, get_integrator
-from .model import RodParams, node_positions, node_velocities
+from .integrate import check_step, get_integrator, kkt_output_map
+from .model import KKTFactor, RodParams, node_positions, node_velocities
 from .outputs import OutputMap
 
 
@@ -201,7 +201,7 @@ def simulate(
                 if consistent:
                     ydd0, J = ctx.output_map(out_model)
                 else:
-                    ydd0, J = _instantaneous_output_map(KKTFactor(model, est), model, est, est_dot, out_model, None, None)
+                    ydd0, J = kkt_output_map(KKTFactor(model, est), model, est, est_dot, out_model, None, None)
                 u_cmd = damped_pseudo_inverse(J, a - ydd0, ctrl.beta)
                 if limit is not None:
                     u_cmd = np.clip(u_cmd, -limit, limit)

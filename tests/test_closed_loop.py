@@ -15,18 +15,15 @@ import pytest
 from rodrun.errors import ParameterError
 from rodrun.experiment import (
     PD,
-    Arc,
-    ControllerParams,
     Disturbance,
     Explicit,
     ObserverParams,
     Output,
     SensorParams,
     SlidingMode,
-    Straight,
 )
 from rodrun.model import RodParams
-from rodrun.paper import SMC, paper_experiment
+from rodrun.paper import paper_experiment
 from rodrun.references import Circle, Setpoint
 from rodrun.sim import simulate
 
