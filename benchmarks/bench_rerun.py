@@ -2,7 +2,7 @@
 
     python benchmarks/bench_rerun.py                      # simulates configs/circle.yaml (2 s) first
     python benchmarks/bench_rerun.py --mcap RUN.mcap      # replay an existing log
-    python benchmarks/bench_rerun.py --live-duration 0.5  # sim length for the overhead runs, s
+    python benchmarks/bench_rerun.py --live-duration 0.5  # sim length for the overhead runs, s (default 2)
 
 Replay: read_run (log.py), log_frames + flush to an .rrd (viz.py), the whole replay()
 call, and the `rodrun replay --save` command in a fresh process (imports included).
@@ -85,7 +85,8 @@ def bench_live(spec_path: Path, duration: float, tmp: Path) -> None:
         sinks.append(sink)
         simulate(exp, [sink], name=spec.name)
 
-    import rerun  # noqa: F401  (import once, outside the timings)
+    import rerun  # noqa: F401  (import once, outside the timings: a one-off start-up cost, not per-frame)
+    import rerun.blueprint  # noqa: F401  (the sink's blueprint pulls it in lazily: ~0.5 s once)
 
     # interleave to share the machine's load fairly between the two
     runs_without, runs_with = [], []
@@ -105,7 +106,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mcap", type=Path, help="replay this run log instead of simulating configs/circle.yaml")
     ap.add_argument("--spec", type=Path, default=ROOT / "configs" / "circle.yaml")
-    ap.add_argument("--live-duration", type=float, default=0.5, help="simulated seconds per overhead run")
+    ap.add_argument("--live-duration", type=float, default=2.0, help="simulated seconds per overhead run")
     ap.add_argument("--skip-live", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
