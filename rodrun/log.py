@@ -27,12 +27,14 @@ One ``.mcap`` file per run (https://mcap.dev/spec). Layout:
   steps, message, end time.
 - attachment ``spec.resolved.yaml`` (``application/yaml``): the resolved spec,
   enough to re-run the experiment.
-- chunked (``chunk_size`` bytes before compression), zstd-compressed, with
-  summary, statistics, chunk/message/metadata/attachment indexes and summary
-  offsets. Written by a lean chunk writer (:class:`_ChunkedWriter`, ~3x cheaper
-  per tick than ``mcap.writer.Writer``) on top of mcap's record classes, and
-  read back through ``mcap.reader.make_reader`` (summary, metadata,
-  attachments) plus a struct-based split of each decompressed chunk.
+- chunked (``chunk_size`` bytes before compression), zstd-compressed (level 1),
+  with summary, statistics, chunk/message/metadata/attachment indexes and
+  summary offsets. Written by a lean chunk writer (:class:`_ChunkedWriter`) on
+  top of mcap's record classes: a run's tick has a fixed byte layout
+  (:class:`_TickBlock`), so a tick costs one ``bytes.join`` of constant bytes and
+  the sample's arrays, and a chunk is those ticks plus vectorized stamps. Read
+  back through ``mcap.reader.make_reader`` (summary, metadata, attachments)
+  plus a struct-based split of each decompressed chunk.
 
 The metadata and the attachment are written at start, before any chunk, so a
 run that dies without ``close()`` still carries its spec and description;
@@ -46,6 +48,7 @@ import hashlib
 import io
 import json
 import math
+import operator
 import os
 import struct
 import typing
@@ -150,7 +153,10 @@ def _varint(n: int) -> bytes:
 
 
 class _ChannelEncoder:
-    """Hand-rolled protobuf encoding of one channel message (the writer's hot path).
+    """Hand-rolled protobuf encoding of one channel message, message by message.
+
+    The reference for :class:`_TickBlock`'s fixed layout (the tests check that both
+    write identical files) and an encoder for messages of any field lengths.
 
     Wire format: ``t`` as fixed64 (key 0x09, always written, also when 0.0), then
     each non-empty field as a packed run: key, varint byte length, raw little-endian
@@ -239,6 +245,102 @@ def run_metadata(info: RunInfo, start_time: str) -> dict[str, str]:
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31 bytes = 9 record framing + 22
 _INDEX_HEADER = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, records length
+_ZSTD_LEVEL = 1  # ~2.3x faster than zstd's default level 3 on rod data, files ~1 % larger
+_DTYPE = operator.attrgetter("dtype")
+
+
+class _TickBlock:
+    """The fixed byte layout of one tick, and the committed ticks of the open chunk.
+
+    Every field length of a run is fixed by its RunInfo (:func:`field_lengths`), so
+    one tick -- one MCAP Message record per channel, in CHANNELS order, each with
+    its protobuf payload -- has the same byte layout for the whole run::
+
+        per channel: 0x05 | record length u64 | channel id u16 | sequence u32 |
+                     log_time u64 | publish_time u64 |                  (31 bytes)
+                     0x09 | t f64 | for each non-empty field: key, varint byte length, n f64
+
+    Everything but the field values and the sequence/time stamps is constant, so a
+    tick is ``b"".join(consts[0], a_0, consts[1], a_1, ..., consts[-1])`` of the
+    sample's arrays ``a_i`` (their raw float64 bytes, through the buffer protocol)
+    and precomputed constant bytes with zeroed stamps: per tick the hot path
+    (``McapSink.write``) gathers the arrays, checks their lengths and dtypes with
+    two ``map`` calls, places them with one slice assignment and joins -- no
+    per-field numpy or struct call -- and commits with one ``ticks.append``.
+    :meth:`take` joins the committed ticks into the chunk's records stream and
+    writes the sequence/time stamps of all ticks at once through a numpy
+    structured view (``stamp_dtype``: the stamp fields of one tick at their byte
+    offsets, itemsize = tick size); message index offsets are arithmetic
+    (``tick * size + record offset``). The bytes equal those of
+    :class:`_ChannelEncoder` + :meth:`_ChunkedWriter.add_tick` (tested).
+    """
+
+    def __init__(self, channels: list[tuple[str, int, tuple[str, ...]]], lengths: Mapping[str, Mapping[str, int]]):
+        names: list[str] = []
+        formats: list[Any] = []
+        offsets: list[int] = []
+        consts: list[bytes] = []
+        pending = bytearray()  # constant bytes since the last array slot
+        size = 0
+        self.records: list[tuple[int, int]] = []  # (channel id, record offset in the tick)
+        self.fields: list[tuple[str, str, int]] = []  # (topic, field, length) in slot order
+        self.getters: list[tuple[str, Any]] = []  # (topic, values mapping -> tuple of its arrays)
+        self.lengths: list[int] = []  # len() of every array
+        for topic, cid, fields in channels:
+            rec = size
+            self.records.append((cid, rec))
+            n_by_field = [int(lengths[topic][f]) for f in fields]
+            payload_len = 9 + sum(len(_varint((k << 3) | 2)) + len(_varint(8 * n)) + 8 * n
+                                  for k, n in enumerate(n_by_field, start=2) if n)
+            pending += _MESSAGE_HEADER.pack(0x05, 22 + payload_len, cid, 0, 0, 0) + b"\x09" + bytes(8)
+            size += _MESSAGE_HEADER_SIZE + 9
+            for suffix, fmt, off in (("seq", "<u4", 11), ("log", "<u8", 15), ("pub", "<u8", 23), ("t", _F64, 32)):
+                names.append(f"{topic}#{suffix}")
+                formats.append(fmt)
+                offsets.append(rec + off)
+            for number, (fname, n) in enumerate(zip(fields, n_by_field), start=2):
+                self.fields.append((topic, fname, n))
+                self.lengths.append(n)
+                if n:
+                    key = _varint((number << 3) | 2) + _varint(8 * n)
+                    pending += key
+                    size += len(key) + 8 * n
+                consts.append(bytes(pending))
+                pending.clear()
+            get = operator.itemgetter(*fields)
+            self.getters.append((topic, get if len(fields) > 1 else (lambda d, get=get: (get(d),))))
+        consts.append(bytes(pending))
+        self.size = size
+        self.dtypes = [_F64] * len(self.fields)
+        self.stamp_dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": size})
+        self._stamps = [topic for topic, _, _ in channels]
+        # join template: constants at the even places, the tick's arrays go to [1::2]
+        self.parts: list[Any] = [None] * (2 * len(consts) - 1)
+        self.parts[::2] = consts
+        self.copy: list[int] = []  # array places that were not C-contiguous last tick
+        self.ticks: list[tuple[int, int, float, bytes]] = []  # committed ticks: (ns, seq, t, bytes)
+        self.trigger = 1  # ticks after which the writer must seal/flush (set by the writer)
+
+    def take(self) -> tuple[bytearray, list[tuple[int, np.ndarray, np.ndarray]], int, int] | None:
+        """Detach the committed ticks: (records, [(cid, ns (n,), offsets (n,))], t0, t1)."""
+        ticks, self.ticks = self.ticks, []
+        n = len(ticks)
+        if not n:
+            return None
+        ns = np.fromiter((r[0] for r in ticks), dtype="<u8", count=n)
+        seq = np.fromiter((r[1] for r in ticks), dtype="<u4", count=n)
+        t = np.fromiter((r[2] for r in ticks), dtype=_F64, count=n)
+        records = bytearray().join([r[3] for r in ticks])
+        view = np.frombuffer(records, dtype=self.stamp_dtype, count=n)
+        for topic in self._stamps:
+            view[f"{topic}#seq"] = seq
+            view[f"{topic}#log"] = ns
+            view[f"{topic}#pub"] = ns
+            view[f"{topic}#t"] = t
+        del view
+        offsets = np.arange(n, dtype=np.int64) * self.size
+        entries = [(cid, ns, offsets + off) for cid, off in self.records]
+        return records, entries, int(ns.min()), int(ns.max())
 
 
 class _ChunkedWriter:
@@ -247,9 +349,10 @@ class _ChunkedWriter:
     Why not ``mcap.writer.Writer``: it builds every message record in pure
     Python (a dataclass, five struct.pack calls, BytesIO seeks, per-message
     index and statistics bookkeeping), ~10 us per message, i.e. ~60 us per
-    control tick here, three times the cost of encoding the tick. This writer
-    frames a whole tick with one ``struct.pack`` per message and one
-    ``bytes.join``; every other record (header, schema, channel, chunk,
+    control tick here. This writer takes the ticks as rows of a preallocated
+    :class:`_TickBlock` (the fixed layout of one tick) and any other message
+    (``/metrics``) through :meth:`add_tick`, which frames it with one
+    ``struct.pack``. Every other record (header, schema, channel, chunk,
     metadata, attachment, indexes, statistics, summary offsets, footer) is
     written with mcap's own record classes, and the file is read by the stock
     ``mcap.reader`` in the tests (CRCs validated).
@@ -258,11 +361,15 @@ class _ChunkedWriter:
     chunk) and repeated in the summary, so a linear scan of a truncated file
     can still decode every complete chunk.
 
-    Interrupt safety: a tick is committed to the open chunk with a single
-    ``list.append``, and a chunk is detached from the writer before it is
-    written, so a KeyboardInterrupt anywhere in ``add_tick`` or
-    ``flush_chunk`` never leaves a half-built record for ``finish`` to write
-    (at worst the tick or chunk in flight is lost).
+    The open chunk is a list of sealed segments (records bytes + index entries)
+    followed by the block's committed rows; ticks keep their order relative to
+    ``add_tick`` messages (the block is sealed first).
+
+    Interrupt safety: a tick is committed with a single ``list.append`` (of the
+    block's row metadata, or of a segment), and segments and rows are detached
+    from the writer before a chunk is written, so a KeyboardInterrupt anywhere
+    never leaves a half-built record for ``finish`` to write (at worst the tick
+    or chunk in flight is lost).
     """
 
     def __init__(self, f: io.BufferedWriter, *, chunk_size: int, compression: str, library: str):
@@ -272,7 +379,7 @@ class _ChunkedWriter:
         if compression == "zstd":
             import zstandard
 
-            self._compress = zstandard.ZstdCompressor().compress
+            self._compress = zstandard.ZstdCompressor(level=_ZSTD_LEVEL).compress
         elif compression == "lz4":
             import lz4.frame
 
@@ -281,8 +388,10 @@ class _ChunkedWriter:
             self._compress = None
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._pending: list[tuple[bytes, tuple]] = []  # (tick bytes, ((cid, ns, offset in tick), ...))
-        self._pending_bytes = 0
+        # sealed segments of the open chunk: (records, [(cid, ns, offset in records)], t0, t1)
+        self._segments: list[tuple[bytes, list, int, int]] = []
+        self._sealed_bytes = 0
+        self.block: _TickBlock | None = None
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
@@ -335,6 +444,36 @@ class _ChunkedWriter:
             )
         )
 
+    def set_block(self, channels: list[tuple[str, int, tuple[str, ...]]], lengths: Mapping[str, Mapping[str, int]]
+                  ) -> _TickBlock:
+        """Lay out the fixed-size tick of ``channels`` [(topic, cid, fields)] (before any tick)."""
+        self.block = _TickBlock(channels, lengths)
+        self._update_trigger()
+        return self.block
+
+    def _update_trigger(self) -> None:
+        """Ticks after which :meth:`block_full` must run (the open chunk is full)."""
+        b = self.block
+        if b is not None:
+            b.trigger = max(1, -(-(self._chunk_size - self._sealed_bytes) // b.size))
+
+    def _seal(self) -> None:
+        """Move the block's committed rows into a sealed segment."""
+        if self.block is not None:
+            seg = self.block.take()
+            if seg is not None:
+                self._segments.append(seg)
+                self._sealed_bytes += len(seg[0])
+                self._update_trigger()
+
+    def block_full(self) -> None:
+        """Called by the sink when the block holds ``trigger`` rows."""
+        b = self.block
+        if self._sealed_bytes + len(b.ticks) * b.size >= self._chunk_size:
+            self.flush_chunk()
+        else:
+            self._seal()
+
     def add_tick(self, ns: int, seq: int, messages: list[tuple[int, bytes]]) -> None:
         """Append the messages (channel id, payload) of one time ``ns`` to the open chunk."""
         parts = []
@@ -345,32 +484,36 @@ class _ChunkedWriter:
             n = len(data)
             parts.append(pack(0x05, 22 + n, cid, seq, ns, ns))
             parts.append(data)
-            entries.append((cid, offset))
+            entries.append((cid, ns, offset))
             offset += _MESSAGE_HEADER_SIZE + n
-        self._pending.append((ns, b"".join(parts), entries))  # the commit point
-        self._pending_bytes += offset
-        if self._pending_bytes >= self._chunk_size:
+        self._seal()  # ticks already in the block come first
+        self._segments.append((b"".join(parts), entries, ns, ns))  # the commit point
+        self._sealed_bytes += offset
+        self._update_trigger()
+        if self._sealed_bytes >= self._chunk_size:
             self.flush_chunk()
 
     def flush_chunk(self) -> None:
         """Compress the open chunk and write it with its message indexes."""
-        pending, self._pending, self._pending_bytes = self._pending, [], 0
-        if not pending:
+        self._seal()
+        segments, self._segments, self._sealed_bytes = self._segments, [], 0
+        self._update_trigger()
+        if not segments:
             return
-        index: dict[int, list[int]] = {}  # cid -> [ns, offset, ns, offset, ...]
+        index: dict[int, tuple[list, list]] = {}  # cid -> ([ns pieces], [offset pieces])
         base = 0
-        t0, t1 = pending[0][0], pending[0][0]
-        for ns, tick, entries in pending:
-            for cid, off in entries:
-                lst = index.get(cid)
-                if lst is None:
-                    lst = index[cid] = []
-                lst.append(ns)
-                lst.append(base + off)
-            base += len(tick)
-            t0, t1 = min(t0, ns), max(t1, ns)
-        records = b"".join(tick for _, tick, _ in pending)
-        compressed = self._compress(records) if self._compress is not None else records
+        t0, t1 = segments[0][2], segments[0][3]
+        for data, entries, s0, s1 in segments:
+            for cid, ns, off in entries:
+                pieces = index.get(cid)
+                if pieces is None:
+                    pieces = index[cid] = ([], [])
+                pieces[0].append(np.asarray(ns, dtype=np.int64).reshape(-1))
+                pieces[1].append(np.asarray(off, dtype=np.int64).reshape(-1) + base)
+            base += len(data)
+            t0, t1 = min(t0, s0), max(t1, s1)
+        records = segments[0][0] if len(segments) == 1 else b"".join(seg[0] for seg in segments)
+        compressed = self._compress(records) if self._compress is not None else bytes(records)
         chunk = Chunk(
             compression=self._compression if self._compress is not None else "",
             data=compressed,
@@ -382,19 +525,25 @@ class _ChunkedWriter:
         rb = RecordBuilder()
         chunk.write(rb)
         chunk_bytes = rb.end()
-        index_parts, index_offsets, pos = [], {}, 0
+        index_parts, index_offsets, counts, pos = [], {}, {}, 0
         for cid in sorted(index):
-            pairs = np.asarray(index[cid], dtype="<u8").tobytes()
+            ns_pieces, off_pieces = index[cid]
+            k = sum(len(p) for p in ns_pieces)
+            pairs = np.empty((k, 2), dtype="<u8")
+            pairs[:, 0] = np.concatenate(ns_pieces)
+            pairs[:, 1] = np.concatenate(off_pieces)
+            raw = pairs.tobytes()
             index_offsets[cid] = pos
-            rec = _INDEX_HEADER.pack(0x07, 6 + len(pairs), cid, len(pairs)) + pairs
+            counts[cid] = k
+            rec = _INDEX_HEADER.pack(0x07, 6 + len(raw), cid, len(raw)) + raw
             index_parts.append(rec)
             pos += len(rec)
         chunk_offset = self._f.tell()
         self._f.write(chunk_bytes)
         index_start = chunk_offset + len(chunk_bytes)
         self._f.write(b"".join(index_parts))
-        for cid, lst in index.items():
-            self._counts[cid] = self._counts.get(cid, 0) + len(lst) // 2
+        for cid, k in counts.items():
+            self._counts[cid] = self._counts.get(cid, 0) + k
         self._start_ns = t0 if self._start_ns is None else min(self._start_ns, t0)
         self._end_ns = max(self._end_ns, t1)
         self._chunk_indexes.append(
@@ -485,7 +634,8 @@ class McapSink:
         self.chunk_size = chunk_size
         self._file: io.BufferedWriter | None = None
         self._writer: _ChunkedWriter | None = None
-        self._encoders: list[tuple[str, int, _ChannelEncoder]] = []
+        self._channel_ids: dict[str, int] = {}
+        self._block: _TickBlock | None = None
         self._metrics_channel = 0
         self._seq = 0
         self._last_ns = 0
@@ -506,8 +656,7 @@ class McapSink:
                 sid = w.add_schema(
                     f"{SCHEMA_PACKAGE}.{message_name(topic)}", "protobuf", channel_schema(topic, fields).SerializeToString()
                 )
-                cid = w.add_channel(topic, "protobuf", sid)
-                self._encoders.append((topic, cid, _ChannelEncoder(topic, fields)))
+                self._channel_ids[topic] = w.add_channel(topic, "protobuf", sid)
             msid = w.add_schema("rodrun.Metrics", "jsonschema", _METRICS_JSONSCHEMA)
             self._metrics_channel = w.add_channel(METRICS_TOPIC, "json", msid)
             now = datetime.now(timezone.utc)
@@ -517,23 +666,71 @@ class McapSink:
             )
         except OSError as e:
             raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+        self._block = w.set_block(
+            [(topic, self._channel_ids[topic], fields) for topic, fields in CHANNELS.items()], field_lengths(info)
+        )
         self._writer = w
 
     def write(self, t: float, sample: Sample) -> None:
-        w = self._writer
+        """Log one tick: copy every field into the next row of the tick block, then commit.
+
+        Each field must have the length :func:`field_lengths` gives for the run's
+        RunInfo (any array-like, any real dtype: converted to float64); a missing
+        or wrong-sized field raises LogError naming it, and nothing of the tick is kept.
+        """
+        w, block = self._writer, self._block
         if w is None:
             raise LogError(f"McapSink.write on {self.path}: sink is not started or already closed")
+        arrays: list[Any] = []
         try:
-            messages = [(cid, enc.encode(t, sample[topic])) for topic, cid, enc in self._encoders]
+            for topic, get in block.getters:
+                arrays += get(sample[topic])
         except KeyError as e:
             raise LogError(f"McapSink.write at t = {t!r}: sample lacks channel/field {e.args[0]!r}") from None
-        ns = _time_ns(t)
         try:
-            w.add_tick(ns, self._seq, messages)
-        except OSError as e:
-            raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
-        self._seq += 1
+            ok = list(map(len, arrays)) == block.lengths and list(map(_DTYPE, arrays)) == block.dtypes
+        except (TypeError, AttributeError):  # a Python float, a 0-d array, a list
+            ok = False
+        if not ok:
+            arrays = self._values_slow(t, arrays)
+        else:
+            for i in block.copy:  # e.g. the column views p[:, 0] the simulator hands
+                arrays[i] = arrays[i].tobytes()
+        parts = block.parts
+        parts[1::2] = arrays
+        try:
+            tick = b"".join(parts)
+        except (TypeError, ValueError, BufferError):  # an array that is not C-contiguous
+            block.copy = [i for i, a in enumerate(arrays) if not isinstance(a, bytes) and not a.flags.c_contiguous]
+            parts[1::2] = [a if isinstance(a, bytes) else a.tobytes() for a in arrays]
+            tick = b"".join(parts)
+        ns = _time_ns(t)
+        seq = self._seq
+        block.ticks.append((ns, seq, t, tick))  # the commit point: the tick is complete
+        self._seq = seq + 1
         self._last_ns = ns
+        if len(block.ticks) >= block.trigger:
+            try:
+                w.block_full()
+            except OSError as e:
+                raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+
+    def _values_slow(self, t: float, arrays: list[Any]) -> list[bytes]:
+        """Raw float64 bytes of each field when they are not all (n,) float64 arrays (lists,
+        other dtypes, other shapes of the right size); LogError naming a wrong-sized field."""
+        parts = []
+        for (topic, name, n), value in zip(self._block.fields, arrays):
+            try:
+                flat = np.asarray(value, dtype=_F64).reshape(-1)
+            except (TypeError, ValueError) as e:
+                raise LogError(f"McapSink.write at t = {t!r}: {topic} field {name!r} is not numeric ({e})") from None
+            if flat.shape[0] != n:
+                raise LogError(
+                    f"McapSink.write at t = {t!r}: {topic} field {name!r} has {flat.shape[0]} values, "
+                    f"expected {n} (from the run's RunInfo)"
+                )
+            parts.append(flat.tobytes())
+        return parts
 
     def finish(self, end: RunEnd) -> None:
         if self._writer is None or self._end is not None:
@@ -561,7 +758,10 @@ class McapSink:
         except (TypeError, ValueError) as e:
             raise LogError(f"metrics for {self.path} are not JSON-serializable: {e}") from None
         ns = self._last_ns if self._end is None else max(self._last_ns, _time_ns(self._end.sim_time))
-        self._writer.add_tick(ns, 0, [(self._metrics_channel, data)])
+        try:
+            self._writer.add_tick(ns, 0, [(self._metrics_channel, data)])
+        except OSError as e:
+            raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
 
     def close(self) -> None:
         """Finalize (summary, indexes, footer) and close the file. Idempotent."""
@@ -570,6 +770,7 @@ class McapSink:
         self._closed = True
         w, f = self._writer, self._file
         self._writer = self._file = None
+        self._block = None
         if f is None:
             return
         try:

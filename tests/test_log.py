@@ -232,9 +232,11 @@ def test_close_idempotent_and_in_finally(tmp_path):
 def test_interrupt_inside_write_leaves_valid_file(tmp_path):
     """A KeyboardInterrupt raised while a tick is being encoded loses that tick only."""
 
-    class Interrupting:
-        @property
-        def dtype(self):
+    class Interrupting:  # Ctrl-C arrives while the writer looks at this field
+        def __len__(self):
+            raise KeyboardInterrupt
+
+        def __getattr__(self, name):
             raise KeyboardInterrupt
 
     t, chans = fake_run(ticks=10)
@@ -525,3 +527,114 @@ def test_reads_file_from_stock_mcap_writer(tmp_path, repeat_in_summary):
         np.testing.assert_array_equal(run.channels[topic]["t"], t)
         for name in fields:
             np.testing.assert_array_equal(run.channels[topic][name], chans[topic][name])
+
+
+class _ReferenceSink(McapSink):
+    """The previous writer, message by message: each channel's payload encoded by
+    rodrun.log._ChannelEncoder and framed by _ChunkedWriter.add_tick (struct-packed
+    Message headers), i.e. no fixed tick layout."""
+
+    def write(self, t, sample):
+        from rodrun.log import _ChannelEncoder
+
+        encoders = getattr(self, "_reference_encoders", None)
+        if encoders is None:
+            encoders = self._reference_encoders = [
+                (self._channel_ids[topic], _ChannelEncoder(topic, fields)) for topic, fields in CHANNELS.items()
+            ]
+        messages = [(cid, enc.encode(t, sample[enc.topic])) for cid, enc in encoders]
+        ns = round(t * 1e9)
+        self._writer.add_tick(ns, self._seq, messages)
+        self._seq += 1
+        self._last_ns = ns
+
+
+@pytest.mark.parametrize("compression,chunk_size", [("zstd", 4 << 20), ("zstd", 5000), ("none", 1), ("lz4", 3000)])
+def test_fixed_layout_is_byte_identical_to_message_by_message(tmp_path, monkeypatch, compression, chunk_size):
+    """The tick-block writer writes the very bytes of the per-message encoder (whole
+    file, chunk boundaries included), with strided / float32 / int / list / (m, m)
+    inputs and a /metrics message in the middle of a chunk; the file reads back exactly."""
+    import datetime as dt
+
+    import rodrun.log
+
+    class FixedClock(dt.datetime):
+        @classmethod
+        def now(cls, tz=None):
+            return dt.datetime(2024, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)
+
+    monkeypatch.setattr(rodrun.log, "datetime", FixedClock)
+    ticks = 300 if chunk_size > 1 else 40
+    t, chans = fake_run(seed=21, ticks=ticks)
+    nodes = np.random.default_rng(8).standard_normal((ticks, NP + 1, 2))
+    expect = {topic: {name: arr.copy() for name, arr in fields.items()} for topic, fields in chans.items()}
+    expect["/plant"]["x"] = nodes[:, :, 0]
+
+    def sample(k):
+        s = sample_at(chans, k)
+        s["/plant"] = {**s["/plant"], "x": nodes[k][:, 0]}  # a column view, as the simulator hands
+        if k % 5 == 1:
+            s["/control"] = {**s["/control"], "J": s["/control"]["J"].reshape(M, M)}
+        if k % 5 == 2:
+            s["/reference"] = {**s["/reference"], "r": list(s["/reference"]["r"])}
+        if k % 5 == 3:
+            s["/output"] = {**s["/output"], "error": s["/output"]["error"].astype(">f8")}
+        return s
+
+    files = []
+    for cls in (McapSink, _ReferenceSink):
+        path = tmp_path / f"{cls.__name__}.mcap"
+        with cls(path, compression=compression, chunk_size=chunk_size) as sink:
+            sink.start(make_info())
+            for k in range(ticks):
+                sink.write(float(t[k]), sample(k))
+                if k == ticks // 2:
+                    sink.write_metrics({"partial": 1.0})
+            sink.finish(RunEnd(status="completed", sim_time=float(t[-1]), wall_time=0.5, steps=ticks))
+            sink.write_metrics({"rmse": 0.5})
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
+
+    path = tmp_path / "McapSink.mcap"
+    run = read_run(path)
+    for topic, fields in CHANNELS.items():
+        np.testing.assert_array_equal(run.channels[topic]["t"], t)
+        for name in fields:
+            np.testing.assert_array_equal(run.channels[topic][name], expect[topic][name], err_msg=f"{topic} {name}")
+    assert run.metrics == {"rmse": 0.5}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        n = 0
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=["/control"]):
+            assert message.sequence == n and message.log_time == message.publish_time == round(t[n] * 1e9)
+            assert decoded.t == t[n]
+            np.testing.assert_array_equal(np.asarray(decoded.J), chans["/control"]["J"][n])
+            n += 1
+        assert n == ticks
+        assert sum(1 for _ in reader.iter_messages()) == 6 * ticks + 2
+
+
+def test_wrong_field_length_names_field_and_keeps_nothing(tmp_path):
+    t, chans = fake_run(ticks=3)
+    path = tmp_path / "x.mcap"
+    with McapSink(path) as sink:
+        sink.start(make_info())
+        sink.write(float(t[0]), sample_at(chans, 0))
+        for bad in (np.zeros(NP + 1), np.zeros(NP - 1), 0.5, np.zeros((2, NP))):
+            sample = sample_at(chans, 1)
+            sample["/estimate"] = {**sample["/estimate"], "theta_dot": bad}
+            with pytest.raises(LogError, match=r"/estimate field 'theta_dot' has \d+ values, expected 4"):
+                sink.write(float(t[1]), sample)
+        # compensating errors: one field too long, the next one too short
+        sample = sample_at(chans, 1)
+        sample["/plant"] = {**sample["/plant"], "theta": np.zeros(NP + 1), "theta_dot": np.zeros(NP - 1)}
+        with pytest.raises(LogError, match=r"/plant field 'theta' has 7 values, expected 6"):
+            sink.write(float(t[1]), sample)
+        sample = sample_at(chans, 1)
+        sample["/sensors"] = {**sample["/sensors"], "position": np.array(["a", "b", "c", "d"])}
+        with pytest.raises(LogError, match=r"/sensors field 'position' is not numeric"):
+            sink.write(float(t[1]), sample)
+        sink.write(float(t[1]), sample_at(chans, 1))
+    run = read_run(path)
+    np.testing.assert_array_equal(run.channels["/estimate"]["t"], t[:2])
+    np.testing.assert_array_equal(run.channels["/estimate"]["theta_dot"], chans["/estimate"]["theta_dot"][:2])
