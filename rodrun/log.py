@@ -691,9 +691,11 @@ class McapSink:
             ok = list(map(len, arrays)) == block.lengths and list(map(_DTYPE, arrays)) == block.dtypes
         except (TypeError, AttributeError):  # a Python float, a 0-d array, a list
             ok = False
+        given = arrays
         if not ok:
             arrays = self._values_slow(t, arrays)
-        else:
+        elif block.copy:
+            arrays = arrays.copy()
             for i in block.copy:  # e.g. the column views p[:, 0] the simulator hands
                 arrays[i] = arrays[i].tobytes()
         parts = block.parts
@@ -703,6 +705,9 @@ class McapSink:
         except (TypeError, ValueError, BufferError):  # an array that is not C-contiguous
             block.copy = [i for i, a in enumerate(arrays) if not isinstance(a, bytes) and not a.flags.c_contiguous]
             parts[1::2] = [a if isinstance(a, bytes) else a.tobytes() for a in arrays]
+            tick = b"".join(parts)
+        if len(tick) != block.size:  # e.g. an (n, 2) array where (n,) is due: len() alone passes it
+            parts[1::2] = self._values_slow(t, given)
             tick = b"".join(parts)
         ns = _time_ns(t)
         seq = self._seq

@@ -620,10 +620,20 @@ def test_wrong_field_length_names_field_and_keeps_nothing(tmp_path):
     with McapSink(path) as sink:
         sink.start(make_info())
         sink.write(float(t[0]), sample_at(chans, 0))
-        for bad in (np.zeros(NP + 1), np.zeros(NP - 1), 0.5, np.zeros((2, NP))):
+        for bad in (np.zeros(NP + 1), np.zeros(NP - 1), 0.5, np.zeros((2, NP)), np.zeros((NM, 2)), np.zeros((NM, 2))[:, 0:2]):
             sample = sample_at(chans, 1)
             sample["/estimate"] = {**sample["/estimate"], "theta_dot": bad}
             with pytest.raises(LogError, match=r"/estimate field 'theta_dot' has \d+ values, expected 4"):
+                sink.write(float(t[1]), sample)
+        nodes = np.zeros((NP + 1, 2))
+        for k in (1, 2):  # with column views (the writer then copies those fields first)
+            sample = sample_at(chans, 1)
+            sample["/plant"] = {**sample["/plant"], "x": nodes[:, 0], "y": nodes[:, 1]}
+            if k == 2:
+                sample["/control"] = {**sample["/control"], "s": np.zeros((M, 2))}
+                with pytest.raises(LogError, match=r"/control field 's' has 4 values, expected 2"):
+                    sink.write(float(t[1]), sample)
+            else:
                 sink.write(float(t[1]), sample)
         # compensating errors: one field too long, the next one too short
         sample = sample_at(chans, 1)
@@ -636,5 +646,6 @@ def test_wrong_field_length_names_field_and_keeps_nothing(tmp_path):
             sink.write(float(t[1]), sample)
         sink.write(float(t[1]), sample_at(chans, 1))
     run = read_run(path)
-    np.testing.assert_array_equal(run.channels["/estimate"]["t"], t[:2])
-    np.testing.assert_array_equal(run.channels["/estimate"]["theta_dot"], chans["/estimate"]["theta_dot"][:2])
+    np.testing.assert_array_equal(run.channels["/estimate"]["t"], [t[0], t[1], t[1]])
+    np.testing.assert_array_equal(run.channels["/estimate"]["theta_dot"], chans["/estimate"]["theta_dot"][[0, 1, 1]])
+    np.testing.assert_array_equal(run.channels["/plant"]["x"], [chans["/plant"]["x"][0], nodes[:, 0], chans["/plant"]["x"][1]])
