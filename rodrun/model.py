@@ -51,10 +51,9 @@ def _load_args(rod: "RodParams", u, f_ext, l_ext, extra=None):
     if u is None:
         ua = _kern.EMPTY1
     else:
-        ua = np.asarray(u, dtype=np.float64)
-        if ua.ndim != 1 or ua.shape[0] < rod.m:
+        ua = np.ascontiguousarray(u, dtype=np.float64)
+        if ua.shape != (rod.m,):
             raise ValueError(f"u must hold {rod.m} actuator moments, got shape {ua.shape}")
-        ua = np.ascontiguousarray(ua[: rod.m])
     fa = _kern.EMPTY2 if f_ext is None else _broadcast(f_ext, (N, 2))
     la = _kern.EMPTY1 if l_ext is None else _broadcast(l_ext, (N,))
     ea = _kern.EMPTY1 if extra is None else _broadcast(extra, (N,))
