@@ -12,6 +12,11 @@ Closed loop of the paper's Fig. 2, sampled-data form:
         estimate <- one model step of Tc driven by u_cmd + observer forces (eq. 16)
         plant    <- Tc/dt plant steps with u held (zero-order hold), actuator lag,
                    disturbances
+
+The observer is driven by the commanded (limited) torque: an actuator lag is
+plant dynamics the model does not know, like the parameter mismatch. The
+measured output is the sensor reading of the output node when it is sensed,
+else a reading of it with the same noise model (tip angle, for tip_pose: noiseless).
 """
 
 from __future__ import annotations
