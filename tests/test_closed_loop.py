@@ -245,3 +245,26 @@ def test_instantaneous_form_recovers_at_small_step():
     rms, mx = rms_max(res)
     print(f"N = 40 instantaneous, dt = 2.5e-5: RMS {rms * 1e3:.3f} mm")
     assert rms <= 0.5e-3 and mx <= 1e-3
+
+
+def test_node_position_output_tracks_a_setpoint():
+    """y = position of node 15 (not the tip), actuators on links 15 and 7, 10 % mismatch: the loop holds
+    node 15 on a set-point 2 cm aside. (With an actuator distal of the output node, links 20 and 10,
+    the same task diverges within 10 ms: a non-collocated output, whose zero dynamics the paper's
+    passivity argument does not cover.)"""
+    from rodrun.model import node_positions
+    from rodrun.paper import mismatched_plant
+
+    model = RodParams(actuators=(15, 7))
+    plant = mismatched_plant(model)
+    start = node_positions(plant, np.full(20, np.pi / 2))[15]
+    target = start + np.array([0.02, -0.005])
+    exp = paper_experiment("circle", duration=1.0)
+    exp = replace(exp, model=model, plant=plant, reference=Setpoint(point=tuple(target)),
+                  controller=replace(exp.controller, output=Output(kind="node_position", node=15)),
+                  observer=ObserverParams(sensed_nodes=(15, 20)))
+    res = simulate(exp)
+    assert res.end.status == "completed"
+    y = res.channels["/output"]["y_true"]
+    np.testing.assert_allclose(y[-1], target, atol=5e-5)
+    np.testing.assert_array_equal(res.channels["/plant"]["x"][:, 15], y[:, 0])
