@@ -39,7 +39,8 @@ def row(label, res):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rates", type=float, nargs="+", default=[10000, 5000, 2500, 2000, 1000])
+    # rates must give a whole number of plant steps (dt = 1e-4 s): 10 kHz / k
+    ap.add_argument("--rates", type=float, nargs="+", default=[10000 / k for k in (1, 2, 4, 5, 6, 7, 8, 10)])
     ap.add_argument("--forms", action="store_true", help="also compare the linearization forms at N = 20, 40")
     ap.add_argument("--duration", type=float, default=2.0)
     args = ap.parse_args()
