@@ -13,6 +13,8 @@ or the same implicit step the model integrates with (integrator-consistent).
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 from scipy.special import erf
 
@@ -32,17 +34,32 @@ def smooth_sign(x: np.ndarray, c: float, kind: str) -> np.ndarray:
     raise ValueError(f"controller.outer.smoothing: unknown smoothing {kind!r}")
 
 
+def pd_law(outer: PD, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear outer loop with feed-forward, eq. (14): a = r_ddot - kd e_dot - kp e; no sliding variable."""
+    return r_ddot - outer.kd * e_dot - outer.kp * e, np.zeros_like(e)
+
+
+def sliding_mode_law(outer: SlidingMode, e, e_dot, r_ddot) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (15): s = e_dot + alpha e, a = r_ddot - alpha e_dot - k sgn_c(s)."""
+    s = e_dot + outer.alpha * e
+    return r_ddot - outer.alpha * e_dot - outer.k * smooth_sign(s, outer.c, outer.smoothing), s
+
+
+#: Outer-loop laws by parameter type. A new outer loop is a frozen dataclass of its gains plus a law
+#: ``(params, e, e_dot, r_ddot) -> (a, s)`` registered here (and a `kind` in rodrun.spec).
+OUTER_LAWS: dict[type, Callable] = {PD: pd_law, SlidingMode: sliding_mode_law}
+
+
 def outer_loop(outer: OuterLoop, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Commanded output acceleration a (m,) and sliding variable s (m,) (zeros for PD).
 
     e = y - r, e_dot = y_dot - r_dot (m,), from the measured output.
     """
-    if isinstance(outer, PD):
-        return r_ddot - outer.kd * e_dot - outer.kp * e, np.zeros_like(e)  # eq. (14)
-    if isinstance(outer, SlidingMode):
-        s = e_dot + outer.alpha * e
-        return r_ddot - outer.alpha * e_dot - outer.k * smooth_sign(s, outer.c, outer.smoothing), s  # eq. (15)
-    raise TypeError(f"unknown outer loop {outer!r}")
+    try:
+        law = OUTER_LAWS[type(outer)]
+    except KeyError:
+        raise TypeError(f"no outer-loop law registered for {type(outer).__name__}") from None
+    return law(outer, e, e_dot, r_ddot)
 
 
 def damped_pseudo_inverse(J: np.ndarray, residual: np.ndarray, beta: float) -> np.ndarray:
