@@ -101,18 +101,29 @@ SetOpt = Annotated[
 
 
 # ----------------------------------------------------------------- sim
-def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, extra_sinks: Sequence = ()) -> int:
+def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None) -> int:
     from .runner import run_sim, summary_rows
     from .spec import load_spec
 
+    sinks = []
+    if rerun is not None:
+        from .viz import RerunSink, parse_rerun_option
+
+        mode, target = parse_rerun_option(rerun)  # a bad --rerun value fails before the spec is read
     spec = load_spec(spec_path, list(overrides))
+    if rerun is not None:
+        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps))
     progress = not quiet and sys.stderr.isatty()
-    outcome = run_sim(spec, out=out, progress=progress, extra_sinks=extra_sinks)
+    outcome = run_sim(spec, out=out, progress=progress, extra_sinks=sinks)
     print(outcome.run_dir)
     if not quiet:
         width = max(len(k) for k, _ in summary_rows(outcome))
         for key, value in summary_rows(outcome):
             print(f"  {key:<{width}}  {value}")
+    if sinks and sinks[0].mode == "serve" and sinks[0].connection is not None:
+        from .viz import serve_until_interrupted
+
+        serve_until_interrupted(sinks[0].connection)
     return outcome.exit_code
 
 
@@ -124,7 +135,7 @@ def sim(
                                                 "(default runs/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the run directory.")] = False,
     rerun: Annotated[Optional[str], typer.Option("--rerun", metavar="MODE", help="Also stream live to Rerun "
-                     "(60 frames per simulated second): spawn | connect[=URL] | serve | save=PATH.")] = None,
+                     "(rerun.fps frames per simulated second, default 60): spawn | connect[=URL] | serve | save=PATH.")] = None,
 ) -> None:
     """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
@@ -132,19 +143,7 @@ def sim(
     (SIGINT/SIGTERM: the log is finalized with status interrupted).
     """
 
-    def body() -> int:
-        if rerun is None:
-            return _sim(spec, set_ or [], out, quiet)
-        from .viz import RerunSink, parse_rerun_option, serve_until_interrupted
-
-        mode, target = parse_rerun_option(rerun)
-        sink = RerunSink(mode, target)
-        code = _sim(spec, set_ or [], out, quiet, extra_sinks=[sink])
-        if mode == "serve" and sink.connection is not None:
-            serve_until_interrupted(sink.connection)
-        return code
-
-    _run_cli(body)
+    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun))
 
 
 # ------------------------------------------------------------ validate

@@ -452,6 +452,8 @@ def open_recording(
     = gRPC URL, default rerun+http://127.0.0.1:9876/proxy), serve (web viewer
     on ``web_port`` plus gRPC on ``grpc_port``), save (target = .rrd path).
     """
+    if mode == "save":  # before any RecordingStream exists (a failed one warns on stderr when dropped)
+        check_save_path(target)
     rr = _rr()
     import uuid
 
@@ -460,11 +462,7 @@ def open_recording(
     conn = Connection(rec, mode)
     try:
         if mode == "save":
-            if not target:
-                raise ViewerUsageError("save mode needs an output path (save=PATH or --save PATH)")
             out = Path(target)
-            if out.parent and not out.parent.exists():
-                raise ViewerError(f"cannot save Rerun recording to {target}: directory {out.parent} does not exist")
             rec.save(str(out), default_blueprint=blueprint)
             conn.path = str(out)
         elif mode == "connect":
@@ -500,6 +498,18 @@ def open_recording(
     return conn
 
 
+def check_save_path(target: str | None) -> None:
+    """A .rrd output path must be given and lie in an existing directory (ViewerError otherwise)."""
+    if not target:
+        raise ViewerUsageError("save mode needs an output path (save=PATH or --save PATH)")
+    out = Path(target)
+    if out.is_dir():
+        raise ViewerError(f"cannot save Rerun recording to {target}: it is a directory")
+    if not out.parent.is_dir():
+        what = "is not a directory" if out.parent.exists() else "does not exist"
+        raise ViewerError(f"cannot save Rerun recording to {target}: {out.parent} {what}")
+
+
 def parse_rerun_option(value: str) -> tuple[str, str | None]:
     """``--rerun`` value -> (mode, target): spawn | connect[=URL] | serve | save=PATH."""
     mode, _, target = value.partition("=")
@@ -524,7 +534,8 @@ class RerunSink:
     overhead on fast runs while a slow run still sends every frame at once.
 
     mode/target: as :func:`open_recording`. Construction fails (ViewerError)
-    before the run when spawn cannot work (no display or no viewer binary).
+    before the run when spawn cannot work (no display or no viewer binary) or
+    the save path cannot be written (see :func:`check_save_path`).
     """
 
     def __init__(
@@ -548,6 +559,8 @@ class RerunSink:
                 )
             if viewer_executable() is None:
                 raise ViewerError("Rerun viewer binary not found: use --rerun save=PATH or --rerun serve")
+        if mode == "save":  # likewise: a bad path must not leave a half-written run directory
+            check_save_path(target)
         self.mode, self.target, self.fps = mode, target, float(fps)
         self.min_interval = float(min_interval)
         self.web_port, self.grpc_port = web_port, grpc_port

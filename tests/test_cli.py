@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -31,10 +32,14 @@ CIRCLE = ROOT / "configs" / "circle.yaml"
 SHORT = ["--set", "sim.duration=0.02", "--set", "metrics.window=[0.0, null]"]
 
 
+# the subprocesses import THIS checkout's rodrun, whatever checkout the editable install points at
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+
+
 def rodrun(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
     """A real `python -m rodrun` process."""
     return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, env=ENV)
 
 
 def invoke(*args: str) -> "CliRunner.Result":
@@ -237,7 +242,7 @@ def test_diverged_run_exits_3_with_a_valid_log(tmp_path):
 def test_signal_interrupts_with_a_finalized_log(tmp_path, signum):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--out", str(out)],
-                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         deadline = time.monotonic() + 120
         while not (out / "run.mcap").exists():  # the loop has started once the log exists
@@ -259,3 +264,34 @@ def test_signal_interrupts_with_a_finalized_log(tmp_path, signum):
     assert n >= 1 and run.channels["/plant"]["t"][-1] < run.end.sim_time + 1e-12
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "interrupted" and metrics == run.metrics
+
+
+# ---------------------------------------------------------------- --rerun
+def test_rerun_save_to_a_bad_path_fails_before_the_run(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    out = tmp_path / "run"
+    result = invoke("sim", CIRCLE, *SHORT, "--rerun", f"save={afile / 'x.rrd'}", "--out", out)
+    assert result.exit_code == 1, result.stderr
+    assert_one_line_error(result.stderr, "viewer error:", str(afile / "x.rrd"), "is not a directory")
+    assert not out.exists()  # no half-written run directory
+
+
+def test_rerun_stream_uses_the_specs_frame_rate(tmp_path):
+    import rerun as rr
+
+    from rodrun import viz
+
+    rrd = tmp_path / "live.rrd"
+    result = invoke("sim", CIRCLE, *SHORT, "--set", "rerun.fps=500", "--rerun", f"save={rrd}", "--out", tmp_path / "run")
+    assert result.exit_code == 0, result.stderr
+    t = read_run(tmp_path / "run" / "run.mcap").channels["/plant"]["t"]
+    store = rr.chunk.RrdReader(rrd).stream().collect()
+    frames = set()
+    for chunk in store.stream():
+        if chunk.entity_path == "/world/plant" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            frames.update(batch.column(batch.schema.names.index(viz.TIMELINE)).cast("int64").to_pylist())
+    # the first sample, one frame each time sim time passes k/500 s, and the last sample
+    expected = {t[0]} | {t[np.searchsorted(t, k / 500 - 1e-12)] for k in range(1, int(t[-1] * 500) + 1)} | {t[-1]}
+    assert sorted(frames) == sorted(round(v * 1e9) for v in expected)

@@ -287,6 +287,19 @@ def test_mode_errors_are_viewer_errors(monkeypatch, tmp_path):
         "connect", "rerun+http://127.0.0.1:9877/proxy")
 
 
+def test_bad_save_path_fails_before_any_recording(tmp_path):
+    """A .rrd path under a file, or a directory as the path, fails on construction, naming the path."""
+    info, _, _ = synthetic_run(duration=0.01)
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for target, needle in ((afile / "x.rrd", "is not a directory"), (tmp_path, "it is a directory")):
+        with pytest.raises(ViewerError, match=needle):
+            viz.RerunSink("save", str(target))  # before the run starts: no half-written run directory
+        with pytest.raises(ViewerError, match=needle):
+            viz.open_recording(info, "save", str(target))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
 def test_serve_on_busy_port_is_a_viewer_error():
     import socket
 
