@@ -223,6 +223,9 @@ def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | 
     if len(labels) != len(runs):
         raise PlotError(f"plot: {len(labels)} labels for {len(runs)} runs (give one --label per run)")
     out = Path(out_dir)
+    blocker = next((p for p in (out, *out.parents) if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise PlotError(f"plot: output directory {out} cannot be created: {blocker} is a file")
     out.mkdir(parents=True, exist_ok=True)
     return [
         plot_shapes(runs, labels, out / "shapes.png"),

@@ -65,6 +65,9 @@ def check_out_dir(out: Path) -> Path:
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SpecError(f"--out {out}: exists and is not an empty directory (refusing to overwrite a run)")
+    blocker = next((p for p in out.parents if p.exists()), None)  # the nearest existing ancestor
+    if not out.exists() and blocker is not None and not blocker.is_dir():
+        raise SpecError(f"--out {out}: cannot create a directory under {blocker}, which is a file")
     return out
 
 

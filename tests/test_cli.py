@@ -125,6 +125,16 @@ def test_out_dir_holding_a_run_is_refused(tmp_path):
     assert (out / "run.mcap").read_text() == "old"
 
 
+def test_out_dir_under_a_file_is_bad_input(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    out = afile / "run"
+    result = invoke("sim", CIRCLE, *SHORT, "--out", out)
+    assert result.exit_code == 2, result.stderr
+    assert_one_line_error(result.stderr, f"spec error: --out {out}: cannot create a directory under {afile}")
+    assert afile.read_text() == "x"
+
+
 def test_info_on_a_non_mcap_file(tmp_path):
     junk = tmp_path / "junk.mcap"
     junk.write_text("not an mcap")

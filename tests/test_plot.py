@@ -129,6 +129,10 @@ def test_fallback_period_and_bad_labels(tmp_path):
         plot_runs([run], ["a", "b"], tmp_path / "g")
     with pytest.raises(PlotError):
         plot_runs([], None, tmp_path / "g")
+    (tmp_path / "afile").write_text("x")
+    for out in (tmp_path / "afile", tmp_path / "afile" / "sub"):  # bad input (exit 2), not an OSError
+        with pytest.raises(PlotError, match=f"cannot be created: {tmp_path / 'afile'} is a file"):
+            plot_runs([run], ["r"], out)
 
 
 def test_cli_plot_writes_three_pngs(tmp_path):
