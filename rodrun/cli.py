@@ -139,8 +139,9 @@ def sim(
 ) -> None:
     """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
-    Exit code 0 completed, 2 bad spec (nothing written), 3 diverged, 130 interrupted
-    (SIGINT/SIGTERM: the log is finalized with status interrupted).
+    Exit code 0 completed, 1 internal, I/O or viewer error, 2 bad spec or option (nothing
+    written), 3 diverged, 130 interrupted (SIGINT/SIGTERM: the log is finalized with status
+    interrupted).
     """
 
     _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun))
@@ -314,7 +315,7 @@ def check(
     out: Annotated[Optional[Path], typer.Option("--out", help="Run directory when TARGET is a spec "
                                                 "(default runs/<name>/<stamp>/).")] = None,
 ) -> None:
-    """Regression check of a run's metrics against a baseline: exit 0 pass, 1 regression.
+    """Regression check of a run's metrics against a baseline: exit 0 pass, 1 regression, 2 bad input.
 
     Given a SPEC, runs it first with the baseline's "set" overrides, then any --set.
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.

@@ -238,9 +238,16 @@ def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:
     end = outcome.result.end
     rows = [("status", end.status + (f" ({end.message})" if end.message else ""))]
     rows.append(("simulated", f"{end.sim_time:.4g} s in {end.wall_time:.3g} s wall, {end.steps} steps"))
+    reasons, said_by = outcome.metrics.get("reasons") or {}, {}
     for name in ("tip_error_rms", "tip_error_max", "settle_time", "torque_rms", "torque_peak",
                  "estimation_error_rms", "realtime_factor"):
         if name in outcome.metrics:
             value = outcome.metrics[name]
-            rows.append((name, "-" if value is None else f"{value:.4g} {UNITS.get(name, '')}".rstrip()))
+            if value is None:  # say why (once per reason), e.g. a run shorter than the metrics window
+                why = reasons.get(name)
+                note = "" if why is None else f" (same as {said_by[why]})" if why in said_by else f" ({why})"
+                rows.append((name, "-" + note))
+                said_by.setdefault(why, name)
+            else:
+                rows.append((name, f"{value:.4g} {UNITS.get(name, '')}".rstrip()))
     return rows

@@ -225,6 +225,16 @@ def test_sim_end_to_end_subprocess(tmp_path):
     assert info.exit_code == 0 and "completed" in info.stdout and "/plant" in info.stdout
 
 
+def test_summary_says_why_a_metric_is_missing(tmp_path):
+    """A run shorter than the metrics window prints '-' with the reason, once, not a bare '-'."""
+    result = invoke("sim", CIRCLE, "--set", "sim.duration=0.02", "--out", tmp_path / "run")  # window [0.3, end]
+    assert result.exit_code == 0, result.stderr
+    rows = {line.split()[0]: line.split(None, 1)[1] for line in result.stdout.splitlines()[1:]}
+    assert rows["tip_error_rms"].startswith("- (no samples in window [0.3, end] s")
+    assert rows["tip_error_max"] == rows["torque_rms"] == "- (same as tip_error_rms)"
+    assert rows["torque_peak"].endswith(" N m") and rows["torque_peak"][0].isdigit()
+
+
 def test_default_run_directory_is_unique(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     first = invoke("sim", CIRCLE, *SHORT, "--set", "sim.duration=0.001", "-q")
