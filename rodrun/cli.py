@@ -267,8 +267,8 @@ def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> di
     from .metrics import metrics_from_run
 
     if target.suffix == ".mcap":
-        if overrides:
-            raise SpecError(f"--set applies to a SPEC, not to the run log {target}")
+        if overrides or out is not None:
+            raise SpecError(f"--{'set' if overrides else 'out'} applies to a SPEC, not to the run log {target}")
         from .log import read_run
 
         return metrics_from_run(read_run(target))
@@ -328,9 +328,7 @@ def check(
         from .metrics import load_baseline, report_table, update_baseline
 
         base = load_baseline(baseline)  # a bad baseline fails before any simulation
-        overrides = [] if target.suffix == ".mcap" else list(base.get("set", [])) + list(set_ or [])
-        if target.suffix == ".mcap" and set_:
-            raise SpecError(f"--set applies to a SPEC, not to the run log {target}")
+        overrides = list(set_ or []) if target.suffix == ".mcap" else [*base.get("set", []), *(set_ or [])]
         values = _run_metrics(target, overrides, out)
         console = Console()
         if update:

@@ -419,6 +419,7 @@ def test_cli_bad_inputs_exit_nonzero_with_one_line(tmp_path, logged):
         (("check", path, "--baseline", tmp_path / "nobase.json"), "baseline file not found"),
         (("check", path, "--baseline", bad_base), "metrics.tip_error_rms.value is missing"),
         (("check", path, "--baseline", good, "--set", "sim.dt=1e-4"), "--set applies to a SPEC"),
+        (("check", path, "--baseline", good, "--out", tmp_path / "never"), "--out applies to a SPEC"),
         (("plot", not_mcap), "not an MCAP file"),
     ]
     for args, words in cases:
