@@ -22,7 +22,7 @@ from typing import Annotated, Callable, Optional, Sequence
 import typer
 
 from . import __version__
-from .errors import LogError, ParameterError, RodrunError, SpecError, ViewerError
+from .errors import LogError, ParameterError, RodrunError, SpecError, ViewerError, ViewerUsageError
 
 app = typer.Typer(
     name="rodrun",
@@ -249,7 +249,7 @@ def replay(
                                            ("serve", None, serve), ("connect", connect, connect is not None),
                                            ("spawn", None, spawn)) if on]
         if len(chosen) > 1:
-            raise ViewerError("choose one of --save, --serve, --connect, --spawn")
+            raise ViewerUsageError(f"choose one of --save, --serve, --connect, --spawn (got {', '.join('--' + m for m, _ in chosen)})")
         mode, target = chosen[0] if chosen else (None, None)
         conn = replay_run(run, mode=mode, target=target, t_from=t_from, t_to=t_to,
                           web_port=web_port, grpc_port=grpc_port)

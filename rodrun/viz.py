@@ -452,8 +452,8 @@ def open_recording(
     = gRPC URL, default rerun+http://127.0.0.1:9876/proxy), serve (web viewer
     on ``web_port`` plus gRPC on ``grpc_port``), save (target = .rrd path).
     """
-    if mode == "save":  # before any RecordingStream exists (a failed one warns on stderr when dropped)
-        check_save_path(target)
+    # before any RecordingStream exists (a failed one warns on stderr when dropped)
+    check_target(mode, target, web_port=web_port, grpc_port=grpc_port)
     rr = _rr()
     import uuid
 
@@ -467,8 +467,6 @@ def open_recording(
             conn.path = str(out)
         elif mode == "connect":
             url = target or f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
-            if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-                raise ViewerUsageError(f"connect URL {url!r} must look like rerun+http://HOST:PORT/proxy")
             rec.connect_grpc(url, default_blueprint=blueprint)
             conn.url = url
         elif mode == "spawn":
@@ -481,9 +479,6 @@ def open_recording(
             rec.spawn(port=port, executable_path=exe, default_blueprint=blueprint)
             conn.url = f"rerun+http://127.0.0.1:{port}/proxy"
         elif mode == "serve":
-            for port, what in ((grpc_port, "gRPC"), (web_port, "web viewer")):
-                if not _port_free(port):
-                    raise ViewerError(f"cannot serve the Rerun {what}: port {port} is in use")
             grpc_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint)
             rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=grpc_url)
             conn.url = f"http://127.0.0.1:{web_port}/?url={grpc_url}"
@@ -498,16 +493,57 @@ def open_recording(
     return conn
 
 
-def check_save_path(target: str | None) -> None:
-    """A .rrd output path must be given and lie in an existing directory (ViewerError otherwise)."""
-    if not target:
-        raise ViewerUsageError("save mode needs an output path (save=PATH or --save PATH)")
-    out = Path(target)
-    if out.is_dir():
-        raise ViewerError(f"cannot save Rerun recording to {target}: it is a directory")
-    if not out.parent.is_dir():
-        what = "is not a directory" if out.parent.exists() else "does not exist"
-        raise ViewerError(f"cannot save Rerun recording to {target}: {out.parent} {what}")
+def check_target(
+    mode: str, target: str | None, *, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT
+) -> None:
+    """The checks of a mode's target that need no RecordingStream, so a bad one fails before a run starts.
+
+    save: the .rrd path is given and lies in an existing directory; connect: the
+    URL's scheme, and something listens at its host:port; spawn: the port;
+    serve: both ports in range and free.
+    Raises ViewerUsageError (malformed) or ViewerError (cannot be used).
+    """
+    if mode == "save":
+        if not target:
+            raise ViewerUsageError("save mode needs an output path (save=PATH or --save PATH)")
+        out = Path(target)
+        if out.is_dir():
+            raise ViewerError(f"cannot save Rerun recording to {target}: it is a directory")
+        if not out.parent.is_dir():
+            what = "is not a directory" if out.parent.exists() else "does not exist"
+            raise ViewerError(f"cannot save Rerun recording to {target}: {out.parent} {what}")
+    elif mode == "connect":  # the SDK connects lazily: without a viewer a run would fail only at its end
+        url = target or f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
+        if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+            raise ViewerUsageError(f"connect URL {url!r} must look like rerun+http://HOST:PORT/proxy")
+        from urllib.parse import urlsplit
+
+        try:
+            parts = urlsplit(url)
+            host, port = parts.hostname or "127.0.0.1", parts.port or DEFAULT_GRPC_PORT
+        except ValueError as err:
+            raise ViewerUsageError(f"connect URL {url!r}: {err}") from None
+        try:
+            socket.create_connection((host, port), timeout=2.0).close()
+        except OSError as err:
+            raise ViewerError(f"no Rerun viewer listening at {url} ({err.strerror or err}): start one with "
+                              "`rerun`, or use save/serve") from None
+    elif mode == "spawn":
+        _check_port(target if target else grpc_port, "spawn port")
+    elif mode == "serve":
+        for port, what in ((grpc_port, "gRPC"), (web_port, "web viewer")):
+            _check_port(port, f"{what} port")
+            if not _port_free(int(port)):
+                raise ViewerError(f"cannot serve the Rerun {what}: port {port} is in use")
+
+
+def _check_port(port: int | str, what: str) -> None:
+    try:
+        ok = 1 <= int(port) <= 65535
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ViewerUsageError(f"{what} must be an integer in 1..65535, got {port!r}")
 
 
 def parse_rerun_option(value: str) -> tuple[str, str | None]:
@@ -535,7 +571,7 @@ class RerunSink:
 
     mode/target: as :func:`open_recording`. Construction fails (ViewerError)
     before the run when spawn cannot work (no display or no viewer binary) or
-    the save path cannot be written (see :func:`check_save_path`).
+    the target is unusable (see :func:`check_target`).
     """
 
     def __init__(
@@ -559,8 +595,8 @@ class RerunSink:
                 )
             if viewer_executable() is None:
                 raise ViewerError("Rerun viewer binary not found: use --rerun save=PATH or --rerun serve")
-        if mode == "save":  # likewise: a bad path must not leave a half-written run directory
-            check_save_path(target)
+        # likewise a bad path, URL or port: it must not leave a half-written run directory
+        check_target(mode, target, web_port=web_port, grpc_port=grpc_port)
         self.mode, self.target, self.fps = mode, target, float(fps)
         self.min_interval = float(min_interval)
         self.web_port, self.grpc_port = web_port, grpc_port

@@ -297,6 +297,25 @@ def test_rerun_save_to_a_bad_path_fails_before_the_run(tmp_path):
     assert not out.exists()  # no half-written run directory
 
 
+def test_rerun_connect_without_a_viewer_fails_before_the_run(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on once the socket is closed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "run"
+    result = invoke("sim", CIRCLE, *SHORT, "--rerun", f"connect=rerun+http://127.0.0.1:{port}/proxy", "--out", out)
+    assert result.exit_code == 1, result.stderr
+    assert_one_line_error(result.stderr, "viewer error: no Rerun viewer listening at", str(port))
+    assert not out.exists()
+
+
+def test_replay_with_two_modes_is_bad_input(tmp_path):
+    result = invoke("replay", tmp_path / "any.mcap", "--save", tmp_path / "x.rrd", "--serve")
+    assert result.exit_code == 2
+    assert_one_line_error(result.stderr, "choose one of --save, --serve, --connect, --spawn (got --save, --serve)")
+
+
 def test_rerun_stream_uses_the_specs_frame_rate(tmp_path):
     import rerun as rr
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -300,6 +301,29 @@ def test_bad_save_path_fails_before_any_recording(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
+def test_unusable_targets_fail_before_any_recording():
+    """No viewer at a connect URL, or a port out of range: raised on RerunSink construction."""
+    import socket
+
+    from rodrun.errors import ViewerUsageError
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        listening = s.getsockname()[1]
+        viz.check_target("connect", f"rerun+http://127.0.0.1:{listening}/proxy")  # something listens: fine
+    closed = f"rerun+http://127.0.0.1:{listening}/proxy"  # the socket is closed now
+    with pytest.raises(ViewerError, match=re.escape(f"no Rerun viewer listening at {closed} (")):
+        viz.RerunSink("connect", closed)
+    with pytest.raises(ViewerUsageError, match="Port out of range"):
+        viz.RerunSink("connect", "rerun+http://127.0.0.1:99999/proxy")
+    for kwargs, needle in (({"web_port": 99999}, "web viewer port"), ({"grpc_port": 0}, "gRPC port")):
+        with pytest.raises(ViewerUsageError, match=f"{needle} must be an integer in 1..65535"):
+            viz.RerunSink("serve", **kwargs)
+    with pytest.raises(ViewerUsageError, match="spawn port"):
+        viz.check_target("spawn", "abc")
+
+
 def test_serve_on_busy_port_is_a_viewer_error():
     import socket
 
@@ -333,4 +357,4 @@ def test_cli_replay_save_window_and_errors(tmp_path, monkeypatch):
     res = runner.invoke(app, ["replay", str(tmp_path / "missing.mcap"), "--save", str(out)])
     assert res.exit_code == 2 and "log error" in res.output
     res = runner.invoke(app, ["replay", str(mcap), "--save", str(out), "--serve"])
-    assert res.exit_code == 1 and "choose one of" in res.output
+    assert res.exit_code == 2 and "choose one of" in res.output  # bad input, like any malformed option
