@@ -108,21 +108,19 @@ def estimation_errors(
 
     plant: (T, Np+1, 2), estimate: (T, Nm+1, 2) node positions, m. Returns
     (tip (T,), shape (T,)): the tip distance |p_Np - p_Nm| and the RMS over
-    model nodes of the distance to the plant polyline at the same arc-length
-    fraction (nodes are equally spaced, so node j sits at fraction j/Nm).
+    model nodes 1..Nm of the distance to the plant polyline at the same
+    arc-length fraction -- per frame, the square root of
+    :func:`rodrun.metrics.estimation_error` (the estimation_error_rms metric).
     """
+    from .metrics import interpolate_polyline
+
     tip = np.linalg.norm(plant[:, -1] - estimate[:, -1], axis=-1)
-    n_p, n_m = plant.shape[1] - 1, estimate.shape[1] - 1
-    if n_p % n_m == 0:  # model nodes coincide with plant nodes (the usual case): no interpolation
-        plant_at = plant[:, :: n_p // n_m]
-    else:
-        frac = np.arange(n_m + 1) / n_m * n_p  # model nodes in plant-node units
-        lo = np.minimum(np.floor(frac).astype(int), n_p - 1)
-        w = (frac - lo)[None, :, None]
-        plant_at = (1.0 - w) * plant[:, lo] + w * plant[:, lo + 1]
-    d = estimate - plant_at
-    shape = np.sqrt(np.einsum("tnk,tnk->t", d, d) / (n_m + 1))
-    return tip, shape
+    n_m = estimate.shape[1] - 1
+    if n_m < 1:
+        return tip, np.zeros(len(tip))
+    ix, iy = interpolate_polyline(plant[..., 0], plant[..., 1], np.arange(1, n_m + 1) / n_m)
+    d2 = np.square(ix - estimate[:, 1:, 0]) + np.square(iy - estimate[:, 1:, 1])
+    return tip, np.sqrt(np.mean(d2, axis=1))
 
 
 def trace_strips(t: np.ndarray, points: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray]:

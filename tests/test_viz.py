@@ -225,6 +225,17 @@ def test_estimation_errors_match_direct_formula():
     coarse = plant[:, ::2]
     _, shape_c = viz.estimation_errors(plant, coarse)
     np.testing.assert_allclose(shape_c, 0, atol=1e-15)
+    # the same quantity as the estimation_error_rms metric (nodes 1..Nm; the base node, always exact, is not counted)
+    from rodrun.metrics import estimation_error
+
+    est = rng.normal(size=(5, 8, 2))  # Nm = 7 does not divide Np = 20: interpolated
+    _, shape = viz.estimation_errors(plant, est)
+    channels = {"/plant": {"t": np.arange(5.0), "x": plant[..., 0], "y": plant[..., 1]},
+                "/estimate": {"t": np.arange(5.0), "x": est[..., 0], "y": est[..., 1]}}
+    np.testing.assert_allclose(shape**2, estimation_error(channels)[1], rtol=1e-12)
+    # estimate = plant + 0.01 except at the base: the RMS is over nodes 1..Nm only
+    _, shape = viz.estimation_errors(plant, np.concatenate([plant[:, :1], plant[:, 1:] + 0.01], axis=1))
+    np.testing.assert_allclose(shape, np.full(5, math.sqrt(2) * 0.01))
 
 
 @pytest.mark.parametrize("min_interval", [0.0, 1e9], ids=["frame-by-frame", "batched"])
