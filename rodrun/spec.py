@@ -612,6 +612,8 @@ def _set_path(data: dict, path: str, value: Any) -> None:
         child = node.get(key)
         if child is None:
             child = node[key] = {}
+        elif isinstance(child, str) and "kind" in members[0].model_fields:  # a bare-string kind (OutputSpec)
+            child = node[key] = {"kind": child}
         elif not isinstance(child, dict):
             raise SpecError(f"--set {path}: {where} is not a mapping in the spec (got {_short(child)})")
         cls, node, i = _pick_member(members, child, _default_model(field)), child, i + 1

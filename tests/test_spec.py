@@ -161,6 +161,18 @@ def test_set_into_sections_the_file_does_not_have_and_into_lists():
     assert (spec.disturbances[0].node, spec.disturbances[0].force) == (10, (0.0, 0.2))
 
 
+def test_set_below_a_bare_string_output_kind():
+    """controller.output: tip_position (the shorthand of configs/circle.yaml) still takes output.kind / .node."""
+    data = apply_overrides({"controller": {"output": "tip_position"}},
+                           ["controller.output.kind=node_position", "controller.output.node=10"])
+    assert parse_spec(data).controller.output.model_dump() == {"kind": "node_position", "node": 10}
+    circle = next(p for p in CONFIGS if p.stem == "circle")
+    spec = load_spec(circle, ["controller.output.kind=node_position", "controller.output.node=10"])
+    assert (spec.controller.output.kind, spec.controller.output.node) == ("node_position", 10)
+    with pytest.raises(SpecError, match="node is only used with kind node_position, not tip_position"):
+        parse_spec(apply_overrides({"controller": {"output": "tip_position"}}, ["controller.output.node=10"]))
+
+
 @pytest.mark.parametrize(
     "override, expected",
     [
