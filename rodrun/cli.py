@@ -210,13 +210,16 @@ def modes(
 def info(
     run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    allow_truncated: Annotated[
+        bool, typer.Option("--allow-truncated", help="Summarize the readable part of a truncated or unfinished log.")
+    ] = False,
 ) -> None:
     """Summarize a run log: status, metadata, channels, message counts."""
 
     def body() -> None:
         from .log import format_summary, summarize
 
-        summary = summarize(run)
+        summary = summarize(run, allow_truncated=allow_truncated)
         print(json.dumps(summary, indent=2, default=str) if as_json else format_summary(summary))
 
     _run_cli(body)

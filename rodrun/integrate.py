@@ -306,7 +306,10 @@ def check_step(dt: float, duration: float, substeps: int = 1) -> int:
         raise ParameterError(f"sim.dt = {dt!r} s exceeds sim.duration = {duration!r} s")
     if int(substeps) != substeps or substeps < 1:
         raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
-    return int(round(duration / dt))
+    n = duration / dt
+    if abs(n - round(n)) > 1e-6 * max(n, 1.0):
+        raise ParameterError(f"sim.duration = {duration!r} s is not a whole number of steps sim.dt = {dt!r} s")
+    return int(round(n))
 
 
 def integrate_fixed(

@@ -741,6 +741,8 @@ class McapSink:
         if self._writer is None or self._end is not None:
             return
         self._end = end
+        # every tick before the end record: a file cut after it then holds the whole run
+        self._writer.flush_chunk()
         self._writer.add_metadata(
             METADATA_END,
             {
@@ -976,7 +978,7 @@ def _load(path: str | os.PathLike, allow_truncated: bool) -> tuple[Path, _Raw]:
         if not allow_truncated:
             raise LogError(
                 f"truncated or corrupt MCAP log {path} ({reason}); "
-                "read_run(..., allow_truncated=True) recovers the readable part"
+                "`rodrun info --allow-truncated` (or read_run(..., allow_truncated=True)) recovers the readable part"
             )
         f.seek(0)
         try:

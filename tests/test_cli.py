@@ -334,3 +334,37 @@ def test_rerun_stream_uses_the_specs_frame_rate(tmp_path):
     # the first sample, one frame each time sim time passes k/500 s, and the last sample
     expected = {t[0]} | {t[np.searchsorted(t, k / 500 - 1e-12)] for k in range(1, int(t[-1] * 500) + 1)} | {t[-1]}
     assert sorted(frames) == sorted(round(v * 1e9) for v in expected)
+
+
+def test_info_on_a_truncated_log_points_to_and_honours_allow_truncated(tmp_path):
+    out = tmp_path / "run"
+    assert invoke("sim", CIRCLE, *SHORT, "--out", out, "-q").exit_code == 0
+    data = (out / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    result = invoke("info", cut)
+    assert result.exit_code == 2
+    assert_one_line_error(result.stderr, "log error: truncated or corrupt MCAP log", "--allow-truncated")
+    result = invoke("info", cut, "--allow-truncated", "--json")
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)
+
+
+def test_end_record_follows_every_tick(tmp_path):
+    """The end metadata is written after the chunk holding the last tick, so a log cut anywhere after
+    its end record still holds the whole run (only the /metrics record may follow it)."""
+    from mcap.reader import make_reader
+
+    out = tmp_path / "run"
+    assert invoke("sim", CIRCLE, *SHORT, "--out", out, "-q").exit_code == 0
+    with open(out / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    plant = next(c.id for c in summary.channels.values() if c.topic == "/plant")
+    last_tick_chunk = max(ci.chunk_start_offset for ci in summary.chunk_indexes if plant in ci.message_index_offsets)
+    (end_meta,) = [m for m in summary.metadata_indexes if m.name == "rodrun.end"]
+    assert end_meta.offset > last_tick_chunk
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((out / "run.mcap").read_bytes()[: end_meta.offset + end_meta.length])
+    part = read_run(cut, allow_truncated=True)
+    assert part.end is not None and part.end.status == "completed"
+    assert len(part.channels["/plant"]["t"]) == len(read_run(out / "run.mcap").channels["/plant"]["t"])

@@ -182,7 +182,8 @@ def test_substeps_driver():
 
 @pytest.mark.parametrize(
     "dt, duration, match",
-    [(0.0, 1.0, "sim.dt"), (-1e-4, 1.0, "sim.dt"), (float("nan"), 1.0, "sim.dt"), (2.0, 1.0, "exceeds sim.duration"), (1e-4, 0.0, "sim.duration")],
+    [(0.0, 1.0, "sim.dt"), (-1e-4, 1.0, "sim.dt"), (float("nan"), 1.0, "sim.dt"), (2.0, 1.0, "exceeds sim.duration"), (1e-4, 0.0, "sim.duration"),
+     (1e-4, 1.5e-4, "not a whole number of steps")],
 )
 def test_invalid_step_settings(dt, duration, match):
     with pytest.raises(ParameterError, match=match):
