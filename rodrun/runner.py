@@ -190,6 +190,36 @@ class StopFlag:
 
 
 # ---------------------------------------------------------------- the run
+class OptionalSink:
+    """A sink whose failure must not cost the run (e.g. a Rerun viewer that goes away mid-run).
+
+    The first exception from start/write/finish disables it and leaves one line on stderr; the
+    simulation, the MCAP log and metrics.json go on.
+    """
+
+    def __init__(self, sink: Sink, label: str, stream: TextIO | None = None) -> None:
+        self.sink, self.label, self.stream, self.failed = sink, label, stream, None
+
+    def _guard(self, method: str, *args: Any) -> None:
+        if self.failed is not None:
+            return
+        try:
+            getattr(self.sink, method)(*args)
+        except Exception as err:  # noqa: BLE001 - any failure of an optional sink is reported, not raised
+            self.failed = " ".join(str(err).split()) or type(err).__name__
+            print(f"warning: {self.label} stopped: {self.failed} (the run and its log go on)",
+                  file=self.stream or sys.stderr)
+
+    def start(self, info: RunInfo) -> None:
+        self._guard("start", info)
+
+    def write(self, t: float, sample: Sample) -> None:
+        self._guard("write", t, sample)
+
+    def finish(self, end: RunEnd) -> None:
+        self._guard("finish", end)
+
+
 def run_sim(
     spec: ExperimentSpec,
     *,
@@ -203,7 +233,8 @@ def run_sim(
 
     out: the run directory itself (must not exist or be empty); None = the
     default under runs_root. progress: show a live progress bar on stderr.
-    extra_sinks: more sinks (e.g. a Rerun stream) after the MCAP writer.
+    extra_sinks: more sinks (e.g. a Rerun stream) after the MCAP writer; optional: one that fails
+    is disabled with a warning line (OptionalSink), the run and its log go on.
     stop: polled once per control tick; default: SIGINT/SIGTERM (StopFlag).
     Raises SpecError before creating anything if the spec cannot be built.
     """
@@ -219,7 +250,7 @@ def run_sim(
     sinks: list[Sink] = [RunDirSink(run_dir, spec_yaml, may_exist=out is not None), mcap]
     if progress:
         sinks.append(ProgressSink())
-    sinks.extend(extra_sinks)
+    sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
     try:
         with StopFlag() as flag:
             result = simulate(experiment, sinks, name=spec.name, spec_yaml=spec_yaml, stop=stop or flag)

@@ -368,3 +368,30 @@ def test_end_record_follows_every_tick(tmp_path):
     part = read_run(cut, allow_truncated=True)
     assert part.end is not None and part.end.status == "completed"
     assert len(part.channels["/plant"]["t"]) == len(read_run(out / "run.mcap").channels["/plant"]["t"])
+
+
+def test_a_failing_optional_sink_does_not_cost_the_run(tmp_path, capsys):
+    """A Rerun stream that dies mid-run: one warning line, the run completes, log and metrics written."""
+    from rodrun.runner import run_sim
+
+    class Flaky:
+        def __init__(self):
+            self.n = 0
+
+        def start(self, info):
+            pass
+
+        def write(self, t, sample):
+            self.n += 1
+            if self.n == 5:
+                raise RuntimeError("viewer went away")
+
+        def finish(self, end):
+            raise AssertionError("not called after the failure")
+
+    flaky = Flaky()
+    outcome = run_sim(load_spec(CIRCLE, SHORT[1::2]), out=tmp_path / "run", extra_sinks=[flaky])
+    assert outcome.exit_code == 0 and flaky.n == 5
+    assert "warning: Flaky stopped: viewer went away" in capsys.readouterr().err
+    assert read_run(tmp_path / "run" / "run.mcap").end.status == "completed"
+    assert (tmp_path / "run" / "metrics.json").exists()
