@@ -625,6 +625,21 @@ def _yaml_problem(err: yaml.YAMLError) -> str:
     return f"line {mark.line + 1}: {problem}" if mark is not None else str(problem)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def read_spec_data(path: str | Path) -> dict:
     """The raw spec mapping of a YAML file, or of the resolved spec attached to a run's MCAP."""
     path = Path(path)
@@ -644,7 +659,7 @@ def read_spec_data(path: str | Path) -> dict:
             raise SpecError(f"cannot read spec {path}: {err.strerror or err}") from None
         source = str(path)
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
         raise SpecError(f"{source}: not valid YAML ({_yaml_problem(err)})") from None
     if data is None:

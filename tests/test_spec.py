@@ -371,3 +371,13 @@ def test_frozen_and_extra_forbidden():
     with pytest.raises(Exception):
         spec.seed = 3  # type: ignore[misc]
     assert yaml.safe_load(dump_resolved(spec))["plant"]["scale"] == {"density": 1.0, "stiffness": 1.0, "damping": 1.0}
+
+
+def test_duplicate_key_is_rejected_naming_it(tmp_path):
+    from rodrun.errors import SpecError
+    from rodrun.spec import load_spec
+
+    p = tmp_path / "dup.yaml"
+    p.write_text("name: x\nmodel:\n  N: 20\n  N: 40\n")
+    with pytest.raises(SpecError, match=r"line 4: duplicate key 'N'"):
+        load_spec(p)
