@@ -154,8 +154,8 @@ def simulate(
     }
     store = {ch: {f: np.empty((n_rec, n)) for f, n in zip(CHANNELS[ch], sizes[ch])} for ch in CHANNELS}
     times = np.empty(n_rec)
-    for s in sinks:
-        s.start(info)
+    for snk in sinks:
+        snk.start(info)
 
     # disturbances as (t0, t1, plant node index, force)
     dist = []
@@ -258,10 +258,15 @@ def simulate(
             else:
                 t = n_ticks * Tc
     except (FloatingPointError, np.linalg.LinAlgError, ValueError) as err:
+        # a ValueError is numerical only when the state went non-finite (LAPACK refuses NaN input);
+        # otherwise it is a programming error and must not pass for a diverged run
+        finite = all(np.all(np.isfinite(x)) for x in (theta, theta_dot, est, est_dot))
+        if type(err) is ValueError and finite:  # (LinAlgError, a ValueError subclass, is numerical)
+            raise
         status, message = "diverged", f"numerical failure at t = {t:.6g} s: {err}"
     wall = time.perf_counter() - wall0
     end = RunEnd(status=status, sim_time=t, wall_time=wall, steps=steps, message=message)
     channels = {ch: {"t": times[:rec].copy(), **{f: v[:rec] for f, v in fields.items()}} for ch, fields in store.items()}
-    for s in sinks:
-        s.finish(end)
+    for snk in sinks:
+        snk.finish(end)
     return SimResult(info=info, end=end, channels=channels)
