@@ -1026,32 +1026,30 @@ def _schema_layout(topic: str, schema: Schema | None) -> tuple[_Layout, Any]:
     return _Layout(t_number, tuple(fields)), GetMessageClass(desc)
 
 
+def _read_varint(data: bytes, i: int) -> tuple[int, int]:
+    """The protobuf varint at data[i:] and the offset just past it."""
+    value, shift = 0, 0
+    while True:
+        b = data[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if not b & 0x80:
+            return value, i
+
+
 def _parse_wire(data: bytes) -> list[tuple[int, int, int, int]] | None:
     """(number, wire type, value offset, value length) of each field, or None if not
     of the fixed64 / length-delimited kinds the fast path handles."""
     out, i, n = [], 0, len(data)
     while i < n:
-        key, shift = 0, 0
-        while True:
-            b = data[i]
-            i += 1
-            key |= (b & 0x7F) << shift
-            shift += 7
-            if not b & 0x80:
-                break
+        key, i = _read_varint(data, i)
         number, wt = key >> 3, key & 7
         if wt == 1:
             out.append((number, 1, i, 8))
             i += 8
         elif wt == 2:
-            length, shift = 0, 0
-            while True:
-                b = data[i]
-                i += 1
-                length |= (b & 0x7F) << shift
-                shift += 7
-                if not b & 0x80:
-                    break
+            length, i = _read_varint(data, i)
             out.append((number, 2, i, length))
             i += length
         else:
