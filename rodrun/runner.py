@@ -228,6 +228,7 @@ def run_sim(
     extra_sinks: Sequence[Sink] = (),
     stop: Callable[[], bool] | None = None,
     runs_root: Path = RUNS_ROOT,
+    log: bool = True,
 ) -> RunOutcome:
     """Run one experiment into a run directory; returns its path, the result and the metrics.
 
@@ -236,6 +237,7 @@ def run_sim(
     extra_sinks: more sinks (e.g. a Rerun stream) after the MCAP writer; optional: one that fails
     is disabled with a warning line (OptionalSink), the run and its log go on.
     stop: polled once per control tick; default: SIGINT/SIGTERM (StopFlag).
+    log: False = no run.mcap (metrics from the in-memory result; `rodrun sweep --no-logs`).
     Raises SpecError before creating anything if the spec cannot be built.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
@@ -246,8 +248,8 @@ def run_sim(
     spec_yaml = dump_resolved(spec)
     run_dir = check_out_dir(out) if out is not None else default_run_dir(spec.name, runs_root)
 
-    mcap = McapSink(run_dir / "run.mcap")
-    sinks: list[Sink] = [RunDirSink(run_dir, spec_yaml, may_exist=out is not None), mcap]
+    mcap = McapSink(run_dir / "run.mcap") if log else None
+    sinks: list[Sink] = [RunDirSink(run_dir, spec_yaml, may_exist=out is not None), *([mcap] if mcap else [])]
     if progress:
         sinks.append(ProgressSink())
     sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
@@ -255,9 +257,11 @@ def run_sim(
         with StopFlag() as flag:
             result = simulate(experiment, sinks, name=spec.name, spec_yaml=spec_yaml, stop=stop or flag)
         metrics = metrics_from_run(result, tuple(spec.metrics.window))
-        mcap.write_metrics(metrics)
+        if mcap is not None:
+            mcap.write_metrics(metrics)
     finally:
-        mcap.close()  # finalized on every path: a diverged or interrupted run still has a valid log
+        if mcap is not None:
+            mcap.close()  # finalized on every path: a diverged or interrupted run still has a valid log
     (run_dir / "metrics.json").write_text(metrics_json(metrics), encoding="utf-8")
     return RunOutcome(run_dir=run_dir, result=result, metrics=metrics)
 
