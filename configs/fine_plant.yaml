@@ -1,37 +1,22 @@
 # Beyond the paper: unmodelled discretization error. The plant is the same rod with
 # N = 60 links (actuators at the same arc-length: links 60 and 30); the model keeps N = 20.
 name: fine_plant
-seed: 0
-model:                 # the rod the controller and observer believe in (Table I)
-  EI: 0.14             # N m^2
-  BI: 0.003            # N m^2 s
-  rhoA: 0.8            # kg/m
-  rhoI: 0.0            # kg m
-  L: 0.275             # m
+# Fields not written here take their defaults, the paper's values (Tables I, II): see docs/spec.md,
+# and `rodrun validate` for every value that will run.
+model:                 # the rod the controller and observer believe in (Table I defaults)
   N: 20
-  base: {x: 0.0, y: 0.0, theta: 1.5707963267948966}   # rod along +y, tip at (0, 0.275)
-  actuators: [20, 10]  # tau_1 on the tip link, tau_2 on the midpoint link
-  gravity: [0.0, 0.0]  # m/s^2
+  actuators: [tip, mid]  # tau_1 on the tip link, tau_2 on the midpoint link (at any N)
 plant:                 # the simulated robot: 10 % denser, 10 % softer and less damped
   scale: {density: 1.1, stiffness: 0.9, damping: 0.9}
   N: 60                # actuators follow at the same arc-length fractions
-  initial: {shape: straight}          # at rest
-observer:              # Table II; starts as an arc, at rest
-  Lp: 0.5              # N/m
-  Ld: 0.1              # N s/m
-  sensed_nodes: [20]   # the tip only (z = y = p_N)
-  initial: {shape: arc, tip_angle: 0.3}
+observer:              # Lp, Ld: Table II defaults; starts as an arc (tip angle 0.3 rad), at rest
+  sensed_nodes: [tip]  # the tip only (z = y = p_N), at any N
 controller:
   output: tip_position
-  beta: 0.1
-  outer: {kind: sliding_mode, alpha: 40.0, k: 80.0, c: 40.0, smoothing: erf}   # eq. (15), Table II
-  rate_hz: null        # every plant step (continuous-time, as in the paper)
-  torque_limit: null   # unlimited
-sensors: {position_noise: 0.0, velocity_noise: 0.0, rate_hz: null}
+  outer: {kind: sliding_mode}   # eq. (15) with Table II's gains (alpha 40, k 80, c 40, erf): the defaults
 reference:             # r(t) = (0, 0.24) + 0.03 (cos 2 pi 5 t, sin 2 pi 5 t)
   kind: circle
   center: [0.0, 0.24]
   radius: 0.03
   frequency: 5.0
 sim: {duration: 2.0, dt: 1.0e-4}
-metrics: {window: [0.3, null]}

@@ -1,36 +1,21 @@
 # Beyond the paper: a point-to-point task. The tip visits four waypoints of a 6 cm square
 # (C2 spline, at rest at the start and the end), starting from where the straight rod's tip is.
 name: waypoints
-seed: 0
-model:                 # the rod the controller and observer believe in (Table I)
-  EI: 0.14             # N m^2
-  BI: 0.003            # N m^2 s
-  rhoA: 0.8            # kg/m
-  rhoI: 0.0            # kg m
-  L: 0.275             # m
+# Fields not written here take their defaults, the paper's values (Tables I, II): see docs/spec.md,
+# and `rodrun validate` for every value that will run.
+model:                 # the rod the controller and observer believe in (Table I defaults)
   N: 20
-  base: {x: 0.0, y: 0.0, theta: 1.5707963267948966}   # rod along +y, tip at (0, 0.275)
-  actuators: [20, 10]  # tau_1 on the tip link, tau_2 on the midpoint link
-  gravity: [0.0, 0.0]  # m/s^2
+  actuators: [tip, mid]  # tau_1 on the tip link, tau_2 on the midpoint link (at any N)
 plant:                 # the simulated robot: 10 % denser, 10 % softer and less damped
   scale: {density: 1.1, stiffness: 0.9, damping: 0.9}
-  initial: {shape: straight}          # at rest
-observer:              # Table II; starts as an arc, at rest
-  Lp: 0.5              # N/m
-  Ld: 0.1              # N s/m
-  sensed_nodes: [20]   # the tip only (z = y = p_N)
-  initial: {shape: arc, tip_angle: 0.3}
+observer:              # Lp, Ld: Table II defaults; starts as an arc (tip angle 0.3 rad), at rest
+  sensed_nodes: [tip]  # the tip only (z = y = p_N), at any N
 controller:
   output: tip_position
-  beta: 0.1
-  outer: {kind: sliding_mode, alpha: 40.0, k: 80.0, c: 40.0, smoothing: erf}   # eq. (15), Table II
-  rate_hz: null        # every plant step (continuous-time, as in the paper)
-  torque_limit: null   # unlimited
-sensors: {position_noise: 0.0, velocity_noise: 0.0, rate_hz: null}
+  outer: {kind: sliding_mode}   # eq. (15) with Table II's gains (alpha 40, k 80, c 40, erf): the defaults
 reference:             # spline through (t_i, p_i); held at the last point after 1.6 s
   kind: waypoints
   times: [0.0, 0.4, 0.8, 1.2, 1.6]                                   # s
   points: [[0.0, 0.275], [0.03, 0.24], [0.0, 0.21], [-0.03, 0.24], [0.0, 0.24]]   # m
   bc: clamped
 sim: {duration: 2.0, dt: 1.0e-4}
-metrics: {window: [0.3, null]}

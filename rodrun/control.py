@@ -13,12 +13,11 @@ or the same implicit step the model integrates with (integrator-consistent).
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 from scipy.special import erf
-
-from .experiment import PD, OuterLoop, SlidingMode
 
 
 def smooth_sign(x: np.ndarray, c: float, kind: str) -> np.ndarray:
@@ -34,32 +33,49 @@ def smooth_sign(x: np.ndarray, c: float, kind: str) -> np.ndarray:
     raise ValueError(f"controller.outer.smoothing: unknown smoothing {kind!r}")
 
 
-def pd_law(outer: PD, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Linear outer loop with feed-forward, eq. (14): a = r_ddot - kd e_dot - kp e; no sliding variable."""
-    return r_ddot - outer.kd * e_dot - outer.kp * e, np.zeros_like(e)
+class _Law(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 
-def sliding_mode_law(outer: SlidingMode, e, e_dot, r_ddot) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (15): s = e_dot + alpha e, a = r_ddot - alpha e_dot - k sgn_c(s)."""
-    s = e_dot + outer.alpha * e
-    return r_ddot - outer.alpha * e_dot - outer.k * smooth_sign(s, outer.c, outer.smoothing), s
+class PD(_Law):
+    """Linear outer loop with acceleration feed-forward, eq. (14)."""
+
+    kind: Literal["pd"] = Field("pd", description="Outer loop.")
+    kp: float = Field(1600.0, ge=0, description="Position gain, 1/s^2.")
+    kd: float = Field(80.0, ge=0, description="Velocity gain, 1/s.")
+
+    def law(self, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """a = r_ddot - kd e_dot - kp e; no sliding variable (zeros)."""
+        return r_ddot - self.kd * e_dot - self.kp * e, np.zeros_like(e)
 
 
-#: Outer-loop laws by parameter type. A new outer loop is a frozen dataclass of its gains plus a law
-#: ``(params, e, e_dot, r_ddot) -> (a, s)`` registered here (and a `kind` in rodrun.spec).
-OUTER_LAWS: dict[type, Callable] = {PD: pd_law, SlidingMode: sliding_mode_law}
+class SlidingMode(_Law):
+    """Sliding-mode outer loop, eq. (15): a = r_dd - alpha e_dot - k sgn_c(e_dot + alpha e)."""
+
+    kind: Literal["sliding_mode"] = Field("sliding_mode", description="Outer loop.")
+    alpha: float = Field(40.0, gt=0, description="Sliding-surface slope alpha, 1/s (Table II).")
+    k: float = Field(80.0, ge=0, description="Switching gain k, m/s^2 (Table II).")
+    c: float = Field(40.0, gt=0, description="Steepness c of the smoothed sgn, s/m (Table II).")
+    smoothing: Literal["erf", "tanh", "sat", "none"] = Field("erf", description="Smoothing of sgn (the paper: erf).")
+
+    def law(self, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """s = e_dot + alpha e, a = r_ddot - alpha e_dot - k sgn_c(s)."""
+        s = e_dot + self.alpha * e
+        return r_ddot - self.alpha * e_dot - self.k * smooth_sign(s, self.c, self.smoothing), s
 
 
-def outer_loop(outer: OuterLoop, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+#: The outer loops a spec can name (controller.outer.kind). A new outer loop is one frozen model
+#: here: its gains as fields (with units in the descriptions), a unique ``kind`` and a method
+#: ``law(e, e_dot, r_ddot) -> (a, s)``; adding it to this tuple makes it part of the schema.
+OUTER_LOOPS: tuple[type[_Law], ...] = (SlidingMode, PD)
+
+
+def outer_loop(outer: _Law, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Commanded output acceleration a (m,) and sliding variable s (m,) (zeros for PD).
 
     e = y - r, e_dot = y_dot - r_dot (m,), from the measured output.
     """
-    try:
-        law = OUTER_LAWS[type(outer)]
-    except KeyError:
-        raise TypeError(f"no outer-loop law registered for {type(outer).__name__}") from None
-    return law(outer, e, e_dot, r_ddot)
+    return outer.law(e, e_dot, r_ddot)
 
 
 def damped_pseudo_inverse(J: np.ndarray, residual: np.ndarray, beta: float) -> np.ndarray:

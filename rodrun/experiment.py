@@ -1,137 +1,647 @@
-"""Typed, frozen description of one closed-loop experiment (the library's input).
+"""One experiment, described once: the YAML schema, the JSON Schema, the docs and the library input.
 
-``rodrun.spec`` maps a YAML spec onto these; ``rodrun.sim.simulate`` consumes
-them. Everything is plain data: no behaviour lives here except validation.
-Units are SI, angles in radians; links 1..N and nodes 0..N as in the paper.
+Every class here is a frozen, validated pydantic model (``extra="forbid"``): the
+same object is what a YAML spec validates into (``rodrun.spec.load_spec``), what
+``--set`` paths walk, what ``rodrun schema`` prints, and what
+``rodrun.sim.simulate`` takes. Outer loops live with their laws in
+``rodrun.control`` and references with their r(t) in ``rodrun.references``;
+this module collects them into tagged unions (the ``kind`` field).
+
+Defaults are written once: the rod's in :class:`rodrun.model.RodParams`
+(paper Table I), the gains here (Table II) and the reference in
+``rodrun.references``. The default :class:`Experiment` *is* the paper's circle
+task with an exact plant; ``configs/circle.yaml`` adds the 10 % mismatch.
+
+Derived values (plant = model x scale, placements mapped to link/node numbers,
+control sub-steps, the reference with its ramp-in, initial states) are computed
+once, when an Experiment is built, by :func:`resolve`; every cross-field check
+runs there too, before anything is written. ``Experiment.resolved`` holds the
+result, and ``rodrun validate`` prints it. Units are SI, angles in radians;
+links 1..N and nodes 0..N as in the paper.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal, Union
+import math
+from dataclasses import dataclass, fields as dc_fields
+from typing import Annotated, Any, Literal, Union
 
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Strict, Tag, field_validator
+
+from . import references as _refs
+from .control import OUTER_LOOPS, SlidingMode
+from .errors import ParameterError, SpecError
 from .model import RodParams
 
+Int = Annotated[int, Strict()]  # rejects booleans and strings ("20")
+Float = Annotated[float, Strict()]  # accepts integers, rejects booleans and strings
+Vec2 = tuple[Float, Float]
 
-# ---------------------------------------------------------------- initial state
-@dataclass(frozen=True)
-class Straight:
+#: A place on the rod: 'tip', 'mid', an arc-length fraction written with a decimal point
+#: (0.5, 1.0), or an integer link/node number. Mapped by :func:`place` (ties toward the tip).
+Placement = Union[Literal["tip", "mid"], Int, Float]
+PLACEMENT_HELP = "'tip', 'mid', an arc-length fraction in [0, 1] (e.g. 0.5) or a number 1..N"
+
+
+def _rod_default(name: str) -> Any:
+    """The paper's value of a rod constant: RodParams' default, the one place it is written."""
+    return next(f.default for f in dc_fields(RodParams) if f.name == name)
+
+
+class Section(BaseModel):
+    """Base of every spec section: frozen, unknown fields rejected, no inf/nan."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def tagged(default: str, field: str = "kind") -> Discriminator:
+    """Discriminator reading `field` from a mapping or an object; `default` when absent."""
+
+    def tag(value: Any) -> str:
+        if isinstance(value, dict):
+            return value.get(field, default)
+        return getattr(value, field, default)
+
+    return Discriminator(tag)
+
+
+def union_of(classes, default: str, field: str = "kind"):
+    """A tagged union type over `classes`, each tagged by its `field` default."""
+    members = tuple(Annotated[c, Tag(tag_of(c, field))] for c in classes)
+    return Annotated[Union[members], tagged(default, field)]  # type: ignore[valid-type]
+
+
+def tag_of(cls: type, field: str = "kind") -> str:
+    if isinstance(cls, type) and issubclass(cls, BaseModel):
+        return cls.model_fields[field].default
+    return next(f.default for f in dc_fields(cls) if f.name == field)
+
+
+# --------------------------------------------------------------------- rod
+class Base(Section):
+    """Clamped base pose of the rod (node 0 and theta_0)."""
+
+    x: Float = Field(_rod_default("base")[0], description="Base x position, m.")
+    y: Float = Field(_rod_default("base")[1], description="Base y position, m.")
+    theta: Float = Field(_rod_default("base")[2], description="Base tangent angle theta_0, rad (pi/2: rod along +y).")
+
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.theta)
+
+
+class Rod(Section):
+    """A discrete Kirchhoff rod (paper Table I). Defaults are the paper's prototype."""
+
+    EI: Float = Field(_rod_default("EI"), gt=0, description="Bending stiffness, N m^2.")
+    BI: Float = Field(_rod_default("BI"), ge=0, description="Kelvin-Voigt bending damping (eq. 3), N m^2 s.")
+    rhoA: Float = Field(_rod_default("rhoA"), gt=0, description="Mass per unit length, kg/m.")
+    rhoI: Float = Field(_rod_default("rhoI"), ge=0, description="Rotary inertia per unit length, kg m (0 is allowed, sec. IV).")
+    L: Float = Field(_rod_default("L"), gt=0, description="Rod length, m.")
+    N: Int = Field(_rod_default("N"), ge=1, le=100_000, description="Number of links (nodes 0..N).")
+    base: Base = Field(default_factory=Base, description="Clamped base pose.")
+    actuators: tuple[Placement, ...] = Field(
+        ("tip", "mid"), min_length=1, max_length=64,
+        description=f"Links receiving the point moments u (matrix B, eq. 11), tau_1 first: {PLACEMENT_HELP}.",
+    )
+    gravity: Vec2 = Field(_rod_default("gravity"), description="In-plane gravitational acceleration (gx, gy), m/s^2.")
+
+
+class Scale(Section):
+    """Multiplicative plant/model mismatch (the paper: density x1.1, stiffness and damping x0.9)."""
+
+    density: Float = Field(1.0, gt=0, description="Factor on rhoA and rhoI, dimensionless.")
+    stiffness: Float = Field(1.0, gt=0, description="Factor on EI, dimensionless.")
+    damping: Float = Field(1.0, ge=0, description="Factor on BI, dimensionless.")
+
+
+# ----------------------------------------------------------- initial states
+class Straight(Section):
     """theta_i = theta_0 for all links, at rest."""
 
-
-@dataclass(frozen=True)
-class Arc:
-    """Constant-curvature arc: theta_i - theta_0 = tip_angle * (i - 1)/(N - 1) (rad)."""
-
-    tip_angle: float
-    theta_dot: tuple[float, ...] | None = None  # (N,) rad/s, None = at rest
+    shape: Literal["straight"] = Field("straight", description="Initial shape.")
 
 
-@dataclass(frozen=True)
-class Explicit:
-    """Explicit link angles (N,) rad and rates (N,) rad/s (None = at rest)."""
+class Arc(Section):
+    """Constant-curvature arc: theta_i - theta_0 = tip_angle (i - 1)/(N - 1)."""
 
-    theta: tuple[float, ...]
-    theta_dot: tuple[float, ...] | None = None
-
-
-InitialCondition = Union[Straight, Arc, Explicit]
+    shape: Literal["arc"] = Field("arc", description="Initial shape.")
+    tip_angle: Float = Field(0.3, description="Angle of the last link relative to theta_0, rad.")
+    theta_dot: tuple[Float, ...] | None = Field(None, description="Initial link rates (N,), rad/s; null = at rest.")
 
 
-# ------------------------------------------------------------------- controller
-@dataclass(frozen=True)
-class PD:
-    """Linear outer loop with acceleration feed-forward, eq. (14)."""
+class Explicit(Section):
+    """Explicit link angles and rates."""
 
-    kp: float  # 1/s^2
-    kd: float  # 1/s
-
-
-Smoothing = Literal["erf", "tanh", "sat", "none"]
+    shape: Literal["explicit"] = Field("explicit", description="Initial shape.")
+    theta: tuple[Float, ...] = Field(description="Link angles theta_1..theta_N (N,), rad.")
+    theta_dot: tuple[Float, ...] | None = Field(None, description="Link rates (N,), rad/s; null = at rest.")
 
 
-@dataclass(frozen=True)
-class SlidingMode:
-    """Sliding-mode outer loop, eq. (15): a = r_dd - alpha e_dot - k sgn_c(e_dot + alpha e)."""
-
-    alpha: float  # 1/s
-    k: float  # m/s^2
-    c: float  # s/m, steepness of the smoothed sgn
-    smoothing: Smoothing = "erf"
+INITIAL_SHAPES = (Straight, Arc, Explicit)
+Initial = union_of(INITIAL_SHAPES, "straight", "shape")
 
 
-OuterLoop = Union[PD, SlidingMode]
+class Plant(Section):
+    """The simulated robot: the model rod with these changes.
+
+    Scale factors multiply the model's values; any rod field may instead be set
+    outright (then its scale factor must stay 1, so the two never silently mix).
+    Placements given as 'tip', 'mid' or a fraction mean the same place on any N;
+    with actuators null the plant's sit where the model's do (same arc-length fraction).
+    """
+
+    scale: Scale = Field(default_factory=Scale, description="Multiplicative mismatch against the model.")
+    EI: Float | None = Field(None, gt=0, description="Bending stiffness outright, N m^2; null = model.EI x scale.stiffness.")
+    BI: Float | None = Field(None, ge=0, description="Bending damping outright, N m^2 s; null = model.BI x scale.damping.")
+    rhoA: Float | None = Field(None, gt=0, description="Mass per length outright, kg/m; null = model.rhoA x scale.density.")
+    rhoI: Float | None = Field(None, ge=0, description="Rotary inertia per length outright, kg m; null = model.rhoI x scale.density.")
+    L: Float | None = Field(None, gt=0, description="Length outright, m; null = model.L.")
+    N: Int | None = Field(None, ge=1, le=100_000, description="Number of links; null = model.N.")
+    base: Base | None = Field(None, description="Base pose; null = model.base.")
+    actuators: tuple[Placement, ...] | None = Field(
+        None, min_length=1, max_length=64,
+        description=f"Actuated plant links ({PLACEMENT_HELP}); null = the model's, at the same arc-length fractions.",
+    )
+    gravity: Vec2 | None = Field(None, description="Gravity (gx, gy), m/s^2; null = model.gravity.")
+    initial: Initial = Field(default_factory=Straight, description="Plant initial state (the paper: straight, at rest).")
 
 
-@dataclass(frozen=True)
-class Output:
-    """y = C q. kind: 'tip_position' (m=2), 'node_position' (m=2, node given),
-    'tip_pose' (tip x, y and tip-link angle, m=3)."""
+class Observer(Section):
+    """Force-based observer, eq. (16): a model copy pulled toward the sensed nodes."""
 
-    kind: Literal["tip_position", "node_position", "tip_pose"] = "tip_position"
-    node: int | None = None  # for node_position, 1..N of the model
+    Lp: Float = Field(0.5, ge=0, description="Virtual spring gain L_p, N/m (Table II).")
+    Ld: Float = Field(0.1, ge=0, description="Virtual damper gain L_d, N s/m (Table II).")
+    sensed_nodes: tuple[Placement, ...] = Field(
+        ("tip",), min_length=1, max_length=100_000,
+        description=f"Sensed model nodes ({PLACEMENT_HELP}); the paper: the tip only.",
+    )
+    initial: Initial = Field(default_factory=lambda: Arc(tip_angle=0.3),
+                             description="Observer initial state (differs from the plant's).")
+
+
+# -------------------------------------------------------------- controller
+class Output(Section):
+    """Controlled output y = C q. A bare string is accepted as the kind."""
+
+    kind: Literal["tip_position", "node_position", "tip_pose"] = Field(
+        "tip_position", description="tip_position (m = 2), node_position (m = 2, needs node), tip_pose (x, y, tip angle; m = 3)."
+    )
+    node: Placement | None = Field(None, description=f"Model node for node_position ({PLACEMENT_HELP}); null otherwise.")
 
     @property
     def m(self) -> int:
+        """Number of output components."""
         return 3 if self.kind == "tip_pose" else 2
 
+    def node_on(self, N: int) -> int:
+        """The output's node number (1..N) on a rod of N links."""
+        return N if self.kind != "node_position" else place(self.node, N, "controller.output.node")
 
-Linearization = Literal["consistent", "instantaneous"]
+
+OuterLoop = union_of(OUTER_LOOPS, "sliding_mode")
 
 
+class Controller(Section):
+    """IO feedback linearization (eqs. 12-13) with an outer loop (eq. 14 or 15)."""
+
+    output: Output = Field(default_factory=Output, description="Controlled output y.")
+    beta: Float = Field(0.1, ge=0, description="Damping beta of the pseudo-inverse, eq. (13), dimensionless (Table II).")
+    outer: OuterLoop = Field(default_factory=SlidingMode, description="Outer loop: sliding_mode (eq. 15) or pd (eq. 14).")
+    rate_hz: Float | None = Field(
+        None, gt=0, description="Control rate with zero-order hold, Hz; null = every plant step (continuous-time, as in the paper)."
+    )
+    torque_limit: Annotated[Float, Field(gt=0)] | tuple[Annotated[Float, Field(gt=0)], ...] | None = Field(
+        None, description="Saturation, N m: one value for every actuator or one per actuator (m,); null = unlimited."
+    )
+    actuator_lag: Float | None = Field(None, gt=0, description="First-order actuator lag time constant, s; null = none.")
+    linearization: Literal["consistent", "instantaneous"] = Field(
+        "consistent",
+        description="ydd0, J from the integrator's implicit step (consistent) or eq. (12) as is (instantaneous, the paper).",
+    )
+
+    @field_validator("output", mode="before")
+    @classmethod
+    def _output_from_string(cls, value: Any) -> Any:
+        return {"kind": value} if isinstance(value, str) else value
+
+
+class Sensors(Section):
+    """Position/velocity sensors on the plant at the sensed nodes' arc-lengths."""
+
+    position_noise: Float = Field(0.0, ge=0, description="Position noise std per channel, m.")
+    velocity_noise: Float = Field(0.0, ge=0, description="Velocity noise std per channel, m/s.")
+    rate_hz: Float | None = Field(None, gt=0, description="Sample-and-hold rate, Hz; null = every control tick.")
+
+
+class Disturbance(Section):
+    """A constant force on one plant node over [t_start, t_end)."""
+
+    node: Placement = Field(description=f"Plant node ({PLACEMENT_HELP}, plant numbering).")
+    force: Vec2 = Field(description="Force (fx, fy), N.")
+    t_start: Float = Field(0.0, ge=0, description="Start time, s.")
+    t_end: Float = Field(description="End time (exclusive), s; after t_start.")
+
+
+Reference = union_of(tuple(_refs.REFERENCES.values()), "circle")
+
+
+# ------------------------------------------------------------ run settings
+class Sim(Section):
+    """Time integration of the plant."""
+
+    duration: Float = Field(2.0, gt=0, description="Simulated time, s (a whole number of steps dt).")
+    dt: Float = Field(1.0e-4, gt=0, description="Plant step, s.")
+    method: str = Field("ros2", description="Integrator name: ros2 (Rosenbrock-W, default), euler (linearly implicit).")
+    divergence_bound: Float = Field(
+        1.0e5, gt=0, description="|theta_dot| beyond which the run counts as diverged, rad/s "
+        "(the transient from the straight, singular start reaches ~1.5e3).")
+
+
+class Metrics(Section):
+    """Which part of the run the tracking metrics cover."""
+
+    window: tuple[Float, Float | None] = Field(
+        (0.3, None), description="Metrics time window [start, end], s; end null = end of the run (default: after the transient)."
+    )
+
+
+class Log(Section):
+    """MCAP logging."""
+
+    every: Int = Field(1, ge=1, description="Record every k-th control tick, dimensionless.")
+
+
+class Rerun(Section):
+    """Rerun streaming/replay."""
+
+    fps: Float = Field(60.0, gt=0, le=1000, description="Frame rate of the visual stream, 1/s.")
+
+
+# ------------------------------------------------------------ derived values
 @dataclass(frozen=True)
-class ControllerParams:
-    outer: OuterLoop
-    output: Output = Output()
-    beta: float = 0.1  # damping of the pseudo-inverse, eq. (13)
-    rate_hz: float | None = None  # None = every plant step (continuous-time setting)
-    torque_limit: tuple[float, ...] | None = None  # N m per actuator (m,), None = unlimited
-    actuator_lag: float | None = None  # s, first-order lag time constant; None = none
-    linearization: Linearization = "consistent"  # ydd0, J from the integrator step or eq. (12) as is
+class Resolved:
+    """Everything derived from an Experiment, computed once by :func:`resolve` (arrays 0-based
+    where said; link/node *numbers* 1-based as in the paper)."""
+
+    model: RodParams  # the rod the controller and observer believe in
+    plant: RodParams  # the simulated robot
+    sensed_model: tuple[int, ...]  # model node numbers 1..Nm
+    sensed_plant: tuple[int, ...]  # the same arc-length on the plant, 1..Np
+    output_node_model: int  # 1..Nm
+    output_node_plant: int  # 1..Np
+    disturbance_nodes: tuple[int, ...]  # plant node numbers 1..Np, one per disturbance
+    torque_limit: tuple[float, ...] | None  # N m, one per actuator (m,)
+    n_steps: int  # plant steps in the run
+    substeps: int  # plant steps per control tick
+    control_dt: float  # s
+    n_ticks: int  # control ticks in the run
+    sensor_every: int  # control ticks per sensor sample
+    reference: Any  # the r(t) the loop tracks (a rodrun.references object, RampIn-wrapped if asked)
+    plant_theta0: tuple[float, ...]  # (Np,) rad
+    plant_theta_dot0: tuple[float, ...]  # (Np,) rad/s
+    observer_theta0: tuple[float, ...]  # (Nm,) rad
+    observer_theta_dot0: tuple[float, ...]  # (Nm,) rad/s
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def m(self) -> int:
+        return self.model.m
+
+    def summary(self) -> dict[str, Any]:
+        """The derived values a user wants to see (rodrun validate)."""
+        p, mdl = self.plant, self.model
+        return {
+            "model.actuators": list(mdl.actuators),
+            "plant": {"EI": p.EI, "BI": p.BI, "rhoA": p.rhoA, "rhoI": p.rhoI, "L": p.L, "N": p.N,
+                      "base": list(p.base), "actuators": list(p.actuators), "gravity": list(p.gravity)},
+            "observer.sensed_nodes": list(self.sensed_model),
+            "sensed plant nodes": list(self.sensed_plant),
+            "output node (model, plant)": [self.output_node_model, self.output_node_plant],
+            "disturbance plant nodes": list(self.disturbance_nodes),
+            "torque_limit": None if self.torque_limit is None else list(self.torque_limit),
+            "plant steps": self.n_steps,
+            "control period (s)": self.control_dt,
+            "plant steps per control tick": self.substeps,
+            "control ticks": self.n_ticks,
+            "control ticks per sensor sample": self.sensor_every,
+        }
 
 
-@dataclass(frozen=True)
-class ObserverParams:
-    """Force-based observer, eq. (16)."""
+class Experiment(Section):
+    """One closed-loop experiment. Model, observer, controller and reference defaults are the
+    paper's circle task (Tables I, II); the plant defaults to the model itself (no mismatch)."""
 
-    Lp: float = 0.5  # N/m
-    Ld: float = 0.1  # N s/m
-    sensed_nodes: tuple[int, ...] = ()  # model node numbers 1..N; () = tip only
+    name: str = Field(
+        "run", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=200,
+        description="Run name (directory under runs/); default: the spec file's stem.",
+    )
+    seed: Int = Field(0, ge=0, description="Seed of numpy.random.Generator (sensor noise).")
+    model: Rod = Field(default_factory=Rod, description="The rod the controller and observer believe in (Table I).")
+    plant: Plant = Field(default_factory=Plant, description="The simulated robot: the model with these changes.")
+    observer: Observer = Field(default_factory=Observer, description="Observer, eq. (16).")
+    controller: Controller = Field(default_factory=Controller, description="Controller, eqs. (12)-(15).")
+    sensors: Sensors = Field(default_factory=Sensors, description="Sensors: noise and rate.")
+    disturbances: tuple[Disturbance, ...] = Field((), max_length=1000, description="External forces on plant nodes.")
+    reference: Reference = Field(default_factory=_refs.Circle, description="Reference trajectory of the output.")
+    sim: Sim = Field(default_factory=Sim, description="Time integration.")
+    metrics: Metrics = Field(default_factory=Metrics, description="Metrics window.")
+    log: Log = Field(default_factory=Log, description="Logging.")
+    rerun: Rerun = Field(default_factory=Rerun, description="Rerun viewer.")
+
+    _resolved: Resolved = PrivateAttr()
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _name_as_text(cls, value: Any) -> Any:
+        import datetime
+
+        return value.isoformat() if isinstance(value, (datetime.date, datetime.datetime)) else value
+
+    def model_post_init(self, context: Any) -> None:
+        self._resolved = resolve(self)
+
+    @property
+    def resolved(self) -> Resolved:
+        """The derived values (computed once, when the experiment was built)."""
+        return self._resolved
+
+    def replace(self, **changes: Any) -> "Experiment":
+        """A validated copy with top-level fields changed (dotted changes: rodrun.spec.load_spec's overrides)."""
+        return type(self).model_validate({**dict(self), **changes})
 
 
-@dataclass(frozen=True)
-class SensorParams:
-    """Position/velocity sensors on the plant's nodes (at the same arc-length as the model's)."""
-
-    position_noise: float = 0.0  # m, std per channel
-    velocity_noise: float = 0.0  # m/s, std per channel
-    rate_hz: float | None = None  # None = every control tick; else sample-and-hold
+def replace(section: BaseModel, **changes: Any) -> BaseModel:
+    """A validated copy of any section with some fields changed."""
+    return type(section).model_validate({**dict(section), **changes})
 
 
-@dataclass(frozen=True)
-class Disturbance:
-    """A constant force (N) on plant node `node` (0..N, plant numbering) for t in [t_start, t_end)."""
+# --------------------------------------------------------------- resolution
+def place(value: Any, N: int, where: str, lowest: int = 1) -> int:
+    """A placement (see :data:`Placement`) as a link/node number in lowest..N.
 
-    node: int
-    force: tuple[float, float]
-    t_start: float
-    t_end: float
+    A fraction f maps to the nearest node, floor(f N + 1/2) (ties toward the tip),
+    clipped to lowest..N; an integer must already lie in lowest..N.
+    """
+    if value == "tip":
+        return N
+    if value == "mid":
+        value = 0.5
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where}: {value!r} is not a placement ({PLACEMENT_HELP})")
+    if isinstance(value, float):
+        if not 0.0 <= value <= 1.0:
+            raise SpecError(f"{where}: fraction {value!r} is not in [0, 1] (integers are link/node numbers)")
+        return int(min(max(math.floor(value * N + 0.5), lowest), N))
+    if not lowest <= value <= N:
+        raise SpecError(f"{where}: {value} is not in {lowest}..N = {lowest}..{N}")
+    return int(value)
 
 
-@dataclass(frozen=True)
-class Experiment:
-    model: RodParams
-    plant: RodParams
-    reference: object  # a rodrun.references.Reference
-    controller: ControllerParams
-    observer: ObserverParams = ObserverParams()
-    sensors: SensorParams = SensorParams()
-    plant_initial: InitialCondition = Straight()
-    observer_initial: InitialCondition = Straight()
-    disturbances: tuple[Disturbance, ...] = ()
-    duration: float = 2.0  # s
-    dt: float = 1e-4  # s, plant step
-    method: str = "ros2"  # integrator name (rodrun.integrate.METHODS)
-    seed: int = 0
-    divergence_bound: float = 1e5  # |theta_dot| (rad/s) beyond which the run is "diverged"
-    log_every: int = 1  # record every k-th control tick
+def _same_place(number: int, n_from: int, n_to: int, lowest: int = 1) -> int:
+    """The node at the same arc-length fraction on a rod of n_to links (ties toward the tip)."""
+    return int(min(max(math.floor(number * n_to / n_from + 0.5), lowest), n_to))
+
+
+def _steps(period: float, dt: float) -> int | None:
+    """period / dt when it is a whole number >= 1, else None."""
+    steps = period / dt
+    k = round(steps)
+    return k if k >= 1 and abs(steps - k) <= 1e-6 * steps else None
+
+
+def initial_state(rod: RodParams, ic: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """(theta (N,), theta_dot (N,)) of an initial condition on a rod."""
+    N, theta0 = rod.N, rod.base[2]
+
+    def vec(values, what):
+        if values is None:
+            return np.zeros(N)
+        if len(values) != N:
+            raise SpecError(f"{where}.{what}: needs {N} values (one per link), got {len(values)}")
+        return np.asarray(values, dtype=float)
+
+    if isinstance(ic, Straight):
+        return np.full(N, theta0), np.zeros(N)
+    if isinstance(ic, Arc):
+        return theta0 + ic.tip_angle * np.arange(N) / max(N - 1, 1), vec(ic.theta_dot, "theta_dot")
+    return vec(ic.theta, "theta"), vec(ic.theta_dot, "theta_dot")
+
+
+class _Errors:
+    """Collects every cross-field error of one experiment (reported together)."""
+
+    def __init__(self) -> None:
+        self.items: list[str] = []
+
+    def __call__(self, fn, *args, **kwargs):
+        """fn(*args) or None, recording its SpecError/ParameterError."""
+        try:
+            return fn(*args, **kwargs)
+        except (SpecError, ParameterError) as err:
+            self.items.append(str(err))
+            return None
+
+
+def _rod(errors: _Errors, section: str, **kwargs) -> RodParams | None:
+    try:
+        return RodParams(**kwargs)
+    except ParameterError as err:
+        text = str(err)  # 'N must be ...' / 'actuators: link 25 ...' -> 'model.N: must be ...'
+        head, _, rest = text.partition(" ")
+        field = head.rstrip(":")
+        errors.items.append(f"{section}.{field}: {rest}" if field.isidentifier() else f"{section}: {text}")
+        return None
+
+
+def _plant_rod(errors: _Errors, exp: Experiment, model: RodParams) -> RodParams | None:
+    p, s, m = exp.plant, exp.plant.scale, exp.model
+    for name, factor in (("EI", "stiffness"), ("BI", "damping"), ("rhoA", "density"), ("rhoI", "density")):
+        if getattr(p, name) is not None and getattr(s, factor) != 1.0:
+            errors.items.append(
+                f"plant.{name}: set outright ({getattr(p, name)}) while plant.scale.{factor} = {getattr(s, factor)};"
+                f" set plant.scale.{factor} to 1 or drop plant.{name}")
+    N = model.N if p.N is None else p.N
+    if p.actuators is not None:
+        acts = [errors(place, a, N, f"plant.actuators[{i}]") for i, a in enumerate(p.actuators)]
+        if len(p.actuators) != model.m:
+            errors.items.append(f"plant.actuators: {list(p.actuators)} has {len(p.actuators)} links "
+                                f"but model.actuators has {model.m}")
+            return None
+    else:  # the model's placements on the plant: same words/fractions, integers by arc-length
+        acts = [_same_place(a, model.N, N) if isinstance(a0, int) else place(a0, N, "plant.actuators")
+                for a, a0 in zip(model.actuators, m.actuators)]
+    if None in acts:
+        return None
+    if len(set(acts)) != len(acts):
+        errors.items.append(f"plant.actuators: {list(p.actuators or m.actuators)} map to the same link twice "
+                            f"on N = {N}: {acts}")
+        return None
+    return _rod(
+        errors, "plant",
+        EI=p.EI if p.EI is not None else m.EI * s.stiffness,
+        BI=p.BI if p.BI is not None else m.BI * s.damping,
+        rhoA=p.rhoA if p.rhoA is not None else m.rhoA * s.density,
+        rhoI=p.rhoI if p.rhoI is not None else m.rhoI * s.density,
+        L=m.L if p.L is None else p.L, N=N,
+        base=model.base if p.base is None else p.base.pose(),
+        actuators=tuple(acts), gravity=model.gravity if p.gravity is None else p.gravity,
+    )
+
+
+def resolve(exp: Experiment) -> Resolved:
+    """Every derived value and cross-field check of an experiment; SpecError lists all problems."""
+    from .integrate import METHODS
+
+    errors = _Errors()
+    m_, c, sim = exp.model, exp.controller, exp.sim
+    if sim.method not in METHODS:
+        errors.items.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
+
+    # --- rods
+    acts = [errors(place, a, m_.N, f"model.actuators[{i}]") for i, a in enumerate(m_.actuators)]
+    model = plant = None
+    if None not in acts:
+        if len(set(acts)) != len(acts):
+            errors.items.append(f"model.actuators: {list(m_.actuators)} map to the same link twice on N = {m_.N}: {acts}")
+        else:
+            model = _rod(errors, "model", EI=m_.EI, BI=m_.BI, rhoA=m_.rhoA, rhoI=m_.rhoI, L=m_.L, N=m_.N,
+                         base=m_.base.pose(), actuators=tuple(acts), gravity=m_.gravity)
+    if model is not None:
+        plant = _plant_rod(errors, exp, model)
+
+    # --- time grid
+    n_steps = _steps(sim.duration, sim.dt)
+    if sim.dt > sim.duration:
+        errors.items.append(f"sim.dt: step {sim.dt:g} s is longer than sim.duration = {sim.duration:g} s")
+    elif n_steps is None:
+        errors.items.append(f"sim.duration: {sim.duration:g} s is not a whole number of steps sim.dt = {sim.dt:g} s")
+    substeps = 1
+    if c.rate_hz is not None:
+        substeps = _steps(1.0 / c.rate_hz, sim.dt)
+        if substeps is None:
+            errors.items.append(f"controller.rate_hz: period 1/{c.rate_hz:g} s is not a whole number of plant steps "
+                                f"(sim.dt = {sim.dt:g} s)")
+    control_dt = (substeps or 1) * sim.dt
+    sensor_every = 1
+    if exp.sensors.rate_hz is not None:
+        sensor_every = _steps(1.0 / exp.sensors.rate_hz, control_dt)
+        if sensor_every is None:
+            errors.items.append(f"sensors.rate_hz: {exp.sensors.rate_hz:g} Hz must divide the control rate "
+                                f"{1.0 / control_dt:g} Hz (a whole number >= 1 of control ticks per sample)")
+    if exp.metrics.window[1] is not None and not exp.metrics.window[1] > exp.metrics.window[0]:
+        errors.items.append(f"metrics.window: end {exp.metrics.window[1]} s must be after start {exp.metrics.window[0]} s")
+    if exp.metrics.window[0] < 0:
+        errors.items.append(f"metrics.window: start {exp.metrics.window[0]} s must be >= 0")
+
+    # --- controller
+    out = c.output
+    if out.kind == "node_position" and out.node is None:
+        errors.items.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
+    if out.kind != "node_position" and out.node is not None:
+        errors.items.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
+    limit = None
+    if model is not None:
+        if out.m != model.m:
+            errors.items.append(f"controller.output: {out.kind} has {out.m} components but model.actuators has "
+                                f"{model.m} links (the output and the actuators must be as many)")
+        if isinstance(c.torque_limit, float):
+            limit = (c.torque_limit,) * model.m
+        elif c.torque_limit is not None:
+            limit = tuple(c.torque_limit)
+            if len(limit) != model.m:
+                errors.items.append(f"controller.torque_limit: needs 1 or {model.m} values (one per actuator), "
+                                    f"got {list(limit)}")
+
+    # --- placements on the rods
+    sensed = out_model = out_plant = sensed_plant = None
+    if model is not None:
+        sensed = [errors(place, s, model.N, f"observer.sensed_nodes[{i}]") for i, s in enumerate(exp.observer.sensed_nodes)]
+        if None not in sensed and len(set(sensed)) != len(sensed):
+            errors.items.append(f"observer.sensed_nodes: duplicate nodes {sensed} (from {list(exp.observer.sensed_nodes)})")
+        if not (out.kind == "node_position" and out.node is None):
+            out_model = errors(out.node_on, model.N)
+    dist_nodes: list[int | None] = []
+    for i, d in enumerate(exp.disturbances):
+        if not d.t_end > d.t_start:
+            errors.items.append(f"disturbances[{i}].t_end: {d.t_end} s must be after t_start = {d.t_start} s")
+        if plant is not None:
+            dist_nodes.append(errors(place, d.node, plant.N, f"disturbances[{i}].node"))
+    if plant is not None and sensed is not None and None not in sensed:
+        sensed_plant = tuple(_same_place(s, model.N, plant.N) for s in sensed)
+    if plant is not None and out_model is not None:
+        out_plant = _same_place(out_model, model.N, plant.N)
+
+    # --- initial states and the reference
+    warnings: list[str] = []
+    reference = th0 = w0 = eth0 = ew0 = None
+    if plant is not None:
+        th0w0 = errors(initial_state, plant, exp.plant.initial, "plant.initial")
+        if th0w0 is not None:
+            th0, w0 = th0w0
+    if model is not None:
+        e = errors(initial_state, model, exp.observer.initial, "observer.initial")
+        if e is not None:
+            eth0, ew0 = e
+    ref = exp.reference
+    if ref.angle is None and out.m == 3:
+        errors.items.append(f"reference.angle: output {out.kind} needs a tip-angle set-point (rad), got null")
+    elif ref.angle is not None and out.m == 2:
+        errors.items.append(f"reference.angle: only used with output tip_pose, got {ref.angle!r} with {out.kind}")
+    elif plant is not None and th0 is not None and out_plant is not None and model is not None:
+        reference = ref
+        if ref.ramp_in is not None:
+            from .outputs import OutputMap
+
+            start = OutputMap(plant, out_plant, out.m == 3).value(th0)
+            reference = errors(_refs.RampIn, ref, start=tuple(float(v) for v in start), duration=ref.ramp_in)
+        if reference is not None and n_steps is not None:
+            errors(_check_reachable, reference, plant, out_plant, sim.duration, control_dt)
+        if out_model is not None:
+            distal = [a for a in model.actuators if a > out_model]
+            if distal:
+                warnings.append(f"controller.output: actuator links {distal} lie distal of the output node {out_model}"
+                                " (non-collocated: such loops diverged within milliseconds when measured)")
+
+    if errors.items:
+        raise SpecError(_listed(errors.items))
+    n_ticks = n_steps // substeps
+    return Resolved(
+        model=model, plant=plant, sensed_model=tuple(sensed), sensed_plant=sensed_plant,
+        output_node_model=out_model, output_node_plant=out_plant, disturbance_nodes=tuple(dist_nodes),
+        torque_limit=limit, n_steps=n_steps, substeps=substeps, control_dt=control_dt, n_ticks=n_ticks,
+        sensor_every=sensor_every, reference=reference,
+        plant_theta0=tuple(th0), plant_theta_dot0=tuple(w0), observer_theta0=tuple(eth0), observer_theta_dot0=tuple(ew0),
+        warnings=tuple(warnings),
+    )
+
+
+MAX_LISTED = 20
+
+
+def _listed(items: list[str]) -> str:
+    """Several errors as one message: '; '-separated, at most MAX_LISTED, then how many more."""
+    shown = items[:MAX_LISTED]
+    more = f"; (+{len(items) - MAX_LISTED} more)" if len(items) > MAX_LISTED else ""
+    return "; ".join(shown) + more
+
+
+def _check_reachable(reference: Any, plant: RodParams, node: int, duration: float, dt: float) -> None:
+    """A position reference must stay within the output node's reach |r - base| <= s_node (arc length)."""
+    n = int(duration / dt) + 1
+    t = np.linspace(0.0, duration, min(n, 200_001))
+    r = reference.evaluate_many(t)[0][:, :2]
+    dist = np.hypot(r[:, 0] - plant.base[0], r[:, 1] - plant.base[1])
+    reach = plant.L * node / plant.N
+    k = int(np.argmax(dist))
+    if dist[k] > reach * (1 + 1e-12):
+        raise SpecError(
+            f"reference: leaves the reachable disc at t = {t[k]:.6g} s: |r - base| = {dist[k]:.6g} m > "
+            f"{reach:.6g} m (arc length of plant node {node}); move reference.center or shrink it")
+
+
+__all__ = [
+    "Arc", "Base", "Controller", "Disturbance", "Experiment", "Explicit", "Initial", "Log", "Metrics",
+    "Observer", "Output", "Placement", "Plant", "Reference", "Rerun", "Resolved", "Rod", "Scale", "Section",
+    "Sensors", "Sim", "Straight", "initial_state", "place", "replace", "resolve",
+]

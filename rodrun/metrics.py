@@ -368,28 +368,17 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
     return out
 
 
-def spec_mapping(spec_yaml: str) -> dict | None:
-    """The resolved spec recorded with a run as a plain mapping, or None if absent or unreadable."""
-    if not spec_yaml:
+def experiment_of(run: Any):
+    """The resolved Experiment recorded with a run (its attached spec), or None if absent or invalid."""
+    text = getattr(run.info, "spec_yaml", "") or ""
+    if not text:
         return None
-    import yaml
+    from .spec import experiment_from_yaml
 
     try:
-        spec = yaml.safe_load(spec_yaml)
-    except yaml.YAMLError:
+        return experiment_from_yaml(text)
+    except RodrunError:
         return None
-    return spec if isinstance(spec, dict) else None
-
-
-def window_from_spec(spec_yaml: str) -> tuple[float, float | None] | None:
-    """The metrics window recorded in a resolved spec (``metrics: {window: [t0, t1]}``), or None."""
-    spec = spec_mapping(spec_yaml)
-    if spec is None:
-        return None
-    section = spec.get("metrics")
-    if isinstance(section, dict) and section.get("window") is not None:
-        return normalize_window(section["window"])
-    return None
 
 
 def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None) -> dict:
@@ -400,7 +389,8 @@ def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None)
     and ``rodrun metrics`` both call this, so their numbers are identical.
     """
     if window is None:
-        window = window_from_spec(getattr(run.info, "spec_yaml", "") or "") or DEFAULT_WINDOW
+        exp = experiment_of(run)
+        window = tuple(exp.metrics.window) if exp is not None else DEFAULT_WINDOW
     end = run.end
     if end is None:  # a log that was never finalized: treat as interrupted at its last sample
         t = _times(run.channels, "/control")
@@ -529,13 +519,12 @@ def validate_baseline(data: Any, source: str = "baseline") -> dict:
 
 def load_baseline(path: str | Path) -> dict:
     """Read and validate a baseline JSON file; BaselineError (one line) on any problem."""
+    from .safeio import MiB, read_user_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise BaselineError(f"baseline file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BaselineError(f"cannot read baseline {path}: {exc}") from None
+    if not path.exists():
+        raise BaselineError(f"baseline file not found: {path}")
+    text = read_user_text(path, "baseline", BaselineError, max_bytes=MiB)  # regular files only, content never echoed
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -30,7 +30,6 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .errors import RodrunError
-from .metrics import spec_mapping
 
 DPI = 150
 WIDTH = 7.0  # in
@@ -45,15 +44,15 @@ class PlotError(RodrunError, ValueError):
     exit_code = 2
 
 
-def reference_period(spec_yaml: str) -> float | None:
-    """Period (s) of the spec's reference: 1 / the lowest positive ``reference.frequency``, or None."""
-    spec = spec_mapping(spec_yaml)
-    ref = spec.get("reference") if spec is not None else None
-    while isinstance(ref, dict) and "frequency" not in ref and isinstance(ref.get("base"), dict):
-        ref = ref["base"]  # a wrapped reference (e.g. ramp-in)
-    if not isinstance(ref, dict) or "frequency" not in ref:
+def reference_period(run: Any) -> float | None:
+    """Period (s) of a run's reference: 1 / its lowest positive frequency, or None (not periodic)."""
+    from .metrics import experiment_of
+
+    exp = experiment_of(run)
+    freq = getattr(exp.reference, "frequency", None) if exp is not None else None
+    if freq is None:
         return None
-    freqs = np.ravel(np.asarray(ref["frequency"], dtype=float))
+    freqs = np.ravel(np.asarray(freq, dtype=float))
     freqs = freqs[np.isfinite(freqs) & (freqs > 0)]
     return float(1.0 / freqs.min()) if freqs.size else None
 
@@ -90,12 +89,10 @@ def _snapshot_indices(t: np.ndarray, period: float) -> np.ndarray:
 
 def _view_start(run: Any) -> float:
     """Start of the metrics window recorded in the run's spec (default 0.3 s), capped to the run's end."""
-    from .metrics import DEFAULT_WINDOW, window_from_spec
+    from .metrics import DEFAULT_WINDOW, experiment_of
 
-    try:
-        t0 = (window_from_spec(getattr(run.info, "spec_yaml", "")) or DEFAULT_WINDOW)[0]
-    except RodrunError:
-        t0 = DEFAULT_WINDOW[0]
+    exp = experiment_of(run)
+    t0 = exp.metrics.window[0] if exp is not None else DEFAULT_WINDOW[0]
     t = _get(run, "/control", "t")
     return min(t0, float(t[-1])) if t is not None and t.size else t0
 
@@ -106,7 +103,7 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
     axes = fig.subplots(1, n, squeeze=False)[0]
     for ax, run, label in zip(axes, runs, labels):
         t = _get(run, "/plant", "t")
-        period = reference_period(getattr(run.info, "spec_yaml", "")) or FALLBACK_PERIOD
+        period = reference_period(run) or FALLBACK_PERIOD
         px, py = _get(run, "/plant", "x"), _get(run, "/plant", "y")
         ex, ey = _get(run, "/estimate", "x"), _get(run, "/estimate", "y")
         idx = _snapshot_indices(t, period) if t is not None and px is not None else np.array([], int)

@@ -28,57 +28,10 @@ import numpy as np
 
 from .channels import CHANNELS, RunEnd, RunInfo, SimResult, Sink
 from .control import damped_pseudo_inverse, observer_forces, outer_loop
-from .errors import ParameterError
-from .experiment import Arc, Experiment, Explicit, InitialCondition, Straight
-from .integrate import check_step, get_integrator, kkt_output_map
-from .model import KKTFactor, RodParams, node_positions, node_velocities
+from .experiment import Experiment
+from .integrate import get_integrator, kkt_output_map
+from .model import KKTFactor, node_positions, node_velocities
 from .outputs import OutputMap
-
-
-def initial_state(rod: RodParams, ic: InitialCondition, where: str) -> tuple[np.ndarray, np.ndarray]:
-    """(theta (N,), theta_dot (N,)) of an initial condition."""
-    N, theta0 = rod.N, rod.base[2]
-    if isinstance(ic, Straight):
-        return np.full(N, theta0), np.zeros(N)
-    if isinstance(ic, Arc):
-        frac = np.arange(N) / max(N - 1, 1)
-        theta = theta0 + float(ic.tip_angle) * frac
-        rate = np.zeros(N) if ic.theta_dot is None else _vector(ic.theta_dot, N, f"{where}.theta_dot")
-        return theta, rate
-    if isinstance(ic, Explicit):
-        theta = _vector(ic.theta, N, f"{where}.theta")
-        rate = np.zeros(N) if ic.theta_dot is None else _vector(ic.theta_dot, N, f"{where}.theta_dot")
-        return theta, rate
-    raise ParameterError(f"{where}: unknown initial condition {ic!r}")
-
-
-def _vector(values, n: int, where: str) -> np.ndarray:
-    v = np.asarray(values, dtype=float).ravel()
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise ParameterError(f"{where} must be {n} finite numbers, got {len(v)}")
-    return v
-
-
-def map_node(node: int, n_from: int, n_to: int) -> int:
-    """Node at the same arc-length fraction on a rod with n_to links (0..n_to)."""
-    return int(min(max(round(node * n_to / n_from), 0), n_to))
-
-
-def _ticks(exp: Experiment) -> tuple[int, int, float]:
-    """(number of control ticks, plant steps per tick, control period)."""
-    n_steps = check_step(exp.dt, exp.duration)
-    rate = exp.controller.rate_hz
-    if rate is None:
-        return n_steps, 1, exp.dt
-    if not np.isfinite(rate) or rate <= 0:
-        raise ParameterError(f"controller.rate_hz must be > 0 Hz or null, got {rate!r}")
-    sub = (1.0 / rate) / exp.dt
-    if abs(sub - round(sub)) > 1e-6 * sub or round(sub) < 1:
-        raise ParameterError(
-            f"controller.rate_hz = {rate!r} Hz: the control period must be a whole number of plant steps dt = {exp.dt!r} s"
-        )
-    sub = int(round(sub))
-    return n_steps // sub, sub, sub * exp.dt
 
 
 def simulate(
@@ -92,47 +45,28 @@ def simulate(
     """Run the closed loop of one experiment; stream samples to sinks; return everything recorded.
 
     Returns when the run completes, diverges (non-finite state, |theta_dot|
-    above exp.divergence_bound, or a singular solve), or when stop() is true
+    above bound, or a singular solve), or when stop() is true
     (status "interrupted"). Never raises for numerical failure of the run.
     """
-    plant, model = exp.plant, exp.model
+    res = exp.resolved  # derived values and every check: computed once, when exp was built
+    plant, model = res.plant, res.model
     ctrl, obs, sens = exp.controller, exp.observer, exp.sensors
-    integ = get_integrator(exp.method)
-    n_ticks, sub, Tc = _ticks(exp)
-    if exp.log_every < 1 or int(exp.log_every) != exp.log_every:
-        raise ParameterError(f"log.every must be an integer >= 1, got {exp.log_every!r}")
-    out_model = OutputMap.build(model, ctrl.output)
+    integ = get_integrator(exp.sim.method)
+    n_ticks, sub, Tc, sens_every = res.n_ticks, res.substeps, res.control_dt, res.sensor_every
+    dt, log_every, bound = exp.sim.dt, exp.log.every, exp.sim.divergence_bound
+    reference = res.reference
+    out_model = OutputMap(model, res.output_node_model, ctrl.output.m == 3)
     m = out_model.m
-    if plant.m != m:
-        raise ParameterError(f"plant.actuators: the plant has {plant.m} actuators, the model {m}")
-    out_plant = OutputMap(plant, map_node(out_model.node, model.N, plant.N), out_model.with_angle)
-    sensed_model = np.array(obs.sensed_nodes or (model.N,), dtype=int)
-    if np.any(sensed_model < 1) or np.any(sensed_model > model.N) or len(set(sensed_model)) != len(sensed_model):
-        raise ParameterError(f"observer.sensed_nodes must be distinct model nodes in 1..{model.N}, got {list(sensed_model)}")
-    sensed_plant = np.array([map_node(i, model.N, plant.N) for i in sensed_model], dtype=int)
-    limit = None
-    if ctrl.torque_limit is not None:
-        limit = np.broadcast_to(np.asarray(ctrl.torque_limit, float), (m,)).copy()
-        if np.any(limit <= 0):
-            raise ParameterError(f"controller.torque_limit must be > 0 N m, got {list(ctrl.torque_limit)}")
+    out_plant = OutputMap(plant, res.output_node_plant, out_model.with_angle)
+    sensed_model = np.array(res.sensed_model, dtype=int)
+    sensed_plant = np.array(res.sensed_plant, dtype=int)
+    limit = None if res.torque_limit is None else np.asarray(res.torque_limit, float)
     lag = ctrl.actuator_lag
-    if lag is not None and not lag > 0:
-        raise ParameterError(f"controller.actuator_lag must be > 0 s or null, got {lag!r}")
-    sens_every = 1
-    if sens.rate_hz is not None:
-        se = (1.0 / sens.rate_hz) / Tc
-        if se < 1 - 1e-9 or abs(se - round(se)) > 1e-6 * se:
-            raise ParameterError(
-                f"sensors.rate_hz = {sens.rate_hz!r} Hz must divide the control rate {1 / Tc:g} Hz"
-            )
-        sens_every = int(round(se))
     out_sensed = np.flatnonzero(sensed_model == out_model.node)
     consistent = ctrl.linearization == "consistent"
-    if ctrl.linearization not in ("consistent", "instantaneous"):
-        raise ParameterError(f"controller.linearization: unknown form {ctrl.linearization!r}")
 
-    theta, theta_dot = initial_state(plant, exp.plant_initial, "plant.initial")
-    est, est_dot = initial_state(model, exp.observer_initial, "observer.initial")
+    theta, theta_dot = np.array(res.plant_theta0), np.array(res.plant_theta_dot0)
+    est, est_dot = np.array(res.observer_theta0), np.array(res.observer_theta_dot0)
     rng = np.random.default_rng(exp.seed)
     k = len(sensed_model)
 
@@ -140,10 +74,10 @@ def simulate(
         name=name, seed=exp.seed, N_plant=plant.N, N_model=model.N, L_plant=plant.L, L_model=model.L,
         base=plant.base, actuators_plant=plant.actuators, actuators_model=model.actuators,
         sensed_nodes_plant=tuple(int(i) for i in sensed_plant), sensed_nodes_model=tuple(int(i) for i in sensed_model),
-        output=ctrl.output.kind, m=m, dt=exp.dt, control_dt=Tc, duration=exp.duration, method=exp.method,
+        output=ctrl.output.kind, m=m, dt=dt, control_dt=Tc, duration=exp.sim.duration, method=exp.sim.method,
         spec_yaml=spec_yaml,
     )
-    n_rec = (n_ticks + exp.log_every - 1) // exp.log_every
+    n_rec = (n_ticks + log_every - 1) // log_every
     sizes = {
         "/plant": (plant.N, plant.N, plant.N + 1, plant.N + 1),
         "/estimate": (model.N, model.N, model.N + 1, model.N + 1),
@@ -158,11 +92,8 @@ def simulate(
         snk.start(info)
 
     # disturbances as (t0, t1, plant node index, force)
-    dist = []
-    for d in exp.disturbances:
-        if not 1 <= d.node <= plant.N:
-            raise ParameterError(f"disturbances.node must be a plant node in 1..{plant.N}, got {d.node!r}")
-        dist.append((d.t_start, d.t_end, d.node - 1, np.asarray(d.force, float)))
+    dist = [(d.t_start, d.t_end, node - 1, np.asarray(d.force, float))
+            for d, node in zip(exp.disturbances, res.disturbance_nodes)]
 
     u_applied = np.zeros(m)
     z_pos = np.zeros((k, 2))
@@ -198,7 +129,7 @@ def simulate(
                         if sens.velocity_noise:
                             y_dot_meas = y_dot_meas + np.concatenate([sens.velocity_noise * rng.standard_normal(2), np.zeros(m - 2)])
                 y_true = p_pl[out_plant.node] if not out_model.with_angle else np.append(p_pl[out_plant.node], theta[out_plant.node - 1])
-                r, r_dot, r_ddot = exp.reference.evaluate(t)
+                r, r_dot, r_ddot = reference.evaluate(t)
                 # --- outer loop on the measured output
                 a, s = outer_loop(ctrl.outer, y_meas - r, y_dot_meas - r_dot, r_ddot)
                 # --- inner loop: feedback linearization at the estimate (eqs. 12-13)
@@ -212,7 +143,7 @@ def simulate(
                     u_cmd = np.clip(u_cmd, -limit, limit)
                 # --- record the sample at t_n (u is what acts over [t_n, t_n + Tc))
                 p_est = node_positions(model, est)
-                if n % exp.log_every == 0:
+                if n % log_every == 0:
                     sample = {
                         "/plant": {"theta": theta, "theta_dot": theta_dot, "x": p_pl[:, 0], "y": p_pl[:, 1]},
                         "/estimate": {"theta": est, "theta_dot": est_dot, "x": p_est[:, 0], "y": p_est[:, 1]},
@@ -236,9 +167,9 @@ def simulate(
                 est, est_dot = ctx.advance(u_cmd, g)
                 # --- plant: sub steps with u held (ZOH), optional first-order actuator lag
                 for j in range(sub):
-                    tj = t + j * exp.dt
+                    tj = t + j * dt
                     if lag is not None:
-                        u_applied = u_cmd + (u_applied - u_cmd) * np.exp(-exp.dt / lag)
+                        u_applied = u_cmd + (u_applied - u_cmd) * np.exp(-dt / lag)
                     else:
                         u_applied = u_cmd
                     f_ext = None
@@ -247,12 +178,12 @@ def simulate(
                             if f_ext is None:
                                 f_ext = np.zeros((plant.N, 2))
                             f_ext[node] += force
-                    theta, theta_dot = integ.begin(plant, theta, theta_dot, exp.dt).advance(u_applied, f_ext)
+                    theta, theta_dot = integ.begin(plant, theta, theta_dot, dt).advance(u_applied, f_ext)
                     steps += 1
                 # NaN fails every comparison, so one reduction per state catches non-finite values too
-                if not (np.abs(theta_dot).max() <= exp.divergence_bound and np.abs(est_dot).max() <= exp.divergence_bound):
+                if not (np.abs(theta_dot).max() <= bound and np.abs(est_dot).max() <= bound):
                     status = "diverged"
-                    message = f"state left the bound |theta_dot| <= {exp.divergence_bound:g} rad/s at t = {t + Tc:.6g} s"
+                    message = f"state left the bound |theta_dot| <= {bound:g} rad/s at t = {t + Tc:.6g} s"
                     t += Tc
                     break
             else:
