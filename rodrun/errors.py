@@ -41,3 +41,9 @@ class ViewerUsageError(ViewerError):
     """A malformed Rerun option (--rerun value, mode, URL, fps): bad input."""
 
     exit_code = 2
+
+
+class DataError(RodrunError, ValueError):
+    """Unusable measured data for `rodrun fit` (names the file, row and column)."""
+
+    exit_code = 2
