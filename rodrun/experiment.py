@@ -620,10 +620,8 @@ MAX_LISTED = 20
 
 
 def _listed(items: list[str]) -> str:
-    """Several errors as one message: '; '-separated, at most MAX_LISTED, then how many more."""
-    shown = items[:MAX_LISTED]
-    more = f"; (+{len(items) - MAX_LISTED} more)" if len(items) > MAX_LISTED else ""
-    return "; ".join(shown) + more
+    """Several errors as one message, one line each (rodrun.spec caps the list it prints at MAX_LISTED)."""
+    return "\n".join(items)
 
 
 def _check_reachable(reference: Any, plant: RodParams, node: int, duration: float, dt: float) -> None:

@@ -115,6 +115,14 @@ _SpecLoader.yaml_implicit_resolvers = {
 }
 
 
+# YAML 1.2 floats: PyYAML (YAML 1.1) reads 1e-3 and 2e-4 (no dot) as strings
+_SpecLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
 def _expanded_size(data: Any) -> int:
     """Number of values in `data` with shared (aliased) parts counted every time they occur."""
     memo: dict[int, int] = {}
