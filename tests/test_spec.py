@@ -163,7 +163,7 @@ def test_set_below_a_bare_string_output_kind():
     spec = load_spec(circle, ["controller.output.kind=node_position", "controller.output.node=10",
                               "reference={kind: setpoint, point: [0.0, 0.13]}"])
     assert (spec.controller.output.kind, spec.controller.output.node) == ("node_position", 10)
-    with pytest.raises(SpecError, match="node is only used with kind node_position, not tip_position"):
+    with pytest.raises(SpecError, match="controller.output.node: only used with kind node_position, not tip_position"):
         load_spec(None, ["controller.output.node=10"])
 
 
