@@ -6,8 +6,14 @@ line on stderr (``spec error: model.N: ...``); stray pydantic/YAML/OS errors
 are converted at this edge; no traceback ever reaches the user (set
 RODRUN_DEBUG=1 to see one for an internal error).
 
-Exit codes: 0 ok, 1 internal or I/O error, 2 bad input (spec, --set, file,
-log), 3 the run diverged, 130 interrupted.
+Exit codes (the same in the README and in every command's --help):
+0 ok; 1 `check` found a regression, or an internal, I/O or viewer error (the
+stderr line says which); 2 bad input (spec, --set, option, file, log), nothing
+written; 3 the run diverged; 130 interrupted (SIGINT/SIGTERM at any moment,
+one line on stderr, the run's log finalized if one was started).
+
+Signals are handled from the first line of :func:`main` (rodrun.signals), before
+any heavy import; a closed stdout (``rodrun schema | head -1``) ends quietly with 0.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ app = typer.Typer(
     name="rodrun",
     help="Task-space control experiments for planar continuum robots on discrete Kirchhoff rod models.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -64,8 +70,12 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
         raise _fail("spec error", format_validation_error(err), SpecError.exit_code) from None
     except yaml.YAMLError as err:
         raise _fail("spec error", f"not valid YAML: {err}", SpecError.exit_code) from None
-    except KeyboardInterrupt:
-        raise _fail("interrupted", "stopped by a second signal; the log may lack its end record", 130) from None
+    except KeyboardInterrupt:  # not from rodrun's handlers (they never raise): e.g. a library's own
+        raise _fail("interrupted", "KeyboardInterrupt", 130) from None
+    except BrokenPipeError:
+        raise
+    except MemoryError:
+        raise _fail("error", "out of memory (RODRUN_DEBUG=1 shows where)", 1) from None
     except OSError as err:
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         raise _fail("error", f"{where}{err.strerror or err}", 1) from None
@@ -73,6 +83,11 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
         if os.environ.get("RODRUN_DEBUG"):
             raise
         raise _fail("internal error", f"{type(err).__name__}: {err} (RODRUN_DEBUG=1 shows the traceback)", 1) from None
+    from . import signals
+
+    if signals.requested() is not None and code != 130:  # recorded while finishing: the work was done
+        raise _fail("interrupted", f"{signals.describe()} received; stopped after finishing "
+                    "(its output is complete)", 130)
     if code:
         raise typer.Exit(code)
 
@@ -101,7 +116,8 @@ SetOpt = Annotated[
 
 
 # ----------------------------------------------------------------- sim
-def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None) -> int:
+def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None,
+         *, force: bool = False, bind: str | None = None) -> int:
     from .runner import run_sim, summary_rows
     from .spec import load_spec
 
@@ -110,11 +126,13 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
         from .viz import RerunSink, parse_rerun_option
 
         mode, target = parse_rerun_option(rerun)  # a bad --rerun value fails before the spec is read
+    if bind is not None and (rerun is None or mode != "serve"):
+        raise ViewerUsageError("--bind applies to --rerun serve only")
     spec = load_spec(spec_path, list(overrides))
     if rerun is not None:
-        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps))
+        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind))
     progress = not quiet and sys.stderr.isatty()
-    outcome = run_sim(spec, out=out, progress=progress, extra_sinks=sinks)
+    outcome = run_sim(spec, out=out, force=force, progress=progress, extra_sinks=sinks)
     print(outcome.run_dir)
     if not quiet:
         width = max(len(k) for k, _ in summary_rows(outcome))
@@ -131,20 +149,23 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
 def sim(
     spec: SpecArg,
     set_: SetOpt = None,
-    out: Annotated[Optional[Path], typer.Option("--out", help="Run directory to create "
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run directory: new, or an existing empty one "
                                                 "(default runs/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace the run files in a non-empty --out directory.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the run directory.")] = False,
     rerun: Annotated[Optional[str], typer.Option("--rerun", metavar="MODE", help="Also stream live to Rerun "
                      "(rerun.fps frames per simulated second, default 60): spawn | connect[=URL] | serve | save=PATH.")] = None,
+    bind: Annotated[Optional[str], typer.Option("--bind", metavar="ADDR", help="Address the --rerun serve viewer "
+                    "listens on (default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
 ) -> None:
     """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
     Exit code 0 completed, 1 internal, I/O or viewer error, 2 bad spec or option (nothing
-    written), 3 diverged, 130 interrupted (SIGINT/SIGTERM: the log is finalized with status
-    interrupted).
+    written), 3 diverged, 130 interrupted (SIGINT/SIGTERM at any moment: the log, if the run
+    started, is finalized with status interrupted).
     """
 
-    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun))
+    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind))
 
 
 # ------------------------------------------------------------ validate
@@ -238,11 +259,14 @@ def replay(
     t_to: Annotated[Optional[float], typer.Option("--to", metavar="T", help="End of the time window, s.")] = None,
     web_port: Annotated[int, typer.Option("--web-port", help="HTTP port of the web viewer (--serve).")] = 9090,
     grpc_port: Annotated[int, typer.Option("--grpc-port", help="gRPC port (--serve, --spawn).")] = 9876,
+    bind: Annotated[Optional[str], typer.Option("--bind", metavar="ADDR", help="Address --serve listens on "
+                    "(default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
 ) -> None:
     """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time.
 
     Without a mode flag the native viewer is spawned when a display is available;
-    otherwise it exits 1 saying to use --save or --serve.
+    otherwise it exits 1 saying to use --save or --serve. Ctrl-C ends --serve (exit 0).
+    Exit code 0 ok, 1 internal or viewer error, 2 bad log or option, 130 interrupted.
     """
 
     def body() -> None:
@@ -254,8 +278,10 @@ def replay(
         if len(chosen) > 1:
             raise ViewerUsageError(f"choose one of --save, --serve, --connect, --spawn (got {', '.join('--' + m for m, _ in chosen)})")
         mode, target = chosen[0] if chosen else (None, None)
+        if bind is not None and mode != "serve":
+            raise ViewerUsageError("--bind applies to --serve only")
         conn = replay_run(run, mode=mode, target=target, t_from=t_from, t_to=t_to,
-                          web_port=web_port, grpc_port=grpc_port)
+                          web_port=web_port, grpc_port=grpc_port, bind=bind)
         if conn.mode == "save":
             print(conn.path)
         elif conn.mode in ("connect", "spawn"):
@@ -418,9 +444,95 @@ def fit(
     _run_cli(body)
 
 
+def _flags_without_metavar() -> None:
+    """Typer >= 0.16 shows a ``<bool>`` type column for on/off flags; a flag takes no value, so none."""
+    from typer.core import TyperOption
+
+    show = getattr(TyperOption, "display_type_rich", None)
+    if show is None or getattr(show, "_rodrun", False):
+        return
+
+    def display_type_rich(self, ctx):  # noqa: ANN001 - typer's signature
+        return None if self.is_flag and self.metavar is None else show(self, ctx)
+
+    display_type_rich._rodrun = True
+    TyperOption.display_type_rich = display_type_rich
+
+
+_flags_without_metavar()
+
+
+# ----------------------------------------------------------------- fit
+def _fit_errors() -> None:
+    from .errors import DataError
+
+    _PREFIX.setdefault(DataError, "data error")
+
+
+_fit_errors()
+
+
+@app.command()
+def fit(
+    spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML): its model is fitted, its sim.method and "
+                                         "sim.dt simulate it.")],
+    data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
+                                         "x@<s>,y@<s> (arc-length fraction s); or a rodrun run.mcap.")],
+    params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
+                      "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
+                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
+                                                "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
+    initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "
+                       "sample: the spec's plant.initial, straight at rest, or at rest in the static equilibrium "
+                       "under the first torque row.")] = "spec",
+    set_: SetOpt = None,
+    max_evaluations: Annotated[int, typer.Option("--max-evaluations", help="Limit on the optimizer's residual "
+                               "evaluations (open-loop simulations besides the Jacobians'); reaching it exits 3.")] = 100,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
+) -> None:
+    """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
+
+    Least squares of simulated vs measured marker positions (scipy trust-region reflective,
+    parameters scaled by their spec values; forward-difference sensitivities through the
+    model's integrator). Exit code 0 converged, 2 bad input (spec, data, --params, --out;
+    nothing written), 3 the optimizer did not converge (fit.json and fit.png say why; no
+    fitted.yaml), 1 internal or I/O error.
+    """
+
+    def body() -> int:
+        from .fit import report_lines, run_fit
+
+        progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
+        outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [],
+                          max_evaluations=max_evaluations, progress=progress)
+        print(outcome.out_dir)
+        if not quiet:
+            for line in report_lines(outcome):
+                print(f"  {line}")
+        return outcome.exit_code
+
+    _run_cli(body)
+
+
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: signal handlers first, then the command; a closed stdout ends quietly."""
+    from . import signals
+
+    signals.install()
+    try:
+        app()
+    except BrokenPipeError:
+        signals.stdout_closed()
+        sys.exit(0)
+    except SystemExit as done:
+        if sys.stdout is not None:  # a pipe closed during the final flush is a quiet end too
+            try:
+                sys.stdout.flush()
+            except BrokenPipeError:
+                signals.stdout_closed()
+                sys.exit(0)
+        raise done
 
 
 if __name__ == "__main__":  # pragma: no cover

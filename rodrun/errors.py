@@ -31,6 +31,12 @@ class LogError(RodrunError):
     exit_code = 2
 
 
+class LogWriteError(LogError):
+    """A run's files could not be written (disk full, ``ulimit -f``, permissions): names the file."""
+
+    exit_code = 1
+
+
 class ViewerError(RodrunError):
     """Rerun viewer could not be spawned / connected / served."""
 

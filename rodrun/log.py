@@ -86,7 +86,7 @@ from mcap.stream_reader import StreamReader
 
 from . import __version__
 from .channels import CHANNELS, RunEnd, RunInfo, Sample
-from .errors import LogError, ParameterError
+from .errors import LogError, LogWriteError, ParameterError
 
 METRICS_TOPIC = "/metrics"
 METADATA_RUN = "rodrun"
@@ -665,7 +665,7 @@ class McapSink:
                 SPEC_ATTACHMENT, SPEC_MEDIA_TYPE, info.spec_yaml.encode(), create_time=int(now.timestamp() * 1e9), log_time=0
             )
         except OSError as e:
-            raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+            raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
         self._block = w.set_block(
             [(topic, self._channel_ids[topic], fields) for topic, fields in CHANNELS.items()], field_lengths(info)
         )
@@ -718,7 +718,7 @@ class McapSink:
             try:
                 w.block_full()
             except OSError as e:
-                raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+                raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
 
     def _values_slow(self, t: float, arrays: list[Any]) -> list[bytes]:
         """Raw float64 bytes of each field when they are not all (n,) float64 arrays (lists,
@@ -741,19 +741,22 @@ class McapSink:
         if self._writer is None or self._end is not None:
             return
         self._end = end
-        # every tick before the end record: a file cut after it then holds the whole run
-        self._writer.flush_chunk()
-        self._writer.add_metadata(
-            METADATA_END,
-            {
-                "status": end.status,
-                "sim_time": repr(float(end.sim_time)),
-                "wall_time": repr(float(end.wall_time)),
-                "steps": str(int(end.steps)),
-                "message": end.message,
-                "end_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
-            },
-        )
+        try:
+            # every tick before the end record: a file cut after it then holds the whole run
+            self._writer.flush_chunk()
+            self._writer.add_metadata(
+                METADATA_END,
+                {
+                    "status": end.status,
+                    "sim_time": repr(float(end.sim_time)),
+                    "wall_time": repr(float(end.wall_time)),
+                    "steps": str(int(end.steps)),
+                    "message": end.message,
+                    "end_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+                },
+            )
+        except OSError as e:
+            raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
 
     # -- extras
     def write_metrics(self, metrics: Mapping[str, Any]) -> None:
@@ -768,7 +771,7 @@ class McapSink:
         try:
             self._writer.add_tick(ns, 0, [(self._metrics_channel, data)])
         except OSError as e:
-            raise LogError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+            raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
 
     def close(self) -> None:
         """Finalize (summary, indexes, footer) and close the file. Idempotent."""
@@ -784,7 +787,7 @@ class McapSink:
             if w is not None:
                 w.finish()
         except OSError as e:
-            raise LogError(f"cannot finalize MCAP log {self.path}: {e.strerror or e}") from None
+            raise LogWriteError(f"cannot finalize MCAP log {self.path}: {e.strerror or e}") from None
         finally:
             f.close()
 
@@ -850,15 +853,20 @@ class _Raw:
         m.data.append(data)
 
 
-def _check_file(path: Path) -> None:
+def _check_file(path: Path) -> io.BufferedReader:
+    """The open log: a regular file (a FIFO or device is refused, never read) with MCAP's magic."""
+    from .safeio import open_user_file
+
     if not path.exists():
         raise LogError(f"MCAP log not found: {path}")
     if not path.is_file():
         raise LogError(f"MCAP log is not a file: {path}")
-    with open(path, "rb") as f:
-        head = f.read(len(_MAGIC))
-    if head != _MAGIC:
+    f = open_user_file(path, "MCAP log", LogError)
+    if f.read(len(_MAGIC)) != _MAGIC:
+        f.close()
         raise LogError(f"not an MCAP file (bad magic bytes): {path}")
+    f.seek(0)
+    return f
 
 
 def _describe(e: BaseException) -> str:
@@ -969,12 +977,14 @@ def _read_linear(f: io.BufferedReader, *, tolerant: bool) -> _Raw:
 
 def _load(path: str | os.PathLike, allow_truncated: bool) -> tuple[Path, _Raw]:
     path = Path(path)
-    _check_file(path)
-    with open(path, "rb") as f:
+    with _check_file(path) as f:
         try:
             return path, _read_indexed(f)
         except Exception as e:  # the mcap reader raises many kinds on bad bytes
             reason = _describe(e)
+            f.seek(-len(_MAGIC), os.SEEK_END)
+            if f.read(len(_MAGIC)) != _MAGIC:  # the common case: the writer was killed mid-run
+                reason = "no footer at the end of the file: the writing run was killed or is still running"
         if not allow_truncated:
             raise LogError(
                 f"truncated or corrupt MCAP log {path} ({reason}); "
@@ -1257,6 +1267,8 @@ def summarize(path: str | os.PathLike, *, allow_truncated: bool = False) -> dict
     media_type, size_bytes).
     """
     path, raw = _load(path, allow_truncated)
+    if not any(rec.name == METADATA_RUN for rec in raw.metadata):  # the same words as read_run
+        raise LogError(f"MCAP log {path} has no '{METADATA_RUN}' metadata: not a rodrun log")
     schemas = raw.schemas
     chans = []
     counts = {cid: len(msgs) for cid, msgs in raw.messages.items()}

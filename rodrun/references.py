@@ -44,6 +44,10 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from .errors import ParameterError
+from .safeio import MiB, excerpt, read_user_text
+
+#: largest CSV trajectory file read (a reference of 1e5 rows is ~3 MiB)
+CSV_MAX_BYTES = 16 * MiB
 
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -406,10 +410,8 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     and its 1-based line number.
     """
     where = f"CsvTrajectory.path {str(path)!r}"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{where}: cannot read file ({exc.__class__.__name__}: {exc})") from None
+    # regular files only, at most CSV_MAX_BYTES, content never echoed beyond a sanitized excerpt
+    text = read_user_text(path, "CsvTrajectory.path", ParameterError, max_bytes=CSV_MAX_BYTES)
     order = (0, 1, 2)  # column index of t, x, y
     rows: list[tuple[float, float, float]] = []
     lines: list[int] = []
@@ -429,17 +431,17 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
             names = [f.lower() for f in fields]
             if sorted(names) != ["t", "x", "y"]:
                 raise ParameterError(f"{where} line {lineno}: header must name the columns t, x, y, "
-                                     f"got {','.join(fields)!r}")
+                                     f"got {excerpt(','.join(fields))}")
             order = (names.index("t"), names.index("x"), names.index("y"))
             continue
         first = False
         if len(fields) != 3:
             raise ParameterError(f"{where} line {lineno}: expected 3 columns t, x, y, "
-                                 f"got {len(fields)}: {','.join(fields)!r}")
+                                 f"got {len(fields)}: {excerpt(','.join(fields))}")
         if any(v is None for v in values):
-            raise ParameterError(f"{where} line {lineno}: not a number in {','.join(fields)!r}")
+            raise ParameterError(f"{where} line {lineno}: not a number in {excerpt(','.join(fields))}")
         if not all(math.isfinite(v) for v in values):
-            raise ParameterError(f"{where} line {lineno}: values must be finite, got {','.join(fields)!r}")
+            raise ParameterError(f"{where} line {lineno}: values must be finite, got {excerpt(','.join(fields))}")
         row = (values[order[0]], values[order[1]], values[order[2]])
         if rows and row[0] <= rows[-1][0]:
             raise ParameterError(f"{where} line {lineno}: times must be strictly increasing, "

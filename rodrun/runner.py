@@ -1,7 +1,7 @@
 """`rodrun sim` orchestration: run directory, sinks, progress, signals, exit codes.
 
 The order matters for the "bad spec leaves nothing behind" rule: everything
-that can reject the input (spec validation, ``build_experiment``) runs before
+that can reject the input (spec validation, which derives and checks everything) runs before
 any file is created, and the run directory itself is created by the first
 sink's ``start`` -- so even a late ``ParameterError`` from ``simulate``'s own
 checks (which run before the sinks start) leaves no directory.
@@ -17,6 +17,8 @@ Run directory (default ``runs/<name>/<YYYYmmdd-HHMMSS>/``, suffixed ``-1``,
 from __future__ import annotations
 
 import math
+import os
+import shutil
 import signal
 import sys
 import time
@@ -25,9 +27,11 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Sequence, TextIO
 
+from . import signals as _signals
 from .channels import RunEnd, RunInfo, Sample, SimResult, Sink
-from .errors import SpecError
-from .spec import ExperimentSpec, build_experiment, dump_resolved
+from .errors import LogWriteError, SpecError
+from .experiment import Experiment
+from .spec import dump_resolved
 
 #: Exit code of `rodrun sim` per run status (bad spec = SpecError.exit_code = 2).
 EXIT_CODES = {"completed": 0, "diverged": 3, "interrupted": 130}
@@ -49,8 +53,15 @@ class RunOutcome:
 
 
 # ------------------------------------------------------------- run directory
+RUN_FILES = ("run.mcap", "spec.resolved.yaml", "metrics.json")
+
+
 def default_run_dir(name: str, root: Path = RUNS_ROOT, now: datetime | None = None) -> Path:
-    """runs/<name>/<YYYYmmdd-HHMMSS>, made unique with -1, -2, ... if it already exists."""
+    """runs/<name>/<YYYYmmdd-HHMMSS>, made unique with -1, -2, ... if it already exists.
+
+    Only a proposal: :meth:`RunDirSink.start` claims it atomically (and moves on to the next
+    suffix if another run took it in the meantime).
+    """
     stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
     base = Path(root) / name / stamp
     candidate, k = base, 0
@@ -60,35 +71,170 @@ def default_run_dir(name: str, root: Path = RUNS_ROOT, now: datetime | None = No
     return candidate
 
 
-def check_out_dir(out: Path) -> Path:
-    """An explicit --out directory must not hold a previous run (never overwrite one)."""
+def check_out_dir(out: Path, force: bool = False) -> Path:
+    """An explicit --out directory must not hold a previous run (never overwrite one, unless ``force``).
+
+    An early, friendly check only; the atomic claim is :meth:`RunDirSink.start`.
+    """
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise SpecError(f"--out {out}: exists and is not an empty directory (refusing to overwrite a run)")
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out}: exists and is not a directory")
+    if out.exists() and not force and any(out.iterdir()):
+        raise SpecError(f"--out {out}: exists and is not an empty directory (refusing to overwrite a run; --force replaces it)")
     blocker = next((p for p in out.parents if p.exists()), None)  # the nearest existing ancestor
     if not out.exists() and blocker is not None and not blocker.is_dir():
         raise SpecError(f"--out {out}: cannot create a directory under {blocker}, which is a file")
     return out
 
 
-class RunDirSink:
-    """Creates the run directory and writes spec.resolved.yaml when the run starts."""
+def _write_new(path: Path, text: str) -> bool:
+    """Create ``path`` exclusively (O_EXCL) holding ``text``: False if it existed (someone else's)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o644)
+    except FileExistsError:
+        return False
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    return True
 
-    def __init__(self, run_dir: Path, spec_yaml: str, *, may_exist: bool = False):
+
+class RunDirSink:
+    """Claims the run directory atomically and writes spec.resolved.yaml when the run starts.
+
+    Two runs can never share a directory, however they race:
+
+    * automatic directory (``out=None`` in :func:`run_sim`): the stamp directory is made with an
+      exclusive ``mkdir``; if another run made it first, the next suffix ``-1``, ``-2``, ... is tried;
+    * explicit ``--out``: the directory may exist if empty; it is claimed by creating its
+      ``spec.resolved.yaml`` exclusively (the first file of every run, with or without a log), and a
+      directory that is not empty or already claimed by another run is refused (SpecError, exit 2).
+      ``force`` replaces the run files of a non-empty directory.
+
+    ``on_claim(run_dir)`` is told the directory before any later sink starts (the MCAP sink's path).
+    """
+
+    def __init__(self, run_dir: Path, spec_yaml: str, *, may_exist: bool = False, force: bool = False,
+                 on_claim: Callable[[Path], None] | None = None):
         self.run_dir = Path(run_dir)
         self.spec_yaml = spec_yaml
-        self.may_exist = may_exist  # an explicit, empty --out directory
+        self.may_exist = may_exist  # an explicit --out directory (new or empty)
+        self.force = force
+        self.on_claim = on_claim
 
     def start(self, info: RunInfo) -> None:
-        # exist_ok=False otherwise: two runs racing for one stamp fail loudly instead of mixing files
-        self.run_dir.mkdir(parents=True, exist_ok=self.may_exist)
-        (self.run_dir / "spec.resolved.yaml").write_text(self.spec_yaml, encoding="utf-8")
+        try:
+            if self.may_exist:
+                self._claim_out()
+            else:
+                self._claim_auto()
+                if not _write_new(self.run_dir / "spec.resolved.yaml", self.spec_yaml):  # pragma: no cover
+                    raise SpecError(f"run directory {self.run_dir} was claimed by another run")
+        except OSError as err:
+            raise LogWriteError(f"cannot create the run directory {self.run_dir}: "
+                                f"{err.filename or ''} {err.strerror or err}") from None
+        if self.on_claim is not None:
+            self.on_claim(self.run_dir)
+
+    def _claim_out(self) -> None:
+        out = self.run_dir
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise SpecError(f"--out {out}: exists and is not a directory") from None
+        if not out.is_dir():
+            raise SpecError(f"--out {out}: exists and is not a directory")
+        if self.force:
+            for name in RUN_FILES:
+                (out / name).unlink(missing_ok=True)
+        elif any(p.name != "spec.resolved.yaml" for p in out.iterdir()):
+            raise SpecError(f"--out {out}: exists and is not an empty directory (refusing to overwrite a run; --force replaces it)")
+        if not _write_new(out / "spec.resolved.yaml", self.spec_yaml):
+            raise SpecError(f"--out {out}: already claimed by another run")
+
+    def _claim_auto(self) -> None:
+        base = self.run_dir
+        base.parent.mkdir(parents=True, exist_ok=True)
+        for k in range(1000):
+            candidate = base if k == 0 else base.with_name(f"{base.name}-{k}")
+            try:
+                candidate.mkdir()  # exclusive: exactly one racing run makes it
+            except FileExistsError:
+                continue
+            self.run_dir = candidate
+            return
+        raise SpecError(f"cannot create a run directory: {base} and 999 suffixed names exist")
 
     def write(self, t: float, sample: Sample) -> None:
         pass
 
     def finish(self, end: RunEnd) -> None:
         pass
+
+
+# ------------------------------------------------------------ resource check
+#: zstd compresses a rodrun log by well under this factor (measured ~1.3-2x on the configs);
+#: the disk check divides the raw size by it, so it refuses only runs that cannot fit
+LOG_COMPRESSION_BOUND = 4.0
+_RECORD_OVERHEAD = 40  # bytes per message record: opcode, length, channel, sequence, times, tags
+
+
+def estimate_run_bytes(experiment: Any) -> tuple[int, int]:
+    """(logged ticks, raw bytes per logged tick) of a run: its in-memory samples and (uncompressed) log.
+
+    The field widths are those of :data:`rodrun.channels.CHANNELS` (theta, theta_dot, x, y of the
+    plant and of the model, sensed positions and velocities, r, r_dot, r_ddot, y, y_dot, y_true,
+    error, u, u_cmd, a, s, ydd0 and J).
+    """
+    res = experiment.resolved
+    n_ticks = res.n_ticks
+    every = experiment.log.every
+    n_p, n_m = res.plant.N, res.model.N
+    m = res.m
+    k = len(res.sensed_model)
+    floats = 2 * n_p + 2 * (n_p + 1) + 2 * n_m + 2 * (n_m + 1) + 4 * k + 3 * m + 4 * m + 5 * m + m * m + 6
+    return -(-n_ticks // every), 8 * floats + 6 * _RECORD_OVERHEAD
+
+
+def _human(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} EiB"  # pragma: no cover
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_resources(experiment: Any, run_dir: Path, *, log: bool = True) -> None:
+    """Refuse (SpecError, exit 2, naming sim.duration) a run whose samples cannot fit in memory or
+    whose log cannot fit on the disk of ``run_dir`` -- before anything is allocated or written."""
+    ticks, per_tick = estimate_run_bytes(experiment)
+    raw = ticks * per_tick
+    what = (f"sim.duration = {experiment.sim.duration!r} s: {ticks} logged ticks x {per_tick} B "
+            f"= {_human(raw)} of samples")
+    memory = _available_memory()
+    if memory is not None and raw > memory:
+        raise SpecError(f"{what}, more than the {_human(memory)} of available memory "
+                        "(shorten sim.duration or raise log.every)")
+    if not log:
+        return
+    anchor = next((p for p in (run_dir, *run_dir.parents) if p.exists()), Path("."))
+    try:
+        free = shutil.disk_usage(anchor).free
+    except OSError:
+        return
+    if raw / LOG_COMPRESSION_BOUND > free:
+        raise SpecError(f"{what}: the log needs at least {_human(raw / LOG_COMPRESSION_BOUND)}, more than the "
+                        f"{_human(free)} free at {anchor} (shorten sim.duration or raise log.every)")
 
 
 # ------------------------------------------------------------------ progress
@@ -157,8 +303,12 @@ def _format_seconds(s: float) -> str:
 class StopFlag:
     """SIGINT/SIGTERM set a flag that simulate's `stop` callable reads (the run ends cleanly).
 
-    A second signal while stopping raises KeyboardInterrupt (escape hatch).
-    Use as a context manager: the previous handlers are restored on exit.
+    In the ``rodrun`` command the handlers of :mod:`rodrun.signals` are already installed (first
+    thing at start-up): then this only reads their record, and the whole block is a deferred phase
+    (a signal during the run or while the log is finalized is recorded, never raised).
+    For library use it installs its own handlers; a second signal while stopping raises
+    KeyboardInterrupt (escape hatch). Use as a context manager: the previous handlers are
+    restored on exit.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -166,8 +316,11 @@ class StopFlag:
     def __init__(self) -> None:
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}
+        self._deferred = None
 
     def __call__(self) -> bool:
+        if self._deferred is not None:
+            return _signals.requested() is not None
         return self.signum is not None
 
     def _handle(self, signum, frame) -> None:
@@ -176,6 +329,10 @@ class StopFlag:
         self.signum = signum
 
     def __enter__(self) -> "StopFlag":
+        if _signals.installed():
+            self._deferred = _signals.deferred()
+            self._deferred.__enter__()
+            return self
         for sig in self.SIGNALS:
             try:
                 self._previous[sig] = signal.signal(sig, self._handle)
@@ -184,6 +341,9 @@ class StopFlag:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if self._deferred is not None:
+            self._deferred.__exit__(*exc)
+            self._deferred = None
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous.clear()
@@ -221,9 +381,10 @@ class OptionalSink:
 
 
 def run_sim(
-    spec: ExperimentSpec,
+    spec: Experiment,
     *,
     out: Path | None = None,
+    force: bool = False,
     progress: bool = False,
     extra_sinks: Sequence[Sink] = (),
     stop: Callable[[], bool] | None = None,
@@ -232,38 +393,63 @@ def run_sim(
 ) -> RunOutcome:
     """Run one experiment into a run directory; returns its path, the result and the metrics.
 
-    out: the run directory itself (must not exist or be empty); None = the
-    default under runs_root. progress: show a live progress bar on stderr.
+    out: the run directory itself (new, or an existing empty directory, claimed atomically: see
+    :class:`RunDirSink`; ``force`` replaces the run in a non-empty one); None = the default under
+    runs_root. progress: show a live progress bar on stderr.
     extra_sinks: more sinks (e.g. a Rerun stream) after the MCAP writer; optional: one that fails
     is disabled with a warning line (OptionalSink), the run and its log go on.
     stop: polled once per control tick; default: SIGINT/SIGTERM (StopFlag).
     log: False = no run.mcap (metrics from the in-memory result; `rodrun sweep --no-logs`).
-    Raises SpecError before creating anything if the spec cannot be built.
+    Raises SpecError before creating anything if the spec cannot be built, or if its samples
+    cannot fit in memory or its log on the disk (:func:`check_resources`). A file write that
+    fails (a full disk, ``ulimit -f``) raises LogWriteError naming the file, after the log was
+    finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
     from .metrics import metrics_from_run, metrics_json
     from .sim import simulate
 
-    experiment = build_experiment(spec)
+    experiment = spec  # validated and resolved when loaded
     spec_yaml = dump_resolved(spec)
-    run_dir = check_out_dir(out) if out is not None else default_run_dir(spec.name, runs_root)
+    run_dir = check_out_dir(out, force) if out is not None else default_run_dir(spec.name, runs_root)
+    check_resources(experiment, run_dir, log=log)
 
     mcap = McapSink(run_dir / "run.mcap") if log else None
-    sinks: list[Sink] = [RunDirSink(run_dir, spec_yaml, may_exist=out is not None), *([mcap] if mcap else [])]
+
+    def claimed(final: Path) -> None:  # an automatic directory may have moved on to a suffix
+        if mcap is not None:
+            mcap.path = final / "run.mcap"
+
+    dir_sink = RunDirSink(run_dir, spec_yaml, may_exist=out is not None, force=force, on_claim=claimed)
+    sinks: list[Sink] = [dir_sink, *([mcap] if mcap else [])]
     if progress:
         sinks.append(ProgressSink())
     sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
-    try:
-        with StopFlag() as flag:
+    with StopFlag() as flag:  # the whole run and its finalization: a signal is recorded, never raised
+        try:
             result = simulate(experiment, sinks, name=spec.name, spec_yaml=spec_yaml, stop=stop or flag)
-        metrics = metrics_from_run(result, tuple(spec.metrics.window))
+            metrics = metrics_from_run(result, tuple(spec.metrics.window))
+            if mcap is not None:
+                mcap.write_metrics(metrics)
+        except BaseException:
+            if mcap is not None:
+                try:
+                    mcap.close()  # as far as it goes (a full disk may refuse the summary too)
+                except Exception:  # noqa: BLE001 - the first error (naming the file) is the one reported
+                    pass
+            raise
         if mcap is not None:
-            mcap.write_metrics(metrics)
-    finally:
-        if mcap is not None:
-            mcap.close()  # finalized on every path: a diverged or interrupted run still has a valid log
-    (run_dir / "metrics.json").write_text(metrics_json(metrics), encoding="utf-8")
+            mcap.close()  # finalized on every status: a diverged or interrupted run still has a valid log
+        run_dir = dir_sink.run_dir
+        _write_text(run_dir / "metrics.json", metrics_json(metrics))
     return RunOutcome(run_dir=run_dir, result=result, metrics=metrics)
+
+
+def _write_text(path: Path, text: str) -> None:
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise LogWriteError(f"cannot write {path}: {err.strerror or err}") from None
 
 
 def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:

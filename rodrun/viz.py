@@ -403,10 +403,12 @@ def viewer_executable() -> str | None:
     return shutil.which("rerun")
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def _port_free(port: int, addr: str = "127.0.0.1") -> bool:
+    """Nothing listens on ``port`` at ``addr`` (nor on the wildcard address, which covers it)."""
+    family = socket.AF_INET6 if ":" in addr else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((addr, port))
         except OSError:
             return False
     return True
@@ -433,6 +435,124 @@ class Connection:
     mode: str
     url: str | None = None  # web viewer URL (serve) or gRPC URL (connect)
     path: str | None = None  # .rrd file (save)
+    server: "ViewerServer | None" = None  # serve: the process that listens
+
+    def close(self) -> None:
+        """Flush and drop the recording, then stop the serving process (idempotent)."""
+        rec, self.rec = self.rec, None
+        if rec is not None:
+            try:
+                rec.flush()
+                rec.disconnect()
+            except Exception:  # noqa: BLE001 - the viewer may already be gone; nothing left to tell
+                pass
+        if self.server is not None:
+            self.server.stop()
+
+
+LOOPBACK = "127.0.0.1"
+
+
+def _is_loopback(addr: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(addr).is_loopback
+    except ValueError:
+        return addr == "localhost"
+
+
+def check_bind(bind: str | None) -> str:
+    """The listen address for serve: default 127.0.0.1; anything else is an IP literal (ViewerUsageError)."""
+    if bind is None:
+        return LOOPBACK
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(bind)
+    except ValueError:
+        raise ViewerUsageError(f"--bind {bind!r}: expected an IP address such as 127.0.0.1 or 0.0.0.0") from None
+    return bind
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Linux: the serving process gets SIGTERM when rodrun exits, however it exits (even SIGKILL)."""
+    try:
+        import ctypes
+        import signal as _signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(_signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001 - not Linux: Connection.close and atexit still stop it
+        pass
+
+
+class ViewerServer:
+    """The bundled ``rerun`` CLI as a gRPC proxy plus web viewer, listening on ``bind`` only.
+
+    rerun-sdk's own ``serve_grpc``/``serve_web_viewer`` listen on every interface (0.0.0.0) and
+    take no address; the ``rerun`` binary has ``--bind``, so serve mode runs
+    ``rerun --serve-web --bind ADDR --port GRPC --web-viewer-port WEB`` and the recording connects
+    to it like to any viewer. The process is in its own session (a terminal's Ctrl-C reaches
+    rodrun, which decides), dies with rodrun (PR_SET_PDEATHSIG) and is stopped by :meth:`stop`.
+    """
+
+    def __init__(self, bind: str, grpc_port: int, web_port: int, *, timeout: float = 20.0):
+        import atexit
+        import subprocess
+        import tempfile
+
+        exe = viewer_executable()
+        if exe is None:
+            raise ViewerError("Rerun viewer binary (rerun CLI) not found: use --save out.rrd")
+        self.bind, self.grpc_port, self.web_port = bind, int(grpc_port), int(web_port)
+        self._log = tempfile.TemporaryFile()
+        args = [exe, "--serve-web", "--bind", bind, "--port", str(self.grpc_port),
+                "--web-viewer-port", str(self.web_port), "--server-memory-limit", "1GiB"]
+        env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}
+        self.process = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log,
+                                        env=env, start_new_session=True, preexec_fn=_die_with_parent)
+        atexit.register(self.stop)
+        host = LOOPBACK if bind in ("0.0.0.0", "::") else bind
+        deadline = time.monotonic() + timeout
+        while True:
+            if self.process.poll() is not None:
+                raise ViewerError(f"Rerun web viewer did not start on {bind}:{self.grpc_port}/{self.web_port}: "
+                                  f"{self._last_line() or f'exit code {self.process.returncode}'}")
+            if _listening(host, self.grpc_port) and _listening(host, self.web_port):
+                break
+            if time.monotonic() > deadline:
+                self.stop()
+                raise ViewerError(f"Rerun web viewer did not listen on {bind}:{self.grpc_port} within {timeout:g} s")
+            time.sleep(0.05)
+        self.grpc_url = f"rerun+http://{host}:{self.grpc_port}/proxy"
+        self.web_url = f"http://{host}:{self.web_port}/?url={self.grpc_url}"
+
+    def _last_line(self) -> str:
+        import re
+
+        self._log.seek(0)
+        text = re.sub(r"\x1b\[[0-9;]*m", "", self._log.read().decode(errors="replace"))
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        return lines[-1][:200] if lines else ""
+
+    def stop(self) -> None:
+        proc = self.process
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except Exception:  # noqa: BLE001 - TimeoutExpired: it must go anyway
+                proc.kill()
+                proc.wait()
+        self._log.close()
+
+
+def _listening(host: str, port: int) -> bool:
+    try:
+        socket.create_connection((host, port), timeout=0.5).close()
+    except OSError:
+        return False
+    return True
 
 
 def open_recording(
@@ -443,15 +563,18 @@ def open_recording(
     web_port: int = DEFAULT_WEB_PORT,
     grpc_port: int = DEFAULT_GRPC_PORT,
     open_browser: bool = False,
+    bind: str | None = None,
 ) -> Connection:
     """Create a RecordingStream, attach the sink for ``mode`` and send the blueprint + statics.
 
     mode: spawn (native viewer; target = gRPC port, optional), connect (target
     = gRPC URL, default rerun+http://127.0.0.1:9876/proxy), serve (web viewer
-    on ``web_port`` plus gRPC on ``grpc_port``), save (target = .rrd path).
+    on ``web_port`` plus gRPC on ``grpc_port``, both listening on ``bind``, default
+    127.0.0.1 only: :class:`ViewerServer`; another address prints a warning), save
+    (target = .rrd path).
     """
     # before any RecordingStream exists (a failed one warns on stderr when dropped)
-    check_target(mode, target, web_port=web_port, grpc_port=grpc_port)
+    check_target(mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind)
     rr = _rr()
     import uuid
 
@@ -477,14 +600,24 @@ def open_recording(
             rec.spawn(port=port, executable_path=exe, default_blueprint=blueprint)
             conn.url = f"rerun+http://127.0.0.1:{port}/proxy"
         elif mode == "serve":
-            grpc_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint)
-            rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=grpc_url)
-            conn.url = f"http://127.0.0.1:{web_port}/?url={grpc_url}"
+            addr = check_bind(bind)
+            if not _is_loopback(addr):
+                print(f"warning: the Rerun viewer listens on {addr} (ports {web_port}, {grpc_port}): anyone who "
+                      "can reach this machine can watch the run and send data to the viewer", file=sys.stderr)
+            conn.server = ViewerServer(addr, grpc_port, web_port)
+            rec.connect_grpc(conn.server.grpc_url, default_blueprint=blueprint)
+            conn.url = conn.server.web_url
+            if open_browser:
+                import webbrowser
+
+                webbrowser.open(conn.url)
         else:
             raise ViewerUsageError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
     except ViewerError:
+        conn.close()
         raise
     except (RuntimeError, ValueError, OSError) as exc:  # rerun_bindings raise these
+        conn.close()
         raise ViewerError(f"Rerun {mode} failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from exc
     rec.send_recording_name(info.name)
     log_static(rec, info)
@@ -492,7 +625,8 @@ def open_recording(
 
 
 def check_target(
-    mode: str, target: str | None, *, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT
+    mode: str, target: str | None, *, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT,
+    bind: str | None = None,
 ) -> None:
     """The checks of a mode's target that need no RecordingStream, so a bad one fails before a run starts.
 
@@ -529,10 +663,13 @@ def check_target(
     elif mode == "spawn":
         _check_port(target if target else grpc_port, "spawn port")
     elif mode == "serve":
+        addr = check_bind(bind)
         for port, what in ((grpc_port, "gRPC"), (web_port, "web viewer")):
             _check_port(port, f"{what} port")
-            if not _port_free(int(port)):
+            if not _port_free(int(port), addr):
                 raise ViewerError(f"cannot serve the Rerun {what}: port {port} is in use")
+        if int(grpc_port) == int(web_port):
+            raise ViewerUsageError(f"the gRPC and web viewer ports must differ, both are {grpc_port}")
 
 
 def _check_port(port: int | str, what: str) -> None:
@@ -581,6 +718,7 @@ class RerunSink:
         min_interval: float = 0.1,
         web_port: int = DEFAULT_WEB_PORT,
         grpc_port: int = DEFAULT_GRPC_PORT,
+        bind: str | None = None,
     ):
         if mode not in MODES:
             raise ViewerUsageError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
@@ -594,7 +732,8 @@ class RerunSink:
             if viewer_executable() is None:
                 raise ViewerError("Rerun viewer binary not found: use --rerun save=PATH or --rerun serve")
         # likewise a bad path, URL or port: it must not leave a half-written run directory
-        check_target(mode, target, web_port=web_port, grpc_port=grpc_port)
+        check_target(mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind)
+        self.bind = bind
         self.mode, self.target, self.fps = mode, target, float(fps)
         self.min_interval = float(min_interval)
         self.web_port, self.grpc_port = web_port, grpc_port
@@ -610,7 +749,8 @@ class RerunSink:
 
     def start(self, info: RunInfo) -> None:
         self._info = info
-        self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port)
+        self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port,
+                                         bind=self.bind)
         if self.connection.url and self.mode == "serve":
             print(f"Rerun web viewer: {self.connection.url}", file=sys.stderr, flush=True)
 
@@ -657,6 +797,11 @@ class RerunSink:
         if self.mode == "save":
             rec.disconnect()
 
+    def close(self) -> None:
+        """Drop the recording and stop a serve-mode viewer process (after serving)."""
+        if self.connection is not None:
+            self.connection.close()
+
 
 # ------------------------------------------------------------------ replay
 def replay(
@@ -669,6 +814,7 @@ def replay(
     web_port: int = DEFAULT_WEB_PORT,
     grpc_port: int = DEFAULT_GRPC_PORT,
     block: bool = True,
+    bind: str | None = None,
 ) -> Connection:
     """Log a finished run to Rerun from its MCAP alone (never re-simulates).
 
@@ -689,9 +835,13 @@ def replay(
     channels = select_window(run.channels, t_from, t_to)
     if len(channels["/plant"]["t"]) == 0:
         raise LogError(f"{path}: no samples in the window [{t_from}, {t_to}] s (run covers {_span(run.channels)})")
-    conn = open_recording(run.info, mode, target, web_port=web_port, grpc_port=grpc_port)
-    log_run(conn.rec, run.info, channels, run.end)
-    conn.rec.flush()
+    conn = open_recording(run.info, mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind)
+    try:
+        log_run(conn.rec, run.info, channels, run.end)
+        conn.rec.flush()
+    except BaseException:
+        conn.close()
+        raise
     if mode == "save":
         conn.rec.disconnect()
     elif mode == "serve" and block:
@@ -700,13 +850,28 @@ def replay(
 
 
 def serve_until_interrupted(conn: Connection) -> None:
-    """Keep this process (and so the gRPC + web servers) alive until Ctrl-C."""
+    """Keep the viewer process serving until Ctrl-C/SIGTERM (or until it exits), then stop it.
+
+    In the ``rodrun`` command the signal is taken from :mod:`rodrun.signals` (polled: nothing is
+    raised inside Rerun's objects, so no ``RecordingStream.__del__`` traceback); for library use
+    a KeyboardInterrupt ends it the same way.
+    """
+    from . import signals
+
     print(f"Rerun web viewer: {conn.url}  (Ctrl-C to stop)", flush=True)
+    proc = conn.server.process if conn.server is not None else None
     try:
-        while True:
-            time.sleep(3600)
+        with signals.deferred():
+            while signals.requested() is None and (proc is None or proc.poll() is None):
+                time.sleep(0.1)
+            signals.consume()  # the signal that ends serving is the normal end, not an interruption
     except KeyboardInterrupt:
-        print("stopped serving", flush=True)
+        pass
+    finally:
+        conn.close()
+    if proc is not None and proc.returncode not in (None, 0, -15):
+        raise ViewerError(f"the Rerun viewer process exited with code {proc.returncode}")
+    print("stopped serving", flush=True)
 
 
 _REQUIRED = ("/plant", "/estimate", "/sensors", "/reference", "/output", "/control")

@@ -1,0 +1,117 @@
+"""SIGINT/SIGTERM handling of the ``rodrun`` command, installed first thing in :func:`rodrun.cli.main`.
+
+Light on purpose (standard library only): it is installed before numpy, numba, pydantic or the
+spec are imported, so a signal at *any* moment of a command ends it the same way -- exit code
+130 and one line on stderr -- never with a traceback, a wrapped ``KeyboardInterrupt`` (e.g.
+``RuntimeError: Error calling __set_name__`` when it lands inside an import) or a bare 143.
+
+Two phases:
+
+* **immediate** (the default: start-up, spec validation, reading inputs): nothing of the
+  command's output exists yet, so the handler prints the line and ends the process at once
+  (``os._exit(130)``; no half-done import or clean-up code runs after it);
+* **deferred** (inside :func:`deferred`: the run loop, finalizing the log, writing metrics): the
+  signal is only recorded; the run loop polls :func:`requested` and stops at the next tick, the
+  log is finalized, and the command exits 130. A third signal in this phase forces the exit
+  (escape hatch for a hung sink), saying that the log may lack its end record.
+
+SIGPIPE keeps Python's default (ignored: a closed pipe raises BrokenPipeError, handled at the CLI
+edge) and SIGXFSZ is ignored, so a write over ``ulimit -f`` raises EFBIG naming the file instead
+of killing the process with no message.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from contextlib import contextmanager
+from typing import Iterator
+
+EXIT_INTERRUPTED = 130
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+FORCE_AFTER = 3  # signals in the deferred phase before the process is ended regardless
+
+_installed = False
+_depth = 0  # nesting of deferred()
+_received: list[int] = []
+
+
+def _name(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:  # pragma: no cover
+        return f"signal {signum}"
+
+
+def _say(line: str) -> None:
+    try:
+        os.write(2, (line + "\n").encode())  # no Python buffering: safe inside a handler
+    except OSError:
+        pass
+
+
+def _handle(signum: int, frame: object) -> None:
+    _received.append(signum)
+    if _depth == 0:
+        _say(f"interrupted: {_name(signum)} (stopped before any run log was started)")
+        os._exit(EXIT_INTERRUPTED)
+    if len(_received) >= FORCE_AFTER:
+        _say(f"interrupted: forced by a {len(_received)}rd signal; the log may lack its end record")
+        os._exit(EXIT_INTERRUPTED)
+
+
+def install() -> None:
+    """Install the handlers (main thread only; idempotent)."""
+    global _installed
+    for sig in SIGNALS:
+        signal.signal(sig, _handle)
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    _installed = True
+
+
+def installed() -> bool:
+    """True in the ``rodrun`` command (handlers installed), False for library use."""
+    return _installed
+
+
+def requested() -> int | None:
+    """The first signal received, or None."""
+    return _received[0] if _received else None
+
+
+def consume() -> int | None:
+    """Forget the signals received (e.g. the Ctrl-C that ends ``--serve``); returns the first."""
+    first = requested()
+    _received.clear()
+    return first
+
+
+def describe() -> str:
+    first = requested()
+    return "" if first is None else _name(first)
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Within this block a signal is recorded, not acted on (see the module docstring)."""
+    global _depth
+    _depth += 1
+    try:
+        yield
+    finally:
+        _depth -= 1
+
+
+def stdout_closed() -> None:
+    """Standard output went away (``rodrun schema | head -1``): end quietly, like ``cat`` would.
+
+    Python would report the BrokenPipeError again when it flushes stdout at exit; pointing stdout
+    at /dev/null first avoids that.
+    """
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
