@@ -375,15 +375,32 @@ def check(
 
 @app.command()
 def plot(
-    runs: Annotated[list[Path], typer.Argument(help="One or more run logs (run.mcap), overlaid.")],
+    runs: Annotated[list[Path], typer.Argument(help="One or more run logs (run.mcap), overlaid; or one sweep directory.")],
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output directory "
                                                 "(default: figures/ next to the first run).")] = None,
     label: Annotated[Optional[list[str]], typer.Option("--label", help="Legend label per run, in order "
                                                        "(default: the run names).")] = None,
+    metric: Annotated[str, typer.Option("--metric", help="Sweep directory only: the metric to plot.")] = "tip_error_rms",
+    fmt: Annotated[Optional[str], typer.Option("--format", metavar="png|svg|pdf", help="Sweep directory only: "
+                                               "figure format (default png).")] = None,
 ) -> None:
-    """Paper-style figures: shapes.png (snapshots), tracking.png (x, y, error), torques.png."""
+    """Paper-style figures: shapes.png (snapshots), tracking.png (x, y, error), torques.png.
+
+    Given one sweep directory: heatmaps (two numeric axes), lines (one axis) or box plots
+    (repeats, random samples) of --metric over the swept values, in DIR/figures/.
+    """
 
     def body() -> None:
+        if len(runs) == 1 and (runs[0] / "sweep.json").is_file():
+            from .sweep_plot import plot_sweep
+
+            for path in plot_sweep(runs[0], metric=metric, out=out, fmt=fmt or "png"):
+                print(path)
+            return
+        if fmt is not None:
+            from .plot import PlotError
+
+            raise PlotError("--format applies to a sweep directory; run figures are PNG")
         from .log import read_run
         from .plot import plot_runs
 
@@ -440,6 +457,123 @@ def fit(
             for line in report_lines(outcome):
                 print(f"  {line}")
         return outcome.exit_code
+
+    _run_cli(body)
+
+
+# ------------------------------------------------- sweeps and the runs they leave
+def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, scheduler: str | None,
+           resume: Path | None, logs: bool, quiet: bool) -> int:
+    from .sweep import SweepError, SweepProgress, load_sweep, resume_sweep, run_sweep
+
+    if resume is not None and out is not None:
+        raise SweepError("--out and --resume: --resume DIR continues the sweep in DIR; give one of them")
+    if resume is None and sweep_file is None:
+        raise SweepError("give a SWEEP file, or --resume DIR")
+    bar = SweepProgress() if not quiet and sys.stderr.isatty() else None
+    kwargs = dict(workers=workers, scheduler=scheduler or None, logs=logs,
+                  on_start=bar.start if bar else None, on_result=bar.result if bar else None)
+    try:
+        if resume is not None:
+            outcome = resume_sweep(resume, sweep_file, **kwargs)
+        else:
+            outcome = run_sweep(load_sweep(sweep_file), out, **kwargs)
+    finally:
+        if bar is not None:
+            bar.stop()
+    print(outcome.out_dir)
+    if not quiet:
+        for line in outcome.report():
+            print(f"  {line}")
+    return outcome.exit_code
+
+
+@app.command()
+def sweep(
+    sweep_file: Annotated[Optional[Path], typer.Argument(metavar="SWEEP", help="Sweep file (YAML): base spec, "
+                          "set, grid, zip, random, repeats. Leave out with --resume.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Sweep directory to create (new or empty; "
+                   "default runs/sweeps/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Local worker processes "
+                       "(default: the CPU count; 1 runs in-process).")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", envvar="DASK_SCHEDULER_ADDRESS", metavar="ADDRESS",
+                         help="Run on a Dask distributed cluster, e.g. tcp://host:8786 (its workers need rodrun and "
+                         "the sweep directory on a shared filesystem).")] = None,
+    resume: Annotated[Optional[Path], typer.Option("--resume", metavar="DIR", help="Continue the sweep in DIR: "
+                      "completed and diverged points are kept, the others run.")] = None,
+    no_logs: Annotated[bool, typer.Option("--no-logs", help="Keep only spec.resolved.yaml and metrics.json per "
+                       "point (no run.mcap), for very large studies.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the sweep directory.")] = False,
+) -> None:
+    """Run every point of a sweep (grid x zip x random samples x repeats), each a normal run.
+
+    Every point is validated before anything runs. Writes DIR/summary.csv and
+    DIR/summary.parquet (swept values, status, message, every metric) and one run
+    directory per point. Exit code 0 every point ran (completed or diverged), 1 some
+    point raised (status error) or internal error, 2 bad sweep or point (nothing run),
+    130 interrupted (the summary holds the points that finished; --resume DIR runs the rest).
+    """
+
+    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet))
+
+
+@app.command("runs")
+def runs_command(
+    directory: Annotated[Path, typer.Argument(metavar="DIR", help="Where to look (default runs/).")] = Path("runs"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the rows as JSON.")] = False,
+) -> None:
+    """List the runs under DIR: name, start, status, what differs, tip error, wall time."""
+
+    def body() -> None:
+        from rich.console import Console
+
+        from .runs import list_runs, runs_json, runs_table
+
+        rows = list_runs(directory)
+        if as_json:
+            sys.stdout.write(runs_json(rows))
+        else:
+            Console(width=200).print(runs_table(rows, title=f"{len(rows)} runs under {directory}"))
+
+    _run_cli(body)
+
+
+@app.command()
+def compare(
+    targets: Annotated[list[Path], typer.Argument(metavar="RUN_OR_METRICS...", help="Run directories, "
+                       "run.mcap files or metrics.json files.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
+) -> None:
+    """Metrics of several runs side by side, with relative differences to the first."""
+
+    def body() -> None:
+        from rich.console import Console
+
+        from .runs import compare as compare_runs
+        from .runs import compare_table
+
+        result = compare_runs(targets)
+        if as_json:
+            print(json.dumps(result, indent=2))
+        else:
+            Console(width=200).print(compare_table(result))
+
+    _run_cli(body)
+
+
+@app.command()
+def export(
+    run: Annotated[Path, typer.Argument(help="A run directory or its run.mcap.")],
+    to: Annotated[str, typer.Option("--to", metavar="csv|parquet", help="Table format.")] = "csv",
+    out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output file or directory "
+                   "(default: run.csv / run.parquet beside the run.mcap).")] = None,
+) -> None:
+    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ..."""
+
+    def body() -> None:
+        from .runs import export_run
+
+        print(export_run(run, to, out))
 
     _run_cli(body)
 
