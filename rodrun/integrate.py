@@ -4,8 +4,8 @@ Positions are always recovered from theta (eq. 6), so there is no constraint
 drift. The rod is very stiff (Kelvin-Voigt damping: the fastest modes decay
 at ~1.7e6 1/s for N = 20, growing like N^4), so the linear stiffness and
 damping terms are treated implicitly; they only add (c b + c^2 k) Kt to the
-theta-theta block of the banded KKT matrix of eq. (11), so a step costs a few
-banded solves whatever N and dt.
+theta-theta block of the KKT matrix of eq. (11), so a step costs a few
+O(N) KKT solves whatever N and dt.
 
 Protocol: an integrator's ``begin(rod, theta, theta_dot, dt)`` returns a
 :class:`StepContext` that owns the factorizations at the current state;
@@ -37,17 +37,13 @@ from .model import (
     KKTFactor,
     RodParams,
     _load_args,
+    _singular,
     _vector_arg,
     accelerations,
     kkt_rhs,
-    mass_times,
     stiffness_times,
 )
 from .outputs import OutputMap
-
-
-def _singular(info: int) -> np.linalg.LinAlgError:
-    return np.linalg.LinAlgError(f"KKT matrix is singular (dgbtrf info={info})")
 
 
 class StepContext(Protocol):
@@ -79,25 +75,20 @@ class _EulerStep:
     __slots__ = ("rod", "theta", "theta_dot", "dt", "fac", "extra")
 
     def __init__(self, rod, theta, theta_dot, dt):
-        if _kern.ENABLED:  # the fused kernel takes contiguous float64 state
-            theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
-        self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, dt
+        theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
+        self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, float(dt)
         self.fac = KKTFactor(rod, theta, implicit=dt)
         # F(theta_{n+1}, w_{n+1}) = F_n - K (dt w_n + dt^2 a) - D dt a: the -dt K w_n part
-        self.extra = -stiffness_times(rod, theta_dot, dt * rod.k)
+        self.extra = stiffness_times(rod, theta_dot, -dt * rod.k)
 
     def advance(self, u=None, f_ext=None, l_ext=None):
         rod = self.rod
-        if _kern.ENABLED:  # rhs, solve and update in one compiled call
-            st = rod.structure
-            ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
-            th1, w1 = np.empty(rod.N), np.empty(rod.N)
-            _kern.euler_advance(self.fac.abT, self.fac.piv, st.consts, st.gravity_force, st.act, self.theta,
-                                self.theta_dot, float(self.dt), ua, fa, la, self.extra, th1, w1)
-            return th1, w1
-        z = self.fac.solve(kkt_rhs(rod, self.theta, self.theta_dot, u, f_ext, l_ext, self.extra))
-        w1 = self.theta_dot + self.dt * z[rod.structure.th]
-        return self.theta + self.dt * w1, w1
+        st = rod.structure
+        ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
+        th1, w1 = np.empty(rod.N), np.empty(rod.N)
+        _kern.euler_advance(self.fac.fac, st.consts, st.gravity_force, st.act, self.theta, self.theta_dot, self.dt,
+                            ua, fa, la, self.extra, th1, w1, np.empty(st.n))
+        return th1, w1
 
     def output_map(self, out, f_ext=None, l_ext=None):
         """Effective output acceleration of one step, y_dot_{n+1} = y_dot_n + dt (ydd0 + J u).
@@ -135,47 +126,35 @@ _GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
 
 
 class _Ros2Step:
+    """One ROS2 step; the arithmetic is rodrun.kernels.ros2_advance / ros2_output_sensitivity:
+
+    stage 1: S k1w = M a_n - c K w_n, k1t = w_n + c k1w (S = M_eff + c D + c^2 K, c = gamma dt,
+             the augmented KKT solve with the implicit term gives k1w directly);
+    stage 2: a_s = accelerations at y_n + dt k1 (a new factorization, no implicit term),
+             S k2w = M (a_s - 2 k1w) - c K (w_s - 2 k1t), k2t = w_s - 2 k1t + c k2w;
+    y_{n+1} = y_n + dt (3/2 k1 + 1/2 k2).
+    """
+
     __slots__ = ("rod", "theta", "theta_dot", "dt", "c", "S")
 
     def __init__(self, rod, theta, theta_dot, dt):
-        if _kern.ENABLED:  # the fused kernels take contiguous float64 state
-            theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
-        self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, dt
-        self.c = _GAMMA * dt
+        theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
+        self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, float(dt)
+        self.c = _GAMMA * self.dt
         # S = M_eff + c D + c^2 K, the W-matrix (I - gamma dt W) in KKT form
         self.S = KKTFactor(rod, theta, implicit=self.c)
 
-    def _stages(self, u, f_ext, l_ext):
-        rod, th, w, dt, c = self.rod, self.theta, self.theta_dot, self.dt, self.c
-        k = rod.k
-        # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
-        z = self.S.solve(kkt_rhs(rod, th, w, u, f_ext, l_ext, -stiffness_times(rod, w, c * k)))
-        k1w = z[rod.structure.th]
-        k1t = w + c * k1w
-        th_s = th + dt * k1t
-        w_s = w + dt * k1w
-        # stage 2: F at y_n + dt k1 exactly (new factorization), then the same W-solve
-        a_s = accelerations(rod, th_s, w_s, u, f_ext, l_ext).theta_ddot
-        rt = w_s - 2.0 * k1t
-        rw = a_s - 2.0 * k1w
-        k2w = self.S.solve_theta(mass_times(rod, th, rw) - stiffness_times(rod, rt, c * k))
-        k2t = rt + c * k2w
-        return k1t, k1w, k2t, k2w
-
     def advance(self, u=None, f_ext=None, l_ext=None):
-        if _kern.ENABLED:  # both stages (incl. the stage-2 factorization) in one compiled call
-            rod = self.rod
-            st = rod.structure
-            ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
-            th1, w1 = np.empty(rod.N), np.empty(rod.N)
-            info = _kern.ros2_advance(self.S.abT, self.S.piv, st.consts, st.node_mass, st.gravity_force, st.act,
-                                      self.theta, self.theta_dot, float(self.dt), float(self.c), ua, fa, la, th1, w1)
-            if info != 0:
-                raise _singular(info)
-            return th1, w1
-        k1t, k1w, k2t, k2w = self._stages(u, f_ext, l_ext)
-        dt = self.dt
-        return self.theta + dt * (1.5 * k1t + 0.5 * k2t), self.theta_dot + dt * (1.5 * k1w + 0.5 * k2w)
+        rod = self.rod
+        st = rod.structure
+        ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
+        th1, w1 = np.empty(rod.N), np.empty(rod.N)
+        info = _kern.ros2_advance(self.S.fac, st.consts, st.node_mass, st.gravity_force, st.act, self.theta,
+                                  self.theta_dot, self.dt, self.c, ua, fa, la, th1, w1,
+                                  np.empty(_kern.ROS2_WORK * rod.N))
+        if info != 0:
+            raise _singular(info)
+        return th1, w1
 
     def output_map(self, out, f_ext=None, l_ext=None):
         """Effective output acceleration of one ROS2 step, y_dot_{n+1} = y_dot_n + dt (ydd0 + J u).
@@ -183,30 +162,17 @@ class _Ros2Step:
         ydd0 comes from the step itself with u = 0 (exact); J from the step's
         sensitivity to u, linear in u except for the geometry of stage 2,
         which is frozen at the step start (an O(dt) relative error in J).
+        ``out``: an OutputMap (position of node ``out.node``, and the angle of that link if ``out.with_angle``).
         """
-        rod, th, w, dt, c = self.rod, self.theta, self.theta_dot, self.dt, self.c
-        if _kern.ENABLED and type(out) is OutputMap and out.rod is rod:
-            # the same computation in two compiled calls (OutputMap's velocity and Jacobians inlined)
-            st = rod.structure
-            th1, w1 = self.advance(None, f_ext, l_ext)
-            ydd0, J = np.empty(out.m), np.empty((out.m, rod.m))
-            _kern.ros2_output_sensitivity(self.S.abT, self.S.piv, st.consts, st.node_mass, st.act, th, w, th1, w1,
-                                          float(dt), float(c), int(out.node), bool(out.with_angle), ydd0, J)
-            return ydd0, J
+        rod = self.rod
+        if not 1 <= out.node <= rod.N:
+            raise ValueError(f"output node {out.node} is not in 1..N = 1..{rod.N}")
+        st = rod.structure
         th1, w1 = self.advance(None, f_ext, l_ext)
-        ydd0 = (out.velocity(th1, w1) - out.velocity(th, w)) / dt
-        B = rod.structure.B
-        K1w = self.S.solve_theta(B)
-        K1t = c * K1w
-        Ts, Ws = dt * K1t, dt * K1w
-        Rt = Ws - 2.0 * K1t
-        MRw = B - stiffness_times(rod, Ts, rod.k) - stiffness_times(rod, Ws, rod.b) - 2.0 * mass_times(rod, th, K1w)
-        K2w = self.S.solve_theta(MRw - stiffness_times(rod, Rt, c * rod.k))
-        K2t = Rt + c * K2w
-        dth = dt * (1.5 * K1t + 0.5 * K2t)
-        dw = dt * (1.5 * K1w + 0.5 * K2w)
-        Cv, Ct = out.velocity_jacobians(th1, w1)
-        return ydd0, (Cv @ dw + Ct @ dth) / dt
+        ydd0, J = np.empty(out.m), np.empty((out.m, rod.m))
+        _kern.ros2_output_sensitivity(self.S.fac, st.consts, st.node_mass, st.act, self.theta, self.theta_dot,
+                                      th1, w1, self.dt, self.c, int(out.node), bool(out.with_angle), ydd0, J)
+        return ydd0, J
 
 
 class Ros2:
@@ -324,14 +290,33 @@ def integrate_fixed(
     l_ext=None,
     substeps: int = 1,
 ):
-    """Fixed-step driver: `substeps` plant steps of dt/substeps per output interval dt.
+    """Fixed-step driver: `substeps` plant steps of dt/substeps per output interval dt, inputs held.
 
     Returns t (S+1,), theta (S+1, N), theta_dot (S+1, N) at the output instants.
+    For ``ros2`` and ``euler`` the whole loop runs in one compiled call
+    (kernels.ros2_run / euler_run: the same step arithmetic as ``begin(...).advance``);
+    any other integrator steps through its ``begin``/``advance`` from Python.
     """
     n = check_step(dt, duration, substeps)
     h = dt / substeps
     th = np.array(theta0, float)
     w = np.array(theta_dot0, float)
+    kind = type(integrator)
+    if kind is Ros2 or kind is LinearlyImplicitEuler:  # the whole time loop in one compiled call
+        st = rod.structure
+        th, w = _vector_arg(rod, th), _vector_arg(rod, w)
+        ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
+        thetas = np.empty((n + 1, rod.N))
+        rates = np.empty((n + 1, rod.N))
+        if kind is Ros2:
+            info = _kern.ros2_run(st.consts, st.node_mass, st.gravity_force, st.act, th, w, h, _GAMMA * h,
+                                  int(substeps), ua, fa, la, thetas, rates)
+        else:
+            info = _kern.euler_run(st.consts, st.node_mass, st.gravity_force, st.act, th, w, h, int(substeps),
+                                   ua, fa, la, thetas, rates)
+        if info != 0:
+            raise _singular(info)
+        return dt * np.arange(n + 1), thetas, rates
     thetas = np.empty((n + 1, rod.N))
     rates = np.empty((n + 1, rod.N))
     thetas[0], rates[0] = th, w

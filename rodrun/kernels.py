@@ -1,34 +1,52 @@
-"""Compiled (numba) kernels of the rod's numerical core; pure arrays in, arrays out.
+"""Compiled (numba) kernels of the rod's numerical core: the one implementation, arrays in, arrays out.
 
-The reference path of ``rodrun.model`` / ``rodrun.integrate`` is numpy + LAPACK
-(``dgbtrf``/``dgbtrs``); on the paper's rod (N = 20, 5N = 100 unknowns,
-half-bandwidth 5) almost all of its time is per-call overhead on tiny arrays.
-These kernels do the same arithmetic in the same order (so results agree to
-round-off) in one call each:
-
-- ``assemble_factor``: banded KKT matrix of eq. (11) (+ the implicit
-  theta-theta term) and its LU factorization with partial pivoting, a port of
-  LAPACK's unblocked ``dgbtf2`` (which is what ``dgbtrf`` runs for KL = 5);
-- ``gbtrf`` / ``gbtrs``: the factorization and the matching solve (``dgbtrs``,
-  no transpose) of any band, for several right-hand sides;
+- ``kkt_factor`` / ``kkt_solve``: an exact O(N) solve of the KKT system of
+  eq. (11), plus the implicit theta-theta term w Kt the integrators add, by
+  block elimination over the chain from the tip to the base (an
+  articulated-body recursion, see below);
 - ``kkt_rhs``, ``mass_times``, ``stiffness_times``, ``node_positions``,
   ``node_velocities``: the O(N) vector operations of ``rodrun.model``;
-- ``ros2_advance``, ``ros2_output_map``, ``euler_advance``: one whole
-  integrator step (or the step's output map) after the step's factorization.
+- ``accelerations``: rhs + factorization + solve of eq. (11) in one call;
+- ``ros2_advance``, ``ros2_output_sensitivity``, ``euler_advance``: one whole
+  integrator step (or its output map) from the step's factorization;
+  ``ros2_run`` / ``euler_run``: a whole fixed-step time loop (``integrate_fixed``).
 
-Band storage: LAPACK keeps entry (r, c) at ``ab[KL + KU + r - c, c]`` of a
-Fortran-ordered (2 KL + KU + 1, n) array. The kernels use its transpose
-``abT`` (n, 2 KL + KU + 1), C-ordered: the same memory, so ``abT.T`` *is* the
-LAPACK array and factors move freely between the two paths. Pivots are
-0-based int32, as ``scipy.linalg.lapack.dgbtrf`` returns them.
+The O(N) KKT solve. Unknowns and rows are interleaved per link j (0-based)
+as ``[lambda_j (2), p_j (2), theta_j (1)]`` (rodrun.model). Block j's rows are
 
-Absent optional inputs (u, f_ext, l_ext, theta_extra) are passed as empty
-arrays so every kernel has a single signature (float64, C-contiguous): numba
-compiles each once, and ``cache=True`` keeps the machine code on disk.
+    constraint  p_{j-1} - p_j + a_j theta_j            = rc_j     a_j = h (-sin, cos)(theta_j)
+    momentum    m_j p_j - lambda_j + lambda_{j+1}      = rf_j
+    moment      a_j . lambda_j + (J + w kt_j) theta_j
+                - w theta_{j-1} - w theta_{j+1}        = rt_j     kt = 2 (1 at the tip)
+
+so the matrix is block tridiagonal and block j meets block j-1 only through
+(p_{j-1}, theta_{j-1}). Eliminating the blocks from the tip inward, the
+outboard chain adds a 3x3 Schur complement [[P_j, q_j], [q_j^T, s_j]] on
+(p_j, theta_j) (P_j is the articulated inertia of the outboard rod seen at
+node j); with Mp = m_j I + P_j, v = Mp a + q and sigma = J + w kt + s +
+a.(Mp a) + 2 a.q, block j's own solve is
+
+    theta = (rt + v.rc + a.rf) / sigma,  p = a theta - rc,  lambda = Mp p + q theta - rf
+
+and it hands inward P_{j-1} = Mp - v v^T / sigma, q_{j-1} = w v / sigma,
+s_{j-1} = -w^2 / sigma. sigma is the pivot of theta_j in the Schur
+complement of the reduced matrix M_eff + w Kt (symmetric positive definite
+for positive node masses, rhoI = 0 included), so no pivoting is needed and
+the elimination is as stable as a Cholesky factorization. About 35 flops
+per link to factor, 30 per right-hand side to solve (tip-to-base sweep for
+the reduced right-hand side, base-to-tip sweep for the unknowns).
+
+Factor storage: ``fac`` (N, NF) float64, one row per link (columns below).
+
+Absent optional inputs (u, f_ext, l_ext, extra) are passed as empty arrays so
+every kernel has a single signature (float64, C-contiguous). The kernels do
+no bounds checks: the wrappers in rodrun.model / rodrun.integrate pass
+arrays of the right shapes.
 
 ``ENABLED`` is False when numba cannot be imported or the environment sets
-``RODRUN_NO_JIT=1``; callers then take the reference path. Tests flip it to
-compare the two paths.
+``RODRUN_NO_JIT=1``: the same functions then run as plain Python (slow; for
+debugging). The compiled code is cached on disk outside the package (see
+``CACHE_DIR``), so that an uninstall leaves no ``__pycache__`` behind.
 """
 
 from __future__ import annotations
@@ -37,6 +55,18 @@ import math
 import os
 
 import numpy as np
+
+
+def _user_cache_dir() -> str:
+    """$XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba."""
+    base = os.environ.get("XDG_CACHE_HOME", "").strip() or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "rodrun", "numba")
+
+
+#: Where numba keeps rodrun's compiled kernels: NUMBA_CACHE_DIR when the user sets it, else a user cache
+#: directory. Never the package directory (numba's default, ``rodrun/__pycache__``): files left there by
+#: ``pip uninstall`` turn the directory into a namespace package that shadows a later editable install.
+CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR", "").strip() or _user_cache_dir()
 
 try:
     if os.environ.get("RODRUN_NO_JIT", "").strip() not in ("", "0"):
@@ -49,182 +79,161 @@ except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
     ENABLED = False
 
 
+def _install_cache_locator() -> None:
+    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched)."""
+    from numba.core import caching, config
+
+    if config.CACHE_DIR:  # NUMBA_CACHE_DIR set: numba's own user-provided locator already uses it
+        return
+    package_dir = os.path.dirname(os.path.abspath(__file__))
+
+    class RodrunCacheLocator(caching.UserProvidedCacheLocator):
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = os.path.join(CACHE_DIR, self.get_suitable_cache_subpath(py_file))
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.dirname(os.path.abspath(py_file)) != package_dir:
+                return None
+            return caching._SourceFileBackedLocatorMixin.from_function.__func__(cls, py_func, py_file)
+
+    classes = caching.CacheImpl._locator_classes
+    if not any(c.__name__ == "RodrunCacheLocator" for c in classes):
+        classes.insert(0, RodrunCacheLocator)
+
+
+if ENABLED:
+    _install_cache_locator()
+
+
 def _jit(fn):
-    """njit(cache=True) when numba is available; plain Python otherwise (never called then)."""
+    """njit(cache=True) when numba is available; the plain Python function otherwise."""
     return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
 
 
-KL = KU = 5
-KV = KL + KU  # band row of the diagonal
-LDAB = 2 * KL + KU + 1
-
 # packed per-rod scalars (model._KKTStructure.consts)
 H, K, B, J, THETA0 = range(5)
+# columns of a factor row: sin, cos of theta_j; a_j; Mp (xx, xy, yy); v; q; 1/sigma; w
+SN, CS, AX, AY, MXX, MXY, MYY, VX, VY, QX, QY, RS, W = range(13)
+NF = 13
 
 # "absent" optional inputs (inside kernels: np.empty(0), since a global array would be typed read-only)
 EMPTY1 = np.empty(0)
 EMPTY2 = np.empty((0, 2))
 
 
-# ------------------------------------------------------------------ band LU (dgbtf2 / dgbtrs)
+# ------------------------------------------------------------------ O(N) KKT solve of eq. (11)
 @_jit
-def gbtrf(abT, piv):
-    """LU with partial pivoting of the band in abT (n, LDAB), in place (LAPACK dgbtf2, KL = KU = 5).
-
-    piv (n,) int32 receives 0-based row interchanges. Returns LAPACK's info:
-    0, or j + 1 for the first exactly zero pivot U[j, j].
-    """
-    n = abT.shape[0]
-    info = 0
-    # fill-in rows of columns KU+1 .. KV-1 start empty (the rest is cleared column by column below)
-    for j in range(KU + 1, min(KV, n)):
-        for i in range(KV - j, KL):
-            abT[j, i] = 0.0
-    ju = 0
-    for j in range(n):
-        if j + KV < n:
-            for i in range(KL):
-                abT[j + KV, i] = 0.0
-        km = min(KL, n - 1 - j)
-        jp = 0
-        amax = abs(abT[j, KV])
-        for i in range(1, km + 1):
-            a = abs(abT[j, KV + i])
-            if a > amax:
-                amax = a
-                jp = i
-        piv[j] = j + jp
-        if abT[j, KV + jp] != 0.0:
-            ju = max(ju, min(j + KU + jp, n - 1))
-            if jp != 0:
-                for c in range(j, ju + 1):  # swap rows j and j + jp in columns j..ju
-                    r1 = KV + j - c
-                    t = abT[c, r1 + jp]
-                    abT[c, r1 + jp] = abT[c, r1]
-                    abT[c, r1] = t
-            if km == KL:  # interior columns: constant trip counts, which LLVM unrolls
-                rp = 1.0 / abT[j, KV]
-                for i in range(1, KL + 1):
-                    abT[j, KV + i] *= rp
-                for c in range(j + 1, ju + 1):  # rank-1 update of the trailing band
-                    r1 = KV + j - c
-                    f = abT[c, r1]
-                    if f != 0.0:
-                        for i in range(1, KL + 1):
-                            abT[c, r1 + i] -= abT[j, KV + i] * f
-            elif km > 0:
-                rp = 1.0 / abT[j, KV]
-                for i in range(1, km + 1):
-                    abT[j, KV + i] *= rp
-                for c in range(j + 1, ju + 1):
-                    r1 = KV + j - c
-                    f = abT[c, r1]
-                    if f != 0.0:
-                        for i in range(1, km + 1):
-                            abT[c, r1 + i] -= abT[j, KV + i] * f
-        elif info == 0:
-            info = j + 1
-    return info
+def _trig(theta, fac):
+    for j in range(theta.shape[0]):
+        fac[j, SN] = math.sin(theta[j])
+        fac[j, CS] = math.cos(theta[j])
 
 
 @_jit
-def _gbtrs_vec(abT, piv, x):
-    """Solve A x = b in place for one right-hand side x (n,) from the factors of gbtrf (dgbtrs 'N')."""
-    n = abT.shape[0]
-    for j in range(n - 1):  # L: interchanges and unit lower multipliers
-        lm = min(KL, n - 1 - j)
-        p = piv[j]
-        if p != j:
-            t = x[p]
-            x[p] = x[j]
-            x[j] = t
-        xj = x[j]
-        if xj != 0.0:
-            if lm == KL:  # constant trip count in the interior (unrolled)
-                for i in range(1, KL + 1):
-                    x[j + i] -= abT[j, KV + i] * xj
-            else:
-                for i in range(1, lm + 1):
-                    x[j + i] -= abT[j, KV + i] * xj
-    for j in range(n - 1, -1, -1):  # U: upper band of width KL + KU (dtbsv)
-        if x[j] != 0.0:
-            x[j] /= abT[j, KV]
-            t = x[j]
-            if j >= KV:
-                for i in range(1, KV + 1):
-                    x[j - i] -= t * abT[j, KV - i]
-            else:
-                for i in range(j - 1, -1, -1):
-                    x[i] -= t * abT[j, KV + i - j]
-
-
-gbtrs_vec = _gbtrs_vec
-
-
-@_jit
-def gbtrs(abT, piv, X):
-    """Solve in place for the right-hand sides in the rows of X (k, n)."""
-    for r in range(X.shape[0]):
-        _gbtrs_vec(abT, piv, X[r])
-
-
-# ------------------------------------------------------------------ KKT matrix of eq. (11)
-@_jit
-def _assemble(abT, theta, consts, node_mass, w):
-    """Band of the interleaved KKT matrix (+ w Kt on theta-theta) into abT, all other entries zero."""
-    N = theta.shape[0]
+def _factor(fac, consts, node_mass, w):
+    """Tip-to-base elimination (module docstring) from fac's SN, CS columns; returns 0 or j + 1 if sigma_j <= 0."""
+    N = fac.shape[0]
     h, Jr = consts[H], consts[J]
-    abT[:, :] = 0.0
-    for j in range(N):
-        lx, ly, px, py, th = 5 * j, 5 * j + 1, 5 * j + 2, 5 * j + 3, 5 * j + 4
-        # A[r, c] lives at abT[c, KV + r - c]
-        abT[px, KV + lx - px] = -1.0  # d phi_i / d p_i = -I
-        abT[lx, KV + px - lx] = -1.0
-        abT[py, KV + ly - py] = -1.0
-        abT[ly, KV + py - ly] = -1.0
-        if j > 0:  # d phi_i / d p_{i-1} = +I
-            qx, qy = px - 5, py - 5
-            abT[qx, KV + lx - qx] = 1.0
-            abT[lx, KV + qx - lx] = 1.0
-            abT[qy, KV + ly - qy] = 1.0
-            abT[ly, KV + qy - ly] = 1.0
-        abT[px, KV] = node_mass[j]
-        abT[py, KV] = node_mass[j]
-        hs = h * math.sin(theta[j])
-        hc = h * math.cos(theta[j])
-        abT[th, KV + lx - th] = -hs  # (lambda_i, theta_i) = h (-sin, cos), both triangles
-        abT[lx, KV + th - lx] = -hs
-        abT[th, KV + ly - th] = hc
-        abT[ly, KV + th - ly] = hc
-        if w != 0.0:
-            abT[th, KV] = Jr + w * (1.0 if j == N - 1 else 2.0)
-            if j < N - 1:
-                abT[th + 5, KV - 5] = -w  # (theta_i, theta_{i+1})
-                abT[th, KV + 5] = -w  # (theta_{i+1}, theta_i)
-        else:
-            abT[th, KV] = Jr
-
-
-assemble = _assemble
+    pxx = 0.0
+    pxy = 0.0
+    pyy = 0.0
+    qx = 0.0
+    qy = 0.0
+    s = 0.0
+    for j in range(N - 1, -1, -1):
+        f = fac[j]
+        ax = -h * f[SN]
+        ay = h * f[CS]
+        mxx = node_mass[j] + pxx
+        mxy = pxy
+        myy = node_mass[j] + pyy
+        vx = mxx * ax + mxy * ay + qx
+        vy = mxy * ax + myy * ay + qy
+        sigma = Jr + w * (1.0 if j == N - 1 else 2.0) + s + ax * (vx + qx) + ay * (vy + qy)
+        if not sigma > 0.0:  # also NaN
+            return j + 1
+        rs = 1.0 / sigma
+        f[AX] = ax
+        f[AY] = ay
+        f[MXX] = mxx
+        f[MXY] = mxy
+        f[MYY] = myy
+        f[VX] = vx
+        f[VY] = vy
+        f[QX] = qx
+        f[QY] = qy
+        f[RS] = rs
+        f[W] = w
+        pxx = mxx - vx * vx * rs
+        pxy = mxy - vx * vy * rs
+        pyy = myy - vy * vy * rs
+        qx = w * vx * rs
+        qy = w * vy * rs
+        s = -w * w * rs
+    return 0
 
 
 @_jit
-def assemble_factor(abT, piv, theta, consts, node_mass, w):
-    """Assemble the KKT band at theta with implicit weight w and factor it; returns gbtrf's info."""
-    _assemble(abT, theta, consts, node_mass, w)
-    return gbtrf(abT, piv)
+def kkt_factor(theta, consts, node_mass, w, fac):
+    """Factor the KKT matrix of eq. (11) at theta (+ w Kt on theta-theta) into fac (N, NF); 0 or j + 1."""
+    _trig(theta, fac)
+    return _factor(fac, consts, node_mass, w)
+
+
+@_jit
+def _solve(fac, x):
+    """Solve in place for one interleaved right-hand side x (5N,) from the factor rows."""
+    N = fac.shape[0]
+    # tip to base: reduce the right-hand side of block j-1 by block j's eliminated solution
+    for j in range(N - 1, 0, -1):
+        f = fac[j]
+        o = 5 * j
+        rcx, rcy, rfx, rfy = x[o], x[o + 1], x[o + 2], x[o + 3]
+        th = (x[o + 4] + f[VX] * rcx + f[VY] * rcy + f[AX] * rfx + f[AY] * rfy) * f[RS]
+        x[o - 3] -= f[VX] * th - (f[MXX] * rcx + f[MXY] * rcy) - rfx
+        x[o - 2] -= f[VY] * th - (f[MXY] * rcx + f[MYY] * rcy) - rfy
+        x[o - 1] += f[W] * th
+    # base to tip: block j with p_{j-1}, theta_{j-1} known (p_0 fixed, theta_0 prescribed)
+    ppx = 0.0
+    ppy = 0.0
+    tp = 0.0
+    for j in range(N):
+        f = fac[j]
+        o = 5 * j
+        rcx = x[o] - ppx
+        rcy = x[o + 1] - ppy
+        rfx, rfy = x[o + 2], x[o + 3]
+        th = (x[o + 4] + f[W] * tp + f[VX] * rcx + f[VY] * rcy + f[AX] * rfx + f[AY] * rfy) * f[RS]
+        px = f[AX] * th - rcx
+        py = f[AY] * th - rcy
+        x[o] = f[MXX] * px + f[MXY] * py + f[QX] * th - rfx
+        x[o + 1] = f[MXY] * px + f[MYY] * py + f[QY] * th - rfy
+        x[o + 2] = px
+        x[o + 3] = py
+        x[o + 4] = th
+        ppx, ppy, tp = px, py, th
+
+
+@_jit
+def kkt_solve(fac, X):
+    """Solve in place for the right-hand sides in the rows of X (k, 5N)."""
+    for r in range(X.shape[0]):
+        _solve(fac, X[r])
 
 
 # ------------------------------------------------------------------ vectors of eqs. (6)-(11)
 @_jit
-def _kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
-    """Right-hand side of eq. (11), interleaved (5N,), into out; same operation order as the reference."""
+def _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
+    """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), with sin/cos from fac."""
     N = theta.shape[0]
     h, k, b = consts[H], consts[K], consts[B]
     for j in range(N):
         w2 = h * theta_dot[j] * theta_dot[j]
-        out[5 * j] = w2 * math.cos(theta[j])
-        out[5 * j + 1] = w2 * math.sin(theta[j])
+        out[5 * j] = w2 * fac[j, CS]
+        out[5 * j + 1] = w2 * fac[j, SN]
         if f_ext.shape[0] > 0:
             out[5 * j + 2] = grav[j, 0] + f_ext[j, 0]
             out[5 * j + 3] = grav[j, 1] + f_ext[j, 1]
@@ -250,12 +259,28 @@ def _kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
             out[5 * j + 4] += extra[j]
 
 
-kkt_rhs = _kkt_rhs
+@_jit
+def kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
+    """Right-hand side of eq. (11) into out (5N,)."""
+    sc = np.empty((theta.shape[0], 2))
+    _trig(theta, sc)
+    _rhs(sc, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out)
 
 
 @_jit
-def _mass_times(theta, V, consts, node_mass, out):
-    """out (N, k) = T^T M T V, by the two cumulative sums of the reference."""
+def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ext, fac, z):
+    """Forward dynamics: z (5N,) = solution of eq. (11); fac (N, NF) is work. Returns kkt_factor's info."""
+    _trig(theta, fac)
+    info = _factor(fac, consts, node_mass, 0.0)
+    if info == 0:
+        _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, EMPTY1, z)
+        _solve(fac, z)
+    return info
+
+
+@_jit
+def _mass_times(fac, V, consts, node_mass, out):
+    """out (N, k) = T^T M T V (reduced mass matrix times V), sin/cos from fac: two cumulative sums."""
     N, ncol = V.shape
     h, Jr = consts[H], consts[J]
     mx = np.empty(N)
@@ -264,8 +289,8 @@ def _mass_times(theta, V, consts, node_mass, out):
         ax = 0.0
         ay = 0.0
         for i in range(N):  # node velocities from link rates, then momenta
-            ax += math.sin(theta[i]) * V[i, col]
-            ay += math.cos(theta[i]) * V[i, col]
+            ax += fac[i, SN] * V[i, col]
+            ay += fac[i, CS] * V[i, col]
             mx[i] = node_mass[i] * (-h * ax)
             my[i] = node_mass[i] * (h * ay)
         rx = 0.0
@@ -273,14 +298,18 @@ def _mass_times(theta, V, consts, node_mass, out):
         for i in range(N - 1, -1, -1):  # link i collects the momentum of nodes >= i
             rx += mx[i]
             ry += my[i]
-            out[i, col] = h * (-math.sin(theta[i]) * rx + math.cos(theta[i]) * ry) + Jr * V[i, col]
-
-
-mass_times = _mass_times
+            out[i, col] = h * (-fac[i, SN] * rx + fac[i, CS] * ry) + Jr * V[i, col]
 
 
 @_jit
-def _stiffness_times(X, coeff, out):
+def mass_times(theta, V, consts, node_mass, out):
+    sc = np.empty((theta.shape[0], 2))
+    _trig(theta, sc)
+    _mass_times(sc, V, consts, node_mass, out)
+
+
+@_jit
+def stiffness_times(X, coeff, out):
     """out (N, k) = coeff Kt X, Kt = tridiag(-1, 2, -1) with Kt[N-1, N-1] = 1."""
     N, ncol = X.shape
     for col in range(ncol):
@@ -291,9 +320,6 @@ def _stiffness_times(X, coeff, out):
             if i < N - 1:
                 v -= X[i + 1, col]
             out[i, col] = v * coeff
-
-
-stiffness_times = _stiffness_times
 
 
 @_jit
@@ -326,76 +352,98 @@ def node_velocities(theta, theta_dot, consts, out):
         out[i + 1, 1] = h * ay
 
 
-# ------------------------------------------------------------------ fused integrator steps
+# ------------------------------------------------------------------ integrator steps
 @_jit
-def _solve_theta(abT, piv, Bth, out):
-    """out (N, k) = theta rows of K^-1 [0; Bth] for Bth (N, k) on the theta rows only."""
+def _solve_theta(fac, Bth, x, out):
+    """out (N, k) = theta rows of K^-1 [0; Bth] for Bth (N, k) on the theta rows only; x (5N,) is work."""
     N, ncol = Bth.shape
-    x = np.empty(5 * N)
     for col in range(ncol):
         x[:] = 0.0
         for i in range(N):
             x[5 * i + 4] = Bth[i, col]
-        _gbtrs_vec(abT, piv, x)
+        _solve(fac, x)
         for i in range(N):
             out[i, col] = x[5 * i + 4]
 
 
-@_jit
-def ros2_advance(lu, piv, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext,
-                 th_out, w_out):
-    """One ROS2 step (integrate._Ros2Step._stages + advance) from the W factors (lu, piv).
+ROS2_WORK = 5 + 10 + NF  # work size per link of ros2_advance
 
-    Writes the next state into th_out, w_out (N,); returns the info of the stage-2
-    factorization (0 when regular). The call graph stays one level deep: numba
-    re-optimizes every callee inside each caller, so nesting would multiply compile time.
+
+@_jit
+def ros2_advance(fac, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext, th_out, w_out, work):
+    """One ROS2 step (rodrun.integrate, Verwer et al. 1999) from the W factor fac at theta.
+
+    W = M_eff + c D + c^2 K, i.e. fac = kkt_factor(theta, w = c b + c^2 k). Writes the next
+    state into th_out, w_out (N,); work is (ROS2_WORK N,) scratch. Returns the info of the
+    stage-2 factorization (0 when regular).
     """
     N = theta.shape[0]
     ck = c * consts[K]
+    z = work[: 5 * N]
+    v = work[5 * N : 15 * N].reshape((10, N))
+    fac2 = work[15 * N : (15 + NF) * N].reshape((N, NF))
+    k1t, k1w, th_s, w_s, rt, rw, st, mrw = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
     # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
-    st = np.empty((N, 1))
-    _stiffness_times(theta_dot.reshape((N, 1)), ck, st)
-    extra = np.empty(N)
-    for i in range(N):
-        extra[i] = -st[i, 0]
-    z = np.empty(5 * N)
-    _kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
-    _gbtrs_vec(lu, piv, z)
-    k1t = np.empty(N)
-    k1w = np.empty(N)
-    th_s = np.empty(N)
-    w_s = np.empty(N)
+    stiffness_times(theta_dot.reshape((N, 1)), -ck, st.reshape((N, 1)))
+    _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, st, z)
+    _solve(fac, z)
     for i in range(N):
         k1w[i] = z[5 * i + 4]
         k1t[i] = theta_dot[i] + c * k1w[i]
         th_s[i] = theta[i] + dt * k1t[i]
         w_s[i] = theta_dot[i] + dt * k1w[i]
     # stage 2: F at y_n + dt k1 exactly (new factorization, no implicit term), then the same W-solve
-    abT2 = np.empty((5 * N, LDAB))
-    piv2 = np.empty(5 * N, np.int32)
-    _assemble(abT2, th_s, consts, node_mass, 0.0)
-    info = gbtrf(abT2, piv2)
+    _trig(th_s, fac2)
+    info = _factor(fac2, consts, node_mass, 0.0)
     if info != 0:
         return info
-    _kkt_rhs(th_s, w_s, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
-    _gbtrs_vec(abT2, piv2, z)
-    rt = np.empty((N, 1))
-    rw = np.empty((N, 1))
+    _rhs(fac2, th_s, w_s, consts, grav, act, u, f_ext, l_ext, EMPTY1, z)
+    _solve(fac2, z)
     for i in range(N):
-        rt[i, 0] = w_s[i] - 2.0 * k1t[i]
-        rw[i, 0] = z[5 * i + 4] - 2.0 * k1w[i]
-    mrw = np.empty((N, 1))
-    _mass_times(theta, rw, consts, node_mass, mrw)
-    _stiffness_times(rt, ck, st)
+        rt[i] = w_s[i] - 2.0 * k1t[i]
+        rw[i] = z[5 * i + 4] - 2.0 * k1w[i]
+    _mass_times(fac, rw.reshape((N, 1)), consts, node_mass, mrw.reshape((N, 1)))
+    stiffness_times(rt.reshape((N, 1)), ck, st.reshape((N, 1)))
     z[:] = 0.0
     for i in range(N):
-        z[5 * i + 4] = mrw[i, 0] - st[i, 0]
-    _gbtrs_vec(lu, piv, z)  # solve_theta
+        z[5 * i + 4] = mrw[i] - st[i]
+    _solve(fac, z)  # solve_theta
     for i in range(N):
         k2w = z[5 * i + 4]
-        k2t = rt[i, 0] + c * k2w
+        k2t = rt[i] + c * k2w
         th_out[i] = theta[i] + dt * (1.5 * k1t[i] + 0.5 * k2t)
         w_out[i] = theta_dot[i] + dt * (1.5 * k1w[i] + 0.5 * k2w)
+    return 0
+
+
+@_jit
+def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext, l_ext, thetas, rates):
+    """integrate_fixed for ROS2: rows 1.. of thetas, rates (S+1, N) after `substeps` steps of dt each.
+
+    Row 0 holds the start. Returns 0, or the info of the first singular factorization.
+    """
+    N = theta0.shape[0]
+    w_w = c * consts[B] + c * c * consts[K]
+    fac = np.empty((N, NF))
+    work = np.empty(ROS2_WORK * N)
+    th = theta0.copy()
+    w = w0.copy()
+    th1 = np.empty(N)
+    w1 = np.empty(N)
+    thetas[0, :] = th
+    rates[0, :] = w
+    for n in range(1, thetas.shape[0]):
+        for _ in range(substeps):
+            _trig(th, fac)
+            info = _factor(fac, consts, node_mass, w_w)
+            if info == 0:
+                info = ros2_advance(fac, consts, node_mass, grav, act, th, w, dt, c, u, f_ext, l_ext, th1, w1, work)
+            if info != 0:
+                return info
+            th, th1 = th1, th
+            w, w1 = w1, w
+        thetas[n, :] = th
+        rates[n, :] = w
     return 0
 
 
@@ -414,13 +462,12 @@ def _output_velocity(theta, theta_dot, h, node, with_angle, out):
 
 
 @_jit
-def ros2_output_sensitivity(lu, piv, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
+def ros2_output_sensitivity(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                             ydd0, Jy):
     """The rest of integrate._Ros2Step.output_map after the free step (theta, theta_dot) -> (th1, w1).
 
     ydd0 (m,) = (y_dot(th1, w1) - y_dot(theta, theta_dot)) / dt; Jy (m, m_act) from the step's
-    sensitivity to u (stage-2 geometry frozen at the step start), for an
-    OutputMap(node, with_angle).
+    sensitivity to u (stage-2 geometry frozen at the step start), for an OutputMap(node, with_angle).
     """
     N = theta.shape[0]
     m = act.shape[0]
@@ -432,11 +479,12 @@ def ros2_output_sensitivity(lu, piv, consts, node_mass, act, theta, theta_dot, t
     _output_velocity(theta, theta_dot, h, node, with_angle, v0)
     for r in range(my):
         ydd0[r] = (v1[r] - v0[r]) / dt
+    x = np.empty(5 * N)
     Bm = np.zeros((N, m))
     for col in range(m):
         Bm[act[col], col] = 1.0
     K1w = np.empty((N, m))
-    _solve_theta(lu, piv, Bm, K1w)
+    _solve_theta(fac, Bm, x, K1w)
     K1t = np.empty((N, m))
     Ts = np.empty((N, m))
     Ws = np.empty((N, m))
@@ -451,16 +499,16 @@ def ros2_output_sensitivity(lu, piv, consts, node_mass, act, theta, theta_dot, t
     sW = np.empty((N, m))
     mK = np.empty((N, m))
     sR = np.empty((N, m))
-    _stiffness_times(Ts, k, sT)
-    _stiffness_times(Ws, b, sW)
-    _mass_times(theta, K1w, consts, node_mass, mK)
-    _stiffness_times(Rt, c * k, sR)
+    stiffness_times(Ts, k, sT)
+    stiffness_times(Ws, b, sW)
+    _mass_times(fac, K1w, consts, node_mass, mK)
+    stiffness_times(Rt, c * k, sR)
     MRw = np.empty((N, m))
     for i in range(N):
         for col in range(m):
             MRw[i, col] = (Bm[i, col] - sT[i, col] - sW[i, col] - 2.0 * mK[i, col]) - sR[i, col]
     K2w = np.empty((N, m))
-    _solve_theta(lu, piv, MRw, K2w)
+    _solve_theta(fac, MRw, x, K2w)
     # (Cv dw + Ct dth) / dt with the output's velocity Jacobians at the step's end
     Jy[:, :] = 0.0
     for i in range(node):
@@ -480,12 +528,43 @@ def ros2_output_sensitivity(lu, piv, consts, node_mass, act, theta, theta_dot, t
 
 
 @_jit
-def euler_advance(lu, piv, consts, grav, act, theta, theta_dot, dt, u, f_ext, l_ext, extra, th_out, w_out):
-    """One linearly-implicit Euler step (integrate._EulerStep.advance) into th_out, w_out (N,)."""
+def euler_advance(fac, consts, grav, act, theta, theta_dot, dt, u, f_ext, l_ext, extra, th_out, w_out, z):
+    """One linearly-implicit Euler step from fac = kkt_factor(theta, w = dt b + dt^2 k) into th_out, w_out.
+
+    extra (N,) = -dt K theta_dot (the implicit stiffness's explicit part); z (5N,) is work.
+    """
     N = theta.shape[0]
-    z = np.empty(5 * N)
-    _kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
-    _gbtrs_vec(lu, piv, z)
+    _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
+    _solve(fac, z)
     for i in range(N):
         w_out[i] = theta_dot[i] + dt * z[5 * i + 4]
         th_out[i] = theta[i] + dt * w_out[i]
+
+
+@_jit
+def euler_run(consts, node_mass, grav, act, theta0, w0, dt, substeps, u, f_ext, l_ext, thetas, rates):
+    """integrate_fixed for linearly-implicit Euler (see ros2_run)."""
+    N = theta0.shape[0]
+    w_w = dt * consts[B] + dt * dt * consts[K]
+    fac = np.empty((N, NF))
+    z = np.empty(5 * N)
+    extra = np.empty(N)
+    th = theta0.copy()
+    w = w0.copy()
+    th1 = np.empty(N)
+    w1 = np.empty(N)
+    thetas[0, :] = th
+    rates[0, :] = w
+    for n in range(1, thetas.shape[0]):
+        for _ in range(substeps):
+            _trig(th, fac)
+            info = _factor(fac, consts, node_mass, w_w)
+            if info != 0:
+                return info
+            stiffness_times(w.reshape((N, 1)), -dt * consts[K], extra.reshape((N, 1)))
+            euler_advance(fac, consts, grav, act, th, w, dt, u, f_ext, l_ext, extra, th1, w1, z)
+            th, th1 = th1, th
+            w, w1 = w1, w
+        thetas[n, :] = th
+        rates[n, :] = w
+    return 0

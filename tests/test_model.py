@@ -27,7 +27,6 @@ from rodrun.model import (
     KKTFactor,
     RodParams,
     accelerations,
-    assemble_banded,
     energy,
     energy_rate,
     kkt_rhs,
@@ -122,16 +121,6 @@ def model_to_paper(N: int) -> np.ndarray:
     return perm
 
 
-def band_to_dense(ab: np.ndarray, kl: int, ku: int) -> np.ndarray:
-    """LAPACK gbtrf band storage (row kl+ku+i-j holds A[i, j]) to a dense matrix."""
-    n = ab.shape[1]
-    dense = np.zeros((n, n))
-    for i in range(n):
-        for j in range(max(0, i - kl), min(n, i + ku + 1)):
-            dense[i, j] = ab[kl + ku + i - j, j]
-    return dense
-
-
 def random_state(rng, rod: RodParams):
     """A random bent shape (curvature ~ 1/L per unit sqrt(N)) and random rates ~ 3 rad/s."""
     N = rod.N
@@ -171,23 +160,7 @@ def rel_err(a, b) -> float:
 SIZES = [1, 2, 3, 20, 97]
 
 
-# ------------------------------------------------------------------ banded vs dense
-@pytest.mark.parametrize("N", SIZES)
-@pytest.mark.parametrize("rhoI", [0.0, RHO_I])
-@pytest.mark.parametrize("implicit", [0.0, 1e-4])
-def test_banded_matrix_is_the_paper_kkt_matrix(rng, N, rhoI, implicit):
-    """assemble_banded is P K P^T of eq. (11), plus (c b + c^2 k) Kt on theta-theta."""
-    rod = RodParams(N=N, rhoI=rhoI, actuators=actuators_for(N))
-    theta, theta_dot = random_state(rng, rod)
-    K, _ = paper_kkt(rod, theta, theta_dot)
-    w = implicit * rod.BI / rod.h + implicit**2 * rod.EI / rod.h
-    th_idx = np.arange(2, 3 * N, 3)
-    K[np.ix_(th_idx, th_idx)] += w * joint_hessian(N)
-    perm = model_to_paper(N)
-    dense = band_to_dense(assemble_banded(rod, theta, implicit), 5, 5)  # reads rows KL.. only
-    np.testing.assert_allclose(dense, K[np.ix_(perm, perm)], rtol=1e-14, atol=0.0)
-
-
+# ------------------------------------------------------------------ O(N) solve vs dense
 @pytest.mark.parametrize("N", SIZES)
 @pytest.mark.parametrize("rhoI", [0.0, RHO_I])
 @pytest.mark.parametrize("gravity", [(0.0, 0.0), GRAVITY])
@@ -210,30 +183,115 @@ def test_accelerations_equal_dense_solve_of_eq11(rng, N, rhoI, gravity, loaded):
     assert rel_err(-acc.lam, n_paper) < 1e-9
 
 
-@pytest.mark.parametrize("N", SIZES)
+def max_rel(a, b) -> float:
+    """Max-norm relative difference of a to b, per column of b (b's scale)."""
+    a, b = np.atleast_2d(np.asarray(a).T).T, np.atleast_2d(np.asarray(b).T).T
+    return float((np.abs(a - b).max(axis=0) / np.abs(b).max(axis=0)).max())
+
+
+@pytest.mark.parametrize("N", SIZES + [640])
 @pytest.mark.parametrize("rhoI", [0.0, RHO_I])
-@pytest.mark.parametrize("c", [1e-5, 1e-3])
-def test_implicit_factor_equals_dense_solve(rng, N, rhoI, c):
-    """KKTFactor(implicit=c) solves the eq. (11) matrix + (c b + c^2 k) Kt, several RHS at once."""
-    rod = RodParams(N=N, rhoI=rhoI, actuators=actuators_for(N))
+@pytest.mark.parametrize("c", [0.0, 1e-5, 1e-3])
+def test_kkt_factor_equals_dense_solve_of_eq11(rng, N, rhoI, c):
+    """KKTFactor(implicit=c): the O(N) recursion solves eq. (11) + (c b + c^2 k) Kt on theta-theta.
+
+    Oracle: numpy's dense LU of the paper-ordered matrix. Right-hand sides: the
+    m + 1 of the output map (eq. 12: [F; gamma] and the columns of B) and two
+    random ones on every row. Tolerance 1e-12 in the max-norm relative to each
+    solution column: the measured agreement is 1e-16..5e-13 (the larger values at
+    N = 640, where the dense solve's own error, ~cond * eps, dominates).
+    """
+    rod = RodParams(N=N, rhoI=rhoI, gravity=GRAVITY, actuators=actuators_for(N))
     theta, theta_dot = random_state(rng, rod)
-    K, _ = paper_kkt(rod, theta, theta_dot)
+    u, f_ext, l_ext = random_loads(rng, rod)
+    K, rhs = paper_kkt(rod, theta, theta_dot, None, f_ext, l_ext)
+    _, _, _, _, B = paper_blocks(rod, theta, theta_dot)
     th_idx = np.arange(2, 3 * N, 3)
     K[np.ix_(th_idx, th_idx)] += (c * rod.BI / rod.h + c**2 * rod.EI / rod.h) * joint_hessian(N)
     perm = model_to_paper(N)
-    rhs_paper = rng.normal(size=(5 * N, 3))
+    rhs_paper = np.column_stack([rhs, np.vstack([B, np.zeros((2 * N, rod.m))]), rng.normal(size=(5 * N, 2))])
     x_paper = np.linalg.solve(K, rhs_paper)
     rhs_model = rhs_paper[perm]  # row r of the model is row perm[r] of the paper
     factor = KKTFactor(rod, theta, implicit=c)
+    before = rhs_model.copy()
     x_model = factor.solve(rhs_model)
-    for col in range(3):
-        assert rel_err(x_model[:, col], x_paper[perm, col]) < 1e-9
-        assert rel_err(factor.solve(rhs_model[:, col]), x_paper[perm, col]) < 1e-9
-    # solve_theta: a load on the theta rows only
-    b = rng.normal(size=N)
-    rhs = np.zeros(5 * N)
+    np.testing.assert_array_equal(rhs_model, before)  # never in place
+    assert x_model.shape == rhs_model.shape
+    assert max_rel(x_model, x_paper[perm]) < 1e-12
+    x1 = factor.solve(rhs_model[:, -1])
+    assert x1.shape == (5 * N,)
+    assert max_rel(x1, x_paper[perm, -1]) < 1e-12
+    # solve_theta: a load on the theta rows only, one or several columns
+    b = rng.normal(size=(N, 2))
+    rhs = np.zeros((5 * N, 2))
     rhs[th_idx] = b
-    assert rel_err(factor.solve_theta(b), np.linalg.solve(K, rhs)[th_idx]) < 1e-9
+    want = np.linalg.solve(K, rhs)[th_idx]
+    assert max_rel(factor.solve_theta(b), want) < 1e-12
+    assert factor.solve_theta(b[:, 0]).shape == (N,)
+    assert max_rel(factor.solve_theta(b[:, 0]), want[:, 0]) < 1e-12
+    if c == 0.0:  # accelerations(): the same solve for the loaded right-hand side
+        _, rhs_u = paper_kkt(rod, theta, theta_dot, u, f_ext, l_ext)
+        x = np.linalg.solve(K, rhs_u).reshape(-1)
+        acc = accelerations(rod, theta, theta_dot, u, f_ext, l_ext)
+        assert max_rel(acc.theta_ddot, x[th_idx]) < 1e-12
+        assert max_rel(acc.p_ddot.ravel(), x[: 3 * N].reshape(N, 3)[:, :2].ravel()) < 1e-12
+
+
+def test_kkt_factor_of_singular_matrix_raises():
+    """A non-finite state (NaN angle) has no positive pivot: LinAlgError, not NaNs passed on."""
+    rod = RodParams(N=5, actuators=(5,))
+    theta = np.full(5, rod.base[2])
+    theta[2] = np.nan
+    with pytest.raises(np.linalg.LinAlgError, match="singular"):
+        KKTFactor(rod, theta)
+
+
+def test_large_rod_runs_in_linear_memory(rng):
+    """N = 10,000 (50,000 unknowns): factor, solve, accelerations and both integrator steps.
+
+    tracemalloc sees every numpy allocation of the Python side; the compiled kernels
+    allocate only per-link work arrays (see rodrun.kernels). Bound: 400 float64 per
+    link (16 MB), against 20 GB for one dense (5N)^2 matrix. Checked against a
+    per-link dense oracle: the solution satisfies eq. (11) row by row (residual).
+    """
+    import tracemalloc
+
+    from rodrun.integrate import get_integrator
+
+    N = 10_000
+    rod = RodParams(N=N, gravity=GRAVITY, rhoI=RHO_I, actuators=actuators_for(N))
+    theta, theta_dot = random_state(rng, rod)
+    u, f_ext, l_ext = random_loads(rng, rod)
+    get_integrator("ros2").begin(RodParams(N=3, actuators=(3,)), np.ones(3), np.zeros(3), 1e-4).advance()
+    tracemalloc.start()
+    try:
+        factor = KKTFactor(rod, theta, implicit=1e-4)
+        z = factor.solve(kkt_rhs(rod, theta, theta_dot, u, f_ext, l_ext))
+        acc = accelerations(rod, theta, theta_dot, u, f_ext, l_ext)
+        for name in ("ros2", "euler"):
+            th1, w1 = get_integrator(name).begin(rod, theta, theta_dot, 1e-4).advance(u, f_ext, l_ext)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 400 * 8 * N, peak
+    assert np.all(np.isfinite(z)) and np.all(np.isfinite(th1)) and np.all(np.isfinite(w1))
+    # eq. (11) row by row in O(N) (eqs. 6-8 written out here): constraint, node and link balances
+    h, c, s = rod.h, np.cos(theta), np.sin(theta)
+    t_perp = h * np.column_stack([-s, c])
+    p_prev = np.vstack([np.zeros((1, 2)), acc.p_ddot[:-1]])
+    gamma = h * theta_dot[:, None] ** 2 * np.column_stack([c, s])
+    r_con = p_prev - acc.p_ddot + t_perp * acc.theta_ddot[:, None] - gamma
+    lam_next = np.vstack([acc.lam[1:], np.zeros((1, 2))])
+    f = rod.node_mass[:, None] * np.asarray(GRAVITY) + f_ext
+    r_mom = rod.node_mass[:, None] * acc.p_ddot - acc.lam + lam_next - f
+    d = np.diff(np.concatenate([[rod.base[2]], theta])) * rod.k + np.diff(np.concatenate([[0.0], theta_dot])) * rod.b
+    tau = np.append(d[1:], 0.0) - d + l_ext
+    tau[np.asarray(rod.actuators) - 1] += u
+    r_th = rod.J * acc.theta_ddot + np.sum(t_perp * acc.lam, axis=1) - tau
+    for r, terms in ((r_con, [acc.p_ddot, gamma]), (r_mom, [rod.node_mass[:, None] * acc.p_ddot, acc.lam, f]),
+                     (r_th, [np.sum(np.abs(t_perp * acc.lam), axis=1), tau])):
+        scale = max(np.abs(t).max() for t in terms)
+        assert np.abs(r).max() <= 1e-10 * scale
 
 
 def test_kkt_rhs_is_the_paper_right_hand_side(rng):
