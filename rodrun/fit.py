@@ -642,9 +642,9 @@ def fit_model(
         message = (f"the model's open-loop simulation diverges at t = {diverged:.6g} s with the final parameters "
                    f"(|theta_dot| > {DIVERGENCE_BOUND:g} rad/s or a failed solve): no fit")
     elif sol.status == 0:
-        message = f"not converged: the limit of {max_nfev} function evaluations was reached ({sol.message})"
+        message = f"the limit of {max_nfev} residual evaluations was reached before the tolerances were met"
     elif sol.status < 0:
-        message = f"not converged: {sol.message}"
+        message = sol.message
     else:
         message = sol.message
     warnings = []
@@ -687,13 +687,14 @@ def _covariance(J: np.ndarray, r: np.ndarray, p: int) -> tuple[np.ndarray, np.nd
     inv_s2 = np.zeros_like(s)
     inv_s2[~tiny] = 1.0 / s[~tiny] ** 2
     cov = sigma2 * ((vt.T * inv_s2[None, :]) @ vt) / safe[:, None] / safe[None, :]
+    cov = 0.5 * (cov + cov.T)  # symmetric to the last bit (the report lists both triangles)
     touched = (np.any(np.abs(vt[tiny]) > 1e-8, axis=0) if np.any(tiny) else np.zeros(p, dtype=bool)) | (norms == 0)
     var = np.where(touched, np.inf, np.diag(cov))
     stderr = np.sqrt(var)
     corr = np.full((p, p), np.nan)
     ok = ~touched
     d = np.sqrt(np.diag(cov)[ok])
-    corr[np.ix_(ok, ok)] = cov[np.ix_(ok, ok)] / d[:, None] / d[None, :]
+    corr[np.ix_(ok, ok)] = cov[np.ix_(ok, ok)] / np.outer(d, d)
     np.fill_diagonal(corr, 1.0)
     return stderr, corr, cond
 
@@ -775,6 +776,7 @@ def run_fit(
     out: str | Path | None = None,
     initial: str = "spec",
     overrides: Sequence[str] = (),
+    max_evaluations: int = 100,
     progress: Callable[[str], None] | None = None,
 ) -> FitOutcome:
     """`rodrun fit`: read and check everything, fit, write DIR/fit.json, fitted.yaml, fit.png.
@@ -789,6 +791,8 @@ def run_fit(
     apply_overrides(raw, list(overrides))
     spec = parse_spec(copy.deepcopy(raw), str(spec_path))
     rod = model_rod(spec)
+    if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
+        raise ParameterError(f"--max-evaluations must be an integer >= 1, got {max_evaluations!r}")
     data = load_data(data_path)
     check_data(data, rod)
     plist = parse_parameters(params, rod, data)
@@ -800,7 +804,8 @@ def run_fit(
             f.write("{}\n")
     except FileExistsError:
         raise SpecError(f"--out {out_dir}: another fit has claimed this directory") from None
-    result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init, progress=progress)
+    result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init,
+                       max_nfev=max_evaluations, progress=progress)
     files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path), spec_name=str(spec_path))
     return FitOutcome(out_dir=out_dir, result=result, files=files)
 

@@ -568,23 +568,26 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
             if bad is not None:
                 raise error(f"{what} {path!r} line {lineno}: the first line must be a header naming the columns, "
                             f"got {excerpt(','.join(cells))}")
-            dup = next((c for c in names if names.count(c) > 1), None)
+            dup = next((i for i, c in enumerate(names) if names.count(c) > 1), None)
             if dup is not None:
-                raise error(f"{what} {path!r} line {lineno}: column {excerpt(dup)} appears twice in the header")
+                raise error(f"{what} {path!r} line {lineno}: column {column_label(dup, names[dup])} appears "
+                            f"twice in the header")
             header, header_line = names, lineno
             t_col = names.index("t") if "t" in names else -1
             continue
         row = len(rows)
         where = f"{what} {path!r} row {row + 1} (line {lineno})"
         if len(cells) != len(header):
-            raise error(f"{where}: expected {len(header)} columns ({excerpt(','.join(header))}), got {len(cells)}")
+            raise error(f"{where}: expected {len(header)} columns (as the header on line {header_line}), "
+                        f"got {len(cells)}")
         values = []
-        for name, cell in zip(header, cells):
+        for col, (name, cell) in enumerate(zip(header, cells)):
             v = _number(cell)
             if v is None:
-                raise error(f"{where}, column {excerpt(name)}: not a number: {excerpt(cell) if cell else 'empty'}")
+                raise error(f"{where}, column {column_label(col, name)}: not a number: "
+                            f"{excerpt(cell) if cell else 'empty'}")
             if not math.isfinite(v):
-                raise error(f"{where}, column {excerpt(name)}: must be finite, got {excerpt(cell)}")
+                raise error(f"{where}, column {column_label(col, name)}: must be finite, got {excerpt(cell)}")
             values.append(v)
         if t_col >= 0 and rows and not values[t_col] > rows[-1][t_col]:
             raise error(f"{where}, column t: times must increase strictly, got t = {values[t_col]!r} s "
@@ -596,6 +599,16 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
     data = np.array(rows, dtype=np.float64).reshape(len(rows), len(header))
     return CsvTable(path=path, names=tuple(header), data=data, header_line=header_line,
                     lines=np.array(lines, dtype=np.int64))
+
+
+#: column names quoted in errors as they are: the names rodrun's CSV files use (anything else is
+#: named by its position, so a header line of a file that is not a CSV is never echoed)
+_SAFE_NAME = re.compile(r"^(?:t|[uxy][0-9]{1,6}|[xy]@[0-9.eE+-]{1,12})$")
+
+
+def column_label(index: int, name: str) -> str:
+    """'u1' for a column name of the rodrun forms, else its 1-based position ('3')."""
+    return name if _SAFE_NAME.match(name) else str(index + 1)
 
 
 def _number(cell: str) -> float | None:

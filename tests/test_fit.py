@@ -1,0 +1,369 @@
+"""Model identification (rodrun.fit, `rodrun fit`).
+
+Synthetic data come from open-loop simulations of a plant with known parameters
+(EI 0.12, BI 0.004, rhoA 0.9) against a model that says 0.14 / 0.003 / 0.8, driven by a
+chirp on the tip actuator that sweeps through the first two modes (2.4 Hz and 15 Hz at
+N = 10, `rodrun modes`). Kept short for the default suite: N = 10, 0.5 s at 1 kHz, model
+step 1 ms (recovery is judged against the same model, so the step size only has to be
+the same on both sides). An independent data path is a closed-loop run of rodrun's own
+simulate() (sim.py, another code path than the fit's open-loop loop), read back from its
+run.mcap.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rodrun import fit as F
+from rodrun.errors import DataError, ParameterError
+from rodrun.model import RodParams, node_positions
+from rodrun.profiles import Chirp
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+
+TRUTH = {"model.EI": 0.12, "model.BI": 0.004, "model.rhoA": 0.9}
+TRUE_ROD = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=10, actuators=(10, 5))
+SPEC_ROD = RodParams(EI=0.14, BI=0.003, rhoA=0.8, N=10, actuators=(10, 5))
+DT = 1e-3  # model step of the short tests (s)
+T = np.round(np.arange(0.0, 0.5 + 1e-12, 1e-3), 12)  # 1 kHz, 0.5 s
+CHIRP = Chirp(f0=1.0, f1=25.0, duration=0.5, amplitude=[0.02, 0.0])
+TIP = [F.Marker("10", node=10)]
+THREE = "model.EI,model.BI,model.rhoA"
+NOISE = 1e-4  # m: 0.1 mm marker noise
+
+SPEC_YAML = """\
+name: fit10
+model: {EI: 0.14, BI: 0.003, rhoA: 0.8, N: 10, actuators: [10, 5]}
+observer: {sensed_nodes: [10]}
+sim: {duration: 0.5, dt: 1.0e-3}
+"""
+
+
+@pytest.fixture(scope="module")
+def clean() -> F.MeasuredData:
+    return F.open_loop_data(TRUE_ROD, CHIRP, T, TIP, dt=DT)
+
+
+def noisy(data: F.MeasuredData, rng: np.random.Generator, sigma: float = NOISE) -> F.MeasuredData:
+    return F.MeasuredData(data.source, data.t, data.u, data.markers,
+                          data.positions + sigma * rng.standard_normal(data.positions.shape), data.measured)
+
+
+def fit(data, names=THREE, rod=SPEC_ROD, **kw) -> F.FitResult:
+    return F.fit_model(rod, data, F.parse_parameters(names, rod, data), dt=DT, **kw)
+
+
+def truth(names=THREE) -> np.ndarray:
+    return np.array([TRUTH[n] for n in names.split(",")])
+
+
+def test_chirp_sweeps_through_the_first_two_modes():
+    from rodrun.analysis import modal_analysis
+
+    freqs, _ = modal_analysis(TRUE_ROD)
+    assert CHIRP.f0 < freqs[0] < freqs[1] < CHIRP.f1  # 2.4 Hz and 15 Hz inside 1..25 Hz
+
+
+# ---------------------------------------------------------------- recovery
+def test_noise_free_recovery_through_csv(tmp_path, clean):
+    path = F.write_csv(clean, tmp_path / "data.csv")
+    data = F.load_data(path)
+    np.testing.assert_array_equal(data.positions, clean.positions)  # 17 digits: the file is exact
+    res = fit(data)
+    assert res.converged, res.message
+    # 1e-6 relative: Gauss-Newton on zero-residual data converges fast; what is left is the
+    # finite-difference Jacobian's ~1e-8 relative error and the stopping tolerances
+    np.testing.assert_allclose(res.value, truth(), rtol=1e-6)
+    assert res.rms_residual < 1e-9 < res.rms_initial
+    assert res.iterations >= 2 and res.counter.simulations >= res.iterations * 4
+
+
+def test_recovers_the_plant_of_a_closed_loop_run_log(tmp_path):
+    """Data from rodrun sim (the closed loop of sim.py with a plant at the true parameters),
+    markers at tip and mid node, sensed at 2 kHz (sample-and-hold over 5 control ticks):
+    the fit of the model recovers the plant to 1e-6."""
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    spec = tmp_path / "cl.yaml"
+    spec.write_text("name: cl\nmodel: {EI: 0.14, BI: 0.003, rhoA: 0.8, N: 10, actuators: [10, 5]}\n"
+                    "plant: {EI: 0.12, BI: 0.004, rhoA: 0.9}\nobserver: {sensed_nodes: [10, 5]}\n"
+                    "sensors: {rate_hz: 2000}\nsim: {duration: 0.2, dt: 1.0e-4}\n")
+    outcome = run_sim(load_spec(spec), out=tmp_path / "run")
+    assert outcome.result.end.status == "completed"
+    data = F.load_data(tmp_path / "run" / "run.mcap")
+    assert [m.label for m in data.markers] == ["@1", "@0.5"]
+    assert data.samples == 400 and len(data.t) == 2000  # held sensor rows count once
+    rod = SPEC_ROD
+    res = F.fit_model(rod, data, F.parse_parameters(THREE, rod, data), dt=1e-4)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, truth(), rtol=1e-6)
+
+
+def test_noisy_data_within_two_percent_and_three_standard_errors(clean, rng):
+    res = fit(noisy(clean, rng))
+    assert res.converged, res.message
+    err = res.value - truth()
+    assert np.all(np.abs(err) <= 0.02 * truth()), err / truth()
+    assert np.all(np.abs(err) <= 3.0 * res.stderr), err / res.stderr
+    # sigma from the residual estimates the noise (n = 1002 residuals: ~2 % sampling spread)
+    assert res.sigma == pytest.approx(NOISE, rel=0.1)
+
+
+def _coverage(clean, seeds):
+    z = []
+    for seed in seeds:
+        res = fit(noisy(clean, np.random.default_rng(seed)))
+        assert res.converged, (seed, res.message)
+        z.append((res.value - truth()) / res.stderr)
+    return np.array(z)  # (seeds, 3)
+
+
+def test_standard_errors_calibrated_small(clean):
+    """6 seeds: each parameter's 95 % interval covers the truth in >= 4 of 6 (a calibrated
+    stderr fails this with probability 0.2 % per parameter), and the z-scores' RMS over the
+    18 values lies in [0.6, 1.45] (the chi-square 99 % range for 18 degrees of freedom: an
+    error estimate off by 1.5x in either direction fails)."""
+    z = _coverage(clean, range(100, 106))
+    covered = (np.abs(z) < 1.96).sum(axis=0)
+    assert np.all(covered >= 4), (covered, z)
+    rms = float(np.sqrt(np.mean(z * z)))
+    assert 0.6 <= rms <= 1.45, (rms, z)
+
+
+@pytest.mark.slow
+def test_standard_errors_calibrated_20_seeds(clean):
+    """The issue's check: over 20 noise seeds the 95 % intervals cover the truth in 16..20."""
+    z = _coverage(clean, range(20))
+    covered = (np.abs(z) < 1.96).sum(axis=0)
+    assert np.all((16 <= covered) & (covered <= 20)), (covered, z)
+
+
+def test_rotary_inertia_is_not_identifiable_from_tip_data(clean, rng):
+    """rhoI from tip positions: its standard error dwarfs any plausible value (rhoA h^2/12, the
+    scale of a link's own inertia, is 5e-5 kg m here; a solid 1 cm rod has rhoA r^2/4 ~ 2e-5),
+    the report warns, and the other three stay identified."""
+    res = fit(noisy(clean, rng), names=THREE + ",model.rhoI")
+    assert res.converged, res.message
+    plausible = SPEC_ROD.rhoA * SPEC_ROD.h**2 / 12
+    assert res.stderr[3] > plausible, res.stderr
+    assert any("model.rhoI" in w for w in res.warnings), res.warnings
+    assert np.all(res.stderr[:3] / res.value[:3] < 0.02)
+    report = res.as_dict()
+    assert report["parameters"]["model.rhoI"]["stderr"] == pytest.approx(res.stderr[3])
+
+
+def test_from_data_initial_state(clean):
+    """A record that starts at rest under a held torque: --initial from-data (static equilibrium
+    under the first torque row) recovers the plant; the straight start cannot."""
+    prof = Chirp(f0=1.0, f1=25.0, duration=0.5, amplitude=[0.02, 0.0], offset=[0.01, -0.005])
+    data = F.open_loop_data(TRUE_ROD, prof, T, TIP, dt=DT, initial=F.InitialState("from-data"))
+    good = fit(data, initial=F.InitialState("from-data"))
+    assert good.converged and good.rms_residual < 1e-9
+    np.testing.assert_allclose(good.value, truth(), rtol=1e-6)
+    bad = fit(data, initial=F.InitialState("straight"))
+    assert bad.rms_residual > 1e-4  # a straight start is 3 mm off the bent rod at t_0
+
+
+def test_actuator_gain_and_offset(clean):
+    """Tip torques recorded as commands of a motor with torque constant 0.8 and a -2 mN m bias."""
+    u = clean.u.copy()
+    u[:, 0] = (u[:, 0] + 0.002) / 0.8
+    d = F.MeasuredData("motor", clean.t, u, clean.markers, clean.positions, clean.measured)
+    rod = TRUE_ROD.replace(EI=0.14)
+    names = "model.EI,actuators.gain.1,actuators.offset.1"
+    res = F.fit_model(rod, d, F.parse_parameters(names, rod, d), dt=DT)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, [0.12, 0.8, -0.002], rtol=1e-6)
+
+
+def test_markers_by_fraction():
+    rod = SPEC_ROD
+    theta = np.pi / 2 + 0.3 * np.sin(np.arange(rod.N))
+    p = node_positions(rod, theta)
+    assert F.Marker("@0.5", fraction=0.5).position_on(rod) == (5, 0.0)
+    assert F.Marker("@1", fraction=1.0).position_on(rod) == (9, 1.0)
+    assert F.Marker("10", node=10).position_on(rod) == (9, 1.0)
+    lo, w = F.Marker("@0.55", fraction=0.55).position_on(rod)
+    assert lo == 5 and w == pytest.approx(0.5)
+    with pytest.raises(DataError, match=r"node 11 is not a node of the model \(0..N = 0..10\)"):
+        F.Marker("11", node=11).position_on(rod)
+    # the simulated marker is the point on the polyline
+    model = F.ModelState(rod, np.ones(2), np.zeros(2))
+    mk = [F.Marker("@0.55", fraction=0.55), F.Marker("5", node=5)]
+    out, _ = F.simulate_markers(model, __import__("rodrun.integrate").integrate.get_integrator("ros2"), theta,
+                                np.zeros(rod.N), np.array([0.0, 1e-3]), np.zeros((2, 2)), mk, DT)
+    np.testing.assert_allclose(out[0], [0.5 * (p[5] + p[6]), p[5]], rtol=0, atol=1e-15)
+
+
+def test_not_converged_says_why(clean):
+    res = fit(clean, max_nfev=2)
+    assert not res.converged and res.status == 0
+    assert "limit of 2 residual evaluations" in res.message
+
+
+def test_a_diverging_simulation_is_held_and_reported():
+    """A trial whose state blows up ends there; the markers are held (finite residuals)."""
+
+    class Exploding:
+        def begin(self, rod, th, w, dt):
+            class Ctx:
+                def advance(self, u=None, f_ext=None, l_ext=None):
+                    return th + dt, w * 0 + 1e6
+
+            return Ctx()
+
+    model = F.ModelState(SPEC_ROD, np.ones(2), np.zeros(2))
+    th0 = np.full(10, np.pi / 2)
+    out, div = F.simulate_markers(model, Exploding(), th0, np.zeros(10), T[:5], np.zeros((5, 2)), TIP, DT)
+    assert div == 0.0
+    assert np.all(np.isfinite(out)) and np.all(out == out[0])
+
+
+# ---------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("u1,u2,x10,y10\n0,0,0,0.275\n", "missing column t"),
+        ("t,x10,y10\n0,0,0.275\n0.1,0,0.275\n", "missing torque columns u1..um"),
+        ("t,u2,x10,y10\n0,0,0,0.275\n", "missing column u1"),
+        ("t,u1,u2\n0,0,0\n", "no marker columns"),
+        ("t,u1,u2,x10\n0,0,0,0\n", "missing column y10 (column x10 needs it)"),
+        ("t,u1,u2,x@1.5,y@1.5\n0,0,0,0,0.275\n", "column x@1.5: the arc-length fraction must be in (0, 1]"),
+        ("t,u1,u2,x10,y10,pressure\n0,0,0,0,0.275,1\n", "column 6 is not one of t, u<j>"),
+        ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.002,0,0,0,0.275\n0.001,0,0,0,0.275\n",
+         "row 3 (line 4), column t: times must increase strictly"),
+        ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.001,0,0,nan,0.275\n", "row 2 (line 3), column x10: must be finite"),
+        ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.001,0,,0,0.275\n", "row 2 (line 3), column u2: not a number: empty"),
+        ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n", "needs at least 2 data rows"),
+    ],
+)
+def test_bad_csv_data_names_file_row_and_column(tmp_path, text, message):
+    path = tmp_path / "d.csv"
+    path.write_text(text)
+    with pytest.raises(DataError) as info:
+        F.load_data(path)
+    assert message in str(info.value) and str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_data_must_match_the_model(tmp_path, clean):
+    one = F.MeasuredData("d.csv", clean.t, clean.u[:, :1], clean.markers, clean.positions, clean.measured)
+    with pytest.raises(DataError, match=r"has 1 torque column\(s\) u1..u1 but the model has 2 actuator"):
+        F.check_data(one, SPEC_ROD)
+    far = F.MeasuredData("d.csv", clean.t, clean.u, (F.Marker("12", node=12),), clean.positions, clean.measured)
+    with pytest.raises(DataError, match="node 12 is not a node of the model"):
+        F.check_data(far, SPEC_ROD)
+
+
+@pytest.mark.parametrize(
+    "names, message",
+    [
+        ("", "name at least one parameter"),
+        ("model.EI,model.EI", "model.EI is given twice"),
+        ("model.E", "'model.E' is not a fittable parameter"),
+        ("model.N", "'model.N' is not a fittable parameter"),
+        ("actuators.gain.3", "actuator 3 is not in 1..m = 1..2"),
+    ],
+)
+def test_bad_parameter_names(names, message):
+    with pytest.raises(ParameterError, match=message.replace(".", r"\.")):
+        F.parse_parameters(names, SPEC_ROD)
+
+
+def test_parameter_scales_and_bounds(clean):
+    ps = {p.path: p for p in F.parse_parameters(
+        "model.EI,model.BI,model.rhoI,model.gravity.y,model.base.theta,actuators.gain.2,actuators.offset.1",
+        SPEC_ROD, clean)}
+    assert ps["model.EI"].scale == 0.14 and ps["model.EI"].lower == 0.0
+    assert ps["model.rhoI"].scale == pytest.approx(0.8 * (0.275 / 10) ** 2 / 12)
+    assert ps["model.gravity.y"].scale == 9.81 and ps["model.gravity.y"].lower == -np.inf
+    assert ps["model.base.theta"].scale == pytest.approx(np.pi / 2)
+    assert ps["actuators.gain.2"].spec_value == 1.0 and ps["actuators.gain.2"].lower == 0.0
+    assert ps["actuators.offset.1"].scale == pytest.approx(0.1 * np.max(np.abs(clean.u[:, 0])))
+
+
+# ---------------------------------------------------------------- command line
+def rodrun(*args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=300, env=ENV)
+
+
+@pytest.fixture()
+def files(tmp_path, clean, rng):
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(SPEC_YAML)
+    data = F.write_csv(noisy(clean, rng), tmp_path / "data.csv")
+    return spec, data
+
+
+def test_cli_fit_writes_report_fitted_spec_and_figure(tmp_path, files):
+    spec, data = files
+    out = tmp_path / "fit"
+    proc = rodrun("fit", spec, data, "--params", THREE, "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[0] == str(out)
+    assert "converged" in proc.stdout
+    report = json.loads((out / "fit.json").read_text())
+    for key in ("parameters", "correlation", "rms_residual", "samples", "iterations", "wall_time"):
+        assert key in report
+    assert set(report["parameters"]) == set(TRUTH)
+    for name, true in TRUTH.items():
+        entry = report["parameters"][name]
+        assert abs(entry["value"] - true) <= 3 * entry["stderr"]
+    assert report["correlation"]["model.EI"]["model.EI"] == 1.0
+    assert report["correlation"]["model.EI"]["model.rhoA"] == report["correlation"]["model.rhoA"]["model.EI"]
+    assert report["samples"] == len(T) and report["converged"] is True
+    # fitted.yaml: the input with the fitted values written in, valid for rodrun sim
+    from rodrun.spec import load_spec
+
+    fitted = load_spec(out / "fitted.yaml")
+    assert fitted.resolved.model.EI == report["parameters"]["model.EI"]["value"]
+    assert fitted.resolved.model.rhoA == report["parameters"]["model.rhoA"]["value"]
+    raw = yaml.safe_load((out / "fitted.yaml").read_text())
+    assert raw["observer"] == {"sensed_nodes": [10]} and raw["name"] == "fit10"  # the rest as written
+    assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_bad_data_exit_2_one_line_nothing_written(tmp_path, files):
+    spec, _ = files
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.001,0,0,0,oops\n")
+    out = tmp_path / "fit"
+    proc = rodrun("fit", spec, bad, "--params", THREE, "--out", out, cwd=tmp_path)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[0].startswith("data error:") and str(bad) in lines[0] and "row 2 (line 3), column y10" in lines[0]
+    assert not out.exists()
+    proc = rodrun("fit", spec, bad, "--params", "model.EJ", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 2 and not out.exists()
+
+
+def test_cli_not_converged_exit_3_without_fitted_spec(tmp_path, files):
+    spec, data = files
+    out = tmp_path / "fit"
+    proc = rodrun("fit", spec, data, "--params", THREE, "--out", out, "--max-evaluations", "1", cwd=tmp_path)
+    assert proc.returncode == 3, proc.stderr
+    assert "NOT CONVERGED" in proc.stdout
+    report = json.loads((out / "fit.json").read_text())
+    assert report["converged"] is False and "limit of 1 residual evaluations" in report["message"]
+    assert not (out / "fitted.yaml").exists() and (out / "fit.png").exists()
+
+
+def test_cli_refuses_a_used_out_directory(tmp_path, files):
+    spec, data = files
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "fit.json").write_text("{}")
+    proc = rodrun("fit", spec, data, "--params", THREE, "--out", out, cwd=tmp_path)
+    assert proc.returncode == 2 and "--out" in proc.stderr
