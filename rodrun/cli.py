@@ -411,56 +411,6 @@ def plot(
     _run_cli(body)
 
 
-# ----------------------------------------------------------------- fit
-def _fit_errors() -> None:
-    from .errors import DataError
-
-    _PREFIX.setdefault(DataError, "data error")
-
-
-_fit_errors()
-
-
-@app.command()
-def fit(
-    spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML): its model is fitted, its sim.method and "
-                                         "sim.dt simulate it.")],
-    data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
-                                         "x@<s>,y@<s> (arc-length fraction s); or a rodrun run.mcap.")],
-    params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
-                      "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
-                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
-    out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
-                                                "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
-    initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "
-                       "sample: the spec's plant.initial, straight at rest, or at rest in the static equilibrium "
-                       "under the first torque row.")] = "spec",
-    set_: SetOpt = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
-) -> None:
-    """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
-
-    Least squares of simulated vs measured marker positions (scipy trust-region reflective,
-    parameters scaled by their spec values; forward-difference sensitivities through the
-    model's integrator). Exit code 0 converged, 2 bad input (spec, data, --params, --out;
-    nothing written), 3 the optimizer did not converge (fit.json and fit.png say why; no
-    fitted.yaml), 1 internal or I/O error.
-    """
-
-    def body() -> int:
-        from .fit import report_lines, run_fit
-
-        progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
-        outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [], progress=progress)
-        print(outcome.out_dir)
-        if not quiet:
-            for line in report_lines(outcome):
-                print(f"  {line}")
-        return outcome.exit_code
-
-    _run_cli(body)
-
-
 # ------------------------------------------------- sweeps and the runs they leave
 def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, scheduler: str | None,
            resume: Path | None, logs: bool, quiet: bool) -> int:
