@@ -54,7 +54,7 @@ import signal
 import socket
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -265,7 +265,7 @@ def _label_part(path: str, value: Any, short_names: dict[str, str]) -> str:
         text = str(value)
     else:
         text = yaml_value(value)
-    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", f"{short_names[path]}_{text}").strip("_")
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{short_names[path]}_{text.replace('+', '')}").strip("_")
 
 
 def _short_names(paths: Sequence[str]) -> dict[str, str]:
@@ -456,9 +456,28 @@ class PointTask:
 
     index: int
     label: str
-    spec: Any  # ExperimentSpec
+    spec_yaml: str  # the resolved spec (rodrun.spec.dump_resolved): what a worker rebuilds the point from
     run_dir: str  # absolute
     logs: bool
+    spec: Any = None  # the validated Experiment itself, in-process only (never shipped to a worker)
+
+    def remote(self) -> "PointTask":
+        """The task as sent to another process: text only (a few kB), no live objects."""
+        return replace(self, spec=None)
+
+
+def _rebuild(spec_yaml: str):
+    """The Experiment of a resolved spec, checked to resolve to the same text (the validated point)."""
+    from . import spec as spec_mod
+
+    if hasattr(spec_mod, "experiment_from_yaml"):
+        exp = spec_mod.experiment_from_yaml(spec_yaml, "sweep point")
+    else:  # pragma: no cover - older spec module
+        exp = spec_mod.parse_spec(yaml.safe_load(spec_yaml), "sweep point")
+    if spec_mod.dump_resolved(exp) != spec_yaml:
+        raise SweepError("the point's resolved spec does not read back to itself in the worker "
+                         "(different rodrun versions on the workers?)")
+    return exp
 
 
 def run_point(task: PointTask, stop: Callable[[], bool] | None = None) -> dict:
@@ -474,7 +493,8 @@ def run_point(task: PointTask, stop: Callable[[], bool] | None = None) -> dict:
     if stop is not None and stop():
         return {**out, "status": "skipped", "message": "", "metrics": None, "elapsed": 0.0}
     try:
-        outcome = run_sim(task.spec, out=Path(task.run_dir), stop=stop, log=task.logs)
+        spec = task.spec if task.spec is not None else _rebuild(task.spec_yaml)
+        outcome = run_sim(spec, out=Path(task.run_dir), stop=stop, log=task.logs)
         end = outcome.result.end
         out.update(status=end.status, message=end.message, metrics=outcome.metrics)
     except KeyboardInterrupt:  # a second signal while a point was stopping (its log is closed by run_sim)
@@ -582,7 +602,7 @@ def _run_pool(tasks: Sequence[PointTask], on_result: Callable[[dict], None], sto
     flag = ctx.RawValue("b", 0)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(flag,))
     try:
-        pending = {pool.submit(_run_point_pool, t): t for t in tasks}
+        pending = {pool.submit(_run_point_pool, t.remote()): t for t in tasks}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -620,7 +640,7 @@ def _run_dask(tasks: Sequence[PointTask], on_result: Callable[[dict], None], sto
         event = Event(stop_name, client=client)
         futures = {}
         for t in tasks:
-            fut = client.submit(_run_point_dask, t, stop_name, key=f"rodrun-point-{stop_name[-32:]}-{t.index}",
+            fut = client.submit(_run_point_dask, t.remote(), stop_name, key=f"rodrun-point-{stop_name[-32:]}-{t.index}",
                                 pure=False, priority=-t.index)
             futures[fut] = t
         arrivals = as_completed(list(futures), loop=client.loop, raise_errors=False)
@@ -693,10 +713,15 @@ def default_sweep_dir(name: str, root: Path = SWEEPS_ROOT) -> Path:
 
 def _claim(out_dir: Path, explicit: bool) -> None:
     """Create/claim the sweep directory: a new or empty one (never a used one)."""
-    from .runner import check_out_dir
-
     if explicit:
-        check_out_dir(out_dir)
+        if out_dir.exists() and not out_dir.is_dir():
+            raise SweepError(f"--out {out_dir}: exists and is not a directory")
+        if out_dir.is_dir() and any(out_dir.iterdir()):
+            raise SweepError(f"--out {out_dir}: exists and is not empty (a sweep never writes into a used "
+                             "directory; --resume DIR continues a sweep)")
+        blocker = next((q for q in out_dir.parents if q.exists()), None)
+        if not out_dir.exists() and blocker is not None and not blocker.is_dir():
+            raise SweepError(f"--out {out_dir}: cannot create a directory under {blocker}, which is a file")
         out_dir.mkdir(parents=True, exist_ok=True)
     else:
         out_dir.mkdir(parents=True, exist_ok=False)
@@ -809,6 +834,8 @@ def _run_claimed(sweep: Sweep, specs: Sequence, out_dir: Path, explicit: bool, s
 def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, dict], stopping: _Interrupt, *,
                 workers: int | None, scheduler: str | None, logs: bool,
                 on_start: Callable[[int, int], None] | None, on_result: Callable[[dict], None] | None) -> SweepOutcome:
+    from .spec import dump_resolved
+
     results = dict(done)
     todo = []
     for p, spec in zip(sweep.points, specs):
@@ -817,7 +844,7 @@ def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, di
         run_dir = out_dir / p.label
         if run_dir.exists():  # a partial directory of an earlier, unfinished attempt of this point
             shutil.rmtree(run_dir)
-        todo.append(PointTask(p.index, p.label, spec, str(run_dir), logs))
+        todo.append(PointTask(p.index, p.label, dump_resolved(spec), str(run_dir), logs, spec))
     n_workers = 1 if scheduler else min(workers or _cpu_count(), max(1, len(todo)))
     executor = f"dask {scheduler}" if scheduler else "in-process" if n_workers == 1 else f"{n_workers} local processes"
     if on_start is not None:

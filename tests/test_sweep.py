@@ -1,0 +1,306 @@
+"""rodrun sweep: sweep files -> validated points -> in-process / local pool / Dask -> summary.
+
+The executors are checked against each other (identical summaries apart from the timing
+columns) and against an independent `run_sim` of the same point; resume, divergence, raising
+points, invalid points and SIGINT through real subprocesses.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rodrun.log import read_run
+from rodrun.runner import run_sim
+from rodrun.spec import load_spec
+from rodrun.sweep import (
+    TIMING_COLUMNS,
+    SweepError,
+    load_sweep,
+    read_summary,
+    resume_sweep,
+    run_sweep,
+    validate_points,
+    yaml_value,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+CIRCLE = ROOT / "configs" / "circle.yaml"
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+SHORT = {"sim.duration": 0.05, "metrics.window": [0.01, None]}  # 500 plant steps per point
+
+
+def write_sweep(tmp_path: Path, body: dict, name: str = "small.yaml") -> Path:
+    data = {"base": str(CIRCLE), "set": dict(SHORT), **body}
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def comparable(rows: list[dict]) -> list[dict]:
+    """Summary rows without the columns that may differ between executors (timing, paths, hosts)."""
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def rodrun(*args, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout, env=ENV)
+
+
+# ------------------------------------------------------------- sweep files
+@pytest.mark.parametrize("value", [0.1, 1e-05, 5e-05, 1e20, -2.5e-300, 0.0, 3, True, None, "pd", "1.0", "yes",
+                                   "null", [0.01, None], {"kind": "pd", "kp": 1600.0}])
+def test_yaml_value_reads_back_exactly(value):
+    assert yaml.safe_load(yaml_value(value)) == value
+    assert type(yaml.safe_load(yaml_value(value))) is type(value)
+
+
+def test_expansion_order_labels_seeds_and_generators(tmp_path):
+    path = write_sweep(tmp_path, {
+        "name": "study",
+        "grid": {"plant.scale.stiffness": {"logspace": [0.1, 10, 3]}, "controller.outer.kind": ["sliding_mode", "pd"]},
+        "zip": {"controller.rate_hz": [1000, 5000], "sensors.rate_hz": [500, 1000]},
+        "repeats": 2,
+    })
+    sw = load_sweep(path)
+    assert [a.path for a in sw.axes] == ["plant.scale.stiffness", "controller.outer.kind", "controller.rate_hz",
+                                         "sensors.rate_hz"]
+    assert sw.axes[0].values == (0.1, 1.0, 10.0)  # geomspace keeps the endpoints exact; 1.0 to rounding
+    assert len(sw.points) == 3 * 2 * 2 * 2
+    p = sw.points[5]  # stiffness 0.1, kind pd, zip row 0, repeat 1 (repeats innermost)
+    assert p.values == {"plant.scale.stiffness": 0.1, "controller.outer.kind": "pd", "controller.rate_hz": 1000,
+                        "sensors.rate_hz": 500, "repeat": 1, "seed": 1}  # circle.yaml has seed 0
+    assert p.label.startswith("0005-stiffness_0.1-kind_pd-")
+    assert len({q.label for q in sw.points}) == len(sw.points)
+    specs = validate_points(sw)
+    assert specs[5].controller.outer.kind == "pd" and specs[5].seed == 1
+    assert specs[5].plant.scale.stiffness == 0.1 and specs[5].controller.rate_hz == 1000
+    assert specs[5].name == f"study.{p.label}"
+    assert specs[5].sim.duration == 0.05  # the fixed `set`
+
+
+def test_random_axes_are_reproducible_and_in_range(tmp_path):
+    body = {"random": {"n": 50, "seed": 7, "axes": {"plant.scale.density": {"uniform": [0.9, 1.3]},
+                                                    "plant.scale.stiffness": {"log_uniform": [0.1, 10]}}}}
+    a, b = load_sweep(write_sweep(tmp_path, body, "a.yaml")), load_sweep(write_sweep(tmp_path, body, "b.yaml"))
+    da = [p.values["plant.scale.density"] for p in a.points]
+    assert da == [p.values["plant.scale.density"] for p in b.points]
+    assert len(da) == 50 and all(0.9 <= v < 1.3 for v in da)
+    ks = [p.values["plant.scale.stiffness"] for p in a.points]
+    assert all(0.1 <= v < 10 for v in ks) and min(ks) < 0.5 and max(ks) > 2  # spread over the decades
+    body["random"]["seed"] = 8
+    assert [p.values["plant.scale.density"] for p in load_sweep(write_sweep(tmp_path, body, "c.yaml")).points] != da
+
+
+@pytest.mark.parametrize("body, needle", [
+    ({"grid": {"plant.scale.stiffness": []}}, "grid.plant.scale.stiffness: needs at least one value"),
+    ({"zip": {"controller.rate_hz": [1000, 2000], "sim.dt": [1.0e-4]}}, "zip: lists must have equal lengths"),
+    ({"grid": {"sim.duration": [0.1]}}, "grid.sim.duration: the field is already set by set"),
+    ({"grid": {"seed": [1, 2]}, "repeats": 3}, "repeats: repeats set the seed"),
+    ({"grids": {}}, "grids: not a sweep key"),
+    ({"random": {"n": 3, "axes": {"plant.scale.density": {"gauss": [1, 2]}}}}, "random.axes.plant.scale.density"),
+    ({"grid": {"plant.scale.stiffness": {"logspace": [0, 10, 3]}}}, "logspace needs start and stop > 0"),
+    ({"base": "missing.yaml"}, "base: spec file"),
+])
+def test_malformed_sweep_files_name_the_key(tmp_path, body, needle):
+    with pytest.raises(SweepError, match=None) as err:
+        load_sweep(write_sweep(tmp_path, body))
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_invalid_point_rejects_the_sweep_before_anything_runs(tmp_path):
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [1.0, -0.5, 2.0, -1.0]}})
+    out = tmp_path / "out"
+    proc = rodrun("sweep", path, "--out", out, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "point 1 (plant.scale.stiffness=-0.5)" in lines[0] and "plant.scale.stiffness" in lines[0]
+    assert "1 more invalid point" in lines[0] and "nothing was run" in lines[0]
+    assert not out.exists() and not (tmp_path / "runs").exists()
+    # an axis over a field that does not exist: the same, naming the path
+    bad = write_sweep(tmp_path, {"grid": {"plant.scale.stifness": [1.0]}}, "typo.yaml")
+    proc = rodrun("sweep", bad, "--out", out, cwd=tmp_path)
+    assert proc.returncode == 2 and "point 0" in proc.stderr and "stifness" in proc.stderr
+    assert not out.exists()
+
+
+# --------------------------------------------------------------- executors
+@pytest.fixture(scope="module")
+def small_sweep(tmp_path_factory):
+    """4 points: stiffness x outer-loop kind (a kind switch: the SMC's alpha/k/c are dropped for PD)."""
+    d = tmp_path_factory.mktemp("small")
+    return write_sweep(d, {"name": "small", "grid": {"plant.scale.stiffness": [0.5, 1.0],
+                                                     "controller.outer.kind": ["sliding_mode", "pd"]}})
+
+
+@pytest.fixture(scope="module")
+def serial(small_sweep, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial") / "sweep"
+    outcome = run_sweep(load_sweep(small_sweep), out, workers=1)
+    return outcome, read_summary(out)
+
+
+def test_serial_sweep_matches_an_independent_run_of_each_point(serial, tmp_path):
+    outcome, rows = serial
+    assert outcome.exit_code == 0 and outcome.counts() == {"completed": 4}
+    assert [r["controller.outer.kind"] for r in rows] == ["sliding_mode", "pd", "sliding_mode", "pd"]
+    assert [r["plant.scale.stiffness"] for r in rows] == [0.5, 0.5, 1.0, 1.0]
+    # the same point run on its own (the `rodrun sim --set` path) gives the same metrics
+    point = outcome.sweep.points[3]
+    alone = run_sim(load_spec(CIRCLE, [f"{k}={yaml_value(v)}" for k, v in SHORT.items()]
+                              + ["plant.scale.stiffness=1.0", "controller.outer.kind=pd"]), out=tmp_path / "alone")
+    assert rows[3]["tip_error_rms"] == alone.metrics["tip_error_rms"]
+    assert rows[3]["torque_rms"] == alone.metrics["torque_rms"]
+    assert rows[3]["status"] == "completed" and rows[3]["steps"] == 500
+    # the point's own run directory: a normal run (log, resolved spec, metrics)
+    run_dir = outcome.out_dir / point.label
+    assert json.loads((run_dir / "metrics.json").read_text())["tip_error_rms"] == rows[3]["tip_error_rms"]
+    logged = read_run(run_dir / "run.mcap")
+    assert logged.end.status == "completed" and logged.info.name == f"small.{point.label}"
+    assert load_spec(run_dir / "spec.resolved.yaml").controller.outer.kind == "pd"
+    # the CSV says the same as the parquet file
+    with open(outcome.out_dir / "summary.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [float(r["tip_error_rms"]) for r in table] == [r["tip_error_rms"] for r in rows]
+    assert (outcome.out_dir / "sweep.yaml").read_text() == Path(outcome.sweep.source).read_text()
+
+
+def test_local_pool_gives_the_same_summary(serial, small_sweep, tmp_path):
+    out = tmp_path / "pool"
+    outcome = run_sweep(load_sweep(small_sweep), out, workers=2)
+    assert outcome.executor == "2 local processes" and outcome.exit_code == 0
+    assert comparable(read_summary(out)) == comparable(serial[1])
+
+
+def test_dask_cluster_gives_the_same_summary(serial, small_sweep, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        outcome = run_sweep(load_sweep(small_sweep), tmp_path / "dask", scheduler=cluster.scheduler_address)
+        with distributed.Client(cluster.scheduler_address) as client:
+            worker_pids = set(client.run(os.getpid).values())
+    assert outcome.executor.startswith("dask") and outcome.exit_code == 0
+    assert os.getpid() not in worker_pids and len(worker_pids) == 2  # separate processes ran the points
+    assert comparable(read_summary(tmp_path / "dask")) == comparable(serial[1])
+
+
+def test_no_logs_keeps_only_metrics_with_the_same_values(serial, small_sweep, tmp_path):
+    outcome = run_sweep(load_sweep(small_sweep), tmp_path / "nolog", workers=1, logs=False)
+    for p in outcome.sweep.points:
+        d = outcome.out_dir / p.label
+        assert sorted(f.name for f in d.iterdir()) == ["metrics.json", "spec.resolved.yaml"]
+    assert comparable(read_summary(tmp_path / "nolog")) == comparable(serial[1])
+
+
+# ------------------------------------------------- results that are not "completed"
+def test_diverging_and_raising_points_are_results(tmp_path, monkeypatch):
+    # a tiny divergence bound: the transient from the straight start exceeds it within a few ticks
+    path = write_sweep(tmp_path, {"grid": {"sim.divergence_bound": [1.0e5, 1.0], "plant.scale.density": [1.0, 1.2]}})
+    import rodrun.runner as runner
+
+    original = runner.run_sim
+
+    def flaky(spec, **kwargs):  # the point with density 1.2 and the large bound raises an unexpected error
+        if spec.plant.scale.density == 1.2 and spec.sim.divergence_bound == 1.0e5:
+            raise RuntimeError("disk on fire")
+        return original(spec, **kwargs)
+
+    monkeypatch.setattr(runner, "run_sim", flaky)
+    outcome = run_sweep(load_sweep(path), tmp_path / "out", workers=1)
+    rows = read_summary(tmp_path / "out")
+    assert [r["status"] for r in rows] == ["completed", "error", "diverged", "diverged"]
+    assert rows[1]["message"] == "RuntimeError: disk on fire" and rows[1]["tip_error_rms"] is None
+    assert "state left the bound |theta_dot| <= 1 rad/s" in rows[2]["message"]
+    assert rows[2]["sim_time"] < 0.05
+    assert outcome.exit_code == 1  # a point raised
+    assert read_run(outcome.out_dir / outcome.sweep.points[2].label / "run.mcap").end.status == "diverged"
+
+
+def test_resume_runs_only_the_unfinished_points(tmp_path):
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1]}})
+    out = tmp_path / "out"
+    finished = []
+    first = run_sweep(load_sweep(path), out, workers=1, on_result=lambda r: finished.append(r["index"]),
+                      stop=lambda: len(finished) >= 2)
+    assert first.exit_code == 130 and finished == [0, 1]
+    assert [r["index"] for r in read_summary(out)] == [0, 1]  # a consistent summary of what finished
+    stamps = {i: (out / first.sweep.points[i].label / "metrics.json").stat().st_mtime_ns for i in (0, 1)}
+    (out / first.sweep.points[2].label).mkdir()  # a half-made directory of a point that never finished
+    (out / first.sweep.points[2].label / "run.mcap").write_bytes(b"junk")
+    ran = []
+    second = resume_sweep(out, on_result=lambda r: ran.append(r["index"]), workers=1)
+    assert ran == [2, 3] and second.skipped == 2 and second.exit_code == 0
+    rows = read_summary(out)
+    assert [r["index"] for r in rows] == [0, 1, 2, 3] and {r["status"] for r in rows} == {"completed"}
+    assert {i: (out / first.sweep.points[i].label / "metrics.json").stat().st_mtime_ns for i in (0, 1)} == stamps
+    assert read_run(out / first.sweep.points[2].label / "run.mcap").end.status == "completed"
+    again = resume_sweep(out, workers=1)  # nothing left to do
+    assert again.ran == 0 and again.skipped == 4
+
+
+def test_resume_refuses_a_changed_base_spec(tmp_path):
+    base = tmp_path / "base.yaml"
+    base.write_text(CIRCLE.read_text())
+    path = write_sweep(tmp_path, {"base": str(base), "grid": {"plant.scale.stiffness": [0.9, 1.0]}})
+    out = tmp_path / "out"
+    run_sweep(load_sweep(path), out, workers=1)
+    base.write_text(CIRCLE.read_text().replace("radius: 0.03", "radius: 0.02"))
+    with pytest.raises(SweepError, match="point 0 .* was run from a different spec"):
+        resume_sweep(out, workers=1)
+
+
+def test_out_must_be_new_or_empty_and_resume_needs_a_sweep_dir(tmp_path):
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [1.0]}})
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "x").write_text("x")
+    proc = rodrun("sweep", path, "--out", used, cwd=tmp_path)
+    assert proc.returncode == 2 and "not empty" in proc.stderr
+    proc = rodrun("sweep", "--resume", tmp_path / "nowhere", cwd=tmp_path)
+    assert proc.returncode == 2 and "not a sweep directory" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+# ------------------------------------------------------------------ Ctrl-C
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
+    path = write_sweep(tmp_path, {"set": {"sim.duration": 1.0, "metrics.window": [0.01, None]},
+                                  "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}})
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sweep", str(path), "--out", str(out), "-j", workers],
+                            cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = out / "results.jsonl"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not (journal.exists() and journal.read_text().count("\n") >= 1):
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    time.sleep(0.3)  # the next point(s) are running now
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "--resume" in stdout
+    rows = read_summary(out)
+    with open(out / "summary.csv", newline="") as f:
+        assert [int(r["index"]) for r in csv.DictReader(f)] == [r["index"] for r in rows]
+    assert 1 <= len(rows) < 6
+    assert rows[0]["status"] == "completed" and math.isfinite(rows[0]["tip_error_rms"])
+    stopped = [r for r in rows if r["status"] == "interrupted"]
+    assert stopped, rows  # the point(s) running at the signal ended cleanly, not lost
+    for r in stopped:
+        logged = read_run(out / r["point"] / "run.mcap")  # finalized: the strict reader accepts it
+        assert logged.end.status == "interrupted" and logged.end.sim_time < 1.0
+    finished = {r["point"] for r in rows}
+    started = {d.name for d in out.iterdir() if d.is_dir() and d.name != "figures"}
+    assert started == finished  # no directory of a point that is not in the summary
