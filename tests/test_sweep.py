@@ -304,3 +304,24 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     finished = {r["point"] for r in rows}
     started = {d.name for d in out.iterdir() if d.is_dir() and d.name != "figures"}
     assert started == finished  # no directory of a point that is not in the summary
+
+
+# ----------------------------------------------------------------- figures
+def test_plot_sweep_figures(serial, tmp_path):
+    from rodrun.sweep_plot import plot_sweep
+
+    # one numeric axis (stiffness) and a categorical one (kind): lines, one per kind
+    paths = plot_sweep(serial[0].out_dir, out=tmp_path / "lines")
+    assert [p.name for p in paths] == ["tip_error_rms_lines.png"]
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # two numeric axes, with diverged cells: a heatmap; SVG by --format through the CLI
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.5, 1.0], "sim.divergence_bound": [1.0, 1.0e5]}})
+    out = tmp_path / "grid"
+    run_sweep(load_sweep(path), out, workers=1)
+    proc = rodrun("plot", out, "--format", "svg", "--metric", "torque_rms", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert Path(proc.stdout.strip()) == out / "figures" / "torque_rms_heatmap.svg"
+    assert "<svg" in (out / "figures" / "torque_rms_heatmap.svg").read_text()[:500]
+    proc = rodrun("plot", out, "--metric", "tip_eror_rms", cwd=tmp_path)
+    assert proc.returncode == 2 and "tip_eror_rms" in proc.stderr and "tip_error_rms" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
