@@ -13,7 +13,7 @@ import argparse
 
 from rodrun.metrics import metrics_from_run
 from rodrun.sim import simulate
-from rodrun.spec import build_experiment, dump_resolved, load_spec
+from rodrun.spec import dump_resolved, load_spec
 
 VARIANTS = {
     "base": [],
@@ -34,7 +34,7 @@ def main() -> None:
     results = {}
     for name, extra in VARIANTS.items():
         spec = load_spec(args.spec, args.overrides + extra)
-        res = simulate(build_experiment(spec), name=spec.name, spec_yaml=dump_resolved(spec))
+        res = simulate(spec, name=spec.name, spec_yaml=dump_resolved(spec))
         results[name] = metrics_from_run(res)
     base = results["base"]
     print(f"{'metric':<22}" + "".join(f"{v:>16}" for v in VARIANTS))

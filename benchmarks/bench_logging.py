@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rodrun.log import McapSink, read_run
 from rodrun.sim import simulate
-from rodrun.spec import build_experiment, dump_resolved, load_spec
+from rodrun.spec import dump_resolved, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.duration is not None:
         overrides.append(f"sim.duration={args.duration}")
     spec = load_spec(args.config, overrides)
-    exp = build_experiment(spec)
+    exp = spec
     spec_yaml = dump_resolved(spec)
     print(f"experiment: {args.config} {' '.join(overrides)}  duration {exp.duration} s, dt {exp.dt} s, "
           f"N plant/model {exp.plant.N}/{exp.model.N}, log_every {exp.log_every}")

@@ -68,12 +68,12 @@ def bench_replay(mcap: Path, tmp: Path) -> None:
 
 def bench_live(spec_path: Path, duration: float, tmp: Path) -> None:
     from rodrun.sim import simulate
-    from rodrun.spec import build_experiment, load_spec
+    from rodrun.spec import load_spec
     from rodrun.viz import RerunSink
 
     spec = load_spec(spec_path, [f"sim.duration={duration}"])
-    exp = build_experiment(spec)
-    simulate(build_experiment(load_spec(spec_path, ["sim.duration=0.01"])), [])  # warm-up (jit, caches)
+    exp = spec
+    simulate(load_spec(spec_path, ["sim.duration=0.01"]), [])  # warm-up (jit, caches)
 
     def without() -> None:
         simulate(exp, [], name=spec.name)

@@ -75,7 +75,10 @@ def outer_loop(outer: _Law, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray
 
     e = y - r, e_dot = y_dot - r_dot (m,), from the measured output.
     """
-    return outer.law(e, e_dot, r_ddot)
+    law = getattr(outer, "law", None)
+    if law is None:
+        raise TypeError(f"no outer-loop law: {type(outer).__name__} has no law(e, e_dot, r_ddot) method")
+    return law(e, e_dot, r_ddot)
 
 
 def damped_pseudo_inverse(J: np.ndarray, residual: np.ndarray, beta: float) -> np.ndarray:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, fields as dc_fields
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Strict, Tag, field_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Strict, Tag, field_validator, model_validator
 
 from . import references as _refs
 from .control import OUTER_LOOPS, SlidingMode
@@ -242,6 +242,12 @@ class Disturbance(Section):
     t_start: Float = Field(0.0, ge=0, description="Start time, s.")
     t_end: Float = Field(description="End time (exclusive), s; after t_start.")
 
+    @model_validator(mode="after")
+    def _ordered(self) -> "Disturbance":
+        if not self.t_end > self.t_start:
+            raise ValueError(f"t_end {self.t_end} s must be after t_start = {self.t_start} s")
+        return self
+
 
 Reference = union_of(tuple(_refs.REFERENCES.values()), "circle")
 
@@ -261,9 +267,16 @@ class Sim(Section):
 class Metrics(Section):
     """Which part of the run the tracking metrics cover."""
 
-    window: tuple[Float, Float | None] = Field(
+    window: tuple[Annotated[Float, Field(ge=0)], Float | None] = Field(
         (0.3, None), description="Metrics time window [start, end], s; end null = end of the run (default: after the transient)."
     )
+
+    @field_validator("window")
+    @classmethod
+    def _ordered(cls, window: tuple) -> tuple:
+        if window[1] is not None and not window[1] > window[0]:
+            raise ValueError(f"end {window[1]} s must be after start {window[0]} s")
+        return window
 
 
 class Log(Section):
@@ -309,23 +322,22 @@ class Resolved:
         return self.model.m
 
     def summary(self) -> dict[str, Any]:
-        """The derived values a user wants to see (rodrun validate)."""
-        p, mdl = self.plant, self.model
-        return {
-            "model.actuators": list(mdl.actuators),
-            "plant": {"EI": p.EI, "BI": p.BI, "rhoA": p.rhoA, "rhoI": p.rhoI, "L": p.L, "N": p.N,
-                      "base": list(p.base), "actuators": list(p.actuators), "gravity": list(p.gravity)},
-            "observer.sensed_nodes": list(self.sensed_model),
-            "sensed plant nodes": list(self.sensed_plant),
-            "output node (model, plant)": [self.output_node_model, self.output_node_plant],
-            "disturbance plant nodes": list(self.disturbance_nodes),
-            "torque_limit": None if self.torque_limit is None else list(self.torque_limit),
-            "plant steps": self.n_steps,
-            "control period (s)": self.control_dt,
-            "plant steps per control tick": self.substeps,
-            "control ticks": self.n_ticks,
-            "control ticks per sensor sample": self.sensor_every,
-        }
+        """The derived values as plain data (rodrun validate prints them)."""
+        out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
+               "model.actuators": self.model.actuators}
+        out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
+        return _plain(out)
+
+
+_NOT_SHOWN = ("model", "plant", "reference", "plant_theta0", "plant_theta_dot0", "observer_theta0", "observer_theta_dot0")
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
 
 
 class Experiment(Section):
@@ -367,13 +379,22 @@ class Experiment(Section):
         return self._resolved
 
     def replace(self, **changes: Any) -> "Experiment":
-        """A validated copy with top-level fields changed (dotted changes: rodrun.spec.load_spec's overrides)."""
-        return type(self).model_validate({**dict(self), **changes})
+        """A validated copy with top-level fields changed (for dotted paths: rodrun.spec.load's overrides)."""
+        return replace(self, **changes)
 
 
-def replace(section: BaseModel, **changes: Any) -> BaseModel:
-    """A validated copy of any section with some fields changed."""
-    return type(section).model_validate({**dict(section), **changes})
+def replace(section: Any, **changes: Any) -> Any:
+    """A validated copy of an experiment or any of its sections with some fields changed.
+
+    Raises SpecError listing every problem (as loading a spec file does)."""
+    from pydantic import ValidationError
+
+    from .spec import format_validation_error
+
+    try:
+        return type(section).model_validate({**dict(section), **changes})
+    except ValidationError as err:
+        raise SpecError(format_validation_error(err)) from None
 
 
 # --------------------------------------------------------------- resolution
@@ -428,200 +449,141 @@ def initial_state(rod: RodParams, ic: Any, where: str) -> tuple[np.ndarray, np.n
     return vec(ic.theta, "theta"), vec(ic.theta_dot, "theta_dot")
 
 
-class _Errors:
+class _Errors(list):
     """Collects every cross-field error of one experiment (reported together)."""
-
-    def __init__(self) -> None:
-        self.items: list[str] = []
 
     def __call__(self, fn, *args, **kwargs):
         """fn(*args) or None, recording its SpecError/ParameterError."""
         try:
             return fn(*args, **kwargs)
         except (SpecError, ParameterError) as err:
-            self.items.append(str(err))
+            self.append(str(err))
+            return None
+
+    def places(self, values: tuple, N: int, where: str) -> tuple[int, ...] | None:
+        """Distinct link/node numbers of placements on a rod of N links, or None (errors recorded)."""
+        nums = [self(place, v, N, f"{where}[{i}]") for i, v in enumerate(values)]
+        if None in nums:
+            return None
+        if len(set(nums)) != len(nums):
+            self.append(f"{where}: {list(values)} map to the same link/node twice on N = {N}: {nums}")
+            return None
+        return tuple(nums)
+
+    def rod(self, section: str, **kwargs) -> RodParams | None:
+        try:
+            return RodParams(**kwargs)
+        except ParameterError as err:  # 'N must be ...' -> 'model.N: must be ...'
+            head, _, rest = str(err).partition(" ")
+            field = head.rstrip(":")
+            self.append(f"{section}.{field}: {rest}" if field.isidentifier() else f"{section}: {err}")
             return None
 
 
-def _rod(errors: _Errors, section: str, **kwargs) -> RodParams | None:
-    try:
-        return RodParams(**kwargs)
-    except ParameterError as err:
-        text = str(err)  # 'N must be ...' / 'actuators: link 25 ...' -> 'model.N: must be ...'
-        head, _, rest = text.partition(" ")
-        field = head.rstrip(":")
-        errors.items.append(f"{section}.{field}: {rest}" if field.isidentifier() else f"{section}: {text}")
-        return None
-
-
-def _plant_rod(errors: _Errors, exp: Experiment, model: RodParams) -> RodParams | None:
+def _plant_rod(err: _Errors, exp: Experiment, model: RodParams) -> RodParams | None:
     p, s, m = exp.plant, exp.plant.scale, exp.model
     for name, factor in (("EI", "stiffness"), ("BI", "damping"), ("rhoA", "density"), ("rhoI", "density")):
         if getattr(p, name) is not None and getattr(s, factor) != 1.0:
-            errors.items.append(
-                f"plant.{name}: set outright ({getattr(p, name)}) while plant.scale.{factor} = {getattr(s, factor)};"
-                f" set plant.scale.{factor} to 1 or drop plant.{name}")
+            err.append(f"plant.{name}: set outright ({getattr(p, name)}) while plant.scale.{factor} = "
+                       f"{getattr(s, factor)}; set plant.scale.{factor} to 1 or drop plant.{name}")
     N = model.N if p.N is None else p.N
-    if p.actuators is not None:
-        acts = [errors(place, a, N, f"plant.actuators[{i}]") for i, a in enumerate(p.actuators)]
-        if len(p.actuators) != model.m:
-            errors.items.append(f"plant.actuators: {list(p.actuators)} has {len(p.actuators)} links "
-                                f"but model.actuators has {model.m}")
-            return None
-    else:  # the model's placements on the plant: same words/fractions, integers by arc-length
-        acts = [_same_place(a, model.N, N) if isinstance(a0, int) else place(a0, N, "plant.actuators")
-                for a, a0 in zip(model.actuators, m.actuators)]
-    if None in acts:
+    if p.actuators is not None and len(p.actuators) != model.m:
+        err.append(f"plant.actuators: {list(p.actuators)} has {len(p.actuators)} links but model.actuators has {model.m}")
         return None
-    if len(set(acts)) != len(acts):
-        errors.items.append(f"plant.actuators: {list(p.actuators or m.actuators)} map to the same link twice "
-                            f"on N = {N}: {acts}")
+    # null: the model's placements on the plant (words and fractions as such, numbers by arc length)
+    acts = p.actuators or tuple(a0 if not isinstance(a0, int) else a / model.N for a, a0 in zip(model.actuators, m.actuators))
+    acts = err.places(acts, N, "plant.actuators")
+    if acts is None:
         return None
-    return _rod(
-        errors, "plant",
-        EI=p.EI if p.EI is not None else m.EI * s.stiffness,
-        BI=p.BI if p.BI is not None else m.BI * s.damping,
+    return err.rod(
+        "plant", L=m.L if p.L is None else p.L, N=N, actuators=acts,
+        EI=p.EI if p.EI is not None else m.EI * s.stiffness, BI=p.BI if p.BI is not None else m.BI * s.damping,
         rhoA=p.rhoA if p.rhoA is not None else m.rhoA * s.density,
         rhoI=p.rhoI if p.rhoI is not None else m.rhoI * s.density,
-        L=m.L if p.L is None else p.L, N=N,
-        base=model.base if p.base is None else p.base.pose(),
-        actuators=tuple(acts), gravity=model.gravity if p.gravity is None else p.gravity,
-    )
+        base=model.base if p.base is None else p.base.pose(), gravity=model.gravity if p.gravity is None else p.gravity)
 
 
 def resolve(exp: Experiment) -> Resolved:
     """Every derived value and cross-field check of an experiment; SpecError lists all problems."""
     from .integrate import METHODS
 
-    errors = _Errors()
-    m_, c, sim = exp.model, exp.controller, exp.sim
+    err = _Errors()
+    m_, c, sim, out = exp.model, exp.controller, exp.sim, exp.controller.output
     if sim.method not in METHODS:
-        errors.items.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
-
+        err.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
     # --- rods
-    acts = [errors(place, a, m_.N, f"model.actuators[{i}]") for i, a in enumerate(m_.actuators)]
-    model = plant = None
-    if None not in acts:
-        if len(set(acts)) != len(acts):
-            errors.items.append(f"model.actuators: {list(m_.actuators)} map to the same link twice on N = {m_.N}: {acts}")
-        else:
-            model = _rod(errors, "model", EI=m_.EI, BI=m_.BI, rhoA=m_.rhoA, rhoI=m_.rhoI, L=m_.L, N=m_.N,
-                         base=m_.base.pose(), actuators=tuple(acts), gravity=m_.gravity)
-    if model is not None:
-        plant = _plant_rod(errors, exp, model)
-
+    acts = err.places(m_.actuators, m_.N, "model.actuators")
+    model = acts and err.rod("model", EI=m_.EI, BI=m_.BI, rhoA=m_.rhoA, rhoI=m_.rhoI, L=m_.L, N=m_.N,
+                             base=m_.base.pose(), actuators=acts, gravity=m_.gravity)
+    plant = model and _plant_rod(err, exp, model)
     # --- time grid
     n_steps = _steps(sim.duration, sim.dt)
     if sim.dt > sim.duration:
-        errors.items.append(f"sim.dt: step {sim.dt:g} s is longer than sim.duration = {sim.duration:g} s")
+        err.append(f"sim.dt: step {sim.dt:g} s is longer than sim.duration = {sim.duration:g} s")
     elif n_steps is None:
-        errors.items.append(f"sim.duration: {sim.duration:g} s is not a whole number of steps sim.dt = {sim.dt:g} s")
-    substeps = 1
-    if c.rate_hz is not None:
-        substeps = _steps(1.0 / c.rate_hz, sim.dt)
-        if substeps is None:
-            errors.items.append(f"controller.rate_hz: period 1/{c.rate_hz:g} s is not a whole number of plant steps "
-                                f"(sim.dt = {sim.dt:g} s)")
+        err.append(f"sim.duration: {sim.duration:g} s is not a whole number of steps sim.dt = {sim.dt:g} s")
+    substeps = 1 if c.rate_hz is None else _steps(1.0 / c.rate_hz, sim.dt)
+    if substeps is None:
+        err.append(f"controller.rate_hz: period 1/{c.rate_hz:g} s is not a whole number of plant steps "
+                   f"(sim.dt = {sim.dt:g} s)")
     control_dt = (substeps or 1) * sim.dt
-    sensor_every = 1
-    if exp.sensors.rate_hz is not None:
-        sensor_every = _steps(1.0 / exp.sensors.rate_hz, control_dt)
-        if sensor_every is None:
-            errors.items.append(f"sensors.rate_hz: {exp.sensors.rate_hz:g} Hz must divide the control rate "
-                                f"{1.0 / control_dt:g} Hz (a whole number >= 1 of control ticks per sample)")
-    if exp.metrics.window[1] is not None and not exp.metrics.window[1] > exp.metrics.window[0]:
-        errors.items.append(f"metrics.window: end {exp.metrics.window[1]} s must be after start {exp.metrics.window[0]} s")
-    if exp.metrics.window[0] < 0:
-        errors.items.append(f"metrics.window: start {exp.metrics.window[0]} s must be >= 0")
-
-    # --- controller
-    out = c.output
+    sensor_every = 1 if exp.sensors.rate_hz is None else _steps(1.0 / exp.sensors.rate_hz, control_dt)
+    if sensor_every is None:
+        err.append(f"sensors.rate_hz: {exp.sensors.rate_hz:g} Hz must divide the control rate "
+                   f"{1.0 / control_dt:g} Hz (a whole number >= 1 of control ticks per sample)")
+    # --- controller and placements
     if out.kind == "node_position" and out.node is None:
-        errors.items.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
+        err.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
     if out.kind != "node_position" and out.node is not None:
-        errors.items.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
-    limit = None
-    if model is not None:
+        err.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
+    limit = sensed = out_model = out_plant = sensed_plant = None
+    if model:
         if out.m != model.m:
-            errors.items.append(f"controller.output: {out.kind} has {out.m} components but model.actuators has "
-                                f"{model.m} links (the output and the actuators must be as many)")
-        if isinstance(c.torque_limit, float):
-            limit = (c.torque_limit,) * model.m
-        elif c.torque_limit is not None:
-            limit = tuple(c.torque_limit)
-            if len(limit) != model.m:
-                errors.items.append(f"controller.torque_limit: needs 1 or {model.m} values (one per actuator), "
-                                    f"got {list(limit)}")
-
-    # --- placements on the rods
-    sensed = out_model = out_plant = sensed_plant = None
-    if model is not None:
-        sensed = [errors(place, s, model.N, f"observer.sensed_nodes[{i}]") for i, s in enumerate(exp.observer.sensed_nodes)]
-        if None not in sensed and len(set(sensed)) != len(sensed):
-            errors.items.append(f"observer.sensed_nodes: duplicate nodes {sensed} (from {list(exp.observer.sensed_nodes)})")
+            err.append(f"controller.output: {out.kind} has {out.m} components but model.actuators has "
+                       f"{model.m} links (the output and the actuators must be as many)")
+        limit = (c.torque_limit,) * model.m if isinstance(c.torque_limit, float) else c.torque_limit
+        if limit is not None and len(limit) != model.m:
+            err.append(f"controller.torque_limit: needs 1 or {model.m} values (one per actuator), got {list(limit)}")
+        sensed = err.places(exp.observer.sensed_nodes, model.N, "observer.sensed_nodes")
         if not (out.kind == "node_position" and out.node is None):
-            out_model = errors(out.node_on, model.N)
-    dist_nodes: list[int | None] = []
-    for i, d in enumerate(exp.disturbances):
-        if not d.t_end > d.t_start:
-            errors.items.append(f"disturbances[{i}].t_end: {d.t_end} s must be after t_start = {d.t_start} s")
-        if plant is not None:
-            dist_nodes.append(errors(place, d.node, plant.N, f"disturbances[{i}].node"))
-    if plant is not None and sensed is not None and None not in sensed:
+            out_model = err(out.node_on, model.N)
+    dist_nodes = tuple(err(place, d.node, plant.N, f"disturbances[{i}].node")
+                       for i, d in enumerate(exp.disturbances)) if plant else ()
+    if plant and sensed:
         sensed_plant = tuple(_same_place(s, model.N, plant.N) for s in sensed)
-    if plant is not None and out_model is not None:
+    if plant and out_model:
         out_plant = _same_place(out_model, model.N, plant.N)
-
     # --- initial states and the reference
     warnings: list[str] = []
-    reference = th0 = w0 = eth0 = ew0 = None
-    if plant is not None:
-        th0w0 = errors(initial_state, plant, exp.plant.initial, "plant.initial")
-        if th0w0 is not None:
-            th0, w0 = th0w0
-    if model is not None:
-        e = errors(initial_state, model, exp.observer.initial, "observer.initial")
-        if e is not None:
-            eth0, ew0 = e
-    ref = exp.reference
+    th0w0 = plant and err(initial_state, plant, exp.plant.initial, "plant.initial")
+    eth0ew0 = model and err(initial_state, model, exp.observer.initial, "observer.initial")
+    ref = reference = exp.reference
     if ref.angle is None and out.m == 3:
-        errors.items.append(f"reference.angle: output {out.kind} needs a tip-angle set-point (rad), got null")
+        err.append(f"reference.angle: output {out.kind} needs a tip-angle set-point (rad), got null")
     elif ref.angle is not None and out.m == 2:
-        errors.items.append(f"reference.angle: only used with output tip_pose, got {ref.angle!r} with {out.kind}")
-    elif plant is not None and th0 is not None and out_plant is not None and model is not None:
-        reference = ref
+        err.append(f"reference.angle: only used with output tip_pose, got {ref.angle!r} with {out.kind}")
+    elif th0w0 and out_plant:
         if ref.ramp_in is not None:
             from .outputs import OutputMap
 
-            start = OutputMap(plant, out_plant, out.m == 3).value(th0)
-            reference = errors(_refs.RampIn, ref, start=tuple(float(v) for v in start), duration=ref.ramp_in)
+            start = OutputMap(plant, out_plant, out.m == 3).value(th0w0[0])
+            reference = err(_refs.RampIn, ref, start=tuple(float(v) for v in start), duration=ref.ramp_in)
         if reference is not None and n_steps is not None:
-            errors(_check_reachable, reference, plant, out_plant, sim.duration, control_dt)
-        if out_model is not None:
-            distal = [a for a in model.actuators if a > out_model]
-            if distal:
-                warnings.append(f"controller.output: actuator links {distal} lie distal of the output node {out_model}"
-                                " (non-collocated: such loops diverged within milliseconds when measured)")
-
-    if errors.items:
-        raise SpecError(_listed(errors.items))
-    n_ticks = n_steps // substeps
+            err(_check_reachable, reference, plant, out_plant, sim.duration, control_dt)
+        distal = [a for a in model.actuators if a > out_model]
+        if distal:
+            warnings.append(f"controller.output: actuator links {distal} lie distal of the output node {out_model}"
+                            " (non-collocated: such loops diverged within milliseconds when measured)")
+    if err:
+        raise SpecError("\n".join(err))
     return Resolved(
-        model=model, plant=plant, sensed_model=tuple(sensed), sensed_plant=sensed_plant,
-        output_node_model=out_model, output_node_plant=out_plant, disturbance_nodes=tuple(dist_nodes),
-        torque_limit=limit, n_steps=n_steps, substeps=substeps, control_dt=control_dt, n_ticks=n_ticks,
-        sensor_every=sensor_every, reference=reference,
-        plant_theta0=tuple(th0), plant_theta_dot0=tuple(w0), observer_theta0=tuple(eth0), observer_theta_dot0=tuple(ew0),
-        warnings=tuple(warnings),
-    )
+        model=model, plant=plant, sensed_model=sensed, sensed_plant=sensed_plant, output_node_model=out_model,
+        output_node_plant=out_plant, disturbance_nodes=dist_nodes, torque_limit=limit, n_steps=n_steps,
+        substeps=substeps, control_dt=control_dt, n_ticks=n_steps // substeps, sensor_every=sensor_every,
+        reference=reference, plant_theta0=tuple(th0w0[0]), plant_theta_dot0=tuple(th0w0[1]),
+        observer_theta0=tuple(eth0ew0[0]), observer_theta_dot0=tuple(eth0ew0[1]), warnings=tuple(warnings))
 
 
-MAX_LISTED = 20
-
-
-def _listed(items: list[str]) -> str:
-    """Several errors as one message, one line each (rodrun.spec caps the list it prints at MAX_LISTED)."""
-    return "\n".join(items)
 
 
 def _check_reachable(reference: Any, plant: RodParams, node: int, duration: float, dt: float) -> None:

@@ -62,6 +62,7 @@ import numpy as np
 
 from .channels import RunEnd
 from .errors import RodrunError
+from .fmt import seconds as _seconds
 
 DEFAULT_WINDOW: tuple[float, float | None] = (0.3, None)
 SETTLE_THRESHOLD = 1e-3  # m
@@ -264,7 +265,7 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
         a = _as_2d(a)
         mask = _window_mask(t[: a.shape[0]], window)
         if not mask.any():
-            last = f"{float(t[-1])!r} s" if t.size else "no samples"
+            last = _seconds(t[-1]) if t.size else "no samples"
             return None, f"no samples in window {window_txt} (last sample {last}, status {end.status})"
         w = a[: mask.size][mask]
         if not np.all(np.isfinite(w)):
@@ -296,7 +297,7 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
             put(
                 "settle_time",
                 st,
-                f"error norm above {settle_threshold!r} m at the last sample (t = {float(t_all[norm_all.size - 1])!r} s): not settled",
+                f"error norm above {settle_threshold!r} m at the last sample (t = {_seconds(t_all[norm_all.size - 1])}): not settled",
             )
 
     # -- torques (pooled over actuators: symmetric under mirror images)

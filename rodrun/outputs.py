@@ -31,9 +31,7 @@ class OutputMap:
         elif output.kind == "tip_pose":
             node, angle = rod.N, True
         elif output.kind == "node_position":
-            if output.node is None or not 1 <= int(output.node) <= rod.N:
-                raise ParameterError(f"controller.output.node must be in 1..N = 1..{rod.N}, got {output.node!r}")
-            node, angle = int(output.node), False
+            node, angle = output.node_on(rod.N), False  # a placement: tip, mid, fraction or number
         else:  # pragma: no cover - guarded by the Literal type
             raise ParameterError(f"controller.output.kind: unknown output {output.kind!r}")
         m = 3 if angle else 2

@@ -30,6 +30,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .errors import RodrunError
+from .metrics import experiment_of
 
 DPI = 150
 WIDTH = 7.0  # in
@@ -44,11 +45,8 @@ class PlotError(RodrunError, ValueError):
     exit_code = 2
 
 
-def reference_period(run: Any) -> float | None:
-    """Period (s) of a run's reference: 1 / its lowest positive frequency, or None (not periodic)."""
-    from .metrics import experiment_of
-
-    exp = experiment_of(run)
+def reference_period(exp: Any) -> float | None:
+    """Period (s) of an experiment's reference: 1 / its lowest positive frequency, or None (not periodic)."""
     freq = getattr(exp.reference, "frequency", None) if exp is not None else None
     if freq is None:
         return None
@@ -103,7 +101,7 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
     axes = fig.subplots(1, n, squeeze=False)[0]
     for ax, run, label in zip(axes, runs, labels):
         t = _get(run, "/plant", "t")
-        period = reference_period(run) or FALLBACK_PERIOD
+        period = reference_period(experiment_of(run)) or FALLBACK_PERIOD
         px, py = _get(run, "/plant", "x"), _get(run, "/plant", "y")
         ex, ey = _get(run, "/estimate", "x"), _get(run, "/estimate", "y")
         idx = _snapshot_indices(t, period) if t is not None and px is not None else np.array([], int)

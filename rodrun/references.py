@@ -38,9 +38,10 @@ import math
 import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Annotated, Literal, Protocol, runtime_checkable
 
 import numpy as np
+from pydantic import ConfigDict, Field, with_config
 from scipy.interpolate import CubicSpline
 
 from .errors import ParameterError
@@ -52,6 +53,9 @@ CSV_MAX_BYTES = 16 * MiB
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 BOUNDARY_CONDITIONS = ("clamped", "natural", "not-a-knot")
+
+#: The spec schema validates these dataclasses directly (rodrun.experiment): unknown fields are errors.
+_CONFIG = ConfigDict(extra="forbid")
 
 
 @runtime_checkable
@@ -115,12 +119,18 @@ class _Planar:
     ``angle`` (rad, keyword-only) appends a constant third component.
     """
 
-    angle: float | None = field(default=None, kw_only=True)
+    angle: Annotated[float | None, Field(description="Constant tip-angle set-point theta_N, rad, the third "
+                                         "component for output tip_pose; null = none.")] = field(default=None, kw_only=True)
+    ramp_in: Annotated[float | None, Field(description="Blend in from the plant's initial output over this long "
+                                           "(C2, RampIn), s; null = none.")] = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.angle is not None:
             object.__setattr__(
                 self, "angle", _scalar(type(self).__name__, "angle", self.angle, unit=" (rad)"))
+        if self.ramp_in is not None:
+            object.__setattr__(self, "ramp_in", _scalar(type(self).__name__, "ramp_in", self.ramp_in, lower=0.0,
+                                                        strict=True, unit=" (s)"))
 
     @property
     def m(self) -> int:
@@ -152,6 +162,7 @@ class _Planar:
 
 
 # ------------------------------------------------------------- periodic paths
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Circle(_Planar):
     """r = center + radius (cos(2 pi f t + phase), direction sin(2 pi f t + phase)).
@@ -161,11 +172,12 @@ class Circle(_Planar):
     The paper's circle task (sec. IV): ``Circle((0.0, 0.24), 0.03, 5.0)``.
     """
 
-    center: tuple[float, float]
-    radius: float
-    frequency: float
-    phase: float = 0.0
-    direction: int = 1
+    center: Annotated[tuple[float, float], Field(description="Circle center, m.")] = (0.0, 0.24)
+    radius: Annotated[float, Field(description="Radius, m (> 0).")] = 0.03
+    frequency: Annotated[float, Field(description="Revolutions per second, Hz (> 0).")] = 5.0
+    phase: Annotated[float, Field(description="Phase at t = 0, rad.")] = 0.0
+    direction: Annotated[int, Field(description="+1 counter-clockwise, -1 clockwise.")] = 1
+    kind: Literal["circle"] = field(default="circle", kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -198,6 +210,7 @@ class Circle(_Planar):
                 np.array([-a * omega**2 * c, -a * omega**2 * d * s]))
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Line(_Planar):
     """r = center + amplitude sin(2 pi f t + phase) u, u = direction / |direction|.
@@ -207,11 +220,12 @@ class Line(_Planar):
     The paper's line task (sec. IV): ``Line((0.0, 0.24), 0.03, 5.0)`` (along x).
     """
 
-    center: tuple[float, float]
-    amplitude: float
-    frequency: float
-    direction: tuple[float, float] = (1.0, 0.0)
-    phase: float = 0.0
+    center: Annotated[tuple[float, float], Field(description="Midpoint of the segment, m.")] = (0.0, 0.24)
+    amplitude: Annotated[float, Field(description="Half-length of the segment, m (> 0).")] = 0.03
+    frequency: Annotated[float, Field(description="Oscillation frequency, Hz (> 0).")] = 5.0
+    direction: Annotated[tuple[float, float], Field(description="Direction of the line (stored normalized), dimensionless.")] = (1.0, 0.0)
+    phase: Annotated[float, Field(description="Phase at t = 0, rad.")] = 0.0
+    kind: Literal["line"] = field(default="line", kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -246,6 +260,7 @@ class Line(_Planar):
                 np.array([v * ux, v * uy]), np.array([acc * ux, acc * uy]))
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Lissajous(_Planar):
     """r_k = center_k + amplitude_k sin(2 pi frequency_k t + phase_k), k = x, y.
@@ -254,10 +269,11 @@ class Lissajous(_Planar):
     A figure-eight when frequency = (f, 2 f) and phase = (0, 0).
     """
 
-    center: tuple[float, float]
-    amplitude: tuple[float, float]
-    frequency: tuple[float, float]
-    phase: tuple[float, float] = (0.0, 0.0)
+    center: Annotated[tuple[float, float], Field(description="Center, m.")] = (0.0, 0.24)
+    amplitude: Annotated[tuple[float, float], Field(description="Amplitudes (ax, ay), m (>= 0).")] = (0.03, 0.03)
+    frequency: Annotated[tuple[float, float], Field(description="Frequencies (fx, fy), Hz (>= 0; (f, 2 f) with zero phases: a figure eight).")] = (2.5, 5.0)
+    phase: Annotated[tuple[float, float], Field(description="Phases (px, py), rad.")] = (0.0, 0.0)
+    kind: Literal["lissajous"] = field(default="lissajous", kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -289,11 +305,13 @@ class Lissajous(_Planar):
         return np.array(r), np.array(r_dot), np.array(r_ddot)
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Setpoint(_Planar):
     """Constant r = point (2,) m, zero derivatives."""
 
-    point: tuple[float, float]
+    point: Annotated[tuple[float, float], Field(description="Target position, m.")] = (0.0, 0.24)
+    kind: Literal["setpoint"] = field(default="setpoint", kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -372,6 +390,7 @@ def _validated_samples(owner: str, times: object, points: object) -> tuple[np.nd
     return t, p
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Waypoints(_Planar):
     """C2 cubic spline through ``points`` (n, 2) m at ``times`` (n,) s, n >= 2.
@@ -384,9 +403,10 @@ class Waypoints(_Planar):
     acceleration is C0 inside (t0, tn) but in general jumps at t0 and tn.
     """
 
-    times: tuple[float, ...]
-    points: tuple[tuple[float, float], ...]
-    bc: str = "clamped"
+    times: Annotated[tuple[float, ...], Field(description="Time of each waypoint, s (strictly increasing, at least 2).")]
+    points: Annotated[tuple[tuple[float, float], ...], Field(description="Waypoints (x, y), m, one per time.")]
+    bc: Annotated[str, Field(description="Spline end conditions: clamped (at rest at the ends), natural, not-a-knot.")] = "clamped"
+    kind: Literal["waypoints"] = field(default="waypoints", kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -454,6 +474,7 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0].copy(), data[:, 1:].copy()
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class CsvTrajectory(_Planar):
     """The :class:`Waypoints` spline through the rows ``t, x, y`` (s, m, m) of a CSV file.
@@ -465,8 +486,9 @@ class CsvTrajectory(_Planar):
     ``path`` is used as given (a spec loader resolves it relative to the spec).
     """
 
-    path: str
-    bc: str = "clamped"
+    path: Annotated[str, Field(description="CSV file of rows t, x, y (s, m, m); a relative path is resolved against the spec file's directory.")]
+    bc: Annotated[str, Field(description="Spline end conditions: clamped, natural, not-a-knot.")] = "clamped"
+    kind: Literal["csv"] = field(default="csv", kw_only=True)
     times: tuple[float, ...] = field(init=False)
     points: tuple[tuple[float, float], ...] = field(init=False)
 

@@ -14,16 +14,15 @@ this module is only its YAML edge:
   (``torque_limit: null`` = unlimited); ``list[i]`` or ``list.i`` sets an element.
 - :func:`parse_spec` / :func:`load_spec`: validation; every error is listed,
   one line each ``<field>: <what is wrong> (got <value>)``, capped at 20.
-- :func:`dump_resolved`, :func:`spec_hash`, :func:`json_schema`, :func:`markdown_reference`.
+- :func:`dump_resolved`, :func:`spec_hash`, :func:`json_schema` (the Markdown field reference,
+  docs/spec.md, is made by :mod:`rodrun.schema_doc` from the same classes).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 import re
-import stat
 import types
 import typing
 from pathlib import Path
@@ -33,154 +32,17 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from .errors import SpecError
-from .experiment import MAX_LISTED, Experiment, tag_of
+from .experiment import Experiment, tag_of
+from .safeio import read_user_text
+from .yamlio import MAX_SPEC_BYTES, parse_yaml, preview
+
+MAX_LISTED = 20  # errors printed; the rest are counted
 
 __all__ = [
     "Experiment", "load_spec", "load", "parse_spec", "apply_overrides", "read_spec_data", "dump_resolved",
-    "spec_hash", "json_schema", "markdown_reference", "format_validation_error", "preview",
+    "spec_hash", "json_schema", "format_validation_error", "preview",
 ]
 
-MAX_SPEC_BYTES = 1 << 20  # 1 MiB: a spec is a few kB; anything larger is a mistake or an attack
-MAX_ALIASES = 100  # YAML aliases per document
-MAX_NODES = 200_000  # scalars + collections after alias expansion
-
-
-# ------------------------------------------------------------ bounded text
-def preview(value: Any, limit: int = 60) -> str:
-    """A short repr of any value that never builds more than ~limit characters (alias bombs)."""
-    out: list[str] = []
-    size = 0
-
-    def emit(text: str) -> bool:
-        nonlocal size
-        out.append(text)
-        size += len(text)
-        return size < limit
-
-    def walk(v: Any) -> bool:
-        if isinstance(v, dict):
-            if not emit("{"):
-                return False
-            for i, (k, x) in enumerate(v.items()):
-                if (i and not emit(", ")) or not walk(k) or not emit(": ") or not walk(x):
-                    return False
-            return emit("}")
-        if isinstance(v, (list, tuple)):
-            if not emit("["):
-                return False
-            for i, x in enumerate(v):
-                if (i and not emit(", ")) or not walk(x):
-                    return False
-            return emit("]")
-        if isinstance(v, str):
-            return emit(repr(v[:limit]))
-        return emit(repr(v)[:limit])
-
-    complete = walk(value)
-    text = "".join(out)
-    return text if complete and len(text) <= limit else text[: limit - 3] + "..."
-
-
-# ------------------------------------------------------------------ reading
-class _SpecLoader(yaml.SafeLoader):
-    """SafeLoader that rejects duplicate keys, caps aliases and keeps dates as text."""
-
-    def __init__(self, stream):
-        super().__init__(stream)
-        self._aliases = 0
-
-    def compose_node(self, parent, index):
-        if self.check_event(yaml.AliasEvent):
-            self._aliases += 1
-            if self._aliases > MAX_ALIASES:
-                mark = self.peek_event().start_mark
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"more than {MAX_ALIASES} YAML aliases (a spec needs none)", mark)
-        return super().compose_node(parent, index)
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-# dates and times stay strings (a run name like 2024-01-01 is text)
-_SpecLoader.yaml_implicit_resolvers = {
-    k: [(tag, rx) for tag, rx in v if tag != "tag:yaml.org,2002:timestamp"]
-    for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
-
-
-# YAML 1.2 floats: PyYAML (YAML 1.1) reads 1e-3 and 2e-4 (no dot) as strings
-_SpecLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
-    list("-+0123456789."),
-)
-
-
-def _expanded_size(data: Any) -> int:
-    """Number of values in `data` with shared (aliased) parts counted every time they occur."""
-    memo: dict[int, int] = {}
-
-    def size(v: Any) -> int:
-        if not isinstance(v, (dict, list)):
-            return 1
-        key = id(v)
-        if key not in memo:
-            memo[key] = 0  # a cycle counts once
-            items = list(v.keys()) + list(v.values()) if isinstance(v, dict) else v
-            memo[key] = 1 + sum(size(x) for x in items)
-        return memo[key]
-
-    return size(data)
-
-
-def _yaml_problem(err: yaml.YAMLError) -> str:
-    mark = getattr(err, "problem_mark", None)
-    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-    return f"line {mark.line + 1}: {problem}" if mark is not None else str(problem)
-
-
-def parse_yaml(text: str, source: str) -> Any:
-    """YAML text -> Python data under the spec limits (SpecError naming `source`)."""
-    if len(text) > MAX_SPEC_BYTES:
-        raise SpecError(f"{source}: {len(text)} characters is over the {MAX_SPEC_BYTES >> 20} MiB spec limit")
-    try:
-        data = yaml.load(text, Loader=_SpecLoader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as err:
-        raise SpecError(f"{source}: not valid YAML ({_yaml_problem(err)})") from None
-    except RecursionError:
-        raise SpecError(f"{source}: nested too deeply") from None
-    if _expanded_size(data) > MAX_NODES:
-        raise SpecError(f"{source}: expands to more than {MAX_NODES} values (YAML aliases?)")
-    return data
-
-
-def _read_text(path: Path) -> str:
-    try:
-        st = os.stat(path)
-    except OSError as err:
-        raise SpecError(f"cannot read spec {path}: {err.strerror or err}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise SpecError(f"{path}: not a regular file")
-    if st.st_size > MAX_SPEC_BYTES:
-        raise SpecError(f"{path}: {st.st_size} bytes is over the {MAX_SPEC_BYTES >> 20} MiB spec limit")
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_SPEC_BYTES + 1)
-    except OSError as err:
-        raise SpecError(f"cannot read spec {path}: {err.strerror or err}") from None
-    if len(raw) > MAX_SPEC_BYTES:
-        raise SpecError(f"{path}: over the {MAX_SPEC_BYTES >> 20} MiB spec limit")
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise SpecError(f"{path}: not a text file (cannot decode as UTF-8)") from None
 
 
 def read_spec_data(path: str | Path) -> dict:
@@ -194,7 +56,7 @@ def read_spec_data(path: str | Path) -> dict:
             raise SpecError(f"{path}: the run has no attached spec to re-run")
         source = f"{path} (attached spec)"
     else:
-        text, source = _read_text(path), str(path)
+        text, source = read_user_text(path, "spec", SpecError, max_bytes=MAX_SPEC_BYTES), str(path)
     data = parse_yaml(text, source)
     if data is None:
         data = {}
@@ -507,7 +369,7 @@ def format_validation_error(err: ValidationError, data: Any = None) -> str:
     for e in err.errors(include_url=False):
         for line in _error_line(e, data):
             if line.endswith(": unknown field"):
-                line += _allowed(line.rsplit(":", 1)[0], data)
+                line += _allowed(line.rsplit(":", 1)[0], data) + f" (got {preview(e.get('input'))})"
             if line not in lines:
                 lines.append(line)
     shown = lines[:MAX_LISTED]
@@ -559,81 +421,3 @@ def experiment_from_yaml(text: str, source: str = "resolved spec") -> Experiment
 def json_schema() -> dict:
     """JSON Schema of the spec (rodrun schema)."""
     return Experiment.model_json_schema()
-
-
-# ------------------------------------------------------------ field reference
-def markdown_reference() -> str:
-    """Every spec field with its type, default and description, as Markdown (docs/spec.md)."""
-    lines = ["# Spec reference", "",
-             "Generated by `rodrun schema --markdown` from `rodrun/experiment.py` (the one description of an",
-             "experiment); `tests/test_spec.py` checks that this file is fresh. Units are SI, angles in radians;",
-             "links 1..N and nodes 0..N as in the paper. Placements (actuators, sensed nodes, output and",
-             "disturbance nodes) accept `tip`, `mid`, an arc-length fraction written with a decimal point",
-             "(`0.5`, `1.0`; nearest node, ties toward the tip) or an integer link/node number.", ""]
-    seen: set[type] = set()
-
-    def section(cls: type, path: str) -> None:
-        seen.add(cls)
-        doc = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
-        lines.extend([f"## `{path}`" + (f" (kind `{tag_of(cls)}`)" if "kind" in _fields(cls) and path != "(top level)" and _is_tagged(cls) else ""), "", doc, "",
-                      "| field | type | default | description |", "|---|---|---|---|"])
-        nested: list[tuple[type, str]] = []
-        for name, f in _fields(cls).items():
-            desc = _description(cls, name)
-            default = "required" if f.default is dataclasses.MISSING else f"`{_default_text(f.default)}`"
-            lines.append(f"| `{name}` | {_type_text(f.annotation)} | {default} | {desc} |")
-            element = _sequence_element(f.annotation)
-            for member in _sections_in(element if element is not None else f.annotation):
-                nested.append((member, f"{path}.{name}" if path != "(top level)" else name))
-        lines.append("")
-        for member, sub in nested:
-            if member not in seen:
-                section(member, sub)
-
-    section(Experiment, "(top level)")
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def _is_tagged(cls: type) -> bool:
-    default = _fields(cls)["kind"].default
-    return isinstance(default, str)
-
-
-def _description(cls: type, name: str) -> str:
-    if issubclass(cls, BaseModel):
-        return (cls.model_fields[name].description or "").replace("|", "\\|")
-    hint = typing.get_type_hints(cls, include_extras=True)[name]
-    for meta in getattr(hint, "__metadata__", ()):
-        if getattr(meta, "description", None):
-            return meta.description.replace("|", "\\|")
-    return ""
-
-
-def _default_text(value: Any) -> str:
-    data = _as_data(value)
-    text = yaml.safe_dump(data, default_flow_style=True, width=10_000).strip()
-    text = text.removesuffix("\n...").removesuffix("...").strip()
-    return preview(data, 60) if len(text) > 60 else text
-
-
-def _type_text(annotation: Any) -> str:
-    annotation = _unwrap(annotation)
-    origin = typing.get_origin(annotation)
-    if origin in (Union, types.UnionType):
-        args = [a for a in typing.get_args(annotation)]
-        texts = [_type_text(a) for a in args]
-        if any(_sections_in(a) for a in args) and len(args) > 2:
-            return "one of: " + ", ".join(texts)
-        return " \\| ".join(dict.fromkeys(texts))
-    if origin is typing.Literal:
-        return " \\| ".join(f"`{a}`" for a in typing.get_args(annotation))
-    if origin in (tuple, list):
-        args = typing.get_args(annotation)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return f"list of {_type_text(args[0])}"
-        return "(" + ", ".join(_type_text(a) for a in args) + ")"
-    if annotation is type(None):
-        return "null"
-    if _is_section(annotation):
-        return f"`{annotation.__name__}`"
-    return getattr(annotation, "__name__", str(annotation))

@@ -62,7 +62,7 @@ def test_subprocess_bad_inputs_exit_2_and_leave_nothing(tmp_path):
     notyaml.write_text("model: {N: [20\n")
     cases = [
         (["sim", bad], ["spec error: model.N: Input should be greater than or equal to 1 (got 0)"]),
-        (["sim", CIRCLE, "--set", "model.actuators=[25, 10]"], ["spec error: model.actuators: link 25 is not in 1..N = 1..20"]),
+        (["sim", CIRCLE, "--set", "model.actuators=[25, 10]"], ["spec error: model.actuators[0]: 25 is not in 1..N = 1..20"]),
         (["sim", notyaml], ["spec error:", str(notyaml), "not valid YAML"]),
         (["sim", CIRCLE, "--set", "controller.gain=3"], ["spec error: --set controller.gain:", "not a spec field"]),
     ]
@@ -86,9 +86,9 @@ def test_subprocess_bad_inputs_exit_2_and_leave_nothing(tmp_path):
         ("model: {EI: 0.14, stiffness: 2}\n", [], ["model.stiffness: unknown field", "(got 2)"]),
         ("controller: {beta: high}\n", [], ["controller.beta: Input should be a valid number", "(got 'high')"]),
         ("sim: {dt: -1.0e-4}\n", [], ["sim.dt: Input should be greater than 0", "(got -0.0001)"]),
-        ("", ["observer.sensed_nodes=[25]"], ["observer.sensed_nodes: node 25 is not in 1..N = 1..20"]),
+        ("", ["observer.sensed_nodes=[25]"], ["observer.sensed_nodes[0]: 25 is not in 1..N = 1..20"]),
         ("", ["plant.N=abc"], ["plant.N: Input should be a valid integer", "(got 'abc')"]),
-        ("", ["plant.initial.tip_angle=0.1"], ["--set plant.initial.tip_angle:", "is not a spec field"]),
+        ("", ["plant.initial.tip_angle=0.1"], ["--set plant.initial.tip_angle:", "tip_angle is a field of plant.initial.shape arc, not of straight"]),
         ("- just\n- a list\n", [], ["expected a mapping of spec fields"]),
     ],
 )
@@ -108,10 +108,10 @@ def test_bad_inputs_through_the_cli(tmp_path, yaml_text, sets, needles):
 
 
 def test_unreadable_spec_and_directory(tmp_path):
-    for path, needle in ((tmp_path / "missing.yaml", "No such file"), (tmp_path, "Is a directory")):
+    for path, needle in ((tmp_path / "missing.yaml", "file not found"), (tmp_path, "a directory")):
         result = invoke("sim", path, "--out", tmp_path / "out")
         assert result.exit_code == 2
-        assert_one_line_error(result.stderr, "spec error: cannot read spec", str(path), needle)
+        assert_one_line_error(result.stderr, "spec error: spec", str(path), "cannot read", needle)
         assert not (tmp_path / "out").exists()
 
 
@@ -151,7 +151,8 @@ def test_every_config_validates(config, tmp_path):
     resolved = tmp_path / "resolved.yaml"
     resolved.write_text(result.stdout)
     assert load_spec(resolved) == load_spec(config)
-    assert result.stdout == dump_resolved(load_spec(config))
+    assert result.stdout.startswith(dump_resolved(load_spec(config)))  # then the derived values, as comments
+    assert "#   plant:" in result.stdout and "#   sensed_model:" in result.stdout
 
 
 def test_validate_applies_sets():
@@ -165,7 +166,7 @@ def test_schema_is_json_schema_of_the_spec():
     result = invoke("schema")
     assert result.exit_code == 0
     schema = json.loads(result.stdout)
-    assert schema["title"] == "ExperimentSpec" and schema["additionalProperties"] is False
+    assert schema["title"] == "Experiment" and schema["additionalProperties"] is False
     assert set(schema["properties"]) >= {"model", "plant", "observer", "controller", "reference", "sim"}
 
 

@@ -7,21 +7,12 @@ Bounds (issue 4): tip error RMS over [0.3, 2] s <= 0.5 mm, max <= 1.0 mm.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
-from rodrun.errors import ParameterError
-from rodrun.experiment import (
-    PD,
-    Disturbance,
-    Explicit,
-    ObserverParams,
-    Output,
-    SensorParams,
-    SlidingMode,
-)
+from rodrun.control import PD, SlidingMode
+from rodrun.errors import SpecError
+from rodrun.experiment import Disturbance, Explicit, Output, Sensors, replace
 from rodrun.model import RodParams
 from rodrun.paper import paper_experiment
 from rodrun.references import Circle, Setpoint
@@ -95,7 +86,7 @@ def test_observer_bounded_not_vanishing_under_mismatch(circle):
 def test_observer_converges_without_mismatch():
     """Same model in plant and observer, no control input: the virtual springs pull the estimate in."""
     exp = paper_experiment("circle", mismatch=False, duration=1.0)
-    exp = replace(exp, reference=Setpoint(point=(0.0, 0.275)), controller=replace(exp.controller, torque_limit=(1e-12, 1e-12)))
+    exp = replace(exp, reference=Setpoint(point=(0.0, 0.275)), controller=replace(exp.controller, torque_limit=1e-12))
     res = simulate(exp)
     ch = res.channels
     d = np.hypot(ch["/plant"]["x"] - ch["/estimate"]["x"], ch["/plant"]["y"] - ch["/estimate"]["y"]).max(axis=1)
@@ -139,7 +130,7 @@ def test_torque_limit_and_lag():
 
 
 def test_noise_is_seeded():
-    exp = replace(paper_experiment("circle", duration=0.02), sensors=SensorParams(position_noise=1e-4, velocity_noise=5e-3))
+    exp = replace(paper_experiment("circle", duration=0.02), sensors=Sensors(position_noise=1e-4, velocity_noise=5e-3))
     a, b = simulate(exp), simulate(exp)
     c = simulate(replace(exp, seed=1))
     za, zb, zc = (r.channels["/sensors"]["position"] for r in (a, b, c))
@@ -151,7 +142,7 @@ def test_noise_is_seeded():
 
 def test_disturbance_moves_plant():
     base = paper_experiment("circle", duration=0.05)
-    pushed = replace(base, disturbances=(Disturbance(node=20, force=(0.5, 0.0), t_start=0.0, t_end=0.05),))
+    pushed = replace(base, disturbances=(Disturbance(node="tip", force=(0.5, 0.0), t_start=0.0, t_end=0.05),))
     a, b = simulate(base), simulate(pushed)
     assert np.abs(a.channels["/plant"]["x"][-1] - b.channels["/plant"]["x"][-1]).max() > 1e-5
 
@@ -159,18 +150,17 @@ def test_disturbance_moves_plant():
 def test_finer_plant_than_model():
     """A plant with N = 60 controlled by the N = 20 model; actuators at the same arc-length fractions."""
     exp = paper_experiment("circle", duration=0.3)
-    plant = exp.plant.replace(N=60, actuators=(60, 30))
-    res = simulate(replace(exp, plant=plant))
+    res = simulate(replace(exp, plant=replace(exp.plant, N=60)))
+    assert exp.resolved.plant.N == 20 and replace(exp, plant=replace(exp.plant, N=60)).resolved.plant.actuators == (60, 30)
     assert res.end.status == "completed"
     assert res.channels["/plant"]["x"].shape[1] == 61
     assert res.info.sensed_nodes_plant == (60,)
 
 
 def test_tip_pose_output_three_actuators():
-    model = RodParams(actuators=(20, 14, 7))
-    exp = paper_experiment("circle", duration=0.05)
+    exp = paper_experiment("circle", duration=0.05, mismatch=False)
     ref = Circle(center=(0.0, 0.24), radius=0.03, frequency=5.0, angle=np.pi / 2)
-    exp = replace(exp, model=model, plant=model, reference=ref,
+    exp = replace(exp, model=replace(exp.model, actuators=(20, 14, 7)), reference=ref,
                   controller=replace(exp.controller, output=Output(kind="tip_pose")))
     res = simulate(exp)
     assert res.end.status == "completed"
@@ -202,22 +192,23 @@ def test_stop_callable_interrupts():
         (dict(rate_hz=-1.0), "rate_hz"),
         (dict(torque_limit=(0.0, 1.0)), "torque_limit"),
         (dict(actuator_lag=0.0), "actuator_lag"),
-        (dict(output=Output(kind="tip_pose")), "3 outputs but the model has 2 actuators"),
+        (dict(output=Output(kind="tip_pose")), "tip_pose has 3 components but model.actuators has 2 links"),
         (dict(output=Output(kind="node_position", node=25)), "output.node"),
     ],
 )
 def test_invalid_controller_settings(change, match):
+    """Every check runs when the experiment is built, before simulate() could start a sink."""
     exp = paper_experiment("circle", duration=0.01)
-    with pytest.raises(ParameterError, match=match):
-        simulate(replace(exp, controller=replace(exp.controller, **change)))
+    with pytest.raises(SpecError, match=match):
+        replace(exp, controller={**dict(exp.controller), **change})
 
 
 def test_invalid_initial_and_sensing():
     exp = paper_experiment("circle", duration=0.01)
-    with pytest.raises(ParameterError, match="plant.initial.theta"):
-        simulate(replace(exp, plant_initial=Explicit(theta=(1.0, 2.0))))
-    with pytest.raises(ParameterError, match="sensed_nodes"):
-        simulate(replace(exp, observer=ObserverParams(sensed_nodes=(0,))))
+    with pytest.raises(SpecError, match="plant.initial.theta"):
+        replace(exp, plant=replace(exp.plant, initial=Explicit(theta=(1.0, 2.0))))
+    with pytest.raises(SpecError, match="sensed_nodes"):
+        replace(exp, observer=replace(exp.observer, sensed_nodes=(0,)))
 
 
 @pytest.mark.parametrize("N", [40, 80])
@@ -253,16 +244,14 @@ def test_node_position_output_tracks_a_setpoint():
     the same task diverges within 10 ms: a non-collocated output, whose zero dynamics the paper's
     passivity argument does not cover.)"""
     from rodrun.model import node_positions
-    from rodrun.paper import mismatched_plant
 
-    model = RodParams(actuators=(15, 7))
-    plant = mismatched_plant(model)
-    start = node_positions(plant, np.full(20, np.pi / 2))[15]
-    target = start + np.array([0.02, -0.005])
     exp = paper_experiment("circle", duration=1.0)
-    exp = replace(exp, model=model, plant=plant, reference=Setpoint(point=tuple(target)),
+    exp = replace(exp, model=replace(exp.model, actuators=(15, 7)))
+    start = node_positions(exp.resolved.plant, np.full(20, np.pi / 2))[15]
+    target = start + np.array([0.02, -0.005])
+    exp = replace(exp, reference=Setpoint(point=tuple(target)),
                   controller=replace(exp.controller, output=Output(kind="node_position", node=15)),
-                  observer=ObserverParams(sensed_nodes=(15, 20)))
+                  observer=replace(exp.observer, sensed_nodes=(15, 20)))
     res = simulate(exp)
     assert res.end.status == "completed"
     y = res.channels["/output"]["y_true"]

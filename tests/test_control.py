@@ -7,7 +7,7 @@ import pytest
 from scipy.special import erf
 
 from rodrun.control import damped_pseudo_inverse, observer_forces, outer_loop, smooth_sign
-from rodrun.experiment import PD, SlidingMode
+from rodrun.control import PD, SlidingMode
 
 
 @pytest.mark.parametrize("m", [2, 3])

@@ -463,13 +463,13 @@ def test_real_run_round_trip_and_rerun_from_log(tmp_path):
     from pathlib import Path
 
     from rodrun.sim import simulate
-    from rodrun.spec import build_experiment, dump_resolved, load_spec, spec_hash
+    from rodrun.spec import dump_resolved, load_spec, spec_hash
 
     config = Path(__file__).resolve().parents[1] / "configs" / "circle.yaml"
     spec = load_spec(config, ["sim.duration=0.003"])
     first = tmp_path / "first.mcap"
     with McapSink(first) as sink:
-        result = simulate(build_experiment(spec), [sink], name=spec.name, spec_yaml=dump_resolved(spec))
+        result = simulate(spec, [sink], name=spec.name, spec_yaml=dump_resolved(spec))
     run = read_run(first)
     assert run.info == result.info and run.end.status == result.end.status == "completed"
     assert run.metadata[METADATA_RUN]["spec_sha256"] == spec_hash(spec)
@@ -481,7 +481,7 @@ def test_real_run_round_trip_and_rerun_from_log(tmp_path):
     again = load_spec(first)  # the attached resolved spec
     second = tmp_path / "second.mcap"
     with McapSink(second) as sink:
-        simulate(build_experiment(again), [sink], name=again.name, spec_yaml=dump_resolved(again))
+        simulate(again, [sink], name=again.name, spec_yaml=dump_resolved(again))
 
     def payloads(path):
         with open(path, "rb") as f:

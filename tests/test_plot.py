@@ -68,10 +68,12 @@ def assert_png(path, min_pixels=(500, 900)):
 
 
 def test_reference_period_from_spec():
-    assert reference_period(SPEC) == pytest.approx(0.2)
-    assert reference_period("reference:\n  kind: lissajous\n  frequency: [2.0, 4.0]\n") == pytest.approx(0.5)
-    assert reference_period("reference:\n  kind: setpoint\n  point: [0, 0.2]\n") is None
-    assert reference_period("") is None
+    from rodrun.spec import experiment_from_yaml, parse_spec
+
+    assert reference_period(experiment_from_yaml(SPEC)) == pytest.approx(0.2)
+    assert reference_period(parse_spec({"reference": {"kind": "lissajous", "frequency": [2.0, 4.0]}})) == pytest.approx(0.5)
+    assert reference_period(parse_spec({"reference": {"kind": "setpoint", "point": [0, 0.2]}})) is None
+    assert reference_period(None) is None
 
 
 def test_single_run_figures(tmp_path):

@@ -426,10 +426,10 @@ def test_registry_builds_from_yaml_like_keywords(tmp_path):
 
 
 def test_asdict_gives_parameters_not_caches(tmp_path):
-    assert dataclasses.asdict(WAYPOINTS) == {"angle": None, "times": WAYPOINTS.times,
-                                             "points": WAYPOINTS.points, "bc": "clamped"}
+    assert dataclasses.asdict(WAYPOINTS) == {"angle": None, "ramp_in": None, "times": WAYPOINTS.times,
+                                             "points": WAYPOINTS.points, "bc": "clamped", "kind": "waypoints"}
     path = tmp_path / "a.csv"
     _write_csv(path, np.array([[0.0, 0.0, 0.27], [0.5, 0.01, 0.25]]))
     as_dict = dataclasses.asdict(CsvTrajectory(path))
-    assert as_dict == {"angle": None, "path": str(path), "bc": "clamped", "times": (0.0, 0.5),
+    assert as_dict == {"angle": None, "ramp_in": None, "path": str(path), "bc": "clamped", "kind": "csv", "times": (0.0, 0.5),
                        "points": ((0.0, 0.27), (0.01, 0.25))}

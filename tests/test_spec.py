@@ -325,9 +325,9 @@ def test_alias_bomb_fails_fast(tmp_path):
 
 def test_spec_size_is_limited(tmp_path):
     big = write(tmp_path, "name: x\n" + "# padding\n" * 120_000)
-    with pytest.raises(SpecError, match=r"over the 1 MiB spec limit"):
+    with pytest.raises(SpecError, match=r"larger than the 1 MiB limit"):
         load_spec(big)
-    with pytest.raises(SpecError, match=r"not a regular file"):
+    with pytest.raises(SpecError, match=r"only regular files are read"):
         load_spec(Path("/dev/zero"))
 
 
@@ -406,15 +406,15 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
         ({"model": {"foo": 1}}, "model.foo: unknown field (expected one of: EI, BI, rhoA, rhoI, L, N, base, actuators, gravity)"),
         ({"model": {"EI": "stiff"}}, "model.EI: Input should be a valid number (got 'stiff')"),
         ({"model": {"actuators": [25, 10]}}, "model.actuators[0]: 25 is not in 1..N = 1..20"),
-        ({"model": {"actuators": [10, 10]}}, "model.actuators: [10, 10] map to the same link twice on N = 20"),
-        ({"plant": {"N": 1}}, "plant.actuators: ['tip', 'mid'] map to the same link twice on N = 1: [1, 1]"),
+        ({"model": {"actuators": [10, 10]}}, "model.actuators: [10, 10] map to the same link/node twice on N = 20"),
+        ({"plant": {"N": 1}}, "plant.actuators: ['tip', 'mid'] map to the same link/node twice on N = 1: [1, 1]"),
         ({"plant": {"actuators": [61, 10]}}, "plant.actuators[0]: 61 is not in 1..N = 1..20"),
         ({"plant": {"scale": {"density": 0}}}, "plant.scale.density: Input should be greater than 0 (got 0)"),
         ({"plant": {"initial": {"shape": "blob"}}}, "plant.initial.shape: unknown shape 'blob' (expected one of: 'straight', 'arc', 'explicit')"),
         ({"plant": {"initial": {"shape": "explicit", "theta": [1.0, 2.0]}}}, "plant.initial.theta: needs 20 values (one per link), got 2"),
         ({"observer": {"sensed_nodes": [21]}}, "observer.sensed_nodes[0]: 21 is not in 1..N = 1..20"),
         ({"observer": {"sensed_nodes": [0]}}, "observer.sensed_nodes[0]: 0 is not in 1..N = 1..20"),
-        ({"observer": {"sensed_nodes": ["tip", 20]}}, "observer.sensed_nodes: duplicate nodes [20, 20]"),
+        ({"observer": {"sensed_nodes": ["tip", 20]}}, "observer.sensed_nodes: ['tip', 20] map to the same link/node twice on N = 20: [20, 20]"),
         ({"controller": {"outer": {"kind": "lqr"}}}, "controller.outer.kind: unknown kind 'lqr'"),
         ({"controller": {"outer": {"kind": "pd", "kp": -1}}}, "controller.outer.kp: Input should be greater than or equal to 0 (got -1)"),
         ({"controller": {"output": "tip_pose"}}, "controller.output: tip_pose has 3 components but model.actuators has 2 links"),
@@ -426,7 +426,7 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
         ({"sensors": {"rate_hz": 20000}}, "sensors.rate_hz: 20000 Hz must divide the control rate 10000 Hz"),
         ({"sensors": {"position_noise": -1e-3}}, "sensors.position_noise: Input should be greater than or equal to 0 (got -0.001)"),
         ({"disturbances": [{"node": 21, "force": [0, 1], "t_end": 1}]}, "disturbances[0].node: 21 is not in 1..N = 1..20"),
-        ({"disturbances": [{"node": 2, "force": [0, 1], "t_start": 1, "t_end": 0.5}]}, "disturbances[0].t_end: 0.5 s must be after t_start = 1.0 s"),
+        ({"disturbances": [{"node": 2, "force": [0, 1], "t_start": 1, "t_end": 0.5}]}, "disturbances[0]: t_end 0.5 s must be after t_start = 1.0 s"),
         ({"disturbances": [{"node": 2, "force": [0, 1], "t_end": 1, "f": 2}]}, "disturbances[0].f: unknown field (expected one of: node, force, t_start, t_end)"),
         ({"reference": {"kind": "spiral"}}, "reference.kind: unknown kind 'spiral'"),
         ({"reference": {"kind": "circle", "radius": 0}}, "reference: Circle.radius must be > 0 (m), got 0"),
@@ -487,13 +487,13 @@ def test_unparseable_files_name_the_file(tmp_path, content, message):
 
 
 def test_unreadable_files_name_the_file(tmp_path):
-    with pytest.raises(SpecError, match=r"cannot read spec .*missing\.yaml: No such file"):
+    with pytest.raises(SpecError, match=r"spec '.*missing\.yaml': cannot read: file not found"):
         load_spec(tmp_path / "missing.yaml")
-    with pytest.raises(SpecError, match=r"not a regular file"):
+    with pytest.raises(SpecError, match=r"a directory"):
         load_spec(tmp_path)
     binary = tmp_path / "binary.yaml"
     binary.write_bytes(b"\xff\xfe\x00\x81")
-    with pytest.raises(SpecError, match=r"binary\.yaml: not a text file"):
+    with pytest.raises(SpecError, match=r"binary\.yaml': cannot read: not a text file"):
         load_spec(binary)
 
 
@@ -523,7 +523,7 @@ def test_every_field_has_a_default_except_data_that_has_none():
 
 
 def test_markdown_reference_is_fresh_and_lists_every_kind():
-    from rodrun.spec import markdown_reference
+    from rodrun.schema_doc import markdown_reference
 
     text = markdown_reference()
     doc = Path(__file__).resolve().parents[1] / "docs" / "spec.md"
