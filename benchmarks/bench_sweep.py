@@ -1,0 +1,118 @@
+"""Sweep throughput: points per minute of one 40-point sweep, serial vs 2 local workers vs a 2-worker Dask cluster.
+
+    python benchmarks/bench_sweep.py [--points 40] [--duration 0.5] [--repeats 2] [--no-logs]
+
+The sweep: configs/circle.yaml with plant.scale.stiffness over `points` values in 0.8..1.2,
+sim.duration = `duration` s (each point is a normal run with its run.mcap, unless --no-logs).
+Executors, each timed on the same sweep in the same process, `repeats` times (min-max printed):
+
+  serial        rodrun.sweep.run_sweep(workers=1): in-process (the baseline)
+  pool x2       workers=2: two forkserver processes (their start-up and numba cache load included)
+  dask x2       scheduler=<LocalCluster(processes=True, n_workers=2, threads_per_worker=1) on 127.0.0.1>
+                (the cluster is started once, before timing; each timed sweep includes shipping the
+                tasks and the results back; the workers' first sweep includes their numba cache load)
+
+Speed-up = serial wall time / executor wall time (min over repeats of each); parallel
+efficiency = speed-up / 2. Target: >= 1.7x with 2 workers on 2 cores. The summaries of every
+executor are checked to be identical apart from the timing columns (the benchmark fails if not).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # the workers are the parallelism (also inherited by the Dask workers)
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import yaml  # noqa: E402
+
+from rodrun.sweep import TIMING_COLUMNS, load_sweep, read_summary, run_sweep  # noqa: E402
+
+
+def sweep_file(tmp: Path, points: int, duration: float) -> Path:
+    import numpy as np
+
+    data = {
+        "name": "bench",
+        "base": str(ROOT / "configs" / "circle.yaml"),
+        "set": {"sim.duration": duration, "metrics.window": [min(0.3, duration / 2), None]},
+        "grid": {"plant.scale.stiffness": [float(v) for v in np.linspace(0.8, 1.2, points)]},
+    }
+    path = tmp / "bench.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def timed(label: str, path: Path, tmp: Path, k: int, **kwargs) -> tuple[float, list[dict]]:
+    out = tmp / f"{label.replace(' ', '_')}-{k}"
+    t0 = time.perf_counter()
+    outcome = run_sweep(load_sweep(path), out, **kwargs)
+    wall = time.perf_counter() - t0
+    if outcome.exit_code != 0:
+        raise SystemExit(f"{label}: sweep ended with exit code {outcome.exit_code}: {outcome.counts()}")
+    rows = [{c: v for c, v in r.items() if c not in TIMING_COLUMNS} for r in read_summary(out)]
+    shutil.rmtree(out)
+    return wall, rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=40)
+    ap.add_argument("--duration", type=float, default=0.5, help="simulated time per point, s")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--no-logs", action="store_true", help="no run.mcap per point")
+    args = ap.parse_args()
+
+    from distributed import LocalCluster
+
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sweep-"))
+    try:
+        path = sweep_file(tmp, args.points, args.duration)
+        run_sim(load_spec(ROOT / "configs" / "circle.yaml", ["sim.duration=0.01"]), out=tmp / "warm")  # numba cache
+        t0 = time.perf_counter()
+        cluster = LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                               dashboard_address=None)
+        cluster_start = time.perf_counter() - t0
+        logs = not args.no_logs
+        executors = [("serial", dict(workers=1)), ("pool x2", dict(workers=2)),
+                     ("dask x2", dict(scheduler=cluster.scheduler_address))]
+        walls: dict[str, list[float]] = {name: [] for name, _ in executors}
+        reference = None
+        for k in range(args.repeats):
+            for name, kw in executors:
+                wall, rows = timed(name, path, tmp, k, logs=logs, **kw)
+                walls[name].append(wall)
+                if reference is None:
+                    reference = rows
+                elif rows != reference:
+                    raise SystemExit(f"{name}: summary differs from the serial one (beyond timing columns)")
+        cluster.close()
+        print(f"sweep: {args.points} points, circle.yaml, sim.duration = {args.duration} s each, "
+              f"{'with' if logs else 'without'} run.mcap; {args.repeats} repeats; machine: {os.cpu_count()} CPUs")
+        print(f"Dask LocalCluster start (not in the timings): {cluster_start:.2f} s")
+        print(f"{'executor':<10} {'wall (s) min-max':>18} {'points/min':>12} {'speed-up':>9} {'efficiency':>11}")
+        base = min(walls["serial"])
+        for name, _ in executors:
+            w = walls[name]
+            speedup = base / min(w)
+            print(f"{name:<10} {min(w):>8.2f} - {max(w):<7.2f} {60 * args.points / min(w):>12.1f} "
+                  f"{speedup:>8.2f}x {speedup / (1 if name == 'serial' else 2):>10.0%}")
+        print("summaries identical across executors (timing columns aside): yes")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
