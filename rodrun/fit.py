@@ -63,7 +63,7 @@ import numpy as np
 
 from .errors import DataError, ParameterError, SpecError
 from .integrate import get_integrator, integrate_fixed
-from .model import RodParams, node_positions
+from .model import RodParams
 from .profiles import read_csv_table
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
@@ -419,14 +419,10 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     lo = np.array([p[0] for p in places])
     w = np.array([p[1] for p in places])[:, None]
 
-    def markers_at(theta):
-        p = node_positions(rod, theta)
-        return p[lo] + w * (p[lo + 1] - p[lo])
-
     T = len(t)
-    out = np.empty((T, len(markers), 2))
+    thetas = np.empty((T, rod.N))
     th, om = np.asarray(theta0, float), np.asarray(theta_dot0, float)
-    out[0] = markers_at(th)
+    thetas[0] = th
     diverged = None
     i = 0
     with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
@@ -439,13 +435,19 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
                 if not np.abs(om).max() <= DIVERGENCE_BOUND:
                     diverged = float(t[i])
                     break
-                out[i + 1] = markers_at(th)
+                thetas[i + 1] = th
         except (FloatingPointError, np.linalg.LinAlgError, ValueError) as err:
             if type(err) is ValueError and np.all(np.isfinite(th)) and np.all(np.isfinite(om)):
                 raise  # a programming error, not a numerical failure
             diverged = float(t[i])
     if diverged is not None:
-        out[i + 1:] = out[i]
+        thetas[i + 1:] = thetas[i]
+    # node positions p_0..p_N at every sample at once (eq. 6: p_i = p_0 + h sum_{j <= i} (cos, sin) theta_j)
+    px = np.concatenate([np.full((T, 1), rod.base[0]), rod.base[0] + rod.h * np.cumsum(np.cos(thetas), axis=1)], 1)
+    py = np.concatenate([np.full((T, 1), rod.base[1]), rod.base[1] + rod.h * np.cumsum(np.sin(thetas), axis=1)], 1)
+    out = np.empty((T, len(markers), 2))
+    out[:, :, 0] = px[:, lo] + w[:, 0] * (px[:, lo + 1] - px[:, lo])
+    out[:, :, 1] = py[:, lo] + w[:, 0] * (py[:, lo + 1] - py[:, lo])
     if counter is not None:
         counter.simulations += 1
         last = i + 1 if diverged is None else i
@@ -597,15 +599,20 @@ def fit_model(
         th0, om0 = initial.state(model, data.u[0])
         return simulate_markers(model, integrator, th0, om0, data.t, data.u, data.markers, dt, counter)
 
+    def evaluate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
+        try:
+            pos, div = simulate(x)
+        except ParameterError:  # e.g. a trial L or base that makes the rod invalid: treat as far off
+            pos, div = np.broadcast_to(data.positions[:1] + 1.0, data.positions.shape).copy(), float(data.t[0])
+        return pos, (pos[data.measured] - measured).ravel(), div
+
     def residual(x: np.ndarray) -> np.ndarray:
+        """r(x), remembering the last few points (the optimizer asks for f and J at the same x)."""
         key = x.tobytes()
         if key not in cache:
-            try:
-                pos, div = simulate(x)
-            except ParameterError:  # e.g. a trial L or base that makes the rod invalid: treat as far off
-                pos, div = np.broadcast_to(data.positions[:1] + 1.0, data.positions.shape).copy(), float(data.t[0])
-            cache.clear()  # keep one entry: the Jacobian below needs f(x) of the last point only
-            cache[key] = (pos, (pos[data.measured] - measured).ravel(), div)
+            if len(cache) >= 4:
+                cache.pop(next(iter(cache)))
+            cache[key] = evaluate(x)
         return cache[key][1]
 
     jac_time = [0.0, 0]
@@ -618,8 +625,7 @@ def fit_model(
             h = math.sqrt(np.finfo(float).eps) * max(1.0, abs(x[j]))
             xj = x.copy()
             xj[j] += h  # forward: always inside the lower-bounded box
-            J[:, j] = (residual(xj) - f0) / (xj[j] - x[j])
-        residual(x)  # leave f(x) cached for the optimizer
+            J[:, j] = (evaluate(xj)[1] - f0) / (xj[j] - x[j])
         jac_time[0] += time.perf_counter() - t0
         jac_time[1] += 1
         if progress is not None:

@@ -1,0 +1,106 @@
+"""Cost of `rodrun fit`: a 3-parameter fit on 2 s of chirp data sampled at 1 kHz (issue 14).
+
+The paper's rod (N = 20, sim.dt = 1e-4 s, ros2) with a plant at EI 0.12, BI 0.004,
+rhoA 0.9 against a model at Table I's 0.14 / 0.003 / 0.8; a linear chirp 1 -> 30 Hz of
+0.03 N m on the tip actuator (through the first two modes, 2.6 and 16 Hz), tip marker
+with 0.1 mm Gaussian noise. Prints, over --repeats fits (min-max): the wall time, the
+number of open-loop simulations and the simulated seconds they covered, the part spent
+in finite-difference Jacobians; and, as the baseline measured in the same run, the wall
+time of one 2 s open-loop simulation through each public plant path (integrate_fixed per
+data interval, which rodrun.fit uses, and a begin/advance loop), so the fit's cost reads
+as "simulations x cost of one".
+
+    python benchmarks/bench_fit.py [--repeats 3] [--N 20] [--duration 2.0]
+
+Target: the fit under 30 s on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from rodrun import fit as F
+from rodrun.integrate import get_integrator
+from rodrun.model import RodParams
+from rodrun.profiles import Chirp
+
+
+def begin_advance_loop(model, integ, th, w, t, u, dt):
+    """The same simulation as rodrun.fit.simulate_markers through integ.begin().advance() directly."""
+    rod = model.rod
+    n_sub = F.step_counts(t, dt)
+    for i in range(len(t) - 1):
+        h = (t[i + 1] - t[i]) / n_sub[i]
+        for _ in range(n_sub[i]):
+            th, w = integ.begin(rod, th, w, h).advance(u[i])
+    return th, w
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--N", type=int, default=20)
+    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--dt", type=float, default=1e-4)
+    ap.add_argument("--method", default="ros2")
+    args = ap.parse_args()
+
+    N = args.N
+    true = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=N, actuators=(N, N // 2))
+    spec = RodParams(EI=0.14, BI=0.003, rhoA=0.8, N=N, actuators=(N, N // 2))
+    t = np.round(np.arange(0.0, args.duration + 1e-12, 1e-3), 12)
+    chirp = Chirp(f0=1.0, f1=30.0, duration=args.duration, amplitude=[0.03, 0.0])
+    data = F.open_loop_data(true, chirp, t, [F.Marker(str(N), node=N)], method=args.method, dt=args.dt,
+                            noise=1e-4, rng=np.random.default_rng(0))
+    params = F.parse_parameters("model.EI,model.BI,model.rhoA", spec, data)
+
+    integ = get_integrator(args.method)
+    model = F.ModelState(spec, np.ones(2), np.zeros(2))
+    th0, w0 = np.full(N, spec.base[2]), np.zeros(N)
+    F.simulate_markers(model, integ, th0, w0, t[:3], data.u[:3], data.markers, args.dt)  # compile / warm up
+    one_fixed, one_loop = [], []
+    for _ in range(args.repeats):
+        w0_ = time.perf_counter()
+        F.simulate_markers(model, integ, th0, w0, t, data.u, data.markers, args.dt)
+        one_fixed.append(time.perf_counter() - w0_)
+        w0_ = time.perf_counter()
+        begin_advance_loop(model, integ, th0, w0, t, data.u, args.dt)
+        one_loop.append(time.perf_counter() - w0_)
+
+    walls, jac, results = [], [], []
+    for _ in range(args.repeats):
+        res = F.fit_model(spec, data, params, method=args.method, dt=args.dt)
+        walls.append(res.wall_time)
+        jac.append(res.jacobian_wall_time)
+        results.append(res)
+    res = results[-1]
+
+    def span(v, unit="s"):
+        return f"{min(v):.3g}-{max(v):.3g} {unit}" if len(v) > 1 else f"{v[0]:.3g} {unit}"
+
+    steps = int(F.step_counts(t, args.dt).sum())
+    print(f"data: {args.duration:g} s at 1 kHz ({len(t)} samples), tip marker, 0.1 mm noise; model N = {N}, "
+          f"{args.method}, dt = {args.dt:g} s ({steps} steps per simulation)")
+    print(f"one open-loop simulation ({args.duration:g} s simulated), min-max over {args.repeats}:")
+    print(f"  integrate_fixed per data interval (rodrun.fit): {span(one_fixed)}  "
+          f"({1e6 * min(one_fixed) / steps:.1f} us/step)")
+    print(f"  begin/advance loop:                             {span(one_loop)}  "
+          f"({1e6 * min(one_loop) / steps:.1f} us/step)")
+    print(f"fit of {', '.join(p.path for p in params)}, min-max over {args.repeats}:")
+    print(f"  wall time {span(walls)} (target < 30 s); in Jacobians {span(jac)}")
+    print(f"  {res.iterations} iterations, {res.function_evaluations} residual evaluations, "
+          f"{res.counter.simulations} simulations, {res.counter.simulated_seconds:.4g} s simulated "
+          f"({res.counter.steps} steps)")
+    print(f"  wall / simulation {min(walls) / res.counter.simulations:.3g} s "
+          f"(one simulation alone: {min(one_fixed):.3g} s)")
+    print(f"  converged: {res.converged} ({res.message})")
+    for p, v, s in zip(res.params, res.value, res.stderr):
+        true_v = {"model.EI": 0.12, "model.BI": 0.004, "model.rhoA": 0.9}[p.path]
+        print(f"  {p.path:<11} {v:.6g} +- {s:.2g}  (true {true_v:g}, error {(v - true_v) / s:+.2f} stderr)")
+
+
+if __name__ == "__main__":
+    main()
