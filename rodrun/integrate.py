@@ -72,22 +72,32 @@ def kkt_output_map(fac: KKTFactor, rod, theta, theta_dot, out: OutputMap, f_ext,
 
 # --------------------------------------------------------------- linearly-implicit Euler
 class _EulerStep:
-    __slots__ = ("rod", "theta", "theta_dot", "dt", "fac", "extra")
+    """One linearly-implicit Euler step (arithmetic: rodrun.kernels.euler_advance).
+
+    The factorization at the step start is computed by the first advance() (fused with its
+    solve) or by output_map(), and shared by later calls on the same context.
+    """
+
+    __slots__ = ("rod", "theta", "theta_dot", "dt", "fac")
 
     def __init__(self, rod, theta, theta_dot, dt):
         theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
         self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, float(dt)
-        self.fac = KKTFactor(rod, theta, implicit=dt)
-        # F(theta_{n+1}, w_{n+1}) = F_n - K (dt w_n + dt^2 a) - D dt a: the -dt K w_n part
-        self.extra = stiffness_times(rod, theta_dot, -dt * rod.k)
+        self.fac = None
 
     def advance(self, u=None, f_ext=None, l_ext=None):
         rod = self.rod
         st = rod.structure
         ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
         th1, w1 = np.empty(rod.N), np.empty(rod.N)
-        _kern.euler_advance(self.fac.fac, st.consts, st.gravity_force, st.act, self.theta, self.theta_dot, self.dt,
-                            ua, fa, la, self.extra, th1, w1, np.empty(st.n))
+        have = self.fac is not None
+        fac = self.fac.fac if have else np.empty((rod.N, _kern.NF))
+        info = _kern.euler_advance(fac, have, st.consts, st.node_mass, st.gravity_force, st.act, self.theta,
+                                   self.theta_dot, self.dt, ua, fa, la, th1, w1, np.empty(_kern.EULER_WORK * rod.N))
+        if info != 0:
+            raise _singular(info)
+        if not have:
+            self.fac = KKTFactor._wrap(rod, self.theta, self.dt, fac)
         return th1, w1
 
     def output_map(self, out, f_ext=None, l_ext=None):
@@ -110,7 +120,12 @@ class _EulerStep:
 
     def kkt_output_map(self, out, f_ext=None, l_ext=None):
         """C q_ddot and C K^-1 [B; 0] of the implicit step's KKT system (consistent to O(dt))."""
-        return kkt_output_map(self.fac, self.rod, self.theta, self.theta_dot, out, f_ext, l_ext, self.extra)
+        rod, dt = self.rod, self.dt
+        if self.fac is None:
+            self.fac = KKTFactor(rod, self.theta, implicit=dt)
+        # F(theta_{n+1}, w_{n+1}) = F_n - K (dt w_n + dt^2 a) - D dt a: the -dt K w_n part
+        extra = stiffness_times(rod, self.theta_dot, -dt * rod.k)
+        return kkt_output_map(self.fac, rod, self.theta, self.theta_dot, out, f_ext, l_ext, extra)
 
 
 class LinearlyImplicitEuler:
@@ -141,19 +156,24 @@ class _Ros2Step:
         theta, theta_dot = _vector_arg(rod, theta), _vector_arg(rod, theta_dot)
         self.rod, self.theta, self.theta_dot, self.dt = rod, theta, theta_dot, float(dt)
         self.c = _GAMMA * self.dt
-        # S = M_eff + c D + c^2 K, the W-matrix (I - gamma dt W) in KKT form
-        self.S = KKTFactor(rod, theta, implicit=self.c)
+        # S = M_eff + c D + c^2 K, the W-matrix (I - gamma dt W) in KKT form: factored by the first
+        # advance() (fused with stage 1's solve), then shared by later calls on this context
+        self.S = None
 
     def advance(self, u=None, f_ext=None, l_ext=None):
         rod = self.rod
         st = rod.structure
         ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
         th1, w1 = np.empty(rod.N), np.empty(rod.N)
-        info = _kern.ros2_advance(self.S.fac, st.consts, st.node_mass, st.gravity_force, st.act, self.theta,
+        have = self.S is not None
+        fac = self.S.fac if have else np.empty((rod.N, _kern.NF))
+        info = _kern.ros2_advance(fac, have, st.consts, st.node_mass, st.gravity_force, st.act, self.theta,
                                   self.theta_dot, self.dt, self.c, ua, fa, la, th1, w1,
                                   np.empty(_kern.ROS2_WORK * rod.N))
         if info != 0:
-            raise _singular(info)
+            raise _singular(abs(info))
+        if not have:
+            self.S = KKTFactor._wrap(rod, self.theta, self.c, fac)
         return th1, w1
 
     def output_map(self, out, f_ext=None, l_ext=None):
@@ -315,7 +335,7 @@ def integrate_fixed(
             info = _kern.euler_run(st.consts, st.node_mass, st.gravity_force, st.act, th, w, h, int(substeps),
                                    ua, fa, la, thetas, rates)
         if info != 0:
-            raise _singular(info)
+            raise _singular(abs(info))
         return dt * np.arange(n + 1), thetas, rates
     thetas = np.empty((n + 1, rod.N))
     rates = np.empty((n + 1, rod.N))

@@ -113,6 +113,11 @@ def _jit(fn):
     return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
 
 
+def _jit_inline(fn):
+    """_jit, inlined into its callers by numba (a per-link helper called inside a hot loop)."""
+    return _njit(cache=True, nogil=True, inline="always")(fn) if _njit is not None else fn
+
+
 # packed per-rod scalars (model._KKTStructure.consts)
 H, K, B, J, THETA0 = range(5)
 # columns of a factor row: sin, cos of theta_j; a_j; Mp (xx, xy, yy); v; q; 1/sigma; w
@@ -126,17 +131,75 @@ EMPTY2 = np.empty((0, 2))
 
 # ------------------------------------------------------------------ O(N) KKT solve of eq. (11)
 @_jit
+def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
+    """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out.
+
+    sin/cos of theta: computed and stored in fac's SN, CS columns when trig, else read from them.
+    gamma_j = h theta_dot_j^2 (cos, sin); node force = gravity + f_ext; link moment = joint
+    moment j+1 - joint moment j, joint moment k d + b d_dot with d_i = theta_i - theta_{i-1}
+    (theta_0 and its rate from the base; no joint beyond the free tip, eq. 8), + B u + l_ext + extra.
+    """
+    N = theta.shape[0]
+    h, k, b = consts[H], consts[K], consts[B]
+    for j in range(N):
+        if trig:
+            fac[j, SN] = math.sin(theta[j])
+            fac[j, CS] = math.cos(theta[j])
+        w2 = h * theta_dot[j] * theta_dot[j]
+        out[5 * j] = w2 * fac[j, CS]
+        out[5 * j + 1] = w2 * fac[j, SN]
+        if f_ext.shape[0] > 0:
+            out[5 * j + 2] = grav[j, 0] + f_ext[j, 0]
+            out[5 * j + 3] = grav[j, 1] + f_ext[j, 1]
+        else:
+            out[5 * j + 2] = grav[j, 0]
+            out[5 * j + 3] = grav[j, 1]
+    prev = k * (theta[0] - consts[THETA0]) + b * theta_dot[0]
+    for j in range(N):
+        if j < N - 1:
+            nxt = k * (theta[j + 1] - theta[j]) + b * (theta_dot[j + 1] - theta_dot[j])
+        else:
+            nxt = 0.0
+        out[5 * j + 4] = nxt - prev
+        prev = nxt
+    for col in range(u.shape[0]):
+        out[5 * act[col] + 4] += u[col]
+    if l_ext.shape[0] > 0:
+        for j in range(N):
+            out[5 * j + 4] += l_ext[j]
+    if extra.shape[0] > 0:
+        for j in range(N):
+            out[5 * j + 4] += extra[j]
+
+
+@_jit
 def _trig(theta, fac):
     for j in range(theta.shape[0]):
         fac[j, SN] = math.sin(theta[j])
         fac[j, CS] = math.cos(theta[j])
 
 
+@_jit_inline
+def _eliminate(f, x, o):
+    """Tip-to-base step for block j > 0 at offset o = 5 j: block j-1's rows minus block j's eliminated solution."""
+    rcx, rcy, rfx, rfy = x[o], x[o + 1], x[o + 2], x[o + 3]
+    th = (x[o + 4] + f[VX] * rcx + f[VY] * rcy + f[AX] * rfx + f[AY] * rfy) * f[RS]
+    x[o - 3] -= f[VX] * th - (f[MXX] * rcx + f[MXY] * rcy) - rfx
+    x[o - 2] -= f[VY] * th - (f[MXY] * rcx + f[MYY] * rcy) - rfy
+    x[o - 1] += f[W] * th
+
+
 @_jit
-def _factor(fac, consts, node_mass, w):
-    """Tip-to-base elimination (module docstring) from fac's SN, CS columns; returns 0 or j + 1 if sigma_j <= 0."""
+def _factor(fac, consts, node_mass, w, x):
+    """Tip-to-base elimination (module docstring) from fac's SN, CS columns, with implicit weight w.
+
+    When x (5N,) is not empty, its tip-to-base sweep is done in the same loop (the solve's
+    dependency chain overlaps the factorization's). Returns 0, or j + 1 for the first
+    sigma_j <= 0 (or NaN).
+    """
     N = fac.shape[0]
     h, Jr = consts[H], consts[J]
+    solve = x.shape[0] > 0
     pxx = 0.0
     pxy = 0.0
     pyy = 0.0
@@ -173,34 +236,18 @@ def _factor(fac, consts, node_mass, w):
         qx = w * vx * rs
         qy = w * vy * rs
         s = -w * w * rs
+        if solve and j > 0:
+            _eliminate(f, x, 5 * j)
     return 0
 
 
 @_jit
-def kkt_factor(theta, consts, node_mass, w, fac):
-    """Factor the KKT matrix of eq. (11) at theta (+ w Kt on theta-theta) into fac (N, NF); 0 or j + 1."""
-    _trig(theta, fac)
-    return _factor(fac, consts, node_mass, w)
-
-
-@_jit
-def _solve(fac, x):
-    """Solve in place for one interleaved right-hand side x (5N,) from the factor rows."""
-    N = fac.shape[0]
-    # tip to base: reduce the right-hand side of block j-1 by block j's eliminated solution
-    for j in range(N - 1, 0, -1):
-        f = fac[j]
-        o = 5 * j
-        rcx, rcy, rfx, rfy = x[o], x[o + 1], x[o + 2], x[o + 3]
-        th = (x[o + 4] + f[VX] * rcx + f[VY] * rcy + f[AX] * rfx + f[AY] * rfy) * f[RS]
-        x[o - 3] -= f[VX] * th - (f[MXX] * rcx + f[MXY] * rcy) - rfx
-        x[o - 2] -= f[VY] * th - (f[MXY] * rcx + f[MYY] * rcy) - rfy
-        x[o - 1] += f[W] * th
-    # base to tip: block j with p_{j-1}, theta_{j-1} known (p_0 fixed, theta_0 prescribed)
+def _sweep_out(fac, x):
+    """The base-to-tip sweep: block j's unknowns with p_{j-1}, theta_{j-1} known (p_0 fixed, theta_0 prescribed)."""
     ppx = 0.0
     ppy = 0.0
     tp = 0.0
-    for j in range(N):
+    for j in range(fac.shape[0]):
         f = fac[j]
         o = 5 * j
         rcx = x[o] - ppx
@@ -218,6 +265,21 @@ def _solve(fac, x):
 
 
 @_jit
+def _solve(fac, x):
+    """Solve in place for one interleaved right-hand side x (5N,) from the factor rows."""
+    for j in range(fac.shape[0] - 1, 0, -1):
+        _eliminate(fac[j], x, 5 * j)
+    _sweep_out(fac, x)
+
+
+@_jit
+def kkt_factor(theta, consts, node_mass, w, fac):
+    """Factor the KKT matrix of eq. (11) at theta (+ w Kt on theta-theta) into fac (N, NF); 0 or j + 1."""
+    _trig(theta, fac)
+    return _factor(fac, consts, node_mass, w, np.empty(0))
+
+
+@_jit
 def kkt_solve(fac, X):
     """Solve in place for the right-hand sides in the rows of X (k, 5N)."""
     for r in range(X.shape[0]):
@@ -226,55 +288,18 @@ def kkt_solve(fac, X):
 
 # ------------------------------------------------------------------ vectors of eqs. (6)-(11)
 @_jit
-def _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
-    """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), with sin/cos from fac."""
-    N = theta.shape[0]
-    h, k, b = consts[H], consts[K], consts[B]
-    for j in range(N):
-        w2 = h * theta_dot[j] * theta_dot[j]
-        out[5 * j] = w2 * fac[j, CS]
-        out[5 * j + 1] = w2 * fac[j, SN]
-        if f_ext.shape[0] > 0:
-            out[5 * j + 2] = grav[j, 0] + f_ext[j, 0]
-            out[5 * j + 3] = grav[j, 1] + f_ext[j, 1]
-        else:
-            out[5 * j + 2] = grav[j, 0]
-            out[5 * j + 3] = grav[j, 1]
-    # joint moments k d + b d_dot with d_i = theta_i - theta_{i-1} (theta_0 and its rate from the base)
-    prev = k * (theta[0] - consts[THETA0]) + b * theta_dot[0]
-    for j in range(N):
-        if j < N - 1:
-            nxt = k * (theta[j + 1] - theta[j]) + b * (theta_dot[j + 1] - theta_dot[j])
-        else:
-            nxt = 0.0  # free tip (eq. 8)
-        out[5 * j + 4] = nxt - prev
-        prev = nxt
-    for col in range(u.shape[0]):
-        out[5 * act[col] + 4] += u[col]
-    if l_ext.shape[0] > 0:
-        for j in range(N):
-            out[5 * j + 4] += l_ext[j]
-    if extra.shape[0] > 0:
-        for j in range(N):
-            out[5 * j + 4] += extra[j]
-
-
-@_jit
 def kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
     """Right-hand side of eq. (11) into out (5N,)."""
-    sc = np.empty((theta.shape[0], 2))
-    _trig(theta, sc)
-    _rhs(sc, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out)
+    _rhs(np.empty((theta.shape[0], 2)), True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out)
 
 
 @_jit
 def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ext, fac, z):
     """Forward dynamics: z (5N,) = solution of eq. (11); fac (N, NF) is work. Returns kkt_factor's info."""
-    _trig(theta, fac)
-    info = _factor(fac, consts, node_mass, 0.0)
+    _rhs(fac, True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
+    info = _factor(fac, consts, node_mass, 0.0, z)
     if info == 0:
-        _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, EMPTY1, z)
-        _solve(fac, z)
+        _sweep_out(fac, z)
     return info
 
 
@@ -304,7 +329,9 @@ def _mass_times(fac, V, consts, node_mass, out):
 @_jit
 def mass_times(theta, V, consts, node_mass, out):
     sc = np.empty((theta.shape[0], 2))
-    _trig(theta, sc)
+    for j in range(theta.shape[0]):
+        sc[j, SN] = math.sin(theta[j])
+        sc[j, CS] = math.cos(theta[j])
     _mass_times(sc, V, consts, node_mass, out)
 
 
@@ -370,12 +397,13 @@ ROS2_WORK = 5 + 10 + NF  # work size per link of ros2_advance
 
 
 @_jit
-def ros2_advance(fac, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext, th_out, w_out, work):
-    """One ROS2 step (rodrun.integrate, Verwer et al. 1999) from the W factor fac at theta.
+def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext,
+                 th_out, w_out, work):
+    """One ROS2 step (rodrun.integrate._Ros2Step, Verwer et al. 1999) into th_out, w_out (N,).
 
-    W = M_eff + c D + c^2 K, i.e. fac = kkt_factor(theta, w = c b + c^2 k). Writes the next
-    state into th_out, w_out (N,); work is (ROS2_WORK N,) scratch. Returns the info of the
-    stage-2 factorization (0 when regular).
+    fac (N, NF): the factor of W = M_eff + c D + c^2 K at theta (kkt_factor with w = c b + c^2 k);
+    computed here (in the stage-1 sweep) unless have_fac. work is (ROS2_WORK N,) scratch.
+    Returns 0, or the info of the first singular factorization (W: -(j + 1), stage 2: j + 1).
     """
     N = theta.shape[0]
     ck = c * consts[K]
@@ -385,20 +413,25 @@ def ros2_advance(fac, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, 
     k1t, k1w, th_s, w_s, rt, rw, st, mrw = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
     # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
     stiffness_times(theta_dot.reshape((N, 1)), -ck, st.reshape((N, 1)))
-    _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, st, z)
-    _solve(fac, z)
+    _rhs(fac, not have_fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, st, z)
+    if have_fac:
+        _solve(fac, z)
+    else:
+        info = _factor(fac, consts, node_mass, c * consts[B] + c * c * consts[K], z)
+        if info != 0:
+            return -info
+        _sweep_out(fac, z)
     for i in range(N):
         k1w[i] = z[5 * i + 4]
         k1t[i] = theta_dot[i] + c * k1w[i]
         th_s[i] = theta[i] + dt * k1t[i]
         w_s[i] = theta_dot[i] + dt * k1w[i]
     # stage 2: F at y_n + dt k1 exactly (new factorization, no implicit term), then the same W-solve
-    _trig(th_s, fac2)
-    info = _factor(fac2, consts, node_mass, 0.0)
+    _rhs(fac2, True, th_s, w_s, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
+    info = _factor(fac2, consts, node_mass, 0.0, z)
     if info != 0:
         return info
-    _rhs(fac2, th_s, w_s, consts, grav, act, u, f_ext, l_ext, EMPTY1, z)
-    _solve(fac2, z)
+    _sweep_out(fac2, z)
     for i in range(N):
         rt[i] = w_s[i] - 2.0 * k1t[i]
         rw[i] = z[5 * i + 4] - 2.0 * k1w[i]
@@ -420,10 +453,9 @@ def ros2_advance(fac, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, 
 def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext, l_ext, thetas, rates):
     """integrate_fixed for ROS2: rows 1.. of thetas, rates (S+1, N) after `substeps` steps of dt each.
 
-    Row 0 holds the start. Returns 0, or the info of the first singular factorization.
+    Row 0 holds the start. Returns 0, or ros2_advance's info of the first singular factorization.
     """
     N = theta0.shape[0]
-    w_w = c * consts[B] + c * c * consts[K]
     fac = np.empty((N, NF))
     work = np.empty(ROS2_WORK * N)
     th = theta0.copy()
@@ -434,10 +466,8 @@ def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext
     rates[0, :] = w
     for n in range(1, thetas.shape[0]):
         for _ in range(substeps):
-            _trig(th, fac)
-            info = _factor(fac, consts, node_mass, w_w)
-            if info == 0:
-                info = ros2_advance(fac, consts, node_mass, grav, act, th, w, dt, c, u, f_ext, l_ext, th1, w1, work)
+            info = ros2_advance(fac, False, consts, node_mass, grav, act, th, w, dt, c, u, f_ext, l_ext, th1, w1,
+                                work)
             if info != 0:
                 return info
             th, th1 = th1, th
@@ -527,28 +557,43 @@ def ros2_output_sensitivity(fac, consts, node_mass, act, theta, theta_dot, th1, 
             Jy[r, col] /= dt
 
 
-@_jit
-def euler_advance(fac, consts, grav, act, theta, theta_dot, dt, u, f_ext, l_ext, extra, th_out, w_out, z):
-    """One linearly-implicit Euler step from fac = kkt_factor(theta, w = dt b + dt^2 k) into th_out, w_out.
+EULER_WORK = 6  # work size per link of euler_advance
 
-    extra (N,) = -dt K theta_dot (the implicit stiffness's explicit part); z (5N,) is work.
+
+@_jit
+def euler_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, dt, u, f_ext, l_ext,
+                  th_out, w_out, work):
+    """One linearly-implicit Euler step into th_out, w_out (N,).
+
+    Implicit Euler on the linear stiff part: (M_eff + dt D + dt^2 K) a = F_n - dt K w_n,
+    w_{n+1} = w_n + dt a, theta_{n+1} = theta_n + dt w_{n+1}. fac (N, NF): the factor at theta
+    with w = dt b + dt^2 k, computed here unless have_fac; work is (EULER_WORK N,) scratch.
+    Returns 0 or the factorization's info.
     """
     N = theta.shape[0]
-    _rhs(fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
-    _solve(fac, z)
+    z = work[: 5 * N]
+    extra = work[5 * N : 6 * N]
+    stiffness_times(theta_dot.reshape((N, 1)), -dt * consts[K], extra.reshape((N, 1)))
+    _rhs(fac, not have_fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
+    if have_fac:
+        _solve(fac, z)
+    else:
+        info = _factor(fac, consts, node_mass, dt * consts[B] + dt * dt * consts[K], z)
+        if info != 0:
+            return info
+        _sweep_out(fac, z)
     for i in range(N):
         w_out[i] = theta_dot[i] + dt * z[5 * i + 4]
         th_out[i] = theta[i] + dt * w_out[i]
+    return 0
 
 
 @_jit
 def euler_run(consts, node_mass, grav, act, theta0, w0, dt, substeps, u, f_ext, l_ext, thetas, rates):
     """integrate_fixed for linearly-implicit Euler (see ros2_run)."""
     N = theta0.shape[0]
-    w_w = dt * consts[B] + dt * dt * consts[K]
     fac = np.empty((N, NF))
-    z = np.empty(5 * N)
-    extra = np.empty(N)
+    work = np.empty(EULER_WORK * N)
     th = theta0.copy()
     w = w0.copy()
     th1 = np.empty(N)
@@ -557,12 +602,9 @@ def euler_run(consts, node_mass, grav, act, theta0, w0, dt, substeps, u, f_ext, 
     rates[0, :] = w
     for n in range(1, thetas.shape[0]):
         for _ in range(substeps):
-            _trig(th, fac)
-            info = _factor(fac, consts, node_mass, w_w)
+            info = euler_advance(fac, False, consts, node_mass, grav, act, th, w, dt, u, f_ext, l_ext, th1, w1, work)
             if info != 0:
                 return info
-            stiffness_times(w.reshape((N, 1)), -dt * consts[K], extra.reshape((N, 1)))
-            euler_advance(fac, consts, grav, act, th, w, dt, u, f_ext, l_ext, extra, th1, w1, z)
             th, th1 = th1, th
             w, w1 = w1, w
         thetas[n, :] = th

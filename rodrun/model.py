@@ -284,6 +284,13 @@ class KKTFactor:
         if info != 0:
             raise _singular(info)
 
+    @classmethod
+    def _wrap(cls, rod: RodParams, theta: np.ndarray, implicit: float, fac: np.ndarray) -> "KKTFactor":
+        """A factor a fused kernel already computed into fac (e.g. ros2_advance's stage-1 sweep)."""
+        self = object.__new__(cls)
+        self.rod, self.theta, self.implicit, self.fac = rod, theta, implicit, fac
+        return self
+
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve for (5N,) or (5N, k) right-hand sides in the interleaved ordering (never in place)."""
         rhs = np.asarray(rhs, dtype=np.float64)
