@@ -270,6 +270,8 @@ class Metrics(Section):
     window: tuple[Annotated[Float, Field(ge=0)], Float | None] = Field(
         (0.3, None), description="Metrics time window [start, end], s; end null = end of the run (default: after the transient)."
     )
+    settle_threshold: Float = Field(
+        1e-3, gt=0, description="Position error norm below which the output counts as settled (settle_time), m.")
 
     @field_validator("window")
     @classmethod
