@@ -659,8 +659,9 @@ def fit_model(
         if not np.isfinite(stderr[i]):
             warnings.append(f"{p.path} is not identifiable from this data (the Jacobian is rank deficient)")
         elif value[i] != 0 and stderr[i] > 0.5 * abs(value[i]):
+            ratio = stderr[i] / abs(value[i])
             warnings.append(f"{p.path} is poorly identified: stderr {stderr[i]:.3g} {p.unit} is "
-                            f"{stderr[i] / abs(value[i]):.0%} of its value")
+                            + (f"{ratio:.0%} of its value" if ratio < 1 else f"{ratio:.3g} times its value"))
     for i in range(len(params)):
         for j in range(i + 1, len(params)):
             if np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.99:
