@@ -158,7 +158,7 @@ def _data_from_csv(path: Path) -> MeasuredData:
         elif u_idx:
             u_cols[int(u_idx)] = col
         elif axis:
-            xy.setdefault(("node", str(int(node))), {})[axis] = col
+            _add_axis(xy, ("node", str(int(node))), str(int(node)), axis, col, name, here)
         else:
             try:
                 s = float(frac)
@@ -166,7 +166,7 @@ def _data_from_csv(path: Path) -> MeasuredData:
                 s = float("nan")
             if not 0.0 < s <= 1.0:
                 raise DataError(f"{here}: column {name}: the arc-length fraction must be in (0, 1]")
-            xy.setdefault(("fraction", repr(s)), {})[axis_f] = col
+            _add_axis(xy, ("fraction", repr(s)), "@" + frac, axis_f, col, name, here)
     if t_col is None:
         raise DataError(f"{here}: missing column t (time, s)")
     if not u_cols:
@@ -178,7 +178,7 @@ def _data_from_csv(path: Path) -> MeasuredData:
         raise DataError(f"{here}: no marker columns (x<k>,y<k> for model node k, or x@<s>,y@<s>)")
     markers, cols = [], []
     for (kind, key), axes in xy.items():
-        label = key if kind == "node" else f"@{float(key):g}"
+        label = axes["label"]
         for axis in ("x", "y"):
             if axis not in axes:
                 have = "x" if axis == "y" else "y"
@@ -193,6 +193,14 @@ def _data_from_csv(path: Path) -> MeasuredData:
     positions = np.stack([d[:, list(c)] for c in cols], axis=1)  # (T, k, 2)
     return MeasuredData(source=str(path), t=d[:, t_col].copy(), u=u, markers=tuple(markers),
                         positions=np.ascontiguousarray(positions), measured=np.ones(T, dtype=bool))
+
+
+def _add_axis(xy: dict, key: tuple[str, str], label: str, axis: str, col: int, name: str, here: str) -> None:
+    """Record column `col` as the x or y of marker `key`; a second column for the same one is an error."""
+    entry = xy.setdefault(key, {"label": label})
+    if axis in entry:
+        raise DataError(f"{here}: column {name} measures the same marker as column {entry[axis] + 1}")
+    entry[axis] = col
 
 
 def _data_from_run(path: Path) -> MeasuredData:
@@ -223,7 +231,7 @@ def _data_from_run(path: Path) -> MeasuredData:
             raise DataError(f"{where} tick {row + 1}, {name}: not finite (a diverged run?)")
     if np.any(np.diff(t) <= 0):
         raise DataError(f"{where}: logged times are not strictly increasing")
-    markers = tuple(Marker(f"@{n / info.N_plant:g}", fraction=n / info.N_plant) for n in info.sensed_nodes_plant)
+    markers = tuple(Marker(f"@{n / info.N_plant!r}", fraction=n / info.N_plant) for n in info.sensed_nodes_plant)
     fresh = np.ones(len(t), dtype=bool)
     fresh[1:] = np.any(positions[1:] != positions[:-1], axis=(1, 2))  # sample-and-hold repeats count once
     notes = [f"markers at the run's sensed plant nodes {list(info.sensed_nodes_plant)} of N = {info.N_plant}"]
@@ -665,7 +673,8 @@ def fit_model(
     for i in range(len(params)):
         for j in range(i + 1, len(params)):
             if np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.99:
-                warnings.append(f"{names[i]} and {names[j]} are nearly indistinguishable: correlation {corr[i, j]:+.4f}")
+                warnings.append(f"{names[i]} and {names[j]} are nearly indistinguishable: "
+                                f"correlation {corr[i, j]:+.4f}")
     return FitResult(
         params=params, initial=x0 * scale, value=value, stderr=stderr, correlation=corr, converged=converged,
         status=int(sol.status), message=message, rms_residual=float(np.sqrt(np.mean(r * r))),

@@ -13,7 +13,6 @@ run.mcap.
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -102,7 +101,7 @@ def test_recovers_the_plant_of_a_closed_loop_run_log(tmp_path):
     outcome = run_sim(load_spec(spec), out=tmp_path / "run")
     assert outcome.result.end.status == "completed"
     data = F.load_data(tmp_path / "run" / "run.mcap")
-    assert [m.label for m in data.markers] == ["@1", "@0.5"]
+    assert [m.label for m in data.markers] == ["@1.0", "@0.5"]
     assert data.samples == 400 and len(data.t) == 2000  # held sensor rows count once
     rod = SPEC_ROD
     res = F.fit_model(rod, data, F.parse_parameters(THREE, rod, data), dt=1e-4)
@@ -241,6 +240,8 @@ def test_a_diverging_simulation_is_held_and_reported():
         ("t,u1,u2,x10\n0,0,0,0\n", "missing column y10 (column x10 needs it)"),
         ("t,u1,u2,x@1.5,y@1.5\n0,0,0,0,0.275\n", "column x@1.5: the arc-length fraction must be in (0, 1]"),
         ("t,u1,u2,x10,y10,pressure\n0,0,0,0,0.275,1\n", "column 6 is not one of t, u<j>"),
+        ("t,u1,u2,x10,y10,x010\n0,0,0,0,0.275,0\n", "column x010 measures the same marker as column 4"),
+        ("t,u1,u2,x@0.5,y@0.5,x@.5\n0,0,0,0,0.1,0\n", "column x@.5 measures the same marker as column 4"),
         ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.002,0,0,0,0.275\n0.001,0,0,0,0.275\n",
          "row 3 (line 4), column t: times must increase strictly"),
         ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.001,0,0,nan,0.275\n", "row 2 (line 3), column x10: must be finite"),
@@ -345,8 +346,12 @@ def test_cli_bad_data_exit_2_one_line_nothing_written(tmp_path, files):
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert lines[0].startswith("data error:") and str(bad) in lines[0] and "row 2 (line 3), column y10" in lines[0]
     assert not out.exists()
-    proc = rodrun("fit", spec, bad, "--params", "model.EJ", "--out", out, cwd=tmp_path)
-    assert proc.returncode == 2 and not out.exists()
+    for args, needle in ((["--params", "model.EJ"], "'model.EJ' is not a fittable parameter"),
+                         (["--params", THREE, "--initial", "bent"], "--initial must be one of spec, straight, from-data"),
+                         (["--params", THREE, "--set", "model.N=0"], "model.N")):
+        proc = rodrun("fit", spec, files[1], *args, "--out", out, cwd=tmp_path)
+        assert proc.returncode == 2 and needle in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+        assert not out.exists()
 
 
 def test_cli_not_converged_exit_3_without_fitted_spec(tmp_path, files):
@@ -400,3 +405,24 @@ def test_fitted_spec_tracks_in_closed_loop(tmp_path):
     paper = tip_error(load_spec(circle, ["sim.duration=1.0"]), "paper")
     unfitted = tip_error(load_spec(circle, at_truth), "unfitted")
     assert fitted <= paper and fitted < unfitted, (fitted, paper, unfitted)
+
+
+def test_csv_round_trip_keeps_fraction_markers(tmp_path, clean):
+    mk = (F.Marker("@0.123456789", fraction=0.123456789), F.Marker("10", node=10))
+    d = F.MeasuredData("x", clean.t[:5], clean.u[:5], mk, np.zeros((5, 2, 2)), np.ones(5, dtype=bool))
+    back = F.load_data(F.write_csv(d, tmp_path / "d.csv"))
+    assert back.markers == mk
+    assert (tmp_path / "d.csv").read_text().splitlines()[0] == "t,u1,u2,x@0.123456789,y@0.123456789,x10,y10"
+
+
+def test_fitted_spec_data_writes_every_model_kind():
+    from rodrun.spec import parse_spec
+
+    raw = yaml.safe_load(SPEC_YAML)
+    names = "model.EI,model.base.theta,model.gravity.y,model.L,actuators.gain.1"
+    ps = F.parse_parameters(names, SPEC_ROD)
+    out = F.fitted_spec_data(raw, ps, np.array([0.125, 1.5, -9.7, 0.28, 0.9]), SPEC_ROD)
+    assert raw["model"] == yaml.safe_load(SPEC_YAML)["model"]  # the input is not modified
+    model = parse_spec(out).resolved.model
+    assert (model.EI, model.base[2], model.gravity, model.L) == (0.125, 1.5, (0.0, -9.7), 0.28)
+    assert "gain" not in yaml.safe_dump(out)  # no spec field for it (reported in fitted.yaml's header)

@@ -141,8 +141,8 @@ def test_resolve_broadcasts_and_rejects_mismatch(tmp_path):
 def test_profile_from_mapping_builds_and_names_bad_keys():
     p = profile_from_mapping({"kind": "chirp", "f0": 1.0, "f1": 30.0, "duration": 2.0, "amplitude": [0.02, 0.0]})
     assert isinstance(p, Chirp) and p.m == 2
-    s = profile_from_mapping([{"kind": "sine", "amplitude": 0.01, "frequency": 3.5}, {"kind": "constant", "level": 0.0}],
-                             "controller.torque")
+    parts = [{"kind": "sine", "amplitude": 0.01, "frequency": 3.5}, {"kind": "constant", "level": 0.0}]
+    s = profile_from_mapping(parts, "controller.torque")
     assert isinstance(s, Stack) and s.m == 2
     with pytest.raises(ParameterError, match=r"controller\.torque\[1\]\.kind must be one of"):
         profile_from_mapping([{"kind": "constant"}, {"kind": "wobble"}], "controller.torque")
@@ -161,7 +161,8 @@ def test_profile_from_mapping_builds_and_names_bad_keys():
         (lambda: Chirp(f0=1.0, f1=10.0, duration=1.0, amplitude=1.0, method="cubic"), r"Chirp\.method must be one of"),
         (lambda: Sine(amplitude=[1.0, float("nan")], frequency=1.0), r"Sine\.amplitude\[1\] must be finite"),
         (lambda: Sine(amplitude=1.0, frequency=-2.0), r"Sine\.frequency must be > 0"),
-        (lambda: Sine(amplitude=[1.0, 2.0], frequency=1.0, offset=[0, 0, 0]), r"Sine\.amplitude has 2 values but Sine\.offset has 3"),
+        (lambda: Sine(amplitude=[1.0, 2.0], frequency=1.0, offset=[0, 0, 0]),
+         r"Sine\.amplitude has 2 values but Sine\.offset has 3"),
         (lambda: Step(time=-1.0, level=1.0), r"Step\.time must be >= 0"),
         (lambda: Step(time=0.1, level=True), r"Step\.level must be a number"),
         (lambda: Ramp(t_start=1.0, t_end=1.0, end=1.0), r"Ramp\.t_end must be > Ramp\.t_start"),
