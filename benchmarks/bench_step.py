@@ -1,20 +1,23 @@
-"""Time the numerical core: compiled kernels (rodrun.kernels) vs the numpy/LAPACK reference path.
+"""Time the numerical core per call, optionally against another checkout of rodrun in the same run.
 
-    python benchmarks/bench_step.py [--sizes 20 40 160 640 2560] [--repeats 7] [--duration 0.2] [--compile]
+    python benchmarks/bench_step.py [--sizes 20 40 160 640 2560] [--repeats 7] [--duration 0.2]
+                                    [--compare-with DIR] [--compile]
 
-Prints the median wall time per call of
+Prints, for each N, the wall time per call (median and min-max over --repeats) of
 
-  (a) acc     one acceleration solve, rodrun.model.accelerations (rhs + assembly + LU + solve)
-  (b) ros2    one ROS2 step, integrate.Ros2().begin(...).advance(u) (two factorizations)
-  (c) euler   one linearly-implicit Euler step, begin(...).advance(u) (one factorization)
+  acc      one acceleration solve from Python, rodrun.model.accelerations (eq. 11)
+  ros2     one ROS2 step from Python, get_integrator("ros2").begin(...).advance(u)
+  euler    one linearly-implicit Euler step from Python, the same for "euler"
+  fixed    one ROS2 step inside integrate_fixed (1000 steps per call, divided by 1000)
 
-for each N, on both paths (kernels.ENABLED toggled in-process), and
+and (d) the paper's circle closed loop, simulate(paper_experiment("circle", duration)),
+wall time per control tick (one untimed warm-up run first).
 
-  (d) the paper's circle closed loop, simulate(paper_experiment("circle", duration)),
-      wall time per control tick on both paths (one untimed warm-up run first).
-
---compile also measures, in fresh subprocesses, numba's first compile of every kernel
-(empty cache directory) and the same start-up with the cache filled.
+--compare-with DIR runs the same measurements on the rodrun package found in DIR
+(e.g. an older commit: ``git archive <commit> | tar -x -C /tmp/rodrun_old``), in a
+subprocess with PYTHONPATH=DIR; the two are measured in alternating rounds, so a change
+of the machine's load hits both alike. --compile measures, in fresh subprocesses,
+numba's first compile (empty cache directory) and the start-up with the cache filled.
 BLAS runs single-threaded unless OPENBLAS_NUM_THREADS is set.
 """
 
@@ -26,6 +29,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -33,71 +37,68 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from rodrun import kernels  # noqa: E402
-from rodrun.integrate import get_integrator  # noqa: E402
-from rodrun.model import RodParams, accelerations  # noqa: E402
 
-
-def median_time(fn, repeats: int, min_batch_s: float = 0.02) -> float:
-    """Median over `repeats` batches of the per-call wall time (s); batch size adapts to >= min_batch_s."""
-    fn()
+def per_call(fn, min_batch_s: float = 0.02) -> float:
+    """Wall time per call (s) of one batch lasting >= min_batch_s."""
     n = 1
     while True:
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
-        if time.perf_counter() - t0 >= min_batch_s or n >= 1 << 16:
-            break
+        dt = time.perf_counter() - t0
+        if dt >= min_batch_s or n >= 1 << 16:
+            return dt / n
         n *= 2
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        samples.append((time.perf_counter() - t0) / n)
-    return float(np.median(samples))
 
 
-def on_path(jit: bool, fn):
-    saved = kernels.ENABLED
-    kernels.ENABLED = jit
-    try:
-        return fn()
-    finally:
-        kernels.ENABLED = saved
-
-
-def step_figures(N: int, repeats: int) -> dict[str, dict[bool, float]]:
-    rod = RodParams(N=N, actuators=(N, max(N // 2, 1)))
-    theta = rod.base[2] + 0.5 * np.arange(N) / max(N - 1, 1)
-    theta_dot = np.linspace(-1.0, 1.0, N)
-    u = np.array([0.02, -0.03])
-    ros2, euler = get_integrator("ros2"), get_integrator("euler")
-    dt = 1e-4
-    calls = {
-        "acc": lambda: accelerations(rod, theta, theta_dot, u),
-        "ros2": lambda: ros2.begin(rod, theta, theta_dot, dt).advance(u),
-        "euler": lambda: euler.begin(rod, theta, theta_dot, dt).advance(u),
-    }
-    return {name: {jit: on_path(jit, lambda: median_time(fn, repeats)) for jit in (True, False)}
-            for name, fn in calls.items()}
-
-
-def closed_loop(duration: float) -> dict[bool, tuple[float, int, str]]:
-    from rodrun.paper import paper_experiment
-    from rodrun.sim import simulate
+def one_round(sizes: list[int], duration: float) -> dict[str, float]:
+    """One sample of every figure (s per call), keyed 'N:what' and 'loop'; imports rodrun from sys.path."""
+    from rodrun.integrate import get_integrator, integrate_fixed
+    from rodrun.model import RodParams, accelerations
 
     out = {}
-    for jit in (True, False):
-        def run():
-            simulate(paper_experiment("circle", duration=min(duration, 0.01)))  # warm-up (compile, caches)
-            t0 = time.perf_counter()
-            res = simulate(paper_experiment("circle", duration=duration))
-            ticks = int(round(res.end.sim_time / res.info.control_dt))
-            return (time.perf_counter() - t0) / ticks, ticks, res.end.status
+    for N in sizes:
+        rod = RodParams(N=N, actuators=(N, max(N // 2, 1)))
+        theta = rod.base[2] + 0.5 * np.arange(N) / max(N - 1, 1)
+        theta_dot = np.linspace(-1.0, 1.0, N)
+        u = np.array([0.02, -0.03])
+        ros2, euler = get_integrator("ros2"), get_integrator("euler")
+        dt = 1e-4
+        calls = {
+            "acc": lambda: accelerations(rod, theta, theta_dot, u),
+            "ros2": lambda: ros2.begin(rod, theta, theta_dot, dt).advance(u),
+            "euler": lambda: euler.begin(rod, theta, theta_dot, dt).advance(u),
+        }
+        for name, fn in calls.items():
+            fn()
+            out[f"{N}:{name}"] = per_call(fn)
+        integrate_fixed(ros2, rod, theta, theta_dot, dt, 10 * dt, u=u)
+        t0 = time.perf_counter()
+        integrate_fixed(ros2, rod, theta, theta_dot, dt, 1000 * dt, u=u)
+        out[f"{N}:fixed"] = (time.perf_counter() - t0) / 1000
+    try:
+        from rodrun.paper import paper_experiment
+        from rodrun.sim import simulate
 
-        out[jit] = on_path(jit, run)
+        simulate(paper_experiment("circle", duration=0.01))  # warm-up (compile, caches)
+        t0 = time.perf_counter()
+        res = simulate(paper_experiment("circle", duration=duration))
+        out["loop"] = (time.perf_counter() - t0) / int(round(res.end.sim_time / res.info.control_dt))
+    except Exception as err:  # another checkout may not have this API
+        print(f"closed loop not measured: {type(err).__name__}: {err}", file=sys.stderr)
     return out
+
+
+def worker_round(path: str | None, sizes, duration) -> dict[str, float]:
+    """one_round in this process (path None) or in a subprocess importing rodrun from path."""
+    if path is None:
+        return one_round(sizes, duration)
+    env = dict(os.environ, PYTHONPATH=path)
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--sizes", *map(str, sizes), "--duration", str(duration)]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
+    if res.returncode != 0:
+        raise SystemExit(f"worker for {path} failed:\n{res.stderr}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 _COMPILE_PROBE = r"""
@@ -105,7 +106,7 @@ import time
 t0 = time.perf_counter()
 import numpy as np
 from rodrun.experiment import Output
-from rodrun.integrate import get_integrator
+from rodrun.integrate import get_integrator, integrate_fixed
 from rodrun.model import RodParams, KKTFactor, accelerations, kkt_rhs, mass_times, stiffness_times, node_positions, node_velocities
 from rodrun.outputs import OutputMap
 t1 = time.perf_counter()
@@ -117,6 +118,7 @@ node_positions(rod, th); node_velocities(rod, th, w)
 om = OutputMap.build(rod, Output(kind="tip_position"))
 for name in ("ros2", "euler"):
     ctx = get_integrator(name).begin(rod, th, w, 1e-4); ctx.output_map(om); ctx.advance(u)
+    integrate_fixed(get_integrator(name), rod, th, w, 1e-4, 1e-3, u=u)
 t2 = time.perf_counter()
 print(f"{t1 - t0:.2f} {t2 - t1:.2f} {time.process_time():.2f}")
 """
@@ -135,8 +137,9 @@ def compile_figures() -> list[tuple[str, str]]:
     return rows
 
 
-def fmt_us(seconds: float) -> str:
-    return f"{seconds * 1e6:10.1f}"
+def stats(samples: list[float]) -> str:
+    us = np.array(samples) * 1e6
+    return f"{np.median(us):8.2f} [{us.min():7.2f}-{us.max():7.2f}]"
 
 
 def main() -> None:
@@ -144,29 +147,48 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[20, 40, 160, 640, 2560])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--duration", type=float, default=0.2, help="closed-loop run length (s)")
+    parser.add_argument("--compare-with", metavar="DIR", help="another rodrun checkout to time in the same run")
     parser.add_argument("--compile", action="store_true", help="also time numba's first compile and cached start-up")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if not kernels.ENABLED:
-        raise SystemExit("rodrun.kernels is disabled (numba missing or RODRUN_NO_JIT set): nothing to compare")
+    if args.worker:
+        print(json.dumps(one_round(args.sizes, args.duration)))
+        return
 
     if args.compile:
         for label, text in compile_figures():
             print(f"{label:28s} {text}")
         print()
 
-    print("median wall time per call (us); speed-up = reference / jit")
-    print(f"{'N':>6} {'what':>6} {'jit':>10} {'reference':>10} {'speed-up':>9}")
-    for N in args.sizes:
-        figs = step_figures(N, args.repeats)
-        for name, t in figs.items():
-            print(f"{N:>6} {name:>6} {fmt_us(t[True])} {fmt_us(t[False])} {t[False] / t[True]:>8.1f}x")
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    trees = {"this": here}
+    if args.compare_with:
+        trees["other"] = os.path.abspath(args.compare_with)
+    samples: dict[str, dict[str, list[float]]] = {t: {} for t in trees}
+    for _ in range(args.repeats):
+        for label, path in trees.items():
+            for key, value in worker_round(path, args.sizes, args.duration).items():
+                samples[label].setdefault(key, []).append(value)
 
-    loop = closed_loop(args.duration)
-    print(f"\npaper circle closed loop, {args.duration:g} s ({loop[True][1]} ticks): wall time per tick (us)")
-    for jit, label in ((True, "jit"), (False, "reference")):
-        per_tick, ticks, status = loop[jit]
-        print(f"{label:>10} {fmt_us(per_tick)}   ({status})")
-    print(f"{'speed-up':>10} {loop[False][0] / loop[True][0]:10.1f}x")
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.repeats} rounds, alternating")
+    for label, path in trees.items():
+        print(f"  {label}: {path}")
+    print("wall time per call (us): median [min-max]")
+    head = f"{'N':>6} {'what':>6} {'this':>26}"
+    if "other" in trees:
+        head += f" {'other':>26} {'other/this':>10}"
+    print(head)
+    for key in samples["this"]:
+        N, what = key.split(":") if ":" in key else ("", key)
+        line = f"{N:>6} {what:>6} {stats(samples['this'][key]):>26}"
+        if "other" in trees and key in samples["other"]:
+            ratio = np.median(samples["other"][key]) / np.median(samples["this"][key])
+            line += f" {stats(samples['other'][key]):>26} {ratio:>9.2f}x"
+        print(line)
+    if "loop" in samples["this"]:
+        print(f"\nloop = paper circle closed loop, {args.duration:g} s: wall time per control tick"
+              f" (real-time factor {1e-4 / np.median(samples['this']['loop']):.2f} for this)")
 
 
 if __name__ == "__main__":

@@ -294,13 +294,19 @@ def kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
 
 
 @_jit
-def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ext, fac, z):
-    """Forward dynamics: z (5N,) = solution of eq. (11); fac (N, NF) is work. Returns kkt_factor's info."""
+def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ext):
+    """Forward dynamics: the solution z (5N,) of eq. (11); an empty array if the matrix is singular.
+
+    (Work and result are allocated here: cheaper than passing them in from Python.)
+    """
+    N = theta.shape[0]
+    fac = np.empty((N, NF))
+    z = np.empty(5 * N)
     _rhs(fac, True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
-    info = _factor(fac, consts, node_mass, 0.0, z)
-    if info == 0:
-        _sweep_out(fac, z)
-    return info
+    if _factor(fac, consts, node_mass, 0.0, z) != 0:
+        return np.empty(0)
+    _sweep_out(fac, z)
+    return z
 
 
 @_jit

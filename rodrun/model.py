@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -350,8 +351,7 @@ def kkt_rhs(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, th
     return r
 
 
-@dataclass(frozen=True)
-class Accelerations:
+class Accelerations(NamedTuple):
     """Solution of eq. (11): theta_ddot (N,) rad/s^2, p_ddot (N, 2) m/s^2 of nodes 1..N,
     lam (N, 2) N (internal link forces, n_i = -lam_i)."""
 
@@ -363,21 +363,17 @@ class Accelerations:
 def unpack(rod: RodParams, z: np.ndarray) -> Accelerations:
     """Views of the interleaved solution z (5N,) as Accelerations."""
     zz = z.reshape(rod.N, 5)
-    return Accelerations(theta_ddot=zz[:, 4], p_ddot=zz[:, 2:4], lam=zz[:, 0:2])
+    return Accelerations(zz[:, 4], zz[:, 2:4], zz[:, 0:2])
 
 
 def accelerations(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None) -> Accelerations:
     """Forward dynamics: the O(N) solve of eq. (11) (rhs, factorization and solve in one kernel call)."""
     st = rod.structure
-    if u is None and f_ext is None and l_ext is None:
-        ua, fa, la = _kern.EMPTY1, _kern.EMPTY2, _kern.EMPTY1
-    else:
-        ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
-    z = np.empty(st.n)
-    info = _kern.accelerations(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.node_mass,
-                               st.gravity_force, st.act, ua, fa, la, np.empty((st.N, _kern.NF)), z)
-    if info != 0:
-        raise _singular(info)
+    ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
+    z = _kern.accelerations(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.node_mass,
+                            st.gravity_force, st.act, ua, fa, la)
+    if z.shape[0] == 0:
+        raise np.linalg.LinAlgError("KKT matrix is singular (a pivot of the O(N) elimination is not positive)")
     return unpack(rod, z)
 
 
