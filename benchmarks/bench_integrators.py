@@ -3,7 +3,8 @@
 For N = 20 and N = 80 (paper rod, arc start with a 0.5 rad tip angle, at rest,
 constant torques 0.02 / -0.03 N m on links N and N/2), integrate 1 s with each
 method and step, and print the max tip error against adaptive Radau
-(rtol 1e-10) over 1 s and the wall time.
+(rtol 1e-10) over 1 s and the wall time
+(integrate_fixed: the whole loop in compiled code).
 
     python benchmarks/bench_integrators.py [--N 20 80] [--T 1.0]
 
@@ -47,6 +48,7 @@ def main() -> None:
         print(f"{N:>4} {'radau':>7} {'adaptive':>9} {'(reference)':>17} {t_ref:9.2f}")
         for name in ("euler", "ros2"):
             integ = get_integrator(name)
+            integrate_fixed(integ, rod, th0, w0, args.dts[0], 2 * args.dts[0], u)  # warm-up: load compiled code
             for dt in args.dts:
                 t0 = time.perf_counter()
                 t, th, _ = integrate_fixed(integ, rod, th0, w0, dt, args.T, u)
