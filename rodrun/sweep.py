@@ -625,16 +625,25 @@ def _run_pool(tasks: Sequence[PointTask], on_result: Callable[[dict], None], sto
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_dask(tasks: Sequence[PointTask], on_result: Callable[[dict], None], stopping: _Interrupt,
-              scheduler: str) -> None:
+def _connect(scheduler: str):
+    """A distributed.Client of the scheduler, before anything is written (ClusterError if unreachable)."""
     try:
-        from distributed import Client, Event, as_completed
+        from distributed import Client
     except ImportError:
         raise ClusterError('--scheduler needs Dask distributed: pip install "rodrun[dask]"') from None
+    match = re.fullmatch(r"(?:(tcp|tls|ws|wss)://)?(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9_.-]+)(?::(\d{1,5}))?/?", scheduler.strip())
+    if match is None or (match.group(3) is not None and not 1 <= int(match.group(3)) <= 65535):
+        raise SweepError(f"--scheduler {scheduler!r}: expected a Dask scheduler address like tcp://host:8786")
     try:
-        client = Client(scheduler, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as err:
+        return Client(scheduler.strip(), timeout="10s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError, TypeError) as err:
         raise ClusterError(f"--scheduler {scheduler}: cannot connect ({' '.join(str(err).split())})") from None
+
+
+def _run_dask(tasks: Sequence[PointTask], on_result: Callable[[dict], None], stopping: _Interrupt,
+              client) -> None:
+    from distributed import Event, as_completed
+
     stop_name = f"rodrun-sweep-stop-{uuid.uuid4().hex}"
     try:
         event = Event(stop_name, client=client)
@@ -662,9 +671,8 @@ def _run_dask(tasks: Sequence[PointTask], on_result: Callable[[dict], None], sto
                 event.set()  # running points stop within DASK_STOP_POLL s; queued ones return "skipped"
     finally:
         try:
-            Event(stop_name, client=client).set()
-            client.close()
-        except Exception:  # noqa: BLE001 - closing a lost connection must not hide the real error
+            Event(stop_name, client=client).set()  # stragglers (e.g. after a lost connection) stop too
+        except Exception:  # noqa: BLE001 - a lost connection must not hide the real error
             pass
 
 
@@ -810,13 +818,23 @@ def run_sweep(
         raise SweepError(f"--workers must be >= 1, got {workers}")
     explicit = out_dir is not None
     out_dir = Path(out_dir) if explicit else default_sweep_dir(sweep.name)
-    with _Interrupt(stop) as stopping:  # from the first file on, a signal stops the sweep cleanly
-        return _run_claimed(sweep, specs, out_dir, explicit, stopping, workers=workers, scheduler=scheduler,
-                            resume=resume, logs=logs, on_start=on_start, on_result=on_result)
+    if resume and not (out_dir / "sweep.json").is_file():
+        raise SweepError(f"--resume {out_dir}: not a sweep directory (no sweep.json)")
+    client = _connect(scheduler) if scheduler else None  # an unreachable cluster fails before any file
+    try:
+        with _Interrupt(stop) as stopping:  # from the first file on, a signal stops the sweep cleanly
+            return _run_claimed(sweep, specs, out_dir, explicit, stopping, workers=workers, scheduler=scheduler,
+                                client=client, resume=resume, logs=logs, on_start=on_start, on_result=on_result)
+    finally:
+        if client is not None:
+            try:
+                client.close()
+            except Exception:  # noqa: BLE001 - closing a lost connection must not hide the real error
+                pass
 
 
 def _run_claimed(sweep: Sweep, specs: Sequence, out_dir: Path, explicit: bool, stopping: _Interrupt, *,
-                 workers: int | None, scheduler: str | None, resume: bool, logs: bool,
+                 workers: int | None, scheduler: str | None, client, resume: bool, logs: bool,
                  on_start: Callable[[int, int], None] | None, on_result: Callable[[dict], None] | None) -> SweepOutcome:
     if not resume:
         _claim(out_dir, explicit)
@@ -828,11 +846,11 @@ def _run_claimed(sweep: Sweep, specs: Sequence, out_dir: Path, explicit: bool, s
             (out_dir / "sweep.yaml").write_text(sweep.text, encoding="utf-8")
             (out_dir / "sweep.json").write_text(json.dumps(sweep.to_json(), indent=1) + "\n", encoding="utf-8")
         return _run_locked(sweep, specs, out_dir.resolve(), done, stopping, workers=workers, scheduler=scheduler,
-                           logs=logs, on_start=on_start, on_result=on_result)
+                           client=client, logs=logs, on_start=on_start, on_result=on_result)
 
 
 def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, dict], stopping: _Interrupt, *,
-                workers: int | None, scheduler: str | None, logs: bool,
+                workers: int | None, scheduler: str | None, client, logs: bool,
                 on_start: Callable[[int, int], None] | None, on_result: Callable[[dict], None] | None) -> SweepOutcome:
     from .spec import dump_resolved
 
@@ -878,7 +896,7 @@ def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, di
         if not todo:
             pass
         elif scheduler:
-            _run_dask(todo, record, stopping, scheduler)
+            _run_dask(todo, record, stopping, client)
         elif n_workers == 1:
             _run_inprocess(todo, record, stopping)
         else:

@@ -28,11 +28,12 @@ from typing import Any, Sequence
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from .plot import DPI, WIDTH, PlotError
 
 FORMATS = ("png", "svg", "pdf")
-TRACKING_THRESHOLD = 1e-3  # m: the contour drawn on tip-error heatmaps ("tracks within 1 mm")
+TRACKING_THRESHOLD = 1e-3  # m: tip-error heatmaps outline the cells below it ("tracks within 1 mm")
 
 
 def _is_number(v: Any) -> bool:
@@ -80,7 +81,8 @@ def _axes(meta: dict, rows: list[dict]) -> tuple[list[_Axis], list[_Axis], list[
         path = a["path"]
         if a.get("kind") == "zip" and path != zip_paths[0]:
             continue  # a zip group varies together: its first path stands for it
-        label = " / ".join(zip_paths) if a.get("kind") == "zip" and len(zip_paths) > 1 else path
+        label = (f"{path} (zipped with {', '.join(zip_paths[1:])})" if a.get("kind") == "zip" and len(zip_paths) > 1
+                 else path)
         ax = _Axis(path, label, [r.get(path) for r in rows], a.get("kind", "grid"))
         if len(ax.values) < 2:
             continue
@@ -170,12 +172,11 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str)
                     light = norm(grid[i, j]) < 0.5
                     ax.text(xc[j], yc[i], f"{grid[i, j]:.2g}", ha="center", va="center", fontsize=6,
                             color="white" if light else "black")
-        if metric.startswith("tip_error") and unit == "mm" and grid.shape[0] > 1 and grid.shape[1] > 1:
+        if metric.startswith("tip_error") and unit == "mm":  # outline the cells that track within 1 mm
             level = TRACKING_THRESHOLD * factor
-            z = np.ma.masked_invalid(grid)
-            if np.nanmin(grid) < level < np.nanmax(grid):
-                cs = ax.contour(xc, yc, z, levels=[level], colors="white", linewidths=1.5)
-                ax.clabel(cs, fmt={level: "1 mm"}, fontsize=7)
+            for i, j in zip(*np.nonzero(np.nan_to_num(grid, nan=np.inf) <= level)):
+                ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], fill=False,
+                                       edgecolor="white", lw=1.6))
         ax.set_xscale("log" if x.log else "linear")
         ax.set_yscale("log" if y.log else "linear")
         ax.set_xlabel(x.label)
@@ -183,7 +184,8 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str)
         ax.set_title(_group_label(key, cats), fontsize=9)
     if mesh is not None:
         fig.colorbar(mesh, ax=list(panels), label=f"{metric} ({unit})" if unit else metric)
-    fig.suptitle(title + "   (x: did not complete)", fontsize=9)
+    note = ", white outline: within 1 mm" if metric.startswith("tip_error") and unit == "mm" else ""
+    fig.suptitle(f"{title}   (x: did not complete{note})", fontsize=9)
     fig.savefig(path)
     return path
 

@@ -190,9 +190,22 @@ def test_dask_cluster_gives_the_same_summary(serial, small_sweep, tmp_path):
         outcome = run_sweep(load_sweep(small_sweep), tmp_path / "dask", scheduler=cluster.scheduler_address)
         with distributed.Client(cluster.scheduler_address) as client:
             worker_pids = set(client.run(os.getpid).values())
+        # a stop request reaches the points running on the cluster (a distributed.Event): they end
+        # "interrupted" with finalized logs, queued ones never start
+        longer = write_sweep(tmp_path, {"set": {"sim.duration": 0.5, "metrics.window": [0.01, None]},
+                                        "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}}, "long.yaml")
+        seen = []
+        stopped = run_sweep(load_sweep(longer), tmp_path / "stopped", scheduler=cluster.scheduler_address,
+                            on_result=seen.append, stop=lambda: len(seen) >= 1)
     assert outcome.executor.startswith("dask") and outcome.exit_code == 0
     assert os.getpid() not in worker_pids and len(worker_pids) == 2  # separate processes ran the points
     assert comparable(read_summary(tmp_path / "dask")) == comparable(serial[1])
+    assert stopped.exit_code == 130
+    rows = read_summary(tmp_path / "stopped")
+    assert 1 <= len(rows) < 6 and "interrupted" in {r["status"] for r in rows}
+    for r in rows:
+        assert read_run(stopped.out_dir / r["point"] / "run.mcap").end.status == r["status"]
+    assert {d.name for d in stopped.out_dir.iterdir() if d.is_dir()} == {r["point"] for r in rows}
 
 
 def test_no_logs_keeps_only_metrics_with_the_same_values(serial, small_sweep, tmp_path):
