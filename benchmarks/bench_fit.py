@@ -97,6 +97,26 @@ def main() -> None:
     print(f"  wall / simulation {min(walls) / res.counter.simulations:.3g} s "
           f"(one simulation alone: {min(one_fixed):.3g} s)")
     print(f"  converged: {res.converged} ({res.message})")
+    # accuracy of the forward-difference sensitivities (what rodrun.fit uses) at the optimum, against
+    # central differences with a larger step (truncation ~ h^2 f'''/6, rounding ~ eps f / h)
+    scale = np.array([p.scale for p in params])
+    x = res.value / scale
+
+    def markers(xv):
+        m = F.apply_parameters(spec, params, xv * scale)
+        return F.simulate_markers(m, integ, th0, w0, t, data.u, data.markers, args.dt)[0].ravel()
+
+    f0 = markers(x)
+    worst = 0.0
+    for j in range(len(params)):
+        e = np.zeros_like(x)
+        e[j] = F.FD_STEP * max(1.0, abs(x[j]))
+        fwd = (markers(x + e) - f0) / e[j]
+        e[j] = 1e-5 * max(1.0, abs(x[j]))
+        cen = (markers(x + e) - markers(x - e)) / (2 * e[j])
+        worst = max(worst, float(np.linalg.norm(fwd - cen) / np.linalg.norm(cen)))
+    print(f"  forward-difference Jacobian vs central differences (h = 1e-5): largest column error {worst:.2g} "
+          f"(relative, 2-norm)")
     for p, v, s in zip(res.params, res.value, res.stderr):
         true_v = {"model.EI": 0.12, "model.BI": 0.004, "model.rhoA": 0.9}[p.path]
         print(f"  {p.path:<11} {v:.6g} +- {s:.2g}  (true {true_v:g}, error {(v - true_v) / s:+.2f} stderr)")

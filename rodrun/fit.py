@@ -32,9 +32,11 @@ Least squares (:func:`fit_model`)
     x_j = p_j / s_j with s_j the parameter's spec value (or the stated scale of a
     parameter whose spec value is 0). Lower bound 0 for positive parameters (EI, rhoA,
     L, gains; BI and rhoI >= 0). Sensitivities: forward finite differences through the
-    integrator, one extra open-loop simulation per parameter and Jacobian
-    (step sqrt(eps) in x, i.e. ~1.5e-8 relative: the simulation is a smooth function of
-    the parameters at fixed steps, so the Jacobian is accurate to ~1e-8 relative);
+    integrator, one extra open-loop simulation per parameter and Jacobian, with the step
+    FD_STEP = 1e-7 in x (the simulation is a smooth function of the parameters at fixed
+    steps; measured against central differences: <= 1e-6 relative error per column at 1e-7
+    (benchmarks/bench_fit.py prints it), 2e-6..6e-6 at sqrt(eps) = 1.5e-8, where rounding of
+    the ~0.3 m positions dominates);
     ``FitResult`` counts the simulations and simulated seconds this took.
     Standard errors: cov = sigma^2 (J^T J)^-1 at the optimum (J in physical units,
     sigma^2 = |r|^2 / (n - p)), computed through the SVD of J, so an unidentifiable
@@ -68,6 +70,9 @@ from .profiles import read_csv_table
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
 DIVERGENCE_BOUND = 1e5
+
+#: forward-difference step of the sensitivities in the scaled parameters x = p / s (module docstring)
+FD_STEP = 1e-7
 
 #: initial-state choices of ``rodrun fit --initial``
 INITIAL_CHOICES = ("spec", "straight", "from-data")
@@ -630,7 +635,7 @@ def fit_model(
         f0 = residual(x)
         J = np.empty((f0.size, x.size))
         for j in range(x.size):
-            h = math.sqrt(np.finfo(float).eps) * max(1.0, abs(x[j]))
+            h = FD_STEP * max(1.0, abs(x[j]))
             xj = x.copy()
             xj[j] += h  # forward: always inside the lower-bounded box
             J[:, j] = (evaluate(xj)[1] - f0) / (xj[j] - x[j])
