@@ -426,7 +426,7 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     markers are held at their last finite positions.
     """
     rod = model.rod
-    u_applied = u * model.gain[None, :] + model.offset[None, :]
+    u_applied = np.ascontiguousarray(u * model.gain[None, :] + model.offset[None, :])
     n_sub = step_counts(t, dt)
     places = [mk.position_on(rod) for mk in markers]
     lo = np.array([p[0] for p in places])
@@ -438,13 +438,16 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     thetas[0] = th
     diverged = None
     i = 0
+    spans = np.diff(t)
     with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
         try:
             for i in range(T - 1):
-                span = t[i + 1] - t[i]
-                _, ths, oms = integrate_fixed(integrator, rod, th, om, span, span, u=u_applied[i],
-                                              substeps=int(n_sub[i]))
-                th, om = ths[-1], oms[-1]
+                if n_sub[i] == 1:  # one step: begin/advance is the cheaper call (the same arithmetic)
+                    th, om = integrator.begin(rod, th, om, spans[i]).advance(u_applied[i])
+                else:  # several steps in one compiled loop
+                    _, ths, oms = integrate_fixed(integrator, rod, th, om, spans[i], spans[i], u=u_applied[i],
+                                                  substeps=int(n_sub[i]))
+                    th, om = ths[-1], oms[-1]
                 if not np.abs(om).max() <= DIVERGENCE_BOUND:
                     diverged = float(t[i])
                     break
