@@ -1,0 +1,174 @@
+"""A run log read chunk by chunk, reduced to the per-tick series the metrics need.
+
+``read_run`` (rodrun.log) loads every sample of every channel; for a long run that is most
+of the memory a ``rodrun sim`` would need (~1.6 kB per tick at N = 20). The metrics only
+need small per-tick series, so :func:`read_metric_series` decodes one MCAP chunk at a time
+(at most ``rodrun.log.CHUNK_SECONDS`` of simulated time) and keeps, per recorded tick:
+
+- ``/output``: t, error (m,)          (tracking error metrics, settle time)
+- ``/control``: t, u (m,), s (m,)     (torque and sliding metrics)
+- ``/derived``: t, estimation_d2, mid_offset, polyline_length (1 each): the big per-node
+  fields (/plant and /estimate x, y) reduced row by row with rodrun.metrics' own functions
+  (estimation_error, mid_offsets), so the numbers equal those computed from the whole arrays.
+
+The result has the shape of a LoggedRun (info, end, metadata, spec_yaml, metrics,
+channels), so ``rodrun.metrics.metrics_from_run`` takes it as is. :func:`series_of` is the
+same reduction of an in-memory channels dict (a SimResult or one chunk).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Iterator, Mapping
+
+import numpy as np
+from mcap.reader import make_reader
+
+from . import log as _log
+from .errors import LogError
+
+#: the fields kept whole: (channel, fields)
+KEPT: dict[str, tuple[str, ...]] = {"/output": ("error",), "/control": ("u", "s")}
+DERIVED = "/derived"
+
+
+def series_of(channels: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
+    """The metric series (module docstring) of a channels dict (T rows)."""
+    from . import metrics
+
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for ch, fields in KEPT.items():
+        if ch in channels:
+            out[ch] = {"t": np.asarray(channels[ch]["t"]), **{f: channels[ch][f] for f in fields if f in channels[ch]}}
+    derived: dict[str, np.ndarray] = {}
+    est = metrics.estimation_error(channels)
+    if est is not None:
+        derived["t"], derived["estimation_d2"] = est
+    pl = channels.get("/plant")
+    if pl is not None and "x" in pl and "y" in pl:
+        px, py = np.atleast_2d(pl["x"]), np.atleast_2d(pl["y"])
+        derived.setdefault("t", np.asarray(pl["t"]))
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            if px.shape[1] >= 3:
+                derived["mid_offset"] = metrics.mid_offsets(px, py)
+            derived["polyline_length"] = np.sum(np.hypot(np.diff(px, axis=1), np.diff(py, axis=1)), axis=1)
+    if derived:
+        out[DERIVED] = derived
+    return out
+
+
+def _concat(parts: list[dict[str, dict[str, np.ndarray]]]) -> dict[str, dict[str, np.ndarray]]:
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for ch in dict.fromkeys(ch for p in parts for ch in p):
+        pieces = [p[ch] for p in parts if ch in p]
+        out[ch] = {f: np.concatenate([q[f] for q in pieces]) for f in pieces[0]}
+    return out
+
+
+def iter_chunks(path: str | os.PathLike, topics: tuple[str, ...] = ("/plant", "/estimate", "/output", "/control")
+                ) -> Iterator[dict[str, dict[str, np.ndarray]]]:
+    """Decoded channels (``channels[topic][field]``) of one MCAP chunk at a time, in time order.
+
+    Needs a finalized log (a summary with chunk indexes): LogError otherwise.
+    """
+    path = Path(path)
+    with _log._check_file(path) as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception as e:  # the mcap reader raises many kinds on bad bytes
+            raise LogError(f"truncated or corrupt MCAP log {path} ({_log._describe(e)})") from None
+        if summary is None:
+            raise LogError(f"MCAP log {path} has no summary")
+        wanted = {cid: ch for cid, ch in summary.channels.items() if ch.topic in topics}
+        for ci in sorted(summary.chunk_indexes, key=lambda ci: ci.message_start_time):
+            raw = _log._Raw()
+            _log._read_chunk_messages(f, ci, raw)
+            chunk = {}
+            for cid, ch in wanted.items():
+                msgs = raw.messages.get(cid)
+                if msgs:
+                    chunk[ch.topic] = _log._decode_channel(ch.topic, summary.schemas.get(ch.schema_id), msgs)
+            if chunk:
+                yield chunk
+
+
+def read_metric_series(path: str | os.PathLike, *, allow_truncated: bool = False) -> "_log.LoggedRun":
+    """The run of a log with its channels reduced to the metric series (module docstring), read in chunks.
+
+    A log without a summary (killed run) is read whole with ``read_run(allow_truncated=True)``
+    when allowed, then reduced.
+    """
+    path = Path(path)
+    try:
+        head = _read_head(path)
+    except LogError:
+        if not allow_truncated:
+            raise
+        run = _log.read_run(path, allow_truncated=True)
+        run.channels = series_of(run.channels)
+        return run
+    parts = [series_of(chunk) for chunk in iter_chunks(path)]
+    head.channels = _concat(parts) if parts else {}
+    return head
+
+
+def _read_head(path: Path) -> "_log.LoggedRun":
+    """Everything of a finalized log but its samples: info, end, metadata, spec, metrics."""
+    with _log._check_file(path) as f:
+        try:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None:
+                raise LogError(f"MCAP log {path} has no summary")
+            metadata = {rec.name: dict(rec.metadata) for rec in reader.iter_metadata()}
+            spec_yaml = ""
+            for att in reader.iter_attachments():
+                if att.name == _log.SPEC_ATTACHMENT:
+                    spec_yaml = att.data.decode()
+            metrics = None
+            mid = [cid for cid, ch in summary.channels.items() if ch.topic == _log.METRICS_TOPIC]
+            if mid:
+                for _schema, _channel, message in reader.iter_messages(topics=[_log.METRICS_TOPIC]):
+                    metrics = _log._from_json_safe(json.loads(message.data))
+        except LogError:
+            raise
+        except Exception as e:
+            raise LogError(f"truncated or corrupt MCAP log {path} ({_log._describe(e)})") from None
+    if _log.METADATA_RUN not in metadata:
+        raise LogError(f"MCAP log {path} has no '{_log.METADATA_RUN}' metadata: not a rodrun log")
+    info = _log._run_info(metadata[_log.METADATA_RUN], spec_yaml, path)
+    end = _log._run_end(metadata[_log.METADATA_END], path) if _log.METADATA_END in metadata else None
+    return _log.LoggedRun(path=path, info=info, end=end, metadata=metadata, spec_yaml=spec_yaml, metrics=metrics)
+
+
+class SeriesRecorder:
+    """Sink: the metric series of a run while it streams (``series_of`` of every block), so
+    ``rodrun sim`` computes its metrics without keeping -- or reading back -- every sample.
+    ``result(end)`` after the run: a SimResult whose channels are the series."""
+
+    def __init__(self) -> None:
+        self._layout = None
+        self._info = None
+        self._parts: list[dict[str, dict[str, np.ndarray]]] = []
+
+    def start(self, info) -> None:
+        from .channels import layout
+
+        self._info, self._layout = info, layout(info)
+
+    def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
+        chans = self._layout.view(data)
+        for ch in chans.values():
+            ch["t"] = t
+        part = series_of(chans)
+        self._parts.append({ch: {f: np.array(v) for f, v in fields.items()} for ch, fields in part.items()})
+
+    def finish(self, end) -> None:
+        pass
+
+    def result(self, end):
+        from .channels import SimResult
+
+        return SimResult(info=self._info, end=end, channels=_concat(self._parts) if self._parts else {})
