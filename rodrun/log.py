@@ -56,7 +56,7 @@ import zlib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 from google.protobuf import descriptor_pb2
@@ -85,7 +85,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader
 
 from . import __version__
-from .channels import CHANNELS, RunEnd, RunInfo, Sample
+from .channels import CHANNELS, Layout, RunEnd, RunInfo, Sample, field_lengths
 from .errors import LogError, LogWriteError, ParameterError
 
 METRICS_TOPIC = "/metrics"
@@ -246,6 +246,9 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31 bytes = 9 record framing + 22
 _INDEX_HEADER = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, records length
 _ZSTD_LEVEL = 1  # ~2.3x faster than zstd's default level 3 on rod data, files ~1 % larger
+#: simulated time per chunk at most (McapSink.write_block): a killed run keeps all but the open chunk
+CHUNK_SECONDS = 0.1
+_CHUNK_NS = round(CHUNK_SECONDS * 1e9)
 _DTYPE = operator.attrgetter("dtype")
 
 
@@ -311,8 +314,20 @@ class _TickBlock:
             self.getters.append((topic, get if len(fields) > 1 else (lambda d, get=get: (get(d),))))
         consts.append(bytes(pending))
         self.size = size
+        # byte offset of every field's values in the tick (for the block encoder, write_block)
+        self.field_offsets: list[int] = []
+        pos = 0
+        for c, (_topic, _fname, n) in zip(consts, self.fields):
+            pos += len(c)
+            self.field_offsets.append(pos)
+            pos += 8 * n
+        self.template = np.frombuffer(
+            b"".join(c + bytes(8 * n) for c, (_t, _f, n) in zip(consts, self.fields)) + consts[-1], dtype=np.uint8)
         self.dtypes = [_F64] * len(self.fields)
         self.stamp_dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": size})
+        vals = [(f"{topic}.{fname}", n, off) for (topic, fname, n), off in zip(self.fields, self.field_offsets) if n]
+        self.value_dtype = np.dtype({"names": [v[0] for v in vals], "formats": [(_F64, (v[1],)) for v in vals],
+                                     "offsets": [v[2] for v in vals], "itemsize": size})
         self._stamps = [topic for topic, _, _ in channels]
         # join template: constants at the even places, the tick's arrays go to [1::2]
         self.parts: list[Any] = [None] * (2 * len(consts) - 1)
@@ -320,6 +335,33 @@ class _TickBlock:
         self.copy: list[int] = []  # array places that were not C-contiguous last tick
         self.ticks: list[tuple[int, int, float, bytes]] = []  # committed ticks: (ns, seq, t, bytes)
         self.trigger = 1  # ticks after which the writer must seal/flush (set by the writer)
+
+    def encode_block(self, ns: np.ndarray, seq0: int, t: np.ndarray, columns: list[tuple[str, np.ndarray]]
+                     ) -> tuple[bytes, list[tuple[int, np.ndarray, np.ndarray]], int, int]:
+        """K ticks at once as a sealed segment (records, [(cid, ns, offsets)], t0, t1) -- the bytes
+        of K :meth:`take`-joined ticks, built by numpy: the constant template tiled, then the stamps
+        and every field's (K, n) values written through strided structured views.
+
+        columns: ("topic.field", (K, n) float64 values) for every non-empty field.
+        """
+        K = ns.shape[0]
+        buf = np.empty((K, self.size), dtype=np.uint8)
+        buf[:] = self.template
+        flat = buf.reshape(-1)
+        view = flat.view(self.stamp_dtype)
+        seq = np.arange(seq0, seq0 + K, dtype="<u4")
+        for topic in self._stamps:
+            view[f"{topic}#seq"] = seq
+            view[f"{topic}#log"] = ns
+            view[f"{topic}#pub"] = ns
+            view[f"{topic}#t"] = t
+        vview = flat.view(self.value_dtype)
+        for name, values in columns:
+            vview[name] = values
+        del view, vview
+        offsets = np.arange(K, dtype=np.int64) * self.size
+        entries = [(cid, ns, offsets + off) for cid, off in self.records]
+        return flat.tobytes(), entries, int(ns[0]), int(ns[-1])
 
     def take(self) -> tuple[bytearray, list[tuple[int, np.ndarray, np.ndarray]], int, int] | None:
         """Detach the committed ticks: (records, [(cid, ns (n,), offsets (n,))], t0, t1)."""
@@ -396,8 +438,10 @@ class _ChunkedWriter:
         self._metadata_indexes: list[MetadataIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
         self._counts: dict[int, int] = {}
+        self._chunk_counts: list[dict[int, int]] = []  # messages per channel of each chunk written (salvage)
         self._start_ns: int | None = None
         self._end_ns = 0
+        self.prologue_end = 0  # file offset after the records written before the first chunk (salvage)
         f.write(_MAGIC)
         self._record(Header(profile="", library=library))
 
@@ -474,6 +518,20 @@ class _ChunkedWriter:
         else:
             self._seal()
 
+    def add_segment(self, segment: tuple[bytes, list, int, int]) -> None:
+        """Append a sealed segment of ticks (``_TickBlock.encode_block``) to the open chunk;
+        the chunk is written when it reaches ``chunk_size`` bytes."""
+        self._seal()  # ticks already in the block come first
+        self._segments.append(segment)  # the commit point
+        self._sealed_bytes += len(segment[0])
+        self._update_trigger()
+        if self._sealed_bytes >= self._chunk_size:
+            self.flush_chunk()
+
+    @property
+    def open_chunk_empty(self) -> bool:
+        return not self._segments and (self.block is None or not self.block.ticks)
+
     def add_tick(self, ns: int, seq: int, messages: list[tuple[int, bytes]]) -> None:
         """Append the messages (channel id, payload) of one time ``ns`` to the open chunk."""
         parts = []
@@ -544,6 +602,8 @@ class _ChunkedWriter:
         self._f.write(b"".join(index_parts))
         for cid, k in counts.items():
             self._counts[cid] = self._counts.get(cid, 0) + k
+        self._chunk_counts.append(counts)
+        self._f.flush()  # a killed run keeps every chunk written so far
         self._start_ns = t0 if self._start_ns is None else min(self._start_ns, t0)
         self._end_ns = max(self._end_ns, t1)
         self._chunk_indexes.append(
@@ -559,6 +619,62 @@ class _ChunkedWriter:
                 uncompressed_size=len(records),
             )
         )
+
+    def salvage(self, path: Path, end: Callable[[float], dict[str, str]]) -> float | None:
+        """After a failed write (full disk, ``ulimit -f``): finalize the file at a complete chunk.
+
+        The open file object is dropped with whatever it still buffered; the file is reopened,
+        cut back to the end of the last chunk that is complete on disk, and DataEnd, a summary
+        of the chunks kept and the footer are written there -- dropping one more chunk at a time
+        if even that does not fit. ``end(t)`` gives the ``rodrun.end`` metadata to record when
+        the kept data end at ``t`` s (added only if the original end record is lost). Returns
+        that ``t`` (s) or None if nothing could be finalized.
+        """
+        try:
+            self._f.close()
+        except OSError:
+            pass
+        try:
+            size = path.stat().st_size
+        except OSError:
+            return None
+        ends = [ci.chunk_start_offset + ci.chunk_length + ci.message_index_length for ci in self._chunk_indexes]
+        chunks, counts = list(self._chunk_indexes), list(self._chunk_counts)
+        metadata, attachments = list(self._metadata_indexes), list(self._attachment_indexes)
+        for keep in range(len(chunks), -1, -1):
+            cut = ends[keep - 1] if keep else self.prologue_end
+            if cut > size or cut < self.prologue_end:
+                continue
+            try:
+                f = open(path, "r+b")
+            except OSError:
+                return None
+            try:
+                f.truncate(cut)
+                f.seek(cut)
+                self._f = f
+                self._segments, self._sealed_bytes, self.block = [], 0, None
+                self._chunk_indexes, self._chunk_counts = chunks[:keep], counts[:keep]
+                self._counts = {cid: 0 for cid in self._counts}
+                for c in self._chunk_counts:
+                    for cid, k in c.items():
+                        self._counts[cid] += k
+                self._start_ns = min((ci.message_start_time for ci in self._chunk_indexes), default=None)
+                self._end_ns = max((ci.message_end_time for ci in self._chunk_indexes), default=0)
+                self._metadata_indexes = [m for m in metadata if m.offset + m.length <= cut]
+                self._attachment_indexes = [a for a in attachments if a.offset + a.length <= cut]
+                t_end = self._end_ns * 1e-9
+                if not any(m.name == METADATA_END for m in self._metadata_indexes):
+                    self.add_metadata(METADATA_END, end(t_end))
+                self.finish()
+                f.close()
+                return t_end
+            except OSError:
+                try:
+                    f.close()
+                except OSError:
+                    pass
+        return None
 
     def finish(self) -> None:
         """Flush the open chunk, write DataEnd, summary (with offsets) and footer."""
@@ -669,6 +785,11 @@ class McapSink:
         self._block = w.set_block(
             [(topic, self._channel_ids[topic], fields) for topic, fields in CHANNELS.items()], field_lengths(info)
         )
+        w.prologue_end = self._file.tell()
+        self._layout = Layout(field_lengths(info))
+        self._block_columns = [(f"{topic}.{fname}", self._layout.slices[topic][fname])
+                               for topic, fname, n in self._block.fields if n]
+        self._chunk_window = None
         self._writer = w
 
     def write(self, t: float, sample: Sample) -> None:
@@ -719,6 +840,45 @@ class McapSink:
                 w.block_full()
             except OSError as e:
                 raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+
+    def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
+        """Log K ticks at once: t (K,) s, data (K, W) in the block layout of rodrun.channels.
+
+        The block is encoded in one go (:meth:`_TickBlock.encode_block`); chunks are cut at
+        multiples of :data:`CHUNK_SECONDS` of simulated time (and at ``chunk_size`` bytes), and
+        each chunk is flushed to the file when written, so a killed run loses at most the
+        open chunk.
+        """
+        w, block = self._writer, self._block
+        if w is None:
+            raise LogError(f"McapSink.write_block on {self.path}: sink is not started or already closed")
+        t = np.asarray(t, dtype=_F64)
+        data = np.asarray(data, dtype=_F64)
+        K = t.shape[0]
+        if data.ndim != 2 or data.shape != (K, self._layout.width):
+            raise LogError(f"McapSink.write_block on {self.path}: data of shape {data.shape}, expected "
+                           f"({K}, {self._layout.width}) (the block layout of the run's RunInfo)")
+        if K == 0:
+            return
+        ns = np.round(t * 1e9).astype(np.int64)
+        if ns[0] < 0:
+            raise LogError(f"MCAP log time must be >= 0 s, got t = {float(t[0])!r}")
+        ns = ns.astype("<u8")
+        cols = self._block_columns
+        window = (ns // _CHUNK_NS).astype(np.int64)
+        cuts = np.flatnonzero(np.diff(window)) + 1
+        try:
+            for lo, hi in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [K]])):
+                if self._chunk_window is not None and window[lo] != self._chunk_window and not w.open_chunk_empty:
+                    w.flush_chunk()
+                self._chunk_window = int(window[lo])
+                seg = block.encode_block(ns[lo:hi], self._seq, t[lo:hi],
+                                         [(name, data[lo:hi, sl]) for name, sl in cols])
+                w.add_segment(seg)
+                self._seq += int(hi - lo)
+        except OSError as e:
+            raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+        self._last_ns = int(ns[-1])
 
     def _values_slow(self, t: float, arrays: list[Any]) -> list[bytes]:
         """Raw float64 bytes of each field when they are not all (n,) float64 arrays (lists,
@@ -786,10 +946,40 @@ class McapSink:
         try:
             if w is not None:
                 w.finish()
-        except OSError as e:
-            raise LogWriteError(f"cannot finalize MCAP log {self.path}: {e.strerror or e}") from None
-        finally:
             f.close()
+        except OSError as e:
+            t_end = self._salvage(w) if w is not None else None
+            self.salvaged_to = t_end
+            raise LogWriteError(f"cannot finalize MCAP log {self.path}: {e.strerror or e}{self.salvage_note()}") from None
+        finally:
+            if not f.closed:
+                try:
+                    f.close()
+                except OSError:
+                    pass
+
+    def _salvage(self, w: "_ChunkedWriter") -> float | None:
+        end = self._end
+
+        def end_record(t: float) -> dict[str, str]:
+            why = "the log could not be written to its end (disk full or file size limit)"
+            return {
+                "status": "interrupted" if end is None or end.status == "completed" else end.status,
+                "sim_time": repr(float(t)),
+                "wall_time": repr(float(end.wall_time) if end is not None else 0.0),
+                "steps": str(int(end.steps) if end is not None else 0),
+                "message": why if end is None or not end.message else f"{end.message}; {why}",
+                "end_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            }
+
+        return w.salvage(self.path, end_record)
+
+    def salvage_note(self) -> str:
+        """'; finalized up to t = ... s' after a failed write, or '' (for error messages)."""
+        t = getattr(self, "salvaged_to", None)
+        if t is None:
+            return "; the log could not be finalized" if hasattr(self, "salvaged_to") else ""
+        return f"; the log is finalized with the data up to t = {t:.6g} s (status interrupted)"
 
     @property
     def closed(self) -> bool:
@@ -1135,20 +1325,6 @@ def _decode_generic(topic: str, layout: _Layout, cls: Any, payloads: list[bytes]
             raise LogError(f"channel {topic}: field {name!r} changes length within the log ({sorted(lengths)})")
         out[name] = np.stack(vals) if vals else np.zeros((0, 0))
     return out
-
-
-def field_lengths(info: RunInfo) -> dict[str, dict[str, int]]:
-    """Per-tick length of every field of CHANNELS for a run (the table in rodrun.channels)."""
-    k, m = len(info.sensed_nodes_model), info.m
-    rod = lambda n: {"theta": n, "theta_dot": n, "x": n + 1, "y": n + 1}  # noqa: E731
-    return {
-        "/plant": rod(info.N_plant),
-        "/estimate": rod(info.N_model),
-        "/sensors": {"position": 2 * k, "velocity": 2 * k},
-        "/reference": {"r": m, "r_dot": m, "r_ddot": m},
-        "/output": {"y": m, "y_dot": m, "y_true": m, "error": m},
-        "/control": {"u": m, "u_cmd": m, "a": m, "s": m, "ydd0": m, "J": m * m},
-    }
 
 
 def _decode_channel(topic: str, schema: Schema | None, messages: _Messages) -> dict[str, np.ndarray]:
