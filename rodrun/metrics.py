@@ -8,40 +8,12 @@ flat, JSON-ready dict. ``rodrun sim`` and ``rodrun metrics`` both go through
 numbers in ``metrics.json`` (float64 arithmetic, Python floats that round-trip
 through JSON with ``repr``).
 
-Metrics (SI units). "window" = samples with ``t0 <= t <= t1`` (``t1`` None =
-the end of the run); by default (0.3 s, end), i.e. after the transient.
-
-=====================  ======  ==============================================
-name                   unit    definition
-=====================  ======  ==============================================
-tip_error_rms          m       sqrt(mean_t |e|^2) over the window, e = position
-                               part (first two components) of /output.error
-                               = y_true - r (the tip for the default output)
-tip_error_max          m       max_t |e| over the window
-settle_time            s       whole run: the time the error norm last drops
-                               below ``settle_threshold`` (1 mm), linearly
-                               interpolated between the bracketing samples;
-                               0.0 if it never exceeds it; null if it still
-                               exceeds it at the last sample (not settled)
-torque_rms             N m     sqrt(mean_t mean_j u_j^2) over the window
-                               (/control.u, all actuators pooled)
-torque_max             N m     max_t max_j |u_j| over the window
-torque_peak            N m     max_t max_j |u_j| over the whole run
-torque_peak_time       s       first time the whole-run peak is reached
-torque_rate_rms        N m/s   sqrt(mean mean_j (du_j/dt)^2), forward finite
-                               differences between consecutive window samples
-estimation_error_rms   m       sqrt(mean_t mean_j |p_plant(s_j) - p_est,j|^2)
-                               over the window, model nodes j = 1..Nm at
-                               arc-length fraction s_j = j/Nm; the plant
-                               polyline is interpolated at s_j (Np may differ
-                               from Nm; node 0 is the shared base, left out)
-sliding_rms            m/s     sqrt(mean_t mean_j s_j^2) of /control.s over the
-                               window (0.0 for PD, whose s is logged as zeros)
-status, sim_time, wall_time, steps   from RunEnd
-realtime_factor        1       sim_time / wall_time (null if wall_time == 0)
-window                 s       [t0, t1] as used (t1 null = end of run)
-window_samples         1       number of samples in the window
-=====================  ======  ==============================================
+Every metric's definition, unit and window is in :data:`METRIC_DOCS` (printed by
+``rodrun metrics --explain``, and the README's table). "window" = samples with
+``t0 <= t <= t1`` (``spec.metrics.window``; ``t1`` None = the end of the run), by
+default (0.3 s, end), i.e. after the start-up transient. Every metric is an
+aggregate of per-tick series (``/output.error``, ``/control.u`` and ``.s``, the
+plant and estimate node positions), so it can be accumulated chunk by chunk.
 
 Every aggregate over actuators is symmetric (pooled squares, max of absolute
 values), so a run and its mirror image (u -> -u, actuators swapped) have the
@@ -65,12 +37,66 @@ from .errors import RodrunError
 from .fmt import seconds as _seconds
 
 DEFAULT_WINDOW: tuple[float, float | None] = (0.3, None)
-SETTLE_THRESHOLD = 1e-3  # m
+SETTLE_THRESHOLD = 1e-3  # m, the default of spec.metrics.settle_threshold
+SETTLE_HOLD_FRACTION = 0.1  # of the window length: the hold of settle_time when the reference has no period
+STRAIGHT_FRACTION = 0.01  # |mid_offset| up to this fraction of the rod length: no S-shape branch ("straight")
+
+#: (name, unit, window, definition) of every metric: `rodrun metrics --explain`, the README table.
+METRIC_DOCS: tuple[tuple[str, str, str, str], ...] = (
+    ("tip_error_rms", "m", "window",
+     "sqrt(mean |e|^2) over the window samples; e = position part (first two components) of /output.error "
+     "= y_true - r, the true output (no sensor noise) minus the reference: the tip for tip_position and "
+     "tip_pose, the chosen node for node_position"),
+    ("tip_error_max", "m", "window", "max |e| over the window samples (e as for tip_error_rms)"),
+    ("tip_angle_error_rms", "rad", "window",
+     "sqrt(mean e_a^2) over the window samples; e_a = angle component of /output.error (tip link angle minus "
+     "reference angle, as the controller sees it, not wrapped); tip_pose output only, null otherwise"),
+    ("tip_angle_error_max", "rad", "window", "max |e_a| over the window samples (tip_pose output only)"),
+    ("settle_time", "s", "run start to window end",
+     "first time t_s after which |e| stays <= metrics.settle_threshold (default 1 mm) up to the window end, "
+     "linearly interpolated at the last crossing; it must stay below for at least one reference period "
+     "(10 % of the window length when the reference has no period) before the window end, else null with "
+     "the reason; 0 when |e| never exceeds the threshold"),
+    ("torque_rms", "N m", "window",
+     "sqrt(mean u_j^2) over the window samples and all actuators j (pooled); u = /control.u, the torque "
+     "applied to the plant (after limit and lag)"),
+    ("torque_max", "N m", "window",
+     "max |u_j| over the window samples and actuators: the steady-state peak (compare torque_peak)"),
+    ("torque_peak", "N m", "whole run",
+     "max |u_j| over the whole run and all actuators, the start-up transient included"),
+    ("torque_peak_time", "s", "whole run", "first time torque_peak is reached"),
+    ("torque_rate_rms", "N m/s", "window",
+     "sqrt(mean ((u_j,k+1 - u_j,k) / (t_k+1 - t_k))^2): forward differences between consecutive logged "
+     "window samples (so it depends on log.every), pooled over actuators"),
+    ("estimation_error_rms", "m", "window",
+     "sqrt(mean over window samples and model nodes j = 1..Nm of |p_plant(j/Nm) - p_est,j|^2): every "
+     "estimated node, not only the sensed ones, against the plant polyline interpolated at the same "
+     "arc-length fraction (Np may differ from Nm); the shared base node 0 is left out"),
+    ("sliding_rms", "m/s", "window",
+     "sqrt(mean s_i^2) over the window samples and outputs; s = /control.s = e_dot + alpha e of the sliding-"
+     "mode loop (eq. 15; rad/s for the angle of tip_pose); 0 for PD, which logs s as zeros"),
+    ("mid_offset", "m", "window",
+     "mean over the window samples of the signed distance of the plant's mid-arc point (arc-length fraction "
+     "0.5) from the base-to-tip chord, > 0 when it lies to the left looking from base to tip"),
+    ("shape_branch", "", "window",
+     "the steady shape the run took: mid-left / mid-right by the sign of mid_offset; straight when "
+     "|mid_offset| <= 1 % of the rod length; mixed when the per-sample offset is beyond that band on both "
+     "sides inside the window (the run changed branch); `rodrun check` compares each branch with its own values"),
+    ("status", "", "run", "completed, diverged or interrupted (how the run ended)"),
+    ("sim_time", "s", "run", "simulated time reached"),
+    ("wall_time", "s", "run", "wall-clock time of the run loop, the sinks' work and finishing the log"),
+    ("realtime_factor", "", "run", "sim_time / wall_time (null if wall_time is 0)"),
+    ("steps", "", "run", "plant integration steps taken"),
+    ("window", "s", "", "[t0, t1] as used (t1 null = end of the run)"),
+    ("window_samples", "", "window", "number of logged samples in the window"),
+)
 
 #: Numeric metric names that a baseline may check (besides "status").
 NUMERIC_METRICS: tuple[str, ...] = (
     "tip_error_rms",
     "tip_error_max",
+    "tip_angle_error_rms",
+    "tip_angle_error_max",
     "settle_time",
     "torque_rms",
     "torque_max",
@@ -79,31 +105,14 @@ NUMERIC_METRICS: tuple[str, ...] = (
     "torque_rate_rms",
     "estimation_error_rms",
     "sliding_rms",
+    "mid_offset",
     "sim_time",
     "wall_time",
     "realtime_factor",
     "steps",
     "window_samples",
 )
-UNITS: dict[str, str] = {
-    "tip_error_rms": "m",
-    "tip_error_max": "m",
-    "settle_time": "s",
-    "torque_rms": "N m",
-    "torque_max": "N m",
-    "torque_peak": "N m",
-    "torque_peak_time": "s",
-    "torque_rate_rms": "N m/s",
-    "estimation_error_rms": "m",
-    "sliding_rms": "m/s",
-    "sim_time": "s",
-    "wall_time": "s",
-    "realtime_factor": "",
-    "steps": "",
-    "window_samples": "",
-    "status": "",
-    "window": "s",
-}
+UNITS: dict[str, str] = {name: unit for name, unit, _, _ in METRIC_DOCS}
 
 
 class BaselineError(RodrunError, ValueError):
@@ -162,22 +171,76 @@ def normalize_window(window: Any) -> tuple[float, float | None]:
 
 
 # ------------------------------------------------------------------ pieces
-def settle_time(t: np.ndarray, err_norm: np.ndarray, threshold: float = SETTLE_THRESHOLD) -> float | None:
-    """Time (s) the error norm last comes down through ``threshold``.
+def settle(t: np.ndarray, err_norm: np.ndarray, threshold: float = SETTLE_THRESHOLD,
+           hold: float = 0.0) -> tuple[float | None, str]:
+    """(settle time s or None, why None) of an error norm series ending at the window end.
 
-    t: (T,) s increasing, err_norm: (T,) m. 0.0 if it never exceeds the
-    threshold; None if the last sample still exceeds it. Between the last
-    exceeding sample k and sample k+1 the crossing is linearly interpolated.
+    t: (T,) s increasing, from the run start to the end of the metrics window;
+    err_norm: (T,) m. The settle time t_s is the first time after which the
+    norm stays <= ``threshold`` up to ``t[-1]``: between the last exceeding
+    sample k and sample k+1 the crossing is linearly interpolated; t[0] if the
+    norm never exceeds the threshold. It counts only if the norm then stays
+    below for at least ``hold`` s (one reference period, CLARIFICATIONS), i.e.
+    ``t[-1] - t_s >= hold``; otherwise None with the reason.
     """
+    if t.size == 0:
+        return None, "no samples up to the window end"
     above = np.flatnonzero(err_norm > threshold)
     if above.size == 0:
-        return 0.0
-    k = int(above[-1])
-    if k == t.size - 1:
+        ts = float(t[0])
+    else:
+        k = int(above[-1])
+        if k == t.size - 1:
+            return None, (f"error norm {float(err_norm[k]):.3g} m above the threshold {threshold!r} m at the "
+                          f"window's last sample (t = {_seconds(t[k])}): not settled")
+        n0, n1 = err_norm[k], err_norm[k + 1]
+        frac = (n0 - threshold) / (n0 - n1)  # n0 > threshold >= n1, so 0 < frac <= 1
+        ts = float(t[k] + frac * (t[k + 1] - t[k]))
+    if float(t[-1]) - ts < hold * (1.0 - 1e-9):  # relative slack: t on a float grid
+        return None, (f"error norm below {threshold!r} m only from t = {_seconds(ts)} to the window end "
+                      f"{_seconds(t[-1])}, less than the required hold of {_seconds(hold)} (one reference period, "
+                      f"or 10 % of the window): not settled")
+    return ts, ""
+
+
+def settle_time(t: np.ndarray, err_norm: np.ndarray, threshold: float = SETTLE_THRESHOLD,
+                hold: float = 0.0) -> float | None:
+    """The settle time of :func:`settle` (s), or None when it did not settle."""
+    return settle(t, err_norm, threshold, hold)[0]
+
+
+def reference_period(exp: Any) -> float | None:
+    """Period (s) of an experiment's reference: 1 / its lowest positive frequency, or None (not periodic)."""
+    freq = getattr(getattr(exp, "reference", None), "frequency", None) if exp is not None else None
+    if freq is None:
         return None
-    n0, n1 = err_norm[k], err_norm[k + 1]
-    frac = (n0 - threshold) / (n0 - n1)  # n0 > threshold >= n1, so 0 < frac <= 1
-    return float(t[k] + frac * (t[k + 1] - t[k]))
+    freqs = np.ravel(np.asarray(freq, dtype=float))
+    freqs = freqs[np.isfinite(freqs) & (freqs > 0)]
+    return float(1.0 / freqs.min()) if freqs.size else None
+
+
+def mid_offsets(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Signed distance (T,) m of the mid-arc point of polylines (T, n+1) from their base-to-tip chord.
+
+    > 0 when the mid point lies to the left of the chord looking from node 0 to
+    node n (the z component of chord x (mid - base), over |chord|). The sign
+    tells the two S-shape branches of a rod whose tip circles above its base.
+    """
+    mx, my = interpolate_polyline(x, y, np.array([0.5]))
+    cx, cy = x[:, -1] - x[:, 0], y[:, -1] - y[:, 0]
+    bx, by = mx[:, 0] - x[:, 0], my[:, 0] - y[:, 0]
+    return (cx * by - cy * bx) / np.hypot(cx, cy)
+
+
+def shape_branch(offsets: np.ndarray, rod_length: float) -> str:
+    """mid-left / mid-right / straight / mixed from per-sample mid offsets (m) of the window (see METRIC_DOCS)."""
+    band = STRAIGHT_FRACTION * rod_length
+    mean = float(np.mean(offsets))
+    if np.any(offsets > band) and np.any(offsets < -band):
+        return "mixed"
+    if abs(mean) <= band:
+        return "straight"
+    return "mid-left" if mean > 0 else "mid-right"
 
 
 def interpolate_polyline(x: np.ndarray, y: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -203,6 +266,9 @@ def estimation_error(channels: Mapping) -> tuple[np.ndarray, np.ndarray] | None:
     plant polyline interpolated there, so Np != Nm is fine. None if either
     channel is absent.
     """
+    derived = channels.get("/derived", {})  # precomputed per tick (rodrun.logseries, a log read in chunks)
+    if "estimation_d2" in derived:
+        return derived["t"], derived["estimation_d2"]
     px, py = _field(channels, "/plant", "x"), _field(channels, "/plant", "y")
     ex, ey = _field(channels, "/estimate", "x"), _field(channels, "/estimate", "y")
     t = _times(channels, "/estimate")
@@ -229,22 +295,26 @@ def compute_metrics(
     window: tuple[float, float | None] = DEFAULT_WINDOW,
     *,
     settle_threshold: float = SETTLE_THRESHOLD,
+    settle_hold: float | None = None,
 ) -> dict:
     """Metrics of one run (see the module docstring for every definition).
 
     channels: ``channels[name][field] -> (T, ...)`` float arrays with ``"t"``
     (T,) s per channel (layout of :mod:`rodrun.channels`). end: how the run
-    ended. window: (t0, t1) s, t1 None = end. Returns a flat dict of floats,
+    ended. window: (t0, t1) s, t1 None = end. settle_threshold (m) and
+    settle_hold (s; None = 10 % of the window length) define settle_time, see
+    :func:`settle`. Returns a flat dict of floats,
     ints, strings and None, plus ``reasons`` {metric: why it is None}.
     Never raises on a short, diverged or non-finite run.
     """
     window = normalize_window(window)
     # a diverged run may hold huge values: let them overflow to inf, which is reported, not raised
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _compute(channels, end, window, settle_threshold)
+        return _compute(channels, end, window, settle_threshold, settle_hold)
 
 
-def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None], settle_threshold: float) -> dict:
+def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None], settle_threshold: float,
+             settle_hold: float | None) -> dict:
     out: dict[str, Any] = {}
     reasons: dict[str, str] = {}
 
@@ -279,9 +349,16 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
         put("tip_error_rms", float(np.sqrt(np.mean(np.square(norm)))))
         put("tip_error_max", float(np.max(norm)))
         samples = int(norm.size)
+        if err.shape[1] >= 3:  # tip_pose: (x, y, angle)
+            angle = np.abs(err[:, 2])
+            put("tip_angle_error_rms", float(np.sqrt(np.mean(np.square(angle)))))
+            put("tip_angle_error_max", float(np.max(angle)))
+        else:
+            for name in ("tip_angle_error_rms", "tip_angle_error_max"):
+                put(name, None, "the output has no angle (only controller.output tip_pose has one)")
     else:
-        put("tip_error_rms", None, why)
-        put("tip_error_max", None, why)
+        for name in ("tip_error_rms", "tip_error_max", "tip_angle_error_rms", "tip_angle_error_max"):
+            put(name, None, why)
         samples = 0
 
     e_all, t_all = _field(channels, "/output", "error"), _times(channels, "/output")
@@ -289,16 +366,19 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
         put("settle_time", None, "channel /output.error not logged or empty")
     else:
         e_all = _as_2d(e_all)
-        norm_all = np.sqrt(np.sum(np.square(e_all[:, :2]), axis=1))
+        t_all = t_all[: e_all.shape[0]]
+        keep = t_all <= window[1] if window[1] is not None else np.ones(t_all.size, bool)  # up to the window end
+        norm_all = np.sqrt(np.sum(np.square(e_all[keep, :2]), axis=1))
+        t_keep = t_all[keep]
         if not np.all(np.isfinite(norm_all)):
             put("settle_time", None, "non-finite samples of /output.error")
+        elif t_keep.size == 0 or t_keep[-1] < window[0]:
+            put("settle_time", None, f"no samples in window {window_txt} (status {end.status})")
         else:
-            st = settle_time(t_all[: norm_all.size], norm_all, settle_threshold)
-            put(
-                "settle_time",
-                st,
-                f"error norm above {settle_threshold!r} m at the last sample (t = {_seconds(t_all[norm_all.size - 1])}): not settled",
-            )
+            t_end = float(t_keep[-1]) if window[1] is None else float(window[1])
+            hold = settle_hold if settle_hold is not None else SETTLE_HOLD_FRACTION * (t_end - window[0])
+            st, why = settle(t_keep, norm_all, settle_threshold, hold)
+            put("settle_time", st, why)
 
     # -- torques (pooled over actuators: symmetric under mirror images)
     u, why = windowed("/control", "u")
@@ -352,6 +432,31 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
     s, why = windowed("/control", "s")
     put("sliding_rms", _rms(s) if s is not None else None, why)
 
+    # -- which steady shape (S-shape branch) the plant took
+    if "mid_offset" in channels.get("/derived", {}):  # per-tick series of a log read in chunks (rodrun.logseries)
+        px, why = windowed("/derived", "mid_offset")
+        lengths, why_y = windowed("/derived", "polyline_length")
+        py = px
+    else:
+        px, why = windowed("/plant", "x")
+        py, why_y = windowed("/plant", "y")
+        lengths = None
+    if px is None or py is None or (lengths is None and px.shape[1] < 3):
+        reason = why or why_y or "the plant has fewer than 2 links: no mid point"
+        put("mid_offset", None, reason)
+        out["shape_branch"] = None
+        reasons["shape_branch"] = reason
+    else:
+        if lengths is None:
+            offsets = mid_offsets(px, py)
+            length = float(np.sum(np.hypot(np.diff(px[0]), np.diff(py[0]))))
+        else:
+            offsets, length = px[:, 0], float(lengths[0, 0])
+        put("mid_offset", float(np.mean(offsets)))
+        out["shape_branch"] = shape_branch(offsets, length) if out["mid_offset"] is not None else None
+        if out["shape_branch"] is None:
+            reasons["shape_branch"] = reasons["mid_offset"]
+
     # -- run facts
     out["status"] = str(end.status)
     put("sim_time", float(end.sim_time))
@@ -386,12 +491,16 @@ def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None)
     """Metrics of a run: a ``LoggedRun`` (rodrun.log.read_run) or an in-memory ``SimResult``.
 
     window None -> the one recorded in the run's resolved spec
-    (``metrics.window``) if present, else :data:`DEFAULT_WINDOW`. ``rodrun sim``
-    and ``rodrun metrics`` both call this, so their numbers are identical.
+    (``metrics.window``) if present, else :data:`DEFAULT_WINDOW`. The settle
+    threshold is the spec's ``metrics.settle_threshold`` and the settle hold one
+    period of its reference (None = 10 % of the window). ``rodrun sim`` and
+    ``rodrun metrics`` both call this, so their numbers are identical.
     """
+    exp = experiment_of(run)
     if window is None:
-        exp = experiment_of(run)
         window = tuple(exp.metrics.window) if exp is not None else DEFAULT_WINDOW
+    threshold = float(getattr(getattr(exp, "metrics", None), "settle_threshold", SETTLE_THRESHOLD))
+    hold = reference_period(exp)
     end = run.end
     if end is None:  # a log that was never finalized: treat as interrupted at its last sample
         t = _times(run.channels, "/control")
@@ -399,7 +508,7 @@ def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None)
             t = _times(run.channels, "/output")
         last = float(t[-1]) if t is not None and t.size else 0.0
         end = RunEnd(status="interrupted", sim_time=last, wall_time=0.0, steps=0, message="log has no end record")
-    return compute_metrics(run.channels, end, window)
+    return compute_metrics(run.channels, end, window, settle_threshold=threshold, settle_hold=hold)
 
 
 def metrics_json(metrics: Mapping) -> str:
@@ -408,6 +517,29 @@ def metrics_json(metrics: Mapping) -> str:
 
 
 # ------------------------------------------------------------------ baselines
+#: Metrics whose baseline values are kept per S-shape branch (the run's ``shape_branch`` picks them).
+#: The circle task has two steady branches and round-off picks one (benchmarks/baseline_variation.py).
+BRANCHED_METRICS: tuple[str, ...] = (
+    "tip_error_rms", "tip_error_max", "tip_angle_error_rms", "tip_angle_error_max", "settle_time",
+    "torque_rms", "torque_max", "torque_rate_rms", "estimation_error_rms", "sliding_rms", "mid_offset",
+)
+#: Left out of a new baseline: the start-up transient's peak (chaotic: it moves tens of % with round-off)
+#: and the machine-dependent timings.
+UNCHECKED_METRICS: tuple[str, ...] = ("torque_peak", "torque_peak_time", "wall_time", "realtime_factor")
+NEW_REL_TOL = 0.01
+NEW_SETTLE_REL_TOL = 0.1
+NEW_BASELINE_RULE = (
+    "new-baseline rule (rodrun.metrics.new_baseline, one run, so no measured spread): status, steps and "
+    "window_samples exact; sim_time to 1e-9 s; every other continuous metric per S-shape branch with "
+    f"rel_tol {NEW_REL_TOL:g} (the within-branch round-off spread of the paper tasks is <= 0.3 %, "
+    "benchmarks/baseline_variation.py, and a check must catch a 10 % change), settle_time "
+    f"rel_tol {NEW_SETTLE_REL_TOL:g} (it is where the error last crosses the threshold during the transient: "
+    "round-off moves it by up to 5 % on the circle); abs_tol 0 (an exact zero, e.g. sliding_rms of PD, stays "
+    "exact); torque_peak, torque_peak_time, wall_time, realtime_factor not checked (start-up transient, "
+    "machine). Replace them with measured ones: python benchmarks/baseline_variation.py SPEC --write FILE"
+)
+
+
 @dataclass(frozen=True)
 class CheckRow:
     metric: str
@@ -421,6 +553,8 @@ class CheckRow:
 @dataclass(frozen=True)
 class CheckReport:
     rows: tuple[CheckRow, ...] = field(default_factory=tuple)
+    branch: str | None = None  # the run's shape_branch, when the baseline keeps per-branch values
+    known_branches: tuple[str, ...] = ()
 
     @property
     def passed(self) -> bool:
@@ -431,21 +565,55 @@ class CheckReport:
         return tuple(r for r in self.rows if r.verdict != "pass")
 
 
-def tolerance(entry: Mapping) -> float:
-    """Effective tolerance max(abs_tol, rel_tol |value|) of one baseline entry."""
-    return max(float(entry["abs_tol"]), float(entry["rel_tol"]) * abs(float(entry["value"])))
+def tolerance(entry: Mapping, value: Any = None) -> float:
+    """Effective tolerance max(abs_tol, rel_tol |value|) of one baseline entry (value: the branch's, if given)."""
+    ref = entry.get("value") if value is None else value
+    return max(float(entry["abs_tol"]), float(entry["rel_tol"]) * abs(float(ref)))
+
+
+def baseline_branches(baseline: Mapping) -> tuple[str, ...]:
+    """Branch names that a baseline has values for (union over its per-branch entries), in file order."""
+    names: list[str] = []
+    for entry in baseline["metrics"].values():
+        for b in entry.get("values", {}) if isinstance(entry, Mapping) else ():
+            if b not in names:
+                names.append(b)
+    return tuple(names)
 
 
 def check(metrics: Mapping, baseline: Mapping) -> CheckReport:
     """Compare a metrics dict with a (validated) baseline.
 
     A numeric metric passes if ``|now - value| <= max(abs_tol, rel_tol * |value|)``;
-    a baseline value of null passes only if the metric is null now too (and vice
-    versa); ``status`` must match exactly. A metric missing from ``metrics`` fails.
+    an entry with per-branch ``values`` is compared with the value of the branch
+    the run took (its ``shape_branch``), and fails, saying so, if the baseline has
+    no values for that branch. A baseline value of null passes only if the metric
+    is null now too (and vice versa); ``status`` must match exactly. A metric
+    missing from ``metrics`` fails.
     """
     rows = []
+    known = baseline_branches(baseline)
+    branch = metrics.get("shape_branch") if known else None
+    if known:
+        if branch is None:
+            why = "shape_branch" not in metrics and "the run's metrics have no shape_branch (recompute them from its run.mcap)"
+            note = why or str(metrics.get("reasons", {}).get("shape_branch", "no branch"))
+            rows.append(CheckRow("shape_branch", " | ".join(known), None, None, "FAIL", note))
+        elif branch not in known:
+            rows.append(CheckRow("shape_branch", " | ".join(known), branch, None, "FAIL",
+                                 f"the run took branch {branch}, which the baseline has no values for "
+                                 "(check --update with this run adds them)"))
+        else:
+            rows.append(CheckRow("shape_branch", " | ".join(known), branch, None, "pass"))
     for name, entry in baseline["metrics"].items():
-        ref = entry.get("value")
+        if "values" in entry:
+            if branch not in entry["values"]:
+                rows.append(CheckRow(name, None, metrics.get(name), None, "FAIL",
+                                     f"no baseline value for branch {branch}"))
+                continue
+            ref = entry["values"][branch]
+        else:
+            ref = entry.get("value")
         if name not in metrics:
             rows.append(CheckRow(name, ref, None, None, "FAIL", "metric missing from the run"))
             continue
@@ -454,7 +622,7 @@ def check(metrics: Mapping, baseline: Mapping) -> CheckReport:
             ok = now == ref
             rows.append(CheckRow(name, ref, now, None, "pass" if ok else "FAIL"))
             continue
-        tol = tolerance(entry) if ref is not None else 0.0
+        tol = tolerance(entry, ref) if ref is not None else 0.0
         if ref is None or now is None:
             ok = ref is None and now is None
             note = "" if ok else str(metrics.get("reasons", {}).get(name, "undefined"))
@@ -463,7 +631,7 @@ def check(metrics: Mapping, baseline: Mapping) -> CheckReport:
         diff = abs(float(now) - float(ref))
         ok = math.isfinite(diff) and diff <= tol
         rows.append(CheckRow(name, ref, now, tol, "pass" if ok else "FAIL"))
-    return CheckReport(tuple(rows))
+    return CheckReport(tuple(rows), branch=branch, known_branches=known)
 
 
 def _is_number(v: Any) -> bool:
@@ -474,11 +642,17 @@ def validate_baseline(data: Any, source: str = "baseline") -> dict:
     """Check the structure of a baseline dict; raises BaselineError naming the field."""
     if not isinstance(data, dict):
         raise BaselineError(f"{source}: top level must be a JSON object, got {type(data).__name__}")
-    unknown = set(data) - {"spec", "set", "metrics", "note"}
+    unknown = set(data) - {"spec", "set", "metrics", "note", "rule", "branches"}
     if unknown:
         raise BaselineError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
     if "spec" in data and not isinstance(data["spec"], str):
         raise BaselineError(f"{source}: 'spec' must be a path string, got {data['spec']!r}")
+    for key in ("note", "rule"):
+        if key in data and not isinstance(data[key], str):
+            raise BaselineError(f"{source}: '{key}' must be a string")
+    branches = data.get("branches", {})
+    if not isinstance(branches, dict) or not all(isinstance(v, str) for v in branches.values()):
+        raise BaselineError(f"{source}: 'branches' must map branch names to how their values were obtained")
     sets = data.get("set", [])
     if not isinstance(sets, list) or not all(isinstance(s, str) for s in sets):
         raise BaselineError(f"{source}: 'set' must be a list of 'key=value' strings, got {sets!r}")
@@ -493,22 +667,31 @@ def validate_baseline(data: Any, source: str = "baseline") -> dict:
             raise BaselineError(f"{where}: unknown metric (known: status, {', '.join(NUMERIC_METRICS)})")
         if not isinstance(entry, dict):
             raise BaselineError(f"{where} must be an object with value/abs_tol/rel_tol/why, got {entry!r}")
-        if "value" not in entry:
-            raise BaselineError(f"{where}.value is missing")
+        if "value" not in entry and "values" not in entry:
+            raise BaselineError(f"{where}.value is missing (or per-branch values)")
+        if "value" in entry and "values" in entry:
+            raise BaselineError(f"{where}: give value or per-branch values, not both")
         why = entry.get("why")
         if not isinstance(why, str) or not why.strip():
             raise BaselineError(f"{where}.why must say how the tolerance was chosen, got {why!r}")
         if name == "status":
-            if entry["value"] not in ("completed", "diverged", "interrupted"):
-                raise BaselineError(f"{where}.value must be completed/diverged/interrupted, got {entry['value']!r}")
+            if entry.get("value") not in ("completed", "diverged", "interrupted"):
+                raise BaselineError(f"{where}.value must be completed/diverged/interrupted, got {entry.get('value')!r}")
             extra = set(entry) - {"value", "why"}
             if extra:
                 raise BaselineError(f"{where}: status matches exactly, no {sorted(extra)}")
             continue
-        extra = set(entry) - {"value", "abs_tol", "rel_tol", "why"}
+        extra = set(entry) - {"value", "values", "abs_tol", "rel_tol", "why"}
         if extra:
             raise BaselineError(f"{where}: unknown key(s) {sorted(extra)}")
-        if entry["value"] is not None and not _is_number(entry["value"]):
+        if "values" in entry:
+            vals = entry["values"]
+            if not isinstance(vals, dict) or not vals:
+                raise BaselineError(f"{where}.values must map branch names to numbers, got {vals!r}")
+            bad = next(((b, v) for b, v in vals.items() if v is not None and not _is_number(v)), None)
+            if bad is not None:
+                raise BaselineError(f"{where}.values.{bad[0]} must be a finite number or null, got {bad[1]!r}")
+        elif entry["value"] is not None and not _is_number(entry["value"]):
             raise BaselineError(f"{where}.value must be a finite number or null, got {entry['value']!r}")
         for key in ("abs_tol", "rel_tol"):
             if key not in entry:
@@ -524,7 +707,7 @@ def load_baseline(path: str | Path) -> dict:
 
     path = Path(path)
     if not path.exists():
-        raise BaselineError(f"baseline file not found: {path}")
+        raise BaselineError(f"baseline file not found: {path} (check --update creates it from a run)")
     text = read_user_text(path, "baseline", BaselineError, max_bytes=MiB)  # regular files only, content never echoed
     try:
         data = json.loads(text)
@@ -533,21 +716,90 @@ def load_baseline(path: str | Path) -> dict:
     return validate_baseline(data, str(path))
 
 
-def update_baseline(path: str | Path, metrics: Mapping) -> dict:
-    """Rewrite the values of an existing baseline from ``metrics``, keeping tolerances and whys.
+def _number(value: Any) -> Any:
+    return value if (value is None or isinstance(value, (str, int))) else float(value)
 
-    Every metric the baseline lists must be present in ``metrics``. Returns the new baseline.
+
+def new_baseline(metrics: Mapping, *, spec: str | None = None, sets: list[str] | tuple[str, ...] = (),
+                 source: str = "") -> dict:
+    """A baseline from one run's metrics, tolerances by :data:`NEW_BASELINE_RULE`.
+
+    Continuous metrics get per-branch ``values`` keyed by the run's
+    ``shape_branch`` (other branches are added by ``check --update`` with a run
+    that takes them); a run without a branch (no plant shape) gets plain values.
+    """
+    branch = metrics.get("shape_branch")
+    why = f"from {source or 'one run'}; {NEW_BASELINE_RULE}"
+    entries: dict[str, dict] = {"status": {"value": str(metrics.get("status")), "why": "must match exactly"}}
+    for name in NUMERIC_METRICS:
+        if name not in metrics or name in UNCHECKED_METRICS:
+            continue
+        value = _number(metrics[name])
+        if name in ("steps", "window_samples"):
+            entries[name] = {"value": value, "abs_tol": 0, "rel_tol": 0.0, "why": "exact: " + why}
+        elif name == "sim_time":
+            entries[name] = {"value": value, "abs_tol": 1e-9, "rel_tol": 0.0, "why": "the run must reach it; "
+                             "1e-9 s absorbs the summation of the step"}
+        else:
+            rel = NEW_SETTLE_REL_TOL if name == "settle_time" else NEW_REL_TOL
+            entry: dict[str, Any] = {"abs_tol": 0.0, "rel_tol": rel, "why": why}
+            if name in BRANCHED_METRICS and branch is not None:
+                entry = {"values": {branch: value}, **entry}
+            else:
+                entry = {"value": value, **entry}
+            entries[name] = entry
+    data: dict[str, Any] = {}
+    if spec is not None:
+        data["spec"] = spec
+    data["set"] = list(sets)
+    data["note"] = f"created by rodrun check --update from {source or 'a run'}"
+    data["rule"] = NEW_BASELINE_RULE
+    if branch is not None:
+        data["branches"] = {branch: f"values from {source or 'the first run'}"}
+    data["metrics"] = entries
+    return validate_baseline(data, "new baseline")
+
+
+def update_baseline(path: str | Path, metrics: Mapping, *, spec: str | None = None,
+                    sets: list[str] | tuple[str, ...] = (), source: str = "") -> tuple[dict, list[str]]:
+    """Rewrite a baseline's values from ``metrics`` (creating the file if it does not exist).
+
+    An existing baseline keeps its tolerances and whys; per-branch entries get
+    the value of the run's branch (added if new), other branches are kept.
+    Every metric the baseline lists must be present in ``metrics``. Returns the
+    new baseline and notes of what was done (one line each).
     """
     path = Path(path)
-    data = load_baseline(path)
-    for name, entry in data["metrics"].items():
-        if name not in metrics:
-            raise BaselineError(f"cannot update {path}: metric {name!r} is not in the run's metrics")
-        value = metrics[name]
-        entry["value"] = value if (value is None or isinstance(value, (str, int))) else float(value)
-    validate_baseline(data, str(path))
+    if not path.exists():
+        data = new_baseline(metrics, spec=spec, sets=sets, source=source)
+        notes = [f"created {path} ({len(data['metrics'])} metrics; tolerances by the new-baseline rule)"]
+    else:
+        data = load_baseline(path)
+        branch = metrics.get("shape_branch")
+        notes = []
+        for name, entry in data["metrics"].items():
+            if name not in metrics:
+                raise BaselineError(f"cannot update {path}: metric {name!r} is not in the run's metrics")
+            if "values" in entry:
+                if branch is None:
+                    raise BaselineError(f"cannot update {path}: metric {name!r} is kept per branch but the run "
+                                        "has no shape_branch")
+                entry["values"][branch] = _number(metrics[name])
+            else:
+                entry["value"] = _number(metrics[name])
+        known = baseline_branches(data)
+        if known:
+            data.setdefault("branches", {})
+            if branch not in data["branches"]:
+                data["branches"][branch] = f"values from {source or 'a run'} (check --update)"
+            others = [b for b in known if b != branch]
+            notes.append(f"updated the values of branch {branch}" +
+                         (f"; kept those of {', '.join(others)} (not re-measured by this run)" if others else ""))
+        else:
+            notes.append(f"updated {path}")
+        validate_baseline(data, str(path))
     path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return data
+    return data, notes
 
 
 # ------------------------------------------------------------------ presentation (CLI tables)
@@ -593,6 +845,34 @@ def report_table(report: CheckReport, title: str = "baseline check"):
                 notes.append(r.note)
             now += f" [{notes.index(r.note) + 1}]"
         table.add_row(r.metric, _fmt(r.baseline), now, tol, verdict)
-    if notes:
-        table.caption = "  ".join(f"[{i}] {n}" for i, n in enumerate(notes, 1))
+    caption = []
+    if report.known_branches:
+        caption.append(f"branch: the run took {report.branch or 'no branch'}; per-branch values compared with "
+                       f"the baseline's {report.branch if report.branch in report.known_branches else '(none)'} "
+                       f"values (baseline branches: {', '.join(report.known_branches)})")
+    caption += [f"[{i}] {n}" for i, n in enumerate(notes, 1)]
+    if caption:
+        table.caption = "\n".join(caption)
     return table
+
+
+def explain_table(title: str = "metrics: definition, unit, window"):
+    """A rich Table of :data:`METRIC_DOCS` (``rodrun metrics --explain``)."""
+    from rich.table import Table
+
+    table = Table(title=title, show_lines=True)
+    for col in ("metric", "unit", "window", "definition"):
+        table.add_column(col, overflow="fold")
+    for name, unit, window, text in METRIC_DOCS:
+        table.add_row(name, unit or "1", window or "-", text)
+    table.caption = ("window = the spec's metrics.window [t0, t1] (default [0.3 s, end of run]); "
+                     "a null metric comes with its reason in reasons[name]")
+    return table
+
+
+def explain_markdown() -> str:
+    """:data:`METRIC_DOCS` as a Markdown table (the README's metrics section)."""
+    lines = ["| metric | unit | window | definition |", "|---|---|---|---|"]
+    for name, unit, window, text in METRIC_DOCS:
+        lines.append(f"| `{name}` | {unit or '1'} | {window or '-'} | {text.replace('|', chr(92) + '|')} |")
+    return "\n".join(lines) + "\n"

@@ -3,22 +3,26 @@
 :func:`plot_runs` takes runs read back from their MCAP logs
 (``rodrun.log.read_run``; anything with ``.info``, ``.channels`` in the
 :mod:`rodrun.channels` layout works, e.g. a ``SimResult``) and writes three
-PNGs:
+figures (``fmt`` png, svg or pdf):
 
-``shapes.png``    one panel per run: plant shapes (and, lighter, the observer's
-                  estimate) at evenly spaced instants over the last reference
-                  period of the run, with the reference path; equal axes, m
-                  (paper Figs. 4-5).
-``tracking.png``  reference vs output x(t) and y(t), and the tip-error norm on a
-                  log scale (paper Figs. 6-7, top).
-``torques.png``   one panel per actuator: control torque u_j(t), N m
-                  (paper Figs. 6-7, bottom); the y range covers the torques from
-                  the metrics window's start on, a larger start-up peak is clipped
-                  (and its size printed in the panel).
+``shapes``    one panel per run: plant shapes (and, dashed, the observer's
+              estimate) at evenly spaced instants over the last reference period
+              of the run, shaded light (earliest) to dark (latest) with a colour
+              bar of the time, sensed plant nodes marked, the reference path; equal
+              axes framed on the rod and the path, m (paper Figs. 4-5).
+``tracking``  reference vs output x(t) and y(t), the tip-error norm on a log
+              scale (paper Figs. 6-7, top), and, when a run's output is
+              ``tip_pose``, its tip angle against the reference angle, rad.
+``torques``   one panel per actuator: control torque u_j(t), N m (paper Figs.
+              6-7, bottom), each run's actuator link in its legend entry; the y
+              range covers the torques from the metrics window's start on, a
+              larger start-up peak is clipped (and its size printed in the panel).
 
-Several runs are overlaid (tracking, torques) with a legend. Figures are
-built on :class:`matplotlib.figure.Figure` directly (Agg canvas, no pyplot, no
-window), 7 in wide at 150 dpi: readable at README size.
+Time panels shade each run's disturbance windows ``[t_start, t_end)``. Runs
+are labelled by their name plus the spec fields that differ between the plotted
+runs (``circle controller.outer.alpha=30``), or by ``labels``. Figures are built
+on :class:`matplotlib.figure.Figure` directly (Agg canvas, no pyplot, no
+window), 7 in wide at 150 dpi by default: readable at README size.
 """
 
 from __future__ import annotations
@@ -27,32 +31,75 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from matplotlib.colors import LinearSegmentedColormap, Normalize
 from matplotlib.figure import Figure
 
 from .errors import RodrunError
-from .metrics import experiment_of
+from .metrics import experiment_of, reference_period
 
 DPI = 150
 WIDTH = 7.0  # in
 SNAPSHOTS = 8  # shapes drawn over one period
 FALLBACK_PERIOD = 0.2  # s, when the spec has no reference frequency
 COLORS = ("C0", "C3", "C2", "C1", "C4", "C5", "C6", "C7")
+FORMATS = ("png", "svg", "pdf")
+SHADE = LinearSegmentedColormap.from_list("rodrun_time", [(0.72, 0.76, 0.9), (0.1, 0.2, 0.6)])
+LABEL_CHARS = 80  # longest automatic label
+
+__all__ = ["FORMATS", "PlotError", "plot_runs", "reference_period", "run_labels", "split_labels"]
 
 
 class PlotError(RodrunError, ValueError):
-    """Bad plot request (no runs, label count mismatch)."""
+    """Bad plot request (no runs, label count mismatch, unknown format)."""
 
     exit_code = 2
 
 
-def reference_period(exp: Any) -> float | None:
-    """Period (s) of an experiment's reference: 1 / its lowest positive frequency, or None (not periodic)."""
-    freq = getattr(exp.reference, "frequency", None) if exp is not None else None
-    if freq is None:
+def split_labels(labels: Sequence[str] | None) -> list[str] | None:
+    """--label values, each possibly 'a,b,c', -> one flat list (None/empty -> None)."""
+    if not labels:
         return None
-    freqs = np.ravel(np.asarray(freq, dtype=float))
-    freqs = freqs[np.isfinite(freqs) & (freqs > 0)]
-    return float(1.0 / freqs.min()) if freqs.size else None
+    return [part.strip() for item in labels for part in str(item).split(",")]
+
+
+def _flat_spec(run: Any) -> dict[str, Any]:
+    """Dotted path -> value of a run's resolved spec ({} when it has none)."""
+    import yaml
+
+    from .runs import _flatten
+
+    text = getattr(run.info, "spec_yaml", "") or getattr(run, "spec_yaml", "") or ""
+    try:
+        data = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        return {}
+    return _flatten(data) if isinstance(data, dict) else {}
+
+
+def run_labels(runs: Sequence[Any]) -> list[str]:
+    """Default labels: each run's name, plus the spec fields whose values differ between the runs.
+
+    One run: its name. Runs with equal names and equal specs get ``#1``, ``#2``.
+    """
+    from .sweep import yaml_value
+
+    names = [str(getattr(r.info, "name", "") or f"run {i + 1}") for i, r in enumerate(runs)]
+    if len(runs) < 2:
+        return names
+    flats = [_flat_spec(r) for r in runs]
+    keys: list[str] = []
+    for flat in flats:
+        keys += [k for k in flat if k != "name" and k not in keys]
+    missing = object()
+    differing = [k for k in keys if len({repr(f.get(k, missing)) for f in flats}) > 1]
+    labels = []
+    for name, flat in zip(names, flats):
+        parts = [f"{k}={yaml_value(flat[k])}" for k in differing if k in flat]
+        text = " ".join([name, *parts])
+        labels.append(text if len(text) <= LABEL_CHARS else text[: LABEL_CHARS - 1] + "…")
+    if len(set(labels)) < len(labels):
+        labels = [f"{lab} #{i + 1}" for i, lab in enumerate(labels)]
+    return labels
 
 
 def _get(run: Any, channel: str, fld: str) -> np.ndarray | None:
@@ -69,9 +116,8 @@ def _style(ax, xlabel: str, ylabel: str) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def _new_figure(height: float) -> Figure:
-    fig = Figure(figsize=(WIDTH, height), dpi=DPI, layout="constrained")
-    return fig
+def _new_figure(height: float, dpi: float = DPI) -> Figure:
+    return Figure(figsize=(WIDTH, height), dpi=dpi, layout="constrained")
 
 
 def _snapshot_indices(t: np.ndarray, period: float) -> np.ndarray:
@@ -87,7 +133,7 @@ def _snapshot_indices(t: np.ndarray, period: float) -> np.ndarray:
 
 def _view_start(run: Any) -> float:
     """Start of the metrics window recorded in the run's spec (default 0.3 s), capped to the run's end."""
-    from .metrics import DEFAULT_WINDOW, experiment_of
+    from .metrics import DEFAULT_WINDOW
 
     exp = experiment_of(run)
     t0 = exp.metrics.window[0] if exp is not None else DEFAULT_WINDOW[0]
@@ -95,42 +141,100 @@ def _view_start(run: Any) -> float:
     return min(t0, float(t[-1])) if t is not None and t.size else t0
 
 
-def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
+def disturbance_windows(run: Any) -> list[tuple[float, float]]:
+    """[t_start, t_end) s of each disturbance in the run's spec (empty without spec or disturbances)."""
+    exp = experiment_of(run)
+    return [(float(d.t_start), float(d.t_end)) for d in getattr(exp, "disturbances", ())] if exp is not None else []
+
+
+def _mark_disturbances(axes: Sequence[Any], runs: Sequence[Any]) -> None:
+    spans = sorted({w for run in runs for w in disturbance_windows(run)})
+    for ax in axes:
+        for i, (a, b) in enumerate(spans):
+            ax.axvspan(a, b, color="orange", alpha=0.15, lw=0, label="disturbance" if i == 0 else None)
+
+
+def _frame(ax, xs: list[np.ndarray], ys: list[np.ndarray], pad: float = 0.06) -> None:
+    """Equal-aspect limits around the drawn points (the rod, the path), not a fixed box."""
+    x = np.concatenate([np.ravel(a) for a in xs]) if xs else np.array([])
+    y = np.concatenate([np.ravel(a) for a in ys]) if ys else np.array([])
+    ok = np.isfinite(x) & np.isfinite(y)
+    if not ok.any():
+        return
+    x, y = x[ok], y[ok]
+    span = max(x.max() - x.min(), y.max() - y.min(), 1e-6)
+    m = pad * span
+    ax.set_xlim(x.min() - m, x.max() + m)
+    ax.set_ylim(y.min() - m, y.max() + m)
+    ax.set_aspect("equal", adjustable="box")
+
+
+def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
     n = len(runs)
-    fig = _new_figure(4.0)
+    fig = _new_figure(4.0, dpi)
     axes = fig.subplots(1, n, squeeze=False)[0]
+    last_norm = None
     for ax, run, label in zip(axes, runs, labels):
         t = _get(run, "/plant", "t")
         period = reference_period(experiment_of(run)) or FALLBACK_PERIOD
         px, py = _get(run, "/plant", "x"), _get(run, "/plant", "y")
         ex, ey = _get(run, "/estimate", "x"), _get(run, "/estimate", "y")
         idx = _snapshot_indices(t, period) if t is not None and px is not None else np.array([], int)
-        shades = np.linspace(0.35, 1.0, max(len(idx), 1))
+        xs, ys = [], []
+        if len(idx):
+            norm = Normalize(float(t[idx[0]]), float(t[idx[-1]]) if len(idx) > 1 else float(t[idx[0]]) + 1e-9)
+            last_norm = norm
+        sensed = [k for k in getattr(run.info, "sensed_nodes_plant", ()) if px is not None and 0 <= k < px.shape[1]]
         for j, k in enumerate(idx):
-            ax.plot(px[k], py[k], "-", color=(0.1, 0.2, 0.6, shades[j]), lw=1.6,
-                    label="plant" if j == 0 else None)
-            ax.plot(px[k, -1], py[k, -1], "o", color=(0.1, 0.2, 0.6, shades[j]), ms=3)
+            color = SHADE(norm(float(t[k])))
+            ax.plot(px[k], py[k], "-", color=color, lw=1.6, label="plant" if j == 0 else None)
+            ax.plot(px[k, -1], py[k, -1], "o", color=color, ms=3)
+            if sensed:
+                ax.plot(px[k, sensed], py[k, sensed], "D", mfc="none", mec="darkorange", ms=5, mew=1.0,
+                        label="sensed node" if j == 0 else None)
+            xs.append(px[k])
+            ys.append(py[k])
             if ex is not None and ey is not None and k < ex.shape[0]:
                 ax.plot(ex[k], ey[k], "--", color="0.55", lw=0.9, alpha=0.7,
                         label="estimate" if j == 0 else None)
+                xs.append(ex[k])
+                ys.append(ey[k])
         r, tr = _get(run, "/reference", "r"), _get(run, "/reference", "t")
         if r is not None and tr is not None and len(idx):
             t0 = t[idx[0]] - period / SNAPSHOTS
             sel = tr >= t0
             ax.plot(r[sel, 0], r[sel, 1], "-", color="red", lw=1.2, label="reference")
+            xs.append(r[sel, 0])
+            ys.append(r[sel, 1])
         base = getattr(run.info, "base", (0.0, 0.0, 0.0))
         ax.plot(base[0], base[1], "ks", ms=5)
-        ax.set_aspect("equal", adjustable="datalim")
+        xs.append(np.array([base[0]]))
+        ys.append(np.array([base[1]]))
+        _frame(ax, xs, ys)
         _style(ax, "x (m)", "y (m)")
         ax.set_title(f"{label}: last {period:g} s", fontsize=9)
         ax.legend(fontsize=7, loc="lower right")
+    if last_norm is not None:
+        from matplotlib.cm import ScalarMappable
+
+        bar = fig.colorbar(ScalarMappable(norm=last_norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
+        bar.set_label("time of the plant shape (s)", fontsize=8)
+        bar.ax.tick_params(labelsize=7)
     fig.savefig(path)
     return path
 
 
-def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
-    fig = _new_figure(5.0)
-    ax_x, ax_y, ax_e = fig.subplots(3, 1, sharex=True)
+def _has_angle(run: Any) -> bool:
+    err = _get(run, "/output", "error")
+    return err is not None and err.shape[1] >= 3
+
+
+def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
+    angle = any(_has_angle(r) for r in runs)
+    fig = _new_figure(6.2 if angle else 5.0, dpi)
+    axes = fig.subplots(4 if angle else 3, 1, sharex=True)
+    ax_x, ax_y, ax_e = axes[:3]
+    ax_a = axes[3] if angle else None
     for i, (run, label) in enumerate(zip(runs, labels)):
         color = COLORS[i % len(COLORS)]
         t = _get(run, "/output", "t")
@@ -141,6 +245,12 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Pat
             if r is not None and tr is not None:
                 ax_x.plot(tr, r[:, 0], "k--", lw=1.0, label="reference")
                 ax_y.plot(tr, r[:, 1], "k--", lw=1.0, label="reference")
+        if ax_a is not None and _has_angle(run):
+            tr, r = _get(run, "/reference", "t"), _get(run, "/reference", "r")
+            if r is not None and tr is not None and r.shape[1] >= 3:
+                ax_a.plot(tr, r[:, 2], "--", color=color, lw=0.9, alpha=0.7, label=f"{label}: reference")
+            if t is not None and y is not None:
+                ax_a.plot(t, y[:, 2], color=color, lw=1.2, label=label)
         if t is None:
             continue
         if y is not None:
@@ -150,31 +260,43 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Pat
             norm = np.sqrt(np.sum(err[:, :2] ** 2, axis=1))
             norm = np.where(norm > 0, norm, np.nan)  # log scale: hide exact zeros
             ax_e.semilogy(t, norm, color=color, lw=1.0, label=label)
-    ax_e.axhline(1e-3, color="0.5", lw=0.8, ls=":", label="1 mm")
+    thresholds = {float(getattr(getattr(experiment_of(r), "metrics", None), "settle_threshold", 1e-3)) for r in runs}
+    for k, th in enumerate(sorted(thresholds)):
+        ax_e.axhline(th, color="0.5", lw=0.8, ls=":", label=f"settle threshold {th * 1e3:g} mm" if k == 0 else None)
+    _mark_disturbances(axes, runs)
     _style(ax_x, "", "tip x (m)")
     _style(ax_y, "", "tip y (m)")
-    _style(ax_e, "time (s)", "|error| (m)")
+    _style(ax_e, "" if angle else "time (s)", "|error| (m)")
     ax_e.set_yscale("log")
+    if ax_a is not None:
+        _style(ax_a, "time (s)", "tip angle (rad)")
+        ax_a.legend(fontsize=7, loc="upper right", ncol=2)
     ax_x.legend(fontsize=7, loc="upper right", ncol=min(len(runs) + 1, 4))
     ax_e.legend(fontsize=7, loc="upper right", ncol=min(len(runs) + 1, 4))
     fig.savefig(path)
     return path
 
 
-def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path:
+def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
     m = max((_get(r, "/control", "u").shape[1] for r in runs if _get(r, "/control", "u") is not None),
             default=1)
-    fig = _new_figure(4.0)
+    fig = _new_figure(4.0, dpi)
     axes = fig.subplots(m, 1, sharex=True, squeeze=False)[:, 0]
+    links: list[list[int | None]] = [[] for _ in range(m)]  # per axis: each run's actuator link
     for i, (run, label) in enumerate(zip(runs, labels)):
         t, u = _get(run, "/control", "t"), _get(run, "/control", "u")
+        acts = tuple(getattr(run.info, "actuators_plant", ()))
+        for j in range(m):
+            links[j].append(acts[j] if j < len(acts) else None)
         if t is None or u is None:
             continue
-        acts = getattr(run.info, "actuators_plant", ())
         for j in range(u.shape[1]):
-            axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=label)
             link = f" (link {acts[j]})" if j < len(acts) else ""
-            axes[j].set_ylabel(f"$\\tau_{j + 1}${link} (N m)", fontsize=8)
+            axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=f"{label}{link}")
+    for j, ax in enumerate(axes):
+        known = {k for k in links[j] if k is not None}
+        same = f" (link {known.pop()})" if len(known) == 1 and None not in links[j] else ""
+        ax.set_ylabel(f"$\\tau_{j + 1}${same} (N m)", fontsize=8)
     # the start-up transient can peak 100x above the steady torques: scale the axes to the
     # post-transient part (t >= the metrics window start) and say what was clipped
     t_view = min(_view_start(r) for r in runs)
@@ -199,31 +321,43 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path) -> Path
                 ax.text(0.01, 0.97, f"start-up peak {peak:.3g} N m clipped", transform=ax.transAxes,
                         fontsize=7, va="top", color="0.35",
                         bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.0))
+    _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
-    axes[0].legend(fontsize=7, loc="upper right", ncol=min(len(runs), 4))
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="upper right", ncol=min(len(runs), 4))
     fig.savefig(path)
     return path
 
 
-def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | Path) -> list[Path]:
-    """Write shapes.png, tracking.png and torques.png for one or several runs into out_dir.
+def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | Path, *,
+              fmt: str = "png", dpi: float | None = None) -> list[Path]:
+    """Write shapes.FMT, tracking.FMT and torques.FMT for one or several runs into out_dir.
 
-    labels: one per run (None -> each run's ``info.name``). Returns the written paths.
+    labels: one per run (None -> :func:`run_labels`: the name plus the differing spec
+    fields). fmt: png, svg or pdf; dpi: resolution (PNG; default 150). Returns the paths.
     """
     runs = list(runs)
     if not runs:
         raise PlotError("plot: no runs given")
+    fmt = str(fmt).lower().lstrip(".")
+    if fmt not in FORMATS:
+        raise PlotError(f"plot: --format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if dpi is None:
+        dpi = DPI
+    if not (isinstance(dpi, (int, float)) and np.isfinite(dpi) and 10 <= dpi <= 1200):
+        raise PlotError(f"plot: --dpi must be a number in [10, 1200], got {dpi!r}")
     if labels is None or len(labels) == 0:
-        labels = [getattr(r.info, "name", f"run {i + 1}") for i, r in enumerate(runs)]
+        labels = run_labels(runs)
     if len(labels) != len(runs):
-        raise PlotError(f"plot: {len(labels)} labels for {len(runs)} runs (give one --label per run)")
+        raise PlotError(f"plot: {len(labels)} labels for {len(runs)} runs (give one --label per run, or a,b,...)")
     out = Path(out_dir)
     blocker = next((p for p in (out, *out.parents) if p.exists()), None)
     if blocker is not None and not blocker.is_dir():
         raise PlotError(f"plot: output directory {out} cannot be created: {blocker} is a file")
     out.mkdir(parents=True, exist_ok=True)
     return [
-        plot_shapes(runs, labels, out / "shapes.png"),
-        plot_tracking(runs, labels, out / "tracking.png"),
-        plot_torques(runs, labels, out / "torques.png"),
+        plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
+        plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),
+        plot_torques(runs, labels, out / f"torques.{fmt}", dpi),
     ]

@@ -17,8 +17,14 @@ from rodrun.metrics import (
     interpolate_polyline,
     load_baseline,
     metrics_json,
+    METRIC_DOCS,
+    NUMERIC_METRICS,
+    mid_offsets,
+    new_baseline,
+    settle,
     settle_time,
     update_baseline,
+    validate_baseline,
 )
 
 DT = 1e-3  # s, synthetic control period
@@ -68,7 +74,9 @@ def test_constant_error_rms_equals_max():
     assert m["window_samples"] == 701  # t = 0.300 .. 1.000 s
     assert m["status"] == "completed"
     assert m["realtime_factor"] == pytest.approx(1.0 / 0.5)
-    assert m["reasons"] == {}
+    # only the angle metrics are missing (a tip_position output has no angle), each with its reason
+    assert set(m["reasons"]) == {"tip_angle_error_rms", "tip_angle_error_max"}
+    assert m["tip_angle_error_rms"] is None and "no angle" in m["reasons"]["tip_angle_error_rms"]
 
 
 def test_rms_and_max_of_a_known_signal_in_window():
@@ -105,6 +113,100 @@ def test_settle_time_zero_when_never_above_and_none_when_never_settled():
     ch = synthetic(np.full((1001, 2), 5e-3))
     m = compute_metrics(ch, end_for(ch))
     assert m["settle_time"] is None and "not settled" in m["reasons"]["settle_time"]
+
+
+def test_settle_time_needs_a_hold_of_one_period():
+    """CLARIFICATIONS: below the threshold to the window end AND for at least one reference period."""
+    t = np.arange(1001) * DT  # 0 .. 1 s
+    # the issue's PD circle: the error swings between 0.2 and 8 mm and dips below 1 mm only at the end
+    swing = 4.1e-3 + 3.9e-3 * np.sin(2 * np.pi * 5.0 * t)
+    swing[-1] = 0.5e-3
+    assert settle_time(t, swing, 1e-3, hold=0.2) is None
+    value, why = settle(t, swing, 1e-3, hold=0.2)
+    assert value is None and "less than the required hold" in why and "0.2 s" in why
+    # settles at 0.25 s and stays: 0.75 s >= one period of 0.2 s
+    step = np.where(t < 0.2505, 2e-3, 0.5e-3)
+    assert settle_time(t, step, 1e-3, hold=0.2) == pytest.approx(0.250 + DT * 2 / 3)  # (2 - 1) / (2 - 0.5) of a step
+    # settles at 0.9 s: only 0.1 s left, less than the period
+    late = np.where(t < 0.9005, 2e-3, 0.5e-3)
+    assert settle_time(t, late, 1e-3, hold=0.2) is None
+    assert settle_time(t, late, 1e-3, hold=0.05) == pytest.approx(0.900 + DT * 2 / 3)
+    # just over one period left counts, just under does not
+    assert settle_time(t, np.where(t < 0.7995, 2e-3, 0.5e-3), 1e-3, hold=0.2) == pytest.approx(0.799 + DT * 2 / 3)
+    assert settle_time(t, np.where(t < 0.8005, 2e-3, 0.5e-3), 1e-3, hold=0.2) is None
+
+
+def test_settle_time_window_end_and_default_hold():
+    """Only samples up to the window end count; without a period the hold is 10 % of the window."""
+    T = 1001
+    t = np.arange(T) * DT
+    err = np.zeros((T, 2))
+    err[:, 0] = np.where(t < 0.4, 5e-3, 1e-4)
+    err[t > 0.9, 0] = 5e-3  # out of the window (0.3, 0.9): ignored
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch), window=(0.3, 0.9))
+    assert m["settle_time"] == pytest.approx(0.399 + DT * 4e-3 / 4.9e-3)
+    # the whole run: above at the last sample
+    m = compute_metrics(ch, end_for(ch))
+    assert m["settle_time"] is None and "last sample" in m["reasons"]["settle_time"]
+    # window (0.3, 0.45): settled at ~0.4, 0.05 s left < hold 10 % x 0.15 s? no: 0.05 >= 0.015 -> settled
+    m = compute_metrics(ch, end_for(ch), window=(0.3, 0.45))
+    assert m["settle_time"] == pytest.approx(0.399 + DT * 4e-3 / 4.9e-3)
+    m = compute_metrics(ch, end_for(ch), window=(0.3, 0.45), settle_hold=0.2)
+    assert m["settle_time"] is None and "required hold of 0.2 s" in m["reasons"]["settle_time"]
+    # a threshold above every sample: settled from the start
+    m = compute_metrics(ch, end_for(ch), window=(0.3, 0.9), settle_threshold=6e-3)
+    assert m["settle_time"] == 0.0
+
+
+def test_tip_angle_metrics_of_a_tip_pose_output():
+    T = 1001
+    t = np.arange(T) * DT
+    err = np.zeros((T, 3))
+    err[:, 0] = 1e-4
+    err[:, 2] = 0.2 * np.sin(2 * np.pi * 5.0 * t)  # rad
+    ch = synthetic(err)
+    m = compute_metrics(ch, end_for(ch), window=(0.2, 1.0))  # 4 whole periods (+1 sample)
+    assert m["tip_error_rms"] == pytest.approx(1e-4)  # the angle is not part of the position error
+    assert m["tip_angle_error_rms"] == pytest.approx(0.2 / math.sqrt(2), rel=2e-3)
+    assert m["tip_angle_error_max"] == pytest.approx(0.2, rel=1e-6)
+    assert "tip_angle_error_rms" not in m["reasons"]
+
+
+def s_rod(T: int, side: float, N: int = 8, L: float = 0.2, amp: float = 0.3):
+    """(T, N+1) node x, y of an S-ish rod from the origin upwards whose middle bulges to the left (side +1)."""
+    s = np.arange(1, N + 1) / N
+    theta = np.pi / 2 + side * amp * np.cos(np.pi * s)  # turns left first, then right: tip back near the axis
+    x = np.concatenate([[0.0], np.cumsum(L / N * np.cos(theta))])
+    y = np.concatenate([[0.0], np.cumsum(L / N * np.sin(theta))])
+    return np.tile(x, (T, 1)), np.tile(y, (T, 1))
+
+
+def test_mid_offset_sign_and_shape_branch():
+    x = np.array([[0.0, -0.1, 0.0]])
+    y = np.array([[0.0, 0.5, 1.0]])
+    np.testing.assert_allclose(mid_offsets(x, y), [0.1])  # left of the upward chord
+    np.testing.assert_allclose(mid_offsets(-x, y), [-0.1])
+    T = 1001
+    for side, name in ((1.0, "mid-left"), (-1.0, "mid-right")):
+        ch = synthetic(np.zeros((T, 2)))
+        ch["/plant"]["x"], ch["/plant"]["y"] = s_rod(T, side)
+        m = compute_metrics(ch, end_for(ch))
+        assert m["shape_branch"] == name
+        assert np.sign(m["mid_offset"]) == side and abs(m["mid_offset"]) > 0.01 * 0.2
+    ch = synthetic(np.zeros((T, 2)))  # straight rod
+    m = compute_metrics(ch, end_for(ch))
+    assert m["shape_branch"] == "straight" and m["mid_offset"] == pytest.approx(0.0, abs=1e-15)
+    # a branch change inside the window
+    xl, yl = s_rod(T, 1.0)
+    xr, yr = s_rod(T, -1.0)
+    half = np.arange(T) < 700
+    ch["/plant"]["x"], ch["/plant"]["y"] = np.where(half[:, None], xl, xr), np.where(half[:, None], yl, yr)
+    assert compute_metrics(ch, end_for(ch))["shape_branch"] == "mixed"
+    # no plant channel: null with the reason
+    del ch["/plant"]
+    m = compute_metrics(ch, end_for(ch))
+    assert m["shape_branch"] is None and "not logged" in m["reasons"]["shape_branch"]
 
 
 def test_torque_metrics_of_known_signals():
@@ -427,3 +529,142 @@ def test_cli_bad_inputs_exit_nonzero_with_one_line(tmp_path, logged):
         assert res.exit_code == 2, (args, res.output)
         assert words in res.stderr and len(res.stderr.strip().splitlines()) == 1, (args, res.stderr)
         assert "Traceback" not in res.output
+
+
+# ---------------------------------------------------------------- per-branch baselines
+def branched_baseline(values_by_branch, rel=0.01):
+    return {"spec": "configs/circle.yaml", "set": [], "branches": {b: "test" for b in values_by_branch},
+            "metrics": {"status": {"value": "completed", "why": "exact"},
+                        "tip_error_rms": {"values": values_by_branch, "abs_tol": 0.0, "rel_tol": rel, "why": "test"}}}
+
+
+def test_check_compares_each_branch_with_its_own_values(run_metrics):
+    v = run_metrics["tip_error_rms"]  # 1 mm
+    base = validate_baseline(branched_baseline({"mid-left": v, "mid-right": 1.2 * v}))
+    left = dict(run_metrics, shape_branch="mid-left")
+    right = dict(run_metrics, shape_branch="mid-right")
+    rep = check(left, base)
+    assert rep.passed and rep.branch == "mid-left" and rep.known_branches == ("mid-left", "mid-right")
+    assert rep.rows[0].metric == "shape_branch" and rep.rows[0].now == "mid-left"
+    assert not check(right, base).passed  # 1 mm is 17 % below the mid-right value
+    assert check(dict(right, tip_error_rms=1.2 * v * 1.009), base).passed
+    assert not check(dict(left, tip_error_rms=v * 1.011), base).passed  # a 1.1 % change with 1 % tolerance
+    # a branch the baseline does not know, or no branch at all: fail, saying so
+    rep = check(dict(run_metrics, shape_branch="straight"), base)
+    assert not rep.passed and "no values for" in rep.rows[0].note
+    rep = check({k: x for k, x in run_metrics.items() if k != "shape_branch"}, base)
+    assert not rep.passed and "no shape_branch" in rep.rows[0].note
+
+
+def test_report_table_names_the_branch(run_metrics):
+    from rich.console import Console
+
+    from rodrun.metrics import report_table
+
+    v = run_metrics["tip_error_rms"]
+    rep = check(dict(run_metrics, shape_branch="mid-right"), branched_baseline({"mid-left": v, "mid-right": v}))
+    console = Console(width=200, record=True)
+    console.print(report_table(rep))
+    text = console.export_text()
+    assert "the run took mid-right" in text and "mid-left | mid-right" in text
+
+
+def test_update_creates_a_baseline_by_the_documented_rule(tmp_path, run_metrics):
+    path = tmp_path / "new.json"
+    m = dict(run_metrics, shape_branch="mid-left", mid_offset=0.04)
+    data, notes = update_baseline(path, m, spec="configs/circle.yaml", sets=["sim.duration=0.6"], source="run A")
+    assert "created" in notes[0]
+    back = load_baseline(path)
+    assert back == data and back["spec"] == "configs/circle.yaml" and back["set"] == ["sim.duration=0.6"]
+    e = back["metrics"]["tip_error_rms"]
+    assert e["values"] == {"mid-left": m["tip_error_rms"]} and e["rel_tol"] == 0.01 and e["abs_tol"] == 0.0
+    assert back["metrics"]["settle_time"]["rel_tol"] == 0.1
+    assert back["metrics"]["steps"] == {"value": m["steps"], "abs_tol": 0, "rel_tol": 0.0, "why": back["metrics"]["steps"]["why"]}
+    assert not set(back["metrics"]) & {"torque_peak", "torque_peak_time", "wall_time", "realtime_factor"}
+    assert "rule" in back and "rel_tol 0.01" in back["rule"]
+    assert check(m, back).passed
+    assert not check(dict(m, tip_error_rms=m["tip_error_rms"] * 1.1), back).passed
+    # the other branch fails until an update with a run on it adds its values; mid-left's are kept
+    other = dict(m, shape_branch="mid-right", tip_error_rms=m["tip_error_rms"] * 1.05)
+    assert not check(other, back).passed
+    data, notes = update_baseline(path, other, source="run B")
+    assert "branch mid-right" in notes[0] and "kept those of mid-left" in notes[0]
+    back = load_baseline(path)
+    assert back["metrics"]["tip_error_rms"]["values"] == {"mid-left": m["tip_error_rms"],
+                                                         "mid-right": other["tip_error_rms"]}
+    assert check(other, back).passed and check(m, back).passed
+    assert set(back["branches"]) == {"mid-left", "mid-right"}
+
+
+def test_new_baseline_without_a_branch_uses_plain_values(run_metrics):
+    data = new_baseline(dict(run_metrics, shape_branch=None))
+    assert "value" in data["metrics"]["tip_error_rms"] and "branches" not in data
+
+
+@pytest.mark.parametrize(
+    "mutate, words",
+    [
+        (lambda b: b["metrics"]["tip_error_rms"].update(value=1.0), "not both"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(values={}), "values must map"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(values={"mid-left": "x"}), "values.mid-left must be"),
+        (lambda b: b.update(branches=["mid-left"]), "'branches' must map"),
+    ],
+)
+def test_malformed_branched_baseline(tmp_path, mutate, words):
+    base = branched_baseline({"mid-left": 1e-3})
+    mutate(base)
+    with pytest.raises(BaselineError, match=words):
+        validate_baseline(base, "b.json")
+
+
+def test_metric_docs_cover_every_metric():
+    T = 1001
+    ch = synthetic(np.tile([0.6e-3, 0.8e-3], (T, 1)))
+    m = compute_metrics(ch, end_for(ch))
+    documented = [name for name, *_ in METRIC_DOCS]
+    assert sorted(documented) == sorted(k for k in m if k != "reasons")
+    assert set(NUMERIC_METRICS) <= set(documented)
+    for name, unit, window, text in METRIC_DOCS:
+        assert len(text) > 20, name
+
+
+def test_cli_metrics_explain():
+    res = invoke("metrics", "--explain")
+    assert res.exit_code == 0, res.output
+    for name, *_ in METRIC_DOCS:
+        assert name in res.stdout
+    assert "torque_peak" in res.stdout and "whole run" in res.stdout
+    res = invoke("metrics", "--explain", "--json")
+    docs = json.loads(res.stdout)
+    assert [d["metric"] for d in docs] == [n for n, *_ in METRIC_DOCS]
+    res = invoke("metrics")
+    assert res.exit_code == 2 and "--explain" in res.stderr
+
+
+def test_cli_check_from_metrics_json_and_update_creates(tmp_path, logged):
+    path, m = logged
+    (tmp_path / "metrics.json").write_text(metrics_json(m))
+    new = tmp_path / "new.json"
+    res = invoke("check", path, "--baseline", new)
+    assert res.exit_code == 2 and "baseline file not found" in res.stderr and "--update" in res.stderr
+    res = invoke("check", tmp_path / "metrics.json", "--baseline", new, "--update")
+    assert res.exit_code == 0, res.output
+    assert "created" in res.stdout
+    assert load_baseline(new)["metrics"]["tip_error_rms"]["values"] == {m["shape_branch"]: m["tip_error_rms"]}
+    for target in (path, tmp_path / "metrics.json", tmp_path):  # log, metrics.json, run directory
+        res = invoke("check", target, "--baseline", new)
+        assert res.exit_code == 0, (target, res.output)
+        assert f"PASS (branch {m['shape_branch']})" in res.stdout
+
+
+def test_cli_metrics_allow_truncated(tmp_path, logged):
+    path, m = logged
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    res = invoke("metrics", cut, "--json")
+    assert res.exit_code == 2 and "--allow-truncated" in res.stderr
+    res = invoke("metrics", cut, "--json", "--allow-truncated")
+    assert res.exit_code == 0, res.output
+    got = json.loads(res.stdout)
+    assert got["status"] == "interrupted"

@@ -89,8 +89,8 @@ def test_overlaid_runs_axes_and_legends(tmp_path, monkeypatch):
     figures = []
     real = plot._new_figure
 
-    def spy(height):
-        fig = real(height)
+    def spy(height, dpi=plot.DPI):
+        fig = real(height, dpi)
         figures.append(fig)
         return fig
 
@@ -101,19 +101,30 @@ def test_overlaid_runs_axes_and_legends(tmp_path, monkeypatch):
     for p in paths:
         assert_png(p)
     shapes, tracking, torques = figures
-    assert len(shapes.axes) == 2
-    assert all(ax.get_aspect() == 1.0 for ax in shapes.axes)
-    assert [ax.get_title().split(":")[0] for ax in shapes.axes] == ["SMC", "PD"]
+    panels = [ax for ax in shapes.axes if ax.get_title()]
+    assert len(panels) == 2
+    assert all(ax.get_aspect() == 1.0 for ax in panels)
+    assert [ax.get_title().split(":")[0] for ax in panels] == ["SMC", "PD"]
     assert len(tracking.axes) == 3 and tracking.axes[2].get_yscale() == "log"
     assert tracking.axes[2].get_xlabel() == "time (s)" and "(m)" in tracking.axes[0].get_ylabel()
     assert len(torques.axes) == 2 and "(N m)" in torques.axes[0].get_ylabel()
     legend = [t.get_text() for t in torques.axes[0].get_legend().get_texts()]
-    assert legend == ["SMC", "PD"]
+    assert legend == ["SMC (link 6)", "PD (link 9)"]  # each run's own actuator link (N = 6 and 9)
+    assert "link" not in torques.axes[0].get_ylabel()  # they differ: not one y-label for both
+    assert [t.get_text() for t in torques.axes[1].get_legend().get_texts()] == ["SMC (link 3)", "PD (link 4)"]
     assert {"reference", "SMC", "PD"} <= {t.get_text() for t in tracking.axes[0].get_legend().get_texts()}
     # snapshots over the last reference period (0.2 s at 5 Hz): 8 plant shapes per panel
-    assert sum(1 for ln in shapes.axes[0].get_lines() if ln.get_label() == "plant") == 1
-    plant_lines = [ln for ln in shapes.axes[0].get_lines() if ln.get_linestyle() == "-" and len(ln.get_xdata()) == 7]
+    assert sum(1 for ln in panels[0].get_lines() if ln.get_label() == "plant") == 1
+    plant_lines = [ln for ln in panels[0].get_lines() if ln.get_linestyle() == "-" and len(ln.get_xdata()) == 7]
     assert len(plant_lines) == 8
+    # shaded light (early) to dark (late), with a colour bar of the time
+    lum = [sum(ln.get_color()[:3]) for ln in plant_lines]
+    assert lum == sorted(lum, reverse=True) and lum[0] > lum[-1]
+    bars = [ax for ax in shapes.axes if "time of the plant shape" in ax.get_ylabel()]
+    assert len(bars) == 1
+    # sensed node (the tip) marked on every snapshot
+    sensed = [ln for ln in panels[0].get_lines() if ln.get_marker() == "D"]
+    assert len(sensed) == 8 and sensed[0].get_label() == "sensed node"
 
 
 def test_snapshot_instants_span_the_last_period():
@@ -158,7 +169,7 @@ def test_cli_plot_writes_three_pngs(tmp_path):
 def test_torque_axes_clip_a_start_up_spike(tmp_path, monkeypatch):
     figures = []
     real = plot._new_figure
-    monkeypatch.setattr(plot, "_new_figure", lambda h: figures.append(real(h)) or figures[-1])
+    monkeypatch.setattr(plot, "_new_figure", lambda h, d=plot.DPI: figures.append(real(h, d)) or figures[-1])
     run = read_run(write_synthetic_run(tmp_path / "s.mcap", spike=50.0))
     plot_runs([run], ["spiky"], tmp_path / "fig")
     torques = figures[2]
@@ -166,3 +177,137 @@ def test_torque_axes_clip_a_start_up_spike(tmp_path, monkeypatch):
         lo, hi = ax.get_ylim()
         assert hi < 2 * amplitude and lo > -2 * amplitude  # scaled to the steady torques, not the 50 N m spike
         assert any("start-up peak 50" in t.get_text() for t in ax.texts)
+
+
+def spy_figures(monkeypatch):
+    figures = []
+    real = plot._new_figure
+    monkeypatch.setattr(plot, "_new_figure", lambda h, d=plot.DPI: figures.append(real(h, d)) or figures[-1])
+    return figures
+
+
+def spec_with(**fields):
+    """SPEC with extra top-level YAML text blocks."""
+    return SPEC + "".join(f"{k}:\n{v}" for k, v in fields.items())
+
+
+def test_default_labels_name_and_differing_overrides(tmp_path):
+    """Issue 13: runs of one spec with different overrides were all labelled 'circle'."""
+    from rodrun.spec import dump_resolved, load_spec
+
+    specs = [dump_resolved(load_spec(None, ["name=circle", *o])) for o in
+             ([], ["controller.outer.alpha=30.0"], ["controller.outer.alpha=30.0", "sim.dt=5.0e-05"])]
+    runs = [read_run(write_synthetic_run(tmp_path / f"r{i}.mcap", spec_yaml=s)) for i, s in enumerate(specs)]
+    for r in runs:
+        object.__setattr__(r.info, "name", "circle") if hasattr(r.info, "__dataclass_fields__") else None
+    labels = plot.run_labels(runs)
+    assert labels[0] == "circle controller.outer.alpha=40.0 sim.dt=0.0001"
+    assert labels[1] == "circle controller.outer.alpha=30.0 sim.dt=0.0001"
+    assert labels[2] == "circle controller.outer.alpha=30.0 sim.dt=5.0e-05"
+    assert plot.run_labels(runs[:1]) == ["circle"]
+    same = [runs[0], runs[0]]
+    assert plot.run_labels(same) == ["circle #1", "circle #2"]
+
+
+def test_label_option_is_split_on_commas():
+    assert plot.split_labels(["a,b", "c"]) == ["a", "b", "c"]
+    assert plot.split_labels(None) is None and plot.split_labels([]) is None
+
+
+def test_cli_label_a_b_and_formats(tmp_path):
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    a = write_synthetic_run(tmp_path / "a.mcap")
+    b = write_synthetic_run(tmp_path / "b.mcap", sign=-1.0)
+    for fmt, magic in (("svg", b"<?xml"), ("pdf", b"%PDF")):
+        res = CliRunner().invoke(app, ["plot", str(a), str(b), "-o", str(tmp_path / fmt), "--label", "SMC,PD",
+                                       "--format", fmt])
+        assert res.exit_code == 0, res.output
+        printed = res.stdout.split()
+        assert [Path(p).name for p in printed] == [f"shapes.{fmt}", f"tracking.{fmt}", f"torques.{fmt}"]
+        for p in printed:
+            assert Path(p).read_bytes().startswith(magic)
+    svg = (tmp_path / "svg" / "torques.svg").read_text()
+    assert "SMC" in svg and "PD" in svg  # the split labels, not one "SMC,PD"
+    res = CliRunner().invoke(app, ["plot", str(a), "-o", str(tmp_path / "lo"), "--dpi", "50"])
+    hi = CliRunner().invoke(app, ["plot", str(a), "-o", str(tmp_path / "hi"), "--dpi", "100"])
+    assert res.exit_code == 0 and hi.exit_code == 0, res.output + hi.output
+    w_lo = mpimg.imread(tmp_path / "lo" / "tracking.png").shape[1]
+    w_hi = mpimg.imread(tmp_path / "hi" / "tracking.png").shape[1]
+    assert w_lo == pytest.approx(WIDTH_IN * 50, abs=2) and w_hi == pytest.approx(WIDTH_IN * 100, abs=2)
+    for args, words in ((["--format", "gif"], "--format must be one of png, svg, pdf"), (["--dpi", "0"], "--dpi")):
+        res = CliRunner().invoke(app, ["plot", str(a), "-o", str(tmp_path / "bad"), *args])
+        assert res.exit_code == 2 and words in res.stderr and "Traceback" not in res.output
+
+
+WIDTH_IN = plot.WIDTH
+
+
+def test_run_directory_and_allow_truncated(tmp_path):
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    d = tmp_path / "run1"
+    d.mkdir()
+    write_synthetic_run(d / "run.mcap")
+    res = CliRunner().invoke(app, ["plot", str(d), "-o", str(tmp_path / "f")])
+    assert res.exit_code == 0, res.output
+    cut = tmp_path / "cut.mcap"
+    data = (d / "run.mcap").read_bytes()
+    cut.write_bytes(data[: len(data) * 3 // 4])
+    res = CliRunner().invoke(app, ["plot", str(cut), "-o", str(tmp_path / "g")])
+    assert res.exit_code == 2 and "--allow-truncated" in res.stderr
+    res = CliRunner().invoke(app, ["plot", str(cut), "-o", str(tmp_path / "g"), "--allow-truncated"])
+    assert res.exit_code == 0, res.output
+
+
+def test_disturbance_windows_marked(tmp_path, monkeypatch):
+    figures = spy_figures(monkeypatch)
+    spec = spec_with(disturbances="  - {node: tip, force: [0.1, 0.0], t_start: 0.1, t_end: 0.15}\n")
+    run = read_run(write_synthetic_run(tmp_path / "d.mcap", spec_yaml=spec))
+    assert plot.disturbance_windows(run) == [(0.1, 0.15)]
+    plot_runs([run], ["d"], tmp_path / "fig")
+    _, tracking, torques = figures
+    for fig in (tracking, torques):
+        for ax in fig.axes:
+            spans = [p for p in ax.patches if p.get_label() == "disturbance"]
+            assert len(spans) == 1, ax
+            x0, x1 = spans[0].get_x(), spans[0].get_x() + spans[0].get_width()
+            assert (x0, x1) == (pytest.approx(0.1), pytest.approx(0.15))
+
+
+def test_shapes_framed_on_the_rod(tmp_path, monkeypatch):
+    """Limits around the rod and the path (with a small margin), not a fixed box."""
+    figures = spy_figures(monkeypatch)
+    run = read_run(write_synthetic_run(tmp_path / "s.mcap"))
+    plot_runs([run], ["s"], tmp_path / "fig")
+    ax = next(a for a in figures[0].axes if a.get_title())
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    px, py = run.channels["/plant"]["x"], run.channels["/plant"]["y"]
+    assert y0 < 0.0 and y1 >= py.max() and y1 < py.max() + 0.05  # base at 0, tip about 0.27 m
+    assert x0 <= px.min() and x1 >= px.max() and (x1 - x0) < 0.5
+    assert ax.get_aspect() == 1.0
+
+
+def test_tip_angle_panel_for_tip_pose_runs(tmp_path, monkeypatch):
+    figures = spy_figures(monkeypatch)
+    path = write_synthetic_run(tmp_path / "pose.mcap")
+    run = read_run(path)
+    # make it a 3-output run: append an angle column to the output and reference
+    ch = run.channels
+    n = ch["/output"]["t"].size
+    ang = 0.1 * np.sin(np.arange(n) * 0.05)
+    for fld in ("y", "y_true"):
+        ch["/output"][fld] = np.column_stack([ch["/output"][fld], np.pi / 2 + ang])
+    ch["/output"]["error"] = np.column_stack([ch["/output"]["error"], ang])
+    ch["/reference"]["r"] = np.column_stack([ch["/reference"]["r"], np.full(n, np.pi / 2)])
+    plot_runs([run], ["pose"], tmp_path / "fig")
+    tracking = figures[1]
+    assert len(tracking.axes) == 4 and tracking.axes[3].get_ylabel() == "tip angle (rad)"
+    plain = read_run(write_synthetic_run(tmp_path / "plain.mcap"))
+    plot_runs([plain], ["p"], tmp_path / "fig2")
+    assert len(figures[4].axes) == 3
