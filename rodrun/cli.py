@@ -291,30 +291,45 @@ def replay(
 
 
 # ------------------------------------------------- metrics, check, plot
-def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> dict:
-    """Metrics of a run log (recomputed from the MCAP), or of a fresh run of a spec."""
+def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tuple[dict, str]:
+    """(metrics, source) of a run log (recomputed from the MCAP), a run directory, a run's
+    metrics.json (taken as written), or of a fresh run of a spec."""
     from .metrics import metrics_from_run
 
-    if target.suffix == ".mcap":
+    is_run = target.suffix in (".mcap", ".json") or target.is_dir()
+    if is_run:
         if overrides or out is not None:
-            raise SpecError(f"--{'set' if overrides else 'out'} applies to a SPEC, not to the run log {target}")
-        from .log import read_run
+            raise SpecError(f"--{'set' if overrides else 'out'} applies to a SPEC, not to the run {target}")
+        if target.suffix == ".json":
+            from .runs import load_metrics
 
-        return metrics_from_run(read_run(target))
+            return load_metrics(target)[1], str(target)
+        from .log import read_run
+        from .runs import resolve_run
+
+        mcap = resolve_run(target) if target.is_dir() else target
+        return metrics_from_run(read_run(mcap)), str(mcap)
     from .runner import run_sim
     from .spec import load_spec
 
     outcome = run_sim(load_spec(target, list(overrides)), out=out)
     print(f"ran {target} -> {outcome.run_dir}", file=sys.stderr)
-    return outcome.metrics
+    return outcome.metrics, str(outcome.run_dir)
+
+
+AllowTruncated = Annotated[bool, typer.Option("--allow-truncated", help="Use the readable part of a truncated "
+                                              "or unfinished log (e.g. after SIGKILL).")]
 
 
 @app.command()
 def metrics(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
+    run: Annotated[Optional[Path], typer.Argument(help="A run log (run.mcap) or run directory.")] = None,
     window: Annotated[Optional[tuple[float, float]], typer.Option(
         "--window", metavar="T0 T1", help="Metrics window in s (T1 = inf: to the end); default: the spec's.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+    explain: Annotated[bool, typer.Option("--explain", help="Print the definition, unit and window of every "
+                                          "metric (no RUN needed; with --json as JSON).")] = False,
+    allow_truncated: AllowTruncated = False,
 ) -> None:
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
@@ -322,10 +337,23 @@ def metrics(
         from rich.console import Console
 
         from .log import read_run
-        from .metrics import metrics_from_run, metrics_json, metrics_table
+        from .metrics import METRIC_DOCS, explain_table, metrics_from_run, metrics_json, metrics_table
+
+        if explain:
+            if as_json:
+                docs = [dict(zip(("metric", "unit", "window", "definition"), row)) for row in METRIC_DOCS]
+                print(json.dumps(docs, indent=2))
+            else:
+                Console().print(explain_table())
+            if run is None:
+                return
+        if run is None:
+            raise ParameterError("metrics: give a RUN (run.mcap or run directory), or --explain")
+        from .runs import resolve_run
 
         win = None if window is None else (window[0], None if math.isinf(window[1]) else window[1])
-        values = metrics_from_run(read_run(run), win)
+        values = metrics_from_run(read_run(resolve_run(run) if run.is_dir() else run,
+                                           allow_truncated=allow_truncated), win)
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:
@@ -336,18 +364,22 @@ def metrics(
 
 @app.command()
 def check(
-    target: Annotated[Path, typer.Argument(help="A run log (run.mcap), or a SPEC to run first.")],
+    target: Annotated[Path, typer.Argument(help="A run log (run.mcap), run directory or its metrics.json, "
+                                           "or a SPEC to run first.")],
     baseline: Annotated[Path, typer.Option("--baseline", "-b", help="Baseline JSON (baselines/NAME.json).")],
-    update: Annotated[bool, typer.Option("--update", help="Rewrite the baseline's values from this run "
-                                         "(tolerances and whys kept).")] = False,
+    update: Annotated[bool, typer.Option("--update", help="Rewrite the baseline's values from this run (tolerances "
+                                         "and whys kept; per-branch values of the run's branch only), or create "
+                                         "the file with the new-baseline rule if it does not exist.")] = False,
     set_: SetOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run directory when TARGET is a spec "
                                                 "(default runs/<name>/<stamp>/).")] = None,
 ) -> None:
-    """Regression check of a run's metrics against a baseline: exit 0 pass, 1 regression, 2 bad input.
+    """Regression check of a run's metrics against a baseline: exit 0 pass, 1 regression (or an internal error), 2 bad input.
 
     Given a SPEC, runs it first with the baseline's "set" overrides, then any --set.
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
+    Metrics kept per S-shape branch are compared with the values of the branch the run
+    took (its shape_branch, named in the table).
     """
 
     def body() -> int:
@@ -356,18 +388,24 @@ def check(
         from .metrics import check as check_metrics
         from .metrics import load_baseline, report_table, update_baseline
 
-        base = load_baseline(baseline)  # a bad baseline fails before any simulation
-        overrides = list(set_ or []) if target.suffix == ".mcap" else [*base.get("set", []), *(set_ or [])]
-        values = _run_metrics(target, overrides, out)
+        creating = update and not baseline.exists()
+        base = {} if creating else load_baseline(baseline)  # a bad baseline fails before any simulation
+        is_spec = not (target.suffix in (".mcap", ".json") or target.is_dir())
+        overrides = [*base.get("set", []), *(set_ or [])] if is_spec else list(set_ or [])
+        values, source = _run_metrics(target, overrides, out)
         console = Console()
         if update:
-            new = update_baseline(baseline, values)
-            console.print(report_table(check_metrics(values, new), title=f"updated {baseline}"))
+            new, notes = update_baseline(baseline, values, spec=str(target) if is_spec else None,
+                                         sets=overrides if is_spec else [], source=source)
+            console.print(report_table(check_metrics(values, new), title=f"{'created' if creating else 'updated'} {baseline}"))
+            for line in notes:
+                print(line)
             return 0
         report = check_metrics(values, base)
         console.print(report_table(report, title=f"{target} vs {baseline}"))
         fails = report.failures
-        print("PASS" if report.passed else f"REGRESSION: {', '.join(r.metric for r in fails)}")
+        branch = f" (branch {report.branch})" if report.known_branches else ""
+        print(f"PASS{branch}" if report.passed else f"REGRESSION{branch}: {', '.join(r.metric for r in fails)}")
         return 0 if report.passed else 1
 
     _run_cli(body)
@@ -375,16 +413,21 @@ def check(
 
 @app.command()
 def plot(
-    runs: Annotated[list[Path], typer.Argument(help="One or more run logs (run.mcap), overlaid; or one sweep directory.")],
+    runs: Annotated[list[Path], typer.Argument(help="One or more run logs (run.mcap) or run directories, "
+                                               "overlaid; or one sweep directory.")],
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output directory "
                                                 "(default: figures/ next to the first run).")] = None,
-    label: Annotated[Optional[list[str]], typer.Option("--label", help="Legend label per run, in order "
-                                                       "(default: the run names).")] = None,
+    label: Annotated[Optional[list[str]], typer.Option("--label", help="Legend label per run, in order: "
+                                                       "repeat it or give a,b,... (default: the run name and "
+                                                       "the spec fields that differ between the runs).")] = None,
     metric: Annotated[str, typer.Option("--metric", help="Sweep directory only: the metric to plot.")] = "tip_error_rms",
-    fmt: Annotated[Optional[str], typer.Option("--format", metavar="png|svg|pdf", help="Sweep directory only: "
-                                               "figure format (default png).")] = None,
+    fmt: Annotated[Optional[str], typer.Option("--format", metavar="png|svg|pdf", help="Figure format "
+                                               "(default png).")] = None,
+    dpi: Annotated[Optional[float], typer.Option("--dpi", help="Raster resolution of PNG figures, dots per inch "
+                                                 "(default 150).")] = None,
+    allow_truncated: AllowTruncated = False,
 ) -> None:
-    """Paper-style figures: shapes.png (snapshots), tracking.png (x, y, error), torques.png.
+    """Paper-style figures: shapes (snapshots), tracking (x, y, error, tip angle), torques.
 
     Given one sweep directory: heatmaps (two numeric axes), lines (one axis) or box plots
     (repeats, random samples) of --metric over the swept values, in DIR/figures/.
@@ -397,15 +440,14 @@ def plot(
             for path in plot_sweep(runs[0], metric=metric, out=out, fmt=fmt or "png"):
                 print(path)
             return
-        if fmt is not None:
-            from .plot import PlotError
-
-            raise PlotError("--format applies to a sweep directory; run figures are PNG")
         from .log import read_run
-        from .plot import plot_runs
+        from .plot import plot_runs, split_labels
+        from .runs import resolve_run
 
-        logged = [read_run(p) for p in runs]
-        for path in plot_runs(logged, label or None, out or runs[0].parent / "figures"):
+        paths = [resolve_run(p) if p.is_dir() else p for p in runs]
+        logged = [read_run(p, allow_truncated=allow_truncated) for p in paths]
+        for path in plot_runs(logged, split_labels(label), out or paths[0].parent / "figures",
+                              fmt=fmt or "png", dpi=dpi):
             print(path)
 
     _run_cli(body)
