@@ -6,11 +6,11 @@ rhoA 0.9 against a model at Table I's 0.14 / 0.003 / 0.8; a linear chirp 1 -> 30
 with 0.1 mm Gaussian noise. Prints, over --repeats fits (min-max): the wall time, the
 number of open-loop simulations and the simulated seconds they covered, the part spent
 in finite-difference Jacobians; and, as the baseline measured in the same run, the wall
-time of one 2 s open-loop simulation through each public plant path (integrate_fixed per
-data interval, which rodrun.fit uses, and a begin/advance loop), so the fit's cost reads
-as "simulations x cost of one".
+time of one 2 s open-loop simulation through rodrun.fit.simulate_markers and through a bare
+begin/advance loop (the public plant path), so the fit's cost reads as "simulations x cost
+of one".
 
-    python benchmarks/bench_fit.py [--repeats 3] [--N 20] [--duration 2.0]
+    python benchmarks/bench_fit.py [--repeats 3] [--N 20] [--duration 2.0] [--rate 1000]
 
 Target: the fit under 30 s on this machine.
 """
@@ -46,12 +46,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--method", default="ros2")
+    ap.add_argument("--rate", type=float, default=1000.0, help="data sample rate, Hz (10000: a run log's ticks)")
     args = ap.parse_args()
 
     N = args.N
     true = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=N, actuators=(N, N // 2))
     spec = RodParams(EI=0.14, BI=0.003, rhoA=0.8, N=N, actuators=(N, N // 2))
-    t = np.round(np.arange(0.0, args.duration + 1e-12, 1e-3), 12)
+    t = np.round(np.arange(0.0, args.duration + 1e-12, 1.0 / args.rate), 12)
     chirp = Chirp(f0=1.0, f1=30.0, duration=args.duration, amplitude=[0.03, 0.0])
     data = F.open_loop_data(true, chirp, t, [F.Marker(str(N), node=N)], method=args.method, dt=args.dt,
                             noise=1e-4, rng=np.random.default_rng(0))
@@ -82,10 +83,10 @@ def main() -> None:
         return f"{min(v):.3g}-{max(v):.3g} {unit}" if len(v) > 1 else f"{v[0]:.3g} {unit}"
 
     steps = int(F.step_counts(t, args.dt).sum())
-    print(f"data: {args.duration:g} s at 1 kHz ({len(t)} samples), tip marker, 0.1 mm noise; model N = {N}, "
+    print(f"data: {args.duration:g} s at {args.rate:g} Hz ({len(t)} samples), tip marker, 0.1 mm noise; model N = {N}, "
           f"{args.method}, dt = {args.dt:g} s ({steps} steps per simulation)")
     print(f"one open-loop simulation ({args.duration:g} s simulated), min-max over {args.repeats}:")
-    print(f"  integrate_fixed per data interval (rodrun.fit): {span(one_fixed)}  "
+    print(f"  rodrun.fit.simulate_markers:                    {span(one_fixed)}  "
           f"({1e6 * min(one_fixed) / steps:.1f} us/step)")
     print(f"  begin/advance loop:                             {span(one_loop)}  "
           f"({1e6 * min(one_loop) / steps:.1f} us/step)")

@@ -421,9 +421,9 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
                      counter: SimCounter | None = None) -> tuple[np.ndarray, float | None]:
     """Open-loop marker trajectories (T, k, 2) m at the data times t (T,) s, torques u (T, m) ZOH.
 
-    Returns (positions, t_diverged): t_diverged is None, or the data time after which the
-    state left |theta_dot| <= DIVERGENCE_BOUND (or a solve failed); from there on the
-    markers are held at their last finite positions.
+    Returns (positions, t_diverged): t_diverged is None, or the data time at which the state
+    was found outside |theta_dot| <= DIVERGENCE_BOUND (checked every 16 samples and at the end)
+    or a solve failed; from the last good sample on the markers are held.
     """
     rod = model.rod
     u_applied = np.ascontiguousarray(u * model.gain[None, :] + model.offset[None, :])
@@ -437,7 +437,7 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     th, om = np.asarray(theta0, float), np.asarray(theta_dot0, float)
     thetas[0] = th
     diverged = None
-    i = 0
+    i = held = 0
     spans = np.diff(t)
     with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
         try:
@@ -448,16 +448,19 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
                     _, ths, oms = integrate_fixed(integrator, rod, th, om, spans[i], spans[i], u=u_applied[i],
                                                   substeps=int(n_sub[i]))
                     th, om = ths[-1], oms[-1]
-                if not np.abs(om).max() <= DIVERGENCE_BOUND:
-                    diverged = float(t[i])
-                    break
                 thetas[i + 1] = th
+                # the bound every 16 samples and at the end (overflow raises in between anyway)
+                if (i % 16 == 15 or i == T - 2) and not np.abs(om).max() <= DIVERGENCE_BOUND:
+                    diverged = float(t[i])
+                    held = 16 * (i // 16)  # the last sample checked inside the bound
+                    break
         except (FloatingPointError, np.linalg.LinAlgError, ValueError) as err:
             if type(err) is ValueError and np.all(np.isfinite(th)) and np.all(np.isfinite(om)):
                 raise  # a programming error, not a numerical failure
             diverged = float(t[i])
-    if diverged is not None:
-        thetas[i + 1:] = thetas[i]
+            held = i  # the last finite sample
+    if diverged is not None:  # markers held from the last good sample on
+        thetas[held + 1:] = thetas[held]
     # node positions p_0..p_N at every sample at once (eq. 6: p_i = p_0 + h sum_{j <= i} (cos, sin) theta_j)
     px = np.concatenate([np.full((T, 1), rod.base[0]), rod.base[0] + rod.h * np.cumsum(np.cos(thetas), axis=1)], 1)
     py = np.concatenate([np.full((T, 1), rod.base[1]), rod.base[1] + rod.h * np.cumsum(np.sin(thetas), axis=1)], 1)

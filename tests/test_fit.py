@@ -224,9 +224,9 @@ def test_a_diverging_simulation_is_held_and_reported():
 
     model = F.ModelState(SPEC_ROD, np.ones(2), np.zeros(2))
     th0 = np.full(10, np.pi / 2)
-    out, div = F.simulate_markers(model, Exploding(), th0, np.zeros(10), T[:5], np.zeros((5, 2)), TIP, DT)
-    assert div == 0.0
-    assert np.all(np.isfinite(out)) and np.all(out == out[0])
+    out, div = F.simulate_markers(model, Exploding(), th0, np.zeros(10), T[:40], np.zeros((40, 2)), TIP, DT)
+    assert div == T[15]  # the bound is checked every 16 samples (overflow would raise at once)
+    assert np.all(np.isfinite(out)) and np.all(out == out[0])  # held from the initial, last checked, state
 
 
 # ---------------------------------------------------------------- bad input
