@@ -54,6 +54,24 @@ def _jit(fn):
     return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
 
 
+if _njit is not None:
+    from numba import types as _types
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _fma(typingctx, a, b, c):
+        """a * b + c with one rounding (LLVM's fma)."""
+        sig = _types.float64(_types.float64, _types.float64, _types.float64)
+
+        def codegen(context, builder, signature, args):
+            return builder.fma(*args)
+
+        return sig, codegen
+else:  # pragma: no cover - RODRUN_NO_JIT: the compiled engine is not used
+    def _fma(a, b, c):
+        return a * b + c
+
+
 METHOD_CODES = {"ros2": 0, "euler": 1}
 #: outer loops with a compiled branch in _outer: class -> code
 OUTER_CODES: dict[type, int] = {PD: 0, SlidingMode: 1}
@@ -429,6 +447,20 @@ def _pinv(J, res, beta, u):
     m = J.shape[1]
     A = np.zeros((m, m))
     b = np.zeros(m)
+    if m == 2 and J.shape[0] == 2:
+        # J^T J and J^T res as numpy's matmul computes them here (BLAS with fused multiply-add:
+        # fma(J1i, J1j, J0i J0j)), so u is bit-identical to control.damped_pseudo_inverse: the
+        # closed form divides by det(J^T J + beta I), which cancels digits, and a chattering loop
+        # (PD from the straight start) amplifies one ulp to 1e-5 rad within 200 ticks
+        for i in range(2):
+            for j in range(2):
+                A[i, j] = _fma(J[1, i], J[1, j], J[0, i] * J[0, j])
+            b[i] = _fma(J[1, i], res[1], J[0, i] * res[0])
+        a11, a12, a21, a22 = A[0, 0] + beta, A[0, 1], A[1, 0], A[1, 1] + beta
+        det = a11 * a22 - a12 * a21
+        u[0] = (a22 * b[0] - a12 * b[1]) / det
+        u[1] = (a11 * b[1] - a21 * b[0]) / det
+        return
     for i in range(m):
         for j in range(m):
             acc = 0.0
@@ -439,12 +471,6 @@ def _pinv(J, res, beta, u):
         for r in range(J.shape[0]):
             acc += J[r, i] * res[r]
         b[i] = acc
-    if m == 2:
-        a11, a12, a21, a22 = A[0, 0] + beta, A[0, 1], A[1, 0], A[1, 1] + beta
-        det = a11 * a22 - a12 * a21
-        u[0] = (a22 * b[0] - a12 * b[1]) / det
-        u[1] = (a11 * b[1] - a21 * b[0]) / det
-        return
     for i in range(m):
         A[i, i] += beta
     x = np.linalg.solve(A, b)
