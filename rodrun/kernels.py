@@ -29,10 +29,10 @@ a.(Mp a) + 2 a.q, block j's own solve is
     theta = (rt + v.rc + a.rf) / sigma,  p = a theta - rc,  lambda = Mp p + q theta - rf
 
 and it hands inward P_{j-1} = Mp - v v^T / sigma, q_{j-1} = w v / sigma,
-s_{j-1} = -w^2 / sigma. sigma is the pivot of theta_j in the Schur
-complement of the reduced matrix M_eff + w Kt (symmetric positive definite
-for positive node masses, rhoI = 0 included), so no pivoting is needed and
-the elimination is as stable as a Cholesky factorization. About 35 flops
+s_{j-1} = -w^2 / sigma. sigma is the pivot of theta_j when the reduced matrix
+M_eff + w Kt (symmetric positive definite for positive node masses, rhoI = 0
+included) is eliminated from the tip: always positive, so no pivoting is
+needed (a sigma <= 0 or NaN is reported as singular). About 35 flops
 per link to factor, 30 per right-hand side to solve (tip-to-base sweep for
 the reduced right-hand side, base-to-tip sweep for the unknowns).
 
@@ -80,14 +80,24 @@ except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
 
 
 def _install_cache_locator() -> None:
-    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched)."""
+    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched).
+
+    A locator class ahead of numba's own in its search list (numba.core.caching). Should a
+    numba version lack that hook, all numba caching of the process goes to CACHE_DIR instead.
+    """
     from numba.core import caching, config
 
     if config.CACHE_DIR:  # NUMBA_CACHE_DIR set: numba's own user-provided locator already uses it
         return
     package_dir = os.path.dirname(os.path.abspath(__file__))
+    try:
+        base = caching.UserProvidedCacheLocator
+        classes = caching.CacheImpl._locator_classes
+    except AttributeError:  # pragma: no cover - another numba layout
+        config.CACHE_DIR = CACHE_DIR
+        return
 
-    class RodrunCacheLocator(caching.UserProvidedCacheLocator):
+    class RodrunCacheLocator(base):
         def __init__(self, py_func, py_file):
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
@@ -97,9 +107,9 @@ def _install_cache_locator() -> None:
         def from_function(cls, py_func, py_file):
             if os.path.dirname(os.path.abspath(py_file)) != package_dir:
                 return None
-            return caching._SourceFileBackedLocatorMixin.from_function.__func__(cls, py_func, py_file)
+            # the source-file locator's checks (file exists, directory writable), not base's CACHE_DIR test
+            return super(base, cls).from_function(py_func, py_file)
 
-    classes = caching.CacheImpl._locator_classes
     if not any(c.__name__ == "RodrunCacheLocator" for c in classes):
         classes.insert(0, RodrunCacheLocator)
 
