@@ -437,7 +437,7 @@ def plot(
         if len(runs) == 1 and (runs[0] / "sweep.json").is_file():
             from .sweep_plot import plot_sweep
 
-            for path in plot_sweep(runs[0], metric=metric, out=out, fmt=fmt or "png"):
+            for path in plot_sweep(runs[0], metric=metric, out=out, fmt=fmt or "png", dpi=dpi):
                 print(path)
             return
         from .log import read_run

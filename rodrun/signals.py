@@ -34,6 +34,8 @@ FORCE_AFTER = 3  # signals in the deferred phase before the process is ended reg
 
 _installed = False
 _depth = 0  # nesting of deferred()
+_armed = 0  # nesting of deferred(after_start=True)
+_started = False  # mark_started() was called: a run (and its log) exists from here on
 _received: list[int] = []
 
 
@@ -53,7 +55,7 @@ def _say(line: str) -> None:
 
 def _handle(signum: int, frame: object) -> None:
     _received.append(signum)
-    if _depth == 0:
+    if _depth == 0 and not (_armed and _started):
         _say(f"interrupted: {_name(signum)} (stopped before any run log was started)")
         os._exit(EXIT_INTERRUPTED)
     if len(_received) >= FORCE_AFTER:
@@ -69,6 +71,20 @@ def install() -> None:
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     _installed = True
+
+
+def block_at_exit() -> int | None:
+    """Block SIGINT/SIGTERM for the rest of the process (interpreter shutdown restores the default
+    handlers, and a signal then would end it as -2 with no message); returns a signal that is
+    already recorded or pending, which the caller reports."""
+    try:
+        signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+        pending = [s for s in SIGNALS if s in signal.sigpending()]
+    except (AttributeError, OSError, ValueError):  # pragma: no cover - not POSIX
+        pending = []
+    if pending and not _received:
+        _received.append(int(pending[0]))
+    return requested()
 
 
 def installed() -> bool:
@@ -94,14 +110,31 @@ def describe() -> str:
 
 
 @contextmanager
-def deferred() -> Iterator[None]:
-    """Within this block a signal is recorded, not acted on (see the module docstring)."""
-    global _depth
-    _depth += 1
+def deferred(*, after_start: bool = False) -> Iterator[None]:
+    """Within this block a signal is recorded, not acted on (see the module docstring).
+
+    ``after_start``: only once :func:`mark_started` was called (before that the phase stays
+    immediate), e.g. around a whole ``rodrun sim``: a signal before the run exits at once with
+    nothing written, one after it was started lets the log be finalized and the summary printed.
+    """
+    global _depth, _armed
+    if after_start:
+        _armed += 1
+    else:
+        _depth += 1
     try:
         yield
     finally:
-        _depth -= 1
+        if after_start:
+            _armed -= 1
+        else:
+            _depth -= 1
+
+
+def mark_started() -> None:
+    """A run is starting (called by rodrun.runner.StopFlag): outputs exist from here on."""
+    global _started
+    _started = True
 
 
 def stdout_closed() -> None:

@@ -137,7 +137,7 @@ def _norm(values: list[float]):
     return Normalize(0, 1)
 
 
-def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str) -> Path:
+def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str, dpi: float = DPI) -> Path:
     factor, unit = _scale(metric)
     groups = _groups(rows, cats)
     n = len(groups)
@@ -186,11 +186,11 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str)
         fig.colorbar(mesh, ax=list(panels), label=f"{metric} ({unit})" if unit else metric)
     note = ", white outline: within 1 mm" if metric.startswith("tip_error") and unit == "mm" else ""
     fig.suptitle(f"{title}   (x: did not complete{note})", fontsize=9)
-    fig.savefig(path)
+    fig.savefig(path, dpi=dpi)
     return path
 
 
-def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str) -> Path:
+def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str, dpi: float = DPI) -> Path:
     factor, unit = _scale(metric)
     fig = Figure(figsize=(WIDTH, 4.0), dpi=DPI, layout="constrained")
     ax = fig.subplots()
@@ -223,11 +223,11 @@ def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=9)
-    fig.savefig(path)
+    fig.savefig(path, dpi=dpi)
     return path
 
 
-def plot_box(rows, metric, xs: Sequence[_Axis], cats, path: Path, title: str) -> Path:
+def plot_box(rows, metric, xs: Sequence[_Axis], cats, path: Path, title: str, dpi: float = DPI) -> Path:
     """Box plots of the metric over repeats/samples at each combination of the x axes, per category."""
     factor, unit = _scale(metric)
     fig = Figure(figsize=(WIDTH, 4.0), dpi=DPI, layout="constrained")
@@ -270,11 +270,11 @@ def plot_box(rows, metric, xs: Sequence[_Axis], cats, path: Path, title: str) ->
     if len(groups) > 1:
         ax.legend([h for h, _ in handles if h is not None], [l for h, l in handles if h is not None], fontsize=8)
     ax.set_title(title + "   (red Nx: points that did not complete)", fontsize=9)
-    fig.savefig(path)
+    fig.savefig(path, dpi=dpi)
     return path
 
 
-def plot_scatter(rows, metric, rnd: Sequence[_Axis], cats, path: Path, title: str) -> Path:
+def plot_scatter(rows, metric, rnd: Sequence[_Axis], cats, path: Path, title: str, dpi: float = DPI) -> Path:
     factor, unit = _scale(metric)
     fig = Figure(figsize=(WIDTH, 3.6), dpi=DPI, layout="constrained")
     panels = fig.subplots(1, len(rnd), squeeze=False)[0]
@@ -293,16 +293,22 @@ def plot_scatter(rows, metric, rnd: Sequence[_Axis], cats, path: Path, title: st
         ax.grid(True, alpha=0.3)
     panels[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.savefig(path)
+    fig.savefig(path, dpi=dpi)
     return path
 
 
 def plot_sweep(sweep_dir: str | Path, *, metric: str = "tip_error_rms", out: str | Path | None = None,
-               fmt: str = "png") -> list[Path]:
-    """Write the figure(s) of a sweep directory into out (default DIR/figures/); returns their paths."""
+               fmt: str = "png", dpi: float | None = None) -> list[Path]:
+    """Write the figure(s) of a sweep directory into out (default DIR/figures/); returns their paths.
+
+    dpi: raster resolution of PNG figures (default rodrun.plot.DPI).
+    """
     sweep_dir = Path(sweep_dir)
     if fmt not in FORMATS:
         raise PlotError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    if dpi is not None and not (isinstance(dpi, (int, float)) and math.isfinite(dpi) and 10 <= dpi <= 2000):
+        raise PlotError(f"--dpi {dpi!r}: expected a number in 10..2000")
+    dpi = float(dpi) if dpi is not None else DPI
     meta, rows = _load(sweep_dir)
     if not rows:
         raise PlotError(f"{sweep_dir}: no finished points to plot")
@@ -326,15 +332,15 @@ def plot_sweep(sweep_dir: str | Path, *, metric: str = "tip_error_rms", out: str
         f"{n} {s}" for s, n in sorted(counts.items())) + ")"
     written = []
     if rnd:
-        written.append(plot_scatter(rows, metric, rnd, cats + numeric, out_dir / f"{metric}_scatter.{fmt}", title))
+        written.append(plot_scatter(rows, metric, rnd, cats + numeric, out_dir / f"{metric}_scatter.{fmt}", title, dpi=dpi))
     elif len(numeric) == 2:
-        written.append(plot_heatmap(rows, metric, numeric[0], numeric[1], cats, out_dir / f"{metric}_heatmap.{fmt}", title))
+        written.append(plot_heatmap(rows, metric, numeric[0], numeric[1], cats, out_dir / f"{metric}_heatmap.{fmt}", title, dpi=dpi))
     elif len(numeric) == 1:
-        written.append(plot_lines(rows, metric, numeric[0], cats, out_dir / f"{metric}_lines.{fmt}", title))
+        written.append(plot_lines(rows, metric, numeric[0], cats, out_dir / f"{metric}_lines.{fmt}", title, dpi=dpi))
         if repeats > 1:
-            written.append(plot_box(rows, metric, numeric, cats, out_dir / f"{metric}_box.{fmt}", title))
+            written.append(plot_box(rows, metric, numeric, cats, out_dir / f"{metric}_box.{fmt}", title, dpi=dpi))
     elif len(numeric) == 0:
-        written.append(plot_box(rows, metric, cats[:1], cats[1:], out_dir / f"{metric}_box.{fmt}", title))
+        written.append(plot_box(rows, metric, cats[:1], cats[1:], out_dir / f"{metric}_box.{fmt}", title, dpi=dpi))
     else:
         raise PlotError(f"{sweep_dir}: {len(numeric)} numeric axes vary ({', '.join(a.column for a in numeric)}); "
                         "a figure shows at most two: sweep a slice")

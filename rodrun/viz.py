@@ -56,7 +56,7 @@ from typing import Literal, Mapping
 
 import numpy as np
 
-from .channels import RunEnd, RunInfo, Sample
+from .channels import RunEnd, RunInfo, Sample, layout, write_rows
 from .errors import LogError, ViewerError, ViewerUsageError
 
 TIMELINE = "sim_time"
@@ -749,6 +749,7 @@ class RerunSink:
 
     def start(self, info: RunInfo) -> None:
         self._info = info
+        self._layout = layout(info)
         self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port,
                                          bind=self.bind)
         if self.connection.url and self.mode == "serve":
@@ -764,6 +765,10 @@ class RerunSink:
         self._next_t = (np.floor(t / period + 1e-9) + 1.0) * period
         if time.perf_counter() - self._last_send >= self.min_interval:
             self._flush()
+
+    def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
+        """A block of the simulator (rodrun.channels), row by row through write()."""
+        write_rows(self, self._layout, t, data)
 
     def _flush(self) -> None:
         if not self._frames:
@@ -858,10 +863,10 @@ def serve_until_interrupted(conn: Connection) -> None:
     """
     from . import signals
 
-    print(f"Rerun web viewer: {conn.url}  (Ctrl-C to stop)", flush=True)
     proc = conn.server.process if conn.server is not None else None
     try:
-        with signals.deferred():
+        with signals.deferred():  # from before the URL is shown: the Ctrl-C it invites ends serving
+            print(f"Rerun web viewer: {conn.url}  (Ctrl-C to stop)", flush=True)
             while signals.requested() is None and (proc is None or proc.poll() is None):
                 time.sleep(0.1)
             signals.consume()  # the signal that ends serving is the normal end, not an interruption

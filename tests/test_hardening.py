@@ -1,0 +1,514 @@
+"""Issue 13, section 3: the failures found by probing, each with a test.
+
+Everything here runs the real `rodrun` process (python -m rodrun) where the failure was seen at the
+process level (sockets, signals, concurrent runs, resource limits, pipes) and checks the observable
+outcome: the listening addresses in /proc/net/tcp, exit codes, the one stderr line, and the logs
+read back by the strict reader.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import resource
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rodrun.errors import LogError, ParameterError, SpecError
+from rodrun.log import read_run
+
+ROOT = Path(__file__).resolve().parents[1]
+CIRCLE = ROOT / "configs" / "circle.yaml"
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+SHORT = ["--set", "sim.duration=0.01"]
+
+
+def rodrun(*args, cwd: Path, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
+    kw.setdefault("env", ENV)
+    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout, **kw)
+
+
+def popen(*args, cwd: Path, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV, **kw)
+
+
+def one_line(stderr: str, *needles: str) -> str:
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def synthetic_mcap(tmp_path: Path) -> Path:
+    """A small finished run log written by the real writer (no simulation needed)."""
+    pytest.importorskip("rerun")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_viz import synthetic_run, write_mcap
+
+    return write_mcap(tmp_path / "run.mcap", *synthetic_run(duration=0.1))
+
+
+# ------------------------------------------------------------------ security: bind
+def listeners(port: int) -> set[str]:
+    """Addresses with a TCP socket in LISTEN state on ``port`` (from /proc/net/tcp and tcp6)."""
+    found = set()
+    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            addr, hexport = fields[1].split(":")
+            if int(hexport, 16) != port or fields[3] != "0A":  # 0A = LISTEN
+                continue
+            if width == 8:
+                found.add(socket.inet_ntop(socket.AF_INET, bytes.fromhex(addr)[::-1]))
+            else:
+                raw = b"".join(bytes.fromhex(addr[i:i + 8])[::-1] for i in range(0, 32, 8))
+                found.add(socket.inet_ntop(socket.AF_INET6, raw))
+    return found
+
+
+def free_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def wait_for_line(proc: subprocess.Popen, needle: str, timeout: float = 90) -> str:
+    """Read proc's stdout (unbuffered, from its fd) until it holds ``needle``; returns the text read."""
+    text, deadline, fd = "", time.monotonic() + timeout, proc.stdout.fileno()
+    while needle not in text:
+        assert time.monotonic() < deadline, text
+        ready, _, _ = select.select([fd], [], [], 0.5)
+        if ready:
+            chunk = os.read(fd, 65536).decode()
+            assert chunk or proc.poll() is None, (text, proc.communicate())
+            text += chunk
+    return text
+
+
+def serve_and_stop(proc: subprocess.Popen, ports: list[int]) -> tuple[dict[int, set[str]], str, str]:
+    """Wait until serving, record who listens on ``ports``, Ctrl-C; returns (listeners, stdout, stderr)."""
+    try:
+        out = wait_for_line(proc, "Rerun web viewer:")
+        seen = {p: listeners(p) for p in ports}
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return seen, out + rest, err
+
+
+def test_replay_serve_listens_on_loopback_only_and_stops_cleanly(tmp_path):
+    mcap = synthetic_mcap(tmp_path)
+    web, grpc = free_ports(2)
+    proc = popen("replay", mcap, "--serve", "--web-port", web, "--grpc-port", grpc, cwd=tmp_path)
+    seen, out, err = serve_and_stop(proc, [web, grpc])
+    assert seen == {web: {"127.0.0.1"}, grpc: {"127.0.0.1"}}  # nothing on 0.0.0.0 or ::
+    assert proc.returncode == 0, err
+    assert "stopped serving" in out and f"http://127.0.0.1:{web}/" in out
+    assert err.strip() == ""  # no RecordingStream.__del__ traceback, no warning
+    deadline = time.monotonic() + 10
+    while (listeners(web) or listeners(grpc)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not listeners(web) and not listeners(grpc)  # the viewer process went with it
+
+
+def test_bind_exposes_on_purpose_with_a_warning(tmp_path):
+    mcap = synthetic_mcap(tmp_path)
+    web, grpc = free_ports(2)
+    proc = popen("replay", mcap, "--serve", "--bind", "0.0.0.0", "--web-port", web, "--grpc-port", grpc, cwd=tmp_path)
+    seen, _, err = serve_and_stop(proc, [web, grpc])
+    assert seen == {web: {"0.0.0.0"}, grpc: {"0.0.0.0"}}
+    assert proc.returncode == 0
+    one_line(err, "warning: the Rerun viewer listens on 0.0.0.0")
+
+    bad = rodrun("replay", mcap, "--serve", "--bind", "all", cwd=tmp_path)
+    assert bad.returncode == 2
+    one_line(bad.stderr, "--bind 'all'")
+    misplaced = rodrun("replay", mcap, "--save", tmp_path / "x.rrd", "--bind", "0.0.0.0", cwd=tmp_path)
+    assert misplaced.returncode == 2
+    one_line(misplaced.stderr, "--bind applies to --serve only")
+
+
+def test_sim_rerun_serve_listens_on_loopback_only(tmp_path):
+    pytest.importorskip("rerun")
+    from rodrun import viz
+
+    web, grpc = viz.DEFAULT_WEB_PORT, viz.DEFAULT_GRPC_PORT  # `sim --rerun serve` serves on the defaults
+    if listeners(web) or listeners(grpc):
+        pytest.skip(f"ports {web}/{grpc} are in use on this machine")
+    proc = popen("sim", CIRCLE, *SHORT, "--rerun", "serve", "--out", tmp_path / "run", "-q", cwd=tmp_path)
+    seen, out, err = serve_and_stop(proc, [web, grpc])
+    assert seen == {web: {"127.0.0.1"}, grpc: {"127.0.0.1"}}, err
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and "stopped serving" in out
+    assert read_run(tmp_path / "run" / "run.mcap").end.status == "completed"
+
+
+# ------------------------------------------------------------ reading arbitrary files
+def csv_spec(tmp_path: Path, path: str) -> Path:
+    spec = tmp_path / "hostile.yaml"
+    spec.write_text(f"name: hostile\nreference: {{kind: csv, path: {json.dumps(path)}}}\n")
+    return spec
+
+
+@pytest.fixture
+def fifo(tmp_path) -> Path:
+    path = tmp_path / "pipe.csv"
+    os.mkfifo(path)
+    return path
+
+
+def test_csv_reference_reads_regular_files_only_and_never_echoes_them(tmp_path, fifo, monkeypatch):
+    secret = "RODRUN_TEST_SECRET=hunter2-token-0123456789"
+    monkeypatch.setenv("RODRUN_TEST_SECRET", secret.split("=", 1)[1])
+    secret_file = tmp_path / "secret.txt"
+    secret_file.write_text(secret + "\n")  # one line, no commas: the 'header' branch
+    two_columns = tmp_path / "two.csv"
+    two_columns.write_text("0,0,0\nab12cd34ef56,gh78\n")  # a bad data line that is not numeric text
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:
+        f.truncate(17 << 20)  # sparse: over the 16 MiB cap without writing it
+    cases = [
+        ("/proc/self/environ", "not a text file"),
+        ("/dev/zero", "a character device"),
+        (str(fifo), "a FIFO"),
+        (str(big), "larger than the 16 MiB limit"),
+        (str(secret_file), "not shown"),
+        (str(two_columns), "line 2: expected 3 columns t, x, y, got 2: <17 characters, not shown>"),
+        (str(tmp_path), "a directory"),
+    ]
+    if os.access("/etc/shadow", os.R_OK):
+        cases.append(("/etc/shadow", "not shown"))
+    for path, needle in cases:
+        proc = rodrun("validate", csv_spec(tmp_path, path), cwd=tmp_path, timeout=30)  # a FIFO must not hang
+        assert proc.returncode == 2, (path, proc.stderr)
+        line = one_line(proc.stderr, "spec error:", path, needle)
+        assert len(line) < 300
+        for leak in ("hunter2", "PATH=", "HOME=", "root:", "ab12cd34"):
+            assert leak not in line, line
+
+
+def test_csv_excerpt_quotes_numeric_lines():
+    from rodrun.safeio import excerpt
+
+    assert excerpt("0.1,abc,0") == "<9 characters, not shown>"
+    assert excerpt(" 0.1, 1e-3 ,nan ") == "'0.1, 1e-3 ,nan'"
+    assert excerpt("1," * 40) == "<80 characters, not shown>"  # long: not quoted either
+
+
+def test_baselines_and_logs_are_read_as_regular_files_only(tmp_path, fifo):
+    from rodrun.metrics import BaselineError, load_baseline
+
+    for path, needle in ((fifo, "a FIFO"), (Path("/dev/zero"), "a character device")):
+        with pytest.raises(BaselineError, match=needle):
+            load_baseline(path)
+        with pytest.raises(LogError, match="not a file|a FIFO|a character device"):
+            read_run(path)
+    big = tmp_path / "big.json"
+    with open(big, "wb") as f:
+        f.truncate(2 << 20)
+    with pytest.raises(BaselineError, match="larger than the 1 MiB limit"):
+        load_baseline(big)
+    env = tmp_path / "environ.json"
+    env.write_text('{"SECRET": "hunter2"')  # invalid JSON: the message must not quote it
+    with pytest.raises(BaselineError) as err:
+        load_baseline(env)
+    assert "hunter2" not in str(err.value)
+
+    for args in (["info", fifo], ["plot", fifo], ["replay", fifo, "--save", tmp_path / "x.rrd"],
+                 ["check", fifo, "--baseline", ROOT / "baselines" / "circle.json"], ["sim", fifo]):
+        proc = rodrun(*args, cwd=tmp_path, timeout=30)
+        assert proc.returncode == 2, (args, proc.stderr)
+        one_line(proc.stderr, str(fifo))
+
+
+def test_read_user_file_refuses_a_fifo_without_opening_it_blocking(fifo):
+    from rodrun.safeio import read_user_file
+
+    started = time.monotonic()
+    with pytest.raises(ParameterError, match="FIFO"):
+        read_user_file(fifo, "x", ParameterError, max_bytes=10)
+    assert time.monotonic() - started < 5  # no writer ever opens it: a blocking open would hang
+
+
+# ------------------------------------------------------------------ concurrent runs
+def sims_at_once(tmp_path: Path, n: int, *extra: str) -> list[subprocess.CompletedProcess]:
+    procs = [popen("sim", CIRCLE, *SHORT, "-q", *extra, cwd=tmp_path) for _ in range(n)]
+    done = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        done.append(subprocess.CompletedProcess(p.args, p.returncode, out, err))
+    return done
+
+
+def test_six_concurrent_runs_into_one_out_dir(tmp_path):
+    results = sims_at_once(tmp_path, 6, "--out", "m")
+    winners = [r for r in results if r.returncode == 0]
+    assert len(winners) == 1, [(r.returncode, r.stderr) for r in results]
+    for r in results:
+        if r.returncode != 0:
+            assert r.returncode == 2
+            one_line(r.stderr, "--out m:")
+            assert r.stdout == ""
+    run = read_run(tmp_path / "m" / "run.mcap")  # strict: summary and footer present, one writer
+    assert run.end.status == "completed" and len(run.channels["/plant"]["t"]) == 100
+    assert json.loads((tmp_path / "m" / "metrics.json").read_text()) == run.metrics
+    assert sorted(p.name for p in (tmp_path / "m").iterdir()) == ["metrics.json", "run.mcap", "spec.resolved.yaml"]
+
+
+def test_six_concurrent_runs_get_six_directories(tmp_path):
+    results = sims_at_once(tmp_path, 6)
+    assert [r.returncode for r in results] == [0] * 6, [r.stderr for r in results]
+    dirs = [tmp_path / r.stdout.strip() for r in results]
+    assert len(set(dirs)) == 6
+    for d in dirs:
+        assert read_run(d / "run.mcap").end.status == "completed"
+        assert (d / "metrics.json").is_file()
+
+
+def test_run_dir_claims_are_atomic(tmp_path):
+    """The claim itself (not the early emptiness check): racing threads, a claimed dir, --force."""
+    from rodrun.runner import RunDirSink
+
+    def race(make) -> list[object]:
+        results: list[object] = [None] * 8
+        barrier = threading.Barrier(8)
+
+        def one(i: int) -> None:
+            sink = make()
+            barrier.wait()
+            try:
+                sink.start(None)
+                results[i] = sink.run_dir
+            except SpecError as err:
+                results[i] = err
+
+        threads = [threading.Thread(target=one, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        return results
+
+    out = tmp_path / "out"
+    results = race(lambda: RunDirSink(out, "name: x\n", may_exist=True))
+    assert sum(isinstance(r, Path) for r in results) == 1
+    assert all("--out" in str(r) for r in results if isinstance(r, SpecError))
+
+    auto = race(lambda: RunDirSink(tmp_path / "runs" / "x" / "20260101-000000", "name: x\n"))
+    assert len({str(r) for r in auto}) == 8 and all(isinstance(r, Path) and r.is_dir() for r in auto)
+
+    with pytest.raises(SpecError, match="already claimed by another run"):
+        RunDirSink(out, "name: y\n", may_exist=True).start(None)
+    (out / "run.mcap").write_text("old")
+    with pytest.raises(SpecError, match="not an empty directory"):
+        RunDirSink(out, "name: y\n", may_exist=True).start(None)
+    RunDirSink(out, "name: y\n", may_exist=True, force=True).start(None)
+    assert (out / "spec.resolved.yaml").read_text() == "name: y\n" and not (out / "run.mcap").exists()
+
+
+# ---------------------------------------------------------------------- signals
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_at_any_moment_exits_130_with_one_line(tmp_path, signum):
+    """Signals from start-up (imports, spec validation) through the run and its finalization."""
+    outcomes = []
+    for k, delay in enumerate((0.3, 0.6, 0.9, 1.2, 1.6, 2.0, 2.6, 3.2)):
+        out = tmp_path / f"run{k}"
+        proc = popen("sim", CIRCLE, "--set", "sim.duration=0.5", "--out", out, "-q", cwd=tmp_path)
+        time.sleep(delay)
+        proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=120)
+        if proc.returncode == 0:  # finished before the signal: nothing to check but a clean end
+            assert stderr == ""
+            outcomes.append("done")
+            continue
+        assert proc.returncode == 130, (delay, stderr)
+        line = one_line(stderr, "interrupted:", signal.Signals(signum).name)
+        assert "second signal" not in line
+        if (out / "run.mcap").exists():
+            run = read_run(out / "run.mcap")  # strict: finalized
+            assert run.end.status in ("interrupted", "completed")
+            assert json.loads((out / "metrics.json").read_text())["status"] == run.end.status
+            outcomes.append("log")
+        else:
+            assert not out.exists() and "before any run log" in line
+            outcomes.append("early")
+    assert "early" in outcomes, outcomes  # the start-up phase was hit
+
+
+def test_a_signal_during_startup_imports_of_other_commands(tmp_path):
+    for delay in (0.15, 0.3, 0.5):
+        proc = popen("modes", CIRCLE, cwd=tmp_path)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+        if proc.returncode == 0:
+            continue
+        assert proc.returncode == 130, stderr
+        one_line(stderr, "interrupted: SIGINT")
+
+
+# --------------------------------------------------------------- resource limits
+def test_absurd_duration_is_bad_input_naming_the_field(tmp_path):
+    proc = rodrun("sim", CIRCLE, "--set", "sim.duration=1.0e12", "--out", tmp_path / "huge", cwd=tmp_path, timeout=60)
+    assert proc.returncode == 2
+    one_line(proc.stderr, "spec error: sim.duration = 1000000000000.0 s", "logged ticks")
+    assert not (tmp_path / "huge").exists()
+
+
+def test_check_resources_against_free_disk(tmp_path, monkeypatch):
+    from rodrun import runner
+    from rodrun.spec import load_spec
+
+    exp = load_spec(CIRCLE, ["sim.duration=2.0"])
+    ticks, per_tick = runner.estimate_run_bytes(exp)
+    assert ticks == 20000 and per_tick > 8 * (4 * 21 + 4 * 21)  # at least the plant and model node fields
+    runner.check_resources(exp, tmp_path)  # fits
+    monkeypatch.setattr(runner.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(1, 1, 1000))
+    with pytest.raises(SpecError, match=r"sim.duration = 2.0 s: .* more than the 1e\+03 B free"):
+        runner.check_resources(exp, tmp_path)
+    runner.check_resources(exp, tmp_path, log=False)  # no log: only memory counts
+
+
+def test_file_size_limit_names_the_file_and_finalizes_the_log(tmp_path):
+    limit = 6 << 20  # room for the first chunks (4 MiB of records each, zstd) but not the whole run
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--set", "sim.duration=1.0",
+                           "--out", str(out), "-q"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env=ENV, preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
+    assert proc.returncode == 1, proc.stderr
+    line = one_line(proc.stderr, "log error: cannot write MCAP log", str(out / "run.mcap"), "File too large")
+    assert "finalized with the data up to t =" in line
+    assert (out / "run.mcap").stat().st_size <= limit
+    run = read_run(out / "run.mcap")  # strict read: a valid summary and footer
+    assert run.end.status == "interrupted" and "file size limit" in run.end.message
+    t = run.channels["/plant"]["t"]
+    assert len(t) > 1000 and t[-1] < 1.0
+    for channel in run.channels.values():
+        assert len(channel["t"]) == len(t)  # whole ticks only
+    assert float(re.search(r"up to t = ([0-9.]+) s", line).group(1)) == pytest.approx(t[-1], abs=1e-6)
+
+
+# ------------------------------------------------------------------ small ones
+def test_closed_stdout_is_a_quiet_end(tmp_path):
+    for args in (["schema"], ["--help"], ["validate", CIRCLE]):
+        proc = popen(*args, cwd=tmp_path)
+        assert proc.stdout.readline()
+        proc.stdout.close()  # like `| head -1`
+        stderr = proc.stderr.read()
+        proc.wait(60)
+        assert proc.returncode == 0, stderr
+        assert stderr == "", stderr
+
+
+def test_info_on_a_foreign_mcap_says_not_a_rodrun_log(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("/x", "json", sid)
+        w.add_message(cid, log_time=0, data=b"{}", publish_time=0)
+        w.finish()
+    for command in ("info", "metrics", "plot"):
+        proc = rodrun(command, path, cwd=tmp_path)
+        assert proc.returncode == 2
+        one_line(proc.stderr, "not a rodrun log")
+
+
+def test_a_killed_run_gives_a_clear_log_error(tmp_path):
+    proc = popen("sim", CIRCLE, "--set", "sim.duration=1.0", "--out", tmp_path / "run", "-q", cwd=tmp_path)
+    log = tmp_path / "run" / "run.mcap"
+    deadline = time.monotonic() + 120
+    while not (log.exists() and log.stat().st_size > (1 << 20)):  # a chunk or more was written
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    for command in ("plot", "metrics", "info"):
+        res = rodrun(command, log, cwd=tmp_path)
+        assert res.returncode == 2
+        line = one_line(res.stderr, "log error:", str(log), "killed", "--allow-truncated")
+        assert "RecordLengthLimitExceeded" not in line and "opcode" not in line
+
+
+def test_sample_times_are_printed_without_float_noise(tmp_path):
+    from rodrun.fmt import seconds
+
+    assert seconds(0.19990000000000002) == "0.1999 s" and seconds(2.0) == "2 s" and seconds(1234.5678) == "1234.5678 s"
+    proc = rodrun("sim", CIRCLE, "--set", "sim.duration=0.02", "--out", tmp_path / "r", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "(last sample 0.0199 s" in proc.stdout
+    assert not re.search(r"\d\.\d{10,}", proc.stdout), proc.stdout
+
+
+def commands():
+    from typer.main import get_command
+
+    from rodrun.cli import app
+
+    group = get_command(app)
+    return group, sorted(group.commands)
+
+
+def test_help_is_consistent_and_flags_take_no_metavar(tmp_path):
+    group, names = commands()
+    top = rodrun("--help", cwd=tmp_path, env={**ENV, "COLUMNS": "200"})
+    assert top.returncode == 0
+    codes = "1 `check` found a regression, or an internal, I/O or viewer error"
+    assert codes in " ".join(top.stdout.split())
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert codes in readme and "2 bad input" in readme and "130 interrupted" in readme
+    from rodrun import cli
+
+    assert codes in " ".join(cli.__doc__.split())
+    for name in names:
+        res = rodrun(name, "--help", cwd=tmp_path, env={**ENV, "COLUMNS": "200"})
+        assert res.returncode == 0, (name, res.stderr)
+        assert "<bool>" not in res.stdout, name
+        text = " ".join(res.stdout.split())
+        if "exit" in text.lower() and " 1 " in text:  # a command that lists exit codes must not contradict them
+            assert not re.search(r"\b1 check regressed\b", text), name
+    sim_help = " ".join(rodrun("sim", "--help", cwd=tmp_path, env={**ENV, "COLUMNS": "200"}).stdout.split())
+    assert "1 internal, I/O or viewer error" in sim_help and "130 interrupted" in sim_help
+
+
+def test_shell_completion_is_offered_and_works(tmp_path):
+    shown = rodrun("--show-completion", "bash", cwd=tmp_path)
+    assert shown.returncode == 0 and "complete" in shown.stdout, shown.stderr
+    exe = shutil.which("rodrun")
+    if exe is None:
+        pytest.skip("no rodrun console script on PATH")
+    env = {**ENV, "_RODRUN_COMPLETE": "complete_bash", "COMP_WORDS": "rodrun si", "COMP_CWORD": "1"}
+    res = subprocess.run([exe], capture_output=True, text=True, env=env, timeout=60)
+    assert res.returncode == 0 and res.stdout.split() == ["sim"], (res.stdout, res.stderr)
+    # and a normal command is unaffected
+    version = rodrun("--version", cwd=tmp_path)
+    assert version.returncode == 0 and version.stdout.startswith("rodrun ")
