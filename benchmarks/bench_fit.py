@@ -48,7 +48,9 @@ def main() -> None:
     ap.add_argument("--method", default="ros2")
     ap.add_argument("--rate", type=float, default=1000.0, help="data sample rate, Hz (10000: a run log's ticks)")
     args = ap.parse_args()
+    import os
 
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} (2-core machine shared by others)")
     N = args.N
     true = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=N, actuators=(N, N // 2))
     spec = RodParams(EI=0.14, BI=0.003, rhoA=0.8, N=N, actuators=(N, N // 2))
@@ -80,17 +82,19 @@ def main() -> None:
     res = results[-1]
 
     def span(v, unit="s"):
-        return f"{min(v):.3g}-{max(v):.3g} {unit}" if len(v) > 1 else f"{v[0]:.3g} {unit}"
+        if len(v) == 1:
+            return f"{v[0]:.3g} {unit}"
+        return f"median {float(np.median(v)):.3g} {unit} (min-max {min(v):.3g}-{max(v):.3g})"
 
     steps = int(F.step_counts(t, args.dt).sum())
     print(f"data: {args.duration:g} s at {args.rate:g} Hz ({len(t)} samples), tip marker, 0.1 mm noise; model N = {N}, "
           f"{args.method}, dt = {args.dt:g} s ({steps} steps per simulation)")
-    print(f"one open-loop simulation ({args.duration:g} s simulated), min-max over {args.repeats}:")
+    print(f"one open-loop simulation ({args.duration:g} s simulated), over {args.repeats} repeats:")
     print(f"  rodrun.fit.simulate_markers:                    {span(one_fixed)}  "
           f"({1e6 * min(one_fixed) / steps:.1f} us/step)")
     print(f"  begin/advance loop:                             {span(one_loop)}  "
           f"({1e6 * min(one_loop) / steps:.1f} us/step)")
-    print(f"fit of {', '.join(p.path for p in params)}, min-max over {args.repeats}:")
+    print(f"fit of {', '.join(p.path for p in params)}, over {args.repeats} repeats:")
     print(f"  wall time {span(walls)} (target < 30 s); in Jacobians {span(jac)}")
     print(f"  {res.iterations} iterations, {res.function_evaluations} residual evaluations, "
           f"{res.counter.simulations} simulations, {res.counter.simulated_seconds:.4g} s simulated "

@@ -34,6 +34,9 @@ app = typer.Typer(
     name="rodrun",
     help="Task-space control experiments for planar continuum robots on discrete Kirchhoff rod models.",
     no_args_is_help=True,
+    epilog="Exit codes of every command: 0 ok; 1 `check` found a regression, or an internal, I/O or viewer "
+    "error (the stderr line says which); 2 bad input (spec, --set, option, file, log); 3 the run diverged; "
+    "130 interrupted (SIGINT/SIGTERM).",
     add_completion=True,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
@@ -132,13 +135,23 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
     if rerun is not None:
         sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind))
     progress = not quiet and sys.stderr.isatty()
-    outcome = run_sim(spec, out=out, force=force, progress=progress, extra_sinks=sinks)
-    print(outcome.run_dir)
-    if not quiet:
-        width = max(len(k) for k, _ in summary_rows(outcome))
-        for key, value in summary_rows(outcome):
-            print(f"  {key:<{width}}  {value}")
-    if sinks and sinks[0].mode == "serve" and sinks[0].connection is not None:
+    from . import signals
+
+    with signals.deferred(after_start=True):  # once the run started, up to the printed summary: recorded, never fatal
+        outcome = run_sim(spec, out=out, force=force, progress=progress, extra_sinks=sinks)
+        print(outcome.run_dir)
+        if not quiet:
+            width = max(len(k) for k, _ in summary_rows(outcome))
+            for key, value in summary_rows(outcome):
+                print(f"  {key:<{width}}  {value}")
+        sys.stdout.flush()
+    end = outcome.result.end
+    if end.status == "interrupted":
+        name = signals.describe() or "stopped"
+        signals.consume()  # reported here, once
+        print(f"interrupted: {name} at t = {end.sim_time:.6g} s; the log is finalized with status interrupted",
+              file=sys.stderr)
+    elif sinks and sinks[0].mode == "serve" and sinks[0].connection is not None:
         from .viz import serve_until_interrupted
 
         serve_until_interrupted(sinks[0].connection)
@@ -160,7 +173,8 @@ def sim(
 ) -> None:
     """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
-    Exit code 0 completed, 1 internal, I/O or viewer error, 2 bad spec or option (nothing
+    Exit code 0 completed, 1 internal, I/O or viewer error (e.g. a log write over a full disk or
+    ulimit -f, naming the file), 2 bad spec or option, or a run too large for memory/disk (nothing
     written), 3 diverged, 130 interrupted (SIGINT/SIGTERM at any moment: the log, if the run
     started, is finalized with status interrupted).
     """
@@ -587,6 +601,29 @@ def _flags_without_metavar() -> None:
 
 _flags_without_metavar()
 
+_PIPE_CLOSED = False
+
+
+def _quiet_broken_pipe_in_rich() -> None:
+    """rich (help pages, tables) ends with SystemExit(1) when the reader of stdout goes away; note it,
+    so :func:`main` makes it the quiet exit 0 of every other closed pipe."""
+    from rich.console import Console
+
+    original = Console.on_broken_pipe
+    if getattr(original, "_rodrun", False):
+        return
+
+    def on_broken_pipe(self) -> None:  # noqa: ANN001 - rich's signature
+        global _PIPE_CLOSED
+        _PIPE_CLOSED = True
+        original(self)
+
+    on_broken_pipe._rodrun = True
+    Console.on_broken_pipe = on_broken_pipe
+
+
+_quiet_broken_pipe_in_rich()
+
 
 # ----------------------------------------------------------------- fit
 def _fit_errors() -> None:
@@ -647,17 +684,29 @@ def main() -> None:
 
     signals.install()
     try:
-        app()
+        try:
+            app()
+        finally:
+            signals.block_at_exit()  # a signal from here on is reported below or dropped, never fatal
     except BrokenPipeError:
         signals.stdout_closed()
         sys.exit(0)
     except SystemExit as done:
+        # click turns a BrokenPipeError (EPIPE) anywhere in a command or its --help into exit 1 and
+        # wraps the streams in PacifyFlushWrapper: that marks a reader that went away, a quiet end
+        if type(sys.stdout).__name__ == "PacifyFlushWrapper" or _PIPE_CLOSED:
+            signals.stdout_closed()
+            sys.exit(0)
         if sys.stdout is not None:  # a pipe closed during the final flush is a quiet end too
             try:
                 sys.stdout.flush()
             except BrokenPipeError:
                 signals.stdout_closed()
                 sys.exit(0)
+        if signals.requested() is not None and done.code in (0, None):  # arrived after the last check
+            print(f"interrupted: {signals.describe()} received after the command finished (its output is "
+                  "complete)", file=sys.stderr)
+            sys.exit(130)
         raise done
 
 

@@ -332,6 +332,7 @@ class StopFlag:
         if _signals.installed():
             self._deferred = _signals.deferred()
             self._deferred.__enter__()
+            _signals.mark_started()
             return self
         for sig in self.SIGNALS:
             try:
@@ -431,12 +432,14 @@ def run_sim(
             metrics = metrics_from_run(result, tuple(spec.metrics.window))
             if mcap is not None:
                 mcap.write_metrics(metrics)
-        except BaseException:
+        except BaseException as err:
             if mcap is not None:
                 try:
                     mcap.close()  # as far as it goes (a full disk may refuse the summary too)
                 except Exception:  # noqa: BLE001 - the first error (naming the file) is the one reported
                     pass
+                if isinstance(err, LogWriteError) and mcap.salvage_note():
+                    raise LogWriteError(f"{err}{mcap.salvage_note()}") from None
             raise
         if mcap is not None:
             mcap.close()  # finalized on every status: a diverged or interrupted run still has a valid log
