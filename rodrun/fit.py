@@ -674,6 +674,10 @@ def fit_model(
         message = sol.message
     warnings = []
     names = [p.path for p in params]
+    at_bound = (value - np.array([p.lower for p in params])) <= 1e-6 * scale
+    for i in np.flatnonzero(at_bound):
+        warnings.append(f"{params[i].path} ended at its lower bound {params[i].lower:g} {params[i].unit}: "
+                        f"its stderr is that of the unconstrained problem there")
     for i, p in enumerate(params):
         if not np.isfinite(stderr[i]):
             warnings.append(f"{p.path} is not identifiable from this data (the Jacobian is rank deficient)")

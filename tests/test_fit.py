@@ -156,7 +156,7 @@ def test_rotary_inertia_is_not_identifiable_from_tip_data(clean, rng):
     assert res.converged, res.message
     plausible = SPEC_ROD.rhoA * SPEC_ROD.h**2 / 12
     assert res.stderr[3] > plausible, res.stderr
-    assert any("model.rhoI" in w for w in res.warnings), res.warnings
+    assert any("model.rhoI" in w and "poorly identified" in w for w in res.warnings), res.warnings
     assert np.all(res.stderr[:3] / res.value[:3] < 0.02)
     report = res.as_dict()
     assert report["parameters"]["model.rhoI"]["stderr"] == pytest.approx(res.stderr[3])
