@@ -37,7 +37,12 @@ Least squares (:func:`fit_model`)
     steps; measured against central differences: <= 1e-6 relative error per column at 1e-7
     (benchmarks/bench_fit.py prints it), 2e-6..6e-6 at sqrt(eps) = 1.5e-8, where rounding of
     the ~0.3 m positions dominates);
-    ``FitResult`` counts the simulations and simulated seconds this took.
+    ``FitResult`` counts the simulations and simulated seconds this took. Why not analytic
+    forward sensitivities: the tangent of one ROS2 step in p parameter directions costs
+    p extra KKT solves per stage (plus the derivative of the stage-2 factorization with
+    respect to theta), the same order as p finite-difference simulations, which run
+    through the compiled step; from Python it would be slower, and the measured
+    finite-difference error (~1e-6) is far below what the standard errors need.
     Standard errors: cov = sigma^2 (J^T J)^-1 at the optimum (J in physical units,
     sigma^2 = |r|^2 / (n - p)), computed through the SVD of J, so an unidentifiable
     direction shows as an infinite (JSON null) or huge standard error and a
