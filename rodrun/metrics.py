@@ -838,7 +838,7 @@ def report_table(report: CheckReport, title: str = "baseline check"):
     notes: list[str] = []
     for r in report.rows:
         verdict = "[green]pass[/green]" if r.verdict == "pass" else f"[bold red]{r.verdict}[/bold red]"
-        tol = "exact" if r.tolerance is None else f"±{r.tolerance:.3g}"
+        tol = "one of" if r.metric == "shape_branch" else "exact" if r.tolerance is None else f"±{r.tolerance:.3g}"
         now = _fmt(r.now)
         if r.note:
             if r.note not in notes:
