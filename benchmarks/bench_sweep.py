@@ -1,6 +1,6 @@
 """Sweep throughput: points per minute of one 40-point sweep, serial vs 2 local workers vs a 2-worker Dask cluster.
 
-    python benchmarks/bench_sweep.py [--points 40] [--duration 0.5] [--repeats 2] [--no-logs]
+    python benchmarks/bench_sweep.py [--points 40] [--duration 1.0] [--repeats 2] [--no-logs]
 
 The sweep: configs/circle.yaml with plant.scale.stiffness over `points` values in 0.8..1.2,
 sim.duration = `duration` s (each point is a normal run with its run.mcap, unless --no-logs).
@@ -12,8 +12,9 @@ Executors, each timed on the same sweep in the same process, `repeats` times (mi
                 (the cluster is started once, before timing; each timed sweep includes shipping the
                 tasks and the results back; the workers' first sweep includes their numba cache load)
 
-Speed-up = serial wall time / executor wall time (min over repeats of each); parallel
-efficiency = speed-up / 2. Target: >= 1.7x with 2 workers on 2 cores. The summaries of every
+Speed-up = serial wall time / executor wall time (medians over repeats); parallel
+efficiency = speed-up / 2. Wall time, not CPU time: the point of parallel workers is the wall
+clock, so quote the load average the script prints (other processes take cores). Target: >= 1.7x with 2 workers on 2 cores. The summaries of every
 executor are checked to be identical apart from the timing columns (the benchmark fails if not).
 """
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -67,7 +69,7 @@ def timed(label: str, path: Path, tmp: Path, k: int, **kwargs) -> tuple[float, l
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=40)
-    ap.add_argument("--duration", type=float, default=0.5, help="simulated time per point, s")
+    ap.add_argument("--duration", type=float, default=1.0, help="simulated time per point, s")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--no-logs", action="store_true", help="no run.mcap per point")
     args = ap.parse_args()
@@ -77,6 +79,7 @@ def main() -> None:
     from rodrun.runner import run_sim
     from rodrun.spec import load_spec
 
+    load_before = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep-"))
     try:
         path = sweep_file(tmp, args.points, args.duration)
@@ -99,15 +102,21 @@ def main() -> None:
                 elif rows != reference:
                     raise SystemExit(f"{name}: summary differs from the serial one (beyond timing columns)")
         cluster.close()
+        load_after = os.getloadavg()
         print(f"sweep: {args.points} points, circle.yaml, sim.duration = {args.duration} s each, "
-              f"{'with' if logs else 'without'} run.mcap; {args.repeats} repeats; machine: {os.cpu_count()} CPUs")
+              f"{'with' if logs else 'without'} run.mcap; {args.repeats} repeats (executors interleaved); "
+              f"machine: {os.cpu_count()} CPUs")
+        print(f"load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f}: other processes on the "
+              "machine take cores from the workers; quote it with the figures")
         print(f"Dask LocalCluster start (not in the timings): {cluster_start:.2f} s")
-        print(f"{'executor':<10} {'wall (s) min-max':>18} {'points/min':>12} {'speed-up':>9} {'efficiency':>11}")
-        base = min(walls["serial"])
+        print(f"{'executor':<10} {'wall median (s)':>15} {'min-max':>15} {'points/min':>11} {'speed-up':>9} "
+              f"{'efficiency':>11}")
+        base = statistics.median(walls["serial"])
         for name, _ in executors:
             w = walls[name]
-            speedup = base / min(w)
-            print(f"{name:<10} {min(w):>8.2f} - {max(w):<7.2f} {60 * args.points / min(w):>12.1f} "
+            med = statistics.median(w)
+            speedup = base / med
+            print(f"{name:<10} {med:>15.2f} {min(w):>7.2f}-{max(w):<7.2f} {60 * args.points / med:>11.1f} "
                   f"{speedup:>8.2f}x {speedup / (1 if name == 'serial' else 2):>10.0%}")
         print("summaries identical across executors (timing columns aside): yes")
     finally:

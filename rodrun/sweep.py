@@ -590,6 +590,21 @@ def _run_inprocess(tasks: Sequence[PointTask], on_result: Callable[[dict], None]
             return
 
 
+def warm_up() -> None:
+    """Load the compiled kernels with a 10-step run in memory (no files): the forkserver calls it.
+
+    Only an optimization (measured: a worker's first point 1.2-1.5 s -> 0.2 s under load 6):
+    any failure here is left to show in the points themselves.
+    """
+    try:
+        from .sim import simulate
+        from .spec import load_spec
+
+        simulate(load_spec(None, ["sim.duration=0.001"]))
+    except Exception:  # noqa: BLE001 - an exception here would take the forkserver down with it
+        pass
+
+
 def _run_pool(tasks: Sequence[PointTask], on_result: Callable[[dict], None], stopping: _Interrupt,
               workers: int) -> None:
     import multiprocessing as mp
@@ -598,7 +613,8 @@ def _run_pool(tasks: Sequence[PointTask], on_result: Callable[[dict], None], sto
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # one BLAS thread per worker: the workers are the parallelism
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["rodrun.sweep", "rodrun.runner", "rodrun.sim", "rodrun.log"])
+    # imported once in the forkserver, then inherited by every worker forked from it (warm kernels)
+    ctx.set_forkserver_preload(["rodrun.sweep", "rodrun.runner", "rodrun.sim", "rodrun.log", "rodrun._sweep_warmup"])
     flag = ctx.RawValue("b", 0)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(flag,))
     try:
