@@ -85,6 +85,7 @@ FINAL_STATUSES = ("completed", "diverged")
 SWEEP_KEYS = ("name", "description", "base", "set", "grid", "zip", "random", "repeats")
 DISTRIBUTIONS = ("uniform", "normal", "log_uniform")
 DASK_STOP_POLL = 0.25  # s of wall time between two looks at the cluster's stop event
+MAX_POINTS = 100_000  # per sweep: validating them takes ~2 ms each; larger studies are split
 SUMMARY_EVERY = 2.0  # s between two rewrites of summary.csv/parquet while the sweep runs
 
 
@@ -99,17 +100,6 @@ class ClusterError(RodrunError):
 
 
 # ------------------------------------------------------------- YAML values
-class _SweepLoader(yaml.SafeLoader):
-    """SafeLoader with YAML 1.2 floats (``1e-4`` is a number, not the string '1e-4')."""
-
-
-_SweepLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
 def _number_text(v: float) -> str:
     if math.isnan(v) or math.isinf(v):
         return ".nan" if math.isnan(v) else (".inf" if v > 0 else "-.inf")
@@ -227,6 +217,8 @@ def _values(source: Path, where: str, spec: Any) -> tuple:
                 or int(args[2]) != args[2] or args[2] < 1):
             raise _fail(source, where, f"{how} needs [start, stop, count] (numbers, count >= 1), got {_short(args)}")
         a, b, n = float(args[0]), float(args[1]), int(args[2])
+        if n > MAX_POINTS:
+            raise _fail(source, where, f"{how} count {n} is over the limit of {MAX_POINTS} points per sweep")
         if how == "logspace" and not (a > 0 and b > 0):
             raise _fail(source, where, f"logspace needs start and stop > 0, got {_short(args)}")
         values = np.linspace(a, b, n) if how == "linspace" else np.geomspace(a, b, n)
@@ -288,18 +280,21 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
     """
     import numpy as np
 
+    from .yamlio import MAX_SPEC_BYTES, parse_yaml
+
     source = Path(path)
     if text is None:
         try:
+            if source.is_file() and source.stat().st_size > MAX_SPEC_BYTES:
+                raise SweepError(f"sweep {source}: {source.stat().st_size} bytes is over the "
+                                 f"{MAX_SPEC_BYTES >> 20} MiB limit of a sweep file")
             text = source.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
             raise SweepError(f"cannot read sweep {source}: {getattr(err, 'strerror', None) or err}") from None
-    try:
-        data = yaml.load(text, Loader=_SweepLoader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        raise SweepError(f"sweep {source}: not valid YAML ({where}{getattr(err, 'problem', None) or err})") from None
+    try:  # the spec's YAML limits (aliases, size), duplicate keys refused, YAML 1.2 floats (1e-4 is a number)
+        data = parse_yaml(text, f"sweep {source}")
+    except SpecError as err:
+        raise SweepError(str(err)) from None
     if not isinstance(data, dict):
         raise SweepError(f"sweep {source}: expected a mapping with keys {', '.join(SWEEP_KEYS)}, got {type(data).__name__}")
     unknown = [k for k in data if k not in SWEEP_KEYS]
@@ -354,6 +349,8 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
     rnd_axes = rnd.get("axes") or {}
     if not isinstance(rnd_axes, dict):
         raise _fail(source, "random.axes", f"expected a mapping {{path: distribution}}, got {_short(rnd_axes)}")
+    if n_random > MAX_POINTS:
+        raise _fail(source, "random.n", f"{n_random} samples is over the limit of {MAX_POINTS} points per sweep")
     if rnd_axes and n_random == 0:
         raise _fail(source, "random.n", "random.axes are given but n is 0 (no samples)")
     rng = np.random.default_rng(rnd_seed)
@@ -369,8 +366,8 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
             raise _fail(source, f"{a.kind}.{a.path}", f"the field is already set by {seen[a.path]}")
         seen[a.path] = a.kind
     repeats = data.get("repeats", 1)
-    if not isinstance(repeats, int) or isinstance(repeats, bool) or repeats < 1:
-        raise _fail(source, "repeats", f"must be an integer >= 1, got {repeats!r}")
+    if not isinstance(repeats, int) or isinstance(repeats, bool) or not 1 <= repeats <= MAX_POINTS:
+        raise _fail(source, "repeats", f"must be an integer in 1..{MAX_POINTS}, got {_short(repeats)}")
     if repeats > 1 and "seed" in seen:
         raise _fail(source, "repeats", f"repeats set the seed, which {seen['seed']} also sets")
     description = data.get("description", "")
@@ -381,6 +378,11 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
 
         base_seed = _spec_or_fail(lambda: load_spec(base_path, list(set_overrides)), source, "set").seed
 
+    count = math.prod(len(a.values) for a in axes if a.kind == "grid") * repeats
+    count *= len(zip_axes[0].values) if zip_axes else 1
+    count *= n_random if random_axes else 1
+    if count > MAX_POINTS:
+        raise _fail(source, "grid", f"{count} points is over the limit of {MAX_POINTS} per sweep (split the study)")
     grid_axes = [a for a in axes if a.kind == "grid"]
     combos: list[list[tuple[str, Any]]] = [[]]
     for a in grid_axes:

@@ -111,11 +111,26 @@ def test_random_axes_are_reproducible_and_in_range(tmp_path):
     ({"random": {"n": 3, "axes": {"plant.scale.density": {"gauss": [1, 2]}}}}, "random.axes.plant.scale.density"),
     ({"grid": {"plant.scale.stiffness": {"logspace": [0, 10, 3]}}}, "logspace needs start and stop > 0"),
     ({"base": "missing.yaml"}, "base: spec file"),
+    ({"grid": {"plant.scale.stiffness": {"linspace": [0.5, 1.5, 1000]}, "plant.scale.density": {"linspace": [0.5, 1.5, 1000]}}},
+     "1000000 points is over the limit of 100000"),
+    ({"random": {"n": 10**9, "axes": {"plant.scale.density": {"uniform": [1, 2]}}}}, "random.n: 1000000000 samples"),
 ])
 def test_malformed_sweep_files_name_the_key(tmp_path, body, needle):
     with pytest.raises(SweepError, match=None) as err:
         load_sweep(write_sweep(tmp_path, body))
     assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_hostile_sweep_files_fail_fast(tmp_path):
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"{chr(98 + i)}: &{chr(98 + i)} [*{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}]\n" for i in range(12)))
+    with pytest.raises(SweepError, match="sweep .*bomb.yaml"):  # refused by the alias limit, not expanded
+        load_sweep(bomb)
+    dup = tmp_path / "dup.yaml"
+    dup.write_text(f"base: {CIRCLE}\nrepeats: 2\nrepeats: 3\n")
+    with pytest.raises(SweepError, match="repeats"):
+        load_sweep(dup)
 
 
 def test_invalid_point_rejects_the_sweep_before_anything_runs(tmp_path):
