@@ -305,18 +305,19 @@ def kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
 
 @_jit
 def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ext):
-    """Forward dynamics: the solution z (5N,) of eq. (11); an empty array if the matrix is singular.
-
-    (Work and result are allocated here: cheaper than passing them in from Python.)
+    """Forward dynamics: the solution of eq. (11) as (N, 5) rows [lambda, p_ddot, theta_ddot] per link;
+    an empty (0, 5) array if the matrix is singular. (Work and result are allocated here: cheaper
+    than passing them in from Python.)
     """
     N = theta.shape[0]
     fac = np.empty((N, NF))
-    z = np.empty(5 * N)
+    zz = np.empty((N, 5))
+    z = zz.reshape(5 * N)
     _rhs(fac, True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
     if _factor(fac, consts, node_mass, 0.0, z) != 0:
-        return np.empty(0)
+        return np.empty((0, 5))
     _sweep_out(fac, z)
-    return z
+    return zz
 
 
 @_jit

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
 
 import numpy as np
 
@@ -351,30 +350,43 @@ def kkt_rhs(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, th
     return r
 
 
-class Accelerations(NamedTuple):
+class Accelerations:
     """Solution of eq. (11): theta_ddot (N,) rad/s^2, p_ddot (N, 2) m/s^2 of nodes 1..N,
-    lam (N, 2) N (internal link forces, n_i = -lam_i)."""
+    lam (N, 2) N (internal link forces, n_i = -lam_i): views of the interleaved solution
+    ``z`` (N, 5), taken when read (constructing this costs one attribute)."""
 
-    theta_ddot: np.ndarray
-    p_ddot: np.ndarray
-    lam: np.ndarray
+    __slots__ = ("z",)
+
+    def __init__(self, z: np.ndarray) -> None:
+        self.z = z
+
+    @property
+    def theta_ddot(self) -> np.ndarray:
+        return self.z[:, 4]
+
+    @property
+    def p_ddot(self) -> np.ndarray:
+        return self.z[:, 2:4]
+
+    @property
+    def lam(self) -> np.ndarray:
+        return self.z[:, 0:2]
 
 
 def unpack(rod: RodParams, z: np.ndarray) -> Accelerations:
-    """Views of the interleaved solution z (5N,) as Accelerations."""
-    zz = z.reshape(rod.N, 5)
-    return Accelerations(zz[:, 4], zz[:, 2:4], zz[:, 0:2])
+    """The interleaved solution z (5N,) as Accelerations."""
+    return Accelerations(z.reshape(rod.N, 5))
 
 
 def accelerations(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None) -> Accelerations:
     """Forward dynamics: the O(N) solve of eq. (11) (rhs, factorization and solve in one kernel call)."""
     st = rod.structure
     ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
-    z = _kern.accelerations(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.node_mass,
-                            st.gravity_force, st.act, ua, fa, la)
-    if z.shape[0] == 0:
+    zz = _kern.accelerations(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.node_mass,
+                             st.gravity_force, st.act, ua, fa, la)
+    if zz.shape[0] == 0:
         raise np.linalg.LinAlgError("KKT matrix is singular (a pivot of the O(N) elimination is not positive)")
-    return unpack(rod, z)
+    return Accelerations(zz)
 
 
 # ------------------------------------------------------------------ energy
