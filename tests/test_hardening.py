@@ -44,6 +44,15 @@ def popen(*args, cwd: Path, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, env=ENV, **kw)
 
 
+def invoke(*args, env: dict | None = None):
+    """The CLI in this process (typer's CliRunner): the same one-line errors, without a process start."""
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], env=env, catch_exceptions=False)
+
+
 def one_line(stderr: str, *needles: str) -> str:
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
@@ -205,12 +214,15 @@ def test_csv_reference_reads_regular_files_only_and_never_echoes_them(tmp_path, 
     if os.access("/etc/shadow", os.R_OK):
         cases.append(("/etc/shadow", "not shown"))
     for path, needle in cases:
-        proc = rodrun("validate", csv_spec(tmp_path, path), cwd=tmp_path, timeout=30)  # a FIFO must not hang
-        assert proc.returncode == 2, (path, proc.stderr)
-        line = one_line(proc.stderr, "spec error:", path, needle)
+        res = invoke("validate", csv_spec(tmp_path, path))  # (a FIFO is opened non-blocking: no hang)
+        assert res.exit_code == 2, (path, res.stderr)
+        line = one_line(res.stderr, "spec error:", path, needle)
         assert len(line) < 300
         for leak in ("hunter2", "PATH=", "HOME=", "root:", "ab12cd34"):
             assert leak not in line, line
+    proc = rodrun("validate", csv_spec(tmp_path, str(fifo)), cwd=tmp_path, timeout=60)  # and as a real process
+    assert proc.returncode == 2
+    one_line(proc.stderr, "spec error:", "a FIFO")
 
 
 def test_csv_excerpt_quotes_numeric_lines():
@@ -242,9 +254,9 @@ def test_baselines_and_logs_are_read_as_regular_files_only(tmp_path, fifo):
 
     for args in (["info", fifo], ["plot", fifo], ["replay", fifo, "--save", tmp_path / "x.rrd"],
                  ["check", fifo, "--baseline", ROOT / "baselines" / "circle.json"], ["sim", fifo]):
-        proc = rodrun(*args, cwd=tmp_path, timeout=30)
-        assert proc.returncode == 2, (args, proc.stderr)
-        one_line(proc.stderr, str(fifo))
+        res = invoke(*args)
+        assert res.exit_code == 2, (args, res.stderr)
+        one_line(res.stderr, str(fifo))
 
 
 def test_read_user_file_refuses_a_fifo_without_opening_it_blocking(fifo):
@@ -490,13 +502,14 @@ def test_help_is_consistent_and_flags_take_no_metavar(tmp_path):
 
     assert codes in " ".join(cli.__doc__.split())
     for name in names:
-        res = rodrun(name, "--help", cwd=tmp_path, env={**ENV, "COLUMNS": "200"})
-        assert res.returncode == 0, (name, res.stderr)
+        res = invoke(name, "--help", env={"COLUMNS": "200"})
+        assert res.exit_code == 0, (name, res.stderr)
         assert "<bool>" not in res.stdout, name
         text = " ".join(res.stdout.split())
         if "exit" in text.lower() and " 1 " in text:  # a command that lists exit codes must not contradict them
             assert not re.search(r"\b1 check regressed\b", text), name
-    sim_help = " ".join(rodrun("sim", "--help", cwd=tmp_path, env={**ENV, "COLUMNS": "200"}).stdout.split())
+    assert "<bool>" not in top.stdout
+    sim_help = " ".join(invoke("sim", "--help", env={"COLUMNS": "200"}).stdout.split())
     assert "1 internal, I/O or viewer error" in sim_help and "130 interrupted" in sim_help
 
 
