@@ -117,11 +117,28 @@ def wait_for_line(proc: subprocess.Popen, needle: str, timeout: float = 90) -> s
     return text
 
 
-def serve_and_stop(proc: subprocess.Popen, ports: list[int]) -> tuple[dict[int, set[str]], str, str]:
-    """Wait until serving, record who listens on ``ports``, Ctrl-C; returns (listeners, stdout, stderr)."""
+def pull_recording(grpc_port: int, out: Path, seconds: float = 4.0) -> None:
+    """What a viewer gets from the served gRPC proxy, saved by the bundled `rerun` CLI as an .rrd."""
+    from rodrun.viz import viewer_executable
+
+    puller = subprocess.Popen([viewer_executable(), "--connect", f"rerun+http://127.0.0.1:{grpc_port}/proxy",
+                               "--save", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(seconds)
+    finally:
+        puller.terminate()
+        puller.wait(30)
+
+
+def serve_and_stop(proc: subprocess.Popen, ports: list[int], pull: Path | None = None
+                   ) -> tuple[dict[int, set[str]], str, str]:
+    """Wait until serving, record who listens on ``ports`` (then, optionally, pull the recording
+    from the gRPC port ``ports[1]`` into ``pull``), Ctrl-C; returns (listeners, stdout, stderr)."""
     try:
         out = wait_for_line(proc, "Rerun web viewer:")
         seen = {p: listeners(p) for p in ports}
+        if pull is not None:
+            pull_recording(ports[1], pull)
         proc.send_signal(signal.SIGINT)
         rest, err = proc.communicate(timeout=60)
     finally:
@@ -135,8 +152,13 @@ def test_replay_serve_listens_on_loopback_only_and_stops_cleanly(tmp_path):
     mcap = synthetic_mcap(tmp_path)
     web, grpc = free_ports(2)
     proc = popen("replay", mcap, "--serve", "--web-port", web, "--grpc-port", grpc, cwd=tmp_path)
-    seen, out, err = serve_and_stop(proc, [web, grpc])
+    seen, out, err = serve_and_stop(proc, [web, grpc], pull=tmp_path / "pulled.rrd")
     assert seen == {web: {"127.0.0.1"}, grpc: {"127.0.0.1"}}  # nothing on 0.0.0.0 or ::
+    from test_viz import read_rrd  # (path set by synthetic_mcap)
+
+    served = read_rrd(tmp_path / "pulled.rrd")  # the whole run reached the proxy a viewer connects to
+    times, strips = served["/world/plant"]["LineStrips2D:strips"]
+    assert len(strips) == 101 and "/plots/torque/link_20" in served and "/run/status" in served
     assert proc.returncode == 0, err
     assert "stopped serving" in out and f"http://127.0.0.1:{web}/" in out
     assert err.strip() == ""  # no RecordingStream.__del__ traceback, no warning
