@@ -14,11 +14,13 @@ figures (``fmt`` png, svg or pdf):
               scale (paper Figs. 6-7, top), and, when a run's output is
               ``tip_pose``, its tip angle against the reference angle, rad.
 ``torques``   one panel per actuator: control torque u_j(t), N m (paper Figs.
-              6-7, bottom), each run's actuator link in its legend entry; the y
+              6-7, bottom), the actuated link in the y-label (or, when the runs
+              differ, each run's link in a legend in the run's colour); the y
               range covers the torques from the metrics window's start on, a
               larger start-up peak is clipped (and its size printed in the panel).
 
-Time panels shade each run's disturbance windows ``[t_start, t_end)``. Runs
+Time panels shade each run's disturbance windows ``[t_start, t_end)``; one
+legend below the panels gives the runs' colours. Runs
 are labelled by their name plus the spec fields that differ between the plotted
 runs (``circle controller.outer.alpha=30``), or by ``labels``. Figures are built
 on :class:`matplotlib.figure.Figure` directly (Agg canvas, no pyplot, no
@@ -87,14 +89,12 @@ def run_labels(runs: Sequence[Any]) -> list[str]:
     if len(runs) < 2:
         return names
     flats = [_flat_spec(r) for r in runs]
-    keys: list[str] = []
-    for flat in flats:
-        keys += [k for k in flat if k != "name" and k not in keys]
-    missing = object()
-    differing = [k for k in keys if len({repr(f.get(k, missing)) for f in flats}) > 1]
+    # fields every run's spec has (a log from an older rodrun may lack a newer field: not a difference)
+    keys = [k for k in flats[0] if k != "name" and all(k in f for f in flats[1:])]
+    differing = [k for k in keys if len({repr(f[k]) for f in flats}) > 1]
     labels = []
     for name, flat in zip(names, flats):
-        parts = [f"{k}={yaml_value(flat[k])}" for k in differing if k in flat]
+        parts = [f"{k}={flat[k] if isinstance(flat[k], str) else yaml_value(flat[k])}" for k in differing]
         text = " ".join([name, *parts])
         labels.append(text if len(text) <= LABEL_CHARS else text[: LABEL_CHARS - 1] + "…")
     if len(set(labels)) < len(labels):
@@ -212,7 +212,9 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
         ys.append(np.array([base[1]]))
         _frame(ax, xs, ys)
         _style(ax, "x (m)", "y (m)")
-        ax.set_title(f"{label}: last {period:g} s", fontsize=9)
+        import textwrap
+
+        ax.set_title(textwrap.fill(f"{label}: last {period:g} s", width=max(24, 70 // n)), fontsize=8)
         ax.legend(fontsize=7, loc="lower right")
     if last_norm is not None:
         from matplotlib.cm import ScalarMappable
@@ -227,6 +229,29 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
 def _has_angle(run: Any) -> bool:
     err = _get(run, "/output", "error")
     return err is not None and err.shape[1] >= 3
+
+
+def _only(ax, keep, unique: bool = False) -> tuple[list, list]:
+    """(handles, labels) of an axis' legend entries whose label passes ``keep``."""
+    pairs = [(h, lab) for h, lab in zip(*ax.get_legend_handles_labels()) if keep(lab)]
+    if unique:
+        pairs = list({lab: (h, lab) for h, lab in pairs}.values())
+    return [h for h, _ in pairs], [lab for _, lab in pairs]
+
+
+def _run_legend(fig, ax, labels: Sequence[str], extra: tuple[str, ...] = ()) -> None:
+    """One legend of the runs' colours (and ``extra`` entries of ``ax``) below the panels."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=COLORS[i % len(COLORS)], lw=1.5) for i in range(len(labels))]
+    texts = list(labels)
+    for h, lab in zip(*ax.get_legend_handles_labels()):
+        if lab in extra and lab not in texts:
+            handles.insert(0, h)
+            texts.insert(0, lab)
+    wide = max((len(t) for t in texts), default=0) > 40
+    fig.legend(handles, texts, loc="outside lower center", fontsize=7, ncol=1 if wide else min(len(texts), 4),
+               frameon=False)
 
 
 def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
@@ -248,7 +273,7 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
         if ax_a is not None and _has_angle(run):
             tr, r = _get(run, "/reference", "t"), _get(run, "/reference", "r")
             if r is not None and tr is not None and r.shape[1] >= 3:
-                ax_a.plot(tr, r[:, 2], "--", color=color, lw=0.9, alpha=0.7, label=f"{label}: reference")
+                ax_a.plot(tr, r[:, 2], "--", color=color, lw=0.9, alpha=0.7, label="reference angle (dashed)")
             if t is not None and y is not None:
                 ax_a.plot(t, y[:, 2], color=color, lw=1.2, label=label)
         if t is None:
@@ -270,9 +295,10 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
     ax_e.set_yscale("log")
     if ax_a is not None:
         _style(ax_a, "time (s)", "tip angle (rad)")
-        ax_a.legend(fontsize=7, loc="upper right", ncol=2)
-    ax_x.legend(fontsize=7, loc="upper right", ncol=min(len(runs) + 1, 4))
-    ax_e.legend(fontsize=7, loc="upper right", ncol=min(len(runs) + 1, 4))
+        ax_a.legend(*_only(ax_a, lambda lab: lab.startswith("reference angle"), unique=True), fontsize=7,
+                    loc="upper right")
+    ax_e.legend(*_only(ax_e, lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
+    _run_legend(fig, ax_x, labels, extra=("reference",))
     fig.savefig(path)
     return path
 
@@ -291,12 +317,15 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
         if t is None or u is None:
             continue
         for j in range(u.shape[1]):
-            link = f" (link {acts[j]})" if j < len(acts) else ""
-            axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=f"{label}{link}")
+            link = f"link {acts[j]}" if j < len(acts) else "link ?"
+            axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=link)
     for j, ax in enumerate(axes):
         known = {k for k in links[j] if k is not None}
-        same = f" (link {known.pop()})" if len(known) == 1 and None not in links[j] else ""
-        ax.set_ylabel(f"$\\tau_{j + 1}${same} (N m)", fontsize=8)
+        same = len(known) == 1 and None not in links[j]
+        ax.set_ylabel(f"$\\tau_{j + 1}$" + (f" (link {next(iter(known))})" if same else "") + " (N m)", fontsize=8)
+        if not same and ax.get_legend_handles_labels()[0]:  # each run's own link, in the run's colour
+            ax.legend(fontsize=7, loc="upper right", ncol=min(len(runs), 4), title="actuated link",
+                      title_fontsize=7)
     # the start-up transient can peak 100x above the steady torques: scale the axes to the
     # post-transient part (t >= the metrics window start) and say what was clipped
     t_view = min(_view_start(r) for r in runs)
@@ -318,14 +347,12 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
             pad = 0.15 * max(hi - lo, 1e-9)
             if peak > max(abs(lo), abs(hi)) + 2 * pad:
                 ax.set_ylim(lo - pad, hi + pad)
-                ax.text(0.01, 0.97, f"start-up peak {peak:.3g} N m clipped", transform=ax.transAxes,
-                        fontsize=7, va="top", color="0.35",
+                ax.text(0.01, 0.03, f"start-up peak {peak:.3g} N m clipped", transform=ax.transAxes,
+                        fontsize=7, va="bottom", color="0.35",
                         bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.0))
     _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
-    for ax in axes:
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc="upper right", ncol=min(len(runs), 4))
+    _run_legend(fig, axes[0], labels)
     fig.savefig(path)
     return path
 

@@ -25,6 +25,7 @@ reference:
 def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml=SPEC, spike=0.0):
     """A rod swinging so its tip circles (0, 0.24) at 5 Hz with a decaying error; logged to MCAP."""
     L = 0.275
+    path.parent.mkdir(parents=True, exist_ok=True)
     info = RunInfo(name=path.stem, seed=0, N_plant=N, N_model=N, L_plant=L, L_model=L,
                    base=(0.0, 0.0, np.pi / 2), actuators_plant=(N, N // 2), actuators_model=(N, N // 2),
                    sensed_nodes_plant=(N,), sensed_nodes_model=(N,), output="tip_position", m=2,
@@ -108,11 +109,14 @@ def test_overlaid_runs_axes_and_legends(tmp_path, monkeypatch):
     assert len(tracking.axes) == 3 and tracking.axes[2].get_yscale() == "log"
     assert tracking.axes[2].get_xlabel() == "time (s)" and "(m)" in tracking.axes[0].get_ylabel()
     assert len(torques.axes) == 2 and "(N m)" in torques.axes[0].get_ylabel()
+    # each run's own actuator link (N = 6 and 9) in its colour; not one y-label taken from the last run
     legend = [t.get_text() for t in torques.axes[0].get_legend().get_texts()]
-    assert legend == ["SMC (link 6)", "PD (link 9)"]  # each run's own actuator link (N = 6 and 9)
-    assert "link" not in torques.axes[0].get_ylabel()  # they differ: not one y-label for both
-    assert [t.get_text() for t in torques.axes[1].get_legend().get_texts()] == ["SMC (link 3)", "PD (link 4)"]
-    assert {"reference", "SMC", "PD"} <= {t.get_text() for t in tracking.axes[0].get_legend().get_texts()}
+    assert legend == ["link 6", "link 9"]
+    assert "link" not in torques.axes[0].get_ylabel()
+    assert [t.get_text() for t in torques.axes[1].get_legend().get_texts()] == ["link 3", "link 4"]
+    assert [t.get_text() for t in torques.legends[0].get_texts()] == ["SMC", "PD"]  # the runs' colours
+    assert [t.get_text() for t in tracking.legends[0].get_texts()] == ["reference", "SMC", "PD"]
+    assert [t.get_text() for t in tracking.axes[2].get_legend().get_texts()] == ["settle threshold 1 mm"]
     # snapshots over the last reference period (0.2 s at 5 Hz): 8 plant shapes per panel
     assert sum(1 for ln in panels[0].get_lines() if ln.get_label() == "plant") == 1
     plant_lines = [ln for ln in panels[0].get_lines() if ln.get_linestyle() == "-" and len(ln.get_xdata()) == 7]
@@ -197,16 +201,23 @@ def test_default_labels_name_and_differing_overrides(tmp_path):
 
     specs = [dump_resolved(load_spec(None, ["name=circle", *o])) for o in
              ([], ["controller.outer.alpha=30.0"], ["controller.outer.alpha=30.0", "sim.dt=5.0e-05"])]
-    runs = [read_run(write_synthetic_run(tmp_path / f"r{i}.mcap", spec_yaml=s)) for i, s in enumerate(specs)]
-    for r in runs:
-        object.__setattr__(r.info, "name", "circle") if hasattr(r.info, "__dataclass_fields__") else None
+    runs = [read_run(write_synthetic_run(tmp_path / f"r{i}" / "circle.mcap", spec_yaml=s)) for i, s in enumerate(specs)]
     labels = plot.run_labels(runs)
+    assert [r.info.name for r in runs] == ["circle"] * 3
     assert labels[0] == "circle controller.outer.alpha=40.0 sim.dt=0.0001"
     assert labels[1] == "circle controller.outer.alpha=30.0 sim.dt=0.0001"
     assert labels[2] == "circle controller.outer.alpha=30.0 sim.dt=5.0e-05"
     assert plot.run_labels(runs[:1]) == ["circle"]
     same = [runs[0], runs[0]]
     assert plot.run_labels(same) == ["circle #1", "circle #2"]
+    # a field only some specs have (a log from an older rodrun) is not a difference
+    import yaml
+
+    old = yaml.safe_load(specs[0])
+    del old["metrics"]["settle_threshold"]
+    older = read_run(write_synthetic_run(tmp_path / "old" / "circle.mcap", spec_yaml=yaml.safe_dump(old)))
+    assert plot.run_labels([older, runs[1]]) == ["circle controller.outer.alpha=40.0",
+                                                 "circle controller.outer.alpha=30.0"]
 
 
 def test_label_option_is_split_on_commas():
