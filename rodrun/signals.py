@@ -37,6 +37,7 @@ _depth = 0  # nesting of deferred()
 _armed = 0  # nesting of deferred(after_start=True)
 _started = False  # mark_started() was called: a run (and its log) exists from here on
 _received: list[int] = []
+_cleanups: list = []  # callables run before an immediate exit (e.g. stop a viewer process)
 
 
 def _name(signum: int) -> str:
@@ -53,14 +54,32 @@ def _say(line: str) -> None:
         pass
 
 
+def _exit_now(line: str) -> None:
+    for cleanup in list(_cleanups):
+        try:
+            cleanup()
+        except Exception:  # noqa: BLE001 - exiting anyway
+            pass
+    _say(line)
+    os._exit(EXIT_INTERRUPTED)
+
+
 def _handle(signum: int, frame: object) -> None:
     _received.append(signum)
     if _depth == 0 and not (_armed and _started):
-        _say(f"interrupted: {_name(signum)} (stopped before any run log was started)")
-        os._exit(EXIT_INTERRUPTED)
+        _exit_now(f"interrupted: {_name(signum)} (stopped before any run log was started)")
     if len(_received) >= FORCE_AFTER:
-        _say(f"interrupted: forced by a {len(_received)}rd signal; the log may lack its end record")
-        os._exit(EXIT_INTERRUPTED)
+        _exit_now(f"interrupted: forced by a {len(_received)}rd signal; the log may lack its end record")
+
+
+def on_immediate_exit(cleanup) -> None:
+    """Run ``cleanup()`` if a signal ends the process at once (os._exit skips atexit handlers)."""
+    _cleanups.append(cleanup)
+
+
+def forget_cleanup(cleanup) -> None:
+    if cleanup in _cleanups:
+        _cleanups.remove(cleanup)
 
 
 def install() -> None:

@@ -475,17 +475,6 @@ def check_bind(bind: str | None) -> str:
     return bind
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    """Linux: the serving process gets SIGTERM when rodrun exits, however it exits (even SIGKILL)."""
-    try:
-        import ctypes
-        import signal as _signal
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(_signal.SIGTERM))  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - not Linux: Connection.close and atexit still stop it
-        pass
-
-
 class ViewerServer:
     """The bundled ``rerun`` CLI as a gRPC proxy plus web viewer, listening on ``bind`` only.
 
@@ -493,7 +482,9 @@ class ViewerServer:
     take no address; the ``rerun`` binary has ``--bind``, so serve mode runs
     ``rerun --serve-web --bind ADDR --port GRPC --web-viewer-port WEB`` and the recording connects
     to it like to any viewer. The process is in its own session (a terminal's Ctrl-C reaches
-    rodrun, which decides), dies with rodrun (PR_SET_PDEATHSIG) and is stopped by :meth:`stop`.
+    rodrun, which decides) and is stopped by :meth:`stop` -- called when serving ends, at exit
+    (atexit), before an immediate exit on a signal (rodrun.signals), and, through util-linux's
+    ``setpriv --pdeathsig`` where it exists, by the kernel if rodrun itself is killed.
     """
 
     def __init__(self, bind: str, grpc_port: int, web_port: int, *, timeout: float = 20.0):
@@ -509,9 +500,15 @@ class ViewerServer:
         args = [exe, "--serve-web", "--bind", bind, "--port", str(self.grpc_port),
                 "--web-viewer-port", str(self.web_port), "--server-memory-limit", "1GiB"]
         env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}
+        setpriv = shutil.which("setpriv") if sys.platform.startswith("linux") else None
+        if setpriv:  # no preexec_fn (unsafe once threads exist): the kernel's parent-death signal via setpriv
+            args = [setpriv, "--pdeathsig", "TERM", "--", *args]
+        from . import signals
+
         self.process = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log,
-                                        env=env, start_new_session=True, preexec_fn=_die_with_parent)
+                                        env=env, start_new_session=True)
         atexit.register(self.stop)
+        signals.on_immediate_exit(self.stop)
         host = LOOPBACK if bind in ("0.0.0.0", "::") else bind
         deadline = time.monotonic() + timeout
         while True:
@@ -536,6 +533,9 @@ class ViewerServer:
         return lines[-1][:200] if lines else ""
 
     def stop(self) -> None:
+        from . import signals
+
+        signals.forget_cleanup(self.stop)
         proc = self.process
         if proc.poll() is None:
             proc.terminate()

@@ -185,6 +185,24 @@ def test_bind_exposes_on_purpose_with_a_warning(tmp_path):
     one_line(misplaced.stderr, "--bind applies to --serve only")
 
 
+def test_the_viewer_process_goes_with_a_killed_rodrun(tmp_path):
+    if shutil.which("setpriv") is None:
+        pytest.skip("util-linux setpriv (parent-death signal) not installed")
+    mcap = synthetic_mcap(tmp_path)
+    web, grpc = free_ports(2)
+    proc = popen("replay", mcap, "--serve", "--web-port", web, "--grpc-port", grpc, cwd=tmp_path)
+    try:
+        wait_for_line(proc, "Rerun web viewer:")
+        assert listeners(grpc) == {"127.0.0.1"}
+    finally:
+        proc.kill()  # SIGKILL: no handler, no atexit
+        proc.communicate()
+    deadline = time.monotonic() + 10
+    while (listeners(web) or listeners(grpc)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not listeners(web) and not listeners(grpc)
+
+
 def test_sim_rerun_serve_listens_on_loopback_only(tmp_path):
     pytest.importorskip("rerun")
     from rodrun import viz
