@@ -249,10 +249,11 @@ def test_kkt_factor_of_singular_matrix_raises():
 def test_large_rod_runs_in_linear_memory(rng):
     """N = 10,000 (50,000 unknowns): factor, solve, accelerations and both integrator steps.
 
-    tracemalloc sees every numpy allocation of the Python side; the compiled kernels
-    allocate only per-link work arrays (see rodrun.kernels). Bound: 400 float64 per
-    link (16 MB), against 20 GB for one dense (5N)^2 matrix. Checked against a
-    per-link dense oracle: the solution satisfies eq. (11) row by row (residual).
+    tracemalloc sees every numpy allocation of the Python side (bound: 400 float64 per
+    link, 32 MB, against 20 GB for one dense (5N)^2 matrix); the compiled kernels'
+    own allocations are invisible to it, so test_large_rod_peak_memory_of_the_process
+    bounds the whole process. The solution is checked row by row against eq. (11)
+    written out here (the dense oracle does not fit at this size).
     """
     import tracemalloc
 
@@ -292,6 +293,46 @@ def test_large_rod_runs_in_linear_memory(rng):
                      (r_th, [np.sum(np.abs(t_perp * acc.lam), axis=1), tau])):
         scale = max(np.abs(t).max() for t in terms)
         assert np.abs(r).max() <= 1e-10 * scale
+
+
+_PEAK_PROBE = r"""
+import resource, numpy as np
+from rodrun.integrate import get_integrator, integrate_fixed
+from rodrun.model import KKTFactor, RodParams, accelerations, kkt_rhs
+small = RodParams(N=3, actuators=(3,))
+for name in ("ros2", "euler"):  # load the compiled code first
+    get_integrator(name).begin(small, np.ones(3), np.zeros(3), 1e-4).advance()
+    integrate_fixed(get_integrator(name), small, np.ones(3), np.zeros(3), 1e-4, 2e-4)
+KKTFactor(small, np.ones(3)).solve(np.ones(15)); accelerations(small, np.ones(3), np.zeros(3))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+N = 10_000
+rod = RodParams(N=N, actuators=(N, N // 2))
+theta = rod.base[2] + 0.5 * np.arange(N) / N
+w = np.linspace(-1.0, 1.0, N)
+KKTFactor(rod, theta, implicit=1e-4).solve(kkt_rhs(rod, theta, w))
+accelerations(rod, theta, w)
+for name in ("ros2", "euler"):
+    get_integrator(name).begin(rod, theta, w, 1e-4).advance([0.01, 0.02])
+    integrate_fixed(get_integrator(name), rod, theta, w, 1e-4, 3e-4, u=[0.01, 0.02])
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)
+"""
+
+
+def test_large_rod_peak_memory_of_the_process():
+    """The process's peak RSS grows by < 64 MB running N = 10,000 (compiled kernels included).
+
+    ru_maxrss (KiB on Linux) of a fresh process, after loading the compiled code, before and
+    after factor + solve, accelerations, one step and a 3-step integrate_fixed of each
+    integrator. O(N) storage is a few MB here (13 float64 per link per factor); one dense
+    (5N)^2 matrix would be 20 GB.
+    """
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _PEAK_PROBE], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    grown_kib = int(res.stdout.strip().splitlines()[-1])
+    assert grown_kib < 64 * 1024, grown_kib
 
 
 def test_kkt_rhs_is_the_paper_right_hand_side(rng):
