@@ -13,7 +13,16 @@ Every metric's definition, unit and window is in :data:`METRIC_DOCS` (printed by
 ``t0 <= t <= t1`` (``spec.metrics.window``; ``t1`` None = the end of the run), by
 default (0.3 s, end), i.e. after the start-up transient. Every metric is an
 aggregate of per-tick series (``/output.error``, ``/control.u`` and ``.s``, the
-plant and estimate node positions), so it can be accumulated chunk by chunk.
+plant and estimate node positions): sums, maxima, a mean and, for settle_time,
+the last threshold crossing, so each can be accumulated chunk by chunk.
+
+Baselines (``rodrun check``): the circle task has two steady S-shape branches
+(the mid-rod bulges left or right of the base-to-tip chord) and round-off at the
+1-ulp level picks one; they differ by 3-26 % in the tracking and torque metrics
+while each branch reproduces to <= 0.1 % (benchmarks/baseline_variation.py).
+So a baseline keeps per-branch ``values`` and :func:`check` compares a run with
+the values of the branch it took (``shape_branch``), which lets the tolerances
+be the round-off spread (0.1-0.3 %) instead of the branch gap.
 
 Every aggregate over actuators is symmetric (pooled squares, max of absolute
 values), so a run and its mirror image (u -> -u, actuators swapped) have the
