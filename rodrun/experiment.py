@@ -29,6 +29,7 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Strict, Tag, field_validator, model_validator
 
+from . import profiles as _profiles
 from . import references as _refs
 from .control import OUTER_LOOPS, SlidingMode
 from .errors import ParameterError, SpecError
@@ -205,6 +206,8 @@ OuterLoop = union_of(OUTER_LOOPS, "sliding_mode")
 class Controller(Section):
     """IO feedback linearization (eqs. 12-13) with an outer loop (eq. 14 or 15)."""
 
+    kind: Literal["task_space"] = Field("task_space", description="Controller: task_space (the paper's closed loop) "
+                                        "or open_loop (torque profiles, no feedback).")
     output: Output = Field(default_factory=Output, description="Controlled output y.")
     beta: Float = Field(0.1, ge=0, description="Damping beta of the pseudo-inverse, eq. (13), dimensionless (Table II).")
     outer: OuterLoop = Field(default_factory=SlidingMode, description="Outer loop: sliding_mode (eq. 15) or pd (eq. 14).")
@@ -224,6 +227,30 @@ class Controller(Section):
     @classmethod
     def _output_from_string(cls, value: Any) -> Any:
         return {"kind": value} if isinstance(value, str) else value
+
+
+TorqueProfile = union_of(tuple(_profiles.PROFILES.values()), "constant")
+
+
+class OpenLoop(Section):
+    """Open-loop torques u(t) from profiles (identification experiments): no reference needed, no
+    outer loop or linearization; the observer still runs (how well sparse sensing rebuilds the state)."""
+
+    kind: Literal["open_loop"] = Field("open_loop", description="Controller.")
+    torque: TorqueProfile | tuple[TorqueProfile, ...] = Field(
+        description="One profile for all actuators (per-actuator values inside it), or a list: one profile per "
+                    "actuator, tau_1 first. Kinds: " + ", ".join(_profiles.PROFILES) + ".")
+    output: Output = Field(default_factory=Output, description="Output y logged (and tracked if a reference is given).")
+    rate_hz: Float | None = Field(None, gt=0, description="Torque update rate with zero-order hold, Hz; null = every plant step.")
+    torque_limit: Annotated[Float, Field(gt=0)] | tuple[Annotated[Float, Field(gt=0)], ...] | None = Field(
+        None, description="Saturation, N m: one value for every actuator or one per actuator (m,); null = unlimited.")
+    actuator_lag: Float | None = Field(None, gt=0, description="First-order actuator lag time constant, s; null = none.")
+
+    _output_from_string = field_validator("output", mode="before")(Controller._output_from_string.__func__)
+
+
+CONTROLLERS = (Controller, OpenLoop)
+AnyController = union_of(CONTROLLERS, "task_space")
 
 
 class Sensors(Section):
@@ -312,7 +339,8 @@ class Resolved:
     control_dt: float  # s
     n_ticks: int  # control ticks in the run
     sensor_every: int  # control ticks per sensor sample
-    reference: Any  # the r(t) the loop tracks (a rodrun.references object, RampIn-wrapped if asked)
+    reference: Any  # the r(t) the loop tracks (a rodrun.references object, RampIn-wrapped if asked); None: none
+    torque_profile: Any  # open_loop: the u(t) profile for the model's m actuators (rodrun.profiles); else None
     plant_theta0: tuple[float, ...]  # (Np,) rad
     plant_theta_dot0: tuple[float, ...]  # (Np,) rad/s
     observer_theta0: tuple[float, ...]  # (Nm,) rad
@@ -331,7 +359,7 @@ class Resolved:
         return _plain(out)
 
 
-_NOT_SHOWN = ("model", "plant", "reference", "plant_theta0", "plant_theta_dot0", "observer_theta0", "observer_theta_dot0")
+_NOT_SHOWN = ("model", "plant", "reference", "torque_profile", "plant_theta0", "plant_theta_dot0", "observer_theta0", "observer_theta_dot0")
 
 
 def _plain(value: Any) -> Any:
@@ -354,16 +382,27 @@ class Experiment(Section):
     model: Rod = Field(default_factory=Rod, description="The rod the controller and observer believe in (Table I).")
     plant: Plant = Field(default_factory=Plant, description="The simulated robot: the model with these changes.")
     observer: Observer = Field(default_factory=Observer, description="Observer, eq. (16).")
-    controller: Controller = Field(default_factory=Controller, description="Controller, eqs. (12)-(15).")
+    controller: AnyController = Field(default_factory=Controller, description="Controller: the task-space loop, "
+                                      "eqs. (12)-(15), or open-loop torques.")
     sensors: Sensors = Field(default_factory=Sensors, description="Sensors: noise and rate.")
     disturbances: tuple[Disturbance, ...] = Field((), max_length=1000, description="External forces on plant nodes.")
-    reference: Reference = Field(default_factory=_refs.Circle, description="Reference trajectory of the output.")
+    reference: Reference | None = Field(default_factory=_refs.Circle, description="Reference trajectory of the output; "
+                                        "null = none (open-loop runs only; their default).")
     sim: Sim = Field(default_factory=Sim, description="Time integration.")
     metrics: Metrics = Field(default_factory=Metrics, description="Metrics window.")
     log: Log = Field(default_factory=Log, description="Logging.")
     rerun: Rerun = Field(default_factory=Rerun, description="Rerun viewer.")
 
     _resolved: Resolved = PrivateAttr()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _open_loop_has_no_default_reference(cls, data: Any) -> Any:
+        c = data.get("controller") if isinstance(data, dict) else None
+        kind = c.get("kind") if isinstance(c, dict) else getattr(c, "kind", None)
+        if kind == "open_loop" and "reference" not in data:
+            data = {**data, "reference": None}
+        return data
 
     @field_validator("name", mode="before")
     @classmethod
@@ -538,7 +577,7 @@ def resolve(exp: Experiment) -> Resolved:
         err.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
     if out.kind != "node_position" and out.node is not None:
         err.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
-    limit = sensed = out_model = out_plant = sensed_plant = None
+    limit = sensed = out_model = out_plant = sensed_plant = profile = None
     if model:
         if out.m != model.m:
             err.append(f"controller.output: {out.kind} has {out.m} components but model.actuators has "
@@ -546,6 +585,8 @@ def resolve(exp: Experiment) -> Resolved:
         limit = (c.torque_limit,) * model.m if isinstance(c.torque_limit, float) else c.torque_limit
         if limit is not None and len(limit) != model.m:
             err.append(f"controller.torque_limit: needs 1 or {model.m} values (one per actuator), got {list(limit)}")
+        if c.kind == "open_loop":
+            profile = err(lambda: _profiles.stack(c.torque).resolve(model.m))
         sensed = err.places(exp.observer.sensed_nodes, model.N, "observer.sensed_nodes")
         if not (out.kind == "node_position" and out.node is None):
             out_model = err(out.node_on, model.N)
@@ -560,7 +601,10 @@ def resolve(exp: Experiment) -> Resolved:
     th0w0 = plant and err(initial_state, plant, exp.plant.initial, "plant.initial")
     eth0ew0 = model and err(initial_state, model, exp.observer.initial, "observer.initial")
     ref = reference = exp.reference
-    if ref.angle is None and out.m == 3:
+    if ref is None:
+        if c.kind != "open_loop":
+            err.append("reference: the task_space controller needs a reference to track, got null")
+    elif ref.angle is None and out.m == 3:
         err.append(f"reference.angle: output {out.kind} needs a tip-angle set-point (rad), got null")
     elif ref.angle is not None and out.m == 2:
         err.append(f"reference.angle: only used with output tip_pose, got {ref.angle!r} with {out.kind}")
@@ -573,7 +617,7 @@ def resolve(exp: Experiment) -> Resolved:
         if reference is not None and n_steps is not None:
             err(_check_reachable, reference, plant, out_plant, sim.duration, control_dt)
         distal = [a for a in model.actuators if a > out_model]
-        if distal:
+        if distal and c.kind != "open_loop":
             warnings.append(f"controller.output: actuator links {distal} lie distal of the output node {out_model}"
                             " (non-collocated: such loops diverged within milliseconds when measured)")
     if err:
@@ -582,7 +626,7 @@ def resolve(exp: Experiment) -> Resolved:
         model=model, plant=plant, sensed_model=sensed, sensed_plant=sensed_plant, output_node_model=out_model,
         output_node_plant=out_plant, disturbance_nodes=dist_nodes, torque_limit=limit, n_steps=n_steps,
         substeps=substeps, control_dt=control_dt, n_ticks=n_steps // substeps, sensor_every=sensor_every,
-        reference=reference, plant_theta0=tuple(th0w0[0]), plant_theta_dot0=tuple(th0w0[1]),
+        reference=reference, torque_profile=profile, plant_theta0=tuple(th0w0[0]), plant_theta_dot0=tuple(th0w0[1]),
         observer_theta0=tuple(eth0ew0[0]), observer_theta_dot0=tuple(eth0ew0[1]), warnings=tuple(warnings))
 
 

@@ -25,8 +25,9 @@ Validation happens once, in ``__post_init__``: a bad field raises
 (``Chirp.f0 must be > 0 Hz for method 'log', got 0.0``). Field docs below give the
 unit of every field, ready to be copied into the spec's pydantic descriptions.
 
-Registry: :data:`PROFILES` maps the YAML ``kind`` to the class; the remaining keys
-of the mapping are constructor keywords (:func:`profile_from_mapping`).
+Registry: :data:`PROFILES` maps the YAML ``kind`` to the class; the spec schema
+(:mod:`rodrun.experiment`, ``controller.torque``) validates these classes directly, a YAML
+list of them being a :class:`Stack` (:func:`stack`).
 
 :func:`read_csv_table` is the one numeric-CSV reader of this module and of
 ``rodrun.fit`` (measured data): header required, rows of finite numbers, strictly
@@ -41,9 +42,10 @@ import numbers
 import re
 from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Callable, ClassVar, Protocol, runtime_checkable
+from typing import Annotated, Callable, ClassVar, Literal, Protocol, Union, runtime_checkable
 
 import numpy as np
+from pydantic import ConfigDict, Field, with_config
 
 from .errors import ParameterError
 from .safeio import MiB, excerpt, read_user_text
@@ -53,6 +55,14 @@ from .safeio import MiB, excerpt, read_user_text
 CSV_MAX_BYTES = 256 * MiB
 
 INTERPOLATIONS = ("linear", "zoh")
+#: The spec schema validates these dataclasses directly (rodrun.experiment): unknown fields are errors.
+_CONFIG = ConfigDict(extra="forbid")
+PerActuator = Union[float, tuple[float, ...]]  # one value for every actuator, or one per actuator
+
+
+def _d(text: str):
+    """A field's description for the schema (unit last, as everywhere in the spec)."""
+    return Field(description=text)
 CHIRP_METHODS = ("linear", "log")
 
 
@@ -164,6 +174,7 @@ class _Profile:
 
 
 # ------------------------------------------------------------------ profiles
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Constant(_Profile):
     """u(t) = level.
@@ -171,7 +182,8 @@ class Constant(_Profile):
     level: (m,) N m, torque per actuator.
     """
 
-    level: tuple[float, ...] = (0.0,)
+    level: Annotated[PerActuator, _d("Torque per actuator (one value for all, or one per actuator), N m.")] = (0.0,)
+    kind: Literal["constant"] = field(default="constant", kw_only=True)
     _PER_ACTUATOR: ClassVar[tuple[str, ...]] = ("level",)
 
     def __post_init__(self) -> None:
@@ -182,6 +194,7 @@ class Constant(_Profile):
         return np.repeat(self._vec("level"), t.shape[0], axis=0)
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Step(_Profile):
     """u(t) = initial for t < time, level for t >= time.
@@ -191,9 +204,10 @@ class Step(_Profile):
     initial: (m,) N m, torque before ``time`` (default 0).
     """
 
-    time: float
-    level: tuple[float, ...]
-    initial: tuple[float, ...] = (0.0,)
+    time: Annotated[float, _d("Instant of the step (>= 0), s.")]
+    level: Annotated[PerActuator, _d("Torque from `time` on, per actuator, N m.")]
+    initial: Annotated[PerActuator, _d("Torque before `time`, per actuator, N m.")] = (0.0,)
+    kind: Literal["step"] = field(default="step", kw_only=True)
     _PER_ACTUATOR: ClassVar[tuple[str, ...]] = ("level", "initial")
 
     def __post_init__(self) -> None:
@@ -206,6 +220,7 @@ class Step(_Profile):
         return np.where((t >= self.time)[:, None], self._vec("level"), self._vec("initial"))
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Ramp(_Profile):
     """u(t) = start + (end - start) clip((t - t_start)/(t_end - t_start), 0, 1).
@@ -216,10 +231,11 @@ class Ramp(_Profile):
     start: (m,) N m, torque up to ``t_start`` (default 0).
     """
 
-    t_end: float
-    end: tuple[float, ...]
-    t_start: float = 0.0
-    start: tuple[float, ...] = (0.0,)
+    t_end: Annotated[float, _d("End of the ramp (> t_start), s.")]
+    end: Annotated[PerActuator, _d("Torque from `t_end` on, per actuator, N m.")]
+    t_start: Annotated[float, _d("Start of the ramp (>= 0), s.")] = 0.0
+    start: Annotated[PerActuator, _d("Torque up to `t_start`, per actuator, N m.")] = (0.0,)
+    kind: Literal["ramp"] = field(default="ramp", kw_only=True)
     _PER_ACTUATOR: ClassVar[tuple[str, ...]] = ("end", "start")
 
     def __post_init__(self) -> None:
@@ -239,6 +255,7 @@ class Ramp(_Profile):
         return a + (b - a) * s
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Sine(_Profile):
     """u(t) = offset + amplitude sin(2 pi frequency t + phase).
@@ -249,10 +266,11 @@ class Sine(_Profile):
     offset: (m,) N m (default 0).
     """
 
-    amplitude: tuple[float, ...]
-    frequency: float
-    phase: tuple[float, ...] = (0.0,)
-    offset: tuple[float, ...] = (0.0,)
+    amplitude: Annotated[PerActuator, _d("Amplitude per actuator, N m.")]
+    frequency: Annotated[float, _d("Frequency (> 0), Hz.")]
+    phase: Annotated[PerActuator, _d("Phase per actuator, rad.")] = (0.0,)
+    offset: Annotated[PerActuator, _d("Offset per actuator, N m.")] = (0.0,)
+    kind: Literal["sine"] = field(default="sine", kw_only=True)
     _PER_ACTUATOR: ClassVar[tuple[str, ...]] = ("amplitude", "phase", "offset")
 
     def __post_init__(self) -> None:
@@ -268,6 +286,7 @@ class Sine(_Profile):
         return self._vec("offset") + self._vec("amplitude") * np.sin(arg)
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Chirp(_Profile):
     """Swept sine from f0 to f1 over [t_start, t_start + duration]; offset alone outside it.
@@ -287,13 +306,14 @@ class Chirp(_Profile):
     offset: (m,) N m, added throughout (default 0).
     """
 
-    f0: float
-    f1: float
-    duration: float
-    amplitude: tuple[float, ...]
-    method: str = "linear"
-    t_start: float = 0.0
-    offset: tuple[float, ...] = (0.0,)
+    f0: Annotated[float, _d("Start frequency (>= 0; > 0 for log), Hz.")]
+    f1: Annotated[float, _d("End frequency (>= 0; > 0 and != f0 for log), Hz.")]
+    duration: Annotated[float, _d("Sweep length (> 0), s.")]
+    amplitude: Annotated[PerActuator, _d("Amplitude per actuator, e.g. [0.02, 0.0] for the tip actuator only, N m.")]
+    method: Annotated[str, _d("Sweep: linear or log (exponential).")] = "linear"
+    t_start: Annotated[float, _d("Start of the sweep (>= 0), s.")] = 0.0
+    offset: Annotated[PerActuator, _d("Offset added throughout, per actuator, N m.")] = (0.0,)
+    kind: Literal["chirp"] = field(default="chirp", kw_only=True)
     _PER_ACTUATOR: ClassVar[tuple[str, ...]] = ("amplitude", "offset")
 
     def __post_init__(self) -> None:
@@ -338,6 +358,7 @@ class Chirp(_Profile):
         return self._vec("offset") + self._vec("amplitude") * wave[:, None]
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class Multisine(_Profile):
     """u(t) = offset + amplitude sum_k sin(2 pi f_k t + phi_k) (amplitude per component).
@@ -350,10 +371,11 @@ class Multisine(_Profile):
     offset: (m,) N m (default 0).
     """
 
-    frequencies: tuple[float, ...]
-    amplitude: tuple[float, ...]
-    phases: str | tuple[float, ...] = "schroeder"
-    offset: tuple[float, ...] = (0.0,)
+    frequencies: Annotated[tuple[float, ...], _d("Component frequencies (distinct, > 0), Hz.")]
+    amplitude: Annotated[PerActuator, _d("Amplitude of each component, per actuator, N m.")]
+    phases: Annotated[Union[str, tuple[float, ...]], _d("schroeder (low crest factor), zero, or one phase per component, rad.")] = "schroeder"
+    offset: Annotated[PerActuator, _d("Offset per actuator, N m.")] = (0.0,)
+    kind: Literal["multisine"] = field(default="multisine", kw_only=True)
     _PER_ACTUATOR: ClassVar[tuple[str, ...]] = ("amplitude", "offset")
 
     def __post_init__(self) -> None:
@@ -397,6 +419,7 @@ class Multisine(_Profile):
 _U_COLUMN = re.compile(r"^u([1-9][0-9]*)$")
 
 
+@with_config(_CONFIG)
 @dataclass(frozen=True)
 class CsvProfile(_Profile):
     """Torques from a CSV file with a header ``t,u1,...,um`` (s, N m); rows in increasing t.
@@ -410,8 +433,9 @@ class CsvProfile(_Profile):
     the samples (not constructor arguments).
     """
 
-    path: str
-    interpolation: str = "linear"
+    path: Annotated[str, _d("CSV file with the header t,u1..um (s, N m); a relative path is resolved against the spec file's directory.")]
+    interpolation: Annotated[str, _d("Between rows: linear, or zoh (row i's torques over [t_i, t_{i+1})).")] = "linear"
+    kind: Literal["csv"] = field(default="csv", kw_only=True)
     times: tuple[float, ...] = field(init=False)
     values: tuple[tuple[float, ...], ...] = field(init=False)
 
@@ -496,30 +520,9 @@ PROFILES: dict[str, type] = {
 """YAML ``kind`` -> class; the remaining keys of the mapping are constructor keywords."""
 
 
-def profile_from_mapping(spec: object, where: str = "torque") -> _Profile:
-    """A profile from ``{kind: ..., **fields}``, or a :class:`Stack` from a list of such mappings.
-
-    Errors name ``where`` (the spec path) and the offending key.
-    """
-    if isinstance(spec, (list, tuple)):
-        return Stack(tuple(profile_from_mapping(s, f"{where}[{i}]") for i, s in enumerate(spec)))
-    if not isinstance(spec, dict):
-        raise ParameterError(f"{where}: expected a mapping with a kind ({', '.join(PROFILES)}) or a list of them, "
-                             f"got {type(spec).__name__}")
-    kind = spec.get("kind")
-    if kind not in PROFILES:
-        raise ParameterError(f"{where}.kind must be one of {', '.join(PROFILES)}, got {kind!r}")
-    cls = PROFILES[kind]
-    allowed = [f.name for f in fields(cls) if f.init]
-    for key in spec:
-        if key != "kind" and key not in allowed:
-            raise ParameterError(f"{where}.{key}: unknown field of kind {kind} (expected one of: {', '.join(allowed)})")
-    try:
-        return cls(**{k: v for k, v in spec.items() if k != "kind"})
-    except TypeError as err:  # a missing required field
-        missing = [f.name for f in fields(cls) if f.init and f.name not in spec
-                   and f.default is MISSING and f.default_factory is MISSING]
-        raise ParameterError(f"{where}: kind {kind} needs the field(s) {', '.join(missing) or '?'} ({err})") from None
+def stack(parts) -> _Profile:
+    """One profile, or a :class:`Stack` of a sequence of them (the YAML list form)."""
+    return Stack(tuple(parts)) if isinstance(parts, (list, tuple)) else parts
 
 
 # ------------------------------------------------------------------ CSV tables

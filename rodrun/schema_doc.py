@@ -31,7 +31,8 @@ def markdown_reference() -> str:
     def section(cls: type, path: str) -> None:
         seen.add(cls)
         doc = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
-        lines.extend([f"## `{path}`" + (f" (kind `{tag_of(cls)}`)" if "kind" in _fields(cls) and path != "(top level)" and _is_tagged(cls) else ""), "", doc, "",
+        tag = _tag(cls)
+        lines.extend([f"## `{path}`" + (f" ({tag[0]} `{tag[1]}`)" if tag else ""), "", doc, "",
                       "| field | type | default | description |", "|---|---|---|---|"])
         nested: list[tuple[type, str]] = []
         for name, f in _fields(cls).items():
@@ -50,9 +51,14 @@ def markdown_reference() -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def _is_tagged(cls: type) -> bool:
-    default = _fields(cls)["kind"].default
-    return isinstance(default, str)
+def _tag(cls: type) -> tuple[str, str] | None:
+    """('kind', 'pd') for a member of a tagged union (its tag field is a one-value Literal), else None."""
+    for name in ("kind", "shape"):
+        f = _fields(cls).get(name)
+        if f is not None and typing.get_origin(_unwrap(f.annotation)) is typing.Literal \
+                and len(typing.get_args(_unwrap(f.annotation))) == 1:
+            return name, tag_of(cls, name)
+    return None
 
 
 def _description(cls: type, name: str) -> str:

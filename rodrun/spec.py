@@ -64,11 +64,13 @@ def read_spec_data(path: str | Path) -> dict:
         raise SpecError(f"{source}: expected a mapping of spec fields at the top level, got {type(data).__name__}")
     if path.suffix != ".mcap":
         data.setdefault("name", _name_from(path))
-        ref = data.get("reference")
-        if isinstance(ref, dict) and ref.get("kind") == "csv" and isinstance(ref.get("path"), str):
-            csv = Path(ref["path"])
-            if not csv.is_absolute():
-                ref["path"] = str((path.parent / csv).resolve())
+        ctrl = data.get("controller")
+        torque = ctrl.get("torque") if isinstance(ctrl, dict) else None
+        for section in [data.get("reference"), *(torque if isinstance(torque, list) else [torque])]:
+            if isinstance(section, dict) and section.get("kind") == "csv" and isinstance(section.get("path"), str):
+                csv = Path(section["path"])  # a data file named relative to the spec file
+                if not csv.is_absolute():
+                    section["path"] = str((path.parent / csv).resolve())
     return data
 
 
@@ -299,27 +301,53 @@ def _fits(annotation: Any, value: Any) -> bool:
 
 
 # ------------------------------------------------------------------ errors
-_TAGS = {"straight", "arc", "explicit", "pd", "sliding_mode", "circle", "line", "lissajous", "setpoint",
-         "waypoints", "csv", "function-after", "function-before", "function-wrap", "tuple", "list", "str",
-         "literal['tip','mid']", "int", "float", "tagged-union", "union"}
+def _format_loc(loc: tuple, data: Any = None) -> str:
+    """Dotted field path of a pydantic error location: the schema is walked alongside, so union
+    members (tags such as 'task_space', type names such as 'tuple[...]') are left out."""
+    return _walk_loc(loc)[0]
 
 
-def _format_loc(loc: tuple, data: Any) -> str:
-    """Dotted field path of a pydantic error location, without union tags."""
+def _walk_loc(loc: tuple) -> tuple[str, list[type]]:
+    """(dotted path, the section classes at its end) of a pydantic error location."""
     parts: list[str] = []
-    node = data
+    current: list[type] = [Experiment]  # the section class(es) at this point of the path
     for el in loc:
         if isinstance(el, int):
             parts.append(f"[{el}]")
-            node = node[el] if isinstance(node, (list, tuple)) and -len(node) <= el < len(node) else None
             continue
         el = str(el)
-        if (el in _TAGS or el.startswith(("literal[", "constrained-", "function-"))) and not (
-                isinstance(node, dict) and el in node):
-            continue  # a union member's name, not a field
+        fields = next((_fields(c) for c in current if el in _fields(c)), None) if len(current) == 1 else None
+        if fields is None and len(current) > 1:
+            tagged = [c for c in current if _tag_field(current) and tag_of(c, _tag_field(current)) == el]
+            if tagged:
+                current = tagged  # a union member's tag: pick it, print nothing
+                continue
+            fields = next((_fields(c) for c in current if el in _fields(c)), None)
+        if fields is None:
+            continue  # a type name of a union member, not a field
         parts.append(("." if parts else "") + el)
-        node = node.get(el) if isinstance(node, dict) else None
-    return "".join(parts) or "(top level)"
+        annotation = fields[el].annotation
+        element = _sequence_element(annotation)
+        current = _sections_in(annotation) + (_sections_in(element) if element is not None else [])
+    return "".join(parts) or "(top level)", current
+
+
+_TYPE_ERRORS = ("_type", "model_attributes_type", "union_tag_not_found")
+
+
+def _relevant(errors: list[dict]) -> list[dict]:
+    """Drop a union branch's bare type mismatch when another branch says more about the same field
+    (torque_limit: [5, -1] is 'element 1 must be > 0', not also 'should be a number')."""
+    locs = [_format_loc(tuple(e["loc"])) for e in errors]
+    keep = []
+    for e, loc in zip(errors, locs):
+        if e["type"].endswith(_TYPE_ERRORS) and any(
+                other != loc and other.startswith(loc) for other in locs) or (
+                e["type"].endswith(_TYPE_ERRORS) and sum(o == loc for o in locs) > 1
+                and any(o == loc and not x["type"].endswith(_TYPE_ERRORS) for o, x in zip(locs, errors))):
+            continue
+        keep.append(e)
+    return keep or errors
 
 
 def _error_line(err: dict, data: Any) -> list[str]:
@@ -328,7 +356,11 @@ def _error_line(err: dict, data: Any) -> list[str]:
     if kind == "value_error" and err.get("loc") == () and isinstance(err.get("ctx", {}).get("error"), SpecError):
         return str(err["ctx"]["error"]).split("\n")  # the cross-field checks of rodrun.experiment.resolve
     if kind in ("extra_forbidden", "unexpected_keyword_argument"):
-        return [f"{loc}: unknown field"]
+        where, current = _walk_loc(tuple(err["loc"])[:-1])
+        name = str(err["loc"][-1])
+        allowed = f" (expected one of: {', '.join(_fields(current[0]))})" if len(current) == 1 else ""
+        where = name if where == "(top level)" else f"{where}.{name}"
+        return [f"{where}: unknown field{allowed} (got {preview(err.get('input'))})"]
     if kind == "union_tag_invalid":
         ctx = err.get("ctx", {})
         field = "shape" if "straight" in str(ctx.get("expected_tags", "")) else "kind"
@@ -342,34 +374,11 @@ def _error_line(err: dict, data: Any) -> list[str]:
     return [f"{loc}: {msg}{got}"]
 
 
-def _allowed(loc_text: str, data: Any) -> str:
-    """' (expected one of: a, b)' for an unknown field at a dotted location, from the schema."""
-    cls: type = Experiment
-    node: Any = data
-    keys = [k for k in re.split(r"\.|\[\d+\]", loc_text) if k][:-1]
-    for key in keys:
-        fields = _fields(cls)
-        if key not in fields:
-            return ""
-        annotation = fields[key].annotation
-        element = _sequence_element(annotation)
-        members = _sections_in(element if element is not None else annotation)
-        if not members:
-            return ""
-        child = node.get(key) if isinstance(node, dict) else None
-        if element is not None and isinstance(child, list):
-            child = child[0] if child else None
-        cls, node = _member(members, child, fields[key].default if element is None else None), child
-    return f" (expected one of: {', '.join(_fields(cls))})"
-
-
 def format_validation_error(err: ValidationError, data: Any = None) -> str:
     """Every error, one line each ('<field path>: <message> (got <value>)'), at most MAX_LISTED."""
     lines: list[str] = []
-    for e in err.errors(include_url=False):
+    for e in _relevant(err.errors(include_url=False)):
         for line in _error_line(e, data):
-            if line.endswith(": unknown field"):
-                line += _allowed(line.rsplit(":", 1)[0], data) + f" (got {preview(e.get('input'))})"
             if line not in lines:
                 lines.append(line)
     shown = lines[:MAX_LISTED]

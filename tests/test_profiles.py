@@ -20,8 +20,9 @@ from rodrun.profiles import (
     Stack,
     Step,
     TorqueProfile,
-    profile_from_mapping,
 )
+from rodrun.errors import SpecError
+from rodrun.spec import parse_spec
 
 
 def _all_profiles(tmp_path):
@@ -138,18 +139,56 @@ def test_resolve_broadcasts_and_rejects_mismatch(tmp_path):
         CsvProfile(str(path)).resolve(2)
 
 
-def test_profile_from_mapping_builds_and_names_bad_keys():
-    p = profile_from_mapping({"kind": "chirp", "f0": 1.0, "f1": 30.0, "duration": 2.0, "amplitude": [0.02, 0.0]})
-    assert isinstance(p, Chirp) and p.m == 2
+def _open_loop(torque, **extra):
+    return parse_spec({"controller": {"kind": "open_loop", "torque": torque}, **extra})
+
+
+def test_the_spec_schema_builds_profiles_and_names_bad_keys():
+    """controller: {kind: open_loop, torque: ...} validates these classes directly (one schema)."""
+    exp = _open_loop({"kind": "chirp", "f0": 1.0, "f1": 30.0, "duration": 2.0, "amplitude": [0.02, 0.0]})
+    p = exp.resolved.torque_profile
+    assert isinstance(p, Chirp) and p.m == 2 and exp.reference is None and exp.resolved.reference is None
     parts = [{"kind": "sine", "amplitude": 0.01, "frequency": 3.5}, {"kind": "constant", "level": 0.0}]
-    s = profile_from_mapping(parts, "controller.torque")
+    s = _open_loop(parts).resolved.torque_profile
     assert isinstance(s, Stack) and s.m == 2
-    with pytest.raises(ParameterError, match=r"controller\.torque\[1\]\.kind must be one of"):
-        profile_from_mapping([{"kind": "constant"}, {"kind": "wobble"}], "controller.torque")
-    with pytest.raises(ParameterError, match=r"torque\.freq: unknown field of kind sine"):
-        profile_from_mapping({"kind": "sine", "amplitude": 1.0, "freq": 2.0})
-    with pytest.raises(ParameterError, match=r"kind chirp needs the field\(s\) f1, duration, amplitude"):
-        profile_from_mapping({"kind": "chirp", "f0": 1.0})
+    assert _open_loop({"kind": "constant", "level": 0.3}).resolved.torque_profile.level == (0.3, 0.3)  # broadcast
+    with pytest.raises(SpecError, match=r"controller\.torque\[1\]\.kind: unknown kind 'wobble'"):
+        _open_loop([{"kind": "constant"}, {"kind": "wobble"}])
+    with pytest.raises(SpecError, match=r"controller\.torque\.freq: unknown field"):
+        _open_loop({"kind": "sine", "amplitude": 1.0, "freq": 2.0})
+    with pytest.raises(SpecError) as info:
+        _open_loop({"kind": "chirp", "f0": 1.0})
+    assert {"controller.torque.f1: required field is missing", "controller.torque.duration: required field is missing",
+            "controller.torque.amplitude: required field is missing"} <= set(str(info.value).split("\n"))
+    with pytest.raises(SpecError, match=r"Constant.level has 3 values, the rod has 2 actuators"):
+        _open_loop({"kind": "constant", "level": [1, 2, 3]})
+    with pytest.raises(SpecError, match=r"the torque profiles drive 1\+1\+1 = 3 actuators, the rod has 2"):
+        _open_loop([{"kind": "constant"}] * 3)
+    # a reference may still be given (then tracked as a metric); the task_space controller needs one
+    assert _open_loop({"kind": "constant"}, reference={"kind": "circle"}).resolved.reference is not None
+    with pytest.raises(SpecError, match="the task_space controller needs a reference"):
+        parse_spec({"reference": None})
+
+
+def test_open_loop_config_and_csv_profile_path_relative_to_the_spec(tmp_path):
+    from pathlib import Path
+
+    from rodrun.spec import dump_resolved, load_spec
+
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "openloop_chirp.yaml"
+    exp = load_spec(cfg)
+    assert exp.controller.kind == "open_loop" and exp.resolved.torque_profile.amplitude == (0.03, 0.0)
+    assert load_spec(cfg, ["controller.torque.f1=20"]).controller.torque.f1 == 20.0
+    again = tmp_path / "again.yaml"
+    again.write_text(dump_resolved(exp))
+    assert load_spec(again) == exp.replace(name="again") or load_spec(again).controller == exp.controller
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "u.csv").write_text("t,u1,u2\n0,0,0\n1,0.1,0\n")
+    spec = tmp_path / "d" / "s.yaml"
+    spec.write_text("controller: {kind: open_loop, torque: {kind: csv, path: u.csv, interpolation: zoh}}\n")
+    exp = load_spec(spec)
+    assert exp.controller.torque.path == str((tmp_path / "d" / "u.csv").resolve())
+    np.testing.assert_allclose(exp.resolved.torque_profile.evaluate(0.5), [0.0, 0.0])
 
 
 @pytest.mark.parametrize(

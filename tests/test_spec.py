@@ -519,6 +519,10 @@ def test_every_field_has_a_default_except_data_that_has_none():
         "Waypoints": ["times", "points"],
         "CsvTrajectory": ["path"],
         "Disturbance": ["node", "force", "t_end"],
+        "OpenLoop": ["torque"],  # and the profiles' data (below): an experiment defines them
+        "Step": ["time", "level"], "Ramp": ["t_end", "end"], "Sine": ["amplitude", "frequency"],
+        "Chirp": ["f0", "f1", "duration", "amplitude"], "Multisine": ["frequencies", "amplitude"],
+        "CsvProfile": ["path"],
     }
 
 
@@ -528,7 +532,8 @@ def test_markdown_reference_is_fresh_and_lists_every_kind():
     text = markdown_reference()
     doc = Path(__file__).resolve().parents[1] / "docs" / "spec.md"
     assert doc.read_text(encoding="utf-8") == text, "docs/spec.md is stale: rodrun schema --markdown > docs/spec.md"
-    for kind in ("sliding_mode", "pd", "circle", "line", "lissajous", "setpoint", "waypoints", "csv"):
+    for kind in ("sliding_mode", "pd", "circle", "line", "lissajous", "setpoint", "waypoints", "csv", "task_space",
+                 "open_loop", "constant", "step", "ramp", "sine", "chirp", "multisine"):
         assert f"(kind `{kind}`)" in text
     assert "| `EI` | float | `0.14` | Bending stiffness, N m^2. |" in text
 
