@@ -738,12 +738,7 @@ def _covariance(J: np.ndarray, r: np.ndarray, p: int) -> tuple[np.ndarray, np.nd
 # =================================================================== spec glue and outputs
 def model_rod(spec) -> RodParams:
     """The model rod of a validated spec (what the controller and observer believe in)."""
-    resolved = getattr(spec, "resolved", None)
-    if resolved is not None:
-        return resolved.model
-    from .spec import build_model  # the spec API before the one-schema rewrite
-
-    return build_model(spec)
+    return spec.resolved.model
 
 
 def initial_from_spec(spec, choice: str, rod: RodParams) -> InitialState:

@@ -17,7 +17,7 @@ values of ``rodrun sim --set``::
 
 Points are the product grid x zip rows x random samples x repeats (repeats innermost); a
 point's overrides apply after ``set``, in that order, then ``name``. Every point is
-validated (``rodrun.spec.load_spec`` + ``build_experiment``) before anything runs.
+validated (``rodrun.spec.load_spec``: every check of the experiment) before anything runs.
 
 Each point runs through :func:`rodrun.runner.run_sim`, the code path of ``rodrun sim``,
 into its own run directory ``DIR/<index>-<label>/``. The sweep directory ``DIR`` holds
