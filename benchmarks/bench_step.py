@@ -1,9 +1,9 @@
 """Time the numerical core per call, optionally against another checkout of rodrun in the same run.
 
     python benchmarks/bench_step.py [--sizes 20 40 160 640 2560] [--repeats 7] [--duration 0.2]
-                                    [--compare-with DIR] [--compile]
+                                    [--compare-with DIR] [--clock wall|cpu] [--compile]
 
-Prints, for each N, the wall time per call (median and min-max over --repeats) of
+Prints, for each N, the time per call (wall clock, or process CPU time with --clock cpu) (median and min-max over --repeats) of
 
   acc      one acceleration solve from Python, rodrun.model.accelerations (eq. 11)
   ros2     one ROS2 step from Python, get_integrator("ros2").begin(...).advance(u)
@@ -38,14 +38,17 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+CLOCK = time.perf_counter  # --clock cpu: time.process_time
+
+
 def per_call(fn, min_batch_s: float = 0.02) -> float:
-    """Wall time per call (s) of one batch lasting >= min_batch_s."""
+    """Time per call (s) of one batch lasting >= min_batch_s."""
     n = 1
     while True:
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for _ in range(n):
             fn()
-        dt = time.perf_counter() - t0
+        dt = CLOCK() - t0
         if dt >= min_batch_s or n >= 1 << 16:
             return dt / n
         n *= 2
@@ -73,28 +76,29 @@ def one_round(sizes: list[int], duration: float) -> dict[str, float]:
             fn()
             out[f"{N}:{name}"] = per_call(fn)
         integrate_fixed(ros2, rod, theta, theta_dot, dt, 10 * dt, u=u)
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         integrate_fixed(ros2, rod, theta, theta_dot, dt, 1000 * dt, u=u)
-        out[f"{N}:fixed"] = (time.perf_counter() - t0) / 1000
+        out[f"{N}:fixed"] = (CLOCK() - t0) / 1000
     try:
         from rodrun.paper import paper_experiment
         from rodrun.sim import simulate
 
         simulate(paper_experiment("circle", duration=0.01))  # warm-up (compile, caches)
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         res = simulate(paper_experiment("circle", duration=duration))
-        out["loop"] = (time.perf_counter() - t0) / int(round(res.end.sim_time / res.info.control_dt))
+        out["loop"] = (CLOCK() - t0) / int(round(res.end.sim_time / res.info.control_dt))
     except Exception as err:  # another checkout may not have this API
         print(f"closed loop not measured: {type(err).__name__}: {err}", file=sys.stderr)
     return out
 
 
-def worker_round(path: str | None, sizes, duration) -> dict[str, float]:
+def worker_round(path: str | None, sizes, duration, clock: str) -> dict[str, float]:
     """one_round in this process (path None) or in a subprocess importing rodrun from path."""
     if path is None:
         return one_round(sizes, duration)
     env = dict(os.environ, PYTHONPATH=path)
-    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--sizes", *map(str, sizes), "--duration", str(duration)]
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--sizes", *map(str, sizes), "--duration", str(duration),
+           "--clock", clock]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
     if res.returncode != 0:
         raise SystemExit(f"worker for {path} failed:\n{res.stderr}")
@@ -149,8 +153,12 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=0.2, help="closed-loop run length (s)")
     parser.add_argument("--compare-with", metavar="DIR", help="another rodrun checkout to time in the same run")
     parser.add_argument("--compile", action="store_true", help="also time numba's first compile and cached start-up")
+    parser.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                        help="cpu: process CPU time, robust on a shared machine")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = time.perf_counter if args.clock == "wall" else time.process_time
     if args.worker:
         print(json.dumps(one_round(args.sizes, args.duration)))
         return
@@ -167,14 +175,15 @@ def main() -> None:
     samples: dict[str, dict[str, list[float]]] = {t: {} for t in trees}
     for _ in range(args.repeats):
         for label, path in trees.items():
-            for key, value in worker_round(path, args.sizes, args.duration).items():
+            for key, value in worker_round(path, args.sizes, args.duration, args.clock).items():
                 samples[label].setdefault(key, []).append(value)
 
     load = os.getloadavg()
-    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.repeats} rounds, alternating")
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.repeats} rounds, alternating;"
+          f" clock={args.clock}")
     for label, path in trees.items():
         print(f"  {label}: {path}")
-    print("wall time per call (us): median [min-max]")
+    print(f"{'CPU' if args.clock == 'cpu' else 'wall'} time per call (us): median [min-max]")
     head = f"{'N':>6} {'what':>6} {'this':>26}"
     if "other" in trees:
         head += f" {'other':>26} {'other/this':>10}"
@@ -187,7 +196,7 @@ def main() -> None:
             line += f" {stats(samples['other'][key]):>26} {ratio:>9.2f}x"
         print(line)
     if "loop" in samples["this"]:
-        print(f"\nloop = paper circle closed loop, {args.duration:g} s: wall time per control tick"
+        print(f"\nloop = paper circle closed loop, {args.duration:g} s: time per control tick"
               f" (real-time factor {1e-4 / np.median(samples['this']['loop']):.2f} for this)")
 
 
