@@ -203,25 +203,15 @@ class Output(Section):
 OuterLoop = union_of(OUTER_LOOPS, "sliding_mode")
 
 
-class Controller(Section):
-    """IO feedback linearization (eqs. 12-13) with an outer loop (eq. 14 or 15)."""
+class _Actuation(Section):
+    """What every controller shares: the output y = C q and how its torques reach the plant."""
 
-    kind: Literal["task_space"] = Field("task_space", description="Controller: task_space (the paper's closed loop) "
-                                        "or open_loop (torque profiles, no feedback).")
-    output: Output = Field(default_factory=Output, description="Controlled output y.")
-    beta: Float = Field(0.1, ge=0, description="Damping beta of the pseudo-inverse, eq. (13), dimensionless (Table II).")
-    outer: OuterLoop = Field(default_factory=SlidingMode, description="Outer loop: sliding_mode (eq. 15) or pd (eq. 14).")
-    rate_hz: Float | None = Field(
-        None, gt=0, description="Control rate with zero-order hold, Hz; null = every plant step (continuous-time, as in the paper)."
-    )
+    output: Output = Field(default_factory=Output, description="Output y (controlled; logged either way).")
+    rate_hz: Float | None = Field(None, gt=0, description="Control rate with zero-order hold, Hz; null = every "
+                                  "plant step (continuous-time, as in the paper).")
     torque_limit: Annotated[Float, Field(gt=0)] | tuple[Annotated[Float, Field(gt=0)], ...] | None = Field(
-        None, description="Saturation, N m: one value for every actuator or one per actuator (m,); null = unlimited."
-    )
+        None, description="Saturation, N m: one value for every actuator or one per actuator (m,); null = unlimited.")
     actuator_lag: Float | None = Field(None, gt=0, description="First-order actuator lag time constant, s; null = none.")
-    linearization: Literal["consistent", "instantaneous"] = Field(
-        "consistent",
-        description="ydd0, J from the integrator's implicit step (consistent) or eq. (12) as is (instantaneous, the paper).",
-    )
 
     @field_validator("output", mode="before")
     @classmethod
@@ -229,10 +219,21 @@ class Controller(Section):
         return {"kind": value} if isinstance(value, str) else value
 
 
+class Controller(_Actuation):
+    """IO feedback linearization (eqs. 12-13) with an outer loop (eq. 14 or 15)."""
+
+    kind: Literal["task_space"] = Field("task_space", description="Controller: task_space (the paper's closed loop) "
+                                        "or open_loop (torque profiles, no feedback).")
+    beta: Float = Field(0.1, ge=0, description="Damping beta of the pseudo-inverse, eq. (13), dimensionless (Table II).")
+    outer: OuterLoop = Field(default_factory=SlidingMode, description="Outer loop: sliding_mode (eq. 15) or pd (eq. 14).")
+    linearization: Literal["consistent", "instantaneous"] = Field("consistent", description="ydd0, J from the "
+                                                                  "integrator's implicit step (consistent) or eq. (12) as is (instantaneous, the paper).")
+
+
 TorqueProfile = union_of(tuple(_profiles.PROFILES.values()), "constant")
 
 
-class OpenLoop(Section):
+class OpenLoop(_Actuation):
     """Open-loop torques u(t) from profiles (identification experiments): no reference needed, no
     outer loop or linearization; the observer still runs (how well sparse sensing rebuilds the state)."""
 
@@ -240,13 +241,6 @@ class OpenLoop(Section):
     torque: TorqueProfile | tuple[TorqueProfile, ...] = Field(
         description="One profile for all actuators (per-actuator values inside it), or a list: one profile per "
                     "actuator, tau_1 first. Kinds: " + ", ".join(_profiles.PROFILES) + ".")
-    output: Output = Field(default_factory=Output, description="Output y logged (and tracked if a reference is given).")
-    rate_hz: Float | None = Field(None, gt=0, description="Torque update rate with zero-order hold, Hz; null = every plant step.")
-    torque_limit: Annotated[Float, Field(gt=0)] | tuple[Annotated[Float, Field(gt=0)], ...] | None = Field(
-        None, description="Saturation, N m: one value for every actuator or one per actuator (m,); null = unlimited.")
-    actuator_lag: Float | None = Field(None, gt=0, description="First-order actuator lag time constant, s; null = none.")
-
-    _output_from_string = field_validator("output", mode="before")(Controller._output_from_string.__func__)
 
 
 CONTROLLERS = (Controller, OpenLoop)
@@ -644,10 +638,3 @@ def _check_reachable(reference: Any, plant: RodParams, node: int, duration: floa
         raise SpecError(
             f"reference: leaves the reachable disc at t = {t[k]:.6g} s: |r - base| = {dist[k]:.6g} m > "
             f"{reach:.6g} m (arc length of plant node {node}); move reference.center or shrink it")
-
-
-__all__ = [
-    "Arc", "Base", "Controller", "Disturbance", "Experiment", "Explicit", "Initial", "Log", "Metrics",
-    "Observer", "Output", "Placement", "Plant", "Reference", "Rerun", "Resolved", "Rod", "Scale", "Section",
-    "Sensors", "Sim", "Straight", "initial_state", "place", "replace", "resolve",
-]

@@ -38,13 +38,6 @@ from .yamlio import MAX_SPEC_BYTES, parse_yaml, preview
 
 MAX_LISTED = 20  # errors printed; the rest are counted
 
-__all__ = [
-    "Experiment", "load_spec", "load", "parse_spec", "apply_overrides", "read_spec_data", "dump_resolved",
-    "spec_hash", "json_schema", "format_validation_error", "preview",
-]
-
-
-
 def read_spec_data(path: str | Path) -> dict:
     """The raw spec mapping of a YAML file, or of the resolved spec attached to a run's MCAP."""
     path = Path(path)
@@ -336,18 +329,12 @@ _TYPE_ERRORS = ("_type", "model_attributes_type", "union_tag_not_found")
 
 
 def _relevant(errors: list[dict]) -> list[dict]:
-    """Drop a union branch's bare type mismatch when another branch says more about the same field
+    """Drop a union branch's bare type mismatch when another error says more about the same field
     (torque_limit: [5, -1] is 'element 1 must be > 0', not also 'should be a number')."""
     locs = [_format_loc(tuple(e["loc"])) for e in errors]
-    keep = []
-    for e, loc in zip(errors, locs):
-        if e["type"].endswith(_TYPE_ERRORS) and any(
-                other != loc and other.startswith(loc) for other in locs) or (
-                e["type"].endswith(_TYPE_ERRORS) and sum(o == loc for o in locs) > 1
-                and any(o == loc and not x["type"].endswith(_TYPE_ERRORS) for o, x in zip(locs, errors))):
-            continue
-        keep.append(e)
-    return keep or errors
+    typed = [e["type"].endswith(_TYPE_ERRORS) for e in errors]
+    return [e for i, e in enumerate(errors) if not typed[i] or not any(
+        j != i and locs[j].startswith(locs[i]) and (locs[j] != locs[i] or not typed[j]) for j in range(len(errors)))]
 
 
 def _error_line(err: dict, data: Any) -> list[str]:
