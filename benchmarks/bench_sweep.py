@@ -13,7 +13,8 @@ Executors, each timed on the same sweep in the same process, `repeats` times (mi
                 tasks and the results back; the workers' first sweep includes their numba cache load)
 
 Speed-up = serial wall time / executor wall time (medians over repeats); parallel
-efficiency = speed-up / 2. Wall time, not CPU time: the point of parallel workers is the wall
+efficiency = speed-up / 2. "CPU s/point" is the median CPU time of the thread that ran a point
+(the same in every executor when the executors add no per-point work). Wall time, not CPU time: the point of parallel workers is the wall
 clock, so quote the load average the script prints (other processes take cores). Target: >= 1.7x with 2 workers on 2 cores. The summaries of every
 executor are checked to be identical apart from the timing columns (the benchmark fails if not).
 """
@@ -61,9 +62,10 @@ def timed(label: str, path: Path, tmp: Path, k: int, **kwargs) -> tuple[float, l
     wall = time.perf_counter() - t0
     if outcome.exit_code != 0:
         raise SystemExit(f"{label}: sweep ended with exit code {outcome.exit_code}: {outcome.counts()}")
-    rows = [{c: v for c, v in r.items() if c not in TIMING_COLUMNS} for r in read_summary(out)]
+    summary = read_summary(out)
+    rows = [{c: v for c, v in r.items() if c not in TIMING_COLUMNS} for r in summary]
     shutil.rmtree(out)
-    return wall, rows
+    return wall, rows, statistics.median(r["cpu_time"] for r in summary)
 
 
 def main() -> None:
@@ -92,11 +94,13 @@ def main() -> None:
         executors = [("serial", dict(workers=1)), ("pool x2", dict(workers=2)),
                      ("dask x2", dict(scheduler=cluster.scheduler_address))]
         walls: dict[str, list[float]] = {name: [] for name, _ in executors}
+        cpus: dict[str, list[float]] = {name: [] for name, _ in executors}
         reference = None
         for k in range(args.repeats):
             for name, kw in executors:
-                wall, rows = timed(name, path, tmp, k, logs=logs, **kw)
+                wall, rows, cpu = timed(name, path, tmp, k, logs=logs, **kw)
                 walls[name].append(wall)
+                cpus[name].append(cpu)
                 if reference is None:
                     reference = rows
                 elif rows != reference:
@@ -110,14 +114,15 @@ def main() -> None:
               "machine take cores from the workers; quote it with the figures")
         print(f"Dask LocalCluster start (not in the timings): {cluster_start:.2f} s")
         print(f"{'executor':<10} {'wall median (s)':>15} {'min-max':>15} {'points/min':>11} {'speed-up':>9} "
-              f"{'efficiency':>11}")
+              f"{'efficiency':>11} {'CPU s/point':>12}")
         base = statistics.median(walls["serial"])
         for name, _ in executors:
             w = walls[name]
             med = statistics.median(w)
             speedup = base / med
             print(f"{name:<10} {med:>15.2f} {min(w):>7.2f}-{max(w):<7.2f} {60 * args.points / med:>11.1f} "
-                  f"{speedup:>8.2f}x {speedup / (1 if name == 'serial' else 2):>10.0%}")
+                  f"{speedup:>8.2f}x {speedup / (1 if name == 'serial' else 2):>10.0%} "
+                  f"{statistics.median(cpus[name]):>12.3f}")
         print("summaries identical across executors (timing columns aside): yes")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -26,7 +26,8 @@ into its own run directory ``DIR/<index>-<label>/``. The sweep directory ``DIR``
     sweep.json        the expanded sweep: absolute base path, axes, every point's overrides
     results.jsonl     one JSON line per finished point (the journal ``--resume`` reads)
     summary.csv       one row per point: index, point, swept values (columns named by the dotted
-    summary.parquet   path), status, message, every metric by its metrics.json name, run, host, elapsed
+    summary.parquet   path), status, message, every metric by its metrics.json name, run, host,
+                      elapsed (wall s of the point) and cpu_time (CPU s of the thread that ran it)
 
 Statuses: ``completed`` and ``diverged`` (results; skipped by ``--resume``), ``error`` (the point
 raised; message says what), ``interrupted`` (stopped by Ctrl-C; both re-run on resume).
@@ -79,7 +80,7 @@ __all__ = [
 
 SWEEPS_ROOT = Path("runs") / "sweeps"
 #: Summary columns that legitimately differ between executors (everything else must be equal).
-TIMING_COLUMNS = ("wall_time", "realtime_factor", "elapsed", "run", "host")
+TIMING_COLUMNS = ("wall_time", "realtime_factor", "elapsed", "cpu_time", "run", "host")
 #: Statuses that are results: --resume does not run these points again.
 FINAL_STATUSES = ("completed", "diverged")
 SWEEP_KEYS = ("name", "description", "base", "set", "grid", "zip", "random", "repeats")
@@ -490,10 +491,10 @@ def run_point(task: PointTask, stop: Callable[[], bool] | None = None) -> dict:
     """
     from .runner import run_sim
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     out = {"index": task.index, "host": socket.gethostname()}
     if stop is not None and stop():
-        return {**out, "status": "skipped", "message": "", "metrics": None, "elapsed": 0.0}
+        return {**out, "status": "skipped", "message": "", "metrics": None, "elapsed": 0.0, "cpu_time": 0.0}
     try:
         spec = task.spec if task.spec is not None else _rebuild(task.spec_yaml)
         outcome = run_sim(spec, out=Path(task.run_dir), stop=stop, log=task.logs)
@@ -506,6 +507,7 @@ def run_point(task: PointTask, stop: Callable[[], bool] | None = None) -> dict:
         out.update(status="error", message=text if isinstance(err, RodrunError) else f"{type(err).__name__}: {text}",
                    metrics=None)
     out["elapsed"] = time.perf_counter() - t0
+    out["cpu_time"] = time.thread_time() - c0  # this thread's CPU: what the point cost, whatever else runs
     return out
 
 
@@ -897,7 +899,8 @@ def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, di
         p = by_index[result["index"]]
         rec = {"index": p.index, "point": p.label, "values": p.values, "status": result["status"],
                "message": result.get("message") or "", "metrics": result.get("metrics"),
-               "run": p.label, "host": result.get("host", ""), "elapsed": result.get("elapsed", 0.0)}
+               "run": p.label, "host": result.get("host", ""), "elapsed": result.get("elapsed", 0.0),
+               "cpu_time": result.get("cpu_time")}
         journal.write(json.dumps(rec, allow_nan=False) + "\n")
         journal.flush()
         results[p.index] = rec
@@ -1011,11 +1014,11 @@ def summary_rows(sweep: Sweep, results: dict[int, dict]) -> tuple[list[str], lis
             row[c] = _cell(rec["values"].get(c))
         row.update(status=rec["status"], message=rec.get("message") or "")
         row.update(flat)
-        row.update(run=rec["run"], host=rec.get("host", ""), elapsed=rec.get("elapsed"))
+        row.update(run=rec["run"], host=rec.get("host", ""), elapsed=rec.get("elapsed"), cpu_time=rec.get("cpu_time"))
         rows.append(row)
     order = {m: i for i, m in enumerate(NUMERIC_METRICS)}
     metric_cols.sort(key=lambda m: (order.get(m.split(".")[0], len(order)), m))
-    columns = ["index", "point", *sweep.columns, "status", "message", *metric_cols, "run", "host", "elapsed"]
+    columns = ["index", "point", *sweep.columns, "status", "message", *metric_cols, "run", "host", "elapsed", "cpu_time"]
     return columns, [{c: r.get(c) for c in columns} for r in rows]
 
 
