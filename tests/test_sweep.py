@@ -350,6 +350,12 @@ def test_plot_sweep_figures(serial, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert Path(proc.stdout.strip()) == out / "figures" / "torque_rms_heatmap.svg"
     assert "<svg" in (out / "figures" / "torque_rms_heatmap.svg").read_text()[:500]
+    # random samples: the metric against the sampled field
+    path = write_sweep(tmp_path, {"random": {"n": 3, "seed": 1, "axes": {"plant.scale.density": {"uniform": [0.9, 1.3]}}}},
+                       "random.yaml")
+    run_sweep(load_sweep(path), tmp_path / "random", workers=1)
+    assert [p.name for p in plot_sweep(tmp_path / "random", fmt="pdf")] == ["tip_error_rms_scatter.pdf"]
+    assert (tmp_path / "random" / "figures" / "tip_error_rms_scatter.pdf").read_bytes()[:5] == b"%PDF-"
     proc = rodrun("plot", out, "--metric", "tip_eror_rms", cwd=tmp_path)
     assert proc.returncode == 2 and "tip_eror_rms" in proc.stderr and "tip_error_rms" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
