@@ -521,8 +521,9 @@ class ViewerServer:
                 self.stop()
                 raise ViewerError(f"Rerun web viewer did not listen on {bind}:{self.grpc_port} within {timeout:g} s")
             time.sleep(0.05)
-        self.grpc_url = f"rerun+http://{host}:{self.grpc_port}/proxy"
-        self.web_url = f"http://{host}:{self.web_port}/?url={self.grpc_url}"
+        netloc = f"[{host}]" if ":" in host else host  # an IPv6 literal in a URL
+        self.grpc_url = f"rerun+http://{netloc}:{self.grpc_port}/proxy"
+        self.web_url = f"http://{netloc}:{self.web_port}/?url={self.grpc_url}"
 
     def _last_line(self) -> str:
         import re
