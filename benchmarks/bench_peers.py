@@ -1,7 +1,7 @@
 """Plant-only speed against MuJoCo on the exactly equivalent hinge chain, side by side in one run.
 
     pip install mujoco          # benchmark-only dependency, not one of rodrun's
-    python benchmarks/bench_peers.py [--sizes 20 40] [--duration 0.5] [--repeats 7] [--dt 1e-4]
+    python benchmarks/bench_peers.py [--sizes 20 40] [--duration 0.5] [--repeats 7] [--dt 1e-4] [--clock wall|cpu]
 
 The MuJoCo model is the discrete rod of eqs. (7)-(10) as a planar serial chain:
 body j hangs from a hinge (axis z) at node j-1, its joint angle is the relative
@@ -18,7 +18,8 @@ Printed, per N:
 - trajectory check: max tip distance over the run between rodrun (ros2, euler)
   and MuJoCo implicitfast from the same bent start under constant torques,
   and, with --reference, each against rodrun's adaptive Radau (rtol 1e-10);
-- real-time factor (simulated / wall time), min-max over --repeats runs of
+- real-time factor (simulated / wall time; with --clock cpu, per process CPU
+  second, robust on a shared machine), median and min-max over --repeats runs of
   --duration s, for: rodrun ``integrate_fixed`` (the plant-only library path,
   whole loop compiled) with ros2 (the default) and euler; rodrun stepped from
   Python (``integ.begin(...).advance(u)`` per step, the per-step path);
@@ -125,6 +126,9 @@ def trajectory_check(rod, dt, duration, u, reference: bool) -> list[str]:
     return lines
 
 
+CLOCK = time.perf_counter  # --clock cpu: time.process_time
+
+
 def rtf_samples(rod, dt, duration, u, repeats):
     steps = int(round(duration / dt))
     th0, w0 = bent(rod), np.zeros(rod.N)
@@ -162,9 +166,9 @@ def rtf_samples(rod, dt, duration, u, repeats):
     samples = {name: [] for name in cases}
     for _ in range(repeats):
         for name, fn in cases.items():
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             fn()
-            samples[name].append(duration / (time.perf_counter() - t0))
+            samples[name].append(duration / (CLOCK() - t0))
     return samples
 
 
@@ -176,8 +180,14 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=1e-4)
     parser.add_argument("--check-duration", type=float, default=0.2)
     parser.add_argument("--reference", action="store_true", help="also compare the tips with adaptive Radau")
+    parser.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                        help="cpu: simulated time per process CPU second (robust on a shared machine)")
     args = parser.parse_args()
-    print(f"MuJoCo {mujoco.__version__}, dt = {args.dt:g} s, {args.repeats} repeats of {args.duration:g} s")
+    global CLOCK
+    CLOCK = time.perf_counter if args.clock == "wall" else time.process_time
+    load = os.getloadavg()
+    print(f"MuJoCo {mujoco.__version__}, dt = {args.dt:g} s, {args.repeats} repeats of {args.duration:g} s,"
+          f" clock={args.clock}, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     for N in args.sizes:
         rod = RodParams(N=N, actuators=(N, max(N // 2, 1)))
         u = np.array([0.02, -0.03])
