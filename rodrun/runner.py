@@ -439,13 +439,26 @@ def run_sim(
                 except Exception:  # noqa: BLE001 - the first error (naming the file) is the one reported
                     pass
                 if isinstance(err, LogWriteError) and mcap.salvage_note():
-                    raise LogWriteError(f"{err}{mcap.salvage_note()}") from None
+                    note = _salvaged_metrics(mcap.path, dir_sink.run_dir / "metrics.json", tuple(spec.metrics.window))
+                    raise LogWriteError(f"{err}{mcap.salvage_note()}{note}") from None
             raise
         if mcap is not None:
             mcap.close()  # finalized on every status: a diverged or interrupted run still has a valid log
         run_dir = dir_sink.run_dir
         _write_text(run_dir / "metrics.json", metrics_json(metrics))
     return RunOutcome(run_dir=run_dir, result=result, metrics=metrics)
+
+
+def _salvaged_metrics(log_path: Path, out: Path, window: tuple) -> str:
+    """metrics.json of the part of a run its salvaged log kept (a small file: it may still fit)."""
+    from .log import read_run
+    from .metrics import metrics_from_run, metrics_json
+
+    try:
+        out.write_text(metrics_json(metrics_from_run(read_run(log_path), window)), encoding="utf-8")
+    except Exception:  # noqa: BLE001 - best effort after a write failure; the error already names the log
+        return ""
+    return f"; {out.name} holds the metrics of that part"
 
 
 def _write_text(path: Path, text: str) -> None:

@@ -464,6 +464,8 @@ def test_file_size_limit_names_the_file_and_finalizes_the_log(tmp_path):
     for channel in run.channels.values():
         assert len(channel["t"]) == len(t)  # whole ticks only
     assert float(re.search(r"up to t = ([0-9.]+) s", line).group(1)) == pytest.approx(t[-1], abs=1e-6)
+    metrics = json.loads((out / "metrics.json").read_text())  # small: written despite the limit on the log
+    assert metrics["status"] == "interrupted" and "metrics.json holds the metrics of that part" in line
 
 
 # ------------------------------------------------------------------ small ones
