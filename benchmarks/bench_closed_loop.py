@@ -8,6 +8,15 @@
     over [0.3, 2] s against the bounds (RMS <= 0.5 mm, max <= 1 mm);
 (3) the paper's instantaneous linearization vs the integrator-consistent one
     for model N = 20 and 40 (--forms), with the torque peak of each.
+
+    python benchmarks/bench_closed_loop.py --speed [--repeats 3]
+
+(issue 11) the compiled stepper against the per-tick Python engine in the same run:
+real-time factor of the paper circle at N = 20 without a log and with the full default
+MCAP log, and at N = 80 (links 80, 40, tip sensed) with the full log; the per-tick budget;
+peak RSS of `rodrun sim configs/circle.yaml` at 2 s and 60 s (ru_maxrss of the child);
+start-up to the first step (a 1-tick `rodrun sim`, warm cache) and the first-ever compile
+(an empty NUMBA_CACHE_DIR). Repeats report min-max.
 """
 
 from __future__ import annotations
@@ -37,13 +46,137 @@ def row(label, res):
     return ok
 
 
+def _spread(xs) -> str:
+    xs = sorted(xs)
+    return f"{xs[len(xs) // 2]:.3g} (min {xs[0]:.3g}, max {xs[-1]:.3g}, n={len(xs)})"
+
+
+def _timed_run(exp, log_dir=None, engine="auto"):
+    import time
+
+    from rodrun.log import McapSink
+
+    sinks = []
+    if log_dir is not None:
+        sinks = [McapSink(log_dir / "run.mcap")]
+    t0 = time.perf_counter()
+    res = simulate(exp, sinks, record=False, engine=engine)
+    for s in sinks:
+        s.close()
+    wall = time.perf_counter() - t0
+    assert res.end.status == "completed", res.end
+    return res.end.sim_time / wall, wall
+
+
+def _child(cmd, env=None):
+    """(wall s, peak RSS MiB) of a child process."""
+    import os
+    import resource
+    import subprocess
+    import time
+
+    t0 = time.perf_counter()
+    pid = subprocess.Popen(cmd, env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL).pid
+    _, status, ru = os.wait4(pid, 0)
+    wall = time.perf_counter() - t0
+    assert status == 0, (cmd, status)
+    return wall, ru.ru_maxrss / 1024
+
+
+def speed(repeats: int) -> None:
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from rodrun import kernels
+    from rodrun.integrate import Ros2, integrate_fixed
+    from rodrun.spec import load_spec
+    from rodrun.stepper import _GAMMA
+
+    tmp = Path(tempfile.mkdtemp())
+    circle = load_spec("configs/circle.yaml", [])
+    n80 = load_spec("configs/circle.yaml", ["model.N=80"])
+    short = load_spec("configs/circle.yaml", ["sim.duration=0.2"])
+    simulate(load_spec("configs/circle.yaml", ["sim.duration=0.001"]), record=False)  # load the compiled code
+    simulate(load_spec("configs/circle.yaml", ["sim.duration=0.001", "model.N=80"]), record=False)
+    res = {k: [] for k in ("nolog", "log", "n80", "python")}
+    for r in range(repeats):
+        res["nolog"].append(_timed_run(circle)[0])
+        res["log"].append(_timed_run(circle, tmp / f"log{r}")[0])
+        res["n80"].append(_timed_run(n80, tmp / f"n80_{r}")[0])
+        res["python"].append(_timed_run(short, engine="python")[0])
+    print("closed loop, paper circle (control every 1e-4 s step, consistent, ros2, observer)")
+    print(f"  N=20 compiled, no log     RTF {_spread(res['nolog'])}   (target >= 10)")
+    print(f"  N=20 compiled, full MCAP  RTF {_spread(res['log'])}   (target >= 5)")
+    print(f"  N=80 compiled, full MCAP  RTF {_spread(res['n80'])}   (target >= 1)")
+    print(f"  N=20 per-tick Python path RTF {_spread(res['python'])}   (baseline, same run; 0.2 s)")
+    # per-tick budget (N = 20), us per control tick
+    ticks = circle.resolved.n_ticks
+    wall_loop = 2.0 / max(res["nolog"])
+    wall_log = 2.0 / max(res["log"])
+    plant = circle.resolved.plant
+    th0 = np.array(circle.resolved.plant_theta0)
+    t0 = time.perf_counter()
+    integrate_fixed(Ros2(), plant, th0, np.zeros(plant.N), 1e-4, 2.0, u=np.zeros(plant.m))
+    wall_plant = time.perf_counter() - t0
+    model = circle.resolved.model
+    st = model.structure
+    N = model.N
+    th, w = np.array(circle.resolved.observer_theta0), np.full(N, 0.1)
+    fac, work = np.empty((N, kernels.NF)), np.empty(kernels.ROS2_WORK * N)
+    th1, w1, ydd0, J = np.empty(N), np.empty(N), np.empty(2), np.empty((2, 2))
+    dt, c = 1e-4, _GAMMA * 1e-4
+    e1, e2 = np.empty(0), np.empty((0, 2))
+
+    def per_call(fn, n=20000):
+        fn()
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        return (time.perf_counter() - t) / n * 1e6
+
+    step = per_call(lambda: kernels.ros2_advance(fac, False, st.consts, st.node_mass, st.gravity_force, st.act,
+                                                  th, w, dt, c, e1, e2, e1, th1, w1, work))
+    sens = per_call(lambda: kernels.ros2_output_sensitivity(fac, st.consts, st.node_mass, st.act, th, w, th1, w1,
+                                                            dt, c, N, False, ydd0, J))
+    noop = per_call(lambda: kernels.node_positions(th, st.consts, 0.0, 0.0, np.empty((N + 1, 2))))
+    print("per-tick budget, N = 20 (us per control tick; kernels timed from Python minus a trivial kernel call)")
+    print(f"  whole loop (no log)             {wall_loop / ticks * 1e6:7.2f}")
+    print(f"  plant (integrate_fixed, ros2)   {wall_plant / ticks * 1e6:7.2f}")
+    print(f"  linearization: free model step  {step - noop:7.2f}  + output sensitivity {sens - noop:.2f}")
+    print(f"  observer step (shares the factor, ~ one step)  ~{step - noop:.2f}")
+    rest = wall_loop / ticks * 1e6 - wall_plant / ticks * 1e6 - 2 * (step - noop) - (sens - noop)
+    print(f"  outer loop, sensing, pinv, recording rows (rest)  {rest:7.2f}")
+    print(f"  logging (full MCAP, zstd)       {(wall_log - wall_loop) / ticks * 1e6:7.2f}")
+    # memory and start-up of the command
+    rss = {}
+    for dur in (2, 60):
+        wall, peak = _child(["rodrun", "sim", "configs/circle.yaml", "-q", "--set", f"sim.duration={dur}",
+                             "--out", str(tmp / f"rss{dur}")])
+        rss[dur] = peak
+        print(f"rodrun sim circle {dur:>2} s: peak RSS {peak:7.1f} MiB (ru_maxrss of the child), wall {wall:.1f} s")
+    print(f"  ratio 60 s / 2 s = {rss[60] / rss[2]:.3f}   (target <= 1.25)")
+    warm = [_child(["rodrun", "sim", "configs/circle.yaml", "-q", "--set", "sim.duration=1.0e-4",
+                    "--out", str(tmp / f"start{r}")])[0] for r in range(repeats)]
+    print(f"start-up to the first step (1-tick rodrun sim, warm cache): {_spread(warm)} s   (target <= 1.5)")
+    cold = _child(["rodrun", "sim", "configs/circle.yaml", "-q", "--set", "sim.duration=1.0e-4",
+                   "--out", str(tmp / "cold")], env={"NUMBA_CACHE_DIR": str(tmp / "empty_cache")})[0]
+    print(f"first-ever run (empty NUMBA_CACHE_DIR): {cold:.1f} s, i.e. compile ~{cold - min(warm):.1f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # rates must give a whole number of plant steps (dt = 1e-4 s): 10 kHz / k
     ap.add_argument("--rates", type=float, nargs="+", default=[10000 / k for k in (1, 2, 4, 5, 6, 7, 8, 10)])
     ap.add_argument("--forms", action="store_true", help="also compare the linearization forms at N = 20, 40")
     ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--speed", action="store_true", help="issue 11 speed figures only")
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
+    if args.speed:
+        speed(args.repeats)
+        return
     print(f"{'run':<34} {'status':>10} {'RMS mm':>9} {'max mm':>9} {'|u|max':>9} {'wall s':>8} {'RTF':>6}")
     row("circle N=20 continuous (paper)", simulate(paper_experiment("circle", duration=args.duration)))
     lowest = None

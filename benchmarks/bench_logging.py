@@ -1,128 +1,140 @@
-"""Logging overhead of the MCAP sink on the paper's circle run (configs/circle.yaml).
+"""MCAP writers compared on the same samples: is rodrun's own chunk writer still worth keeping?
 
-Runs the same experiment with logging off (no sinks) and on (rodrun.log.McapSink),
-alternating, and prints wall and CPU time of each, the overhead, the time spent
-inside the sink's own methods (measured by a timing proxy around the sink: the
-figure least disturbed by other load on the machine), the file size and the time
-read_run takes to read the file back. Target: overhead <= 20 % at the default rate
-(every control tick logged).
+Records the paper circle (configs/circle.yaml, N = 20, every tick) once in memory, then
+writes the same ticks (6 messages per tick, the protobuf payloads of rodrun.log) with
 
-    python benchmarks/bench_logging.py                      # 2 s circle, 1 pair of runs
-    python benchmarks/bench_logging.py --duration 0.5 --repeat 3
-    python benchmarks/bench_logging.py --set log.every=10   # any spec override
+  rodrun block     McapSink.write_block, blocks of 100 ticks (what `rodrun sim` does),
+                   zstd level 1, chunks <= 0.1 s of simulated time, writer thread on
+  rodrun block 1t  the same on the calling thread only (threaded=False)
+  rodrun per-tick  McapSink.write (the per-tick path kept for per-tick callers)
+  stock mcap       mcap.writer.Writer, zstd, add_message per message (payloads pre-encoded)
+  foxglove-sdk     foxglove.open_mcap + Channel.log per message (zstd), if installed
+
+and prints microseconds per tick (wall, and CPU of this process) with min-max over
+--repeats, plus the file sizes. The payload encoding for the stock writers is done
+before the clock starts (it favours them).
+
+    python benchmarks/bench_logging.py [--duration 0.5] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-from rodrun.log import McapSink, read_run
+import numpy as np
+
+from rodrun.channels import CHANNELS, RunEnd, layout
+from rodrun.log import McapSink, _ChannelEncoder, channel_schema, message_name
 from rodrun.sim import simulate
-from rodrun.spec import dump_resolved, load_spec
+from rodrun.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class TimedSink:
-    """Forwards to a sink and accumulates the wall and CPU time spent in it."""
-
-    def __init__(self, sink: McapSink):
-        self.sink = sink
-        self.wall = 0.0
-        self.cpu = 0.0
-        self.writes = 0
-
-    def _timed(self, fn, *args):
-        w0, c0 = time.perf_counter(), time.process_time()
-        try:
-            return fn(*args)
-        finally:
-            self.wall += time.perf_counter() - w0
-            self.cpu += time.process_time() - c0
-
-    def start(self, info):
-        self._timed(self.sink.start, info)
-
-    def write(self, t, sample):
-        self.writes += 1
-        self._timed(self.sink.write, t, sample)
-
-    def finish(self, end):
-        self._timed(self.sink.finish, end)
-
-    def close(self):
-        self._timed(self.sink.close)
+def record(duration: float):
+    exp = load_spec(ROOT / "configs" / "circle.yaml", [f"sim.duration={duration}"])
+    res = simulate(exp)
+    lay = layout(res.info)
+    T = res.channels["/plant"]["t"].shape[0]
+    data = np.empty((T, lay.width))
+    for ch, fields in lay.slices.items():
+        for f, sl in fields.items():
+            data[:, sl] = res.channels[ch][f]
+    return res, lay, res.channels["/plant"]["t"].copy(), data
 
 
-def run_once(exp, name: str, spec_yaml: str, path: Path | None) -> dict:
-    sinks = []
-    timed = None
-    if path is not None:
-        timed = TimedSink(McapSink(path))
-        sinks.append(timed)
+def timed(fn):
     w0, c0 = time.perf_counter(), time.process_time()
-    try:
-        result = simulate(exp, sinks, name=name, spec_yaml=spec_yaml)
-    finally:
-        if timed is not None:
-            timed.close()
-    out = {"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0, "status": result.end.status,
-           "ticks": len(result.channels["/plant"]["t"])}
-    if timed is not None:
-        out.update(sink_wall=timed.wall, sink_cpu=timed.cpu, writes=timed.writes)
-    return out
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
 
 
-def main(argv: list[str] | None = None) -> None:
+def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(ROOT / "configs" / "circle.yaml"))
-    ap.add_argument("--duration", type=float, default=None, help="override sim.duration (s); default: the spec's")
-    ap.add_argument("--repeat", type=int, default=1, help="pairs of (off, on) runs")
-    ap.add_argument("--set", dest="overrides", action="append", default=[], help="spec override key=value")
-    args = ap.parse_args(argv)
+    ap.add_argument("--duration", type=float, default=0.5)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    res, lay, t, data = record(args.duration)
+    T = t.shape[0]
+    end = RunEnd("completed", float(t[-1]), 1.0, T)
+    tmp = Path(tempfile.mkdtemp())
+    encoders = {ch: _ChannelEncoder(ch, fields) for ch, fields in CHANNELS.items()}
+    payloads = [[encoders[ch].encode(float(t[i]), {f: data[i, sl] for f, sl in lay.slices[ch].items()})
+                 for ch in CHANNELS] for i in range(T)]
+    ns = [round(float(x) * 1e9) for x in t]
 
-    overrides = list(args.overrides)
-    if args.duration is not None:
-        overrides.append(f"sim.duration={args.duration}")
-    spec = load_spec(args.config, overrides)
-    exp = spec
-    spec_yaml = dump_resolved(spec)
-    print(f"experiment: {args.config} {' '.join(overrides)}  duration {exp.duration} s, dt {exp.dt} s, "
-          f"N plant/model {exp.plant.N}/{exp.model.N}, log_every {exp.log_every}")
+    def rodrun_block(threaded):
+        def run():
+            s = McapSink(tmp / f"block{int(threaded)}.mcap", threaded=threaded)
+            s.start(res.info)
+            for i in range(0, T, 100):
+                s.write_block(t[i : i + 100], data[i : i + 100])
+            s.finish(end)
+            s.close()
+        return run
 
-    off, on = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "run.mcap"
-        for i in range(args.repeat):
-            off.append(run_once(exp, spec.name, spec_yaml, None))
-            on.append(run_once(exp, spec.name, spec_yaml, path))
-            print(f"  pair {i + 1}: off {off[-1]['wall']:.2f} s wall / {off[-1]['cpu']:.2f} s cpu, "
-                  f"on {on[-1]['wall']:.2f} s wall / {on[-1]['cpu']:.2f} s cpu  ({on[-1]['status']})")
-            sys.stdout.flush()
-        size = path.stat().st_size
-        w0, c0 = time.perf_counter(), time.process_time()
-        run = read_run(path)
-        read_wall, read_cpu = time.perf_counter() - w0, time.process_time() - c0
-        ticks_read = len(run.channels["/plant"]["t"])
+    def rodrun_tick():
+        s = McapSink(tmp / "tick.mcap", threaded=False)
+        s.start(res.info)
+        for i in range(T):
+            s.write(float(t[i]), lay.sample(data[i]))
+        s.finish(end)
+        s.close()
 
-    med = lambda runs, key: statistics.median(r[key] for r in runs)  # noqa: E731
-    ticks = on[-1]["ticks"]
-    off_wall, on_wall, off_cpu, on_cpu = med(off, "wall"), med(on, "wall"), med(off, "cpu"), med(on, "cpu")
-    sink_wall, sink_cpu = med(on, "sink_wall"), med(on, "sink_cpu")
-    print(f"ticks logged:             {ticks} x {len(run.channels)} channels")
-    print(f"logging off (median):     {off_wall:.2f} s wall, {off_cpu:.2f} s cpu")
-    print(f"logging on  (median):     {on_wall:.2f} s wall, {on_cpu:.2f} s cpu")
-    print(f"overhead, on vs off:      {100 * (on_wall / off_wall - 1):+.1f} % wall, "
-          f"{100 * (on_cpu / off_cpu - 1):+.1f} % cpu   (target <= 20 %)")
-    print(f"time inside McapSink:     {sink_wall:.3f} s wall, {sink_cpu:.3f} s cpu = "
-          f"{1e6 * sink_cpu / max(ticks, 1):.1f} us cpu/tick = {100 * sink_cpu / off_cpu:.1f} % of the off run's cpu")
-    print(f"file size:                {size / 2**20:.2f} MiB ({size / max(ticks, 1):.0f} B/tick)")
-    print(f"read_run:                 {read_wall:.3f} s wall, {read_cpu:.3f} s cpu for {ticks_read} ticks")
+    def stock():
+        from mcap.writer import CompressionType, Writer
+
+        with open(tmp / "stock.mcap", "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD)
+            w.start()
+            cids = []
+            for ch, fields in CHANNELS.items():
+                sid = w.register_schema(f"rodrun.{message_name(ch)}", "protobuf",
+                                        channel_schema(ch, fields).SerializeToString())
+                cids.append(w.register_channel(ch, "protobuf", sid))
+            for i in range(T):
+                for cid, p in zip(cids, payloads[i]):
+                    w.add_message(cid, ns[i], p, ns[i], sequence=i)
+            w.finish()
+
+    writers = [("rodrun block (writer thread)", rodrun_block(True)), ("rodrun block (1 thread)", rodrun_block(False)),
+               ("rodrun per-tick write", rodrun_tick), ("stock mcap Writer", stock)]
+    try:
+        import foxglove
+
+        def fox():
+            path = tmp / "foxglove.mcap"
+            path.unlink(missing_ok=True)
+            with foxglove.open_mcap(path, allow_overwrite=True):
+                chans = [foxglove.Channel(ch, schema=foxglove.Schema(name=f"rodrun.{message_name(ch)}", encoding="protobuf",
+                                                                     data=channel_schema(ch, fields).SerializeToString()),
+                                          message_encoding="protobuf") for ch, fields in CHANNELS.items()]
+                for i in range(T):
+                    for c, p in zip(chans, payloads[i]):
+                        c.log(p, log_time=ns[i])
+                for c in chans:
+                    c.close()
+
+        writers.append(("foxglove-sdk open_mcap", fox))
+    except ImportError:
+        print("foxglove-sdk not installed: skipped")
+    print(f"{T} ticks of the paper circle (N = 20), 6 messages per tick, zstd; us per tick, median (min-max) of "
+          f"{args.repeats}")
+    for label, fn in writers:
+        walls, cpus = [], []
+        for _ in range(args.repeats):
+            w, c = timed(fn)
+            walls.append(w / T * 1e6)
+            cpus.append(c / T * 1e6)
+        walls.sort()
+        cpus.sort()
+        print(f"  {label:<30} wall {walls[len(walls) // 2]:6.2f} ({walls[0]:.2f}-{walls[-1]:.2f})   "
+              f"cpu {cpus[len(cpus) // 2]:6.2f} ({cpus[0]:.2f}-{cpus[-1]:.2f})")
+    for p in sorted(tmp.glob("*.mcap")):
+        print(f"  {p.name:<16} {p.stat().st_size / 2**20:7.2f} MiB")
 
 
 if __name__ == "__main__":

@@ -563,7 +563,7 @@ def test_fixed_layout_is_byte_identical_to_message_by_message(tmp_path, monkeypa
         def now(cls, tz=None):
             return dt.datetime(2024, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)
 
-    monkeypatch.setattr(rodrun.log, "datetime", FixedClock)
+    monkeypatch.setattr(rodrun.log.writer, "datetime", FixedClock)
     ticks = 300 if chunk_size > 1 else 40
     t, chans = fake_run(seed=21, ticks=ticks)
     nodes = np.random.default_rng(8).standard_normal((ticks, NP + 1, 2))

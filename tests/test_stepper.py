@@ -16,7 +16,7 @@ import pytest
 
 from rodrun.channels import CHANNELS, Recorder, layout
 from rodrun.log import CHUNK_SECONDS, McapSink, read_run, summarize
-from rodrun.logseries import read_metric_series
+from rodrun.log.series import read_metric_series
 from rodrun.metrics import metrics_from_run
 from rodrun.sim import PythonPathWarning, simulate
 from rodrun.spec import experiment_from_yaml, load_spec

@@ -1,247 +1,60 @@
-"""The MCAP run log: writer sink, reader back to arrays, and a file summary.
+"""The MCAP writer of a run: ``McapSink`` (a rodrun.channels sink) on a lean chunk writer.
 
-One ``.mcap`` file per run (https://mcap.dev/spec). Layout:
-
-- one topic per channel of :data:`rodrun.channels.CHANNELS` (``/plant``,
-  ``/estimate``, ...), message encoding ``protobuf``. Each schema is a
-  ``google.protobuf.FileDescriptorSet`` built at runtime from the field list
-  (no protoc step), e.g. ``/plant`` -> ``rodrun.Plant``::
-
-      message Plant { double t = 1; repeated double theta = 2;
-                      repeated double theta_dot = 3; repeated double x = 4; repeated double y = 5; }
-
-  repeated doubles are packed (proto3 default), so Foxglove and Rerun decode
-  them with their generic protobuf decoders. ``t`` is the simulation time in s;
-  the MCAP ``log_time`` and ``publish_time`` are the same time in integer ns.
-- ``/metrics``: one JSON message (message encoding ``json``, schema encoding
-  ``jsonschema``, schema name ``rodrun.Metrics``), written once after the run.
-  JSON rather than protobuf because the metrics dict is open-ended (names and
-  nesting change with the experiment) and Foxglove decodes JSON+jsonschema
-  natively; non-finite floats are written as the strings ``"NaN"``,
-  ``"Infinity"``, ``"-Infinity"`` (strict JSON has no such numbers) and
-  turned back into floats by :func:`read_run`.
-- metadata ``rodrun`` (written at start): rodrun version, spec hash (sha256 of
-  the resolved spec YAML), seed, name, start time (UTC ISO 8601) and every
-  :class:`~rodrun.channels.RunInfo` field as JSON under ``info.<field>``;
-  metadata ``rodrun.end`` (written by ``finish``): status, sim_time, wall_time,
-  steps, message, end time.
-- attachment ``spec.resolved.yaml`` (``application/yaml``): the resolved spec,
-  enough to re-run the experiment.
-- chunked (``chunk_size`` bytes before compression), zstd-compressed (level 1),
-  with summary, statistics, chunk/message/metadata/attachment indexes and
-  summary offsets. Written by a lean chunk writer (:class:`_ChunkedWriter`) on
-  top of mcap's record classes: a run's tick has a fixed byte layout
-  (:class:`_TickBlock`), so a tick costs one ``bytes.join`` of constant bytes and
-  the sample's arrays, and a chunk is those ticks plus vectorized stamps. Read
-  back through ``mcap.reader.make_reader`` (summary, metadata, attachments)
-  plus a struct-based split of each decompressed chunk.
-
-The metadata and the attachment are written at start, before any chunk, so a
-run that dies without ``close()`` still carries its spec and description;
-:func:`read_run` with ``allow_truncated=True`` recovers every complete chunk.
+Part of :mod:`rodrun.log` (the file format is described there).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import io
 import json
-import math
 import operator
 import os
 import struct
-import typing
 import zlib
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
-from google.protobuf import descriptor_pb2
-from google.protobuf.descriptor_pool import DescriptorPool
-from google.protobuf.message_factory import GetMessageClass
-from mcap.data_stream import ReadDataStream, RecordBuilder
-from mcap.exceptions import McapError
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
     Header,
-    Message,
     Metadata,
     MetadataIndex,
     Schema,
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import StreamReader
 
-from . import __version__
-from .channels import CHANNELS, Layout, RunEnd, RunInfo, Sample, field_lengths
-from .errors import LogError, LogWriteError, ParameterError
+from .. import __version__
+from ..channels import CHANNELS, Layout, RunEnd, RunInfo, Sample, field_lengths
+from ..errors import LogError, LogWriteError, ParameterError
+from .schema import (
+    _COMPRESSIONS,
+    _F64,
+    _MAGIC,
+    _METRICS_JSONSCHEMA,
+    METADATA_END,
+    METADATA_RUN,
+    METRICS_TOPIC,
+    SCHEMA_PACKAGE,
+    SPEC_ATTACHMENT,
+    SPEC_MEDIA_TYPE,
+    _json_safe,
+    _time_ns,
+    _varint,
+    channel_schema,
+    message_name,
+    run_metadata,
+)
 
-METRICS_TOPIC = "/metrics"
-METADATA_RUN = "rodrun"
-METADATA_END = "rodrun.end"
-SPEC_ATTACHMENT = "spec.resolved.yaml"
-SPEC_MEDIA_TYPE = "application/yaml"
-SCHEMA_PACKAGE = "rodrun"
-
-_COMPRESSIONS = ("zstd", "lz4", "none")
-_MAGIC = b"\x89MCAP0\r\n"
-_F64 = np.dtype("<f8")
-_NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
-
-
-# ------------------------------------------------------------------- schemas
-def message_name(topic: str) -> str:
-    """Protobuf message name of a channel topic: '/plant' -> 'Plant'."""
-    return "".join(part.capitalize() for part in topic.strip("/").replace("/", "_").split("_"))
-
-
-def channel_schema(topic: str, fields: Iterable[str]) -> descriptor_pb2.FileDescriptorSet:
-    """FileDescriptorSet of ``rodrun.<Name> { double t = 1; repeated double <field> = 2.. }``.
-
-    Field numbers follow the order of ``fields`` (CHANNELS order), starting at 2;
-    repeated doubles are explicitly packed.
-    """
-    name = message_name(topic)
-    fdp = descriptor_pb2.FileDescriptorProto(
-        name=f"rodrun/{name.lower()}.proto", package=SCHEMA_PACKAGE, syntax="proto3"
-    )
-    msg = fdp.message_type.add(name=name)
-    FD = descriptor_pb2.FieldDescriptorProto
-    msg.field.add(name="t", number=1, type=FD.TYPE_DOUBLE, label=FD.LABEL_OPTIONAL, json_name="t")
-    for number, fname in enumerate(fields, start=2):
-        f = msg.field.add(
-            name=fname, number=number, type=FD.TYPE_DOUBLE, label=FD.LABEL_REPEATED, json_name=fname
-        )
-        f.options.packed = True
-    fds = descriptor_pb2.FileDescriptorSet()
-    fds.file.append(fdp)
-    return fds
-
-
-_METRICS_JSONSCHEMA = json.dumps(
-    {
-        "title": "rodrun.Metrics",
-        "description": "Final metrics of a rodrun run (rodrun.metrics); non-finite floats as strings.",
-        "type": "object",
-    },
-    sort_keys=True,
-).encode()
-
-
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = n & 0x7F
-        n >>= 7
-        if n:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
-class _ChannelEncoder:
-    """Hand-rolled protobuf encoding of one channel message, message by message.
-
-    The reference for :class:`_TickBlock`'s fixed layout (the tests check that both
-    write identical files) and an encoder for messages of any field lengths.
-
-    Wire format: ``t`` as fixed64 (key 0x09, always written, also when 0.0), then
-    each non-empty field as a packed run: key, varint byte length, raw little-endian
-    float64 bytes. Byte-identical to what protobuf would emit for the same values
-    (except that protobuf omits ``t`` when it is exactly 0.0; both decode the same).
-    """
-
-    _T = struct.Struct("<Bd")
-
-    def __init__(self, topic: str, fields: tuple[str, ...]):
-        self.topic = topic
-        self.fields = fields
-        self._keys = [_varint((number << 3) | 2) for number in range(2, len(fields) + 2)]
-        # (field index, byte length) -> key + length prefix; filled on first sight
-        self._prefix: dict[tuple[int, int], bytes] = {}
-
-    def encode(self, t: float, values: Mapping[str, np.ndarray]) -> bytes:
-        parts = [self._T.pack(0x09, t)]
-        prefix = self._prefix
-        for i, fname in enumerate(self.fields):
-            a = values[fname]
-            try:  # builtin dtypes are singletons: `is` is the cheap exact test
-                raw = a.tobytes() if a.dtype is _F64 else np.asarray(a, _F64).tobytes()
-            except AttributeError:  # a list or a Python float
-                raw = np.asarray(a, _F64).tobytes()
-            n = len(raw)
-            if n:
-                p = prefix.get((i, n))
-                if p is None:
-                    p = prefix[(i, n)] = self._keys[i] + _varint(n)
-                parts.append(p)
-                parts.append(raw)
-        return b"".join(parts)
-
-
-# ------------------------------------------------------------------- writer
-def _json_safe(value: Any) -> Any:
-    """numpy scalars/arrays -> Python; non-finite floats -> 'NaN'/'Infinity'/'-Infinity'."""
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return _json_safe(value.tolist())
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-    return value
-
-
-def _from_json_safe(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _from_json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_from_json_safe(v) for v in value]
-    if isinstance(value, str) and value in _NONFINITE:
-        return _NONFINITE[value]
-    return value
-
-
-def _time_ns(t: float) -> int:
-    ns = round(t * 1e9)
-    if ns < 0:
-        raise LogError(f"MCAP log time must be >= 0 s, got t = {t!r}")
-    return ns
-
-
-def run_metadata(info: RunInfo, start_time: str) -> dict[str, str]:
-    """The ``rodrun`` metadata record of a run (all values strings, as MCAP requires)."""
-    md = {
-        "rodrun_version": __version__,
-        "spec_sha256": hashlib.sha256(info.spec_yaml.encode()).hexdigest(),
-        "seed": str(info.seed),
-        "name": info.name,
-        "start_time": start_time,
-        "time_base": "log_time = publish_time = simulation time in ns; field t in s",
-    }
-    for f in dataclasses.fields(RunInfo):
-        if f.name != "spec_yaml":
-            md[f"info.{f.name}"] = json.dumps(getattr(info, f.name))
-    return md
-
-
-# Message record header: opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31 bytes = 9 record framing + 22
 _INDEX_HEADER = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, records length
@@ -249,6 +62,7 @@ _ZSTD_LEVEL = 1  # ~2.3x faster than zstd's default level 3 on rod data, files ~
 #: simulated time per chunk at most (McapSink.write_block): a killed run keeps all but the open chunk
 CHUNK_SECONDS = 0.1
 _CHUNK_NS = round(CHUNK_SECONDS * 1e9)
+_MAX_PENDING = 2  # chunks in flight on the writer thread
 _DTYPE = operator.attrgetter("dtype")
 
 
@@ -361,7 +175,7 @@ class _TickBlock:
         del view, vview
         offsets = np.arange(K, dtype=np.int64) * self.size
         entries = [(cid, ns, offsets + off) for cid, off in self.records]
-        return flat.tobytes(), entries, int(ns[0]), int(ns[-1])
+        return memoryview(flat), entries, int(ns[0]), int(ns[-1])
 
     def take(self) -> tuple[bytearray, list[tuple[int, np.ndarray, np.ndarray]], int, int] | None:
         """Detach the committed ticks: (records, [(cid, ns (n,), offsets (n,))], t0, t1)."""
@@ -414,7 +228,8 @@ class _ChunkedWriter:
     or chunk in flight is lost).
     """
 
-    def __init__(self, f: io.BufferedWriter, *, chunk_size: int, compression: str, library: str):
+    def __init__(self, f: io.BufferedWriter, *, chunk_size: int, compression: str, library: str,
+                 threaded: bool = False):
         self._f = f
         self._chunk_size = chunk_size
         self._compression = compression
@@ -442,11 +257,19 @@ class _ChunkedWriter:
         self._start_ns: int | None = None
         self._end_ns = 0
         self.prologue_end = 0  # file offset after the records written before the first chunk (salvage)
+        self._pool = None  # the writer thread (threaded=True): compresses and writes chunks
+        self._pending: list = []
+        if threaded:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rodrun-mcap")
         f.write(_MAGIC)
         self._record(Header(profile="", library=library))
 
     def _record(self, record: Any) -> tuple[int, int]:
         """Write one record to the data section; returns (file offset, length)."""
+        if self._pending:
+            self.drain()
         rb = RecordBuilder()
         record.write(rb)
         data = rb.end()
@@ -571,18 +394,6 @@ class _ChunkedWriter:
             base += len(data)
             t0, t1 = min(t0, s0), max(t1, s1)
         records = segments[0][0] if len(segments) == 1 else b"".join(seg[0] for seg in segments)
-        compressed = self._compress(records) if self._compress is not None else bytes(records)
-        chunk = Chunk(
-            compression=self._compression if self._compress is not None else "",
-            data=compressed,
-            message_start_time=t0,
-            message_end_time=t1,
-            uncompressed_crc=zlib.crc32(records),
-            uncompressed_size=len(records),
-        )
-        rb = RecordBuilder()
-        chunk.write(rb)
-        chunk_bytes = rb.end()
         index_parts, index_offsets, counts, pos = [], {}, {}, 0
         for cid in sorted(index):
             ns_pieces, off_pieces = index[cid]
@@ -596,14 +407,55 @@ class _ChunkedWriter:
             rec = _INDEX_HEADER.pack(0x07, 6 + len(raw), cid, len(raw)) + raw
             index_parts.append(rec)
             pos += len(rec)
+        job = (records, t0, t1, b"".join(index_parts), index_offsets, counts, pos)
+        if self._pool is None:
+            self._write_chunk(*job)
+            return
+        # compression and the file write run on the writer thread (zstd, crc32 and write release the
+        # GIL), overlapping the next block's simulation; at most _MAX_PENDING chunks in flight
+        while len(self._pending) >= _MAX_PENDING:
+            self._pending.pop(0).result()
+        self._pending.append(self._pool.submit(self._write_chunk, *job))
+
+    def drain(self) -> None:
+        """Wait for the chunks in flight (re-raising a write error of the writer thread)."""
+        pending, self._pending = self._pending, []
+        err = None
+        for fut in pending:
+            try:
+                fut.result()
+            except BaseException as e:  # noqa: BLE001 - the first one is raised below
+                err = err or e
+        if err is not None:
+            raise err
+
+    def close_pool(self) -> None:
+        if self._pool is not None:
+            try:
+                self.drain()
+            finally:
+                self._pool.shutdown(wait=True)
+                self._pool = None
+
+    def _write_chunk(self, records, t0, t1, index_bytes, index_offsets, counts, pos) -> None:
+        """Compress one chunk's records and write the chunk record and its message indexes."""
+        compressed = self._compress(records) if self._compress is not None else records
+        compression = (self._compression if self._compress is not None else "").encode()
+        n = len(records)
+        # the Chunk record (mcap.records.Chunk.write) framed here: no copy of the data into a builder
+        head = struct.pack("<BQQQQI", Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + len(compressed),
+                           t0, t1, n, zlib.crc32(records)) + struct.pack("<I", len(compression)) + compression + \
+            struct.pack("<Q", len(compressed))
+        chunk_len = len(head) + len(compressed)
         chunk_offset = self._f.tell()
-        self._f.write(chunk_bytes)
-        index_start = chunk_offset + len(chunk_bytes)
-        self._f.write(b"".join(index_parts))
+        self._f.write(head)
+        self._f.write(compressed)
+        index_start = chunk_offset + chunk_len
+        self._f.write(index_bytes)
+        self._f.flush()  # a killed run keeps every chunk written so far
         for cid, k in counts.items():
             self._counts[cid] = self._counts.get(cid, 0) + k
         self._chunk_counts.append(counts)
-        self._f.flush()  # a killed run keeps every chunk written so far
         self._start_ns = t0 if self._start_ns is None else min(self._start_ns, t0)
         self._end_ns = max(self._end_ns, t1)
         self._chunk_indexes.append(
@@ -611,12 +463,12 @@ class _ChunkedWriter:
                 message_start_time=t0,
                 message_end_time=t1,
                 chunk_start_offset=chunk_offset,
-                chunk_length=len(chunk_bytes),
+                chunk_length=chunk_len,
                 message_index_offsets={cid: index_start + off for cid, off in index_offsets.items()},
                 message_index_length=pos,
-                compression=chunk.compression,
+                compression=compression.decode(),
                 compressed_size=len(compressed),
-                uncompressed_size=len(records),
+                uncompressed_size=n,
             )
         )
 
@@ -630,6 +482,10 @@ class _ChunkedWriter:
         the kept data end at ``t`` s (added only if the original end record is lost). Returns
         that ``t`` (s) or None if nothing could be finalized.
         """
+        try:
+            self.close_pool()
+        except Exception:  # noqa: BLE001 - the write error is the one already being reported
+            self._pool = None
         try:
             self._f.close()
         except OSError:
@@ -679,6 +535,7 @@ class _ChunkedWriter:
     def finish(self) -> None:
         """Flush the open chunk, write DataEnd, summary (with offsets) and footer."""
         self.flush_chunk()
+        self.close_pool()
         self._record(DataEnd(data_section_crc=0))
         summary_start = self._f.tell()
         rb = RecordBuilder()
@@ -738,9 +595,11 @@ class McapSink:
     ``path``: output file (parent directories are created).
     ``compression``: 'zstd' (default), 'lz4' or 'none'.
     ``chunk_size``: bytes of message records per chunk before compression.
+    ``threaded``: compress and write chunks on a writer thread (overlapping the simulation).
     """
 
-    def __init__(self, path: str | os.PathLike, *, compression: str = "zstd", chunk_size: int = 4 << 20):
+    def __init__(self, path: str | os.PathLike, *, compression: str = "zstd", chunk_size: int = 4 << 20,
+                 threaded: bool = True):
         if compression not in _COMPRESSIONS:
             raise ParameterError(f"McapSink compression must be one of {list(_COMPRESSIONS)}, got {compression!r}")
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
@@ -748,6 +607,7 @@ class McapSink:
         self.path = Path(path)
         self.compression = compression
         self.chunk_size = chunk_size
+        self.threaded = bool(threaded)  # chunks compressed and written by a writer thread
         self._file: io.BufferedWriter | None = None
         self._writer: _ChunkedWriter | None = None
         self._channel_ids: dict[str, int] = {}
@@ -766,7 +626,8 @@ class McapSink:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
             w = _ChunkedWriter(
-                self._file, chunk_size=self.chunk_size, compression=self.compression, library=f"rodrun/{__version__}"
+                self._file, chunk_size=self.chunk_size, compression=self.compression, library=f"rodrun/{__version__}",
+                threaded=self.threaded,
             )
             for topic, fields in CHANNELS.items():
                 sid = w.add_schema(
@@ -992,553 +853,3 @@ class McapSink:
         self.close()
 
 
-# ------------------------------------------------------------------- reader
-@dataclass
-class LoggedRun:
-    """A run read back from its MCAP log; ``channels`` has SimResult's layout:
-    ``channels[topic]["t"]`` (T,) s and ``channels[topic][field]`` (T, len) float64."""
-
-    path: Path
-    info: RunInfo
-    end: RunEnd | None
-    metadata: dict[str, dict[str, str]]
-    spec_yaml: str
-    metrics: dict | None
-    channels: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
-    truncated: bool = False  # True: no valid summary/footer; channels hold the readable prefix
-
-
-class _Messages:
-    """Log times (ns) and payloads of one channel, in file order."""
-
-    __slots__ = ("log_ns", "data")
-
-    def __init__(self) -> None:
-        self.log_ns: list[int] = []
-        self.data: list[bytes] = []
-
-    def __len__(self) -> int:
-        return len(self.data)
-
-
-@dataclass
-class _Raw:
-    """Records gathered from a file, by either the indexed or the linear path."""
-
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    messages: dict[int, _Messages] = field(default_factory=dict)
-    metadata: list[Metadata] = field(default_factory=list)
-    attachments: list[Attachment] = field(default_factory=list)
-    truncated: bool = False
-    stop_reason: str = ""
-    summary: Any = None
-    header_library: str = ""
-
-    def add(self, cid: int, log_ns: int, data: bytes) -> None:
-        m = self.messages.get(cid)
-        if m is None:
-            m = self.messages[cid] = _Messages()
-        m.log_ns.append(log_ns)
-        m.data.append(data)
-
-
-def _check_file(path: Path) -> io.BufferedReader:
-    """The open log: a regular file (a FIFO or device is refused, never read) with MCAP's magic."""
-    from .safeio import open_user_file
-
-    if not path.exists():
-        raise LogError(f"MCAP log not found: {path}")
-    if not path.is_file():
-        raise LogError(f"MCAP log is not a file: {path}")
-    f = open_user_file(path, "MCAP log", LogError)
-    if f.read(len(_MAGIC)) != _MAGIC:
-        f.close()
-        raise LogError(f"not an MCAP file (bad magic bytes): {path}")
-    f.seek(0)
-    return f
-
-
-def _describe(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
-
-
-def _read_indexed(f: io.BufferedReader) -> _Raw:
-    """Read through the summary (raises on a missing/corrupt footer or chunk)."""
-    reader = make_reader(f)
-    header = reader.get_header()
-    summary = reader.get_summary()
-    raw = _Raw(header_library=header.library)
-    if summary is None:  # a valid file written without a summary: scan it
-        f.seek(0)
-        return _read_linear(f, tolerant=False)
-    raw.summary = summary
-    raw.schemas = dict(summary.schemas)
-    raw.channels = dict(summary.channels)
-    for ci in sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
-        _read_chunk_messages(f, ci, raw)
-    raw.metadata = list(reader.iter_metadata())
-    raw.attachments = list(reader.iter_attachments())
-    return raw
-
-
-_RECORD = struct.Struct("<BQ")
-_MESSAGE_BODY = struct.Struct("<HIQ")  # channel id, sequence, log time
-
-
-def _read_chunk_messages(f: io.BufferedReader, ci: ChunkIndex, raw: _Raw) -> None:
-    """Decompress one chunk (CRC checked) and collect its messages.
-
-    The chunk record is read with mcap's ``Chunk.read``; the records inside are
-    split with ``struct.unpack_from`` on the decompressed bytes, ~10x faster
-    than ``McapReader.iter_messages`` (which builds a Message dataclass through
-    five reads per record).
-    """
-    f.seek(ci.chunk_start_offset + 9)
-    chunk = Chunk.read(ReadDataStream(f))
-    if chunk.compression == "zstd":
-        import zstandard
-
-        buf = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        buf = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        buf = chunk.data
-    else:
-        raise LogError(f"unsupported chunk compression {chunk.compression!r}")
-    if len(buf) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(buf) != chunk.uncompressed_crc):
-        raise McapError(f"chunk at offset {ci.chunk_start_offset} fails its size/CRC check")
-    record, body = _RECORD.unpack_from, _MESSAGE_BODY.unpack_from
-    off, n = 0, len(buf)
-    while off < n:
-        op, length = record(buf, off)
-        start = off + 9
-        off = start + length
-        if off > n:
-            raise McapError(f"record overruns chunk at offset {ci.chunk_start_offset}")
-        if op == 0x05:
-            cid, _seq, log_ns = body(buf, start)
-            raw.add(cid, log_ns, buf[start + 22 : off])
-        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):  # other writers may keep these only in chunks
-            rec = (Schema if op == Opcode.SCHEMA else Channel).read(ReadDataStream(io.BytesIO(buf[start:off])))
-            known = raw.schemas if op == Opcode.SCHEMA else raw.channels
-            known.setdefault(rec.id, rec)
-
-
-def _read_linear(f: io.BufferedReader, *, tolerant: bool) -> _Raw:
-    """Scan records from the start; with ``tolerant`` stop quietly at the first unreadable one."""
-    raw = _Raw()
-    records = StreamReader(f, skip_magic=False, validate_crcs=True).records
-    saw_footer = False
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            break
-        except Exception as e:  # anything past this point is unreadable
-            if not tolerant:
-                raise
-            raw.truncated = True
-            raw.stop_reason = _describe(e)
-            break
-        kind = type(record).__name__
-        if kind == "Header":
-            raw.header_library = record.library
-        elif isinstance(record, Schema):
-            raw.schemas[record.id] = record
-        elif isinstance(record, Channel):
-            raw.channels[record.id] = record
-        elif isinstance(record, Message):
-            raw.add(record.channel_id, record.log_time, record.data)
-        elif isinstance(record, Metadata):
-            raw.metadata.append(record)
-        elif isinstance(record, Attachment):
-            raw.attachments.append(record)
-        elif kind == "Footer":
-            saw_footer = True
-    if not saw_footer:
-        raw.truncated = True
-        raw.stop_reason = raw.stop_reason or "end of file before the footer"
-    return raw
-
-
-def _load(path: str | os.PathLike, allow_truncated: bool) -> tuple[Path, _Raw]:
-    path = Path(path)
-    with _check_file(path) as f:
-        try:
-            return path, _read_indexed(f)
-        except Exception as e:  # the mcap reader raises many kinds on bad bytes
-            reason = _describe(e)
-            f.seek(-len(_MAGIC), os.SEEK_END)
-            if f.read(len(_MAGIC)) != _MAGIC:  # the common case: the writer was killed mid-run
-                reason = "no footer at the end of the file: the writing run was killed or is still running"
-        if not allow_truncated:
-            raise LogError(
-                f"truncated or corrupt MCAP log {path} ({reason}); "
-                "`rodrun info --allow-truncated` (or read_run(..., allow_truncated=True)) recovers the readable part"
-            )
-        f.seek(0)
-        try:
-            raw = _read_linear(f, tolerant=True)
-        except Exception as e:
-            raise LogError(f"unreadable MCAP log {path}: {_describe(e)}") from None
-        raw.truncated = True
-        raw.stop_reason = raw.stop_reason or reason
-        return path, raw
-
-
-# -- protobuf decoding
-@dataclass(frozen=True)
-class _Layout:
-    t_number: int | None  # field number of the scalar double 't', if the schema has one
-    fields: tuple[tuple[str, int], ...]  # (name, number) of the repeated double fields
-
-
-def _schema_layout(topic: str, schema: Schema | None) -> tuple[_Layout, Any]:
-    """Field layout and protobuf message class of a channel schema; only rodrun-style
-    schemas (a double 't' plus repeated doubles) are accepted."""
-    if schema is None or schema.encoding != "protobuf":
-        enc = None if schema is None else schema.encoding
-        raise LogError(f"channel {topic}: expected a protobuf schema, got {enc!r}")
-    try:
-        fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-        pool = DescriptorPool()
-        for fd in fds.file:
-            pool.Add(fd)
-        desc = pool.FindMessageTypeByName(schema.name)
-    except Exception as e:
-        raise LogError(f"channel {topic}: unreadable protobuf schema {schema.name!r} ({_describe(e)})") from None
-    FD = descriptor_pb2.FieldDescriptorProto
-    t_number, fields = None, []
-    for fdesc in desc.fields:
-        repeated = fdesc.label == FD.LABEL_REPEATED if hasattr(fdesc, "label") else fdesc.is_repeated
-        if fdesc.type != FD.TYPE_DOUBLE:
-            raise LogError(f"channel {topic}: field {fdesc.name!r} of {schema.name} is not double")
-        if fdesc.name == "t" and not repeated:
-            t_number = fdesc.number
-        elif repeated:
-            fields.append((fdesc.name, fdesc.number))
-        else:
-            raise LogError(f"channel {topic}: scalar field {fdesc.name!r} of {schema.name} is not supported")
-    return _Layout(t_number, tuple(fields)), GetMessageClass(desc)
-
-
-def _read_varint(data: bytes, i: int) -> tuple[int, int]:
-    """The protobuf varint at data[i:] and the offset just past it."""
-    value, shift = 0, 0
-    while True:
-        b = data[i]
-        i += 1
-        value |= (b & 0x7F) << shift
-        shift += 7
-        if not b & 0x80:
-            return value, i
-
-
-def _parse_wire(data: bytes) -> list[tuple[int, int, int, int]] | None:
-    """(number, wire type, value offset, value length) of each field, or None if not
-    of the fixed64 / length-delimited kinds the fast path handles."""
-    out, i, n = [], 0, len(data)
-    while i < n:
-        key, i = _read_varint(data, i)
-        number, wt = key >> 3, key & 7
-        if wt == 1:
-            out.append((number, 1, i, 8))
-            i += 8
-        elif wt == 2:
-            length, i = _read_varint(data, i)
-            out.append((number, 2, i, length))
-            i += length
-        else:
-            return None
-    return out if i == n else None
-
-
-def _decode_fast(layout: _Layout, payloads: list[bytes]) -> dict[str, np.ndarray] | None:
-    """Vectorized decode when every message has the same byte layout (what McapSink
-    writes): one (T, L) byte matrix, checked key/length bytes, strided float64 views."""
-    L = len(payloads[0])
-    if L == 0 or any(len(p) != L for p in payloads):
-        return None
-    try:
-        wire = _parse_wire(payloads[0])
-    except IndexError:
-        return None
-    if wire is None:
-        return None
-    numbers = [w[0] for w in wire]
-    if len(set(numbers)) != len(numbers):
-        return None
-    by_number = {w[0]: w for w in wire}
-    if layout.t_number is not None and layout.t_number in by_number and by_number[layout.t_number][1] != 1:
-        return None
-    T = len(payloads)
-    rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(T, L)
-    framing = np.ones(L, dtype=bool)
-    for _num, _wt, off, length in wire:
-        framing[off : off + length] = False
-    if framing.any() and not (rows[:, framing] == rows[0, framing]).all():
-        return None
-    out: dict[str, np.ndarray] = {}
-
-    def take(off: int, length: int) -> np.ndarray:
-        # always a fresh, aligned, writable copy (rows is a read-only view of the payload bytes)
-        return np.array(rows[:, off : off + length], order="C").view(_F64).reshape(T, length // 8)
-
-    if layout.t_number is not None and layout.t_number in by_number:
-        _, _, off, length = by_number[layout.t_number]
-        out["t"] = take(off, length)[:, 0].copy()
-    for name, number in layout.fields:
-        w = by_number.get(number)
-        if w is None:
-            out[name] = np.zeros((T, 0))
-        elif w[1] != 2 or w[3] % 8:
-            return None
-        else:
-            out[name] = take(w[2], w[3])
-    return out
-
-
-def _decode_generic(topic: str, layout: _Layout, cls: Any, payloads: list[bytes]) -> dict[str, np.ndarray]:
-    """Per-message protobuf decode (messages written by other tools / changing layout)."""
-    cols: dict[str, list] = {name: [] for name, _ in layout.fields}
-    ts = []
-    for k, data in enumerate(payloads):
-        msg = cls()
-        try:
-            msg.ParseFromString(data)
-        except Exception as e:
-            raise LogError(f"channel {topic}: message {k} does not decode ({_describe(e)})") from None
-        if layout.t_number is not None:
-            ts.append(msg.t)
-        for name, _ in layout.fields:
-            cols[name].append(np.asarray(getattr(msg, name), dtype=np.float64))
-    out: dict[str, np.ndarray] = {}
-    if layout.t_number is not None:
-        out["t"] = np.asarray(ts, dtype=np.float64)
-    for name, vals in cols.items():
-        lengths = {v.shape[0] for v in vals}
-        if len(lengths) > 1:
-            raise LogError(f"channel {topic}: field {name!r} changes length within the log ({sorted(lengths)})")
-        out[name] = np.stack(vals) if vals else np.zeros((0, 0))
-    return out
-
-
-def _decode_channel(topic: str, schema: Schema | None, messages: _Messages) -> dict[str, np.ndarray]:
-    layout, cls = _schema_layout(topic, schema)
-    log_ns = np.asarray(messages.log_ns, dtype=np.int64)
-    payloads = messages.data
-    if np.any(np.diff(log_ns) < 0):
-        order = np.argsort(log_ns, kind="stable")
-        payloads = [payloads[i] for i in order]
-        log_ns = log_ns[order]
-    if not payloads:
-        out = {name: np.zeros((0, 0)) for name, _ in layout.fields}
-    else:
-        out = _decode_fast(layout, payloads)
-        if out is None:
-            out = _decode_generic(topic, layout, cls, payloads)
-    if "t" not in out:
-        out["t"] = log_ns * 1e-9
-    return {"t": out.pop("t"), **out}
-
-
-# -- metadata back to RunInfo / RunEnd
-_RUNINFO_TYPES = typing.get_type_hints(RunInfo)
-
-
-def _run_info(md: Mapping[str, str], spec_yaml: str, path: Path) -> RunInfo:
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(RunInfo):
-        if f.name == "spec_yaml":
-            continue
-        key = f"info.{f.name}"
-        if key not in md:
-            raise LogError(f"MCAP log {path}: metadata '{METADATA_RUN}' lacks {key!r}")
-        try:
-            value = json.loads(md[key])
-        except json.JSONDecodeError:
-            raise LogError(f"MCAP log {path}: metadata {key!r} is not JSON: {md[key]!r}") from None
-        if typing.get_origin(_RUNINFO_TYPES[f.name]) is tuple:
-            value = tuple(value)
-        kwargs[f.name] = value
-    return RunInfo(**kwargs, spec_yaml=spec_yaml)
-
-
-def _run_end(md: Mapping[str, str], path: Path) -> RunEnd:
-    try:
-        return RunEnd(
-            status=md["status"],  # type: ignore[arg-type]
-            sim_time=float(md["sim_time"]),
-            wall_time=float(md["wall_time"]),
-            steps=int(md["steps"]),
-            message=md.get("message", ""),
-        )
-    except (KeyError, ValueError) as e:
-        raise LogError(f"MCAP log {path}: bad '{METADATA_END}' metadata ({_describe(e)})") from None
-
-
-def read_run(path: str | os.PathLike, *, allow_truncated: bool = False) -> LoggedRun:
-    """Read a run log back into arrays (the layout of SimResult.channels).
-
-    Raises LogError (one line) for a missing file, a non-MCAP file, or a
-    truncated/corrupt one. With ``allow_truncated=True`` a file without a valid
-    summary is scanned from the start and everything up to the first unreadable
-    record is returned, with ``truncated=True`` (``end`` is then usually None).
-    """
-    path, raw = _load(path, allow_truncated)
-    metadata: dict[str, dict[str, str]] = {}
-    for rec in raw.metadata:
-        metadata[rec.name] = dict(rec.metadata)
-    if METADATA_RUN not in metadata:
-        raise LogError(f"MCAP log {path} has no '{METADATA_RUN}' metadata: not a rodrun log")
-    spec_yaml = ""
-    for att in raw.attachments:
-        if att.name == SPEC_ATTACHMENT:
-            spec_yaml = att.data.decode()
-    info = _run_info(metadata[METADATA_RUN], spec_yaml, path)
-    end = _run_end(metadata[METADATA_END], path) if METADATA_END in metadata else None
-
-    channels: dict[str, dict[str, np.ndarray]] = {}
-    metrics = None
-    for cid, ch in sorted(raw.channels.items()):
-        msgs = raw.messages.get(cid, _Messages())
-        if ch.topic == METRICS_TOPIC:
-            if msgs:
-                try:
-                    metrics = _from_json_safe(json.loads(msgs.data[-1]))
-                except (json.JSONDecodeError, UnicodeDecodeError) as e:
-                    raise LogError(f"MCAP log {path}: {METRICS_TOPIC} message is not JSON ({e})") from None
-            continue
-        if ch.message_encoding != "protobuf":
-            continue  # not one of ours; leave foreign channels alone
-        arrays = _decode_channel(ch.topic, raw.schemas.get(ch.schema_id), msgs)
-        if not msgs and ch.topic in CHANNELS:  # no tick recorded: give the fields their widths
-            widths = field_lengths(info)[ch.topic]
-            arrays = {"t": arrays["t"], **{f: np.zeros((0, widths.get(f, 0))) for f in arrays if f != "t"}}
-        channels[ch.topic] = arrays
-    return LoggedRun(
-        path=path,
-        info=info,
-        end=end,
-        metadata=metadata,
-        spec_yaml=spec_yaml,
-        metrics=metrics,
-        channels=channels,
-        truncated=raw.truncated,
-    )
-
-
-# ------------------------------------------------------------------- summary
-def summarize(path: str | os.PathLike, *, allow_truncated: bool = False) -> dict:
-    """Facts about a log for ``rodrun info`` (JSON-serializable dict).
-
-    Keys: path, size_bytes, library, truncated, stop_reason, message_count,
-    start_time / end_time / duration (simulation time, s), chunk_count,
-    compression, channels (topic, schema, schema_encoding, message_encoding,
-    message_count), metadata {name: {key: value}}, attachments (name,
-    media_type, size_bytes).
-    """
-    path, raw = _load(path, allow_truncated)
-    if not any(rec.name == METADATA_RUN for rec in raw.metadata):  # the same words as read_run
-        raise LogError(f"MCAP log {path} has no '{METADATA_RUN}' metadata: not a rodrun log")
-    schemas = raw.schemas
-    chans = []
-    counts = {cid: len(msgs) for cid, msgs in raw.messages.items()}
-    stats = raw.summary.statistics if raw.summary is not None else None
-    if stats is not None:
-        counts = dict(stats.channel_message_counts)
-    for cid, ch in sorted(raw.channels.items()):
-        sch = schemas.get(ch.schema_id)
-        chans.append(
-            {
-                "topic": ch.topic,
-                "schema": sch.name if sch else "",
-                "schema_encoding": sch.encoding if sch else "",
-                "message_encoding": ch.message_encoding,
-                "message_count": int(counts.get(cid, 0)),
-            }
-        )
-    all_ns = [ns for msgs in raw.messages.values() for ns in msgs.log_ns]
-    if stats is not None and stats.message_count:
-        start_ns, end_ns = stats.message_start_time, stats.message_end_time
-    elif all_ns:
-        start_ns, end_ns = min(all_ns), max(all_ns)
-    else:
-        start_ns = end_ns = 0
-    chunk_indexes = raw.summary.chunk_indexes if raw.summary is not None else []
-    return {
-        "path": str(path),
-        "size_bytes": path.stat().st_size,
-        "library": raw.header_library,
-        "truncated": raw.truncated,
-        "stop_reason": raw.stop_reason,
-        "message_count": int(sum(c["message_count"] for c in chans)),
-        "start_time": start_ns * 1e-9,
-        "end_time": end_ns * 1e-9,
-        "duration": (end_ns - start_ns) * 1e-9,
-        "chunk_count": len(chunk_indexes) if raw.summary is not None else None,
-        "compression": sorted({ci.compression or "none" for ci in chunk_indexes}),
-        "channels": chans,
-        "metadata": {rec.name: dict(rec.metadata) for rec in raw.metadata},
-        "attachments": [
-            {"name": a.name, "media_type": a.media_type, "size_bytes": len(a.data)} for a in raw.attachments
-        ],
-    }
-
-
-def _human_bytes(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n} B"
-
-
-def format_summary(d: Mapping[str, Any]) -> str:
-    """Human-readable text of :func:`summarize`'s dict (for ``rodrun info``)."""
-    run = d["metadata"].get(METADATA_RUN, {})
-    end = d["metadata"].get(METADATA_END)
-    lines = [
-        f"file:        {d['path']} ({_human_bytes(d['size_bytes'])})",
-        f"library:     {d['library']}",
-    ]
-    if d["truncated"]:
-        lines.append(f"TRUNCATED:   no valid summary/footer ({d['stop_reason']}); showing the readable part")
-    if run:
-        lines += [
-            f"run:         {run.get('name', '?')}  seed {run.get('seed', '?')}  rodrun {run.get('rodrun_version', '?')}",
-            f"started:     {run.get('start_time', '?')}",
-            f"spec sha256: {run.get('spec_sha256', '?')}",
-        ]
-    if end:
-        msg = f"  ({end['message']})" if end.get("message") else ""
-        lines.append(
-            f"status:      {end.get('status', '?')}  sim {float(end.get('sim_time', 'nan')):.4g} s"
-            f"  wall {float(end.get('wall_time', 'nan')):.3g} s  steps {end.get('steps', '?')}{msg}"
-        )
-    else:
-        lines.append("status:      unknown (no 'rodrun.end' record: the run did not finish)")
-    comp = ", ".join(d["compression"]) or "-"
-    chunks = "?" if d["chunk_count"] is None else d["chunk_count"]
-    lines.append(
-        f"messages:    {d['message_count']} in {chunks} chunk{'' if chunks == 1 else 's'} ({comp}); "
-        f"t = {d['start_time']:.6g} .. {d['end_time']:.6g} s (duration {d['duration']:.6g} s)"
-    )
-    lines.append("channels:")
-    width = max((len(c["topic"]) for c in d["channels"]), default=0)
-    for c in d["channels"]:
-        lines.append(
-            f"  {c['topic']:<{width}}  {c['message_count']:>8}  {c['schema']} ({c['message_encoding']})"
-        )
-    if d["attachments"]:
-        lines.append("attachments:")
-        for a in d["attachments"]:
-            lines.append(f"  {a['name']}  {a['media_type']}  {_human_bytes(a['size_bytes'])}")
-    other = {k: v for k, v in d["metadata"].items() if k not in (METADATA_RUN, METADATA_END)}
-    for name, md in other.items():
-        lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
-    return "\n".join(lines)

@@ -1,6 +1,6 @@
 """A run log read chunk by chunk, reduced to the per-tick series the metrics need.
 
-``read_run`` (rodrun.log) loads every sample of every channel; for a long run that is most
+``read_run`` (rodrun.log.reader) loads every sample of every channel; for a long run that is most
 of the memory a ``rodrun sim`` would need (~1.6 kB per tick at N = 20). The metrics only
 need small per-tick series, so :func:`read_metric_series` decodes one MCAP chunk at a time
 (at most ``rodrun.log.CHUNK_SECONDS`` of simulated time) and keeps, per recorded tick:
@@ -26,8 +26,9 @@ from typing import Iterator, Mapping
 import numpy as np
 from mcap.reader import make_reader
 
-from . import log as _log
-from .errors import LogError
+from ..errors import LogError
+from . import reader as _log
+from . import schema as _schema
 
 #: the fields kept whole: (channel, fields)
 KEPT: dict[str, tuple[str, ...]] = {"/output": ("error",), "/control": ("u", "s")}
@@ -36,7 +37,7 @@ DERIVED = "/derived"
 
 def series_of(channels: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
     """The metric series (module docstring) of a channels dict (T rows)."""
-    from . import metrics
+    from .. import metrics
 
     out: dict[str, dict[str, np.ndarray]] = {}
     for ch, fields in KEPT.items():
@@ -125,50 +126,85 @@ def _read_head(path: Path) -> "_log.LoggedRun":
             metadata = {rec.name: dict(rec.metadata) for rec in reader.iter_metadata()}
             spec_yaml = ""
             for att in reader.iter_attachments():
-                if att.name == _log.SPEC_ATTACHMENT:
+                if att.name == _schema.SPEC_ATTACHMENT:
                     spec_yaml = att.data.decode()
             metrics = None
-            mid = [cid for cid, ch in summary.channels.items() if ch.topic == _log.METRICS_TOPIC]
+            mid = [cid for cid, ch in summary.channels.items() if ch.topic == _schema.METRICS_TOPIC]
             if mid:
-                for _schema, _channel, message in reader.iter_messages(topics=[_log.METRICS_TOPIC]):
-                    metrics = _log._from_json_safe(json.loads(message.data))
+                for _sch, _chan, message in reader.iter_messages(topics=[_schema.METRICS_TOPIC]):
+                    metrics = _schema._from_json_safe(json.loads(message.data))
         except LogError:
             raise
         except Exception as e:
             raise LogError(f"truncated or corrupt MCAP log {path} ({_log._describe(e)})") from None
-    if _log.METADATA_RUN not in metadata:
-        raise LogError(f"MCAP log {path} has no '{_log.METADATA_RUN}' metadata: not a rodrun log")
-    info = _log._run_info(metadata[_log.METADATA_RUN], spec_yaml, path)
-    end = _log._run_end(metadata[_log.METADATA_END], path) if _log.METADATA_END in metadata else None
+    if _schema.METADATA_RUN not in metadata:
+        raise LogError(f"MCAP log {path} has no '{_schema.METADATA_RUN}' metadata: not a rodrun log")
+    info = _log._run_info(metadata[_schema.METADATA_RUN], spec_yaml, path)
+    end = _log._run_end(metadata[_schema.METADATA_END], path) if _schema.METADATA_END in metadata else None
     return _log.LoggedRun(path=path, info=info, end=end, metadata=metadata, spec_yaml=spec_yaml, metrics=metrics)
 
 
 class SeriesRecorder:
     """Sink: the metric series of a run while it streams (``series_of`` of every block), so
     ``rodrun sim`` computes its metrics without keeping -- or reading back -- every sample.
-    ``result(end)`` after the run: a SimResult whose channels are the series."""
 
-    def __init__(self) -> None:
-        self._layout = None
+    The series are written into one preallocated (T, n) array sized from the run's
+    RunInfo (duration, control period, ``every``: its logging decimation), one shared
+    time column; ``result(end)`` after the run: a SimResult whose channels are views of it.
+    """
+
+    def __init__(self, every: int = 1) -> None:
+        self.every = int(every)
         self._info = None
-        self._parts: list[dict[str, dict[str, np.ndarray]]] = []
+        self._layout = None
+        self._buf: np.ndarray | None = None
+        self._cols: dict[tuple[str, str], slice] = {}
+        self._rows = 0
 
     def start(self, info) -> None:
-        from .channels import layout
+        from ..channels import layout
 
         self._info, self._layout = info, layout(info)
+        ticks = int(round(info.duration / info.control_dt))
+        self._capacity = (ticks + self.every - 1) // self.every + 1
+
+    def _allocate(self, part) -> None:
+        col = 1
+        for ch, fields in part.items():
+            for f, v in fields.items():
+                if f == "t":
+                    continue
+                n = 1 if v.ndim == 1 else v.shape[1]
+                self._cols[(ch, f)] = slice(col, col + n) if v.ndim == 2 else col
+                col += n
+        self._buf = np.empty((self._capacity, col))
+        self._shape = {ch: tuple(f for f in fields if f != "t") for ch, fields in part.items()}
 
     def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
         chans = self._layout.view(data)
         for ch in chans.values():
             ch["t"] = t
         part = series_of(chans)
-        self._parts.append({ch: {f: np.array(v) for f, v in fields.items()} for ch, fields in part.items()})
+        if self._buf is None:
+            self._allocate(part)
+        k, r = t.shape[0], self._rows
+        if r + k > self._buf.shape[0]:  # more rows than the run's duration promised: grow
+            self._buf = np.concatenate([self._buf, np.empty((max(k, self._buf.shape[0] // 2), self._buf.shape[1]))])
+        self._buf[r : r + k, 0] = t
+        for (ch, f), sl in self._cols.items():
+            self._buf[r : r + k, sl] = part[ch][f]
+        self._rows = r + k
 
     def finish(self, end) -> None:
         pass
 
     def result(self, end):
-        from .channels import SimResult
+        from ..channels import SimResult
 
-        return SimResult(info=self._info, end=end, channels=_concat(self._parts) if self._parts else {})
+        chans: dict[str, dict[str, np.ndarray]] = {}
+        if self._buf is not None:
+            buf = self._buf[: self._rows]
+            t = buf[:, 0]
+            for ch, fields in self._shape.items():
+                chans[ch] = {"t": t, **{f: buf[:, self._cols[(ch, f)]] for f in fields}}
+        return SimResult(info=self._info, end=end, channels=chans)
