@@ -149,7 +149,8 @@ class RunDirSink:
         elif any(p.name != "spec.resolved.yaml" for p in out.iterdir()):
             raise SpecError(f"--out {out}: exists and is not an empty directory (refusing to overwrite a run; --force replaces it)")
         if not _write_new(out / "spec.resolved.yaml", self.spec_yaml):
-            raise SpecError(f"--out {out}: already claimed by another run")
+            raise SpecError(f"--out {out}: already claimed by another run (it holds a spec.resolved.yaml; "
+                            "--force replaces it)")
 
     def _claim_auto(self) -> None:
         base = self.run_dir
