@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence, TextIO
 
 from . import signals as _signals
-from .channels import RunEnd, RunInfo, Sample, SimResult, Sink
+from .channels import RunEnd, RunInfo, Sample, SimResult, Sink, layout, write_rows
 from .errors import LogWriteError, SpecError
 from .experiment import Experiment
 from .spec import dump_resolved
@@ -168,6 +168,9 @@ class RunDirSink:
     def write(self, t: float, sample: Sample) -> None:
         pass
 
+    def write_block(self, t, data) -> None:
+        pass
+
     def finish(self, end: RunEnd) -> None:
         pass
 
@@ -278,6 +281,10 @@ class ProgressSink:
         self._last = now
         self._update(t, now)
 
+    def write_block(self, t, data) -> None:
+        if len(t):
+            self.write(float(t[-1]), {})
+
     def _update(self, t: float, now: float) -> None:
         wall = now - self._wall0
         total = self.progress.tasks[0].total or 0.0
@@ -366,17 +373,27 @@ class OptionalSink:
         if self.failed is not None:
             return
         try:
-            getattr(self.sink, method)(*args)
+            getattr(self if method == "_rows" else self.sink, method)(*args)
         except Exception as err:  # noqa: BLE001 - any failure of an optional sink is reported, not raised
             self.failed = " ".join(str(err).split()) or type(err).__name__
             print(f"warning: {self.label} stopped: {self.failed} (the run and its log go on)",
                   file=self.stream or sys.stderr)
 
     def start(self, info: RunInfo) -> None:
+        self._layout = layout(info)
         self._guard("start", info)
 
     def write(self, t: float, sample: Sample) -> None:
         self._guard("write", t, sample)
+
+    def write_block(self, t, data) -> None:
+        if hasattr(self.sink, "write_block"):
+            self._guard("write_block", t, data)
+        else:  # a per-tick sink gets the block row by row (rodrun.channels.write_rows)
+            self._guard("_rows", t, data)
+
+    def _rows(self, t, data) -> None:
+        write_rows(self.sink, self._layout, t, data)
 
     def finish(self, end: RunEnd) -> None:
         self._guard("finish", end)
@@ -392,6 +409,7 @@ def run_sim(
     stop: Callable[[], bool] | None = None,
     runs_root: Path = RUNS_ROOT,
     log: bool = True,
+    record: bool = True,
 ) -> RunOutcome:
     """Run one experiment into a run directory; returns its path, the result and the metrics.
 
@@ -400,14 +418,18 @@ def run_sim(
     runs_root. progress: show a live progress bar on stderr.
     extra_sinks: more sinks (e.g. a Rerun stream) after the MCAP writer; optional: one that fails
     is disabled with a warning line (OptionalSink), the run and its log go on.
-    stop: polled once per control tick; default: SIGINT/SIGTERM (StopFlag).
-    log: False = no run.mcap (metrics from the in-memory result; `rodrun sweep --no-logs`).
+    stop: polled between blocks of ticks (rodrun.sim.BLOCK_SECONDS of simulated time); default: SIGINT/SIGTERM (StopFlag).
+    log: False = no run.mcap (`rodrun sweep --no-logs`).
+    record: keep every sample in ``outcome.result.channels`` (library callers); False (``rodrun sim``):
+    only the per-tick series the metrics need (rodrun.log.series), so memory does not grow with
+    every sample of the run.
     Raises SpecError before creating anything if the spec cannot be built, or if its samples
     cannot fit in memory or its log on the disk (:func:`check_resources`). A file write that
     fails (a full disk, ``ulimit -f``) raises LogWriteError naming the file, after the log was
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
+    from .log.series import SeriesRecorder
     from .metrics import metrics_from_run, metrics_json
     from .sim import simulate
 
@@ -429,8 +451,10 @@ def run_sim(
     sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
     with StopFlag() as flag:  # the whole run and its finalization: a signal is recorded, never raised
         try:
-            result = simulate(experiment, sinks, name=spec.name, spec_yaml=spec_yaml, stop=stop or flag)
-            metrics = metrics_from_run(result, tuple(spec.metrics.window))
+            series = SeriesRecorder(experiment.log.every)  # the per-tick series the metrics need, not every sample (rodrun.log.series)
+            result = simulate(experiment, [*sinks, series], name=spec.name, spec_yaml=spec_yaml, stop=stop or flag,
+                              record=record)
+            metrics = metrics_from_run(series.result(result.end), tuple(spec.metrics.window))
             if mcap is not None:
                 mcap.write_metrics(metrics)
         except BaseException as err:
