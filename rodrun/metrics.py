@@ -275,7 +275,7 @@ def estimation_error(channels: Mapping) -> tuple[np.ndarray, np.ndarray] | None:
     plant polyline interpolated there, so Np != Nm is fine. None if either
     channel is absent.
     """
-    derived = channels.get("/derived", {})  # precomputed per tick (rodrun.logseries, a log read in chunks)
+    derived = channels.get("/derived", {})  # precomputed per tick (rodrun.log.series, a log read in chunks)
     if "estimation_d2" in derived:
         return derived["t"], derived["estimation_d2"]
     px, py = _field(channels, "/plant", "x"), _field(channels, "/plant", "y")
@@ -442,7 +442,7 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
     put("sliding_rms", _rms(s) if s is not None else None, why)
 
     # -- which steady shape (S-shape branch) the plant took
-    if "mid_offset" in channels.get("/derived", {}):  # per-tick series of a log read in chunks (rodrun.logseries)
+    if "mid_offset" in channels.get("/derived", {}):  # per-tick series of a log read in chunks (rodrun.log.series)
         px, why = windowed("/derived", "mid_offset")
         lengths, why_y = windowed("/derived", "polyline_length")
         py = px
