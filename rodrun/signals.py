@@ -1,4 +1,5 @@
-"""SIGINT/SIGTERM handling of the ``rodrun`` command, installed first thing in :func:`rodrun.cli.main`.
+"""SIGINT/SIGTERM handling of the ``rodrun`` command, installed first thing (``rodrun.__main__.main``,
+before the CLI itself is imported; again, idempotently, in :func:`rodrun.cli.main`).
 
 Light on purpose (standard library only): it is installed before numpy, numba, pydantic or the
 spec are imported, so a signal at *any* moment of a command ends it the same way -- exit code
@@ -14,6 +15,13 @@ Two phases:
   signal is only recorded; the run loop polls :func:`requested` and stops at the next tick, the
   log is finalized, and the command exits 130. A third signal in this phase forces the exit
   (escape hatch for a hung sink), saying that the log may lack its end record.
+  ``deferred(after_start=True)`` (around ``rodrun sim``) is deferred only once
+  :func:`mark_started` was called (by rodrun.runner.StopFlag, before the run directory exists).
+
+Before an immediate exit the registered cleanups run (:func:`on_immediate_exit`: e.g. stopping
+the ``rerun`` process that serves a viewer). When the command returns, :func:`block_at_exit`
+blocks both signals: interpreter shutdown would otherwise restore the default handlers, and a
+late signal would end the process as -2 with no message.
 
 SIGPIPE keeps Python's default (ignored: a closed pipe raises BrokenPipeError, handled at the CLI
 edge) and SIGXFSZ is ignored, so a write over ``ulimit -f`` raises EFBIG naming the file instead
