@@ -292,7 +292,8 @@ def test_large_rod_runs_in_linear_memory(rng):
     for r, terms in ((r_con, [acc.p_ddot, gamma]), (r_mom, [rod.node_mass[:, None] * acc.p_ddot, acc.lam, f]),
                      (r_th, [np.sum(np.abs(t_perp * acc.lam), axis=1), tau])):
         scale = max(np.abs(t).max() for t in terms)
-        assert np.abs(r).max() <= 1e-10 * scale
+        # a backward-stable solve leaves residuals of a few eps of the terms (measured 1e-16..4e-16)
+        assert np.abs(r).max() <= 1e-14 * scale
 
 
 _PEAK_PROBE = r"""
