@@ -114,6 +114,8 @@ class Plan:
     dist_force: np.ndarray  # (nd, 2) N
     noise_per_sample: int  # normal draws per sensor sample
     compiled_reason: str  # "" if the compiled engine applies, else why not
+    open_loop: bool = False  # controller.kind open_loop: u = profile(t_n), no outer loop or linearization
+    profile: Any = None  # the open-loop torque profile (rodrun.profiles, resolved to m actuators)
     lengths: dict = field(default_factory=dict)
     layout: Layout | None = None
     ipar: np.ndarray | None = None
@@ -165,13 +167,14 @@ def prepare(exp) -> Plan:
     per = (2 * k if pn else 0) + (2 * k if vn else 0)
     if out_sensed < 0:
         per += (2 if pn else 0) + (2 if vn else 0)
-    outer = ctrl.outer
+    open_loop = getattr(ctrl, "kind", "task_space") == "open_loop"  # issue 14: u from a torque profile
+    outer = None if open_loop else ctrl.outer
     reasons = []
     if not _kern.ENABLED:
         reasons.append("numba is disabled (RODRUN_NO_JIT) or not installed")
     if exp.sim.method not in METHOD_CODES:
         reasons.append(f"sim.method {exp.sim.method!r} has no compiled step")
-    if type(outer) not in OUTER_CODES:
+    if not open_loop and type(outer) not in OUTER_CODES:
         reasons.append(f"outer loop {type(outer).__name__} has no compiled form")
     plan = Plan(
         exp=exp, n_ticks=res.n_ticks, substeps=res.substeps, Tc=res.control_dt, dt=exp.sim.dt,
@@ -180,35 +183,36 @@ def prepare(exp) -> Plan:
         out_sensed=out_sensed,
         limit=None if res.torque_limit is None else np.asarray(res.torque_limit, float),
         lag=ctrl.actuator_lag, dist_t0=dist_t0, dist_t1=dist_t1, dist_node=dist_node, dist_force=dist_force,
-        noise_per_sample=per, compiled_reason="; ".join(reasons),
+        noise_per_sample=per, compiled_reason="; ".join(reasons), open_loop=open_loop,
+        profile=getattr(res, "torque_profile", None) if open_loop else None,
     )
     plan.lengths = field_lengths(plan.run_info("", ""))
     plan.layout = Layout(plan.lengths)
     if not reasons:
         ip = np.zeros(17, np.int64)
         ip[I_METHOD] = METHOD_CODES[exp.sim.method]
-        ip[I_OUTER] = OUTER_CODES[type(outer)]
+        ip[I_OUTER] = OUTER_CODES[type(outer)] if not open_loop else 0
         ip[I_SMOOTH] = SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0
-        ip[I_CONSISTENT] = ctrl.linearization == "consistent"
+        ip[I_CONSISTENT] = not open_loop and ctrl.linearization == "consistent"
         ip[I_ANGLE] = out_model.with_angle
         ip[I_NODE_M], ip[I_NODE_P] = out_model.node, out_plant.node
         ip[I_OUT_SENSED] = out_sensed
         ip[I_SENS_EVERY], ip[I_LOG_EVERY], ip[I_SUB] = plan.sens_every, plan.log_every, plan.substeps
         ip[I_LAG] = plan.lag is not None
         ip[I_LIMIT] = plan.limit is not None
-        ip[I_OPEN_LOOP] = 0
+        ip[I_OPEN_LOOP] = open_loop
         ip[I_M] = m
         ip[I_NOISE_P], ip[I_NOISE_V] = pn != 0.0, vn != 0.0
         fp = np.zeros(18)
         fp[F_TC], fp[F_DT] = plan.Tc, plan.dt
         fp[F_CM], fp[F_CP] = _GAMMA * plan.Tc, _GAMMA * plan.dt  # ROS2's c = gamma h (integrate._Ros2Step)
-        fp[F_BETA], fp[F_LP], fp[F_LD] = ctrl.beta, exp.observer.Lp, exp.observer.Ld
+        fp[F_BETA], fp[F_LP], fp[F_LD] = getattr(ctrl, "beta", 0.0), exp.observer.Lp, exp.observer.Ld
         fp[F_PN], fp[F_VN] = pn, vn
         fp[F_DECAY] = np.exp(-plan.dt / plan.lag) if plan.lag is not None else 0.0
         fp[F_BOUND] = plan.bound
         if isinstance(outer, PD):
             fp[F_G1], fp[F_G2] = outer.kp, outer.kd
-        else:
+        elif isinstance(outer, SlidingMode):
             fp[F_G1], fp[F_G2], fp[F_G3] = outer.alpha, outer.k, outer.c
         fp[F_PX0], fp[F_PY0] = plant.base[0], plant.base[1]
         fp[F_MX0], fp[F_MY0] = model.base[0], model.base[1]
@@ -273,8 +277,9 @@ class PythonEngine:
         integ, rng, reference = self.integ, self.rng, res.reference
         Tc, dt, sub, m, k = p.Tc, p.dt, p.substeps, p.m, p.k
         out_model, out_plant = p.out_model, p.out_plant
-        consistent = ctrl.linearization == "consistent"
+        consistent = not p.open_loop and ctrl.linearization == "consistent"
         nd = p.dist_t0.shape[0]
+        no_ref = np.full(m, np.nan)  # an open-loop run without a reference logs r (and the error) as NaN
         rows = 0
         lay = p.layout.slices
         for n in range(n0, n1):
@@ -303,14 +308,19 @@ class PythonEngine:
                             st.y_dot_meas = st.y_dot_meas + np.concatenate([sens.velocity_noise * rng.standard_normal(2), pad])
                 y_true = (p_pl[out_plant.node] if not out_model.with_angle
                           else np.append(p_pl[out_plant.node], st.theta[out_plant.node - 1]))
-                r, r_dot, r_ddot = reference.evaluate(t)
-                a, s = outer_loop(ctrl.outer, st.y_meas - r, st.y_dot_meas - r_dot, r_ddot)
+                r, r_dot, r_ddot = reference.evaluate(t) if reference is not None else (no_ref, no_ref, no_ref)
                 ctx = integ.begin(model, st.est, st.est_dot, Tc)
-                if consistent:
-                    ydd0, J = ctx.output_map(out_model)
+                if p.open_loop:  # u from the profile on the tick grid; nothing of the feedback law
+                    u_cmd = np.asarray(p.profile.evaluate(t), float)
+                    a, s, ydd0, J = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, m))
                 else:
-                    ydd0, J = kkt_output_map(KKTFactor(model, st.est), model, st.est, st.est_dot, out_model, None, None)
-                u_cmd = damped_pseudo_inverse(J, a - ydd0, ctrl.beta)
+                    a, s = outer_loop(ctrl.outer, st.y_meas - r, st.y_dot_meas - r_dot, r_ddot)
+                    if consistent:
+                        ydd0, J = ctx.output_map(out_model)
+                    else:
+                        ydd0, J = kkt_output_map(KKTFactor(model, st.est), model, st.est, st.est_dot, out_model,
+                                                 None, None)
+                    u_cmd = damped_pseudo_inverse(J, a - ydd0, ctrl.beta)
                 if p.limit is not None:
                     u_cmd = np.clip(u_cmd, -p.limit, p.limit)
                 p_est = node_positions(model, st.est)
@@ -383,9 +393,16 @@ class CompiledEngine:
     def advance(self, n0: int, n1: int, t_out: np.ndarray, out: np.ndarray) -> Advance:
         p, st = self.plan, self.state
         tn = np.arange(n0, n1) * p.Tc  # the tick grid, t_n = n Tc as the Python engine computes it
-        r, r_dot, r_ddot = p.exp.resolved.reference.evaluate_many(tn)
         ref = np.empty((n1 - n0, 3, p.m))
-        ref[:, 0], ref[:, 1], ref[:, 2] = r, r_dot, r_ddot
+        reference = p.exp.resolved.reference
+        if reference is not None:
+            r, r_dot, r_ddot = reference.evaluate_many(tn)
+            ref[:, 0], ref[:, 1], ref[:, 2] = r, r_dot, r_ddot
+        else:
+            ref[:] = np.nan
+        u_profile = self.u_profile
+        if p.open_loop:
+            u_profile = np.ascontiguousarray(p.profile.sample(tn), dtype=np.float64).reshape(n1 - n0, p.m)
         e = p.sens_every
         n_samples = (n1 + e - 1) // e - (n0 + e - 1) // e
         if p.noise_per_sample:
@@ -398,7 +415,7 @@ class CompiledEngine:
         status[S_STEPS] = st.steps
         advance_ticks(n0, n1, p.ipar, p.fpar, ps.consts, ps.node_mass, ps.gravity_force, ps.act,
                       ms.consts, ms.node_mass, ms.gravity_force, ms.act, p.sensed_plant, p.sensed_model,
-                      self.limit, p.dist_t0, p.dist_t1, p.dist_node, p.dist_force, ref, noise, self.u_profile,
+                      self.limit, p.dist_t0, p.dist_t1, p.dist_node, p.dist_force, ref, noise, u_profile,
                       st.theta, st.theta_dot, st.est, st.est_dot, st.u_applied, st.z_pos, st.z_vel,
                       st.y_meas, st.y_dot_meas, t_out, out, status)
         st.steps = int(status[S_STEPS])

@@ -194,3 +194,32 @@ def test_resolved_spec_round_trip_runs_compiled():
     again = experiment_from_yaml(dump_resolved(exp))
     a, b = simulate(exp), simulate(again)
     assert np.array_equal(a.channels["/plant"]["theta"], b.channels["/plant"]["theta"])
+
+
+def _has_open_loop() -> bool:
+    from rodrun import experiment
+
+    return any(getattr(c, "model_fields", {}).get("kind") is not None and
+               c.model_fields["kind"].default == "open_loop" for c in getattr(experiment, "CONTROLLERS", ()))
+
+
+@pytest.mark.skipif(not _has_open_loop(), reason="the schema has no controller.kind open_loop yet (issue 14)")
+def test_open_loop_tick_equals_python_engine():
+    """u from the torque profile on the tick grid, the observer still running, nothing of the feedback law."""
+    exp = load_spec(BASE, ["controller.kind=open_loop", "reference=null", "sensors.position_noise=1e-4",
+                           "controller.torque={kind: chirp, f0: 1.0, f1: 30.0, duration: 2.0, "
+                           "amplitude: [0.03, 0.0], method: linear}", "sim.duration=0.03"])
+    a, b = simulate(exp, engine="compiled"), simulate(exp, engine="python")
+    assert a.end.status == b.end.status == "completed"
+    t = a.channels["/control"]["t"]
+    np.testing.assert_array_equal(a.channels["/control"]["u"], exp.resolved.torque_profile.sample(t))
+    for ch in ("/plant", "/estimate", "/sensors", "/output"):
+        for f in CHANNELS[ch]:
+            if ch == "/output" and f == "error":
+                assert np.all(np.isnan(a.channels[ch][f]))  # no reference: r and the error are NaN
+                continue
+            y = b.channels[ch][f]
+            assert np.max(np.abs(a.channels[ch][f] - y)) <= 1e-9 * np.max(np.abs(y)), (ch, f)
+    assert not np.any(a.channels["/control"]["J"]) and not np.any(a.channels["/control"]["a"])
+    # the observer ran: it moved from its own initial arc toward the sensed plant
+    assert not np.array_equal(a.channels["/estimate"]["theta"][0], a.channels["/estimate"]["theta"][-1])
