@@ -100,7 +100,8 @@ class RodParams:
 
     EI: N m^2, BI: N m^2 s (Kelvin-Voigt damping, eq. 3), rhoA: kg/m, rhoI: kg m,
     L: m, N: links. base: clamped pose (x m, y m, theta_0 rad). actuators:
-    1-based link numbers receiving the point moments u (matrix B of eq. 11).
+    1-based link numbers receiving the point moments u (matrix B of eq. 11); None (the default)
+    = the paper's placement for any N: the tip link and the mid link (link round(N/2), ties up).
     gravity: in-plane acceleration (m/s^2).
     """
 
@@ -111,7 +112,7 @@ class RodParams:
     L: float = 0.275
     N: int = 20
     base: tuple[float, float, float] = (0.0, 0.0, np.pi / 2)
-    actuators: tuple[int, ...] = (20, 10)
+    actuators: tuple[int, ...] | None = None
     gravity: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
@@ -132,7 +133,8 @@ class RodParams:
         if len(g) != 2 or not all(np.isfinite(g)):
             raise ParameterError(f"gravity must be an in-plane vector (gx, gy), got {self.gravity!r}")
         set_("gravity", g)
-        acts = tuple(self.actuators)
+        acts = tuple(self.actuators) if self.actuators is not None else (
+            (self.N, (self.N + 1) // 2) if self.N > 1 else (1,))
         if len(acts) < 1:
             raise ParameterError("actuators must name at least one link, got []")
         for a in acts:
