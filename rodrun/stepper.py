@@ -389,6 +389,8 @@ class CompiledEngine:
         self.status = np.zeros(5, np.int64)
         self.limit = plan.limit if plan.limit is not None else np.empty(0)
         self.u_profile = np.empty((0, plan.m))
+        # an empty call: loads (or compiles) the machine code now, before the run's clock starts
+        self.advance(0, 0, np.empty(1), np.empty((1, plan.layout.width)))
 
     def advance(self, n0: int, n1: int, t_out: np.ndarray, out: np.ndarray) -> Advance:
         p, st = self.plan, self.state
