@@ -284,14 +284,10 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
     from .yamlio import MAX_SPEC_BYTES, parse_yaml
 
     source = Path(path)
-    if text is None:
-        try:
-            if source.is_file() and source.stat().st_size > MAX_SPEC_BYTES:
-                raise SweepError(f"sweep {source}: {source.stat().st_size} bytes is over the "
-                                 f"{MAX_SPEC_BYTES >> 20} MiB limit of a sweep file")
-            text = source.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise SweepError(f"cannot read sweep {source}: {getattr(err, 'strerror', None) or err}") from None
+    if text is None:  # regular files only (a FIFO or device is refused, never read), size-capped
+        from .safeio import read_user_text
+
+        text = read_user_text(source, "sweep", SweepError, max_bytes=MAX_SPEC_BYTES)
     try:  # the spec's YAML limits (aliases, size), duplicate keys refused, YAML 1.2 floats (1e-4 is a number)
         data = parse_yaml(text, f"sweep {source}")
     except SpecError as err:
