@@ -293,7 +293,8 @@ def test_baselines_and_logs_are_read_as_regular_files_only(tmp_path, fifo):
     assert "hunter2" not in str(err.value)
 
     for args in (["info", fifo], ["plot", fifo], ["replay", fifo, "--save", tmp_path / "x.rrd"],
-                 ["check", fifo, "--baseline", ROOT / "baselines" / "circle.json"], ["sim", fifo]):
+                 ["check", fifo, "--baseline", ROOT / "baselines" / "circle.json"], ["sim", fifo],
+                 ["sweep", fifo]):
         res = invoke(*args)
         assert res.exit_code == 2, (args, res.stderr)
         one_line(res.stderr, str(fifo))
