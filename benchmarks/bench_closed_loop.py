@@ -59,13 +59,13 @@ def _timed_run(exp, log_dir=None, engine="auto"):
     sinks = []
     if log_dir is not None:
         sinks = [McapSink(log_dir / "run.mcap")]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(exp, sinks, record=False, engine=engine)
     for s in sinks:
         s.close()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0  # cpu: all threads (the log writer's too)
     assert res.end.status == "completed", res.end
-    return res.end.sim_time / wall, wall
+    return res.end.sim_time / wall, wall, res.end.sim_time / cpu
 
 
 def _child(cmd, env=None):
@@ -102,15 +102,18 @@ def speed(repeats: int) -> None:
     simulate(load_spec("configs/circle.yaml", ["sim.duration=0.001", "model.N=80"]), record=False)
     res = {k: [] for k in ("nolog", "log", "n80", "python")}
     for r in range(repeats):
-        res["nolog"].append(_timed_run(circle)[0])
-        res["log"].append(_timed_run(circle, tmp / f"log{r}")[0])
-        res["n80"].append(_timed_run(n80, tmp / f"n80_{r}")[0])
-        res["python"].append(_timed_run(short, engine="python")[0])
-    print("closed loop, paper circle (control every 1e-4 s step, consistent, ros2, observer)")
-    print(f"  N=20 compiled, no log     RTF {_spread(res['nolog'])}   (target >= 10)")
-    print(f"  N=20 compiled, full MCAP  RTF {_spread(res['log'])}   (target >= 5)")
-    print(f"  N=80 compiled, full MCAP  RTF {_spread(res['n80'])}   (target >= 1)")
-    print(f"  N=20 per-tick Python path RTF {_spread(res['python'])}   (baseline, same run; 0.2 s)")
+        res["nolog"].append(_timed_run(circle))
+        res["log"].append(_timed_run(circle, tmp / f"log{r}"))
+        res["n80"].append(_timed_run(n80, tmp / f"n80_{r}"))
+        res["python"].append(_timed_run(short, engine="python"))
+    print("closed loop, paper circle (control every 1e-4 s step, consistent, ros2, observer);")
+    print("real-time factor by the wall clock and by the process CPU clock (all threads)")
+    for key, label, target in (("nolog", "N=20 compiled, no log    ", ">= 10"), ("log", "N=20 compiled, full MCAP ", ">= 5"),
+                               ("n80", "N=80 compiled, full MCAP ", ">= 1"),
+                               ("python", "N=20 per-tick Python path", "baseline, same run, 0.2 s")):
+        print(f"  {label} wall {_spread([x[0] for x in res[key]])}  cpu {_spread([x[2] for x in res[key]])}"
+              f"  ({target})")
+    res = {k: [x[0] for x in v] for k, v in res.items()}
     # per-tick budget (N = 20), us per control tick
     ticks = circle.resolved.n_ticks
     wall_loop = 2.0 / max(res["nolog"])
@@ -165,6 +168,30 @@ def speed(repeats: int) -> None:
     print(f"first-ever run (empty NUMBA_CACHE_DIR): {cold:.1f} s, i.e. compile ~{cold - min(warm):.1f} s")
 
 
+def profile_headline() -> None:
+    """pyinstrument's top frames of the paper circle: per-tick Python path (before) vs compiled (after)."""
+    from pyinstrument import Profiler
+
+    from rodrun.log import McapSink
+    from rodrun.spec import load_spec
+    import tempfile
+    from pathlib import Path
+
+    tmp = Path(tempfile.mkdtemp())
+    for label, engine, dur in (("before: per-tick Python path", "python", 0.2), ("after: compiled stepper", "auto", 2.0)):
+        exp = load_spec("configs/circle.yaml", [f"sim.duration={dur}"])
+        simulate(load_spec("configs/circle.yaml", ["sim.duration=0.001"]), engine=engine, record=False)
+        prof = Profiler(interval=0.001)
+        sink = McapSink(tmp / f"{engine}.mcap")
+        prof.start()
+        simulate(exp, [sink], record=False, engine=engine)
+        sink.close()
+        prof.stop()
+        print(f"--- {label} ({dur} s of the circle with the full MCAP log)")
+        text = prof.output_text(unicode=False, color=False, show_all=False)
+        print("\n".join(line for line in text.splitlines()[:40] if line.strip()))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # rates must give a whole number of plant steps (dt = 1e-4 s): 10 kHz / k
@@ -173,7 +200,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--speed", action="store_true", help="issue 11 speed figures only")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--profile", action="store_true", help="pyinstrument headline, per-tick path vs compiled")
     args = ap.parse_args()
+    if args.profile:
+        profile_headline()
+        return
     if args.speed:
         speed(args.repeats)
         return

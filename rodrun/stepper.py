@@ -386,6 +386,7 @@ class CompiledEngine:
         self.rng = np.random.default_rng(plan.exp.seed)
         res = plan.exp.resolved
         self.plant_st, self.model_st = res.plant.structure, res.model.structure
+        self.reference = res.reference
         self.status = np.zeros(5, np.int64)
         self.limit = plan.limit if plan.limit is not None else np.empty(0)
         self.u_profile = np.empty((0, plan.m))
@@ -396,7 +397,7 @@ class CompiledEngine:
         p, st = self.plan, self.state
         tn = np.arange(n0, n1) * p.Tc  # the tick grid, t_n = n Tc as the Python engine computes it
         ref = np.empty((n1 - n0, 3, p.m))
-        reference = p.exp.resolved.reference
+        reference = self.reference
         if reference is not None:
             r, r_dot, r_ddot = reference.evaluate_many(tn)
             ref[:, 0], ref[:, 1], ref[:, 2] = r, r_dot, r_ddot

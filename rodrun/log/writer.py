@@ -393,7 +393,7 @@ class _ChunkedWriter:
                 pieces[1].append(np.asarray(off, dtype=np.int64).reshape(-1) + base)
             base += len(data)
             t0, t1 = min(t0, s0), max(t1, s1)
-        records = segments[0][0] if len(segments) == 1 else b"".join(seg[0] for seg in segments)
+        parts = [seg[0] for seg in segments]  # joined into the chunk's records by _write_chunk
         index_parts, index_offsets, counts, pos = [], {}, {}, 0
         for cid in sorted(index):
             ns_pieces, off_pieces = index[cid]
@@ -407,7 +407,7 @@ class _ChunkedWriter:
             rec = _INDEX_HEADER.pack(0x07, 6 + len(raw), cid, len(raw)) + raw
             index_parts.append(rec)
             pos += len(rec)
-        job = (records, t0, t1, b"".join(index_parts), index_offsets, counts, pos)
+        job = (parts, t0, t1, b"".join(index_parts), index_offsets, counts, pos)
         if self._pool is None:
             self._write_chunk(*job)
             return
@@ -437,8 +437,9 @@ class _ChunkedWriter:
                 self._pool.shutdown(wait=True)
                 self._pool = None
 
-    def _write_chunk(self, records, t0, t1, index_bytes, index_offsets, counts, pos) -> None:
-        """Compress one chunk's records and write the chunk record and its message indexes."""
+    def _write_chunk(self, parts, t0, t1, index_bytes, index_offsets, counts, pos) -> None:
+        """Join and compress one chunk's records; write the chunk record and its message indexes."""
+        records = parts[0] if len(parts) == 1 else b"".join(parts)
         compressed = self._compress(records) if self._compress is not None else records
         compression = (self._compression if self._compress is not None else "").encode()
         n = len(records)
