@@ -468,6 +468,17 @@ def test_file_size_limit_names_the_file_and_finalizes_the_log(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())  # small: written despite the limit on the log
     assert metrics["status"] == "interrupted" and "metrics.json holds the metrics of that part" in line
 
+    # a limit below the first chunk: what is left to finalize is the header, schemas and the spec
+    tiny = 64 << 10
+    proc = subprocess.run([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--set", "sim.duration=0.3",
+                           "--out", str(tmp_path / "tiny"), "-q"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300, env=ENV, preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (tiny, tiny)))
+    assert proc.returncode == 1
+    one_line(proc.stderr, str(tmp_path / "tiny" / "run.mcap"), "File too large", "up to t = 0 s")
+    run = read_run(tmp_path / "tiny" / "run.mcap")
+    assert run.end.status == "interrupted" and len(run.channels["/plant"]["t"]) == 0
+    assert run.spec_yaml == (tmp_path / "tiny" / "spec.resolved.yaml").read_text()
+
 
 # ------------------------------------------------------------------ small ones
 def test_closed_stdout_is_a_quiet_end(tmp_path):
