@@ -78,6 +78,8 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
     except BrokenPipeError:
         raise
     except MemoryError:
+        if os.environ.get("RODRUN_DEBUG"):
+            raise
         raise _fail("error", "out of memory (RODRUN_DEBUG=1 shows where)", 1) from None
     except OSError as err:
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
