@@ -386,13 +386,27 @@ def test_run_dir_claims_are_atomic(tmp_path):
 
 
 # ---------------------------------------------------------------------- signals
+def wait_for_handlers(proc: subprocess.Popen, timeout: float = 30) -> None:
+    """Until rodrun's handlers are installed: SIGTERM caught (SigCgt in /proc/PID/status; Python
+    itself catches only SIGINT), so a signal sent now tests rodrun, not the interpreter's start-up."""
+    deadline = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        status = Path(f"/proc/{proc.pid}/status").read_text()
+        caught = int(next(l for l in status.splitlines() if l.startswith("SigCgt:")).split()[1], 16)
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.002)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_at_any_moment_exits_130_with_one_line(tmp_path, signum):
     """Signals from start-up (imports, spec validation) through the run and its finalization."""
     outcomes = []
-    for k, delay in enumerate((0.3, 0.6, 0.9, 1.2, 1.6, 2.0, 2.6, 3.2)):
+    for k, delay in enumerate((0.0, 0.2, 0.5, 0.8, 1.1, 1.5, 2.0, 2.6)):  # s after the handlers are installed
         out = tmp_path / f"run{k}"
         proc = popen("sim", CIRCLE, "--set", "sim.duration=0.5", "--out", out, "-q", cwd=tmp_path)
+        wait_for_handlers(proc)
         time.sleep(delay)
         proc.send_signal(signum)
         stdout, stderr = proc.communicate(timeout=120)
@@ -415,8 +429,9 @@ def test_a_signal_at_any_moment_exits_130_with_one_line(tmp_path, signum):
 
 
 def test_a_signal_during_startup_imports_of_other_commands(tmp_path):
-    for delay in (0.15, 0.3, 0.5):
+    for delay in (0.0, 0.05, 0.15, 0.3):
         proc = popen("modes", CIRCLE, cwd=tmp_path)
+        wait_for_handlers(proc)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
