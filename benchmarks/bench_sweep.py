@@ -4,13 +4,16 @@
 
 The sweep: configs/circle.yaml with plant.scale.stiffness over `points` values in 0.8..1.2,
 sim.duration = `duration` s (each point is a normal run with its run.mcap, unless --no-logs).
-Executors, each timed on the same sweep in the same process, `repeats` times (min-max printed):
+Each executor is one `rodrun sweep` command in a fresh process, timed from start to exit (as a
+user runs it: start-up, validation, the points, the summary), on the same sweep, `repeats`
+times, executors interleaved:
 
-  serial        rodrun.sweep.run_sweep(workers=1): in-process (the baseline)
-  pool x2       workers=2: two forkserver processes (their start-up and numba cache load included)
-  dask x2       scheduler=<LocalCluster(processes=True, n_workers=2, threads_per_worker=1) on 127.0.0.1>
-                (the cluster is started once, before timing; each timed sweep includes shipping the
-                tasks and the results back; the workers' first sweep includes their numba cache load)
+  serial        rodrun sweep FILE -j 1: in-process (the baseline)
+  pool x2       -j 2: two local worker processes (forked; their start-up included)
+  dask x2       --scheduler <LocalCluster(processes=True, n_workers=2, threads_per_worker=1) on 127.0.0.1>
+                (the cluster is started once, before timing; each timed sweep includes connecting,
+                shipping the tasks and the results back; the workers' first sweep includes their
+                numba cache load)
 
 Speed-up = serial wall time / executor wall time (medians over repeats); parallel
 efficiency = speed-up / 2. "CPU s/point" is the median CPU time of the thread that ran a point
@@ -25,6 +28,7 @@ import argparse
 import os
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 
 import yaml  # noqa: E402
 
-from rodrun.sweep import TIMING_COLUMNS, load_sweep, read_summary, run_sweep  # noqa: E402
+from rodrun.sweep import TIMING_COLUMNS, read_summary  # noqa: E402
 
 
 def sweep_file(tmp: Path, points: int, duration: float) -> Path:
@@ -55,13 +59,16 @@ def sweep_file(tmp: Path, points: int, duration: float) -> Path:
     return path
 
 
-def timed(label: str, path: Path, tmp: Path, k: int, **kwargs) -> tuple[float, list[dict]]:
+def timed(label: str, path: Path, tmp: Path, k: int, args: list[str]) -> tuple[float, list[dict], float]:
+    """Wall time of one `rodrun sweep` command (a fresh process, as a user runs it), its rows, CPU s per point."""
     out = tmp / f"{label.replace(' ', '_')}-{k}"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     t0 = time.perf_counter()
-    outcome = run_sweep(load_sweep(path), out, **kwargs)
+    proc = subprocess.run([sys.executable, "-m", "rodrun", "sweep", str(path), "--out", str(out), "-q", *args],
+                          capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
-    if outcome.exit_code != 0:
-        raise SystemExit(f"{label}: sweep ended with exit code {outcome.exit_code}: {outcome.counts()}")
+    if proc.returncode != 0:
+        raise SystemExit(f"{label}: rodrun sweep exited {proc.returncode}: {proc.stderr.strip()}")
     summary = read_summary(out)
     rows = [{c: v for c, v in r.items() if c not in TIMING_COLUMNS} for r in summary]
     shutil.rmtree(out)
@@ -85,20 +92,20 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep-"))
     try:
         path = sweep_file(tmp, args.points, args.duration)
-        run_sim(load_spec(ROOT / "configs" / "circle.yaml", ["sim.duration=0.01"]), out=tmp / "warm")  # numba cache
+        run_sim(load_spec(ROOT / "configs" / "circle.yaml", ["sim.duration=0.01"]), out=tmp / "warm")  # numba cache on disk
         t0 = time.perf_counter()
         cluster = LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
                                dashboard_address=None)
         cluster_start = time.perf_counter() - t0
         logs = not args.no_logs
-        executors = [("serial", dict(workers=1)), ("pool x2", dict(workers=2)),
-                     ("dask x2", dict(scheduler=cluster.scheduler_address))]
+        executors = [("serial", ["-j", "1"]), ("pool x2", ["-j", "2"]),
+                     ("dask x2", ["--scheduler", cluster.scheduler_address])]
         walls: dict[str, list[float]] = {name: [] for name, _ in executors}
         cpus: dict[str, list[float]] = {name: [] for name, _ in executors}
         reference = None
         for k in range(args.repeats):
             for name, kw in executors:
-                wall, rows, cpu = timed(name, path, tmp, k, logs=logs, **kw)
+                wall, rows, cpu = timed(name, path, tmp, k, [*kw, *([] if logs else ["--no-logs"])])
                 walls[name].append(wall)
                 cpus[name].append(cpu)
                 if reference is None:

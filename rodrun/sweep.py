@@ -32,9 +32,9 @@ into its own run directory ``DIR/<index>-<label>/``. The sweep directory ``DIR``
 Statuses: ``completed`` and ``diverged`` (results; skipped by ``--resume``), ``error`` (the point
 raised; message says what), ``interrupted`` (stopped by Ctrl-C; both re-run on resume).
 
-Executors: in-process (``workers=1``), a local process pool (forkserver processes; SIGINT in
-the workers is ignored between runs and the stop request reaches a running point through
-shared memory), or a Dask distributed cluster (``distributed.Client(address)``; a
+Executors: in-process (``workers=1``), a local process pool (forked from this process when it
+runs a single thread, else from a forkserver; SIGINT in the workers is ignored and the stop
+request reaches a running point through shared memory), or a Dask distributed cluster (``distributed.Client(address)``; a
 ``distributed.Event`` carries the stop request). Only small results travel back; the MCAP
 files are written by whoever runs the point, so a Dask cluster needs ``DIR`` on a filesystem
 shared with every worker (or ``logs=False``: only ``spec.resolved.yaml`` and ``metrics.json``).
@@ -53,6 +53,7 @@ import re
 import shutil
 import signal
 import socket
+import sys
 import time
 import uuid
 from dataclasses import dataclass, replace
@@ -515,6 +516,13 @@ def _init_pool_worker(flag) -> None:
     global _WORKER_STOP
     _WORKER_STOP = flag
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the parent, which decides
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's (forked) deferred handler
+    try:  # a forked worker is not the `rodrun` command: its stop request comes through `flag` only
+        from . import signals
+
+        signals.consume()
+    except (ImportError, AttributeError):  # pragma: no cover
+        pass
 
 
 def _pool_stop() -> bool:
@@ -591,34 +599,57 @@ def _run_inprocess(tasks: Sequence[PointTask], on_result: Callable[[dict], None]
 
 
 def warm_up() -> None:
-    """Load the compiled kernels with a 10-step run in memory (no files): the forkserver calls it.
+    """Load the compiled kernels and everything a point uses with a 10-step run in a scratch directory.
 
     Only an optimization (measured: a worker's first point 1.2-1.5 s -> 0.2 s under load 6):
     any failure here is left to show in the points themselves.
     """
-    try:
-        from .sim import simulate
+    import tempfile
+
+    try:  # the whole path of a point: spec, simulate, the MCAP writer, metrics (in a scratch directory)
+        from .runner import run_sim
         from .spec import load_spec
 
-        simulate(load_spec(None, ["sim.duration=0.001"]))
+        with tempfile.TemporaryDirectory(prefix="rodrun-warm-") as scratch:
+            run_sim(load_spec(None, ["sim.duration=0.001", "metrics.window=[0.0, null]"]), out=Path(scratch) / "run",
+                    stop=lambda: False)
     except Exception:  # noqa: BLE001 - an exception here would take the forkserver down with it
         pass
 
 
-def _run_pool(tasks: Sequence[PointTask], on_result: Callable[[dict], None], stopping: _Interrupt,
-              workers: int) -> None:
+def _pool_context():
+    """How the local workers are started: ``(multiprocessing context, name)``.
+
+    * ``fork`` (Linux, and this process runs a single thread, as ``rodrun sweep`` does before its
+      progress bar starts): the workers are copies of this process, with rodrun imported and the
+      kernels loaded by :func:`warm_up` first, so they start in milliseconds;
+    * ``forkserver`` otherwise (a process with other threads, e.g. a notebook or a Dask client, must
+      not fork): a fresh server process imports rodrun and loads the kernels once
+      (``rodrun._sweep_warmup``) and the workers are forked from it (~1.5-3 s to start).
+    """
     import multiprocessing as mp
+    import threading
+
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        warm_up()
+        return mp.get_context("fork"), "fork"
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["rodrun.sweep", "rodrun.runner", "rodrun.sim", "rodrun.log", "rodrun._sweep_warmup"])
+    return ctx, "forkserver"
+
+
+def _run_pool(tasks: Sequence[PointTask], on_result: Callable[[dict], None], stopping: _Interrupt,
+              workers: int, started: Callable[[], None]) -> None:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # one BLAS thread per worker: the workers are the parallelism
-    ctx = mp.get_context("forkserver")
-    # imported once in the forkserver, then inherited by every worker forked from it (warm kernels)
-    ctx.set_forkserver_preload(["rodrun.sweep", "rodrun.runner", "rodrun.sim", "rodrun.log", "rodrun._sweep_warmup"])
+    ctx, _ = _pool_context()
     flag = ctx.RawValue("b", 0)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(flag,))
     try:
         pending = {pool.submit(_run_point_pool, t.remote()): t for t in tasks}
+        started()  # the workers exist now (a fork context starts them all at the first submit)
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -881,8 +912,10 @@ def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, di
         todo.append(PointTask(p.index, p.label, dump_resolved(spec), str(run_dir), logs, spec))
     n_workers = 1 if scheduler else min(workers or _cpu_count(), max(1, len(todo)))
     executor = f"dask {scheduler}" if scheduler else "in-process" if n_workers == 1 else f"{n_workers} local processes"
-    if on_start is not None:
-        on_start(len(sweep.points), len(done))
+
+    def started() -> None:
+        if on_start is not None:
+            on_start(len(sweep.points), len(done))
 
     journal = open(out_dir / "results.jsonl", "a", encoding="utf-8")
     last_write = [time.monotonic()]
@@ -911,13 +944,15 @@ def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, di
     interrupted = False
     try:
         if not todo:
-            pass
+            started()
         elif scheduler:
+            started()
             _run_dask(todo, record, stopping, client)
         elif n_workers == 1:
+            started()
             _run_inprocess(todo, record, stopping)
-        else:
-            _run_pool(todo, record, stopping, n_workers)
+        else:  # the progress bar (a thread) starts once the workers exist: they may be forked
+            _run_pool(todo, record, stopping, n_workers, started)
     except KeyboardInterrupt:  # a second signal (library use): the summary below still holds what finished
         interrupted = True
     finally:

@@ -191,7 +191,17 @@ def test_serial_sweep_matches_an_independent_run_of_each_point(serial, tmp_path)
     assert (outcome.out_dir / "sweep.yaml").read_text() == Path(outcome.sweep.source).read_text()
 
 
-def test_local_pool_gives_the_same_summary(serial, small_sweep, tmp_path):
+@pytest.mark.parametrize("start", ["fork", "forkserver"])
+def test_local_pool_gives_the_same_summary(serial, small_sweep, tmp_path, monkeypatch, start):
+    import threading
+
+    from rodrun.sweep import _pool_context
+
+    if start == "forkserver":  # what a process with other threads (a notebook, a Dask client) uses
+        monkeypatch.setattr(threading, "active_count", lambda: 2)
+    elif threading.active_count() > 1 or not sys.platform.startswith("linux"):
+        pytest.skip("fork is used only by a single-threaded process on Linux")
+    assert _pool_context()[1] == start
     out = tmp_path / "pool"
     outcome = run_sweep(load_sweep(small_sweep), out, workers=2)
     assert outcome.executor == "2 local processes" and outcome.exit_code == 0
