@@ -58,7 +58,10 @@ from .schema import (
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31 bytes = 9 record framing + 22
 _INDEX_HEADER = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, records length
-_ZSTD_LEVEL = 1  # ~2.3x faster than zstd's default level 3 on rod data, files ~1 % larger
+# zstd fast mode -3: measured on the paper circle 6.5 us CPU per tick for the whole block writer vs 11.1 at
+# level 1 (files 7.97 vs 7.49 MiB per 0.5 s, +6 %; level 3 is ~2.3x slower than level 1): logging must stay
+# well under the loop's ~13 us per tick (benchmarks/bench_logging.py)
+_ZSTD_LEVEL = -3
 #: simulated time per chunk at most (McapSink.write_block): a killed run keeps all but the open chunk
 CHUNK_SECONDS = 0.1
 _CHUNK_NS = round(CHUNK_SECONDS * 1e9)
