@@ -218,19 +218,30 @@ def _available_memory() -> int | None:
     return None
 
 
-def check_resources(experiment: Any, run_dir: Path, *, log: bool = True) -> None:
+#: bytes per logged tick a run keeps when it does not record its samples (record=False): the metric
+#: series of rodrun.log.series (t, error, u, s and three derived values, float64, m = 2) -- the memory
+#: check counts these then, the disk check the whole log
+SERIES_BYTES_PER_TICK = 8 * 10
+
+
+def check_resources(experiment: Any, run_dir: Path, *, log: bool = True, record: bool = True) -> None:
     """Refuse (SpecError, exit 2, naming sim.duration) a run whose samples cannot fit in memory or
-    whose log cannot fit on the disk of ``run_dir`` -- before anything is allocated or written."""
+    whose log cannot fit on the disk of ``run_dir`` -- before anything is allocated or written.
+    record False: only the metric series stay in memory (``rodrun sim``)."""
     ticks, per_tick = estimate_run_bytes(experiment)
-    raw = ticks * per_tick
-    what = (f"sim.duration = {experiment.sim.duration!r} s: {ticks} logged ticks x {per_tick} B "
-            f"= {_human(raw)} of samples")
+    kept = per_tick if record else SERIES_BYTES_PER_TICK
+    raw = ticks * kept
+    what = (f"sim.duration = {experiment.sim.duration!r} s: {ticks} logged ticks x {kept} B "
+            f"= {_human(raw)} of {'samples' if record else 'metric series'}")
     memory = _available_memory()
     if memory is not None and raw > memory:
         raise SpecError(f"{what}, more than the {_human(memory)} of available memory "
                         "(shorten sim.duration or raise log.every)")
     if not log:
         return
+    raw = ticks * per_tick
+    what = (f"sim.duration = {experiment.sim.duration!r} s: {ticks} logged ticks x {per_tick} B "
+            f"= {_human(raw)} of samples")
     anchor = next((p for p in (run_dir, *run_dir.parents) if p.exists()), Path("."))
     try:
         free = shutil.disk_usage(anchor).free
@@ -436,7 +447,7 @@ def run_sim(
     experiment = spec  # validated and resolved when loaded
     spec_yaml = dump_resolved(spec)
     run_dir = check_out_dir(out, force) if out is not None else default_run_dir(spec.name, runs_root)
-    check_resources(experiment, run_dir, log=log)
+    check_resources(experiment, run_dir, log=log, record=record)
 
     mcap = McapSink(run_dir / "run.mcap") if log else None
 
