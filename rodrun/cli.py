@@ -140,7 +140,7 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
     from . import signals
 
     with signals.deferred(after_start=True):  # once the run started, up to the printed summary: recorded, never fatal
-        outcome = run_sim(spec, out=out, force=force, progress=progress, extra_sinks=sinks)
+        outcome = run_sim(spec, out=out, force=force, progress=progress, extra_sinks=sinks, record=False)
         print(outcome.run_dir)
         if not quiet:
             width = max(len(k) for k, _ in summary_rows(outcome))
