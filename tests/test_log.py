@@ -649,3 +649,34 @@ def test_wrong_field_length_names_field_and_keeps_nothing(tmp_path):
     np.testing.assert_array_equal(run.channels["/estimate"]["t"], [t[0], t[1], t[1]])
     np.testing.assert_array_equal(run.channels["/estimate"]["theta_dot"], chans["/estimate"]["theta_dot"][[0, 1, 1]])
     np.testing.assert_array_equal(run.channels["/plant"]["x"], [chans["/plant"]["x"][0], nodes[:, 0], chans["/plant"]["x"][1]])
+
+
+def test_block_log_of_a_killed_run_keeps_every_completed_chunk(tmp_path):
+    """Issue 13: chunks hold <= 0.1 s of simulated time and reach the file when written, so a run
+    killed before close() keeps every tick of the chunks before the open one."""
+    import numpy as np
+
+    from rodrun.channels import layout
+    from rodrun.log import CHUNK_SECONDS
+
+    info = make_info()
+    lay = layout(info)
+    dt = 1e-3
+    t = np.arange(350) * dt  # 0 .. 0.349 s
+    data = np.random.default_rng(1).standard_normal((t.size, lay.width))
+    for threaded in (False, True):
+        path = tmp_path / f"killed{threaded}.mcap"
+        sink = McapSink(path, threaded=threaded)
+        sink.start(info)
+        for i in range(0, t.size, 25):  # blocks that straddle the chunk boundaries
+            sink.write_block(t[i : i + 25], data[i : i + 25])
+        sink._writer.drain()  # the writer thread's chunk in flight reaches the file (ms after the write)
+        run = read_run(path, allow_truncated=True)  # no close(): as if SIGKILLed here
+        kept = run.channels["/plant"]["t"]
+        assert run.truncated
+        np.testing.assert_array_equal(kept, t[t < 3 * CHUNK_SECONDS - 1e-12])  # the open chunk (0.3 .. 0.349) is lost
+        lay_view = lay.view(data[: kept.size])
+        for ch in lay.slices:
+            for f, v in lay_view[ch].items():
+                np.testing.assert_array_equal(run.channels[ch][f], v)
+        sink.close()
