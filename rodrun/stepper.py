@@ -481,15 +481,15 @@ def _pinv(J, res, beta, u):
         u[0] = (a22 * b[0] - a12 * b[1]) / det
         u[1] = (a11 * b[1] - a21 * b[0]) / det
         return
-    for i in range(m):
+    for i in range(m):  # numpy's (BLAS) accumulation: J0i J0j, then fused multiply-adds
         for j in range(m):
-            acc = 0.0
-            for r in range(J.shape[0]):
-                acc += J[r, i] * J[r, j]
+            acc = J[0, i] * J[0, j]
+            for r in range(1, J.shape[0]):
+                acc = _fma(J[r, i], J[r, j], acc)
             A[i, j] = acc
-        acc = 0.0
-        for r in range(J.shape[0]):
-            acc += J[r, i] * res[r]
+        acc = J[0, i] * res[0]
+        for r in range(1, J.shape[0]):
+            acc = _fma(J[r, i], res[r], acc)
         b[i] = acc
     for i in range(m):
         A[i, i] += beta

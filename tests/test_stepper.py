@@ -4,7 +4,8 @@ The Python engine goes through the library's components one call at a time (inte
 contexts, rodrun.control laws, scipy's erf); the compiled engine is a separate implementation
 of the same tick in numba. They agree to round-off: the tolerance 1e-9 relative (of each
 field's largest magnitude) over 200 ticks is the issue's accuracy target; measured
-differences are ~1e-12 (libm's erf vs scipy's, BLAS vs loop summation order).
+differences are 0 to ~1e-12 (libm's erf vs scipy's; J^T J is formed with numpy's fused
+multiply-adds, else a chattering loop amplifies one ulp to 1e-5 within 200 ticks).
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ CASES = {
                                     "controller.rate_hz=5000.0", "controller.torque_limit=0.02",
                                     "controller.actuator_lag=0.002",
                                     "disturbances=[{node: tip, force: [0.0, 0.1], t_start: 0.0, t_end: 0.01}]"],
+    # tip pose (m = 3: the general damped pseudo-inverse, a linear solve), PD and sliding mode
+    "tip_pose": ["controller.output=tip_pose", "model.actuators=[tip, 0.75, mid]", "reference.angle=1.2"],
+    "tip_pose_pd_noise": ["controller.output=tip_pose", "model.actuators=[tip, 0.75, mid]", "reference.angle=1.5",
+                          "controller.outer.kind=pd", "sensors.position_noise=1e-4", "reference.ramp_in=0.01"],
     # the output node not sensed: its reading gets its own noise draws
     "unsensed_output_noise": ["observer.sensed_nodes=[mid]", "sensors.position_noise=1e-4",
                               "sensors.velocity_noise=5e-3", "log.every=3"],
