@@ -179,10 +179,13 @@ def test_divergence_stops_cleanly():
 
 
 def test_stop_callable_interrupts():
+    """stop() is polled between blocks of ticks (rodrun.sim.BLOCK_SECONDS of simulated time each)."""
+    from rodrun import sim
+
     calls = iter(range(10**9))
-    res = simulate(paper_experiment("circle", duration=0.5), stop=lambda: next(calls) >= 50)
+    res = simulate(paper_experiment("circle", duration=0.5), stop=lambda: next(calls) >= 3, record=True)
     assert res.end.status == "interrupted"
-    assert len(res.channels["/plant"]["t"]) == 50
+    assert len(res.channels["/plant"]["t"]) == 3 * round(sim.BLOCK_SECONDS / 1e-4)
 
 
 @pytest.mark.parametrize(
