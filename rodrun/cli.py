@@ -310,7 +310,7 @@ def replay(
 def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tuple[dict, str]:
     """(metrics, source) of a run log (recomputed from the MCAP), a run directory, a run's
     metrics.json (taken as written), or of a fresh run of a spec."""
-    from .metrics import metrics_from_run
+    from .metrics import metrics_from_log
 
     is_run = target.suffix in (".mcap", ".json") or target.is_dir()
     if is_run:
@@ -320,11 +320,10 @@ def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tu
             from .runs import load_metrics
 
             return load_metrics(target)[1], str(target)
-        from .log import read_run
         from .runs import resolve_run
 
         mcap = resolve_run(target) if target.is_dir() else target
-        return metrics_from_run(read_run(mcap)), str(mcap)
+        return metrics_from_log(mcap), str(mcap)  # one chunk at a time
     from .runner import run_sim
     from .spec import load_spec
 
@@ -352,8 +351,7 @@ def metrics(
     def body() -> None:
         from rich.console import Console
 
-        from .log import read_run
-        from .metrics import METRIC_DOCS, explain_table, metrics_from_run, metrics_json, metrics_table
+        from .metrics import METRIC_DOCS, explain_table, metrics_from_log, metrics_json, metrics_table
 
         if explain:
             if as_json:
@@ -368,8 +366,8 @@ def metrics(
         from .runs import resolve_run
 
         win = None if window is None else (window[0], None if math.isinf(window[1]) else window[1])
-        values = metrics_from_run(read_run(resolve_run(run) if run.is_dir() else run,
-                                           allow_truncated=allow_truncated), win)
+        values = metrics_from_log(resolve_run(run) if run.is_dir() else run, win,  # one chunk at a time
+                                  allow_truncated=allow_truncated)
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:

@@ -309,178 +309,407 @@ def compute_metrics(
     """Metrics of one run (see the module docstring for every definition).
 
     channels: ``channels[name][field] -> (T, ...)`` float arrays with ``"t"``
-    (T,) s per channel (layout of :mod:`rodrun.channels`). end: how the run
-    ended. window: (t0, t1) s, t1 None = end. settle_threshold (m) and
-    settle_hold (s; None = 10 % of the window length) define settle_time, see
-    :func:`settle`. Returns a flat dict of floats,
-    ints, strings and None, plus ``reasons`` {metric: why it is None}.
-    Never raises on a short, diverged or non-finite run.
+    (T,) s per channel (layout of :mod:`rodrun.channels`), or the metric series
+    of :mod:`rodrun.log.series` (``/derived``). end: how the run ended. window:
+    (t0, t1) s, t1 None = end. settle_threshold (m) and settle_hold (s; None =
+    10 % of the window length) define settle_time, see :func:`settle`. Returns a
+    flat dict of floats, ints, strings and None, plus ``reasons`` {metric: why it
+    is None}. Never raises on a short, diverged or non-finite run.
+
+    The same :class:`MetricsAccumulator` a streaming run uses, fed the whole
+    arrays at once: its sums go over fixed groups of rows, so any split of the
+    run into blocks gives bit-identical metrics.
     """
-    window = normalize_window(window)
-    # a diverged run may hold huge values: let them overflow to inf, which is reported, not raised
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _compute(channels, end, window, settle_threshold, settle_hold)
+    from .log.series import series_of
+
+    acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold)
+    acc.add(series_of(channels))
+    return acc.result(end)
 
 
-def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None], settle_threshold: float,
-             settle_hold: float | None) -> dict:
-    out: dict[str, Any] = {}
-    reasons: dict[str, str] = {}
+#: rows per summation group of :class:`MetricsAccumulator` (sums are formed per group, then added in
+#: order, so the result does not depend on how the run was split into blocks or chunks)
+GROUP_ROWS = 4096
 
-    def put(name: str, value: float | None, why: str | None = None) -> None:
-        if value is not None and not math.isfinite(value):
-            why, value = why or f"non-finite value ({value!r})", None
-        out[name] = value
-        if value is None:
-            reasons[name] = why or "not computed"
 
-    window_txt = f"[{window[0]!r}, {'end' if window[1] is None else repr(window[1])}] s"
+class _Stream:
+    """Rows of one channel of the metric series, regrouped into GROUP_ROWS-row groups."""
 
-    def windowed(name: str, fld: str) -> tuple[np.ndarray | None, str]:
-        """(T_w, k) samples of a channel field inside the window, or None and the reason."""
-        a, t = _field(channels, name, fld), _times(channels, name)
-        if a is None or t is None:
-            return None, f"channel {name}.{fld} not logged"
-        a = _as_2d(a)
-        mask = _window_mask(t[: a.shape[0]], window)
-        if not mask.any():
-            last = _seconds(t[-1]) if t.size else "no samples"
-            return None, f"no samples in window {window_txt} (last sample {last}, status {end.status})"
-        w = a[: mask.size][mask]
-        if not np.all(np.isfinite(w)):
-            return None, f"non-finite samples of {name}.{fld} in window {window_txt}"
-        return w, ""
+    def __init__(self, fields: tuple[str, ...]) -> None:
+        self.fields = fields
+        self.parts: list[dict[str, np.ndarray]] = []
+        self.pending = 0
+        self.rows = 0  # rows handed to the group function so far
+        self.last_t: float | None = None
 
-    # -- tracking error (position part of /output.error)
-    err, why = windowed("/output", "error")
-    if err is not None:
-        norm = np.sqrt(np.sum(np.square(err[:, :2]), axis=1))
-        put("tip_error_rms", float(np.sqrt(np.mean(np.square(norm)))))
-        put("tip_error_max", float(np.max(norm)))
-        samples = int(norm.size)
-        if err.shape[1] >= 3:  # tip_pose: (x, y, angle)
-            angle = np.abs(err[:, 2])
-            put("tip_angle_error_rms", float(np.sqrt(np.mean(np.square(angle)))))
-            put("tip_angle_error_max", float(np.max(angle)))
+    def add(self, part: Mapping[str, np.ndarray], fn) -> None:
+        # copies: a sink's block is only valid during its write_block call
+        t = np.array(part["t"], dtype=np.float64)
+        cols = {f: _as_2d(np.array(part[f], dtype=np.float64)) for f in self.fields if f in part}
+        n = min([t.shape[0], *(c.shape[0] for c in cols.values())])
+        if n == 0:
+            return
+        self.parts.append({"t": t[:n], **{f: c[:n] for f, c in cols.items()}})
+        self.pending += n
+        self.last_t = float(t[n - 1])
+        while self.pending >= GROUP_ROWS:
+            self._flush(GROUP_ROWS, fn)
+
+    def close(self, fn) -> None:
+        while self.pending:
+            self._flush(min(self.pending, GROUP_ROWS), fn)
+
+    def _flush(self, k: int, fn) -> None:
+        if len(self.parts) == 1 or self.parts[0]["t"].shape[0] >= k:
+            first = self.parts[0]
+            group = {f: v[:k] for f, v in first.items()}
+            rest = {f: v[k:] for f, v in first.items()}
+            self.parts = ([rest] if rest["t"].shape[0] else []) + self.parts[1:]
         else:
-            for name in ("tip_angle_error_rms", "tip_angle_error_max"):
-                put(name, None, "the output has no angle (only controller.output tip_pose has one)")
-    else:
-        for name in ("tip_error_rms", "tip_error_max", "tip_angle_error_rms", "tip_angle_error_max"):
-            put(name, None, why)
-        samples = 0
+            keys = [f for f in self.parts[0] if all(f in p for p in self.parts)]
+            joined = {f: np.concatenate([p[f] for p in self.parts]) for f in keys}
+            group = {f: v[:k] for f, v in joined.items()}
+            rest = {f: v[k:] for f, v in joined.items()}
+            self.parts = [rest] if rest["t"].shape[0] else []
+        self.pending -= k
+        self.rows += k
+        fn(group)
 
-    e_all, t_all = _field(channels, "/output", "error"), _times(channels, "/output")
-    if e_all is None or t_all is None or e_all.shape[0] == 0:
-        put("settle_time", None, "channel /output.error not logged or empty")
-    else:
-        e_all = _as_2d(e_all)
-        t_all = t_all[: e_all.shape[0]]
-        keep = t_all <= window[1] if window[1] is not None else np.ones(t_all.size, bool)  # up to the window end
-        norm_all = np.sqrt(np.sum(np.square(e_all[keep, :2]), axis=1))
-        t_keep = t_all[keep]
+
+class _Window:
+    """Streaming reductions of one field over the metrics window: count, finiteness, sum of squares
+    (or of values), max |x|, min and max; each group summed by numpy, the group sums added in order."""
+
+    def __init__(self) -> None:
+        self.rows = 0
+        self.entries = 0
+        self.finite = True
+        self.sum_sq = 0.0
+        self.sum = 0.0
+        self.max_abs = -math.inf
+        self.max = -math.inf
+        self.min = math.inf
+        self.first: np.ndarray | None = None  # the window's first row
+
+    def add(self, w: np.ndarray, *, squares: bool = True, values: bool = False) -> None:
+        if w.shape[0] == 0:
+            return
+        if self.first is None:
+            self.first = w[0].copy()
+        self.rows += w.shape[0]
+        self.entries += w.size
+        if self.finite and not np.all(np.isfinite(w)):
+            self.finite = False  # the sums go on: inf and nan propagate as in a sum over the whole window
+        if squares:
+            self.sum_sq += float(np.sum(np.square(w)))
+            self.max_abs = max(self.max_abs, float(np.max(np.abs(w))))
+        if values:
+            self.sum += float(np.sum(w))
+            self.max = max(self.max, float(np.max(w)))
+            self.min = min(self.min, float(np.min(w)))
+
+    def rms(self) -> float:
+        return math.sqrt(self.sum_sq / self.entries)
+
+
+class MetricsAccumulator:
+    """Every metric of :func:`compute_metrics`, accumulated from blocks of the metric series.
+
+    ``add(part)`` takes ``part[channel][field]`` arrays of consecutive rows in the
+    layout of :func:`rodrun.log.series.series_of` (``/output``: t, error;
+    ``/control``: t, u, s; ``/derived``: t, estimation_d2, mid_offset,
+    polyline_length), any number of rows per call; ``result(end)`` returns the
+    metrics dict. Memory is O(GROUP_ROWS), whatever the run's length: sums of
+    squares, maxima, the window's first row, the settle state (last sample above
+    the threshold and the one after it), the torque peak and its time, the
+    previous window sample of u for the rates.
+    """
+
+    def __init__(self, window: tuple[float, float | None] | Any = DEFAULT_WINDOW, *,
+                 settle_threshold: float = SETTLE_THRESHOLD, settle_hold: float | None = None) -> None:
+        self.window = normalize_window(window)
+        self.threshold = float(settle_threshold)
+        self.hold = settle_hold
+        self._streams = {"/output": _Stream(("error",)), "/control": _Stream(("u", "s")),
+                         "/derived": _Stream(("estimation_d2", "mid_offset", "polyline_length"))}
+        self._seen: dict[str, set[str]] = {ch: set() for ch in self._streams}
+        self._fns = {"/output": self._output, "/control": self._control, "/derived": self._derived}
+        # /output
+        self._err, self._angle, self._err_all = _Window(), _Window(), _Window()
+        self._err_cols = 0
+        self._settle_rows = 0
+        self._settle_finite = True
+        self._settle_first_t: float | None = None
+        self._settle_last_t: float | None = None
+        self._above: tuple[float, float] | None = None  # (t_k, |e|_k) of the last sample above the threshold
+        self._after: tuple[float, float] | None = None  # the sample after it
+        # /control
+        self._u, self._s, self._rate = _Window(), _Window(), _Window()
+        self._rate_ok = True
+        self._u_prev: tuple[float, np.ndarray] | None = None  # previous window sample (t, u)
+        self._u_all_rows = 0
+        self._peak_finite = True
+        self._peak: tuple[float, float] | None = None  # (max |u|, its first time)
+        # /derived
+        self._d2, self._mid, self._length = _Window(), _Window(), _Window()
+
+    # ---------------------------------------------------------------- feeding
+    def add(self, part: Mapping[str, Mapping[str, np.ndarray]]) -> None:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            for ch, stream in self._streams.items():
+                fields = part.get(ch)
+                if fields is None or "t" not in fields:
+                    continue
+                self._seen[ch].update(f for f in stream.fields if f in fields)
+                stream.add(fields, self._fns[ch])
+
+    def _mask(self, t: np.ndarray) -> np.ndarray:
+        return _window_mask(t, self.window)
+
+    def _output(self, g: dict[str, np.ndarray]) -> None:
+        if "error" not in g:
+            return
+        t, err = g["t"], g["error"]
+        self._err_cols = err.shape[1]
+        mask = self._mask(t)
+        w = err[mask]
+        self._err_all.add(w, squares=False)  # finiteness of every component in the window
+        if self._err_all.finite and w.shape[0]:
+            norm = np.sqrt(np.sum(np.square(w[:, :2]), axis=1))
+            self._err.add(norm[:, None])
+            if w.shape[1] >= 3:
+                self._angle.add(np.abs(w[:, 2:3]))
+        # settle: every sample up to the window end
+        keep = t <= self.window[1] if self.window[1] is not None else np.ones(t.size, bool)
+        tk = t[keep]
+        if tk.size == 0:
+            return
+        norm_all = np.sqrt(np.sum(np.square(err[keep, :2]), axis=1))
+        self._settle_rows += tk.size
+        if self._settle_first_t is None:
+            self._settle_first_t = float(tk[0])
+        self._settle_last_t = float(tk[-1])
         if not np.all(np.isfinite(norm_all)):
+            self._settle_finite = False
+        if self._above is not None and self._after is None:
+            self._after = (float(tk[0]), float(norm_all[0]))
+        above = np.flatnonzero(norm_all > self.threshold)
+        if above.size:
+            k = int(above[-1])
+            self._above = (float(tk[k]), float(norm_all[k]))
+            self._after = (float(tk[k + 1]), float(norm_all[k + 1])) if k + 1 < tk.size else None
+
+    def _control(self, g: dict[str, np.ndarray]) -> None:
+        t = g["t"]
+        mask = self._mask(t)
+        if "u" in g:
+            u = g["u"]
+            # whole run: the peak and its first time
+            self._u_all_rows += u.shape[0]
+            mag = np.max(np.abs(u), axis=1)
+            if not np.all(np.isfinite(mag)):
+                self._peak_finite = False
+            elif self._peak_finite:
+                k = int(np.argmax(mag))
+                if self._peak is None or mag[k] > self._peak[0]:
+                    self._peak = (float(mag[k]), float(t[k]))
+            w, tw = u[mask], t[mask]
+            self._u.add(w)
+            if self._u.finite and w.shape[0]:
+                if self._u_prev is not None:
+                    w2, tw2 = np.concatenate([self._u_prev[1][None, :], w]), np.concatenate([[self._u_prev[0]], tw])
+                else:
+                    w2, tw2 = w, tw
+                if w2.shape[0] >= 2:
+                    dt = np.diff(tw2)
+                    if np.any(dt <= 0):
+                        self._rate_ok = False
+                    elif self._rate_ok:
+                        self._rate.add(np.diff(w2, axis=0) / dt[:, None])
+                self._u_prev = (float(tw[-1]), w[-1].copy())
+        if "s" in g:
+            self._s.add(g["s"][mask])
+
+    def _derived(self, g: dict[str, np.ndarray]) -> None:
+        mask = self._mask(g["t"])
+        if "estimation_d2" in g:
+            self._d2.add(g["estimation_d2"][mask], squares=False, values=True)
+        if "mid_offset" in g:
+            self._mid.add(g["mid_offset"][mask], squares=False, values=True)
+        if "polyline_length" in g:
+            self._length.add(g["polyline_length"][mask], squares=False)
+
+    # ---------------------------------------------------------------- result
+    def result(self, end: RunEnd) -> dict:
+        """The metrics dict of :func:`compute_metrics` (call once, after the last block)."""
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            for ch, stream in self._streams.items():
+                stream.close(self._fns[ch])
+            return self._result(end)
+
+    def last_time(self) -> float | None:
+        """Time of the last sample seen of /control (else /output), None if none."""
+        for ch in ("/control", "/output"):
+            if self._streams[ch].last_t is not None:
+                return self._streams[ch].last_t
+        return None
+
+    def _result(self, end: RunEnd) -> dict:
+        window = self.window
+        out: dict[str, Any] = {}
+        reasons: dict[str, str] = {}
+
+        def put(name: str, value: float | None, why: str | None = None) -> None:
+            if value is not None and not math.isfinite(value):
+                why, value = why or f"non-finite value ({value!r})", None
+            out[name] = value
+            if value is None:
+                reasons[name] = why or "not computed"
+
+        window_txt = f"[{window[0]!r}, {'end' if window[1] is None else repr(window[1])}] s"
+
+        def why_not(ch: str, fld: str, acc: _Window) -> str:
+            """'' if the window reduction of ch.fld is usable, else the reason."""
+            if fld not in self._seen[ch]:
+                return f"channel {ch}.{fld} not logged"
+            if acc.rows == 0:
+                last = self._streams[ch].last_t
+                last_txt = _seconds(last) if last is not None else "no samples"
+                return f"no samples in window {window_txt} (last sample {last_txt}, status {end.status})"
+            if not acc.finite:
+                return f"non-finite samples of {ch}.{fld} in window {window_txt}"
+            return ""
+
+        # -- tracking error (position part of /output.error)
+        why = why_not("/output", "error", self._err_all)
+        if not why:
+            put("tip_error_rms", self._err.rms())
+            put("tip_error_max", self._err.max_abs)
+            samples = self._err.rows
+            if self._err_cols >= 3:
+                put("tip_angle_error_rms", self._angle.rms())
+                put("tip_angle_error_max", self._angle.max_abs)
+            else:
+                for name in ("tip_angle_error_rms", "tip_angle_error_max"):
+                    put(name, None, "the output has no angle (only controller.output tip_pose has one)")
+        else:
+            for name in ("tip_error_rms", "tip_error_max", "tip_angle_error_rms", "tip_angle_error_max"):
+                put(name, None, why)
+            samples = 0
+
+        if "error" not in self._seen["/output"] or self._streams["/output"].rows == 0:
+            put("settle_time", None, "channel /output.error not logged or empty")
+        elif not self._settle_finite:
             put("settle_time", None, "non-finite samples of /output.error")
-        elif t_keep.size == 0 or t_keep[-1] < window[0]:
+        elif self._settle_rows == 0 or self._settle_last_t < window[0]:
             put("settle_time", None, f"no samples in window {window_txt} (status {end.status})")
         else:
-            t_end = float(t_keep[-1]) if window[1] is None else float(window[1])
-            hold = settle_hold if settle_hold is not None else SETTLE_HOLD_FRACTION * (t_end - window[0])
-            st, why = settle(t_keep, norm_all, settle_threshold, hold)
+            t_end = self._settle_last_t if window[1] is None else float(window[1])
+            hold = self.hold if self.hold is not None else SETTLE_HOLD_FRACTION * (t_end - window[0])
+            st, why = self._settle(hold)
             put("settle_time", st, why)
 
-    # -- torques (pooled over actuators: symmetric under mirror images)
-    u, why = windowed("/control", "u")
-    if u is not None:
-        put("torque_rms", _rms(u))
-        put("torque_max", float(np.max(np.abs(u))))
-        tu = _times(channels, "/control")
-        tu = tu[: _as_2d(_field(channels, "/control", "u")).shape[0]]
-        tw = tu[_window_mask(tu, window)]
-        if u.shape[0] >= 2:
-            dt = np.diff(tw)
-            if np.any(dt <= 0):
-                put("torque_rate_rms", None, "non-increasing /control times in window")
+        # -- torques (pooled over actuators: symmetric under mirror images)
+        why = why_not("/control", "u", self._u)
+        if not why:
+            put("torque_rms", self._u.rms())
+            put("torque_max", self._u.max_abs)
+            if self._u.rows >= 2:
+                if not self._rate_ok:
+                    put("torque_rate_rms", None, "non-increasing /control times in window")
+                else:
+                    put("torque_rate_rms", self._rate.rms())
             else:
-                put("torque_rate_rms", _rms(np.diff(u, axis=0) / dt[:, None]))
+                put("torque_rate_rms", None, f"fewer than 2 samples in window {window_txt}")
         else:
-            put("torque_rate_rms", None, f"fewer than 2 samples in window {window_txt}")
-    else:
-        for name in ("torque_rms", "torque_max", "torque_rate_rms"):
-            put(name, None, why)
+            for name in ("torque_rms", "torque_max", "torque_rate_rms"):
+                put(name, None, why)
 
-    u_all, tu_all = _field(channels, "/control", "u"), _times(channels, "/control")
-    if u_all is None or tu_all is None or u_all.shape[0] == 0:
-        put("torque_peak", None, "channel /control.u not logged or empty")
-        put("torque_peak_time", None, "channel /control.u not logged or empty")
-    else:
-        mag = np.max(np.abs(_as_2d(u_all)), axis=1)
-        if not np.all(np.isfinite(mag)):
+        if "u" not in self._seen["/control"] or self._u_all_rows == 0:
+            put("torque_peak", None, "channel /control.u not logged or empty")
+            put("torque_peak_time", None, "channel /control.u not logged or empty")
+        elif not self._peak_finite:
             put("torque_peak", None, "non-finite samples of /control.u")
             put("torque_peak_time", None, "non-finite samples of /control.u")
         else:
-            k = int(np.argmax(mag))
-            put("torque_peak", float(mag[k]))
-            put("torque_peak_time", float(tu_all[k]))
+            put("torque_peak", self._peak[0])
+            put("torque_peak_time", self._peak[1])
 
-    # -- state estimation
-    est = estimation_error(channels)
-    if est is None:
-        put("estimation_error_rms", None, "channels /plant or /estimate x, y not logged")
-    else:
-        t_e, d2 = est
-        mask = _window_mask(t_e, window)
-        if not mask.any():
+        # -- state estimation
+        if "estimation_d2" not in self._seen["/derived"]:
+            put("estimation_error_rms", None, "channels /plant or /estimate x, y not logged")
+        elif self._d2.rows == 0:
             put("estimation_error_rms", None, f"no samples in window {window_txt} (status {end.status})")
-        elif not np.all(np.isfinite(d2[mask])):
+        elif not self._d2.finite:
             put("estimation_error_rms", None, f"non-finite node positions in window {window_txt}")
         else:
-            put("estimation_error_rms", float(np.sqrt(np.mean(d2[mask]))))
+            put("estimation_error_rms", math.sqrt(self._d2.sum / self._d2.rows))
 
-    # -- sliding variable
-    s, why = windowed("/control", "s")
-    put("sliding_rms", _rms(s) if s is not None else None, why)
+        # -- sliding variable
+        why = why_not("/control", "s", self._s)
+        put("sliding_rms", None if why else self._s.rms(), why or None)
 
-    # -- which steady shape (S-shape branch) the plant took
-    if "mid_offset" in channels.get("/derived", {}):  # per-tick series of a log read in chunks (rodrun.log.series)
-        px, why = windowed("/derived", "mid_offset")
-        lengths, why_y = windowed("/derived", "polyline_length")
-        py = px
-    else:
-        px, why = windowed("/plant", "x")
-        py, why_y = windowed("/plant", "y")
-        lengths = None
-    if px is None or py is None or (lengths is None and px.shape[1] < 3):
-        reason = why or why_y or "the plant has fewer than 2 links: no mid point"
-        put("mid_offset", None, reason)
-        out["shape_branch"] = None
-        reasons["shape_branch"] = reason
-    else:
-        if lengths is None:
-            offsets = mid_offsets(px, py)
-            length = float(np.sum(np.hypot(np.diff(px[0]), np.diff(py[0]))))
+        # -- which steady shape (S-shape branch) the plant took
+        if "mid_offset" in self._seen["/derived"]:
+            why = why_not("/derived", "mid_offset", self._mid) or why_not("/derived", "polyline_length", self._length)
+        elif "polyline_length" in self._seen["/derived"]:
+            why = "the plant has fewer than 2 links: no mid point"
         else:
-            offsets, length = px[:, 0], float(lengths[0, 0])
-        put("mid_offset", float(np.mean(offsets)))
-        out["shape_branch"] = shape_branch(offsets, length) if out["mid_offset"] is not None else None
-        if out["shape_branch"] is None:
-            reasons["shape_branch"] = reasons["mid_offset"]
+            why = "channel /plant.x not logged"
+        if why:
+            put("mid_offset", None, why)
+            out["shape_branch"] = None
+            reasons["shape_branch"] = why
+        else:
+            mean = self._mid.sum / self._mid.rows
+            put("mid_offset", mean)
+            if out["mid_offset"] is None:
+                out["shape_branch"] = None
+                reasons["shape_branch"] = reasons["mid_offset"]
+            else:
+                band = STRAIGHT_FRACTION * float(self._length.first[0])
+                if self._mid.max > band and self._mid.min < -band:
+                    out["shape_branch"] = "mixed"
+                elif abs(mean) <= band:
+                    out["shape_branch"] = "straight"
+                else:
+                    out["shape_branch"] = "mid-left" if mean > 0 else "mid-right"
 
-    # -- run facts
-    out["status"] = str(end.status)
-    put("sim_time", float(end.sim_time))
-    put("wall_time", float(end.wall_time))
-    if end.wall_time > 0:
-        put("realtime_factor", float(end.sim_time) / float(end.wall_time))
-    else:
-        put("realtime_factor", None, "wall_time is 0")
-    out["steps"] = int(end.steps)
-    out["window"] = [window[0], window[1]]
-    out["window_samples"] = samples
-    if end.message:
-        out["message"] = str(end.message)
-    out["reasons"] = reasons
-    return out
+        # -- run facts
+        out["status"] = str(end.status)
+        put("sim_time", float(end.sim_time))
+        put("wall_time", float(end.wall_time))
+        if end.wall_time > 0:
+            put("realtime_factor", float(end.sim_time) / float(end.wall_time))
+        else:
+            put("realtime_factor", None, "wall_time is 0")
+        out["steps"] = int(end.steps)
+        out["window"] = [window[0], window[1]]
+        out["window_samples"] = samples
+        if end.message:
+            out["message"] = str(end.message)
+        out["reasons"] = reasons
+        return out
+
+    def _settle(self, hold: float) -> tuple[float | None, str]:
+        """:func:`settle` over the streamed samples up to the window end (same arithmetic)."""
+        threshold = self.threshold
+        t_last = self._settle_last_t
+        if self._above is None:
+            ts = self._settle_first_t
+        elif self._after is None:
+            t_k, n_k = self._above
+            return None, (f"error norm {n_k:.3g} m above the threshold {threshold!r} m at the "
+                          f"window's last sample (t = {_seconds(t_k)}): not settled")
+        else:
+            (t0, n0), (t1, n1) = self._above, self._after
+            frac = (n0 - threshold) / (n0 - n1)  # n0 > threshold >= n1, so 0 < frac <= 1
+            ts = float(t0 + frac * (t1 - t0))
+        if t_last - ts < hold * (1.0 - 1e-9):  # relative slack: t on a float grid
+            return None, (f"error norm below {threshold!r} m only from t = {_seconds(ts)} to the window end "
+                          f"{_seconds(t_last)}, less than the required hold of {_seconds(hold)} (one reference "
+                          f"period, or 10 % of the window): not settled")
+        return ts, ""
 
 
 def experiment_of(run: Any):
@@ -496,28 +725,64 @@ def experiment_of(run: Any):
         return None
 
 
+def metric_settings(exp: Any, window: tuple[float, float | None] | None = None
+                    ) -> tuple[tuple[float, float | None], float, float | None]:
+    """(window, settle threshold m, settle hold s or None) of an experiment (None: the defaults).
+
+    window None -> the experiment's ``metrics.window`` if given, else :data:`DEFAULT_WINDOW`; the
+    threshold is ``metrics.settle_threshold``, the hold one period of its reference (None = 10 % of
+    the window)."""
+    if window is None:
+        window = tuple(exp.metrics.window) if exp is not None else DEFAULT_WINDOW
+    threshold = float(getattr(getattr(exp, "metrics", None), "settle_threshold", SETTLE_THRESHOLD))
+    return normalize_window(window), threshold, reference_period(exp)
+
+
+def _end_of(run_end: RunEnd | None, last: float | None) -> RunEnd:
+    if run_end is not None:
+        return run_end
+    # a log that was never finalized: treat as interrupted at its last sample
+    return RunEnd(status="interrupted", sim_time=last if last is not None else 0.0, wall_time=0.0, steps=0,
+                  message="log has no end record")
+
+
 def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None) -> dict:
     """Metrics of a run: a ``LoggedRun`` (rodrun.log.read_run) or an in-memory ``SimResult``.
 
     window None -> the one recorded in the run's resolved spec
-    (``metrics.window``) if present, else :data:`DEFAULT_WINDOW`. The settle
-    threshold is the spec's ``metrics.settle_threshold`` and the settle hold one
-    period of its reference (None = 10 % of the window). ``rodrun sim`` and
-    ``rodrun metrics`` both call this, so their numbers are identical.
+    (``metrics.window``) if present, else :data:`DEFAULT_WINDOW`; threshold and
+    hold by :func:`metric_settings`. ``rodrun sim`` (streaming,
+    :class:`rodrun.log.series.MetricsRecorder`), ``rodrun metrics`` (the log read
+    chunk by chunk, :func:`metrics_from_log`) and this function give identical numbers.
     """
-    exp = experiment_of(run)
-    if window is None:
-        window = tuple(exp.metrics.window) if exp is not None else DEFAULT_WINDOW
-    threshold = float(getattr(getattr(exp, "metrics", None), "settle_threshold", SETTLE_THRESHOLD))
-    hold = reference_period(exp)
-    end = run.end
-    if end is None:  # a log that was never finalized: treat as interrupted at its last sample
-        t = _times(run.channels, "/control")
-        if t is None:
-            t = _times(run.channels, "/output")
-        last = float(t[-1]) if t is not None and t.size else 0.0
-        end = RunEnd(status="interrupted", sim_time=last, wall_time=0.0, steps=0, message="log has no end record")
-    return compute_metrics(run.channels, end, window, settle_threshold=threshold, settle_hold=hold)
+    from .log.series import series_of
+
+    window, threshold, hold = metric_settings(experiment_of(run), window)
+    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold)
+    acc.add(series_of(run.channels))
+    return acc.result(_end_of(run.end, acc.last_time()))
+
+
+def metrics_from_log(path: str | Path, window: tuple[float, float | None] | None = None, *,
+                     allow_truncated: bool = False) -> dict:
+    """Metrics of a run log recomputed one MCAP chunk at a time (no per-tick array of the whole run).
+
+    A log without a summary (a killed run) is read whole (``read_run(allow_truncated=True)``) when
+    allowed; otherwise LogError as :func:`rodrun.log.read_run` raises it.
+    """
+    from .errors import LogError
+    from .log import read_run
+    from .log.series import _read_head, iter_chunks, series_of
+
+    try:
+        head = _read_head(Path(path))
+    except LogError:
+        return metrics_from_run(read_run(path, allow_truncated=allow_truncated), window)
+    window, threshold, hold = metric_settings(experiment_of(head), window)
+    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold)
+    for chunk in iter_chunks(path):
+        acc.add(series_of(chunk))
+    return acc.result(_end_of(head.end, acc.last_time()))
 
 
 def metrics_json(metrics: Mapping) -> str:

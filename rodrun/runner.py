@@ -440,8 +440,8 @@ def run_sim(
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
-    from .log.series import SeriesRecorder
-    from .metrics import metrics_from_run, metrics_json
+    from .log.series import MetricsRecorder
+    from .metrics import metric_settings, metrics_json
     from .sim import simulate
 
     experiment = spec  # validated and resolved when loaded
@@ -462,10 +462,11 @@ def run_sim(
     sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
     with StopFlag() as flag:  # the whole run and its finalization: a signal is recorded, never raised
         try:
-            series = SeriesRecorder(experiment.log.every)  # the per-tick series the metrics need, not every sample (rodrun.log.series)
+            # the metrics accumulated while the run streams, no per-tick array kept (rodrun.log.series)
+            series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)))
             result = simulate(experiment, [*sinks, series], name=spec.name, spec_yaml=spec_yaml, stop=stop or flag,
                               record=record)
-            metrics = metrics_from_run(series.result(result.end), tuple(spec.metrics.window))
+            metrics = series.metrics(result.end)
             if mcap is not None:
                 mcap.write_metrics(metrics)
         except BaseException as err:

@@ -13,7 +13,11 @@ need small per-tick series, so :func:`read_metric_series` decodes one MCAP chunk
 
 The result has the shape of a LoggedRun (info, end, metadata, spec_yaml, metrics,
 channels), so ``rodrun.metrics.metrics_from_run`` takes it as is. :func:`series_of` is the
-same reduction of an in-memory channels dict (a SimResult or one chunk).
+same reduction of an in-memory channels dict (a SimResult, one chunk or one block).
+
+Nothing on the ``rodrun sim`` / ``rodrun metrics`` paths keeps these series for the whole run:
+:class:`MetricsRecorder` (a sink) and ``rodrun.metrics.metrics_from_log`` (chunks of a log) feed
+each block's series to a ``rodrun.metrics.MetricsAccumulator`` and drop it.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ def series_of(channels: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dic
     for ch, fields in KEPT.items():
         if ch in channels:
             out[ch] = {"t": np.asarray(channels[ch]["t"]), **{f: channels[ch][f] for f in fields if f in channels[ch]}}
-    derived: dict[str, np.ndarray] = {}
+    derived: dict[str, np.ndarray] = dict(channels.get(DERIVED, {}))  # already reduced (a series read back)
     est = metrics.estimation_error(channels)
     if est is not None:
         derived["t"], derived["estimation_d2"] = est
@@ -144,67 +148,35 @@ def _read_head(path: Path) -> "_log.LoggedRun":
     return _log.LoggedRun(path=path, info=info, end=end, metadata=metadata, spec_yaml=spec_yaml, metrics=metrics)
 
 
-class SeriesRecorder:
-    """Sink: the metric series of a run while it streams (``series_of`` of every block), so
-    ``rodrun sim`` computes its metrics without keeping -- or reading back -- every sample.
+class MetricsRecorder:
+    """Sink: the run's metrics accumulated while it streams (``series_of`` of every block fed to a
+    :class:`rodrun.metrics.MetricsAccumulator`), so ``rodrun sim`` keeps no per-tick array of the
+    run -- memory O(one block), whatever its length -- and reads nothing back.
 
-    The series are written into one preallocated (T, n) array sized from the run's
-    RunInfo (duration, control period, ``every``: its logging decimation), one shared
-    time column; ``result(end)`` after the run: a SimResult whose channels are views of it.
+    window, settle_threshold, settle_hold: as :func:`rodrun.metrics.metric_settings` gives them
+    for the experiment; ``metrics(end)`` after the run.
     """
 
-    def __init__(self, every: int = 1) -> None:
-        self.every = int(every)
-        self._info = None
+    def __init__(self, window, settle_threshold: float, settle_hold: float | None) -> None:
+        from ..metrics import MetricsAccumulator
+
+        self._acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold)
         self._layout = None
-        self._buf: np.ndarray | None = None
-        self._cols: dict[tuple[str, str], slice] = {}
-        self._rows = 0
 
     def start(self, info) -> None:
         from ..channels import layout
 
-        self._info, self._layout = info, layout(info)
-        ticks = int(round(info.duration / info.control_dt))
-        self._capacity = (ticks + self.every - 1) // self.every + 1
-
-    def _allocate(self, part) -> None:
-        col = 1
-        for ch, fields in part.items():
-            for f, v in fields.items():
-                if f == "t":
-                    continue
-                n = 1 if v.ndim == 1 else v.shape[1]
-                self._cols[(ch, f)] = slice(col, col + n) if v.ndim == 2 else col
-                col += n
-        self._buf = np.empty((self._capacity, col))
-        self._shape = {ch: tuple(f for f in fields if f != "t") for ch, fields in part.items()}
+        self._layout = layout(info)
 
     def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
         chans = self._layout.view(data)
         for ch in chans.values():
             ch["t"] = t
-        part = series_of(chans)
-        if self._buf is None:
-            self._allocate(part)
-        k, r = t.shape[0], self._rows
-        if r + k > self._buf.shape[0]:  # more rows than the run's duration promised: grow
-            self._buf = np.concatenate([self._buf, np.empty((max(k, self._buf.shape[0] // 2), self._buf.shape[1]))])
-        self._buf[r : r + k, 0] = t
-        for (ch, f), sl in self._cols.items():
-            self._buf[r : r + k, sl] = part[ch][f]
-        self._rows = r + k
+        self._acc.add(series_of(chans))
 
     def finish(self, end) -> None:
         pass
 
-    def result(self, end):
-        from ..channels import SimResult
-
-        chans: dict[str, dict[str, np.ndarray]] = {}
-        if self._buf is not None:
-            buf = self._buf[: self._rows]
-            t = buf[:, 0]
-            for ch, fields in self._shape.items():
-                chans[ch] = {"t": t, **{f: buf[:, self._cols[(ch, f)]] for f in fields}}
-        return SimResult(info=self._info, end=end, channels=chans)
+    def metrics(self, end) -> dict:
+        """The metrics dict (rodrun.metrics.compute_metrics) of the run that ended with ``end``."""
+        return self._acc.result(end)
