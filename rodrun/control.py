@@ -17,12 +17,13 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.special import erf
 
 
 def smooth_sign(x: np.ndarray, c: float, kind: str) -> np.ndarray:
     """Continuous approximations of sgn(x) used in eq. (15)."""
     if kind == "erf":
+        from scipy.special import erf  # lazily: scipy.special costs ~0.4 s of start-up, the compiled loop has its own erf
+
         return erf(c * x)
     if kind == "tanh":
         return np.tanh(c * x)

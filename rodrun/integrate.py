@@ -29,7 +29,6 @@ from __future__ import annotations
 from typing import Callable, ClassVar, Protocol
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from . import kernels as _kern
 from .errors import ParameterError
@@ -219,6 +218,8 @@ class _RadauStep:
         self.integ, self.rod, self.theta, self.theta_dot, self.dt = integ, rod, theta, theta_dot, dt
 
     def advance(self, u=None, f_ext=None, l_ext=None):
+        from scipy.integrate import solve_ivp  # lazily: only the radau reference integrator needs scipy
+
         N = self.rod.N
         sol = solve_ivp(
             rhs_function(self.rod, u, f_ext, l_ext),
@@ -256,6 +257,8 @@ def reference_solution(rod: RodParams, theta0, theta_dot0, t_eval, u=None, f_ext
     """Adaptive Radau solution at times t_eval: (theta (T, N), theta_dot (T, N))."""
     N = rod.N
     t_eval = np.asarray(t_eval, float)
+    from scipy.integrate import solve_ivp  # lazily (start-up)
+
     sol = solve_ivp(
         rhs_function(rod, u, f_ext, l_ext),
         (0.0, float(t_eval[-1])),

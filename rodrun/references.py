@@ -38,11 +38,13 @@ import math
 import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Annotated, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import ConfigDict, Field, with_config
-from scipy.interpolate import CubicSpline
+
+if TYPE_CHECKING:
+    from scipy.interpolate import CubicSpline  # imported where a spline is built: ~0.9 s of start-up otherwise
 
 from .errors import ParameterError
 from .safeio import MiB, excerpt, read_user_text
@@ -358,6 +360,8 @@ def _spline_xy1(coef: list, times: tuple[float, ...],
 
 def _cache_spline(ref: object, t: np.ndarray, p: np.ndarray) -> None:
     # Caches, not fields: they stay out of eq/hash/repr/asdict.
+    from scipy.interpolate import CubicSpline
+
     spline = CubicSpline(t, p, axis=0, bc_type=ref.bc)
     object.__setattr__(ref, "_spline", spline)
     object.__setattr__(ref, "_coef", np.transpose(spline.c, (1, 2, 0)).tolist())
