@@ -1,6 +1,6 @@
 """Sweep throughput: points per minute of one 40-point sweep, serial vs 2 local workers vs a 2-worker Dask cluster.
 
-    python benchmarks/bench_sweep.py [--points 40] [--duration 1.0] [--repeats 2] [--no-logs]
+    python benchmarks/bench_sweep.py [--points 40] [--duration 2.0] [--repeats 3] [--no-logs]
 
 The sweep: configs/circle.yaml with plant.scale.stiffness over `points` values in 0.8..1.2,
 sim.duration = `duration` s (each point is a normal run with its run.mcap, unless --no-logs).
@@ -78,8 +78,8 @@ def timed(label: str, path: Path, tmp: Path, k: int, args: list[str]) -> tuple[f
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=40)
-    ap.add_argument("--duration", type=float, default=1.0, help="simulated time per point, s")
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated time per point, s (2.0: the paper run)")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-logs", action="store_true", help="no run.mcap per point")
     args = ap.parse_args()
 
