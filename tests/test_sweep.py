@@ -217,8 +217,9 @@ def test_dask_cluster_gives_the_same_summary(serial, small_sweep, tmp_path):
             worker_pids = set(client.run(os.getpid).values())
         # a stop request reaches the points running on the cluster (a distributed.Event): they end
         # "interrupted" with finalized logs, queued ones never start
-        longer = write_sweep(tmp_path, {"set": {"sim.duration": 0.5, "metrics.window": [0.01, None]},
-                                        "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}}, "long.yaml")
+        # point 0 is short, the others long (3 s simulated, ~1 s wall): point 1 is running when 0 ends
+        longer = write_sweep(tmp_path, {"set": {"metrics.window": [0.01, None]},
+                                        "grid": {"sim.duration": [0.05, 3.0, 3.0, 3.0, 3.0]}}, "long.yaml")
         seen = []
         stopped = run_sweep(load_sweep(longer), tmp_path / "stopped", scheduler=cluster.scheduler_address,
                             on_result=seen.append, stop=lambda: len(seen) >= 1)
@@ -227,7 +228,8 @@ def test_dask_cluster_gives_the_same_summary(serial, small_sweep, tmp_path):
     assert comparable(read_summary(tmp_path / "dask")) == comparable(serial[1])
     assert stopped.exit_code == 130
     rows = read_summary(tmp_path / "stopped")
-    assert 1 <= len(rows) < 6 and "interrupted" in {r["status"] for r in rows}
+    assert rows[0]["status"] == "completed" and rows[1]["index"] == 1 and rows[1]["status"] == "interrupted"
+    assert len(rows) <= 3 and {r["status"] for r in rows[1:]} == {"interrupted"}
     for r in rows:
         assert read_run(stopped.out_dir / r["point"] / "run.mcap").end.status == r["status"]
     assert {d.name for d in stopped.out_dir.iterdir() if d.is_dir()} == {r["point"] for r in rows}
@@ -313,7 +315,8 @@ def test_out_must_be_new_or_empty_and_resume_needs_a_sweep_dir(tmp_path):
 # ------------------------------------------------------------------ Ctrl-C
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
-    path = write_sweep(tmp_path, {"set": {"sim.duration": 1.0, "metrics.window": [0.01, None]},
+    # 3 s simulated per point (~1 s wall): the next point is surely running 0.3 s after one finished
+    path = write_sweep(tmp_path, {"set": {"sim.duration": 3.0, "metrics.window": [0.01, None]},
                                   "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}})
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sweep", str(path), "--out", str(out), "-j", workers],
@@ -338,7 +341,7 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     assert stopped, rows  # the point(s) running at the signal ended cleanly, not lost
     for r in stopped:
         logged = read_run(out / r["point"] / "run.mcap")  # finalized: the strict reader accepts it
-        assert logged.end.status == "interrupted" and logged.end.sim_time < 1.0
+        assert logged.end.status == "interrupted" and logged.end.sim_time < 3.0
     finished = {r["point"] for r in rows}
     started = {d.name for d in out.iterdir() if d.is_dir() and d.name != "figures"}
     assert started == finished  # no directory of a point that is not in the summary
