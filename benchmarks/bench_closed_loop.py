@@ -17,6 +17,17 @@ MCAP log, and at N = 80 (links 80, 40, tip sensed) with the full log; the per-ti
 peak RSS of `rodrun sim configs/circle.yaml` at 2 s and 60 s (ru_maxrss of the child);
 start-up to the first step (a 1-tick `rodrun sim`, warm cache) and the first-ever compile
 (an empty NUMBA_CACHE_DIR). Repeats report min-max.
+
+    python benchmarks/bench_closed_loop.py --compare-with DIR [--repeats 5] [--clock cpu]
+
+the real-time factor of the paper circle at N = 20 without a log and with the full MCAP log, for
+this checkout and the one in DIR (e.g. ``git worktree add /tmp/before HEAD~3``), each round in a
+fresh subprocess per checkout, alternating, so both see the same machine load.
+
+    python benchmarks/bench_closed_loop.py --startup [--repeats 5] [--compare-with DIR]
+
+wall time of a 1-tick ``python -m rodrun sim configs/circle.yaml`` (start-up to the first step,
+plus the one tick and finishing the run directory; warm numba cache), alternating with DIR if given.
 """
 
 from __future__ import annotations
@@ -68,7 +79,7 @@ def _timed_run(exp, log_dir=None, engine="auto"):
     return res.end.sim_time / wall, wall, res.end.sim_time / cpu
 
 
-def _child(cmd, env=None):
+def _child(cmd, env=None, cwd=None):
     """(wall s, peak RSS MiB) of a child process."""
     import os
     import resource
@@ -77,7 +88,7 @@ def _child(cmd, env=None):
 
     t0 = time.perf_counter()
     pid = subprocess.Popen(cmd, env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL).pid
+                           stderr=subprocess.DEVNULL, cwd=cwd).pid
     _, status, ru = os.wait4(pid, 0)
     wall = time.perf_counter() - t0
     assert status == 0, (cmd, status)
@@ -168,6 +179,82 @@ def speed(repeats: int) -> None:
     print(f"first-ever run (empty NUMBA_CACHE_DIR): {cold:.1f} s, i.e. compile ~{cold - min(warm):.1f} s")
 
 
+def _worker(clock: str) -> None:
+    """One round of the N = 20 real-time factors for the rodrun on sys.path; prints JSON."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from rodrun.spec import load_spec
+
+    tmp = Path(tempfile.mkdtemp())
+    simulate(load_spec("configs/circle.yaml", ["sim.duration=0.001"]), record=False)  # load the compiled code
+    circle = load_spec("configs/circle.yaml", [])
+    nolog, log = _timed_run(circle), _timed_run(circle, tmp / "log")
+    k = 0 if clock == "wall" else 2
+    print(json.dumps({"nolog": nolog[k], "log": log[k]}))
+
+
+def _trees(compare_with):
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parents[1]
+    return {"before": Path(compare_with).resolve(), "this": here} if compare_with else {"this": here}
+
+
+def compare(compare_with, repeats: int, clock: str) -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    trees = _trees(compare_with)
+    res = {(t, k): [] for t in trees for k in ("nolog", "log")}
+    print(f"load average {os.getloadavg()[0]:.2f}; real-time factor of the paper circle, N = 20, 2 s, "
+          f"{clock} clock, one subprocess per checkout and round, alternating")
+    for r in range(repeats):
+        for label, tree in trees.items():
+            # cwd = the checkout: `python -m`/the script directory come first on sys.path, then PYTHONPATH
+            out = subprocess.run([sys.executable, str(Path_of(__file__)), "--worker", "--clock", clock], cwd=tree,
+                                 env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
+                                 check=True).stdout
+            vals = json.loads(out.strip().splitlines()[-1])
+            for k in ("nolog", "log"):
+                res[(label, k)].append(vals[k])
+    for k, target in (("nolog", ">= 10"), ("log", ">= 5")):
+        for label in trees:
+            print(f"  {label:<6} {'no log  ' if k == 'nolog' else 'full log'} RTF {_spread(res[(label, k)])}  ({target})")
+    print(f"at load average {os.getloadavg()[0]:.2f}")
+
+
+def Path_of(p):
+    from pathlib import Path
+
+    return Path(p).resolve()
+
+
+def startup(compare_with, repeats: int) -> None:
+    import os
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    trees = _trees(compare_with)
+    tmp = Path(tempfile.mkdtemp())
+    cmd = [sys.executable, "-m", "rodrun", "sim", "configs/circle.yaml", "-q", "--set", "sim.duration=1.0e-4"]
+    for label, tree in trees.items():  # warm each checkout's numba cache
+        _child([*cmd, "--out", str(tmp / f"warm_{label}")], env={"PYTHONPATH": str(tree)}, cwd=tree)
+    walls = {t: [] for t in trees}
+    for r in range(repeats):
+        for label, tree in trees.items():
+            walls[label].append(_child([*cmd, "--out", str(tmp / f"{label}{r}")], env={"PYTHONPATH": str(tree)},
+                                       cwd=tree)[0])
+    print(f"load average {os.getloadavg()[0]:.2f}; start-up to the first step: wall s of a 1-tick "
+          "`python -m rodrun sim configs/circle.yaml` (warm numba cache), alternating")
+    for label in trees:
+        print(f"  {label:<6} {_spread(walls[label])} s   (target <= 1.5)")
+
+
 def profile_headline() -> None:
     """pyinstrument's top frames of the paper circle: per-tick Python path (before) vs compiled (after)."""
     from pyinstrument import Profiler
@@ -201,7 +288,20 @@ def main() -> None:
     ap.add_argument("--speed", action="store_true", help="issue 11 speed figures only")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="pyinstrument headline, per-tick path vs compiled")
+    ap.add_argument("--compare-with", default=None, help="another checkout: N = 20 RTF of both, alternating")
+    ap.add_argument("--startup", action="store_true", help="start-up to the first step (with --compare-with: both)")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker:
+        _worker(args.clock)
+        return
+    if args.startup:
+        startup(args.compare_with, args.repeats)
+        return
+    if args.compare_with:
+        compare(args.compare_with, args.repeats, args.clock)
+        return
     if args.profile:
         profile_headline()
         return

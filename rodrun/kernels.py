@@ -321,12 +321,12 @@ def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ex
 
 
 @_jit
-def _mass_times(fac, V, consts, node_mass, out):
-    """out (N, k) = T^T M T V (reduced mass matrix times V), sin/cos from fac: two cumulative sums."""
+def _mass_times(fac, V, consts, node_mass, out, mx, my):
+    """out (N, k) = T^T M T V (reduced mass matrix times V), sin/cos from fac: two cumulative sums.
+
+    mx, my (N,): work."""
     N, ncol = V.shape
     h, Jr = consts[H], consts[J]
-    mx = np.empty(N)
-    my = np.empty(N)
     for col in range(ncol):
         ax = 0.0
         ay = 0.0
@@ -349,7 +349,7 @@ def mass_times(theta, V, consts, node_mass, out):
     for j in range(theta.shape[0]):
         sc[j, SN] = math.sin(theta[j])
         sc[j, CS] = math.cos(theta[j])
-    _mass_times(sc, V, consts, node_mass, out)
+    _mass_times(sc, V, consts, node_mass, out, np.empty(theta.shape[0]), np.empty(theta.shape[0]))
 
 
 @_jit
@@ -379,6 +379,36 @@ def node_positions(theta, consts, x0, y0, out):
         ay += math.sin(theta[i])
         out[i + 1, 0] = x0 + h * ax
         out[i + 1, 1] = y0 + h * ay
+
+
+@_jit
+def node_positions_sc(fac, consts, x0, y0, out):
+    """node_positions with sin/cos of theta read from fac's SN, CS columns (same arithmetic)."""
+    h = consts[H]
+    out[0, 0] = x0
+    out[0, 1] = y0
+    ax = 0.0
+    ay = 0.0
+    for i in range(fac.shape[0]):
+        ax += fac[i, CS]
+        ay += fac[i, SN]
+        out[i + 1, 0] = x0 + h * ax
+        out[i + 1, 1] = y0 + h * ay
+
+
+@_jit
+def node_velocities_sc(fac, theta_dot, consts, out):
+    """node_velocities with sin/cos of theta read from fac's SN, CS columns (same arithmetic)."""
+    h = consts[H]
+    out[0, 0] = 0.0
+    out[0, 1] = 0.0
+    ax = 0.0
+    ay = 0.0
+    for i in range(fac.shape[0]):
+        ax += fac[i, SN] * theta_dot[i]
+        ay += fac[i, CS] * theta_dot[i]
+        out[i + 1, 0] = -h * ax
+        out[i + 1, 1] = h * ay
 
 
 @_jit
@@ -422,15 +452,26 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, 
     computed here (in the stage-1 sweep) unless have_fac. work is (ROS2_WORK N,) scratch.
     Returns 0, or the info of the first singular factorization (W: -(j + 1), stage 2: j + 1).
     """
+    return ros2_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, act, theta, theta_dot, dt, c, u,
+                             f_ext, l_ext, th_out, w_out, work)
+
+
+@_jit
+def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext,
+                      th_out, w_out, work):
+    """ros2_advance with what fac already holds at theta: mode 0 nothing, 1 sin/cos (SN, CS columns,
+    e.g. from node_positions' caller), 2 the whole factor of W. Same arithmetic in every mode."""
     N = theta.shape[0]
+    have_fac = mode == 2
     ck = c * consts[K]
     z = work[: 5 * N]
     v = work[5 * N : 15 * N].reshape((10, N))
     fac2 = work[15 * N : (15 + NF) * N].reshape((N, NF))
     k1t, k1w, th_s, w_s, rt, rw, st, mrw = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
+    mx, my = v[8], v[9]
     # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
     stiffness_times(theta_dot.reshape((N, 1)), -ck, st.reshape((N, 1)))
-    _rhs(fac, not have_fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, st, z)
+    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, st, z)
     if have_fac:
         _solve(fac, z)
     else:
@@ -444,7 +485,7 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, 
         th_s[i] = theta[i] + dt * k1t[i]
         w_s[i] = theta_dot[i] + dt * k1w[i]
     # stage 2: F at y_n + dt k1 exactly (new factorization, no implicit term), then the same W-solve
-    _rhs(fac2, True, th_s, w_s, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
+    _rhs(fac2, True, th_s, w_s, consts, grav, act, u, f_ext, l_ext, z[:0], z)
     info = _factor(fac2, consts, node_mass, 0.0, z)
     if info != 0:
         return info
@@ -452,7 +493,7 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, 
     for i in range(N):
         rt[i] = w_s[i] - 2.0 * k1t[i]
         rw[i] = z[5 * i + 4] - 2.0 * k1w[i]
-    _mass_times(fac, rw.reshape((N, 1)), consts, node_mass, mrw.reshape((N, 1)))
+    _mass_times(fac, rw.reshape((N, 1)), consts, node_mass, mrw.reshape((N, 1)), mx, my)
     stiffness_times(rt.reshape((N, 1)), ck, st.reshape((N, 1)))
     z[:] = 0.0
     for i in range(N):
@@ -509,52 +550,65 @@ def _output_velocity(theta, theta_dot, h, node, with_angle, out):
 
 
 @_jit
+def sensitivity_work_size(N, m):
+    """Size of the work array of ros2_output_sensitivity_w for N links and m actuators."""
+    return 5 * N + 12 * N * m + 2 * N + 6
+
+
+@_jit
 def ros2_output_sensitivity(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                             ydd0, Jy):
+    """ros2_output_sensitivity_w with its work allocated here (one array)."""
+    N = theta.shape[0]
+    m = act.shape[0]
+    ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
+                              ydd0, Jy, np.empty(sensitivity_work_size(N, m)))
+
+
+@_jit
+def ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
+                              ydd0, Jy, work):
     """The rest of integrate._Ros2Step.output_map after the free step (theta, theta_dot) -> (th1, w1).
 
     ydd0 (m,) = (y_dot(th1, w1) - y_dot(theta, theta_dot)) / dt; Jy (m, m_act) from the step's
     sensitivity to u (stage-2 geometry frozen at the step start), for an OutputMap(node, with_angle).
+    fac: the step's factor of W at theta (its sin/cos included). work: (sensitivity_work_size(N, m),)
+    scratch, so a call allocates nothing.
     """
     N = theta.shape[0]
     m = act.shape[0]
     h, k, b = consts[H], consts[K], consts[B]
     my = ydd0.shape[0]
-    v1 = np.empty(my)
-    v0 = np.empty(my)
+    x = work[: 5 * N]
+    mats = work[5 * N : 5 * N + 12 * N * m].reshape((12, N, m))
+    o = 5 * N + 12 * N * m
+    mx = work[o : o + N]
+    mym = work[o + N : o + 2 * N]
+    v1 = work[o + 2 * N : o + 2 * N + 3]
+    v0 = work[o + 2 * N + 3 : o + 2 * N + 6]
+    Bm, K1w, K1t, Ts, Ws, Rt = mats[0], mats[1], mats[2], mats[3], mats[4], mats[5]
+    sT, sW, mK, sR, MRw, K2w = mats[6], mats[7], mats[8], mats[9], mats[10], mats[11]
     _output_velocity(th1, w1, h, node, with_angle, v1)
     _output_velocity(theta, theta_dot, h, node, with_angle, v0)
     for r in range(my):
         ydd0[r] = (v1[r] - v0[r]) / dt
-    x = np.empty(5 * N)
-    Bm = np.zeros((N, m))
+    Bm[:, :] = 0.0
     for col in range(m):
         Bm[act[col], col] = 1.0
-    K1w = np.empty((N, m))
     _solve_theta(fac, Bm, x, K1w)
-    K1t = np.empty((N, m))
-    Ts = np.empty((N, m))
-    Ws = np.empty((N, m))
-    Rt = np.empty((N, m))
     for i in range(N):
         for col in range(m):
             K1t[i, col] = c * K1w[i, col]
             Ts[i, col] = dt * K1t[i, col]
             Ws[i, col] = dt * K1w[i, col]
             Rt[i, col] = Ws[i, col] - 2.0 * K1t[i, col]
-    sT = np.empty((N, m))
-    sW = np.empty((N, m))
-    mK = np.empty((N, m))
-    sR = np.empty((N, m))
     stiffness_times(Ts, k, sT)
     stiffness_times(Ws, b, sW)
-    _mass_times(fac, K1w, consts, node_mass, mK)
+    _mass_times(fac, K1w, consts, node_mass, mK, mx, mym)
     stiffness_times(Rt, c * k, sR)
-    MRw = np.empty((N, m))
     for i in range(N):
         for col in range(m):
             MRw[i, col] = (Bm[i, col] - sT[i, col] - sW[i, col] - 2.0 * mK[i, col]) - sR[i, col]
-    K2w = np.empty((N, m))
     _solve_theta(fac, MRw, x, K2w)
     # (Cv dw + Ct dth) / dt with the output's velocity Jacobians at the step's end
     Jy[:, :] = 0.0
@@ -587,11 +641,20 @@ def euler_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot,
     with w = dt b + dt^2 k, computed here unless have_fac; work is (EULER_WORK N,) scratch.
     Returns 0 or the factorization's info.
     """
+    return euler_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, act, theta, theta_dot, dt, u,
+                              f_ext, l_ext, th_out, w_out, work)
+
+
+@_jit
+def euler_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot, dt, u, f_ext, l_ext,
+                       th_out, w_out, work):
+    """euler_advance with what fac already holds at theta (the modes of ros2_advance_mode)."""
     N = theta.shape[0]
+    have_fac = mode == 2
     z = work[: 5 * N]
     extra = work[5 * N : 6 * N]
     stiffness_times(theta_dot.reshape((N, 1)), -dt * consts[K], extra.reshape((N, 1)))
-    _rhs(fac, not have_fac, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
+    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
     if have_fac:
         _solve(fac, z)
     else:

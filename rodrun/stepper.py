@@ -465,22 +465,23 @@ def _outer(kind, smooth, g1, g2, g3, e, e_dot, r_ddot, a, s):
 def _pinv(J, res, beta, u):
     """u = (J^T J + beta I)^-1 J^T res, eq. (13) (closed form for 2 x 2, as control.damped_pseudo_inverse)."""
     m = J.shape[1]
-    A = np.zeros((m, m))
-    b = np.zeros(m)
     if m == 2 and J.shape[0] == 2:
         # J^T J and J^T res as numpy's matmul computes them here (BLAS with fused multiply-add:
         # fma(J1i, J1j, J0i J0j)), so u is bit-identical to control.damped_pseudo_inverse: the
         # closed form divides by det(J^T J + beta I), which cancels digits, and a chattering loop
-        # (PD from the straight start) amplifies one ulp to 1e-5 rad within 200 ticks
-        for i in range(2):
-            for j in range(2):
-                A[i, j] = _fma(J[1, i], J[1, j], J[0, i] * J[0, j])
-            b[i] = _fma(J[1, i], res[1], J[0, i] * res[0])
-        a11, a12, a21, a22 = A[0, 0] + beta, A[0, 1], A[1, 0], A[1, 1] + beta
+        # (PD from the straight start) amplifies one ulp to 1e-5 rad within 200 ticks (scalars: no allocation)
+        a11 = _fma(J[1, 0], J[1, 0], J[0, 0] * J[0, 0]) + beta
+        a12 = _fma(J[1, 0], J[1, 1], J[0, 0] * J[0, 1])
+        a21 = _fma(J[1, 1], J[1, 0], J[0, 1] * J[0, 0])
+        a22 = _fma(J[1, 1], J[1, 1], J[0, 1] * J[0, 1]) + beta
+        b0 = _fma(J[1, 0], res[1], J[0, 0] * res[0])
+        b1 = _fma(J[1, 1], res[1], J[0, 1] * res[0])
         det = a11 * a22 - a12 * a21
-        u[0] = (a22 * b[0] - a12 * b[1]) / det
-        u[1] = (a11 * b[1] - a21 * b[0]) / det
+        u[0] = (a22 * b0 - a12 * b1) / det
+        u[1] = (a11 * b1 - a21 * b0) / det
         return
+    A = np.zeros((m, m))
+    b = np.zeros(m)
     for i in range(m):  # numpy's (BLAS) accumulation: J0i J0j, then fused multiply-adds
         for j in range(m):
             acc = J[0, i] * J[0, j]
@@ -579,14 +580,16 @@ def _kkt_output_map(fac, consts, node_mass, grav, act, est, est_dot, node, angle
 
 
 @_jit
-def _step(method, fac, have, consts, node_mass, grav, act, th, w, h, c, u, f_ext, th1, w1, work):
-    """One plant/model step of the integrator (kernels.ros2_advance or euler_advance); 0 or the info."""
+def _step(method, fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l, th1, w1, work):
+    """One plant/model step of the integrator (kernels.ros2_advance_mode or euler_advance_mode); 0 or the info.
+
+    mode: what fac already holds at th (0 nothing, 1 its sin/cos, 2 the step's whole factor)."""
     if method == 0:
-        info = _kern.ros2_advance(fac, have, consts, node_mass, grav, act, th, w, h, c, u, f_ext, np.empty(0),
-                                  th1, w1, work)
+        info = _kern.ros2_advance_mode(fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l,
+                                       th1, w1, work)
         return abs(info)
-    return _kern.euler_advance(fac, have, consts, node_mass, grav, act, th, w, h, u, f_ext, np.empty(0),
-                               th1, w1, work)
+    return _kern.euler_advance_mode(fac, mode, consts, node_mass, grav, act, th, w, h, u, f_ext, no_l,
+                                    th1, w1, work)
 
 
 @_jit
@@ -631,6 +634,8 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
     f_ext = np.zeros((Np, 2))
     no_force = np.empty((0, 2))
     no_u = np.empty(0)
+    no_l = np.empty(0)
+    sens_work = np.empty(_kern.sensitivity_work_size(Nm, m))
     y_true = np.empty(m)
     e = np.empty(m)
     e_dot = np.empty(m)
@@ -646,10 +651,12 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
     for n in range(n0, n1):
         i = n - n0
         t = n * Tc
-        # --- sensing (sample-and-hold at the sensor rate)
-        _kern.node_positions(theta, p_consts, fpar[F_PX0], fpar[F_PY0], p_pl)
+        # --- sensing (sample-and-hold at the sensor rate); sin/cos of theta once, kept in fac_p for the
+        # plant's first sub-step (same values, so the same arithmetic as computing them there)
+        _kern._trig(theta, fac_p)
+        _kern.node_positions_sc(fac_p, p_consts, fpar[F_PX0], fpar[F_PY0], p_pl)
         if n % sens_every == 0:
-            _kern.node_velocities(theta, theta_dot, p_consts, v_pl)
+            _kern.node_velocities_sc(fac_p, theta_dot, p_consts, v_pl)
             q = 0
             for j in range(k):
                 for c in range(2):
@@ -698,16 +705,16 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
                 e_dot[c] = y_dot_meas[c] - r_dot[c]
             _outer(outer, smooth, g1, g2, g3, e, e_dot, r_ddot, a, s)
             if consistent:
-                info = _step(method, fac_m, False, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, no_u,
-                             no_force, e_th1, e_w1, work_m)
+                info = _step(method, fac_m, 0, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, no_u,
+                             no_force, no_l, e_th1, e_w1, work_m)
                 if info != 0:
                     status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
                     status[S_STEPS] = steps
                     return
                 have = True
                 if method == 0:
-                    _kern.ros2_output_sensitivity(fac_m, m_consts, m_mass, m_act, est, est_dot, e_th1, e_w1, Tc, cM,
-                                                  node_m, angle, ydd0, J)
+                    _kern.ros2_output_sensitivity_w(fac_m, m_consts, m_mass, m_act, est, est_dot, e_th1, e_w1, Tc,
+                                                    cM, node_m, angle, ydd0, J, sens_work)
                 else:
                     _euler_output_map(fac_m, m_consts, m_act, est, est_dot, e_th1, e_w1, Tc, node_m, angle,
                                       v_est, vel1, ydd0, J)
@@ -723,7 +730,10 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
         if has_limit:
             for c in range(m):
                 u_cmd[c] = min(max(u_cmd[c], -limit[c]), limit[c])
-        _kern.node_positions(est, m_consts, fpar[F_MX0], fpar[F_MY0], p_est)
+        # fac_m holds sin/cos of est from the linearization's step or factorization (open loop: here)
+        if open_loop:
+            _kern._trig(est, fac_m)
+        _kern.node_positions_sc(fac_m, m_consts, fpar[F_MX0], fpar[F_MY0], p_est)
         # --- record the sample at t_n (u is what acts over [t_n, t_n + Tc))
         if n % log_every == 0:
             t_out[rows] = t
@@ -784,14 +794,14 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
                     row[o + r_ * m + c] = J[r_, c]
             rows += 1
         # --- observer: one model step driven by u and the virtual forces (eq. 16)
-        _kern.node_velocities(est, est_dot, m_consts, v_est)
+        _kern.node_velocities_sc(fac_m, est_dot, m_consts, v_est)
         g[:, :] = 0.0
         for j in range(k):
             idx = sensed_m[j]
             for c in range(2):
                 g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])
-        info = _step(method, fac_m, have, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, u_cmd, g,
-                     e_th1, e_w1, work_m)
+        info = _step(method, fac_m, 2 if have else 1, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, u_cmd,
+                     g, no_l, e_th1, e_w1, work_m)
         if info != 0:
             status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
             status[S_STEPS] = steps
@@ -814,8 +824,8 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
                         active = True
                     f_ext[d_node[d], 0] += d_force[d, 0]
                     f_ext[d_node[d], 1] += d_force[d, 1]
-            info = _step(method, fac_p, False, p_consts, p_mass, p_grav, p_act, theta, theta_dot, dt, cP, u_applied,
-                         f_ext if active else no_force, th1, w1, work_p)
+            info = _step(method, fac_p, 1 if jj == 0 else 0, p_consts, p_mass, p_grav, p_act, theta, theta_dot, dt, cP,
+                         u_applied, f_ext if active else no_force, no_l, th1, w1, work_p)
             if info != 0:
                 status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
                 status[S_STEPS] = steps
