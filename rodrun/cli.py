@@ -51,8 +51,11 @@ def _prefix(err: RodrunError) -> str:
 
 
 def _fail(prefix: str, message: str, code: int) -> typer.Exit:
-    line = " ".join(str(message).split())  # one line, always
-    print(f"{prefix}: {line}", file=sys.stderr)
+    """One stderr line per problem ('spec error: model.N: ...'); a message lists several on separate lines."""
+    for text in str(message).split("\n") or [""]:
+        line = " ".join(text.split())  # each problem on one line, always
+        if line:
+            print(f"{prefix}: {line}", file=sys.stderr)
     return typer.Exit(code)
 
 
@@ -122,9 +125,9 @@ SetOpt = Annotated[
 
 # ----------------------------------------------------------------- sim
 def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None,
-         *, force: bool = False, bind: str | None = None) -> int:
+         *, force: bool = False, bind: str | None = None, name: str | None = None) -> int:
     from .runner import run_sim, summary_rows
-    from .spec import load_spec
+    from .spec import load_spec, run_name
 
     sinks = []
     if rerun is not None:
@@ -134,6 +137,9 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
     if bind is not None and (rerun is None or mode != "serve"):
         raise ViewerUsageError("--bind applies to --rerun serve only")
     spec = load_spec(spec_path, list(overrides))
+    named = [o for o in overrides if o.partition("=")[0].strip() == "name"]
+    if name is not None or (overrides and not named):  # variants get their own name (plots, rodrun runs)
+        spec = spec.replace(name=name if name is not None else run_name(spec.name, list(overrides)))
     if rerun is not None:
         sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind))
     progress = not quiet and sys.stderr.isatty()
@@ -172,8 +178,10 @@ def sim(
                      "(rerun.fps frames per simulated second, default 60): spawn | connect[=URL] | serve | save=PATH.")] = None,
     bind: Annotated[Optional[str], typer.Option("--bind", metavar="ADDR", help="Address the --rerun serve viewer "
                     "listens on (default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Run name (runs/<name>/...; labels in plots). "
+                    "Default: the spec's name, plus a short digest of the --set overrides when there are any.")] = None,
 ) -> None:
-    """Run one closed-loop experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
+    """Run one experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
     Exit code 0 completed, 1 internal, I/O or viewer error (e.g. a log write over a full disk or
     ulimit -f, naming the file), 2 bad spec or option, or a run too large for memory/disk (nothing
@@ -181,32 +189,50 @@ def sim(
     started, is finalized with status interrupted).
     """
 
-    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind))
+    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind, name=name))
 
 
 # ------------------------------------------------------------ validate
 @app.command()
 def validate(spec: SpecArg, set_: SetOpt = None) -> None:
-    """Validate a spec (and build the experiment); print it resolved, every default filled in."""
+    """Validate a spec and print what will run: the resolved spec (every default filled in), then the
+    derived values (plant rod, link/node numbers of every placement, control sub-steps), warnings and
+    what the --set overrides changed, as YAML comments."""
 
     def body() -> None:
-        from .spec import build_experiment, dump_resolved, load_spec
+        import yaml
 
-        resolved = load_spec(spec, set_ or [])
-        build_experiment(resolved)
-        sys.stdout.write(dump_resolved(resolved))
+        from .spec import dump_resolved, load
+
+        exp, notes = load(spec, set_ or [])
+        sys.stdout.write(dump_resolved(exp))
+        derived = yaml.safe_dump(exp.resolved.summary(), sort_keys=False, default_flow_style=None, width=100)
+        sys.stdout.write("# derived (computed once from the fields above):\n")
+        sys.stdout.write("".join(f"#   {line}\n" for line in derived.splitlines()))
+        for line in notes:
+            sys.stdout.write(f"# --set: {line}\n")
+        for line in exp.resolved.warnings:
+            sys.stdout.write(f"# warning: {line}\n")
+            print(f"warning: {line}", file=sys.stderr)
 
     _run_cli(body)
 
 
 @app.command()
-def schema() -> None:
-    """Print the JSON Schema of experiment specs."""
+def schema(
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print the field reference as Markdown "
+                                           "(docs/spec.md) instead of the JSON Schema.")] = False,
+) -> None:
+    """Print the JSON Schema of experiment specs (or, with --markdown, the readable field reference)."""
 
     def body() -> None:
+        from .schema_doc import markdown_reference
         from .spec import json_schema
 
-        print(json.dumps(json_schema(), indent=2))
+        if markdown:
+            sys.stdout.write(markdown_reference())
+        else:
+            print(json.dumps(json_schema(), indent=2))
 
     _run_cli(body)
 
@@ -226,9 +252,9 @@ def modes(
 
     def body() -> None:
         from .analysis import modal_analysis
-        from .spec import build_plant, load_spec
+        from .spec import load_spec
 
-        plant = build_plant(load_spec(spec, set_ or []))
+        plant = load_spec(spec, set_ or []).resolved.plant
         freqs, zetas = modal_analysis(plant)
         if as_json:
             print(json.dumps({"frequencies_hz": _finite_or_none(freqs), "damping_ratios": _finite_or_none(zetas)}))

@@ -494,7 +494,7 @@ def run_point(task: PointTask, stop: Callable[[], bool] | None = None) -> dict:
         return {**out, "status": "skipped", "message": "", "metrics": None, "elapsed": 0.0, "cpu_time": 0.0}
     try:
         spec = task.spec if task.spec is not None else _rebuild(task.spec_yaml)
-        outcome = run_sim(spec, out=Path(task.run_dir), stop=stop, log=task.logs)
+        outcome = run_sim(spec, out=Path(task.run_dir), stop=stop, log=task.logs, record=False)
         end = outcome.result.end
         out.update(status=end.status, message=end.message, metrics=outcome.metrics)
     except KeyboardInterrupt:  # a second signal while a point was stopping (its log is closed by run_sim)

@@ -550,3 +550,30 @@ def test_duplicate_key_is_rejected_naming_it(tmp_path):
     p.write_text("name: x\nmodel:\n  N: 20\n  N: 40\n")
     with pytest.raises(SpecError, match=r"line 4: duplicate key 'N'"):
         load_spec(p)
+
+
+def test_run_names_of_variants_are_short_readable_and_distinct():
+    from rodrun.spec import run_name
+
+    assert run_name("circle", []) == "circle"
+    assert run_name("circle", ["model.N=40", "controller.outer.kind=pd"]) == "circle_N40_kind-pd"
+    long = ["controller.outer={kind: pd, kp: 100}", "plant.scale.stiffness=0.8", "plant.scale.density=1.3"]
+    other = long[:-1] + ["plant.scale.density=1.4"]
+    a, b = run_name("circle", long), run_name("circle", other)
+    assert len(a) <= 48 and a != b and a.startswith("circle_outer-kind-pd")
+    for name in (a, b, run_name("x", ["reference.center=[0.01, 0.2]"])):
+        parse_spec({"name": name})  # every derived name is a valid run name
+
+
+def test_sim_names_runs_with_overrides_and_by_name(tmp_path):
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    runner = CliRunner()
+    for args, expected in ((["--set", "controller.outer.kind=pd"], "circle_duration0.01_kind-pd"),
+                           (["--name", "mine"], "mine"), ([], "circle_duration0.01")):
+        out = tmp_path / expected
+        result = runner.invoke(app, ["sim", str(CIRCLE), "--set", "sim.duration=0.01", *args, "--out", str(out), "-q"])
+        assert result.exit_code == 0, result.output
+        assert yaml.safe_load((out / "spec.resolved.yaml").read_text())["name"] == expected
