@@ -202,7 +202,10 @@ def test_sim_end_to_end_subprocess(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "run.mcap", "spec.resolved.yaml"]
 
     run = read_run(out / "run.mcap")
+    from rodrun.spec import run_name
+
     spec = load_spec(CIRCLE, SHORT[1::2])
+    spec = spec.replace(name=run_name(spec.name, SHORT[1::2]))  # a variant is named after its overrides
     assert run.end.status == "completed" and run.end.sim_time == pytest.approx(0.02)
     assert run.spec_yaml == (out / "spec.resolved.yaml").read_text() == dump_resolved(spec)
     assert run.metadata["rodrun"]["spec_sha256"] == spec_hash(spec)
@@ -242,7 +245,7 @@ def test_default_run_directory_is_unique(tmp_path, monkeypatch):
     second = invoke("sim", CIRCLE, *SHORT, "--set", "sim.duration=0.001", "-q")
     assert first.exit_code == second.exit_code == 0
     a, b = Path(first.stdout.strip()), Path(second.stdout.strip())
-    assert a != b and a.parent == b.parent == Path("runs") / "circle"
+    assert a != b and a.parent == b.parent == Path("runs") / "circle_duration0.001_window0.0-null"  # the variant's name
     assert (tmp_path / a / "run.mcap").is_file() and (tmp_path / b / "run.mcap").is_file()
 
 

@@ -557,6 +557,7 @@ def test_run_names_of_variants_are_short_readable_and_distinct():
 
     assert run_name("circle", []) == "circle"
     assert run_name("circle", ["model.N=40", "controller.outer.kind=pd"]) == "circle_N40_kind-pd"
+    assert run_name("circle", ["model.N=40", "model.N=80"]) == "circle_N80"  # the value that runs
     long = ["controller.outer={kind: pd, kp: 100}", "plant.scale.stiffness=0.8", "plant.scale.density=1.3"]
     other = long[:-1] + ["plant.scale.density=1.4"]
     a, b = run_name("circle", long), run_name("circle", other)
