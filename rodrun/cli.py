@@ -442,6 +442,8 @@ def check(
                 print(line)
             return 0
         report = check_metrics(values, base)
+        global _VERDICT
+        _VERDICT = 0 if report.passed else 1  # decided before printing: a closed pipe must not hide it
         console.print(report_table(report, title=f"{target} vs {baseline}"))
         fails = report.failures
         branch = f" (branch {report.branch})" if report.known_branches else ""
@@ -628,6 +630,7 @@ def _flags_without_metavar() -> None:
 _flags_without_metavar()
 
 _PIPE_CLOSED = False
+_VERDICT = 0  # the exit code a command has already decided on (check: 1 = regression), kept if stdout closes
 
 
 def _quiet_broken_pipe_in_rich() -> None:
@@ -716,19 +719,19 @@ def main() -> None:
             signals.block_at_exit()  # a signal from here on is reported below or dropped, never fatal
     except BrokenPipeError:
         signals.stdout_closed()
-        sys.exit(0)
+        sys.exit(_VERDICT)
     except SystemExit as done:
         # click turns a BrokenPipeError (EPIPE) anywhere in a command or its --help into exit 1 and
         # wraps the streams in PacifyFlushWrapper: that marks a reader that went away, a quiet end
         if type(sys.stdout).__name__ == "PacifyFlushWrapper" or _PIPE_CLOSED:
             signals.stdout_closed()
-            sys.exit(0)
+            sys.exit(_VERDICT)
         if sys.stdout is not None:  # a pipe closed during the final flush is a quiet end too
             try:
                 sys.stdout.flush()
             except BrokenPipeError:
                 signals.stdout_closed()
-                sys.exit(0)
+                sys.exit(_VERDICT)
         if signals.requested() is not None and done.code in (0, None):  # arrived after the last check
             print(f"interrupted: {signals.describe()} received after the command finished (its output is "
                   "complete)", file=sys.stderr)

@@ -72,6 +72,7 @@ from .errors import DataError, ParameterError, SpecError
 from .integrate import get_integrator, integrate_fixed
 from .model import RodParams
 from .profiles import read_csv_table
+from .safeio import write_atomically
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
 DIVERGENCE_BOUND = 1e5
@@ -907,7 +908,7 @@ def plot_fit(path: Path, result: FitResult, data: MeasuredData, max_markers: int
                  + ", ".join(f"{p.path.split('.', 1)[1]} = {v:.4g}" for p, v in zip(result.params, result.value)),
                  fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:] or None))
     plt.close(fig)
     return Path(path)
 

@@ -31,6 +31,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from .plot import DPI, WIDTH, PlotError
+from .safeio import write_atomically
 
 FORMATS = ("png", "svg", "pdf")
 TRACKING_THRESHOLD = 1e-3  # m: tip-error heatmaps outline the cells below it ("tracks within 1 mm")
@@ -186,7 +187,7 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str,
         fig.colorbar(mesh, ax=list(panels), label=f"{metric} ({unit})" if unit else metric)
     note = ", white outline: within 1 mm" if metric.startswith("tip_error") and unit == "mm" else ""
     fig.suptitle(f"{title}   (x: did not complete{note})", fontsize=9)
-    fig.savefig(path, dpi=dpi)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:] or None))
     return path
 
 
@@ -223,7 +224,7 @@ def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str, dpi: float 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=9)
-    fig.savefig(path, dpi=dpi)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:] or None))
     return path
 
 
@@ -270,7 +271,7 @@ def plot_box(rows, metric, xs: Sequence[_Axis], cats, path: Path, title: str, dp
     if len(groups) > 1:
         ax.legend([h for h, _ in handles if h is not None], [l for h, l in handles if h is not None], fontsize=8)
     ax.set_title(title + "   (red Nx: points that did not complete)", fontsize=9)
-    fig.savefig(path, dpi=dpi)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:] or None))
     return path
 
 
@@ -293,7 +294,7 @@ def plot_scatter(rows, metric, rnd: Sequence[_Axis], cats, path: Path, title: st
         ax.grid(True, alpha=0.3)
     panels[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.savefig(path, dpi=dpi)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:] or None))
     return path
 
 

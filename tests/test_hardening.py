@@ -507,6 +507,22 @@ def test_closed_stdout_is_a_quiet_end(tmp_path):
         assert stderr == "", stderr
 
 
+def test_a_closed_stdout_does_not_hide_a_regression(tmp_path):
+    """`rodrun check ... | head -1` must still fail a regressed run (its verdict is decided before printing)."""
+    base, worse = tmp_path / "base", tmp_path / "worse"
+    for out, extra in ((base, []), (worse, ["--set", "controller.outer.alpha=30"])):
+        assert rodrun("sim", CIRCLE, "--set", "sim.duration=0.05", "--set", "metrics.window=[0.0, null]", *extra,
+                      "--out", out, "-q", cwd=tmp_path).returncode == 0
+    assert rodrun("check", base, "--baseline", tmp_path / "b.json", "--update", cwd=tmp_path).returncode == 0
+    for run, expected in ((base, 0), (worse, 1)):
+        proc = subprocess.Popen([sys.executable, "-m", "rodrun", "check", str(run), "--baseline", str(tmp_path / "b.json")],
+                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        proc.stdout.close()  # the reader is gone before anything is printed
+        stderr = proc.stderr.read()
+        assert proc.wait(120) == expected, stderr
+        assert "Traceback" not in stderr
+
+
 def test_info_on_a_foreign_mcap_says_not_a_rodrun_log(tmp_path):
     from mcap.writer import Writer
 
