@@ -64,6 +64,7 @@ from typing import Any, Callable, Iterable, Sequence
 import yaml
 
 from .errors import RodrunError, SpecError
+from .safeio import write_atomically
 
 __all__ = [
     "SweepError",
@@ -829,16 +830,6 @@ def _read_journal(out_dir: Path) -> dict[int, dict]:
     return results
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def run_sweep(
     sweep: Sweep,
     out_dir: Path | None = None,
@@ -1097,8 +1088,8 @@ def write_summary(out_dir: Path, sweep: Sweep, results: dict[int, dict]) -> tupl
         pq.write_table(table, tmp)
 
     csv_path, pq_path = out_dir / "summary.csv", out_dir / "summary.parquet"
-    _atomic_write(csv_path, write_csv)
-    _atomic_write(pq_path, write_parquet)
+    write_atomically(csv_path, write_csv)
+    write_atomically(pq_path, write_parquet)
     return csv_path, pq_path
 
 
