@@ -141,8 +141,10 @@ EMPTY2 = np.empty((0, 2))
 
 # ------------------------------------------------------------------ O(N) KKT solve of eq. (11)
 @_jit
-def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
-    """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out.
+def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, eo, use_extra, out):
+    """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out[:5N].
+
+    extra: an extra link moment extra[eo + j] when use_extra (offsets into a work array: no view).
 
     sin/cos of theta: computed and stored in fac's SN, CS columns when trig, else read from them.
     gamma_j = h theta_dot_j^2 (cos, sin); node force = gravity + f_ext; link moment = joint
@@ -177,9 +179,9 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra,
     if l_ext.shape[0] > 0:
         for j in range(N):
             out[5 * j + 4] += l_ext[j]
-    if extra.shape[0] > 0:
+    if use_extra:
         for j in range(N):
-            out[5 * j + 4] += extra[j]
+            out[5 * j + 4] += extra[eo + j]
 
 
 @_jit
@@ -189,14 +191,16 @@ def _trig(theta, fac):
         fac[j, CS] = math.cos(theta[j])
 
 
+# No row views (fac[j], X[r]) inside the per-link loops: each view costs an atomic incref/decref of
+# the array's meminfo, which was a third of a closed-loop tick; fac[j, col] indexing is free.
 @_jit_inline
-def _eliminate(f, x, o):
+def _eliminate(fac, j, x, o):
     """Tip-to-base step for block j > 0 at offset o = 5 j: block j-1's rows minus block j's eliminated solution."""
     rcx, rcy, rfx, rfy = x[o], x[o + 1], x[o + 2], x[o + 3]
-    th = (x[o + 4] + f[VX] * rcx + f[VY] * rcy + f[AX] * rfx + f[AY] * rfy) * f[RS]
-    x[o - 3] -= f[VX] * th - (f[MXX] * rcx + f[MXY] * rcy) - rfx
-    x[o - 2] -= f[VY] * th - (f[MXY] * rcx + f[MYY] * rcy) - rfy
-    x[o - 1] += f[W] * th
+    th = (x[o + 4] + fac[j, VX] * rcx + fac[j, VY] * rcy + fac[j, AX] * rfx + fac[j, AY] * rfy) * fac[j, RS]
+    x[o - 3] -= fac[j, VX] * th - (fac[j, MXX] * rcx + fac[j, MXY] * rcy) - rfx
+    x[o - 2] -= fac[j, VY] * th - (fac[j, MXY] * rcx + fac[j, MYY] * rcy) - rfy
+    x[o - 1] += fac[j, W] * th
 
 
 @_jit
@@ -217,9 +221,8 @@ def _factor(fac, consts, node_mass, w, x):
     qy = 0.0
     s = 0.0
     for j in range(N - 1, -1, -1):
-        f = fac[j]
-        ax = -h * f[SN]
-        ay = h * f[CS]
+        ax = -h * fac[j, SN]
+        ay = h * fac[j, CS]
         mxx = node_mass[j] + pxx
         mxy = pxy
         myy = node_mass[j] + pyy
@@ -229,17 +232,17 @@ def _factor(fac, consts, node_mass, w, x):
         if not sigma > 0.0:  # also NaN
             return j + 1
         rs = 1.0 / sigma
-        f[AX] = ax
-        f[AY] = ay
-        f[MXX] = mxx
-        f[MXY] = mxy
-        f[MYY] = myy
-        f[VX] = vx
-        f[VY] = vy
-        f[QX] = qx
-        f[QY] = qy
-        f[RS] = rs
-        f[W] = w
+        fac[j, AX] = ax
+        fac[j, AY] = ay
+        fac[j, MXX] = mxx
+        fac[j, MXY] = mxy
+        fac[j, MYY] = myy
+        fac[j, VX] = vx
+        fac[j, VY] = vy
+        fac[j, QX] = qx
+        fac[j, QY] = qy
+        fac[j, RS] = rs
+        fac[j, W] = w
         pxx = mxx - vx * vx * rs
         pxy = mxy - vx * vy * rs
         pyy = myy - vy * vy * rs
@@ -247,7 +250,7 @@ def _factor(fac, consts, node_mass, w, x):
         qy = w * vy * rs
         s = -w * w * rs
         if solve and j > 0:
-            _eliminate(f, x, 5 * j)
+            _eliminate(fac, j, x, 5 * j)
     return 0
 
 
@@ -258,16 +261,16 @@ def _sweep_out(fac, x):
     ppy = 0.0
     tp = 0.0
     for j in range(fac.shape[0]):
-        f = fac[j]
         o = 5 * j
         rcx = x[o] - ppx
         rcy = x[o + 1] - ppy
         rfx, rfy = x[o + 2], x[o + 3]
-        th = (x[o + 4] + f[W] * tp + f[VX] * rcx + f[VY] * rcy + f[AX] * rfx + f[AY] * rfy) * f[RS]
-        px = f[AX] * th - rcx
-        py = f[AY] * th - rcy
-        x[o] = f[MXX] * px + f[MXY] * py + f[QX] * th - rfx
-        x[o + 1] = f[MXY] * px + f[MYY] * py + f[QY] * th - rfy
+        th = (x[o + 4] + fac[j, W] * tp + fac[j, VX] * rcx + fac[j, VY] * rcy + fac[j, AX] * rfx
+              + fac[j, AY] * rfy) * fac[j, RS]
+        px = fac[j, AX] * th - rcx
+        py = fac[j, AY] * th - rcy
+        x[o] = fac[j, MXX] * px + fac[j, MXY] * py + fac[j, QX] * th - rfx
+        x[o + 1] = fac[j, MXY] * px + fac[j, MYY] * py + fac[j, QY] * th - rfy
         x[o + 2] = px
         x[o + 3] = py
         x[o + 4] = th
@@ -278,8 +281,71 @@ def _sweep_out(fac, x):
 def _solve(fac, x):
     """Solve in place for one interleaved right-hand side x (5N,) from the factor rows."""
     for j in range(fac.shape[0] - 1, 0, -1):
-        _eliminate(fac[j], x, 5 * j)
+        _eliminate(fac, j, x, 5 * j)
     _sweep_out(fac, x)
+
+
+@_jit
+def _solve_rows(fac, x, base, nr, stride):
+    """_solve of nr right-hand sides stored flat in x at base + r stride (r < nr), link by link: the same
+    operations per right-hand side as _solve (the same result), the nr dependency chains overlapping in
+    the CPU; no array views (each costs an atomic incref/decref)."""
+    N = fac.shape[0]
+    for j in range(N - 1, 0, -1):
+        for r in range(nr):
+            _eliminate(fac, j, x, base + r * stride + 5 * j)
+    for j in range(N):
+        for r in range(nr):
+            o = base + r * stride + 5 * j
+            if j > 0:
+                ppx, ppy, tp = x[o - 3], x[o - 2], x[o - 1]  # link j-1's p, theta (solved just before)
+            else:
+                ppx, ppy, tp = 0.0, 0.0, 0.0
+            rcx = x[o] - ppx
+            rcy = x[o + 1] - ppy
+            rfx, rfy = x[o + 2], x[o + 3]
+            th = (x[o + 4] + fac[j, W] * tp + fac[j, VX] * rcx + fac[j, VY] * rcy + fac[j, AX] * rfx
+                  + fac[j, AY] * rfy) * fac[j, RS]
+            px = fac[j, AX] * th - rcx
+            py = fac[j, AY] * th - rcy
+            x[o] = fac[j, MXX] * px + fac[j, MXY] * py + fac[j, QX] * th - rfx
+            x[o + 1] = fac[j, MXY] * px + fac[j, MYY] * py + fac[j, QY] * th - rfy
+            x[o + 2] = px
+            x[o + 3] = py
+            x[o + 4] = th
+
+
+@_jit
+def _stiff_flat(x, xo, coeff, out, oo, N, m):
+    """stiffness_times on (N, m) matrices stored flat, row-major, at x[xo:], out[oo:] (same arithmetic)."""
+    for col in range(m):
+        for i in range(N):
+            v = x[xo + i * m + col] if i == N - 1 else 2.0 * x[xo + i * m + col]
+            if i > 0:
+                v -= x[xo + (i - 1) * m + col]
+            if i < N - 1:
+                v -= x[xo + (i + 1) * m + col]
+            out[oo + i * m + col] = v * coeff
+
+
+@_jit
+def _mass_flat(fac, x, xo, consts, node_mass, out, oo, mo, N, m):
+    """_mass_times on (N, m) matrices stored flat at x[xo:], out[oo:]; x[mo : mo + 2N] is work (mx, my)."""
+    h, Jr = consts[H], consts[J]
+    for col in range(m):
+        ax = 0.0
+        ay = 0.0
+        for i in range(N):  # node velocities from link rates, then momenta
+            ax += fac[i, SN] * x[xo + i * m + col]
+            ay += fac[i, CS] * x[xo + i * m + col]
+            x[mo + i] = node_mass[i] * (-h * ax)
+            x[mo + N + i] = node_mass[i] * (h * ay)
+        rx = 0.0
+        ry = 0.0
+        for i in range(N - 1, -1, -1):  # link i collects the momentum of nodes >= i
+            rx += x[mo + i]
+            ry += x[mo + N + i]
+            out[oo + i * m + col] = h * (-fac[i, SN] * rx + fac[i, CS] * ry) + Jr * x[xo + i * m + col]
 
 
 @_jit
@@ -292,15 +358,15 @@ def kkt_factor(theta, consts, node_mass, w, fac):
 @_jit
 def kkt_solve(fac, X):
     """Solve in place for the right-hand sides in the rows of X (k, 5N)."""
-    for r in range(X.shape[0]):
-        _solve(fac, X[r])
+    _solve_rows(fac, X.reshape(X.size), 0, X.shape[0], X.shape[1])
 
 
 # ------------------------------------------------------------------ vectors of eqs. (6)-(11)
 @_jit
 def kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
     """Right-hand side of eq. (11) into out (5N,)."""
-    _rhs(np.empty((theta.shape[0], 2)), True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out)
+    _rhs(np.empty((theta.shape[0], 2)), True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, 0,
+         extra.shape[0] > 0, out)
 
 
 @_jit
@@ -313,7 +379,7 @@ def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ex
     fac = np.empty((N, NF))
     zz = np.empty((N, 5))
     z = zz.reshape(5 * N)
-    _rhs(fac, True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, np.empty(0), z)
+    _rhs(fac, True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, z, 0, False, z)
     if _factor(fac, consts, node_mass, 0.0, z) != 0:
         return np.empty((0, 5))
     _sweep_out(fac, z)
@@ -452,26 +518,36 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, 
     computed here (in the stage-1 sweep) unless have_fac. work is (ROS2_WORK N,) scratch.
     Returns 0, or the info of the first singular factorization (W: -(j + 1), stage 2: j + 1).
     """
+    N = theta.shape[0]
+    fac2 = work[15 * N : (15 + NF) * N].reshape((N, NF))
     return ros2_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, act, theta, theta_dot, dt, c, u,
-                             f_ext, l_ext, th_out, w_out, work)
+                             f_ext, l_ext, th_out, w_out, work, fac2)
 
 
 @_jit
 def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext,
-                      th_out, w_out, work):
+                      th_out, w_out, work, fac2):
     """ros2_advance with what fac already holds at theta: mode 0 nothing, 1 sin/cos (SN, CS columns,
-    e.g. from node_positions' caller), 2 the whole factor of W. Same arithmetic in every mode."""
+    e.g. from node_positions' caller), 2 the whole factor of W; fac2 (N, NF): stage 2's factor (work).
+    Same arithmetic in every mode. th_out, w_out (distinct from theta, theta_dot) hold stage 2's
+    state until the step's end. work (>= 13 N) is used by offsets only: no array views per call
+    (each view costs an atomic incref/decref, a fifth of a step's time).
+    """
     N = theta.shape[0]
     have_fac = mode == 2
     ck = c * consts[K]
-    z = work[: 5 * N]
-    v = work[5 * N : 15 * N].reshape((10, N))
-    fac2 = work[15 * N : (15 + NF) * N].reshape((N, NF))
-    k1t, k1w, th_s, w_s, rt, rw, st, mrw = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
-    mx, my = v[8], v[9]
+    z = work  # [0, 5N): the interleaved KKT vector
+    # vectors of N at these offsets of work
+    K1T = 5 * N
+    K1W = 6 * N
+    RT = 7 * N
+    RW = 8 * N
+    ST = 9 * N
+    MRW = 10 * N
+    MXY = 11 * N  # 2N: _mass_flat's work
     # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
-    stiffness_times(theta_dot.reshape((N, 1)), -ck, st.reshape((N, 1)))
-    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, st, z)
+    _stiff_flat(theta_dot, 0, -ck, work, ST, N, 1)
+    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, work, ST, True, z)
     if have_fac:
         _solve(fac, z)
     else:
@@ -480,30 +556,33 @@ def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot,
             return -info
         _sweep_out(fac, z)
     for i in range(N):
-        k1w[i] = z[5 * i + 4]
-        k1t[i] = theta_dot[i] + c * k1w[i]
-        th_s[i] = theta[i] + dt * k1t[i]
-        w_s[i] = theta_dot[i] + dt * k1w[i]
+        k1w = z[5 * i + 4]
+        work[K1W + i] = k1w
+        k1t = theta_dot[i] + c * k1w
+        work[K1T + i] = k1t
+        th_out[i] = theta[i] + dt * k1t  # stage 2's state, until the end
+        w_out[i] = theta_dot[i] + dt * k1w
     # stage 2: F at y_n + dt k1 exactly (new factorization, no implicit term), then the same W-solve
-    _rhs(fac2, True, th_s, w_s, consts, grav, act, u, f_ext, l_ext, z[:0], z)
+    _rhs(fac2, True, th_out, w_out, consts, grav, act, u, f_ext, l_ext, work, 0, False, z)
     info = _factor(fac2, consts, node_mass, 0.0, z)
     if info != 0:
         return info
     _sweep_out(fac2, z)
     for i in range(N):
-        rt[i] = w_s[i] - 2.0 * k1t[i]
-        rw[i] = z[5 * i + 4] - 2.0 * k1w[i]
-    _mass_times(fac, rw.reshape((N, 1)), consts, node_mass, mrw.reshape((N, 1)), mx, my)
-    stiffness_times(rt.reshape((N, 1)), ck, st.reshape((N, 1)))
-    z[:] = 0.0
+        work[RT + i] = w_out[i] - 2.0 * work[K1T + i]
+        work[RW + i] = z[5 * i + 4] - 2.0 * work[K1W + i]
+    _mass_flat(fac, work, RW, consts, node_mass, work, MRW, MXY, N, 1)
+    _stiff_flat(work, RT, ck, work, ST, N, 1)
+    for i in range(5 * N):
+        z[i] = 0.0
     for i in range(N):
-        z[5 * i + 4] = mrw[i] - st[i]
+        z[5 * i + 4] = work[MRW + i] - work[ST + i]
     _solve(fac, z)  # solve_theta
     for i in range(N):
         k2w = z[5 * i + 4]
-        k2t = rt[i] + c * k2w
-        th_out[i] = theta[i] + dt * (1.5 * k1t[i] + 0.5 * k2t)
-        w_out[i] = theta_dot[i] + dt * (1.5 * k1w[i] + 0.5 * k2w)
+        k2t = work[RT + i] + c * k2w
+        th_out[i] = theta[i] + dt * (1.5 * work[K1T + i] + 0.5 * k2t)
+        w_out[i] = theta_dot[i] + dt * (1.5 * work[K1W + i] + 0.5 * k2w)
     return 0
 
 
@@ -515,6 +594,7 @@ def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext
     """
     N = theta0.shape[0]
     fac = np.empty((N, NF))
+    fac2 = np.empty((N, NF))
     work = np.empty(ROS2_WORK * N)
     th = theta0.copy()
     w = w0.copy()
@@ -524,8 +604,8 @@ def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext
     rates[0, :] = w
     for n in range(1, thetas.shape[0]):
         for _ in range(substeps):
-            info = ros2_advance(fac, False, consts, node_mass, grav, act, th, w, dt, c, u, f_ext, l_ext, th1, w1,
-                                work)
+            info = ros2_advance_mode(fac, 0, consts, node_mass, grav, act, th, w, dt, c, u, f_ext, l_ext, th1, w1,
+                                     work, fac2)
             if info != 0:
                 return info
             th, th1 = th1, th
@@ -536,23 +616,9 @@ def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext
 
 
 @_jit
-def _output_velocity(theta, theta_dot, h, node, with_angle, out):
-    """OutputMap.velocity: velocity of node `node` (1-based), then theta_dot of link `node` if with_angle."""
-    ax = 0.0
-    ay = 0.0
-    for i in range(node):
-        ax += math.sin(theta[i]) * theta_dot[i]
-        ay += math.cos(theta[i]) * theta_dot[i]
-    out[0] = -h * ax
-    out[1] = h * ay
-    if with_angle:
-        out[2] = theta_dot[node - 1]
-
-
-@_jit
 def sensitivity_work_size(N, m):
     """Size of the work array of ros2_output_sensitivity_w for N links and m actuators."""
-    return 5 * N + 12 * N * m + 2 * N + 6
+    return 5 * N * m + 12 * N * m + 2 * N
 
 
 @_jit
@@ -573,52 +639,80 @@ def ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1
     ydd0 (m,) = (y_dot(th1, w1) - y_dot(theta, theta_dot)) / dt; Jy (m, m_act) from the step's
     sensitivity to u (stage-2 geometry frozen at the step start), for an OutputMap(node, with_angle).
     fac: the step's factor of W at theta (its sin/cos included). work: (sensitivity_work_size(N, m),)
-    scratch, so a call allocates nothing.
+    scratch, used by offsets (no allocation, no array views). The m columns of each W-solve are
+    solved together (_solve_rows).
     """
     N = theta.shape[0]
     m = act.shape[0]
     h, k, b = consts[H], consts[K], consts[B]
     my = ydd0.shape[0]
-    x = work[: 5 * N]
-    mats = work[5 * N : 5 * N + 12 * N * m].reshape((12, N, m))
-    o = 5 * N + 12 * N * m
-    mx = work[o : o + N]
-    mym = work[o + N : o + 2 * N]
-    v1 = work[o + 2 * N : o + 2 * N + 3]
-    v0 = work[o + 2 * N + 3 : o + 2 * N + 6]
-    Bm, K1w, K1t, Ts, Ws, Rt = mats[0], mats[1], mats[2], mats[3], mats[4], mats[5]
-    sT, sW, mK, sR, MRw, K2w = mats[6], mats[7], mats[8], mats[9], mats[10], mats[11]
-    _output_velocity(th1, w1, h, node, with_angle, v1)
-    _output_velocity(theta, theta_dot, h, node, with_angle, v0)
-    for r in range(my):
-        ydd0[r] = (v1[r] - v0[r]) / dt
-    Bm[:, :] = 0.0
+    S = 5 * N  # stride of the m KKT vectors at [0, 5 N m)
+    nm = N * m  # the (N, m) matrices, row-major, at these offsets
+    o = 5 * N * m
+    BM, K1W, K1T, TS, WS, RTm = o, o + nm, o + 2 * nm, o + 3 * nm, o + 4 * nm, o + 5 * nm
+    ST, SW, MK, SR, MRW, K2W = o + 6 * nm, o + 7 * nm, o + 8 * nm, o + 9 * nm, o + 10 * nm, o + 11 * nm
+    MXY = o + 12 * nm  # 2N
+    for q in range(nm):
+        work[BM + q] = 0.0
     for col in range(m):
-        Bm[act[col], col] = 1.0
-    _solve_theta(fac, Bm, x, K1w)
+        work[BM + act[col] * m + col] = 1.0
+    # K1w = theta rows of W^-1 [0; B]
+    for q in range(5 * N * m):
+        work[q] = 0.0
+    for col in range(m):
+        for i in range(N):
+            work[col * S + 5 * i + 4] = work[BM + i * m + col]
+    _solve_rows(fac, work, 0, m, S)
+    for col in range(m):
+        for i in range(N):
+            work[K1W + i * m + col] = work[col * S + 5 * i + 4]
     for i in range(N):
         for col in range(m):
-            K1t[i, col] = c * K1w[i, col]
-            Ts[i, col] = dt * K1t[i, col]
-            Ws[i, col] = dt * K1w[i, col]
-            Rt[i, col] = Ws[i, col] - 2.0 * K1t[i, col]
-    stiffness_times(Ts, k, sT)
-    stiffness_times(Ws, b, sW)
-    _mass_times(fac, K1w, consts, node_mass, mK, mx, mym)
-    stiffness_times(Rt, c * k, sR)
+            q = i * m + col
+            work[K1T + q] = c * work[K1W + q]
+            work[TS + q] = dt * work[K1T + q]
+            work[WS + q] = dt * work[K1W + q]
+            work[RTm + q] = work[WS + q] - 2.0 * work[K1T + q]
+    _stiff_flat(work, TS, k, work, ST, N, m)
+    _stiff_flat(work, WS, b, work, SW, N, m)
+    _mass_flat(fac, work, K1W, consts, node_mass, work, MK, MXY, N, m)
+    _stiff_flat(work, RTm, c * k, work, SR, N, m)
     for i in range(N):
         for col in range(m):
-            MRw[i, col] = (Bm[i, col] - sT[i, col] - sW[i, col] - 2.0 * mK[i, col]) - sR[i, col]
-    _solve_theta(fac, MRw, x, K2w)
-    # (Cv dw + Ct dth) / dt with the output's velocity Jacobians at the step's end
-    Jy[:, :] = 0.0
+            q = i * m + col
+            work[MRW + q] = (work[BM + q] - work[ST + q] - work[SW + q] - 2.0 * work[MK + q]) - work[SR + q]
+    # K2w = theta rows of W^-1 [0; MRw]
+    for q in range(5 * N * m):
+        work[q] = 0.0
+    for col in range(m):
+        for i in range(N):
+            work[col * S + 5 * i + 4] = work[MRW + i * m + col]
+    _solve_rows(fac, work, 0, m, S)
+    for col in range(m):
+        for i in range(N):
+            work[K2W + i * m + col] = work[col * S + 5 * i + 4]
+    # (Cv dw + Ct dth) / dt with the output's velocity Jacobians at the step's end; in the same loop
+    # (the same sin/cos of th1) the output velocities y_dot(th1, w1) and y_dot(theta, theta_dot), the
+    # latter from the sin/cos in fac (OutputMap.velocity, summed in the same order)
+    for r in range(my):
+        for col in range(m):
+            Jy[r, col] = 0.0
+    a0 = 0.0
+    a1 = 0.0
+    b0 = 0.0
+    b1 = 0.0
     for i in range(node):
         s1 = math.sin(th1[i])
         c1 = math.cos(th1[i])
+        a0 += s1 * w1[i]
+        a1 += c1 * w1[i]
+        b0 += fac[i, SN] * theta_dot[i]
+        b1 += fac[i, CS] * theta_dot[i]
         for col in range(m):
-            K2t = Rt[i, col] + c * K2w[i, col]
-            dth = dt * (1.5 * K1t[i, col] + 0.5 * K2t)
-            dw = dt * (1.5 * K1w[i, col] + 0.5 * K2w[i, col])
+            q = i * m + col
+            K2t = work[RTm + q] + c * work[K2W + q]
+            dth = dt * (1.5 * work[K1T + q] + 0.5 * K2t)
+            dw = dt * (1.5 * work[K1W + q] + 0.5 * work[K2W + q])
             Jy[0, col] += -h * s1 * dw + -h * c1 * w1[i] * dth
             Jy[1, col] += h * c1 * dw + -h * s1 * w1[i] * dth
             if with_angle and i == node - 1:
@@ -626,6 +720,10 @@ def ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1
     for r in range(my):
         for col in range(m):
             Jy[r, col] /= dt
+    ydd0[0] = (-h * a0 - -h * b0) / dt
+    ydd0[1] = (h * a1 - h * b1) / dt
+    if with_angle:
+        ydd0[2] = (w1[node - 1] - theta_dot[node - 1]) / dt
 
 
 EULER_WORK = 6  # work size per link of euler_advance
@@ -651,10 +749,9 @@ def euler_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot
     """euler_advance with what fac already holds at theta (the modes of ros2_advance_mode)."""
     N = theta.shape[0]
     have_fac = mode == 2
-    z = work[: 5 * N]
-    extra = work[5 * N : 6 * N]
-    stiffness_times(theta_dot.reshape((N, 1)), -dt * consts[K], extra.reshape((N, 1)))
-    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, z)
+    z = work  # [0, 5N); the extra moment at [5N, 6N) (offsets: no views)
+    _stiff_flat(theta_dot, 0, -dt * consts[K], work, 5 * N, N, 1)
+    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, work, 5 * N, True, z)
     if have_fac:
         _solve(fac, z)
     else:

@@ -450,15 +450,16 @@ def _sgn(x, c, kind):
 
 
 @_jit
-def _outer(kind, smooth, g1, g2, g3, e, e_dot, r_ddot, a, s):
-    """a, s of eq. (14) (kind 0: PD, kp = g1, kd = g2; s = 0) or eq. (15) (kind 1: alpha, k, c)."""
+def _outer(kind, smooth, g1, g2, g3, e, e_dot, ref, n, a, s):
+    """a, s of eq. (14) (kind 0: PD, kp = g1, kd = g2; s = 0) or eq. (15) (kind 1: alpha, k, c);
+    r_ddot = ref[n, 2] (indexed, not a row view: views cost atomic reference counts)."""
     for i in range(e.shape[0]):
         if kind == 0:
-            a[i] = r_ddot[i] - g2 * e_dot[i] - g1 * e[i]
+            a[i] = ref[n, 2, i] - g2 * e_dot[i] - g1 * e[i]
             s[i] = 0.0
         else:
             s[i] = e_dot[i] + g1 * e[i]
-            a[i] = r_ddot[i] - g1 * e_dot[i] - g2 * _sgn(s[i], g3, smooth)
+            a[i] = ref[n, 2, i] - g1 * e_dot[i] - g2 * _sgn(s[i], g3, smooth)
 
 
 @_jit
@@ -580,13 +581,13 @@ def _kkt_output_map(fac, consts, node_mass, grav, act, est, est_dot, node, angle
 
 
 @_jit
-def _step(method, fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l, th1, w1, work):
+def _step(method, fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l, th1, w1, work, fac2):
     """One plant/model step of the integrator (kernels.ros2_advance_mode or euler_advance_mode); 0 or the info.
 
     mode: what fac already holds at th (0 nothing, 1 its sin/cos, 2 the step's whole factor)."""
     if method == 0:
         info = _kern.ros2_advance_mode(fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l,
-                                       th1, w1, work)
+                                       th1, w1, work, fac2)
         return abs(info)
     return _kern.euler_advance_mode(fac, mode, consts, node_mass, grav, act, th, w, h, u, f_ext, no_l,
                                     th1, w1, work)
@@ -618,6 +619,8 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
     NF = _kern.NF
     fac_p = np.empty((Np, NF))
     fac_m = np.empty((Nm, NF))
+    fac2_p = np.empty((Np, NF))  # stage 2's factors
+    fac2_m = np.empty((Nm, NF))
     wmax = max(_kern.ROS2_WORK, _kern.EULER_WORK)
     work_p = np.empty(wmax * Np)
     work_m = np.empty(wmax * Nm)
@@ -689,7 +692,6 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
         y_true[0], y_true[1] = p_pl[node_p, 0], p_pl[node_p, 1]
         if angle:
             y_true[2] = theta[node_p - 1]
-        r, r_dot, r_ddot = ref[i, 0], ref[i, 1], ref[i, 2]
         # --- the model's step context at the estimate: the factor is shared with the observer step
         have = False
         if open_loop:  # issue 14: u from a profile on the tick grid; no outer loop, no linearization
@@ -701,12 +703,12 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
             J[:, :] = 0.0
         else:
             for c in range(m):
-                e[c] = y_meas[c] - r[c]
-                e_dot[c] = y_dot_meas[c] - r_dot[c]
-            _outer(outer, smooth, g1, g2, g3, e, e_dot, r_ddot, a, s)
+                e[c] = y_meas[c] - ref[i, 0, c]
+                e_dot[c] = y_dot_meas[c] - ref[i, 1, c]
+            _outer(outer, smooth, g1, g2, g3, e, e_dot, ref, i, a, s)
             if consistent:
                 info = _step(method, fac_m, 0, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, no_u,
-                             no_force, no_l, e_th1, e_w1, work_m)
+                             no_force, no_l, e_th1, e_w1, work_m, fac2_m)
                 if info != 0:
                     status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
                     status[S_STEPS] = steps
@@ -737,77 +739,79 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
         # --- record the sample at t_n (u is what acts over [t_n, t_n + Tc))
         if n % log_every == 0:
             t_out[rows] = t
-            row = out[rows]
             o = 0
             for j in range(Np):
-                row[o + j] = theta[j]
+                out[rows, o + j] = theta[j]
             o += Np
             for j in range(Np):
-                row[o + j] = theta_dot[j]
+                out[rows, o + j] = theta_dot[j]
             o += Np
             for j in range(Np + 1):
-                row[o + j] = p_pl[j, 0]
+                out[rows, o + j] = p_pl[j, 0]
             o += Np + 1
             for j in range(Np + 1):
-                row[o + j] = p_pl[j, 1]
+                out[rows, o + j] = p_pl[j, 1]
             o += Np + 1
             for j in range(Nm):
-                row[o + j] = est[j]
+                out[rows, o + j] = est[j]
             o += Nm
             for j in range(Nm):
-                row[o + j] = est_dot[j]
+                out[rows, o + j] = est_dot[j]
             o += Nm
             for j in range(Nm + 1):
-                row[o + j] = p_est[j, 0]
+                out[rows, o + j] = p_est[j, 0]
             o += Nm + 1
             for j in range(Nm + 1):
-                row[o + j] = p_est[j, 1]
+                out[rows, o + j] = p_est[j, 1]
             o += Nm + 1
             for j in range(k):
-                row[o + 2 * j] = z_pos[j, 0]
-                row[o + 2 * j + 1] = z_pos[j, 1]
+                out[rows, o + 2 * j] = z_pos[j, 0]
+                out[rows, o + 2 * j + 1] = z_pos[j, 1]
             o += 2 * k
             for j in range(k):
-                row[o + 2 * j] = z_vel[j, 0]
-                row[o + 2 * j + 1] = z_vel[j, 1]
+                out[rows, o + 2 * j] = z_vel[j, 0]
+                out[rows, o + 2 * j + 1] = z_vel[j, 1]
             o += 2 * k
             for c in range(m):
-                row[o + c] = r[c]
-                row[o + m + c] = r_dot[c]
-                row[o + 2 * m + c] = r_ddot[c]
+                out[rows, o + c] = ref[i, 0, c]
+                out[rows, o + m + c] = ref[i, 1, c]
+                out[rows, o + 2 * m + c] = ref[i, 2, c]
             o += 3 * m
             for c in range(m):
-                row[o + c] = y_meas[c]
-                row[o + m + c] = y_dot_meas[c]
-                row[o + 2 * m + c] = y_true[c]
-                row[o + 3 * m + c] = y_true[c] - r[c]
+                out[rows, o + c] = y_meas[c]
+                out[rows, o + m + c] = y_dot_meas[c]
+                out[rows, o + 2 * m + c] = y_true[c]
+                out[rows, o + 3 * m + c] = y_true[c] - ref[i, 0, c]
             o += 4 * m
             for c in range(m):
-                row[o + c] = u_applied[c] if has_lag else u_cmd[c]
-                row[o + m + c] = u_cmd[c]
-                row[o + 2 * m + c] = a[c]
-                row[o + 3 * m + c] = s[c]
-                row[o + 4 * m + c] = ydd0[c]
+                out[rows, o + c] = u_applied[c] if has_lag else u_cmd[c]
+                out[rows, o + m + c] = u_cmd[c]
+                out[rows, o + 2 * m + c] = a[c]
+                out[rows, o + 3 * m + c] = s[c]
+                out[rows, o + 4 * m + c] = ydd0[c]
             o += 5 * m
             for r_ in range(m):
                 for c in range(m):
-                    row[o + r_ * m + c] = J[r_, c]
+                    out[rows, o + r_ * m + c] = J[r_, c]
             rows += 1
         # --- observer: one model step driven by u and the virtual forces (eq. 16)
         _kern.node_velocities_sc(fac_m, est_dot, m_consts, v_est)
-        g[:, :] = 0.0
+        for j in range(Nm):
+            g[j, 0] = 0.0
+            g[j, 1] = 0.0
         for j in range(k):
             idx = sensed_m[j]
             for c in range(2):
                 g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])
         info = _step(method, fac_m, 2 if have else 1, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, u_cmd,
-                     g, no_l, e_th1, e_w1, work_m)
+                     g, no_l, e_th1, e_w1, work_m, fac2_m)
         if info != 0:
             status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
             status[S_STEPS] = steps
             return
-        est[:] = e_th1
-        est_dot[:] = e_w1
+        for j in range(Nm):
+            est[j] = e_th1[j]
+            est_dot[j] = e_w1[j]
         # --- plant: sub steps with u held (ZOH), optional first-order actuator lag, disturbances
         for jj in range(sub):
             tj = t + jj * dt
@@ -825,13 +829,14 @@ def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts,
                     f_ext[d_node[d], 0] += d_force[d, 0]
                     f_ext[d_node[d], 1] += d_force[d, 1]
             info = _step(method, fac_p, 1 if jj == 0 else 0, p_consts, p_mass, p_grav, p_act, theta, theta_dot, dt, cP,
-                         u_applied, f_ext if active else no_force, no_l, th1, w1, work_p)
+                         u_applied, f_ext if active else no_force, no_l, th1, w1, work_p, fac2_p)
             if info != 0:
                 status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
                 status[S_STEPS] = steps
                 return
-            theta[:] = th1
-            theta_dot[:] = w1
+            for j in range(Np):
+                theta[j] = th1[j]
+                theta_dot[j] = w1[j]
             steps += 1
         # NaN fails every comparison
         ok = True
