@@ -126,8 +126,8 @@ SetOpt = Annotated[
 # ----------------------------------------------------------------- sim
 def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None,
          *, force: bool = False, bind: str | None = None, name: str | None = None) -> int:
-    from .runner import run_sim, summary_rows
-    from .spec import load_spec, run_name
+    from .runner import run_name, run_sim, summary_rows
+    from .spec import load_spec
 
     sinks = []
     if rerun is not None:

@@ -16,8 +16,10 @@ Run directory (default ``runs/<name>/<YYYYmmdd-HHMMSS>/``, suffixed ``-1``,
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import re
 import shutil
 import signal
 import sys
@@ -173,6 +175,26 @@ class RunDirSink:
 
     def finish(self, end: RunEnd) -> None:
         pass
+
+
+def run_name(base: str, overrides: list[str] | tuple[str, ...]) -> str:
+    """A run's name from its spec's name and its --set overrides, short and readable:
+    circle + [model.N=40, controller.outer.kind=pd] -> 'circle_N40_kind-pd' (over 48 characters:
+    cut, plus a 6-digit digest of all overrides, so different variants never share a name)."""
+    last: dict[str, str] = {}  # overrides apply left to right: a path's last value is the one that runs
+    for item in overrides:
+        path, _, value = item.partition("=")
+        last[path.strip()] = value
+    parts = []
+    for path, value in last.items():
+        key = path.split(".")[-1]
+        text = re.sub(r"[^A-Za-z0-9.-]+", "-", value.strip()).strip("-.") or "null"
+        parts.append(key + (text if text[0].isdigit() or text[0] == "-" else "-" + text))
+    name = "_".join([base, *parts]) if parts else base
+    if len(name) > 48:
+        digest = hashlib.sha256("\n".join(overrides).encode()).hexdigest()[:6]
+        name = f"{name[:41].rstrip('_.-')}_{digest}"
+    return name
 
 
 # ------------------------------------------------------------ resource check

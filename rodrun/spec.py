@@ -394,26 +394,6 @@ def load(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -
     return parse_spec(data, str(path) if path is not None else "spec"), notes
 
 
-def run_name(base: str, overrides: list[str] | tuple[str, ...]) -> str:
-    """A run's name from its spec's name and its --set overrides, short and readable:
-    circle + [model.N=40, controller.outer.kind=pd] -> 'circle_N40_kind-pd' (over 48 characters:
-    cut, plus a 6-digit digest of all overrides, so different variants never share a name)."""
-    last: dict[str, str] = {}  # overrides apply left to right: a path's last value is the one that runs
-    for item in overrides:
-        path, _, value = item.partition("=")
-        last[path.strip()] = value
-    parts = []
-    for path, value in last.items():
-        key = path.split(".")[-1]
-        text = re.sub(r"[^A-Za-z0-9.-]+", "-", value.strip()).strip("-.") or "null"
-        parts.append(key + (text if text[0].isdigit() or text[0] == "-" else "-" + text))
-    name = "_".join([base, *parts]) if parts else base
-    if len(name) > 48:
-        digest = hashlib.sha256("\n".join(overrides).encode()).hexdigest()[:6]
-        name = f"{name[:41].rstrip('_.-')}_{digest}"
-    return name
-
-
 def load_spec(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -> Experiment:
     """Read, override and validate a spec. path None = all defaults (the paper's circle task)."""
     return load(path, overrides)[0]

@@ -202,7 +202,7 @@ def test_sim_end_to_end_subprocess(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "run.mcap", "spec.resolved.yaml"]
 
     run = read_run(out / "run.mcap")
-    from rodrun.spec import run_name
+    from rodrun.runner import run_name
 
     spec = load_spec(CIRCLE, SHORT[1::2])
     spec = spec.replace(name=run_name(spec.name, SHORT[1::2]))  # a variant is named after its overrides

@@ -553,7 +553,7 @@ def test_duplicate_key_is_rejected_naming_it(tmp_path):
 
 
 def test_run_names_of_variants_are_short_readable_and_distinct():
-    from rodrun.spec import run_name
+    from rodrun.runner import run_name
 
     assert run_name("circle", []) == "circle"
     assert run_name("circle", ["model.N=40", "controller.outer.kind=pd"]) == "circle_N40_kind-pd"
