@@ -303,6 +303,8 @@ def replay(
     grpc_port: Annotated[int, typer.Option("--grpc-port", help="gRPC port (--serve, --spawn).")] = 9876,
     bind: Annotated[Optional[str], typer.Option("--bind", metavar="ADDR", help="Address --serve listens on "
                     "(default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
+    allow_truncated: Annotated[bool, typer.Option("--allow-truncated", help="Replay what a killed run's log holds "
+                               "(every complete chunk) instead of refusing it.")] = False,
 ) -> None:
     """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time.
 
@@ -323,7 +325,7 @@ def replay(
         if bind is not None and mode != "serve":
             raise ViewerUsageError("--bind applies to --serve only")
         conn = replay_run(run, mode=mode, target=target, t_from=t_from, t_to=t_to,
-                          web_port=web_port, grpc_port=grpc_port, bind=bind)
+                          web_port=web_port, grpc_port=grpc_port, bind=bind, allow_truncated=allow_truncated)
         if conn.mode == "save":
             print(conn.path)
         elif conn.mode in ("connect", "spawn"):

@@ -821,9 +821,11 @@ def replay(
     grpc_port: int = DEFAULT_GRPC_PORT,
     block: bool = True,
     bind: str | None = None,
+    allow_truncated: bool = False,
 ) -> Connection:
     """Log a finished run to Rerun from its MCAP alone (never re-simulates).
 
+    allow_truncated: replay what a killed run's log holds (every complete chunk), as `rodrun info`.
     mode None = spawn when a display and the viewer exist, else ViewerError.
     t_from/t_to (s) select a window of sim time. In serve mode with ``block``
     the call serves until Ctrl-C. Raises LogError (MCAP) / ViewerError (Rerun).
@@ -831,7 +833,7 @@ def replay(
     from .log import read_run
 
     mode = resolve_mode(mode)
-    run = read_run(path)
+    run = read_run(path, allow_truncated=allow_truncated)
     missing = [name for name in _REQUIRED if name not in run.channels]
     if missing:
         raise LogError(f"{path}: MCAP log has no {', '.join(missing)} channel(s); cannot replay")

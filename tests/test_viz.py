@@ -369,3 +369,30 @@ def test_cli_replay_save_window_and_errors(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "log error" in res.output
     res = runner.invoke(app, ["replay", str(mcap), "--save", str(out), "--serve"])
     assert res.exit_code == 2 and "choose one of" in res.output  # bad input, like any malformed option
+
+
+def test_replay_of_a_killed_runs_log_with_allow_truncated(tmp_path):
+    """`rodrun replay --allow-truncated` shows what a SIGKILLed run kept (like `rodrun info`)."""
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    from rodrun.log import McapSink, read_run
+    from rodrun.paper import paper_experiment
+    from rodrun.sim import simulate
+
+    mcap = tmp_path / "run.mcap"
+    with McapSink(mcap) as sink:  # 0.35 s: chunks of at most 0.1 s of simulated time
+        res = simulate(paper_experiment("circle", N=8, duration=0.35), [sink], record=True)
+    ch = res.channels
+    data = mcap.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.8)])  # as if SIGKILLed: no summary, the last chunk cut
+    assert len(read_run(cut, allow_truncated=True).channels["/plant"]["t"]) >= 2000
+    with pytest.raises(LogError, match="allow"):
+        viz.replay(cut, mode="save", target=str(tmp_path / "refused.rrd"))
+    result = CliRunner().invoke(app, ["replay", str(cut), "--save", str(tmp_path / "kept.rrd"), "--allow-truncated"])
+    assert result.exit_code == 0, result.output
+    t_ns, strips = read_rrd(tmp_path / "kept.rrd")["/world/plant"]["LineStrips2D:strips"]
+    assert 0 < len(t_ns) <= len(ch["/plant"]["t"])
+    np.testing.assert_allclose(t_ns, ch["/plant"]["t"][: len(t_ns)] * 1e9, rtol=0, atol=1)  # ns, as logged
