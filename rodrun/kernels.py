@@ -154,9 +154,12 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra,
     N = theta.shape[0]
     h, k, b = consts[H], consts[K], consts[B]
     for j in range(N):
-        if trig:
-            fac[j, SN] = math.sin(theta[j])
-            fac[j, CS] = math.cos(theta[j])
+        if trig:  # one load of theta[j] before the stores: LLVM then fuses sin and cos into one sincos call
+            tj = theta[j]
+            sn = math.sin(tj)
+            cs = math.cos(tj)
+            fac[j, SN] = sn
+            fac[j, CS] = cs
         w2 = h * theta_dot[j] * theta_dot[j]
         out[5 * j] = w2 * fac[j, CS]
         out[5 * j + 1] = w2 * fac[j, SN]
@@ -187,8 +190,11 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra,
 @_jit
 def _trig(theta, fac):
     for j in range(theta.shape[0]):
-        fac[j, SN] = math.sin(theta[j])
-        fac[j, CS] = math.cos(theta[j])
+        tj = theta[j]  # one load before the stores: one sincos call
+        sn = math.sin(tj)
+        cs = math.cos(tj)
+        fac[j, SN] = sn
+        fac[j, CS] = cs
 
 
 # No row views (fac[j], X[r]) inside the per-link loops: each view costs an atomic incref/decref of

@@ -580,7 +580,7 @@ def _kkt_output_map(fac, consts, node_mass, grav, act, est, est_dot, node, angle
     return 0
 
 
-@_jit
+@_kern._jit_inline  # inlined: a call costs an atomic incref/decref per array argument
 def _step(method, fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l, th1, w1, work, fac2):
     """One plant/model step of the integrator (kernels.ros2_advance_mode or euler_advance_mode); 0 or the info.
 
