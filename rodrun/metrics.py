@@ -14,7 +14,13 @@ Every metric's definition, unit and window is in :data:`METRIC_DOCS` (printed by
 default (0.3 s, end), i.e. after the start-up transient. Every metric is an
 aggregate of per-tick series (``/output.error``, ``/control.u`` and ``.s``, the
 plant and estimate node positions): sums, maxima, a mean and, for settle_time,
-the last threshold crossing, so each can be accumulated chunk by chunk.
+the last threshold crossing, so each is accumulated block by block
+(:class:`MetricsAccumulator`): ``rodrun sim`` while the run streams, ``rodrun
+metrics RUN`` one MCAP chunk at a time (:func:`metrics_from_log`); neither keeps
+a per-tick array of the run. Sums go over fixed groups of GROUP_ROWS rows, so
+the numbers do not depend on how the run was split (bit-identical across the
+three paths); the former whole-array implementation is the tests' oracle
+(tests/metrics_oracle.py, equal to round-off of the summation order).
 
 Baselines (``rodrun check``): the circle task has two steady S-shape branches
 (the mid-rod bulges left or right of the base-to-tip chord) and round-off at the
