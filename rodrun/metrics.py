@@ -443,6 +443,7 @@ class MetricsAccumulator:
         # /output
         self._err, self._angle, self._err_all = _Window(), _Window(), _Window()
         self._err_cols = 0
+        self._no_reference = True  # every error sample NaN so far: r is NaN, an open-loop run without one
         self._settle_rows = 0
         self._settle_finite = True
         self._settle_first_t: float | None = None
@@ -477,6 +478,7 @@ class MetricsAccumulator:
             return
         t, err = g["t"], g["error"]
         self._err_cols = err.shape[1]
+        self._no_reference = self._no_reference and bool(np.all(np.isnan(err)))
         mask = self._mask(t)
         w = err[mask]
         self._err_all.add(w, squares=False)  # finiteness of every component in the window
@@ -582,6 +584,8 @@ class MetricsAccumulator:
                 last = self._streams[ch].last_t
                 last_txt = _seconds(last) if last is not None else "no samples"
                 return f"no samples in window {window_txt} (last sample {last_txt}, status {end.status})"
+            if not acc.finite and ch == "/output" and self._no_reference:
+                return "no reference to track (an open-loop run without one logs r and the error as NaN)"
             if not acc.finite:
                 return f"non-finite samples of {ch}.{fld} in window {window_txt}"
             return ""
@@ -606,7 +610,7 @@ class MetricsAccumulator:
         if "error" not in self._seen["/output"] or self._streams["/output"].rows == 0:
             put("settle_time", None, "channel /output.error not logged or empty")
         elif not self._settle_finite:
-            put("settle_time", None, "non-finite samples of /output.error")
+            put("settle_time", None, "no reference to track" if self._no_reference else "non-finite samples of /output.error")
         elif self._settle_rows == 0 or self._settle_last_t < window[0]:
             put("settle_time", None, f"no samples in window {window_txt} (status {end.status})")
         else:

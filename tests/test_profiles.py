@@ -245,3 +245,23 @@ def test_csv_profile_missing_file_and_directory(tmp_path):
         CsvProfile(str(tmp_path / "nope.csv"))
     with pytest.raises(ParameterError, match="directory"):
         CsvProfile(str(tmp_path))
+
+
+def test_open_loop_run_metrics_say_there_is_no_reference(tmp_path):
+    """An open-loop run without a reference has no tracking error (null, with the reason), but its
+    torque and estimation metrics (how well tip sensing rebuilds the shape without feedback)."""
+    from pathlib import Path
+
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "openloop_chirp.yaml"
+    exp = load_spec(cfg, ["sim.duration=0.1", "metrics.window=[0.0, null]", "model.N=8"])
+    outcome = run_sim(exp, out=tmp_path / "run")
+    m = outcome.metrics
+    assert m["status"] == "completed" and m["tip_error_rms"] is None and m["settle_time"] is None
+    assert "no reference to track" in m["reasons"]["tip_error_rms"]
+    u = outcome.result.channels["/control"]["u"]
+    t = outcome.result.channels["/control"]["t"]
+    np.testing.assert_allclose(u, exp.resolved.torque_profile.sample(t), rtol=0, atol=1e-15)  # open loop: u = profile
+    assert m["torque_peak"] == pytest.approx(np.abs(u).max(), rel=1e-12) and m["estimation_error_rms"] > 0
