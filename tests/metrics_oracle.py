@@ -48,6 +48,8 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
             last = _seconds(t[-1]) if t.size else "no samples"
             return None, f"no samples in window {window_txt} (last sample {last}, status {end.status})"
         w = a[: mask.size][mask]
+        if not np.all(np.isfinite(w)) and name == "/output" and np.all(np.isnan(a)):
+            return None, "no reference to track (an open-loop run without one logs r and the error as NaN)"
         if not np.all(np.isfinite(w)):
             return None, f"non-finite samples of {name}.{fld} in window {window_txt}"
         return w, ""
@@ -81,7 +83,8 @@ def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None],
         norm_all = np.sqrt(np.sum(np.square(e_all[keep, :2]), axis=1))
         t_keep = t_all[keep]
         if not np.all(np.isfinite(norm_all)):
-            put("settle_time", None, "non-finite samples of /output.error")
+            put("settle_time", None, "no reference to track" if np.all(np.isnan(e_all)) else
+                "non-finite samples of /output.error")
         elif t_keep.size == 0 or t_keep[-1] < window[0]:
             put("settle_time", None, f"no samples in window {window_txt} (status {end.status})")
         else:
