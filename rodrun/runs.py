@@ -285,7 +285,7 @@ def export_run(target: str | Path, to: str, out: str | Path | None = None) -> Pa
     The file is replaced atomically (a reader never sees half a table).
     """
     from .log import read_run
-    from .sweep import _atomic_write
+    from .safeio import write_atomically
 
     if to not in ("csv", "parquet"):
         raise RunsError(f"--to {to!r}: expected csv or parquet")
@@ -310,5 +310,5 @@ def export_run(target: str | Path, to: str, out: str | Path | None = None) -> Pa
 
             pq.write_table(pa.table({n: pa.array(c, type=pa.float64()) for n, c in zip(names, cols)}), tmp)
 
-    _atomic_write(dest, write)
+    write_atomically(dest, write)
     return dest
