@@ -48,6 +48,7 @@ import numpy as np
 from pydantic import ConfigDict, Field, with_config
 
 from .errors import ParameterError
+from .references import _scalar  # the one finite-number check of the r(t) and u(t) classes
 from .safeio import MiB, excerpt, read_user_text
 
 #: largest CSV file read (torque table or measured data; 1 kHz x 10 columns x 1 h is ~0.6 GiB,
@@ -81,19 +82,6 @@ class TorqueProfile(Protocol):
 
 
 # ------------------------------------------------------------------ validation
-def _scalar(owner: str, name: str, value: object, *, lower: float | None = None, strict: bool = False,
-            unit: str = "") -> float:
-    """A finite real number, optionally > lower (strict) or >= lower."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ParameterError(f"{owner}.{name} must be a real number{unit}, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ParameterError(f"{owner}.{name} must be finite{unit}, got {value!r}")
-    if lower is not None and (x <= lower if strict else x < lower):
-        raise ParameterError(f"{owner}.{name} must be {'>' if strict else '>='} {lower:g}{unit}, got {value!r}")
-    return x
-
-
 def _per_actuator(owner: str, name: str, value: object, unit: str = " N m") -> tuple[float, ...]:
     """One finite number per actuator (a scalar is a 1-tuple, broadcast later)."""
     if isinstance(value, bool):
