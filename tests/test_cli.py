@@ -265,7 +265,10 @@ def test_diverged_run_exits_3_with_a_valid_log(tmp_path):
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_interrupts_with_a_finalized_log(tmp_path, signum):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--out", str(out)],
+    # 60 s simulated (several seconds of wall time even at the compiled loop's speed): the run is surely
+    # still going 0.3 s after its log appeared
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--set", "sim.duration=60",
+                             "--out", str(out)],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         deadline = time.monotonic() + 120
@@ -283,7 +286,7 @@ def test_signal_interrupts_with_a_finalized_log(tmp_path, signum):
     assert "Traceback" not in stderr
     assert "interrupted" in stdout
     run = read_run(out / "run.mcap")  # strict read: summary and footer present
-    assert run.end.status == "interrupted" and 0 < run.end.sim_time < 2.0
+    assert run.end.status == "interrupted" and 0 < run.end.sim_time < 60.0
     n = run.channels["/plant"]["t"].shape[0]
     assert n >= 1 and run.channels["/plant"]["t"][-1] < run.end.sim_time + 1e-12
     metrics = json.loads((out / "metrics.json").read_text())

@@ -541,7 +541,8 @@ def test_info_on_a_foreign_mcap_says_not_a_rodrun_log(tmp_path):
 
 
 def test_a_killed_run_gives_a_clear_log_error(tmp_path):
-    proc = popen("sim", CIRCLE, "--set", "sim.duration=1.0", "--out", tmp_path / "run", "-q", cwd=tmp_path)
+    # 30 s simulated: seconds of wall time even at the compiled loop's speed, so it is killed mid-run
+    proc = popen("sim", CIRCLE, "--set", "sim.duration=30.0", "--out", tmp_path / "run", "-q", cwd=tmp_path)
     log = tmp_path / "run" / "run.mcap"
     deadline = time.monotonic() + 120
     while not (log.exists() and log.stat().st_size > (1 << 20)):  # a chunk or more was written

@@ -217,9 +217,9 @@ def test_dask_cluster_gives_the_same_summary(serial, small_sweep, tmp_path):
             worker_pids = set(client.run(os.getpid).values())
         # a stop request reaches the points running on the cluster (a distributed.Event): they end
         # "interrupted" with finalized logs, queued ones never start
-        # point 0 is short, the others long (3 s simulated, ~1 s wall): point 1 is running when 0 ends
+        # point 0 is short, the others long (20 s simulated, seconds of wall time): point 1 is running when 0 ends
         longer = write_sweep(tmp_path, {"set": {"metrics.window": [0.01, None]},
-                                        "grid": {"sim.duration": [0.05, 3.0, 3.0, 3.0, 3.0]}}, "long.yaml")
+                                        "grid": {"sim.duration": [0.05, 20.0, 20.0, 20.0, 20.0]}}, "long.yaml")
         seen = []
         stopped = run_sweep(load_sweep(longer), tmp_path / "stopped", scheduler=cluster.scheduler_address,
                             on_result=seen.append, stop=lambda: len(seen) >= 1)
@@ -315,8 +315,9 @@ def test_out_must_be_new_or_empty_and_resume_needs_a_sweep_dir(tmp_path):
 # ------------------------------------------------------------------ Ctrl-C
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
-    # 3 s simulated per point (~1 s wall): the next point is surely running 0.3 s after one finished
-    path = write_sweep(tmp_path, {"set": {"sim.duration": 3.0, "metrics.window": [0.01, None]},
+    # 20 s simulated per point (seconds of wall time even at the compiled loop's speed): the next point
+    # is surely running 0.3 s after one finished
+    path = write_sweep(tmp_path, {"set": {"sim.duration": 20.0, "metrics.window": [0.01, None]},
                                   "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}})
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sweep", str(path), "--out", str(out), "-j", workers],
