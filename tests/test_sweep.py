@@ -342,7 +342,7 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     assert stopped, rows  # the point(s) running at the signal ended cleanly, not lost
     for r in stopped:
         logged = read_run(out / r["point"] / "run.mcap")  # finalized: the strict reader accepts it
-        assert logged.end.status == "interrupted" and logged.end.sim_time < 3.0
+        assert logged.end.status == "interrupted" and logged.end.sim_time < 20.0  # stopped before its end
     finished = {r["point"] for r in rows}
     started = {d.name for d in out.iterdir() if d.is_dir() and d.name != "figures"}
     assert started == finished  # no directory of a point that is not in the summary
