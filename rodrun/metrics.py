@@ -39,6 +39,7 @@ says why; nothing raises on a bad run.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -725,8 +726,13 @@ class MetricsAccumulator:
 def experiment_of(run: Any):
     """The resolved Experiment recorded with a run (its attached spec), or None if absent or invalid."""
     text = getattr(run.info, "spec_yaml", "") or ""
-    if not text:
-        return None
+    return _experiment_of_text(text) if text else None
+
+
+@functools.lru_cache(maxsize=32)
+def _experiment_of_text(text: str):
+    """Validating and resolving a spec once per text: plots and metrics ask for the same run's several
+    times (an Experiment is frozen, so the one object can be shared)."""
     from .spec import experiment_from_yaml
 
     try:

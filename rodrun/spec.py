@@ -21,6 +21,7 @@ this module is only its YAML edge:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import re
 import types
@@ -116,8 +117,9 @@ class _Field:
     default: Any  # the default value, or dataclasses.MISSING
 
 
+@functools.lru_cache(maxsize=None)
 def _fields(cls: type) -> dict[str, _Field]:
-    """Name -> (annotation, default) of a section class."""
+    """Name -> (annotation, default) of a section class (once per class: read, never mutated)."""
     if issubclass(cls, BaseModel):
         out = {}
         for name, f in cls.model_fields.items():
