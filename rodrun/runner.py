@@ -240,9 +240,9 @@ def _available_memory() -> int | None:
     return None
 
 
-#: bytes per logged tick a run keeps when it does not record its samples (record=False): the metric
-#: series of rodrun.log.series (t, error, u, s and three derived values, float64, m = 2) -- the memory
-#: check counts these then, the disk check the whole log
+#: per-tick allowance of a run that does not record its samples (record=False): its metrics stream
+#: (O(1) memory), so this is a guard, not a measurement: it refuses absurd durations of runs without a
+#: log (sweeps with --no-logs), which no disk check would catch; the disk check counts the whole log
 SERIES_BYTES_PER_TICK = 8 * 10
 
 
