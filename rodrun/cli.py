@@ -13,7 +13,12 @@ written; 3 the run diverged; 130 interrupted (SIGINT/SIGTERM at any moment,
 one line on stderr, the run's log finalized if one was started).
 
 Signals are handled from the first line of :func:`main` (rodrun.signals), before
-any heavy import; a closed stdout (``rodrun schema | head -1``) ends quietly with 0.
+any heavy import; a closed stdout (``rodrun schema | head -1``) ends quietly with 0 (or
+with the verdict `check` had already reached).
+
+Nothing here patches typer or rich, and the module keeps no state: help pages are click's
+plain ones (``rich_markup_mode=None``: no type column, so flags show no ``<bool>``), and the
+tables go through :func:`_console`, whose closed-pipe hook is rich's documented subclass point.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from typing import Annotated, Callable, Optional, Sequence
 import typer
 
 from . import __version__
-from .errors import LogError, ParameterError, RodrunError, SpecError, ViewerError, ViewerUsageError
+from .errors import DataError, LogError, ParameterError, RodrunError, SpecError, ViewerError, ViewerUsageError
 
 app = typer.Typer(
     name="rodrun",
@@ -38,12 +43,13 @@ app = typer.Typer(
     "error (the stderr line says which); 2 bad input (spec, --set, option, file, log); 3 the run diverged; "
     "130 interrupted (SIGINT/SIGTERM).",
     add_completion=True,
+    rich_markup_mode=None,  # click's plain help: flags show no type column (typer's rich help says <bool>)
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 _PREFIX: dict[type, str] = {SpecError: "spec error", ParameterError: "parameter error", LogError: "log error",
-                            ViewerError: "viewer error"}
+                            ViewerError: "viewer error", DataError: "data error"}
 
 
 def _prefix(err: RodrunError) -> str:
@@ -78,8 +84,11 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
         raise _fail("spec error", f"not valid YAML: {err}", SpecError.exit_code) from None
     except KeyboardInterrupt:  # not from rodrun's handlers (they never raise): e.g. a library's own
         raise _fail("interrupted", "KeyboardInterrupt", 130) from None
-    except BrokenPipeError:
-        raise
+    except BrokenPipeError:  # the reader of stdout went away (| head -1): a quiet end
+        from . import signals
+
+        signals.stdout_closed()
+        raise typer.Exit(0) from None
     except MemoryError:
         if os.environ.get("RODRUN_DEBUG"):
             raise
@@ -98,6 +107,35 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
                     "(its output is complete)", 130)
     if code:
         raise typer.Exit(code)
+
+
+def _console(**kwargs):
+    """A rich Console for the tables that raises BrokenPipeError when stdout's reader goes away.
+
+    rich's own ``on_broken_pipe`` ends the process with exit 1; its docstring names a subclass as
+    the way to change that. The error then takes the one path every closed pipe takes
+    (:func:`_run_cli`, :func:`_shown`).
+    """
+    from rich.console import Console
+
+    class _PipeConsole(Console):
+        def on_broken_pipe(self) -> None:
+            raise BrokenPipeError("stdout closed")
+
+    return _PipeConsole(**kwargs)
+
+
+def _shown(code: int, show: Callable[[], None]) -> int:
+    """Print a decided outcome and return its exit code: a closed stdout (``| head -1``) does not
+    turn a regression (1) into a quiet 0."""
+    try:
+        show()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        from . import signals
+
+        signals.stdout_closed()
+    return code
 
 
 def _version(value: bool) -> None:
@@ -377,8 +415,6 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from rich.console import Console
-
         from .metrics import METRIC_DOCS, explain_table, metrics_from_log, metrics_json, metrics_table
 
         if explain:
@@ -386,7 +422,7 @@ def metrics(
                 docs = [dict(zip(("metric", "unit", "window", "definition"), row)) for row in METRIC_DOCS]
                 print(json.dumps(docs, indent=2))
             else:
-                Console().print(explain_table())
+                _console().print(explain_table())
             if run is None:
                 return
         if run is None:
@@ -399,7 +435,7 @@ def metrics(
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:
-            Console().print(metrics_table(values, title=str(run)))
+            _console().print(metrics_table(values, title=str(run)))
 
     _run_cli(body)
 
@@ -425,8 +461,6 @@ def check(
     """
 
     def body() -> int:
-        from rich.console import Console
-
         from .metrics import check as check_metrics
         from .metrics import load_baseline, report_table, update_baseline
 
@@ -435,7 +469,7 @@ def check(
         is_spec = not (target.suffix in (".mcap", ".json") or target.is_dir())
         overrides = [*base.get("set", []), *(set_ or [])] if is_spec else list(set_ or [])
         values, source = _run_metrics(target, overrides, out)
-        console = Console()
+        console = _console()
         if update:
             new, notes = update_baseline(baseline, values, spec=str(target) if is_spec else None,
                                          sets=overrides if is_spec else [], source=source)
@@ -444,13 +478,14 @@ def check(
                 print(line)
             return 0
         report = check_metrics(values, base)
-        global _VERDICT
-        _VERDICT = 0 if report.passed else 1  # decided before printing: a closed pipe must not hide it
-        console.print(report_table(report, title=f"{target} vs {baseline}"))
         fails = report.failures
         branch = f" (branch {report.branch})" if report.known_branches else ""
-        print(f"PASS{branch}" if report.passed else f"REGRESSION{branch}: {', '.join(r.metric for r in fails)}")
-        return 0 if report.passed else 1
+
+        def show() -> None:
+            console.print(report_table(report, title=f"{target} vs {baseline}"))
+            print(f"PASS{branch}" if report.passed else f"REGRESSION{branch}: {', '.join(r.metric for r in fails)}")
+
+        return _shown(0 if report.passed else 1, show)  # decided before printing: a closed pipe must not hide it
 
     _run_cli(body)
 
@@ -561,15 +596,13 @@ def runs_command(
     """List the runs under DIR: name, start, status, what differs, tip error, wall time."""
 
     def body() -> None:
-        from rich.console import Console
-
         from .runs import list_runs, runs_json, runs_table
 
         rows = list_runs(directory)
         if as_json:
             sys.stdout.write(runs_json(rows))
         else:
-            Console(width=200).print(runs_table(rows, title=f"{len(rows)} runs under {directory}"))
+            _console(width=200).print(runs_table(rows, title=f"{len(rows)} runs under {directory}"))
 
     _run_cli(body)
 
@@ -583,8 +616,6 @@ def compare(
     """Metrics of several runs side by side, with relative differences to the first."""
 
     def body() -> None:
-        from rich.console import Console
-
         from .runs import compare as compare_runs
         from .runs import compare_table
 
@@ -592,7 +623,7 @@ def compare(
         if as_json:
             print(json.dumps(result, indent=2))
         else:
-            Console(width=200).print(compare_table(result))
+            _console(width=200).print(compare_table(result))
 
     _run_cli(body)
 
@@ -614,58 +645,7 @@ def export(
     _run_cli(body)
 
 
-def _flags_without_metavar() -> None:
-    """Typer >= 0.16 shows a ``<bool>`` type column for on/off flags; a flag takes no value, so none."""
-    from typer.core import TyperOption
-
-    show = getattr(TyperOption, "display_type_rich", None)
-    if show is None or getattr(show, "_rodrun", False):
-        return
-
-    def display_type_rich(self, ctx):  # noqa: ANN001 - typer's signature
-        return None if self.is_flag and self.metavar is None else show(self, ctx)
-
-    display_type_rich._rodrun = True
-    TyperOption.display_type_rich = display_type_rich
-
-
-_flags_without_metavar()
-
-_PIPE_CLOSED = False
-_VERDICT = 0  # the exit code a command has already decided on (check: 1 = regression), kept if stdout closes
-
-
-def _quiet_broken_pipe_in_rich() -> None:
-    """rich (help pages, tables) ends with SystemExit(1) when the reader of stdout goes away; note it,
-    so :func:`main` makes it the quiet exit 0 of every other closed pipe."""
-    from rich.console import Console
-
-    original = Console.on_broken_pipe
-    if getattr(original, "_rodrun", False):
-        return
-
-    def on_broken_pipe(self) -> None:  # noqa: ANN001 - rich's signature
-        global _PIPE_CLOSED
-        _PIPE_CLOSED = True
-        original(self)
-
-    on_broken_pipe._rodrun = True
-    Console.on_broken_pipe = on_broken_pipe
-
-
-_quiet_broken_pipe_in_rich()
-
-
 # ----------------------------------------------------------------- fit
-def _fit_errors() -> None:
-    from .errors import DataError
-
-    _PREFIX.setdefault(DataError, "data error")
-
-
-_fit_errors()
-
-
 @app.command()
 def fit(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML): its model is fitted, its sim.method and "
@@ -721,19 +701,19 @@ def main() -> None:
             signals.block_at_exit()  # a signal from here on is reported below or dropped, never fatal
     except BrokenPipeError:
         signals.stdout_closed()
-        sys.exit(_VERDICT)
+        sys.exit(0)
     except SystemExit as done:
-        # click turns a BrokenPipeError (EPIPE) anywhere in a command or its --help into exit 1 and
+        # click turns a BrokenPipeError (EPIPE) in its own output (--help, usage) into exit 1 and
         # wraps the streams in PacifyFlushWrapper: that marks a reader that went away, a quiet end
-        if type(sys.stdout).__name__ == "PacifyFlushWrapper" or _PIPE_CLOSED:
+        if type(sys.stdout).__name__ == "PacifyFlushWrapper":
             signals.stdout_closed()
-            sys.exit(_VERDICT)
+            sys.exit(0)
         if sys.stdout is not None:  # a pipe closed during the final flush is a quiet end too
             try:
                 sys.stdout.flush()
             except BrokenPipeError:
                 signals.stdout_closed()
-                sys.exit(_VERDICT)
+                sys.exit(done.code)
         if signals.requested() is not None and done.code in (0, None):  # arrived after the last check
             print(f"interrupted: {signals.describe()} received after the command finished (its output is "
                   "complete)", file=sys.stderr)

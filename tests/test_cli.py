@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -19,39 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from typer.testing import CliRunner
 
-from rodrun.cli import app
+from conftest import CIRCLE, ENV, ROOT, invoke, rodrun
+from conftest import one_line as assert_one_line_error
 from rodrun.log import read_run
 from rodrun.metrics import metrics_from_run
 from rodrun.spec import dump_resolved, load_spec, spec_hash
 
-ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
-CIRCLE = ROOT / "configs" / "circle.yaml"
 SHORT = ["--set", "sim.duration=0.02", "--set", "metrics.window=[0.0, null]"]
-
-
-# the subprocesses import THIS checkout's rodrun, whatever checkout the editable install points at
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-
-
-def rodrun(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    """A real `python -m rodrun` process."""
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout, env=ENV)
-
-
-def invoke(*args: str) -> "CliRunner.Result":
-    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
-
-
-def assert_one_line_error(stderr: str, *needles: str) -> None:
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 # ----------------------------------------------------------- bad input: subprocess

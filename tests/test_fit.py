@@ -13,22 +13,17 @@ run.mcap.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from conftest import ROOT, rodrun
 from rodrun import fit as F
 from rodrun.errors import DataError, ParameterError
 from rodrun.model import RodParams, node_positions
 from rodrun.profiles import Chirp
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 
 TRUTH = {"model.EI": 0.12, "model.BI": 0.004, "model.rhoA": 0.9}
 TRUE_ROD = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=10, actuators=(10, 5))
@@ -294,9 +289,6 @@ def test_parameter_scales_and_bounds(clean):
 
 
 # ---------------------------------------------------------------- command line
-def rodrun(*args, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=300, env=ENV)
 
 
 @pytest.fixture()

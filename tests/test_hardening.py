@@ -24,42 +24,11 @@ from pathlib import Path
 
 import pytest
 
+from conftest import CIRCLE, ENV, ROOT, invoke, one_line, popen, rodrun
 from rodrun.errors import LogError, ParameterError, SpecError
 from rodrun.log import read_run
 
-ROOT = Path(__file__).resolve().parents[1]
-CIRCLE = ROOT / "configs" / "circle.yaml"
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 SHORT = ["--set", "sim.duration=0.01"]
-
-
-def rodrun(*args, cwd: Path, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
-    kw.setdefault("env", ENV)
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout, **kw)
-
-
-def popen(*args, cwd: Path, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV, **kw)
-
-
-def invoke(*args, env: dict | None = None):
-    """The CLI in this process (typer's CliRunner): the same one-line errors, without a process start."""
-    from typer.testing import CliRunner
-
-    from rodrun.cli import app
-
-    return CliRunner().invoke(app, [str(a) for a in args], env=env, catch_exceptions=False)
-
-
-def one_line(stderr: str, *needles: str) -> str:
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
 
 
 def synthetic_mcap(tmp_path: Path) -> Path:

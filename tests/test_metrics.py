@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import invoke
 from rodrun.channels import RunEnd
 from rodrun.errors import RodrunError
 from rodrun.metrics import (
@@ -461,14 +462,6 @@ def logged(tmp_path):
     ch = synthetic(err, u=np.tile([0.2, -0.1], (T, 1)))
     end = RunEnd("completed", float(t[-1]), 0.25, 8000)
     return write_mcap(tmp_path / "run.mcap", ch, end), compute_metrics(ch, end)
-
-
-def invoke(*args):
-    from typer.testing import CliRunner
-
-    from rodrun.cli import app
-
-    return CliRunner().invoke(app, [str(a) for a in args])
 
 
 def test_cli_metrics_json_table_and_window(logged):

@@ -8,29 +8,19 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from conftest import CIRCLE, rodrun
 from rodrun.channels import CHANNELS
 from rodrun.runner import run_sim
 from rodrun.runs import RunsError, compare, export_run, list_runs
 from rodrun.spec import load_spec
 
-ROOT = Path(__file__).resolve().parents[1]
-CIRCLE = ROOT / "configs" / "circle.yaml"
 SHORT = ["sim.duration=0.02", "metrics.window=[0.0, null]"]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-
-
-def rodrun(*args, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout, env=ENV)
 
 
 @pytest.fixture(scope="module")

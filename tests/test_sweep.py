@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import CIRCLE, ENV, rodrun
 from rodrun.log import read_run
 from rodrun.runner import run_sim
 from rodrun.spec import load_spec
@@ -34,9 +35,6 @@ from rodrun.sweep import (
     yaml_value,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
-CIRCLE = ROOT / "configs" / "circle.yaml"
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 SHORT = {"sim.duration": 0.05, "metrics.window": [0.01, None]}  # 500 plant steps per point
 
 
@@ -50,11 +48,6 @@ def write_sweep(tmp_path: Path, body: dict, name: str = "small.yaml") -> Path:
 def comparable(rows: list[dict]) -> list[dict]:
     """Summary rows without the columns that may differ between executors (timing, paths, hosts)."""
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
-
-
-def rodrun(*args, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout, env=ENV)
 
 
 # ------------------------------------------------------------- sweep files
