@@ -2,24 +2,24 @@
 
     python benchmarks/baseline_variation.py configs/circle.yaml --set sim.duration=0.6
     python benchmarks/baseline_variation.py configs/circle.yaml --set sim.duration=0.6 --write baselines/circle.json
+    python benchmarks/baseline_variation.py --regenerate      # every baselines/*.json, each from its own spec and set
 
 Round-off variants (what may differ between machines, BLAS/numba/numpy versions and solver rewrites
-of equal exactness): the base run, a repeat (must be identical), model.base.theta moved by +-1..4 ulp
-(2.2e-16 .. 8.9e-16 rad) and RODRUN_NO_JIT=1 (the kernels as plain Python: other operation order).
-Each run is put on its S-shape branch (``shape_branch``: the sign of the mid-arc point's offset from
-the base-to-tip chord, averaged over the metrics window); the circle task has two steady branches and
-the perturbations land on either.
+of equal exactness): the base run, a repeat (must be identical), ``model.base.theta`` and
+``plant.scale.density`` each moved by -8..+8 ulp (one at a time), and RODRUN_NO_JIT=1 (the kernels
+as plain Python; ~40x slower, so only at the points --no-jit-points names). Each run is put on its
+S-shape branch (``shape_branch``: the sign of the mid-arc point's offset from the base-to-tip chord,
+averaged over the metrics window); the circle task has two steady branches and the perturbations
+land on either.
 
-The rule (printed, and written into the baseline's "rule"):
-  * per branch, the reference value is the midpoint of the round-off variants' range, and h the half-range;
-  * rel_tol = 3 max_branch(h / |ref|), rounded up to one significant digit, at least 1e-3 (10x the
-    1e-4 reproduction of the checked-in value on another machine, 2.5x the NO_JIT difference);
-    settle_time gets abs_tol = 3 max_branch(h), rounded up, at least 10 control periods (it is where the
-    error last crosses the threshold, a single sample time);
-  * status, steps, window_samples exact; sim_time 1e-9 s; torque_peak, torque_peak_time (start-up
-    transient), wall_time, realtime_factor (machine) not checked.
-Method variants (sim.method=euler, sim.dt halved) and the regression probes (controller.outer.alpha=30,
-controller.outer.k=60 for sliding mode; kp=1200, kd=60 for PD) are printed against the reference of the branch they land on, not covered.
+The rule (rodrun.metrics.baselines.TOLERANCE_RULE, printed and written into the baseline's "rule"):
+per branch the value is the midpoint of the round-off variants' range and h its half-range; then
+rel_tol = max(SAFETY x max over branches of h / |value|, REL_FLOOR), rounded up to one digit
+(settle_time: abs_tol = max(SAFETY x max h, 10 control periods), rounded up); status, steps and
+window_samples exact, sim_time 1e-9 s; torque_peak(_time), wall_time, realtime_factor not checked.
+The regression probes (controller.outer.k=70, controller.outer.alpha=30, plant.scale.stiffness=0.855
+for sliding mode; kp, kd -25 % for PD) and method variants (euler, dt/2) are then checked against
+the derived baseline and the table says which metrics catch them.
 """
 
 from __future__ import annotations
@@ -35,36 +35,43 @@ from pathlib import Path
 
 import numpy as np
 
-from rodrun.metrics import NUMERIC_METRICS, UNCHECKED_METRICS, metrics_from_run, validate_baseline
+from rodrun.metrics import (NUMERIC_METRICS, REL_FLOOR, SAFETY, SETTLE_FLOOR_PERIODS, TOLERANCE_RULE,
+                            UNCHECKED_METRICS, check, comparability_of, metrics_from_run, round_up,
+                            validate_baseline)
+from rodrun.safeio import write_atomically
 from rodrun.sim import simulate
 from rodrun.spec import dump_resolved, load_spec
 
-ULPS = (1, -1, 2, -2, 3, -3, 4, -4)
-PROBES = {  # method variants, then regression probes (about -25 % of one gain) per outer-loop kind
+ROOT = Path(__file__).resolve().parents[1]
+ULPS = tuple(k for i in range(1, 9) for k in (i, -i))  # +-1..8 ulp
+PERTURBED = ("model.base.theta", "plant.scale.density")  # each moved alone
+PROBES = {  # method variants (not round-off: printed, not covered)
     "euler": ["sim.method=euler"],
     "dt_half": ["sim.dt=5e-05"],
 }
-GAIN_PROBES = {
-    "sliding_mode": {"alpha30": ["controller.outer.alpha=30"], "k60": ["controller.outer.k=60"]},
-    "pd": {"kp1200": ["controller.outer.kp=1200"], "kd60": ["controller.outer.kd=60"]},
+GAIN_PROBES = {  # what a user would call a change: the check must catch each
+    "sliding_mode": {"k70": ["controller.outer.k=70"], "alpha30": ["controller.outer.alpha=30"],
+                     "stiff0.855": ["plant.scale.stiffness=0.855"]},
+    "pd": {"kp1200": ["controller.outer.kp=1200"], "kd60": ["controller.outer.kd=60"],
+           "stiff0.855": ["plant.scale.stiffness=0.855"]},
 }
-REL_FLOOR = 1e-3
-SAFETY = 3.0
-SETTLE_FLOOR_PERIODS = 10
 CONTINUOUS = [m for m in NUMERIC_METRICS if m not in UNCHECKED_METRICS
               and m not in ("sim_time", "steps", "window_samples")]
-RULE = ("round-off rule (benchmarks/baseline_variation.py): per S-shape branch the value is the midpoint of the "
-        "range over the round-off variants (base, repeat, model.base.theta +-1..4 ulp, RODRUN_NO_JIT=1); rel_tol = "
-        f"{SAFETY:g} x the largest relative half-range over the branches, rounded up to one digit, at least "
-        f"{REL_FLOOR:g}; settle_time abs_tol = {SAFETY:g} x its largest half-range, at least "
-        f"{SETTLE_FLOOR_PERIODS} control periods; status, steps, window_samples exact; sim_time 1e-9 s; "
-        "torque_peak(_time), wall_time, realtime_factor not checked (start-up transient, machine)")
+RULE = TOLERANCE_RULE
 
 
-def ulp_theta(theta: float, k: int) -> float:
+def ulp_step(x: float, k: int) -> float:
+    """x moved by k units in the last place (k < 0: down)."""
     for _ in range(abs(k)):
-        theta = float(np.nextafter(theta, math.inf if k > 0 else -math.inf))
-    return theta
+        x = float(np.nextafter(x, math.inf if k > 0 else -math.inf))
+    return x
+
+
+def field_value(exp, dotted: str) -> float:
+    obj = exp
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return float(obj)
 
 
 def run(spec_path: str, overrides: list[str]) -> dict:
@@ -81,14 +88,6 @@ def run_no_jit(spec_path: str, overrides: list[str]) -> dict:
         return json.loads((Path(tmp) / "run" / "metrics.json").read_text())
 
 
-def round_up(x: float) -> float:
-    """x rounded up to one significant digit (0 stays 0)."""
-    if x <= 0:
-        return 0.0
-    e = math.floor(math.log10(x))
-    return float(f"{math.ceil(x / 10**e - 1e-9) * 10**e:.1g}")
-
-
 def pct(v: float | None, ref: float | None) -> str:
     if v is None or ref is None:
         return "-" if v is None and ref is None else f"{v!r}"
@@ -97,29 +96,49 @@ def pct(v: float | None, ref: float | None) -> str:
     return f"{(v - ref) / abs(ref) * 100:+.3g}%"
 
 
+def short_name(dotted: str) -> str:
+    return dotted.rsplit(".", 1)[-1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("spec")
+    ap.add_argument("spec", nargs="?")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--write", metavar="BASELINE.json", help="write the baseline with the derived tolerances")
-    ap.add_argument("--no-jit", action=argparse.BooleanOptionalAction, default=True,
-                    help="include the RODRUN_NO_JIT=1 variant (default on)")
+    ap.add_argument("--regenerate", action="store_true", help="re-derive every baselines/*.json from the spec "
+                    "and set it names (run from the repository root)")
+    ap.add_argument("--ulps", type=int, default=8, help="perturb by -ULPS..+ULPS ulp (default 8)")
+    ap.add_argument("--no-jit-points", default="base,theta+1ulp,theta-1ulp,density+1ulp,density-1ulp",
+                    help="variants also run with RODRUN_NO_JIT=1 (comma-separated; '' for none)")
     args = ap.parse_args()
-    exp = load_spec(args.spec, args.overrides)
-    theta0 = float(exp.model.base.theta)
+    if args.regenerate:
+        for path in sorted((ROOT / "baselines").glob("*.json")):
+            data = json.loads(path.read_text())
+            print(f"== {path.name}: {data['spec']} {' '.join(data.get('set', []))}", flush=True)
+            derive(data["spec"], list(data.get("set", [])), str(path.relative_to(ROOT)), args.ulps, args.no_jit_points)
+        return
+    if not spec:
+        ap.error("give a SPEC, or --regenerate")
+    derive(spec, overrides, write, args.ulps, args.no_jit_points)
+
+
+def derive(spec: str, overrides: list[str], write: str | None, ulps: int, no_jit_points: str) -> None:
+    exp = load_spec(spec, overrides)
     variants: dict[str, list[str]] = {"base": [], "repeat": []}
-    for k in ULPS:
-        variants[f"theta{k:+d}ulp"] = [f"model.base.theta={ulp_theta(theta0, k)!r}"]
+    for dotted in PERTURBED:
+        x0 = field_value(exp, dotted)
+        for k in (k for k in ULPS if abs(k) <= ulps):
+            variants[f"{short_name(dotted)}{k:+d}ulp"] = [f"{dotted}={ulp_step(x0, k)!r}"]
     results: dict[str, dict] = {}
     for name, extra in variants.items():
-        results[name] = run(args.spec, args.overrides + extra)
+        results[name] = run(spec, overrides + extra)
         print(f"  ran {name}: {results[name]['shape_branch']}", file=sys.stderr, flush=True)
-    if args.no_jit:
-        results["no_jit"] = run_no_jit(args.spec, args.overrides)
-        print(f"  ran no_jit: {results['no_jit']['shape_branch']}", file=sys.stderr, flush=True)
+    for name in filter(None, no_jit_points.split(",")):
+        results[f"nojit:{name}"] = run_no_jit(spec, overrides + variants[name])
+        print(f"  ran nojit:{name}: {results[f'nojit:{name}']['shape_branch']}", file=sys.stderr, flush=True)
     probes = {}
     for name, extra in {**PROBES, **GAIN_PROBES.get(exp.controller.outer.kind, {})}.items():
-        probes[name] = run(args.spec, args.overrides + extra)
+        probes[name] = run(spec, overrides + extra)
         print(f"  ran {name}: {probes[name]['shape_branch']}", file=sys.stderr, flush=True)
 
     assert results["repeat"] == {**results["base"], "wall_time": results["repeat"]["wall_time"],
@@ -200,21 +219,21 @@ def main() -> None:
     for key in ("tip_error_rms", "torque_max"):
         if key in entries and entries[key]["rel_tol"] >= 0.1:
             print(f"WARNING: {key} rel_tol {entries[key]['rel_tol']} cannot catch a 10 % change", file=sys.stderr)
-    if args.write:
+    if write:
         data = {
-            "spec": args.spec,
-            "set": list(args.overrides),
-            "note": (f"{args.spec} with {' '.join(args.overrides) or 'no overrides'}; written by "
-                     f"python benchmarks/baseline_variation.py {args.spec} "
-                     + " ".join(f"--set {o}" for o in args.overrides) + f" --write {args.write}. "
+            "spec": spec,
+            "set": list(overrides),
+            "note": (f"{spec} with {' '.join(overrides) or 'no overrides'}; written by "
+                     f"python benchmarks/baseline_variation.py {spec} "
+                     + " ".join(f"--set {o}" for o in overrides) + f" --write {write}. "
                      "Branches: " + "; ".join(f"{b} ({', '.join(n)})" for b, n in branches.items())),
             "rule": RULE,
             "branches": {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()},
             "metrics": entries,
         }
-        validate_baseline(data, args.write)
-        Path(args.write).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-        print(f"wrote {args.write}")
+        validate_baseline(data, write)
+        Path(write).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        print(f"wrote {write}")
 
 
 if __name__ == "__main__":

@@ -373,10 +373,13 @@ def replay(
 
 
 # ------------------------------------------------- metrics, check, plot
-def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tuple[dict, str]:
-    """(metrics, source) of a run log (recomputed from the MCAP), a run directory, a run's
-    metrics.json (taken as written), or of a fresh run of a spec."""
-    from .metrics import metrics_from_log
+def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None,
+                 admit: Callable[[dict], None] = lambda conditions: None) -> tuple[dict, str, dict]:
+    """(metrics, source, run conditions) of a run log (recomputed from the MCAP), a run directory, a run's
+    metrics.json (taken as written), or of a fresh run of a spec. ``admit(conditions)`` may refuse the run
+    before its metrics are computed (a spec: before it runs)."""
+    from .metrics import conditions_of, metrics_from_log
+    from .runs import run_conditions
 
     is_run = target.suffix in (".mcap", ".json") or target.is_dir()
     if is_run:
@@ -385,17 +388,25 @@ def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tu
         if target.suffix == ".json":
             from .runs import load_metrics
 
-            return load_metrics(target)[1], str(target)
+            values = load_metrics(target)[1]
+            conditions = run_conditions(target, values)
+            admit(conditions)
+            return values, str(target), conditions
         from .runs import resolve_run
 
         mcap = resolve_run(target) if target.is_dir() else target
-        return metrics_from_log(mcap), str(mcap)  # one chunk at a time
+        conditions = run_conditions(mcap)
+        admit(conditions)
+        values = metrics_from_log(mcap)  # one chunk at a time
+        return values, str(mcap), run_conditions(mcap, values)
     from .runner import run_sim
     from .spec import load_spec
 
-    outcome = run_sim(load_spec(target, list(overrides)), out=out)
+    exp = load_spec(target, list(overrides))
+    admit(conditions_of(exp))
+    outcome = run_sim(exp, out=out)
     print(f"ran {target} -> {outcome.run_dir}", file=sys.stderr)
-    return outcome.metrics, str(outcome.run_dir)
+    return outcome.metrics, str(outcome.run_dir), conditions_of(exp, outcome.metrics)
 
 
 AllowTruncated = Annotated[bool, typer.Option("--allow-truncated", help="Use the readable part of a truncated "
@@ -415,12 +426,11 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from .metrics import METRIC_DOCS, explain_table, metrics_from_log, metrics_json, metrics_table
+        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table
 
         if explain:
             if as_json:
-                docs = [dict(zip(("metric", "unit", "window", "definition"), row)) for row in METRIC_DOCS]
-                print(json.dumps(docs, indent=2))
+                print(json.dumps(explain_rows(), indent=2))
             else:
                 _console().print(explain_table())
             if run is None:
@@ -457,22 +467,26 @@ def check(
     Given a SPEC, runs it first with the baseline's "set" overrides, then any --set.
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
     Metrics kept per S-shape branch are compared with the values of the branch the run
-    took (its shape_branch, named in the table).
+    took (its shape_branch, named in the table). A run under other conditions than the
+    baseline's (sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
+    exit 2 ("not comparable", naming the field), not reported as a regression.
     """
 
     def body() -> int:
+        from .metrics import assert_comparable, load_baseline, report_table, update_baseline
         from .metrics import check as check_metrics
-        from .metrics import load_baseline, report_table, update_baseline
 
-        creating = update and not baseline.exists()
+        creating = update and not baseline.exists() and not baseline.is_symlink()
         base = {} if creating else load_baseline(baseline)  # a bad baseline fails before any simulation
         is_spec = not (target.suffix in (".mcap", ".json") or target.is_dir())
         overrides = [*base.get("set", []), *(set_ or [])] if is_spec else list(set_ or [])
-        values, source = _run_metrics(target, overrides, out)
+        # another duration, step, N or window: refused (exit 2) before anything runs, not a regression
+        values, source, conditions = _run_metrics(
+            target, overrides, out, lambda conds: assert_comparable(base, conds, run=str(target), source=str(baseline)))
         console = _console()
         if update:
             new, notes = update_baseline(baseline, values, spec=str(target) if is_spec else None,
-                                         sets=overrides if is_spec else [], source=source)
+                                         sets=overrides if is_spec else [], source=source, conditions=conditions)
             console.print(report_table(check_metrics(values, new), title=f"{'created' if creating else 'updated'} {baseline}"))
             for line in notes:
                 print(line)

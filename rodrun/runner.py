@@ -462,8 +462,7 @@ def run_sim(
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
-    from .log.series import MetricsRecorder
-    from .metrics import metric_settings, metrics_json
+    from .metrics import MetricsRecorder, metric_settings, metrics_json
     from .sim import simulate
 
     experiment = spec  # validated and resolved when loaded

@@ -2,17 +2,21 @@
 
 ``list_runs(root)``   every run directory under root (one with spec.resolved.yaml and a
                       metrics.json or run.mcap): name, start, status, what differs from the
-                      defaults (or, for a sweep point, its swept values), tip error, wall time.
+                      defaults (every field of the resolved spec, a sweep's base included) and,
+                      for a sweep point, its swept values; tip error, wall time.
 ``compare(targets)``  metrics side by side, with relative differences to the first.
 ``export_run(run)``   every channel of a run as one wide table: one row per logged tick, a
                       ``t`` column and one column per scalar (``plant.theta.0``, ...,
                       ``control.J.3``), as CSV or Parquet.
 
-``RUN`` arguments accept a run directory or its ``run.mcap``.
+``RUN`` arguments accept a run directory or its ``run.mcap``. Every file read here (metrics.json,
+spec.resolved.yaml, sweep.json) goes through rodrun.safeio's reader: regular files only, size-capped,
+a non-blocking open (a FIFO or /dev/zero is refused, never read).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass
 from datetime import datetime
@@ -41,7 +45,8 @@ class RunRow:
     name: str
     start: str  # ISO time the run started (spec.resolved.yaml is written at the start)
     status: str
-    changes: str  # swept values of a sweep point, else the fields that differ from the defaults
+    changes: str  # the fields of the resolved spec that differ from the defaults (the name aside)
+    swept: str  # the swept values of a sweep point (default or not), else ""
     tip_error_rms: float | None
     tip_error_max: float | None
     wall_time: float | None
@@ -57,21 +62,23 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-_DEFAULTS: dict[str, Any] | None = None
+#: size caps of the files a listing or comparison reads (a run's are a few kB)
+MAX_METRICS_BYTES = 1 << 20
+MAX_SPEC_BYTES = 1 << 20
+MAX_SWEEP_BYTES = 64 << 20  # sweep.json lists every point of a sweep
 
 
+@functools.lru_cache(maxsize=1)
 def _defaults() -> dict[str, Any]:
-    global _DEFAULTS
-    if _DEFAULTS is None:
-        try:
-            import yaml
+    """The default experiment's resolved fields, flattened (computed once per process)."""
+    try:
+        import yaml
 
-            from .spec import dump_resolved, load_spec
+        from .spec import dump_resolved, load_spec
 
-            _DEFAULTS = _flatten(yaml.safe_load(dump_resolved(load_spec(None))))
-        except Exception:  # noqa: BLE001 - no diff column rather than no listing
-            _DEFAULTS = {}
-    return _DEFAULTS
+        return _flatten(yaml.safe_load(dump_resolved(load_spec(None))))
+    except Exception:  # noqa: BLE001 - no diff column rather than no listing
+        return {}
 
 
 def _changes(spec: dict | None) -> str:
@@ -90,26 +97,55 @@ def _sweep_points(sweep_dir: Path, cache: dict) -> dict[str, dict]:
     if sweep_dir not in cache:
         points = {}
         try:
-            meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
-            points = {p["label"]: p["values"] for p in meta.get("points", [])}
-        except (OSError, ValueError, KeyError, TypeError):
+            meta = _read_json(sweep_dir / "sweep.json", MAX_SWEEP_BYTES)
+            points = {p["label"]: p["values"] for p in (meta or {}).get("points", [])}
+        except (KeyError, TypeError, AttributeError):
             pass
         cache[sweep_dir] = points
     return cache[sweep_dir]
 
 
-def _read_json(path: Path) -> dict | None:
+def _read_text(path: Path, max_bytes: int) -> str:
+    """A run file's text through the safe reader (regular file, at most max_bytes); RunsError naming it."""
+    from .safeio import read_user_text
+
+    return read_user_text(path, "run file", RunsError, max_bytes=max_bytes)
+
+
+def _parse_json(path: Path, max_bytes: int) -> Any:
+    """The JSON value of a run file; RunsError (one line, exit 2) if unreadable, invalid or nested too deeply."""
+    text = _read_text(path, max_bytes)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        return json.loads(text)
+    except ValueError as exc:
+        raise RunsError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise RunsError(f"{path}: JSON nested too deeply to be a rodrun file") from None
+
+
+def _read_json(path: Path, max_bytes: int = MAX_METRICS_BYTES) -> dict | None:
+    """A JSON object of a run directory, or None if absent, unreadable or not an object (a listing goes on)."""
+    if not path.exists():
+        return None
+    try:
+        data = _parse_json(path, max_bytes)
+    except RunsError:
         return None
     return data if isinstance(data, dict) else None
 
 
-def list_runs(root: str | Path = "runs") -> list[RunRow]:
-    """Every run directory under root, oldest first."""
+def _read_spec(path: Path) -> dict | None:
     import yaml
 
+    try:
+        spec = yaml.safe_load(_read_text(path, MAX_SPEC_BYTES))
+    except (RunsError, yaml.YAMLError, RecursionError):
+        return None
+    return spec if isinstance(spec, dict) else None
+
+
+def list_runs(root: str | Path = "runs") -> list[RunRow]:
+    """Every run directory under root, oldest first."""
     from .sweep import yaml_value
 
     root = Path(root)
@@ -122,17 +158,12 @@ def list_runs(root: str | Path = "runs") -> list[RunRow]:
     rows, sweeps = [], {}
     for d in dirs:
         spec_path = d / "spec.resolved.yaml"
-        try:
-            spec = yaml.safe_load(spec_path.read_text(encoding="utf-8"))
-        except (OSError, yaml.YAMLError, UnicodeDecodeError):
-            spec = None
+        spec = _read_spec(spec_path)
         metrics = _read_json(d / "metrics.json")
         status = str(metrics.get("status")) if metrics else "unfinished (no metrics.json)"
         points = _sweep_points(d.parent, sweeps) if (d.parent / "sweep.json").exists() else {}
-        if d.name in points:
-            changes = " ".join(f"{k}={yaml_value(v)}" for k, v in points[d.name].items())
-        else:
-            changes = _changes(spec)
+        swept = points.get(d.name)
+        swept_txt = " ".join(f"{k}={yaml_value(v)}" for k, v in swept.items()) if isinstance(swept, dict) else ""
 
         def metric(name: str) -> float | None:
             v = (metrics or {}).get(name)
@@ -141,7 +172,7 @@ def list_runs(root: str | Path = "runs") -> list[RunRow]:
         rows.append(RunRow(
             path=str(d), name=str(spec.get("name", d.name)) if isinstance(spec, dict) else d.name,
             start=datetime.fromtimestamp(spec_path.stat().st_mtime).isoformat(timespec="seconds"),
-            status=status, changes=changes, tip_error_rms=metric("tip_error_rms"),
+            status=status, changes=_changes(spec), swept=swept_txt, tip_error_rms=metric("tip_error_rms"),
             tip_error_max=metric("tip_error_max"), wall_time=metric("wall_time"),
         ))
     rows.sort(key=lambda r: (r.start, r.path))
@@ -153,12 +184,13 @@ def runs_table(rows: Sequence[RunRow], title: str):
     from rich.table import Table
 
     table = Table(title=title)
-    for col, just in (("name", "left"), ("start", "left"), ("status", "left"), ("changes", "left"),
+    for col, just in (("name", "left"), ("start", "left"), ("status", "left"), ("differs from defaults", "left"),
                       ("tip rms (mm)", "right"), ("tip max (mm)", "right"), ("wall (s)", "right"), ("path", "left")):
         table.add_column(col, justify=just, overflow="fold")
     mm = lambda v: "-" if v is None else f"{1e3 * v:.4g}"  # noqa: E731
     for r in rows:
-        table.add_row(r.name, r.start, r.status, r.changes or "-", mm(r.tip_error_rms), mm(r.tip_error_max),
+        differs = (f"swept: {r.swept}; " if r.swept else "") + (r.changes or "-")
+        table.add_row(r.name, r.start, r.status, differs, mm(r.tip_error_rms), mm(r.tip_error_max),
                       "-" if r.wall_time is None else f"{r.wall_time:.3g}", r.path)
     return table
 
@@ -197,10 +229,39 @@ def load_metrics(target: str | Path) -> tuple[str, dict]:
 
         run = read_run(p)
         return str(target), run.metrics if run.metrics is not None else metrics_from_run(run)
-    data = _read_json(p)
-    if data is None:
+    data = _parse_json(p, MAX_METRICS_BYTES)
+    if not isinstance(data, dict):
         raise RunsError(f"{p}: not a JSON metrics object")
     return str(target), data
+
+
+def run_conditions(target: str | Path, metrics: dict | None = None) -> dict[str, Any]:
+    """The run conditions (rodrun.metrics.CONDITIONS) of a run directory, run.mcap or metrics.json: from the
+    spec recorded with it (the log's attachment, else spec.resolved.yaml beside it) and the metrics' window.
+    Conditions that cannot be found are left out."""
+    from .errors import LogError
+    from .metrics import conditions_of, experiment_of
+
+    p = Path(target)
+    exp = None
+    mcap = p if p.suffix == ".mcap" else p / "run.mcap" if p.is_dir() else p.parent / "run.mcap"
+    if mcap.is_file():
+        from .log.series import read_head
+
+        try:
+            exp = experiment_of(read_head(mcap))
+        except LogError:
+            exp = None
+    if exp is None:
+        spec = (p if p.is_dir() else p.parent) / "spec.resolved.yaml"
+        if spec.is_file():
+            from .spec import experiment_from_yaml
+
+            try:
+                exp = experiment_from_yaml(_read_text(spec, MAX_SPEC_BYTES))
+            except RodrunError:
+                exp = None
+    return conditions_of(exp, metrics)
 
 
 def _relative(v: Any, v0: Any) -> float | None:

@@ -1,7 +1,14 @@
-"""The array implementation of rodrun.metrics.compute_metrics before it became streaming (issue 11):
-every metric over whole (T, ...) arrays at once. Kept verbatim as the test oracle of the streaming
-accumulator (rodrun.metrics.MetricsAccumulator), which must agree with it to round-off of the
-summation order."""
+"""An independent oracle of the run metrics: each metric of the README's table written again in plain
+numpy over the whole logged arrays (``/output.error``, ``/control.u`` and ``.s``, ``/plant`` and
+``/estimate`` x, y), with no rodrun metric code (no accumulator, series, geometry or settle helper).
+
+The streaming accumulator (rodrun.metrics.MetricsAccumulator) must agree with it to round-off of
+the summation order (tests/test_metrics_streaming.py). Where the definition is a formula on the
+same samples (a norm, a maximum, the settle crossing t_k + (n_k - thr)/(n_k - n_k+1) (t_k+1 - t_k))
+it is written the same way, so those numbers agree exactly; the polyline points at an arc-length
+fraction come from ``np.interp`` over the node index (a different arithmetic, ~1e-16 relative).
+The null reasons are part of the metrics dict, so their texts are reproduced too.
+"""
 
 from __future__ import annotations
 
@@ -11,175 +18,204 @@ from typing import Any, Mapping
 import numpy as np
 
 from rodrun.channels import RunEnd
-from rodrun.fmt import seconds as _seconds
-from rodrun.metrics import (DEFAULT_WINDOW, SETTLE_HOLD_FRACTION, SETTLE_THRESHOLD, _as_2d, _field, _rms, _times,
-                            _window_mask, estimation_error, mid_offsets, normalize_window, settle, shape_branch)
+from rodrun.fmt import seconds
+
+WINDOW = (0.3, None)  # the documented default window
+THRESHOLD = 1e-3  # m, the documented default settle threshold
+HOLD_FRACTION = 0.1  # of the window: the settle hold without a reference period
+STRAIGHT = 0.01  # of the rod length: the band of the "straight" shape
 
 
-def oracle_metrics(channels: Mapping, end: RunEnd, window=DEFAULT_WINDOW, *, settle_threshold: float = SETTLE_THRESHOLD,
+def oracle_metrics(channels: Mapping, end: RunEnd, window=WINDOW, *, settle_threshold: float = THRESHOLD,
                    settle_hold: float | None = None) -> dict:
-    window = normalize_window(window)
+    t0 = float(window[0])
+    t1 = None if len(window) < 2 or window[1] is None else float(window[1])
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _compute(channels, end, window, settle_threshold, settle_hold)
+        return _metrics(channels, end, t0, t1, settle_threshold, settle_hold)
 
 
-def _compute(channels: Mapping, end: RunEnd, window: tuple[float, float | None], settle_threshold: float,
-             settle_hold: float | None) -> dict:
+def _arr(channels, ch, fld):
+    if ch not in channels or fld not in channels[ch]:
+        return None
+    a = np.asarray(channels[ch][fld], dtype=np.float64)
+    return a.reshape(a.shape[0], -1)
+
+
+def _at_fraction(x: np.ndarray, y: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (T,) of the polylines (T, n+1) at arc-length fraction s: nodes are equally spaced in arc length."""
+    idx = np.arange(x.shape[1], dtype=np.float64)
+    pos = s * (x.shape[1] - 1)
+    return (np.array([np.interp(pos, idx, row) for row in x]), np.array([np.interp(pos, idx, row) for row in y]))
+
+
+def _metrics(channels, end, t0, t1, thr, hold) -> dict:
     out: dict[str, Any] = {}
     reasons: dict[str, str] = {}
+    win_txt = f"[{t0!r}, {'end' if t1 is None else repr(t1)}] s"
 
-    def put(name: str, value: float | None, why: str | None = None) -> None:
+    def put(name, value, why=""):
         if value is not None and not math.isfinite(value):
             why, value = why or f"non-finite value ({value!r})", None
         out[name] = value
         if value is None:
             reasons[name] = why or "not computed"
 
-    window_txt = f"[{window[0]!r}, {'end' if window[1] is None else repr(window[1])}] s"
+    def in_window(t):
+        return (t >= t0) & (t <= t1) if t1 is not None else t >= t0
 
-    def windowed(name: str, fld: str) -> tuple[np.ndarray | None, str]:
-        """(T_w, k) samples of a channel field inside the window, or None and the reason."""
-        a, t = _field(channels, name, fld), _times(channels, name)
+    def windowed(ch, fld):
+        a, t = _arr(channels, ch, fld), _arr(channels, ch, "t")
         if a is None or t is None:
-            return None, f"channel {name}.{fld} not logged"
-        a = _as_2d(a)
-        mask = _window_mask(t[: a.shape[0]], window)
-        if not mask.any():
-            last = _seconds(t[-1]) if t.size else "no samples"
-            return None, f"no samples in window {window_txt} (last sample {last}, status {end.status})"
-        w = a[: mask.size][mask]
-        if not np.all(np.isfinite(w)) and name == "/output" and np.all(np.isnan(a)):
-            return None, "no reference to track (an open-loop run without one logs r and the error as NaN)"
-        if not np.all(np.isfinite(w)):
-            return None, f"non-finite samples of {name}.{fld} in window {window_txt}"
-        return w, ""
+            return None, f"channel {ch}.{fld} not logged"
+        t = t[:, 0][: a.shape[0]]
+        m = in_window(t)
+        if not m.any():
+            last = seconds(t[-1]) if t.size else "no samples"
+            return None, f"no samples in window {win_txt} (last sample {last}, status {end.status})"
+        w = a[m]
+        if not np.isfinite(w).all():
+            if ch == "/output" and np.isnan(a).all():
+                return None, "no reference to track (an open-loop run without one logs r and the error as NaN)"
+            return None, f"non-finite samples of {ch}.{fld} in window {win_txt}"
+        return (w, t[m]), ""
 
-    # -- tracking error (position part of /output.error)
-    err, why = windowed("/output", "error")
-    if err is not None:
-        norm = np.sqrt(np.sum(np.square(err[:, :2]), axis=1))
-        put("tip_error_rms", float(np.sqrt(np.mean(np.square(norm)))))
-        put("tip_error_max", float(np.max(norm)))
-        samples = int(norm.size)
-        if err.shape[1] >= 3:  # tip_pose: (x, y, angle)
-            angle = np.abs(err[:, 2])
-            put("tip_angle_error_rms", float(np.sqrt(np.mean(np.square(angle)))))
-            put("tip_angle_error_max", float(np.max(angle)))
+    # tracking error: |e| of the position part, e_a the angle
+    got, why = windowed("/output", "error")
+    samples = 0
+    if got is None:
+        for name in ("tip_error_rms", "tip_error_max", "tip_angle_error_rms", "tip_angle_error_max"):
+            put(name, None, why)
+    else:
+        e = got[0]
+        norm = np.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2)
+        samples = norm.size
+        put("tip_error_rms", math.sqrt(float(np.mean(norm ** 2))))
+        put("tip_error_max", float(norm.max()))
+        if e.shape[1] >= 3:
+            put("tip_angle_error_rms", math.sqrt(float(np.mean(e[:, 2] ** 2))))
+            put("tip_angle_error_max", float(np.abs(e[:, 2]).max()))
         else:
             for name in ("tip_angle_error_rms", "tip_angle_error_max"):
                 put(name, None, "the output has no angle (only controller.output tip_pose has one)")
-    else:
-        for name in ("tip_error_rms", "tip_error_max", "tip_angle_error_rms", "tip_angle_error_max"):
-            put(name, None, why)
-        samples = 0
 
-    e_all, t_all = _field(channels, "/output", "error"), _times(channels, "/output")
-    if e_all is None or t_all is None or e_all.shape[0] == 0:
+    # settle time: every sample from the start to the window end
+    e, t = _arr(channels, "/output", "error"), _arr(channels, "/output", "t")
+    if e is None or t is None or e.shape[0] == 0:
         put("settle_time", None, "channel /output.error not logged or empty")
     else:
-        e_all = _as_2d(e_all)
-        t_all = t_all[: e_all.shape[0]]
-        keep = t_all <= window[1] if window[1] is not None else np.ones(t_all.size, bool)  # up to the window end
-        norm_all = np.sqrt(np.sum(np.square(e_all[keep, :2]), axis=1))
-        t_keep = t_all[keep]
-        if not np.all(np.isfinite(norm_all)):
-            put("settle_time", None, "no reference to track" if np.all(np.isnan(e_all)) else
-                "non-finite samples of /output.error")
-        elif t_keep.size == 0 or t_keep[-1] < window[0]:
-            put("settle_time", None, f"no samples in window {window_txt} (status {end.status})")
+        t = t[:, 0][: e.shape[0]]
+        keep = t <= t1 if t1 is not None else np.ones(t.size, bool)
+        tk, nk = t[keep], np.sqrt(e[keep, 0] ** 2 + e[keep, 1] ** 2)
+        if not np.isfinite(nk).all():
+            put("settle_time", None, "no reference to track" if np.isnan(e).all() else "non-finite samples of /output.error")
+        elif tk.size == 0 or tk[-1] < t0:
+            put("settle_time", None, f"no samples in window {win_txt} (status {end.status})")
         else:
-            t_end = float(t_keep[-1]) if window[1] is None else float(window[1])
-            hold = settle_hold if settle_hold is not None else SETTLE_HOLD_FRACTION * (t_end - window[0])
-            st, why = settle(t_keep, norm_all, settle_threshold, hold)
-            put("settle_time", st, why)
-
-    # -- torques (pooled over actuators: symmetric under mirror images)
-    u, why = windowed("/control", "u")
-    if u is not None:
-        put("torque_rms", _rms(u))
-        put("torque_max", float(np.max(np.abs(u))))
-        tu = _times(channels, "/control")
-        tu = tu[: _as_2d(_field(channels, "/control", "u")).shape[0]]
-        tw = tu[_window_mask(tu, window)]
-        if u.shape[0] >= 2:
-            dt = np.diff(tw)
-            if np.any(dt <= 0):
-                put("torque_rate_rms", None, "non-increasing /control times in window")
+            t_end = float(tk[-1]) if t1 is None else t1
+            need = hold if hold is not None else HOLD_FRACTION * (t_end - t0)
+            above = [k for k in range(tk.size) if nk[k] > thr]
+            if above and above[-1] == tk.size - 1:
+                k = above[-1]
+                put("settle_time", None, f"error norm {float(nk[k]):.3g} m above the threshold {thr!r} m at the "
+                    f"window's last sample (t = {seconds(tk[k])}): not settled")
             else:
-                put("torque_rate_rms", _rms(np.diff(u, axis=0) / dt[:, None]))
-        else:
-            put("torque_rate_rms", None, f"fewer than 2 samples in window {window_txt}")
-    else:
+                if not above:
+                    ts = float(tk[0])
+                else:
+                    k = above[-1]
+                    ts = float(tk[k] + (nk[k] - thr) / (nk[k] - nk[k + 1]) * (tk[k + 1] - tk[k]))
+                if float(tk[-1]) - ts < need * (1.0 - 1e-9):
+                    put("settle_time", None, f"error norm below {thr!r} m only from t = {seconds(ts)} to the window "
+                        f"end {seconds(tk[-1])}, less than the required hold of {seconds(need)} (one reference "
+                        "period, or 10 % of the window): not settled")
+                else:
+                    put("settle_time", ts)
+
+    # torques, pooled over actuators; rates by forward differences of consecutive window samples
+    got, why = windowed("/control", "u")
+    if got is None:
         for name in ("torque_rms", "torque_max", "torque_rate_rms"):
             put(name, None, why)
-
-    u_all, tu_all = _field(channels, "/control", "u"), _times(channels, "/control")
-    if u_all is None or tu_all is None or u_all.shape[0] == 0:
-        put("torque_peak", None, "channel /control.u not logged or empty")
-        put("torque_peak_time", None, "channel /control.u not logged or empty")
     else:
-        mag = np.max(np.abs(_as_2d(u_all)), axis=1)
-        if not np.all(np.isfinite(mag)):
-            put("torque_peak", None, "non-finite samples of /control.u")
-            put("torque_peak_time", None, "non-finite samples of /control.u")
+        u, tu = got
+        put("torque_rms", math.sqrt(float(np.mean(u ** 2))))
+        put("torque_max", float(np.abs(u).max()))
+        if u.shape[0] < 2:
+            put("torque_rate_rms", None, f"fewer than 2 samples in window {win_txt}")
+        elif (np.diff(tu) <= 0).any():
+            put("torque_rate_rms", None, "non-increasing /control times in window")
         else:
-            k = int(np.argmax(mag))
+            rate = (u[1:] - u[:-1]) / (tu[1:] - tu[:-1])[:, None]
+            put("torque_rate_rms", math.sqrt(float(np.mean(rate ** 2))))
+    u, tu = _arr(channels, "/control", "u"), _arr(channels, "/control", "t")
+    if u is None or tu is None or u.shape[0] == 0:
+        for name in ("torque_peak", "torque_peak_time"):
+            put(name, None, "channel /control.u not logged or empty")
+    else:
+        mag = np.abs(u).max(axis=1)
+        if not np.isfinite(mag).all():
+            for name in ("torque_peak", "torque_peak_time"):
+                put(name, None, "non-finite samples of /control.u")
+        else:
+            k = int(np.flatnonzero(mag == mag.max())[0])
             put("torque_peak", float(mag[k]))
-            put("torque_peak_time", float(tu_all[k]))
+            put("torque_peak_time", float(tu[k, 0]))
 
-    # -- state estimation
-    est = estimation_error(channels)
-    if est is None:
+    # estimation error: model nodes j = 1..Nm against the plant at fraction j/Nm
+    px, py = _arr(channels, "/plant", "x"), _arr(channels, "/plant", "y")
+    ex, ey = _arr(channels, "/estimate", "x"), _arr(channels, "/estimate", "y")
+    te = _arr(channels, "/estimate", "t")
+    te = te if te is not None else _arr(channels, "/plant", "t")
+    if px is None or py is None or ex is None or ey is None or te is None:
         put("estimation_error_rms", None, "channels /plant or /estimate x, y not logged")
     else:
-        t_e, d2 = est
-        mask = _window_mask(t_e, window)
-        if not mask.any():
-            put("estimation_error_rms", None, f"no samples in window {window_txt} (status {end.status})")
-        elif not np.all(np.isfinite(d2[mask])):
-            put("estimation_error_rms", None, f"non-finite node positions in window {window_txt}")
+        T = min(px.shape[0], ex.shape[0], te.shape[0])
+        m = in_window(te[:T, 0])
+        nm = ex.shape[1] - 1
+        d2 = np.zeros(int(m.sum()))
+        for j in range(1, nm + 1):
+            qx, qy = _at_fraction(px[:T][m], py[:T][m], j / nm)
+            d2 += ((qx - ex[:T][m][:, j]) ** 2 + (qy - ey[:T][m][:, j]) ** 2) / nm
+        if not m.any():
+            put("estimation_error_rms", None, f"no samples in window {win_txt} (status {end.status})")
+        elif not np.isfinite(d2).all():
+            put("estimation_error_rms", None, f"non-finite node positions in window {win_txt}")
         else:
-            put("estimation_error_rms", float(np.sqrt(np.mean(d2[mask]))))
+            put("estimation_error_rms", math.sqrt(float(np.mean(d2))))
 
-    # -- sliding variable
-    s, why = windowed("/control", "s")
-    put("sliding_rms", _rms(s) if s is not None else None, why)
+    got, why = windowed("/control", "s")
+    put("sliding_rms", None if got is None else math.sqrt(float(np.mean(got[0] ** 2))), why)
 
-    # -- which steady shape (S-shape branch) the plant took
-    if "mid_offset" in channels.get("/derived", {}):  # per-tick series of a log read in chunks (rodrun.log.series)
-        px, why = windowed("/derived", "mid_offset")
-        lengths, why_y = windowed("/derived", "polyline_length")
-        py = px
-    else:
-        px, why = windowed("/plant", "x")
-        py, why_y = windowed("/plant", "y")
-        lengths = None
-    if px is None or py is None or (lengths is None and px.shape[1] < 3):
-        reason = why or why_y or "the plant has fewer than 2 links: no mid point"
-        put("mid_offset", None, reason)
+    # the S-shape branch: the mid-arc point's signed distance from the base-to-tip chord
+    gx, why_x = windowed("/plant", "x")
+    gy, why_y = windowed("/plant", "y")
+    if gx is None or gy is None or gx[0].shape[1] < 3:
+        why = why_x or why_y or "the plant has fewer than 2 links: no mid point"
+        put("mid_offset", None, why)
         out["shape_branch"] = None
-        reasons["shape_branch"] = reason
+        reasons["shape_branch"] = why
     else:
-        if lengths is None:
-            offsets = mid_offsets(px, py)
-            length = float(np.sum(np.hypot(np.diff(px[0]), np.diff(py[0]))))
-        else:
-            offsets, length = px[:, 0], float(lengths[0, 0])
+        x, y = gx[0], gy[0]
+        mx, my = _at_fraction(x, y, 0.5)
+        cx, cy = x[:, -1] - x[:, 0], y[:, -1] - y[:, 0]
+        offsets = (cx * (my - y[:, 0]) - cy * (mx - x[:, 0])) / np.sqrt(cx ** 2 + cy ** 2)
         put("mid_offset", float(np.mean(offsets)))
-        out["shape_branch"] = shape_branch(offsets, length) if out["mid_offset"] is not None else None
-        if out["shape_branch"] is None:
+        if out["mid_offset"] is None:
+            out["shape_branch"] = None
             reasons["shape_branch"] = reasons["mid_offset"]
+        else:
+            band = STRAIGHT * float(np.sum(np.sqrt(np.diff(x[0]) ** 2 + np.diff(y[0]) ** 2)))
+            mean = out["mid_offset"]
+            out["shape_branch"] = ("mixed" if offsets.max() > band and offsets.min() < -band else
+                                   "straight" if abs(mean) <= band else "mid-left" if mean > 0 else "mid-right")
 
-    # -- run facts
     out["status"] = str(end.status)
     put("sim_time", float(end.sim_time))
     put("wall_time", float(end.wall_time))
-    if end.wall_time > 0:
-        put("realtime_factor", float(end.sim_time) / float(end.wall_time))
-    else:
-        put("realtime_factor", None, "wall_time is 0")
+    put("realtime_factor", end.sim_time / end.wall_time if end.wall_time > 0 else None,
+        "" if end.wall_time > 0 else "wall_time is 0")
     out["steps"] = int(end.steps)
-    out["window"] = [window[0], window[1]]
+    out["window"] = [t0, t1]
     out["window_samples"] = samples
     if end.message:
         out["message"] = str(end.message)

@@ -365,14 +365,14 @@ def test_load_and_update_baseline_keeps_tolerances(tmp_path, run_metrics):
     "mutate, words",
     [
         (lambda b: b["metrics"].pop("status"), "metrics.status is missing"),
-        (lambda b: b["metrics"]["tip_error_rms"].pop("value"), "metrics.tip_error_rms.value is missing"),
-        (lambda b: b["metrics"]["tip_error_rms"].pop("abs_tol"), "abs_tol is missing"),
-        (lambda b: b["metrics"]["tip_error_rms"].update(rel_tol=-1), "rel_tol must be"),
-        (lambda b: b["metrics"]["tip_error_rms"].update(value="big"), "value must be a finite number"),
-        (lambda b: b["metrics"]["tip_error_rms"].update(why=""), "why must say"),
+        (lambda b: b["metrics"]["tip_error_rms"].pop("value"), "metrics.tip_error_rms: value is missing"),
+        (lambda b: b["metrics"]["tip_error_rms"].pop("abs_tol"), "metrics.tip_error_rms.abs_tol is missing"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(rel_tol=-1), "metrics.tip_error_rms.rel_tol: Input should be greater than or equal to 0"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(value="big"), "metrics.tip_error_rms.value: Input should be a valid number"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(why=""), "metrics.tip_error_rms.why: String should have at least 1 character"),
         (lambda b: b["metrics"].update(tip_eror_rms=dict(b["metrics"]["tip_error_rms"])), "unknown metric"),
-        (lambda b: b.update(metrics={}), "'metrics' must be a non-empty object"),
-        (lambda b: b.update(set="sim.duration=1"), "'set' must be a list"),
+        (lambda b: b.update(metrics={}), "metrics: Dictionary should have at least 1 item"),
+        (lambda b: b.update(set="sim.duration=1"), "set: Input should be a valid list"),
     ],
 )
 def test_malformed_baseline_is_a_one_line_error(tmp_path, run_metrics, mutate, words):
@@ -512,7 +512,7 @@ def test_cli_bad_inputs_exit_nonzero_with_one_line(tmp_path, logged):
         (("check", tmp_path / "missing.mcap", "--baseline", good), "not found"),
         (("check", not_mcap, "--baseline", good), "not an MCAP file"),
         (("check", path, "--baseline", tmp_path / "nobase.json"), "baseline file not found"),
-        (("check", path, "--baseline", bad_base), "metrics.tip_error_rms.value is missing"),
+        (("check", path, "--baseline", bad_base), "metrics.tip_error_rms: value is missing"),
         (("check", path, "--baseline", good, "--set", "sim.dt=1e-4"), "--set applies to a SPEC"),
         (("check", path, "--baseline", good, "--out", tmp_path / "never"), "--out applies to a SPEC"),
         (("plot", not_mcap), "not an MCAP file"),
@@ -598,9 +598,9 @@ def test_new_baseline_without_a_branch_uses_plain_values(run_metrics):
     "mutate, words",
     [
         (lambda b: b["metrics"]["tip_error_rms"].update(value=1.0), "not both"),
-        (lambda b: b["metrics"]["tip_error_rms"].update(values={}), "values must map"),
-        (lambda b: b["metrics"]["tip_error_rms"].update(values={"mid-left": "x"}), "values.mid-left must be"),
-        (lambda b: b.update(branches=["mid-left"]), "'branches' must map"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(values={}), "values: Dictionary should have at least 1 item"),
+        (lambda b: b["metrics"]["tip_error_rms"].update(values={"mid-left": "x"}), "values.mid-left: Input should be a valid number"),
+        (lambda b: b.update(branches=["mid-left"]), "branches: Input should be a valid dictionary"),
     ],
 )
 def test_malformed_branched_baseline(tmp_path, mutate, words):
@@ -661,3 +661,15 @@ def test_cli_metrics_allow_truncated(tmp_path, logged):
     assert res.exit_code == 0, res.output
     got = json.loads(res.stdout)
     assert got["status"] == "interrupted"
+
+
+def test_readme_metrics_table_is_the_generated_one():
+    """The README's metrics table is explain_markdown() of the one metrics table, character for character."""
+    from conftest import ROOT
+    from rodrun.metrics import METRICS, explain_markdown
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    begin = text.index("<!-- metrics table: generated from rodrun.metrics.METRICS")
+    table = text[text.index("\n", begin) + 1:text.index("<!-- end of the metrics table -->")]
+    assert table == explain_markdown()
+    assert [line.split("`")[1] for line in table.splitlines()[2:]] == [m.name for m in METRICS]

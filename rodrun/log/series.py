@@ -8,16 +8,17 @@ need small per-tick series, so :func:`read_metric_series` decodes one MCAP chunk
 - ``/output``: t, error (m,)          (tracking error metrics, settle time)
 - ``/control``: t, u (m,), s (m,)     (torque and sliding metrics)
 - ``/derived``: t, estimation_d2, mid_offset, polyline_length (1 each): the big per-node
-  fields (/plant and /estimate x, y) reduced row by row with rodrun.metrics' own functions
-  (estimation_error, mid_offsets), so the numbers equal those computed from the whole arrays.
+  fields (/plant and /estimate x, y) reduced row by row (rodrun.geometry), so the numbers equal
+  those computed from the whole arrays.
 
 The result has the shape of a LoggedRun (info, end, metadata, spec_yaml, metrics,
 channels), so ``rodrun.metrics.metrics_from_run`` takes it as is. :func:`series_of` is the
 same reduction of an in-memory channels dict (a SimResult, one chunk or one block).
 
 Nothing on the ``rodrun sim`` / ``rodrun metrics`` paths keeps these series for the whole run:
-:class:`MetricsRecorder` (a sink) and ``rodrun.metrics.metrics_from_log`` (chunks of a log) feed
-each block's series to a ``rodrun.metrics.MetricsAccumulator`` and drop it.
+``rodrun.metrics.MetricsRecorder`` (a sink) and ``rodrun.metrics.metrics_from_log`` (chunks of a
+log) feed each block's series to a ``rodrun.metrics.MetricsAccumulator`` and drop it. This module
+imports nothing of rodrun.metrics (which imports it).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from ..errors import LogError
+from ..geometry import mid_offsets, node_distances_sq, polyline_lengths
 from . import reader as _log
 from . import schema as _schema
 
@@ -39,16 +41,47 @@ KEPT: dict[str, tuple[str, ...]] = {"/output": ("error",), "/control": ("u", "s"
 DERIVED = "/derived"
 
 
+def _field(channels: Mapping, name: str, fld: str) -> np.ndarray | None:
+    ch = channels.get(name)
+    if ch is None or fld not in ch:
+        return None
+    return np.asarray(ch[fld], dtype=np.float64)
+
+
+def _as_2d(a: np.ndarray) -> np.ndarray:
+    return a.reshape(a.shape[0], -1)
+
+
+def estimation_error(channels: Mapping) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t (T,), per-sample mean squared node distance (T,) m^2) between plant and estimate.
+
+    Compared at the model's nodes 1..Nm (arc-length fractions j/Nm) with the
+    plant polyline interpolated there, so Np != Nm is fine. None if either
+    channel is absent.
+    """
+    derived = channels.get(DERIVED, {})  # precomputed per tick (a series read back)
+    if "estimation_d2" in derived:
+        return derived["t"], derived["estimation_d2"]
+    px, py = _field(channels, "/plant", "x"), _field(channels, "/plant", "y")
+    ex, ey = _field(channels, "/estimate", "x"), _field(channels, "/estimate", "y")
+    t = _field(channels, "/estimate", "t")
+    if t is None:
+        t = _field(channels, "/plant", "t")
+    if px is None or py is None or ex is None or ey is None or t is None:
+        return None
+    px, py, ex, ey = _as_2d(px), _as_2d(py), _as_2d(ex), _as_2d(ey)
+    T = min(px.shape[0], ex.shape[0], t.shape[0])
+    return t[:T], node_distances_sq(px[:T], py[:T], ex[:T], ey[:T])
+
+
 def series_of(channels: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
     """The metric series (module docstring) of a channels dict (T rows)."""
-    from .. import metrics
-
     out: dict[str, dict[str, np.ndarray]] = {}
     for ch, fields in KEPT.items():
         if ch in channels:
             out[ch] = {"t": np.asarray(channels[ch]["t"]), **{f: channels[ch][f] for f in fields if f in channels[ch]}}
     derived: dict[str, np.ndarray] = dict(channels.get(DERIVED, {}))  # already reduced (a series read back)
-    est = metrics.estimation_error(channels)
+    est = estimation_error(channels)
     if est is not None:
         derived["t"], derived["estimation_d2"] = est
     pl = channels.get("/plant")
@@ -57,8 +90,8 @@ def series_of(channels: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dic
         derived.setdefault("t", np.asarray(pl["t"]))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             if px.shape[1] >= 3:
-                derived["mid_offset"] = metrics.mid_offsets(px, py)
-            derived["polyline_length"] = np.sum(np.hypot(np.diff(px, axis=1), np.diff(py, axis=1)), axis=1)
+                derived["mid_offset"] = mid_offsets(px, py)
+            derived["polyline_length"] = polyline_lengths(px, py)
     if derived:
         out[DERIVED] = derived
     return out
@@ -107,7 +140,7 @@ def read_metric_series(path: str | os.PathLike, *, allow_truncated: bool = False
     """
     path = Path(path)
     try:
-        head = _read_head(path)
+        head = read_head(path)
     except LogError:
         if not allow_truncated:
             raise
@@ -119,7 +152,7 @@ def read_metric_series(path: str | os.PathLike, *, allow_truncated: bool = False
     return head
 
 
-def _read_head(path: Path) -> "_log.LoggedRun":
+def read_head(path: Path) -> "_log.LoggedRun":
     """Everything of a finalized log but its samples: info, end, metadata, spec, metrics."""
     with _log._check_file(path) as f:
         try:
@@ -146,37 +179,3 @@ def _read_head(path: Path) -> "_log.LoggedRun":
     info = _log._run_info(metadata[_schema.METADATA_RUN], spec_yaml, path)
     end = _log._run_end(metadata[_schema.METADATA_END], path) if _schema.METADATA_END in metadata else None
     return _log.LoggedRun(path=path, info=info, end=end, metadata=metadata, spec_yaml=spec_yaml, metrics=metrics)
-
-
-class MetricsRecorder:
-    """Sink: the run's metrics accumulated while it streams (``series_of`` of every block fed to a
-    :class:`rodrun.metrics.MetricsAccumulator`), so ``rodrun sim`` keeps no per-tick array of the
-    run -- memory O(one block), whatever its length -- and reads nothing back.
-
-    window, settle_threshold, settle_hold: as :func:`rodrun.metrics.metric_settings` gives them
-    for the experiment; ``metrics(end)`` after the run.
-    """
-
-    def __init__(self, window, settle_threshold: float, settle_hold: float | None) -> None:
-        from ..metrics import MetricsAccumulator
-
-        self._acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold)
-        self._layout = None
-
-    def start(self, info) -> None:
-        from ..channels import layout
-
-        self._layout = layout(info)
-
-    def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
-        chans = self._layout.view(data)
-        for ch in chans.values():
-            ch["t"] = t
-        self._acc.add(series_of(chans))
-
-    def finish(self, end) -> None:
-        pass
-
-    def metrics(self, end) -> dict:
-        """The metrics dict (rodrun.metrics.compute_metrics) of the run that ended with ``end``."""
-        return self._acc.result(end)
