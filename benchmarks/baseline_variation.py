@@ -14,9 +14,10 @@ land on either.
 
 The rule (rodrun.metrics.baselines.TOLERANCE_RULE, printed and written into the baseline's "rule"):
 per branch the value is the midpoint of the round-off variants' range and h its half-range; then
-rel_tol = max(SAFETY x max over branches of h / |value|, REL_FLOOR), rounded up to one digit
-(settle_time: abs_tol = max(SAFETY x max h, 10 control periods), rounded up); status, steps and
-window_samples exact, sim_time 1e-9 s; torque_peak(_time), wall_time, realtime_factor not checked.
+rel_tol_b = max(SAFETY h_b / |value_b|, REL_FLOOR) per branch b, rounded up to two significant digits
+(settle_time: abs_tol_b = max(SAFETY h_b, 10 control periods)), SAFETY = 3, REL_FLOOR = 1e-3 (a branch
+with fewer than 5 variants takes the widest spread of all); status, steps and window_samples
+exact, sim_time 1e-9 s; torque_peak(_time), wall_time, realtime_factor not checked.
 The regression probes (controller.outer.k=70, controller.outer.alpha=30, plant.scale.stiffness=0.855
 for sliding mode; kp, kd -25 % for PD) and method variants (euler, dt/2) are then checked against
 the derived baseline and the table says which metrics catch them.
@@ -35,10 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rodrun.metrics import (NUMERIC_METRICS, REL_FLOOR, SAFETY, SETTLE_FLOOR_PERIODS, TOLERANCE_RULE,
-                            UNCHECKED_METRICS, check, comparability_of, metrics_from_run, round_up,
-                            validate_baseline)
-from rodrun.safeio import write_atomically
+from rodrun.metrics import (NUMERIC_METRICS, TOLERANCE_RULE, UNCHECKED_METRICS, check, conditions_of,
+                            derive_baseline, metrics_from_run, write_baseline)
 from rodrun.sim import simulate
 from rodrun.spec import dump_resolved, load_spec
 
@@ -110,20 +109,24 @@ def main() -> None:
     ap.add_argument("--ulps", type=int, default=8, help="perturb by -ULPS..+ULPS ulp (default 8)")
     ap.add_argument("--no-jit-points", default="base,theta+1ulp,theta-1ulp,density+1ulp,density-1ulp",
                     help="variants also run with RODRUN_NO_JIT=1 (comma-separated; '' for none)")
+    ap.add_argument("--dump", metavar="RESULTS.json", help="also save every run's metrics (to re-derive with "
+                    "--load); with --regenerate a directory, one file per baseline")
+    ap.add_argument("--load", metavar="RESULTS.json", help="derive from saved metrics instead of running")
     args = ap.parse_args()
     if args.regenerate:
         for path in sorted((ROOT / "baselines").glob("*.json")):
             data = json.loads(path.read_text())
             print(f"== {path.name}: {data['spec']} {' '.join(data.get('set', []))}", flush=True)
-            derive(data["spec"], list(data.get("set", [])), str(path.relative_to(ROOT)), args.ulps, args.no_jit_points)
+            dump = Path(args.dump) / path.name if args.dump else None
+            derive(data["spec"], list(data.get("set", [])), str(path.relative_to(ROOT)), args, dump)
         return
-    if not spec:
+    if not args.spec:
         ap.error("give a SPEC, or --regenerate")
-    derive(spec, overrides, write, args.ulps, args.no_jit_points)
+    derive(args.spec, args.overrides, args.write, args, args.dump)
 
 
-def derive(spec: str, overrides: list[str], write: str | None, ulps: int, no_jit_points: str) -> None:
-    exp = load_spec(spec, overrides)
+def measure(spec: str, overrides: list[str], exp, ulps: int, no_jit_points: str) -> tuple[dict, dict]:
+    """(round-off variants {name: metrics}, probes {name: metrics})."""
     variants: dict[str, list[str]] = {"base": [], "repeat": []}
     for dotted in PERTURBED:
         x0 = field_value(exp, dotted)
@@ -140,99 +143,68 @@ def derive(spec: str, overrides: list[str], write: str | None, ulps: int, no_jit
     for name, extra in {**PROBES, **GAIN_PROBES.get(exp.controller.outer.kind, {})}.items():
         probes[name] = run(spec, overrides + extra)
         print(f"  ran {name}: {probes[name]['shape_branch']}", file=sys.stderr, flush=True)
+    timing = ("wall_time", "realtime_factor")
+    assert {k: v for k, v in results["repeat"].items() if k not in timing} == \
+        {k: v for k, v in results["base"].items() if k not in timing}, "repeat differs"
+    return results, probes
 
-    assert results["repeat"] == {**results["base"], "wall_time": results["repeat"]["wall_time"],
-                                 "realtime_factor": results["repeat"]["realtime_factor"]}, "repeat differs"
+
+def derive(spec: str, overrides: list[str], write: str | None, args, dump: str | Path | None) -> None:
+    exp = load_spec(spec, overrides)
+    if args.load:
+        saved = json.loads(Path(args.load).read_text())
+        results, probes = saved["variants"], saved["probes"]
+    else:
+        results, probes = measure(spec, overrides, exp, args.ulps, args.no_jit_points)
+    if dump:
+        Path(dump).write_text(json.dumps({"variants": results, "probes": probes}, indent=1) + "\n")
+
     branches: dict[str, list[str]] = {}
     for name, m in results.items():
         branches.setdefault(str(m["shape_branch"]), []).append(name)
-
-    ref: dict[str, dict[str, float | None]] = {b: {} for b in branches}
-    half: dict[str, dict[str, float]] = {b: {} for b in branches}
-    skipped: dict[str, str] = {}
+    ref = {b: {} for b in branches}
+    print("branches: " + "; ".join(f"{b} ({len(n)} runs): {', '.join(n)}" for b, n in branches.items()))
+    print(f"\n{'metric':<22}" + "".join(f"{b + ' value':>16}{'half-range':>12}" for b in branches)
+          + "".join(f"{n:>12}" for n in probes))
     for key in CONTINUOUS:
+        row = f"{key:<22}"
         for b, names in branches.items():
             vals = [results[n].get(key) for n in names]
-            if all(v is None for v in vals):
-                ref[b][key], half[b][key] = None, 0.0
-            elif any(v is None for v in vals):
-                skipped[key] = f"null in some round-off variants of branch {b}"
-            else:
-                lo, hi = min(vals), max(vals)
-                ref[b][key], half[b][key] = (lo + hi) / 2, (hi - lo) / 2
+            if any(v is None for v in vals):
+                row += f"{'null':>16}{'':>12}"
+                ref[b][key] = None
+                continue
+            mid, half = (min(vals) + max(vals)) / 2, (max(vals) - min(vals)) / 2
+            ref[b][key] = mid
+            row += f"{mid:>16.6g}{(f'+-{half / abs(mid) * 100:.2g} %' if mid else '0'):>12}"
+        for n, m in probes.items():
+            row += f"{pct(m.get(key), ref.get(str(m['shape_branch']), {}).get(key)):>12}"
+        print(row)
+    print("probe branches: " + ", ".join(f"{n} {m['shape_branch']}" for n, m in probes.items()))
 
-    # -- table: every variant against the reference of its branch
-    names = list(results) + list(probes)
-    print(f"branches: " + "; ".join(f"{b}: {', '.join(n)}" for b, n in branches.items()))
-    print(f"{'metric':<22}{'branch ref':>14}" + "".join(f"{n[:11]:>12}" for n in names))
-    for key in CONTINUOUS:
-        for b in branches:
-            row = f"{key:<22}{b + ' ' + ('-' if ref[b].get(key) is None else f'{ref[b][key]:.5g}'):>14}"
-            for n in names:
-                m = results.get(n) or probes[n]
-                row += f"{(pct(m.get(key), ref[b].get(key)) if str(m['shape_branch']) == b else ''):>12}"
-            print(row)
-    print("status: " + ", ".join(f"{n} {(results.get(n) or probes[n])['status']}" for n in names))
-    print("branch: " + ", ".join(f"{n} {(results.get(n) or probes[n])['shape_branch']}" for n in names))
-
-    # -- tolerances by the rule
-    control_dt = float(exp.resolved.control_dt)
-    entries: dict[str, dict] = {"status": {"value": results["base"]["status"],
-                                           "why": "must match exactly: every round-off variant " + results["base"]["status"]}}
-    print("\nderived tolerances:")
-    for key in CONTINUOUS:
-        if key in skipped:
-            print(f"  {key}: not checked ({skipped[key]})")
-            continue
-        values = {b: ref[b][key] for b in branches}
-        spread = ", ".join(
-            f"{b} +-{half[b][key] / abs(ref[b][key]) * 100:.2g} % ({len(branches[b])} runs)" if ref[b][key] else
-            f"{b} {'exactly 0' if ref[b][key] == 0 and half[b][key] == 0 else 'null'} ({len(branches[b])} runs)"
-            for b in branches)
-        probe_txt = ", ".join(f"{n} {pct(p.get(key), ref.get(str(p['shape_branch']), {}).get(key))} on "
-                              f"{p['shape_branch']}" for n, p in probes.items() if str(p["shape_branch"]) in ref)
-        if all(v is None for v in values.values()):
-            entry = {"values": values, "abs_tol": 0.0, "rel_tol": 0.0, "why": f"null in every round-off variant ({spread})"}
-        elif key == "settle_time":
-            h = max(half[b][key] for b in branches)
-            tol = max(round_up(SAFETY * h), SETTLE_FLOOR_PERIODS * control_dt)
-            entry = {"values": values, "abs_tol": tol, "rel_tol": 0.0,
-                     "why": f"round-off half-range {spread}; abs_tol = max({SAFETY:g} x {h:.3g} s rounded up, "
-                            f"{SETTLE_FLOOR_PERIODS} control periods); method variants and probes: {probe_txt}"}
-        elif all(v == 0 for v in values.values()) and all(half[b][key] == 0 for b in branches):
-            entry = {"values": values, "abs_tol": 0.0, "rel_tol": 0.0,
-                     "why": f"exactly 0 in every round-off variant ({spread}), e.g. PD logs s as zeros"}
-        else:
-            r = max(half[b][key] / abs(ref[b][key]) for b in branches if ref[b][key])
-            rel = max(round_up(SAFETY * r), REL_FLOOR)
-            entry = {"values": values, "abs_tol": 0.0, "rel_tol": rel,
-                     "why": f"round-off half-range {spread}; rel_tol = max({SAFETY:g} x {r:.2g} rounded up, "
-                            f"{REL_FLOOR:g}); method variants and probes: {probe_txt}"}
-        entries[key] = entry
-        print(f"  {key}: abs_tol {entry['abs_tol']:g}, rel_tol {entry['rel_tol']:g}  ({entry['why']})")
-    base = results["base"]
-    entries["steps"] = {"value": base["steps"], "abs_tol": 0, "rel_tol": 0.0, "why": "exact: sim.duration / sim.dt plant steps"}
-    entries["window_samples"] = {"value": base["window_samples"], "abs_tol": 0, "rel_tol": 0.0,
-                                 "why": "exact: the logged samples in the metrics window"}
-    entries["sim_time"] = {"value": base["sim_time"], "abs_tol": 1e-9, "rel_tol": 0.0,
-                           "why": "the run must reach sim.duration; 1e-9 s absorbs the summation of the step"}
-    for key in ("tip_error_rms", "torque_max"):
-        if key in entries and entries[key]["rel_tol"] >= 0.1:
-            print(f"WARNING: {key} rel_tol {entries[key]['rel_tol']} cannot catch a 10 % change", file=sys.stderr)
+    context = {key: "probes (relative to their branch): " + ", ".join(
+        f"{n} {pct(p.get(key), ref.get(str(p['shape_branch']), {}).get(key))}" for n, p in probes.items()
+        if str(p["shape_branch"]) in ref) for key in CONTINUOUS}
+    note = (f"{spec} with {' '.join(overrides) or 'no overrides'}; regenerate: python benchmarks/baseline_variation.py "
+            f"{spec} " + " ".join(f"--set {o}" for o in overrides) + f" --write {write or 'FILE'} (or --regenerate). "
+            "Branches: " + "; ".join(f"{b} ({', '.join(n)})" for b, n in branches.items()))
+    data = derive_baseline(results, control_dt=float(exp.resolved.control_dt), spec=spec, sets=overrides,
+                           conditions=conditions_of(exp, results["base"]), note=note, context=context)
+    print("\nderived tolerances (" + RULE.split(":")[0] + "):")
+    for key, entry in data["metrics"].items():
+        if key != "status":
+            print(f"  {key}: abs_tol {entry['abs_tol']}, rel_tol {entry['rel_tol']}")
+    print("\ncheck of every variant and probe against it:")
+    for name, m in {**results, **probes}.items():
+        report = check(m, data)
+        verdict = "pass" if report.passed else "FAIL " + ", ".join(r.metric for r in report.failures)
+        print(f"  {name:<18} {m['shape_branch']:<10} {verdict}")
+        if name in results and not report.passed:
+            print(f"WARNING: round-off variant {name} fails its own baseline", file=sys.stderr)
+        if name in GAIN_PROBES.get(exp.controller.outer.kind, {}) and report.passed:
+            print(f"WARNING: the check does not catch {name}", file=sys.stderr)
     if write:
-        data = {
-            "spec": spec,
-            "set": list(overrides),
-            "note": (f"{spec} with {' '.join(overrides) or 'no overrides'}; written by "
-                     f"python benchmarks/baseline_variation.py {spec} "
-                     + " ".join(f"--set {o}" for o in overrides) + f" --write {write}. "
-                     "Branches: " + "; ".join(f"{b} ({', '.join(n)})" for b, n in branches.items())),
-            "rule": RULE,
-            "branches": {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()},
-            "metrics": entries,
-        }
-        validate_baseline(data, write)
-        Path(write).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        write_baseline(write, data)
         print(f"wrote {write}")
 
 

@@ -9,7 +9,8 @@ figures (``fmt`` png, svg or pdf):
               estimate) at evenly spaced instants over the last reference period
               of the run, shaded light (earliest) to dark (latest) with a colour
               bar of the time, sensed plant nodes marked, the reference path; equal
-              axes framed on the rod and the path, m (paper Figs. 4-5).
+              axes framed on the rod and the path, m (paper Figs. 4-5); the figure is as
+              wide as its panels need (up to 7 in), the legend below them.
 ``tracking``  reference vs output x(t) and y(t), the tip-error norm on a log
               scale (paper Figs. 6-7, top), and, when a run's output is
               ``tip_pose``, its tip angle against the reference angle, rad.
@@ -48,14 +49,32 @@ COLORS = ("C0", "C3", "C2", "C1", "C4", "C5", "C6", "C7")
 FORMATS = ("png", "svg", "pdf")
 SHADE = LinearSegmentedColormap.from_list("rodrun_time", [(0.72, 0.76, 0.9), (0.1, 0.2, 0.6)])
 LABEL_CHARS = 80  # longest automatic label
+SHAPE_PANEL_HEIGHT = 2.9  # in: the drawing height of a shapes panel (4 in figure minus title and legend)
+SHAPES_MARGIN = 0.75  # in per shapes panel: its y-axis label and ticks
+SHAPES_BAR = 1.0  # in: the colour bar of the shapes figure and its label
+MIN_SHAPES_WIDTH = 3.0  # in
 
-__all__ = ["FORMATS", "PlotError", "plot_runs", "reference_period", "run_labels", "split_labels"]
+__all__ = ["FORMATS", "PlotError", "PlotWriteError", "plot_runs", "save_figure", "reference_period", "run_labels", "split_labels"]
 
 
 class PlotError(RodrunError, ValueError):
     """Bad plot request (no runs, label count mismatch, unknown format)."""
 
     exit_code = 2
+
+
+class PlotWriteError(RodrunError):
+    """A figure could not be written (disk full, ``ulimit -f``, permissions): names the file; exit 1."""
+
+    exit_code = 1
+
+
+def save_figure(fig: Figure, path: Path, **savefig) -> Path:
+    """Write ``fig`` to ``path`` atomically (rodrun.safeio.write_atomically); any write error names ``path``."""
+    try:
+        return write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None, **savefig))
+    except OSError as exc:
+        raise PlotWriteError(f"cannot write figure {path}: {exc.strerror or exc}") from None
 
 
 def split_labels(labels: Sequence[str] | None) -> list[str] | None:
@@ -216,14 +235,21 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
         import textwrap
 
         ax.set_title(textwrap.fill(f"{label}: last {period:g} s", width=max(24, 70 // n)), fontsize=8)
-        ax.legend(fontsize=7, loc="lower right")
+    # one legend below the panels (it never covers the base or the rod), entries in first-drawn order
+    handles, texts = _only(axes[0], lambda lab: not lab.startswith("_"), unique=True)
+    if handles:
+        fig.legend(handles, texts, loc="outside lower center", fontsize=7, ncol=min(len(texts), 2 * n), frameon=False)
+    # the figure as wide as its equal-aspect panels need (a tall rod leaves no empty half), at most WIDTH
+    spans = [(np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim())) for ax in axes]
+    panels = sum(SHAPE_PANEL_HEIGHT * w / h for w, h in spans if h > 0)
+    fig.set_size_inches(min(WIDTH, max(MIN_SHAPES_WIDTH, panels + SHAPES_MARGIN * n + SHAPES_BAR)), 4.0)
     if last_norm is not None:
         from matplotlib.cm import ScalarMappable
 
         bar = fig.colorbar(ScalarMappable(norm=last_norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
         bar.set_label("time of the plant shape (s)", fontsize=8)
         bar.ax.tick_params(labelsize=7)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None))
+    save_figure(fig, path)
     return path
 
 
@@ -300,7 +326,7 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
                     loc="upper right")
     ax_e.legend(*_only(ax_e, lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
     _run_legend(fig, ax_x, labels, extra=("reference",))
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None))
+    save_figure(fig, path)
     return path
 
 
@@ -354,7 +380,7 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
     _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
     _run_legend(fig, axes[0], labels)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None))
+    save_figure(fig, path)
     return path
 
 

@@ -64,6 +64,8 @@ def assert_png(path, min_pixels=(500, 900)):
     with open(path, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     img = mpimg.imread(path)
+    if path.name.startswith("shapes"):  # equal-aspect panels of a tall rod: as wide as they need, >= 3 in
+        min_pixels = (min_pixels[0], 400)
     assert img.shape[0] >= min_pixels[0] and img.shape[1] >= min_pixels[1]  # 7 in x 150 dpi = 1050 px
     assert img[..., :3].std() > 0.01  # not a blank canvas
 
@@ -322,3 +324,23 @@ def test_tip_angle_panel_for_tip_pose_runs(tmp_path, monkeypatch):
     plain = read_run(write_synthetic_run(tmp_path / "plain.mcap"))
     plot_runs([plain], ["p"], tmp_path / "fig2")
     assert len(figures[4].axes) == 3
+
+
+def test_single_run_shapes_fill_the_figure_and_the_legend_leaves_the_base_free(tmp_path, monkeypatch):
+    """Issue 18 item 16: a tall rod in a 7 in wide figure left the left half empty and the in-axes legend
+    covered the base. The figure is as wide as its equal-aspect panel needs; the legend sits below it."""
+    figures = spy_figures(monkeypatch)
+    run = read_run(write_synthetic_run(tmp_path / "s.mcap"))
+    plot_runs([run], ["s"], tmp_path / "fig")
+    fig = figures[0]
+    ax = next(a for a in fig.axes if a.get_title())
+    fig.canvas.draw()
+    box = ax.get_position()  # the drawn panel, in figure fractions, after the layout
+    bar = next(a for a in fig.axes if "time of the plant shape" in a.get_ylabel()).get_position()
+    assert fig.get_figwidth() < plot.WIDTH  # narrower than the 7 in default: the panel is tall
+    assert box.x0 < 0.35 and bar.x1 > 0.8  # the panel starts at the left, the colour bar ends at the right
+    assert ax.get_legend() is None and len(fig.legends) == 1  # no legend inside the panel
+    legend = fig.legends[0].get_window_extent()
+    base = ax.transData.transform(run.info.base[:2])
+    assert legend.y1 < ax.get_window_extent().y0 and not legend.contains(*base)
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["plant", "sensed node", "estimate", "reference"]

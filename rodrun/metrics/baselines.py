@@ -58,7 +58,7 @@ TOLERANCE_RULE = (
     "those points uncompiled (RODRUN_NO_JIT=1); put each run on its S-shape branch; per branch b and metric the "
     "value v_b is the midpoint of the variants' range and h_b its half-range (a branch with fewer than "
     f"{MIN_BRANCH_RUNS} variants takes the largest h/|v| of all branches); rel_tol_b = max({SAFETY:g} h_b / |v_b|, "
-    f"{REL_FLOOR:g}) rounded up to one digit; settle_time (a threshold-crossing time) abs_tol_b = "
+    f"{REL_FLOOR:g}) rounded up to two significant digits; settle_time (a threshold-crossing time) abs_tol_b = "
     f"max({SAFETY:g} h_b, {SETTLE_FLOOR_PERIODS} control periods) rounded up; a metric null or exactly 0 in every "
     "variant must stay so; status, steps, window_samples exact; sim_time to 1e-9 s; torque_peak(_time) "
     "(start-up transient), wall_time, realtime_factor (machine) not checked")
@@ -77,11 +77,11 @@ NEW_BASELINE_RULE = (
 
 
 def round_up(x: float) -> float:
-    """x rounded up to one significant digit (0 stays 0)."""
+    """x rounded up to two significant digits (0 stays 0)."""
     if x <= 0:
         return 0.0
-    e = math.floor(math.log10(x))
-    return float(f"{math.ceil(x / 10**e - 1e-9) * 10**e:.1g}")
+    e = math.floor(math.log10(x)) - 1
+    return float(f"{math.ceil(x / 10**e - 1e-9) * 10**e:.2g}")
 
 
 # ------------------------------------------------------------------ the file (pydantic models)
