@@ -3,7 +3,10 @@
 with that branch's values, naming it.
 
 Each check runs the spec shortened as the baseline's "set" says (0.6 s), about 3-7 s on one free
-core; the tolerances are those of baselines/*.json, derived by benchmarks/baseline_variation.py.
+core; the tolerances are those of baselines/*.json, derived by benchmarks/baseline_variation.py from
+the measured round-off spread (rodrun.metrics.TOLERANCE_RULE). The unchanged circle must pass under
++-8 ulp perturbations of model.base.theta and plant.scale.density (a sample of them here: every one
+is checked by the script that derives the baseline) and fail for what a user would call a change.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typer.testing import CliRunner
 
 from rodrun.cli import app
 from rodrun.log import read_run
-from rodrun.metrics import load_baseline, metrics_from_run
+from rodrun.metrics import CONDITIONS, TOLERANCE_RULE, load_baseline, metrics_from_run, tolerance
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINES = ("circle", "line", "circle_pd")
@@ -44,12 +47,15 @@ def test_baseline_file_is_valid_and_explains_every_tolerance(name):
     assert any(s.startswith("sim.duration=") for s in base["set"])
     assert {"status", "tip_error_rms", "torque_rms", "estimation_error_rms"} <= set(base["metrics"])
     assert all(len(e["why"]) > 20 for e in base["metrics"].values())
-    assert "rule" in base and base["branches"]
+    assert base["rule"] == TOLERANCE_RULE and base["branches"]
+    assert set(base["conditions"]) == set(CONDITIONS)  # a run under other conditions is refused
     # tolerances small enough to catch a 10 % change of the tracking and torque metrics
     for metric in ("tip_error_rms", "tip_error_max", "torque_rms", "torque_max", "estimation_error_rms"):
         entry = base["metrics"][metric]
         assert set(entry["values"]) == set(base["branches"])
-        assert entry["rel_tol"] <= 0.01 and entry["abs_tol"] == 0.0, metric
+        for branch, value in entry["values"].items():
+            assert tolerance(entry, value, branch) <= 0.05 * abs(value), (metric, branch)
+        assert entry["abs_tol"] == 0.0, metric
 
 
 @pytest.mark.parametrize("name", BASELINES)
@@ -73,18 +79,61 @@ def test_rerun_passes_and_is_identical(tmp_path):
     assert ma == mb
 
 
-@pytest.mark.parametrize("override", ["controller.outer.alpha=30", "controller.outer.k=60"])
-def test_a_ten_percent_change_of_the_tip_rms_fails(tmp_path, override):
-    """Issue 13: alpha = 30 (Table II: 40) or k = 60 (80) change the tip RMS by >= 10 % on the branch
-    the run takes; the old 35 % tolerances let it pass. Now it is a regression, exit 1."""
+@pytest.mark.parametrize("override, caught", [("controller.outer.k=70", "tip_error_rms"),
+                                             ("controller.outer.alpha=30", "tip_error_rms"),
+                                             ("plant.scale.stiffness=0.855", "torque_rms")])
+def test_what_a_user_calls_a_change_fails(tmp_path, override, caught):
+    """k = 70 (Table II: 80), alpha = 30 (40), a 5 % softer plant (stiffness 0.9 -> 0.855) are regressions
+    (exit 1) on whichever branch the run takes: each moves a metric by more than 5x its round-off tolerance."""
     res, out = run_check(tmp_path, "circle", "--set", override)
     now = json.loads((out / "metrics.json").read_text())
-    base = load_baseline(ROOT / "baselines" / "circle.json")
-    ref = base["metrics"]["tip_error_rms"]["values"][now["shape_branch"]]
-    assert abs(now["tip_error_rms"] / ref - 1) >= 0.10  # the premise: a real >= 10 % change
+    entry = load_baseline(ROOT / "baselines" / "circle.json")["metrics"][caught]
+    ref = entry["values"][now["shape_branch"]]
+    assert abs(now[caught] - ref) > 5 * tolerance(entry, ref, now["shape_branch"])  # the premise: a real change
     assert res.exit_code == 1, res.output
-    assert "tip_error_rms" in regressed(res)
+    assert caught in regressed(res)
     assert f"branch {now['shape_branch']}" in res.stdout
+
+
+@pytest.mark.parametrize("field, k", [("model.base.theta", -8), ("model.base.theta", 5),
+                                      ("plant.scale.density", 8), ("plant.scale.density", -3)])
+def test_round_off_perturbations_pass(tmp_path, field, k):
+    """The unchanged circle with one input moved by k ulp (what another CPU's round-off does to a run) passes
+    the committed baseline, on whichever branch it lands."""
+    from rodrun.spec import load_spec
+
+    x = load_spec(ROOT / "configs" / "circle.yaml")
+    for part in field.split("."):
+        x = getattr(x, part)
+    x = float(x)
+    res, out = run_check(tmp_path, "circle", "--set", f"{field}={ulp(x, k)!r}")
+    assert res.exit_code == 0, res.output
+    branch = json.loads((out / "metrics.json").read_text())["shape_branch"]
+    assert f"PASS (branch {branch})" in res.stdout
+
+
+@pytest.mark.parametrize("override, field", [("sim.duration=0.5", "sim.duration"), ("model.N=10", "model.N"),
+                                             ("plant.N=30", "plant.N"), ("metrics.window=[0.2, null]", "metrics.window"),
+                                             ("sim.dt=5e-05", "sim.dt")])
+def test_a_run_under_other_conditions_is_not_comparable(tmp_path, override, field):
+    """Another duration, N, step or window: exit 2 naming the field, before anything runs (not a regression)."""
+    res, out = run_check(tmp_path, "circle", "--set", override)
+    assert res.exit_code == 2, res.output
+    line = res.stderr.strip()
+    assert "\n" not in line and "not comparable" in line and f"{field} is " in line, line
+    assert not out.exists()  # refused before the run
+
+
+def test_a_finished_run_under_other_conditions_is_not_comparable(tmp_path):
+    """The same for a run directory, its run.mcap and its metrics.json."""
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    run_sim(load_spec(ROOT / "configs" / "circle.yaml", ["sim.duration=0.05"]), out=tmp_path / "r")
+    for target in (tmp_path / "r", tmp_path / "r" / "run.mcap", tmp_path / "r" / "metrics.json"):
+        res = CliRunner().invoke(app, ["check", str(target), "--baseline", str(ROOT / "baselines" / "circle.json")])
+        assert res.exit_code == 2, (target, res.output)
+        assert "not comparable" in res.stderr and "sim.duration is 0.05 in the run, 0.6 in the baseline" in res.stderr
 
 
 def ulp(x: float, k: int) -> float:
@@ -115,7 +164,7 @@ def test_other_branch_passes_with_the_branch_named(tmp_path):
     # ... and that branch differs from the other one by more than the tolerance: the branch matters
     base = load_baseline(ROOT / "baselines" / "circle.json")["metrics"]["torque_max"]
     a, b = (base["values"][x] for x in (branch0, branch))
-    assert abs(a - b) > 10 * base["rel_tol"] * abs(a)
+    assert abs(a - b) > 10 * tolerance(base, a, branch0)
 
 
 def test_detuned_sliding_mode_fails_the_circle_baseline(tmp_path):
@@ -126,3 +175,71 @@ def test_detuned_sliding_mode_fails_the_circle_baseline(tmp_path):
     now = json.loads((out / "metrics.json").read_text())
     values = load_baseline(ROOT / "baselines" / "circle.json")["metrics"]["tip_error_rms"]["values"]
     assert now["tip_error_rms"] > 10 * max(values.values())
+
+
+# ------------------------------------------------------------ the files check reads and writes
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A 0.05 s circle run and a baseline made from it by check --update."""
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    root = tmp_path_factory.mktemp("check")
+    run_sim(load_spec(ROOT / "configs" / "circle.yaml", ["sim.duration=0.05", "metrics.window=[0.0, null]"]),
+            out=root / "run")
+    res = CliRunner().invoke(app, ["check", str(root / "run"), "--baseline", str(root / "base.json"), "--update"])
+    assert res.exit_code == 0, res.output
+    return root
+
+
+def test_update_is_atomic_and_a_write_error_names_the_file(short_run, tmp_path):
+    """Issue 18 item 3: `check --update` under `ulimit -f` cut a baseline to invalid JSON, naming no file.
+    Now the old baseline stays whole and the one stderr line names it (exit 1)."""
+    import resource
+    import subprocess
+    import sys
+
+    from conftest import ENV
+
+    base = tmp_path / "base.json"
+    data = json.loads((short_run / "base.json").read_text())
+    for entry in data["metrics"].values():  # other values, so an update has something to write
+        if "values" in entry:
+            entry["values"] = {b: (None if v is None else 2.0 * v) for b, v in entry["values"].items()}
+    text = json.dumps(data, indent=2) + "\n"
+    base.write_text(text)
+    limit = len(text) // 2
+    proc = subprocess.run([sys.executable, "-m", "rodrun", "check", str(short_run / "run" / "metrics.json"),
+                           "--baseline", str(base), "--update"], capture_output=True, text=True, timeout=300, env=ENV,
+                          preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"cannot write baseline {base}" in lines[0] and "File too large" in lines[0], lines
+    assert base.read_text() == text  # untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["base.json"]  # no temporary left behind
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero", "deep", "directory"])
+def test_baselines_and_metrics_that_are_not_files_or_too_deep_are_exit_2(short_run, tmp_path, kind):
+    """Issue 18 items 6 and 10: a FIFO hung `check`, /dev/zero took `compare` to 24 GB, deeply nested JSON
+    was an internal error. Now each is one line, exit 2, at once (both as the baseline and as the metrics)."""
+    import os
+
+    bad = tmp_path / "bad.json"
+    if kind == "fifo":
+        os.mkfifo(bad)
+    elif kind == "dev_zero":
+        bad.symlink_to("/dev/zero")
+    elif kind == "deep":
+        bad.write_text("[" * 100_000 + "]" * 100_000)
+    else:
+        bad.mkdir()
+    good_metrics, good_base = short_run / "run" / "metrics.json", short_run / "base.json"
+    for args in (["check", good_metrics, "--baseline", bad], ["check", bad, "--baseline", good_base],
+                 ["compare", good_metrics, bad]):
+        if kind == "directory" and args[1] == bad:
+            continue  # a directory TARGET is a run directory (its own message)
+        res = CliRunner().invoke(app, [str(a) for a in args])
+        assert res.exit_code == 2, (args, res.output)
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(bad) in lines[0] and "Traceback" not in res.stderr, (args, lines)

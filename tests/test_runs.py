@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import CIRCLE, rodrun
+from conftest import CIRCLE, ENV, rodrun
 from rodrun.channels import CHANNELS
 from rodrun.runner import run_sim
 from rodrun.runs import RunsError, compare, export_run, list_runs
@@ -115,3 +115,46 @@ def test_runs_lists_runs_with_what_differs(two_runs, tmp_path):
     assert [r["path"] for r in json.loads(proc.stdout)] == [str(a.run_dir), str(b.run_dir)]
     proc = rodrun("runs", tmp_path / "nothing-here", cwd=tmp_path)
     assert proc.returncode == 2 and "no such directory" in proc.stderr
+
+
+def test_a_sweep_point_shows_its_base_differences_and_its_swept_values(tmp_path):
+    """Issue 18 item 15: a sweep point listed only its swept values (a default among them) as "what
+    differs" and missed its base spec's real differences (density 1.1, damping 0.9, duration)."""
+    from rodrun.spec import dump_resolved
+
+    sweep = tmp_path / "sweep"
+    point = sweep / "p000"
+    point.mkdir(parents=True)
+    # a base of circle.yaml (plant density 1.1, damping 0.9) at 0.02 s; swept k = 80, the default
+    (point / "spec.resolved.yaml").write_text(dump_resolved(load_spec(CIRCLE, [*SHORT, "controller.outer.k=80.0"])))
+    (point / "metrics.json").write_text(json.dumps({"status": "completed", "tip_error_rms": 1e-4}))
+    (sweep / "sweep.json").write_text(json.dumps({"points": [{"label": "p000", "values": {"controller.outer.k": 80.0}}]}))
+    [row] = list_runs(tmp_path)
+    for diff in ("plant.scale.density=1.1", "plant.scale.damping=0.9", "sim.duration=0.02"):
+        assert diff in row.changes, row.changes
+    assert "controller.outer.k" not in row.changes  # the default value is no difference ...
+    assert row.swept == "controller.outer.k=80.0"  # ... but it is what the sweep set
+    proc = rodrun("runs", tmp_path, cwd=tmp_path, env={**ENV, "COLUMNS": "300"})
+    assert proc.returncode == 0 and "swept: controller.outer.k=80.0" in proc.stdout, proc.stdout
+
+
+def test_runs_and_compare_never_read_a_fifo_or_a_device(tmp_path):
+    """Issue 18 item 6: a FIFO metrics.json hung `runs` and `compare`; /dev/zero took `compare` to 24 GB.
+    The listing shows such a run as unfinished; compare refuses it (exit 2, one line), at once."""
+    import os
+
+    from rodrun.spec import dump_resolved
+
+    for name, make in (("fifo", lambda p: os.mkfifo(p)), ("zero", lambda p: p.symlink_to("/dev/zero")),
+                       ("deep", lambda p: p.write_text("[" * 100_000 + "]" * 100_000))):
+        d = tmp_path / "runs" / name
+        d.mkdir(parents=True)
+        (d / "spec.resolved.yaml").write_text(dump_resolved(load_spec(CIRCLE, SHORT)))
+        make(d / "metrics.json")
+        (d / "run.mcap").write_bytes(b"")  # so the directory counts as a run
+    rows = list_runs(tmp_path / "runs")
+    assert [r.status for r in rows] == ["unfinished (no metrics.json)"] * 3
+    for name in ("fifo", "zero", "deep"):
+        proc = rodrun("compare", tmp_path / "runs" / name / "metrics.json", cwd=tmp_path, timeout=60)
+        assert proc.returncode == 2, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and "metrics.json" in proc.stderr, proc.stderr
