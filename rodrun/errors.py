@@ -37,6 +37,18 @@ class LogWriteError(LogError):
     exit_code = 1
 
 
+class OutputError(RodrunError):
+    """A user-named output rodrun refuses to write (a device, FIFO or directory, a run's own files)."""
+
+    exit_code = 2
+
+
+class OutputWriteError(RodrunError):
+    """A user-named output could not be written (disk full, ``ulimit -f``, permissions): names the file."""
+
+    exit_code = 1
+
+
 class ViewerError(RodrunError):
     """Rerun viewer could not be spawned / connected / served."""
 

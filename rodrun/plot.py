@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 
 from .errors import RodrunError
 from .metrics import experiment_of, reference_period
-from .safeio import write_atomically
+from .safeio import check_output_target, write_atomically
 
 DPI = 150
 WIDTH = 7.0  # in
@@ -223,7 +223,7 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
         bar = fig.colorbar(ScalarMappable(norm=last_norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
         bar.set_label("time of the plant shape (s)", fontsize=8)
         bar.ax.tick_params(labelsize=7)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None))
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
     return path
 
 
@@ -300,7 +300,7 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
                     loc="upper right")
     ax_e.legend(*_only(ax_e, lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
     _run_legend(fig, ax_x, labels, extra=("reference",))
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None))
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
     return path
 
 
@@ -354,7 +354,7 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
     _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
     _run_legend(fig, axes[0], labels)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None))
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
     return path
 
 
@@ -384,6 +384,8 @@ def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | 
     if blocker is not None and not blocker.is_dir():
         raise PlotError(f"plot: output directory {out} cannot be created: {blocker} is a file")
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("shapes", "tracking", "torques"):  # all three refused before any is drawn
+        check_output_target(out / f"{name}.{fmt}", "plot -o")
     return [
         plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
         plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),

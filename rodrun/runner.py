@@ -33,6 +33,7 @@ from . import signals as _signals
 from .channels import RunEnd, RunInfo, Sample, SimResult, Sink, layout, write_rows
 from .errors import LogWriteError, SpecError
 from .experiment import Experiment
+from .safeio import RUN_FILES  # a run directory's own files (one list)
 from .spec import dump_resolved
 
 #: Exit code of `rodrun sim` per run status (bad spec = SpecError.exit_code = 2).
@@ -55,7 +56,6 @@ class RunOutcome:
 
 
 # ------------------------------------------------------------- run directory
-RUN_FILES = ("run.mcap", "spec.resolved.yaml", "metrics.json")
 
 
 def default_run_dir(name: str, root: Path = RUNS_ROOT, now: datetime | None = None) -> Path:

@@ -285,7 +285,7 @@ def export_run(target: str | Path, to: str, out: str | Path | None = None) -> Pa
     The file is replaced atomically (a reader never sees half a table).
     """
     from .log import read_run
-    from .safeio import write_atomically
+    from .safeio import check_output_target, write_atomically
 
     if to not in ("csv", "parquet"):
         raise RunsError(f"--to {to!r}: expected csv or parquet")
@@ -293,8 +293,7 @@ def export_run(target: str | Path, to: str, out: str | Path | None = None) -> Pa
     dest = Path(out) if out is not None else mcap.with_suffix(f".{to}")
     if dest.is_dir():
         dest = dest / f"run.{to}"
-    if not dest.parent.is_dir():
-        raise RunsError(f"-o {dest}: directory {dest.parent} does not exist")
+    check_output_target(dest, "-o")  # before reading the log; write_atomically checks again
     names, cols = channel_table(read_run(mcap))
 
     if to == "csv":
@@ -310,5 +309,5 @@ def export_run(target: str | Path, to: str, out: str | Path | None = None) -> Pa
 
             pq.write_table(pa.table({n: pa.array(c, type=pa.float64()) for n, c in zip(names, cols)}), tmp)
 
-    write_atomically(dest, write)
+    write_atomically(dest, write, "-o")
     return dest

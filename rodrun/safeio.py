@@ -101,15 +101,92 @@ def _size(n: int) -> str:
     return f"{n / MiB:g} MiB" if n >= MiB else f"{n} bytes"
 
 
-def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -> Path:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``: a signal or a
-    full disk mid-write leaves the old file (or none), never half a figure or baseline."""
+# ----------------------------------------------------------------- outputs
+#: a run directory's own files (rodrun.runner writes them; no user-named output may replace them)
+RUN_FILES = ("run.mcap", "spec.resolved.yaml", "metrics.json")
+#: a sweep directory's own records (rodrun.sweep): its definition, journal and lock
+SWEEP_FILES = ("sweep.json", "results.jsonl", ".lock")
+
+
+def _owned_by(target: Path) -> str | None:
+    """'run' / 'sweep' when ``target`` (resolved) is one of the own files of a run / sweep directory."""
+    parent = target.parent
+    if target.name in RUN_FILES and any((parent / n).is_file() for n in ("run.mcap", "spec.resolved.yaml")):
+        return "run"
+    if target.name in SWEEP_FILES and (parent / "sweep.json").is_file():
+        return "sweep"
+    return None
+
+
+def check_output_target(path: str | os.PathLike, what: str = "output") -> Path:
+    """Refuse (OutputError, exit 2) an output ``path`` rodrun must not write, before anything is written:
+
+    * an existing target that is not a regular file (``/dev/null``, ``/dev/full``, a FIFO, a socket, a
+      directory), followed through symlinks: the rename would replace a device node or a pipe;
+    * one of a run directory's own files (``RUN/run.mcap``, ``RUN/metrics.json``,
+      ``RUN/spec.resolved.yaml``) or a sweep directory's records (``sweep.json``, ``results.jsonl``),
+      also through a symlink or ``..``: an export over ``run.mcap`` would destroy the run;
+    * a target whose directory does not exist.
+
+    Writers that stream (Rerun's ``save``) call this before they open the file; everything else writes
+    through :func:`write_atomically`, which calls it. ``what`` names the option in the message (``-o``).
+    """
+    from .errors import OutputError
+
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp{path.suffix}")
+    real = Path(os.path.realpath(path))
     try:
+        mode = os.stat(real).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        mode = None  # a new file (its directory is checked below)
+    except OSError as exc:
+        raise OutputError(f"{what} {path}: cannot write: {exc.strerror or type(exc).__name__}") from None
+    if mode is not None and not stat.S_ISREG(mode):
+        raise OutputError(f"{what} {path}: exists and is {_kind(mode)}, not a regular file "
+                          "(rodrun writes outputs only as regular files)")
+    owner = _owned_by(real)
+    if owner is not None:
+        raise OutputError(f"{what} {path}: is the {owner} directory's own {real.name} "
+                          f"(refusing to replace it; choose another file)")
+    if not real.parent.is_dir():
+        why = "is not a directory" if real.parent.exists() else "does not exist"
+        raise OutputError(f"{what} {path}: directory {path.parent} {why}")
+    return path
+
+
+def write_atomically(path: str | os.PathLike, write: Callable[[Path], object], what: str = "output") -> Path:
+    """Call ``write(tmp)`` on a new temporary file beside ``path``, then rename it to ``path``: a signal or a
+    full disk mid-write leaves the old file (or none), never half a figure or baseline.
+
+    The target is checked first (:func:`check_output_target`: only regular files, never a run's own
+    files; OutputError, exit 2). A failed write raises OutputWriteError naming ``path`` (exit 1) and
+    leaves no temporary file. The temporary file is created exclusively (nothing planted at its name
+    is followed); the result has the old file's permissions, or the umask's for a new one.
+    """
+    import tempfile
+
+    from .errors import OutputWriteError
+
+    path = check_output_target(path, what)
+    real = Path(os.path.realpath(path))  # a symlink to a regular file: the file it names is replaced
+    try:
+        old_mode = stat.S_IMODE(os.stat(real).st_mode)
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        old_mode = 0o666 & ~umask
+    tmp = None
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{real.name}.", suffix=f".tmp{real.suffix}", dir=real.parent)
+        tmp = Path(name)
+        os.fchmod(fd, old_mode)
+        os.close(fd)
         write(tmp)
-        os.replace(tmp, path)
+        os.replace(tmp, real)
+        tmp = None
+    except OSError as exc:
+        raise OutputWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
     return path

@@ -631,20 +631,19 @@ def check_target(
 ) -> None:
     """The checks of a mode's target that need no RecordingStream, so a bad one fails before a run starts.
 
-    save: the .rrd path is given and lies in an existing directory; connect: the
+    save: the .rrd path is given, may be written (:func:`rodrun.safeio.check_output_target`); connect: the
     URL's scheme, and something listens at its host:port; spawn: the port;
     serve: both ports in range and free.
-    Raises ViewerUsageError (malformed) or ViewerError (cannot be used).
+    Raises ViewerUsageError (malformed), OutputError (a save path refused) or ViewerError (cannot be used).
     """
     if mode == "save":
         if not target:
             raise ViewerUsageError("save mode needs an output path (save=PATH or --save PATH)")
-        out = Path(target)
-        if out.is_dir():
-            raise ViewerError(f"cannot save Rerun recording to {target}: it is a directory")
-        if not out.parent.is_dir():
-            what = "is not a directory" if out.parent.exists() else "does not exist"
-            raise ViewerError(f"cannot save Rerun recording to {target}: {out.parent} {what}")
+        from .safeio import check_output_target
+
+        # Rerun streams into the file: the same rule as every atomic output (a regular file or
+        # none, never a device, FIFO, directory or a run's own files; OutputError, exit 2)
+        check_output_target(target, "Rerun recording")
     elif mode == "connect":  # the SDK connects lazily: without a viewer a run would fail only at its end
         url = target or f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
         if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):

@@ -611,3 +611,116 @@ def test_shell_completion_is_offered_and_works(tmp_path):
     # and a normal command is unaffected
     version = rodrun("--version", cwd=tmp_path)
     assert version.returncode == 0 and version.stdout.startswith("rodrun ")
+
+
+# ============================================================ issue 18: user-named outputs (item 1)
+def run_dir_of(tmp_path: Path) -> Path:
+    """A finished run directory (synthetic log, spec and metrics) whose files the tests must keep."""
+    run = tmp_path / "RUN"
+    run.mkdir()
+    synthetic_mcap(run)
+    (run / "spec.resolved.yaml").write_text("name: synthetic\n")
+    (run / "metrics.json").write_text('{"tip_error_rms": 0.001}\n')
+    return run
+
+
+def kinds_and_bytes(paths) -> dict:
+    out = {}
+    for p in paths:
+        st = os.stat(p)
+        out[str(p)] = (st.st_mode, st.st_rdev, Path(p).read_bytes() if Path(p).is_file() else None)
+    return out
+
+
+def refused_targets(tmp_path: Path, run: Path) -> list[Path]:
+    fifo = tmp_path / "out.fifo"
+    os.mkfifo(fifo)
+    link = tmp_path / "link.csv"
+    link.symlink_to(run / "run.mcap")  # through a symlink: still the run's own log
+    (tmp_path / "adir").mkdir()
+    targets = [Path("/dev/null"), fifo, run / "run.mcap", run / "metrics.json", run / "spec.resolved.yaml",
+               link, tmp_path / "adir" / ".." / "RUN" / "metrics.json"]
+    if Path("/dev/full").exists():
+        targets.append(Path("/dev/full"))
+    return targets
+
+
+def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_path):
+    """The one writer of user outputs: every caller gets the rule; nothing is created or replaced."""
+    from rodrun.errors import OutputError, OutputWriteError
+    from rodrun.safeio import write_atomically
+
+    run = run_dir_of(tmp_path)
+    targets = refused_targets(tmp_path, run) + [tmp_path / "adir", tmp_path / "nodir" / "x.csv"]
+    before = kinds_and_bytes([t for t in targets if t.exists()])
+    listing = sorted(p.name for p in tmp_path.rglob("*"))
+    for target in targets:
+        with pytest.raises(OutputError, match=re.escape(str(target))) as err:
+            write_atomically(target, lambda tmp: tmp.write_text("x,y\n1,2\n"), "-o")
+        assert "\n" not in str(err.value) and err.value.exit_code == 2
+    assert kinds_and_bytes([t for t in targets if t.exists()]) == before
+    assert sorted(p.name for p in tmp_path.rglob("*")) == listing  # no temporary file left anywhere
+
+    # a regular file: replaced atomically (its permissions kept); a new one is written
+    existing = tmp_path / "old.csv"
+    existing.write_text("old\n")
+    existing.chmod(0o640)
+    write_atomically(existing, lambda tmp: tmp.write_text("new\n"))
+    assert existing.read_text() == "new\n" and stat_mode(existing) == 0o640
+    write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
+    assert (tmp_path / "new.csv").read_text() == "1\n"
+
+    # a write that fails names the file (exit 1) and leaves the old content, no temporary file
+    def fails(tmp: Path) -> None:
+        tmp.write_text("half")
+        raise OSError(27, "File too large")
+
+    with pytest.raises(OutputWriteError, match=f"cannot write {re.escape(str(existing))}: File too large"):
+        write_atomically(existing, fails)
+    assert existing.read_text() == "new\n"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def stat_mode(path: Path) -> int:
+    import stat as _stat
+
+    return _stat.S_IMODE(path.stat().st_mode)
+
+
+def test_export_refuses_targets_that_are_not_regular_files_or_are_the_runs_own(tmp_path):
+    """Issue 18 item 1: `export -o /dev/null` made the device node a 77 MB regular file; `-o RUN/run.mcap`
+    replaced the run's log with CSV. Each is exit 2 with one line naming the target; nothing changes."""
+    run = run_dir_of(tmp_path)
+    targets = refused_targets(tmp_path, run)
+    before = kinds_and_bytes(targets)
+    for target in targets:
+        res = invoke("export", run, "-o", target)
+        assert res.exit_code == 2, (target, res.stderr)
+        one_line(res.stderr, "error:", str(target))
+    assert kinds_and_bytes(targets) == before
+    res = invoke("export", run, "-o", tmp_path / "adir")  # a directory: run.csv inside it, as documented
+    assert res.exit_code == 0, res.stderr
+    header = (tmp_path / "adir" / "run.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and "control.u.0" in header and "control.u.1" in header
+    proc = rodrun("export", run, "-o", "/dev/null", cwd=tmp_path, timeout=120)  # and as a real process
+    assert proc.returncode == 2
+    one_line(proc.stderr, "/dev/null", "character device")
+    assert Path("/dev/null").is_char_device()
+
+
+def test_replay_save_and_plot_refuse_the_same_targets(tmp_path):
+    run = run_dir_of(tmp_path)
+    targets = refused_targets(tmp_path, run)
+    before = kinds_and_bytes(targets)
+    for target in targets:
+        res = invoke("replay", run / "run.mcap", "--save", target)
+        assert res.exit_code == 2, (target, res.stderr)
+        one_line(res.stderr, str(target))
+    assert kinds_and_bytes(targets) == before
+    out = tmp_path / "figs"
+    out.mkdir()
+    os.mkfifo(out / "torques.png")  # the last of the three: refused before the first is drawn
+    res = invoke("plot", run, "-o", out)
+    assert res.exit_code == 2, res.stderr
+    one_line(res.stderr, str(out / "torques.png"), "FIFO")
+    assert sorted(p.name for p in out.iterdir()) == ["torques.png"]

@@ -15,7 +15,7 @@ rr = pytest.importorskip("rerun")
 
 from rodrun import viz
 from rodrun.channels import CHANNELS, RunEnd, RunInfo
-from rodrun.errors import LogError, ViewerError
+from rodrun.errors import LogError, OutputError, ViewerError
 
 N = 20
 L = 0.24
@@ -289,7 +289,7 @@ def test_mode_errors_are_viewer_errors(monkeypatch, tmp_path):
         viz.open_recording(info, "spawn", None)
     with pytest.raises(ViewerError, match="display"):
         viz.RerunSink("spawn")  # before the run starts
-    with pytest.raises(ViewerError, match="does not exist"):
+    with pytest.raises(OutputError, match="does not exist"):
         viz.open_recording(info, "save", str(tmp_path / "nope" / "x.rrd"))
     with pytest.raises(ViewerError, match="rerun"):
         viz.parse_rerun_option("bogus")
@@ -304,10 +304,10 @@ def test_bad_save_path_fails_before_any_recording(tmp_path):
     info, _, _ = synthetic_run(duration=0.01)
     afile = tmp_path / "afile"
     afile.write_text("x")
-    for target, needle in ((afile / "x.rrd", "is not a directory"), (tmp_path, "it is a directory")):
-        with pytest.raises(ViewerError, match=needle):
+    for target, needle in ((afile / "x.rrd", "is not a directory"), (tmp_path, "is a directory")):
+        with pytest.raises(OutputError, match=needle):  # exit 2: a save path rodrun must not write
             viz.RerunSink("save", str(target))  # before the run starts: no half-written run directory
-        with pytest.raises(ViewerError, match=needle):
+        with pytest.raises(OutputError, match=needle):
             viz.open_recording(info, "save", str(target))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
