@@ -149,8 +149,8 @@ def check_output_target(path: str | os.PathLike, what: str = "output") -> Path:
         raise OutputError(f"{what} {path}: is the {owner} directory's own {real.name} "
                           f"(refusing to replace it; choose another file)")
     if not real.parent.is_dir():
-        why = "is not a directory" if real.parent.exists() else "does not exist"
-        raise OutputError(f"{what} {path}: directory {path.parent} {why}")
+        why = f"{path.parent} is not a directory" if real.parent.exists() else f"directory {path.parent} does not exist"
+        raise OutputError(f"{what} {path}: {why}")
     return path
 
 

@@ -35,9 +35,11 @@ from pydantic import BaseModel, ValidationError
 from .errors import SpecError
 from .experiment import Experiment, tag_of
 from .safeio import read_user_text
-from .yamlio import MAX_SPEC_BYTES, parse_yaml, preview
+from .yamlio import MAX_SPEC_BYTES, PREVIEW_CHARS, parse_yaml, preview, require_document, short_key
 
 MAX_LISTED = 20  # errors printed; the rest are counted
+SPEC_KEYS = tuple(Experiment.model_fields)  # a spec's top-level sections (what makes a file a spec)
+
 
 def read_spec_data(path: str | Path) -> dict:
     """The raw spec mapping of a YAML file, or of the resolved spec attached to a run's MCAP."""
@@ -51,11 +53,7 @@ def read_spec_data(path: str | Path) -> dict:
         source = f"{path} (attached spec)"
     else:
         text, source = read_user_text(path, "spec", SpecError, max_bytes=MAX_SPEC_BYTES), str(path)
-    data = parse_yaml(text, source)
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise SpecError(f"{source}: expected a mapping of spec fields at the top level, got {type(data).__name__}")
+    data = require_document(parse_yaml(text, source), source, known=SPEC_KEYS)  # never echoes a non-spec
     if path.suffix != ".mcap":
         data.setdefault("name", _name_from(path))
         ctrl = data.get("controller")
@@ -242,7 +240,7 @@ def _walk(path: str, parts: list, cls: type, node: dict, where: str, value: Any,
     elif isinstance(child, str) and "kind" in _fields(members[0]):  # a bare-string kind (output)
         child = node[key] = {"kind": child}
     elif not isinstance(child, dict):
-        raise SpecError(f"--set {path}: {here} is not a mapping in the spec (got {preview(child)})")
+        raise SpecError(f"--set {path}: {here} is not a mapping in the spec (got {preview(child, PREVIEW_CHARS)})")
     default = field.default if field.default is not dataclasses.MISSING else None
     current = _member(members, child, default)
     tag = _tag_field(members) if len(members) > 1 else None
@@ -346,20 +344,20 @@ def _error_line(err: dict, data: Any) -> list[str]:
         return str(err["ctx"]["error"]).split("\n")  # the cross-field checks of rodrun.experiment.resolve
     if kind in ("extra_forbidden", "unexpected_keyword_argument"):
         where, current = _walk_loc(tuple(err["loc"])[:-1])
-        name = str(err["loc"][-1])
+        name = short_key(err["loc"][-1])
         allowed = f" (expected one of: {', '.join(_fields(current[0]))})" if len(current) == 1 else ""
         where = name if where == "(top level)" else f"{where}.{name}"
-        return [f"{where}: unknown field{allowed} (got {preview(err.get('input'))})"]
+        return [f"{where}: unknown field{allowed} (got {preview(err.get('input'), PREVIEW_CHARS)})"]
     if kind == "union_tag_invalid":
         ctx = err.get("ctx", {})
         field = "shape" if "straight" in str(ctx.get("expected_tags", "")) else "kind"
         loc = f"{loc}.{field}" if loc != "(top level)" else field
-        return [f"{loc}: unknown {field} {preview(ctx.get('tag'))} (expected one of: {ctx.get('expected_tags')})"]
+        return [f"{loc}: unknown {field} {preview(ctx.get('tag'), PREVIEW_CHARS)} (expected one of: {ctx.get('expected_tags')})"]
     if kind == "missing":
         return [f"{loc}: required field is missing"]
     msg = err["msg"].removeprefix("Value error, ")
     value = err.get("input")
-    got = "" if isinstance(value, dict) else f" (got {preview(value)})"
+    got = "" if isinstance(value, dict) else f" (got {preview(value, PREVIEW_CHARS)})"
     return [f"{loc}: {msg}{got}"]
 
 
@@ -413,7 +411,7 @@ def spec_hash(exp: Experiment) -> str:
 
 def experiment_from_yaml(text: str, source: str = "resolved spec") -> Experiment:
     """The Experiment of a resolved spec (a run's spec.resolved.yaml / MCAP attachment)."""
-    return parse_spec(parse_yaml(text, source), source)
+    return parse_spec(require_document(parse_yaml(text, source), source, known=SPEC_KEYS), source)
 
 
 def json_schema() -> dict:

@@ -10,7 +10,7 @@ characters without serializing the rest.
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Any, Callable, Collection
 
 import yaml
 
@@ -19,6 +19,44 @@ from .errors import SpecError
 MAX_SPEC_BYTES = 1 << 20  # 1 MiB: a spec is a few kB; anything larger is a mistake or an attack
 MAX_ALIASES = 100  # YAML aliases per document
 MAX_NODES = 200_000  # scalars + collections after alias expansion
+
+
+#: characters of a value quoted in an error about a spec (an unknown field's value, a bad value)
+PREVIEW_CHARS = 32
+
+
+def require_document(data: Any, source: str, *, known: Collection[str], kind: str = "rodrun spec",
+                     error: Callable[[str], Exception] = SpecError) -> dict:
+    """``data`` (parsed YAML of the file ``source``) if it is recognisably a ``kind``, else one error line
+    that names the file and says so, without its content.
+
+    Recognisably a spec: a mapping (or an empty document) at least as many of whose top-level keys
+    are ``known`` names (rodrun's sections) or close misspellings of them as are not. So ``/etc/shadow`` (every line a key), a
+    kubeconfig or a CI file are "not a rodrun spec", and none of their keys or values (tokens) reach a
+    terminal or a CI log; a spec with a typo or two is still a spec, and its errors quote at most a
+    short preview (:data:`PREVIEW_CHARS`) of the values. Shared by every reader of user YAML:
+    specs (:func:`rodrun.spec.read_spec_data`, so a sweep's ``base:`` too) and sweep files.
+    """
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise error(f"{source}: not a {kind}: expected a mapping of fields at the top level, "
+                    f"got {type(data).__name__}")
+    import difflib
+
+    known = list(known)
+    ours = sum(1 for k in data if isinstance(k, str) and (  # a section, or a typo of one ("modle")
+        k in known or difflib.get_close_matches(k, known, n=1, cutoff=0.8)))
+    if ours < len(data) - ours:
+        raise error(f"{source}: not a {kind} ({len(data) - ours} of its {len(data)} top-level keys are not "
+                    f"{kind} fields; expected some of: {', '.join(known)}); its content is not shown")
+    return data
+
+
+def short_key(key: Any) -> str:
+    """A mapping key for an error line: as written if short and printable, else a preview."""
+    text = str(key)
+    return text if len(text) <= PREVIEW_CHARS and text.isprintable() else preview(text, PREVIEW_CHARS)
 
 
 def preview(value: Any, limit: int = 60) -> str:
@@ -77,7 +115,8 @@ class _SpecLoader(yaml.SafeLoader):
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
             if key in seen:
-                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {preview(key, PREVIEW_CHARS)}", key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
@@ -116,7 +155,8 @@ def _expanded_size(data: Any) -> int:
 
 def _yaml_problem(err: yaml.YAMLError) -> str:
     mark = getattr(err, "problem_mark", None)
-    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    problem = str(getattr(err, "problem", None) or str(err).splitlines()[0])
+    problem = problem if len(problem) <= 80 else problem[:77] + "..."  # PyYAML quotes a token at most
     return f"line {mark.line + 1}: {problem}" if mark is not None else str(problem)
 
 

@@ -89,7 +89,7 @@ def test_subprocess_bad_inputs_exit_2_and_leave_nothing(tmp_path):
         ("", ["observer.sensed_nodes=[25]"], ["observer.sensed_nodes[0]: 25 is not in 1..N = 1..20"]),
         ("", ["plant.N=abc"], ["plant.N: Input should be a valid integer", "(got 'abc')"]),
         ("", ["plant.initial.tip_angle=0.1"], ["--set plant.initial.tip_angle:", "tip_angle is a field of plant.initial.shape arc, not of straight"]),
-        ("- just\n- a list\n", [], ["expected a mapping of spec fields"]),
+        ("- just\n- a list\n", [], ["not a rodrun spec: expected a mapping of fields"]),
     ],
 )
 def test_bad_inputs_through_the_cli(tmp_path, yaml_text, sets, needles):
@@ -299,8 +299,8 @@ def test_rerun_save_to_a_bad_path_fails_before_the_run(tmp_path):
     afile.write_text("x")
     out = tmp_path / "run"
     result = invoke("sim", CIRCLE, *SHORT, "--rerun", f"save={afile / 'x.rrd'}", "--out", out)
-    assert result.exit_code == 1, result.stderr
-    assert_one_line_error(result.stderr, "viewer error:", str(afile / "x.rrd"), "is not a directory")
+    assert result.exit_code == 2, result.stderr  # a path rodrun cannot write: bad input (issue 18)
+    assert_one_line_error(result.stderr, "error:", str(afile / "x.rrd"), f"{afile} is not a directory")
     assert not out.exists()  # no half-written run directory
 
 

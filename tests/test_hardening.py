@@ -724,3 +724,60 @@ def test_replay_save_and_plot_refuse_the_same_targets(tmp_path):
     assert res.exit_code == 2, res.stderr
     one_line(res.stderr, str(out / "torques.png"), "FIFO")
     assert sorted(p.name for p in out.iterdir()) == ["torques.png"]
+
+
+# ============================================================ issue 18: spec errors never echo a file (item 2)
+SHADOW = "".join(f"user{i}:$6$salt{i}$hunter2hash{i}:20228:0:99999:7:::\n" for i in range(21))
+KUBECONFIG = """apiVersion: v1
+clusters:
+- cluster: {server: "https://10.0.0.1"}
+  name: prod
+current-context: prod
+kind: Config
+users:
+- name: admin
+  user: {token: AKIAIOSFODNN7EXAMPLEhunter2}
+"""
+
+
+def test_a_file_that_is_not_a_spec_is_named_never_quoted(tmp_path):
+    """`rodrun sim /etc/shadow` printed 21 lines of it; a kubeconfig its token. Now: one line naming the file."""
+    files = {"shadow": SHADOW, "kubeconfig.yaml": KUBECONFIG, "ci.yaml": "on: push\njobs: {build: {token: hunter2}}\n"}
+    paths = []
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+        paths.append(tmp_path / name)
+    if os.access("/etc/shadow", os.R_OK):
+        paths.append(Path("/etc/shadow"))
+    sweep = tmp_path / "sweep.yaml"
+    for path in paths:
+        sweep.write_text(f"base: {path}\ngrid: {{model.N: [4]}}\n")
+        for args in (["validate", path], ["sim", path], ["sim", path, "--set", "model.N=4"],
+                     ["sweep", sweep, "--out", tmp_path / "never"]):
+            res = invoke(*args)
+            assert res.exit_code == 2, (args, res.stderr)
+            line = one_line(res.stderr, "spec error:", str(path), "not a rodrun spec", "not shown")
+            for leak in ("hunter2", "AKIA", "user0", "root:", "apiVersion", "$6$"):
+                assert leak not in line, line
+    assert not (tmp_path / "never").exists() and not (tmp_path / "runs").exists()
+
+
+def test_a_spec_with_a_typo_is_still_a_spec_and_quotes_a_short_preview(tmp_path):
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("modle: {N: 10}\n")  # a misspelt section: a spec, told which field is wrong
+    res = invoke("validate", typo)
+    assert res.exit_code == 2
+    one_line(res.stderr, "modle: unknown field", "expected one of: name, seed, model")
+    secret = "AKIAIOSFODNN7EXAMPLE" + "x" * 200
+    token = tmp_path / "token.yaml"
+    token.write_text(f'model: {{N: 10}}\ntoken: {secret}\ncontroller: {{beta: "\\u0007{secret}"}}\n')
+    res = invoke("validate", token)
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 2 and all(len(ln) < 250 for ln in lines), lines
+    assert any("token: unknown field" in ln for ln in lines) and any("controller.beta" in ln for ln in lines)
+    from rodrun.yamlio import PREVIEW_CHARS
+
+    for ln in lines:
+        assert secret[:PREVIEW_CHARS] not in ln and "\x07" not in ln  # short and printable
+        assert "AKIA" in ln  # but a preview of what the user wrote in a spec is still shown

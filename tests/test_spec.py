@@ -475,8 +475,8 @@ def test_set_errors_name_the_path(override, expected):
     "content, message",
     [
         ("model: {N: [1, 2\n", "not valid YAML (line 2"),
-        ("- 1\n- 2\n", "expected a mapping of spec fields at the top level, got list"),
-        ("just a string\n", "expected a mapping of spec fields at the top level, got str"),
+        ("- 1\n- 2\n", "not a rodrun spec: expected a mapping of fields at the top level, got list"),
+        ("just a string\n", "not a rodrun spec: expected a mapping of fields at the top level, got str"),
     ],
 )
 def test_unparseable_files_name_the_file(tmp_path, content, message):
