@@ -1,4 +1,4 @@
-"""Reading files named by user input: regular files only, bounded size, no content echoed.
+"""Reading files named by user input, and writing user-named outputs: the one reader and the one writer.
 
 A spec can name any path (a ``csv`` reference, a baseline, an MCAP log to replay or re-run), and
 the error it fails with ends up in a terminal or a CI log. So every such read goes through
@@ -9,17 +9,25 @@ the error it fails with ends up in a terminal or a CI log. So every such read go
   sockets and devices (``/dev/zero``, ``/dev/stdin``) are refused by their kind;
 * at most ``max_bytes`` are read (``/proc`` files report size 0, so the cap is enforced on the
   bytes actually read, not on ``st_size`` alone);
+* JSON files (:func:`read_user_json`: metrics.json, baselines, sweep.json) and journals read line by
+  line (:func:`iter_user_lines`: results.jsonl) get the same checks, plus a depth and line bound;
 * error messages name the file and what is wrong with it, never its content; where a line must
   be quoted, :func:`excerpt` returns it only when it is short and made of characters a numeric
   CSV line may hold (so ``/etc/shadow`` or ``/proc/self/environ`` are never echoed).
+
+Every user-named output (``export -o``, ``plot -o``, ``check --update``, ``fit --out``, ``sweep --out``'s
+tables, ``replay --save``) is written by :func:`write_atomically`, or checked by
+:func:`check_output_target` where a library streams into the file itself (Rerun): regular files
+only, never a run's or a sweep's own files, replaced by an atomic rename.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import stat
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import Any, BinaryIO, Callable, Iterator
 
 MiB = 1 << 20
 
@@ -86,6 +94,52 @@ def read_user_text(path: str | os.PathLike, what: str, error: Callable[[str], Ex
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise error(f"{what} {str(path)!r}: cannot read: not UTF-8 text (bad byte at offset {exc.start})") from None
+
+
+def parse_json(text: str, what: str, path: str | os.PathLike, error: Callable[[str], Exception]) -> Any:
+    """JSON text -> data; invalid JSON, or JSON nested too deeply for the parser (a RecursionError),
+    raises ``error`` naming the file and the line, never quoting it."""
+    import json
+
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{what} {str(path)!r}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except RecursionError:
+        raise error(f"{what} {str(path)!r}: not valid JSON (nested too deeply)") from None
+
+
+def read_user_json(path: str | os.PathLike, what: str, error: Callable[[str], Exception], *,
+                   max_bytes: int = MiB) -> Any:
+    """The parsed JSON of a regular file of at most ``max_bytes`` (metrics.json, a baseline, sweep.json):
+    every problem -- kind, size, encoding, syntax, depth -- is ``error(one line naming the file)``."""
+    return parse_json(read_user_text(path, what, error, max_bytes=max_bytes), what, path, error)
+
+
+def iter_user_lines(path: str | os.PathLike, what: str, error: Callable[[str], Exception], *,
+                    max_bytes: int, max_line: int = MiB) -> Iterator[tuple[int, str]]:
+    """(line number, text) of each line of a regular text file read in a bounded stream (a journal such
+    as results.jsonl): more than ``max_bytes`` in all or ``max_line`` in one line raises ``error``; a
+    line that is not UTF-8 raises too. The last line may lack its newline (a torn write): it is
+    yielded as it is, for the caller to judge."""
+    total = 0
+    with open_user_file(path, what, error) as f:
+        for number in itertools.count(1):
+            try:
+                raw = f.readline(max_line + 1)
+            except OSError as exc:
+                raise error(f"{what} {str(path)!r}: cannot read: {exc.strerror or type(exc).__name__}") from None
+            if not raw:
+                return
+            total += len(raw)
+            if len(raw) > max_line:
+                raise error(f"{what} {str(path)!r}: line {number} is longer than the {_size(max_line)} limit")
+            if total > max_bytes:
+                raise error(f"{what} {str(path)!r}: cannot read: larger than the {_size(max_bytes)} limit")
+            try:
+                yield number, raw.decode("utf-8")
+            except UnicodeDecodeError:
+                raise error(f"{what} {str(path)!r}: line {number} is not UTF-8 text") from None
 
 
 def excerpt(text: str) -> str:

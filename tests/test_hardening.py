@@ -781,3 +781,41 @@ def test_a_spec_with_a_typo_is_still_a_spec_and_quotes_a_short_preview(tmp_path)
     for ln in lines:
         assert secret[:PREVIEW_CHARS] not in ln and "\x07" not in ln  # short and printable
         assert "AKIA" in ln  # but a preview of what the user wrote in a spec is still shown
+
+
+# ============================================================ issue 18: the one safe reader (item 6)
+def test_json_and_journal_readers_are_bounded_and_never_hang(tmp_path, fifo):
+    """metrics.json, baselines, sweep.json (read_user_json) and results.jsonl (iter_user_lines): a FIFO
+    or /dev/zero (directly or through a symlink) is refused at once by its kind, a big file by its size,
+    deep nesting and bad bytes with one line naming the file."""
+    from rodrun.safeio import iter_user_lines, read_user_json
+
+    zero_link = tmp_path / "results.jsonl"
+    zero_link.symlink_to("/dev/zero")
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    binary = tmp_path / "bin.json"
+    binary.write_bytes(b'{"a": "\xff"}')
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"token": "hunter2"')
+    started = time.monotonic()
+    for path, needle in ((fifo, "a FIFO"), (zero_link, "a character device"), (deep, "nested too deeply"),
+                         (binary, "not UTF-8"), (bad, "not valid JSON"), (tmp_path / "none.json", "not found")):
+        with pytest.raises(SpecError, match=needle) as err:
+            read_user_json(path, "metrics", SpecError)
+        assert str(path) in str(err.value) and "hunter2" not in str(err.value) and "\n" not in str(err.value)
+        if needle in ("a FIFO", "a character device"):
+            with pytest.raises(SpecError, match=needle):
+                list(iter_user_lines(path, "journal", SpecError, max_bytes=1 << 20))
+    assert time.monotonic() - started < 10  # (a blocking open of the FIFO or reading /dev/zero never ends)
+    journal = tmp_path / "journal.jsonl"
+    journal.write_text('{"point": 0}\n{"point": 1}\n{"poi')  # a torn last line is the caller's to judge
+    assert list(iter_user_lines(journal, "journal", SpecError, max_bytes=100)) == [
+        (1, '{"point": 0}\n'), (2, '{"point": 1}\n'), (3, '{"poi')]
+    with pytest.raises(SpecError, match="larger than the 20 bytes limit"):
+        list(iter_user_lines(journal, "journal", SpecError, max_bytes=20))
+    with pytest.raises(SpecError, match="line 1 is longer than the 5 bytes limit"):
+        list(iter_user_lines(journal, "journal", SpecError, max_bytes=100, max_line=5))
+    ok = tmp_path / "ok.json"
+    ok.write_text('{"a": [1, 2.5]}')
+    assert read_user_json(ok, "metrics", SpecError) == {"a": [1, 2.5]}
