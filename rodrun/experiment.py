@@ -459,9 +459,16 @@ def _same_place(number: int, n_from: int, n_to: int, lowest: int = 1) -> int:
     return int(min(max(math.floor(number * n_to / n_from + 0.5), lowest), n_to))
 
 
+#: steps of one run at most (months of computing at any speed): a larger ratio is refused by
+#: name, never carried into an integer conversion or an allocation
+MAX_STEPS = 10**12
+
+
 def _steps(period: float, dt: float) -> int | None:
-    """period / dt when it is a whole number >= 1, else None."""
+    """period / dt when it is a whole number in [1, MAX_STEPS], else None."""
     steps = period / dt
+    if not math.isfinite(steps) or steps > MAX_STEPS:
+        return None
     k = round(steps)
     return k if k >= 1 and abs(steps - k) <= 1e-6 * steps else None
 
@@ -555,6 +562,9 @@ def resolve(exp: Experiment) -> Resolved:
     n_steps = _steps(sim.duration, sim.dt)
     if sim.dt > sim.duration:
         err.append(f"sim.dt: step {sim.dt:g} s is longer than sim.duration = {sim.duration:g} s")
+    elif not sim.duration / sim.dt <= MAX_STEPS:
+        err.append(f"sim.duration: {sim.duration:g} s is more than {MAX_STEPS:.0e} steps sim.dt = {sim.dt:g} s "
+                   "(shorten sim.duration or lengthen sim.dt)")
     elif n_steps is None:
         err.append(f"sim.duration: {sim.duration:g} s is not a whole number of steps sim.dt = {sim.dt:g} s")
     substeps = 1 if c.rate_hz is None else _steps(1.0 / c.rate_hz, sim.dt)

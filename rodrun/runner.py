@@ -187,9 +187,12 @@ def run_name(base: str, overrides: list[str] | tuple[str, ...]) -> str:
         last[path.strip()] = value
     parts = []
     for path, value in last.items():
-        key = path.split(".")[-1]
+        # the last field of the path, its list index kept as digits: sensed_nodes[0] / actuators.1 ->
+        # sensed_nodes0 / actuators1 (a name holds only letters, digits, '_', '.', '-')
+        key = re.sub(r"[^A-Za-z0-9_]+", "", re.sub(r"\.(\d+)$", r"\1", path).split(".")[-1]) or "set"
         text = re.sub(r"[^A-Za-z0-9.-]+", "-", value.strip()).strip("-.") or "null"
-        parts.append(key + (text if text[0].isdigit() or text[0] == "-" else "-" + text))
+        indexed = key[-1].isdigit()  # actuators1-0.25, not actuators10.25
+        parts.append(key + (text if (text[0].isdigit() or text[0] == "-") and not indexed else "-" + text))
     name = "_".join([base, *parts]) if parts else base
     if len(name) > 48:
         digest = hashlib.sha256("\n".join(overrides).encode()).hexdigest()[:6]

@@ -819,3 +819,34 @@ def test_json_and_journal_readers_are_bounded_and_never_hang(tmp_path, fifo):
     ok = tmp_path / "ok.json"
     ok.write_text('{"a": [1, 2.5]}')
     assert read_user_json(ok, "metrics", SpecError) == {"a": [1, 2.5]}
+
+
+# ============================================================ issue 18: messages (items 10, 12)
+@pytest.mark.parametrize("override", ["sim.duration=1e308", "sim.dt=1e-300", "controller.rate_hz=1e-300"])
+def test_absurd_step_counts_are_bad_input_not_internal_errors(tmp_path, override):
+    """`--set sim.duration=1e308` exited 1 'internal error: OverflowError' (duration / dt = inf)."""
+    field = "controller.rate_hz" if override.startswith("controller") else "sim.duration"
+    for args in (["validate", CIRCLE, "--set", override], ["sim", CIRCLE, "--set", override, "--out", tmp_path / "run"]):
+        res = invoke(*args)
+        assert res.exit_code == 2, res.stderr
+        one_line(res.stderr, "spec error:", field)
+    assert not (tmp_path / "run").exists()
+
+
+def test_readme_list_element_overrides_name_the_run(tmp_path):
+    """The README's `--set 'observer.sensed_nodes[0]=mid'` made `sim` exit 2 blaming `name` (brackets in
+    the automatic run name)."""
+    from rodrun.runner import run_name
+    from rodrun.spec import parse_spec
+
+    assert "observer.sensed_nodes[0]=mid" in (ROOT / "README.md").read_text()
+    names = {o: run_name("circle", [o]) for o in ("observer.sensed_nodes[0]=mid", "model.actuators[1]=0.25",
+                                                   "model.actuators.1=0.25", "disturbances.0.node=3")}
+    assert names == {"observer.sensed_nodes[0]=mid": "circle_sensed_nodes0-mid",
+                     "model.actuators[1]=0.25": "circle_actuators1-0.25",
+                     "model.actuators.1=0.25": "circle_actuators1-0.25", "disturbances.0.node=3": "circle_node3"}
+    for name in names.values():
+        parse_spec({"name": name})
+    proc = rodrun("sim", CIRCLE, *SHORT, "-q", "--set", "observer.sensed_nodes[0]=mid", cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "runs" / "circle_duration0.01_sensed_nodes0-mid").is_dir(), list((tmp_path / "runs").iterdir())
