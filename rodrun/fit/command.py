@@ -1,0 +1,87 @@
+"""``rodrun fit``: read and check every input, fit, write the outputs (see rodrun.fit)."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Callable, Sequence
+
+from ..errors import ParameterError, SpecError
+from ..model import RodParams
+from .data import check_data, load_data
+from .lsq import fit_model
+from .openloop import InitialState, parse_parameters
+from .report import FitOutcome, write_outputs
+
+#: initial-state choices of ``rodrun fit --initial``
+INITIAL_CHOICES = ("spec", "straight", "from-data")
+
+
+def model_rod(spec) -> RodParams:
+    """The model rod of a validated spec (what the controller and observer believe in)."""
+    return spec.resolved.model
+
+
+def initial_from_spec(spec, choice: str, rod: RodParams) -> InitialState:
+    """The InitialState of ``--initial`` (spec: the spec's plant.initial, for the model rod)."""
+    if choice not in INITIAL_CHOICES:
+        raise ParameterError(f"--initial must be one of {', '.join(INITIAL_CHOICES)}, got {choice!r}")
+    if choice == "straight":
+        return InitialState("straight")
+    if choice == "from-data":
+        return InitialState("from-data")
+    ic = spec.plant.initial
+    shape = getattr(ic, "shape", "straight")
+    rates = getattr(ic, "theta_dot", None)
+    if rates is not None and len(rates) != rod.N:
+        raise SpecError(f"plant.initial.theta_dot: needs {rod.N} values for the model rod, got {len(rates)}")
+    if shape == "arc":
+        return InitialState("arc", tip_angle=float(ic.tip_angle), theta_dot=rates)
+    if shape == "explicit":
+        if len(ic.theta) != rod.N:
+            raise SpecError(f"plant.initial.theta: needs {rod.N} values for the model rod, got {len(ic.theta)}")
+        return InitialState("explicit", theta=tuple(ic.theta), theta_dot=rates)
+    return InitialState("straight")
+
+
+
+def run_fit(
+    spec_path: str | Path,
+    data_path: str | Path,
+    params: str | Sequence[str],
+    *,
+    out: str | Path | None = None,
+    initial: str = "spec",
+    overrides: Sequence[str] = (),
+    max_evaluations: int = 100,
+    progress: Callable[[str], None] | None = None,
+) -> FitOutcome:
+    """`rodrun fit`: read and check everything, fit, write DIR/fit.json, fitted.yaml, fit.png.
+
+    Every input check (spec, data, parameter names, --initial, --out) runs before the fit;
+    fitted.yaml is written only when the fit converged.
+    """
+    from ..runner import check_out_dir, default_run_dir
+    from ..spec import apply_overrides, parse_spec, read_spec_data
+
+    raw = read_spec_data(spec_path)
+    apply_overrides(raw, list(overrides))
+    spec = parse_spec(copy.deepcopy(raw), str(spec_path))
+    rod = model_rod(spec)
+    if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
+        raise ParameterError(f"--max-evaluations must be an integer >= 1, got {max_evaluations!r}")
+    data = load_data(data_path)
+    check_data(data, rod)
+    plist = parse_parameters(params, rod, data)
+    init = initial_from_spec(spec, initial, rod)
+    out_dir = check_out_dir(Path(out)) if out is not None else default_run_dir("fit", root=Path("runs") / spec.name)
+    out_dir.mkdir(parents=True, exist_ok=out is not None)
+    try:  # claim the directory atomically: a concurrent fit into the same DIR fails here
+        with open(out_dir / "fit.json", "x", encoding="utf-8") as f:
+            f.write("{}\n")
+    except FileExistsError:
+        raise SpecError(f"--out {out_dir}: another fit has claimed this directory") from None
+    result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init,
+                       max_nfev=max_evaluations, progress=progress)
+    files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path), spec_name=str(spec_path))
+    return FitOutcome(out_dir=out_dir, result=result, files=files)

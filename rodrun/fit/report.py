@@ -1,0 +1,148 @@
+"""What a fit reports: fit.json, fitted.yaml, fit.png and the printed summary (see rodrun.fit)."""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import SpecError
+from ..model import RodParams
+from ..safeio import write_atomically
+from .data import MeasuredData
+from .lsq import FitResult
+from .openloop import Parameter
+
+
+def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray, rod: RodParams) -> dict:
+    """A copy of the raw spec mapping with the fitted model values written in (actuator gains and
+    offsets have no spec field: they are left out and reported in the file's header)."""
+    data = copy.deepcopy(raw)
+    model = data.setdefault("model", {})
+    if not isinstance(model, dict):
+        raise SpecError("model: expected a mapping in the spec to write the fitted values into")
+    for p, v in zip(params, values):
+        v = float(v)
+        if p.path.startswith("model.base."):
+            base = model.get("base")
+            if not isinstance(base, dict):
+                base = model["base"] = {"x": rod.base[0], "y": rod.base[1], "theta": rod.base[2]}
+            base[p.path.rsplit(".", 1)[1]] = v
+        elif p.path.startswith("model.gravity."):
+            g = list(model.get("gravity") or rod.gravity)
+            g[("x", "y").index(p.path.rsplit(".", 1)[1])] = v
+            model["gravity"] = [float(c) for c in g]
+        elif p.path.startswith("model."):
+            model[p.path.split(".", 1)[1]] = v
+    return data
+
+
+
+@dataclass
+class FitOutcome:
+    """What `rodrun fit` produced."""
+
+    out_dir: Path
+    result: FitResult
+    files: list[Path]
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.result.converged else 3
+
+
+def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: dict | None, rod: RodParams,
+                  spec_path: Path | None = None, spec_name: str = "") -> list[Path]:
+    """Write fit.json, fit.png and (when converged and a raw spec is given) fitted.yaml."""
+    import yaml
+
+    from ..spec import parse_spec
+
+    out_dir = Path(out_dir)
+    files = []
+    report = result.as_dict()
+    report["data"] = {"source": data.source, "markers": [m.label for m in data.markers],
+                      "t0": float(data.t[0]), "duration": data.duration, "notes": list(data.notes)}
+    report["spec"] = spec_name
+    if raw is not None and result.converged:
+        fitted = fitted_spec_data(raw, result.params, result.value, rod)
+        parse_spec(copy.deepcopy(fitted), "fitted spec")  # the file must be ready for rodrun sim
+        header = [f"# rodrun fit of {spec_name} to {data.source}: fitted values (value +- stderr)"]
+        for p, v, s in zip(result.params, result.value, result.stderr):
+            header.append(f"#   {p.path} = {v:.10g} +- {s:.3g} {p.unit}" + (
+                "  (no spec field: apply it to the torques, u = gain u_cmd + offset)"
+                if p.path.startswith("actuators.") else ""))
+        text = "\n".join(header) + "\n" + yaml.safe_dump(fitted, sort_keys=False, default_flow_style=None, width=100)
+        (out_dir / "fitted.yaml").write_text(text, encoding="utf-8")
+        files.append(out_dir / "fitted.yaml")
+        report["fitted_spec"] = str(out_dir / "fitted.yaml")
+    (out_dir / "fit.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    files.insert(0, out_dir / "fit.json")
+    files.append(plot_fit(out_dir / "fit.png", result, data))
+    return files
+
+
+def plot_fit(path: Path, result: FitResult, data: MeasuredData, max_markers: int = 3) -> Path:
+    """fit.png: per marker x(t), y(t) measured vs simulated before/after; the residual after (mm)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = min(len(data.markers), max_markers)
+    fig, axes = plt.subplots(2 * k + 1, 1, figsize=(9, 2.0 * (2 * k + 1) + 0.5), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    t = data.t
+    sel = data.measured
+    for j in range(k):
+        for a, axis in enumerate("xy"):
+            ax = axes[2 * j + a]
+            ax.plot(t[sel], 1e3 * data.positions[sel, j, a], ".", ms=2, color="0.5", label="measured")
+            ax.plot(t, 1e3 * result.positions_initial[:, j, a], "--", lw=1, color="tab:orange", label="before (spec)")
+            ax.plot(t, 1e3 * result.positions_fitted[:, j, a], "-", lw=1, color="tab:blue", label="after (fitted)")
+            ax.set_ylabel(f"{axis}{data.markers[j].label} (mm)")
+            if j == 0 and a == 0:
+                ax.legend(loc="upper right", fontsize=8, ncol=3)
+    ax = axes[-1]
+    for j in range(k):
+        for a, axis in enumerate("xy"):
+            ax.plot(t[sel], 1e3 * (result.positions_fitted[sel, j, a] - data.positions[sel, j, a]), lw=0.8,
+                    label=f"{axis}{data.markers[j].label}")
+    ax.set_ylabel("residual (mm)")
+    ax.set_xlabel("t (s)")
+    ax.legend(loc="upper right", fontsize=8, ncol=2 * k)
+    status = "converged" if result.converged else "NOT converged"
+    fig.suptitle(f"rodrun fit ({status}): rms residual {1e3 * result.rms_initial:.3g} -> "
+                 f"{1e3 * result.rms_residual:.3g} mm; "
+                 + ", ".join(f"{p.path.split('.', 1)[1]} = {v:.4g}" for p, v in zip(result.params, result.value)),
+                 fontsize=9)
+    fig.tight_layout()
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:] or None))
+    plt.close(fig)
+    return Path(path)
+
+
+def report_lines(outcome: FitOutcome) -> list[str]:
+    """The human summary `rodrun fit` prints."""
+    r = outcome.result
+    lines = [f"{'parameter':<20} {'initial':>12} {'fitted':>14} {'stderr':>11} {'rel':>8}"]
+    for p, v0, v, s in zip(r.params, r.initial, r.value, r.stderr):
+        rel = f"{s / abs(v):.2%}" if v != 0 and np.isfinite(s) else "-"
+        lines.append(f"{p.path:<20} {v0:>12.6g} {v:>14.8g} {s:>11.3g} {rel:>8}  {p.unit}")
+    lines.append(f"rms residual {1e3 * r.rms_initial:.4g} -> {1e3 * r.rms_residual:.4g} mm over {r.samples} samples "
+                 f"x {len(r.positions_fitted[0])} marker(s); {r.iterations} iterations, {r.counter.simulations} "
+                 f"simulations ({r.counter.simulated_seconds:.3g} s simulated) in {r.wall_time:.3g} s")
+    if len(r.params) > 1:
+        names = [p.path for p in r.params]
+        pairs = [(abs(r.correlation[i, j]), names[i], names[j], r.correlation[i, j])
+                 for i in range(len(names)) for j in range(i + 1, len(names)) if np.isfinite(r.correlation[i, j])]
+        if pairs:
+            _, a, b, c = max(pairs)
+            lines.append(f"largest correlation {a} / {b}: {c:+.4f}")
+    lines += [f"warning: {w}" for w in r.warnings]
+    lines.append(("converged: " if r.converged else "NOT CONVERGED: ") + r.message)
+    return lines
