@@ -182,10 +182,13 @@ class Observer(Section):
 
 
 # -------------------------------------------------------------- controller
+OutputKind = Literal["tip_position", "node_position", "tip_pose"]
+
+
 class Output(Section):
     """Controlled output y = C q. A bare string is accepted as the kind."""
 
-    kind: Literal["tip_position", "node_position", "tip_pose"] = Field(
+    kind: OutputKind = Field(
         "tip_position", description="tip_position (m = 2), node_position (m = 2, needs node), tip_pose (x, y, tip angle; m = 3)."
     )
     node: Placement | None = Field(None, description=f"Model node for node_position ({PLACEMENT_HELP}); null otherwise.")
@@ -213,7 +216,8 @@ class _Actuation(Section):
         None, description="Saturation, N m: one value for every actuator or one per actuator (m,); null = unlimited.")
     actuator_lag: Float | None = Field(None, gt=0, description="First-order actuator lag time constant, s; null = none.")
 
-    @field_validator("output", mode="before")
+    # the shorthand `output: tip_position` is part of the JSON Schema too (editors accept the configs)
+    @field_validator("output", mode="before", json_schema_input_type=Union[Output, OutputKind])
     @classmethod
     def _output_from_string(cls, value: Any) -> Any:
         return {"kind": value} if isinstance(value, str) else value
@@ -279,7 +283,9 @@ class Sim(Section):
 
     duration: Float = Field(2.0, gt=0, description="Simulated time, s (a whole number of steps dt).")
     dt: Float = Field(1.0e-4, gt=0, description="Plant step, s.")
-    method: str = Field("ros2", description="Integrator name: ros2 (Rosenbrock-W, default), euler (linearly implicit).")
+    method: str = Field("ros2", description="Integrator (rodrun.integrate.METHODS): ros2 (Rosenbrock-W, 2nd order, "
+                        "default), euler (linearly implicit, 1st order), radau (scipy's adaptive Radau IIA at tight "
+                        "tolerances: a slow reference for validation).")
     divergence_bound: Float = Field(
         1.0e5, gt=0, description="|theta_dot| beyond which the run counts as diverged, rad/s "
         "(the transient from the straight, singular start reaches ~1.5e3).")

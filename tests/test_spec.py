@@ -511,6 +511,45 @@ def test_schema_documents_every_field():
     assert missing == []
 
 
+def shipped_specs() -> list[tuple[str, dict]]:
+    """(where, data) of every shipped spec: configs/**/*.yaml that are not sweep files, and every YAML
+    example in README.md and docs/*.md that is a spec (a sweep file has a base and axes)."""
+    import re
+
+    from rodrun.yamlio import parse_yaml
+
+    root = Path(__file__).resolve().parents[1]
+    found = [(str(p.relative_to(root)), p.read_text(encoding="utf-8")) for p in sorted((root / "configs").rglob("*.yaml"))]
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for k, block in enumerate(re.findall(r"```ya?ml\n(.*?)```", doc.read_text(encoding="utf-8"), re.S)):
+            found.append((f"{doc.name} yaml block {k + 1}", block))
+    specs = [(where, parse_yaml(text, where)) for where, text in found]
+    return [(where, data) for where, data in specs if isinstance(data, dict) and "base" not in data]
+
+
+def test_every_shipped_spec_validates_against_the_emitted_json_schema():
+    """Issue 18 item 13: the schema refused the documented shorthand `controller.output: tip_position`
+    (7 of the 9 configs failed in an editor). Every shipped spec passes Draft 2020-12 validation of the
+    schema `rodrun schema` prints, and the schema still refuses what rodrun refuses."""
+    jsonschema = pytest.importorskip("jsonschema")
+
+    schema = json_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    specs = shipped_specs()
+    assert len([w for w, _ in specs if w.startswith("configs")]) >= 9
+    for where, data in specs:
+        parse_spec(data, where)  # rodrun accepts it ...
+        errors = [f"{'.'.join(map(str, e.absolute_path))}: {e.message[:120]}" for e in validator.iter_errors(data)]
+        assert errors == [], where  # ... and so does an editor with the schema
+    for bad in ({"controller": {"output": "tip_posture"}}, {"controller": {"output": 3}}, {"modle": {}}):
+        assert not validator.is_valid(bad), bad
+        with pytest.raises(SpecError):
+            parse_spec(bad)
+    assert validator.is_valid({"controller": {"output": "tip_pose"}})
+    assert validator.is_valid({"controller": {"output": {"kind": "node_position", "node": "mid"}}})
+
+
 def test_every_field_has_a_default_except_data_that_has_none():
     """Only the data of explicit states, waypoints, CSV files and disturbances is required."""
     required = {name: d.get("required", []) for name, d in json_schema()["$defs"].items() if d.get("required")}
@@ -536,6 +575,11 @@ def test_markdown_reference_is_fresh_and_lists_every_kind():
                  "open_loop", "constant", "step", "ramp", "sine", "chirp", "multisine"):
         assert f"(kind `{kind}`)" in text
     assert "| `EI` | float | `0.14` | Bending stiffness, N m^2. |" in text
+    from rodrun.integrate import METHODS
+
+    method_row = next(line for line in text.splitlines() if line.startswith("| `method` |") and "ros2" in line)
+    for name in METHODS:  # radau was missing (issue 18 item 19)
+        assert f"{name} (" in method_row, name
 
 
 def test_frozen_and_extra_forbidden():
