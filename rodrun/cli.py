@@ -604,7 +604,15 @@ def export(
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output file or directory "
                    "(default: run.csv / run.parquet beside the run.mcap).")] = None,
 ) -> None:
-    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ..."""
+    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ...
+
+    Columns are CHANNEL.FIELD.K, K the 0-based index into the logged array:
+    plant.theta.K is link K+1, plant.x.K / plant.y.K node K (0 = the base),
+    control.u.K the input of actuator K+1 (entry K+1 of model.actuators;
+    a fit CSV's u1..um count from 1, and `rodrun fit` reads control.u.K too:
+    an exported run is a fit input as it is). A target that is not a regular
+    file (/dev/null, a FIFO) or is a run's own file is refused (exit 2).
+    """
 
     def body() -> None:
         from .runs import export_run

@@ -702,6 +702,16 @@ def test_export_refuses_targets_that_are_not_regular_files_or_are_the_runs_own(t
     assert res.exit_code == 0, res.stderr
     header = (tmp_path / "adir" / "run.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "t" and "control.u.0" in header and "control.u.1" in header
+    # the documented numbering (README, export --help): K is the 0-based index of the logged array
+    import numpy as np
+
+    table = np.loadtxt(tmp_path / "adir" / "run.csv", delimiter=",", skiprows=1)
+    logged = read_run(run / "run.mcap").channels
+    for column, (channel, field, k) in (("control.u.1", ("/control", "u", 1)), ("plant.x.0", ("/plant", "x", 0)),
+                                        ("plant.theta.2", ("/plant", "theta", 2))):
+        np.testing.assert_array_equal(table[:, header.index(column)], np.asarray(logged[channel][field])[:, k])
+    help_text = " ".join(invoke("export", "--help").stdout.split())
+    assert "control.u.K the input of actuator K+1" in help_text and "control.u.K" in (ROOT / "README.md").read_text()
     proc = rodrun("export", run, "-o", "/dev/null", cwd=tmp_path, timeout=120)  # and as a real process
     assert proc.returncode == 2
     one_line(proc.stderr, "/dev/null", "character device")
