@@ -16,6 +16,7 @@ Run directory (default ``runs/<name>/<YYYYmmdd-HHMMSS>/``, suffixed ``-1``,
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
@@ -310,6 +311,10 @@ class ProgressSink:
         self.progress.start()
         self._task = self.progress.add_task(info.name, total=info.duration, rtf="", eta="-")
 
+    def note(self, text: str) -> None:
+        """A line above the live bar (kept when the bar goes), e.g. :class:`CompileNotice`'s."""
+        self.console.print(text, markup=False, highlight=False)
+
     def write(self, t: float, sample: Sample) -> None:
         now = time.perf_counter()
         if now - self._last < self.refresh:
@@ -334,6 +339,55 @@ class ProgressSink:
 
     def finish(self, end: RunEnd) -> None:
         self.progress.stop()
+
+
+#: what the first run after installing or changing rodrun spends compiling the numba kernels (measured
+#: 30-70 s on 2 shared cores: `rodrun sim configs/circle.yaml --set sim.duration=0.05` with empty
+#: NUMBA_CACHE_DIR and XDG_CACHE_HOME); said once, when numba starts compiling one of rodrun's functions
+COMPILE_NOTICE = ("compiling rodrun's numba kernels (first run after installing or changing rodrun, "
+                  "about 30-60 s; cached in {cache} for later runs)...")
+
+
+class CompileNotice:
+    """Says :data:`COMPILE_NOTICE` through ``say`` the first time numba compiles a rodrun function while
+    active (a context manager). numba's own ``numba:compile`` event fires only on a cache miss, so a
+    warm cache costs nothing and says nothing, and nothing is guessed from the cache's files."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        self.say, self.said, self._listener = say, False, None
+
+    def __enter__(self) -> "CompileNotice":
+        try:
+            from numba.core import event
+
+            from . import kernels
+        except ImportError:  # no numba (or RODRUN_NO_JIT): nothing is compiled
+            return self
+        if not kernels.ENABLED:
+            return self
+        notice = self
+
+        class _Listener(event.Listener):
+            def on_start(self, ev) -> None:
+                dispatcher = (ev.data or {}).get("dispatcher")
+                module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+                if not notice.said and module.startswith("rodrun"):
+                    notice.said = True
+                    notice.say(COMPILE_NOTICE.format(cache=kernels.CACHE_DIR))
+
+            def on_end(self, ev) -> None:
+                pass
+
+        self._listener = _Listener()
+        event.register("numba:compile", self._listener)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._listener is not None:
+            from numba.core import event
+
+            event.unregister("numba:compile", self._listener)
+            self._listener = None
 
 
 def _format_seconds(s: float) -> str:
@@ -482,10 +536,13 @@ def run_sim(
 
     dir_sink = RunDirSink(run_dir, spec_yaml, may_exist=out is not None, force=force, on_claim=claimed)
     sinks: list[Sink] = [dir_sink, *([mcap] if mcap else [])]
-    if progress:
-        sinks.append(ProgressSink())
+    bar = ProgressSink() if progress else None
+    if bar is not None:
+        sinks.append(bar)
     sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
-    with StopFlag() as flag:  # the whole run and its finalization: a signal is recorded, never raised
+    # a terminal is told why the first run sits at t = 0 (numba compiling), once
+    notice = CompileNotice(bar.note) if bar is not None else contextlib.nullcontext()
+    with StopFlag() as flag, notice:  # the whole run and its finalization: a signal is recorded, never raised
         try:
             # the metrics accumulated while the run streams, no per-tick array kept (rodrun.log.series)
             series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)))

@@ -860,3 +860,60 @@ def test_readme_list_element_overrides_name_the_run(tmp_path):
     proc = rodrun("sim", CIRCLE, *SHORT, "-q", "--set", "observer.sensed_nodes[0]=mid", cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "runs" / "circle_duration0.01_sensed_nodes0-mid").is_dir(), list((tmp_path / "runs").iterdir())
+
+
+# ============================================================ issue 18: the silent first run (item 17)
+def test_compile_notice_speaks_once_when_numba_compiles_a_rodrun_function():
+    """The first run sat at t = 0 for 30-50 s, silent. numba's compile event (a cache miss only) makes
+    rodrun say why, once; a function already compiled (or loaded from the cache) says nothing."""
+    numba = pytest.importorskip("numba")
+    from rodrun import kernels
+    from rodrun.runner import CompileNotice
+
+    if not kernels.ENABLED:
+        pytest.skip("RODRUN_NO_JIT")
+
+    def probe(x):
+        return x + 1.0
+
+    def foreign(x):
+        return x * 2.0
+
+    probe.__module__ = "rodrun._compile_probe"  # as numba sees one of rodrun's kernels
+    jprobe, jforeign = numba.njit(probe), numba.njit(foreign)
+    said: list[str] = []
+    with CompileNotice(said.append):
+        assert jforeign(1.0) == 2.0  # another package's function: not rodrun's to announce
+        assert said == []
+        assert jprobe(1.0) == 2.0 and jprobe(2.0) == 3.0 and jprobe(3) == 4.0  # (a second signature too)
+    assert len(said) == 1 and said[0].startswith("compiling rodrun's numba kernels") and kernels.CACHE_DIR in said[0]
+    with CompileNotice(said.append):
+        jprobe(4.0)  # compiled already: silent
+    jprobe2 = numba.njit(probe)
+    jprobe2(1.0)  # compiled after the notice ended: not told
+    assert len(said) == 1
+
+
+@pytest.mark.slow
+def test_first_run_on_a_terminal_says_it_is_compiling(tmp_path):
+    """`rodrun sim` on a terminal with empty kernel caches prints the notice, once, and runs."""
+    import pty
+
+    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    parent, child = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", CIRCLE, "--set", "sim.duration=0.05", "--out",
+                             tmp_path / "run"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=child, env=env)
+    os.close(child)
+    text = b""
+    while True:
+        try:
+            chunk = os.read(parent, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        text += chunk
+    proc.wait(timeout=600)
+    os.close(parent)
+    assert proc.returncode == 0, text
+    assert text.decode(errors="replace").count("compiling rodrun's numba kernels") == 1, text
