@@ -465,9 +465,10 @@ def _same_place(number: int, n_from: int, n_to: int, lowest: int = 1) -> int:
     return int(min(max(math.floor(number * n_to / n_from + 0.5), lowest), n_to))
 
 
-#: steps of one run at most (months of computing at any speed): a larger ratio is refused by
-#: name, never carried into an integer conversion or an allocation
-MAX_STEPS = 10**12
+#: steps of one run at most (the step counters are int64): a larger ratio (1e308 s, an infinite one)
+#: is refused by name, never carried into an integer conversion; runs below it that cannot fit in
+#: memory or on the disk are refused by the resource estimate (rodrun.runner.check_resources)
+MAX_STEPS = 10**18
 
 
 def _steps(period: float, dt: float) -> int | None:
