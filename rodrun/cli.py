@@ -499,21 +499,25 @@ def plot(
 
 # ------------------------------------------------- sweeps and the runs they leave
 def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, scheduler: str | None,
-           resume: Path | None, logs: bool, quiet: bool) -> int:
+           resume: Path | None, logs: bool, quiet: bool, perturb: list[str]) -> int:
     from .sweep import SweepError, SweepProgress, load_sweep, resume_sweep, run_sweep
 
     if resume is not None and out is not None:
         raise SweepError("--out and --resume: --resume DIR continues the sweep in DIR; give one of them")
     if resume is None and sweep_file is None:
         raise SweepError("give a SWEEP file, or --resume DIR")
+    if resume is not None and perturb:
+        raise SweepError("--perturb and --resume: a resumed sweep keeps its own perturbations")
     bar = SweepProgress() if not quiet and sys.stderr.isatty() else None
     kwargs = dict(workers=workers, scheduler=scheduler or None, logs=logs,
-                  on_start=bar.start if bar else None, on_result=bar.result if bar else None)
+                  on_start=bar.start if bar else None, on_result=bar.result if bar else None,
+                  say=None if quiet else lambda line: print(f"sweep: {line}", file=sys.stderr))
     try:
         if resume is not None:
             outcome = resume_sweep(resume, sweep_file, **kwargs)
         else:
-            outcome = run_sweep(load_sweep(sweep_file), out, **kwargs)
+            outcome = run_sweep(load_sweep(sweep_file, perturb={"fields": perturb} if perturb else None), out,
+                                **kwargs)
     finally:
         if bar is not None:
             bar.stop()
@@ -521,13 +525,15 @@ def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, sched
     if not quiet:
         for line in outcome.report():
             print(f"  {line}")
+    if outcome.note():
+        print(outcome.note(), file=sys.stderr)
     return outcome.exit_code
 
 
 @app.command()
 def sweep(
     sweep_file: Annotated[Optional[Path], typer.Argument(metavar="SWEEP", help="Sweep file (YAML): base spec, "
-                          "set, grid, zip, random, repeats. Leave out with --resume.")] = None,
+                          "set, grid, zip, random, repeats, perturb. Leave out with --resume.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Sweep directory to create (new or empty; "
                    "default runs/sweeps/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Local worker processes "
@@ -539,18 +545,23 @@ def sweep(
                       "completed and diverged points are kept, the others run.")] = None,
     no_logs: Annotated[bool, typer.Option("--no-logs", help="Keep only spec.resolved.yaml and metrics.json per "
                        "point (no run.mcap), for very large studies.")] = False,
+    perturb: Annotated[Optional[list[str]], typer.Option("--perturb", metavar="FIELD", help="Run every point again "
+                       "with FIELD (a float spec field, e.g. observer.initial.tip_angle) 1 ulp down and 1 ulp up, "
+                       "and mark the cells whose outcome or shape branch changes (repeatable; replaces the "
+                       "sweep file's perturb).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the sweep directory.")] = False,
 ) -> None:
     """Run every point of a sweep (grid x zip x random samples x repeats), each a normal run.
 
-    Every point is validated before anything runs. Writes DIR/summary.csv and
-    DIR/summary.parquet (swept values, status, message, every metric) and one run
-    directory per point. Exit code 0 every point ran (completed or diverged), 1 some
-    point raised (status error) or internal error, 2 bad sweep or point (nothing run),
-    130 interrupted (the summary holds the points that finished; --resume DIR runs the rest).
+    Every point is validated before anything runs, and the disk the logs take is estimated.
+    Writes DIR/summary.csv and DIR/summary.parquet (swept values, status, message, every
+    metric) and one run directory per point. Exit code 0 every point ran (completed or
+    diverged), 1 some point raised (status error), the cluster was lost, or internal error,
+    2 bad sweep or point (nothing run), 130 interrupted (the summary holds the points that
+    finished; --resume DIR runs the rest).
     """
 
-    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet))
+    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet, perturb or []))
 
 
 @app.command("runs")

@@ -103,17 +103,17 @@ def test_random_axes_are_reproducible_and_in_range(tmp_path):
 
 
 @pytest.mark.parametrize("body, needle", [
-    ({"grid": {"plant.scale.stiffness": []}}, "grid.plant.scale.stiffness: needs at least one value"),
+    ({"grid": {"plant.scale.stiffness": []}}, "grid.plant.scale.stiffness: List should have at least 1 item"),
     ({"zip": {"controller.rate_hz": [1000, 2000], "sim.dt": [1.0e-4]}}, "zip: lists must have equal lengths"),
     ({"grid": {"sim.duration": [0.1]}}, "grid.sim.duration: the field is already set by set"),
     ({"grid": {"seed": [1, 2]}, "repeats": 3}, "repeats: repeats set the seed"),
     ({"grids": {}}, "grids: not a sweep key"),
     ({"random": {"n": 3, "axes": {"plant.scale.density": {"gauss": [1, 2]}}}}, "random.axes.plant.scale.density"),
     ({"grid": {"plant.scale.stiffness": {"logspace": [0, 10, 3]}}}, "logspace needs start and stop > 0"),
-    ({"base": "missing.yaml"}, "base: spec file"),
+    ({"base": "missing.yaml"}, "missing.yaml': cannot read: file not found"),
     ({"grid": {"plant.scale.stiffness": {"linspace": [0.5, 1.5, 1000]}, "plant.scale.density": {"linspace": [0.5, 1.5, 1000]}}},
      "1000000 points is over the limit of 100000"),
-    ({"random": {"n": 10**9, "axes": {"plant.scale.density": {"uniform": [1, 2]}}}}, "random.n: 1000000000 samples"),
+    ({"random": {"n": 10**9, "axes": {"plant.scale.density": {"uniform": [1, 2]}}}}, "random.n: Input should be less than or equal to 100000 (got 1000000000)"),
 ])
 def test_malformed_sweep_files_name_the_key(tmp_path, body, needle):
     with pytest.raises(SweepError, match=None) as err:
@@ -141,7 +141,7 @@ def test_invalid_point_rejects_the_sweep_before_anything_runs(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "point 1 (plant.scale.stiffness=-0.5)" in lines[0] and "plant.scale.stiffness" in lines[0]
-    assert "1 more invalid point" in lines[0] and "nothing was run" in lines[0]
+    assert "also invalid: point 3" in lines[0] and "checked 4 of 4 points; nothing was run" in lines[0]
     assert not out.exists() and not (tmp_path / "runs").exists()
     # an axis over a field that does not exist: the same, naming the path
     bad = write_sweep(tmp_path, {"grid": {"plant.scale.stifness": [1.0]}}, "typo.yaml")
@@ -195,13 +195,13 @@ def test_serial_sweep_matches_an_independent_run_of_each_point(serial, tmp_path)
 def test_local_pool_gives_the_same_summary(serial, small_sweep, tmp_path, monkeypatch, start):
     import threading
 
-    from rodrun.sweep import _pool_context
+    from rodrun.sweep_executors import pool_context
 
     if start == "forkserver":  # what a process with other threads (a notebook, a Dask client) uses
         monkeypatch.setattr(threading, "active_count", lambda: 2)
     elif threading.active_count() > 1 or not sys.platform.startswith("linux"):
         pytest.skip("fork is used only by a single-threaded process on Linux")
-    assert _pool_context()[1] == start
+    assert pool_context()[1] == start
     out = tmp_path / "pool"
     outcome = run_sweep(load_sweep(small_sweep), out, workers=2)
     assert outcome.executor == "2 local processes" and outcome.exit_code == 0
@@ -219,7 +219,7 @@ def test_dask_cluster_gives_the_same_summary(serial, small_sweep, tmp_path):
         # "interrupted" with finalized logs, queued ones never start
         # point 0 is short, the others long (20 s simulated, seconds of wall time): point 1 is running when 0 ends
         longer = write_sweep(tmp_path, {"set": {"metrics.window": [0.01, None]},
-                                        "grid": {"sim.duration": [0.05, 20.0, 20.0, 20.0, 20.0]}}, "long.yaml")
+                                        "grid": {"sim.duration": [0.05, 20.0, 20.1, 20.2, 20.3]}}, "long.yaml")
         seen = []
         stopped = run_sweep(load_sweep(longer), tmp_path / "stopped", scheduler=cluster.scheduler_address,
                             on_result=seen.append, stop=lambda: len(seen) >= 1)
@@ -332,7 +332,7 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr
-    assert "--resume" in stdout
+    assert f"interrupted: rodrun sweep --resume {out}" in stderr and "--resume" not in stdout
     rows = read_summary(out)
     with open(out / "summary.csv", newline="") as f:
         assert [int(r["index"]) for r in csv.DictReader(f)] == [r["index"] for r in rows]
