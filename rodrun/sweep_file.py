@@ -426,19 +426,23 @@ def nudged(value: float, ulps: int) -> float:
     return value
 
 
-def _field(data: Any, path: str) -> Any:
-    """The value at a dotted spec path (``a.b[0]`` or ``a.b.0``) of a dumped experiment, or KeyError."""
-    node = data
-    for part in re.split(r"\.|\[(\d+)\]", path):
-        if part in (None, ""):
-            continue
+def _field(data: Any, path: str) -> tuple[Any, list[str]]:
+    """(value at a dotted spec path ``a.b[0]`` / ``a.b.0`` of a dumped experiment, the ``kind``/``shape``
+    overrides of the tagged sections on the way), or KeyError. Setting a section's tag to the
+    value it has is a no-op that pins the section's kind for the ``--set`` walk."""
+    node, prefix, tags = data, "", []
+    for part in [p for p in re.split(r"\.|\[(\d+)\]", path) if p not in (None, "")]:
         if isinstance(node, dict):
+            tag = next((t for t in ("kind", "shape") if t in node and t != part), None)
+            if tag is not None and prefix:
+                tags.append(f"{prefix}.{tag}={yaml_value(node[tag])}")
             node = node[part]
         elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
             node = node[int(part)]
         else:
             raise KeyError(path)
-    return node
+        prefix = f"{prefix}.{part}" if prefix else part
+    return node, tags
 
 
 def _base_spec(base_path: Path, set_overrides: tuple[str, ...], source: Path):
@@ -550,13 +554,13 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
 
     base_exp = _base_spec(base_path, set_overrides, source) if repeats > 1 or pert else None
     base_seed = base_exp.seed if base_exp is not None else 0
-    unswept = {}
+    unswept, pinned = {}, {}
     for f in (pert.fields if pert else ()):
         if f in seen and seen[f] == "set":
             raise _fail(source, "perturb.fields", f"{f} is fixed by set; perturb it there or sweep it")
         if f not in seen:
             try:
-                unswept[f] = _field(base_exp.model_dump(mode="json"), f)
+                unswept[f], pinned[f] = _field(base_exp.model_dump(mode="json"), f)
             except KeyError:
                 unswept[f] = None
             if not _is_float(unswept[f]):
@@ -570,7 +574,8 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
         combos = [c + [(a.path, a.values[i]) for a in zip_axes] for c in combos for i in range(len(zip_axes[0].values))]
     if random_axes:
         combos = [c + [(a.path, a.values[i]) for a in random_axes] for c in combos for i in range(rnd.n)]
-    names = _short_names([a.path for a in axes] + (["repeat"] if repeats > 1 else []) + list(pert.fields if pert else ()))
+    named = [a.path for a in axes] + (["repeat"] if repeats > 1 else [])
+    names = _short_names(named + [f for f in (pert.fields if pert else ()) if f not in named])
     width = max(4, len(str(count - 1)))
     points: list[Point] = []
     for combo in combos:
@@ -590,8 +595,9 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
                     raise _fail(source, "perturb.fields", f"{f} is swept over non-number values (got {short(current)})")
                 for u in pert.ulps:
                     tag = f"{f}{u:+d}ulp"
-                    moved = [o for o in overrides if o.partition("=")[0] != f] + [f"{f}={yaml_value(nudged(float(current), u))}"]
-                    variants_of.append((tag, moved, parts + [f"{names[f]}{u:+d}ulp"]))
+                    moved = [o for o in overrides if o.partition("=")[0] != f] + pinned.get(f, []) \
+                        + [f"{f}={yaml_value(nudged(float(current), u))}"]
+                    variants_of.append((tag, moved, parts + [f"{names[f]}_{'up' if u > 0 else 'down'}{abs(u)}ulp"]))
             for tag, ovr, prt in variants_of:
                 index = len(points)
                 vals = {**values, "perturbation": tag} if pert else values

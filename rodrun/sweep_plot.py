@@ -14,6 +14,10 @@ the figure from the axes that vary:
                       the swept axes, one colour per categorical value.
 ``<metric>_scatter``  random axes: the metric against each sampled field.
 
+With perturbations (``perturb`` in the sweep file) the figures show the nominal points and mark
+the cells whose outcome or shape branch changes under the perturbation (the summary's
+``sensitive``): hatched in heatmaps, a black ring in line and scatter plots, ``~`` over a box.
+
 Axes with a log-spaced range (all values > 0, max/min >= 20) get a log scale. Lengths in m are
 shown in mm. Built on :class:`matplotlib.figure.Figure` (Agg, no pyplot), like :mod:`rodrun.plot`.
 """
@@ -32,9 +36,9 @@ from matplotlib.patches import Rectangle
 
 from .plot import DPI, WIDTH, PlotError
 from .safeio import write_atomically
+from .sweep_summary import TRACKING_THRESHOLD  # tip-error heatmaps outline the cells that track
 
 FORMATS = ("png", "svg", "pdf")
-TRACKING_THRESHOLD = 1e-3  # m: tip-error heatmaps outline the cells below it ("tracks within 1 mm")
 
 
 def _is_number(v: Any) -> bool:
@@ -64,14 +68,17 @@ class _Axis:
 
 
 def _load(sweep_dir: Path) -> tuple[dict, list[dict]]:
-    from .sweep import read_summary
+    from .sweep_summary import read_meta, read_summary
 
-    meta_path = sweep_dir / "sweep.json"
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as err:
-        raise PlotError(f"{meta_path}: not a readable sweep description ({err})") from None
+    meta = read_meta(sweep_dir)
+    if not isinstance(meta.get("axes", []), list) or not all(isinstance(a, dict) and isinstance(a.get("path"), str)
+                                                             for a in meta.get("axes", [])):
+        raise PlotError(f"{sweep_dir / 'sweep.json'}: not a sweep description (axes)")
     return meta, read_summary(sweep_dir)
+
+
+def _sensitive(row: dict) -> bool:
+    return row.get("sensitive") is True
 
 
 def _axes(meta: dict, rows: list[dict]) -> tuple[list[_Axis], list[_Axis], list[_Axis]]:
@@ -148,6 +155,7 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str,
     for _, members in groups:
         grid = np.full((len(y.values), len(x.values)), np.nan)
         failed = np.zeros_like(grid, dtype=bool)
+        touchy = np.zeros_like(grid, dtype=bool)
         for i, yv in enumerate(y.values):
             for j, xv in enumerate(x.values):
                 here = [r for r in members if r.get(x.column) == xv and r.get(y.column) == yv]
@@ -155,12 +163,13 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str,
                 if vals:
                     grid[i, j] = float(np.median(vals)) * factor
                 failed[i, j] = bool(here) and len(vals) < len(here)
-        cells.append((grid, failed))
-    finite = [float(v) for g, _ in cells for v in g[np.isfinite(g)]]
+                touchy[i, j] = any(_sensitive(r) for r in here)
+        cells.append((grid, failed, touchy))
+    finite = [float(v) for g, _, _ in cells for v in g[np.isfinite(g)]]
     norm = _norm(finite)
     mesh = None
     xe, ye = _edges(x.values, x.log), _edges(y.values, y.log)
-    for ax, (key, _), (grid, failed) in zip(panels, groups, cells):
+    for ax, (key, _), (grid, failed, touchy) in zip(panels, groups, cells):
         ax.set_facecolor("0.8")  # cells without a value (not completed) show grey
         mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(grid), norm=norm, cmap="viridis", shading="flat")
         xc = np.asarray(x.values, dtype=float)
@@ -178,6 +187,9 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str,
             for i, j in zip(*np.nonzero(np.nan_to_num(grid, nan=np.inf) <= level)):
                 ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], fill=False,
                                        edgecolor="white", lw=1.6))
+        for i, j in zip(*np.nonzero(touchy)):
+            ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], fill=False, hatch="///",
+                                   edgecolor="C1", lw=1.2))
         ax.set_xscale("log" if x.log else "linear")
         ax.set_yscale("log" if y.log else "linear")
         ax.set_xlabel(x.label)
@@ -186,7 +198,8 @@ def plot_heatmap(rows, metric, x: _Axis, y: _Axis, cats, path: Path, title: str,
     if mesh is not None:
         fig.colorbar(mesh, ax=list(panels), label=f"{metric} ({unit})" if unit else metric)
     note = ", white outline: within 1 mm" if metric.startswith("tip_error") and unit == "mm" else ""
-    fig.suptitle(f"{title}   (x: did not complete{note})", fontsize=9)
+    touched = "\nhatched: outcome or branch changes under perturbation" if any(t.any() for _, _, t in cells) else ""
+    fig.suptitle(f"{title}   (x: did not complete{note}){touched}", fontsize=9)
     write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:] or None))
     return path
 
@@ -198,7 +211,7 @@ def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str, dpi: float 
     all_vals = []
     for k, (key, members) in enumerate(_groups(rows, cats)):
         color = f"C{k % 10}"
-        xs, med, lo, hi, bad = [], [], [], [], []
+        xs, med, lo, hi, bad, touchy = [], [], [], [], [], []
         for xv in x.values:
             here = [r for r in members if r.get(x.column) == xv]
             vals = [v * factor for v in (_value(r, metric) for r in here) if v is not None]
@@ -207,6 +220,8 @@ def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str, dpi: float 
                 med.append(float(np.median(vals)))
                 lo.append(min(vals))
                 hi.append(max(vals))
+                if any(_sensitive(r) for r in here):
+                    touchy.append((xv, med[-1]))
             if len(vals) < len(here):
                 bad.append(xv)
         all_vals += lo + hi
@@ -216,6 +231,9 @@ def plot_lines(rows, metric, x: _Axis, cats, path: Path, title: str, dpi: float 
         if bad:
             ax.plot(bad, [1.0] * len(bad), "x", color=color, ms=9, mew=2, transform=ax.get_xaxis_transform(),
                     clip_on=False, label=f"did not complete ({len(bad)})")
+        if touchy:
+            ax.plot(*zip(*touchy), "o", ms=12, mfc="none", mec="black", mew=1.2,
+                    label=f"changes under perturbation ({len(touchy)})")
     ax.set_xscale("log" if x.log else "linear")
     if all_vals and min(all_vals) > 0:
         ax.set_yscale("log")
@@ -242,7 +260,7 @@ def plot_box(rows, metric, xs: Sequence[_Axis], cats, path: Path, title: str, dp
     width = 0.8 / max(len(groups), 1)
     all_vals, handles = [], []
     for k, (key, members) in enumerate(groups):
-        data, pos, bad = [], [], []
+        data, pos, bad, touchy = [], [], [], []
         for i, c in enumerate(combos):
             here = [r for r in members if tuple(r.get(a.column) for a in xs) == c]
             vals = [v * factor for v in (_value(r, metric) for r in here) if v is not None]
@@ -250,16 +268,19 @@ def plot_box(rows, metric, xs: Sequence[_Axis], cats, path: Path, title: str, dp
                 data.append(vals if vals else [np.nan])
                 pos.append(i + (k - (len(groups) - 1) / 2) * width)
                 bad.append(len(here) - len(vals))
+                touchy.append(any(_sensitive(r) for r in here))
         all_vals += [v for d in data for v in d if np.isfinite(v)]
         bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True, manage_ticks=False)
         for patch in bp["boxes"]:
             patch.set_facecolor(f"C{k % 10}")
             patch.set_alpha(0.5)
         handles.append((bp["boxes"][0] if bp["boxes"] else None, _group_label(key, cats)))
-        for p, b in zip(pos, bad):
+        for p, b, t in zip(pos, bad, touchy):
             if b:
                 ax.text(p, 1.0, f"{b}x", transform=ax.get_xaxis_transform(), ha="center", va="bottom",
                         color="C3", fontsize=7)
+            if t:
+                ax.text(p, 0.0, "~", transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=11)
     ax.set_xticks(range(len(combos)))
     ax.set_xticklabels([", ".join(_text(v) for v in c) or "all" for c in combos], fontsize=8,
                        rotation=30 if len(combos) > 6 else 0)
@@ -285,6 +306,10 @@ def plot_scatter(rows, metric, rnd: Sequence[_Axis], cats, path: Path, title: st
             good = [(u, v * factor) for u, v in ok if v is not None]
             if good:
                 ax.plot(*zip(*good), "o", ms=3, color=f"C{k % 10}", label=_group_label(key, cats))
+            touchy = [(r.get(a.column), _value(r, metric) * factor) for r in members
+                      if _sensitive(r) and _value(r, metric) is not None]
+            if touchy:
+                ax.plot(*zip(*touchy), "o", ms=8, mfc="none", mec="black", mew=1.0)
             bad = [u for u, v in ok if v is None]
             if bad:
                 ax.plot(bad, [1.0] * len(bad), "x", color="C3", transform=ax.get_xaxis_transform(), clip_on=False)
@@ -311,12 +336,14 @@ def plot_sweep(sweep_dir: str | Path, *, metric: str = "tip_error_rms", out: str
         raise PlotError(f"--dpi {dpi!r}: expected a number in 10..2000")
     dpi = float(dpi) if dpi is not None else DPI
     meta, rows = _load(sweep_dir)
+    rows = [r for r in rows if not r.get("perturbation")]  # perturbed copies only mark their cell (sensitive)
     if not rows:
         raise PlotError(f"{sweep_dir}: no finished points to plot")
     if metric not in rows[0]:
-        from .sweep import TIMING_COLUMNS
+        from .sweep_summary import TIMING_COLUMNS
 
-        skip = {"index", "point", "status", "message", *meta.get("columns", []), *TIMING_COLUMNS}
+        skip = {"index", "point", "status", "message", "outcome", "sensitive", *meta.get("columns", []),
+                *TIMING_COLUMNS}
         have = [c for c in rows[0] if c not in skip]
         raise PlotError(f"--metric {metric!r}: not a column of {sweep_dir / 'summary.parquet'} "
                         f"(metrics: {', '.join(have)})")
@@ -331,6 +358,9 @@ def plot_sweep(sweep_dir: str | Path, *, metric: str = "tip_error_rms", out: str
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     title = f"{meta.get('name', sweep_dir.name)}: {len(rows)} points (" + ", ".join(
         f"{n} {s}" for s, n in sorted(counts.items())) + ")"
+    touchy = sum(1 for r in rows if _sensitive(r))
+    if meta.get("perturb"):
+        title += f", {touchy} sensitive"
     written = []
     if rnd:
         written.append(plot_scatter(rows, metric, rnd, cats + numeric, out_dir / f"{metric}_scatter.{fmt}", title, dpi=dpi))
