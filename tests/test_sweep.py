@@ -373,3 +373,115 @@ def test_plot_sweep_figures(serial, tmp_path):
     proc = rodrun("plot", out, "--metric", "tip_eror_rms", cwd=tmp_path)
     assert proc.returncode == 2 and "tip_eror_rms" in proc.stderr and "tip_error_rms" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+# ------------------------------------------------------------ perturbations
+def test_perturbed_points_move_the_fields_by_ulps(tmp_path):
+    import numpy as np
+
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.9, 1.5]},
+                                  "perturb": {"fields": ["plant.scale.stiffness", "observer.initial.tip_angle"],
+                                              "ulps": [-2, 1]}})
+    sw = load_sweep(path)
+    assert len(sw.points) == 2 * (1 + 2 * 2)
+    assert [p.cell for p in sw.points] == [0] * 5 + [5] * 5
+    assert [p.nominal for p in sw.points[:5]] == [True, False, False, False, False]
+    specs = validate_points(sw)
+    # an independent ulp step: numpy's nextafter, applied twice for -2
+    down2 = np.nextafter(np.nextafter(1.5, -np.inf), -np.inf)
+    assert specs[6].plant.scale.stiffness == down2 and specs[6].observer.initial.tip_angle == 0.3
+    assert specs[7].plant.scale.stiffness == np.nextafter(1.5, np.inf)
+    # an unswept field of a tagged section (the observer's arc): the base's value moved, the arc kept
+    assert specs[9].plant.scale.stiffness == 1.5 and specs[9].observer.initial.shape == "arc"
+    assert specs[9].observer.initial.tip_angle == np.nextafter(0.3, np.inf)
+    assert specs[5].plant.scale.stiffness == 1.5 and specs[5].observer.initial.tip_angle == 0.3
+    assert sw.points[9].values["perturbation"] == "observer.initial.tip_angle+1ulp"
+    assert sw.points[9].label == "0009-stiffness_1.5-tip_angle_up1ulp"
+
+
+@pytest.mark.parametrize("perturb, needle", [
+    ({"fields": ["plant.scale.damping"], "ulps": [0]}, "perturb: ulps: 0 is the point itself"),
+    ({"fields": ["sim.duration"]}, "sim.duration is fixed by set"),
+    ({"fields": ["controller.outer.kind"]}, "controller.outer.kind is not a number field of the base spec"),
+    ({"fields": ["plant.scale.nope"]}, "plant.scale.nope is not a number field"),
+    ({"fields": []}, "perturb.fields: Tuple should have at least 1 item"),
+    ({"fields": ["plant.scale.damping"], "ulps": [1, 1]}, "ulps: duplicate entries"),
+])
+def test_malformed_perturbations_name_the_key(tmp_path, perturb, needle):
+    with pytest.raises(SweepError) as err:
+        load_sweep(write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [1.0]}, "perturb": perturb}))
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_sensitive_cells_compare_outcome_and_branch():
+    from rodrun.sweep_file import Point, Sweep
+    from rodrun.sweep_summary import outcome, sensitive_cells
+    from rodrun.sweep_file import Perturb
+
+    pts = [Point(i, f"p{i}", {"perturbation": "" if i % 3 == 0 else "x+1ulp"}, (), 3 * (i // 3)) for i in range(9)]
+    sw = Sweep("s", Path("s.yaml"), "", Path("b.yaml"), (), [], 1, pts, perturb=Perturb(fields=("x",)))
+
+    def rec(status, err=None, branch=None):
+        return {"status": status, "metrics": {"tip_error_rms": err, "shape_branch": branch}}
+
+    results = {0: rec("completed", 2e-4, "mid-left"), 1: rec("completed", 3e-4, "mid-left"),
+               2: rec("completed", 9e-4, "mid-left"),  # cell 0: all track on one branch
+               3: rec("completed", 2e-4, "mid-left"), 4: rec("completed", 2e-4, "mid-right"),
+               5: rec("completed", 2e-4, "mid-left"),  # cell 3: a branch changes
+               6: rec("completed", 5e-4, "mid-left"), 7: rec("diverged")}  # cell 6: 8 has not run
+    assert sensitive_cells(sw, results) == {0: False, 3: True, 6: None}
+    results[8] = rec("completed", 1.2e-3, "mid-left")  # misses the 1 mm band: another outcome
+    assert sensitive_cells(sw, results)[6] is True
+    assert [outcome(results[i]) for i in (0, 7, 8)] == ["tracks", "diverged", "misses"]
+    assert outcome({"status": "completed", "metrics": {"tip_error_rms": None}}) == "completed"
+
+
+def test_perturbed_sweep_marks_cells_in_summary_report_and_figures(tmp_path):
+    from rodrun.sweep_plot import plot_sweep
+
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.9, 1.0], "plant.scale.density": [1.0, 1.1]},
+                                  "perturb": {"fields": ["observer.initial.tip_angle"], "ulps": [1]}})
+    outcome = run_sweep(load_sweep(path), tmp_path / "out", workers=1)
+    rows = read_summary(tmp_path / "out")
+    assert len(rows) == 8 and outcome.exit_code == 0
+    cols = list(rows[0])
+    assert cols.index("status") < cols.index("outcome") < cols.index("sensitive") < cols.index("tip_error_rms")
+    for nominal, moved in zip(rows[::2], rows[1::2]):
+        assert nominal["perturbation"] == "" and moved["perturbation"] == "observer.initial.tip_angle+1ulp"
+        changed = (nominal["outcome"], nominal["shape_branch"]) != (moved["outcome"], moved["shape_branch"])
+        assert nominal["sensitive"] is moved["sensitive"] is changed
+    hits = [r["point"] for r in rows[::2] if r["sensitive"]]
+    line = outcome.report()[-1]
+    assert line.startswith(f"perturbed (+1 ulp of observer.initial.tip_angle): {len(hits)} of 4 cells change")
+    assert all(h in line for h in hits)
+
+
+def test_sweep_figures_mark_the_sensitive_cells(tmp_path):
+    """Synthetic results (no runs): one cell's perturbed copy changes branch; the heatmap hatches
+    that cell only, the lines plot rings it, and the perturbed rows are not plotted as points."""
+    import json as _json
+
+    from rodrun.sweep_plot import plot_sweep
+    from rodrun.sweep_summary import write_summary
+
+    def figure(body, flip):
+        sw = load_sweep(write_sweep(tmp_path, {**body, "perturb": {"fields": ["plant.scale.stiffness"], "ulps": [1]}},
+                                    f"fig{len(body['grid'])}{flip}.yaml"))
+        out = tmp_path / f"fig{len(body['grid'])}{flip}"
+        out.mkdir()
+        (out / "sweep.json").write_text(_json.dumps(sw.to_json()))
+        results = {}
+        for p in sw.points:
+            branch = "mid-right" if flip and p.cell == 0 and not p.nominal else "mid-left"
+            results[p.index] = {"index": p.index, "point": p.label, "values": p.values, "status": "completed",
+                                "message": "", "run": p.label, "elapsed": 0.0,
+                                "metrics": {"tip_error_rms": 1e-4 * (1 + p.cell), "shape_branch": branch}}
+        write_summary(out, sw, results)
+        assert [r["sensitive"] for r in read_summary(out)][:2] == [flip, flip]
+        return plot_sweep(out, fmt="svg")[0].read_text()
+
+    grid2 = {"grid": {"plant.scale.stiffness": [0.9, 1.0], "plant.scale.density": [1.0, 1.1]}}
+    assert "<pattern" in figure(grid2, True) and "<pattern" not in figure(grid2, False)  # hatch = an SVG pattern
+    grid1 = {"grid": {"plant.scale.stiffness": [0.9, 1.0, 1.1]}}
+    with_ring, without = figure(grid1, True), figure(grid1, False)
+    assert with_ring.count("<path") > without.count("<path")  # the ring and its legend entry
