@@ -58,8 +58,9 @@ def noisy(data: F.MeasuredData, rng: np.random.Generator, sigma: float = NOISE) 
                           data.positions + sigma * rng.standard_normal(data.positions.shape), data.measured)
 
 
-def fit(data, names=THREE, rod=SPEC_ROD, **kw) -> F.FitResult:
-    return F.fit_model(rod, data, F.parse_parameters(names, rod, data), dt=DT, **kw)
+def fit(data, names=THREE, rod=SPEC_ROD, discretization=False, **kw) -> F.FitResult:
+    """A fit of the short tests (without the discretization bias estimate: tests/test_fit_bias.py)."""
+    return F.fit_model(rod, data, F.parse_parameters(names, rod, data), dt=DT, discretization=discretization, **kw)
 
 
 def truth(names=THREE) -> np.ndarray:

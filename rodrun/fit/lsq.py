@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import DataError, ParameterError
 from ..integrate import get_integrator
 from ..model import RodParams
+from .bias import Discretization, bias_from_shift, bias_warnings, chord_refit, finer_initial, finer_markers, finer_rod
 from .data import MeasuredData, check_data
 from .openloop import DIVERGENCE_BOUND, InitialState, Parameter, SimCounter, apply_parameters, simulate_markers
 
@@ -47,14 +48,17 @@ class FitResult:
     positions_fitted: np.ndarray  # (T, k, 2) simulated with the fitted values
     initial_state: str = ""
     warnings: list[str] = field(default_factory=list)
+    discretization: Discretization | None = None  # the N-link model's bias estimate (rodrun.fit.bias)
 
     def as_dict(self) -> dict:
         names = [p.path for p in self.params]
         finite = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731 (JSON has no inf/nan)
+        bias = self.discretization.bias if self.discretization is not None else np.full(len(names), np.nan)
         return {
             "parameters": {p.path: {"value": float(v), "stderr": finite(s), "initial": float(v0), "unit": p.unit,
-                                    "relative_stderr": finite(s / abs(v)) if v != 0 and np.isfinite(s) else None}
-                           for p, v, s, v0 in zip(self.params, self.value, self.stderr, self.initial)},
+                                    "relative_stderr": finite(s / abs(v)) if v != 0 and np.isfinite(s) else None,
+                                    "discretization_bias": finite(b)}
+                           for p, v, s, v0, b in zip(self.params, self.value, self.stderr, self.initial, bias)},
             "correlation": {a: {b: finite(self.correlation[i, j]) for j, b in enumerate(names)}
                             for i, a in enumerate(names)},
             "rms_residual": self.rms_residual,
@@ -77,6 +81,7 @@ class FitResult:
             "diverged_at": self.diverged_at,
             "initial_state": self.initial_state,
             "warnings": list(self.warnings),
+            "discretization": None if self.discretization is None else self.discretization.as_dict(names),
         }
 
 
@@ -93,12 +98,15 @@ def fit_model(
     xtol: float = 1e-10,
     gtol: float = 1e-10,
     progress: Callable[[str], None] | None = None,
+    discretization: bool = True,
 ) -> FitResult:
     """Fit ``params`` of the model ``rod`` to ``data`` (see the module docstring).
 
     Tolerances are scipy's (relative change of the cost / of x, scaled gradient); the
     defaults are tight because the cost of noise-free data goes to ~0 and Gauss-Newton
     converges fast there. ``progress`` receives one line per Jacobian evaluation.
+    ``discretization``: estimate the bias of the N-link model (rodrun.fit.bias) after a
+    converged fit, one to four simulations of a 2N-link model.
     """
     from scipy.optimize import least_squares
 
@@ -123,14 +131,14 @@ def fit_model(
     wall0 = time.perf_counter()
     cache: dict[bytes, tuple[np.ndarray, np.ndarray, float | None]] = {}
 
-    def simulate(x: np.ndarray) -> tuple[np.ndarray, float | None]:
-        model = apply_parameters(rod, params, x * scale)
-        th0, om0 = initial.state(model, data.u[0])
-        return simulate_markers(model, integrator, th0, om0, data.t, data.u, data.markers, dt, counter)
+    def simulate(x: np.ndarray, base: RodParams = rod, markers=data.markers, init: InitialState = initial):
+        model = apply_parameters(base, params, x * scale)
+        th0, om0 = init.state(model, data.u[0])
+        return simulate_markers(model, integrator, th0, om0, data.t, data.u, markers, dt, counter)
 
-    def evaluate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
+    def evaluate(x: np.ndarray, **finer) -> tuple[np.ndarray, np.ndarray, float | None]:
         try:
-            pos, div = simulate(x)
+            pos, div = simulate(x, **finer)
         except ParameterError:  # e.g. a trial L or base that makes the rod invalid: treat as far off
             pos, div = np.broadcast_to(data.positions[:1] + 1.0, data.positions.shape).copy(), float(data.t[0])
         return pos, (pos[data.measured] - measured).ravel(), div
@@ -200,6 +208,14 @@ def fit_model(
             if np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.99:
                 warnings.append(f"{names[i]} and {names[j]} are nearly indistinguishable: "
                                 f"correlation {corr[i, j]:+.4f}")
+    disc = None
+    if discretization and converged:
+        fine = {"base": finer_rod(rod), "markers": finer_markers(data.markers, rod.N), "init": finer_initial(initial)}
+        ident = np.isfinite(stderr)
+        x_fine, sims, settled, note = chord_refit(lambda x: evaluate(x, **fine)[1:], sol.x, np.asarray(J), ident)
+        shift = np.full(len(params), np.nan) if x_fine is None else np.where(ident, (x_fine - sol.x) * scale, np.nan)
+        disc = Discretization(rod.N, fine["base"].N, shift, bias_from_shift(shift), sims, settled, note)
+        warnings += bias_warnings(names, [p.unit for p in params], value, stderr, disc)
     return FitResult(
         params=params, initial=x0 * scale, value=value, stderr=stderr, correlation=corr, converged=converged,
         status=int(sol.status), message=message, rms_residual=float(np.sqrt(np.mean(r * r))),
@@ -208,7 +224,7 @@ def fit_model(
         iterations=int(sol.njev or 0), function_evaluations=int(sol.nfev), condition_number=cond,
         wall_time=time.perf_counter() - wall0, jacobian_wall_time=jac_time[0], counter=counter,
         diverged_at=diverged, positions_initial=positions_initial, positions_fitted=positions_fitted,
-        initial_state=initial.describe(), warnings=warnings,
+        initial_state=initial.describe(), warnings=warnings, discretization=disc,
     )
 
 

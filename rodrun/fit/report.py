@@ -72,8 +72,11 @@ def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: 
         fitted = fitted_spec_data(raw, result.params, result.value, rod)
         parse_spec(copy.deepcopy(fitted), "fitted spec")  # the file must be ready for rodrun sim
         header = [f"# rodrun fit of {spec_name} to {data.source}: fitted values (value +- stderr)"]
-        for p, v, s in zip(result.params, result.value, result.stderr):
+        disc = result.discretization
+        bias = disc.bias if disc is not None else [float("nan")] * len(result.params)
+        for p, v, s, b in zip(result.params, result.value, result.stderr, bias):
             header.append(f"#   {p.path} = {v:.10g} +- {s:.3g} {p.unit}" + (
+                f" (discretization bias of N = {disc.model_N}: {b:+.3g})" if np.isfinite(b) else "") + (
                 "  (no spec field: apply it to the torques, u = gain u_cmd + offset)"
                 if p.path.startswith("actuators.") else ""))
         text = "\n".join(header) + "\n" + yaml.safe_dump(fitted, sort_keys=False, default_flow_style=None, width=100)
@@ -129,10 +132,17 @@ def plot_fit(path: Path, result: FitResult, data: MeasuredData, max_markers: int
 def report_lines(outcome: FitOutcome) -> list[str]:
     """The human summary `rodrun fit` prints."""
     r = outcome.result
-    lines = [f"{'parameter':<20} {'initial':>12} {'fitted':>14} {'stderr':>11} {'rel':>8}"]
-    for p, v0, v, s in zip(r.params, r.initial, r.value, r.stderr):
-        rel = f"{s / abs(v):.2%}" if v != 0 and np.isfinite(s) else "-"
-        lines.append(f"{p.path:<20} {v0:>12.6g} {v:>14.8g} {s:>11.3g} {rel:>8}  {p.unit}")
+    disc = r.discretization
+    bias = disc.bias if disc is not None else np.full(len(r.params), np.nan)
+    head = f"{'parameter':<20} {'initial':>12} {'fitted':>14} {'stderr':>11} {'rel':>8}"
+    lines = [head + (f" {f'bias N={disc.model_N}':>11} {'rel':>8}" if disc is not None else "")]
+    rel = lambda e, v: f"{e / abs(v):+.2%}" if v != 0 and np.isfinite(e) else "-"  # noqa: E731
+    for p, v0, v, s, b in zip(r.params, r.initial, r.value, r.stderr, bias):
+        tail = f" {b:>+11.3g} {rel(b, v):>8}" if disc is not None else ""
+        lines.append(f"{p.path:<20} {v0:>12.6g} {v:>14.8g} {s:>11.3g} {rel(s, v).lstrip('+'):>8}{tail}  {p.unit}")
+    if disc is not None:
+        lines.append(f"bias: the N = {disc.model_N} model's values minus the rod's (N -> inf), from a re-fit at "
+                     f"N = {disc.finer_N} ({disc.simulations} simulations)" + (f"; {disc.note}" if disc.note else ""))
     lines.append(f"rms residual {1e3 * r.rms_initial:.4g} -> {1e3 * r.rms_residual:.4g} mm over {r.samples} samples "
                  f"x {len(r.positions_fitted[0])} marker(s); {r.iterations} iterations, {r.counter.simulations} "
                  f"simulations ({r.counter.simulated_seconds:.3g} s simulated) in {r.wall_time:.3g} s")
