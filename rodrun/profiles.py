@@ -42,7 +42,7 @@ import numbers
 import re
 from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Annotated, Callable, ClassVar, Literal, Protocol, Union, runtime_checkable
+from typing import Annotated, Callable, ClassVar, Literal, Protocol, Sequence, Union, runtime_checkable
 
 import numpy as np
 from pydantic import ConfigDict, Field, with_config
@@ -532,7 +532,8 @@ class CsvTable:
 
 
 def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception], *,
-                   max_bytes: int = CSV_MAX_BYTES) -> CsvTable:
+                   max_bytes: int = CSV_MAX_BYTES, select: Callable[[tuple[str, ...], int], Sequence[int]] | None = None,
+                   max_rows: int | None = None) -> CsvTable:
     """Read a numeric CSV with a header row (the rules of rodrun.references' CSV reader).
 
     Regular files only, at most ``max_bytes`` (rodrun.safeio); blank lines and lines
@@ -541,6 +542,11 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
     present, must increase strictly. Errors (raised as ``error(message)``) name ``what``,
     the file, the data row, its line and the column; file content is quoted only through
     ``safeio.excerpt``.
+
+    ``select(names, header_line)``: the indices of the columns to keep (it may raise to refuse the
+    header); the other columns' cells are neither parsed nor checked (e.g. the NaN reference columns
+    of an exported open-loop run). ``max_rows``: more data rows than this is an error (checked
+    before they are parsed).
     """
     path = str(path)
     text = read_user_text(path, what, error, max_bytes=max_bytes)
@@ -564,15 +570,19 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
                 raise error(f"{what} {path!r} line {lineno}: column {column_label(dup, names[dup])} appears "
                             f"twice in the header")
             header, header_line = names, lineno
-            t_col = names.index("t") if "t" in names else -1
+            keep = list(range(len(names))) if select is None else [int(i) for i in select(tuple(names), lineno)]
+            t_col = keep.index(names.index("t")) if "t" in names and names.index("t") in keep else -1
             continue
         row = len(rows)
+        if max_rows is not None and row >= max_rows:
+            raise error(f"{what} {path!r}: more than {max_rows} data rows (line {lineno}), the limit of {what}")
         where = f"{what} {path!r} row {row + 1} (line {lineno})"
         if len(cells) != len(header):
             raise error(f"{where}: expected {len(header)} columns (as the header on line {header_line}), "
                         f"got {len(cells)}")
         values = []
-        for col, (name, cell) in enumerate(zip(header, cells)):
+        for col in keep:
+            name, cell = header[col], cells[col]
             v = _number(cell)
             if v is None:
                 raise error(f"{where}, column {column_label(col, name)}: not a number: "
@@ -587,8 +597,8 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
         lines.append(lineno)
     if header is None:
         raise error(f"{what} {path!r}: empty (no header line)")
-    data = np.array(rows, dtype=np.float64).reshape(len(rows), len(header))
-    return CsvTable(path=path, names=tuple(header), data=data, header_line=header_line,
+    data = np.array(rows, dtype=np.float64).reshape(len(rows), len(keep))
+    return CsvTable(path=path, names=tuple(header[i] for i in keep), data=data, header_line=header_line,
                     lines=np.array(lines, dtype=np.int64))
 
 

@@ -240,7 +240,10 @@ def test_a_diverging_simulation_is_held_and_reported():
         ("t,u1,u2\n0,0,0\n", "no marker columns"),
         ("t,u1,u2,x10\n0,0,0,0\n", "missing column y10 (column x10 needs it)"),
         ("t,u1,u2,x@1.5,y@1.5\n0,0,0,0,0.275\n", "column x@1.5: the arc-length fraction must be in (0, 1]"),
-        ("t,u1,u2,x10,y10,pressure\n0,0,0,0,0.275,1\n", "column 6 is not one of t, u<j>"),
+        ("t,u1,u2,x10,y10,pressure\n0,0,0,0,0.275,1\n", "column 6 ('pressure') is not one of t, u<j>"),  # names it
+        ("t,u1,u2,x10,y10,root:x:0:0\n0,0,0,0,0.275,1\n", "column 6 (<10 characters, not shown>) is not one of"),
+        ("t,control.u.0,u1,x10,y10\n0,0,0,0,0.275\n", "column u1 gives the torque of actuator 1 like column 2"),
+        ("t,u1,u2,plant.x.0,plant.y.0,plant.x.2,plant.y.2\n0,0,0,0,0,0,0.275\n", "missing column plant.x.1"),
         ("t,u1,u2,x10,y10,x010\n0,0,0,0,0.275,0\n", "column x010 measures the same marker as column 4"),
         ("t,u1,u2,x@0.5,y@0.5,x@.5\n0,0,0,0,0.1,0\n", "column x@.5 measures the same marker as column 4"),
         ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.002,0,0,0,0.275\n0.001,0,0,0,0.275\n",
@@ -427,3 +430,70 @@ def test_fitted_spec_data_writes_every_model_kind():
     model = parse_spec(out).resolved.model
     assert (model.EI, model.base[2], model.gravity, model.L) == (0.125, 1.5, (0.0, -9.7), 0.28)
     assert "gain" not in yaml.safe_dump(out)  # no spec field for it (reported in fitted.yaml's header)
+
+
+# ---------------------------------------------------------------- exported runs, units, closed loop
+def _closed_loop_run(tmp_path):
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    spec = tmp_path / "cl.yaml"
+    spec.write_text("name: cl\nmodel: {EI: 0.14, BI: 0.003, rhoA: 0.8, N: 10, actuators: [10, 5]}\n"
+                    "plant: {EI: 0.12, BI: 0.004, rhoA: 0.9}\nobserver: {sensed_nodes: [10, 5]}\n"
+                    "sim: {duration: 0.1, dt: 1.0e-4}\n")
+    outcome = run_sim(load_spec(spec), out=tmp_path / "run")
+    assert outcome.result.end.status == "completed"
+    return tmp_path / "run"
+
+
+def test_an_exported_run_is_fit_input_without_renaming(tmp_path):
+    """`rodrun export RUN --to csv` writes t, plant.x.<k>, plant.y.<k> (plant nodes 0..Np),
+    control.u.<i> (actuator i + 1) beside every other channel: the fit reads it as it is, takes
+    the plant nodes as markers (fractions k / Np), ignores the rest, and recovers the plant to
+    1e-6 as from the run log; the data come from a closed-loop run, and the report says so."""
+    from rodrun.runs import export_run
+
+    run = _closed_loop_run(tmp_path)
+    csv_path = export_run(run, "csv")
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert {"t", "control.u.0", "control.u.1", "plant.x.10", "plant.y.0"} <= set(header)
+    data = F.load_data(csv_path)
+    assert [m.label for m in data.markers] == ["0"] + [f"@{k / 10!r}" for k in range(1, 11)]
+    assert data.m == 2 and data.samples == 1000 and data.closed_loop is not None
+    res = F.fit_model(SPEC_ROD, data, F.parse_parameters(THREE, SPEC_ROD, data), dt=1e-4, discretization=False)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, truth(), rtol=1e-6)
+    assert any("closed-loop run" in w for w in res.warnings), res.warnings
+    from_log = F.load_data(run / "run.mcap")
+    assert from_log.closed_loop is not None and "task_space" in from_log.closed_loop
+
+
+def test_an_exported_open_loop_run_with_nan_references_is_read(tmp_path):
+    """An open-loop run logs no reference (NaN columns in its export): unused columns are not parsed,
+    and nothing calls it closed-loop."""
+    from rodrun.runner import run_sim
+    from rodrun.runs import export_run
+    from rodrun.spec import load_spec
+
+    spec = tmp_path / "ol.yaml"
+    spec.write_text("name: ol\nmodel: {N: 10, actuators: [10, 5]}\nobserver: {sensed_nodes: [10]}\n"
+                    "controller: {kind: open_loop, torque: {kind: chirp, f0: 1.0, f1: 20.0, duration: 0.05, "
+                    "amplitude: [0.02, 0.0]}}\nsim: {duration: 0.05, dt: 1.0e-4}\n")
+    assert run_sim(load_spec(spec), out=tmp_path / "run").result.end.status == "completed"
+    csv_path = export_run(tmp_path / "run", "csv")
+    assert "nan" in csv_path.read_text().splitlines()[1]
+    data = F.load_data(csv_path)
+    assert data.closed_loop is None and len(data.markers) == 11
+    assert F.load_data(tmp_path / "run" / "run.mcap").closed_loop is None
+
+
+def test_markers_in_millimetres_are_refused(tmp_path, clean):
+    """Data in mm put the tip ~275 units from the base: out of the rod's reach (exit 2), no fit."""
+    mm = F.MeasuredData("mm.csv", clean.t, clean.u, clean.markers, 1e3 * clean.positions, clean.measured)
+    path = F.write_csv(mm, tmp_path / "mm.csv")
+    with pytest.raises(DataError, match=r"row 1, marker x10,y10: .* out of the rod's reach .*millimetres"):
+        F.check_data(F.load_data(path), SPEC_ROD)
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(SPEC_YAML)
+    proc = rodrun("fit", spec, path, "--params", THREE, "--out", tmp_path / "fit", cwd=tmp_path)
+    assert proc.returncode == 2 and "out of the rod's reach" in proc.stderr and not (tmp_path / "fit").exists()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,7 @@ class MeasuredData:
     positions: np.ndarray
     measured: np.ndarray
     notes: tuple[str, ...] = ()
+    closed_loop: str | None = None  # how the data are known to come from a closed-loop run, else None
 
     @property
     def m(self) -> int:
@@ -69,7 +70,15 @@ class MeasuredData:
         return float(self.t[-1] - self.t[0])
 
 
-_COLUMN = re.compile(r"^(?:(t)|u([1-9][0-9]*)|([xy])([0-9]+)|([xy])@([0-9.eE+-]+))$")
+_COLUMN = re.compile(r"^(?:(t)|u([1-9][0-9]*)|([xy])([0-9]+)|([xy])@([0-9.eE+-]+)"
+                     r"|control\.u\.([0-9]+)|plant\.([xy])\.([0-9]+))$")
+_EXPORTED = re.compile(r"^([a-z]+)\.([a-z_0-9]+)\.[0-9]+$")  # rodrun export's channel.field.i
+#: the fit's limit on data rows (over 8 min at 1 kHz; the residual vector and the simulated markers
+#: scale with it: a 1e7-row CSV took 60 s and 7.5 GB before parsing ended)
+MAX_ROWS = 500_000
+#: a marker farther than this many rod lengths from the base is out of any shape's reach
+REACH_FACTOR = 1.5
+_NAMES = "t, u<j>, x<k>, y<k>, x@<s>, y@<s>, control.u.<i>, plant.x.<k>, plant.y.<k>"
 
 
 def load_data(path: str | Path) -> MeasuredData:
@@ -80,25 +89,54 @@ def load_data(path: str | Path) -> MeasuredData:
     return _data_from_csv(path)
 
 
-def _data_from_csv(path: Path) -> MeasuredData:
-    what = "fit data"
-    table = read_csv_table(path, what, DataError)
-    here = f"{what} {str(path)!r} line {table.header_line}"
-    t_col = None
-    u_cols: dict[int, int] = {}
-    xy: dict[tuple[str, str], dict[str, int]] = {}  # (kind, key) -> {"x": col, "y": col}
-    for col, name in enumerate(table.names):
+def _shown(name: str) -> str:
+    """A column name for a message: quoted when it is a short identifier, else not shown."""
+    return repr(name) if re.fullmatch(r"[a-z0-9_.@+-]{1,40}", name) else f"<{len(name)} characters, not shown>"
+
+
+@dataclass
+class _Header:
+    """The columns of a fit CSV: t, torques (actuator j -> column), markers, ignored export columns."""
+
+    t: int = -1
+    u: dict = field(default_factory=dict)  # j (1-based) -> column
+    xy: dict = field(default_factory=dict)  # (kind, key) -> {"label": ..., "x": col, "y": col}
+    plant: dict = field(default_factory=dict)  # (axis, k) -> column of plant.<axis>.<k>
+    accel: list = field(default_factory=list)  # control.a.<i> columns (non-zero: a closed-loop run)
+
+    def keep(self) -> list[int]:
+        return sorted({self.t, *self.u.values(), *(c for e in self.xy.values() for a, c in e.items() if a != "label"),
+                       *self.plant.values(), *self.accel})
+
+
+def _read_header(names: tuple[str, ...], here: str) -> _Header:
+    from ..channels import CHANNELS
+
+    h = _Header()
+    if "t" not in names:  # not a fit data file: nothing of it is quoted
+        raise DataError(f"{here}: missing column t (time, s): the first line must be a header of {_NAMES}")
+    for col, name in enumerate(names):
         match = _COLUMN.match(name)
         if match is None:
-            raise DataError(f"{here}: column {col + 1} is not one of t, u<j>, x<k>, y<k>, x@<s>, y@<s> "
-                            f"(k: model node, s: arc-length fraction)")
-        t_name, u_idx, axis, node, axis_f, frac = match.groups()
+            exported = _EXPORTED.match(name)
+            if exported and exported.group(2) in {f.lower() for f in CHANNELS.get("/" + exported.group(1), ())}:
+                if name.startswith("control.a."):
+                    h.accel.append(col)
+                continue  # another channel of `rodrun export`: not used
+            raise DataError(f"{here}: column {col + 1} ({_shown(name)}) is not one of {_NAMES} "
+                            f"(k: model node, s: arc-length fraction; export's numbering from 0)")
+        t_name, u_idx, axis, node, axis_f, frac, u_export, axis_p, node_p = match.groups()
         if t_name:
-            t_col = col
-        elif u_idx:
-            u_cols[int(u_idx)] = col
+            h.t = col
+        elif u_idx or u_export:
+            j = int(u_idx) if u_idx else int(u_export) + 1
+            if j in h.u:
+                raise DataError(f"{here}: column {name} gives the torque of actuator {j} like column {h.u[j] + 1}")
+            h.u[j] = col
         elif axis:
-            _add_axis(xy, ("node", str(int(node))), str(int(node)), axis, col, name, here)
+            _add_axis(h.xy, ("node", str(int(node))), str(int(node)), axis, col, name, here)
+        elif axis_p:
+            h.plant[(axis_p, int(node_p))] = col
         else:
             try:
                 s = float(frac)
@@ -106,33 +144,70 @@ def _data_from_csv(path: Path) -> MeasuredData:
                 s = float("nan")
             if not 0.0 < s <= 1.0:
                 raise DataError(f"{here}: column {name}: the arc-length fraction must be in (0, 1]")
-            _add_axis(xy, ("fraction", repr(s)), "@" + frac, axis_f, col, name, here)
-    if t_col is None:
-        raise DataError(f"{here}: missing column t (time, s)")
-    if not u_cols:
-        raise DataError(f"{here}: missing torque columns u1..um (N m)")
-    missing_u = [j for j in range(1, max(u_cols) + 1) if j not in u_cols]
+            _add_axis(h.xy, ("fraction", repr(s)), "@" + frac, axis_f, col, name, here)
+    if h.plant:  # rodrun export's plant nodes 0..Np: the points at arc-length fraction k / Np
+        n_p = max(k for _, k in h.plant)
+        for k in range(n_p + 1):
+            for axis in "xy":
+                if (axis, k) not in h.plant:
+                    raise DataError(f"{here}: missing column plant.{axis}.{k} (plant.x.<k>, plant.y.<k> are the "
+                                    f"plant's nodes 0..{n_p}, as rodrun export writes them)")
+        if n_p < 1:
+            raise DataError(f"{here}: plant.x.<k>, plant.y.<k> need nodes 0..Np with Np >= 1")
+        for k in range(n_p + 1):
+            key, label = (("node", "0"), "0") if k == 0 else (("fraction", repr(k / n_p)), f"@{k / n_p!r}")
+            for axis in "xy":
+                _add_axis(h.xy, key, label, axis, h.plant[(axis, k)], f"plant.{axis}.{k}", here)
+    if not h.u:
+        raise DataError(f"{here}: missing torque columns u1..um (N m; or rodrun export's control.u.0..)")
+    missing_u = [j for j in range(1, max(h.u) + 1) if j not in h.u]
     if missing_u:
-        raise DataError(f"{here}: missing column u{missing_u[0]} (torque columns must be u1..um)")
-    if not xy:
-        raise DataError(f"{here}: no marker columns (x<k>,y<k> for model node k, or x@<s>,y@<s>)")
-    markers, cols = [], []
-    for (kind, key), axes in xy.items():
+        raise DataError(f"{here}: missing column u{missing_u[0]} (torque columns must be u1..um, or "
+                        f"control.u.0..control.u.<m-1>)")
+    if not h.xy:
+        raise DataError(f"{here}: no marker columns (x<k>,y<k> for model node k, x@<s>,y@<s>, or plant.x.<k>,"
+                        f"plant.y.<k>)")
+    for (kind, key), axes in h.xy.items():
         label = axes["label"]
         for axis in ("x", "y"):
             if axis not in axes:
                 have = "x" if axis == "y" else "y"
                 raise DataError(f"{here}: missing column {axis}{label} (column {have}{label} needs it)")
-        markers.append(Marker(label, node=int(key)) if kind == "node" else Marker(label, fraction=float(key)))
-        cols.append((axes["x"], axes["y"]))
+    return h
+
+
+def _data_from_csv(path: Path) -> MeasuredData:
+    what = "fit data"
+    header: list[_Header] = []
+
+    def select(names: tuple[str, ...], line: int) -> list[int]:
+        header.append(_read_header(names, f"{what} {str(path)!r} line {line}"))
+        return header[0].keep()
+
+    table = read_csv_table(path, what, DataError, select=select, max_rows=MAX_ROWS)
+    if not header:
+        raise DataError(f"{what} {str(path)!r}: empty (no header line)")
+    h = header[0]
+    pos = {c: i for i, c in enumerate(header[0].keep())}  # file column -> table column
+    markers, cols = [], []
+    for (kind, key), axes in h.xy.items():
+        markers.append(Marker(axes["label"], node=int(key)) if kind == "node" else
+                       Marker(axes["label"], fraction=float(key)))
+        cols.append((pos[axes["x"]], pos[axes["y"]]))
     T = table.data.shape[0]
     if T < 2:
         raise DataError(f"{what} {str(path)!r}: needs at least 2 data rows, got {T}")
     d = table.data
-    u = np.ascontiguousarray(d[:, [u_cols[j] for j in range(1, len(u_cols) + 1)]])
+    u = np.ascontiguousarray(d[:, [pos[h.u[j]] for j in range(1, len(h.u) + 1)]])
     positions = np.stack([d[:, list(c)] for c in cols], axis=1)  # (T, k, 2)
-    return MeasuredData(source=str(path), t=d[:, t_col].copy(), u=u, markers=tuple(markers),
-                        positions=np.ascontiguousarray(positions), measured=np.ones(T, dtype=bool))
+    accel = d[:, [pos[c] for c in h.accel]]
+    closed = ("the data come from a closed-loop run (its control.a columns are not zero)"
+              if accel.size and np.any(accel != 0) else None)
+    notes = ("columns of rodrun export: control.u.<i> is actuator i + 1, plant.x.<k>, plant.y.<k> plant node k "
+             f"(arc-length fraction k / {max(k for _, k in h.plant)})",) if h.plant else ()
+    return MeasuredData(source=str(path), t=d[:, pos[h.t]].copy(), u=u, markers=tuple(markers),
+                        positions=np.ascontiguousarray(positions), measured=np.ones(T, dtype=bool), notes=notes,
+                        closed_loop=closed)
 
 
 def _add_axis(xy: dict, key: tuple[str, str], label: str, axis: str, col: int, name: str, here: str) -> None:
@@ -183,16 +258,41 @@ def _data_from_run(path: Path) -> MeasuredData:
     if run.end is not None and run.end.status != "completed":
         notes.append(f"the run ended {run.end.status}: {run.end.message}")
     return MeasuredData(source=str(path), t=t, u=u, markers=markers, positions=np.ascontiguousarray(positions),
-                        measured=fresh, notes=tuple(notes))
+                        measured=fresh, notes=tuple(notes), closed_loop=_controller_of(info.spec_yaml))
+
+
+def _controller_of(spec_yaml: str) -> str | None:
+    """'the data come from a closed-loop run (...)' for a run whose spec has a feedback controller."""
+    import yaml
+
+    try:
+        controller = yaml.safe_load(spec_yaml).get("controller") if spec_yaml.strip() else None
+    except (yaml.YAMLError, AttributeError):
+        return None
+    kind = controller.get("kind", "task_space") if isinstance(controller, dict) else None
+    if kind in (None, "open_loop"):
+        return None
+    outer = controller.get("outer", {}) if isinstance(controller.get("outer"), dict) else {}
+    return f"the data come from a closed-loop run (controller {kind}, outer loop {outer.get('kind', 'default')})"
 
 
 def check_data(data: MeasuredData, rod: RodParams) -> None:
-    """The data fits the model: one torque column per actuator, markers on the rod."""
+    """The data fits the model: one torque column per actuator, markers on the rod and within its reach
+    (REACH_FACTOR L of the base: even a rod 50 % longer than the model's reaches no farther)."""
     if data.m != rod.m:
         raise DataError(f"fit data {data.source!r}: has {data.m} torque column(s) u1..u{data.m} but the model has "
                         f"{rod.m} actuator(s) (links {list(rod.actuators)})")
     for mk in data.markers:
         mk.position_on(rod)
+    reach = REACH_FACTOR * rod.L
+    dist = np.hypot(data.positions[..., 0] - rod.base[0], data.positions[..., 1] - rod.base[1])  # (T, k)
+    if dist.size and not np.max(dist) <= reach:
+        i, j = np.unravel_index(int(np.argmax(dist)), dist.shape)
+        mk = data.markers[j]
+        raise DataError(f"fit data {data.source!r} row {i + 1}, marker x{mk.label},y{mk.label}: "
+                        f"({data.positions[i, j, 0]:.6g}, {data.positions[i, j, 1]:.6g}) is {dist[i, j]:.4g} m from "
+                        f"the base, out of the rod's reach ({REACH_FACTOR:g} L = {reach:.4g} m): positions are in "
+                        f"metres (millimetres? divide by 1000)")
 
 
 

@@ -191,6 +191,9 @@ def fit_model(
     else:
         message = sol.message
     warnings = []
+    if data.closed_loop:
+        warnings.append(f"{data.closed_loop}: its torques were computed from noisy measurements, so they are not "
+                        "independent of the noise; the fit takes them as known inputs and the stderr may be optimistic")
     names = [p.path for p in params]
     at_bound = (value - np.array([p.lower for p in params])) <= 1e-6 * scale
     for i in np.flatnonzero(at_bound):
