@@ -658,9 +658,10 @@ _quiet_broken_pipe_in_rich()
 
 # ----------------------------------------------------------------- fit
 def _fit_errors() -> None:
-    from .errors import DataError
+    from .errors import DataError, Interrupted
 
     _PREFIX.setdefault(DataError, "data error")
+    _PREFIX.setdefault(Interrupted, "interrupted")
 
 
 _fit_errors()
@@ -683,6 +684,8 @@ def fit(
     set_: SetOpt = None,
     max_evaluations: Annotated[int, typer.Option("--max-evaluations", help="Limit on the optimizer's residual "
                                "evaluations (open-loop simulations besides the Jacobians'); reaching it exits 3.")] = 100,
+    force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out (replacing its fit.json, "
+                     "fitted.yaml, fit.png) and run a fit beyond the step budget.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
 ) -> None:
     """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
@@ -690,8 +693,9 @@ def fit(
     Least squares of simulated vs measured marker positions (scipy trust-region reflective,
     parameters scaled by their spec values; forward-difference sensitivities through the
     model's integrator). Exit code 0 converged, 2 bad input (spec, data, --params, --out;
-    nothing written), 3 the optimizer did not converge (fit.json and fit.png say why; no
-    fitted.yaml), 1 internal or I/O error.
+    nothing written; also a fit beyond the step budget without --force), 3 the optimizer did
+    not converge (fit.json and fit.png say why; no fitted.yaml), 130 interrupted (nothing
+    written), 1 internal or I/O error.
     """
 
     def body() -> int:
@@ -699,7 +703,7 @@ def fit(
 
         progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
         outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [],
-                          max_evaluations=max_evaluations, progress=progress)
+                          max_evaluations=max_evaluations, force=force, progress=progress)
         print(outcome.out_dir)
         if not quiet:
             for line in report_lines(outcome):

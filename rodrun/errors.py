@@ -53,3 +53,9 @@ class DataError(RodrunError, ValueError):
     """Unusable measured data for `rodrun fit` (names the file, row and column)."""
 
     exit_code = 2
+
+
+class Interrupted(RodrunError):
+    """SIGINT/SIGTERM stopped a command at a point where it could stop cleanly (nothing half-written)."""
+
+    exit_code = 130

@@ -497,3 +497,75 @@ def test_markers_in_millimetres_are_refused(tmp_path, clean):
     spec.write_text(SPEC_YAML)
     proc = rodrun("fit", spec, path, "--params", THREE, "--out", tmp_path / "fit", cwd=tmp_path)
     assert proc.returncode == 2 and "out of the rod's reach" in proc.stderr and not (tmp_path / "fit").exists()
+
+
+# ---------------------------------------------------------------- bounded, interruptible (issue 18 items 7, 10)
+def test_absurd_times_are_refused_not_diverged(tmp_path, files):
+    """t = 1e300 needs 1e303 steps per simulation: bad data (exit 2), not a diverging fit (3)."""
+    spec, _ = files
+    bad = tmp_path / "t.csv"
+    bad.write_text("t,u1,u2,x10,y10\n0,0,0,0,0.275\n1e300,0,0,0,0.275\n")
+    proc = rodrun("fit", spec, bad, "--params", THREE, "--out", tmp_path / "fit", "--force", cwd=tmp_path)
+    assert proc.returncode == 2 and "no fit could end" in proc.stderr and "column t" in proc.stderr, proc.stderr
+    assert not (tmp_path / "fit").exists()
+
+
+def test_the_step_budget_refuses_long_fits_unless_forced(tmp_path, clean, files):
+    spec, data = files
+    long = F.MeasuredData("long", np.array([0.0, 1e6]), clean.u[:2], clean.markers, clean.positions[:2],
+                          np.ones(2, dtype=bool))
+    with pytest.raises(Exception, match=r"more than the limit of 2e\+08 .*or --force"):
+        F.budget.check_budget(long, SPEC_ROD, 3, DT, 100)
+    n, total = F.budget.check_budget(clean, SPEC_ROD, 3, DT, 100)
+    assert n == len(T) - 1 and total == n * (100 * 4 + 1 + 12)
+    proc = rodrun("fit", spec, data, "--params", THREE, "--set", "sim.dt=1e-12", "--out", tmp_path / "fit",
+                  cwd=tmp_path)
+    assert proc.returncode == 2 and "integration steps, more than the limit" in proc.stderr, proc.stderr
+    assert not (tmp_path / "fit").exists()
+
+
+def test_data_rows_are_capped(tmp_path, clean, monkeypatch):
+    path = F.write_csv(clean, tmp_path / "d.csv")
+    monkeypatch.setattr(F.data, "MAX_ROWS", 100)
+    with pytest.raises(DataError, match=r"more than 100 data rows \(line 102\), the limit of fit data"):
+        F.load_data(path)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_fit_with_nothing_written(tmp_path, files, sig):
+    import signal
+    import time
+
+    spec, data = files
+    out = tmp_path / "fit"
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "fit", str(spec), str(data), "--params", THREE,
+                             "--set", "sim.dt=1e-5", "--out", str(out)], cwd=tmp_path, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (out / ".fit.claim").exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.5)  # inside the fit's simulations
+        proc.send_signal(getattr(signal, sig))
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert stderr.strip().startswith("interrupted:") and len(stderr.strip().splitlines()) == 1, stderr
+    assert not out.exists()  # the directory the fit made is gone: no "{}" fit.json, no claim
+
+
+def test_force_replaces_a_previous_fit(tmp_path, files):
+    spec, data = files
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "fit.json").write_text("{}")
+    (out / "fitted.yaml").write_text("stale: true\n")
+    (out / "notes.txt").write_text("mine")
+    proc = rodrun("fit", spec, data, "--params", THREE, "--out", out, "--max-evaluations", "1", "--force",
+                  cwd=tmp_path)
+    assert proc.returncode == 3, proc.stderr
+    assert json.loads((out / "fit.json").read_text())["converged"] is False
+    assert not (out / "fitted.yaml").exists() and (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == ["fit.json", "fit.png", "notes.txt"]

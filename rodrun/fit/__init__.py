@@ -67,6 +67,7 @@ from .openloop import (DIVERGENCE_BOUND, FITTABLE, InitialState, ModelState, Par
                        apply_parameters, open_loop_data, parse_parameters, simulate_markers, step_counts)
 from .lsq import FD_STEP, FitResult, fit_model
 from .report import FitOutcome, fitted_spec_data, plot_fit, report_lines, write_outputs
+from . import budget, data
 from .command import INITIAL_CHOICES, initial_from_spec, model_rod, run_fit
 
 __all__ = ["DIVERGENCE_BOUND", "FD_STEP", "FITTABLE", "INITIAL_CHOICES", "FitOutcome", "FitResult", "InitialState",

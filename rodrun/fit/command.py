@@ -6,8 +6,9 @@ import copy
 from pathlib import Path
 from typing import Callable, Sequence
 
-from ..errors import ParameterError, SpecError
+from ..errors import Interrupted, ParameterError, SpecError
 from ..model import RodParams
+from .budget import check_budget
 from .data import check_data, load_data
 from .lsq import fit_model
 from .openloop import InitialState, parse_parameters
@@ -15,6 +16,8 @@ from .report import FitOutcome, write_outputs
 
 #: initial-state choices of ``rodrun fit --initial``
 INITIAL_CHOICES = ("spec", "straight", "from-data")
+#: the file that claims an output directory while a fit runs (removed when it ends)
+CLAIM = ".fit.claim"
 
 
 def model_rod(spec) -> RodParams:
@@ -54,13 +57,19 @@ def run_fit(
     initial: str = "spec",
     overrides: Sequence[str] = (),
     max_evaluations: int = 100,
+    force: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> FitOutcome:
     """`rodrun fit`: read and check everything, fit, write DIR/fit.json, fitted.yaml, fit.png.
 
-    Every input check (spec, data, parameter names, --initial, --out) runs before the fit;
-    fitted.yaml is written only when the fit converged.
+    Every input check (spec, data, parameter names, --initial, --out, the budget of
+    rodrun.fit.budget) runs before the fit; fitted.yaml is written only when the fit converged.
+    ``force``: write into a non-empty --out (replacing its fit files) and run beyond the step
+    budget. SIGINT/SIGTERM stop the fit between simulations (Interrupted, exit 130): nothing is
+    written, the directory claim is withdrawn; a signal while the outputs are written lets them
+    finish (each file is replaced atomically).
     """
+    from .. import signals
     from ..runner import check_out_dir, default_run_dir
     from ..spec import apply_overrides, parse_spec, read_spec_data
 
@@ -74,14 +83,39 @@ def run_fit(
     check_data(data, rod)
     plist = parse_parameters(params, rod, data)
     init = initial_from_spec(spec, initial, rod)
-    out_dir = check_out_dir(Path(out)) if out is not None else default_run_dir("fit", root=Path("runs") / spec.name)
+    check_budget(data, rod, len(plist), spec.sim.dt, max_evaluations, force=force)
+    out_dir = check_out_dir(Path(out), force) if out is not None else default_run_dir("fit", root=Path("runs") / spec.name)
+    made = [p for p in (out_dir, *out_dir.parents) if not p.exists()]  # what to remove if stopped
     out_dir.mkdir(parents=True, exist_ok=out is not None)
+    claim = out_dir / CLAIM
     try:  # claim the directory atomically: a concurrent fit into the same DIR fails here
-        with open(out_dir / "fit.json", "x", encoding="utf-8") as f:
-            f.write("{}\n")
+        with open(claim, "x", encoding="utf-8") as f:
+            f.write("rodrun fit\n")
     except FileExistsError:
         raise SpecError(f"--out {out_dir}: another fit has claimed this directory") from None
-    result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init,
-                       max_nfev=max_evaluations, progress=progress)
-    files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path), spec_name=str(spec_path))
+
+    def withdraw() -> None:
+        claim.unlink(missing_ok=True)
+        for p in made:  # only the directories this fit made, and only if still empty
+            try:
+                p.rmdir()
+            except OSError:
+                break
+
+    signals.on_immediate_exit(withdraw)
+    try:
+        with signals.deferred():
+            stop = lambda: signals.requested() is not None  # noqa: E731
+            try:
+                result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init,
+                                   max_nfev=max_evaluations, progress=progress, stop=stop)
+            except Interrupted:
+                withdraw()
+                raise Interrupted(f"{signals.describe() or 'a signal'} received: the fit stopped, nothing written "
+                                  f"({out_dir} left as it was)") from None
+            files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path),
+                                  spec_name=str(spec_path))
+    finally:
+        claim.unlink(missing_ok=True)
+        signals.forget_cleanup(withdraw)
     return FitOutcome(out_dir=out_dir, result=result, files=files)

@@ -9,7 +9,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import DataError, ParameterError
+from ..errors import DataError, Interrupted, ParameterError
 from ..integrate import get_integrator
 from ..model import RodParams
 from .bias import Discretization, bias_from_shift, bias_warnings, chord_refit, finer_initial, finer_markers, finer_rod
@@ -99,6 +99,7 @@ def fit_model(
     gtol: float = 1e-10,
     progress: Callable[[str], None] | None = None,
     discretization: bool = True,
+    stop: Callable[[], bool] | None = None,
 ) -> FitResult:
     """Fit ``params`` of the model ``rod`` to ``data`` (see the module docstring).
 
@@ -106,7 +107,8 @@ def fit_model(
     defaults are tight because the cost of noise-free data goes to ~0 and Gauss-Newton
     converges fast there. ``progress`` receives one line per Jacobian evaluation.
     ``discretization``: estimate the bias of the N-link model (rodrun.fit.bias) after a
-    converged fit, one to four simulations of a 2N-link model.
+    converged fit, one to six simulations of a 2N-link model. ``stop()`` is asked before every
+    simulation and between chunks of long ones: True raises Interrupted (rodrun.errors).
     """
     from scipy.optimize import least_squares
 
@@ -134,9 +136,11 @@ def fit_model(
     def simulate(x: np.ndarray, base: RodParams = rod, markers=data.markers, init: InitialState = initial):
         model = apply_parameters(base, params, x * scale)
         th0, om0 = init.state(model, data.u[0])
-        return simulate_markers(model, integrator, th0, om0, data.t, data.u, markers, dt, counter)
+        return simulate_markers(model, integrator, th0, om0, data.t, data.u, markers, dt, counter, stop=stop)
 
     def evaluate(x: np.ndarray, **finer) -> tuple[np.ndarray, np.ndarray, float | None]:
+        if stop is not None and stop():
+            raise Interrupted("the fit was stopped")
         try:
             pos, div = simulate(x, **finer)
         except ParameterError:  # e.g. a trial L or base that makes the rod invalid: treat as far off

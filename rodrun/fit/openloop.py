@@ -8,13 +8,16 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import Interrupted, ParameterError
 from ..integrate import get_integrator, integrate_fixed
 from ..model import RodParams
 from .data import Marker, MeasuredData
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
 DIVERGENCE_BOUND = 1e5
+#: steps of one compiled call at most: a longer data interval is integrated in chunks of this many,
+#: so a stop request (SIGINT/SIGTERM) is seen within ~0.1 s
+CHUNK_STEPS = 20_000
 
 
 # =================================================================== parameters
@@ -175,12 +178,13 @@ def step_counts(t: np.ndarray, dt: float) -> np.ndarray:
 
 def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_dot0: np.ndarray, t: np.ndarray,
                      u: np.ndarray, markers: Sequence[Marker], dt: float,
-                     counter: SimCounter | None = None) -> tuple[np.ndarray, float | None]:
+                     counter: SimCounter | None = None, stop=None) -> tuple[np.ndarray, float | None]:
     """Open-loop marker trajectories (T, k, 2) m at the data times t (T,) s, torques u (T, m) ZOH.
 
     Returns (positions, t_diverged): t_diverged is None, or the data time at which the state
     was found outside |theta_dot| <= DIVERGENCE_BOUND (checked every 16 samples and at the end)
-    or a solve failed; from the last good sample on the markers are held.
+    or a solve failed; from the last good sample on the markers are held. ``stop()`` is asked
+    every 16 samples and between chunks of CHUNK_STEPS steps: True raises Interrupted.
     """
     rod = model.rod
     u_applied = np.ascontiguousarray(u * model.gain[None, :] + model.offset[None, :])
@@ -201,13 +205,25 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
             for i in range(T - 1):
                 if n_sub[i] == 1:  # one step: begin/advance is the cheaper call (the same arithmetic)
                     th, om = integrator.begin(rod, th, om, spans[i]).advance(u_applied[i])
-                else:  # several steps in one compiled loop
+                elif n_sub[i] <= CHUNK_STEPS:  # several steps in one compiled loop
                     _, ths, oms = integrate_fixed(integrator, rod, th, om, spans[i], spans[i], u=u_applied[i],
                                                   substeps=int(n_sub[i]))
                     th, om = ths[-1], oms[-1]
+                else:  # a long interval: chunks of steps h = span / n, asking stop() in between
+                    h, left = spans[i] / n_sub[i], int(n_sub[i])
+                    while left:
+                        k = min(left, CHUNK_STEPS)
+                        _, ths, oms = integrate_fixed(integrator, rod, th, om, h, k * h, u=u_applied[i])
+                        th, om, left = ths[-1], oms[-1], left - k
+                        if stop is not None and stop():
+                            raise Interrupted("the fit was stopped")
+                        if not np.abs(om).max() <= DIVERGENCE_BOUND:
+                            break
                 thetas[i + 1] = th
                 # the bound every 16 samples and at the end (overflow raises in between anyway)
-                if (i % 16 == 15 or i == T - 2) and not np.abs(om).max() <= DIVERGENCE_BOUND:
+                if i % 16 == 15 and stop is not None and stop():
+                    raise Interrupted("the fit was stopped")
+                if (i % 16 == 15 or i == T - 2 or n_sub[i] > CHUNK_STEPS) and not np.abs(om).max() <= DIVERGENCE_BOUND:
                     diverged = float(t[i])
                     held = 16 * (i // 16)  # the last sample checked inside the bound
                     break

@@ -80,10 +80,13 @@ def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: 
                 "  (no spec field: apply it to the torques, u = gain u_cmd + offset)"
                 if p.path.startswith("actuators.") else ""))
         text = "\n".join(header) + "\n" + yaml.safe_dump(fitted, sort_keys=False, default_flow_style=None, width=100)
-        (out_dir / "fitted.yaml").write_text(text, encoding="utf-8")
+        write_atomically(out_dir / "fitted.yaml", lambda tmp: tmp.write_text(text, encoding="utf-8"))
         files.append(out_dir / "fitted.yaml")
         report["fitted_spec"] = str(out_dir / "fitted.yaml")
-    (out_dir / "fit.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    elif (out_dir / "fitted.yaml").is_file():  # a previous fit's (--force): not this fit's result
+        (out_dir / "fitted.yaml").unlink()
+    body = json.dumps(report, indent=2) + "\n"
+    write_atomically(out_dir / "fit.json", lambda tmp: tmp.write_text(body, encoding="utf-8"))
     files.insert(0, out_dir / "fit.json")
     files.append(plot_fit(out_dir / "fit.png", result, data))
     return files
