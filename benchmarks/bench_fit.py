@@ -11,6 +11,11 @@ begin/advance loop (the public plant path), so the fit's cost reads as "simulati
 of one".
 
     python benchmarks/bench_fit.py [--repeats 3] [--N 20] [--duration 2.0] [--rate 1000]
+    python benchmarks/bench_fit.py --bias [--plant-N 60]   # the discretization bias (rodrun.fit.bias)
+
+``--bias``: data from a finer plant (N = --plant-N) fitted with models of N = 20, 40, 80: the
+offsets from the plant's values, the stderr, the bias estimate (against the continuum) and the
+offset it predicts for that plant, bias (1 - N / N_plant).
 
 Target: the fit under 30 s on this machine.
 """
@@ -47,7 +52,11 @@ def main() -> None:
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--method", default="ros2")
     ap.add_argument("--rate", type=float, default=1000.0, help="data sample rate, Hz (10000: a run log's ticks)")
+    ap.add_argument("--bias", action="store_true", help="measure the discretization bias instead")
+    ap.add_argument("--plant-N", type=int, default=60)
     args = ap.parse_args()
+    if args.bias:
+        return bias_study(args)
     import os
 
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} (2-core machine shared by others)")
@@ -125,6 +134,29 @@ def main() -> None:
     for p, v, s in zip(res.params, res.value, res.stderr):
         true_v = {"model.EI": 0.12, "model.BI": 0.004, "model.rhoA": 0.9}[p.path]
         print(f"  {p.path:<11} {v:.6g} +- {s:.2g}  (true {true_v:g}, error {(v - true_v) / s:+.2f} stderr)")
+
+
+def bias_study(args) -> None:
+    n_p = args.plant_N
+    truth = np.array([0.12, 0.004, 0.9])
+    plant = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=n_p, actuators=(n_p, n_p // 2))
+    t = np.round(np.arange(0.0, args.duration + 1e-12, 1.0 / args.rate), 12)
+    chirp = Chirp(f0=1.0, f1=30.0, duration=args.duration, amplitude=[0.03, 0.0])
+    data = F.open_loop_data(plant, chirp, t, [F.Marker("@1.0", fraction=1.0)], method=args.method, dt=args.dt,
+                            noise=1e-4, rng=np.random.default_rng(1))
+    print(f"data: plant N = {n_p}, {args.duration:g} s chirp at {args.rate:g} Hz, tip, 0.1 mm noise; "
+          f"values in % of the plant's (EI, BI, rhoA)")
+    for N in (20, 40, 80):
+        spec = RodParams(EI=0.14, BI=0.003, rhoA=0.8, N=N, actuators=(N, N // 2))
+        w0 = time.perf_counter()
+        res = F.fit_model(spec, data, F.parse_parameters("model.EI,model.BI,model.rhoA", spec, data),
+                          method=args.method, dt=args.dt)
+        wall = time.perf_counter() - w0
+        d = res.discretization
+        pct = lambda v: " ".join(f"{x:+6.2f}" for x in 100 * v / truth)  # noqa: E731
+        print(f"  N = {N:3d}: offset {pct(res.value - truth)}  stderr {pct(res.stderr)}  bias {pct(d.bias)}  "
+              f"predicted offset {pct(d.bias * (1 - N / n_p))}  ({res.counter.simulations} simulations, "
+              f"{d.simulations} at N = {d.finer_N}; {wall:.3g} s)")
 
 
 if __name__ == "__main__":
