@@ -33,7 +33,8 @@ from typing import Annotated, Callable, Optional, Sequence
 import typer
 
 from . import __version__
-from .errors import DataError, LogError, ParameterError, RodrunError, SpecError, ViewerError, ViewerUsageError
+from .errors import (DataError, Interrupted, LogError, ParameterError, RodrunError, SpecError, ViewerError,
+                     ViewerUsageError)
 
 app = typer.Typer(
     name="rodrun",
@@ -49,7 +50,7 @@ app = typer.Typer(
 )
 
 _PREFIX: dict[type, str] = {SpecError: "spec error", ParameterError: "parameter error", LogError: "log error",
-                            ViewerError: "viewer error", DataError: "data error"}
+                            ViewerError: "viewer error", DataError: "data error", Interrupted: "interrupted"}
 
 
 def _prefix(err: RodrunError) -> str:
@@ -696,6 +697,8 @@ def fit(
     set_: SetOpt = None,
     max_evaluations: Annotated[int, typer.Option("--max-evaluations", help="Limit on the optimizer's residual "
                                "evaluations (open-loop simulations besides the Jacobians'); reaching it exits 3.")] = 100,
+    force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out (replacing its fit.json, "
+                     "fitted.yaml, fit.png) and run a fit beyond the step budget.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
 ) -> None:
     """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
@@ -703,8 +706,9 @@ def fit(
     Least squares of simulated vs measured marker positions (scipy trust-region reflective,
     parameters scaled by their spec values; forward-difference sensitivities through the
     model's integrator). Exit code 0 converged, 2 bad input (spec, data, --params, --out;
-    nothing written), 3 the optimizer did not converge (fit.json and fit.png say why; no
-    fitted.yaml), 1 internal or I/O error.
+    nothing written; also a fit beyond the step budget without --force), 3 the optimizer did
+    not converge (fit.json and fit.png say why; no fitted.yaml), 130 interrupted (nothing
+    written), 1 internal or I/O error.
     """
 
     def body() -> int:
@@ -712,7 +716,7 @@ def fit(
 
         progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
         outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [],
-                          max_evaluations=max_evaluations, progress=progress)
+                          max_evaluations=max_evaluations, force=force, progress=progress)
         print(outcome.out_dir)
         if not quiet:
             for line in report_lines(outcome):
