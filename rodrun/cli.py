@@ -33,7 +33,8 @@ from typing import Annotated, Callable, Optional, Sequence
 import typer
 
 from . import __version__
-from .errors import DataError, LogError, ParameterError, RodrunError, SpecError, ViewerError, ViewerUsageError
+from .errors import (DataError, Interrupted, LogError, ParameterError, RodrunError, SpecError, ViewerError,
+                     ViewerUsageError)
 
 app = typer.Typer(
     name="rodrun",
@@ -49,7 +50,7 @@ app = typer.Typer(
 )
 
 _PREFIX: dict[type, str] = {SpecError: "spec error", ParameterError: "parameter error", LogError: "log error",
-                            ViewerError: "viewer error", DataError: "data error"}
+                            ViewerError: "viewer error", DataError: "data error", Interrupted: "interrupted"}
 
 
 def _prefix(err: RodrunError) -> str:
@@ -548,21 +549,25 @@ def plot(
 
 # ------------------------------------------------- sweeps and the runs they leave
 def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, scheduler: str | None,
-           resume: Path | None, logs: bool, quiet: bool) -> int:
+           resume: Path | None, logs: bool, quiet: bool, perturb: list[str]) -> int:
     from .sweep import SweepError, SweepProgress, load_sweep, resume_sweep, run_sweep
 
     if resume is not None and out is not None:
         raise SweepError("--out and --resume: --resume DIR continues the sweep in DIR; give one of them")
     if resume is None and sweep_file is None:
         raise SweepError("give a SWEEP file, or --resume DIR")
+    if resume is not None and perturb:
+        raise SweepError("--perturb and --resume: a resumed sweep keeps its own perturbations")
     bar = SweepProgress() if not quiet and sys.stderr.isatty() else None
     kwargs = dict(workers=workers, scheduler=scheduler or None, logs=logs,
-                  on_start=bar.start if bar else None, on_result=bar.result if bar else None)
+                  on_start=bar.start if bar else None, on_result=bar.result if bar else None,
+                  say=None if quiet else lambda line: print(f"sweep: {line}", file=sys.stderr))
     try:
         if resume is not None:
             outcome = resume_sweep(resume, sweep_file, **kwargs)
         else:
-            outcome = run_sweep(load_sweep(sweep_file), out, **kwargs)
+            outcome = run_sweep(load_sweep(sweep_file, perturb={"fields": perturb} if perturb else None), out,
+                                **kwargs)
     finally:
         if bar is not None:
             bar.stop()
@@ -570,13 +575,15 @@ def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, sched
     if not quiet:
         for line in outcome.report():
             print(f"  {line}")
+    if outcome.note():
+        print(outcome.note(), file=sys.stderr)
     return outcome.exit_code
 
 
 @app.command()
 def sweep(
     sweep_file: Annotated[Optional[Path], typer.Argument(metavar="SWEEP", help="Sweep file (YAML): base spec, "
-                          "set, grid, zip, random, repeats. Leave out with --resume.")] = None,
+                          "set, grid, zip, random, repeats, perturb. Leave out with --resume.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Sweep directory to create (new or empty; "
                    "default runs/sweeps/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Local worker processes "
@@ -588,18 +595,23 @@ def sweep(
                       "completed and diverged points are kept, the others run.")] = None,
     no_logs: Annotated[bool, typer.Option("--no-logs", help="Keep only spec.resolved.yaml and metrics.json per "
                        "point (no run.mcap), for very large studies.")] = False,
+    perturb: Annotated[Optional[list[str]], typer.Option("--perturb", metavar="FIELD", help="Run every point again "
+                       "with FIELD (a float spec field, e.g. observer.initial.tip_angle) 1 ulp down and 1 ulp up, "
+                       "and mark the cells whose outcome or shape branch changes (repeatable; replaces the "
+                       "sweep file's perturb).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the sweep directory.")] = False,
 ) -> None:
     """Run every point of a sweep (grid x zip x random samples x repeats), each a normal run.
 
-    Every point is validated before anything runs. Writes DIR/summary.csv and
-    DIR/summary.parquet (swept values, status, message, every metric) and one run
-    directory per point. Exit code 0 every point ran (completed or diverged), 1 some
-    point raised (status error) or internal error, 2 bad sweep or point (nothing run),
-    130 interrupted (the summary holds the points that finished; --resume DIR runs the rest).
+    Every point is validated before anything runs, and the disk the logs take is estimated.
+    Writes DIR/summary.csv and DIR/summary.parquet (swept values, status, message, every
+    metric) and one run directory per point. Exit code 0 every point ran (completed or
+    diverged), 1 some point raised (status error), the cluster was lost, or internal error,
+    2 bad sweep or point (nothing run), 130 interrupted (the summary holds the points that
+    finished; --resume DIR runs the rest).
     """
 
-    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet))
+    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet, perturb or []))
 
 
 @app.command("runs")
@@ -649,7 +661,15 @@ def export(
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output file or directory "
                    "(default: run.csv / run.parquet beside the run.mcap).")] = None,
 ) -> None:
-    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ..."""
+    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ...
+
+    Columns are CHANNEL.FIELD.K, K the 0-based index into the logged array:
+    plant.theta.K is link K+1, plant.x.K / plant.y.K node K (0 = the base),
+    control.u.K the input of actuator K+1 (entry K+1 of model.actuators;
+    a fit CSV's u1..um count from 1, and `rodrun fit` reads control.u.K too:
+    an exported run is a fit input as it is). A target that is not a regular
+    file (/dev/null, a FIFO) or is a run's own file is refused (exit 2).
+    """
 
     def body() -> None:
         from .runs import export_run
@@ -677,6 +697,8 @@ def fit(
     set_: SetOpt = None,
     max_evaluations: Annotated[int, typer.Option("--max-evaluations", help="Limit on the optimizer's residual "
                                "evaluations (open-loop simulations besides the Jacobians'); reaching it exits 3.")] = 100,
+    force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out (replacing its fit.json, "
+                     "fitted.yaml, fit.png) and run a fit beyond the step budget.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
 ) -> None:
     """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
@@ -684,8 +706,9 @@ def fit(
     Least squares of simulated vs measured marker positions (scipy trust-region reflective,
     parameters scaled by their spec values; forward-difference sensitivities through the
     model's integrator). Exit code 0 converged, 2 bad input (spec, data, --params, --out;
-    nothing written), 3 the optimizer did not converge (fit.json and fit.png say why; no
-    fitted.yaml), 1 internal or I/O error.
+    nothing written; also a fit beyond the step budget without --force), 3 the optimizer did
+    not converge (fit.json and fit.png say why; no fitted.yaml), 130 interrupted (nothing
+    written), 1 internal or I/O error.
     """
 
     def body() -> int:
@@ -693,7 +716,7 @@ def fit(
 
         progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
         outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [],
-                          max_evaluations=max_evaluations, progress=progress)
+                          max_evaluations=max_evaluations, force=force, progress=progress)
         print(outcome.out_dir)
         if not quiet:
             for line in report_lines(outcome):

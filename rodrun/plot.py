@@ -39,7 +39,7 @@ from matplotlib.figure import Figure
 
 from .errors import RodrunError
 from .metrics import experiment_of, reference_period
-from .safeio import write_atomically
+from .safeio import check_output_target, write_atomically
 
 DPI = 150
 WIDTH = 7.0  # in
@@ -54,27 +54,13 @@ SHAPES_MARGIN = 0.75  # in per shapes panel: its y-axis label and ticks
 SHAPES_BAR = 1.0  # in: the colour bar of the shapes figure and its label
 MIN_SHAPES_WIDTH = 3.0  # in
 
-__all__ = ["FORMATS", "PlotError", "PlotWriteError", "plot_runs", "save_figure", "reference_period", "run_labels", "split_labels"]
+__all__ = ["FORMATS", "PlotError", "plot_runs", "reference_period", "run_labels", "split_labels"]
 
 
 class PlotError(RodrunError, ValueError):
     """Bad plot request (no runs, label count mismatch, unknown format)."""
 
     exit_code = 2
-
-
-class PlotWriteError(RodrunError):
-    """A figure could not be written (disk full, ``ulimit -f``, permissions): names the file; exit 1."""
-
-    exit_code = 1
-
-
-def save_figure(fig: Figure, path: Path, **savefig) -> Path:
-    """Write ``fig`` to ``path`` atomically (rodrun.safeio.write_atomically); any write error names ``path``."""
-    try:
-        return write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None, **savefig))
-    except OSError as exc:
-        raise PlotWriteError(f"cannot write figure {path}: {exc.strerror or exc}") from None
 
 
 def split_labels(labels: Sequence[str] | None) -> list[str] | None:
@@ -249,7 +235,7 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
         bar = fig.colorbar(ScalarMappable(norm=last_norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
         bar.set_label("time of the plant shape (s)", fontsize=8)
         bar.ax.tick_params(labelsize=7)
-    save_figure(fig, path)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
     return path
 
 
@@ -326,7 +312,7 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
                     loc="upper right")
     ax_e.legend(*_only(ax_e, lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
     _run_legend(fig, ax_x, labels, extra=("reference",))
-    save_figure(fig, path)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
     return path
 
 
@@ -380,7 +366,7 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
     _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
     _run_legend(fig, axes[0], labels)
-    save_figure(fig, path)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
     return path
 
 
@@ -410,6 +396,8 @@ def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | 
     if blocker is not None and not blocker.is_dir():
         raise PlotError(f"plot: output directory {out} cannot be created: {blocker} is a file")
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("shapes", "tracking", "torques"):  # all three refused before any is drawn
+        check_output_target(out / f"{name}.{fmt}", "plot -o")
     return [
         plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
         plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),

@@ -214,7 +214,7 @@ def test_update_is_atomic_and_a_write_error_names_the_file(short_run, tmp_path):
                           preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
     assert proc.returncode == 1, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"cannot write baseline {base}" in lines[0] and "File too large" in lines[0], lines
+    assert len(lines) == 1 and f"cannot write {base}" in lines[0] and "File too large" in lines[0], lines
     assert base.read_text() == text  # untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["base.json"]  # no temporary left behind
 

@@ -569,7 +569,10 @@ def test_help_is_consistent_and_flags_take_no_metavar(tmp_path):
 
 
 def test_shell_completion_is_offered_and_works(tmp_path):
-    shown = rodrun("--show-completion", "bash", cwd=tmp_path)
+    # typer detects the shell from the parent process (shellingham): ask from bash, as a user does, so the
+    # test does not depend on what launched pytest (a detached runner has no shell among its ancestors)
+    shown = subprocess.run(["bash", "-c", f'"{sys.executable}" -m rodrun --show-completion'], cwd=tmp_path,
+                           capture_output=True, text=True, env=ENV, timeout=120)
     assert shown.returncode == 0 and "complete" in shown.stdout, shown.stderr
     exe = shutil.which("rodrun")
     if exe is None:
@@ -580,3 +583,309 @@ def test_shell_completion_is_offered_and_works(tmp_path):
     # and a normal command is unaffected
     version = rodrun("--version", cwd=tmp_path)
     assert version.returncode == 0 and version.stdout.startswith("rodrun ")
+
+
+# ============================================================ issue 18: user-named outputs (item 1)
+def run_dir_of(tmp_path: Path) -> Path:
+    """A finished run directory (synthetic log, spec and metrics) whose files the tests must keep."""
+    run = tmp_path / "RUN"
+    run.mkdir()
+    synthetic_mcap(run)
+    (run / "spec.resolved.yaml").write_text("name: synthetic\n")
+    (run / "metrics.json").write_text('{"tip_error_rms": 0.001}\n')
+    return run
+
+
+def kinds_and_bytes(paths) -> dict:
+    out = {}
+    for p in paths:
+        st = os.stat(p)
+        out[str(p)] = (st.st_mode, st.st_rdev, Path(p).read_bytes() if Path(p).is_file() else None)
+    return out
+
+
+def refused_targets(tmp_path: Path, run: Path) -> list[Path]:
+    fifo = tmp_path / "out.fifo"
+    os.mkfifo(fifo)
+    link = tmp_path / "link.csv"
+    link.symlink_to(run / "run.mcap")  # through a symlink: still the run's own log
+    (tmp_path / "adir").mkdir()
+    targets = [Path("/dev/null"), fifo, run / "run.mcap", run / "metrics.json", run / "spec.resolved.yaml",
+               link, tmp_path / "adir" / ".." / "RUN" / "metrics.json"]
+    if Path("/dev/full").exists():
+        targets.append(Path("/dev/full"))
+    return targets
+
+
+def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_path):
+    """The one writer of user outputs: every caller gets the rule; nothing is created or replaced."""
+    from rodrun.errors import OutputError, OutputWriteError
+    from rodrun.safeio import write_atomically
+
+    run = run_dir_of(tmp_path)
+    targets = refused_targets(tmp_path, run) + [tmp_path / "adir", tmp_path / "nodir" / "x.csv"]
+    before = kinds_and_bytes([t for t in targets if t.exists()])
+    listing = sorted(p.name for p in tmp_path.rglob("*"))
+    for target in targets:
+        with pytest.raises(OutputError, match=re.escape(str(target))) as err:
+            write_atomically(target, lambda tmp: tmp.write_text("x,y\n1,2\n"), "-o")
+        assert "\n" not in str(err.value) and err.value.exit_code == 2
+    assert kinds_and_bytes([t for t in targets if t.exists()]) == before
+    assert sorted(p.name for p in tmp_path.rglob("*")) == listing  # no temporary file left anywhere
+
+    # a regular file: replaced atomically (its permissions kept); a new one is written
+    existing = tmp_path / "old.csv"
+    existing.write_text("old\n")
+    existing.chmod(0o640)
+    write_atomically(existing, lambda tmp: tmp.write_text("new\n"))
+    assert existing.read_text() == "new\n" and stat_mode(existing) == 0o640
+    write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
+    assert (tmp_path / "new.csv").read_text() == "1\n"
+
+    # a write that fails names the file (exit 1) and leaves the old content, no temporary file
+    def fails(tmp: Path) -> None:
+        tmp.write_text("half")
+        raise OSError(27, "File too large")
+
+    with pytest.raises(OutputWriteError, match=f"cannot write {re.escape(str(existing))}: File too large"):
+        write_atomically(existing, fails)
+    assert existing.read_text() == "new\n"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def stat_mode(path: Path) -> int:
+    import stat as _stat
+
+    return _stat.S_IMODE(path.stat().st_mode)
+
+
+def test_export_refuses_targets_that_are_not_regular_files_or_are_the_runs_own(tmp_path):
+    """Issue 18 item 1: `export -o /dev/null` made the device node a 77 MB regular file; `-o RUN/run.mcap`
+    replaced the run's log with CSV. Each is exit 2 with one line naming the target; nothing changes."""
+    run = run_dir_of(tmp_path)
+    targets = refused_targets(tmp_path, run)
+    before = kinds_and_bytes(targets)
+    for target in targets:
+        res = invoke("export", run, "-o", target)
+        assert res.exit_code == 2, (target, res.stderr)
+        one_line(res.stderr, "error:", str(target))
+    assert kinds_and_bytes(targets) == before
+    res = invoke("export", run, "-o", tmp_path / "adir")  # a directory: run.csv inside it, as documented
+    assert res.exit_code == 0, res.stderr
+    header = (tmp_path / "adir" / "run.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and "control.u.0" in header and "control.u.1" in header
+    # the documented numbering (README, export --help): K is the 0-based index of the logged array
+    import numpy as np
+
+    table = np.loadtxt(tmp_path / "adir" / "run.csv", delimiter=",", skiprows=1)
+    logged = read_run(run / "run.mcap").channels
+    for column, (channel, field, k) in (("control.u.1", ("/control", "u", 1)), ("plant.x.0", ("/plant", "x", 0)),
+                                        ("plant.theta.2", ("/plant", "theta", 2))):
+        np.testing.assert_array_equal(table[:, header.index(column)], np.asarray(logged[channel][field])[:, k])
+    help_text = " ".join(invoke("export", "--help").stdout.split())
+    assert "control.u.K the input of actuator K+1" in help_text and "control.u.K" in (ROOT / "README.md").read_text()
+    proc = rodrun("export", run, "-o", "/dev/null", cwd=tmp_path, timeout=120)  # and as a real process
+    assert proc.returncode == 2
+    one_line(proc.stderr, "/dev/null", "character device")
+    assert Path("/dev/null").is_char_device()
+
+
+def test_replay_save_and_plot_refuse_the_same_targets(tmp_path):
+    run = run_dir_of(tmp_path)
+    targets = refused_targets(tmp_path, run)
+    before = kinds_and_bytes(targets)
+    for target in targets:
+        res = invoke("replay", run / "run.mcap", "--save", target)
+        assert res.exit_code == 2, (target, res.stderr)
+        one_line(res.stderr, str(target))
+    assert kinds_and_bytes(targets) == before
+    out = tmp_path / "figs"
+    out.mkdir()
+    os.mkfifo(out / "torques.png")  # the last of the three: refused before the first is drawn
+    res = invoke("plot", run, "-o", out)
+    assert res.exit_code == 2, res.stderr
+    one_line(res.stderr, str(out / "torques.png"), "FIFO")
+    assert sorted(p.name for p in out.iterdir()) == ["torques.png"]
+
+
+# ============================================================ issue 18: spec errors never echo a file (item 2)
+SHADOW = "".join(f"user{i}:$6$salt{i}$hunter2hash{i}:20228:0:99999:7:::\n" for i in range(21))
+KUBECONFIG = """apiVersion: v1
+clusters:
+- cluster: {server: "https://10.0.0.1"}
+  name: prod
+current-context: prod
+kind: Config
+users:
+- name: admin
+  user: {token: AKIAIOSFODNN7EXAMPLEhunter2}
+"""
+
+
+def test_a_file_that_is_not_a_spec_is_named_never_quoted(tmp_path):
+    """`rodrun sim /etc/shadow` printed 21 lines of it; a kubeconfig its token. Now: one line naming the file."""
+    files = {"shadow": SHADOW, "kubeconfig.yaml": KUBECONFIG, "ci.yaml": "on: push\njobs: {build: {token: hunter2}}\n"}
+    paths = []
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+        paths.append(tmp_path / name)
+    if os.access("/etc/shadow", os.R_OK):
+        paths.append(Path("/etc/shadow"))
+    sweep = tmp_path / "sweep.yaml"
+    for path in paths:
+        sweep.write_text(f"base: {path}\ngrid: {{model.N: [4]}}\n")
+        for args in (["validate", path], ["sim", path], ["sim", path, "--set", "model.N=4"],
+                     ["sweep", sweep, "--out", tmp_path / "never"]):
+            res = invoke(*args)
+            assert res.exit_code == 2, (args, res.stderr)
+            line = one_line(res.stderr, "spec error:", str(path), "not a rodrun spec", "not shown")
+            for leak in ("hunter2", "AKIA", "user0", "root:", "apiVersion", "$6$"):
+                assert leak not in line, line
+    assert not (tmp_path / "never").exists() and not (tmp_path / "runs").exists()
+
+
+def test_a_spec_with_a_typo_is_still_a_spec_and_quotes_a_short_preview(tmp_path):
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("modle: {N: 10}\n")  # a misspelt section: a spec, told which field is wrong
+    res = invoke("validate", typo)
+    assert res.exit_code == 2
+    one_line(res.stderr, "modle: unknown field", "expected one of: name, seed, model")
+    secret = "AKIAIOSFODNN7EXAMPLE" + "x" * 200
+    token = tmp_path / "token.yaml"
+    token.write_text(f'model: {{N: 10}}\ntoken: {secret}\ncontroller: {{beta: "\\u0007{secret}"}}\n')
+    res = invoke("validate", token)
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 2 and all(len(ln) < 250 for ln in lines), lines
+    assert any("token: unknown field" in ln for ln in lines) and any("controller.beta" in ln for ln in lines)
+    from rodrun.yamlio import PREVIEW_CHARS
+
+    for ln in lines:
+        assert secret[:PREVIEW_CHARS] not in ln and "\x07" not in ln  # short and printable
+        assert "AKIA" in ln  # but a preview of what the user wrote in a spec is still shown
+
+
+# ============================================================ issue 18: the one safe reader (item 6)
+def test_json_and_journal_readers_are_bounded_and_never_hang(tmp_path, fifo):
+    """metrics.json, baselines, sweep.json (read_user_json) and results.jsonl (iter_user_lines): a FIFO
+    or /dev/zero (directly or through a symlink) is refused at once by its kind, a big file by its size,
+    deep nesting and bad bytes with one line naming the file."""
+    from rodrun.safeio import iter_user_lines, read_user_json
+
+    zero_link = tmp_path / "results.jsonl"
+    zero_link.symlink_to("/dev/zero")
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    binary = tmp_path / "bin.json"
+    binary.write_bytes(b'{"a": "\xff"}')
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"token": "hunter2"')
+    started = time.monotonic()
+    for path, needle in ((fifo, "a FIFO"), (zero_link, "a character device"), (deep, "nested too deeply"),
+                         (binary, "not UTF-8"), (bad, "not valid JSON"), (tmp_path / "none.json", "not found")):
+        with pytest.raises(SpecError, match=needle) as err:
+            read_user_json(path, "metrics", SpecError)
+        assert str(path) in str(err.value) and "hunter2" not in str(err.value) and "\n" not in str(err.value)
+        if needle in ("a FIFO", "a character device"):
+            with pytest.raises(SpecError, match=needle):
+                list(iter_user_lines(path, "journal", SpecError, max_bytes=1 << 20))
+    assert time.monotonic() - started < 10  # (a blocking open of the FIFO or reading /dev/zero never ends)
+    journal = tmp_path / "journal.jsonl"
+    journal.write_text('{"point": 0}\n{"point": 1}\n{"poi')  # a torn last line is the caller's to judge
+    assert list(iter_user_lines(journal, "journal", SpecError, max_bytes=100)) == [
+        (1, '{"point": 0}\n'), (2, '{"point": 1}\n'), (3, '{"poi')]
+    with pytest.raises(SpecError, match="larger than the 20 bytes limit"):
+        list(iter_user_lines(journal, "journal", SpecError, max_bytes=20))
+    with pytest.raises(SpecError, match="line 1 is longer than the 5 bytes limit"):
+        list(iter_user_lines(journal, "journal", SpecError, max_bytes=100, max_line=5))
+    ok = tmp_path / "ok.json"
+    ok.write_text('{"a": [1, 2.5]}')
+    assert read_user_json(ok, "metrics", SpecError) == {"a": [1, 2.5]}
+
+
+# ============================================================ issue 18: messages (items 10, 12)
+@pytest.mark.parametrize("override", ["sim.duration=1e308", "sim.dt=1e-300", "controller.rate_hz=1e-300"])
+def test_absurd_step_counts_are_bad_input_not_internal_errors(tmp_path, override):
+    """`--set sim.duration=1e308` exited 1 'internal error: OverflowError' (duration / dt = inf)."""
+    field = "controller.rate_hz" if override.startswith("controller") else "sim.duration"
+    for args in (["validate", CIRCLE, "--set", override], ["sim", CIRCLE, "--set", override, "--out", tmp_path / "run"]):
+        res = invoke(*args)
+        assert res.exit_code == 2, res.stderr
+        one_line(res.stderr, "spec error:", field)
+    assert not (tmp_path / "run").exists()
+
+
+def test_readme_list_element_overrides_name_the_run(tmp_path):
+    """The README's `--set 'observer.sensed_nodes[0]=mid'` made `sim` exit 2 blaming `name` (brackets in
+    the automatic run name)."""
+    from rodrun.runner import run_name
+    from rodrun.spec import parse_spec
+
+    assert "observer.sensed_nodes[0]=mid" in (ROOT / "README.md").read_text()
+    names = {o: run_name("circle", [o]) for o in ("observer.sensed_nodes[0]=mid", "model.actuators[1]=0.25",
+                                                   "model.actuators.1=0.25", "disturbances.0.node=3")}
+    assert names == {"observer.sensed_nodes[0]=mid": "circle_sensed_nodes0-mid",
+                     "model.actuators[1]=0.25": "circle_actuators1-0.25",
+                     "model.actuators.1=0.25": "circle_actuators1-0.25", "disturbances.0.node=3": "circle_node3"}
+    for name in names.values():
+        parse_spec({"name": name})
+    proc = rodrun("sim", CIRCLE, *SHORT, "-q", "--set", "observer.sensed_nodes[0]=mid", cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "runs" / "circle_duration0.01_sensed_nodes0-mid").is_dir(), list((tmp_path / "runs").iterdir())
+
+
+# ============================================================ issue 18: the silent first run (item 17)
+def test_compile_notice_speaks_once_when_numba_compiles_a_rodrun_function():
+    """The first run sat at t = 0 for 30-50 s, silent. numba's compile event (a cache miss only) makes
+    rodrun say why, once; a function already compiled (or loaded from the cache) says nothing."""
+    numba = pytest.importorskip("numba")
+    from rodrun import kernels
+    from rodrun.runner import CompileNotice
+
+    if not kernels.ENABLED:
+        pytest.skip("RODRUN_NO_JIT")
+
+    def probe(x):
+        return x + 1.0
+
+    def foreign(x):
+        return x * 2.0
+
+    probe.__module__ = "rodrun._compile_probe"  # as numba sees one of rodrun's kernels
+    jprobe, jforeign = numba.njit(probe), numba.njit(foreign)
+    said: list[str] = []
+    with CompileNotice(said.append):
+        assert jforeign(1.0) == 2.0  # another package's function: not rodrun's to announce
+        assert said == []
+        assert jprobe(1.0) == 2.0 and jprobe(2.0) == 3.0 and jprobe(3) == 4.0  # (a second signature too)
+    assert len(said) == 1 and said[0].startswith("compiling rodrun's numba kernels") and kernels.CACHE_DIR in said[0]
+    with CompileNotice(said.append):
+        jprobe(4.0)  # compiled already: silent
+    jprobe2 = numba.njit(probe)
+    jprobe2(1.0)  # compiled after the notice ended: not told
+    assert len(said) == 1
+
+
+@pytest.mark.slow
+def test_first_run_on_a_terminal_says_it_is_compiling(tmp_path):
+    """`rodrun sim` on a terminal with empty kernel caches prints the notice, once, and runs."""
+    import pty
+
+    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    parent, child = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", CIRCLE, "--set", "sim.duration=0.05", "--out",
+                             tmp_path / "run"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=child, env=env)
+    os.close(child)
+    text = b""
+    while True:
+        try:
+            chunk = os.read(parent, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        text += chunk
+    proc.wait(timeout=600)
+    os.close(parent)
+    assert proc.returncode == 0, text
+    assert text.decode(errors="replace").count("compiling rodrun's numba kernels") == 1, text

@@ -26,10 +26,9 @@ from typing import Annotated, Any, Literal, Mapping, Optional, Union
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..errors import RodrunError
 from .definitions import BRANCHED_METRICS, BY_NAME, NUMERIC_METRICS, UNCHECKED_METRICS, BaselineError, fmt_value
 
-__all__ = ["BaselineError", "BaselineWriteError", "CONDITIONS", "CheckReport", "CheckRow", "NEW_BASELINE_RULE",
+__all__ = ["BaselineError", "CONDITIONS", "CheckReport", "CheckRow", "NEW_BASELINE_RULE",
            "NotComparableError", "REL_FLOOR", "SAFETY", "SETTLE_FLOOR_PERIODS", "TOLERANCE_RULE", "assert_comparable",
            "baseline_branches", "check", "conditions_of", "derive_baseline", "load_baseline", "new_baseline",
            "report_table", "round_up", "tolerance", "update_baseline", "validate_baseline", "write_baseline"]
@@ -39,12 +38,6 @@ MAX_BASELINE_BYTES = 1 << 20
 
 class NotComparableError(BaselineError):
     """The run was made under other conditions (duration, step, N, window) than the baseline's numbers."""
-
-
-class BaselineWriteError(RodrunError):
-    """A baseline could not be written (disk full, ``ulimit -f``, permissions): names the file."""
-
-    exit_code = 1
 
 
 # ------------------------------------------------------------------ the rules
@@ -204,15 +197,12 @@ def load_baseline(path: str | Path) -> dict:
 
 
 def write_baseline(path: str | Path, data: Mapping) -> Path:
-    """Write a baseline atomically (rodrun.safeio.write_atomically: the old file stays whole if the write
-    fails); BaselineWriteError naming ``path`` on any write error."""
+    """Write a baseline atomically (rodrun.safeio.write_atomically: only a regular file or a new one, the old
+    file whole if the write fails, every write error naming ``path``)."""
     from ..safeio import write_atomically
 
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
-    try:
-        return write_atomically(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-    except OSError as exc:
-        raise BaselineWriteError(f"cannot write baseline {path}: {exc.strerror or exc}") from None
+    return write_atomically(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"), "check --update")
 
 
 # ------------------------------------------------------------------ conditions (comparability)
