@@ -34,6 +34,7 @@ from . import references as _refs
 from .control import OUTER_LOOPS, SlidingMode
 from .errors import ParameterError, SpecError
 from .model import RodParams
+from .schema_walk import tag_of
 
 Int = Annotated[int, Strict()]  # rejects booleans and strings ("20")
 Float = Annotated[float, Strict()]  # accepts integers, rejects booleans and strings
@@ -73,10 +74,6 @@ def union_of(classes, default: str, field: str = "kind"):
     return Annotated[Union[members], tagged(default, field)]  # type: ignore[valid-type]
 
 
-def tag_of(cls: type, field: str = "kind") -> str:
-    if isinstance(cls, type) and issubclass(cls, BaseModel):
-        return cls.model_fields[field].default
-    return next(f.default for f in dc_fields(cls) if f.name == field)
 
 
 # --------------------------------------------------------------------- rod
@@ -430,12 +427,12 @@ def replace(section: Any, **changes: Any) -> Any:
     Raises SpecError listing every problem (as loading a spec file does)."""
     from pydantic import ValidationError
 
-    from .spec import format_validation_error
+    from .schema_walk import format_errors
 
     try:
         return type(section).model_validate({**dict(section), **changes})
     except ValidationError as err:
-        raise SpecError(format_validation_error(err)) from None
+        raise SpecError(format_errors(err, type(section))) from None
 
 
 # --------------------------------------------------------------- resolution

@@ -15,8 +15,9 @@ from typing import Any, Union
 import yaml
 from pydantic import BaseModel
 
-from .experiment import Experiment, tag_of
-from .spec import _as_data, _fields, _is_section, _sections_in, _sequence_element, _unwrap, preview
+from .experiment import Experiment
+from .schema_walk import _as_data, _fields, _is_section, _sections_in, _sequence_element, _unwrap, tag_of
+from .yamlio import preview
 
 def markdown_reference() -> str:
     """Every spec field with its type, default and description, as Markdown (docs/spec.md)."""

@@ -622,3 +622,14 @@ def test_sim_names_runs_with_overrides_and_by_name(tmp_path):
         result = runner.invoke(app, ["sim", str(CIRCLE), "--set", "sim.duration=0.01", *args, "--out", str(out), "-q"])
         assert result.exit_code == 0, result.output
         assert yaml.safe_load((out / "spec.resolved.yaml").read_text())["name"] == expected
+
+
+def test_replace_on_a_section_names_the_field_of_that_section():
+    """Error lines are walked from the class being validated (they said '(top level)' for a section)."""
+    from rodrun.experiment import Experiment, replace
+
+    exp = Experiment()
+    with pytest.raises(SpecError, match=r"^dt: Input should be greater than 0 \(got -1.0\)$"):
+        replace(exp.sim, dt=-1.0)
+    with pytest.raises(SpecError, match=r"^name: String should match pattern"):
+        exp.replace(name="a[0]")
