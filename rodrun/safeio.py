@@ -16,9 +16,10 @@ the error it fails with ends up in a terminal or a CI log. So every such read go
   CSV line may hold (so ``/etc/shadow`` or ``/proc/self/environ`` are never echoed).
 
 Every user-named output (``export -o``, ``plot -o``, ``check --update``, ``fit --out``, ``sweep --out``'s
-tables, ``replay --save``) is written by :func:`write_atomically`, or checked by
-:func:`check_output_target` where a library streams into the file itself (Rerun): regular files
-only, never a run's or a sweep's own files, replaced by an atomic rename.
+tables, ``replay --save``) is written by :func:`write_atomically`, or prepared by
+:func:`prepare_stream_target` where a library streams into the file itself (Rerun): regular files
+only (no devices, FIFOs, directories or symlinks), never a run's or a sweep's own files, replaced
+by an atomic rename (or, streamed, as a new file).
 """
 
 from __future__ import annotations
@@ -176,25 +177,30 @@ def check_output_target(path: str | os.PathLike, what: str = "output") -> Path:
     """Refuse (OutputError, exit 2) an output ``path`` rodrun must not write, before anything is written:
 
     * an existing target that is not a regular file (``/dev/null``, ``/dev/full``, a FIFO, a socket, a
-      directory), followed through symlinks: the rename would replace a device node or a pipe;
+      directory): the rename would replace a device node or a pipe;
+    * a symbolic link (to anything, or dangling): rodrun replaces only files it can see, never what
+      a link planted in a shared directory points to;
     * one of a run directory's own files (``RUN/run.mcap``, ``RUN/metrics.json``,
       ``RUN/spec.resolved.yaml``) or a sweep directory's records (``sweep.json``, ``results.jsonl``),
-      also through a symlink or ``..``: an export over ``run.mcap`` would destroy the run;
+      also reached through ``..`` or a symlinked directory: an export over ``run.mcap`` would destroy the run;
     * a target whose directory does not exist.
 
-    Writers that stream (Rerun's ``save``) call this before they open the file; everything else writes
-    through :func:`write_atomically`, which calls it. ``what`` names the option in the message (``-o``).
+    Writers that stream (Rerun's ``save``) call :func:`prepare_stream_target`; everything else writes
+    through :func:`write_atomically`, which calls this. ``what`` names the option in the message (``-o``).
     """
     from .errors import OutputError
 
     path = Path(path)
-    real = Path(os.path.realpath(path))
+    real = Path(os.path.realpath(path.parent)) / path.name  # the directory resolved, the name as given
     try:
-        mode = os.stat(real).st_mode
+        mode = os.lstat(real).st_mode
     except (FileNotFoundError, NotADirectoryError):
         mode = None  # a new file (its directory is checked below)
     except OSError as exc:
         raise OutputError(f"{what} {path}: cannot write: {exc.strerror or type(exc).__name__}") from None
+    if mode is not None and stat.S_ISLNK(mode):
+        raise OutputError(f"{what} {path}: is a symbolic link (to {os.readlink(real)}); rodrun replaces only "
+                          "regular files (give the file itself)")
     if mode is not None and not stat.S_ISREG(mode):
         raise OutputError(f"{what} {path}: exists and is {_kind(mode)}, not a regular file "
                           "(rodrun writes outputs only as regular files)")
@@ -205,6 +211,20 @@ def check_output_target(path: str | os.PathLike, what: str = "output") -> Path:
     if not real.parent.is_dir():
         why = f"{path.parent} is not a directory" if real.parent.exists() else f"directory {path.parent} does not exist"
         raise OutputError(f"{what} {path}: {why}")
+    return path
+
+
+def prepare_stream_target(path: str | os.PathLike, what: str = "output") -> Path:
+    """:func:`check_output_target`, then remove an existing (regular) file at ``path`` so that a writer
+    that streams into it creates a new file: a hard link of the old one elsewhere (a run's ``run.mcap``)
+    keeps its content instead of being truncated through the shared inode."""
+    from .errors import OutputWriteError
+
+    path = check_output_target(path, what)
+    try:
+        path.unlink(missing_ok=True)
+    except OSError as exc:
+        raise OutputWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
     return path
 
 
@@ -222,7 +242,7 @@ def write_atomically(path: str | os.PathLike, write: Callable[[Path], object], w
     from .errors import OutputWriteError
 
     path = check_output_target(path, what)
-    real = Path(os.path.realpath(path))  # a symlink to a regular file: the file it names is replaced
+    real = Path(os.path.realpath(path.parent)) / path.name  # (not a symlink: check_output_target)
     try:
         old_mode = stat.S_IMODE(os.stat(real).st_mode)
     except OSError:

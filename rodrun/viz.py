@@ -584,7 +584,9 @@ def open_recording(
     conn = Connection(rec, mode)
     try:
         if mode == "save":
-            out = Path(target)
+            from .safeio import prepare_stream_target
+
+            out = prepare_stream_target(target, "Rerun recording")  # checked again; a new file, not a truncated one
             rec.save(str(out), default_blueprint=blueprint)
             conn.path = str(out)
         elif mode == "connect":

@@ -599,8 +599,9 @@ def run_dir_of(tmp_path: Path) -> Path:
 def kinds_and_bytes(paths) -> dict:
     out = {}
     for p in paths:
-        st = os.stat(p)
-        out[str(p)] = (st.st_mode, st.st_rdev, Path(p).read_bytes() if Path(p).is_file() else None)
+        st = os.lstat(p)
+        out[str(p)] = (st.st_mode, st.st_rdev, os.readlink(p) if Path(p).is_symlink() else
+                       Path(p).read_bytes() if Path(p).is_file() else None)
     return out
 
 
@@ -608,10 +609,16 @@ def refused_targets(tmp_path: Path, run: Path) -> list[Path]:
     fifo = tmp_path / "out.fifo"
     os.mkfifo(fifo)
     link = tmp_path / "link.csv"
-    link.symlink_to(run / "run.mcap")  # through a symlink: still the run's own log
+    link.symlink_to(run / "run.mcap")  # a symlink: to the run's own log, to a plain file, or dangling
+    other = tmp_path / "other.csv"
+    other.write_text("keep me\n")
+    (tmp_path / "link2.csv").symlink_to(other)
+    (tmp_path / "dangling.csv").symlink_to(tmp_path / "nowhere.csv")
     (tmp_path / "adir").mkdir()
+    (tmp_path / "linked_run").symlink_to(run, target_is_directory=True)
     targets = [Path("/dev/null"), fifo, run / "run.mcap", run / "metrics.json", run / "spec.resolved.yaml",
-               link, tmp_path / "adir" / ".." / "RUN" / "metrics.json"]
+               link, tmp_path / "link2.csv", tmp_path / "dangling.csv", tmp_path / "adir" / ".." / "RUN" / "metrics.json",
+               tmp_path / "linked_run" / "run.mcap"]
     if Path("/dev/full").exists():
         targets.append(Path("/dev/full"))
     return targets
@@ -624,13 +631,13 @@ def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_pa
 
     run = run_dir_of(tmp_path)
     targets = refused_targets(tmp_path, run) + [tmp_path / "adir", tmp_path / "nodir" / "x.csv"]
-    before = kinds_and_bytes([t for t in targets if t.exists()])
+    before = kinds_and_bytes([t for t in targets if os.path.lexists(t)])
     listing = sorted(p.name for p in tmp_path.rglob("*"))
     for target in targets:
         with pytest.raises(OutputError, match=re.escape(str(target))) as err:
             write_atomically(target, lambda tmp: tmp.write_text("x,y\n1,2\n"), "-o")
         assert "\n" not in str(err.value) and err.value.exit_code == 2
-    assert kinds_and_bytes([t for t in targets if t.exists()]) == before
+    assert kinds_and_bytes([t for t in targets if os.path.lexists(t)]) == before
     assert sorted(p.name for p in tmp_path.rglob("*")) == listing  # no temporary file left anywhere
 
     # a regular file: replaced atomically (its permissions kept); a new one is written
@@ -699,6 +706,14 @@ def test_replay_save_and_plot_refuse_the_same_targets(tmp_path):
         assert res.exit_code == 2, (target, res.stderr)
         one_line(res.stderr, str(target))
     assert kinds_and_bytes(targets) == before
+    # Rerun streams into its file: an existing one is replaced by a new file, not truncated in place
+    # (a hard link of the run's log keeps the log)
+    hard = tmp_path / "hard.rrd"
+    os.link(run / "run.mcap", hard)
+    log = (run / "run.mcap").read_bytes()
+    res = invoke("replay", run / "run.mcap", "--save", hard)
+    assert res.exit_code == 0, res.stderr
+    assert (run / "run.mcap").read_bytes() == log and hard.read_bytes() != log and hard.stat().st_nlink == 1
     out = tmp_path / "figs"
     out.mkdir()
     os.mkfifo(out / "torques.png")  # the last of the three: refused before the first is drawn
