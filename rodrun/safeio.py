@@ -228,6 +228,21 @@ def prepare_stream_target(path: str | os.PathLike, what: str = "output") -> Path
     return path
 
 
+def _umask() -> int:
+    """The process umask, read without changing it (Linux's /proc; else the set-and-restore dance,
+    which another thread could observe for a moment)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def write_atomically(path: str | os.PathLike, write: Callable[[Path], object], what: str = "output") -> Path:
     """Call ``write(tmp)`` on a new temporary file beside ``path``, then rename it to ``path``: a signal or a
     full disk mid-write leaves the old file (or none), never half a figure or baseline.
@@ -246,9 +261,7 @@ def write_atomically(path: str | os.PathLike, write: Callable[[Path], object], w
     try:
         old_mode = stat.S_IMODE(os.stat(real).st_mode)
     except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        old_mode = 0o666 & ~umask
+        old_mode = 0o666 & ~_umask()
     tmp = None
     try:
         fd, name = tempfile.mkstemp(prefix=f".{real.name}.", suffix=f".tmp{real.suffix}", dir=real.parent)

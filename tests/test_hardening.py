@@ -646,8 +646,12 @@ def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_pa
     existing.chmod(0o640)
     write_atomically(existing, lambda tmp: tmp.write_text("new\n"))
     assert existing.read_text() == "new\n" and stat_mode(existing) == 0o640
-    write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
-    assert (tmp_path / "new.csv").read_text() == "1\n"
+    old_umask = os.umask(0o027)
+    try:
+        write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
+    finally:
+        os.umask(old_umask)
+    assert (tmp_path / "new.csv").read_text() == "1\n" and stat_mode(tmp_path / "new.csv") == 0o640  # the umask's
 
     # a write that fails names the file (exit 1) and leaves the old content, no temporary file
     def fails(tmp: Path) -> None:
