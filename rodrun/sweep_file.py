@@ -370,12 +370,12 @@ def _values(source: Path, where: str, spec: Any) -> tuple:
         with np.errstate(all="ignore"):  # an overflow is refused below, not printed as a warning
             raw = np.linspace(a, b, n) if how == "linspace" else np.geomspace(a, b, n)
         values = _finite(source, where, how, [a, b, n], raw)
-    seen: list[str] = []
+    seen: set[str] = set()
     for v in values:
         key = json.dumps(v, sort_keys=True, default=str)
         if key in seen:
             raise _fail(source, where, f"value {short(v)} occurs twice (each point would run twice)")
-        seen.append(key)
+        seen.add(key)
     return values
 
 

@@ -485,3 +485,151 @@ def test_sweep_figures_mark_the_sensitive_cells(tmp_path):
     grid1 = {"grid": {"plant.scale.stiffness": [0.9, 1.0, 1.1]}}
     with_ring, without = figure(grid1, True), figure(grid1, False)
     assert with_ring.count("<path") > without.count("<path")  # the ring and its legend entry
+
+
+# ------------------------------------------------------ hostile input (issue 18)
+def invoke(*args):
+    """The CLI in this process (typer's CliRunner): the same exit code and stderr, without a process start."""
+    from typer.testing import CliRunner
+
+    from rodrun.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def one_line_exit(proc, code: int = 2) -> str:
+    returncode = getattr(proc, "returncode", getattr(proc, "exit_code", None))
+    assert returncode == code, (returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr and "Warning" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("body, needle", [
+    ({"grid": {"plant.scale.stiffness": {"linspace": [0.5, 1.5, float("nan")]}}}, "linspace[2]"),
+    ({"grid": {"plant.scale.stiffness": {"logspace": [0.5, 1.5, float("inf")]}}}, "logspace[2]"),
+    ({"grid": {"plant.scale.stiffness": {"linspace": [0.5, float("inf"), 3]}}}, "finite number"),
+    ({"grid": {"plant.scale.stiffness": {"linspace": [-1e308, 1e308, 5]}}}, "the values overflow a float"),
+    ({"random": {"n": 2, "axes": {"plant.scale.density": {"uniform": [0, float("inf")]}}}}, "finite number"),
+    ({"random": {"n": 2, "axes": {"plant.scale.density": {"uniform": [-1e308, 1e308]}}}}, "high - low overflows"),
+    ({"random": {"n": 2, "axes": {"plant.scale.density": {"log_uniform": [1, float("inf")]}}}}, "finite number"),
+    ({"grid": {"plant.scale.stiffness": [1.0, 0.5, 1.0]}}, "value 1.0 occurs twice"),
+    ({"grid": {"plant.scale.stiffness": {"linspace": [1.0, 1.0, 3]}}}, "value 1.0 occurs twice"),
+    ({"base": "~nosuchuser_rodrun/circle.yaml"}, "base: cannot expand"),
+    ({"set": "sim.duration=1"}, "set: expected a mapping {path: value} or a list"),
+])
+def test_bad_numbers_and_paths_exit_2_in_one_line(tmp_path, body, needle):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a numpy RuntimeWarning would fail here
+        line = one_line_exit(invoke("sweep", write_sweep(tmp_path, body), "--out", tmp_path / "out"))
+    assert needle in line and "internal error" not in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_base_of_another_kind_is_named_not_not_found(tmp_path):
+    loop = tmp_path / "loop.yaml"
+    loop.symlink_to(tmp_path / "loop.yaml")
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)
+    for base, needle in [(loop, "base:"), (fifo, "a FIFO"), (tmp_path, "a directory"), ("/dev/zero", "character device")]:
+        line = one_line_exit(rodrun("sweep", write_sweep(tmp_path, {"base": str(base)}), cwd=tmp_path))
+        assert needle in line and "not found" not in line, line
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes(f"base: {CIRCLE}\nname: caf\xe9\n".encode("latin-1"))
+    assert "not UTF-8" in one_line_exit(rodrun("sweep", bad, cwd=tmp_path))
+
+
+def test_first_invalid_point_of_a_huge_sweep_stops_validation(tmp_path):
+    # 100,000 points whose first ones are invalid (negative stiffness): refused after 21 checks,
+    # not after validating all of them
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": {"linspace": [-1.0, 1.0, 100000]}}})
+    with pytest.raises(SweepError) as err:
+        validate_points(load_sweep(path))
+    text = str(err.value)
+    assert text.startswith(f"sweep {path}: point 0 (plant.scale.stiffness=-1.0): plant.scale.stiffness")
+    assert "also invalid: points 1, 2; checked 3 of 100000 points; nothing was run" in text
+
+
+def test_disk_estimate_is_said_before_the_start(tmp_path):
+    from rodrun.runner import estimate_run_bytes
+
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.9, 1.0, 1.1]}})
+    proc = rodrun("sweep", path, "--out", tmp_path / "out", "-j", "1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    ticks, per_tick = estimate_run_bytes(load_spec(CIRCLE, [f"{k}={yaml_value(v)}" for k, v in SHORT.items()]))
+    mib = 3 * ticks * per_tick / 2**20
+    assert f"sweep: disk: up to {mib:.3g} MiB of logs for 3 points" in proc.stderr
+    assert "ran 3 in " in proc.stdout and " s in-process" in proc.stdout and "on in-process" not in proc.stdout
+    logged = sum(f.stat().st_size for f in (tmp_path / "out").glob("*/run.mcap"))
+    assert logged <= 3 * ticks * per_tick  # the estimate is an upper bound of what the logs took
+    quiet = rodrun("sweep", path, "--out", tmp_path / "out2", "-j", "1", "--no-logs", cwd=tmp_path)
+    assert quiet.returncode == 0 and "disk" not in quiet.stderr
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory):
+    d = tmp_path_factory.mktemp("finished")
+    path = write_sweep(d, {"grid": {"plant.scale.stiffness": [0.9, 1.0]}})
+    run_sweep(load_sweep(path), d / "out", workers=1, logs=False)
+    return d / "out"
+
+
+def _copy_sweep(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst, symlinks=True)
+    return dst
+
+
+@pytest.mark.parametrize("target", ["zero", "fifo", "types", "json_nest"])
+def test_resume_reads_the_journal_safely(finished_sweep, tmp_path, target):
+    out = _copy_sweep(finished_sweep, tmp_path / "out")
+    journal = out / "results.jsonl"
+    journal.unlink()
+    if target == "zero":
+        journal.symlink_to("/dev/zero")
+    elif target == "fifo":
+        os.mkfifo(journal)
+    elif target == "types":
+        journal.write_text('{"index": 0, "point": 7, "values": "x", "status": "completed"}\n{"index": 1}\n')
+    else:
+        journal.write_text("[" * 100000 + "\n" + '{"index": 0}\n')
+    line = one_line_exit(rodrun("sweep", "--resume", out, cwd=tmp_path, timeout=60))
+    needle = {"zero": "character device", "fifo": "a FIFO", "types": "line 1: point", "json_nest": "line 1"}[target]
+    assert "results.jsonl" in line and needle in line, line
+
+
+@pytest.mark.parametrize("meta", ['{"base": 5}', '{"base": "/x", "perturb": [1]}', "[1, 2]", "fifo", '{"base": "/x"'])
+def test_resume_reads_sweep_json_safely(finished_sweep, tmp_path, meta):
+    out = _copy_sweep(finished_sweep, tmp_path / "out")
+    (out / "sweep.json").unlink()
+    if meta == "fifo":
+        os.mkfifo(out / "sweep.json")
+    else:
+        (out / "sweep.json").write_text(meta)
+    line = one_line_exit(rodrun("sweep", "--resume", out, cwd=tmp_path, timeout=60))
+    assert "sweep.json" in line and "internal error" not in line
+
+
+def test_summary_and_description_are_read_safely_by_plot(finished_sweep, tmp_path):
+    out = _copy_sweep(finished_sweep, tmp_path / "out")
+    (out / "summary.parquet").unlink()
+    os.mkfifo(out / "summary.parquet")
+    line = one_line_exit(rodrun("plot", out, cwd=tmp_path, timeout=60))
+    assert "summary.parquet" in line and "FIFO" in line
+    (out / "summary.parquet").unlink()
+    (out / "summary.parquet").symlink_to("/dev/zero")
+    assert "character device" in one_line_exit(rodrun("plot", out, cwd=tmp_path, timeout=60))
+
+
+def test_resume_reruns_a_point_whose_resolved_spec_was_deleted(finished_sweep, tmp_path):
+    out = _copy_sweep(finished_sweep, tmp_path / "out")
+    sw = load_sweep(out / "sweep.yaml", base=CIRCLE)
+    (out / sw.points[1].label / "spec.resolved.yaml").unlink()
+    ran = []
+    again = resume_sweep(out, workers=1, logs=False, on_result=lambda r: ran.append(r["index"]))
+    assert ran == [1] and again.exit_code == 0 and again.skipped == 1
+    assert (out / sw.points[1].label / "spec.resolved.yaml").is_file()
