@@ -633,3 +633,56 @@ def test_resume_reruns_a_point_whose_resolved_spec_was_deleted(finished_sweep, t
     again = resume_sweep(out, workers=1, logs=False, on_result=lambda r: ran.append(r["index"]))
     assert ran == [1] and again.exit_code == 0 and again.skipped == 1
     assert (out / sw.points[1].label / "spec.resolved.yaml").is_file()
+
+
+# ------------------------------------------------------- processes that die
+def _children(pid: int) -> list[int]:
+    kids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                kids.append(int(entry.name))
+    return kids
+
+
+def _running(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_pool_workers_die_with_a_killed_sweep_and_leave_no_lock(tmp_path):
+    import fcntl
+
+    # 20 s simulated per point: seconds of wall time, so both workers are mid-point at the kill
+    path = write_sweep(tmp_path, {"set": {"sim.duration": 20.0, "metrics.window": [0.01, None]},
+                                  "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1]}})
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sweep", str(path), "--out", str(out), "-j", "2"],
+                            cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(out.glob("*/run.mcap"))) < 2:
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    assert proc.poll() is None and len(workers) >= 2, (workers, proc.poll())
+    proc.kill()
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(map(_running, workers)):
+        time.sleep(0.05)
+    assert not any(map(_running, workers)), "orphaned pool workers still run"
+    assert "results.jsonl" not in {f.name for f in out.iterdir()} or not (out / "results.jsonl").read_text()
+    fd = os.open(out / ".lock", os.O_RDWR)
+    try:  # nothing holds the directory's lock any more: --resume may take it
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    finally:
+        os.close(fd)
+    assert (out / ".lock").read_text().strip() == str(proc.pid)
