@@ -393,24 +393,30 @@ def connect(scheduler: str):
             raise SweepError(f"--scheduler {address}: TLS needs certificates in the Dask configuration "
                              "(distributed.comm.tls.*); none are configured")
     box: dict[str, Any] = {}
+    answered = threading.Event()
 
     def attempt() -> None:  # in a thread: a peer that accepts and then never speaks Dask cannot hang us
-        try:
-            with _QuietDel():
+        with _QuietDel():
+            try:
                 box["client"] = Client(address, timeout=f"{CONNECT_TIMEOUT}s", set_as_default=False)
-        except BaseException as err:  # noqa: BLE001 - reported below, one line
-            box["error"] = err
+            except BaseException as err:  # noqa: BLE001 - reported below, one line
+                # text only: the exception's frames hold the half-built Client, whose __del__ may block
+                # for its close timeout; it is finalized here, in this thread, after the answer
+                box["error"] = (type(err), " ".join(str(err).split())[:160])
+            answered.set()
 
-    with _QuietDel():
-        worker = threading.Thread(target=attempt, name="rodrun-dask-connect", daemon=True)
-        worker.start()
-        worker.join(CONNECT_TIMEOUT + 5.0)
+    threading.Thread(target=attempt, name="rodrun-dask-connect", daemon=True).start()
+    answered.wait(CONNECT_TIMEOUT + 1.0)
     if "client" in box:
         return box["client"]
-    err = box.get("error")
-    why = "no answer" if err is None else (" ".join(str(err).split())[:160] or type(err).__name__)
-    if isinstance(err, MemoryError) or "out of memory" in why.lower():
-        why = "the peer's reply is not the Dask protocol"
+    kind, text = box.get("error", (None, ""))
+    if kind is None:
+        why = "no answer"
+    elif issubclass(kind, (OSError, TimeoutError)) and "unpack" not in text:
+        why = text or kind.__name__
+    else:  # a reply that is not the Dask protocol: a length read as 3 EiB, a struct error, ...
+        name = kind.__qualname__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__qualname__}"
+        why = f"the peer does not speak the Dask protocol: {name}"
     raise ClusterError(f"--scheduler {address}: cannot connect to a Dask scheduler within {CONNECT_TIMEOUT:g} s ({why})")
 
 

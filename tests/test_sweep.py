@@ -686,3 +686,133 @@ def test_pool_workers_die_with_a_killed_sweep_and_leave_no_lock(tmp_path):
     finally:
         os.close(fd)
     assert (out / ".lock").read_text().strip() == str(proc.pid)
+
+
+# -------------------------------------------------------- Dask, the hard way
+def test_scheduler_addresses_are_checked_and_completed():
+    from rodrun.sweep_executors import scheduler_address
+
+    assert scheduler_address("127.0.0.1") == "tcp://127.0.0.1:8786"  # Dask's default scheme and port
+    assert scheduler_address("tcp://[::1]:9000") == "tcp://[::1]:9000"
+    for bad in ("tcp://[::1", "tcp://host:0", "tcp://host:70000", "http://host:8786", "a b", "inproc://x"):
+        with pytest.raises(SweepError, match="--scheduler"):
+            scheduler_address(bad)
+
+
+def test_a_scheduler_that_is_not_dask_fails_in_one_line(tmp_path):
+    import socket
+    import threading
+
+    pytest.importorskip("distributed")
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [1.0]}})
+    servers, held = [], []
+
+    def serve(reply: bytes) -> str:  # a TCP service that accepts and then is silent, or answers nonsense
+        srv = socket.create_server(("127.0.0.1", 0))
+        servers.append(srv)
+
+        def loop() -> None:
+            while True:
+                try:
+                    conn, _ = srv.accept()
+                except OSError:
+                    return
+                held.append(conn)
+                if reply:
+                    conn.sendall(reply)
+
+        threading.Thread(target=loop, daemon=True).start()
+        return f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+
+    silent = serve(b"")
+    foreign = serve(b"\x01" + b"\x00" * 7 + b"\xff" * 8 + b"HTTP/1.1 400 Bad Request\r\n\r\n")  # a 2**64-1 frame length
+    procs = {a: subprocess.Popen([sys.executable, "-m", "rodrun", "sweep", str(path), "--scheduler", a,
+                                  "--out", str(tmp_path / f"out{i}")], cwd=tmp_path, env=ENV, text=True,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for i, a in enumerate((silent, foreign, "tls://127.0.0.1:1"))}
+    try:
+        done = {a: (p.wait(timeout=90), p.communicate()[1]) for a, p in procs.items()}
+    finally:
+        for p in procs.values():
+            p.kill()
+        for s in servers + held:
+            s.close()
+    for address, (code, stderr) in done.items():
+        lines = stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+        assert code == (2 if address.startswith("tls") else 1), (address, code, stderr)
+        assert address in lines[0]
+        assert not (tmp_path / "out0").exists()  # nothing written before the cluster answered
+    assert "no answer" in done[silent][1]
+    assert "does not speak the Dask protocol" in done[foreign][1] and "out of memory" not in done[foreign][1]
+    assert "TLS needs certificates" in done["tls://127.0.0.1:1"][1]
+
+
+def _dask_process(*args: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", *args], cwd=cwd, env=ENV, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+
+
+def test_a_lost_scheduler_ends_the_sweep_with_cluster_lost(tmp_path):
+    pytest.importorskip("distributed")
+    info = tmp_path / "scheduler.json"
+    scheduler = _dask_process("distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                              "--no-dashboard", "--scheduler-file", str(info), cwd=tmp_path)
+    worker = sweep = None
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (info.exists() and info.read_text().strip().endswith("}")):
+            time.sleep(0.1)
+        address = json.loads(info.read_text())["address"]
+        worker = _dask_process("distributed.cli.dask_worker", address, "--nthreads", "1", "--no-nanny",
+                               "--no-dashboard", "--host", "127.0.0.1", cwd=tmp_path)
+        path = write_sweep(tmp_path, {"set": {"sim.duration": 20.0, "metrics.window": [0.01, None]},
+                                      "grid": {"plant.scale.stiffness": [0.9, 1.0]}})
+        out = tmp_path / "out"
+        sweep = subprocess.Popen([sys.executable, "-m", "rodrun", "sweep", str(path), "--scheduler", address,
+                                  "--out", str(out)], cwd=tmp_path, env=ENV, text=True,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(out.glob("*/run.mcap")) and sweep.poll() is None:
+            time.sleep(0.05)
+        assert sweep.poll() is None, sweep.communicate()
+        scheduler.kill()
+        code, stderr = sweep.wait(timeout=90), sweep.communicate()[1]
+    finally:
+        for p in (scheduler, worker, sweep):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    assert code == 1, stderr
+    lines = stderr.strip().splitlines()
+    assert "cluster lost" in lines[-1] and "Traceback" not in stderr, stderr
+    assert (out / "summary.csv").is_file()  # the finished points (none here) are kept
+
+
+def test_a_point_retried_after_its_worker_died_reclaims_its_directory(tmp_path):
+    import threading
+
+    distributed = pytest.importorskip("distributed")
+    path = write_sweep(tmp_path, {"set": {"sim.duration": 12.0, "metrics.window": [0.01, None]},
+                                  "grid": {"plant.scale.stiffness": [1.0]}})
+    out = tmp_path / "out"
+    with distributed.LocalCluster(processes=True, n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster.scheduler_address) as client:
+        sw = load_sweep(path)
+        box = {}
+        runner = threading.Thread(target=lambda: box.update(outcome=run_sweep(sw, out, scheduler=cluster.scheduler_address)))
+        runner.start()
+        log = out / sw.points[0].label / "run.mcap"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not log.exists():
+            time.sleep(0.05)
+        assert log.exists()
+        (pid,) = client.run(os.getpid).values()
+        os.kill(pid, signal.SIGKILL)  # the worker dies mid-point; its nanny starts another, Dask retries the task
+        runner.join(timeout=180)
+    outcome = box["outcome"]
+    rows = read_summary(out)
+    assert rows[0]["status"] == "completed", rows[0]["message"]
+    assert outcome.exit_code == 0 and read_run(log).end.status == "completed"
+    assert not list(out.glob(".*.attempt"))  # the attempt's marker is gone with the finished point
