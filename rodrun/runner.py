@@ -16,6 +16,7 @@ Run directory (default ``runs/<name>/<YYYYmmdd-HHMMSS>/``, suffixed ``-1``,
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
@@ -33,6 +34,7 @@ from . import signals as _signals
 from .channels import RunEnd, RunInfo, Sample, SimResult, Sink, layout, write_rows
 from .errors import LogWriteError, SpecError
 from .experiment import Experiment
+from .safeio import RUN_FILES  # a run directory's own files (one list)
 from .spec import dump_resolved
 
 #: Exit code of `rodrun sim` per run status (bad spec = SpecError.exit_code = 2).
@@ -55,7 +57,6 @@ class RunOutcome:
 
 
 # ------------------------------------------------------------- run directory
-RUN_FILES = ("run.mcap", "spec.resolved.yaml", "metrics.json")
 
 
 def default_run_dir(name: str, root: Path = RUNS_ROOT, now: datetime | None = None) -> Path:
@@ -187,9 +188,12 @@ def run_name(base: str, overrides: list[str] | tuple[str, ...]) -> str:
         last[path.strip()] = value
     parts = []
     for path, value in last.items():
-        key = path.split(".")[-1]
+        # the last field of the path, its list index kept as digits: sensed_nodes[0] / actuators.1 ->
+        # sensed_nodes0 / actuators1 (a name holds only letters, digits, '_', '.', '-')
+        key = re.sub(r"[^A-Za-z0-9_]+", "", re.sub(r"\.(\d+)$", r"\1", path).split(".")[-1]) or "set"
         text = re.sub(r"[^A-Za-z0-9.-]+", "-", value.strip()).strip("-.") or "null"
-        parts.append(key + (text if text[0].isdigit() or text[0] == "-" else "-" + text))
+        indexed = key[-1].isdigit()  # actuators1-0.25, not actuators10.25
+        parts.append(key + (text if (text[0].isdigit() or text[0] == "-") and not indexed else "-" + text))
     name = "_".join([base, *parts]) if parts else base
     if len(name) > 48:
         digest = hashlib.sha256("\n".join(overrides).encode()).hexdigest()[:6]
@@ -307,6 +311,10 @@ class ProgressSink:
         self.progress.start()
         self._task = self.progress.add_task(info.name, total=info.duration, rtf="", eta="-")
 
+    def note(self, text: str) -> None:
+        """A line above the live bar (kept when the bar goes), e.g. :class:`CompileNotice`'s."""
+        self.console.print(text, markup=False, highlight=False)
+
     def write(self, t: float, sample: Sample) -> None:
         now = time.perf_counter()
         if now - self._last < self.refresh:
@@ -331,6 +339,55 @@ class ProgressSink:
 
     def finish(self, end: RunEnd) -> None:
         self.progress.stop()
+
+
+#: what the first run after installing or changing rodrun spends compiling the numba kernels (measured
+#: 30-70 s on 2 shared cores: `rodrun sim configs/circle.yaml --set sim.duration=0.05` with empty
+#: NUMBA_CACHE_DIR and XDG_CACHE_HOME); said once, when numba starts compiling one of rodrun's functions
+COMPILE_NOTICE = ("compiling rodrun's numba kernels (first run after installing or changing rodrun, "
+                  "about 30-60 s; cached in {cache} for later runs)...")
+
+
+class CompileNotice:
+    """Says :data:`COMPILE_NOTICE` through ``say`` the first time numba compiles a rodrun function while
+    active (a context manager). numba's own ``numba:compile`` event fires only on a cache miss, so a
+    warm cache costs nothing and says nothing, and nothing is guessed from the cache's files."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        self.say, self.said, self._listener = say, False, None
+
+    def __enter__(self) -> "CompileNotice":
+        try:
+            from numba.core import event
+
+            from . import kernels
+        except ImportError:  # no numba (or RODRUN_NO_JIT): nothing is compiled
+            return self
+        if not kernels.ENABLED:
+            return self
+        notice = self
+
+        class _Listener(event.Listener):
+            def on_start(self, ev) -> None:
+                dispatcher = (ev.data or {}).get("dispatcher")
+                module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+                if not notice.said and module.startswith("rodrun"):
+                    notice.said = True
+                    notice.say(COMPILE_NOTICE.format(cache=kernels.CACHE_DIR))
+
+            def on_end(self, ev) -> None:
+                pass
+
+        self._listener = _Listener()
+        event.register("numba:compile", self._listener)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._listener is not None:
+            from numba.core import event
+
+            event.unregister("numba:compile", self._listener)
+            self._listener = None
 
 
 def _format_seconds(s: float) -> str:
@@ -462,8 +519,7 @@ def run_sim(
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
-    from .log.series import MetricsRecorder
-    from .metrics import metric_settings, metrics_json
+    from .metrics import MetricsRecorder, metric_settings, metrics_json
     from .sim import simulate
 
     experiment = spec  # validated and resolved when loaded
@@ -479,10 +535,13 @@ def run_sim(
 
     dir_sink = RunDirSink(run_dir, spec_yaml, may_exist=out is not None, force=force, on_claim=claimed)
     sinks: list[Sink] = [dir_sink, *([mcap] if mcap else [])]
-    if progress:
-        sinks.append(ProgressSink())
+    bar = ProgressSink() if progress else None
+    if bar is not None:
+        sinks.append(bar)
     sinks.extend(OptionalSink(s, type(s).__name__) for s in extra_sinks)
-    with StopFlag() as flag:  # the whole run and its finalization: a signal is recorded, never raised
+    # a terminal is told why the first run sits at t = 0 (numba compiling), once
+    notice = CompileNotice(bar.note) if bar is not None else contextlib.nullcontext()
+    with StopFlag() as flag, notice:  # the whole run and its finalization: a signal is recorded, never raised
         try:
             # the metrics accumulated while the run streams, no per-tick array kept (rodrun.log.series)
             series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)))
