@@ -666,6 +666,12 @@ def fit(
                                "evaluations (open-loop simulations besides the Jacobians'); reaching it exits 3.")] = 100,
     force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out (replacing its fit.json, "
                      "fitted.yaml, fit.png) and run a fit beyond the step budget.")] = False,
+    static: Annotated[bool, typer.Option("--static", help="Quasi-static data: each row (inputs u1..um, markers; "
+                      "no t) is an equilibrium of the model, warm-started from the previous row.")] = False,
+    units: Annotated[Optional[str], typer.Option("--units", metavar="m|mm", help="Unit of the marker columns of "
+                     "--static data that do not say it in the header (x20[mm]); never guessed.")] = None,
+    validate: Annotated[Optional[Path], typer.Option("--validate", metavar="VAL.csv", help="Held-out --static "
+                        "rows: the fitted model's tip RMSE on them.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
 ) -> None:
     """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
@@ -683,7 +689,8 @@ def fit(
 
         progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
         outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [],
-                          max_evaluations=max_evaluations, force=force, progress=progress)
+                          max_evaluations=max_evaluations, force=force, static=static, units=units,
+                          validate=validate, progress=progress)
         print(outcome.out_dir)
         if not quiet:
             for line in report_lines(outcome):

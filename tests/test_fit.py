@@ -83,20 +83,26 @@ def test_noise_free_recovery_through_csv(tmp_path, clean):
     assert res.iterations >= 2 and res.counter.simulations >= res.iterations * 4
 
 
-def test_recovers_the_plant_of_a_closed_loop_run_log(tmp_path):
-    """Data from rodrun sim (the closed loop of sim.py with a plant at the true parameters),
-    markers at tip and mid node, sensed at 2 kHz (sample-and-hold over 5 control ticks):
-    the fit of the model recovers the plant to 1e-6."""
+def _closed_loop_run(tmp_path, extra: str = "", duration: float = 0.1):
+    """A closed-loop rodrun sim of the N = 10 plant at the true parameters (model at the spec's)."""
     from rodrun.runner import run_sim
     from rodrun.spec import load_spec
 
     spec = tmp_path / "cl.yaml"
     spec.write_text("name: cl\nmodel: {EI: 0.14, BI: 0.003, rhoA: 0.8, N: 10, actuators: [10, 5]}\n"
                     "plant: {EI: 0.12, BI: 0.004, rhoA: 0.9}\nobserver: {sensed_nodes: [10, 5]}\n"
-                    "sensors: {rate_hz: 2000}\nsim: {duration: 0.2, dt: 1.0e-4}\n")
+                    f"{extra}sim: {{duration: {duration}, dt: 1.0e-4}}\n")
     outcome = run_sim(load_spec(spec), out=tmp_path / "run")
     assert outcome.result.end.status == "completed"
-    data = F.load_data(tmp_path / "run" / "run.mcap")
+    return tmp_path / "run"
+
+
+def test_recovers_the_plant_of_a_closed_loop_run_log(tmp_path):
+    """Data from rodrun sim (the closed loop of sim.py with a plant at the true parameters),
+    markers at tip and mid node, sensed at 2 kHz (sample-and-hold over 5 control ticks):
+    the fit of the model recovers the plant to 1e-6."""
+    run = _closed_loop_run(tmp_path, "sensors: {rate_hz: 2000}\n", duration=0.2)
+    data = F.load_data(run / "run.mcap")
     assert [m.label for m in data.markers] == ["@1.0", "@0.5"]
     assert data.samples == 400 and len(data.t) == 2000  # held sensor rows count once
     rod = SPEC_ROD
@@ -425,19 +431,6 @@ def test_fitted_spec_data_writes_every_model_kind():
 
 
 # ---------------------------------------------------------------- exported runs, units, closed loop
-def _closed_loop_run(tmp_path):
-    from rodrun.runner import run_sim
-    from rodrun.spec import load_spec
-
-    spec = tmp_path / "cl.yaml"
-    spec.write_text("name: cl\nmodel: {EI: 0.14, BI: 0.003, rhoA: 0.8, N: 10, actuators: [10, 5]}\n"
-                    "plant: {EI: 0.12, BI: 0.004, rhoA: 0.9}\nobserver: {sensed_nodes: [10, 5]}\n"
-                    "sim: {duration: 0.1, dt: 1.0e-4}\n")
-    outcome = run_sim(load_spec(spec), out=tmp_path / "run")
-    assert outcome.result.end.status == "completed"
-    return tmp_path / "run"
-
-
 def test_an_exported_run_is_fit_input_without_renaming(tmp_path):
     """`rodrun export RUN --to csv` writes t, plant.x.<k>, plant.y.<k> (plant nodes 0..Np),
     control.u.<i> (actuator i + 1) beside every other channel: the fit reads it as it is, takes
@@ -533,7 +526,7 @@ def test_a_signal_stops_the_fit_with_nothing_written(tmp_path, files, sig):
     spec, data = files
     out = tmp_path / "fit"
     proc = subprocess.Popen([sys.executable, "-m", "rodrun", "fit", str(spec), str(data), "--params", THREE,
-                             "--set", "sim.dt=1e-5", "--out", str(out)], cwd=tmp_path, env=ENV,
+                             "--set", "sim.dt=2e-6", "--out", str(out)], cwd=tmp_path, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 240

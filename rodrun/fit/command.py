@@ -9,10 +9,12 @@ from typing import Callable, Sequence
 from ..errors import Interrupted, ParameterError, SpecError
 from ..model import RodParams
 from .budget import check_budget
-from .data import check_data, load_data
+from .data import check_data, load_data, load_static_data
 from .lsq import fit_model
 from .openloop import InitialState, parse_parameters
 from .report import FitOutcome, write_outputs
+from .static import check_static_parameters, predictor
+from .static import validate as validate_static
 
 #: initial-state choices of ``rodrun fit --initial``
 INITIAL_CHOICES = ("spec", "straight", "from-data")
@@ -58,6 +60,9 @@ def run_fit(
     overrides: Sequence[str] = (),
     max_evaluations: int = 100,
     force: bool = False,
+    static: bool = False,
+    units: str | None = None,
+    validate: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> FitOutcome:
     """`rodrun fit`: read and check everything, fit, write DIR/fit.json, fitted.yaml, fit.png.
@@ -67,7 +72,8 @@ def run_fit(
     ``force``: write into a non-empty --out (replacing its fit files) and run beyond the step
     budget. SIGINT/SIGTERM stop the fit between simulations (Interrupted, exit 130): nothing is
     written, the directory claim is withdrawn; a signal while the outputs are written lets them
-    finish (each file is replaced atomically).
+    finish (each file is replaced atomically). ``static``: each row of the data an equilibrium
+    (rodrun.fit.static; ``units`` of its marker columns, ``validate``: held-out rows for the tip RMSE).
     """
     from .. import signals
     from ..runner import check_out_dir, default_run_dir
@@ -79,43 +85,68 @@ def run_fit(
     rod = model_rod(spec)
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
         raise ParameterError(f"--max-evaluations must be an integer >= 1, got {max_evaluations!r}")
-    data = load_data(data_path)
-    check_data(data, rod)
-    plist = parse_parameters(params, rod, data)
-    init = initial_from_spec(spec, initial, rod)
-    check_budget(data, rod, len(plist), spec.sim.dt, max_evaluations, force=force)
+    if not static and (units is not None or validate is not None):
+        raise ParameterError(f"{'--units' if units is not None else '--validate'} needs --static (dynamic data "
+                             "are in metres unless a column says [mm])")
+    held_out = None
+    if static:
+        if initial != "spec":
+            raise ParameterError("--initial does not apply to --static (each row is an equilibrium, the first "
+                                 "one found from the straight rod)")
+        data = load_static_data(data_path, units)
+        check_data(data, rod)
+        plist = parse_parameters(params, rod, data)
+        check_static_parameters(plist, rod)
+        if validate is not None:
+            held_out = load_static_data(validate, units)
+            check_data(held_out, rod)
+        init = InitialState("straight")
+    else:
+        data = load_data(data_path)
+        check_data(data, rod)
+        plist = parse_parameters(params, rod, data)
+        init = initial_from_spec(spec, initial, rod)
+        check_budget(data, rod, len(plist), spec.sim.dt, max_evaluations, force=force)
     out_dir = check_out_dir(Path(out), force) if out is not None else default_run_dir("fit", root=Path("runs") / spec.name)
     made = [p for p in (out_dir, *out_dir.parents) if not p.exists()]  # what to remove if stopped
-    out_dir.mkdir(parents=True, exist_ok=out is not None)
     claim = out_dir / CLAIM
-    try:  # claim the directory atomically: a concurrent fit into the same DIR fails here
-        with open(claim, "x", encoding="utf-8") as f:
-            f.write("rodrun fit\n")
-    except FileExistsError:
-        raise SpecError(f"--out {out_dir}: another fit has claimed this directory") from None
+    claimed = []
 
     def withdraw() -> None:
-        claim.unlink(missing_ok=True)
+        if claimed:
+            claim.unlink(missing_ok=True)
         for p in made:  # only the directories this fit made, and only if still empty
             try:
                 p.rmdir()
             except OSError:
                 break
 
-    signals.on_immediate_exit(withdraw)
+    signals.on_immediate_exit(withdraw)  # from the first directory made on
     try:
+        out_dir.mkdir(parents=True, exist_ok=out is not None)
+        try:  # claim the directory atomically: a concurrent fit into the same DIR fails here
+            with open(claim, "x", encoding="utf-8") as f:
+                claimed.append(True)
+                f.write("rodrun fit\n")
+        except FileExistsError:
+            raise SpecError(f"--out {out_dir}: another fit has claimed this directory") from None
         with signals.deferred():
             stop = lambda: signals.requested() is not None  # noqa: E731
             try:
                 result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init,
-                                   max_nfev=max_evaluations, progress=progress, stop=stop)
+                                   max_nfev=max_evaluations, progress=progress, stop=stop,
+                                   predict=predictor(data.u, stop) if static else None)
+                checked = (validate_static(rod, plist, result.value, held_out)
+                           if held_out is not None and result.converged else None)
             except Interrupted:
-                withdraw()
                 raise Interrupted(f"{signals.describe() or 'a signal'} received: the fit stopped, nothing written "
                                   f"({out_dir} left as it was)") from None
             files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path),
-                                  spec_name=str(spec_path))
+                                  spec_name=str(spec_path), validation=checked)
+    except BaseException:
+        withdraw()  # stopped or failed before its outputs: the claim and the directories it made go
+        raise
     finally:
-        claim.unlink(missing_ok=True)
         signals.forget_cleanup(withdraw)
-    return FitOutcome(out_dir=out_dir, result=result, files=files)
+    claim.unlink(missing_ok=True)
+    return FitOutcome(out_dir=out_dir, result=result, files=files, validation=checked)

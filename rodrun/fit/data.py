@@ -55,6 +55,7 @@ class MeasuredData:
     measured: np.ndarray
     notes: tuple[str, ...] = ()
     closed_loop: str | None = None  # how the data are known to come from a closed-loop run, else None
+    static: bool = False  # each row an equilibrium (``rodrun fit --static``); t is then the row index
 
     @property
     def m(self) -> int:
@@ -79,14 +80,23 @@ MAX_ROWS = 500_000
 #: a marker farther than this many rod lengths from the base is out of any shape's reach
 REACH_FACTOR = 1.5
 _NAMES = "t, u<j>, x<k>, y<k>, x@<s>, y@<s>, control.u.<i>, plant.x.<k>, plant.y.<k>"
+#: length units of marker columns: a header suffix ``x20[mm]`` or the --units option (metres per unit)
+LENGTH_UNITS = {"m": 1.0, "mm": 1e-3}
+_UNIT = re.compile(r"\s*\[(m|mm)\]$")
 
 
 def load_data(path: str | Path) -> MeasuredData:
-    """Measured data from a CSV file or a rodrun ``run.mcap`` (see the module docstring)."""
+    """Measured data from a CSV file or a rodrun ``run.mcap`` (see the rodrun.fit docstring)."""
     path = Path(path)
     if path.suffix == ".mcap":
         return _data_from_run(path)
     return _data_from_csv(path)
+
+
+def load_static_data(path: str | Path, units: str | None = None) -> MeasuredData:
+    """Quasi-static data (``rodrun fit --static``): a CSV of rows of inputs and marker positions, each row
+    an equilibrium, marker units explicit in the header (``x20[mm]``) or given by ``units``."""
+    return _data_from_csv(Path(path), static=True, units=units)
 
 
 def _shown(name: str) -> str:
@@ -103,19 +113,32 @@ class _Header:
     xy: dict = field(default_factory=dict)  # (kind, key) -> {"label": ..., "x": col, "y": col}
     plant: dict = field(default_factory=dict)  # (axis, k) -> column of plant.<axis>.<k>
     accel: list = field(default_factory=list)  # control.a.<i> columns (non-zero: a closed-loop run)
+    units: dict = field(default_factory=dict)  # marker column -> metres per unit, from a [m] / [mm] suffix
 
     def keep(self) -> list[int]:
         return sorted({self.t, *self.u.values(), *(c for e in self.xy.values() for a, c in e.items() if a != "label"),
-                       *self.plant.values(), *self.accel})
+                       *self.plant.values(), *self.accel} - {-1})
+
+    def marker_columns(self) -> list[int]:
+        return [c for e in self.xy.values() for a, c in e.items() if a != "label"]
 
 
-def _read_header(names: tuple[str, ...], here: str) -> _Header:
+def _read_header(names: tuple[str, ...], here: str, need_t: bool = True) -> _Header:
     from ..channels import CHANNELS
 
     h = _Header()
-    if "t" not in names:  # not a fit data file: nothing of it is quoted
+    if need_t and "t" not in names:  # not a fit data file: nothing of it is quoted
         raise DataError(f"{here}: missing column t (time, s): the first line must be a header of {_NAMES}")
+    if not need_t and not any(_COLUMN.match(_UNIT.sub("", n)) for n in names):
+        raise DataError(f"{here}: no column is one of {_NAMES} (the first line must be the header)")
     for col, name in enumerate(names):
+        unit = _UNIT.search(name)
+        if unit is not None:
+            name = name[:unit.start()]
+            if not re.match(r"^(?:[xy][0-9@]|plant\.[xy]\.)", name):
+                raise DataError(f"{here}: column {col + 1} ({_shown(name)}): a unit [{unit.group(1)}] is for "
+                                f"marker columns (x<k>, y<k>, x@<s>, y@<s>, plant.x.<k>, plant.y.<k>)")
+            h.units[col] = LENGTH_UNITS[unit.group(1)]
         match = _COLUMN.match(name)
         if match is None:
             exported = _EXPORTED.match(name)
@@ -126,8 +149,10 @@ def _read_header(names: tuple[str, ...], here: str) -> _Header:
             raise DataError(f"{here}: column {col + 1} ({_shown(name)}) is not one of {_NAMES} "
                             f"(k: model node, s: arc-length fraction; export's numbering from 0)")
         t_name, u_idx, axis, node, axis_f, frac, u_export, axis_p, node_p = match.groups()
-        if t_name:
+        if t_name and need_t:
             h.t = col
+        elif t_name:
+            raise DataError(f"{here}: column t: static data have no time column (each row is an equilibrium)")
         elif u_idx or u_export:
             j = int(u_idx) if u_idx else int(u_export) + 1
             if j in h.u:
@@ -176,28 +201,41 @@ def _read_header(names: tuple[str, ...], here: str) -> _Header:
     return h
 
 
-def _data_from_csv(path: Path) -> MeasuredData:
-    what = "fit data"
+def _data_from_csv(path: Path, *, static: bool = False, units: str | None = None) -> MeasuredData:
+    """Data of a CSV file. ``static``: each row an equilibrium, no t column, marker units explicit (a
+    ``[m]``/``[mm]`` header suffix or ``units``); otherwise marker columns without a unit are metres."""
+    what = "static fit data" if static else "fit data"
+    if units is not None and units not in LENGTH_UNITS:
+        raise DataError(f"--units: expected one of {', '.join(LENGTH_UNITS)}, got {units!r}")
     header: list[_Header] = []
 
     def select(names: tuple[str, ...], line: int) -> list[int]:
-        header.append(_read_header(names, f"{what} {str(path)!r} line {line}"))
+        header.append(_read_header(names, f"{what} {str(path)!r} line {line}", need_t=not static))
         return header[0].keep()
 
     table = read_csv_table(path, what, DataError, select=select, max_rows=MAX_ROWS)
     if not header:
         raise DataError(f"{what} {str(path)!r}: empty (no header line)")
     h = header[0]
-    pos = {c: i for i, c in enumerate(header[0].keep())}  # file column -> table column
+    pos = {c: i for i, c in enumerate(h.keep())}  # file column -> table column
+    d = table.data.copy()
+    for col in h.marker_columns():  # to metres: the header's unit, else --units, else (dynamic only) metres
+        given = h.units.get(col)
+        if given is not None and units is not None and given != LENGTH_UNITS[units]:
+            raise DataError(f"{what} {str(path)!r}: column {table.names[pos[col]]} says its unit in the header, "
+                            f"unlike --units {units}")
+        if given is None and units is None and static:
+            raise DataError(f"{what} {str(path)!r}: column {table.names[pos[col]]} has no unit: write it in the "
+                            f"header ({table.names[pos[col]]}[mm] or [m]) or give --units mm|m (never guessed)")
+        d[:, pos[col]] *= given if given is not None else LENGTH_UNITS[units or "m"]
     markers, cols = [], []
     for (kind, key), axes in h.xy.items():
         markers.append(Marker(axes["label"], node=int(key)) if kind == "node" else
                        Marker(axes["label"], fraction=float(key)))
         cols.append((pos[axes["x"]], pos[axes["y"]]))
-    T = table.data.shape[0]
-    if T < 2:
-        raise DataError(f"{what} {str(path)!r}: needs at least 2 data rows, got {T}")
-    d = table.data
+    T = d.shape[0]
+    if T < (1 if static else 2):
+        raise DataError(f"{what} {str(path)!r}: needs at least {1 if static else 2} data rows, got {T}")
     u = np.ascontiguousarray(d[:, [pos[h.u[j]] for j in range(1, len(h.u) + 1)]])
     positions = np.stack([d[:, list(c)] for c in cols], axis=1)  # (T, k, 2)
     accel = d[:, [pos[c] for c in h.accel]]
@@ -205,9 +243,9 @@ def _data_from_csv(path: Path) -> MeasuredData:
               if accel.size and np.any(accel != 0) else None)
     notes = ("columns of rodrun export: control.u.<i> is actuator i + 1, plant.x.<k>, plant.y.<k> plant node k "
              f"(arc-length fraction k / {max(k for _, k in h.plant)})",) if h.plant else ()
-    return MeasuredData(source=str(path), t=d[:, pos[h.t]].copy(), u=u, markers=tuple(markers),
-                        positions=np.ascontiguousarray(positions), measured=np.ones(T, dtype=bool), notes=notes,
-                        closed_loop=closed)
+    t = np.arange(T, dtype=float) if static else d[:, pos[h.t]].copy()
+    return MeasuredData(source=str(path), t=t, u=u, markers=tuple(markers), positions=np.ascontiguousarray(positions),
+                        measured=np.ones(T, dtype=bool), notes=notes, closed_loop=closed, static=static)
 
 
 def _add_axis(xy: dict, key: tuple[str, str], label: str, axis: str, col: int, name: str, here: str) -> None:

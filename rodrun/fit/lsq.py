@@ -100,6 +100,7 @@ def fit_model(
     progress: Callable[[str], None] | None = None,
     discretization: bool = True,
     stop: Callable[[], bool] | None = None,
+    predict: Callable | None = None,
 ) -> FitResult:
     """Fit ``params`` of the model ``rod`` to ``data`` (see the module docstring).
 
@@ -109,6 +110,8 @@ def fit_model(
     ``discretization``: estimate the bias of the N-link model (rodrun.fit.bias) after a
     converged fit, one to six simulations of a 2N-link model. ``stop()`` is asked before every
     simulation and between chunks of long ones: True raises Interrupted (rodrun.errors).
+    ``predict(model, markers, initial) -> (positions (T, k, 2), failed_at)`` replaces the open-loop
+    simulation (rodrun.fit.static's equilibria of the rows).
     """
     from scipy.optimize import least_squares
 
@@ -135,6 +138,8 @@ def fit_model(
 
     def simulate(x: np.ndarray, base: RodParams = rod, markers=data.markers, init: InitialState = initial):
         model = apply_parameters(base, params, x * scale)
+        if predict is not None:
+            return predict(model, markers, init)
         th0, om0 = init.state(model, data.u[0])
         return simulate_markers(model, integrator, th0, om0, data.t, data.u, markers, dt, counter, stop=stop)
 
@@ -185,7 +190,10 @@ def fit_model(
     value = sol.x * scale
     stderr, corr, cond = _covariance(np.asarray(J) / scale[None, :], r, len(params))
     converged = bool(sol.status > 0) and diverged is None
-    if diverged is not None:
+    if diverged is not None and data.static:
+        message = (f"no static equilibrium found for row {int(diverged) + 1} with the final parameters (the Newton "
+                   "continuation failed): no fit")
+    elif diverged is not None:
         message = (f"the model's open-loop simulation diverges at t = {diverged:.6g} s with the final parameters "
                    f"(|theta_dot| > {DIVERGENCE_BOUND:g} rad/s or a failed solve): no fit")
     elif sol.status == 0:

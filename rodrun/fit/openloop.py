@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
@@ -45,7 +45,9 @@ _MODEL_FIELDS = {  # path -> (lower bound, unit)
     "model.gravity.y": (-np.inf, "m/s^2"),
 }
 _ACTUATOR = re.compile(r"^actuators\.(gain|offset)\.([1-9][0-9]*)$")
-FITTABLE = (*_MODEL_FIELDS, "actuators.gain.<k>", "actuators.offset.<k>")
+#: a constant offset of every measured marker (a motion-capture frame that is not the base's), m
+MARKER_OFFSET = ("markers.offset.x", "markers.offset.y")
+FITTABLE = (*_MODEL_FIELDS, "actuators.gain.<k>", "actuators.offset.<k>", *MARKER_OFFSET)
 
 
 def _current(rod: RodParams, path: str) -> float:
@@ -62,7 +64,7 @@ def parse_parameters(names: Sequence[str] | str, rod: RodParams, data: MeasuredD
     Scale: the spec value; for a spec value of 0: rhoI -> rhoA h^2 / 12 (a link's inertia
     about its centre per length, the natural size of the rotary term), gravity -> 9.81 m/s^2,
     base x/y -> L, base angle -> 1 rad, actuator offset -> 10 % of the data's largest |u_k|
-    (1e-3 N m if it is 0).
+    (1e-3 N m if it is 0), marker offset (spec value 0) -> L.
     """
     if isinstance(names, str):
         names = [n.strip() for n in names.split(",")]
@@ -83,6 +85,9 @@ def parse_parameters(names: Sequence[str] | str, rod: RodParams, data: MeasuredD
                          "model.base.theta": 1.0}.get(name, 1.0)
             out.append(Parameter(name, value, scale, lower, unit))
             continue
+        if name in MARKER_OFFSET:
+            out.append(Parameter(name, 0.0, rod.L, -np.inf, "m"))
+            continue
         match = _ACTUATOR.match(name)
         if match is None:
             raise ParameterError(f"--params: {name!r} is not a fittable parameter (one of: {', '.join(FITTABLE)})")
@@ -99,11 +104,13 @@ def parse_parameters(names: Sequence[str] | str, rod: RodParams, data: MeasuredD
 
 @dataclass(frozen=True)
 class ModelState:
-    """A parameter set applied: the rod, and the torque map u_applied = gain u + offset (m,)."""
+    """A parameter set applied: the rod, the torque map u_applied = gain u + offset (m,), and the
+    offset (2,) m added to every simulated marker (the data's frame)."""
 
     rod: RodParams
     gain: np.ndarray
     offset: np.ndarray
+    marker_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 def apply_parameters(base: RodParams, params: Sequence[Parameter], values: np.ndarray) -> ModelState:
@@ -111,7 +118,7 @@ def apply_parameters(base: RodParams, params: Sequence[Parameter], values: np.nd
     changes: dict[str, Any] = {}
     bx = list(base.base)
     g = list(base.gravity)
-    gain, offset = np.ones(base.m), np.zeros(base.m)
+    gain, offset, shift = np.ones(base.m), np.zeros(base.m), np.zeros(2)
     for p, v in zip(params, values):
         v = float(v)
         if p.path.startswith("model.base."):
@@ -122,10 +129,12 @@ def apply_parameters(base: RodParams, params: Sequence[Parameter], values: np.nd
             changes["gravity"] = tuple(g)
         elif p.path.startswith("model."):
             changes[p.path.split(".", 1)[1]] = v
+        elif p.path in MARKER_OFFSET:
+            shift[MARKER_OFFSET.index(p.path)] = v
         else:
             kind, k = _ACTUATOR.match(p.path).groups()
             (gain if kind == "gain" else offset)[int(k) - 1] = v
-    return ModelState(base.replace(**changes) if changes else base, gain, offset)
+    return ModelState(base.replace(**changes) if changes else base, gain, offset, shift)
 
 
 # =================================================================== simulation
@@ -189,9 +198,8 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     rod = model.rod
     u_applied = np.ascontiguousarray(u * model.gain[None, :] + model.offset[None, :])
     n_sub = step_counts(t, dt)
-    places = [mk.position_on(rod) for mk in markers]
-    lo = np.array([p[0] for p in places])
-    w = np.array([p[1] for p in places])[:, None]
+    for mk in markers:  # a marker off the model fails before the simulation
+        mk.position_on(rod)
 
     T = len(t)
     thetas = np.empty((T, rod.N))
@@ -234,18 +242,28 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
             held = i  # the last finite sample
     if diverged is not None:  # markers held from the last good sample on
         thetas[held + 1:] = thetas[held]
-    # node positions p_0..p_N at every sample at once (eq. 6: p_i = p_0 + h sum_{j <= i} (cos, sin) theta_j)
-    px = np.concatenate([np.full((T, 1), rod.base[0]), rod.base[0] + rod.h * np.cumsum(np.cos(thetas), axis=1)], 1)
-    py = np.concatenate([np.full((T, 1), rod.base[1]), rod.base[1] + rod.h * np.cumsum(np.sin(thetas), axis=1)], 1)
-    out = np.empty((T, len(markers), 2))
-    out[:, :, 0] = px[:, lo] + w[:, 0] * (px[:, lo + 1] - px[:, lo])
-    out[:, :, 1] = py[:, lo] + w[:, 0] * (py[:, lo + 1] - py[:, lo])
+    out = marker_positions(rod, thetas, markers) + model.marker_offset
     if counter is not None:
         counter.simulations += 1
         last = i + 1 if diverged is None else i
         counter.simulated_seconds += float(t[last] - t[0])
         counter.steps += int(n_sub[:last].sum())
     return out, diverged
+
+
+def marker_positions(rod: RodParams, thetas: np.ndarray, markers: Sequence[Marker]) -> np.ndarray:
+    """(T, k, 2) m: the markers on the rod's polyline for link angles thetas (T, N) (eq. 6:
+    p_i = p_0 + h sum_{j <= i} (cos, sin) theta_j, all samples at once)."""
+    T = len(thetas)
+    places = [mk.position_on(rod) for mk in markers]
+    lo = np.array([p[0] for p in places], dtype=int)
+    w = np.array([p[1] for p in places])
+    px = np.concatenate([np.full((T, 1), rod.base[0]), rod.base[0] + rod.h * np.cumsum(np.cos(thetas), axis=1)], 1)
+    py = np.concatenate([np.full((T, 1), rod.base[1]), rod.base[1] + rod.h * np.cumsum(np.sin(thetas), axis=1)], 1)
+    out = np.empty((T, len(markers), 2))
+    out[:, :, 0] = px[:, lo] + w * (px[:, lo + 1] - px[:, lo])
+    out[:, :, 1] = py[:, lo] + w * (py[:, lo + 1] - py[:, lo])
+    return out
 
 
 def open_loop_data(rod: RodParams, profile, t: np.ndarray, markers: Sequence[Marker], *, method: str = "ros2",

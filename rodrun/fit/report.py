@@ -49,6 +49,7 @@ class FitOutcome:
     out_dir: Path
     result: FitResult
     files: list[Path]
+    validation: dict | None = None  # --static --validate: rodrun.fit.static.validate's report
 
     @property
     def exit_code(self) -> int:
@@ -56,8 +57,9 @@ class FitOutcome:
 
 
 def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: dict | None, rod: RodParams,
-                  spec_path: Path | None = None, spec_name: str = "") -> list[Path]:
-    """Write fit.json, fit.png and (when converged and a raw spec is given) fitted.yaml."""
+                  spec_path: Path | None = None, spec_name: str = "", validation: dict | None = None) -> list[Path]:
+    """Write fit.json, fit.png and (when converged and a raw spec is given) fitted.yaml; ``validation``
+    (``--static --validate``) goes into fit.json."""
     import yaml
 
     from ..spec import parse_spec
@@ -66,8 +68,11 @@ def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: 
     files = []
     report = result.as_dict()
     report["data"] = {"source": data.source, "markers": [m.label for m in data.markers],
-                      "t0": float(data.t[0]), "duration": data.duration, "notes": list(data.notes)}
+                      "t0": float(data.t[0]), "duration": data.duration, "notes": list(data.notes),
+                      "kind": "static (each row an equilibrium)" if data.static else "dynamic (open-loop)"}
     report["spec"] = spec_name
+    if validation is not None:
+        report["validation"] = validation
     if raw is not None and result.converged:
         fitted = fitted_spec_data(raw, result.params, result.value, rod)
         parse_spec(copy.deepcopy(fitted), "fitted spec")  # the file must be ready for rodrun sim
@@ -78,7 +83,8 @@ def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: 
             header.append(f"#   {p.path} = {v:.10g} +- {s:.3g} {p.unit}" + (
                 f" (discretization bias of N = {disc.model_N}: {b:+.3g})" if np.isfinite(b) else "") + (
                 "  (no spec field: apply it to the torques, u = gain u_cmd + offset)"
-                if p.path.startswith("actuators.") else ""))
+                if p.path.startswith("actuators.") else
+                "  (no spec field: the offset of the data's marker frame)" if p.path.startswith("markers.") else ""))
         text = "\n".join(header) + "\n" + yaml.safe_dump(fitted, sort_keys=False, default_flow_style=None, width=100)
         write_atomically(out_dir / "fitted.yaml", lambda tmp: tmp.write_text(text, encoding="utf-8"))
         files.append(out_dir / "fitted.yaml")
@@ -119,7 +125,7 @@ def plot_fit(path: Path, result: FitResult, data: MeasuredData, max_markers: int
             ax.plot(t[sel], 1e3 * (result.positions_fitted[sel, j, a] - data.positions[sel, j, a]), lw=0.8,
                     label=f"{axis}{data.markers[j].label}")
     ax.set_ylabel("residual (mm)")
-    ax.set_xlabel("t (s)")
+    ax.set_xlabel("row (an equilibrium each)" if data.static else "t (s)")
     ax.legend(loc="upper right", fontsize=8, ncol=2 * k)
     status = "converged" if result.converged else "NOT converged"
     fig.suptitle(f"rodrun fit ({status}): rms residual {1e3 * result.rms_initial:.3g} -> "
@@ -157,5 +163,11 @@ def report_lines(outcome: FitOutcome) -> list[str]:
             _, a, b, c = max(pairs)
             lines.append(f"largest correlation {a} / {b}: {c:+.4f}")
     lines += [f"warning: {w}" for w in r.warnings]
+    v = outcome.validation
+    if v is not None:
+        lines.append(f"validation on {v['source']} ({v['rows']} rows): tip RMSE "
+                     + (f"{1e3 * v['tip_rmse']:.4g} mm (max {1e3 * v['tip_max']:.4g} mm, marker {v['tip_marker']}); "
+                        f"all markers {1e3 * v['rmse_all_markers']:.4g} mm" if v["tip_rmse"] is not None else "-")
+                     + (f"; no equilibrium from row {v['failed_row']} on" if v["failed_row"] else ""))
     lines.append(("converged: " if r.converged else "NOT CONVERGED: ") + r.message)
     return lines

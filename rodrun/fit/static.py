@@ -1,0 +1,109 @@
+"""Quasi-static fits (``rodrun fit --static``, issue 20): each data row is an equilibrium of the model.
+
+Real tendon robots are identified from slow servo motions recorded with motion capture: a table of
+inputs and marker positions. Row i is predicted by ``rodrun.analysis.static_equilibrium`` with that
+row's inputs (gravity included), warm-started from row i - 1's equilibrium (the rows of a slow motion
+are close, so the Newton continuation starts next to its answer and stays on the branch the motion
+follows); the marker positions on the model's polyline plus the optional constant marker offset
+(``markers.offset.x|y``: a mocap frame that is not the base's) are fitted by the same least squares,
+standard errors and discretization bias as the dynamic fit (rodrun.fit.lsq, rodrun.fit.bias). A row
+whose equilibrium is not found ends the prediction there (the markers held, like a diverged
+simulation). ``--validate VAL.csv``: the tip RMSE (Euclidean, after the fitted offset) on held-out rows.
+
+Inputs: :func:`inputs_for` is the one place where a row's input columns become loads of the statics.
+Today: point moments u<j> (N m) on ``model.actuators`` through the fitted gains and offsets; a tendon
+robot's tensions or pulls add their class there. Units of the marker columns are explicit (the
+header's ``x20[mm]`` or ``--units mm``; rodrun.fit.data), never guessed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..analysis import static_equilibrium
+from ..errors import Interrupted, ParameterError
+from ..model import RodParams
+from .data import Marker, MeasuredData
+from .openloop import ModelState, Parameter, apply_parameters, marker_positions
+
+#: parameters that do not enter the statics (damping, rotary inertia)
+NOT_STATIC = ("model.BI", "model.rhoI")
+
+
+@dataclass(frozen=True)
+class MomentInputs:
+    """A row's inputs as point moments u (N m) on ``model.actuators`` (B of eq. 11)."""
+
+    describe: str = "point moments u<j> (N m) on model.actuators"
+
+    def loads(self, model: ModelState, u_row: np.ndarray) -> dict:
+        """Keyword loads of ``static_equilibrium`` for one row."""
+        return {"u": model.gain * u_row + model.offset}
+
+
+def inputs_for(rod: RodParams) -> MomentInputs:
+    """How a row's inputs load this rod (the one place: tendon inputs join here)."""
+    return MomentInputs()
+
+
+def check_static_parameters(params: Sequence[Parameter], rod: RodParams) -> None:
+    """Refuse parameters the statics cannot see (ParameterError, naming it)."""
+    for p in params:
+        if p.path in NOT_STATIC:
+            raise ParameterError(f"--params: {p.path} does not enter the statics (--static fits equilibria)")
+        if p.path == "model.rhoA" and not any(rod.gravity) and not any(q.path.startswith("model.gravity.")
+                                                                        for q in params):
+            raise ParameterError("--params: model.rhoA enters the statics only through gravity, and "
+                                 "model.gravity is 0")
+
+
+def static_markers(model: ModelState, u: np.ndarray, markers: Sequence[Marker],
+                   stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, float | None]:
+    """(positions (T, k, 2) m, failed row index or None): the equilibrium of every row of inputs u (T, m),
+    each warm-started from the previous one; from a failed row on the markers are held."""
+    rod = model.rod
+    inputs = inputs_for(rod)
+    T = len(u)
+    thetas = np.empty((T, rod.N))
+    th = None
+    failed = None
+    for i in range(T):
+        if stop is not None and i % 64 == 0 and stop():
+            raise Interrupted("the fit was stopped")
+        try:
+            th = static_equilibrium(rod, theta_guess=th, **inputs.loads(model, u[i]))
+        except ParameterError:
+            failed = float(i)
+            thetas[i:] = thetas[i - 1] if i else np.full(rod.N, rod.base[2])
+            break
+        thetas[i] = th
+    return marker_positions(rod, thetas, markers) + model.marker_offset, failed
+
+
+def predictor(u: np.ndarray, stop: Callable[[], bool] | None = None):
+    """The ``predict(model, markers, initial)`` of :func:`rodrun.fit.lsq.fit_model` for static rows u."""
+    return lambda model, markers, initial: static_markers(model, u, markers, stop)
+
+
+def tip_marker(markers: Sequence[Marker], N: int) -> int:
+    """Index of the most distal marker (the tip, when it is measured)."""
+    return int(np.argmax([m.node / N if m.node is not None else m.fraction for m in markers]))
+
+
+def validate(rod: RodParams, params: Sequence[Parameter], values: np.ndarray, val: MeasuredData) -> dict:
+    """The fitted model on held-out static rows: tip RMSE (Euclidean, after the fitted marker offset)."""
+    pos, failed = static_markers(apply_parameters(rod, params, values), val.u, val.markers)
+    j = tip_marker(val.markers, rod.N)
+    err = np.linalg.norm(pos - val.positions, axis=2)  # (T, k) m
+    rows = len(val.t) if failed is None else int(failed)
+    ok = err[:rows]
+    return {
+        "source": val.source, "rows": len(val.t), "tip_marker": val.markers[j].label,
+        "tip_rmse": float(np.sqrt(np.mean(ok[:, j] ** 2))) if rows else None,
+        "tip_max": float(np.max(ok[:, j])) if rows else None,
+        "rmse_all_markers": float(np.sqrt(np.mean(ok ** 2))) if rows else None,
+        "failed_row": None if failed is None else int(failed) + 1,
+    }
