@@ -570,8 +570,9 @@ def test_help_is_consistent_and_flags_take_no_metavar(tmp_path):
 
 def test_shell_completion_is_offered_and_works(tmp_path):
     # typer detects the shell from the parent process (shellingham): ask from bash, as a user does, so the
-    # test does not depend on what launched pytest (a detached runner has no shell among its ancestors)
-    shown = subprocess.run(["bash", "-c", f'"{sys.executable}" -m rodrun --show-completion'], cwd=tmp_path,
+    # test does not depend on what launched pytest (a detached runner has no shell among its ancestors;
+    # "; exit $?" keeps bash from exec-ing the command in its own place)
+    shown = subprocess.run(["bash", "-c", f'"{sys.executable}" -m rodrun --show-completion; exit $?'], cwd=tmp_path,
                            capture_output=True, text=True, env=ENV, timeout=120)
     assert shown.returncode == 0 and "complete" in shown.stdout, shown.stderr
     exe = shutil.which("rodrun")
