@@ -91,7 +91,7 @@ class _EulerStep:
         th1, w1 = np.empty(rod.N), np.empty(rod.N)
         have = self.fac is not None
         fac = self.fac.fac if have else np.empty((rod.N, _kern.NF))
-        info = _kern.euler_advance(fac, have, st.consts, st.node_mass, st.gravity_force, st.act, self.theta,
+        info = _kern.euler_advance(fac, have, st.consts, st.node_mass, st.gravity_force, st.B, self.theta,
                                    self.theta_dot, self.dt, ua, fa, la, th1, w1, np.empty(_kern.EULER_WORK * rod.N))
         if info != 0:
             raise _singular(info)
@@ -166,7 +166,7 @@ class _Ros2Step:
         th1, w1 = np.empty(rod.N), np.empty(rod.N)
         have = self.S is not None
         fac = self.S.fac if have else np.empty((rod.N, _kern.NF))
-        info = _kern.ros2_advance(fac, have, st.consts, st.node_mass, st.gravity_force, st.act, self.theta,
+        info = _kern.ros2_advance(fac, have, st.consts, st.node_mass, st.gravity_force, st.B, self.theta,
                                   self.theta_dot, self.dt, self.c, ua, fa, la, th1, w1,
                                   np.empty(_kern.ROS2_WORK * rod.N))
         if info != 0:
@@ -189,7 +189,7 @@ class _Ros2Step:
         st = rod.structure
         th1, w1 = self.advance(None, f_ext, l_ext)
         ydd0, J = np.empty(out.m), np.empty((out.m, rod.m))
-        _kern.ros2_output_sensitivity(self.S.fac, st.consts, st.node_mass, st.act, self.theta, self.theta_dot,
+        _kern.ros2_output_sensitivity(self.S.fac, st.consts, st.node_mass, st.B, self.theta, self.theta_dot,
                                       th1, w1, self.dt, self.c, int(out.node), bool(out.with_angle), ydd0, J)
         return ydd0, J
 
@@ -332,10 +332,10 @@ def integrate_fixed(
         thetas = np.empty((n + 1, rod.N))
         rates = np.empty((n + 1, rod.N))
         if kind is Ros2:
-            info = _kern.ros2_run(st.consts, st.node_mass, st.gravity_force, st.act, th, w, h, _GAMMA * h,
+            info = _kern.ros2_run(st.consts, st.node_mass, st.gravity_force, st.B, th, w, h, _GAMMA * h,
                                   int(substeps), ua, fa, la, thetas, rates)
         else:
-            info = _kern.euler_run(st.consts, st.node_mass, st.gravity_force, st.act, th, w, h, int(substeps),
+            info = _kern.euler_run(st.consts, st.node_mass, st.gravity_force, st.B, th, w, h, int(substeps),
                                    ua, fa, la, thetas, rates)
         if info != 0:
             raise _singular(abs(info))

@@ -258,8 +258,14 @@ class _KKTStructure:
         self.B = B  # (N, m), theta rows of the B matrix of eq. (11)
         # constants in the kernels' packed form (rodrun.kernels.H, K, B, J, THETA0)
         self.consts = np.array([rod.h, rod.k, rod.b, rod.J, rod.base[2]])
+        self._base = rod.base
         self.node_mass = np.ascontiguousarray(rod.node_mass)
         self.act = np.array(rod.actuators, dtype=np.int64) - 1  # 0-based actuated links
+
+    @cached_property
+    def pack(self):
+        """The rod in the planar kernel set's record (rodrun.kernels.rods contract)."""
+        return _kern.PlanarRod(self.consts, self.node_mass, self.gravity_force, self.B, np.array(self._base))
 
 
 def _singular(info: int) -> np.linalg.LinAlgError:
@@ -347,7 +353,7 @@ def kkt_rhs(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=None, th
     st = rod.structure
     ua, fa, la, ea = _load_args(rod, u, f_ext, l_ext, theta_extra)
     r = np.empty(st.n)
-    _kern.kkt_rhs(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.gravity_force, st.act,
+    _kern.kkt_rhs(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.gravity_force, st.B,
                   ua, fa, la, ea, r)
     return r
 
@@ -385,7 +391,7 @@ def accelerations(rod: RodParams, theta, theta_dot, u=None, f_ext=None, l_ext=No
     st = rod.structure
     ua, fa, la, _ = _load_args(rod, u, f_ext, l_ext)
     zz = _kern.accelerations(_vector_arg(rod, theta), _vector_arg(rod, theta_dot), st.consts, st.node_mass,
-                             st.gravity_force, st.act, ua, fa, la)
+                             st.gravity_force, st.B, ua, fa, la)
     if zz.shape[0] == 0:
         raise np.linalg.LinAlgError("KKT matrix is singular (a pivot of the O(N) elimination is not positive)")
     return Accelerations(zz)

@@ -43,89 +43,18 @@ every kernel has a single signature (float64, C-contiguous). The kernels do
 no bounds checks: the wrappers in rodrun.model / rodrun.integrate pass
 arrays of the right shapes.
 
-``ENABLED`` is False when numba cannot be imported or the environment sets
-``RODRUN_NO_JIT=1``: the same functions then run as plain Python (slow; for
-debugging). The compiled code is cached on disk outside the package (see
-``CACHE_DIR``), so that an uninstall leaves no ``__pycache__`` behind.
+Compilation and the uncompiled twins: rodrun.kernels._jit. The planar rod's kernel set of the
+rod-kernel contract (docs/architecture.md) is at the end of this module.
 """
 
 from __future__ import annotations
 
 import math
-import os
+from collections import namedtuple
 
 import numpy as np
 
-
-def _user_cache_dir() -> str:
-    """$XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba."""
-    base = os.environ.get("XDG_CACHE_HOME", "").strip() or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "rodrun", "numba")
-
-
-#: Where numba keeps rodrun's compiled kernels: NUMBA_CACHE_DIR when the user sets it, else a user cache
-#: directory. Never the package directory (numba's default, ``rodrun/__pycache__``): files left there by
-#: ``pip uninstall`` turn the directory into a namespace package that shadows a later editable install.
-CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR", "").strip() or _user_cache_dir()
-
-try:
-    if os.environ.get("RODRUN_NO_JIT", "").strip() not in ("", "0"):
-        raise ImportError("RODRUN_NO_JIT is set")
-    from numba import njit as _njit
-
-    ENABLED = True
-except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
-    _njit = None
-    ENABLED = False
-
-
-def _install_cache_locator() -> None:
-    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched).
-
-    A locator class ahead of numba's own in its search list (numba.core.caching). Should a
-    numba version lack that hook, all numba caching of the process goes to CACHE_DIR instead.
-    """
-    from numba.core import caching, config
-
-    if config.CACHE_DIR:  # NUMBA_CACHE_DIR set: numba's own user-provided locator already uses it
-        return
-    package_dir = os.path.dirname(os.path.abspath(__file__))
-    try:
-        base = caching.UserProvidedCacheLocator
-        classes = caching.CacheImpl._locator_classes
-    except AttributeError:  # pragma: no cover - another numba layout
-        config.CACHE_DIR = CACHE_DIR
-        return
-
-    class RodrunCacheLocator(base):
-        def __init__(self, py_func, py_file):
-            self._py_file = py_file
-            self._lineno = py_func.__code__.co_firstlineno
-            self._cache_path = os.path.join(CACHE_DIR, self.get_suitable_cache_subpath(py_file))
-
-        @classmethod
-        def from_function(cls, py_func, py_file):
-            if os.path.dirname(os.path.abspath(py_file)) != package_dir:
-                return None
-            # the source-file locator's checks (file exists, directory writable), not base's CACHE_DIR test
-            return super(base, cls).from_function(py_func, py_file)
-
-    if not any(c.__name__ == "RodrunCacheLocator" for c in classes):
-        classes.insert(0, RodrunCacheLocator)
-
-
-if ENABLED:
-    _install_cache_locator()
-
-
-def _jit(fn):
-    """njit(cache=True) when numba is available; the plain Python function otherwise."""
-    return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
-
-
-def _jit_inline(fn):
-    """_jit, inlined into its callers by numba (a per-link helper called inside a hot loop)."""
-    return _njit(cache=True, nogil=True, inline="always")(fn) if _njit is not None else fn
+from ._jit import jit as _jit, jit_inline as _jit_inline
 
 
 # packed per-rod scalars (model._KKTStructure.consts)
@@ -141,7 +70,7 @@ EMPTY2 = np.empty((0, 2))
 
 # ------------------------------------------------------------------ O(N) KKT solve of eq. (11)
 @_jit
-def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, eo, use_extra, out):
+def _rhs(fac, trig, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, eo, use_extra, out):
     """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out[:5N].
 
     extra: an extra link moment extra[eo + j] when use_extra (offsets into a work array: no view).
@@ -177,8 +106,9 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra,
             nxt = 0.0
         out[5 * j + 4] = nxt - prev
         prev = nxt
-    for col in range(u.shape[0]):
-        out[5 * act[col] + 4] += u[col]
+    for col in range(u.shape[0]):  # B u: the actuators' link moments per unit input (Bu (N, m))
+        for j in range(N):
+            out[5 * j + 4] += Bu[j, col] * u[col]
     if l_ext.shape[0] > 0:
         for j in range(N):
             out[5 * j + 4] += l_ext[j]
@@ -369,14 +299,14 @@ def kkt_solve(fac, X):
 
 # ------------------------------------------------------------------ vectors of eqs. (6)-(11)
 @_jit
-def kkt_rhs(theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, out):
+def kkt_rhs(theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, out):
     """Right-hand side of eq. (11) into out (5N,)."""
-    _rhs(np.empty((theta.shape[0], 2)), True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, extra, 0,
+    _rhs(np.empty((theta.shape[0], 2)), True, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, 0,
          extra.shape[0] > 0, out)
 
 
 @_jit
-def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ext):
+def accelerations(theta, theta_dot, consts, node_mass, grav, Bu, u, f_ext, l_ext):
     """Forward dynamics: the solution of eq. (11) as (N, 5) rows [lambda, p_ddot, theta_ddot] per link;
     an empty (0, 5) array if the matrix is singular. (Work and result are allocated here: cheaper
     than passing them in from Python.)
@@ -385,7 +315,7 @@ def accelerations(theta, theta_dot, consts, node_mass, grav, act, u, f_ext, l_ex
     fac = np.empty((N, NF))
     zz = np.empty((N, 5))
     z = zz.reshape(5 * N)
-    _rhs(fac, True, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, z, 0, False, z)
+    _rhs(fac, True, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, z, 0, False, z)
     if _factor(fac, consts, node_mass, 0.0, z) != 0:
         return np.empty((0, 5))
     _sweep_out(fac, z)
@@ -516,7 +446,7 @@ ROS2_WORK = 5 + 10 + NF  # work size per link of ros2_advance
 
 
 @_jit
-def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext,
+def ros2_advance(fac, have_fac, consts, node_mass, grav, Bu, theta, theta_dot, dt, c, u, f_ext, l_ext,
                  th_out, w_out, work):
     """One ROS2 step (rodrun.integrate._Ros2Step, Verwer et al. 1999) into th_out, w_out (N,).
 
@@ -526,12 +456,12 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, 
     """
     N = theta.shape[0]
     fac2 = work[15 * N : (15 + NF) * N].reshape((N, NF))
-    return ros2_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, act, theta, theta_dot, dt, c, u,
+    return ros2_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, Bu, theta, theta_dot, dt, c, u,
                              f_ext, l_ext, th_out, w_out, work, fac2)
 
 
 @_jit
-def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot, dt, c, u, f_ext, l_ext,
+def ros2_advance_mode(fac, mode, consts, node_mass, grav, Bu, theta, theta_dot, dt, c, u, f_ext, l_ext,
                       th_out, w_out, work, fac2):
     """ros2_advance with what fac already holds at theta: mode 0 nothing, 1 sin/cos (SN, CS columns,
     e.g. from node_positions' caller), 2 the whole factor of W; fac2 (N, NF): stage 2's factor (work).
@@ -553,7 +483,7 @@ def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot,
     MXY = 11 * N  # 2N: _mass_flat's work
     # stage 1: (M + cD + c^2K) k1w = M a_n - c K w_n; the augmented KKT solve gives it directly
     _stiff_flat(theta_dot, 0, -ck, work, ST, N, 1)
-    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, work, ST, True, z)
+    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, work, ST, True, z)
     if have_fac:
         _solve(fac, z)
     else:
@@ -569,7 +499,7 @@ def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot,
         th_out[i] = theta[i] + dt * k1t  # stage 2's state, until the end
         w_out[i] = theta_dot[i] + dt * k1w
     # stage 2: F at y_n + dt k1 exactly (new factorization, no implicit term), then the same W-solve
-    _rhs(fac2, True, th_out, w_out, consts, grav, act, u, f_ext, l_ext, work, 0, False, z)
+    _rhs(fac2, True, th_out, w_out, consts, grav, Bu, u, f_ext, l_ext, work, 0, False, z)
     info = _factor(fac2, consts, node_mass, 0.0, z)
     if info != 0:
         return info
@@ -593,7 +523,7 @@ def ros2_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot,
 
 
 @_jit
-def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext, l_ext, thetas, rates):
+def ros2_run(consts, node_mass, grav, Bu, theta0, w0, dt, c, substeps, u, f_ext, l_ext, thetas, rates):
     """integrate_fixed for ROS2: rows 1.. of thetas, rates (S+1, N) after `substeps` steps of dt each.
 
     Row 0 holds the start. Returns 0, or ros2_advance's info of the first singular factorization.
@@ -610,7 +540,7 @@ def ros2_run(consts, node_mass, grav, act, theta0, w0, dt, c, substeps, u, f_ext
     rates[0, :] = w
     for n in range(1, thetas.shape[0]):
         for _ in range(substeps):
-            info = ros2_advance_mode(fac, 0, consts, node_mass, grav, act, th, w, dt, c, u, f_ext, l_ext, th1, w1,
+            info = ros2_advance_mode(fac, 0, consts, node_mass, grav, Bu, th, w, dt, c, u, f_ext, l_ext, th1, w1,
                                      work, fac2)
             if info != 0:
                 return info
@@ -628,17 +558,17 @@ def sensitivity_work_size(N, m):
 
 
 @_jit
-def ros2_output_sensitivity(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
+def ros2_output_sensitivity(fac, consts, node_mass, Bu, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                             ydd0, Jy):
     """ros2_output_sensitivity_w with its work allocated here (one array)."""
     N = theta.shape[0]
-    m = act.shape[0]
-    ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
+    m = Bu.shape[1]
+    ros2_output_sensitivity_w(fac, consts, node_mass, Bu, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                               ydd0, Jy, np.empty(sensitivity_work_size(N, m)))
 
 
 @_jit
-def ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1, w1, dt, c, node, with_angle,
+def ros2_output_sensitivity_w(fac, consts, node_mass, Bu, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                               ydd0, Jy, work):
     """The rest of integrate._Ros2Step.output_map after the free step (theta, theta_dot) -> (th1, w1).
 
@@ -649,7 +579,7 @@ def ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1
     solved together (_solve_rows).
     """
     N = theta.shape[0]
-    m = act.shape[0]
+    m = Bu.shape[1]
     h, k, b = consts[H], consts[K], consts[B]
     my = ydd0.shape[0]
     S = 5 * N  # stride of the m KKT vectors at [0, 5 N m)
@@ -660,8 +590,9 @@ def ros2_output_sensitivity_w(fac, consts, node_mass, act, theta, theta_dot, th1
     MXY = o + 12 * nm  # 2N
     for q in range(nm):
         work[BM + q] = 0.0
-    for col in range(m):
-        work[BM + act[col] * m + col] = 1.0
+    for i in range(N):
+        for col in range(m):
+            work[BM + i * m + col] = Bu[i, col]
     # K1w = theta rows of W^-1 [0; B]
     for q in range(5 * N * m):
         work[q] = 0.0
@@ -736,7 +667,7 @@ EULER_WORK = 6  # work size per link of euler_advance
 
 
 @_jit
-def euler_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot, dt, u, f_ext, l_ext,
+def euler_advance(fac, have_fac, consts, node_mass, grav, Bu, theta, theta_dot, dt, u, f_ext, l_ext,
                   th_out, w_out, work):
     """One linearly-implicit Euler step into th_out, w_out (N,).
 
@@ -745,19 +676,19 @@ def euler_advance(fac, have_fac, consts, node_mass, grav, act, theta, theta_dot,
     with w = dt b + dt^2 k, computed here unless have_fac; work is (EULER_WORK N,) scratch.
     Returns 0 or the factorization's info.
     """
-    return euler_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, act, theta, theta_dot, dt, u,
+    return euler_advance_mode(fac, 2 if have_fac else 0, consts, node_mass, grav, Bu, theta, theta_dot, dt, u,
                               f_ext, l_ext, th_out, w_out, work)
 
 
 @_jit
-def euler_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot, dt, u, f_ext, l_ext,
+def euler_advance_mode(fac, mode, consts, node_mass, grav, Bu, theta, theta_dot, dt, u, f_ext, l_ext,
                        th_out, w_out, work):
     """euler_advance with what fac already holds at theta (the modes of ros2_advance_mode)."""
     N = theta.shape[0]
     have_fac = mode == 2
     z = work  # [0, 5N); the extra moment at [5N, 6N) (offsets: no views)
     _stiff_flat(theta_dot, 0, -dt * consts[K], work, 5 * N, N, 1)
-    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, act, u, f_ext, l_ext, work, 5 * N, True, z)
+    _rhs(fac, mode == 0, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, work, 5 * N, True, z)
     if have_fac:
         _solve(fac, z)
     else:
@@ -772,7 +703,7 @@ def euler_advance_mode(fac, mode, consts, node_mass, grav, act, theta, theta_dot
 
 
 @_jit
-def euler_run(consts, node_mass, grav, act, theta0, w0, dt, substeps, u, f_ext, l_ext, thetas, rates):
+def euler_run(consts, node_mass, grav, Bu, theta0, w0, dt, substeps, u, f_ext, l_ext, thetas, rates):
     """integrate_fixed for linearly-implicit Euler (see ros2_run)."""
     N = theta0.shape[0]
     fac = np.empty((N, NF))
@@ -785,11 +716,152 @@ def euler_run(consts, node_mass, grav, act, theta0, w0, dt, substeps, u, f_ext, 
     rates[0, :] = w
     for n in range(1, thetas.shape[0]):
         for _ in range(substeps):
-            info = euler_advance(fac, False, consts, node_mass, grav, act, th, w, dt, u, f_ext, l_ext, th1, w1, work)
+            info = euler_advance(fac, False, consts, node_mass, grav, Bu, th, w, dt, u, f_ext, l_ext, th1, w1, work)
             if info != 0:
                 return info
             th, th1 = th1, th
             w, w1 = w1, w
         thetas[n, :] = th
         rates[n, :] = w
+    return 0
+
+
+# ------------------------------------------------------------------ output maps (eq. 12) of the closed loop
+@_jit
+def euler_output_map(fac, consts, Bu, est, est_dot, th1, w1, Tc, node, angle, ydd0, J):
+    """integrate._EulerStep.output_map after the free step (est, est_dot) -> (th1, w1), fac at est.
+
+    ydd0 = (y_dot(th1, w1) - y_dot(est, est_dot)) / Tc; dw = Tc S^-1 B; J = (Cv dw + Ct Tc dw) / Tc
+    with the output's velocity Jacobians at the step's end (outputs.OutputMap.velocity_jacobians).
+    """
+    N = est.shape[0]
+    m = Bu.shape[1]
+    h = consts[H]
+    vel0 = np.empty((N + 1, 2))
+    vel1 = np.empty((N + 1, 2))
+    node_velocities(th1, w1, consts, vel1)
+    node_velocities(est, est_dot, consts, vel0)
+    for c in range(2):
+        ydd0[c] = (vel1[node, c] - vel0[node, c]) / Tc
+    if angle:
+        ydd0[2] = (w1[node - 1] - est_dot[node - 1]) / Tc
+    X = np.zeros((m, 5 * N))
+    for col in range(m):
+        for i in range(N):
+            X[col, 5 * i + 4] = Bu[i, col]
+    kkt_solve(fac, X)
+    for r in range(ydd0.shape[0]):
+        for col in range(m):
+            J[r, col] = 0.0
+    for col in range(m):
+        cv0 = 0.0
+        cv1 = 0.0
+        ct0 = 0.0
+        ct1 = 0.0
+        for i in range(node):
+            dw = Tc * X[col, 5 * i + 4]
+            s1 = math.sin(th1[i])
+            c1 = math.cos(th1[i])
+            cv0 += -h * s1 * dw
+            cv1 += h * c1 * dw
+            ct0 += -h * c1 * w1[i] * (Tc * dw)
+            ct1 += -h * s1 * w1[i] * (Tc * dw)
+        J[0, col] = (cv0 + ct0) / Tc
+        J[1, col] = (cv1 + ct1) / Tc
+        if angle:
+            J[2, col] = (Tc * X[col, 5 * (node - 1) + 4]) / Tc
+
+
+@_jit
+def kkt_output_map(fac, consts, grav, Bu, theta, theta_dot, f_ext, l_ext, extra, node, angle, ydd0, J):
+    """ydd0 = [C 0] K^-1 [F; gamma], J = [C 0] K^-1 [B; 0] (eq. 12) from the factor fac of K at theta:
+    m + 1 right-hand sides; f_ext (N, 2), l_ext and extra (N,) (each may be empty: absent)."""
+    N = theta.shape[0]
+    m = Bu.shape[1]
+    X = np.zeros((1 + m, 5 * N))
+    _rhs(np.empty((N, 2)), True, theta, theta_dot, consts, grav, Bu, np.empty(0), f_ext, l_ext, extra, 0,
+         extra.shape[0] > 0, X[0])
+    for col in range(m):
+        for i in range(N):
+            X[1 + col, 5 * i + 4] = Bu[i, col]
+    kkt_solve(fac, X)
+    o = 5 * (node - 1)
+    ydd0[0] = X[0, o + 2]
+    ydd0[1] = X[0, o + 3]
+    if angle:
+        ydd0[2] = X[0, o + 4]
+    for col in range(m):
+        J[0, col] = X[1 + col, o + 2]
+        J[1, col] = X[1 + col, o + 3]
+        if angle:
+            J[2, col] = X[1 + col, o + 4]
+
+
+# ------------------------------------------------------------------ the planar rod's kernel set (contract)
+#: One planar rod in the kernels' packed form (model._KKTStructure.pack): consts (5,) [H, K, B, J, THETA0],
+#: node_mass (N,) kg, grav (N, 2) N (gravity force per node), Bu (N, m) the actuator model's link moments per
+#: unit input (point moments: unit entries), base (3,) (x0 m, y0 m, theta0 rad).
+PlanarRod = namedtuple("PlanarRod", ["consts", "node_mass", "grav", "Bu", "base"])
+
+#: state sizes per link: q = theta (1), v = theta_dot (1); node coordinates d = 2; factor row NF
+PLANAR_DIM = 2
+
+
+@_jit
+def planar_work_size(rod, m):
+    """Length of the work array planar_step / planar_output_map need (N links, m inputs)."""
+    N = rod.node_mass.shape[0]
+    return max(ROS2_WORK * N, EULER_WORK * N, sensitivity_work_size(N, m))
+
+
+@_jit
+def planar_geometry(rod, q, fac):
+    """The state's geometry cache in fac (sin, cos of every theta): read by positions, velocities, step."""
+    _trig(q, fac)
+
+
+@_jit
+def planar_positions(rod, fac, out):
+    """Node positions (N+1, 2) from the geometry cache (eq. 6)."""
+    node_positions_sc(fac, rod.consts, rod.base[0], rod.base[1], out)
+
+
+@_jit
+def planar_velocities(rod, fac, v, out):
+    """Node velocities (N+1, 2) from the geometry cache and the link rates v."""
+    node_velocities_sc(fac, v, rod.consts, out)
+
+
+@_jit_inline  # inlined: a call costs an atomic incref/decref per array argument
+def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    """One step of the integrator (method 0 ros2, c = gamma h; 1 euler) into q1, v1: 0 or the solver's info.
+
+    mode: what fac already holds at q (0 nothing, 1 the geometry cache, 2 the step's whole factor); the
+    factor of the step's implicit matrix is left in fac. f_ext (N, 2) node forces or (0, 2)."""
+    if method == 0:
+        info = ros2_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, c, u, f_ext,
+                                 np.empty(0), q1, v1, work, fac2)
+        return abs(info)
+    return euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, u, f_ext, np.empty(0),
+                              q1, v1, work)
+
+
+@_jit
+def planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    """ydd0, J of eq. (12) for the output (position of node, + the angle of link node if angle).
+
+    consistent: of the step (q, v) -> (q1, v1) that planar_step just took with u = 0 (fac: its factor),
+    y_dot_{n+1} = y_dot_n + h (ydd0 + J u); else of the instantaneous KKT system at q (fac is
+    refactored). Returns 0 or the factorization's info."""
+    if not consistent:
+        info = kkt_factor(q, rod.consts, rod.node_mass, 0.0, fac)
+        if info == 0:
+            kkt_output_map(fac, rod.consts, rod.grav, rod.Bu, q, v, np.empty((0, 2)), np.empty(0), np.empty(0), node,
+                           angle, ydd0, J)
+        return info
+    if method == 0:
+        ros2_output_sensitivity_w(fac, rod.consts, rod.node_mass, rod.Bu, q, v, q1, v1, h, c, node, angle, ydd0, J,
+                                  work)
+    else:
+        euler_output_map(fac, rod.consts, rod.Bu, q, v, q1, v1, h, node, angle, ydd0, J)
     return 0

@@ -1,0 +1,148 @@
+"""numba for rodrun's kernels: the on/off switch, the disk cache, and the uncompiled twin of any kernel.
+
+``ENABLED`` is False when numba cannot be imported or the environment sets ``RODRUN_NO_JIT=1``:
+``jit`` then returns the function itself, and every kernel runs as plain Python.
+
+:func:`uncompiled` gives the Python function of a compiled kernel whose calls to other kernels
+are to *their* Python functions too (the same source, the same arithmetic, no machine code):
+``engine="python"`` runs the closed loop this way. IEEE-754 double arithmetic is the same in
+both (numba does not contract a * b + c into a fused multiply-add without fastmath, and the
+kernels call only libm's functions through ``math``), so the two agree bit for bit; the kernels
+must therefore not call numpy's BLAS/LAPACK (``@``, ``np.dot``, ``np.linalg``), whose results
+depend on the library and the CPU.
+
+The compiled code is cached on disk outside the package (``CACHE_DIR``: NUMBA_CACHE_DIR when set,
+else $XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba), so that an uninstall leaves no
+``__pycache__`` behind.
+"""
+
+from __future__ import annotations
+
+import os
+import types
+
+
+def _user_cache_dir() -> str:
+    """$XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba."""
+    base = os.environ.get("XDG_CACHE_HOME", "").strip() or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "rodrun", "numba")
+
+
+#: Where numba keeps rodrun's compiled kernels: NUMBA_CACHE_DIR when the user sets it, else a user cache
+#: directory. Never the package directory (numba's default, ``rodrun/__pycache__``): files left there by
+#: ``pip uninstall`` turn the directory into a namespace package that shadows a later editable install.
+CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR", "").strip() or _user_cache_dir()
+
+try:
+    if os.environ.get("RODRUN_NO_JIT", "").strip() not in ("", "0"):
+        raise ImportError("RODRUN_NO_JIT is set")
+    from numba import njit as _njit
+
+    ENABLED = True
+except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
+    _njit = None
+    ENABLED = False
+
+_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # rodrun/
+
+
+def _install_cache_locator() -> None:
+    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched).
+
+    A locator class ahead of numba's own in its search list (numba.core.caching). Should a
+    numba version lack that hook, all numba caching of the process goes to CACHE_DIR instead.
+    """
+    from numba.core import caching, config
+
+    if config.CACHE_DIR:  # NUMBA_CACHE_DIR set: numba's own user-provided locator already uses it
+        return
+    try:
+        base = caching.UserProvidedCacheLocator
+        classes = caching.CacheImpl._locator_classes
+    except AttributeError:  # pragma: no cover - another numba layout
+        config.CACHE_DIR = CACHE_DIR
+        return
+
+    class RodrunCacheLocator(base):
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = os.path.join(CACHE_DIR, self.get_suitable_cache_subpath(py_file))
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if not os.path.abspath(py_file).startswith(_PACKAGE_DIR + os.sep):
+                return None
+            # the source-file locator's checks (file exists, directory writable), not base's CACHE_DIR test
+            return super(base, cls).from_function(py_func, py_file)
+
+    if not any(c.__name__ == "RodrunCacheLocator" for c in classes):
+        classes.insert(0, RodrunCacheLocator)
+
+
+if ENABLED:
+    _install_cache_locator()
+
+
+def jit(fn):
+    """njit(cache=True, nogil=True) when numba is available; the plain Python function otherwise."""
+    return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
+
+
+def jit_inline(fn):
+    """jit, inlined into its callers by numba (a per-link helper called inside a hot loop)."""
+    return _njit(cache=True, nogil=True, inline="always")(fn) if _njit is not None else fn
+
+
+# ------------------------------------------------------------------ the uncompiled twins
+def _is_kernel(obj) -> bool:
+    """A compiled kernel (a numba dispatcher) or a plain function of rodrun.kernels (e.g. a dispatch stub)."""
+    if hasattr(obj, "py_func") and hasattr(obj, "signatures"):
+        return True
+    return isinstance(obj, types.FunctionType) and obj.__module__.startswith("rodrun.kernels")
+
+
+_TWINS: dict[int, types.FunctionType] = {}
+_GLOBALS: dict[int, dict] = {}
+
+
+_FILLED: set[int] = set()
+
+
+def _twin_globals_shell(module_globals: dict) -> dict:
+    """The (shared) twin globals of a module: a copy of its globals, kernels replaced by _twin_globals."""
+    key = id(module_globals)
+    g = _GLOBALS.get(key)
+    if g is None:
+        g = _GLOBALS[key] = dict(module_globals)
+    return g
+
+
+def _twin_globals(module_globals: dict) -> dict:
+    """A module's globals in which every kernel is its uncompiled twin (built once, shared by its twins)."""
+    g = _twin_globals_shell(module_globals)
+    key = id(module_globals)
+    if key not in _FILLED:
+        _FILLED.add(key)
+        for name, value in module_globals.items():
+            if _is_kernel(value):
+                g[name] = uncompiled(value)
+    return g
+
+
+def uncompiled(fn):
+    """The Python function of kernel ``fn`` with every kernel it calls (by a global name) uncompiled too."""
+    if not _is_kernel(fn):
+        return fn
+    py = getattr(fn, "py_func", fn)
+    twin = _TWINS.get(id(py))
+    if twin is None:
+        # the module's twin globals are filled after this twin exists (a kernel calling itself, or two
+        # modules' kernels calling each other, find the twins already made)
+        twin = types.FunctionType(py.__code__, _twin_globals_shell(py.__globals__), py.__name__, py.__defaults__,
+                                  py.__closure__)
+        _TWINS[id(py)] = twin
+        _twin_globals(py.__globals__)
+        twin.__kwdefaults__ = py.__kwdefaults__
+        twin.__doc__ = py.__doc__
+    return twin

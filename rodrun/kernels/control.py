@@ -1,0 +1,125 @@
+"""Kernels of the controller and observer laws (paper section III): the one implementation.
+
+rodrun.control's library functions (``PD.law``, ``SlidingMode.law``, ``smooth_sign``,
+``damped_pseudo_inverse``, ``observer_forces``) call these; the stepper calls them per tick.
+Plain loops only (no BLAS or LAPACK: their results depend on the library and the CPU), and
+sgn smoothed by ``math.erf`` (libm's, the same compiled and uncompiled; scipy's erf differs from
+it in the last digit on ~17 % of arguments).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import jit as _jit
+
+#: outer-loop codes of outer_law (controller.outer.kind) and smoothing codes of smooth_sign1
+OUTER_CODES = {"pd": 0, "sliding_mode": 1}
+SMOOTHING_CODES = {"erf": 0, "tanh": 1, "sat": 2, "none": 3}
+
+
+@_jit
+def smooth_sign1(x, c, kind):
+    """Smoothed sgn of eq. (15) of one number: erf, tanh, saturation or the pure sign (NaN stays NaN)."""
+    if kind == 0:
+        return math.erf(c * x)
+    if kind == 1:
+        return math.tanh(c * x)
+    if kind == 2:
+        return min(max(c * x, -1.0), 1.0)
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x  # 0 (and NaN stays NaN, as np.sign)
+
+
+@_jit
+def smooth_sign(x, c, kind, out):
+    """smooth_sign1 of every element of x (1-D) into out."""
+    for i in range(x.shape[0]):
+        out[i] = smooth_sign1(x[i], c, kind)
+
+
+@_jit
+def outer_law(kind, smooth, g1, g2, g3, e, e_dot, ref, n, a, s):
+    """a, s of eq. (14) (kind 0: PD, kp = g1, kd = g2; s = 0) or eq. (15) (kind 1: alpha = g1, k = g2,
+    c = g3, sgn smoothed by code smooth); r_ddot = ref[n, 2] (ref (T, 3, m): r, r_dot, r_ddot rows)."""
+    for i in range(e.shape[0]):
+        if kind == 0:
+            a[i] = ref[n, 2, i] - g2 * e_dot[i] - g1 * e[i]
+            s[i] = 0.0
+        else:
+            s[i] = e_dot[i] + g1 * e[i]
+            a[i] = ref[n, 2, i] - g1 * e_dot[i] - g2 * smooth_sign1(s[i], g3, smooth)
+
+
+@_jit
+def damped_pinv(J, res, beta, u):
+    """u = (J^T J + beta I)^-1 J^T res, eq. (13); J (my, m), res (my,), u (m,).
+
+    m = 2: the closed form (Cramer's rule); else Gaussian elimination with partial pivoting.
+    """
+    m = J.shape[1]
+    my = J.shape[0]
+    if m == 2:
+        a11 = beta
+        a12 = 0.0
+        a22 = beta
+        b0 = 0.0
+        b1 = 0.0
+        for r in range(my):
+            a11 += J[r, 0] * J[r, 0]
+            a12 += J[r, 0] * J[r, 1]
+            a22 += J[r, 1] * J[r, 1]
+            b0 += J[r, 0] * res[r]
+            b1 += J[r, 1] * res[r]
+        det = a11 * a22 - a12 * a12
+        u[0] = (a22 * b0 - a12 * b1) / det
+        u[1] = (a11 * b1 - a12 * b0) / det
+        return
+    A = np.zeros((m, m + 1))  # [J^T J + beta I | J^T res]
+    for i in range(m):
+        for j in range(m):
+            acc = 0.0
+            for r in range(my):
+                acc += J[r, i] * J[r, j]
+            A[i, j] = acc
+        A[i, i] += beta
+        acc = 0.0
+        for r in range(my):
+            acc += J[r, i] * res[r]
+        A[i, m] = acc
+    for col in range(m):
+        p = col
+        for r in range(col + 1, m):
+            if abs(A[r, col]) > abs(A[p, col]):
+                p = r
+        if p != col:
+            for j in range(m + 1):
+                A[col, j], A[p, j] = A[p, j], A[col, j]
+        for r in range(col + 1, m):
+            f = A[r, col] / A[col, col]
+            for j in range(col, m + 1):
+                A[r, j] -= f * A[col, j]
+    for i in range(m - 1, -1, -1):
+        acc = A[i, m]
+        for j in range(i + 1, m):
+            acc -= A[i, j] * u[j]
+        u[i] = acc / A[i, i]
+
+
+@_jit
+def observer_forces(sensed, p_est, v_est, z_pos, z_vel, Lp, Ld, g):
+    """g (N, d) = virtual forces of eq. (16) on nodes 1..N: Ld (z_dot - p~dot) + Lp (z - p~) at the
+    sensed nodes (sensed (k,) distinct node numbers 1..N; p_est, v_est (N+1, d); z_pos, z_vel (k, d)), 0
+    elsewhere."""
+    for j in range(g.shape[0]):
+        for c in range(g.shape[1]):
+            g[j, c] = 0.0
+    for j in range(sensed.shape[0]):
+        idx = sensed[j]
+        for c in range(g.shape[1]):
+            g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])

@@ -1,0 +1,148 @@
+"""The rod-kernel contract: what the closed-loop stepper needs from a rod kind (docs/architecture.md).
+
+A rod kind is a *kernel set*: a packed-constants record (a namedtuple of float64/int64 arrays,
+``PlanarRod`` for the planar rod) and the functions below. The stepper (rodrun.stepper) calls only
+these dispatch functions; numba picks the kernel set from the record's type when it compiles the
+stepper (one cached specialization of the stepper per kind), the uncompiled path
+(rodrun.kernels._jit.uncompiled) picks it with ``isinstance``. Adding a kind: a module with its
+record and kernels, and one branch per function here (a stub line and an overload line).
+
+State: ``q`` (nq,) and ``v`` (nv,) float64 (planar: theta, theta_dot, nq = nv = N). Nodes 0..N in
+d dimensions (planar d = 2); node forces ``f_ext`` (N, d) on nodes 1..N, or (0, d) for none.
+``fac``: the kind's per-state factor/geometry (planar: (N, NF)); ``work``: float64 scratch of
+``rod_work_size(rod, m)``. Inputs ``u`` (m,) act through the record's input matrix (the actuator
+model: planar point moments today, tendon tensions next), never through unit moments hard-coded here.
+
+    rod_work_size(rod, m) -> int
+    rod_factor(rod) -> fac                          a new (uninitialized) factor array
+    rod_geometry(rod, q, fac)                       fill fac's geometry cache at q
+    rod_positions(rod, fac, out (N+1, d))           node positions from the cache
+    rod_velocities(rod, fac, v, out (N+1, d))       node velocities
+    rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2) -> info
+        one implicit step (method 0 ros2 with c = gamma h, 1 euler) into q1, v1; mode: 0 fac holds
+        nothing, 1 the geometry at q, 2 the step's whole factor; leaves the step's factor in fac;
+        info 0 or the (positive) number of the link whose pivot failed
+    rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work) -> info
+        ydd0 (my,), J (my, m) of eq. (12) for the output at node (+ angle): of the step just taken with
+        u = 0 (consistent) or of the instantaneous system (fac refactored)
+    rod_angle(rod, q, v, node) -> (angle, rate)    the output's extra component (tip_pose)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import ENABLED
+from .planar import (
+    NF,
+    PlanarRod,
+    planar_geometry,
+    planar_output_map,
+    planar_positions,
+    planar_step,
+    planar_velocities,
+    planar_work_size,
+)
+
+#: the kernel sets: record type -> (kind name, node dimension d)
+KINDS = {PlanarRod: ("planar", 2)}
+
+
+def _kind_error(rod):
+    return TypeError(f"no rod kernel set for {type(rod).__name__}")
+
+
+def rod_work_size(rod, m):
+    if isinstance(rod, PlanarRod):
+        return planar_work_size(rod, m)
+    raise _kind_error(rod)
+
+
+def rod_factor(rod):
+    if isinstance(rod, PlanarRod):
+        return np.empty((rod.node_mass.shape[0], NF))
+    raise _kind_error(rod)
+
+
+def rod_geometry(rod, q, fac):
+    if isinstance(rod, PlanarRod):
+        return planar_geometry(rod, q, fac)
+    raise _kind_error(rod)
+
+
+def rod_positions(rod, fac, out):
+    if isinstance(rod, PlanarRod):
+        return planar_positions(rod, fac, out)
+    raise _kind_error(rod)
+
+
+def rod_velocities(rod, fac, v, out):
+    if isinstance(rod, PlanarRod):
+        return planar_velocities(rod, fac, v, out)
+    raise _kind_error(rod)
+
+
+def rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    if isinstance(rod, PlanarRod):
+        return planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
+    raise _kind_error(rod)
+
+
+def rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    if isinstance(rod, PlanarRod):
+        return planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
+    raise _kind_error(rod)
+
+
+def rod_angle(rod, q, v, node):
+    if isinstance(rod, PlanarRod):
+        return q[node - 1], v[node - 1]
+    raise _kind_error(rod)
+
+
+if ENABLED:
+    from numba.extending import overload
+
+    def _is(rod, cls) -> bool:
+        return getattr(rod, "instance_class", None) is cls
+
+    @overload(rod_work_size, jit_options={"cache": True, "nogil": True})
+    def _ov_work_size(rod, m):
+        if _is(rod, PlanarRod):
+            return lambda rod, m: planar_work_size(rod, m)
+
+    @overload(rod_factor, jit_options={"cache": True, "nogil": True})
+    def _ov_factor(rod):
+        if _is(rod, PlanarRod):
+            return lambda rod: np.empty((rod.node_mass.shape[0], NF))
+
+    @overload(rod_geometry, jit_options={"cache": True, "nogil": True})
+    def _ov_geometry(rod, q, fac):
+        if _is(rod, PlanarRod):
+            return lambda rod, q, fac: planar_geometry(rod, q, fac)
+
+    @overload(rod_positions, jit_options={"cache": True, "nogil": True})
+    def _ov_positions(rod, fac, out):
+        if _is(rod, PlanarRod):
+            return lambda rod, fac, out: planar_positions(rod, fac, out)
+
+    @overload(rod_velocities, jit_options={"cache": True, "nogil": True})
+    def _ov_velocities(rod, fac, v, out):
+        if _is(rod, PlanarRod):
+            return lambda rod, fac, v, out: planar_velocities(rod, fac, v, out)
+
+    @overload(rod_step, jit_options={"cache": True, "nogil": True}, inline="always")
+    def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+        if _is(rod, PlanarRod):
+            return planar_step.py_func
+
+    @overload(rod_output_map, jit_options={"cache": True, "nogil": True})
+    def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+        if _is(rod, PlanarRod):
+            return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
+                    planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
+
+    @overload(rod_angle, jit_options={"cache": True, "nogil": True})
+    def _ov_angle(rod, q, v, node):
+        if _is(rod, PlanarRod):
+            return lambda rod, q, v, node: (q[node - 1], v[node - 1])
