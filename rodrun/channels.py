@@ -7,33 +7,17 @@ topic per channel with the same field names, so an in-memory
 same ``channels[name][field]`` arrays, stacked over time as ``(T, ...)``,
 with the times in ``channels[name]["t"]`` (T,) s.
 
-Channel     field       shape     meaning
-----------  ----------  --------  ----------------------------------------------
-/plant      theta       (Np,)     plant link angles, rad (links 1..Np)
-            theta_dot   (Np,)     rad/s
-            x, y        (Np+1,)   plant node positions p_0..p_N, m
-/estimate   theta       (Nm,)     observer estimate (model rod), rad
-            theta_dot   (Nm,)     rad/s
-            x, y        (Nm+1,)   estimated node positions, m
-/sensors    position    (2k,)     measured [x, y] of each sensed node, m (noise included)
-            velocity    (2k,)     measured velocities, m/s
-/reference  r           (m,)      reference output
-            r_dot       (m,)
-            r_ddot      (m,)
-/output     y           (m,)      measured output (from the sensors), used by the outer loop
-            y_dot       (m,)
-            y_true      (m,)      the plant's true output (no noise)
-            error       (m,)      y_true - r
-/control    u           (m,)      torque applied to the plant, N m (after limit and lag)
-            u_cmd       (m,)      torque the controller commanded, N m
-            a           (m,)      commanded output acceleration (eq. 14/15)
-            s           (m,)      sliding variable e_dot + alpha e (zeros for PD)
-            ydd0        (m,)      drift output acceleration (eq. 12)
-            J           (m*m,)    dynamic Jacobian, row-major (eq. 12)
+The channels, their fields, sizes and units are declared once, in :data:`TABLE` (the table
+below is generated from it; :data:`CHANNELS`, :func:`field_lengths`, :class:`Layout`, the
+stepper's record offsets (:class:`RecordOffsets`), the MCAP schemas and the export columns all
+derive from it). Sizes are functions of the run's dimensions (:class:`Dims`: plant and model
+links, outputs m, sensed nodes k, node dimension d of the rod kind).
+
+{table}
 
 ``RunInfo`` carries the static description (rod sizes, sensed nodes, ...)
 that sinks need once, before the first sample; :func:`field_lengths` gives the
-field sizes of the table above from it (the one place they are stated).
+field sizes of the table above from it.
 
 Blocks. The closed loop hands its samples to the sinks in *blocks*: ``t`` (K,) s
 and ``data`` (K, W) float64, one row per recorded tick, the fields of every
@@ -46,19 +30,106 @@ time can wrap itself with :func:`per_tick` (or call :func:`write_rows`).
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
-from typing import Literal, Mapping, Protocol
+from typing import Callable, Literal, Mapping, Protocol
 
 import numpy as np
 
-CHANNELS: dict[str, tuple[str, ...]] = {
-    "/plant": ("theta", "theta_dot", "x", "y"),
-    "/estimate": ("theta", "theta_dot", "x", "y"),
-    "/sensors": ("position", "velocity"),
-    "/reference": ("r", "r_dot", "r_ddot"),
-    "/output": ("y", "y_dot", "y_true", "error"),
-    "/control": ("u", "u_cmd", "a", "s", "ydd0", "J"),
-}
+
+
+@dataclass(frozen=True)
+class Dims:
+    """The sizes a run's fields depend on."""
+
+    N_plant: int
+    N_model: int
+    m: int  # outputs (= inputs)
+    k: int  # sensed nodes
+    d: int = 2  # node coordinates (the rod kind's dimension)
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of one channel: its size per tick as a function of the run's Dims, unit, meaning."""
+
+    channel: str
+    name: str
+    size: Callable[[Dims], int]
+    unit: str
+    meaning: str
+
+
+TABLE: tuple[Field, ...] = (
+    Field("/plant", "theta", lambda d: d.N_plant, "rad", "plant link angles (links 1..Np)"),
+    Field("/plant", "theta_dot", lambda d: d.N_plant, "rad/s", "plant link rates"),
+    Field("/plant", "x", lambda d: d.N_plant + 1, "m", "plant node positions p_0..p_N, x"),
+    Field("/plant", "y", lambda d: d.N_plant + 1, "m", "plant node positions, y"),
+    Field("/estimate", "theta", lambda d: d.N_model, "rad", "observer estimate (model rod) link angles"),
+    Field("/estimate", "theta_dot", lambda d: d.N_model, "rad/s", "estimated link rates"),
+    Field("/estimate", "x", lambda d: d.N_model + 1, "m", "estimated node positions, x"),
+    Field("/estimate", "y", lambda d: d.N_model + 1, "m", "estimated node positions, y"),
+    Field("/sensors", "position", lambda d: d.d * d.k, "m", "measured [x, y] of each sensed node (noise included)"),
+    Field("/sensors", "velocity", lambda d: d.d * d.k, "m/s", "measured velocities of the sensed nodes"),
+    Field("/reference", "r", lambda d: d.m, "m", "reference output"),
+    Field("/reference", "r_dot", lambda d: d.m, "m/s", "its rate"),
+    Field("/reference", "r_ddot", lambda d: d.m, "m/s^2", "its acceleration (feed-forward)"),
+    Field("/output", "y", lambda d: d.m, "m", "measured output (from the sensors), used by the outer loop"),
+    Field("/output", "y_dot", lambda d: d.m, "m/s", "measured output rate"),
+    Field("/output", "y_true", lambda d: d.m, "m", "the plant's true output (no noise)"),
+    Field("/output", "error", lambda d: d.m, "m", "y_true - r"),
+    Field("/control", "u", lambda d: d.m, "N m", "input applied to the plant (after limit and lag)"),
+    Field("/control", "u_cmd", lambda d: d.m, "N m", "input the controller commanded"),
+    Field("/control", "a", lambda d: d.m, "m/s^2", "commanded output acceleration (eq. 14/15)"),
+    Field("/control", "s", lambda d: d.m, "m/s", "sliding variable e_dot + alpha e (zeros for PD)"),
+    Field("/control", "ydd0", lambda d: d.m, "m/s^2", "drift output acceleration (eq. 12)"),
+    Field("/control", "J", lambda d: d.m * d.m, "", "dynamic Jacobian, row-major (eq. 12)"),
+)
+
+#: channel -> its fields, in TABLE order
+CHANNELS: dict[str, tuple[str, ...]] = {}
+for _f in TABLE:
+    CHANNELS.setdefault(_f.channel, ())
+    CHANNELS[_f.channel] += (_f.name,)
+del _f
+
+
+def _offset_name(channel: str, name: str) -> str:
+    return f"{channel.strip('/')}_{name}"
+
+
+#: the first column of every field in a block row, by ``<channel>_<field>`` (``plant_theta``): the
+#: stepper's record offsets (a namedtuple of ints, so compiled code reads them by name)
+RecordOffsets = namedtuple("RecordOffsets", [_offset_name(f.channel, f.name) for f in TABLE])
+
+
+def table_text() -> str:
+    """The channel table as text (the module docstring's)."""
+    rows = [("Channel", "field", "size", "unit", "meaning")]
+    sizes = {"N_plant": "Np", "N_model": "Nm"}
+    last = None
+    for f in TABLE:
+        size = _size_text(f.size, sizes)
+        rows.append((f.channel if f.channel != last else "", f.name, size, f.unit, f.meaning))
+        last = f.channel
+    w = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ["  ".join(r[i].ljust(w[i]) for i in range(4)) + "  " + r[4] for r in rows]
+    lines.insert(1, "  ".join("-" * w[i] for i in range(4)) + "  " + "-" * 40)
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _size_text(size, names) -> str:
+    """A size function shown symbolically (evaluated on marker dimensions)."""
+    probe = Dims(N_plant=1000, N_model=100000, m=10, k=1000000, d=2)
+    n = size(probe)
+    for value, text in ((100000, "Nm"), (1000, "Np"), (10, "m"), (100, "m*m"), (2000000, "2k"),
+                        (1001, "Np+1"), (100001, "Nm+1")):
+        if n == value:
+            return f"({text},)"
+    return f"({n},)"  # pragma: no cover
+
+
+__doc__ = __doc__.replace("{table}", table_text())
 
 Sample = Mapping[str, Mapping[str, np.ndarray]]
 Status = Literal["completed", "diverged", "interrupted"]
@@ -114,18 +185,17 @@ class Sink(Protocol):
     def finish(self, end: RunEnd) -> None: ...
 
 
+def dims(info: RunInfo) -> Dims:
+    return Dims(N_plant=info.N_plant, N_model=info.N_model, m=info.m, k=len(info.sensed_nodes_model))
+
+
 def field_lengths(info: RunInfo) -> dict[str, dict[str, int]]:
-    """Per-tick length of every field of CHANNELS for a run (the table in the module docstring)."""
-    k, m = len(info.sensed_nodes_model), info.m
-    rod = lambda n: {"theta": n, "theta_dot": n, "x": n + 1, "y": n + 1}  # noqa: E731
-    return {
-        "/plant": rod(info.N_plant),
-        "/estimate": rod(info.N_model),
-        "/sensors": {"position": 2 * k, "velocity": 2 * k},
-        "/reference": {"r": m, "r_dot": m, "r_ddot": m},
-        "/output": {"y": m, "y_dot": m, "y_true": m, "error": m},
-        "/control": {"u": m, "u_cmd": m, "a": m, "s": m, "ydd0": m, "J": m * m},
-    }
+    """Per-tick length of every field of CHANNELS for a run (from TABLE)."""
+    d = dims(info)
+    out: dict[str, dict[str, int]] = {}
+    for f in TABLE:
+        out.setdefault(f.channel, {})[f.name] = int(f.size(d))
+    return out
 
 
 class Layout:
@@ -146,6 +216,10 @@ class Layout:
                 col += n
             self.spans[ch] = slice(start, col)
         self.width = col
+
+    def offsets(self) -> RecordOffsets:
+        """The first column of every field (the stepper's record offsets)."""
+        return RecordOffsets(*(self.slices[f.channel][f.name].start for f in TABLE))
 
     def view(self, data: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
         """``channels[name][field]`` views (K, n) of a block's data (K, W)."""

@@ -14,8 +14,8 @@ else a reading of it with the same noise model (tip angle, for tip_pose: noisele
 
 The driver: ``prepare(exp)`` (rodrun.stepper), then blocks of ticks -- each block
 covers at most ``BLOCK_SECONDS`` of simulated time and ``BLOCK_TICKS`` ticks -- run by
-the compiled engine (or the per-tick Python engine, with one warning, when a component
-has no compiled form), each handed to every sink as ``write_block(t, data)``
+the one tick (rodrun.stepper; a user's outer law without a compiled form is called from
+Python every tick, with one warning), each handed to every sink as ``write_block(t, data)``
 (rodrun.channels). ``stop()`` is polled between blocks. Nothing keeps the samples
 unless ``record=True`` (the default for library calls: ``SimResult.channels``).
 """
@@ -30,6 +30,7 @@ import numpy as np
 
 from .channels import Recorder, RunEnd, SimResult, Sink, per_tick
 from .experiment import Experiment
+from . import kernels as _kern
 from .stepper import prepare
 
 #: simulated time (s) and ticks per block, at most: the stop() latency and the block buffer size
@@ -38,7 +39,7 @@ BLOCK_TICKS = 1024
 
 
 class PythonPathWarning(UserWarning):
-    """A component has no compiled form: the run uses the per-tick Python engine (same results, slower)."""
+    """A component has no compiled form: it is called from Python every tick (same tick, slower)."""
 
 
 def simulate(
@@ -58,21 +59,19 @@ def simulate(
     blocks; status "interrupted"). Never raises for numerical failure of the run.
     record: keep every sample in memory (``SimResult.channels``); False = channels
     is empty (``rodrun sim`` reads its log back instead).
-    engine: "auto" (compiled when possible), "compiled" (ValueError if impossible)
-    or "python" (the per-tick path: the tests' oracle).
+    engine: "auto" (compiled unless RODRUN_NO_JIT), "compiled" (ValueError without numba) or
+    "python" (the same tick's functions uncompiled: the same arithmetic, slow).
     sinks: block sinks (``write_block``); a per-tick sink (``write(t, sample)``) is adapted.
     """
     plan = prepare(exp)  # everything fixed for the run, before any sink starts
-    if engine == "python":
-        eng = plan.python_engine()
-    elif engine == "compiled" or (engine == "auto" and not plan.compiled_reason):
-        eng = plan.compiled_engine()
-    elif engine == "auto":
-        warnings.warn(f"the closed loop runs on the per-tick Python path (slower): {plan.compiled_reason}",
-                      PythonPathWarning, stacklevel=2)
-        eng = plan.python_engine()
-    else:
+    if engine not in ("auto", "compiled", "python"):
         raise ValueError(f"simulate: engine must be 'auto', 'compiled' or 'python', got {engine!r}")
+    if engine == "compiled" and not _kern.ENABLED:
+        raise ValueError("simulate: engine 'compiled' needs numba (not installed, or RODRUN_NO_JIT is set)")
+    if plan.law is not None:
+        warnings.warn(f"the outer loop {type(plan.law).__name__} has no compiled form: its law is called from "
+                      "Python every tick (slower)", PythonPathWarning, stacklevel=2)
+    eng = plan.engine(compiled=engine != "python" and _kern.ENABLED)
 
     info = plan.run_info(name, spec_yaml)
     recorder = Recorder() if record else None
@@ -104,7 +103,7 @@ def simulate(
         n += adv.ticks
         t = n * Tc
     wall = time.perf_counter() - wall0
-    end = RunEnd(status=status, sim_time=t, wall_time=wall, steps=eng.state.steps, message=message)
+    end = RunEnd(status=status, sim_time=t, wall_time=wall, steps=eng.steps, message=message)
     for snk in targets:
         snk.finish(end)
     return SimResult(info=info, end=end, channels=recorder.channels() if recorder is not None else {})

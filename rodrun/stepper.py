@@ -1,10 +1,11 @@
-"""The closed loop in compiled code: ``prepare(exp)`` -> :class:`Plan`, and a stepper over blocks of ticks.
+"""The closed-loop tick, written once: ``prepare(exp)`` -> :class:`Plan`, and engines over blocks of ticks.
 
-``prepare`` builds everything fixed for a run from a validated Experiment (rods in the kernels'
-packed form, index maps, rates, limits, disturbance tables, the block layout of
-:mod:`rodrun.channels`); :meth:`Plan.compiled_engine` / :meth:`Plan.python_engine` return an
-engine whose ``advance(n0, n1, t_out, out)`` runs control ticks n0..n1-1 and writes the
-recorded ticks (``n % log.every == 0``) as rows of a block. Per tick (period Tc):
+``prepare`` builds everything fixed for a run from a validated Experiment: the parameter pack
+(:class:`TickParams`, declared once in :data:`PARAMS`), the rods' kernel-set records (the
+rod-kernel contract, rodrun.kernels.rods), the block layout of :mod:`rodrun.channels` (whose
+record offsets the tick writes to). :meth:`Plan.engine` returns an :class:`Engine` whose
+``advance(n0, n1, t_out, out)`` runs control ticks n0..n1-1 and writes the recorded ticks
+(``n % log.every == 0``) as rows of a block. Per tick (period Tc):
 
     sensing      z = plant nodes + noise (sample-and-hold every sensor_every ticks), y, y_dot
     outer loop   a, s = eq. (14) (PD) or eq. (15) (sliding mode, sgn smoothed by erf/tanh/sat/none)
@@ -12,79 +13,129 @@ recorded ticks (``n % log.every == 0``) as rows of a block. Per tick (period Tc)
                  or of the instantaneous KKT system (the paper's form)
                  u = (J^T J + beta I)^-1 J^T (a - ydd0) (eq. 13), clipped to the torque limits
     observer     one model step of Tc driven by u and the virtual forces of eq. (16)
-    plant        Tc/dt steps with u held (ZOH), first-order actuator lag, disturbance forces
+    plant        Tc/dt steps with u held (ZOH), first-order actuator lag, disturbances
     check        |theta_dot| <= divergence_bound for plant and estimate (NaN fails it)
 
-The compiled engine (:func:`advance_ticks`, numba) is used when every component has a
-compiled form: integrator ``ros2`` or ``euler``, outer loop :class:`~rodrun.control.PD` or
-:class:`~rodrun.control.SlidingMode`. Anything else (``radau``, a user's outer-law class)
-runs the per-tick Python engine (:class:`PythonEngine`), which computes the same thing through
-the library's Python API (rodrun.integrate step contexts, rodrun.control laws); the tests
-use it as the oracle of the compiled one (states equal to 1e-9 relative).
+One implementation: :func:`advance_ticks` (numba), built from :func:`sense` and :func:`act`
+(the tick before and after the outer law) and the kernels. ``engine="python"`` (and
+``RODRUN_NO_JIT=1``) runs the *same* functions uncompiled (rodrun.kernels._jit.uncompiled):
+the same arithmetic, bit for bit. An outer law without a compiled form (a user's class with a
+``law(e, e_dot, r_ddot)``) is called per tick between ``sense`` and ``act`` (compiled); a
+reference or torque profile is sampled by Python on the block's tick grid (block boundary).
 
-Random numbers: sensor noise comes from ``numpy.random.Generator(exp.seed)``, drawn in the
-same order by both engines (per sensor tick: position noise (k, 2), velocity noise (k, 2),
-then, if the output node is not sensed, its position (2,) and velocity (2,) noise); the
-compiled engine draws a block's worth at once (the stream is the same).
+Random numbers: sensor noise comes from ``numpy.random.Generator(exp.seed)``, a block's worth
+drawn at once, per sensor tick: position noise (k, d), velocity noise (k, d), then, if the
+output node is not sensed, its position (d,) and velocity (d,) noise.
 
-Adding an outer loop: a ``law(e, e_dot, r_ddot) -> (a, s)`` class in rodrun.control is
-enough (it runs on the Python engine); for the compiled engine give it a code in
-:data:`OUTER_CODES` and a branch in :func:`_outer`.
+Adding an outer loop: a ``law(e, e_dot, r_ddot) -> (a, s)`` class in rodrun.control is enough
+(it runs through the per-tick hook); for the compiled loop give it a code in
+rodrun.kernels.control.OUTER_CODES and a branch in ``outer_law``.
 """
 
 from __future__ import annotations
 
-import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from . import kernels as _kern
 from .channels import Layout, RunInfo, field_lengths
-from .control import PD, SlidingMode, damped_pseudo_inverse, observer_forces, outer_loop
-from .integrate import _GAMMA, get_integrator, kkt_output_map
-from .model import KKTFactor, _singular, node_positions, node_velocities
+from .control import PD, SlidingMode
+from .errors import ParameterError
+from .integrate import _GAMMA
+from .kernels._jit import jit, jit_inline, uncompiled
+from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv, observer_forces, outer_law
+from .kernels.rods import (
+    rod_angle,
+    rod_factor,
+    rod_geometry,
+    rod_output_map,
+    rod_positions,
+    rod_step,
+    rod_velocities,
+    rod_work_size,
+)
+from .model import _singular
 from .outputs import OutputMap
 
-_njit = getattr(_kern, "_njit", None)
-
-
-def _jit(fn):
-    return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
-
-
-if _njit is not None:
-    from numba import types as _types
-    from numba.extending import intrinsic as _intrinsic
-
-    @_intrinsic
-    def _fma(typingctx, a, b, c):
-        """a * b + c with one rounding (LLVM's fma)."""
-        sig = _types.float64(_types.float64, _types.float64, _types.float64)
-
-        def codegen(context, builder, signature, args):
-            return builder.fma(*args)
-
-        return sig, codegen
-else:  # pragma: no cover - RODRUN_NO_JIT: the compiled engine is not used
-    def _fma(a, b, c):
-        return a * b + c
-
-
 METHOD_CODES = {"ros2": 0, "euler": 1}
-#: outer loops with a compiled branch in _outer: class -> code
-OUTER_CODES: dict[type, int] = {PD: 0, SlidingMode: 1}
-SMOOTHING_CODES = {"erf": 0, "tanh": 1, "sat": 2, "none": 3}
-
-# ipar / fpar slots of advance_ticks
-(I_METHOD, I_OUTER, I_SMOOTH, I_CONSISTENT, I_ANGLE, I_NODE_M, I_NODE_P, I_OUT_SENSED, I_SENS_EVERY,
- I_LOG_EVERY, I_SUB, I_LAG, I_LIMIT, I_OPEN_LOOP, I_M, I_NOISE_P, I_NOISE_V) = range(17)
-(F_TC, F_DT, F_CM, F_CP, F_BETA, F_LP, F_LD, F_PN, F_VN, F_DECAY, F_BOUND, F_G1, F_G2, F_G3,
- F_PX0, F_PY0, F_MX0, F_MY0) = range(18)
-# status slots
+#: TickParams.outer beyond the compiled laws' codes
+HOOK, OPEN_LOOP = -1, -2
+# status slots; codes
 S_TICKS, S_ROWS, S_CODE, S_INFO, S_STEPS = range(5)
 OK, DIVERGED, SINGULAR = 0, 1, 2
+
+#: The run's parameter pack, declared once: (name, type, meaning). ``int``/``float`` are scalars,
+#: ``ints``/``floats`` arrays (int64/float64), ``rod`` a kernel-set record, ``offsets`` the channel
+#: table's record offsets. :class:`TickParams` is the namedtuple of these names (compiled code reads
+#: ``P.name``); :func:`pack` builds it by name, converting each value to its declared type.
+PARAMS: tuple[tuple[str, str, str], ...] = (
+    ("plant", "rod", "the plant's kernel-set record (rodrun.kernels.rods)"),
+    ("model", "rod", "the model's record (observer and linearization)"),
+    ("rec", "offsets", "first column of every channel field in a block row (channels.RecordOffsets)"),
+    ("method", "int", "integrator: 0 ros2, 1 euler"),
+    ("outer", "int", "outer loop: 0 PD, 1 sliding mode, -1 a Python law (per-tick hook), -2 open loop"),
+    ("smooth", "int", "smoothing of sgn (kernels.control.SMOOTHING_CODES)"),
+    ("consistent", "int", "1: ydd0, J of the model's step (consistent); 0: instantaneous (eq. 12)"),
+    ("angle", "int", "1: the output has the link angle as a third component (tip_pose)"),
+    ("node_m", "int", "output node of the model, 1..Nm"),
+    ("node_p", "int", "output node of the plant, 1..Np"),
+    ("out_sensed", "int", "index of the output node among the sensed nodes, -1 if not sensed"),
+    ("sens_every", "int", "ticks per sensor sample"),
+    ("log_every", "int", "ticks per recorded row"),
+    ("sub", "int", "plant steps per tick"),
+    ("has_lag", "int", "1: first-order actuator lag"),
+    ("has_limit", "int", "1: torque limits"),
+    ("noise_p", "int", "1: position noise"),
+    ("noise_v", "int", "1: velocity noise"),
+    ("Tc", "float", "control period, s"),
+    ("dt", "float", "plant step, s"),
+    ("cM", "float", "ROS2's gamma Tc (model step)"),
+    ("cP", "float", "ROS2's gamma dt (plant step)"),
+    ("beta", "float", "damping of the pseudo-inverse (eq. 13)"),
+    ("Lp", "float", "observer position gain (eq. 16)"),
+    ("Ld", "float", "observer velocity gain (eq. 16)"),
+    ("pn", "float", "position noise standard deviation, m"),
+    ("vn", "float", "velocity noise standard deviation, m/s"),
+    ("decay", "float", "exp(-dt / lag) of the actuator lag"),
+    ("bound", "float", "divergence bound on |theta_dot|, rad/s"),
+    ("g1", "float", "outer-loop gain 1 (PD kp; sliding mode alpha)"),
+    ("g2", "float", "outer-loop gain 2 (PD kd; sliding mode k)"),
+    ("g3", "float", "outer-loop gain 3 (sliding mode c)"),
+    ("sensed_p", "ints", "(k,) sensed plant node numbers"),
+    ("sensed_m", "ints", "(k,) sensed model node numbers"),
+    ("limit", "floats", "(m,) torque limits, or (0,)"),
+    ("d_t0", "floats", "(nd,) disturbance start times, s"),
+    ("d_t1", "floats", "(nd,) disturbance end times, s"),
+    ("d_node", "ints", "(nd,) 0-based plant node index into nodes 1..Np"),
+    ("d_force", "floats", "(nd, d) disturbance forces, N"),
+)
+TickParams = namedtuple("TickParams", [name for name, _, _ in PARAMS])
+
+#: the loop's state between ticks (arrays updated in place)
+TickState = namedtuple("TickState", "theta theta_dot est est_dot u_applied z_pos z_vel y_meas y_dot_meas status")
+#: the tick's scratch arrays (allocated once per engine)
+TickWork = namedtuple("TickWork", "fac_p fac_m fac2_p fac2_m work_p work_m th1 w1 e_th1 e_w1 p_pl v_pl p_est v_est "
+                      "g f_ext no_force no_u y_true e e_dot a s ydd0 J res u_cmd")
+
+_CONVERT = {
+    "int": int,
+    "float": float,
+    "ints": lambda v: np.ascontiguousarray(v, dtype=np.int64),
+    "floats": lambda v: np.ascontiguousarray(v, dtype=np.float64),
+    "rod": lambda v: v,
+    "offsets": lambda v: v,
+}
+
+
+def pack(**values) -> TickParams:
+    """TickParams from keyword values, each converted to its declared type; every name must be given."""
+    missing = [name for name, _, _ in PARAMS if name not in values]
+    extra = sorted(set(values) - {name for name, _, _ in PARAMS})
+    if missing or extra:
+        raise TypeError(f"pack: missing {missing}, unknown {extra}")
+    return TickParams(**{name: _CONVERT[kind](values[name]) for name, kind, _ in PARAMS})
 
 
 @dataclass
@@ -93,33 +144,24 @@ class Plan:
 
     exp: Any
     n_ticks: int
-    substeps: int
     Tc: float
-    dt: float
-    sens_every: int
     log_every: int
-    bound: float
+    sens_every: int
     m: int
     k: int
-    out_model: OutputMap
-    out_plant: OutputMap
+    d: int  # node coordinates
     sensed_model: np.ndarray  # (k,) model node numbers 1..Nm
     sensed_plant: np.ndarray  # (k,) plant node numbers 1..Np
-    out_sensed: int  # index into the sensed nodes of the output node, -1 if it is not sensed
-    limit: np.ndarray | None  # (m,) N m
-    lag: float | None
-    dist_t0: np.ndarray  # (nd,) s
-    dist_t1: np.ndarray
-    dist_node: np.ndarray  # (nd,) 0-based plant node index into nodes 1..Np
-    dist_force: np.ndarray  # (nd, 2) N
     noise_per_sample: int  # normal draws per sensor sample
-    compiled_reason: str  # "" if the compiled engine applies, else why not
-    open_loop: bool = False  # controller.kind open_loop: u = profile(t_n), no outer loop or linearization
+    params: TickParams
+    layout: Layout
+    law: Any = None  # the outer law called per tick (a Python class without a compiled form), else None
     profile: Any = None  # the open-loop torque profile (rodrun.profiles, resolved to m actuators)
     lengths: dict = field(default_factory=dict)
-    layout: Layout | None = None
-    ipar: np.ndarray | None = None
-    fpar: np.ndarray | None = None
+
+    @property
+    def bound(self) -> float:
+        return self.params.bound
 
     def run_info(self, name: str, spec_yaml: str) -> RunInfo:
         exp, res = self.exp, self.exp.resolved
@@ -129,7 +171,7 @@ class Plan:
             base=plant.base, actuators_plant=plant.actuators, actuators_model=model.actuators,
             sensed_nodes_plant=tuple(int(i) for i in self.sensed_plant),
             sensed_nodes_model=tuple(int(i) for i in self.sensed_model),
-            output=exp.controller.output.kind, m=self.m, dt=self.dt, control_dt=self.Tc,
+            output=exp.controller.output.kind, m=self.m, dt=exp.sim.dt, control_dt=self.Tc,
             duration=exp.sim.duration, method=exp.sim.method, spec_yaml=spec_yaml,
         )
 
@@ -138,11 +180,8 @@ class Plan:
         e = self.log_every
         return (n1 + e - 1) // e - (n0 + e - 1) // e
 
-    def compiled_engine(self) -> "CompiledEngine":
-        return CompiledEngine(self)
-
-    def python_engine(self) -> "PythonEngine":
-        return PythonEngine(self)
+    def engine(self, compiled: bool = True) -> "Engine":
+        return Engine(self, compiled)
 
 
 def prepare(exp) -> Plan:
@@ -150,95 +189,319 @@ def prepare(exp) -> Plan:
     res = exp.resolved
     plant, model = res.plant, res.model
     ctrl, sens = exp.controller, exp.sensors
+    if exp.sim.method not in METHOD_CODES:
+        raise ParameterError(f"sim.method: {exp.sim.method!r} is a validation integrator (rodrun.integrate), not "
+                             f"one of the closed loop's: {', '.join(METHOD_CODES)}")
     out_model = OutputMap(model, res.output_node_model, ctrl.output.m == 3)
     out_plant = OutputMap(plant, res.output_node_plant, out_model.with_angle)
-    m = out_model.m
+    m, d = out_model.m, 2
     sensed_model = np.array(res.sensed_model, dtype=np.int64)
     sensed_plant = np.array(res.sensed_plant, dtype=np.int64)
     k = len(sensed_model)
     hits = np.flatnonzero(sensed_model == out_model.node)
     out_sensed = int(hits[0]) if hits.size else -1
     nd = len(exp.disturbances)
-    dist_t0 = np.array([d.t_start for d in exp.disturbances], float).reshape(nd)
-    dist_t1 = np.array([d.t_end for d in exp.disturbances], float).reshape(nd)
-    dist_node = np.array([node - 1 for node in res.disturbance_nodes], np.int64).reshape(nd)
-    dist_force = np.array([np.asarray(d.force, float) for d in exp.disturbances], float).reshape(nd, 2)
     pn, vn = float(sens.position_noise), float(sens.velocity_noise)
-    per = (2 * k if pn else 0) + (2 * k if vn else 0)
+    per = (d * k if pn else 0) + (d * k if vn else 0)
     if out_sensed < 0:
-        per += (2 if pn else 0) + (2 if vn else 0)
+        per += (d if pn else 0) + (d if vn else 0)
     open_loop = getattr(ctrl, "kind", "task_space") == "open_loop"  # issue 14: u from a torque profile
     outer = None if open_loop else ctrl.outer
-    reasons = []
-    if not _kern.ENABLED:
-        reasons.append("numba is disabled (RODRUN_NO_JIT) or not installed")
-    if exp.sim.method not in METHOD_CODES:
-        reasons.append(f"sim.method {exp.sim.method!r} has no compiled step")
-    if not open_loop and type(outer) not in OUTER_CODES:
-        reasons.append(f"outer loop {type(outer).__name__} has no compiled form")
-    plan = Plan(
-        exp=exp, n_ticks=res.n_ticks, substeps=res.substeps, Tc=res.control_dt, dt=exp.sim.dt,
-        sens_every=res.sensor_every, log_every=exp.log.every, bound=exp.sim.divergence_bound, m=m, k=k,
-        out_model=out_model, out_plant=out_plant, sensed_model=sensed_model, sensed_plant=sensed_plant,
-        out_sensed=out_sensed,
-        limit=None if res.torque_limit is None else np.asarray(res.torque_limit, float),
-        lag=ctrl.actuator_lag, dist_t0=dist_t0, dist_t1=dist_t1, dist_node=dist_node, dist_force=dist_force,
-        noise_per_sample=per, compiled_reason="; ".join(reasons), open_loop=open_loop,
-        profile=getattr(res, "torque_profile", None) if open_loop else None,
+    law = None
+    if open_loop:
+        code = OPEN_LOOP
+    elif type(outer) in (PD, SlidingMode):  # the compiled laws (subclasses may override law: the hook)
+        code = OUTER_CODES[outer.kind]
+    else:
+        code, law = HOOK, outer
+        if getattr(outer, "law", None) is None:
+            raise TypeError(f"no outer-loop law: {type(outer).__name__} has no law(e, e_dot, r_ddot) method")
+    gains = (0.0, 0.0, 0.0)
+    if isinstance(outer, SlidingMode):
+        gains = (outer.alpha, outer.k, outer.c)
+    elif isinstance(outer, PD):
+        gains = (outer.kp, outer.kd, 0.0)
+    lengths = field_lengths(RunInfo(
+        name="", seed=0, N_plant=plant.N, N_model=model.N, L_plant=plant.L, L_model=model.L, base=plant.base,
+        actuators_plant=plant.actuators, actuators_model=model.actuators, sensed_nodes_plant=tuple(sensed_plant),
+        sensed_nodes_model=tuple(sensed_model), output="", m=m, dt=0.0, control_dt=0.0, duration=0.0, method=""))
+    layout = Layout(lengths)
+    Tc, dt, lag = res.control_dt, exp.sim.dt, ctrl.actuator_lag
+    params = pack(
+        plant=plant.structure.pack, model=model.structure.pack, rec=layout.offsets(),
+        method=METHOD_CODES[exp.sim.method], outer=code,
+        smooth=SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0,
+        consistent=not open_loop and ctrl.linearization == "consistent", angle=out_model.with_angle,
+        node_m=out_model.node, node_p=out_plant.node, out_sensed=out_sensed, sens_every=res.sensor_every,
+        log_every=exp.log.every, sub=res.substeps, has_lag=lag is not None, has_limit=res.torque_limit is not None,
+        noise_p=pn != 0.0, noise_v=vn != 0.0,
+        Tc=Tc, dt=dt, cM=_GAMMA * Tc, cP=_GAMMA * dt,  # ROS2's c = gamma h (integrate._Ros2Step)
+        beta=getattr(ctrl, "beta", 0.0), Lp=exp.observer.Lp, Ld=exp.observer.Ld, pn=pn, vn=vn,
+        decay=np.exp(-dt / lag) if lag is not None else 0.0, bound=exp.sim.divergence_bound,
+        g1=gains[0], g2=gains[1], g3=gains[2], sensed_p=sensed_plant, sensed_m=sensed_model,
+        limit=np.empty(0) if res.torque_limit is None else res.torque_limit,
+        d_t0=np.array([x.t_start for x in exp.disturbances], float).reshape(nd),
+        d_t1=np.array([x.t_end for x in exp.disturbances], float).reshape(nd),
+        d_node=np.array([node - 1 for node in res.disturbance_nodes], np.int64).reshape(nd),
+        d_force=np.array([np.asarray(x.force, float) for x in exp.disturbances], float).reshape(nd, d),
     )
-    plan.lengths = field_lengths(plan.run_info("", ""))
-    plan.layout = Layout(plan.lengths)
-    if not reasons:
-        ip = np.zeros(17, np.int64)
-        ip[I_METHOD] = METHOD_CODES[exp.sim.method]
-        ip[I_OUTER] = OUTER_CODES[type(outer)] if not open_loop else 0
-        ip[I_SMOOTH] = SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0
-        ip[I_CONSISTENT] = not open_loop and ctrl.linearization == "consistent"
-        ip[I_ANGLE] = out_model.with_angle
-        ip[I_NODE_M], ip[I_NODE_P] = out_model.node, out_plant.node
-        ip[I_OUT_SENSED] = out_sensed
-        ip[I_SENS_EVERY], ip[I_LOG_EVERY], ip[I_SUB] = plan.sens_every, plan.log_every, plan.substeps
-        ip[I_LAG] = plan.lag is not None
-        ip[I_LIMIT] = plan.limit is not None
-        ip[I_OPEN_LOOP] = open_loop
-        ip[I_M] = m
-        ip[I_NOISE_P], ip[I_NOISE_V] = pn != 0.0, vn != 0.0
-        fp = np.zeros(18)
-        fp[F_TC], fp[F_DT] = plan.Tc, plan.dt
-        fp[F_CM], fp[F_CP] = _GAMMA * plan.Tc, _GAMMA * plan.dt  # ROS2's c = gamma h (integrate._Ros2Step)
-        fp[F_BETA], fp[F_LP], fp[F_LD] = getattr(ctrl, "beta", 0.0), exp.observer.Lp, exp.observer.Ld
-        fp[F_PN], fp[F_VN] = pn, vn
-        fp[F_DECAY] = np.exp(-plan.dt / plan.lag) if plan.lag is not None else 0.0
-        fp[F_BOUND] = plan.bound
-        if isinstance(outer, PD):
-            fp[F_G1], fp[F_G2] = outer.kp, outer.kd
-        elif isinstance(outer, SlidingMode):
-            fp[F_G1], fp[F_G2], fp[F_G3] = outer.alpha, outer.k, outer.c
-        fp[F_PX0], fp[F_PY0] = plant.base[0], plant.base[1]
-        fp[F_MX0], fp[F_MY0] = model.base[0], model.base[1]
-        plan.ipar, plan.fpar = ip, fp
-    return plan
+    return Plan(exp=exp, n_ticks=res.n_ticks, Tc=Tc, log_every=exp.log.every, sens_every=res.sensor_every, m=m,
+                k=k, d=d, sensed_model=sensed_model, sensed_plant=sensed_plant, noise_per_sample=per, params=params,
+                layout=layout, law=law, profile=getattr(res, "torque_profile", None) if open_loop else None,
+                lengths=lengths)
 
 
-class _State:
-    """The loop's state between ticks (both engines): plant, estimate, held sensor sample, lag."""
+def _state(plan: Plan) -> TickState:
+    res = plan.exp.resolved
+    m, k, d = plan.m, plan.k, plan.d
+    return TickState(np.array(res.plant_theta0, float), np.array(res.plant_theta_dot0, float),
+                     np.array(res.observer_theta0, float), np.array(res.observer_theta_dot0, float), np.zeros(m),
+                     np.zeros((k, d)), np.zeros((k, d)), np.zeros(m), np.zeros(m), np.zeros(5, np.int64))
 
-    def __init__(self, plan: Plan):
-        res = plan.exp.resolved
-        m, k = plan.m, plan.k
-        self.theta = np.array(res.plant_theta0, float)
-        self.theta_dot = np.array(res.plant_theta_dot0, float)
-        self.est = np.array(res.observer_theta0, float)
-        self.est_dot = np.array(res.observer_theta_dot0, float)
-        self.u_applied = np.zeros(m)
-        self.z_pos = np.zeros((k, 2))
-        self.z_vel = np.zeros((k, 2))
-        self.y_meas = np.zeros(m)
-        self.y_dot_meas = np.zeros(m)
-        self.steps = 0
 
-    def finite(self) -> bool:
-        return all(np.all(np.isfinite(x)) for x in (self.theta, self.theta_dot, self.est, self.est_dot))
+def _work(P: TickParams, m: int, d: int) -> TickWork:
+    pl, mo = P.plant, P.model
+    Np, Nm = pl.node_mass.shape[0], mo.node_mass.shape[0]
+    return TickWork(
+        rod_factor(pl), rod_factor(mo), rod_factor(pl), rod_factor(mo),
+        np.empty(rod_work_size(pl, m)), np.empty(rod_work_size(mo, m)),
+        np.empty(Np), np.empty(Np), np.empty(Nm), np.empty(Nm),
+        np.empty((Np + 1, d)), np.empty((Np + 1, d)), np.empty((Nm + 1, d)), np.empty((Nm + 1, d)),
+        np.zeros((Nm, d)), np.zeros((Np, d)), np.empty((0, d)), np.empty(0),
+        np.empty(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, m)),
+        np.empty(m), np.zeros(m))
+
+
+# ------------------------------------------------------------------ the tick
+@jit_inline
+def sense(P, S, W, n, i, ref, noise, noise_row):
+    """Tick n (row i of ref (T, 3, m) and of the block), up to the outer law: the plant's nodes, the sensor
+    sample (every sens_every ticks), the measured and true outputs, e = y - r and e_dot; returns the next
+    noise row."""
+    d = W.p_pl.shape[1]
+    k = P.sensed_p.shape[0]
+    m = W.e.shape[0]
+    rod_geometry(P.plant, S.theta, W.fac_p)  # kept in fac_p for the plant's first sub-step (mode 1)
+    rod_positions(P.plant, W.fac_p, W.p_pl)
+    node_p = P.node_p
+    if n % P.sens_every == 0:
+        rod_velocities(P.plant, W.fac_p, S.theta_dot, W.v_pl)
+        noise_p, noise_v, pn, vn = P.noise_p != 0, P.noise_v != 0, P.pn, P.vn
+        q = 0
+        for j in range(k):
+            for c in range(d):
+                x = W.p_pl[P.sensed_p[j], c]
+                S.z_pos[j, c] = x + pn * noise[noise_row, q + d * j + c] if noise_p else x
+        if noise_p:
+            q += d * k
+        for j in range(k):
+            for c in range(d):
+                x = W.v_pl[P.sensed_p[j], c]
+                S.z_vel[j, c] = x + vn * noise[noise_row, q + d * j + c] if noise_v else x
+        if noise_v:
+            q += d * k
+        if P.out_sensed >= 0:
+            for c in range(d):
+                S.y_meas[c] = S.z_pos[P.out_sensed, c]
+                S.y_dot_meas[c] = S.z_vel[P.out_sensed, c]
+        else:
+            for c in range(d):
+                x = W.p_pl[node_p, c]
+                S.y_meas[c] = x + pn * noise[noise_row, q + c] if noise_p else x
+            if noise_p:
+                q += d
+            for c in range(d):
+                x = W.v_pl[node_p, c]
+                S.y_dot_meas[c] = x + vn * noise[noise_row, q + c] if noise_v else x
+        if P.angle != 0:
+            S.y_meas[d], S.y_dot_meas[d] = rod_angle(P.plant, S.theta, S.theta_dot, node_p)
+        if noise_p or noise_v:
+            noise_row += 1
+    for c in range(d):
+        W.y_true[c] = W.p_pl[node_p, c]
+    if P.angle != 0:
+        W.y_true[d] = rod_angle(P.plant, S.theta, S.theta_dot, node_p)[0]
+    for c in range(m):
+        W.e[c] = S.y_meas[c] - ref[i, 0, c]
+        W.e_dot[c] = S.y_dot_meas[c] - ref[i, 1, c]
+    return noise_row
+
+
+@jit_inline
+def _fail(S, i, rows, code, info):
+    S.status[S_TICKS] = i + 1
+    S.status[S_ROWS] = rows
+    S.status[S_CODE] = code
+    S.status[S_INFO] = info
+
+
+@jit_inline
+def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
+    """Tick n after the outer law (W.a, W.s set): linearization (eq. 12), damped pseudo-inverse (eq. 13),
+    limits, the record row, the observer step, the plant's sub-steps, the divergence check. Returns the
+    rows written so far; a failure is left in S.status (code != 0, ticks = i + 1)."""
+    mo, pl = P.model, P.plant
+    m = W.u_cmd.shape[0]
+    d = W.p_pl.shape[1]
+    k = P.sensed_p.shape[0]
+    Tc = P.Tc
+    have = False
+    if P.outer == OPEN_LOOP:  # u from a profile on the tick grid; no outer loop, no linearization
+        for c in range(m):
+            W.u_cmd[c] = u_profile[i, c]
+            W.a[c] = 0.0
+            W.s[c] = 0.0
+            W.ydd0[c] = 0.0
+            for r in range(m):
+                W.J[c, r] = 0.0
+        rod_geometry(mo, S.est, W.fac_m)
+    else:
+        if P.consistent != 0:  # the model's free step of Tc: its factor is shared with the observer step
+            info = rod_step(mo, P.method, W.fac_m, 0, S.est, S.est_dot, Tc, P.cM, W.no_u, W.no_force, W.e_th1,
+                            W.e_w1, W.work_m, W.fac2_m)
+            if info != 0:
+                _fail(S, i, rows, SINGULAR, info)
+                return rows
+            have = True
+        info = rod_output_map(mo, P.method, P.consistent != 0, W.fac_m, S.est, S.est_dot, W.e_th1, W.e_w1, Tc,
+                              P.cM, P.node_m, P.angle != 0, W.ydd0, W.J, W.work_m)
+        if info != 0:
+            _fail(S, i, rows, SINGULAR, info)
+            return rows
+        for c in range(m):
+            W.res[c] = W.a[c] - W.ydd0[c]
+        damped_pinv(W.J, W.res, P.beta, W.u_cmd)
+    if P.has_limit != 0:
+        for c in range(m):
+            W.u_cmd[c] = min(max(W.u_cmd[c], -P.limit[c]), P.limit[c])
+    # fac_m holds the estimate's geometry (from the step or the factorization of the linearization)
+    rod_positions(mo, W.fac_m, W.p_est)
+    if n % P.log_every == 0:
+        _record(P.rec, S, W, ref, i, n * Tc, P.has_lag != 0, t_out, out, rows)
+        rows += 1
+    # --- observer: one model step driven by u and the virtual forces (eq. 16)
+    rod_velocities(mo, W.fac_m, S.est_dot, W.v_est)
+    observer_forces(P.sensed_m, W.p_est, W.v_est, S.z_pos, S.z_vel, P.Lp, P.Ld, W.g)
+    info = rod_step(mo, P.method, W.fac_m, 2 if have else 1, S.est, S.est_dot, Tc, P.cM, W.u_cmd, W.g, W.e_th1,
+                    W.e_w1, W.work_m, W.fac2_m)
+    if info != 0:
+        _fail(S, i, rows, SINGULAR, info)
+        return rows
+    for j in range(S.est.shape[0]):
+        S.est[j] = W.e_th1[j]
+        S.est_dot[j] = W.e_w1[j]
+    # --- plant: sub steps with u held (ZOH), optional first-order actuator lag, disturbances
+    t = n * Tc
+    nd = P.d_t0.shape[0]
+    for jj in range(P.sub):
+        tj = t + jj * P.dt
+        for c in range(m):
+            if P.has_lag != 0:
+                S.u_applied[c] = W.u_cmd[c] + (S.u_applied[c] - W.u_cmd[c]) * P.decay
+            else:
+                S.u_applied[c] = W.u_cmd[c]
+        active = False
+        for q in range(nd):
+            if P.d_t0[q] <= tj and tj < P.d_t1[q]:
+                if not active:
+                    W.f_ext[:, :] = 0.0
+                    active = True
+                for c in range(d):
+                    W.f_ext[P.d_node[q], c] += P.d_force[q, c]
+        info = rod_step(pl, P.method, W.fac_p, 1 if jj == 0 else 0, S.theta, S.theta_dot, P.dt, P.cP, S.u_applied,
+                        W.f_ext if active else W.no_force, W.th1, W.w1, W.work_p, W.fac2_p)
+        if info != 0:
+            _fail(S, i, rows, SINGULAR, info)
+            return rows
+        for j in range(S.theta.shape[0]):
+            S.theta[j] = W.th1[j]
+            S.theta_dot[j] = W.w1[j]
+        S.status[S_STEPS] += 1
+    # NaN fails every comparison
+    ok = True
+    for j in range(S.theta_dot.shape[0]):
+        if not abs(S.theta_dot[j]) <= P.bound:
+            ok = False
+    for j in range(S.est_dot.shape[0]):
+        if not abs(S.est_dot[j]) <= P.bound:
+            ok = False
+    if not ok:
+        _fail(S, i, rows, DIVERGED, 0)
+    return rows
+
+
+@jit_inline
+def _copy(out, row, o, x):
+    for j in range(x.shape[0]):
+        out[row, o + j] = x[j]
+
+
+@jit_inline
+def _copy_col(out, row, o, x, c):
+    for j in range(x.shape[0]):
+        out[row, o + j] = x[j, c]
+
+
+@jit_inline
+def _copy_rows(out, row, o, x):
+    n = x.shape[1]
+    for j in range(x.shape[0]):
+        for c in range(n):
+            out[row, o + n * j + c] = x[j, c]
+
+
+@jit_inline
+def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
+    """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets)."""
+    t_out[row] = t
+    _copy(out, row, L.plant_theta, S.theta)
+    _copy(out, row, L.plant_theta_dot, S.theta_dot)
+    _copy_col(out, row, L.plant_x, W.p_pl, 0)
+    _copy_col(out, row, L.plant_y, W.p_pl, 1)
+    _copy(out, row, L.estimate_theta, S.est)
+    _copy(out, row, L.estimate_theta_dot, S.est_dot)
+    _copy_col(out, row, L.estimate_x, W.p_est, 0)
+    _copy_col(out, row, L.estimate_y, W.p_est, 1)
+    _copy_rows(out, row, L.sensors_position, S.z_pos)
+    _copy_rows(out, row, L.sensors_velocity, S.z_vel)
+    m = W.u_cmd.shape[0]
+    for c in range(m):
+        out[row, L.reference_r + c] = ref[i, 0, c]
+        out[row, L.reference_r_dot + c] = ref[i, 1, c]
+        out[row, L.reference_r_ddot + c] = ref[i, 2, c]
+        out[row, L.output_y + c] = S.y_meas[c]
+        out[row, L.output_y_dot + c] = S.y_dot_meas[c]
+        out[row, L.output_y_true + c] = W.y_true[c]
+        out[row, L.output_error + c] = W.y_true[c] - ref[i, 0, c]
+        out[row, L.control_u + c] = S.u_applied[c] if has_lag else W.u_cmd[c]
+        out[row, L.control_u_cmd + c] = W.u_cmd[c]
+        out[row, L.control_a + c] = W.a[c]
+        out[row, L.control_s + c] = W.s[c]
+        out[row, L.control_ydd0 + c] = W.ydd0[c]
+    _copy_rows(out, row, L.control_J, W.J)
+
+
+@jit
+def advance_ticks(n0, n1, P, S, W, ref, noise, u_profile, t_out, out):
+    """Control ticks n0..n1-1 of the closed loop (module docstring), in place on the state S.
+
+    ref (n1-n0, 3, m): r, r_dot, r_ddot on the tick grid; noise (sensor samples in the block, draws):
+    standard normal draws; u_profile (n1-n0, m): the inputs of an open-loop tick, else empty. Writes the
+    recorded ticks' rows into out (rows, W) and their times into t_out. S.status: [ticks run, rows, code
+    (0 ok, 1 diverged, 2 singular solve), solver info, plant steps (in: so far)].
+    """
+    rows = 0
+    noise_row = 0
+    for n in range(n0, n1):
+        i = n - n0
+        noise_row = sense(P, S, W, n, i, ref, noise, noise_row)
+        if P.outer >= 0:
+            outer_law(P.outer, P.smooth, P.g1, P.g2, P.g3, W.e, W.e_dot, ref, i, W.a, W.s)
+        rows = act(P, S, W, n, i, ref, u_profile, t_out, out, rows)
+        if S.status[S_CODE] != 0:
+            return
+    S.status[S_TICKS] = n1 - n0
+    S.status[S_ROWS] = rows
 
 
 @dataclass
@@ -249,180 +512,53 @@ class Advance:
     rows: int
     status: str = "running"  # or "diverged"
     message: str = ""
-    t_end: float | None = None  # s, when diverged (the Python engine's arithmetic: n Tc + Tc, or n Tc)
+    t_end: float | None = None  # s, when diverged
 
 
-# ------------------------------------------------------------------ Python engine (the oracle)
-class PythonEngine:
-    """The per-tick Python loop through the library's components (any integrator, any outer law)."""
+class Engine:
+    """advance_ticks over blocks (compiled, or the same functions uncompiled): the reference and the
+    profile sampled on the block's tick grid, the noise pre-drawn; a Python outer law per tick."""
 
-    def __init__(self, plan: Plan):
+    def __init__(self, plan: Plan, compiled: bool = True):
         self.plan = plan
-        self.state = _State(plan)
+        self.compiled = compiled
+        P = plan.params
+        self.state = _state(plan)
+        self.work = _work(P, plan.m, plan.d)
         self.rng = np.random.default_rng(plan.exp.seed)
-        self.integ = get_integrator(plan.exp.sim.method)
+        self.reference = plan.exp.resolved.reference
+        fns = (advance_ticks, sense, act)
+        self._advance, self._sense, self._act = fns if compiled else tuple(uncompiled(f) for f in fns)
+        self._no_profile = np.empty((0, plan.m))
+        if compiled:  # an empty call: loads (or compiles) the machine code now, before the run's clock starts
+            self.advance(0, 0, np.empty(1), np.empty((1, plan.layout.width)))
+
+    @property
+    def steps(self) -> int:
+        return int(self.state.status[S_STEPS])
 
     def advance(self, n0: int, n1: int, t_out: np.ndarray, out: np.ndarray) -> Advance:
-        try:
-            with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
-                return self._advance(n0, n1, t_out, out)
-        except _Failure as f:
-            return f.result
-
-    def _advance(self, n0, n1, t_out, out):
-        p, st, exp = self.plan, self.state, self.plan.exp
-        res = exp.resolved
-        plant, model = res.plant, res.model
-        ctrl, obs, sens = exp.controller, exp.observer, exp.sensors
-        integ, rng, reference = self.integ, self.rng, res.reference
-        Tc, dt, sub, m, k = p.Tc, p.dt, p.substeps, p.m, p.k
-        out_model, out_plant = p.out_model, p.out_plant
-        consistent = not p.open_loop and ctrl.linearization == "consistent"
-        nd = p.dist_t0.shape[0]
-        no_ref = np.full(m, np.nan)  # an open-loop run without a reference logs r (and the error) as NaN
-        rows = 0
-        lay = p.layout.slices
-        for n in range(n0, n1):
-            t = n * Tc
-            try:
-                p_pl = node_positions(plant, st.theta)
-                if n % p.sens_every == 0:
-                    v_pl = node_velocities(plant, st.theta, st.theta_dot)
-                    sp = p.sensed_plant
-                    st.z_pos = p_pl[sp] + sens.position_noise * rng.standard_normal((k, 2)) if sens.position_noise else p_pl[sp]
-                    st.z_vel = v_pl[sp] + sens.velocity_noise * rng.standard_normal((k, 2)) if sens.velocity_noise else v_pl[sp]
-                    y_true_now = (p_pl[out_plant.node] if not out_model.with_angle
-                                  else np.append(p_pl[out_plant.node], st.theta[out_plant.node - 1]))
-                    if p.out_sensed >= 0:
-                        st.y_meas = st.z_pos[p.out_sensed].copy()
-                        st.y_dot_meas = st.z_vel[p.out_sensed].copy()
-                        if out_model.with_angle:
-                            st.y_meas = np.append(st.y_meas, y_true_now[2])
-                            st.y_dot_meas = np.append(st.y_dot_meas, st.theta_dot[out_plant.node - 1])
-                    else:
-                        pad = np.zeros(m - 2)
-                        st.y_meas = (y_true_now + np.concatenate([sens.position_noise * rng.standard_normal(2), pad])
-                                     if sens.position_noise else y_true_now)
-                        st.y_dot_meas = out_plant.velocity(st.theta, st.theta_dot)
-                        if sens.velocity_noise:
-                            st.y_dot_meas = st.y_dot_meas + np.concatenate([sens.velocity_noise * rng.standard_normal(2), pad])
-                y_true = (p_pl[out_plant.node] if not out_model.with_angle
-                          else np.append(p_pl[out_plant.node], st.theta[out_plant.node - 1]))
-                r, r_dot, r_ddot = reference.evaluate(t) if reference is not None else (no_ref, no_ref, no_ref)
-                ctx = integ.begin(model, st.est, st.est_dot, Tc)
-                if p.open_loop:  # u from the profile on the tick grid; nothing of the feedback law
-                    u_cmd = np.asarray(p.profile.evaluate(t), float)
-                    a, s, ydd0, J = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, m))
-                else:
-                    a, s = outer_loop(ctrl.outer, st.y_meas - r, st.y_dot_meas - r_dot, r_ddot)
-                    if consistent:
-                        ydd0, J = ctx.output_map(out_model)
-                    else:
-                        ydd0, J = kkt_output_map(KKTFactor(model, st.est), model, st.est, st.est_dot, out_model,
-                                                 None, None)
-                    u_cmd = damped_pseudo_inverse(J, a - ydd0, ctrl.beta)
-                if p.limit is not None:
-                    u_cmd = np.clip(u_cmd, -p.limit, p.limit)
-                p_est = node_positions(model, st.est)
-                if n % p.log_every == 0:
-                    row = out[rows]
-                    t_out[rows] = t
-                    values = {
-                        "/plant": (st.theta, st.theta_dot, p_pl[:, 0], p_pl[:, 1]),
-                        "/estimate": (st.est, st.est_dot, p_est[:, 0], p_est[:, 1]),
-                        "/sensors": (st.z_pos.ravel(), st.z_vel.ravel()),
-                        "/reference": (r, r_dot, r_ddot),
-                        "/output": (st.y_meas, st.y_dot_meas, y_true, y_true - r),
-                        "/control": (st.u_applied if p.lag is not None else u_cmd, u_cmd, a, s, ydd0, J.ravel()),
-                    }
-                    for ch, vals in values.items():
-                        for sl, v in zip(lay[ch].values(), vals):
-                            row[sl] = v
-                    rows += 1
-                v_est = node_velocities(model, st.est, st.est_dot)
-                g = observer_forces(model.N, p.sensed_model, p_est, v_est, st.z_pos, st.z_vel, obs.Lp, obs.Ld)
-                st.est, st.est_dot = ctx.advance(u_cmd, g)
-                for j in range(sub):
-                    tj = t + j * dt
-                    if p.lag is not None:
-                        st.u_applied = u_cmd + (st.u_applied - u_cmd) * np.exp(-dt / p.lag)
-                    else:
-                        st.u_applied = u_cmd
-                    f_ext = None
-                    for i in range(nd):
-                        if p.dist_t0[i] <= tj < p.dist_t1[i]:
-                            if f_ext is None:
-                                f_ext = np.zeros((plant.N, 2))
-                            f_ext[p.dist_node[i]] += p.dist_force[i]
-                    st.theta, st.theta_dot = integ.begin(plant, st.theta, st.theta_dot, dt).advance(st.u_applied, f_ext)
-                    st.steps += 1
-            except (FloatingPointError, np.linalg.LinAlgError, ValueError) as err:
-                # a ValueError is numerical only when the state went non-finite (LAPACK refuses NaN input);
-                # otherwise it is a programming error and must not pass for a diverged run
-                if type(err) is ValueError and st.finite():  # (LinAlgError, a ValueError subclass, is numerical)
-                    raise
-                raise _Failure(Advance(n - n0, rows, "diverged", f"numerical failure at t = {t:.6g} s: {err}", t)) from None
-            # NaN fails every comparison, so one reduction per state catches non-finite values too
-            if not (np.abs(st.theta_dot).max() <= p.bound and np.abs(st.est_dot).max() <= p.bound):
-                return Advance(n + 1 - n0, rows, "diverged",
-                               f"state left the bound |theta_dot| <= {p.bound:g} rad/s at t = {t + Tc:.6g} s", t + Tc)
-        return Advance(n1 - n0, rows)
-
-
-class _Failure(Exception):
-    def __init__(self, result: Advance):
-        self.result = result
-
-
-# ------------------------------------------------------------------ compiled engine
-class CompiledEngine:
-    """advance_ticks over blocks: the reference sampled on the block's tick grid, the noise pre-drawn."""
-
-    def __init__(self, plan: Plan):
-        if plan.compiled_reason:
-            raise ValueError(f"no compiled engine for this experiment: {plan.compiled_reason}")
-        self.plan = plan
-        self.state = _State(plan)
-        self.rng = np.random.default_rng(plan.exp.seed)
-        res = plan.exp.resolved
-        self.plant_st, self.model_st = res.plant.structure, res.model.structure
-        self.reference = res.reference
-        self.status = np.zeros(5, np.int64)
-        self.limit = plan.limit if plan.limit is not None else np.empty(0)
-        self.u_profile = np.empty((0, plan.m))
-        # an empty call: loads (or compiles) the machine code now, before the run's clock starts
-        self.advance(0, 0, np.empty(1), np.empty((1, plan.layout.width)))
-
-    def advance(self, n0: int, n1: int, t_out: np.ndarray, out: np.ndarray) -> Advance:
-        p, st = self.plan, self.state
-        tn = np.arange(n0, n1) * p.Tc  # the tick grid, t_n = n Tc as the Python engine computes it
+        p, S = self.plan, self.state
+        tn = np.arange(n0, n1) * p.Tc  # the tick grid, t_n = n Tc
         ref = np.empty((n1 - n0, 3, p.m))
-        reference = self.reference
-        if reference is not None:
-            r, r_dot, r_ddot = reference.evaluate_many(tn)
+        if self.reference is not None:
+            r, r_dot, r_ddot = self.reference.evaluate_many(tn)
             ref[:, 0], ref[:, 1], ref[:, 2] = r, r_dot, r_ddot
         else:
-            ref[:] = np.nan
-        u_profile = self.u_profile
-        if p.open_loop:
+            ref[:] = np.nan  # an open-loop run without a reference logs r (and the error) as NaN
+        u_profile = self._no_profile
+        if p.profile is not None:
             u_profile = np.ascontiguousarray(p.profile.sample(tn), dtype=np.float64).reshape(n1 - n0, p.m)
         e = p.sens_every
         n_samples = (n1 + e - 1) // e - (n0 + e - 1) // e
-        if p.noise_per_sample:
-            noise = self.rng.standard_normal((n_samples, p.noise_per_sample))
+        noise = self.rng.standard_normal((n_samples, p.noise_per_sample)) if p.noise_per_sample else np.empty((0, 0))
+        st = S.status
+        st[S_TICKS] = st[S_ROWS] = st[S_CODE] = st[S_INFO] = 0
+        if p.law is None:
+            self._advance(n0, n1, p.params, S, self.work, ref, noise, u_profile, t_out, out)
         else:
-            noise = np.empty((0, 0))
-        ps, ms = self.plant_st, self.model_st
-        status = self.status
-        status[:] = 0
-        status[S_STEPS] = st.steps
-        advance_ticks(n0, n1, p.ipar, p.fpar, ps.consts, ps.node_mass, ps.gravity_force, ps.act,
-                      ms.consts, ms.node_mass, ms.gravity_force, ms.act, p.sensed_plant, p.sensed_model,
-                      self.limit, p.dist_t0, p.dist_t1, p.dist_node, p.dist_force, ref, noise, u_profile,
-                      st.theta, st.theta_dot, st.est, st.est_dot, st.u_applied, st.z_pos, st.z_vel,
-                      st.y_meas, st.y_dot_meas, t_out, out, status)
-        st.steps = int(status[S_STEPS])
-        ticks, rows, code = int(status[S_TICKS]), int(status[S_ROWS]), int(status[S_CODE])
+            self._hooked(n0, n1, ref, noise, u_profile, t_out, out)
+        ticks, rows, code = int(st[S_TICKS]), int(st[S_ROWS]), int(st[S_CODE])
         if code == OK:
             return Advance(ticks, rows)
         t = (n0 + ticks - 1) * p.Tc  # ticks counts the failed/diverged tick too
@@ -430,425 +566,19 @@ class CompiledEngine:
             return Advance(ticks, rows, "diverged",
                            f"state left the bound |theta_dot| <= {p.bound:g} rad/s at t = {t + p.Tc:.6g} s", t + p.Tc)
         return Advance(ticks - 1, rows, "diverged",
-                       f"numerical failure at t = {t:.6g} s: {_singular(int(status[S_INFO]))}", t)
+                       f"numerical failure at t = {t:.6g} s: {_singular(int(st[S_INFO]))}", t)
 
-
-@_jit
-def _sgn(x, c, kind):
-    """Smoothed sgn of eq. (15): erf, tanh, saturation or the pure sign (control.smooth_sign)."""
-    if kind == 0:
-        return math.erf(c * x)
-    if kind == 1:
-        return math.tanh(c * x)
-    if kind == 2:
-        return min(max(c * x, -1.0), 1.0)
-    if x > 0.0:
-        return 1.0
-    if x < 0.0:
-        return -1.0
-    return x  # 0 (and NaN stays NaN, as np.sign)
-
-
-@_jit
-def _outer(kind, smooth, g1, g2, g3, e, e_dot, ref, n, a, s):
-    """a, s of eq. (14) (kind 0: PD, kp = g1, kd = g2; s = 0) or eq. (15) (kind 1: alpha, k, c);
-    r_ddot = ref[n, 2] (indexed, not a row view: views cost atomic reference counts)."""
-    for i in range(e.shape[0]):
-        if kind == 0:
-            a[i] = ref[n, 2, i] - g2 * e_dot[i] - g1 * e[i]
-            s[i] = 0.0
-        else:
-            s[i] = e_dot[i] + g1 * e[i]
-            a[i] = ref[n, 2, i] - g1 * e_dot[i] - g2 * _sgn(s[i], g3, smooth)
-
-
-@_jit
-def _pinv(J, res, beta, u):
-    """u = (J^T J + beta I)^-1 J^T res, eq. (13) (closed form for 2 x 2, as control.damped_pseudo_inverse)."""
-    m = J.shape[1]
-    if m == 2 and J.shape[0] == 2:
-        # J^T J and J^T res as numpy's matmul computes them here (BLAS with fused multiply-add:
-        # fma(J1i, J1j, J0i J0j)), so u is bit-identical to control.damped_pseudo_inverse: the
-        # closed form divides by det(J^T J + beta I), which cancels digits, and a chattering loop
-        # (PD from the straight start) amplifies one ulp to 1e-5 rad within 200 ticks (scalars: no allocation)
-        a11 = _fma(J[1, 0], J[1, 0], J[0, 0] * J[0, 0]) + beta
-        a12 = _fma(J[1, 0], J[1, 1], J[0, 0] * J[0, 1])
-        a21 = _fma(J[1, 1], J[1, 0], J[0, 1] * J[0, 0])
-        a22 = _fma(J[1, 1], J[1, 1], J[0, 1] * J[0, 1]) + beta
-        b0 = _fma(J[1, 0], res[1], J[0, 0] * res[0])
-        b1 = _fma(J[1, 1], res[1], J[0, 1] * res[0])
-        det = a11 * a22 - a12 * a21
-        u[0] = (a22 * b0 - a12 * b1) / det
-        u[1] = (a11 * b1 - a21 * b0) / det
-        return
-    A = np.zeros((m, m))
-    b = np.zeros(m)
-    for i in range(m):  # numpy's (BLAS) accumulation: J0i J0j, then fused multiply-adds
-        for j in range(m):
-            acc = J[0, i] * J[0, j]
-            for r in range(1, J.shape[0]):
-                acc = _fma(J[r, i], J[r, j], acc)
-            A[i, j] = acc
-        acc = J[0, i] * res[0]
-        for r in range(1, J.shape[0]):
-            acc = _fma(J[r, i], res[r], acc)
-        b[i] = acc
-    for i in range(m):
-        A[i, i] += beta
-    x = np.linalg.solve(A, b)
-    for i in range(m):
-        u[i] = x[i]
-
-
-@_jit
-def _out_velocity(vel, theta_dot, node, angle, out):
-    """OutputMap.velocity from node velocities vel (N+1, 2)."""
-    out[0] = vel[node, 0]
-    out[1] = vel[node, 1]
-    if angle:
-        out[2] = theta_dot[node - 1]
-
-
-@_jit
-def _euler_output_map(fac, consts, act, est, est_dot, th1, w1, Tc, node, angle, vel0, vel1, ydd0, J):
-    """integrate._EulerStep.output_map after the free step (est, est_dot) -> (th1, w1), fac at est.
-
-    ydd0 = (y_dot(th1, w1) - y_dot(est, est_dot)) / Tc; dw = Tc S^-1 B; J = (Cv dw + Ct Tc dw) / Tc
-    with the output's velocity Jacobians at the step's end.
-    """
-    N = est.shape[0]
-    m = act.shape[0]
-    my = ydd0.shape[0]
-    h = consts[_kern.H]
-    _kern.node_velocities(th1, w1, consts, vel1)
-    _kern.node_velocities(est, est_dot, consts, vel0)
-    v1 = np.empty(my)
-    v0 = np.empty(my)
-    _out_velocity(vel1, w1, node, angle, v1)
-    _out_velocity(vel0, est_dot, node, angle, v0)
-    for r in range(my):
-        ydd0[r] = (v1[r] - v0[r]) / Tc
-    X = np.zeros((m, 5 * N))
-    for col in range(m):
-        X[col, 5 * act[col] + 4] = 1.0
-    _kern.kkt_solve(fac, X)
-    for r in range(my):
-        for col in range(m):
-            J[r, col] = 0.0
-    for col in range(m):
-        cv0 = 0.0
-        cv1 = 0.0
-        ct0 = 0.0
-        ct1 = 0.0
-        for i in range(node):
-            dw = Tc * X[col, 5 * i + 4]
-            s1 = math.sin(th1[i])
-            c1 = math.cos(th1[i])
-            cv0 += -h * s1 * dw
-            cv1 += h * c1 * dw
-            ct0 += -h * c1 * w1[i] * (Tc * dw)
-            ct1 += -h * s1 * w1[i] * (Tc * dw)
-        J[0, col] = (cv0 + ct0) / Tc
-        J[1, col] = (cv1 + ct1) / Tc
-        if angle:
-            J[2, col] = (Tc * X[col, 5 * (node - 1) + 4]) / Tc
-
-
-@_jit
-def _kkt_output_map(fac, consts, node_mass, grav, act, est, est_dot, node, angle, ydd0, J):
-    """integrate.kkt_output_map at the estimate: eq. (12) with one factorization and m + 1 right-hand sides."""
-    N = est.shape[0]
-    m = act.shape[0]
-    info = _kern.kkt_factor(est, consts, node_mass, 0.0, fac)
-    if info != 0:
-        return info
-    X = np.zeros((1 + m, 5 * N))
-    _kern.kkt_rhs(est, est_dot, consts, grav, act, np.empty(0), np.empty((0, 2)), np.empty(0), np.empty(0), X[0])
-    for col in range(m):
-        X[1 + col, 5 * act[col] + 4] = 1.0
-    _kern.kkt_solve(fac, X)
-    o = 5 * (node - 1)
-    ydd0[0] = X[0, o + 2]
-    ydd0[1] = X[0, o + 3]
-    if angle:
-        ydd0[2] = X[0, o + 4]
-    for col in range(m):
-        J[0, col] = X[1 + col, o + 2]
-        J[1, col] = X[1 + col, o + 3]
-        if angle:
-            J[2, col] = X[1 + col, o + 4]
-    return 0
-
-
-@_kern._jit_inline  # inlined: a call costs an atomic incref/decref per array argument
-def _step(method, fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l, th1, w1, work, fac2):
-    """One plant/model step of the integrator (kernels.ros2_advance_mode or euler_advance_mode); 0 or the info.
-
-    mode: what fac already holds at th (0 nothing, 1 its sin/cos, 2 the step's whole factor)."""
-    if method == 0:
-        info = _kern.ros2_advance_mode(fac, mode, consts, node_mass, grav, act, th, w, h, c, u, f_ext, no_l,
-                                       th1, w1, work, fac2)
-        return abs(info)
-    return _kern.euler_advance_mode(fac, mode, consts, node_mass, grav, act, th, w, h, u, f_ext, no_l,
-                                    th1, w1, work)
-
-
-@_jit
-def advance_ticks(n0, n1, ipar, fpar, p_consts, p_mass, p_grav, p_act, m_consts, m_mass, m_grav, m_act,
-                  sensed_p, sensed_m, limit, d_t0, d_t1, d_node, d_force, ref, noise, u_profile,
-                  theta, theta_dot, est, est_dot, u_applied, z_pos, z_vel, y_meas, y_dot_meas, t_out, out, status):
-    """Control ticks n0..n1-1 of the closed loop (module docstring), in place on the state arrays.
-
-    ref (n1-n0, 3, m): r, r_dot, r_ddot on the tick grid; noise (sensor samples in the block, d):
-    standard normal draws in the Python engine's order; u_profile (n1-n0, m) the torques of an
-    open-loop tick (ipar[I_OPEN_LOOP]), else empty. Writes the recorded ticks' rows into out
-    (rows, W) and their times into t_out. status: [ticks run, rows, code (0 ok, 1 diverged,
-    2 singular solve), solver info, plant steps (in: so far)].
-    """
-    method, outer, smooth = ipar[I_METHOD], ipar[I_OUTER], ipar[I_SMOOTH]
-    consistent, angle = ipar[I_CONSISTENT] != 0, ipar[I_ANGLE] != 0
-    node_m, node_p, out_sensed = ipar[I_NODE_M], ipar[I_NODE_P], ipar[I_OUT_SENSED]
-    sens_every, log_every, sub = ipar[I_SENS_EVERY], ipar[I_LOG_EVERY], ipar[I_SUB]
-    has_lag, has_limit, open_loop, m = ipar[I_LAG] != 0, ipar[I_LIMIT] != 0, ipar[I_OPEN_LOOP] != 0, ipar[I_M]
-    noise_p, noise_v = ipar[I_NOISE_P] != 0, ipar[I_NOISE_V] != 0
-    Tc, dt, cM, cP = fpar[F_TC], fpar[F_DT], fpar[F_CM], fpar[F_CP]
-    beta, Lp, Ld, pn, vn, decay, bound = (fpar[F_BETA], fpar[F_LP], fpar[F_LD], fpar[F_PN], fpar[F_VN],
-                                          fpar[F_DECAY], fpar[F_BOUND])
-    g1, g2, g3 = fpar[F_G1], fpar[F_G2], fpar[F_G3]
-    Np, Nm, k, nd = theta.shape[0], est.shape[0], sensed_p.shape[0], d_t0.shape[0]
-    NF = _kern.NF
-    fac_p = np.empty((Np, NF))
-    fac_m = np.empty((Nm, NF))
-    fac2_p = np.empty((Np, NF))  # stage 2's factors
-    fac2_m = np.empty((Nm, NF))
-    wmax = max(_kern.ROS2_WORK, _kern.EULER_WORK)
-    work_p = np.empty(wmax * Np)
-    work_m = np.empty(wmax * Nm)
-    th1 = np.empty(Np)
-    w1 = np.empty(Np)
-    e_th1 = np.empty(Nm)
-    e_w1 = np.empty(Nm)
-    p_pl = np.empty((Np + 1, 2))
-    v_pl = np.empty((Np + 1, 2))
-    p_est = np.empty((Nm + 1, 2))
-    v_est = np.empty((Nm + 1, 2))
-    vel1 = np.empty((Nm + 1, 2))
-    g = np.zeros((Nm, 2))
-    f_ext = np.zeros((Np, 2))
-    no_force = np.empty((0, 2))
-    no_u = np.empty(0)
-    no_l = np.empty(0)
-    sens_work = np.empty(_kern.sensitivity_work_size(Nm, m))
-    y_true = np.empty(m)
-    e = np.empty(m)
-    e_dot = np.empty(m)
-    a = np.zeros(m)
-    s = np.zeros(m)
-    ydd0 = np.zeros(m)
-    J = np.zeros((m, m))
-    res = np.empty(m)
-    u_cmd = np.empty(m)
-    rows = 0
-    noise_row = 0
-    steps = status[S_STEPS]
-    for n in range(n0, n1):
-        i = n - n0
-        t = n * Tc
-        # --- sensing (sample-and-hold at the sensor rate); sin/cos of theta once, kept in fac_p for the
-        # plant's first sub-step (same values, so the same arithmetic as computing them there)
-        _kern._trig(theta, fac_p)
-        _kern.node_positions_sc(fac_p, p_consts, fpar[F_PX0], fpar[F_PY0], p_pl)
-        if n % sens_every == 0:
-            _kern.node_velocities_sc(fac_p, theta_dot, p_consts, v_pl)
-            q = 0
-            for j in range(k):
-                for c in range(2):
-                    z_pos[j, c] = p_pl[sensed_p[j], c] + pn * noise[noise_row, q + 2 * j + c] if noise_p else p_pl[sensed_p[j], c]
-            if noise_p:
-                q += 2 * k
-            for j in range(k):
-                for c in range(2):
-                    z_vel[j, c] = v_pl[sensed_p[j], c] + vn * noise[noise_row, q + 2 * j + c] if noise_v else v_pl[sensed_p[j], c]
-            if noise_v:
-                q += 2 * k
-            if out_sensed >= 0:
-                y_meas[0], y_meas[1] = z_pos[out_sensed, 0], z_pos[out_sensed, 1]
-                y_dot_meas[0], y_dot_meas[1] = z_vel[out_sensed, 0], z_vel[out_sensed, 1]
-                if angle:
-                    y_meas[2] = theta[node_p - 1]
-                    y_dot_meas[2] = theta_dot[node_p - 1]
-            else:
-                for c in range(2):
-                    y_meas[c] = p_pl[node_p, c] + pn * noise[noise_row, q + c] if noise_p else p_pl[node_p, c]
-                if noise_p:
-                    q += 2
-                for c in range(2):
-                    y_dot_meas[c] = v_pl[node_p, c] + vn * noise[noise_row, q + c] if noise_v else v_pl[node_p, c]
-                if angle:
-                    y_meas[2] = theta[node_p - 1] + 0.0
-                    y_dot_meas[2] = theta_dot[node_p - 1] + 0.0
-            if noise_p or noise_v:
-                noise_row += 1
-        y_true[0], y_true[1] = p_pl[node_p, 0], p_pl[node_p, 1]
-        if angle:
-            y_true[2] = theta[node_p - 1]
-        # --- the model's step context at the estimate: the factor is shared with the observer step
-        have = False
-        if open_loop:  # issue 14: u from a profile on the tick grid; no outer loop, no linearization
-            for c in range(m):
-                u_cmd[c] = u_profile[i, c]
-                a[c] = 0.0
-                s[c] = 0.0
-                ydd0[c] = 0.0
-            J[:, :] = 0.0
-        else:
-            for c in range(m):
-                e[c] = y_meas[c] - ref[i, 0, c]
-                e_dot[c] = y_dot_meas[c] - ref[i, 1, c]
-            _outer(outer, smooth, g1, g2, g3, e, e_dot, ref, i, a, s)
-            if consistent:
-                info = _step(method, fac_m, 0, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, no_u,
-                             no_force, no_l, e_th1, e_w1, work_m, fac2_m)
-                if info != 0:
-                    status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
-                    status[S_STEPS] = steps
-                    return
-                have = True
-                if method == 0:
-                    _kern.ros2_output_sensitivity_w(fac_m, m_consts, m_mass, m_act, est, est_dot, e_th1, e_w1, Tc,
-                                                    cM, node_m, angle, ydd0, J, sens_work)
-                else:
-                    _euler_output_map(fac_m, m_consts, m_act, est, est_dot, e_th1, e_w1, Tc, node_m, angle,
-                                      v_est, vel1, ydd0, J)
-            else:
-                info = _kkt_output_map(fac_m, m_consts, m_mass, m_grav, m_act, est, est_dot, node_m, angle, ydd0, J)
-                if info != 0:
-                    status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
-                    status[S_STEPS] = steps
-                    return
-            for c in range(m):
-                res[c] = a[c] - ydd0[c]
-            _pinv(J, res, beta, u_cmd)
-        if has_limit:
-            for c in range(m):
-                u_cmd[c] = min(max(u_cmd[c], -limit[c]), limit[c])
-        # fac_m holds sin/cos of est from the linearization's step or factorization (open loop: here)
-        if open_loop:
-            _kern._trig(est, fac_m)
-        _kern.node_positions_sc(fac_m, m_consts, fpar[F_MX0], fpar[F_MY0], p_est)
-        # --- record the sample at t_n (u is what acts over [t_n, t_n + Tc))
-        if n % log_every == 0:
-            t_out[rows] = t
-            o = 0
-            for j in range(Np):
-                out[rows, o + j] = theta[j]
-            o += Np
-            for j in range(Np):
-                out[rows, o + j] = theta_dot[j]
-            o += Np
-            for j in range(Np + 1):
-                out[rows, o + j] = p_pl[j, 0]
-            o += Np + 1
-            for j in range(Np + 1):
-                out[rows, o + j] = p_pl[j, 1]
-            o += Np + 1
-            for j in range(Nm):
-                out[rows, o + j] = est[j]
-            o += Nm
-            for j in range(Nm):
-                out[rows, o + j] = est_dot[j]
-            o += Nm
-            for j in range(Nm + 1):
-                out[rows, o + j] = p_est[j, 0]
-            o += Nm + 1
-            for j in range(Nm + 1):
-                out[rows, o + j] = p_est[j, 1]
-            o += Nm + 1
-            for j in range(k):
-                out[rows, o + 2 * j] = z_pos[j, 0]
-                out[rows, o + 2 * j + 1] = z_pos[j, 1]
-            o += 2 * k
-            for j in range(k):
-                out[rows, o + 2 * j] = z_vel[j, 0]
-                out[rows, o + 2 * j + 1] = z_vel[j, 1]
-            o += 2 * k
-            for c in range(m):
-                out[rows, o + c] = ref[i, 0, c]
-                out[rows, o + m + c] = ref[i, 1, c]
-                out[rows, o + 2 * m + c] = ref[i, 2, c]
-            o += 3 * m
-            for c in range(m):
-                out[rows, o + c] = y_meas[c]
-                out[rows, o + m + c] = y_dot_meas[c]
-                out[rows, o + 2 * m + c] = y_true[c]
-                out[rows, o + 3 * m + c] = y_true[c] - ref[i, 0, c]
-            o += 4 * m
-            for c in range(m):
-                out[rows, o + c] = u_applied[c] if has_lag else u_cmd[c]
-                out[rows, o + m + c] = u_cmd[c]
-                out[rows, o + 2 * m + c] = a[c]
-                out[rows, o + 3 * m + c] = s[c]
-                out[rows, o + 4 * m + c] = ydd0[c]
-            o += 5 * m
-            for r_ in range(m):
-                for c in range(m):
-                    out[rows, o + r_ * m + c] = J[r_, c]
-            rows += 1
-        # --- observer: one model step driven by u and the virtual forces (eq. 16)
-        _kern.node_velocities_sc(fac_m, est_dot, m_consts, v_est)
-        for j in range(Nm):
-            g[j, 0] = 0.0
-            g[j, 1] = 0.0
-        for j in range(k):
-            idx = sensed_m[j]
-            for c in range(2):
-                g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])
-        info = _step(method, fac_m, 2 if have else 1, m_consts, m_mass, m_grav, m_act, est, est_dot, Tc, cM, u_cmd,
-                     g, no_l, e_th1, e_w1, work_m, fac2_m)
-        if info != 0:
-            status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
-            status[S_STEPS] = steps
-            return
-        for j in range(Nm):
-            est[j] = e_th1[j]
-            est_dot[j] = e_w1[j]
-        # --- plant: sub steps with u held (ZOH), optional first-order actuator lag, disturbances
-        for jj in range(sub):
-            tj = t + jj * dt
-            for c in range(m):
-                if has_lag:
-                    u_applied[c] = u_cmd[c] + (u_applied[c] - u_cmd[c]) * decay
-                else:
-                    u_applied[c] = u_cmd[c]
-            active = False
-            for d in range(nd):
-                if d_t0[d] <= tj and tj < d_t1[d]:
-                    if not active:
-                        f_ext[:, :] = 0.0
-                        active = True
-                    f_ext[d_node[d], 0] += d_force[d, 0]
-                    f_ext[d_node[d], 1] += d_force[d, 1]
-            info = _step(method, fac_p, 1 if jj == 0 else 0, p_consts, p_mass, p_grav, p_act, theta, theta_dot, dt, cP,
-                         u_applied, f_ext if active else no_force, no_l, th1, w1, work_p, fac2_p)
-            if info != 0:
-                status[S_TICKS], status[S_ROWS], status[S_CODE], status[S_INFO] = i + 1, rows, 2, info
-                status[S_STEPS] = steps
+    def _hooked(self, n0, n1, ref, noise, u_profile, t_out, out):
+        """The tick with a Python outer law between sense and act (compiled or not, as the engine)."""
+        P, S, W, law = self.plan.params, self.state, self.work, self.plan.law
+        rows = noise_row = 0
+        for n in range(n0, n1):
+            i = n - n0
+            noise_row = self._sense(P, S, W, n, i, ref, noise, noise_row)
+            a, s = law(W.e.copy(), W.e_dot.copy(), ref[i, 2].copy())
+            W.a[:], W.s[:] = a, s
+            rows = self._act(P, S, W, n, i, ref, u_profile, t_out, out, rows)
+            if S.status[S_CODE] != 0:
                 return
-            for j in range(Np):
-                theta[j] = th1[j]
-                theta_dot[j] = w1[j]
-            steps += 1
-        # NaN fails every comparison
-        ok = True
-        for j in range(Np):
-            if not abs(theta_dot[j]) <= bound:
-                ok = False
-        for j in range(Nm):
-            if not abs(est_dot[j]) <= bound:
-                ok = False
-        if not ok:
-            status[S_TICKS], status[S_ROWS], status[S_CODE] = i + 1, rows, 1
-            status[S_STEPS] = steps
-            return
-    status[S_TICKS], status[S_ROWS], status[S_CODE] = n1 - n0, rows, 0
-    status[S_STEPS] = steps
+        S.status[S_TICKS] = n1 - n0
+        S.status[S_ROWS] = rows

@@ -1,11 +1,9 @@
-"""The compiled closed loop (rodrun.stepper) against the per-tick Python engine, and the block sinks.
+"""The closed-loop tick (rodrun.stepper), compiled and uncompiled, and the block sinks.
 
-The Python engine goes through the library's components one call at a time (integrator step
-contexts, rodrun.control laws, scipy's erf); the compiled engine is a separate implementation
-of the same tick in numba. They agree to round-off: the tolerance 1e-9 relative (of each
-field's largest magnitude) over 200 ticks is the issue's accuracy target; measured
-differences are 0 to ~1e-12 (libm's erf vs scipy's; J^T J is formed with numpy's fused
-multiply-adds, else a chattering loop amplifies one ulp to 1e-5 within 200 ticks).
+There is one tick: ``engine="python"`` runs the same functions as the compiled engine, uncompiled
+(rodrun.kernels._jit.uncompiled), so the two agree bit for bit on any CPU (same IEEE arithmetic,
+libm's functions, no BLAS): the comparisons here are exact. The single kernels are checked against
+independent oracles in test_kernels.py / test_integrate.py.
 """
 
 from __future__ import annotations
@@ -60,34 +58,45 @@ def _sub(overrides):
     return 2 if any(o.startswith("controller.rate_hz=5000") for o in overrides) else 1
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_compiled_equals_python_engine(case):
-    exp = _exp(CASES[case])
-    a = simulate(exp, engine="compiled")
-    b = simulate(exp, engine="python")
-    assert a.end.status == b.end.status == "completed"
-    assert a.end.steps == b.end.steps and a.end.sim_time == b.end.sim_time
+def _assert_identical(a, b):
+    assert a.end.status == b.end.status
+    assert a.end.steps == b.end.steps and a.end.sim_time == b.end.sim_time and a.end.message == b.end.message
     for ch, fields in CHANNELS.items():
         for f in ("t", *fields):
             x, y = a.channels[ch][f], b.channels[ch][f]
             assert x.shape == y.shape, (ch, f)
-            scale = max(float(np.max(np.abs(y))), 1e-300) if y.size else 1.0
-            assert np.max(np.abs(x - y), initial=0.0) <= 1e-9 * scale, (ch, f)
-    # the states themselves (the issue's target 6), 200 ticks
-    for f in ("theta", "theta_dot"):
-        for ch in ("/plant", "/estimate"):
-            y = b.channels[ch][f]
-            assert np.allclose(a.channels[ch][f], y, rtol=1e-9, atol=1e-9 * np.max(np.abs(y)))
+            assert np.array_equal(x, y, equal_nan=True), (ch, f, np.nanmax(np.abs(x - y), initial=0.0))
 
 
-def test_noise_drawn_as_the_python_engine_and_seed_matters():
+@pytest.mark.parametrize("case", list(CASES))
+def test_compiled_equals_python_engine(case):
+    """Every option of the tick, 200 ticks: compiled and uncompiled give the same bits."""
+    exp = _exp(CASES[case])
+    a = simulate(exp, engine="compiled")
+    b = simulate(exp, engine="python")
+    assert a.end.status == "completed"
+    _assert_identical(a, b)
+
+
+@pytest.mark.parametrize("case", ["sliding_consistent", "pd_consistent"])
+def test_compiled_equals_python_engine_2000_ticks(case):
+    """2,000 ticks (0.2 s) of sliding mode and of PD from the straight start, where the PD loop amplifies
+    round-off ~1e6 per 100 ticks: any difference in arithmetic would show; there is none."""
+    exp = _exp(CASES[case], ticks=2000)
+    a = simulate(exp, engine="compiled")
+    b = simulate(exp, engine="python")
+    assert a.end.status == "completed"
+    _assert_identical(a, b)
+
+
+def test_seed_matters():
     over = CASES["everything"]
     a = simulate(_exp(over))
     c = simulate(_exp([*over, "seed=7"]))
     assert not np.array_equal(a.channels["/sensors"]["position"], c.channels["/sensors"]["position"])
 
 
-def test_user_outer_law_falls_back_with_one_warning():
+def test_user_outer_law_is_called_per_tick_with_one_warning():
     from rodrun.control import PD
 
     class MyPD(PD):  # a Python-only law: no compiled branch
@@ -100,18 +109,18 @@ def test_user_outer_law_falls_back_with_one_warning():
         warnings.simplefilter("always")
         r = simulate(user)
     assert [w.category for w in caught].count(PythonPathWarning) == 1
-    ref = simulate(exp, engine="compiled")
-    np.testing.assert_allclose(r.channels["/plant"]["theta"], ref.channels["/plant"]["theta"], rtol=1e-9, atol=1e-12)
-    with pytest.raises(ValueError, match="no compiled"):
-        simulate(user, engine="compiled")
+    # the same law in numpy (elementwise: the same operations as the compiled PD): the same bits
+    _assert_identical(r, simulate(exp, engine="compiled"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PythonPathWarning)
+        _assert_identical(r, simulate(user, engine="python"))
 
 
 def test_divergence_reported_by_both_engines_at_the_same_tick():
     exp = _exp(["sim.divergence_bound=50.0"], ticks=400)
     a, b = simulate(exp, engine="compiled"), simulate(exp, engine="python")
-    assert a.end.status == b.end.status == "diverged"
-    assert a.end.message == b.end.message and a.end.sim_time == b.end.sim_time and a.end.steps == b.end.steps
-    assert len(a.channels["/plant"]["t"]) == len(b.channels["/plant"]["t"])
+    assert a.end.status == "diverged"
+    _assert_identical(a, b)
 
 
 def test_stop_is_polled_between_blocks():
@@ -215,16 +224,11 @@ def test_open_loop_tick_equals_python_engine():
                            "controller.torque={kind: chirp, f0: 1.0, f1: 30.0, duration: 2.0, "
                            "amplitude: [0.03, 0.0], method: linear}", "sim.duration=0.03"])
     a, b = simulate(exp, engine="compiled"), simulate(exp, engine="python")
-    assert a.end.status == b.end.status == "completed"
+    assert a.end.status == "completed"
+    _assert_identical(a, b)
     t = a.channels["/control"]["t"]
     np.testing.assert_array_equal(a.channels["/control"]["u"], exp.resolved.torque_profile.sample(t))
-    for ch in ("/plant", "/estimate", "/sensors", "/output"):
-        for f in CHANNELS[ch]:
-            if ch == "/output" and f == "error":
-                assert np.all(np.isnan(a.channels[ch][f]))  # no reference: r and the error are NaN
-                continue
-            y = b.channels[ch][f]
-            assert np.max(np.abs(a.channels[ch][f] - y)) <= 1e-9 * np.max(np.abs(y)), (ch, f)
+    assert np.all(np.isnan(a.channels["/output"]["error"]))  # no reference: r and the error are NaN
     assert not np.any(a.channels["/control"]["J"]) and not np.any(a.channels["/control"]["a"])
     # the observer ran: it moved from its own initial arc toward the sensed plant
     assert not np.array_equal(a.channels["/estimate"]["theta"][0], a.channels["/estimate"]["theta"][-1])
