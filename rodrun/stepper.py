@@ -575,7 +575,7 @@ class Engine:
         for n in range(n0, n1):
             i = n - n0
             noise_row = self._sense(P, S, W, n, i, ref, noise, noise_row)
-            a, s = law(W.e.copy(), W.e_dot.copy(), ref[i, 2].copy())
+            a, s = law.law(W.e.copy(), W.e_dot.copy(), ref[i, 2].copy())
             W.a[:], W.s[:] = a, s
             rows = self._act(P, S, W, n, i, ref, u_profile, t_out, out, rows)
             if S.status[S_CODE] != 0:
