@@ -278,7 +278,7 @@ def test_compiled_code_cache_is_outside_the_package(tmp_path):
     assert cache_dir == str(cache / "rodrun" / "numba")
     assert not os.path.commonpath([os.path.abspath(cache_dir), package_dir]) == package_dir
     indexes = [f for _, _, files in os.walk(cache_dir) for f in files if f.endswith(".nbi")]
-    assert any(f.startswith("kernels.") for f in indexes), indexes
+    assert any(f.startswith("planar.") for f in indexes), indexes
     assert numba_files_in_package() - before == set()
     # a user's NUMBA_CACHE_DIR is respected
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
