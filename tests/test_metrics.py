@@ -615,7 +615,7 @@ def test_metric_docs_cover_every_metric():
     ch = synthetic(np.tile([0.6e-3, 0.8e-3], (T, 1)))
     m = compute_metrics(ch, end_for(ch))
     documented = [name for name, *_ in METRIC_DOCS]
-    assert sorted(documented) == sorted(k for k in m if k != "reasons")
+    assert documented == [k for k in m if k != "reasons"]  # the result is assembled in the table's order
     assert set(NUMERIC_METRICS) <= set(documented)
     for name, unit, window, text in METRIC_DOCS:
         assert len(text) > 20, name
@@ -630,6 +630,9 @@ def test_cli_metrics_explain():
     res = invoke("metrics", "--explain", "--json")
     docs = json.loads(res.stdout)
     assert [d["metric"] for d in docs] == [n for n, *_ in METRIC_DOCS]
+    from rodrun.metrics import METRICS
+
+    assert [(d["unit"], d["window"], d["reducer"]) for d in docs] == [(m.unit, m.window, m.reducer) for m in METRICS]
     res = invoke("metrics")
     assert res.exit_code == 2 and "--explain" in res.stderr
 
