@@ -88,8 +88,9 @@ def run_no_jit(spec_path: str, overrides: list[str]) -> dict:
 
 
 def pct(v: float | None, ref: float | None) -> str:
+    """v relative to ref in %; "-" both null, "=v" when ref is null (e.g. a probe on a branch no variant took)."""
     if v is None or ref is None:
-        return "-" if v is None and ref is None else f"{v!r}"
+        return "-" if v is None and ref is None else "null" if v is None else f"={v:.4g}"
     if ref == 0:
         return "0" if v == 0 else f"{v:+.3g}"
     return f"{(v - ref) / abs(ref) * 100:+.3g}%"
