@@ -476,14 +476,14 @@ def _base_path(source: Path, data: SweepFile, base: str | Path | None) -> Path:
 
 def parse_sweep_file(text: str, source: Path) -> SweepFile:
     """The validated sweep file of YAML text (SweepError naming the file and the key)."""
-    from .yamlio import parse_yaml
+    from .yamlio import parse_yaml, require_document
 
     try:  # the spec's YAML limits (aliases, size), duplicate keys refused, YAML 1.2 floats (1e-4 is a number)
         data = parse_yaml(text, f"sweep {source}")
     except SpecError as err:
         raise SweepError(str(err)) from None
-    if not isinstance(data, dict):
-        raise SweepError(f"sweep {source}: expected a mapping with keys {', '.join(SWEEP_KEYS)}, got {type(data).__name__}")
+    # /etc/shadow or a kubeconfig given as a sweep file: one line naming it, none of its content
+    data = require_document(data, f"sweep {source}", known=SWEEP_KEYS, kind="rodrun sweep file", error=SweepError)
     try:
         return SweepFile.model_validate(data)
     except ValidationError as err:

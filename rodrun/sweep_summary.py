@@ -26,7 +26,7 @@ from typing import Any, Sequence
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from .safeio import read_user_file, read_user_text, write_atomically
+from .safeio import iter_user_lines, read_user_file, read_user_json, write_atomically
 from .sweep_file import Sweep, SweepError, yaml_value
 
 #: Summary columns that legitimately differ between executors (everything else must be equal).
@@ -68,18 +68,18 @@ def read_journal(out_dir: Path) -> dict[int, dict]:
     path = Path(out_dir) / "results.jsonl"
     if not path.exists() and not path.is_symlink():
         return {}
-    text = read_user_text(path, "journal", SweepError, max_bytes=MAX_JOURNAL_BYTES)
-    lines = text.split("\n")
     results: dict[int, dict] = {}
-    for number, line in enumerate(lines, 1):
+    torn = None  # a line that is not JSON: allowed only as the last one (cut by a kill mid-write)
+    for number, line in iter_user_lines(path, "journal", SweepError, max_bytes=MAX_JOURNAL_BYTES):
+        if torn is not None:
+            raise SweepError(f"{path}: line {torn} is not a JSON record (not a sweep journal?)")
         if not line.strip():
             continue
         try:
             rec = json.loads(line)
         except (json.JSONDecodeError, RecursionError):
-            if number >= len(lines) - 1:
-                continue  # the last line, cut by a kill mid-write: that point simply runs again
-            raise SweepError(f"{path}: line {number} is not a JSON record (not a sweep journal?)") from None
+            torn = number  # that point simply runs again
+            continue
         try:
             checked = JournalRecord.model_validate(rec)
         except ValidationError as err:
@@ -91,13 +91,9 @@ def read_journal(out_dir: Path) -> dict[int, dict]:
 
 
 def read_meta(out_dir: Path) -> dict:
-    """sweep.json of a sweep directory (regular file, size-capped, a mapping)."""
+    """sweep.json of a sweep directory (rodrun.safeio.read_user_json: regular file, size-capped), a mapping."""
     path = Path(out_dir) / "sweep.json"
-    text = read_user_text(path, "sweep description", SweepError, max_bytes=MAX_META_BYTES)
-    try:
-        meta = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as err:
-        raise SweepError(f"{path}: unreadable ({' '.join(str(err).split())[:80]})") from None
+    meta = read_user_json(path, "sweep description", SweepError, max_bytes=MAX_META_BYTES)
     if not isinstance(meta, dict):
         raise SweepError(f"{path}: unreadable (expected a JSON object, got {type(meta).__name__})")
     return meta

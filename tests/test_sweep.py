@@ -809,3 +809,16 @@ def test_a_point_retried_after_its_worker_died_reclaims_its_directory(tmp_path):
     assert rows[0]["status"] == "completed", rows[0]["message"]
     assert outcome.exit_code == 0 and read_run(log).end.status == "completed"
     assert not list(out.glob(".*.attempt"))  # the attempt's marker is gone with the finished point
+
+
+def test_a_sweep_file_that_is_not_one_is_named_never_quoted(tmp_path):
+    kube = tmp_path / "kubeconfig.yaml"
+    kube.write_text("apiVersion: v1\nclusters: []\nusers:\n- name: admin\n  user: {token: AKIAIOSFODNN7EXAMPLEhunter2}\n")
+    shadow = tmp_path / "shadow"
+    shadow.write_text("root:*:20228:0:99999:7:::\nuser0:$6$salt$hash:20228:0:99999:7:::\n")
+    for path in (kube, shadow):
+        line = one_line_exit(invoke("sweep", path, "--out", tmp_path / "never"))
+        assert str(path) in line and "not a rodrun sweep file" in line
+        for leak in ("hunter2", "AKIA", "root:", "user0", "$6$", "apiVersion"):
+            assert leak not in line, line
+    assert not (tmp_path / "never").exists()
