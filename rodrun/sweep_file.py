@@ -358,8 +358,8 @@ def _finite(source: Path, where: str, how: str, args: Any, values) -> tuple:
     return tuple(float(v) for v in values)
 
 
-def _values(source: Path, where: str, spec: Any) -> tuple:
-    """An axis' value list (validated by AxisValues); duplicate values are refused."""
+def _values(source: Path, where: str, spec: Any, unique: bool = True) -> tuple:
+    """An axis' value list (validated by AxisValues); duplicate values are refused (``unique``)."""
     import numpy as np
 
     if isinstance(spec, list):
@@ -370,13 +370,18 @@ def _values(source: Path, where: str, spec: Any) -> tuple:
         with np.errstate(all="ignore"):  # an overflow is refused below, not printed as a warning
             raw = np.linspace(a, b, n) if how == "linspace" else np.geomspace(a, b, n)
         values = _finite(source, where, how, [a, b, n], raw)
+    if unique:
+        _once(source, where, values, "value")
+    return values
+
+
+def _once(source: Path, where: str, values: Sequence, what: str) -> None:
     seen: set[str] = set()
     for v in values:
         key = json.dumps(v, sort_keys=True, default=str)
         if key in seen:
-            raise _fail(source, where, f"value {short(v)} occurs twice (each point would run twice)")
+            raise _fail(source, where, f"{what} {short(v)} occurs twice (each point would run twice)")
         seen.add(key)
-    return values
 
 
 def _sample(source: Path, where: str, dist: Any, rng, n: int) -> tuple[tuple, dict]:
@@ -522,10 +527,12 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
     set_overrides = tuple(f"{k}={yaml_value(v)}" for k, v in fixed.items()) if isinstance(fixed, dict) else tuple(fixed)
 
     axes = [Axis(str(p), "grid", _values(source, f"grid.{p}", v)) for p, v in (data.grid or {}).items()]
-    zip_axes = [Axis(str(p), "zip", _values(source, f"zip.{p}", v)) for p, v in (data.zip or {}).items()]
+    zip_axes = [Axis(str(p), "zip", _values(source, f"zip.{p}", v, unique=False)) for p, v in (data.zip or {}).items()]
     if len({len(a.values) for a in zip_axes}) > 1:
         lengths = ", ".join(f"{a.path}: {len(a.values)}" for a in zip_axes)
         raise _fail(source, "zip", f"lists must have equal lengths (got {lengths})")
+    if zip_axes:  # a value may recur in one list; a whole row may not
+        _once(source, "zip", list(zip(*(a.values for a in zip_axes))), "row")
     axes += zip_axes
     rnd = data.random or Random()
     rng = np.random.default_rng(rnd.seed)

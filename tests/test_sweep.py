@@ -509,6 +509,8 @@ def one_line_exit(proc, code: int = 2) -> str:
     ({"random": {"n": 2, "axes": {"plant.scale.density": {"log_uniform": [1, float("inf")]}}}}, "finite number"),
     ({"grid": {"plant.scale.stiffness": [1.0, 0.5, 1.0]}}, "value 1.0 occurs twice"),
     ({"grid": {"plant.scale.stiffness": {"linspace": [1.0, 1.0, 3]}}}, "value 1.0 occurs twice"),
+    ({"zip": {"plant.scale.stiffness": [1.0, 1.0, 2.0], "plant.scale.density": [1.0, 1.0, 1.0]}},
+     "zip: row [1.0, 1.0] occurs twice"),
     ({"base": "~nosuchuser_rodrun/circle.yaml"}, "base: cannot expand"),
     ({"set": "sim.duration=1"}, "set: expected a mapping {path: value} or a list"),
 ])
