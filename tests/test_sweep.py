@@ -824,3 +824,12 @@ def test_a_sweep_file_that_is_not_one_is_named_never_quoted(tmp_path):
         for leak in ("hunter2", "AKIA", "root:", "user0", "$6$", "apiVersion"):
             assert leak not in line, line
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs" / "sweeps").glob("*.yaml")),
+                         ids=lambda p: p.name)
+def test_shipped_sweep_files_are_valid(path):
+    sw = load_sweep(path)
+    assert len(validate_points(sw)) == len(sw.points)
+    if sw.name == "robustness_edges":  # 13 cells x (the value, 1 ulp down, 1 ulp up)
+        assert len(sw.points) == 39 and sw.points[25].values["perturbation"] == "plant.scale.stiffness-1ulp"
