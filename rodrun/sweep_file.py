@@ -358,8 +358,8 @@ def _finite(source: Path, where: str, how: str, args: Any, values) -> tuple:
     return tuple(float(v) for v in values)
 
 
-def _values(source: Path, where: str, spec: Any) -> tuple:
-    """An axis' value list (validated by AxisValues); duplicate values are refused."""
+def _values(source: Path, where: str, spec: Any, unique: bool = True) -> tuple:
+    """An axis' value list (validated by AxisValues); duplicate values are refused (``unique``)."""
     import numpy as np
 
     if isinstance(spec, list):
@@ -370,13 +370,18 @@ def _values(source: Path, where: str, spec: Any) -> tuple:
         with np.errstate(all="ignore"):  # an overflow is refused below, not printed as a warning
             raw = np.linspace(a, b, n) if how == "linspace" else np.geomspace(a, b, n)
         values = _finite(source, where, how, [a, b, n], raw)
+    if unique:
+        _once(source, where, values, "value")
+    return values
+
+
+def _once(source: Path, where: str, values: Sequence, what: str) -> None:
     seen: set[str] = set()
     for v in values:
         key = json.dumps(v, sort_keys=True, default=str)
         if key in seen:
-            raise _fail(source, where, f"value {short(v)} occurs twice (each point would run twice)")
+            raise _fail(source, where, f"{what} {short(v)} occurs twice (each point would run twice)")
         seen.add(key)
-    return values
 
 
 def _sample(source: Path, where: str, dist: Any, rng, n: int) -> tuple[tuple, dict]:
@@ -476,14 +481,14 @@ def _base_path(source: Path, data: SweepFile, base: str | Path | None) -> Path:
 
 def parse_sweep_file(text: str, source: Path) -> SweepFile:
     """The validated sweep file of YAML text (SweepError naming the file and the key)."""
-    from .yamlio import parse_yaml
+    from .yamlio import parse_yaml, require_document
 
     try:  # the spec's YAML limits (aliases, size), duplicate keys refused, YAML 1.2 floats (1e-4 is a number)
         data = parse_yaml(text, f"sweep {source}")
     except SpecError as err:
         raise SweepError(str(err)) from None
-    if not isinstance(data, dict):
-        raise SweepError(f"sweep {source}: expected a mapping with keys {', '.join(SWEEP_KEYS)}, got {type(data).__name__}")
+    # /etc/shadow or a kubeconfig given as a sweep file: one line naming it, none of its content
+    data = require_document(data, f"sweep {source}", known=SWEEP_KEYS, kind="rodrun sweep file", error=SweepError)
     try:
         return SweepFile.model_validate(data)
     except ValidationError as err:
@@ -522,10 +527,12 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
     set_overrides = tuple(f"{k}={yaml_value(v)}" for k, v in fixed.items()) if isinstance(fixed, dict) else tuple(fixed)
 
     axes = [Axis(str(p), "grid", _values(source, f"grid.{p}", v)) for p, v in (data.grid or {}).items()]
-    zip_axes = [Axis(str(p), "zip", _values(source, f"zip.{p}", v)) for p, v in (data.zip or {}).items()]
+    zip_axes = [Axis(str(p), "zip", _values(source, f"zip.{p}", v, unique=False)) for p, v in (data.zip or {}).items()]
     if len({len(a.values) for a in zip_axes}) > 1:
         lengths = ", ".join(f"{a.path}: {len(a.values)}" for a in zip_axes)
         raise _fail(source, "zip", f"lists must have equal lengths (got {lengths})")
+    if zip_axes:  # a value may recur in one list; a whole row may not
+        _once(source, "zip", list(zip(*(a.values for a in zip_axes))), "row")
     axes += zip_axes
     rnd = data.random or Random()
     rng = np.random.default_rng(rnd.seed)
