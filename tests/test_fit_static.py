@@ -115,3 +115,11 @@ def test_the_warm_start_follows_the_same_equilibria_as_cold_solves():
     assert failed is None
     np.testing.assert_allclose(pos[:, 0], exact[:, 10], rtol=0, atol=1e-12)
     np.testing.assert_allclose(pos[:, 1], 0.5 * (exact[:, 5] + exact[:, 6]), rtol=0, atol=1e-12)
+
+
+def test_the_static_budget_refuses_huge_fits_unless_forced():
+    rows = F.MeasuredData("big", np.arange(10_000.0), np.zeros((10_000, 2)), (F.Marker("10", node=10),),
+                          np.zeros((10_000, 1, 2)), np.ones(10_000, dtype=bool), static=True)
+    with pytest.raises(Exception, match=r"equilibria, more than the limit of 2e\+06 .*or --force"):
+        F.budget.check_static_budget(rows, 3, 100)
+    assert F.budget.check_static_budget(rows, 3, 100, force=True) == 413 * 10_000

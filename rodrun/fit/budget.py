@@ -10,6 +10,9 @@ each of n = sum_i max(1, ceil((t_{i+1} - t_i) / sim.dt)) integration steps (rodr
   2.1 s) that is about 15 min of the worst case; a typical fit stops after ~6 iterations.
 * one simulation beyond :data:`MAX_STEPS_PER_SIMULATION` (t = 1e300, or sim.dt = 1e-12 over seconds)
   is refused whatever the options: it could not end.
+* a static fit (``--static``): S x rows equilibria beyond :data:`MAX_EQUILIBRIA` need ``--force``
+  (measured ~3 ms per warm-started equilibrium at N = 20-40 under load: 2e6 is about 1.5 h of the worst
+  case; a typical fit of a few thousand rows takes ~30 evaluations, 1/14 of it).
 * the memory of the simulated markers and of the Jacobian against the available memory (the same
   reading as ``rodrun sim``'s check).
 """
@@ -28,6 +31,19 @@ MAX_STEPS = 2e8
 #: steps of one simulation that no option lets run (about 2 months at 2e5 steps/s)
 MAX_STEPS_PER_SIMULATION = 1e12
 STEPS_PER_SECOND = 2.3e5  # measured, N = 20 (module docstring): for the message only
+#: equilibria over all of a static fit's evaluations before --force is needed (module docstring)
+MAX_EQUILIBRIA = 2e6
+
+
+def check_static_budget(data: MeasuredData, n_params: int, max_evaluations: int, *, force: bool = False) -> float:
+    """Refuse a static fit beyond MAX_EQUILIBRIA (unless ``force``); returns its worst-case equilibria."""
+    sims = max_evaluations * (1 + n_params) + 1 + FACTOR * CHORD_ITERATIONS
+    total = float(sims) * len(data.t)
+    if total > MAX_EQUILIBRIA and not force:
+        raise SpecError(f"fit --static: up to {sims} evaluations x {len(data.t)} rows = {total:.3g} equilibria, more "
+                        f"than the limit of {MAX_EQUILIBRIA:.0e} (about 1.5 h): fewer rows, lower --max-evaluations, "
+                        f"or --force")
+    return total
 
 
 def steps_per_simulation(t: np.ndarray, dt: float) -> float:

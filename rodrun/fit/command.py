@@ -8,7 +8,7 @@ from typing import Callable, Sequence
 
 from ..errors import Interrupted, ParameterError, SpecError
 from ..model import RodParams
-from .budget import check_budget
+from .budget import check_budget, check_static_budget
 from .data import check_data, load_data, load_static_data
 from .lsq import fit_model
 from .openloop import InitialState, parse_parameters
@@ -101,6 +101,7 @@ def run_fit(
             held_out = load_static_data(validate, units)
             check_data(held_out, rod)
         init = InitialState("straight")
+        check_static_budget(data, len(plist), max_evaluations, force=force)
     else:
         data = load_data(data_path)
         check_data(data, rod)
@@ -149,4 +150,4 @@ def run_fit(
     finally:
         signals.forget_cleanup(withdraw)
     claim.unlink(missing_ok=True)
-    return FitOutcome(out_dir=out_dir, result=result, files=files, validation=checked)
+    return FitOutcome(out_dir=out_dir, result=result, files=files, validation=checked, static=static)

@@ -139,6 +139,7 @@ def fit_model(
     def simulate(x: np.ndarray, base: RodParams = rod, markers=data.markers, init: InitialState = initial):
         model = apply_parameters(base, params, x * scale)
         if predict is not None:
+            counter.simulations += 1
             return predict(model, markers, init)
         th0, om0 = init.state(model, data.u[0])
         return simulate_markers(model, integrator, th0, om0, data.t, data.u, markers, dt, counter, stop=stop)

@@ -50,6 +50,7 @@ class FitOutcome:
     result: FitResult
     files: list[Path]
     validation: dict | None = None  # --static --validate: rodrun.fit.static.validate's report
+    static: bool = False  # --static: rows of equilibria
 
     @property
     def exit_code(self) -> int:
@@ -152,9 +153,11 @@ def report_lines(outcome: FitOutcome) -> list[str]:
     if disc is not None:
         lines.append(f"bias: the N = {disc.model_N} model's values minus the rod's (N -> inf), from a re-fit at "
                      f"N = {disc.finer_N} ({disc.simulations} simulations)" + (f"; {disc.note}" if disc.note else ""))
-    lines.append(f"rms residual {1e3 * r.rms_initial:.4g} -> {1e3 * r.rms_residual:.4g} mm over {r.samples} samples "
-                 f"x {len(r.positions_fitted[0])} marker(s); {r.iterations} iterations, {r.counter.simulations} "
-                 f"simulations ({r.counter.simulated_seconds:.3g} s simulated) in {r.wall_time:.3g} s")
+    cost = (f"{r.counter.simulations} evaluations of every row's equilibrium" if outcome.static else
+            f"{r.counter.simulations} simulations ({r.counter.simulated_seconds:.3g} s simulated)")
+    lines.append(f"rms residual {1e3 * r.rms_initial:.4g} -> {1e3 * r.rms_residual:.4g} mm over {r.samples} "
+                 f"{'rows' if outcome.static else 'samples'} x {len(r.positions_fitted[0])} marker(s); "
+                 f"{r.iterations} iterations, {cost} in {r.wall_time:.3g} s")
     if len(r.params) > 1:
         names = [p.path for p in r.params]
         pairs = [(abs(r.correlation[i, j]), names[i], names[j], r.correlation[i, j])
