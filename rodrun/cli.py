@@ -374,10 +374,13 @@ def replay(
 
 
 # ------------------------------------------------- metrics, check, plot
-def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tuple[dict, str]:
-    """(metrics, source) of a run log (recomputed from the MCAP), a run directory, a run's
-    metrics.json (taken as written), or of a fresh run of a spec."""
-    from .metrics import metrics_from_log
+def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None,
+                 admit: Callable[[dict], None] = lambda conditions: None) -> tuple[dict, str, dict]:
+    """(metrics, source, run conditions) of a run log (recomputed from the MCAP), a run directory, a run's
+    metrics.json (taken as written), or of a fresh run of a spec. ``admit(conditions)`` may refuse the run
+    before its metrics are computed (a spec: before it runs)."""
+    from .metrics import conditions_of, metrics_from_log
+    from .runs import run_conditions
 
     is_run = target.suffix in (".mcap", ".json") or target.is_dir()
     if is_run:
@@ -386,17 +389,25 @@ def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tu
         if target.suffix == ".json":
             from .runs import load_metrics
 
-            return load_metrics(target)[1], str(target)
+            values = load_metrics(target)[1]
+            conditions = run_conditions(target, values)
+            admit(conditions)
+            return values, str(target), conditions
         from .runs import resolve_run
 
         mcap = resolve_run(target) if target.is_dir() else target
-        return metrics_from_log(mcap), str(mcap)  # one chunk at a time
+        conditions = run_conditions(mcap)
+        admit(conditions)
+        values = metrics_from_log(mcap)  # one chunk at a time
+        return values, str(mcap), run_conditions(mcap, values)
     from .runner import run_sim
     from .spec import load_spec
 
-    outcome = run_sim(load_spec(target, list(overrides)), out=out)
+    exp = load_spec(target, list(overrides))
+    admit(conditions_of(exp))
+    outcome = run_sim(exp, out=out)
     print(f"ran {target} -> {outcome.run_dir}", file=sys.stderr)
-    return outcome.metrics, str(outcome.run_dir)
+    return outcome.metrics, str(outcome.run_dir), conditions_of(exp, outcome.metrics)
 
 
 AllowTruncated = Annotated[bool, typer.Option("--allow-truncated", help="Use the readable part of a truncated "
@@ -416,12 +427,11 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from .metrics import METRIC_DOCS, explain_table, metrics_from_log, metrics_json, metrics_table
+        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table
 
         if explain:
             if as_json:
-                docs = [dict(zip(("metric", "unit", "window", "definition"), row)) for row in METRIC_DOCS]
-                print(json.dumps(docs, indent=2))
+                print(json.dumps(explain_rows(), indent=2))
             else:
                 _console().print(explain_table())
             if run is None:
@@ -458,22 +468,26 @@ def check(
     Given a SPEC, runs it first with the baseline's "set" overrides, then any --set.
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
     Metrics kept per S-shape branch are compared with the values of the branch the run
-    took (its shape_branch, named in the table).
+    took (its shape_branch, named in the table). A run under other conditions than the
+    baseline's (sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
+    exit 2 ("not comparable", naming the field), not reported as a regression.
     """
 
     def body() -> int:
+        from .metrics import assert_comparable, load_baseline, report_table, update_baseline
         from .metrics import check as check_metrics
-        from .metrics import load_baseline, report_table, update_baseline
 
-        creating = update and not baseline.exists()
+        creating = update and not baseline.exists() and not baseline.is_symlink()
         base = {} if creating else load_baseline(baseline)  # a bad baseline fails before any simulation
         is_spec = not (target.suffix in (".mcap", ".json") or target.is_dir())
         overrides = [*base.get("set", []), *(set_ or [])] if is_spec else list(set_ or [])
-        values, source = _run_metrics(target, overrides, out)
+        # another duration, step, N or window: refused (exit 2) before anything runs, not a regression
+        values, source, conditions = _run_metrics(
+            target, overrides, out, lambda conds: assert_comparable(base, conds, run=str(target), source=str(baseline)))
         console = _console()
         if update:
             new, notes = update_baseline(baseline, values, spec=str(target) if is_spec else None,
-                                         sets=overrides if is_spec else [], source=source)
+                                         sets=overrides if is_spec else [], source=source, conditions=conditions)
             console.print(report_table(check_metrics(values, new), title=f"{'created' if creating else 'updated'} {baseline}"))
             for line in notes:
                 print(line)
@@ -535,21 +549,25 @@ def plot(
 
 # ------------------------------------------------- sweeps and the runs they leave
 def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, scheduler: str | None,
-           resume: Path | None, logs: bool, quiet: bool) -> int:
+           resume: Path | None, logs: bool, quiet: bool, perturb: list[str]) -> int:
     from .sweep import SweepError, SweepProgress, load_sweep, resume_sweep, run_sweep
 
     if resume is not None and out is not None:
         raise SweepError("--out and --resume: --resume DIR continues the sweep in DIR; give one of them")
     if resume is None and sweep_file is None:
         raise SweepError("give a SWEEP file, or --resume DIR")
+    if resume is not None and perturb:
+        raise SweepError("--perturb and --resume: a resumed sweep keeps its own perturbations")
     bar = SweepProgress() if not quiet and sys.stderr.isatty() else None
     kwargs = dict(workers=workers, scheduler=scheduler or None, logs=logs,
-                  on_start=bar.start if bar else None, on_result=bar.result if bar else None)
+                  on_start=bar.start if bar else None, on_result=bar.result if bar else None,
+                  say=None if quiet else lambda line: print(f"sweep: {line}", file=sys.stderr))
     try:
         if resume is not None:
             outcome = resume_sweep(resume, sweep_file, **kwargs)
         else:
-            outcome = run_sweep(load_sweep(sweep_file), out, **kwargs)
+            outcome = run_sweep(load_sweep(sweep_file, perturb={"fields": perturb} if perturb else None), out,
+                                **kwargs)
     finally:
         if bar is not None:
             bar.stop()
@@ -557,13 +575,15 @@ def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, sched
     if not quiet:
         for line in outcome.report():
             print(f"  {line}")
+    if outcome.note():
+        print(outcome.note(), file=sys.stderr)
     return outcome.exit_code
 
 
 @app.command()
 def sweep(
     sweep_file: Annotated[Optional[Path], typer.Argument(metavar="SWEEP", help="Sweep file (YAML): base spec, "
-                          "set, grid, zip, random, repeats. Leave out with --resume.")] = None,
+                          "set, grid, zip, random, repeats, perturb. Leave out with --resume.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Sweep directory to create (new or empty; "
                    "default runs/sweeps/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Local worker processes "
@@ -575,18 +595,23 @@ def sweep(
                       "completed and diverged points are kept, the others run.")] = None,
     no_logs: Annotated[bool, typer.Option("--no-logs", help="Keep only spec.resolved.yaml and metrics.json per "
                        "point (no run.mcap), for very large studies.")] = False,
+    perturb: Annotated[Optional[list[str]], typer.Option("--perturb", metavar="FIELD", help="Run every point again "
+                       "with FIELD (a float spec field, e.g. observer.initial.tip_angle) 1 ulp down and 1 ulp up, "
+                       "and mark the cells whose outcome or shape branch changes (repeatable; replaces the "
+                       "sweep file's perturb).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the sweep directory.")] = False,
 ) -> None:
     """Run every point of a sweep (grid x zip x random samples x repeats), each a normal run.
 
-    Every point is validated before anything runs. Writes DIR/summary.csv and
-    DIR/summary.parquet (swept values, status, message, every metric) and one run
-    directory per point. Exit code 0 every point ran (completed or diverged), 1 some
-    point raised (status error) or internal error, 2 bad sweep or point (nothing run),
-    130 interrupted (the summary holds the points that finished; --resume DIR runs the rest).
+    Every point is validated before anything runs, and the disk the logs take is estimated.
+    Writes DIR/summary.csv and DIR/summary.parquet (swept values, status, message, every
+    metric) and one run directory per point. Exit code 0 every point ran (completed or
+    diverged), 1 some point raised (status error), the cluster was lost, or internal error,
+    2 bad sweep or point (nothing run), 130 interrupted (the summary holds the points that
+    finished; --resume DIR runs the rest).
     """
 
-    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet))
+    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet, perturb or []))
 
 
 @app.command("runs")
@@ -636,7 +661,15 @@ def export(
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output file or directory "
                    "(default: run.csv / run.parquet beside the run.mcap).")] = None,
 ) -> None:
-    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ..."""
+    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ...
+
+    Columns are CHANNEL.FIELD.K, K the 0-based index into the logged array:
+    plant.theta.K is link K+1, plant.x.K / plant.y.K node K (0 = the base),
+    control.u.K the input of actuator K+1 (entry K+1 of model.actuators;
+    a fit CSV's u1..um count from 1, and `rodrun fit` reads control.u.K too:
+    an exported run is a fit input as it is). A target that is not a regular
+    file (/dev/null, a FIFO) or is a run's own file is refused (exit 2).
+    """
 
     def body() -> None:
         from .runs import export_run

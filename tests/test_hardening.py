@@ -599,8 +599,9 @@ def run_dir_of(tmp_path: Path) -> Path:
 def kinds_and_bytes(paths) -> dict:
     out = {}
     for p in paths:
-        st = os.stat(p)
-        out[str(p)] = (st.st_mode, st.st_rdev, Path(p).read_bytes() if Path(p).is_file() else None)
+        st = os.lstat(p)
+        out[str(p)] = (st.st_mode, st.st_rdev, os.readlink(p) if Path(p).is_symlink() else
+                       Path(p).read_bytes() if Path(p).is_file() else None)
     return out
 
 
@@ -608,10 +609,16 @@ def refused_targets(tmp_path: Path, run: Path) -> list[Path]:
     fifo = tmp_path / "out.fifo"
     os.mkfifo(fifo)
     link = tmp_path / "link.csv"
-    link.symlink_to(run / "run.mcap")  # through a symlink: still the run's own log
+    link.symlink_to(run / "run.mcap")  # a symlink: to the run's own log, to a plain file, or dangling
+    other = tmp_path / "other.csv"
+    other.write_text("keep me\n")
+    (tmp_path / "link2.csv").symlink_to(other)
+    (tmp_path / "dangling.csv").symlink_to(tmp_path / "nowhere.csv")
     (tmp_path / "adir").mkdir()
+    (tmp_path / "linked_run").symlink_to(run, target_is_directory=True)
     targets = [Path("/dev/null"), fifo, run / "run.mcap", run / "metrics.json", run / "spec.resolved.yaml",
-               link, tmp_path / "adir" / ".." / "RUN" / "metrics.json"]
+               link, tmp_path / "link2.csv", tmp_path / "dangling.csv", tmp_path / "adir" / ".." / "RUN" / "metrics.json",
+               tmp_path / "linked_run" / "run.mcap"]
     if Path("/dev/full").exists():
         targets.append(Path("/dev/full"))
     return targets
@@ -624,13 +631,13 @@ def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_pa
 
     run = run_dir_of(tmp_path)
     targets = refused_targets(tmp_path, run) + [tmp_path / "adir", tmp_path / "nodir" / "x.csv"]
-    before = kinds_and_bytes([t for t in targets if t.exists()])
+    before = kinds_and_bytes([t for t in targets if os.path.lexists(t)])
     listing = sorted(p.name for p in tmp_path.rglob("*"))
     for target in targets:
         with pytest.raises(OutputError, match=re.escape(str(target))) as err:
             write_atomically(target, lambda tmp: tmp.write_text("x,y\n1,2\n"), "-o")
         assert "\n" not in str(err.value) and err.value.exit_code == 2
-    assert kinds_and_bytes([t for t in targets if t.exists()]) == before
+    assert kinds_and_bytes([t for t in targets if os.path.lexists(t)]) == before
     assert sorted(p.name for p in tmp_path.rglob("*")) == listing  # no temporary file left anywhere
 
     # a regular file: replaced atomically (its permissions kept); a new one is written
@@ -639,8 +646,12 @@ def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_pa
     existing.chmod(0o640)
     write_atomically(existing, lambda tmp: tmp.write_text("new\n"))
     assert existing.read_text() == "new\n" and stat_mode(existing) == 0o640
-    write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
-    assert (tmp_path / "new.csv").read_text() == "1\n"
+    old_umask = os.umask(0o027)
+    try:
+        write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
+    finally:
+        os.umask(old_umask)
+    assert (tmp_path / "new.csv").read_text() == "1\n" and stat_mode(tmp_path / "new.csv") == 0o640  # the umask's
 
     # a write that fails names the file (exit 1) and leaves the old content, no temporary file
     def fails(tmp: Path) -> None:
@@ -674,6 +685,16 @@ def test_export_refuses_targets_that_are_not_regular_files_or_are_the_runs_own(t
     assert res.exit_code == 0, res.stderr
     header = (tmp_path / "adir" / "run.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "t" and "control.u.0" in header and "control.u.1" in header
+    # the documented numbering (README, export --help): K is the 0-based index of the logged array
+    import numpy as np
+
+    table = np.loadtxt(tmp_path / "adir" / "run.csv", delimiter=",", skiprows=1)
+    logged = read_run(run / "run.mcap").channels
+    for column, (channel, field, k) in (("control.u.1", ("/control", "u", 1)), ("plant.x.0", ("/plant", "x", 0)),
+                                        ("plant.theta.2", ("/plant", "theta", 2))):
+        np.testing.assert_array_equal(table[:, header.index(column)], np.asarray(logged[channel][field])[:, k])
+    help_text = " ".join(invoke("export", "--help").stdout.split())
+    assert "control.u.K the input of actuator K+1" in help_text and "control.u.K" in (ROOT / "README.md").read_text()
     proc = rodrun("export", run, "-o", "/dev/null", cwd=tmp_path, timeout=120)  # and as a real process
     assert proc.returncode == 2
     one_line(proc.stderr, "/dev/null", "character device")
@@ -689,6 +710,14 @@ def test_replay_save_and_plot_refuse_the_same_targets(tmp_path):
         assert res.exit_code == 2, (target, res.stderr)
         one_line(res.stderr, str(target))
     assert kinds_and_bytes(targets) == before
+    # Rerun streams into its file: an existing one is replaced by a new file, not truncated in place
+    # (a hard link of the run's log keeps the log)
+    hard = tmp_path / "hard.rrd"
+    os.link(run / "run.mcap", hard)
+    log = (run / "run.mcap").read_bytes()
+    res = invoke("replay", run / "run.mcap", "--save", hard)
+    assert res.exit_code == 0, res.stderr
+    assert (run / "run.mcap").read_bytes() == log and hard.read_bytes() != log and hard.stat().st_nlink == 1
     out = tmp_path / "figs"
     out.mkdir()
     os.mkfifo(out / "torques.png")  # the last of the three: refused before the first is drawn
@@ -822,3 +851,60 @@ def test_readme_list_element_overrides_name_the_run(tmp_path):
     proc = rodrun("sim", CIRCLE, *SHORT, "-q", "--set", "observer.sensed_nodes[0]=mid", cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "runs" / "circle_duration0.01_sensed_nodes0-mid").is_dir(), list((tmp_path / "runs").iterdir())
+
+
+# ============================================================ issue 18: the silent first run (item 17)
+def test_compile_notice_speaks_once_when_numba_compiles_a_rodrun_function():
+    """The first run sat at t = 0 for 30-50 s, silent. numba's compile event (a cache miss only) makes
+    rodrun say why, once; a function already compiled (or loaded from the cache) says nothing."""
+    numba = pytest.importorskip("numba")
+    from rodrun import kernels
+    from rodrun.runner import CompileNotice
+
+    if not kernels.ENABLED:
+        pytest.skip("RODRUN_NO_JIT")
+
+    def probe(x):
+        return x + 1.0
+
+    def foreign(x):
+        return x * 2.0
+
+    probe.__module__ = "rodrun._compile_probe"  # as numba sees one of rodrun's kernels
+    jprobe, jforeign = numba.njit(probe), numba.njit(foreign)
+    said: list[str] = []
+    with CompileNotice(said.append):
+        assert jforeign(1.0) == 2.0  # another package's function: not rodrun's to announce
+        assert said == []
+        assert jprobe(1.0) == 2.0 and jprobe(2.0) == 3.0 and jprobe(3) == 4.0  # (a second signature too)
+    assert len(said) == 1 and said[0].startswith("compiling rodrun's numba kernels") and kernels.CACHE_DIR in said[0]
+    with CompileNotice(said.append):
+        jprobe(4.0)  # compiled already: silent
+    jprobe2 = numba.njit(probe)
+    jprobe2(1.0)  # compiled after the notice ended: not told
+    assert len(said) == 1
+
+
+@pytest.mark.slow
+def test_first_run_on_a_terminal_says_it_is_compiling(tmp_path):
+    """`rodrun sim` on a terminal with empty kernel caches prints the notice, once, and runs."""
+    import pty
+
+    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    parent, child = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", CIRCLE, "--set", "sim.duration=0.05", "--out",
+                             tmp_path / "run"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=child, env=env)
+    os.close(child)
+    text = b""
+    while True:
+        try:
+            chunk = os.read(parent, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        text += chunk
+    proc.wait(timeout=600)
+    os.close(parent)
+    assert proc.returncode == 0, text
+    assert text.decode(errors="replace").count("compiling rodrun's numba kernels") == 1, text
