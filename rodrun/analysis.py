@@ -37,6 +37,7 @@ def static_equilibrium(
     max_iter: int = 50,
     load_steps: int = 1,
     max_rotation: float = 0.3,
+    extra=None,
 ) -> np.ndarray:
     """Equilibrium link angles (N,) rad under gravity, torques u (m,), node forces
     f_ext (N, 2) on nodes 1..N and link moments l_ext (N,), by Newton's method.
@@ -48,6 +49,10 @@ def static_equilibrium(
     start: a single full-load Newton solve can land on another equilibrium
     (measured: a looped shape at alpha = 10, N = 25). The Jacobian is
     tridiagonal, so each Newton step is an O(N) banded solve.
+
+    ``extra(theta, lam) -> (g (N,), dg/dtheta (N, N))``: configuration-dependent loads at load
+    factor lam (e.g. tendons, rodrun.tendons.tendon_statics) added to the residual; the Newton
+    steps are then dense solves.
     """
     N = rod.N
     force_full = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
@@ -62,11 +67,16 @@ def static_equilibrium(
     def newton(th, lam):
         for _ in range(max_iter):
             g, jac = _static_residual(rod, th, lam * force_full, lam * moment_full)
-            ab = np.zeros((3, N))
-            ab[0, 1:] = np.diag(jac, 1)
-            ab[1] = np.diag(jac)
-            ab[2, :-1] = np.diag(jac, -1)
-            dth = solve_banded((1, 1), ab, -g)
+            if extra is not None:
+                g_x, jac_x = extra(th, lam)
+                g, jac = g + g_x, jac + jac_x
+                dth = np.linalg.solve(jac, -g)
+            else:
+                ab = np.zeros((3, N))
+                ab[0, 1:] = np.diag(jac, 1)
+                ab[1] = np.diag(jac)
+                ab[2, :-1] = np.diag(jac, -1)
+                dth = solve_banded((1, 1), ab, -g)
             th = th + dth
             if not np.all(np.isfinite(th)):
                 return None

@@ -1,0 +1,335 @@
+"""Compiled (numba) kernels of routed tendons on the planar rod and of the bounded input allocation.
+
+The same pattern as rodrun.kernels (whose ``_jit`` and cache locator these use): one
+implementation, arrays in and arrays out, plain Python under ``RODRUN_NO_JIT=1``, no bounds
+checks (rodrun.tendons shapes the arguments).
+
+Planar routing (rodrun.tendons builds it). Tendon k runs through routing points j = s_k..e_k
+(``first[k]``, ``last[k]``; s_k = 0 is the base). Point j sits at node j, offset off[k, j] (signed,
+> 0 on the left) along the normal n_j = (-sin, cos)(phi_j) of link j (phi_0 = theta_0, the base),
+
+    x_j = p_j + off[k, j] n_j,
+
+and the tendon is straight between consecutive points (spacer disks). Segment j (from x_j to x_{j+1})
+is d_j = h t_{j+1} + r_{j+1} n_{j+1} - r_j n_j: it depends on phi_j and phi_{j+1} only.
+Its path length is l_k = sum_j |d_j|, and a tension T >= 0 loads each point with
+
+    F_j = T (u_j - u_{j-1})        (u_j = d_j / |d_j|; u_{s-1} = u_e = 0),
+
+i.e. F = -T dl/dx: the interior points with the change of direction, the termination with T along the
+last segment (toward the base), the first point with T along the first segment (a tendon starting on a
+link reaches it inside the backbone, whose length does not change; at the base the load goes to the
+ground). On link j the force acts at node j with the moment (r_j n_j) x F_j about it: the rhs's node
+forces f_ext and link moments l_ext (rodrun.model.kkt_rhs). The generalized force on the link angles is
+Q = -L^T T with L = dl/dtheta (m, N): the same loads by virtual work.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .kernels import H, THETA0, _jit, _jit_inline
+
+
+@_jit_inline
+def _node_angle(theta, consts, j):
+    """phi_j: the angle of link j's frame at node j (the base's theta_0 at node 0)."""
+    return consts[THETA0] if j == 0 else theta[j - 1]
+
+
+@_jit_inline
+def _segment(theta, consts, off, k, j):
+    """d_j of tendon k (x_{j+1} - x_j), its length and the angles phi_j, phi_{j+1}."""
+    h = consts[H]
+    a = _node_angle(theta, consts, j)
+    b = theta[j]
+    r0 = off[k, j]
+    r1 = off[k, j + 1]
+    sa = math.sin(a)
+    ca = math.cos(a)
+    sb = math.sin(b)
+    cb = math.cos(b)
+    # r1 n_{j+1} - r0 n_j first: exactly zero for a straight stretch of constant offset
+    dx = h * cb + (r0 * sa - r1 * sb)
+    dy = h * sb + (r1 * cb - r0 * ca)
+    return dx, dy, math.sqrt(dx * dx + dy * dy), sa, ca, sb, cb
+
+
+@_jit
+def planar_lengths(theta, consts, off, first, last, lengths, jac):
+    """Path lengths l (nt,) m and their Jacobian L = dl/dtheta (nt, N) m/rad (overwritten)."""
+    N = theta.shape[0]
+    for k in range(first.shape[0]):
+        lengths[k] = 0.0
+        for i in range(N):
+            jac[k, i] = 0.0
+        for j in range(first[k], last[k]):
+            dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+            lengths[k] += ln
+            ux = dx / ln
+            uy = dy / ln
+            h = consts[H]
+            r0 = off[k, j]
+            r1 = off[k, j + 1]
+            # dd/dphi_{j+1} = h n_{j+1} - r1 t_{j+1}; dd/dphi_j = r0 t_j
+            jac[k, j] += ux * (-h * sb - r1 * cb) + uy * (h * cb - r1 * sb)
+            if j > 0:
+                jac[k, j - 1] += r0 * (ux * ca + uy * sa)
+
+
+@_jit
+def planar_loads(theta, consts, off, first, last, tension, f_out, l_out):
+    """Add the tendons' loads F_j (module docstring) to node forces f_out (N, 2) N and link moments
+    l_out (N,) N m. Tensions below zero count as zero (a tendon never pushes)."""
+    for k in range(first.shape[0]):
+        T = tension[k]
+        if not T > 0.0:
+            continue
+        s = first[k]
+        e = last[k]
+        pux = 0.0  # u_{j-1}
+        puy = 0.0
+        for j in range(s, e + 1):
+            if j < e:
+                dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+                ux = dx / ln
+                uy = dy / ln
+            else:
+                ux = 0.0
+                uy = 0.0
+            if j > 0:
+                fx = T * (ux - pux)
+                fy = T * (uy - puy)
+                phi = theta[j - 1]
+                r = off[k, j]
+                f_out[j - 1, 0] += fx
+                f_out[j - 1, 1] += fy
+                l_out[j - 1] += r * (-math.sin(phi) * fy - math.cos(phi) * fx)
+            pux = ux
+            puy = uy
+
+
+@_jit
+def planar_generalized_forces(theta, consts, off, first, last, tension, lengths, jac, q_out):
+    """q_out (N,) N m = -L^T max(T, 0): the tendons' generalized forces on the link angles;
+    lengths (nt,), jac (nt, N) receive l and L (planar_lengths)."""
+    planar_lengths(theta, consts, off, first, last, lengths, jac)
+    N = theta.shape[0]
+    for i in range(N):
+        q_out[i] = 0.0
+    for k in range(first.shape[0]):
+        T = tension[k]
+        if T > 0.0:
+            for i in range(N):
+                q_out[i] -= T * jac[k, i]
+
+
+@_jit
+def planar_length_hessian(theta, consts, off, first, last, weight, hess):
+    """hess (3, N) += sum_k weight[k] d^2 l_k / dtheta^2 in banded form: hess[1] the diagonal, hess[0, i]
+    the (i - 1, i) and hess[2, i - 1] the (i, i - 1) entries (scipy.linalg.solve_banded's layout).
+    The Hessian is tridiagonal: segment j depends on phi_j and phi_{j+1} only."""
+    h = consts[H]
+    for k in range(first.shape[0]):
+        wk = weight[k]
+        if wk == 0.0:
+            continue
+        for j in range(first[k], last[k]):
+            dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+            ux = dx / ln
+            uy = dy / ln
+            r0 = off[k, j]
+            r1 = off[k, j + 1]
+            bx = -h * sb - r1 * cb  # dd/dphi_{j+1}
+            by = h * cb - r1 * sb
+            bbx = -h * cb + r1 * sb  # d2d/dphi_{j+1}^2 = -h t - r1 n
+            bby = -h * sb - r1 * cb
+            ub = ux * bx + uy * by
+            hbb = (bx * bx + by * by - ub * ub) / ln + ux * bbx + uy * bby
+            hess[1, j] += wk * hbb
+            if j > 0:
+                ax = r0 * ca  # dd/dphi_j = r0 t_j
+                ay = r0 * sa
+                aax = -r0 * sa  # d2d/dphi_j^2 = r0 n_j
+                aay = r0 * ca
+                ua = ux * ax + uy * ay
+                haa = (ax * ax + ay * ay - ua * ua) / ln + ux * aax + uy * aay
+                hab = (ax * bx + ay * by - ua * ub) / ln  # d2d/dphi_j dphi_{j+1} = 0
+                hess[1, j - 1] += wk * haa
+                hess[0, j] += wk * hab
+                hess[2, j - 1] += wk * hab
+
+
+@_jit
+def planar_points(theta, consts, x0, y0, off, first, last, out):
+    """Routing points x_j (nt, N+1, 2) m; NaN outside each tendon's points s_k..e_k."""
+    h = consts[H]
+    N = theta.shape[0]
+    px = x0
+    py = y0
+    for j in range(N + 1):
+        if j > 0:
+            px += h * math.cos(theta[j - 1])
+            py += h * math.sin(theta[j - 1])
+        phi = _node_angle(theta, consts, j)
+        for k in range(first.shape[0]):
+            if first[k] <= j <= last[k]:
+                out[k, j, 0] = px - off[k, j] * math.sin(phi)
+                out[k, j, 1] = py + off[k, j] * math.cos(phi)
+            else:
+                out[k, j, 0] = np.nan
+                out[k, j, 1] = np.nan
+
+
+# ------------------------------------------------------------------ bounded allocation
+@_jit
+def alloc_work_size(m):
+    """Size of bounded_allocation's work array for m inputs."""
+    return 2 * m * m + 4 * m
+
+
+@_jit_inline
+def _free_solve(Hm, c, u, state, m, Lf, y, free):
+    """u[F] = H_FF^-1 (c_F - H_FW u_W) for the free set F (state == 0) by Cholesky in Lf (m, m) of work.
+
+    free (m,) int work holds the free indices; returns False when H_FF is not positive definite."""
+    nf = 0
+    for i in range(m):
+        if state[i] == 0:
+            free[nf] = i
+            nf += 1
+    for a in range(nf):
+        i = free[a]
+        r = c[i]
+        for b in range(m):
+            if state[b] != 0:
+                r -= Hm[i, b] * u[b]
+        y[a] = r
+    for a in range(nf):  # Cholesky H_FF = Lf Lf^T
+        for b in range(a + 1):
+            s = Hm[free[a], free[b]]
+            for q in range(b):
+                s -= Lf[a, q] * Lf[b, q]
+            if a == b:
+                if not s > 0.0:
+                    return False
+                Lf[a, a] = math.sqrt(s)
+            else:
+                Lf[a, b] = s / Lf[b, b]
+    for a in range(nf):
+        s = y[a]
+        for q in range(a):
+            s -= Lf[a, q] * y[q]
+        y[a] = s / Lf[a, a]
+    for a in range(nf - 1, -1, -1):
+        s = y[a]
+        for q in range(a + 1, nf):
+            s -= Lf[q, a] * y[q]
+        y[a] = s / Lf[a, a]
+    for a in range(nf):
+        u[free[a]] = y[a]
+    return True
+
+
+@_jit
+def bounded_allocation(J, a, u_ref, lo, hi, damping, u, state, work, free):
+    """min |J u - a|^2 + damping |u - u_ref|^2 subject to lo <= u <= hi, exactly (primal active set).
+
+    J (my, m), a (my,), u_ref, lo, hi (m,) (lo <= hi; +-inf allowed); damping > 0 (the Hessian
+    H = J^T J + damping I is then positive definite and the minimizer unique). Without active bounds
+    u = u_ref + (J^T J + damping I)^-1 J^T (a - J u_ref): eq. (13)'s damped pseudo-inverse about u_ref.
+    Out: u (m,), state (m,) int8: -1 at the lower bound, +1 at the upper, 0 free. work
+    (alloc_work_size(m),), free (m,) int64: scratch. Returns the number of active-set iterations
+    (>= 1), or -1 if H_FF was not positive definite, -2 if the iteration limit was reached.
+    Allocation-free: no arrays are created.
+    """
+    m = u.shape[0]
+    my = a.shape[0]
+    Hm = work[: m * m].reshape((m, m))
+    Lf = work[m * m : 2 * m * m].reshape((m, m))
+    c = work[2 * m * m : 2 * m * m + m]
+    y = work[2 * m * m + m : 2 * m * m + 2 * m]
+    cand = work[2 * m * m + 2 * m : 2 * m * m + 3 * m]
+    grad = work[2 * m * m + 3 * m : 2 * m * m + 4 * m]
+    for i in range(m):
+        s = damping * u_ref[i]
+        for r in range(my):
+            s += J[r, i] * a[r]
+        c[i] = s
+        for j in range(i + 1):
+            s = 0.0
+            for r in range(my):
+                s += J[r, i] * J[r, j]
+            Hm[i, j] = s
+            Hm[j, i] = s
+        Hm[i, i] += damping
+    # feasible start: u_ref clipped; the bounds it sits on form the first working set
+    for i in range(m):
+        v = u_ref[i]
+        if v <= lo[i]:
+            u[i] = lo[i]
+            state[i] = -1
+        elif v >= hi[i]:
+            u[i] = hi[i]
+            state[i] = 1
+        else:
+            u[i] = v
+            state[i] = 0
+    for it in range(1, 8 * m + 16):
+        for i in range(m):
+            cand[i] = u[i]
+        if not _free_solve(Hm, c, cand, state, m, Lf, y, free):
+            return -1
+        # largest step toward the candidate that stays feasible; the first bound met joins the set
+        alpha = 1.0
+        block = -1
+        for i in range(m):
+            if state[i] == 0:
+                dv = cand[i] - u[i]
+                if dv < 0.0 and cand[i] < lo[i]:
+                    t = (lo[i] - u[i]) / dv
+                    if t < alpha:
+                        alpha = t
+                        block = i
+                elif dv > 0.0 and cand[i] > hi[i]:
+                    t = (hi[i] - u[i]) / dv
+                    if t < alpha:
+                        alpha = t
+                        block = i
+        if block >= 0:
+            for i in range(m):
+                if state[i] == 0:
+                    u[i] = u[i] + alpha * (cand[i] - u[i])
+            if cand[block] < lo[block]:
+                u[block] = lo[block]
+                state[block] = -1
+            else:
+                u[block] = hi[block]
+                state[block] = 1
+            # keep the free variables inside their bounds against round-off
+            for i in range(m):
+                if state[i] == 0:
+                    u[i] = min(max(u[i], lo[i]), hi[i])
+            continue
+        for i in range(m):
+            if state[i] == 0:
+                u[i] = cand[i]
+        # multipliers of the working set: gradient g = H u - c must push against each bound held
+        worst = 0.0
+        leave = -1
+        for i in range(m):
+            if state[i] != 0:
+                g = -c[i]
+                for j in range(m):
+                    g += Hm[i, j] * u[j]
+                grad[i] = g
+                viol = -g if state[i] == -1 else g  # at lo: need g >= 0; at hi: need g <= 0
+                if viol > worst:
+                    worst = viol
+                    leave = i
+        if leave < 0 or worst <= 1e-14 * (1.0 + abs(c[leave])):
+            return it
+        state[leave] = 0
+    return -2

@@ -1,0 +1,280 @@
+"""Routed tendons (issue 20): routing, spacer-disk loads, path lengths, statics, bounded allocation.
+
+Pure: arrays and frozen records in, arrays out; the arithmetic is rodrun.tendon_kernels (its
+docstring has the geometry). The spec classes that describe tendons are in rodrun.tendon_spec.
+
+Planar conventions (CLARIFICATIONS "Tendons"): a signed offset, > 0 on the left of the rod, so a
+positive tension gives a counterclockwise moment T * offset at the termination. Routing point j of
+a tendon sits at node j in the frame of link j (node 0: the base), for j = start..end; the tendon is
+straight between points. Tensions are N, lengths m, link numbers 1..N, node/point numbers 0..N.
+
+Displacement-driven tendons: the servo reels in d (m), the tendon is a spring of stiffness k_t
+(N/m) between its anchor and the servo, so its tension is
+
+    T = max(0, T0 + k_t (d + l(theta) - l0))
+
+with l0 the path length of the straight rod and T0 a pretension offset (N). (Issue 20 writes
+d + l0 - l; that tension would grow as the rod bends toward the tendon, which shortens the path.
+The form here is the one with the potential V = max(0, T0 + k_t (d + l - l0))^2 / (2 k_t), whose
+generalized force -dV/dtheta = -T dl/dtheta is exactly the spacer-disk load.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import tendon_kernels as _tk
+from .errors import ParameterError
+
+
+def _f64(x) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+# ------------------------------------------------------------------ routing
+ROUTING_KINDS = ("straight", "helical", "converging", "table")
+
+
+def routing_profile(routing: Any, offset: float | None, angle: float, n_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (n_points,) m and angles (n_points,) rad of one tendon's routing points, start to end.
+
+    ``routing`` has a ``kind`` and that kind's fields (rodrun.tendon_spec): straight (constant
+    offset and angle), helical (angle + 2 pi turns f, f the arc-length fraction from start to end),
+    converging (offset linear to ``end_offset``), table (``offset`` and optional ``angle`` sampled
+    at equal arc-length steps from start to end, linearly interpolated onto the points; one value per
+    point reproduces the table).
+    """
+    kind = getattr(routing, "kind", "straight")
+    f = np.linspace(0.0, 1.0, n_points)
+    if kind == "table":
+        tab = np.asarray(routing.offset, float)
+        r = np.interp(f, np.linspace(0.0, 1.0, tab.size), tab)
+        ang = getattr(routing, "angle", None)
+        phi = np.full(n_points, angle) if ang is None else np.interp(
+            f, np.linspace(0.0, 1.0, len(ang)), np.asarray(ang, float))
+        return r, phi
+    if offset is None:
+        raise ParameterError(f"tendon offset: {kind} routing needs an offset, got null")
+    if kind == "straight":
+        return np.full(n_points, float(offset)), np.full(n_points, float(angle))
+    if kind == "helical":
+        return np.full(n_points, float(offset)), angle + 2.0 * np.pi * float(routing.turns) * f
+    if kind == "converging":
+        return offset + (float(routing.end_offset) - offset) * f, np.full(n_points, float(angle))
+    raise ParameterError(f"tendon routing: unknown kind {kind!r} (known: {', '.join(ROUTING_KINDS)})")
+
+
+@dataclass(frozen=True)
+class PlanarRouting:
+    """The tendons of one planar rod of N links: offsets (m, N+1) m at nodes 0..N (0 off each tendon's
+    points), first/last routing point (m,) (0 = the base; last = the termination link), tension limits
+    (m, 2) N (T_max may be inf)."""
+
+    offsets: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    limits: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return int(self.first.shape[0])
+
+    @property
+    def N(self) -> int:
+        return int(self.offsets.shape[1]) - 1
+
+    def per_link(self) -> list[list[tuple[int, float]]]:
+        """For each tendon the (point number, offset m) of its routing points, start to end (validate)."""
+        return [[(j, float(self.offsets[k, j])) for j in range(int(self.first[k]), int(self.last[k]) + 1)]
+                for k in range(self.m)]
+
+
+def planar_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: Sequence[int]) -> PlanarRouting:
+    """PlanarRouting of `tendons` (objects with offset, angle, routing, limits: rodrun.tendon_spec.Tendon)
+    with resolved start points (0 = base, else a link) and termination links (1..N)."""
+    m = len(tendons)
+    if m == 0:
+        raise ParameterError("tendons: a tendon routing needs at least one tendon")
+    off = np.zeros((m, N + 1))
+    lim = np.empty((m, 2))
+    for k, (t, s, e) in enumerate(zip(tendons, starts, ends)):
+        where = f"tendons[{k}]"
+        if not 0 <= s < e <= N:
+            raise ParameterError(f"{where}: start {s} must lie before end {e} within 0..N = 0..{N}")
+        kind = getattr(t.routing, "kind", "straight")
+        if kind == "helical":
+            raise ParameterError(f"{where}.routing: helical routing needs a spatial rod (its angle has no plane)")
+        if float(getattr(t, "angle", 0.0) or 0.0) != 0.0 or getattr(t.routing, "angle", None) is not None:
+            raise ParameterError(f"{where}.angle: the angle is for spatial rods; a planar offset is signed")
+        r, _ = routing_profile(t.routing, t.offset, 0.0, e - s + 1)
+        off[k, s : e + 1] = r
+        lo, hi = t.limits
+        lim[k] = (lo, np.inf if hi is None else hi)
+    return PlanarRouting(offsets=off, first=np.asarray(starts, np.int64), last=np.asarray(ends, np.int64), limits=lim)
+
+
+def _args(rod, routing: PlanarRouting, theta):
+    th = _f64(theta)
+    if th.shape != (rod.N,):
+        raise ValueError(f"theta must have shape ({rod.N},), got {th.shape}")
+    if routing.N != rod.N:
+        raise ValueError(f"the routing is for N = {routing.N} links, the rod has {rod.N}")
+    return th, rod.structure.consts, _f64(routing.offsets), routing.first, routing.last
+
+
+def _tensions(routing: PlanarRouting, T) -> np.ndarray:
+    Ta = _f64(np.broadcast_to(np.asarray(T, float), (routing.m,)))
+    return Ta
+
+
+# ------------------------------------------------------------------ planar geometry and loads
+def path_lengths(rod, routing: PlanarRouting, theta) -> tuple[np.ndarray, np.ndarray]:
+    """l (m,) m, the tendons' path lengths through their routing points, and L = dl/dtheta (m, N) m/rad."""
+    th, c, off, s, e = _args(rod, routing, theta)
+    ln, jac = np.empty(routing.m), np.empty((routing.m, rod.N))
+    _tk.planar_lengths(th, c, off, s, e, ln, jac)
+    return ln, jac
+
+
+def straight_lengths(rod, routing: PlanarRouting) -> np.ndarray:
+    """l0 (m,) m: the path lengths with every link along the base (the straight rod)."""
+    return path_lengths(rod, routing, np.full(rod.N, rod.base[2]))[0]
+
+
+def loads(rod, routing: PlanarRouting, theta, T) -> tuple[np.ndarray, np.ndarray]:
+    """The spacer-disk loads of tensions T (m,) N as node forces (N, 2) N on nodes 1..N and link moments
+    (N,) N m: the rhs's f_ext and l_ext (rodrun.model.kkt_rhs). Negative tensions count as zero."""
+    th, c, off, s, e = _args(rod, routing, theta)
+    f, mom = np.zeros((rod.N, 2)), np.zeros(rod.N)
+    _tk.planar_loads(th, c, off, s, e, _tensions(routing, T), f, mom)
+    return f, mom
+
+
+def generalized_forces(rod, routing: PlanarRouting, theta, T) -> np.ndarray:
+    """Q = -L^T max(T, 0) (N,) N m: the loads' generalized forces on the link angles."""
+    th, c, off, s, e = _args(rod, routing, theta)
+    q = np.empty(rod.N)
+    _tk.planar_generalized_forces(th, c, off, s, e, _tensions(routing, T), np.empty(routing.m),
+                                  np.empty((routing.m, rod.N)), q)
+    return q
+
+
+def input_matrix(rod, routing: PlanarRouting, theta) -> np.ndarray:
+    """-L^T (N, m) m: the generalized force per newton of each (taut) tendon; the tendons' input matrix
+    on the link-angle rows (what the point moments' B is for moment actuators)."""
+    return -path_lengths(rod, routing, theta)[1].T
+
+
+def length_hessian(rod, routing: PlanarRouting, theta, weights) -> np.ndarray:
+    """sum_k weights[k] d^2 l_k / dtheta^2 in banded form (3, N) (scipy.linalg.solve_banded layout)."""
+    th, c, off, s, e = _args(rod, routing, theta)
+    hess = np.zeros((3, rod.N))
+    _tk.planar_length_hessian(th, c, off, s, e, _tensions(routing, weights), hess)
+    return hess
+
+
+def banded_to_dense(ab: np.ndarray) -> np.ndarray:
+    """A (3, N) tridiagonal band (solve_banded layout) as a dense (N, N) matrix."""
+    return np.diag(ab[1]) + np.diag(ab[0, 1:], 1) + np.diag(ab[2, :-1], -1)
+
+
+def routing_points(rod, routing: PlanarRouting, theta) -> np.ndarray:
+    """Routing points (m, N+1, 2) m in the world; NaN where a tendon has no point."""
+    th, c, off, s, e = _args(rod, routing, theta)
+    out = np.empty((routing.m, rod.N + 1, 2))
+    _tk.planar_points(th, c, rod.base[0], rod.base[1], off, s, e, out)
+    return out
+
+
+# ------------------------------------------------------------------ displacement-driven tendons
+@dataclass(frozen=True)
+class DisplacementDrive:
+    """Tendons pulled by position-controlled servos: stiffness k_t (m,) N/m, pretension offset T0 (m,) N,
+    and the straight path lengths l0 (m,) m (straight_lengths)."""
+
+    k_t: np.ndarray
+    T0: np.ndarray
+    l0: np.ndarray
+
+    def tensions(self, lengths, d) -> np.ndarray:
+        """T = max(0, T0 + k_t (d + l - l0)) (m,) N for pulls d (m,) m at path lengths l (m,) m."""
+        return np.maximum(0.0, self.T0 + self.k_t * (np.asarray(d, float) + np.asarray(lengths, float) - self.l0))
+
+
+def displacement_drive(rod, routing: PlanarRouting, k_t, T0=0.0) -> DisplacementDrive:
+    k = np.broadcast_to(np.asarray(k_t, float), (routing.m,)).copy()
+    if not np.all(np.isfinite(k)) or np.any(k <= 0):
+        raise ParameterError(f"tendon k_t must be positive finite N/m, got {k.tolist()}")
+    return DisplacementDrive(k_t=k, T0=np.broadcast_to(np.asarray(T0, float), (routing.m,)).copy(),
+                             l0=straight_lengths(rod, routing))
+
+
+def tendon_stiffness(rod, routing: PlanarRouting, theta, T, drive: DisplacementDrive | None = None):
+    """The tendons' stiffness K_t = -dQ/dtheta at theta: (band (3, N), W (r, N)) with
+    K_t = band + W^T W (band: sum_k T_k d^2 l_k, tridiagonal; W: rows sqrt(k_t) L_k of the taut
+    displacement-driven tendons, empty for tension-driven ones). T: the tensions at theta. The
+    implicit step adds K_t to the rod's stiffness (its rank-r part by r extra solves)."""
+    T = np.maximum(_tensions(routing, T), 0.0)
+    band = length_hessian(rod, routing, theta, T)
+    if drive is None:
+        return band, np.empty((0, rod.N))
+    _, jac = path_lengths(rod, routing, theta)
+    taut = T > 0.0
+    return band, np.sqrt(drive.k_t[taut])[:, None] * jac[taut]
+
+
+# ------------------------------------------------------------------ statics
+def tendon_statics(rod, routing: PlanarRouting, tensions=None, displacements=None, drive=None, **kwargs) -> np.ndarray:
+    """Equilibrium link angles (N,) rad of the planar rod under its gravity and the tendons: tensions
+    (m,) N, or pulls displacements (m,) m of a DisplacementDrive. kwargs go to
+    rodrun.analysis.static_equilibrium (f_ext, l_ext, theta_guess, load_steps, ...), whose load
+    continuation scales the tensions (or pulls) with the other loads."""
+    from .analysis import static_equilibrium
+
+    if (tensions is None) == (displacements is None):
+        raise ParameterError("tendon statics: give tensions or displacements (one of them)")
+    if displacements is not None and drive is None:
+        raise ParameterError("tendon statics: displacements need a DisplacementDrive (k_t, pretension)")
+
+    def extra(theta, lam):
+        if tensions is not None:
+            T = lam * np.maximum(_tensions(routing, tensions), 0.0)
+            q = generalized_forces(rod, routing, theta, T)
+            band, W = tendon_stiffness(rod, routing, theta, T)
+        else:
+            ln, _ = path_lengths(rod, routing, theta)
+            T = drive.tensions(ln, lam * _f64(np.broadcast_to(displacements, (routing.m,))))
+            q = generalized_forces(rod, routing, theta, T)
+            band, W = tendon_stiffness(rod, routing, theta, T, drive)
+        return q, -(banded_to_dense(band) + W.T @ W)
+
+    return static_equilibrium(rod, extra=extra, **kwargs)
+
+
+# ------------------------------------------------------------------ bounded allocation
+def bounded_allocation(J, a, u_ref, lo, hi, beta: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """u = argmin |J u - a|^2 + beta |u - u_ref|^2 subject to lo <= u <= hi (exact, active set).
+
+    J (my, m), a (my,), u_ref, lo, hi (m,); beta > 0 is the damping of eq. (13) (the coefficient
+    of I in its normal equations, the spec's controller.beta). Without an active bound this is
+    u_ref + (J^T J + beta I)^-1 J^T (a - J u_ref). Returns u (m,), state (m,) int8 (-1 at T_min,
+    +1 at T_max, 0 free), and the active-set iterations.
+    """
+    J = _f64(np.atleast_2d(J))
+    m = J.shape[1]
+    a, u_ref, lo, hi = (_f64(np.broadcast_to(np.asarray(x, float), (n,))) for x, n in
+                        ((a, J.shape[0]), (u_ref, m), (lo, m), (hi, m)))
+    if not beta > 0:
+        raise ParameterError(f"controller.beta must be > 0 for bounded (tendon) inputs, got {beta!r}")
+    if np.any(lo > hi):
+        raise ParameterError(f"allocation bounds: lower {lo.tolist()} above upper {hi.tolist()}")
+    u, state = np.empty(m), np.empty(m, np.int8)
+    it = _tk.bounded_allocation(J, a, u_ref, lo, hi, float(beta), u, state, np.empty(_tk.alloc_work_size(m)),
+                                np.empty(m, np.int64))
+    if it < 0:
+        raise ParameterError("bounded allocation failed (" + ("a free block not positive definite" if it == -1
+                             else "no convergence in the iteration limit") + ")")
+    return u, state, int(it)
