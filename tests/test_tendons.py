@@ -127,7 +127,7 @@ def test_statics_difference_to_point_moment_falls_like_h2():
 
 
 def test_open_loop_difference_to_point_moment_falls_like_h2():
-    """Dynamics from rest, time-exact (Radau at 1e-8): tip distance between tendon and point moment."""
+    """Dynamics from rest, time-exact (Radau at 1e-9): tip distance between tendon and point moment."""
     from scipy.integrate import solve_ivp
 
     r, T, diffs, Ns = 0.01, 20.0, [], (6, 12, 24)
@@ -143,7 +143,7 @@ def test_open_loop_difference_to_point_moment_falls_like_h2():
             return np.concatenate([y[N:], accelerations(rod, y[:N], y[N:], u=[T * r]).theta_ddot])
 
         y0 = np.concatenate([np.full(N, rod.base[2]), np.zeros(N)])
-        ends = [solve_ivp(fn, (0.0, 0.03), y0, method="Radau", rtol=1e-8, atol=1e-10).y[:N, -1]
+        ends = [solve_ivp(fn, (0.0, 0.03), y0, method="Radau", rtol=1e-9, atol=1e-11).y[:N, -1]
                 for fn in (with_tendon, with_moment)]
         diffs.append(np.linalg.norm(node_positions(rod, ends[0])[-1] - node_positions(rod, ends[1])[-1]))
     slope = np.polyfit(np.log(Ns), np.log(diffs), 1)[0]
