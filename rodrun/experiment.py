@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, S
 
 from . import profiles as _profiles
 from . import references as _refs
+from . import tendon_spec as _tendons
 from .control import OUTER_LOOPS, SlidingMode
 from .errors import ParameterError, SpecError
 from .model import RodParams
@@ -106,6 +107,7 @@ class Rod(Section):
         description=f"Links receiving the point moments u (matrix B, eq. 11), tau_1 first: {PLACEMENT_HELP}.",
     )
     gravity: Vec2 = Field(_rod_default("gravity"), description="In-plane gravitational acceleration (gx, gy), m/s^2.")
+    tendons: tuple[_tendons.TendonEntry, ...] = Field((), max_length=64, description=_tendons.TENDONS_HELP)
 
 
 class Scale(Section):
@@ -165,6 +167,9 @@ class Plant(Section):
         description=f"Actuated plant links ({PLACEMENT_HELP}); null = the model's, at the same arc-length fractions.",
     )
     gravity: Vec2 | None = Field(None, description="Gravity (gx, gy), m/s^2; null = model.gravity.")
+    tendons: tuple[_tendons.TendonEntry, ...] | None = Field(
+        None, max_length=64, description="The plant's tendons (as many as the model's); null = the model's, at the "
+        "same arc-length fractions.")
     initial: Initial = Field(default_factory=Straight, description="Plant initial state (the paper: straight, at rest).")
 
 
@@ -340,20 +345,30 @@ class Resolved:
     observer_theta0: tuple[float, ...]  # (Nm,) rad
     observer_theta_dot0: tuple[float, ...]  # (Nm,) rad/s
     warnings: tuple[str, ...] = ()
+    tendons_model: Any = None  # rodrun.tendons.PlanarRouting of model.tendons, or None: point moments
+    tendons_plant: Any = None  # the plant's (plant.tendons, else the model's at the same fractions)
 
     @property
     def m(self) -> int:
-        return self.model.m
+        """Number of inputs: the tendons when the rod has them, else the point moments."""
+        return self.model.m if self.tendons_model is None else self.tendons_model.m
 
     def summary(self) -> dict[str, Any]:
         """The derived values as plain data (rodrun validate prints them)."""
         out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
-               "model.actuators": self.model.actuators}
+               "model.actuators": self.model.actuators if self.tendons_model is None else "the tendons"}
+        if self.tendons_model is not None:  # the point-moment links do not act
+            out["plant"]["actuators"] = "the tendons"
         out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
+        for rod in ("model", "plant"):
+            routing = getattr(self, f"tendons_{rod}")
+            if routing is not None:  # the routing per link: each tendon's points and offsets
+                out[f"{rod}.tendons"] = _tendons.routing_summary(routing)
         return _plain(out)
 
 
-_NOT_SHOWN = ("model", "plant", "reference", "torque_profile", "plant_theta0", "plant_theta_dot0", "observer_theta0", "observer_theta_dot0")
+_NOT_SHOWN = ("model", "plant", "reference", "torque_profile", "plant_theta0", "plant_theta_dot0", "observer_theta0",
+              "observer_theta_dot0", "tendons_model", "tendons_plant")
 
 
 def _plain(value: Any) -> Any:
@@ -551,6 +566,8 @@ def resolve(exp: Experiment) -> Resolved:
     model = acts and err.rod("model", EI=m_.EI, BI=m_.BI, rhoA=m_.rhoA, rhoI=m_.rhoI, L=m_.L, N=m_.N,
                              base=m_.base.pose(), actuators=acts, gravity=m_.gravity)
     plant = model and _plant_rod(err, exp, model)
+    tend_m, tend_p = (model and plant and _resolve_tendons(err, exp, model, plant)) or (None, None)
+    m_in = model and (model.m if tend_m is None else tend_m.m)  # inputs: the tendons when present, else the moments
     # --- time grid
     n_steps = _steps(sim.duration, sim.dt)
     if sim.dt > sim.duration:
@@ -573,14 +590,16 @@ def resolve(exp: Experiment) -> Resolved:
         err.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
     limit = sensed = out_model = out_plant = sensed_plant = profile = None
     if model:
-        if out.m != model.m:
+        if tend_m is None and out.m != model.m:
             err.append(f"controller.output: {out.kind} has {out.m} components but model.actuators has "
                        f"{model.m} links (the output and the actuators must be as many)")
-        limit = (c.torque_limit,) * model.m if isinstance(c.torque_limit, float) else c.torque_limit
-        if limit is not None and len(limit) != model.m:
+        limit = (c.torque_limit,) * m_in if isinstance(c.torque_limit, float) else c.torque_limit
+        if limit is not None and tend_m is not None:
+            err.append("controller.torque_limit: tendon inputs have their own limits (model.tendons[k].limits)")
+        elif limit is not None and len(limit) != model.m:
             err.append(f"controller.torque_limit: needs 1 or {model.m} values (one per actuator), got {list(limit)}")
         if c.kind == "open_loop":
-            profile = err(lambda: _profiles.stack(c.torque).resolve(model.m))
+            profile = err(lambda: _profiles.stack(c.torque).resolve(m_in))
         sensed = err.places(exp.observer.sensed_nodes, model.N, "observer.sensed_nodes")
         if not (out.kind == "node_position" and out.node is None):
             out_model = err(out.node_on, model.N)
@@ -610,7 +629,7 @@ def resolve(exp: Experiment) -> Resolved:
             reference = err(_refs.RampIn, ref, start=tuple(float(v) for v in start), duration=ref.ramp_in)
         if reference is not None and n_steps is not None:
             err(_check_reachable, reference, plant, out_plant, sim.duration, control_dt)
-        distal = [a for a in model.actuators if a > out_model]
+        distal = [a for a in model.actuators if a > out_model] if tend_m is None else []
         if distal and c.kind != "open_loop":
             warnings.append(f"controller.output: actuator links {distal} lie distal of the output node {out_model}"
                             " (non-collocated: such loops diverged within milliseconds when measured)")
@@ -621,7 +640,25 @@ def resolve(exp: Experiment) -> Resolved:
         output_node_plant=out_plant, disturbance_nodes=dist_nodes, torque_limit=limit, n_steps=n_steps,
         substeps=substeps, control_dt=control_dt, n_ticks=n_steps // substeps, sensor_every=sensor_every,
         reference=reference, torque_profile=profile, plant_theta0=tuple(th0w0[0]), plant_theta_dot0=tuple(th0w0[1]),
-        observer_theta0=tuple(eth0ew0[0]), observer_theta_dot0=tuple(eth0ew0[1]), warnings=tuple(warnings))
+        observer_theta0=tuple(eth0ew0[0]), observer_theta_dot0=tuple(eth0ew0[1]), warnings=tuple(warnings),
+        tendons_model=tend_m, tendons_plant=tend_p)
+
+
+def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: RodParams):
+    """(model routing, plant routing) of the rod sections' tendons; (None, None) without tendons."""
+    entries, own = exp.model.tendons, exp.plant.tendons
+    if not entries:
+        if own:
+            err.append("plant.tendons: the model has no tendons (model.tendons is empty)")
+        return None, None
+    tend_m = err(_tendons.planar, entries, model.N, "model.tendons", place)
+    if own is not None:
+        tend_p = err(_tendons.planar, own, plant.N, "plant.tendons", place)
+    else:
+        tend_p = err(_tendons.planar, entries, plant.N, "plant.tendons", place, from_N=model.N)
+    if tend_m is not None and tend_p is not None and tend_p.m != tend_m.m:
+        err.append(f"plant.tendons: {tend_p.m} tendons but model.tendons has {tend_m.m}")
+    return tend_m, tend_p
 
 
 

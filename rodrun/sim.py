@@ -29,6 +29,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .channels import Recorder, RunEnd, SimResult, Sink, per_tick
+from .errors import SpecError
 from .experiment import Experiment
 from .stepper import prepare
 
@@ -62,6 +63,9 @@ def simulate(
     or "python" (the per-tick path: the tests' oracle).
     sinks: block sinks (``write_block``); a per-tick sink (``write(t, sample)``) is adapted.
     """
+    if exp.resolved.tendons_model is not None:  # before any sink starts: nothing is written
+        raise SpecError("model.tendons: the closed-loop tick takes no tendon inputs yet (issue 20); "
+                        "rodrun validate and the tendon statics (rodrun.tendons.tendon_statics) do")
     plan = prepare(exp)  # everything fixed for the run, before any sink starts
     if engine == "python":
         eng = plan.python_engine()

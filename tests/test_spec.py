@@ -403,7 +403,7 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
     "data, message",
     [
         ({"model": {"N": 0}}, "model.N: Input should be greater than or equal to 1 (got 0)"),
-        ({"model": {"foo": 1}}, "model.foo: unknown field (expected one of: EI, BI, rhoA, rhoI, L, N, base, actuators, gravity)"),
+        ({"model": {"foo": 1}}, "model.foo: unknown field (expected one of: EI, BI, rhoA, rhoI, L, N, base, actuators, gravity, tendons)"),
         ({"model": {"EI": "stiff"}}, "model.EI: Input should be a valid number (got 'stiff')"),
         ({"model": {"actuators": [25, 10]}}, "model.actuators[0]: 25 is not in 1..N = 1..20"),
         ({"model": {"actuators": [10, 10]}}, "model.actuators: [10, 10] map to the same link/node twice on N = 20"),
@@ -523,6 +523,9 @@ def test_every_field_has_a_default_except_data_that_has_none():
         "Step": ["time", "level"], "Ramp": ["t_end", "end"], "Sine": ["amplitude", "frequency"],
         "Chirp": ["f0", "f1", "duration", "amplitude"], "Multisine": ["frequencies", "amplitude"],
         "CsvProfile": ["path"],
+        # a tendon routing's data: helical turns, converging end offset, the table, the shorthand's segments
+        "HelicalRouting": ["turns"], "ConvergingRouting": ["end_offset"], "TableRouting": ["offset"],
+        "TendonSegments": ["segments", "offsets"],
     }
 
 
@@ -533,7 +536,8 @@ def test_markdown_reference_is_fresh_and_lists_every_kind():
     doc = Path(__file__).resolve().parents[1] / "docs" / "spec.md"
     assert doc.read_text(encoding="utf-8") == text, "docs/spec.md is stale: rodrun schema --markdown > docs/spec.md"
     for kind in ("sliding_mode", "pd", "circle", "line", "lissajous", "setpoint", "waypoints", "csv", "task_space",
-                 "open_loop", "constant", "step", "ramp", "sine", "chirp", "multisine"):
+                 "open_loop", "constant", "step", "ramp", "sine", "chirp", "multisine", "straight", "helical",
+                 "converging", "table"):
         assert f"(kind `{kind}`)" in text
     assert "| `EI` | float | `0.14` | Bending stiffness, N m^2. |" in text
 

@@ -1,0 +1,173 @@
+"""The spec's description of tendons (issue 20): ``model.tendons`` and ``plant.tendons``.
+
+Frozen pydantic sections like rodrun.experiment's (which puts them in its rod sections); the
+geometry they describe is rodrun.tendons'. A list entry is one tendon, or the multi-segment
+shorthand (``segments``: S termination points x n tendons at given offsets/angles). Placements
+of ``start``/``end`` are resolved by rodrun.experiment's ``place`` (passed in: no import cycle),
+with the word ``base`` for node 0.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Callable, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
+
+from .errors import ParameterError, SpecError
+from .tendons import PlanarRouting, planar_routing
+
+Int = Annotated[int, Strict()]
+Float = Annotated[float, Strict()]
+TendonPlace = Union[Literal["base", "tip", "mid"], Int, Float]
+PLACE_HELP = "'base' (start only), 'tip', 'mid', an arc-length fraction in [0, 1] or a link number"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class StraightRouting(_Section):
+    """Constant offset and angle."""
+
+    kind: Literal["straight"] = Field("straight", description="Routing kind.")
+
+
+class HelicalRouting(_Section):
+    """Angle linear in arc length: angle + 2 pi turns (s - s_start) / (s_end - s_start) (spatial rods)."""
+
+    kind: Literal["helical"] = Field("helical", description="Routing kind.")
+    turns: Float = Field(description="Turns about the centreline from start to end (signed: + from d1 toward d2).")
+
+
+class ConvergingRouting(_Section):
+    """Offset linear in arc length from the tendon's offset at its start to end_offset at its end."""
+
+    kind: Literal["converging"] = Field("converging", description="Routing kind.")
+    end_offset: Float = Field(description="Offset at the termination, m (planar: signed).")
+
+
+class TableRouting(_Section):
+    """Offsets (and angles) at equal arc-length steps from start to end, interpolated onto the points.
+
+    One value per routing point, start to end, gives them exactly.
+    """
+
+    kind: Literal["table"] = Field("table", description="Routing kind.")
+    offset: tuple[Float, ...] = Field(min_length=2, max_length=100_000, description="Offsets, m, start to end.")
+    angle: tuple[Float, ...] | None = Field(None, min_length=2, max_length=100_000,
+                                            description="Angles, rad, start to end (spatial); null = the tendon's angle.")
+
+
+def _kind_tag(value: Any) -> str:
+    return value.get("kind", "straight") if isinstance(value, dict) else getattr(value, "kind", "straight")
+
+
+ROUTINGS = (StraightRouting, HelicalRouting, ConvergingRouting, TableRouting)
+Routing = Annotated[Union[tuple(Annotated[c, Tag(c.model_fields["kind"].default)] for c in ROUTINGS)],  # type: ignore[misc]
+                    Discriminator(_kind_tag)]
+Limits = tuple[Annotated[Float, Field(ge=0)], Annotated[Float, Field(gt=0)] | None]
+
+
+def _check_limits(limits: tuple) -> None:
+    if limits[1] is not None and not limits[1] > limits[0]:
+        raise ValueError(f"limits: T_max {limits[1]} N must exceed T_min {limits[0]} N")
+
+
+class Tendon(_Section):
+    """One tendon from its start to its termination link through a routing point on every link between."""
+
+    offset: Float | None = Field(None, description="Offset from the centreline, m: planar signed (> 0 on the left: a "
+                                 "positive tension turns the rod counterclockwise), spatial >= 0; null only for table routing.")
+    angle: Float = Field(0.0, description="Angle of the routing point from the material d1 toward d2, rad (spatial only).")
+    start: TendonPlace = Field("base", description=f"Where the routing starts ({PLACE_HELP}); a link: the tendon reaches "
+                               "it inside the backbone.")
+    end: TendonPlace = Field("tip", description=f"Termination link ({PLACE_HELP}).")
+    routing: Routing = Field(default_factory=StraightRouting, description="Routing: straight, helical, converging or table.")
+    limits: Limits = Field((0.0, None), description="Tension limits [T_min, T_max], N (T_min >= 0: the pretension; "
+                           "T_max null: none).")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Tendon":
+        _check_limits(self.limits)
+        if self.routing.kind == "table" and self.offset is not None:
+            raise ValueError("offset: table routing takes its offsets from routing.offset; drop offset")
+        if self.routing.kind != "table" and self.offset is None:
+            raise ValueError(f"offset: {self.routing.kind} routing needs an offset (m)")
+        return self
+
+
+class TendonSegments(_Section):
+    """Multi-segment shorthand: n tendons from the base per segment end; tendon k of segment s is s n + k.
+
+    Each segment (by its termination) has n tendons at the given offsets (and angles), all from the base.
+    """
+
+    segments: tuple[TendonPlace, ...] = Field(min_length=1, max_length=64,
+                                              description=f"Termination of each segment, base to tip ({PLACE_HELP}).")
+    offsets: tuple[Float, ...] = Field(min_length=1, max_length=64,
+                                       description="Offset of each tendon of a segment, m (planar: signed).")
+    angles: tuple[Float, ...] | None = Field(None, min_length=1, max_length=64,
+                                             description="Angle of each tendon of a segment, rad (spatial only).")
+    limits: Limits = Field((0.0, None), description="Tension limits [T_min, T_max] of every tendon, N.")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "TendonSegments":
+        _check_limits(self.limits)
+        if self.angles is not None and len(self.angles) != len(self.offsets):
+            raise ValueError(f"angles: {len(self.angles)} values for {len(self.offsets)} offsets")
+        return self
+
+    def expand(self) -> tuple[Tendon, ...]:
+        angles = self.angles or (0.0,) * len(self.offsets)
+        return tuple(Tendon(offset=r, angle=a, end=e, limits=self.limits)
+                     for e in self.segments for r, a in zip(self.offsets, angles))
+
+
+def _entry_tag(value: Any) -> str:
+    return "segments" if (isinstance(value, dict) and "segments" in value) or isinstance(value, TendonSegments) else "tendon"
+
+
+TendonEntry = Annotated[Union[Annotated[Tendon, Tag("tendon")], Annotated[TendonSegments, Tag("segments")]],
+                        Discriminator(_entry_tag)]
+TENDONS_HELP = ("Routed tendons, the rod's actuators in list order when given (inputs: tensions, N): "
+                "{offset, angle, start, end, routing: {kind: straight | helical | converging | table}, limits}, "
+                "or the shorthand {segments, offsets, angles, limits}.")
+
+
+def expand(entries) -> tuple[Tendon, ...]:
+    """The tendons of a list of entries, the shorthands expanded in place."""
+    out: list[Tendon] = []
+    for e in entries:
+        out.extend(e.expand() if isinstance(e, TendonSegments) else (e,))
+    return tuple(out)
+
+
+def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int | None = None) -> PlanarRouting:
+    """The PlanarRouting of spec entries on a rod of N links. ``place(value, N, where, lowest)`` maps
+    placements (rodrun.experiment.place); from_N: the entries are another rod's (the model's, for the
+    plant), so integer link numbers move to the same arc-length fraction."""
+    tendons = expand(entries)
+
+    def at(value, lowest, field):
+        if value == "base":
+            if lowest > 0:
+                raise SpecError(f"{field}: 'base' is only a start (an end is a link 1..N)")
+            return 0
+        if from_N is not None and isinstance(value, int) and not isinstance(value, bool):
+            value = value / from_N
+        return place(value, N, field, lowest)
+
+    starts = [at(t.start, 0, f"{where}[{k}].start") for k, t in enumerate(tendons)]
+    ends = [at(t.end, 1, f"{where}[{k}].end") for k, t in enumerate(tendons)]
+    try:
+        return planar_routing(N, tendons, starts, ends)
+    except ParameterError as err:  # 'tendons[k]...' -> 'model.tendons[k]...'
+        raise SpecError(f"{where}{str(err)[len('tendons'):]}" if str(err).startswith("tendons") else f"{where}: {err}") from None
+
+
+def routing_summary(routing: PlanarRouting) -> list[dict[str, Any]]:
+    """Per tendon: its routing points (node numbers; point j on link j, 0 the base), the offset at each
+    and the tension limits (rodrun validate)."""
+    return [{"points": f"{pts[0][0]}..{pts[-1][0]}", "offsets_m": [round(r, 12) for _, r in pts],
+             "limits_N": [float(lim[0]), float(lim[1]) if lim[1] < float("inf") else None]}
+            for pts, lim in zip(routing.per_link(), routing.limits)]
