@@ -652,6 +652,8 @@ def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: Rod
             err.append("plant.tendons: the model has no tendons (model.tendons is empty)")
         return None, None
     tend_m = err(_tendons.planar, entries, model.N, "model.tendons", place)
+    if tend_m is None and own is None:  # reported once, as the model's
+        return None, None
     if own is not None:
         tend_p = err(_tendons.planar, own, plant.N, "plant.tendons", place)
     else:

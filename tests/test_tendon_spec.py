@@ -1,0 +1,105 @@
+"""model.tendons / plant.tendons in the experiment schema (issue 20, CLARIFICATIONS "Tendons")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rodrun import tendons as td
+from rodrun.cli import app
+from rodrun.errors import SpecError
+from rodrun.spec import parse_spec
+from rodrun.model import node_positions
+
+OPEN = {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.0]}}
+
+
+def experiment(tendons, plant=None, controller=OPEN, N=10, **model):
+    return parse_spec({"model": {"N": N, "tendons": tendons, **model}, "plant": plant or {}, "controller": controller})
+
+
+def test_tendons_are_the_inputs_in_list_order():
+    exp = experiment([{"offset": 0.01, "limits": [0.5, 20.0]},
+                      {"offset": -0.01, "end": "mid", "routing": {"kind": "converging", "end_offset": -0.004}},
+                      {"start": 2, "end": 8, "routing": {"kind": "table", "offset": [0.0, 0.005, 0.0]}}],
+                     controller={**OPEN, "torque": {"kind": "constant", "level": [1.0, 2.0, 0.0]}})
+    res = exp.resolved
+    R = res.tendons_model
+    assert res.m == 3 and R.m == 3
+    np.testing.assert_array_equal(R.first, [0, 0, 2])
+    np.testing.assert_array_equal(R.last, [10, 5, 8])
+    np.testing.assert_allclose(R.offsets[1, :6], np.linspace(-0.01, -0.004, 6), rtol=1e-15)
+    np.testing.assert_allclose(R.offsets[2, 2:9], [0, 1 / 600, 1 / 300, 0.005, 1 / 300, 1 / 600, 0], atol=1e-17)
+    np.testing.assert_array_equal(R.limits, [[0.5, 20.0], [0.0, np.inf], [0.0, np.inf]])
+    summary = res.summary()
+    assert summary["model.tendons"][0] == {"points": "0..10", "offsets_m": [0.01] * 11, "limits_N": [0.5, 20.0]}
+    assert summary["model.actuators"] == "the tendons"
+
+
+def test_plant_has_the_model_tendons_at_the_same_fractions_unless_it_says_otherwise():
+    tendons = [{"offset": 0.01, "start": 2, "end": 8}, {"offset": -0.01, "end": 0.5}]
+    res = experiment(tendons, plant={"N": 20}, controller={**OPEN, "torque": {"kind": "constant", "level": [1.0, 1.0]}}).resolved
+    np.testing.assert_array_equal(res.tendons_plant.first, [4, 0])
+    np.testing.assert_array_equal(res.tendons_plant.last, [16, 10])
+    res = experiment(tendons, plant={"tendons": [{"offset": 0.012, "end": 9}, {"offset": -0.01}]},
+                     controller={**OPEN, "torque": {"kind": "constant", "level": [1.0, 1.0]}}).resolved
+    np.testing.assert_array_equal(res.tendons_plant.last, [9, 10])
+    assert res.tendons_plant.offsets[0, 3] == 0.012
+
+
+def test_segments_shorthand_expands_segment_major():
+    res = experiment([{"segments": [0.5, "tip"], "offsets": [0.01, -0.01], "limits": [1.0, 30.0]}],
+                     controller={**OPEN, "torque": {"kind": "constant", "level": [0.0]}}).resolved
+    R = res.tendons_model
+    np.testing.assert_array_equal(R.last, [5, 5, 10, 10])
+    np.testing.assert_array_equal(R.first, [0, 0, 0, 0])
+    np.testing.assert_array_equal(R.offsets[:, 1], [0.01, -0.01, 0.01, -0.01])
+    np.testing.assert_array_equal(R.limits[:, 0], 1.0)
+
+
+@pytest.mark.parametrize("tendons, plant, message", [
+    ([{"offset": 0.01, "routing": {"kind": "helical", "turns": 1.0}}], None,
+     "model.tendons[0].routing: helical routing needs a spatial rod"),
+    ([{"offset": 0.01, "angle": 0.5}], None, "model.tendons[0].angle: the angle is for spatial rods"),
+    ([{"offset": 0.01, "start": 6, "end": 4}], None, "model.tendons[0]: start 6 must lie before end 4"),
+    ([{"offset": 0.01, "end": "base"}], None, "model.tendons[0].end: 'base' is only a start"),
+    ([{"offset": 0.01, "end": 12}], None, "model.tendons[0].end: 12 is not in 1..N = 1..10"),
+    ([{"routing": {"kind": "straight"}}], None, "offset: straight routing needs an offset"),
+    ([{"offset": 0.01, "routing": {"kind": "table", "offset": [0.0, 0.1]}}], None, "table routing takes its offsets"),
+    ([{"offset": 0.01, "limits": [5.0, 2.0]}], None, "T_max 2.0 N must exceed T_min 5.0 N"),
+    ([{"offset": 0.01, "limits": [-1.0, 2.0]}], None, "greater than or equal to 0"),
+    ([{"offset": 0.01}], {"tendons": [{"offset": 0.01}, {"offset": -0.01}]}, "plant.tendons: 2 tendons but model.tendons has 1"),
+])
+def test_bad_tendons_name_the_field(tendons, plant, message):
+    with pytest.raises(SpecError, match=message.replace("[", r"\[").replace("]", r"\]").replace(".", r"\.")):
+        experiment(tendons, plant)
+
+
+def test_torque_limits_do_not_apply_to_tendons_and_profiles_count_tendons():
+    with pytest.raises(SpecError, match="tendon inputs have their own limits"):
+        experiment([{"offset": 0.01}], controller={**OPEN, "torque_limit": 1.0})
+    with pytest.raises(SpecError, match="level has 3 values, the rod has 1 actuators"):  # one per tendon
+        experiment([{"offset": 0.01}], controller={**OPEN, "torque": {"kind": "constant", "level": [1.0, 2.0, 3.0]}})
+
+
+def test_plant_statics_from_the_spec_routing():
+    """The resolved plant routing plugs into the tendon statics: the arc of curvature T r / EI."""
+    res = experiment([{"offset": 0.01}], N=40, EI=0.14, L=0.275).resolved
+    th = td.tendon_statics(res.plant, res.tendons_plant, tensions=[10.0])
+    np.testing.assert_allclose(np.diff(th, prepend=res.plant.base[2]), 10.0 * 0.01 / res.plant.k, rtol=2e-3)
+    assert node_positions(res.plant, th)[-1][0] < 0  # counterclockwise from the +y base: toward -x
+
+
+def test_validate_prints_the_routing_and_sim_refuses_before_writing(tmp_path):
+    spec = tmp_path / "t.yaml"
+    spec.write_text("model:\n  N: 4\n  tendons:\n    - {offset: 0.01, end: 3}\ncontroller:\n  kind: open_loop\n"
+                    "  torque: {kind: constant, level: [1.0]}\n")
+    out = CliRunner().invoke(app, ["validate", str(spec)], catch_exceptions=False)
+    assert out.exit_code == 0, out.output
+    assert "#   - points: 0..3\n#     offsets_m: [0.01, 0.01, 0.01, 0.01]\n" in out.output
+    run_dir = tmp_path / "run"
+    out = CliRunner().invoke(app, ["sim", str(spec), "--out", str(run_dir)], catch_exceptions=False)
+    assert out.exit_code == 2
+    assert "model.tendons: the closed-loop tick takes no tendon inputs yet" in out.output
+    assert not run_dir.exists()
