@@ -22,6 +22,10 @@ link reaches it inside the backbone, whose length does not change; at the base t
 ground). On link j the force acts at node j with the moment (r_j n_j) x F_j about it: the rhs's node
 forces f_ext and link moments l_ext (rodrun.model.kkt_rhs). The generalized force on the link angles is
 Q = -L^T T with L = dl/dtheta (m, N): the same loads by virtual work.
+
+Spatial routing (``spatial_loads``): the same load model for any rod that gives node positions
+and material frames, x_j = p_j + r_j (cos a_j d1_j + sin a_j d2_j), loads as world-frame node
+forces and moments about the nodes (the spatial rod's parametrization is its own).
 """
 
 from __future__ import annotations
@@ -333,3 +337,70 @@ def bounded_allocation(J, a, u_ref, lo, hi, damping, u, state, work, free):
             return it
         state[leave] = 0
     return -2
+
+
+# ------------------------------------------------------------------ spatial routing (any rod parametrization)
+@_jit_inline
+def _spatial_point(pos, frames, off, ang, k, j):
+    """x_j = p_j + r (cos a d1_j + sin a d2_j) and the offset vector x_j - p_j (frames[j] columns d1, d2, d3)."""
+    r = off[k, j]
+    ca = math.cos(ang[k, j])
+    sa = math.sin(ang[k, j])
+    ox = r * (ca * frames[j, 0, 0] + sa * frames[j, 0, 1])
+    oy = r * (ca * frames[j, 1, 0] + sa * frames[j, 1, 1])
+    oz = r * (ca * frames[j, 2, 0] + sa * frames[j, 2, 1])
+    return pos[j, 0] + ox, pos[j, 1] + oy, pos[j, 2] + oz, ox, oy, oz
+
+
+@_jit
+def spatial_loads(pos, frames, off, ang, first, last, tension, f_out, m_out, lengths):
+    """Spatial spacer-disk loads, world frame, for any rod kind that gives node positions and frames.
+
+    pos (N+1, 3) m: nodes 0..N; frames (N+1, 3, 3): the material frame at each routing point (columns
+    d1, d2, d3; row 0 the base's); off, ang (nt, N+1): offset m and angle rad (from d1 toward d2) at
+    each node. Adds F_j (as in the planar case) to f_out (N, 3) N on nodes 1..N and its moment
+    (x_j - p_j) x F_j about node j to m_out (N, 3) N m; lengths (nt,) receive the path lengths.
+    Tensions below zero count as zero.
+    """
+    for k in range(first.shape[0]):
+        T = tension[k]
+        if T < 0.0:
+            T = 0.0
+        s = first[k]
+        e = last[k]
+        lengths[k] = 0.0
+        pux = 0.0
+        puy = 0.0
+        puz = 0.0
+        x0, y0, z0, ox, oy, oz = _spatial_point(pos, frames, off, ang, k, s)
+        x1, y1, z1, ox1, oy1, oz1 = x0, y0, z0, ox, oy, oz
+        for j in range(s, e + 1):
+            if j < e:
+                x1, y1, z1, ox1, oy1, oz1 = _spatial_point(pos, frames, off, ang, k, j + 1)
+                dx = x1 - x0
+                dy = y1 - y0
+                dz = z1 - z0
+                ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+                lengths[k] += ln
+                ux = dx / ln
+                uy = dy / ln
+                uz = dz / ln
+            else:
+                ux = 0.0
+                uy = 0.0
+                uz = 0.0
+            if j > 0 and T > 0.0:
+                fx = T * (ux - pux)
+                fy = T * (uy - puy)
+                fz = T * (uz - puz)
+                f_out[j - 1, 0] += fx
+                f_out[j - 1, 1] += fy
+                f_out[j - 1, 2] += fz
+                m_out[j - 1, 0] += oy * fz - oz * fy
+                m_out[j - 1, 1] += oz * fx - ox * fz
+                m_out[j - 1, 2] += ox * fy - oy * fx
+            pux = ux
+            puy = uy
+            puz = uz
+            if j < e:
+                x0, y0, z0, ox, oy, oz = x1, y1, z1, ox1, oy1, oz1

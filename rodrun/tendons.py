@@ -116,6 +116,55 @@ def planar_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: 
     return PlanarRouting(offsets=off, first=np.asarray(starts, np.int64), last=np.asarray(ends, np.int64), limits=lim)
 
 
+@dataclass(frozen=True)
+class SpatialRouting:
+    """The tendons of one spatial rod of N links: offsets (m, N+1) m >= 0 and angles (m, N+1) rad (from d1
+    toward d2) at nodes 0..N, first/last routing point (m,), tension limits (m, 2) N."""
+
+    offsets: np.ndarray
+    angles: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    limits: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return int(self.first.shape[0])
+
+
+def spatial_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: Sequence[int]) -> SpatialRouting:
+    """SpatialRouting of `tendons` (as planar_routing; every routing kind, offsets >= 0)."""
+    m = len(tendons)
+    if m == 0:
+        raise ParameterError("tendons: a tendon routing needs at least one tendon")
+    off, ang, lim = np.zeros((m, N + 1)), np.zeros((m, N + 1)), np.empty((m, 2))
+    for k, (t, s, e) in enumerate(zip(tendons, starts, ends)):
+        if not 0 <= s < e <= N:
+            raise ParameterError(f"tendons[{k}]: start {s} must lie before end {e} within 0..N = 0..{N}")
+        r, phi = routing_profile(t.routing, t.offset, float(getattr(t, "angle", 0.0) or 0.0), e - s + 1)
+        if np.any(r < 0):
+            raise ParameterError(f"tendons[{k}].offset: a spatial offset is >= 0 (the angle gives the side), got {r.min()}")
+        off[k, s : e + 1], ang[k, s : e + 1] = r, phi
+        lo, hi = t.limits
+        lim[k] = (lo, np.inf if hi is None else hi)
+    return SpatialRouting(offsets=off, angles=ang, first=np.asarray(starts, np.int64), last=np.asarray(ends, np.int64),
+                          limits=lim)
+
+
+def spatial_loads(routing: SpatialRouting, positions, frames, T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World-frame loads of tensions T (m,) N on a spatial rod given its node positions (N+1, 3) m and
+    the material frames (N+1, 3, 3) at the routing points (columns d1, d2, d3; row 0 the base):
+    node forces (N, 3) N on nodes 1..N, moments (N, 3) N m about them, and the path lengths (m,) m."""
+    pos, fr = _f64(positions), _f64(frames)
+    N = pos.shape[0] - 1
+    if fr.shape != (N + 1, 3, 3) or routing.offsets.shape[1] != N + 1:
+        raise ValueError(f"positions (N+1, 3), frames (N+1, 3, 3) and the routing must agree: {pos.shape}, {fr.shape}")
+    f, mom, ln = np.zeros((N, 3)), np.zeros((N, 3)), np.empty(routing.m)
+    _tk.spatial_loads(pos, fr, _f64(routing.offsets), _f64(routing.angles), routing.first, routing.last,
+                      _f64(np.broadcast_to(np.asarray(T, float), (routing.m,))), f, mom, ln)
+    return f, mom, ln
+
+
 def _args(rod, routing: PlanarRouting, theta):
     th = _f64(theta)
     if th.shape != (rod.N,):

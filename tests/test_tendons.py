@@ -293,3 +293,82 @@ def test_allocation_rejects_zero_damping_and_crossed_bounds():
         td.bounded_allocation(np.eye(2), np.ones(2), 0.0, 0.0, 1.0, 0.0)
     with pytest.raises(ParameterError, match="lower"):
         td.bounded_allocation(np.eye(2), np.ones(2), 0.0, [0.0, 2.0], [1.0, 1.0], 0.1)
+
+
+# ------------------------------------------------------------------ spatial loads (any rod kind's poses)
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _random_poses(rng, N, h=0.02):
+    frames = [np.eye(3)[:, [1, 2, 0]]]  # base: d3 along +x... any right-handed frame
+    for _ in range(N):
+        frames.append(_rotation(rng.normal(size=3), rng.normal(0, 0.2)) @ frames[-1])
+    frames = np.array(frames)
+    pos = np.zeros((N + 1, 3))
+    for j in range(1, N + 1):
+        pos[j] = pos[j - 1] + h * frames[j][:, 2]
+    return pos, frames
+
+
+def spatial(N, tendons, starts, ends):
+    return td.spatial_routing(N, tendons, starts, ends)
+
+
+def test_spatial_loads_of_a_planar_pose_are_the_planar_loads(rng):
+    rod = RodParams(N=12, L=0.3)
+    th = bent(rod, rng)
+    R = td.planar_routing(rod.N, [tendon(0.01), tendon(-0.008, "converging", end_offset=-0.002)], [0, 3], [12, 9])
+    S = spatial(rod.N, [NS(offset=0.01, angle=0.0, routing=NS(kind="straight"), limits=(0.0, None)),
+                        NS(offset=0.008, angle=np.pi, routing=NS(kind="converging", end_offset=0.002), limits=(0.0, None))],
+                [0, 3], [12, 9])
+    phi = np.concatenate([[rod.base[2]], th])  # frame angle at nodes 0..N
+    d3 = np.stack([np.cos(phi), np.sin(phi), 0 * phi], axis=1)
+    d1 = np.stack([-np.sin(phi), np.cos(phi), 0 * phi], axis=1)  # the planar left normal
+    d2 = np.cross(d3, d1)
+    frames = np.stack([d1, d2, d3], axis=2)
+    pos = np.concatenate([node_positions(rod, th), np.zeros((rod.N + 1, 1))], axis=1)
+    T = np.array([3.0, 2.0])
+    f3, m3, l3 = td.spatial_loads(S, pos, frames, T)
+    f2, m2 = td.loads(rod, R, th, T)
+    np.testing.assert_allclose(f3[:, :2], f2, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(m3[:, 2], m2, rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(f3[:, 2], 0.0, atol=1e-15)
+    np.testing.assert_allclose(m3[:, :2], 0.0, atol=1e-16)
+    np.testing.assert_allclose(l3, td.path_lengths(rod, R, th)[0], rtol=1e-14)
+
+
+def test_spatial_loads_are_minus_tension_times_the_length_gradient(rng):
+    N = 10
+    pos, frames = _random_poses(rng, N)
+    S = spatial(N, [NS(offset=0.01, angle=0.3, routing=NS(kind="helical", turns=0.75), limits=(0.0, None)),
+                    NS(offset=None, angle=0.0, routing=NS(kind="table", offset=(0.0, 0.01, 0.004), angle=(1.0, 2.0)),
+                       limits=(0.0, None))], [0, 2], [N, 8])
+    T = np.array([4.0, 1.5])
+    f, mom, _ = td.spatial_loads(S, pos, frames, T)
+    energy = lambda p, fr: T @ td.spatial_loads(S, p, fr, 0.0)[2]  # noqa: E731 (T . l)
+    eps = 1e-7
+    for j in range(1, N + 1):
+        for a in range(3):
+            dp = np.zeros_like(pos)
+            dp[j, a] = eps
+            fd = (energy(pos + dp, frames) - energy(pos - dp, frames)) / (2 * eps)
+            assert abs(f[j - 1, a] + fd) < 1e-7 * max(1.0, np.abs(f).max())
+            rot = frames.copy(), frames.copy()
+            rot[0][j] = _rotation(np.eye(3)[a], eps) @ frames[j]
+            rot[1][j] = _rotation(np.eye(3)[a], -eps) @ frames[j]
+            fd = (energy(pos, rot[0]) - energy(pos, rot[1])) / (2 * eps)
+            assert abs(mom[j - 1, a] + fd) < 1e-8, (j, a, mom[j - 1, a], fd)
+
+
+def test_spatial_loads_of_a_tendon_off_the_base_are_self_equilibrated(rng):
+    """All points on the rod (start on link 2): zero net force and zero net moment about the origin."""
+    N = 14
+    pos, frames = _random_poses(rng, N)
+    S = spatial(N, [NS(offset=0.012, angle=-0.5, routing=NS(kind="helical", turns=-1.5), limits=(0.0, None))], [2], [13])
+    f, mom, _ = td.spatial_loads(S, pos, frames, [9.0])
+    np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-13)
+    np.testing.assert_allclose((np.cross(pos[1:], f) + mom).sum(axis=0), 0.0, atol=1e-14)
+    assert np.abs(f).max() > 0.1
