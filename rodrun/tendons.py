@@ -275,6 +275,56 @@ def tendon_stiffness(rod, routing: PlanarRouting, theta, T, drive: DisplacementD
     return band, np.sqrt(drive.k_t[taut])[:, None] * jac[taut]
 
 
+def _band_times(ab: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(tridiagonal band (3, N), solve_banded layout) @ x (N,)."""
+    y = ab[1] * x
+    y[:-1] += ab[0, 1:] * x[1:]
+    y[1:] += ab[2, :-1] * x[:-1]
+    return y
+
+
+def euler_step(rod, routing: PlanarRouting, theta, theta_dot, dt: float, tensions=None, displacements=None,
+               drive: DisplacementDrive | None = None, f_ext=None, l_ext=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One linearly-implicit Euler step of the planar rod with tendons (library path; the compiled tick
+    takes tendons through the rod-kernel contract). Returns theta, theta_dot (N,) at t + dt and the
+    tensions (m,) N at the step start.
+
+    rodrun.kernels.euler_advance's step with the tendons' generalized force Q_n = -L^T T at the
+    start and their elastic stiffness implicit like the rod's: with K_t = G + W^T W
+    (rodrun.tendons.tendon_stiffness; W^T W = sum k_t L^T L of the taut displacement-driven tendons,
+    G = sum T d^2 l the geometric part),
+
+        (M_eff + dt D + dt^2 (K + W^T W)) a = F_n + Q_n - dt (K + W^T W) w_n,
+
+    w_{n+1} = w_n + dt a, theta_{n+1} = theta_n + dt w_{n+1}. The rank-r term is solved by the
+    Woodbury identity (r extra O(N) solves of the step's factorization); G (of the order of T h,
+    small beside k = EI/h) stays explicit, inside Q_n.
+    """
+    from .model import KKTFactor, kkt_rhs, stiffness_times
+
+    theta, w = _f64(theta), _f64(theta_dot)
+    if (tensions is None) == (displacements is None) or (displacements is not None and drive is None):
+        raise ParameterError("tendon step: give tensions, or displacements with their DisplacementDrive")
+    ln, jac = path_lengths(rod, routing, theta)
+    if tensions is not None:
+        T = np.maximum(_tensions(routing, tensions), 0.0)
+        W = np.empty((0, rod.N))
+    else:
+        T = drive.tensions(ln, _f64(np.broadcast_to(displacements, (routing.m,))))
+        taut = T > 0.0
+        W = np.sqrt(drive.k_t[taut])[:, None] * jac[taut]
+    q = -jac.T @ T
+    fac = KKTFactor(rod, theta, implicit=dt)
+    extra = stiffness_times(rod, w, -dt * rod.k) + q - dt * (W.T @ (W @ w))
+    a = fac.solve(kkt_rhs(rod, theta, w, None, f_ext, l_ext, extra))[rod.structure.th]
+    if W.shape[0]:
+        U = dt * W.T  # (N, r): the implicit term dt^2 W^T W = U U^T
+        Y = fac.solve_theta(U)
+        a = a - Y @ np.linalg.solve(np.eye(U.shape[1]) + U.T @ Y, U.T @ a)
+    w1 = w + dt * a
+    return theta + dt * w1, w1, T
+
+
 # ------------------------------------------------------------------ statics
 def tendon_statics(rod, routing: PlanarRouting, tensions=None, displacements=None, drive=None, **kwargs) -> np.ndarray:
     """Equilibrium link angles (N,) rad of the planar rod under its gravity and the tendons: tensions

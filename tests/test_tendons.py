@@ -372,3 +372,74 @@ def test_spatial_loads_of_a_tendon_off_the_base_are_self_equilibrated(rng):
     np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-13)
     np.testing.assert_allclose((np.cross(pos[1:], f) + mom).sum(axis=0), 0.0, atol=1e-14)
     assert np.abs(f).max() > 0.1
+
+
+# ------------------------------------------------------------------ the implicit step with tendons
+def two_tendons(N):
+    return td.planar_routing(N, [tendon(0.01), tendon(-0.01)], [0, 0], [N, N // 2])
+
+
+def test_tendon_step_with_tensions_is_the_euler_step_with_the_loads(rng):
+    from rodrun.integrate import LinearlyImplicitEuler
+
+    rod = RodParams(N=12)
+    R = two_tendons(rod.N)
+    th, w = bent(rod, rng, 0.05), rng.normal(0.0, 1.0, rod.N)
+    th1, w1, _ = td.euler_step(rod, R, th, w, 1e-4, tensions=[3.0, 1.0])
+    f, mom = td.loads(rod, R, th, [3.0, 1.0])
+    th2, w2 = LinearlyImplicitEuler().begin(rod, th, w, 1e-4).advance(None, f, mom)
+    np.testing.assert_allclose(th1, th2, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(w1, w2, rtol=0, atol=1e-12 * np.abs(w2).max())
+
+
+def test_displacement_driven_step_converges_at_first_order_to_radau():
+    from scipy.integrate import solve_ivp
+
+    from rodrun.model import KKTFactor, kkt_rhs
+
+    rod = RodParams(N=12)
+    N, R = rod.N, two_tendons(rod.N)
+    drive = td.displacement_drive(rod, R, k_t=[2e4, 2e4], T0=0.5)
+    d = np.array([0.003, 0.001])
+
+    def rhs(t, y):
+        ln, jac = td.path_lengths(rod, R, y[:N])
+        q = -jac.T @ drive.tensions(ln, d)
+        acc = KKTFactor(rod, y[:N]).solve(kkt_rhs(rod, y[:N], y[N:], None, None, None, q))[rod.structure.th]
+        return np.concatenate([y[N:], acc])
+
+    y0 = np.concatenate([np.full(N, rod.base[2]), np.zeros(N)])
+    duration = 0.05
+    ref = solve_ivp(rhs, (0.0, duration), y0, method="Radau", rtol=1e-10, atol=1e-12).y[:N, -1]
+    errors, steps = [], (4e-4, 2e-4, 1e-4)
+    for dt in steps:
+        th, w = y0[:N].copy(), y0[N:].copy()
+        for _ in range(int(round(duration / dt))):
+            th, w, T = td.euler_step(rod, R, th, w, dt, displacements=d, drive=drive)
+        errors.append(np.linalg.norm(node_positions(rod, th)[-1] - node_positions(rod, ref)[-1]))
+    slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert 0.9 < slope < 1.1, (slope, errors)
+    assert np.all(T > 0)
+
+
+def test_stiff_tendons_need_their_implicit_stiffness():
+    """A near-inextensible tendon (k_t r^2 = 1e5 N m/rad against k = 6 N m/rad) at dt = 1e-4: with its
+    stiffness implicit the rod settles at the statics; with the tension frozen over each step (explicit)
+    the tendon chatters between slack and taut and the rod never gets there."""
+    rod = RodParams(N=12)
+    R = two_tendons(rod.N)
+    drive = td.displacement_drive(rod, R, k_t=1e9, T0=0.0)
+    d = np.array([2e-6, 0.0])
+    statics = td.tendon_statics(rod, R, displacements=d, drive=drive)
+    deflection = statics[-1] - rod.base[2]
+    th0, w0 = np.full(rod.N, rod.base[2]), np.zeros(rod.N)
+    th, w = th0.copy(), w0.copy()
+    for _ in range(3000):
+        th, w, _ = td.euler_step(rod, R, th, w, 1e-4, displacements=d, drive=drive)
+    assert np.abs(th - statics).max() < 1e-4 * deflection and np.abs(w).max() < 1e-6
+    th, w, slack = th0.copy(), w0.copy(), 0
+    for _ in range(3000):
+        T = drive.tensions(td.path_lengths(rod, R, th)[0], d)
+        slack += T[0] == 0.0
+        th, w, _ = td.euler_step(rod, R, th, w, 1e-4, tensions=T)
+    assert np.abs(th - statics).max() > 0.1 * deflection and slack > 100
