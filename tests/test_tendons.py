@@ -443,3 +443,63 @@ def test_stiff_tendons_need_their_implicit_stiffness():
         slack += T[0] == 0.0
         th, w, _ = td.euler_step(rod, R, th, w, 1e-4, tensions=T)
     assert np.abs(th - statics).max() > 0.1 * deflection and slack > 100
+
+
+# ------------------------------------------------------------------ continuous routing (Rucker and Webster in the plane)
+def continuum_tip(EI, L, T, offset, d_offset, s0, theta0=np.pi / 2):
+    """Tip of the inextensible rod under one tendon of offset r(s) from arc length s0 to its termination at
+    the tip (Rucker and Webster's continuous routing, IEEE T-RO 27(6) 2011, reduced to the plane).
+
+    The plane makes the problem statically determinate: the distal free body (rod and tendon beyond s,
+    no other load) gives the rod's bending moment as the tendon tension's moment at the cut about the
+    centreline, EI kappa = T r (1 - r kappa) / sqrt((1 - r kappa)^2 + r'^2) (the tendon's tangent
+    is x' = (1 - r kappa) t + r' n), and kappa = 0 before s0 (inside the backbone). Solved for kappa
+    at each s by Newton and integrated from the base (scipy, 1e-12)."""
+    from scipy.integrate import solve_ivp
+
+    def kappa(s):
+        if s < s0:
+            return 0.0
+        r, dr, k = offset(s), d_offset(s), T * offset(s) / EI
+        for _ in range(50):
+            a = 1.0 - r * k
+            g = EI * k - T * r * a / np.hypot(a, dr)
+            dg = EI + T * r * r * dr * dr / np.hypot(a, dr) ** 3
+            k, step = k - g / dg, g / dg
+            if abs(step) < 1e-15 * max(1.0, abs(k)):
+                break
+        return k
+
+    def rhs(s, y):
+        return [np.cos(y[2]), np.sin(y[2]), kappa(s)]
+
+    sol = solve_ivp(rhs, (0.0, L), [0.0, 0.0, theta0], rtol=1e-12, atol=1e-14, max_step=L / 200)
+    return sol.y[:2, -1]
+
+
+@pytest.mark.parametrize("case", ["straight", "converging", "table_from_link"])
+def test_routed_tendon_converges_to_continuous_routing(case):
+    """The spacer-disk tendon against the continuum: tip within 1 % of L at N = 160 (issue 20), falling with N."""
+    L, EI, T = L_ARC, EI_ARC, T_ARC
+    r0, r1 = 0.02, 0.005
+    errors = []
+    for N in (40, 80, 160):
+        rod = RodParams(N=N, L=L, EI=EI, base=(0.0, 0.0, np.pi / 2))
+        if case == "straight":
+            R, s0 = straight_routing(N, R_ARC), 0.0
+            offset, d_offset = (lambda s: R_ARC), (lambda s: 0.0)
+        elif case == "converging":
+            R, s0 = td.planar_routing(N, [tendon(r0, "converging", end_offset=r1)], [0], [N]), 0.0
+            offset, d_offset = (lambda s: r0 + (r1 - r0) * s / L), (lambda s: (r1 - r0) / L)
+        else:  # a table (one value per point: offset 0.01 + 0.01 f^2) from a quarter of the rod
+            start = N // 4
+            f = np.linspace(0.0, 1.0, N - start + 1)
+            R = td.planar_routing(N, [table(tuple(0.01 + 0.01 * f * f))], [start], [N])
+            s0, span = start * L / N, L - start * L / N
+            offset = lambda s: 0.01 + 0.01 * ((s - s0) / span) ** 2  # noqa: E731
+            d_offset = lambda s: 0.02 * (s - s0) / span**2  # noqa: E731
+        th = td.tendon_statics(rod, R, tensions=[T])
+        tip = continuum_tip(EI, L, T, offset, d_offset, s0)
+        errors.append(np.linalg.norm(node_positions(rod, th)[-1] - tip) / L)
+    assert errors[-1] < 1e-2, errors
+    assert errors[0] > errors[1] > errors[2], errors
