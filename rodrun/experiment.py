@@ -351,7 +351,7 @@ class Resolved:
     observer_theta0: tuple[float, ...]  # (Nm,) rad
     observer_theta_dot0: tuple[float, ...]  # (Nm,) rad/s
     warnings: tuple[str, ...] = ()
-    tendons_model: Any = None  # rodrun.tendons.PlanarRouting of model.tendons, or None: point moments
+    tendons_model: Any = None  # rodrun.tendons.Routing of model.tendons, or None: point moments
     tendons_plant: Any = None  # the plant's (plant.tendons, else the model's at the same fractions)
 
     @property

@@ -14,7 +14,7 @@ from typing import Annotated, Any, Callable, Literal, Union
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
 from .errors import ParameterError, SpecError
-from .tendons import PlanarRouting, planar_routing
+from .tendons import Routing, planar_routing
 
 Int = Annotated[int, Strict()]
 Float = Annotated[float, Strict()]
@@ -142,8 +142,8 @@ def expand(entries) -> tuple[Tendon, ...]:
     return tuple(out)
 
 
-def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int | None = None) -> PlanarRouting:
-    """The PlanarRouting of spec entries on a rod of N links. ``place(value, N, where, lowest)`` maps
+def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int | None = None) -> Routing:
+    """The Routing of spec entries on a rod of N links. ``place(value, N, where, lowest)`` maps
     placements (rodrun.experiment.place); from_N: the entries are another rod's (the model's, for the
     plant), so integer link numbers move to the same arc-length fraction."""
     tendons = expand(entries)
@@ -165,7 +165,7 @@ def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int |
         raise SpecError(f"{where}{str(err)[len('tendons'):]}" if str(err).startswith("tendons") else f"{where}: {err}") from None
 
 
-def routing_summary(routing: PlanarRouting) -> list[dict[str, Any]]:
+def routing_summary(routing: Routing) -> list[dict[str, Any]]:
     """Per tendon: its routing points (node numbers; point j on link j, 0 the base), the offset at each
     and the tension limits (rodrun validate)."""
     return [{"points": f"{pts[0][0]}..{pts[-1][0]}", "offsets_m": [round(r, 12) for _, r in pts],

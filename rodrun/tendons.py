@@ -68,15 +68,18 @@ def routing_profile(routing: Any, offset: float | None, angle: float, n_points: 
 
 
 @dataclass(frozen=True)
-class PlanarRouting:
-    """The tendons of one planar rod of N links: offsets (m, N+1) m at nodes 0..N (0 off each tendon's
-    points), first/last routing point (m,) (0 = the base; last = the termination link), tension limits
-    (m, 2) N (T_max may be inf)."""
+class Routing:
+    """The tendons of one rod of N links: offsets (m, N+1) m and angles (m, N+1) rad (from d1 toward d2;
+    zero on a planar rod, whose offsets are signed) at nodes 0..N (0 off each tendon's points),
+    first/last routing point (m,) (0 = the base; last = the termination link), tension limits (m, 2) N
+    (T_max may be inf)."""
 
     offsets: np.ndarray
+    angles: np.ndarray
     first: np.ndarray
     last: np.ndarray
     limits: np.ndarray
+    spatial: bool = False
 
     @property
     def m(self) -> int:
@@ -92,66 +95,43 @@ class PlanarRouting:
                 for k in range(self.m)]
 
 
-def planar_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: Sequence[int]) -> PlanarRouting:
-    """PlanarRouting of `tendons` (objects with offset, angle, routing, limits: rodrun.tendon_spec.Tendon)
-    with resolved start points (0 = base, else a link) and termination links (1..N)."""
-    m = len(tendons)
-    if m == 0:
-        raise ParameterError("tendons: a tendon routing needs at least one tendon")
-    off = np.zeros((m, N + 1))
-    lim = np.empty((m, 2))
-    for k, (t, s, e) in enumerate(zip(tendons, starts, ends)):
-        where = f"tendons[{k}]"
-        if not 0 <= s < e <= N:
-            raise ParameterError(f"{where}: start {s} must lie before end {e} within 0..N = 0..{N}")
-        kind = getattr(t.routing, "kind", "straight")
-        if kind == "helical":
-            raise ParameterError(f"{where}.routing: helical routing needs a spatial rod (its angle has no plane)")
-        if float(getattr(t, "angle", 0.0) or 0.0) != 0.0 or getattr(t.routing, "angle", None) is not None:
-            raise ParameterError(f"{where}.angle: the angle is for spatial rods; a planar offset is signed")
-        r, _ = routing_profile(t.routing, t.offset, 0.0, e - s + 1)
-        off[k, s : e + 1] = r
-        lo, hi = t.limits
-        lim[k] = (lo, np.inf if hi is None else hi)
-    return PlanarRouting(offsets=off, first=np.asarray(starts, np.int64), last=np.asarray(ends, np.int64), limits=lim)
+def planar_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: Sequence[int]) -> Routing:
+    """The Routing of `tendons` (objects with offset, angle, routing, limits: rodrun.tendon_spec.Tendon) on a
+    planar rod, with resolved start points (0 = base, else a link) and termination links (1..N)."""
+    return _routing(N, tendons, starts, ends, spatial=False)
 
 
-@dataclass(frozen=True)
-class SpatialRouting:
-    """The tendons of one spatial rod of N links: offsets (m, N+1) m >= 0 and angles (m, N+1) rad (from d1
-    toward d2) at nodes 0..N, first/last routing point (m,), tension limits (m, 2) N."""
-
-    offsets: np.ndarray
-    angles: np.ndarray
-    first: np.ndarray
-    last: np.ndarray
-    limits: np.ndarray
-
-    @property
-    def m(self) -> int:
-        return int(self.first.shape[0])
+def spatial_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: Sequence[int]) -> Routing:
+    """As planar_routing on a spatial rod: every routing kind, offsets >= 0 at their angles."""
+    return _routing(N, tendons, starts, ends, spatial=True)
 
 
-def spatial_routing(N: int, tendons: Sequence[Any], starts: Sequence[int], ends: Sequence[int]) -> SpatialRouting:
-    """SpatialRouting of `tendons` (as planar_routing; every routing kind, offsets >= 0)."""
+def _routing(N, tendons, starts, ends, spatial: bool) -> Routing:
     m = len(tendons)
     if m == 0:
         raise ParameterError("tendons: a tendon routing needs at least one tendon")
     off, ang, lim = np.zeros((m, N + 1)), np.zeros((m, N + 1)), np.empty((m, 2))
     for k, (t, s, e) in enumerate(zip(tendons, starts, ends)):
+        where = f"tendons[{k}]"
         if not 0 <= s < e <= N:
-            raise ParameterError(f"tendons[{k}]: start {s} must lie before end {e} within 0..N = 0..{N}")
-        r, phi = routing_profile(t.routing, t.offset, float(getattr(t, "angle", 0.0) or 0.0), e - s + 1)
-        if np.any(r < 0):
-            raise ParameterError(f"tendons[{k}].offset: a spatial offset is >= 0 (the angle gives the side), got {r.min()}")
+            raise ParameterError(f"{where}: start {s} must lie before end {e} within 0..N = 0..{N}")
+        angle = float(getattr(t, "angle", 0.0) or 0.0)
+        if not spatial:
+            if getattr(t.routing, "kind", "straight") == "helical":
+                raise ParameterError(f"{where}.routing: helical routing needs a spatial rod (its angle has no plane)")
+            if angle != 0.0 or getattr(t.routing, "angle", None) is not None:
+                raise ParameterError(f"{where}.angle: the angle is for spatial rods; a planar offset is signed")
+        r, phi = routing_profile(t.routing, t.offset, angle, e - s + 1)
+        if spatial and np.any(r < 0):
+            raise ParameterError(f"{where}.offset: a spatial offset is >= 0 (the angle gives the side), got {r.min()}")
         off[k, s : e + 1], ang[k, s : e + 1] = r, phi
         lo, hi = t.limits
         lim[k] = (lo, np.inf if hi is None else hi)
-    return SpatialRouting(offsets=off, angles=ang, first=np.asarray(starts, np.int64), last=np.asarray(ends, np.int64),
-                          limits=lim)
+    return Routing(offsets=off, angles=ang, first=np.asarray(starts, np.int64), last=np.asarray(ends, np.int64),
+                   limits=lim, spatial=spatial)
 
 
-def spatial_loads(routing: SpatialRouting, positions, frames, T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def spatial_loads(routing: Routing, positions, frames, T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World-frame loads of tensions T (m,) N on a spatial rod given its node positions (N+1, 3) m and
     the material frames (N+1, 3, 3) at the routing points (columns d1, d2, d3; row 0 the base):
     node forces (N, 3) N on nodes 1..N, moments (N, 3) N m about them, and the path lengths (m,) m."""
@@ -165,22 +145,23 @@ def spatial_loads(routing: SpatialRouting, positions, frames, T) -> tuple[np.nda
     return f, mom, ln
 
 
-def _args(rod, routing: PlanarRouting, theta):
+def _args(rod, routing: Routing, theta):
     th = _f64(theta)
     if th.shape != (rod.N,):
         raise ValueError(f"theta must have shape ({rod.N},), got {th.shape}")
-    if routing.N != rod.N:
-        raise ValueError(f"the routing is for N = {routing.N} links, the rod has {rod.N}")
+    if routing.N != rod.N or routing.spatial:
+        raise ValueError(f"the routing is for a {'spatial' if routing.spatial else 'planar'} rod of N = {routing.N} "
+                         f"links, not this planar rod of {rod.N}")
     return th, rod.structure.consts, _f64(routing.offsets), routing.first, routing.last
 
 
-def _tensions(routing: PlanarRouting, T) -> np.ndarray:
+def _tensions(routing: Routing, T) -> np.ndarray:
     Ta = _f64(np.broadcast_to(np.asarray(T, float), (routing.m,)))
     return Ta
 
 
 # ------------------------------------------------------------------ planar geometry and loads
-def path_lengths(rod, routing: PlanarRouting, theta) -> tuple[np.ndarray, np.ndarray]:
+def path_lengths(rod, routing: Routing, theta) -> tuple[np.ndarray, np.ndarray]:
     """l (m,) m, the tendons' path lengths through their routing points, and L = dl/dtheta (m, N) m/rad."""
     th, c, off, s, e = _args(rod, routing, theta)
     ln, jac = np.empty(routing.m), np.empty((routing.m, rod.N))
@@ -188,12 +169,12 @@ def path_lengths(rod, routing: PlanarRouting, theta) -> tuple[np.ndarray, np.nda
     return ln, jac
 
 
-def straight_lengths(rod, routing: PlanarRouting) -> np.ndarray:
+def straight_lengths(rod, routing: Routing) -> np.ndarray:
     """l0 (m,) m: the path lengths with every link along the base (the straight rod)."""
     return path_lengths(rod, routing, np.full(rod.N, rod.base[2]))[0]
 
 
-def loads(rod, routing: PlanarRouting, theta, T) -> tuple[np.ndarray, np.ndarray]:
+def loads(rod, routing: Routing, theta, T) -> tuple[np.ndarray, np.ndarray]:
     """The spacer-disk loads of tensions T (m,) N as node forces (N, 2) N on nodes 1..N and link moments
     (N,) N m: the rhs's f_ext and l_ext (rodrun.model.kkt_rhs). Negative tensions count as zero."""
     th, c, off, s, e = _args(rod, routing, theta)
@@ -202,7 +183,7 @@ def loads(rod, routing: PlanarRouting, theta, T) -> tuple[np.ndarray, np.ndarray
     return f, mom
 
 
-def generalized_forces(rod, routing: PlanarRouting, theta, T) -> np.ndarray:
+def generalized_forces(rod, routing: Routing, theta, T) -> np.ndarray:
     """Q = -L^T max(T, 0) (N,) N m: the loads' generalized forces on the link angles."""
     th, c, off, s, e = _args(rod, routing, theta)
     q = np.empty(rod.N)
@@ -211,13 +192,13 @@ def generalized_forces(rod, routing: PlanarRouting, theta, T) -> np.ndarray:
     return q
 
 
-def input_matrix(rod, routing: PlanarRouting, theta) -> np.ndarray:
+def input_matrix(rod, routing: Routing, theta) -> np.ndarray:
     """-L^T (N, m) m: the generalized force per newton of each (taut) tendon; the tendons' input matrix
     on the link-angle rows (what the point moments' B is for moment actuators)."""
     return -path_lengths(rod, routing, theta)[1].T
 
 
-def length_hessian(rod, routing: PlanarRouting, theta, weights) -> np.ndarray:
+def length_hessian(rod, routing: Routing, theta, weights) -> np.ndarray:
     """sum_k weights[k] d^2 l_k / dtheta^2 in banded form (3, N) (scipy.linalg.solve_banded layout)."""
     th, c, off, s, e = _args(rod, routing, theta)
     hess = np.zeros((3, rod.N))
@@ -230,7 +211,7 @@ def banded_to_dense(ab: np.ndarray) -> np.ndarray:
     return np.diag(ab[1]) + np.diag(ab[0, 1:], 1) + np.diag(ab[2, :-1], -1)
 
 
-def routing_points(rod, routing: PlanarRouting, theta) -> np.ndarray:
+def routing_points(rod, routing: Routing, theta) -> np.ndarray:
     """Routing points (m, N+1, 2) m in the world; NaN where a tendon has no point."""
     th, c, off, s, e = _args(rod, routing, theta)
     out = np.empty((routing.m, rod.N + 1, 2))
@@ -253,7 +234,7 @@ class DisplacementDrive:
         return np.maximum(0.0, self.T0 + self.k_t * (np.asarray(d, float) + np.asarray(lengths, float) - self.l0))
 
 
-def displacement_drive(rod, routing: PlanarRouting, k_t, T0=0.0) -> DisplacementDrive:
+def displacement_drive(rod, routing: Routing, k_t, T0=0.0) -> DisplacementDrive:
     k = np.broadcast_to(np.asarray(k_t, float), (routing.m,)).copy()
     if not np.all(np.isfinite(k)) or np.any(k <= 0):
         raise ParameterError(f"tendon k_t must be positive finite N/m, got {k.tolist()}")
@@ -261,7 +242,7 @@ def displacement_drive(rod, routing: PlanarRouting, k_t, T0=0.0) -> Displacement
                              l0=straight_lengths(rod, routing))
 
 
-def tendon_stiffness(rod, routing: PlanarRouting, theta, T, drive: DisplacementDrive | None = None):
+def tendon_stiffness(rod, routing: Routing, theta, T, drive: DisplacementDrive | None = None):
     """The tendons' stiffness K_t = -dQ/dtheta at theta: (band (3, N), W (r, N)) with
     K_t = band + W^T W (band: sum_k T_k d^2 l_k, tridiagonal; W: rows sqrt(k_t) L_k of the taut
     displacement-driven tendons, empty for tension-driven ones). T: the tensions at theta. The
@@ -275,15 +256,7 @@ def tendon_stiffness(rod, routing: PlanarRouting, theta, T, drive: DisplacementD
     return band, np.sqrt(drive.k_t[taut])[:, None] * jac[taut]
 
 
-def _band_times(ab: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(tridiagonal band (3, N), solve_banded layout) @ x (N,)."""
-    y = ab[1] * x
-    y[:-1] += ab[0, 1:] * x[1:]
-    y[1:] += ab[2, :-1] * x[:-1]
-    return y
-
-
-def euler_step(rod, routing: PlanarRouting, theta, theta_dot, dt: float, tensions=None, displacements=None,
+def euler_step(rod, routing: Routing, theta, theta_dot, dt: float, tensions=None, displacements=None,
                drive: DisplacementDrive | None = None, f_ext=None, l_ext=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One linearly-implicit Euler step of the planar rod with tendons (library path; the compiled tick
     takes tendons through the rod-kernel contract). Returns theta, theta_dot (N,) at t + dt and the
@@ -326,7 +299,7 @@ def euler_step(rod, routing: PlanarRouting, theta, theta_dot, dt: float, tension
 
 
 # ------------------------------------------------------------------ statics
-def tendon_statics(rod, routing: PlanarRouting, tensions=None, displacements=None, drive=None, **kwargs) -> np.ndarray:
+def tendon_statics(rod, routing: Routing, tensions=None, displacements=None, drive=None, **kwargs) -> np.ndarray:
     """Equilibrium link angles (N,) rad of the planar rod under its gravity and the tendons: tensions
     (m,) N, or pulls displacements (m,) m of a DisplacementDrive. kwargs go to
     rodrun.analysis.static_equilibrium (f_ext, l_ext, theta_guess, load_steps, ...), whose load
