@@ -61,6 +61,21 @@ def _segment(theta, consts, off, k, j):
     return dx, dy, math.sqrt(dx * dx + dy * dy), sa, ca, sb, cb
 
 
+@_jit_inline
+def _segment_gradient(theta, consts, off, k, j):
+    """|d_j| of tendon k and its derivatives by phi_{j+1} and phi_j (dd/dphi_{j+1} = h n_{j+1} - r1 t_{j+1},
+    dd/dphi_j = r0 t_j)."""
+    dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+    ux = dx / ln
+    uy = dy / ln
+    h = consts[H]
+    r0 = off[k, j]
+    r1 = off[k, j + 1]
+    gb = ux * (-h * sb - r1 * cb) + uy * (h * cb - r1 * sb)
+    ga = r0 * (ux * ca + uy * sa)
+    return ln, gb, ga
+
+
 @_jit
 def planar_lengths(theta, consts, off, first, last, lengths, jac):
     """Path lengths l (nt,) m and their Jacobian L = dl/dtheta (nt, N) m/rad (overwritten)."""
@@ -70,17 +85,26 @@ def planar_lengths(theta, consts, off, first, last, lengths, jac):
         for i in range(N):
             jac[k, i] = 0.0
         for j in range(first[k], last[k]):
-            dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+            ln, gb, ga = _segment_gradient(theta, consts, off, k, j)
             lengths[k] += ln
-            ux = dx / ln
-            uy = dy / ln
-            h = consts[H]
-            r0 = off[k, j]
-            r1 = off[k, j + 1]
-            # dd/dphi_{j+1} = h n_{j+1} - r1 t_{j+1}; dd/dphi_j = r0 t_j
-            jac[k, j] += ux * (-h * sb - r1 * cb) + uy * (h * cb - r1 * sb)
+            jac[k, j] += gb
             if j > 0:
-                jac[k, j - 1] += r0 * (ux * ca + uy * sa)
+                jac[k, j - 1] += ga
+
+
+@_jit
+def planar_input_matrix(theta, consts, off, first, last, Bu):
+    """Bu (N, nt) = -L^T (overwritten): link-angle generalized force per newton of each tendon, the input
+    matrix of tendon actuators (the rod-kernel contract's Bu; point moments have unit columns)."""
+    N = theta.shape[0]
+    for k in range(first.shape[0]):
+        for i in range(N):
+            Bu[i, k] = 0.0
+        for j in range(first[k], last[k]):
+            ln, gb, ga = _segment_gradient(theta, consts, off, k, j)
+            Bu[j, k] -= gb
+            if j > 0:
+                Bu[j - 1, k] -= ga
 
 
 @_jit

@@ -193,9 +193,12 @@ def generalized_forces(rod, routing: Routing, theta, T) -> np.ndarray:
 
 
 def input_matrix(rod, routing: Routing, theta) -> np.ndarray:
-    """-L^T (N, m) m: the generalized force per newton of each (taut) tendon; the tendons' input matrix
-    on the link-angle rows (what the point moments' B is for moment actuators)."""
-    return -path_lengths(rod, routing, theta)[1].T
+    """Bu = -L^T (N, m) m: the generalized force per newton of each (taut) tendon; the tendons' input
+    matrix on the link-angle rows (what the point moments' unit columns are for moment actuators)."""
+    th, c, off, s, e = _args(rod, routing, theta)
+    Bu = np.empty((rod.N, routing.m))
+    _tk.planar_input_matrix(th, c, off, s, e, Bu)
+    return Bu
 
 
 def length_hessian(rod, routing: Routing, theta, weights) -> np.ndarray:
@@ -324,6 +327,23 @@ def tendon_statics(rod, routing: Routing, tensions=None, displacements=None, dri
         return q, -(banded_to_dense(band) + W.T @ W)
 
     return static_equilibrium(rod, extra=extra, **kwargs)
+
+
+def actuator_statics(rod, inputs=None, routing: Routing | None = None, **kwargs) -> np.ndarray:
+    """Equilibrium link angles (N,) rad of a planar rod under constant inputs in actuator order
+    (what `rodrun statics --input` gives): point moments (m,) N m without a routing, tensions (m,) N
+    >= 0 with one; None = zero inputs. kwargs go to rodrun.analysis.static_equilibrium."""
+    from .analysis import static_equilibrium
+
+    m = rod.m if routing is None else routing.m
+    u = np.zeros(m) if inputs is None else np.asarray(inputs, float).reshape(-1)
+    if u.shape != (m,) or not np.all(np.isfinite(u)):
+        raise ParameterError(f"--input: needs {m} finite values (one per actuator), got {np.asarray(inputs).tolist()}")
+    if routing is None:
+        return static_equilibrium(rod, u=u, **kwargs)
+    if np.any(u < 0):
+        raise ParameterError(f"--input: tendon tensions must be >= 0 N (a tendon never pushes), got {u.tolist()}")
+    return tendon_statics(rod, routing, tensions=u, **kwargs)
 
 
 # ------------------------------------------------------------------ bounded allocation

@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from rodrun import tendons as td
 from rodrun.cli import app
-from rodrun.errors import SpecError
+from rodrun.errors import ParameterError, SpecError
 from rodrun.spec import parse_spec
 from rodrun.model import node_positions
 
@@ -89,6 +89,21 @@ def test_plant_statics_from_the_spec_routing():
     th = td.tendon_statics(res.plant, res.tendons_plant, tensions=[10.0])
     np.testing.assert_allclose(np.diff(th, prepend=res.plant.base[2]), 10.0 * 0.01 / res.plant.k, rtol=2e-3)
     assert node_positions(res.plant, th)[-1][0] < 0  # counterclockwise from the +y base: toward -x
+
+
+def test_actuator_statics_takes_the_inputs_in_actuator_order():
+    res = experiment([{"offset": 0.01}, {"offset": -0.01, "end": "mid"}], N=20,
+                     controller={**OPEN, "torque": {"kind": "constant", "level": [0.0, 0.0]}}).resolved
+    th = td.actuator_statics(res.plant, [4.0, 2.0], res.tendons_plant)
+    np.testing.assert_array_equal(th, td.tendon_statics(res.plant, res.tendons_plant, tensions=[4.0, 2.0]))
+    np.testing.assert_array_equal(td.actuator_statics(res.plant, None, res.tendons_plant), res.plant.base[2])
+    with pytest.raises(ParameterError, match="tensions must be >= 0 N"):
+        td.actuator_statics(res.plant, [4.0, -2.0], res.tendons_plant)
+    with pytest.raises(ParameterError, match="needs 2 finite values"):
+        td.actuator_statics(res.plant, [4.0], res.tendons_plant)
+    moments = parse_spec({"model": {"N": 20}}).resolved  # point moments: tip and mid
+    th = td.actuator_statics(moments.plant, [0.01, 0.0])
+    np.testing.assert_allclose(np.diff(th, prepend=moments.plant.base[2]), 0.01 / moments.plant.k, rtol=1e-9)
 
 
 def test_validate_prints_the_routing_and_sim_refuses_before_writing(tmp_path):

@@ -76,6 +76,7 @@ def test_loads_are_the_gradient_of_tension_times_path_length(rng):
     q = td.generalized_forces(rod, R, th, T)
     np.testing.assert_allclose(q_nodes, q, rtol=0, atol=1e-14 * np.abs(q).max())
     np.testing.assert_allclose(q, td.input_matrix(rod, R, th) @ T, rtol=1e-14, atol=1e-17)
+    np.testing.assert_array_equal(td.input_matrix(rod, R, th), -td.path_lengths(rod, R, th)[1].T)
     # negative tensions load nothing (a tendon never pushes)
     f2, m2 = td.loads(rod, R, th, np.array([3.0, -2.0, 1.0]))
     f3, m3 = td.loads(rod, R, th, np.array([3.0, 0.0, 1.0]))
