@@ -1,8 +1,9 @@
 """The spec's description of tendons (issue 20): ``model.tendons`` and ``plant.tendons``.
 
 Frozen pydantic sections like rodrun.experiment's (which puts them in its rod sections); the
-geometry they describe is rodrun.tendons'. A list entry is one tendon, or the multi-segment
-shorthand (``segments``: S termination points x n tendons at given offsets/angles). Placements
+geometry they describe is rodrun.tendons'. A list entry is one tendon (``kind: tendon``, the
+default), or the multi-segment shorthand (``kind: segments``: S termination points x n tendons at
+given offsets/angles). Placements
 of ``start``/``end`` are resolved by rodrun.experiment's ``place`` (passed in: no import cycle),
 with the word ``base`` for node 0.
 """
@@ -76,6 +77,7 @@ def _check_limits(limits: tuple) -> None:
 class Tendon(_Section):
     """One tendon from its start to its termination link through a routing point on every link between."""
 
+    kind: Literal["tendon"] = Field("tendon", description="Entry kind: one tendon (the default), or segments.")
     offset: Float | None = Field(None, description="Offset from the centreline, m: planar signed (> 0 on the left: a "
                                  "positive tension turns the rod counterclockwise), spatial >= 0; null only for table routing.")
     angle: Float = Field(0.0, description="Angle of the routing point from the material d1 toward d2, rad (spatial only).")
@@ -102,6 +104,7 @@ class TendonSegments(_Section):
     Each segment (by its termination) has n tendons at the given offsets (and angles), all from the base.
     """
 
+    kind: Literal["segments"] = Field("segments", description="Entry kind (give it: the default entry is one tendon).")
     segments: tuple[TendonPlace, ...] = Field(min_length=1, max_length=64,
                                               description=f"Termination of each segment, base to tip ({PLACE_HELP}).")
     offsets: tuple[Float, ...] = Field(min_length=1, max_length=64,
@@ -124,14 +127,14 @@ class TendonSegments(_Section):
 
 
 def _entry_tag(value: Any) -> str:
-    return "segments" if (isinstance(value, dict) and "segments" in value) or isinstance(value, TendonSegments) else "tendon"
+    return value.get("kind", "tendon") if isinstance(value, dict) else getattr(value, "kind", "tendon")
 
 
 TendonEntry = Annotated[Union[Annotated[Tendon, Tag("tendon")], Annotated[TendonSegments, Tag("segments")]],
                         Discriminator(_entry_tag)]
 TENDONS_HELP = ("Routed tendons, the rod's actuators in list order when given (inputs: tensions, N): "
                 "{offset, angle, start, end, routing: {kind: straight | helical | converging | table}, limits}, "
-                "or the shorthand {segments, offsets, angles, limits}.")
+                "or the shorthand {kind: segments, segments, offsets, angles, limits}.")
 
 
 def expand(entries) -> tuple[Tendon, ...]:

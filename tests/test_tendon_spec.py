@@ -49,7 +49,7 @@ def test_plant_has_the_model_tendons_at_the_same_fractions_unless_it_says_otherw
 
 
 def test_segments_shorthand_expands_segment_major():
-    res = experiment([{"segments": [0.5, "tip"], "offsets": [0.01, -0.01], "limits": [1.0, 30.0]}],
+    res = experiment([{"kind": "segments", "segments": [0.5, "tip"], "offsets": [0.01, -0.01], "limits": [1.0, 30.0]}],
                      controller={**OPEN, "torque": {"kind": "constant", "level": [0.0]}}).resolved
     R = res.tendons_model
     np.testing.assert_array_equal(R.last, [5, 5, 10, 10])
@@ -104,6 +104,21 @@ def test_actuator_statics_takes_the_inputs_in_actuator_order():
     moments = parse_spec({"model": {"N": 20}}).resolved  # point moments: tip and mid
     th = td.actuator_statics(moments.plant, [0.01, 0.0])
     np.testing.assert_allclose(np.diff(th, prepend=moments.plant.base[2]), 0.01 / moments.plant.k, rtol=1e-9)
+
+
+def test_set_walks_into_tendons(tmp_path):
+    from rodrun.spec import load
+
+    spec = tmp_path / "t.yaml"
+    spec.write_text("model:\n  N: 10\n  tendons:\n    - {offset: 0.01}\n    - {kind: segments, segments: [mid], "
+                    "offsets: [0.01, -0.01]}\ncontroller: {kind: open_loop, torque: {kind: constant, level: [0.0]}}\n")
+    exp, _ = load(spec, ["model.tendons[0].routing.kind=converging", "model.tendons[0].routing.end_offset=0.002",
+                         "model.tendons[1].offsets=[0.02, -0.02]"])
+    R = exp.resolved.tendons_model
+    np.testing.assert_allclose(R.offsets[0], np.linspace(0.01, 0.002, 11), rtol=1e-15)
+    np.testing.assert_array_equal(R.offsets[1:, 1], [0.02, -0.02])
+    with pytest.raises(SpecError, match=r"model\.tendons\[0\]\.foo is not a spec field"):
+        load(spec, ["model.tendons[0].foo=1"])
 
 
 def test_validate_prints_the_routing_and_sim_refuses_before_writing(tmp_path):
