@@ -413,6 +413,10 @@ class Experiment(Section):
     @model_validator(mode="before")
     @classmethod
     def _open_loop_has_no_default_reference(cls, data: Any) -> Any:
+        m = data.get("model") if isinstance(data, dict) else None
+        has_tendons = bool(m.get("tendons") if isinstance(m, dict) else getattr(m, "tendons", None))
+        if has_tendons and "controller" not in data:  # CLARIFICATIONS: tendon rods default to zero inputs
+            data = {**data, "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.0]}}}
         c = data.get("controller") if isinstance(data, dict) else None
         kind = c.get("kind") if isinstance(c, dict) else getattr(c, "kind", None)
         if kind == "open_loop" and "reference" not in data:
@@ -617,6 +621,8 @@ def resolve(exp: Experiment) -> Resolved:
             err.append(f"controller.torque_limit: needs 1 or {model.m} values (one per actuator), got {list(limit)}")
         if c.kind == "open_loop":
             profile = err(lambda: _profiles.stack(c.torque).resolve(m_in))
+        if tend_m is not None and c.kind != "open_loop" and not c.beta > 0:
+            err.append(f"controller.beta: must be > 0 with tendon inputs (the bounded allocation), got {c.beta}")
         sensed = err.places(exp.observer.sensed_nodes, model.N, "observer.sensed_nodes")
         if not (out.kind == "node_position" and out.node is None):
             out_model = err(out.node_on, model.N)

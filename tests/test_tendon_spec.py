@@ -106,6 +106,14 @@ def test_actuator_statics_takes_the_inputs_in_actuator_order():
     np.testing.assert_allclose(np.diff(th, prepend=moments.plant.base[2]), 0.01 / moments.plant.k, rtol=1e-9)
 
 
+def test_a_tendon_rod_without_a_controller_runs_open_loop_with_zero_tensions():
+    exp = parse_spec({"model": {"N": 10, "tendons": [{"offset": 0.01}, {"offset": -0.01}]}})
+    assert exp.controller.kind == "open_loop" and exp.reference is None
+    np.testing.assert_array_equal(exp.resolved.torque_profile.sample(np.array([0.0, 1.0])), 0.0)
+    with pytest.raises(SpecError, match="controller.beta: must be > 0 with tendon inputs"):
+        parse_spec({"model": {"tendons": [{"offset": 0.01}, {"offset": -0.01}]}, "controller": {"beta": 0.0}})
+
+
 def test_set_walks_into_tendons(tmp_path):
     from rodrun.spec import load
 
