@@ -11,7 +11,7 @@
 
     python benchmarks/bench_closed_loop.py --speed [--repeats 3]
 
-(issue 11) the compiled stepper against the per-tick Python engine in the same run:
+(issue 11) the compiled tick against the same tick uncompiled (engine="python") in the same run:
 real-time factor of the paper circle at N = 20 without a log and with the full default
 MCAP log, and at N = 80 (links 80, 40, tip sensed) with the full log; the per-tick budget;
 peak RSS of `rodrun sim configs/circle.yaml` at 2 s and 60 s (ru_maxrss of the child);
@@ -121,7 +121,7 @@ def speed(repeats: int) -> None:
     print("real-time factor by the wall clock and by the process CPU clock (all threads)")
     for key, label, target in (("nolog", "N=20 compiled, no log    ", ">= 10"), ("log", "N=20 compiled, full MCAP ", ">= 5"),
                                ("n80", "N=80 compiled, full MCAP ", ">= 1"),
-                               ("python", "N=20 per-tick Python path", "baseline, same run, 0.2 s")):
+                               ("python", "N=20 uncompiled (python) ", "same functions, 0.2 s")):
         print(f"  {label} wall {_spread([x[0] for x in res[key]])}  cpu {_spread([x[2] for x in res[key]])}"
               f"  ({target})")
     res = {k: [x[0] for x in v] for k, v in res.items()}
@@ -150,9 +150,9 @@ def speed(repeats: int) -> None:
             fn()
         return (time.perf_counter() - t) / n * 1e6
 
-    step = per_call(lambda: kernels.ros2_advance(fac, False, st.consts, st.node_mass, st.gravity_force, st.act,
+    step = per_call(lambda: kernels.ros2_advance(fac, False, st.consts, st.node_mass, st.gravity_force, st.B,
                                                   th, w, dt, c, e1, e2, e1, th1, w1, work))
-    sens = per_call(lambda: kernels.ros2_output_sensitivity(fac, st.consts, st.node_mass, st.act, th, w, th1, w1,
+    sens = per_call(lambda: kernels.ros2_output_sensitivity(fac, st.consts, st.node_mass, st.B, th, w, th1, w1,
                                                             dt, c, N, False, ydd0, J))
     noop = per_call(lambda: kernels.node_positions(th, st.consts, 0.0, 0.0, np.empty((N + 1, 2))))
     print("per-tick budget, N = 20 (us per control tick; kernels timed from Python minus a trivial kernel call)")
@@ -174,9 +174,20 @@ def speed(repeats: int) -> None:
     warm = [_child(["rodrun", "sim", "configs/circle.yaml", "-q", "--set", "sim.duration=1.0e-4",
                     "--out", str(tmp / f"start{r}")])[0] for r in range(repeats)]
     print(f"start-up to the first step (1-tick rodrun sim, warm cache): {_spread(warm)} s   (target <= 1.5)")
-    cold = _child(["rodrun", "sim", "configs/circle.yaml", "-q", "--set", "sim.duration=1.0e-4",
-                   "--out", str(tmp / "cold")], env={"NUMBA_CACHE_DIR": str(tmp / "empty_cache")})[0]
-    print(f"first-ever run (empty NUMBA_CACHE_DIR): {cold:.1f} s, i.e. compile ~{cold - min(warm):.1f} s")
+    cold = _child(["rodrun", "sim", "configs/circle.yaml", "-q", "--set", "sim.duration=0.05",
+                   "--out", str(tmp / "cold")],
+                  env={"NUMBA_CACHE_DIR": str(tmp / "empty_cache"), "XDG_CACHE_HOME": str(tmp / "empty_xdg")})[0]
+    print(f"first run (`rodrun sim configs/circle.yaml --set sim.duration=0.05`, empty NUMBA_CACHE_DIR and "
+          f"XDG_CACHE_HOME): {cold:.1f} s   (target <= 10)")
+    # what `rodrun sim` itself reports (its metrics.json) beside the benchmark's full-log figure
+    sims = []
+    for r in range(repeats):
+        _child(["rodrun", "sim", "configs/circle.yaml", "-q", "--out", str(tmp / f"sim{r}")])
+        import json
+
+        sims.append(json.loads((tmp / f"sim{r}" / "metrics.json").read_text())["realtime_factor"])
+    print(f"`rodrun sim configs/circle.yaml` realtime_factor (its metrics.json): {_spread(sims)}   "
+          f"(target: within 10 % of the full-log figure above)")
 
 
 def _worker(clock: str) -> None:

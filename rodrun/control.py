@@ -18,20 +18,30 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from .kernels import control as _kc
+
 
 def smooth_sign(x: np.ndarray, c: float, kind: str) -> np.ndarray:
-    """Continuous approximations of sgn(x) used in eq. (15)."""
-    if kind == "erf":
-        from scipy.special import erf  # lazily: scipy.special costs ~0.4 s of start-up, the compiled loop has its own erf
+    """Continuous approximations of sgn(x) used in eq. (15) (kernels.control.smooth_sign: libm's erf)."""
+    if kind not in _kc.SMOOTHING_CODES:
+        raise ValueError(f"controller.outer.smoothing: unknown smoothing {kind!r}")
+    x = np.asarray(x, dtype=np.float64)
+    flat = np.ascontiguousarray(x).reshape(-1)
+    out = np.empty_like(flat)
+    _kc.smooth_sign(flat, float(c), _kc.SMOOTHING_CODES[kind], out)
+    return out.reshape(x.shape)
 
-        return erf(c * x)
-    if kind == "tanh":
-        return np.tanh(c * x)
-    if kind == "sat":
-        return np.clip(c * x, -1.0, 1.0)
-    if kind == "none":
-        return np.sign(x)
-    raise ValueError(f"controller.outer.smoothing: unknown smoothing {kind!r}")
+
+def _law(code: int, smooth: int, g1: float, g2: float, g3: float, e, e_dot, r_ddot):
+    """(a, s) of kernels.control.outer_law for (m,) vectors."""
+    e = np.ascontiguousarray(e, dtype=np.float64)
+    m = e.shape[0]
+    ref = np.zeros((1, 3, m))
+    ref[0, 2] = r_ddot
+    a, s = np.empty(m), np.empty(m)
+    _kc.outer_law(code, smooth, float(g1), float(g2), float(g3), e, np.ascontiguousarray(e_dot, dtype=np.float64), ref,
+                  0, a, s)
+    return a, s
 
 
 class _Law(BaseModel):
@@ -47,7 +57,7 @@ class PD(_Law):
 
     def law(self, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """a = r_ddot - kd e_dot - kp e; no sliding variable (zeros)."""
-        return r_ddot - self.kd * e_dot - self.kp * e, np.zeros_like(e)
+        return _law(_kc.OUTER_CODES["pd"], 0, self.kp, self.kd, 0.0, e, e_dot, r_ddot)
 
 
 class SlidingMode(_Law):
@@ -61,8 +71,8 @@ class SlidingMode(_Law):
 
     def law(self, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """s = e_dot + alpha e, a = r_ddot - alpha e_dot - k sgn_c(s)."""
-        s = e_dot + self.alpha * e
-        return r_ddot - self.alpha * e_dot - self.k * smooth_sign(s, self.c, self.smoothing), s
+        return _law(_kc.OUTER_CODES["sliding_mode"], _kc.SMOOTHING_CODES[self.smoothing], self.alpha, self.k, self.c, e,
+                    e_dot, r_ddot)
 
 
 #: The outer loops a spec can name (controller.outer.kind). A new outer loop is one frozen model
@@ -83,14 +93,11 @@ def outer_loop(outer: _Law, e: np.ndarray, e_dot: np.ndarray, r_ddot: np.ndarray
 
 
 def damped_pseudo_inverse(J: np.ndarray, residual: np.ndarray, beta: float) -> np.ndarray:
-    """u = (J^T J + beta I)^-1 J^T (a - ydd0), eq. (13); J (m, m), residual (m,)."""
-    A = J.T @ J
-    b = J.T @ residual
-    if A.shape == (2, 2):  # closed form: the common case, and ~10x cheaper than a LAPACK call
-        a11, a12, a21, a22 = A[0, 0] + beta, A[0, 1], A[1, 0], A[1, 1] + beta
-        det = a11 * a22 - a12 * a21
-        return np.array([a22 * b[0] - a12 * b[1], a11 * b[1] - a21 * b[0]]) / det
-    return np.linalg.solve(A + beta * np.eye(A.shape[0]), b)
+    """u = (J^T J + beta I)^-1 J^T (a - ydd0), eq. (13); J (m, m), residual (m,) (kernels.control.damped_pinv)."""
+    J = np.ascontiguousarray(J, dtype=np.float64)
+    u = np.empty(J.shape[1])
+    _kc.damped_pinv(J, np.ascontiguousarray(residual, dtype=np.float64), float(beta), u)
+    return u
 
 
 def observer_forces(
@@ -108,7 +115,8 @@ def observer_forces(
     sensed_nodes (k,) distinct model node numbers 1..N; est_pos/est_vel (N+1, 2) estimated
     node positions/velocities; z_pos/z_vel (k, 2) measurements.
     """
-    f = np.zeros((N, 2))
-    idx = np.asarray(sensed_nodes)
-    f[idx - 1] = Ld * (z_vel - est_vel[idx]) + Lp * (z_pos - est_pos[idx])  # nodes are distinct
+    f = np.empty((N, 2))
+    f64 = lambda x: np.ascontiguousarray(x, dtype=np.float64)  # noqa: E731
+    _kc.observer_forces(np.ascontiguousarray(sensed_nodes, dtype=np.int64), f64(est_pos), f64(est_vel), f64(z_pos),
+                        f64(z_vel), float(Lp), float(Ld), f)
     return f

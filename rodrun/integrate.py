@@ -39,7 +39,6 @@ from .model import (
     _singular,
     _vector_arg,
     accelerations,
-    kkt_rhs,
     stiffness_times,
 )
 from .outputs import OutputMap
@@ -59,14 +58,14 @@ class Integrator(Protocol):
 
 
 def kkt_output_map(fac: KKTFactor, rod, theta, theta_dot, out: OutputMap, f_ext, l_ext, extra=None):
-    """ydd0 = [C 0] K^-1 [F; gamma], J = [C 0] K^-1 [B; 0] (eq. 12) with one factorization, m + 1 RHS."""
+    """ydd0 = [C 0] K^-1 [F; gamma], J = [C 0] K^-1 [B; 0] (eq. 12) with one factorization, m + 1 RHS
+    (kernels.kkt_output_map)."""
     st = rod.structure
-    rhs = np.zeros((st.n, 1 + rod.m))
-    rhs[:, 0] = kkt_rhs(rod, theta, theta_dot, None, f_ext, l_ext, extra)
-    rhs[st.th, 1:] = st.B
-    z = fac.solve(rhs)
-    rows = out.kkt_rows
-    return z[rows, 0], z[rows, 1:]
+    _, fa, la, ea = _load_args(rod, None, f_ext, l_ext, extra)
+    ydd0, J = np.empty(out.m), np.empty((out.m, rod.m))
+    _kern.kkt_output_map(fac.fac, st.consts, st.gravity_force, st.B, _vector_arg(rod, theta), _vector_arg(rod, theta_dot),
+                         fa, la, ea, int(out.node), bool(out.with_angle), ydd0, J)
+    return ydd0, J
 
 
 # --------------------------------------------------------------- linearly-implicit Euler
@@ -110,12 +109,12 @@ class _EulerStep:
         rad/s) that difference destabilized the loop (measured: diverged at
         t = 0.06 s on the paper circle; this form tracks at 0.05 mm RMS).
         """
-        rod, dt = self.rod, self.dt
+        rod, st = self.rod, self.rod.structure
         th1, w1 = self.advance(None, f_ext, l_ext)
-        ydd0 = (out.velocity(th1, w1) - out.velocity(self.theta, self.theta_dot)) / dt
-        dw = dt * self.fac.solve_theta(rod.structure.B)
-        Cv, Ct = out.velocity_jacobians(th1, w1)
-        return ydd0, (Cv @ dw + Ct @ (dt * dw)) / dt
+        ydd0, J = np.empty(out.m), np.empty((out.m, rod.m))
+        _kern.euler_output_map(self.fac.fac, st.consts, st.B, self.theta, self.theta_dot, th1, w1, self.dt,
+                               int(out.node), bool(out.with_angle), ydd0, J)
+        return ydd0, J
 
     def kkt_output_map(self, out, f_ext=None, l_ext=None):
         """C q_ddot and C K^-1 [B; 0] of the implicit step's KKT system (consistent to O(dt))."""

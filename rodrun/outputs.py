@@ -8,11 +8,11 @@ Cv(theta) theta_dot, used by the integrator-consistent linearization.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from .errors import ParameterError
-from .experiment import Output
 from .model import RodParams, node_positions, node_velocities
 
 
@@ -25,7 +25,9 @@ class OutputMap:
     with_angle: bool
 
     @classmethod
-    def build(cls, rod: RodParams, output: Output) -> "OutputMap":
+    def build(cls, rod: RodParams, output: Any) -> "OutputMap":
+        """output: the spec's controller.output section (rodrun.experiment.Output; not imported here:
+        rodrun.experiment imports this module)."""
         if output.kind == "tip_position":
             node, angle = rod.N, False
         elif output.kind == "tip_pose":

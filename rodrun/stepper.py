@@ -44,7 +44,7 @@ from .channels import Layout, RunInfo, field_lengths
 from .control import PD, SlidingMode
 from .errors import ParameterError
 from .integrate import _GAMMA
-from .kernels._jit import jit, jit_inline, uncompiled
+from .kernels._jit import jit, jit_inline, jit_internal, uncompiled
 from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv, observer_forces, outer_law
 from .kernels.rods import (
     rod_angle,
@@ -264,7 +264,7 @@ def _work(P: TickParams, m: int, d: int) -> TickWork:
     Np, Nm = pl.node_mass.shape[0], mo.node_mass.shape[0]
     return TickWork(
         rod_factor(pl), rod_factor(mo), rod_factor(pl), rod_factor(mo),
-        np.empty(rod_work_size(pl, m)), np.empty(rod_work_size(mo, m)),
+        np.empty(uncompiled(rod_work_size)(pl, m)), np.empty(uncompiled(rod_work_size)(mo, m)),
         np.empty(Np), np.empty(Np), np.empty(Nm), np.empty(Nm),
         np.empty((Np + 1, d)), np.empty((Np + 1, d)), np.empty((Nm + 1, d)), np.empty((Nm + 1, d)),
         np.zeros((Nm, d)), np.zeros((Np, d)), np.empty((0, d)), np.empty(0),
@@ -273,7 +273,7 @@ def _work(P: TickParams, m: int, d: int) -> TickWork:
 
 
 # ------------------------------------------------------------------ the tick
-@jit_inline
+@jit_internal
 def sense(P, S, W, n, i, ref, noise, noise_row):
     """Tick n (row i of ref (T, 3, m) and of the block), up to the outer law: the plant's nodes, the sensor
     sample (every sens_every ticks), the measured and true outputs, e = y - r and e_dot; returns the next
@@ -335,7 +335,7 @@ def _fail(S, i, rows, code, info):
     S.status[S_INFO] = info
 
 
-@jit_inline
+@jit_internal
 def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
     """Tick n after the outer law (W.a, W.s set): linearization (eq. 12), damped pseudo-inverse (eq. 13),
     limits, the record row, the observer step, the plant's sub-steps, the divergence check. Returns the
@@ -450,7 +450,7 @@ def _copy_rows(out, row, o, x):
             out[row, o + n * j + c] = x[j, c]
 
 
-@jit_inline
+@jit_internal
 def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
     """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets)."""
     t_out[row] = t
@@ -504,6 +504,18 @@ def advance_ticks(n0, n1, P, S, W, ref, noise, u_profile, t_out, out):
     S.status[S_ROWS] = rows
 
 
+@jit
+def hook_sense(P, S, W, n, i, ref, noise, noise_row):
+    """sense, called from Python (the per-tick hook of a Python outer law)."""
+    return sense(P, S, W, n, i, ref, noise, noise_row)
+
+
+@jit
+def hook_act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
+    """act, called from Python (the per-tick hook of a Python outer law)."""
+    return act(P, S, W, n, i, ref, u_profile, t_out, out, rows)
+
+
 @dataclass
 class Advance:
     """What one engine call did: ticks run, rows written, and how it stopped."""
@@ -527,7 +539,7 @@ class Engine:
         self.work = _work(P, plan.m, plan.d)
         self.rng = np.random.default_rng(plan.exp.seed)
         self.reference = plan.exp.resolved.reference
-        fns = (advance_ticks, sense, act)
+        fns = (advance_ticks, hook_sense, hook_act)
         self._advance, self._sense, self._act = fns if compiled else tuple(uncompiled(f) for f in fns)
         self._no_profile = np.empty((0, plan.m))
         if compiled:  # an empty call: loads (or compiles) the machine code now, before the run's clock starts

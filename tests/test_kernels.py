@@ -244,12 +244,12 @@ def _probe(env_extra: dict) -> dict:
 
 @pytest.mark.skipif(not kernels.ENABLED, reason="numba not importable or RODRUN_NO_JIT set")
 def test_no_jit_runs_the_same_functions_as_plain_python():
-    """RODRUN_NO_JIT=1: the kernels run uncompiled and give the compiled results (libm round-off only)."""
+    """RODRUN_NO_JIT=1: the same kernels run uncompiled and give the compiled results, bit for bit."""
     plain = _probe({"RODRUN_NO_JIT": "1"})
     compiled = _probe({})
     assert plain["enabled"] is False and compiled["enabled"] is True
     for key in ("acc", "ros2", "euler"):
-        assert rel(plain[key], compiled[key]) <= TOL, key
+        assert plain[key] == compiled[key], key
 
 
 def test_compiled_code_cache_is_outside_the_package(tmp_path):
@@ -296,3 +296,78 @@ def test_n1_step_matches_closed_form():
     I_tip = rod.J + 0.5 * rod.h * rod.rhoA * rod.h**2
     want = (0.01 - rod.k * 0.3 - rod.b * 0.7) / I_tip
     assert math.isclose(acc.theta_ddot[0], want, rel_tol=1e-13)
+
+
+# ------------------------------------------------------------------ single kernels of the loop vs independent oracles
+# Identical inputs, one call each: the difference is the round-off of two arithmetics (LAPACK or scipy
+# against the kernels' loops), 1e-16..1e-14 measured; 1e-13 relative leaves room for other BLAS builds.
+ORACLE_TOL = 1e-13
+
+
+@pytest.mark.parametrize("m", [2, 3, 4])
+@pytest.mark.parametrize("beta", [0.0, 1e-4, 0.3])
+def test_damped_pinv_equals_lapack_normal_equations(rng, m, beta):
+    from rodrun.kernels.control import damped_pinv
+
+    for _ in range(20):
+        J = rng.normal(size=(m, m)) * 10.0 ** rng.uniform(-2, 2)
+        res = rng.normal(size=m)
+        u = np.empty(m)
+        damped_pinv(J, res, beta, u)
+        expected = np.linalg.solve(J.T @ J + beta * np.eye(m), J.T @ res)
+        # conditioning: the normal equations' relative error is ~ cond(J^T J) eps
+        cond = np.linalg.cond(J.T @ J + beta * np.eye(m))
+        assert rel(u, expected) <= ORACLE_TOL * max(1.0, cond / 100.0)
+        u_py = np.empty(m)
+        kernels.uncompiled(damped_pinv)(J, res, beta, u_py)  # the same function uncompiled: the same bits
+        assert np.array_equal(u, u_py)
+
+
+@pytest.mark.parametrize("kind, oracle", [("erf", "erf"), ("tanh", "tanh"), ("sat", "sat"), ("none", "sign")])
+def test_smooth_sign_equals_scipy(rng, kind, oracle):
+    from scipy.special import erf
+
+    from rodrun.control import smooth_sign
+
+    x = np.concatenate([rng.normal(scale=0.05, size=2000), [0.0, -0.0, 1e-300, -1e-300]])
+    ref = {"erf": erf(40.0 * x), "tanh": np.tanh(40.0 * x), "sat": np.clip(40.0 * x, -1, 1), "sign": np.sign(x)}[oracle]
+    got = smooth_sign(x, 40.0, kind)
+    # libm's erf and scipy's differ in the last digit on some arguments: at most 2 ulp
+    assert np.all(np.abs(got - ref) <= 2 * np.spacing(np.abs(ref)))
+
+
+@pytest.mark.parametrize("kind", ["tip_position", "tip_pose"])
+def test_instantaneous_output_map_equals_dense_kkt(rng, kind):
+    """kernels.kkt_output_map (eq. 12): [C 0] K^-1 [F; gamma] and [C 0] K^-1 [B; 0] with a dense solve."""
+    N = 9
+    rod = RodParams(N=N, rhoI=RHO_I, gravity=(0.0, -9.81), actuators=(N, 5, 2) if kind == "tip_pose" else None)
+    out = OutputMap.build(rod, Output(kind=kind))
+    th = rod.base[2] + rng.normal(scale=0.3, size=N)
+    w = rng.normal(scale=2.0, size=N)
+    f = rng.normal(scale=0.1, size=(N, 2))
+    from rodrun.integrate import kkt_output_map
+
+    ydd0, J = kkt_output_map(KKTFactor(rod, th), rod, th, w, out, f, None)
+    K, rhs = dense_kkt(rod, th, w, None, f)
+    B = np.zeros((5 * N, rod.m))
+    B[4::5] = rod.structure.B
+    z = np.linalg.solve(K, np.column_stack([rhs, B]))
+    rows = out.kkt_rows
+    assert rel(ydd0, z[rows, 0]) <= ORACLE_TOL * 10 and rel(J, z[rows, 1:]) <= ORACLE_TOL * 10
+
+
+def test_input_matrix_is_the_actuator_model(rng):
+    """A general input matrix (e.g. tendon moment arms on several links) enters the right-hand side as B u."""
+    N = 6
+    rod = RodParams(N=N, actuators=(6, 3))
+    th, w = rod.base[2] + rng.normal(scale=0.2, size=N), rng.normal(size=N)
+    st = rod.structure
+    Bu = rng.normal(size=(N, 2))
+    u = rng.normal(size=2)
+    out = np.empty(5 * N)
+    kernels.kkt_rhs(th, w, st.consts, st.gravity_force, Bu, u, kernels.EMPTY2, kernels.EMPTY1, kernels.EMPTY1, out)
+    base = np.empty(5 * N)
+    kernels.kkt_rhs(th, w, st.consts, st.gravity_force, Bu, kernels.EMPTY1, kernels.EMPTY2, kernels.EMPTY1,
+                    kernels.EMPTY1, base)
+    assert np.allclose(out[4::5] - base[4::5], Bu @ u, rtol=0, atol=1e-15)
+    assert np.array_equal(out[np.arange(5 * N) % 5 != 4], base[np.arange(5 * N) % 5 != 4])

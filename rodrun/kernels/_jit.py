@@ -89,6 +89,13 @@ def jit(fn):
     return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
 
 
+def jit_internal(fn):
+    """jit for a kernel called only from compiled code: no CPython wrapper is built (building the wrapper that
+    unboxes a record argument costs a large part of a kernel's compile time). The Python side calls its
+    uncompiled twin, or a jit kernel that calls it."""
+    return _njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn) if _njit is not None else fn
+
+
 def jit_inline(fn):
     """jit, inlined into its callers by numba (a per-link helper called inside a hot loop)."""
     return _njit(cache=True, nogil=True, inline="always")(fn) if _njit is not None else fn

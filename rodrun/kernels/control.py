@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit as _jit
+from ._jit import jit_inline as _jit
 
 #: outer-loop codes of outer_law (controller.outer.kind) and smoothing codes of smooth_sign1
 OUTER_CODES = {"pd": 0, "sliding_mode": 1}

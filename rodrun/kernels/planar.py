@@ -54,7 +54,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import jit as _jit, jit_inline as _jit_inline
+from ._jit import jit as _jit, jit_inline as _jit_inline, jit_internal as _jit_internal
 
 
 # packed per-rod scalars (model._KKTStructure.consts)
@@ -69,7 +69,7 @@ EMPTY2 = np.empty((0, 2))
 
 
 # ------------------------------------------------------------------ O(N) KKT solve of eq. (11)
-@_jit
+@_jit_internal
 def _rhs(fac, trig, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, eo, use_extra, out):
     """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out[:5N].
 
@@ -117,7 +117,7 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, 
             out[5 * j + 4] += extra[eo + j]
 
 
-@_jit
+@_jit_internal
 def _trig(theta, fac):
     for j in range(theta.shape[0]):
         tj = theta[j]  # one load before the stores: one sincos call
@@ -139,7 +139,7 @@ def _eliminate(fac, j, x, o):
     x[o - 1] += fac[j, W] * th
 
 
-@_jit
+@_jit_internal
 def _factor(fac, consts, node_mass, w, x):
     """Tip-to-base elimination (module docstring) from fac's SN, CS columns, with implicit weight w.
 
@@ -190,7 +190,7 @@ def _factor(fac, consts, node_mass, w, x):
     return 0
 
 
-@_jit
+@_jit_internal
 def _sweep_out(fac, x):
     """The base-to-tip sweep: block j's unknowns with p_{j-1}, theta_{j-1} known (p_0 fixed, theta_0 prescribed)."""
     ppx = 0.0
@@ -213,7 +213,7 @@ def _sweep_out(fac, x):
         ppx, ppy, tp = px, py, th
 
 
-@_jit
+@_jit_internal
 def _solve(fac, x):
     """Solve in place for one interleaved right-hand side x (5N,) from the factor rows."""
     for j in range(fac.shape[0] - 1, 0, -1):
@@ -221,7 +221,7 @@ def _solve(fac, x):
     _sweep_out(fac, x)
 
 
-@_jit
+@_jit_internal
 def _solve_rows(fac, x, base, nr, stride):
     """_solve of nr right-hand sides stored flat in x at base + r stride (r < nr), link by link: the same
     operations per right-hand side as _solve (the same result), the nr dependency chains overlapping in
@@ -251,7 +251,7 @@ def _solve_rows(fac, x, base, nr, stride):
             x[o + 4] = th
 
 
-@_jit
+@_jit_internal
 def _stiff_flat(x, xo, coeff, out, oo, N, m):
     """stiffness_times on (N, m) matrices stored flat, row-major, at x[xo:], out[oo:] (same arithmetic)."""
     for col in range(m):
@@ -264,7 +264,7 @@ def _stiff_flat(x, xo, coeff, out, oo, N, m):
             out[oo + i * m + col] = v * coeff
 
 
-@_jit
+@_jit_internal
 def _mass_flat(fac, x, xo, consts, node_mass, out, oo, mo, N, m):
     """_mass_times on (N, m) matrices stored flat at x[xo:], out[oo:]; x[mo : mo + 2N] is work (mx, my)."""
     h, Jr = consts[H], consts[J]
@@ -383,7 +383,7 @@ def node_positions(theta, consts, x0, y0, out):
         out[i + 1, 1] = y0 + h * ay
 
 
-@_jit
+@_jit_internal
 def node_positions_sc(fac, consts, x0, y0, out):
     """node_positions with sin/cos of theta read from fac's SN, CS columns (same arithmetic)."""
     h = consts[H]
@@ -398,7 +398,7 @@ def node_positions_sc(fac, consts, x0, y0, out):
         out[i + 1, 1] = y0 + h * ay
 
 
-@_jit
+@_jit_internal
 def node_velocities_sc(fac, theta_dot, consts, out):
     """node_velocities with sin/cos of theta read from fac's SN, CS columns (same arithmetic)."""
     h = consts[H]
@@ -460,7 +460,7 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, Bu, theta, theta_dot, d
                              f_ext, l_ext, th_out, w_out, work, fac2)
 
 
-@_jit
+@_jit_internal
 def ros2_advance_mode(fac, mode, consts, node_mass, grav, Bu, theta, theta_dot, dt, c, u, f_ext, l_ext,
                       th_out, w_out, work, fac2):
     """ros2_advance with what fac already holds at theta: mode 0 nothing, 1 sin/cos (SN, CS columns,
@@ -567,7 +567,7 @@ def ros2_output_sensitivity(fac, consts, node_mass, Bu, theta, theta_dot, th1, w
                               ydd0, Jy, np.empty(sensitivity_work_size(N, m)))
 
 
-@_jit
+@_jit_internal
 def ros2_output_sensitivity_w(fac, consts, node_mass, Bu, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                               ydd0, Jy, work):
     """The rest of integrate._Ros2Step.output_map after the free step (theta, theta_dot) -> (th1, w1).
@@ -680,7 +680,7 @@ def euler_advance(fac, have_fac, consts, node_mass, grav, Bu, theta, theta_dot, 
                               f_ext, l_ext, th_out, w_out, work)
 
 
-@_jit
+@_jit_internal
 def euler_advance_mode(fac, mode, consts, node_mass, grav, Bu, theta, theta_dot, dt, u, f_ext, l_ext,
                        th_out, w_out, work):
     """euler_advance with what fac already holds at theta (the modes of ros2_advance_mode)."""
@@ -807,32 +807,32 @@ PlanarRod = namedtuple("PlanarRod", ["consts", "node_mass", "grav", "Bu", "base"
 PLANAR_DIM = 2
 
 
-@_jit
+@_jit_internal
 def planar_work_size(rod, m):
     """Length of the work array planar_step / planar_output_map need (N links, m inputs)."""
     N = rod.node_mass.shape[0]
     return max(ROS2_WORK * N, EULER_WORK * N, sensitivity_work_size(N, m))
 
 
-@_jit
+@_jit_internal
 def planar_geometry(rod, q, fac):
     """The state's geometry cache in fac (sin, cos of every theta): read by positions, velocities, step."""
     _trig(q, fac)
 
 
-@_jit
+@_jit_internal
 def planar_positions(rod, fac, out):
     """Node positions (N+1, 2) from the geometry cache (eq. 6)."""
     node_positions_sc(fac, rod.consts, rod.base[0], rod.base[1], out)
 
 
-@_jit
+@_jit_internal
 def planar_velocities(rod, fac, v, out):
     """Node velocities (N+1, 2) from the geometry cache and the link rates v."""
     node_velocities_sc(fac, v, rod.consts, out)
 
 
-@_jit_inline  # inlined: a call costs an atomic incref/decref per array argument
+@_jit_internal
 def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
     """One step of the integrator (method 0 ros2, c = gamma h; 1 euler) into q1, v1: 0 or the solver's info.
 
@@ -846,7 +846,7 @@ def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2
                               q1, v1, work)
 
 
-@_jit
+@_jit_internal
 def planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
     """ydd0, J of eq. (12) for the output (position of node, + the angle of link node if angle).
 

@@ -106,27 +106,27 @@ if ENABLED:
     def _is(rod, cls) -> bool:
         return getattr(rod, "instance_class", None) is cls
 
-    @overload(rod_work_size, jit_options={"cache": True, "nogil": True})
+    @overload(rod_work_size, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_work_size(rod, m):
         if _is(rod, PlanarRod):
             return lambda rod, m: planar_work_size(rod, m)
 
-    @overload(rod_factor, jit_options={"cache": True, "nogil": True})
+    @overload(rod_factor, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_factor(rod):
         if _is(rod, PlanarRod):
             return lambda rod: np.empty((rod.node_mass.shape[0], NF))
 
-    @overload(rod_geometry, jit_options={"cache": True, "nogil": True})
+    @overload(rod_geometry, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_geometry(rod, q, fac):
         if _is(rod, PlanarRod):
             return lambda rod, q, fac: planar_geometry(rod, q, fac)
 
-    @overload(rod_positions, jit_options={"cache": True, "nogil": True})
+    @overload(rod_positions, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_positions(rod, fac, out):
         if _is(rod, PlanarRod):
             return lambda rod, fac, out: planar_positions(rod, fac, out)
 
-    @overload(rod_velocities, jit_options={"cache": True, "nogil": True})
+    @overload(rod_velocities, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_velocities(rod, fac, v, out):
         if _is(rod, PlanarRod):
             return lambda rod, fac, v, out: planar_velocities(rod, fac, v, out)
@@ -136,13 +136,13 @@ if ENABLED:
         if _is(rod, PlanarRod):
             return planar_step.py_func
 
-    @overload(rod_output_map, jit_options={"cache": True, "nogil": True})
+    @overload(rod_output_map, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
         if _is(rod, PlanarRod):
             return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
                     planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
 
-    @overload(rod_angle, jit_options={"cache": True, "nogil": True})
+    @overload(rod_angle, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_angle(rod, q, v, node):
         if _is(rod, PlanarRod):
             return lambda rod, q, v, node: (q[node - 1], v[node - 1])
