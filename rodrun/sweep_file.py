@@ -387,7 +387,7 @@ def _once(source: Path, where: str, values: Sequence, what: str) -> None:
 def _sample(source: Path, where: str, dist: Any, rng, n: int) -> tuple[tuple, dict]:
     import numpy as np
 
-    how = next(k for k in DISTRIBUTIONS if getattr(dist, k, None) is not None) if not isinstance(dist, dict) else next(iter(dist))
+    how = next(iter(type(dist).model_fields))  # the model's one field: uniform, normal or log_uniform
     a, b = getattr(dist, how)
     with np.errstate(all="ignore"):
         if how == "uniform":

@@ -833,3 +833,17 @@ def test_shipped_sweep_files_are_valid(path):
     assert len(validate_points(sw)) == len(sw.points)
     if sw.name == "robustness_edges":  # 13 cells x (the value, 1 ulp down, 1 ulp up)
         assert len(sw.points) == 39 and sw.points[25].values["perturbation"] == "plant.scale.stiffness-1ulp"
+
+
+def test_perturb_option_on_the_command_line_is_kept_for_resume(tmp_path):
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [1.0]}})
+    out = tmp_path / "out"
+    res = invoke("sweep", path, "--out", out, "-j", "1", "--no-logs", "--perturb", "plant.scale.density")
+    assert res.exit_code == 0, res.stderr
+    assert "perturbed (-1, +1 ulp of plant.scale.density): " in res.stdout
+    rows = read_summary(out)
+    assert [r["perturbation"] for r in rows] == ["", "plant.scale.density-1ulp", "plant.scale.density+1ulp"]
+    again = resume_sweep(out, workers=1, logs=False)  # the stored sweep keeps its perturbations
+    assert again.ran == 0 and again.skipped == 3 and len(again.sweep.points) == 3
+    res = invoke("sweep", "--resume", out, "--perturb", "plant.scale.density")
+    assert res.exit_code == 2 and "--perturb and --resume" in res.stderr
