@@ -330,7 +330,8 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     with open(out / "summary.csv", newline="") as f:
         assert [int(r["index"]) for r in csv.DictReader(f)] == [r["index"] for r in rows]
     assert 1 <= len(rows) < 6
-    assert rows[0]["status"] == "completed" and math.isfinite(rows[0]["tip_error_rms"])
+    done = [r for r in rows if r["status"] == "completed"]  # with 2 workers point 1 may finish before point 0
+    assert done and all(math.isfinite(r["tip_error_rms"]) for r in done), rows
     stopped = [r for r in rows if r["status"] == "interrupted"]
     assert stopped, rows  # the point(s) running at the signal ended cleanly, not lost
     for r in stopped:
