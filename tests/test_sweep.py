@@ -531,11 +531,11 @@ def test_base_of_another_kind_is_named_not_not_found(tmp_path):
     fifo = tmp_path / "fifo.yaml"
     os.mkfifo(fifo)
     for base, needle in [(loop, "base:"), (fifo, "a FIFO"), (tmp_path, "a directory"), ("/dev/zero", "character device")]:
-        line = one_line_exit(rodrun("sweep", write_sweep(tmp_path, {"base": str(base)}), cwd=tmp_path))
+        line = one_line_exit(invoke("sweep", write_sweep(tmp_path, {"base": str(base)})))
         assert needle in line and "not found" not in line, line
     bad = tmp_path / "latin1.yaml"
     bad.write_bytes(f"base: {CIRCLE}\nname: caf\xe9\n".encode("latin-1"))
-    assert "not UTF-8" in one_line_exit(rodrun("sweep", bad, cwd=tmp_path))
+    assert "not UTF-8" in one_line_exit(invoke("sweep", bad))
 
 
 def test_first_invalid_point_of_a_huge_sweep_stops_validation(tmp_path):
@@ -553,16 +553,16 @@ def test_disk_estimate_is_said_before_the_start(tmp_path):
     from rodrun.runner import estimate_run_bytes
 
     path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.9, 1.0, 1.1]}})
-    proc = rodrun("sweep", path, "--out", tmp_path / "out", "-j", "1", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+    proc = invoke("sweep", path, "--out", tmp_path / "out", "-j", "1")
+    assert proc.exit_code == 0, proc.stderr
     ticks, per_tick = estimate_run_bytes(load_spec(CIRCLE, [f"{k}={yaml_value(v)}" for k, v in SHORT.items()]))
     mib = 3 * ticks * per_tick / 2**20
     assert f"sweep: disk: up to {mib:.3g} MiB of logs for 3 points" in proc.stderr
     assert "ran 3 in " in proc.stdout and " s in-process" in proc.stdout and "on in-process" not in proc.stdout
     logged = sum(f.stat().st_size for f in (tmp_path / "out").glob("*/run.mcap"))
     assert logged <= 3 * ticks * per_tick  # the estimate is an upper bound of what the logs took
-    quiet = rodrun("sweep", path, "--out", tmp_path / "out2", "-j", "1", "--no-logs", cwd=tmp_path)
-    assert quiet.returncode == 0 and "disk" not in quiet.stderr
+    quiet = invoke("sweep", path, "--out", tmp_path / "out2", "-j", "1", "--no-logs")
+    assert quiet.exit_code == 0 and "disk" not in quiet.stderr
 
 
 @pytest.fixture(scope="module")
@@ -593,7 +593,7 @@ def test_resume_reads_the_journal_safely(finished_sweep, tmp_path, target):
         journal.write_text('{"index": 0, "point": 7, "values": "x", "status": "completed"}\n{"index": 1}\n')
     else:
         journal.write_text("[" * 100000 + "\n" + '{"index": 0}\n')
-    line = one_line_exit(rodrun("sweep", "--resume", out, cwd=tmp_path, timeout=60))
+    line = one_line_exit(invoke("sweep", "--resume", out))
     needle = {"zero": "character device", "fifo": "a FIFO", "types": "line 1: point", "json_nest": "line 1"}[target]
     assert "results.jsonl" in line and needle in line, line
 
@@ -606,7 +606,7 @@ def test_resume_reads_sweep_json_safely(finished_sweep, tmp_path, meta):
         os.mkfifo(out / "sweep.json")
     else:
         (out / "sweep.json").write_text(meta)
-    line = one_line_exit(rodrun("sweep", "--resume", out, cwd=tmp_path, timeout=60))
+    line = one_line_exit(invoke("sweep", "--resume", out))
     assert "sweep.json" in line and "internal error" not in line
 
 
@@ -614,11 +614,11 @@ def test_summary_and_description_are_read_safely_by_plot(finished_sweep, tmp_pat
     out = _copy_sweep(finished_sweep, tmp_path / "out")
     (out / "summary.parquet").unlink()
     os.mkfifo(out / "summary.parquet")
-    line = one_line_exit(rodrun("plot", out, cwd=tmp_path, timeout=60))
+    line = one_line_exit(invoke("plot", out))
     assert "summary.parquet" in line and "FIFO" in line
     (out / "summary.parquet").unlink()
     (out / "summary.parquet").symlink_to("/dev/zero")
-    assert "character device" in one_line_exit(rodrun("plot", out, cwd=tmp_path, timeout=60))
+    assert "character device" in one_line_exit(invoke("plot", out))
 
 
 def test_resume_reruns_a_point_whose_resolved_spec_was_deleted(finished_sweep, tmp_path):
