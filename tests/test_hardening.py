@@ -570,8 +570,9 @@ def test_help_is_consistent_and_flags_take_no_metavar(tmp_path):
 
 def test_shell_completion_is_offered_and_works(tmp_path):
     # typer detects the shell from the parent process (shellingham): ask from bash, as a user does, so the
-    # test does not depend on what launched pytest (a detached runner has no shell among its ancestors)
-    shown = subprocess.run(["bash", "-c", f'"{sys.executable}" -m rodrun --show-completion'], cwd=tmp_path,
+    # test does not depend on what launched pytest (a detached runner has no shell among its ancestors;
+    # "; exit $?" keeps bash from exec-ing the command in its own place)
+    shown = subprocess.run(["bash", "-c", f'"{sys.executable}" -m rodrun --show-completion; exit $?'], cwd=tmp_path,
                            capture_output=True, text=True, env=ENV, timeout=120)
     assert shown.returncode == 0 and "complete" in shown.stdout, shown.stderr
     exe = shutil.which("rodrun")
@@ -599,8 +600,9 @@ def run_dir_of(tmp_path: Path) -> Path:
 def kinds_and_bytes(paths) -> dict:
     out = {}
     for p in paths:
-        st = os.stat(p)
-        out[str(p)] = (st.st_mode, st.st_rdev, Path(p).read_bytes() if Path(p).is_file() else None)
+        st = os.lstat(p)
+        out[str(p)] = (st.st_mode, st.st_rdev, os.readlink(p) if Path(p).is_symlink() else
+                       Path(p).read_bytes() if Path(p).is_file() else None)
     return out
 
 
@@ -608,10 +610,16 @@ def refused_targets(tmp_path: Path, run: Path) -> list[Path]:
     fifo = tmp_path / "out.fifo"
     os.mkfifo(fifo)
     link = tmp_path / "link.csv"
-    link.symlink_to(run / "run.mcap")  # through a symlink: still the run's own log
+    link.symlink_to(run / "run.mcap")  # a symlink: to the run's own log, to a plain file, or dangling
+    other = tmp_path / "other.csv"
+    other.write_text("keep me\n")
+    (tmp_path / "link2.csv").symlink_to(other)
+    (tmp_path / "dangling.csv").symlink_to(tmp_path / "nowhere.csv")
     (tmp_path / "adir").mkdir()
+    (tmp_path / "linked_run").symlink_to(run, target_is_directory=True)
     targets = [Path("/dev/null"), fifo, run / "run.mcap", run / "metrics.json", run / "spec.resolved.yaml",
-               link, tmp_path / "adir" / ".." / "RUN" / "metrics.json"]
+               link, tmp_path / "link2.csv", tmp_path / "dangling.csv", tmp_path / "adir" / ".." / "RUN" / "metrics.json",
+               tmp_path / "linked_run" / "run.mcap"]
     if Path("/dev/full").exists():
         targets.append(Path("/dev/full"))
     return targets
@@ -624,13 +632,13 @@ def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_pa
 
     run = run_dir_of(tmp_path)
     targets = refused_targets(tmp_path, run) + [tmp_path / "adir", tmp_path / "nodir" / "x.csv"]
-    before = kinds_and_bytes([t for t in targets if t.exists()])
+    before = kinds_and_bytes([t for t in targets if os.path.lexists(t)])
     listing = sorted(p.name for p in tmp_path.rglob("*"))
     for target in targets:
         with pytest.raises(OutputError, match=re.escape(str(target))) as err:
             write_atomically(target, lambda tmp: tmp.write_text("x,y\n1,2\n"), "-o")
         assert "\n" not in str(err.value) and err.value.exit_code == 2
-    assert kinds_and_bytes([t for t in targets if t.exists()]) == before
+    assert kinds_and_bytes([t for t in targets if os.path.lexists(t)]) == before
     assert sorted(p.name for p in tmp_path.rglob("*")) == listing  # no temporary file left anywhere
 
     # a regular file: replaced atomically (its permissions kept); a new one is written
@@ -639,8 +647,12 @@ def test_write_atomically_refuses_devices_fifos_directories_and_run_files(tmp_pa
     existing.chmod(0o640)
     write_atomically(existing, lambda tmp: tmp.write_text("new\n"))
     assert existing.read_text() == "new\n" and stat_mode(existing) == 0o640
-    write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
-    assert (tmp_path / "new.csv").read_text() == "1\n"
+    old_umask = os.umask(0o027)
+    try:
+        write_atomically(tmp_path / "new.csv", lambda tmp: tmp.write_text("1\n"))
+    finally:
+        os.umask(old_umask)
+    assert (tmp_path / "new.csv").read_text() == "1\n" and stat_mode(tmp_path / "new.csv") == 0o640  # the umask's
 
     # a write that fails names the file (exit 1) and leaves the old content, no temporary file
     def fails(tmp: Path) -> None:
@@ -699,6 +711,14 @@ def test_replay_save_and_plot_refuse_the_same_targets(tmp_path):
         assert res.exit_code == 2, (target, res.stderr)
         one_line(res.stderr, str(target))
     assert kinds_and_bytes(targets) == before
+    # Rerun streams into its file: an existing one is replaced by a new file, not truncated in place
+    # (a hard link of the run's log keeps the log)
+    hard = tmp_path / "hard.rrd"
+    os.link(run / "run.mcap", hard)
+    log = (run / "run.mcap").read_bytes()
+    res = invoke("replay", run / "run.mcap", "--save", hard)
+    assert res.exit_code == 0, res.stderr
+    assert (run / "run.mcap").read_bytes() == log and hard.read_bytes() != log and hard.stat().st_nlink == 1
     out = tmp_path / "figs"
     out.mkdir()
     os.mkfifo(out / "torques.png")  # the last of the three: refused before the first is drawn
