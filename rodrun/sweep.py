@@ -186,7 +186,16 @@ def _run_locked(sweep: Sweep, specs: Sequence, out_dir: Path, done: dict[int, di
         if on_start is not None:
             on_start(len(sweep.points), len(done))
 
-    journal = open(out_dir / "results.jsonl", "a", encoding="utf-8")
+    journal_path = out_dir / "results.jsonl"
+    torn = False
+    if done or journal_path.exists():  # read (and checked) by _resumable: a regular file
+        with open(journal_path, "rb") as f:
+            if f.seek(0, os.SEEK_END):
+                f.seek(-1, os.SEEK_END)
+                torn = f.read(1) != b"\n"
+    journal = open(journal_path, "a", encoding="utf-8")
+    if torn:  # a line cut by a kill must not swallow the first new record
+        journal.write("\n")
     last_write = [time.monotonic()]
     ran = [0]
     by_index = {p.index: p for p in sweep.points}

@@ -60,7 +60,7 @@ class JournalRecord(BaseModel):
 
 
 def read_journal(out_dir: Path) -> dict[int, dict]:
-    """The last result per point index in results.jsonl (a torn last line is ignored).
+    """The last result per point index in results.jsonl (a line torn by a kill is ignored).
 
     A record of the wrong shape (tampered, or another program's file) is refused: SweepError
     naming the line.
@@ -69,17 +69,15 @@ def read_journal(out_dir: Path) -> dict[int, dict]:
     if not path.exists() and not path.is_symlink():
         return {}
     results: dict[int, dict] = {}
-    torn = None  # a line that is not JSON: allowed only as the last one (cut by a kill mid-write)
     for number, line in iter_user_lines(path, "journal", SweepError, max_bytes=MAX_JOURNAL_BYTES):
-        if torn is not None:
-            raise SweepError(f"{path}: line {torn} is not a JSON record (not a sweep journal?)")
         if not line.strip():
             continue
         try:
             rec = json.loads(line)
-        except (json.JSONDecodeError, RecursionError):
-            torn = number  # that point simply runs again
-            continue
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill mid-write (then resumed after): that point simply runs again
+        except RecursionError:
+            raise SweepError(f"{path}: line {number}: nested too deeply (not a record this sweep wrote)") from None
         try:
             checked = JournalRecord.model_validate(rec)
         except ValidationError as err:

@@ -270,6 +270,8 @@ def test_resume_runs_only_the_unfinished_points(tmp_path):
     assert [r["index"] for r in read_summary(out)] == [0, 1]  # a consistent summary of what finished
     stamps = {i: (out / first.sweep.points[i].label / "metrics.json").stat().st_mtime_ns for i in (0, 1)}
     (out / first.sweep.points[2].label).mkdir()  # a half-made directory of a point that never finished
+    with open(out / "results.jsonl", "a") as f:
+        f.write('{"index": 2, "point": "00')  # a record cut by a kill mid-write
     (out / first.sweep.points[2].label / "run.mcap").write_bytes(b"junk")
     ran = []
     second = resume_sweep(out, on_result=lambda r: ran.append(r["index"]), workers=1)
@@ -278,7 +280,7 @@ def test_resume_runs_only_the_unfinished_points(tmp_path):
     assert [r["index"] for r in rows] == [0, 1, 2, 3] and {r["status"] for r in rows} == {"completed"}
     assert {i: (out / first.sweep.points[i].label / "metrics.json").stat().st_mtime_ns for i in (0, 1)} == stamps
     assert read_run(out / first.sweep.points[2].label / "run.mcap").end.status == "completed"
-    again = resume_sweep(out, workers=1)  # nothing left to do
+    again = resume_sweep(out, workers=1)  # nothing left to do (the records after the torn line were read)
     assert again.ran == 0 and again.skipped == 4
 
 
