@@ -270,6 +270,8 @@ def test_resume_runs_only_the_unfinished_points(tmp_path):
     assert [r["index"] for r in read_summary(out)] == [0, 1]  # a consistent summary of what finished
     stamps = {i: (out / first.sweep.points[i].label / "metrics.json").stat().st_mtime_ns for i in (0, 1)}
     (out / first.sweep.points[2].label).mkdir()  # a half-made directory of a point that never finished
+    with open(out / "results.jsonl", "a") as f:
+        f.write('{"index": 2, "point": "00')  # a record cut by a kill mid-write
     (out / first.sweep.points[2].label / "run.mcap").write_bytes(b"junk")
     ran = []
     second = resume_sweep(out, on_result=lambda r: ran.append(r["index"]), workers=1)
@@ -278,7 +280,7 @@ def test_resume_runs_only_the_unfinished_points(tmp_path):
     assert [r["index"] for r in rows] == [0, 1, 2, 3] and {r["status"] for r in rows} == {"completed"}
     assert {i: (out / first.sweep.points[i].label / "metrics.json").stat().st_mtime_ns for i in (0, 1)} == stamps
     assert read_run(out / first.sweep.points[2].label / "run.mcap").end.status == "completed"
-    again = resume_sweep(out, workers=1)  # nothing left to do
+    again = resume_sweep(out, workers=1)  # nothing left to do (the records after the torn line were read)
     assert again.ran == 0 and again.skipped == 4
 
 
@@ -330,7 +332,8 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     with open(out / "summary.csv", newline="") as f:
         assert [int(r["index"]) for r in csv.DictReader(f)] == [r["index"] for r in rows]
     assert 1 <= len(rows) < 6
-    assert rows[0]["status"] == "completed" and math.isfinite(rows[0]["tip_error_rms"])
+    done = [r for r in rows if r["status"] == "completed"]  # with 2 workers point 1 may finish before point 0
+    assert done and all(math.isfinite(r["tip_error_rms"]) for r in done), rows
     stopped = [r for r in rows if r["status"] == "interrupted"]
     assert stopped, rows  # the point(s) running at the signal ended cleanly, not lost
     for r in stopped:
@@ -530,11 +533,11 @@ def test_base_of_another_kind_is_named_not_not_found(tmp_path):
     fifo = tmp_path / "fifo.yaml"
     os.mkfifo(fifo)
     for base, needle in [(loop, "base:"), (fifo, "a FIFO"), (tmp_path, "a directory"), ("/dev/zero", "character device")]:
-        line = one_line_exit(rodrun("sweep", write_sweep(tmp_path, {"base": str(base)}), cwd=tmp_path))
+        line = one_line_exit(invoke("sweep", write_sweep(tmp_path, {"base": str(base)})))
         assert needle in line and "not found" not in line, line
     bad = tmp_path / "latin1.yaml"
     bad.write_bytes(f"base: {CIRCLE}\nname: caf\xe9\n".encode("latin-1"))
-    assert "not UTF-8" in one_line_exit(rodrun("sweep", bad, cwd=tmp_path))
+    assert "not UTF-8" in one_line_exit(invoke("sweep", bad))
 
 
 def test_first_invalid_point_of_a_huge_sweep_stops_validation(tmp_path):
@@ -552,16 +555,16 @@ def test_disk_estimate_is_said_before_the_start(tmp_path):
     from rodrun.runner import estimate_run_bytes
 
     path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [0.9, 1.0, 1.1]}})
-    proc = rodrun("sweep", path, "--out", tmp_path / "out", "-j", "1", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+    proc = invoke("sweep", path, "--out", tmp_path / "out", "-j", "1")
+    assert proc.exit_code == 0, proc.stderr
     ticks, per_tick = estimate_run_bytes(load_spec(CIRCLE, [f"{k}={yaml_value(v)}" for k, v in SHORT.items()]))
     mib = 3 * ticks * per_tick / 2**20
     assert f"sweep: disk: up to {mib:.3g} MiB of logs for 3 points" in proc.stderr
     assert "ran 3 in " in proc.stdout and " s in-process" in proc.stdout and "on in-process" not in proc.stdout
     logged = sum(f.stat().st_size for f in (tmp_path / "out").glob("*/run.mcap"))
     assert logged <= 3 * ticks * per_tick  # the estimate is an upper bound of what the logs took
-    quiet = rodrun("sweep", path, "--out", tmp_path / "out2", "-j", "1", "--no-logs", cwd=tmp_path)
-    assert quiet.returncode == 0 and "disk" not in quiet.stderr
+    quiet = invoke("sweep", path, "--out", tmp_path / "out2", "-j", "1", "--no-logs")
+    assert quiet.exit_code == 0 and "disk" not in quiet.stderr
 
 
 @pytest.fixture(scope="module")
@@ -592,7 +595,7 @@ def test_resume_reads_the_journal_safely(finished_sweep, tmp_path, target):
         journal.write_text('{"index": 0, "point": 7, "values": "x", "status": "completed"}\n{"index": 1}\n')
     else:
         journal.write_text("[" * 100000 + "\n" + '{"index": 0}\n')
-    line = one_line_exit(rodrun("sweep", "--resume", out, cwd=tmp_path, timeout=60))
+    line = one_line_exit(invoke("sweep", "--resume", out))
     needle = {"zero": "character device", "fifo": "a FIFO", "types": "line 1: point", "json_nest": "line 1"}[target]
     assert "results.jsonl" in line and needle in line, line
 
@@ -605,7 +608,7 @@ def test_resume_reads_sweep_json_safely(finished_sweep, tmp_path, meta):
         os.mkfifo(out / "sweep.json")
     else:
         (out / "sweep.json").write_text(meta)
-    line = one_line_exit(rodrun("sweep", "--resume", out, cwd=tmp_path, timeout=60))
+    line = one_line_exit(invoke("sweep", "--resume", out))
     assert "sweep.json" in line and "internal error" not in line
 
 
@@ -613,11 +616,11 @@ def test_summary_and_description_are_read_safely_by_plot(finished_sweep, tmp_pat
     out = _copy_sweep(finished_sweep, tmp_path / "out")
     (out / "summary.parquet").unlink()
     os.mkfifo(out / "summary.parquet")
-    line = one_line_exit(rodrun("plot", out, cwd=tmp_path, timeout=60))
+    line = one_line_exit(invoke("plot", out))
     assert "summary.parquet" in line and "FIFO" in line
     (out / "summary.parquet").unlink()
     (out / "summary.parquet").symlink_to("/dev/zero")
-    assert "character device" in one_line_exit(rodrun("plot", out, cwd=tmp_path, timeout=60))
+    assert "character device" in one_line_exit(invoke("plot", out))
 
 
 def test_resume_reruns_a_point_whose_resolved_spec_was_deleted(finished_sweep, tmp_path):
@@ -833,3 +836,17 @@ def test_shipped_sweep_files_are_valid(path):
     assert len(validate_points(sw)) == len(sw.points)
     if sw.name == "robustness_edges":  # 13 cells x (the value, 1 ulp down, 1 ulp up)
         assert len(sw.points) == 39 and sw.points[25].values["perturbation"] == "plant.scale.stiffness-1ulp"
+
+
+def test_perturb_option_on_the_command_line_is_kept_for_resume(tmp_path):
+    path = write_sweep(tmp_path, {"grid": {"plant.scale.stiffness": [1.0]}})
+    out = tmp_path / "out"
+    res = invoke("sweep", path, "--out", out, "-j", "1", "--no-logs", "--perturb", "plant.scale.density")
+    assert res.exit_code == 0, res.stderr
+    assert "perturbed (-1, +1 ulp of plant.scale.density): " in res.stdout
+    rows = read_summary(out)
+    assert [r["perturbation"] for r in rows] == ["", "plant.scale.density-1ulp", "plant.scale.density+1ulp"]
+    again = resume_sweep(out, workers=1, logs=False)  # the stored sweep keeps its perturbations
+    assert again.ran == 0 and again.skipped == 3 and len(again.sweep.points) == 3
+    res = invoke("sweep", "--resume", out, "--perturb", "plant.scale.density")
+    assert res.exit_code == 2 and "--perturb and --resume" in res.stderr
