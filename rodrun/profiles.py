@@ -550,6 +550,8 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
     """
     path = str(path)
     text = read_user_text(path, what, error, max_bytes=max_bytes)
+    if max_rows is not None and text.count("\n") > max_rows:  # maybe too long: count lazily before parsing
+        _check_rows(text, max_rows, f"{what} {path!r}", error)
     header: list[str] | None = None
     header_line = 0
     rows: list[list[float]] = []
@@ -575,7 +577,7 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
             continue
         row = len(rows)
         if max_rows is not None and row >= max_rows:
-            raise error(f"{what} {path!r}: more than {max_rows} data rows (line {lineno}), the limit of {what}")
+            raise error(f"{what} {path!r}: more than {max_rows} data rows (line {lineno}), the limit of this input")
         where = f"{what} {path!r} row {row + 1} (line {lineno})"
         if len(cells) != len(header):
             raise error(f"{where}: expected {len(header)} columns (as the header on line {header_line}), "
@@ -605,6 +607,22 @@ def read_csv_table(path: str | Path, what: str, error: Callable[[str], Exception
 #: column names quoted in errors as they are: the names rodrun's CSV files use (anything else is
 #: named by its position, so a header line of a file that is not a CSV is never echoed)
 _SAFE_NAME = re.compile(r"^(?:t|[uxy][0-9]{1,6}|[xy]@[0-9.eE+-]{1,12})$")
+
+
+def _check_rows(text: str, max_rows: int, where: str, error: Callable[[str], Exception]) -> None:
+    """Refuse more than ``max_rows`` data rows (after the header) without splitting the whole text:
+    a 1e7-row file is refused after reading max_rows lines, not after parsing all of them."""
+    rows, start, lineno = -1, 0, 0  # the header is the first counted line
+    while start <= len(text):
+        end = text.find("\n", start)
+        end = len(text) if end < 0 else end
+        lineno += 1
+        cells = text[start:end].strip().strip(",; \t")
+        if cells and not cells.startswith("#"):
+            rows += 1
+            if rows > max_rows:
+                raise error(f"{where}: more than {max_rows} data rows (line {lineno}), the limit of this input")
+        start = end + 1
 
 
 def column_label(index: int, name: str) -> str:

@@ -141,7 +141,7 @@ def run_fit(
                            if held_out is not None and result.converged else None)
             except Interrupted:
                 raise Interrupted(f"{signals.describe() or 'a signal'} received: the fit stopped, nothing written "
-                                  f"({out_dir} left as it was)") from None
+                                  f"to {out_dir}") from None
             files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path),
                                   spec_name=str(spec_path), validation=checked)
     except BaseException:
