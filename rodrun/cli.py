@@ -685,7 +685,9 @@ def fit(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML): its model is fitted, its sim.method and "
                                          "sim.dt simulate it.")],
     data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
-                                         "x@<s>,y@<s> (arc-length fraction s); or a rodrun run.mcap.")],
+                                         "x@<s>,y@<s> (arc-length fraction s), markers in m unless a column says "
+                                         "x<k>[mm]; an exported run's control.u.<i>, plant.x.<k>, plant.y.<k> "
+                                         "(numbered from 0) as they are; or a rodrun run.mcap.")],
     params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
                       "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
