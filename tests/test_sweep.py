@@ -509,6 +509,8 @@ def one_line_exit(proc, code: int = 2) -> str:
     ({"random": {"n": 2, "axes": {"plant.scale.density": {"log_uniform": [1, float("inf")]}}}}, "finite number"),
     ({"grid": {"plant.scale.stiffness": [1.0, 0.5, 1.0]}}, "value 1.0 occurs twice"),
     ({"grid": {"plant.scale.stiffness": {"linspace": [1.0, 1.0, 3]}}}, "value 1.0 occurs twice"),
+    ({"zip": {"plant.scale.stiffness": [1.0, 1.0, 2.0], "plant.scale.density": [1.0, 1.0, 1.0]}},
+     "zip: row [1.0, 1.0] occurs twice"),
     ({"base": "~nosuchuser_rodrun/circle.yaml"}, "base: cannot expand"),
     ({"set": "sim.duration=1"}, "set: expected a mapping {path: value} or a list"),
 ])
@@ -809,3 +811,25 @@ def test_a_point_retried_after_its_worker_died_reclaims_its_directory(tmp_path):
     assert rows[0]["status"] == "completed", rows[0]["message"]
     assert outcome.exit_code == 0 and read_run(log).end.status == "completed"
     assert not list(out.glob(".*.attempt"))  # the attempt's marker is gone with the finished point
+
+
+def test_a_sweep_file_that_is_not_one_is_named_never_quoted(tmp_path):
+    kube = tmp_path / "kubeconfig.yaml"
+    kube.write_text("apiVersion: v1\nclusters: []\nusers:\n- name: admin\n  user: {token: AKIAIOSFODNN7EXAMPLEhunter2}\n")
+    shadow = tmp_path / "shadow"
+    shadow.write_text("root:*:20228:0:99999:7:::\nuser0:$6$salt$hash:20228:0:99999:7:::\n")
+    for path in (kube, shadow):
+        line = one_line_exit(invoke("sweep", path, "--out", tmp_path / "never"))
+        assert str(path) in line and "not a rodrun sweep file" in line
+        for leak in ("hunter2", "AKIA", "root:", "user0", "$6$", "apiVersion"):
+            assert leak not in line, line
+    assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs" / "sweeps").glob("*.yaml")),
+                         ids=lambda p: p.name)
+def test_shipped_sweep_files_are_valid(path):
+    sw = load_sweep(path)
+    assert len(validate_points(sw)) == len(sw.points)
+    if sw.name == "robustness_edges":  # 13 cells x (the value, 1 ulp down, 1 ulp up)
+        assert len(sw.points) == 39 and sw.points[25].values["perturbation"] == "plant.scale.stiffness-1ulp"
