@@ -83,6 +83,9 @@ def run_fit(
     apply_overrides(raw, list(overrides))
     spec = parse_spec(copy.deepcopy(raw), str(spec_path))
     rod = model_rod(spec)
+    if getattr(spec.resolved, "tendons_model", None) is not None:  # inputs would be tensions, not moments
+        raise ParameterError("model.tendons: rodrun fit takes point-moment inputs only yet (a tendon robot's "
+                             "tensions or pulls are not fitted; rodrun.fit.static.inputs_for is where they join)")
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
         raise ParameterError(f"--max-evaluations must be an integer >= 1, got {max_evaluations!r}")
     if not static and (units is not None or validate is not None):

@@ -35,17 +35,19 @@ NOT_STATIC = ("model.BI", "model.rhoI")
 
 @dataclass(frozen=True)
 class MomentInputs:
-    """A row's inputs as point moments u (N m) on ``model.actuators`` (B of eq. 11)."""
+    """A row's inputs as point moments u (N m) on ``model.actuators`` (B of eq. 11), through the
+    fitted gains and offsets."""
 
     describe: str = "point moments u<j> (N m) on model.actuators"
 
-    def loads(self, model: ModelState, u_row: np.ndarray) -> dict:
-        """Keyword loads of ``static_equilibrium`` for one row."""
-        return {"u": model.gain * u_row + model.offset}
+    def equilibrium(self, model: ModelState, u_row: np.ndarray, theta_guess: np.ndarray | None) -> np.ndarray:
+        """The row's equilibrium link angles (N,) rad (ParameterError when none is found)."""
+        return static_equilibrium(model.rod, u=model.gain * u_row + model.offset, theta_guess=theta_guess)
 
 
 def inputs_for(rod: RodParams) -> MomentInputs:
-    """How a row's inputs load this rod (the one place: tendon inputs join here)."""
+    """How a row's inputs load this rod: the one place (a tendon routing, rodrun.tendons.tendon_statics with
+    tensions or pulls, is the next kind; the discretization bias then needs the routing at 2N too)."""
     return MomentInputs()
 
 
@@ -74,7 +76,7 @@ def static_markers(model: ModelState, u: np.ndarray, markers: Sequence[Marker],
         if stop is not None and i % 64 == 0 and stop():
             raise Interrupted("the fit was stopped")
         try:
-            th = static_equilibrium(rod, theta_guess=th, **inputs.loads(model, u[i]))
+            th = inputs.equilibrium(model, u[i], th)
         except ParameterError:
             failed = float(i)
             thetas[i:] = thetas[i - 1] if i else np.full(rod.N, rod.base[2])
