@@ -310,7 +310,7 @@ def modes(
 # ---------------------------------------------------------------- info
 @app.command()
 def info(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap) or its run directory.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     allow_truncated: Annotated[
         bool, typer.Option("--allow-truncated", help="Summarize the readable part of a truncated or unfinished log.")
@@ -330,7 +330,7 @@ def info(
 # -------------------------------------------------------------- replay
 @app.command()
 def replay(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap); only this file is read, nothing is re-simulated.")],
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap) or its run directory; only the log is read, nothing is re-simulated.")],
     save: Annotated[Optional[Path], typer.Option("--save", metavar="OUT.rrd", help="Write a Rerun recording file.")] = None,
     serve: Annotated[bool, typer.Option("--serve", help="Serve the web viewer on localhost until Ctrl-C.")] = False,
     connect: Annotated[Optional[str], typer.Option("--connect", metavar="URL", help="Send to a running viewer, "

@@ -377,3 +377,23 @@ def test_a_failing_optional_sink_does_not_cost_the_run(tmp_path, capsys):
     assert "warning: Flaky stopped: viewer went away" in capsys.readouterr().err
     assert read_run(tmp_path / "run" / "run.mcap").end.status == "completed"
     assert (tmp_path / "run" / "metrics.json").exists()
+
+
+def test_every_run_argument_takes_the_run_directory_or_its_log(tmp_path):
+    """CLARIFICATIONS: RUN arguments accept a run directory or its run.mcap; the same log is read either way."""
+    run_dir = tmp_path / "run"
+    res = invoke("sim", CIRCLE, *SHORT, "--out", run_dir, "-q")
+    assert res.exit_code == 0, res.stderr
+    log = run_dir / "run.mcap"
+    for target in (run_dir, log):
+        info = invoke("info", target, "--json")
+        assert info.exit_code == 0, info.stderr
+        assert json.loads(info.stdout)["path"] == str(log)
+        rrd = tmp_path / f"{target.name}.rrd"
+        saved = invoke("replay", target, "--save", rrd)
+        assert saved.exit_code == 0, saved.stderr
+        assert rrd.stat().st_size > 0
+        csv = tmp_path / f"{target.name}.csv"
+        assert invoke("export", target, "--to", "csv", "-o", csv).exit_code == 0
+    assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "run.mcap.csv").read_bytes()
+    assert read_run(run_dir).channels["/output"]["error"].shape == read_run(log).channels["/output"]["error"].shape

@@ -55,6 +55,7 @@ from ..channels import field_lengths
 from .reader import (
     LoggedRun,
     _check_file,
+    log_path,
     _decode_channel,
     _describe,
     _load,
@@ -86,5 +87,5 @@ from .writer import CHUNK_SECONDS, McapSink, _ChunkedWriter, _TickBlock
 __all__ = [
     "CHUNK_SECONDS", "METADATA_END", "METADATA_RUN", "METRICS_TOPIC", "SCHEMA_PACKAGE", "SPEC_ATTACHMENT",
     "SPEC_MEDIA_TYPE", "LoggedRun", "McapSink", "channel_schema", "field_lengths", "format_summary",
-    "message_name", "read_run", "run_metadata", "summarize",
+    "log_path", "message_name", "read_run", "run_metadata", "summarize",
 ]

@@ -81,8 +81,17 @@ class _Raw:
         m.data.append(data)
 
 
+def log_path(target: str | os.PathLike) -> Path:
+    """A run directory or its run.mcap -> the run.mcap path (every command's RUN argument takes either)."""
+    path = Path(target)
+    if path.is_dir() and (path / "run.mcap").exists():
+        return path / "run.mcap"
+    return path
+
+
 def _check_file(path: Path) -> io.BufferedReader:
-    """The open log: a regular file (a FIFO or device is refused, never read) with MCAP's magic."""
+    """The open log: a regular file (a FIFO or device is refused, never read) with MCAP's magic;
+    ``path`` is a run.mcap (callers pass it through :func:`log_path`)."""
     from ..safeio import open_user_file
 
     if not path.exists():
@@ -204,7 +213,7 @@ def _read_linear(f: io.BufferedReader, *, tolerant: bool) -> _Raw:
 
 
 def _load(path: str | os.PathLike, allow_truncated: bool) -> tuple[Path, _Raw]:
-    path = Path(path)
+    path = log_path(path)
     with _check_file(path) as f:
         try:
             return path, _read_indexed(f)

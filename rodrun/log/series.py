@@ -111,7 +111,7 @@ def iter_chunks(path: str | os.PathLike, topics: tuple[str, ...] = ("/plant", "/
 
     Needs a finalized log (a summary with chunk indexes): LogError otherwise.
     """
-    path = Path(path)
+    path = _log.log_path(path)
     with _log._check_file(path) as f:
         try:
             summary = make_reader(f).get_summary()
@@ -154,6 +154,7 @@ def read_metric_series(path: str | os.PathLike, *, allow_truncated: bool = False
 
 def read_head(path: Path) -> "_log.LoggedRun":
     """Everything of a finalized log but its samples: info, end, metadata, spec, metrics."""
+    path = _log.log_path(path)
     with _log._check_file(path) as f:
         try:
             reader = make_reader(f)
