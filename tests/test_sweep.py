@@ -850,3 +850,14 @@ def test_perturb_option_on_the_command_line_is_kept_for_resume(tmp_path):
     assert again.ran == 0 and again.skipped == 3 and len(again.sweep.points) == 3
     res = invoke("sweep", "--resume", out, "--perturb", "plant.scale.density")
     assert res.exit_code == 2 and "--perturb and --resume" in res.stderr
+
+
+def test_a_tampered_sweep_json_base_is_named_never_quoted(finished_sweep, tmp_path):
+    out = _copy_sweep(finished_sweep, tmp_path / "out")
+    kube = tmp_path / "kubeconfig.yaml"
+    kube.write_text("apiVersion: v1\nusers:\n- name: admin\n  user: {token: AKIAIOSFODNN7EXAMPLEhunter2}\n")
+    meta = json.loads((out / "sweep.json").read_text())
+    (out / "sweep.json").write_text(json.dumps({**meta, "base": str(kube)}))
+    line = one_line_exit(invoke("sweep", "--resume", out))
+    assert str(kube) in line and "not a rodrun spec" in line
+    assert "hunter2" not in line and "AKIA" not in line and "apiVersion" not in line
