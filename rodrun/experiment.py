@@ -648,7 +648,8 @@ def resolve(exp: Experiment) -> Resolved:
             start = OutputMap(plant, out_plant, out.m == 3).value(th0w0[0])
             reference = err(_refs.RampIn, ref, start=tuple(float(v) for v in start), duration=ref.ramp_in)
         if reference is not None and n_steps is not None:
-            err(_check_reachable, reference, plant, out_plant, sim.duration, control_dt)
+            err(_refs.check_reachable, reference, plant.base[:2], plant.L * out_plant / plant.N, out_plant,
+                sim.duration, control_dt)
         distal = [a for a in model.actuators if a > out_model] if tend_m is None else []
         if distal and c.kind != "open_loop":
             warnings.append(f"controller.output: actuator links {distal} lie distal of the output node {out_model}"
@@ -681,19 +682,3 @@ def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: Rod
     if tend_m is not None and tend_p is not None and tend_p.m != tend_m.m:
         err.append(f"plant.tendons: {tend_p.m} tendons but model.tendons has {tend_m.m}")
     return tend_m, tend_p
-
-
-
-
-def _check_reachable(reference: Any, plant: RodParams, node: int, duration: float, dt: float) -> None:
-    """A position reference must stay within the output node's reach |r - base| <= s_node (arc length)."""
-    n = int(duration / dt) + 1
-    t = np.linspace(0.0, duration, min(n, 200_001))
-    r = reference.evaluate_many(t)[0][:, :2]
-    dist = np.hypot(r[:, 0] - plant.base[0], r[:, 1] - plant.base[1])
-    reach = plant.L * node / plant.N
-    k = int(np.argmax(dist))
-    if dist[k] > reach * (1 + 1e-12):
-        raise SpecError(
-            f"reference: leaves the reachable disc at t = {t[k]:.6g} s: |r - base| = {dist[k]:.6g} m > "
-            f"{reach:.6g} m (arc length of plant node {node}); move reference.center or shrink it")

@@ -46,7 +46,7 @@ from pydantic import ConfigDict, Field, with_config
 if TYPE_CHECKING:
     from scipy.interpolate import CubicSpline  # imported where a spline is built: ~0.9 s of start-up otherwise
 
-from .errors import ParameterError
+from .errors import ParameterError, SpecError
 from .safeio import MiB, excerpt, read_user_text
 
 #: largest CSV trajectory file read (a reference of 1e5 rows is ~3 MiB)
@@ -112,6 +112,18 @@ def _check_bc(owner: str, bc: object) -> str:
 
 
 # ------------------------------------------------------------------ base class
+#: the ``ramp_in`` field of every reference, planar and spatial (rodrun.references_spatial)
+RampInField = Annotated[float | None, Field(description="Blend in from the plant's initial output over this long "
+                                            "(C2, RampIn), s; null = none.")]
+
+
+def _set_ramp_in(ref: object) -> None:
+    """Validate a reference's ``ramp_in`` in place (frozen dataclass): None or a duration > 0 s."""
+    if ref.ramp_in is not None:
+        object.__setattr__(ref, "ramp_in", _scalar(type(ref).__name__, "ramp_in", ref.ramp_in, lower=0.0,
+                                                   strict=True, unit=" (s)"))
+
+
 @dataclass(frozen=True)
 class _Planar:
     """Shared machinery: subclasses implement ``_xy(t (T,)) -> three (T, 2)``
@@ -123,16 +135,13 @@ class _Planar:
 
     angle: Annotated[float | None, Field(description="Constant tip-angle set-point theta_N, rad, the third "
                                          "component for output tip_pose; null = none.")] = field(default=None, kw_only=True)
-    ramp_in: Annotated[float | None, Field(description="Blend in from the plant's initial output over this long "
-                                           "(C2, RampIn), s; null = none.")] = field(default=None, kw_only=True)
+    ramp_in: RampInField = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.angle is not None:
             object.__setattr__(
                 self, "angle", _scalar(type(self).__name__, "angle", self.angle, unit=" (rad)"))
-        if self.ramp_in is not None:
-            object.__setattr__(self, "ramp_in", _scalar(type(self).__name__, "ramp_in", self.ramp_in, lower=0.0,
-                                                        strict=True, unit=" (s)"))
+        _set_ramp_in(self)
 
     @property
     def m(self) -> int:
@@ -340,22 +349,22 @@ def _spline_xy(spline: CubicSpline, times: tuple[float, ...], points: tuple[tupl
 
 
 def _spline_xy1(coef: list, times: tuple[float, ...],
-                points: tuple[tuple[float, float], ...], t: float) -> Triple:
+                points: tuple[tuple[float, ...], ...], t: float) -> Triple:
     """Scalar :func:`_spline_xy`: Horner on the piece's coefficients (PPoly's interval rule).
 
     coef: nested list [piece][axis] -> (c0, c1, c2, c3), the spline's ``c``
-    reordered; plain floats because per-tick numpy calls on (2,) arrays cost more
-    than the arithmetic.
+    reordered; plain floats because per-tick numpy calls on (m,) arrays cost more
+    than the arithmetic. Any number of axes (2 in the plane, 3 in space).
     """
     if t < times[0] or t > times[-1]:
         p = points[0] if t < times[0] else points[-1]
-        return np.array(p), np.zeros(2), np.zeros(2)
+        return np.array(p), np.zeros(len(p)), np.zeros(len(p))
     i = min(bisect.bisect_right(times, t) - 1, len(times) - 2)
     dt = t - times[i]
-    (ax, bx, cx, dx), (ay, by, cy, dy) = coef[i]  # a dt^3 + b dt^2 + c dt + d
-    return (np.array([((ax * dt + bx) * dt + cx) * dt + dx, ((ay * dt + by) * dt + cy) * dt + dy]),
-            np.array([(3.0 * ax * dt + 2.0 * bx) * dt + cx, (3.0 * ay * dt + 2.0 * by) * dt + cy]),
-            np.array([6.0 * ax * dt + 2.0 * bx, 6.0 * ay * dt + 2.0 * by]))
+    piece = coef[i]  # per axis: a dt^3 + b dt^2 + c dt + d
+    return (np.array([((a * dt + b) * dt + c) * dt + d for a, b, c, d in piece]),
+            np.array([(3.0 * a * dt + 2.0 * b) * dt + c for a, b, c, _ in piece]),
+            np.array([6.0 * a * dt + 2.0 * b for a, b, _, _ in piece]))
 
 
 def _cache_spline(ref: object, t: np.ndarray, p: np.ndarray) -> None:
@@ -367,7 +376,13 @@ def _cache_spline(ref: object, t: np.ndarray, p: np.ndarray) -> None:
     object.__setattr__(ref, "_coef", np.transpose(spline.c, (1, 2, 0)).tolist())
 
 
-def _validated_samples(owner: str, times: object, points: object) -> tuple[np.ndarray, np.ndarray]:
+#: how the error messages name one point of each dimension
+_POINT_NAMES = {2: "(x, y) pairs", 3: "(x, y, z) triples"}
+
+
+def _validated_samples(owner: str, times: object, points: object,
+                       dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """times (n,) strictly increasing, n >= 2, and points (n, dim), all finite."""
     try:
         t = np.asarray(times, dtype=np.float64)
     except (TypeError, ValueError):
@@ -385,9 +400,9 @@ def _validated_samples(owner: str, times: object, points: object) -> tuple[np.nd
     try:
         p = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ParameterError(f"{owner}.points must be real (x, y) pairs (m), got {points!r}") from None
-    if p.shape != (t.shape[0], 2):
-        raise ParameterError(f"{owner}.points must have shape ({t.shape[0]}, 2) to match times, "
+        raise ParameterError(f"{owner}.points must be real {_POINT_NAMES[dim]} (m), got {points!r}") from None
+    if p.shape != (t.shape[0], dim):
+        raise ParameterError(f"{owner}.points must have shape ({t.shape[0]}, {dim}) to match times, "
                              f"got shape {p.shape}")
     if not np.all(np.isfinite(p)):
         raise ParameterError(f"{owner}.points must be finite (m), got {points!r}")
@@ -427,17 +442,20 @@ class Waypoints(_Planar):
         return _spline_xy1(self._coef, self.times, self.points, t)
 
 
-def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of t, x, y (s, m, m); optional header naming t, x, y in any order.
+def _read_csv(path: Path, owner: str = "CsvTrajectory",
+              columns: tuple[str, ...] = ("t", "x", "y")) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``columns`` (t in s, then coordinates in m); optional header naming them in any order.
 
-    Blank lines and lines starting with '#' are skipped. Errors name the file
-    and its 1-based line number.
+    Returns times (n,) and points (n, len(columns) - 1). Blank lines and lines
+    starting with '#' are skipped. Errors name ``owner``.path, the file and its
+    1-based line number.
     """
-    where = f"CsvTrajectory.path {str(path)!r}"
+    where = f"{owner}.path {str(path)!r}"
     # regular files only, at most CSV_MAX_BYTES, content never echoed beyond a sanitized excerpt
-    text = read_user_text(path, "CsvTrajectory.path", ParameterError, max_bytes=CSV_MAX_BYTES)
-    order = (0, 1, 2)  # column index of t, x, y
-    rows: list[tuple[float, float, float]] = []
+    text = read_user_text(path, f"{owner}.path", ParameterError, max_bytes=CSV_MAX_BYTES)
+    n, names_ = len(columns), ", ".join(columns)
+    order = tuple(range(n))  # column index of each of ``columns``
+    rows: list[tuple[float, ...]] = []
     lines: list[int] = []
     first = True
     for lineno, fields in enumerate(csv.reader(text.splitlines()), start=1):
@@ -453,27 +471,27 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if first and all(v is None for v in values):  # a header: every field is a name
             first = False
             names = [f.lower() for f in fields]
-            if sorted(names) != ["t", "x", "y"]:
-                raise ParameterError(f"{where} line {lineno}: header must name the columns t, x, y, "
+            if sorted(names) != sorted(columns):
+                raise ParameterError(f"{where} line {lineno}: header must name the columns {names_}, "
                                      f"got {excerpt(','.join(fields))}")
-            order = (names.index("t"), names.index("x"), names.index("y"))
+            order = tuple(names.index(c) for c in columns)
             continue
         first = False
-        if len(fields) != 3:
-            raise ParameterError(f"{where} line {lineno}: expected 3 columns t, x, y, "
+        if len(fields) != n:
+            raise ParameterError(f"{where} line {lineno}: expected {n} columns {names_}, "
                                  f"got {len(fields)}: {excerpt(','.join(fields))}")
         if any(v is None for v in values):
             raise ParameterError(f"{where} line {lineno}: not a number in {excerpt(','.join(fields))}")
         if not all(math.isfinite(v) for v in values):
             raise ParameterError(f"{where} line {lineno}: values must be finite, got {excerpt(','.join(fields))}")
-        row = (values[order[0]], values[order[1]], values[order[2]])
+        row = tuple(values[k] for k in order)
         if rows and row[0] <= rows[-1][0]:
             raise ParameterError(f"{where} line {lineno}: times must be strictly increasing, "
                                  f"got t={row[0]!r} after t={rows[-1][0]!r} (line {lines[-1]})")
         rows.append(row)
         lines.append(lineno)
     if len(rows) < 2:
-        raise ParameterError(f"{where}: needs at least 2 data rows t, x, y, got {len(rows)}")
+        raise ParameterError(f"{where}: needs at least 2 data rows {names_}, got {len(rows)}")
     data = np.array(rows, dtype=np.float64)
     return data[:, 0].copy(), data[:, 1:].copy()
 
@@ -592,6 +610,32 @@ class RampIn:
         offset = rb - start
         return ((1.0 - w) * start + w * rb, w_dot * offset + w * rb_dot,
                 w_ddot * offset + 2.0 * w_dot * rb_dot + w * rb_ddot)
+
+
+# ------------------------------------------------------------------- reach
+def check_reachable(reference: Reference, base: object, reach: float, node: int, duration: float,
+                    dt: float) -> None:
+    """A position reference must stay within the output node's reach: |r - base| <= reach on [0, duration].
+
+    ``base`` (d,) m is the clamped base's position (d = 2 in the plane, 3 in
+    space; the reference's first d components are its position, a planar
+    ``angle`` after them is ignored); ``reach`` m is the arc length of the
+    output node ``node`` (named in the message). Sampled on the tick grid
+    t = 0, dt, ... (at most 200 001 samples evenly over [0, duration]).
+    Raises :class:`rodrun.errors.SpecError` naming ``reference``.
+    """
+    base = np.asarray(base, dtype=np.float64)
+    d = base.shape[0]
+    n = int(duration / dt) + 1
+    t = np.linspace(0.0, duration, min(n, 200_001))
+    r = reference.evaluate_many(t)[0][:, :d]
+    dist = np.hypot(r[:, 0] - base[0], r[:, 1] - base[1]) if d == 2 else np.linalg.norm(r - base, axis=1)
+    k = int(np.argmax(dist))
+    if not dist[k] <= reach * (1 + 1e-12):  # also refuses NaN
+        region = "disc" if d == 2 else "ball"
+        raise SpecError(
+            f"reference: leaves the reachable {region} at t = {t[k]:.6g} s: |r - base| = {dist[k]:.6g} m > "
+            f"{reach:.6g} m (arc length of plant node {node}); move reference.center or shrink it")
 
 
 REFERENCES: dict[str, type] = {
