@@ -7,6 +7,7 @@ import pickle
 
 import numpy as np
 import pytest
+from fd_oracle import assert_derivatives_match_central_differences, fd_error_slopes
 from numpy.testing import assert_allclose, assert_array_equal
 
 from rodrun.errors import ParameterError
@@ -63,10 +64,6 @@ CASES = {
 }
 
 
-def _central_difference(f, t: float, h: float) -> np.ndarray:
-    return (f(t + h) - f(t - h)) / (2.0 * h)
-
-
 @pytest.mark.parametrize("name", CASES)
 def test_analytic_derivatives_match_central_differences(name):
     """r_dot vs central FD of r, r_ddot vs central FD of r_dot, at h = 1e-6 s.
@@ -79,16 +76,7 @@ def test_analytic_derivatives_match_central_differences(name):
     sign or missing product-rule term shows up at O(1) x scale.
     """
     ref, times = CASES[name]
-    h = 1e-6
-    pos = lambda t: ref.evaluate(t)[0]  # noqa: E731
-    vel = lambda t: ref.evaluate(t)[1]  # noqa: E731
-    _, r_dot, r_ddot = ref.evaluate_many(times)
-    fd_dot = np.array([_central_difference(pos, t, h) for t in times])
-    fd_ddot = np.array([_central_difference(vel, t, h) for t in times])
-    scale_dot = max(np.abs(r_dot).max(), 1e-3)
-    scale_ddot = max(np.abs(r_ddot).max(), 1e-3)
-    assert_allclose(fd_dot, r_dot, rtol=0, atol=1e-7 * scale_dot)
-    assert_allclose(fd_ddot, r_ddot, rtol=0, atol=1e-7 * scale_ddot)
+    assert_derivatives_match_central_differences(ref, times, h=1e-6, rel=1e-7)
 
 
 @pytest.mark.parametrize("name", ["circle", "line_oblique", "figure_eight", "ramp_circle"])
@@ -96,14 +84,7 @@ def test_finite_differences_converge_to_analytic_at_second_order(name):
     """If the analytic derivative were wrong the FD error would plateau, not fall as h^2."""
     ref, times = CASES[name]
     hs = np.array([4e-3, 2e-3, 1e-3]) * (0.25 if name == "ramp_circle" else 1.0)
-    errors = []
-    for h in hs:
-        err = 0.0
-        for t in times[1:-1]:
-            fd = _central_difference(lambda s: ref.evaluate(s)[1], t, h)
-            err = max(err, np.abs(fd - ref.evaluate(t)[2]).max())
-        errors.append(err)
-    slopes = np.diff(np.log(errors)) / np.diff(np.log(hs))
+    slopes = fd_error_slopes(ref, times, hs)
     assert_allclose(slopes, 2.0, atol=0.1)
 
 

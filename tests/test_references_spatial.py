@@ -9,6 +9,7 @@ import pickle
 
 import numpy as np
 import pytest
+from fd_oracle import assert_derivatives_match_central_differences, fd_error_slopes
 from numpy.testing import assert_allclose, assert_array_equal
 from pydantic import TypeAdapter
 
@@ -63,10 +64,6 @@ CASES = {
 }
 
 
-def _central_difference(f, t: float, h: float) -> np.ndarray:
-    return (f(t + h) - f(t - h)) / (2.0 * h)
-
-
 @pytest.mark.parametrize("name", CASES)
 def test_analytic_derivatives_match_central_differences(name):
     """r_dot vs central FD of r, r_ddot vs central FD of r_dot, at h = 1e-6 s.
@@ -77,14 +74,7 @@ def test_analytic_derivatives_match_central_differences(name):
     of 1e-7 x scale leaves > 100x margin; a wrong factor, sign or product-rule term is O(1) x scale.
     """
     ref, times = CASES[name]
-    h = 1e-6
-    pos = lambda t: ref.evaluate(t)[0]  # noqa: E731
-    vel = lambda t: ref.evaluate(t)[1]  # noqa: E731
-    _, r_dot, r_ddot = ref.evaluate_many(times)
-    fd_dot = np.array([_central_difference(pos, t, h) for t in times])
-    fd_ddot = np.array([_central_difference(vel, t, h) for t in times])
-    assert_allclose(fd_dot, r_dot, rtol=0, atol=1e-7 * max(np.abs(r_dot).max(), 1e-3))
-    assert_allclose(fd_ddot, r_ddot, rtol=0, atol=1e-7 * max(np.abs(r_ddot).max(), 1e-3))
+    assert_derivatives_match_central_differences(ref, times, h=1e-6, rel=1e-7)
 
 
 @pytest.mark.parametrize("name", ["task_circle", "helix", "lissajous", "ramp_task_circle"])
@@ -92,11 +82,7 @@ def test_finite_differences_converge_to_analytic_at_second_order(name):
     """A wrong analytic r_ddot would make the FD error plateau instead of falling as h^2."""
     ref, times = CASES[name]
     hs = np.array([4e-3, 2e-3, 1e-3]) * (0.25 if name == "ramp_task_circle" else 1.0)
-    errors = []
-    for h in hs:
-        errors.append(max(np.abs(_central_difference(lambda s: ref.evaluate(s)[1], t, h) - ref.evaluate(t)[2]).max()
-                          for t in times[1:-1]))
-    slopes = np.diff(np.log(errors)) / np.diff(np.log(hs))
+    slopes = fd_error_slopes(ref, times, hs)
     assert_allclose(slopes, 2.0, atol=0.1)
 
 
