@@ -3,8 +3,10 @@
 The same contract as :mod:`rodrun.references`: every reference is a frozen
 dataclass with ``evaluate(t) -> (r, r_dot, r_ddot)``, three ``(3,)`` float64
 arrays (m, m/s, m/s^2, analytic), and ``evaluate_many(t)``, three ``(T, 3)``
-arrays whose row k equals ``evaluate(t[k])`` (bit for bit: ``evaluate`` is the
-vectorized formula on one time, so each path is described once). Coordinates
+arrays whose row k equals ``evaluate(t[k])`` to round-off. As in the plane,
+``evaluate`` (once per control tick) is scalar code with libm's sin/cos (the
+same value on every CPU; ~8x faster than numpy on one sample), written in the
+same order of operations as the vectorized formula. Coordinates
 are world coordinates (the spatial base at its default pose, position 0,
 direction +z, d1 = +x, makes them the base frame: x = d1, y = d2, z = d3).
 
@@ -104,7 +106,8 @@ def _tuple3(v: np.ndarray) -> Vec3:
 # ------------------------------------------------------------------ base class
 @dataclass(frozen=True)
 class _Spatial:
-    """Shared machinery: subclasses implement ``_xyz(t (T,)) -> three (T, 3)``."""
+    """Shared machinery: subclasses implement ``_xyz(t (T,)) -> three (T, 3)`` (vectorized, for evaluate_many)
+    and ``_xyz1(t float) -> three (3,)`` (scalar, for evaluate)."""
 
     ramp_in: RampInField = field(default=None, kw_only=True)
 
@@ -119,14 +122,16 @@ class _Spatial:
     def _xyz(self, t: np.ndarray) -> Triple:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _xyz1(self, t: float) -> Triple:  # pragma: no cover - abstract
+        raise NotImplementedError
+
     def evaluate_many(self, t: np.ndarray) -> Triple:
         """t: (T,) s -> r, r_dot, r_ddot: (T, 3) in m, m/s, m/s^2."""
         return self._xyz(_times_array(t))
 
     def evaluate(self, t: float) -> Triple:
-        """t: s -> r, r_dot, r_ddot: (3,) each (the row of :meth:`evaluate_many`)."""
-        r, r_dot, r_ddot = self._xyz(np.array([float(t)]))
-        return r[0], r_dot[0], r_ddot[0]
+        """t: s -> r, r_dot, r_ddot: (3,) each (the row of :meth:`evaluate_many`, to round-off)."""
+        return self._xyz1(float(t))
 
 
 def _set(ref: object, name: str, value: object) -> None:
@@ -167,10 +172,10 @@ class _Revolving(_Spatial):
             _set(self, "axes", (_tuple3(u), _tuple3(v)))
         if self.normal is not None:
             _set(self, "normal", _tuple3(np.cross(u, v)))
-        # caches, not fields: out of eq/hash/repr/asdict
-        _set(self, "_u", u)
-        _set(self, "_v", self.direction * v)
-        _set(self, "_n", np.cross(u, v))
+        # caches, not fields: out of eq/hash/repr/asdict (arrays for evaluate_many, floats for evaluate)
+        for name, vec in (("u", u), ("v", self.direction * v), ("n", np.cross(u, v))):
+            _set(self, "_" + name, vec)
+            _set(self, "_" + name + "1", _tuple3(vec))
 
     @property
     def plane(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -185,6 +190,17 @@ class _Revolving(_Spatial):
         tangent = -s * self._u + c * self._v  # d(unit)/d(phi)
         return (np.asarray(self.center) + self.radius * unit, self.radius * omega * tangent,
                 -self.radius * omega**2 * unit)
+
+    def _circle1(self, t: float) -> tuple[list[float], list[float], list[float]]:
+        omega = 2.0 * math.pi * self.frequency
+        phi = omega * t + self.phase
+        c, s = math.cos(phi), math.sin(phi)
+        a, (cx, cy, cz), u, v = self.radius, self.center, self._u1, self._v1
+        unit = [c * u[0] + s * v[0], c * u[1] + s * v[1], c * u[2] + s * v[2]]
+        tangent = [-s * u[0] + c * v[0], -s * u[1] + c * v[1], -s * u[2] + c * v[2]]
+        aw, aww = a * omega, -a * omega**2
+        return ([cx + a * unit[0], cy + a * unit[1], cz + a * unit[2]], [aw * x for x in tangent],
+                [aww * x for x in unit])
 
 
 @with_config(_CONFIG)
@@ -202,6 +218,10 @@ class Circle(_Revolving):
 
     def _xyz(self, t: np.ndarray) -> Triple:
         return self._circle(t)
+
+    def _xyz1(self, t: float) -> Triple:
+        r, r_dot, r_ddot = self._circle1(t)
+        return np.array(r), np.array(r_dot), np.array(r_ddot)
 
 
 @with_config(_CONFIG)
@@ -225,6 +245,13 @@ class Helix(_Revolving):
         r, r_dot, r_ddot = self._circle(t)
         speed = self.pitch * self.frequency  # m/s along n
         return r + (speed * t)[:, None] * self._n, r_dot + speed * self._n, r_ddot
+
+    def _xyz1(self, t: float) -> Triple:
+        r, r_dot, r_ddot = self._circle1(t)
+        speed, n = self.pitch * self.frequency, self._n1
+        st = speed * t
+        return (np.array([r[k] + st * n[k] for k in range(3)]), np.array([r_dot[k] + speed * n[k] for k in range(3)]),
+                np.array(r_ddot))
 
 
 @with_config(_CONFIG)
@@ -258,6 +285,14 @@ class Line(_Spatial):
         return (np.asarray(self.center) + a * np.sin(phi) * w, a * omega * np.cos(phi) * w,
                 -a * omega**2 * np.sin(phi) * w)
 
+    def _xyz1(self, t: float) -> Triple:
+        omega = 2.0 * math.pi * self.frequency
+        phi = omega * t + self.phase
+        a, w, c = self.amplitude, self.direction, self.center
+        x, v, acc = a * math.sin(phi), a * omega * math.cos(phi), -a * omega**2 * math.sin(phi)
+        return (np.array([c[k] + x * w[k] for k in range(3)]), np.array([v * w[k] for k in range(3)]),
+                np.array([acc * w[k] for k in range(3)]))
+
 
 @with_config(_CONFIG)
 @dataclass(frozen=True)
@@ -290,6 +325,18 @@ class Lissajous(_Spatial):
         s = np.sin(phi)
         return np.asarray(self.center) + amp * s, amp * omega * np.cos(phi), -amp * omega**2 * s
 
+    def _xyz1(self, t: float) -> Triple:
+        r, r_dot, r_ddot = [0.0] * 3, [0.0] * 3, [0.0] * 3
+        for k in range(3):
+            omega = 2.0 * math.pi * self.frequency[k]
+            phi = t * omega + self.phase[k]
+            a = self.amplitude[k]
+            s = math.sin(phi)
+            r[k] = self.center[k] + a * s
+            r_dot[k] = a * omega * math.cos(phi)
+            r_ddot[k] = -a * omega**2 * s
+        return np.array(r), np.array(r_dot), np.array(r_ddot)
+
 
 @with_config(_CONFIG)
 @dataclass(frozen=True)
@@ -307,6 +354,9 @@ class Setpoint(_Spatial):
         zeros = np.zeros((t.shape[0], 3))
         return np.broadcast_to(np.asarray(self.point), (t.shape[0], 3)).copy(), zeros, zeros.copy()
 
+    def _xyz1(self, t: float) -> Triple:
+        return np.array(self.point), np.zeros(3), np.zeros(3)
+
 
 # -------------------------------------------------------------- spline paths
 @dataclass(frozen=True)
@@ -316,9 +366,8 @@ class _Spline(_Spatial):
     def _xyz(self, t: np.ndarray) -> Triple:
         return _spline_xy(self._spline, self.times, self.points, t)
 
-    def evaluate(self, t: float) -> Triple:
-        """t: s -> r, r_dot, r_ddot: (3,) each (Horner on the spline's pieces, as the planar waypoints)."""
-        return _spline_xy1(self._coef, self.times, self.points, float(t))
+    def _xyz1(self, t: float) -> Triple:
+        return _spline_xy1(self._coef, self.times, self.points, t)
 
     def _store(self, t: np.ndarray, p: np.ndarray) -> None:
         _set(self, "times", tuple(float(v) for v in t))

@@ -95,10 +95,9 @@ def test_evaluate_is_the_row_of_evaluate_many_and_shapes_are_3(name):
         one = ref.evaluate(float(t))
         for a, b in zip(one, many):
             assert a.shape == (3,) and a.dtype == np.float64
-            if name.startswith("waypoints"):  # Horner per tick vs scipy's PPoly: a few ulp of the scale
-                assert_allclose(a, b[k], rtol=0, atol=8 * np.finfo(float).eps * max(np.abs(b).max(), 1.0))
-            else:  # the same formula on one time: bit for bit
-                assert_array_equal(a, b[k])
+            # the same order of operations; libm's vs numpy's sin/cos (splines: Horner vs scipy's PPoly)
+            # differ in the last bits: a few ulp of the largest magnitude
+            assert_allclose(a, b[k], rtol=0, atol=8 * np.finfo(float).eps * max(np.abs(b).max(), 1.0))
     assert all(m.shape == (times.shape[0], 3) for m in many)
 
 
@@ -152,6 +151,9 @@ def test_circle_in_the_xy_plane_is_the_planar_circle():
     for a, b in zip(p.evaluate_many(t), s.evaluate_many(t)):
         assert_array_equal(a, b[:, :2])
         assert_array_equal(b[:, 2], 0.0)
+    for tk in t[::50]:  # the per-tick scalar path too
+        for a, b in zip(p.evaluate(tk), s.evaluate(tk)):
+            assert_array_equal(a, b[:2])
     assert_array_equal(s.plane[0], plane_axes("Circle", None, (0.0, 0.0, 1.0))[0])  # normal +z: u = x, v = y
 
 
