@@ -235,6 +235,14 @@ def test_csv_bad_input_names_the_field_and_line(tmp_path, text, message):
         CsvTrajectory(str(path))
 
 
+def test_csv_is_read_through_the_safe_reader(tmp_path):
+    """Missing files and directories are refused by rodrun.safeio's reader, naming the field."""
+    with pytest.raises(ParameterError, match=r"^CsvTrajectory\.path '.*missing\.csv': cannot read: file not found$"):
+        CsvTrajectory(str(tmp_path / "missing.csv"))
+    with pytest.raises(ParameterError, match=r"^CsvTrajectory\.path '.*': cannot read: a directory"):
+        CsvTrajectory(str(tmp_path))
+
+
 def test_ramp_in_is_c2_into_the_task_circle():
     base, start, T = Circle(), (0.0, 0.0, 0.275), 0.1
     ramp = RampIn(base, start=start, duration=T)
@@ -349,3 +357,6 @@ def test_the_shipped_reference_in_the_spec_schema():
     with pytest.raises(ValidationError, match="angle"):
         union.validate_python({"kind": "circle", "angle": 0.3})  # no planar tip angle in space
     assert set(SPATIAL_REFERENCES) == set(planar.REFERENCES) | {"helix"}
+    schema = union.json_schema()  # what `rodrun schema` would print once the union is wired
+    circle = schema["$defs"]["Circle"]["properties"]
+    assert {"center", "radius", "frequency", "phase", "direction", "axes", "normal", "ramp_in", "kind"} == set(circle)
