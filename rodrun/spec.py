@@ -159,6 +159,10 @@ def _walk(path: str, parts: list, cls: type, node: dict, where: str, value: Any,
     default = field.default if field.default is not dataclasses.MISSING else None
     current = _member(members, child, default)
     tag = _tag_field(members) if len(members) > 1 else None
+    if tag is not None and not child and default is not None:
+        # a section the spec leaves out takes its default's kind (observer.initial: arc), not the
+        # union's first member: write that tag, so a field of the default kind can be set alone
+        child[tag] = tag_of(current, tag)
     if tag is not None and rest == [tag]:
         _switch_kind(child, members, current, value, here, notes)
         return

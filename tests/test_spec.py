@@ -154,6 +154,18 @@ def test_set_into_sections_the_file_does_not_have_and_into_lists():
     assert (spec.disturbances[0].node, spec.disturbances[0].force) == (10, (0.0, 0.2))
 
 
+def test_set_a_field_of_a_section_the_file_leaves_out_keeps_the_default_kind():
+    """observer.initial defaults to an arc; --set of its tip_angle alone must set the arc's field, not fail
+    because the walk took the union's first member (straight)."""
+    data: dict = {}
+    apply_overrides(data, ["observer.initial.tip_angle=0.7"])
+    spec = parse_spec(data)
+    assert isinstance(spec.observer.initial, Arc) and spec.observer.initial.tip_angle == 0.7
+    assert isinstance(spec.plant.initial, Straight)  # the plant's default kind is untouched
+    with pytest.raises(SpecError, match="switch first"):  # the plant starts straight: an arc field needs the switch
+        apply_overrides({}, ["plant.initial.tip_angle=0.7"])
+
+
 def test_set_below_a_bare_string_output_kind():
     """controller.output: tip_position (the shorthand of configs/circle.yaml) still takes output.kind / .node."""
     data = {"controller": {"output": "tip_position"}, "reference": {"kind": "setpoint", "point": [0.0, 0.13]}}
