@@ -105,7 +105,7 @@ def _install_cache_locator() -> None:
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            if os.path.dirname(os.path.abspath(py_file)) != package_dir:
+            if not os.path.abspath(py_file).startswith(package_dir + os.sep):  # rodrun and its subpackages
                 return None
             # the source-file locator's checks (file exists, directory writable), not base's CACHE_DIR test
             return super(base, cls).from_function(py_func, py_file)
