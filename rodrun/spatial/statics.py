@@ -1,0 +1,170 @@
+"""Statics and linearized modes of the spatial rod.
+
+Static equations: the moment rows of the KKT system at rest with the constraint forces eliminated
+(lambda_j = -sum_{k >= j} f_k from the momentum rows),
+
+    g_j(q) = tau_j(q) + A_j(q)^T sum_{k >= j} f_k = 0     (N, 3), body frame of link j,
+
+tau_j the joints' elastic moments, follower and dead moments, f_k the node forces (gravity, dead
+forces). Unknowns: body-frame rotations delta_j, q_j <- q_j exp(delta_j). g_j depends on links
+j-1, j, j+1 only (dead forces' distal sums are constant), so the Jacobian is block tridiagonal: it
+is taken by central differences (eps = 1e-6 rad, truncation ~1e-12 relative, round-off ~1e-10),
+three interleaved colours of links at once (18 residuals), and solved banded, O(N).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import eigh, solve_banded
+
+from . import model as sm
+from .model import SpatialRod
+
+_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class StaticsResult:
+    """Equilibrium: q (N, 4), nodes (N+1, 3) m; converged, Newton iterations (all increments),
+    residual max |g| (N m) at the end, load fraction reached (1.0 when converged)."""
+
+    q: np.ndarray
+    nodes: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+    load: float
+
+
+def static_residual(rod: SpatialRod, q, u=None, f_ext=None, l_ext=None, scale: float = 1.0) -> np.ndarray:
+    """g (N, 3) N m of the module docstring, every load (gravity included) times scale."""
+    N = rod.N
+    uu = None if u is None else scale * np.asarray(u, float)
+    r = sm.kkt_rhs(rod, q, np.zeros((N, 3)), uu, None if f_ext is None else scale * np.asarray(f_ext, float),
+                   None if l_ext is None else scale * np.asarray(l_ext, float)).reshape(N, 9)
+    tau = r[:, 6:]
+    f = r[:, 3:6] - (1.0 - scale) * rod.structure.gravity_force  # gravity times scale too
+    distal = np.cumsum(f[::-1], axis=0)[::-1]
+    Rm = sm.quat_matrix(q)
+    d1, d2 = Rm[:, :, 0], Rm[:, :, 1]
+    h = rod.h
+    g = tau.copy()
+    g[:, 0] += -h * np.sum(d2 * distal, axis=1)  # A^T = h [-d2, d1, 0]^T
+    g[:, 1] += h * np.sum(d1 * distal, axis=1)
+    return g
+
+
+def _rotate(q, delta):
+    out = sm.quat_mul(q, sm.quat_from_rotvec(delta))
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def static_jacobian(rod: SpatialRod, q, residual) -> np.ndarray:
+    """dg/d(delta) in banded form (11, 3N) for solve_banded((5, 5), ...), by coloured central differences."""
+    N = rod.N
+    n = 3 * N
+    ab = np.zeros((11, n))
+    for colour in range(3):
+        links = np.arange(colour, N, 3)
+        for a in range(3):
+            d = np.zeros((N, 3))
+            d[links, a] = _EPS
+            dg = (residual(_rotate(q, d)) - residual(_rotate(q, -d))) / (2 * _EPS)  # (N, 3)
+            for j in links:
+                col = 3 * j + a
+                for i in range(max(0, j - 1), min(N, j + 2)):
+                    for b in range(3):
+                        row = 3 * i + b
+                        ab[5 + row - col, col] = dg[i, b]
+    return ab
+
+
+def _dense(ab: np.ndarray) -> np.ndarray:
+    n = ab.shape[1]
+    J = np.zeros((n, n))
+    for k in range(-5, 6):
+        idx = np.arange(max(0, -k), min(n, n - k))
+        J[idx + k, idx] = ab[5 + k, idx]
+    return J
+
+
+def static_equilibrium(rod: SpatialRod, u=None, f_ext=None, l_ext=None, q_guess=None, tol: float = 1e-10,
+                       max_iter: int = 40, max_rotation: float = 0.3) -> StaticsResult:
+    """Equilibrium under gravity, follower inputs u (m,), dead node forces f_ext (N, 3) on nodes 1..N and
+    dead link moments l_ext (N, 3) (world frame), by Newton with load continuation from q_guess
+    (default: straight). An increment is accepted when Newton converges (max |g| <= tol EI_max / L,
+    or a step below 1e-13 rad) and no link turns by more than max_rotation over it; else halved,
+    down to 1e-5 of the load: then converged=False with the last accepted state (the caller says so).
+    """
+    q = sm.straight_state(rod)[0] if q_guess is None else np.array(q_guess, float)
+    gscale = max(rod.EI1, rod.EI2, rod.GJ) / rod.L
+    iters = 0
+
+    def newton(q0, lam):
+        nonlocal iters
+        res = lambda qq: static_residual(rod, qq, u, f_ext, l_ext, lam)  # noqa: E731
+        qq = q0
+        for _ in range(max_iter):
+            g = res(qq)
+            if np.max(np.abs(g)) <= tol * gscale:
+                return qq
+            iters += 1
+            ab = static_jacobian(rod, qq, res)
+            try:
+                d = solve_banded((5, 5), ab, -g.ravel())
+            except (np.linalg.LinAlgError, ValueError):
+                return None
+            if not np.all(np.isfinite(d)) or np.max(np.abs(d)) > 2.0:
+                return None
+            qq = _rotate(qq, d.reshape(-1, 3))
+            if np.max(np.abs(d)) < 1e-13:
+                return qq
+        return qq if np.max(np.abs(res(qq))) <= tol * gscale else None
+
+    lam, step = 0.0, 0.25
+    while lam < 1.0:
+        target = min(1.0, lam + step)
+        qn = newton(q, target)
+        if qn is not None:
+            turn = 2 * np.arccos(np.clip(np.abs(np.sum(qn * q, axis=1)), 0.0, 1.0)).max()
+            if turn <= max_rotation:
+                q, lam = qn, target
+                step = min(2 * step, 0.25)
+                continue
+        step *= 0.5
+        if step < 1e-5:
+            break
+    g = static_residual(rod, q, u, f_ext, l_ext, lam)
+    return StaticsResult(q=q, nodes=sm.node_positions(rod, q), converged=lam >= 1.0, iterations=iters,
+                         residual=float(np.max(np.abs(static_residual(rod, q, u, f_ext, l_ext)))) if lam >= 1.0
+                         else float(np.max(np.abs(g))), load=float(lam))
+
+
+def reduced_mass_matrix(rod: SpatialRod, q) -> np.ndarray:
+    """Dense M_eff (3N, 3N) in body-frame link rates (analysis only)."""
+    n = 3 * rod.N
+    return sm.mass_times(rod, q, np.eye(n).reshape(n, rod.N, 3)).reshape(n, n).T
+
+
+def modal_analysis(rod: SpatialRod, q_eq=None) -> tuple[np.ndarray, np.ndarray]:
+    """Undamped natural frequencies (Hz, ascending: both bending families and torsion) and modal
+    damping ratios of the rod linearized about an equilibrium (default: the static one under its
+    gravity; the straight rod when unloaded). K = -dg/d(delta) (elastic + geometric, symmetrized),
+    K phi = w^2 M_eff phi; zeta = phi^T C phi / (2 w), C = G^T (D/h) G (mass-normalized phi)."""
+    if q_eq is None:
+        res = static_equilibrium(rod)
+        q_eq = res.q
+    q_eq = np.asarray(q_eq, float)
+    n = 3 * rod.N
+    M = reduced_mass_matrix(rod, q_eq)
+    Kt = -_dense(static_jacobian(rod, q_eq, lambda qq: static_residual(rod, qq)))
+    Kt = 0.5 * (Kt + Kt.T)
+    C = sm.joint_times(rod, q_eq, rod.damping / rod.h, np.eye(n).reshape(n, rod.N, 3)).reshape(n, n).T
+    w2, phi = eigh(Kt, 0.5 * (M + M.T))
+    w = np.sqrt(np.clip(w2, 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zeta = np.einsum("ij,ik,kj->j", phi, C, phi) / (2 * w)
+    order = np.argsort(w)
+    return w[order] / (2 * np.pi), zeta[order]
