@@ -74,11 +74,12 @@ def test_end_moment_helix_converges_like_h(GJ):
 
 
 # ------------------------------------------------------------------ Kirchhoff BVP by shooting
-def kirchhoff_bvp(rod, F_mid, M_mid, F_tip, M_tip, s_mid):
+def kirchhoff_bvp(rod, F_mid, M_mid, F_tip, M_tip, s_mid, m0_guess):
     """Static Kirchhoff rod, inextensible, unshearable, clamped at s = 0: r' = d3,
     R' = R hat(kappa), kappa = K^{-1} R^T m, n' = -rhoA g, m' = -d3 x n (world frame internal force n and
     moment m exerted by the distal part), with n(L) = F_tip, m(L) = M_tip and jumps n -= F_mid,
-    m -= M_mid crossing s_mid. Shooting on n(0), m(0) (fsolve), solve_ivp at rtol 1e-11."""
+    m -= M_mid crossing s_mid. Shooting on n(0), m(0) (fsolve), solve_ivp at rtol 1e-11; m0_guess starts
+    the shooting (only a guess: the BVP's own residual decides)."""
     K = np.array([rod.EI1, rod.EI2, rod.GJ])
     f = rod.rhoA * np.array(rod.gravity)
 
@@ -104,9 +105,8 @@ def kirchhoff_bvp(rod, F_mid, M_mid, F_tip, M_tip, s_mid):
         y = s2.y[:, -1]
         return np.concatenate([y[12:15] - F_tip, y[15:18] - M_tip])
 
-    # guess: linear statics (n(0) = total force, m(0) = moment of the loads about the base, straight rod)
-    n0 = F_tip + F_mid + f * rod.L
-    x = fsolve(miss, np.concatenate([n0, np.zeros(3)]), xtol=1e-13, full_output=False)
+    n0 = F_tip + F_mid + f * rod.L  # exact: the force balance of the whole rod
+    x = fsolve(miss, np.concatenate([n0, m0_guess]), xtol=1e-13, full_output=False)
     assert np.abs(miss(x)).max() < 1e-9
     return shoot(x, dense=True)
 
@@ -119,10 +119,11 @@ def bvp_positions(sol, s, s_mid):
 def bvp_case(N):
     rod = SpatialRod.isotropic(EI=EI, GJ=EI / 1.3, N=N, L=L, rhoA=0.8, rhoI=1e-5, rhoJ=2e-5, gravity=(0.0, -9.81, 0.0),
                                base_direction=(1.0, 0.0, 0.0)).replace(EI2=1.6 * EI)
-    F_tip = np.array([0.0, -0.35, 0.45])
-    M_tip = np.array([0.02, 0.04, 0.0])
-    F_mid = np.array([0.0, 0.2, -0.3])
-    M_mid = np.array([-0.03, 0.0, 0.02])
+    k = 7.0  # ~80 % L tip displacement
+    F_tip = k * np.array([0.0, -1.2, 1.5])
+    M_tip = k * np.array([0.05, 0.08, 0.03])
+    F_mid = k * np.array([0, -0.5, 0.4])
+    M_mid = k * np.array([0.03, -0.04, 0.03])
     mid = N // 2
     f = np.zeros((N, 3))
     f[-1] += F_tip
@@ -133,7 +134,6 @@ def bvp_case(N):
     return rod, f, lm, (F_mid, M_mid, F_tip, M_tip)
 
 
-@pytest.mark.slow
 def test_statics_against_kirchhoff_bvp():
     """Gravity + dead point forces and moments at mid and tip in 3D, anisotropic bending, tip deflection
     ~80 % L: node error vs the BVP < 1 % L at N = 160 and falling with N."""
@@ -141,10 +141,12 @@ def test_statics_against_kirchhoff_bvp():
     sol = None
     for N in [20, 40, 80, 160]:
         rod, f, lm, loads = bvp_case(N)
-        if sol is None:
-            sol = kirchhoff_bvp(rod, *loads, s_mid=L / 2)
         res = static_equilibrium(rod, f_ext=f, l_ext=lm)
         assert res.converged
+        if sol is None:  # the shooting's starting guess: the moment about the base of the N = 20 shape
+            p = res.nodes
+            m0 = np.sum(np.cross(p[1:] - p[0], f + np.outer(rod.node_mass, rod.gravity)), axis=0) + lm.sum(axis=0)
+            sol = kirchhoff_bvp(rod, *loads, s_mid=L / 2, m0_guess=m0)
         s = rod.h * np.arange(N + 1)
         exact = bvp_positions(sol, s, L / 2)
         errs.append(np.abs(res.nodes - exact).max())
@@ -153,6 +155,19 @@ def test_statics_against_kirchhoff_bvp():
     assert 0.7 * L < defl < 0.9 * L
     assert errs[-1] < 0.01 * L
     assert all(b < a for a, b in zip(errs, errs[1:]))
+
+
+@pytest.mark.parametrize("N", [20, 160])
+def test_statics_converges_past_85_percent_deflection(N):
+    """The BVP case's loads x 1.3 and an end moment turning the tip by 2 rad: tip displacement > 85 % L, converged."""
+    rod, f, lm, _ = bvp_case(N)
+    res = static_equilibrium(rod, f_ext=1.3 * f, l_ext=1.3 * lm)
+    assert res.converged and np.linalg.norm(res.nodes[-1] - [L, 0, 0]) > 0.85 * L
+    rod, M, l_ext = end_moment_case(N, EI / 1.3)
+    M = np.array([EI * 2.0 / L, 0.0, 0.0])  # perpendicular to the tangent: 2 rad of turning
+    l_ext[-1] = M
+    res = static_equilibrium(rod, l_ext=l_ext)
+    assert res.converged and np.linalg.norm(res.nodes[-1] - [0, 0, L]) > 0.85 * L
 
 
 def test_statics_reports_non_convergence():
