@@ -37,6 +37,7 @@ def static_equilibrium(
     max_iter: int = 50,
     load_steps: int = 1,
     max_rotation: float = 0.3,
+    stats: dict | None = None,
 ) -> np.ndarray:
     """Equilibrium link angles (N,) rad under gravity, torques u (m,), node forces
     f_ext (N, 2) on nodes 1..N and link moments l_ext (N,), by Newton's method.
@@ -47,7 +48,8 @@ def static_equilibrium(
     over it, and halved otherwise. This follows the branch connected to the
     start: a single full-load Newton solve can land on another equilibrium
     (measured: a looped shape at alpha = 10, N = 25). The Jacobian is
-    tridiagonal, so each Newton step is an O(N) banded solve.
+    tridiagonal, so each Newton step is an O(N) banded solve. ``stats``, when given, receives
+    the number of Newton iterations over all increments (``iterations``).
     """
     N = rod.N
     force_full = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
@@ -59,8 +61,12 @@ def static_equilibrium(
     theta = np.full(N, rod.base[2]) if theta_guess is None else np.array(theta_guess, float)
     scale = rod.k * max(1.0, np.abs(theta).max())
 
+    stats = {} if stats is None else stats
+    stats["iterations"] = 0
+
     def newton(th, lam):
         for _ in range(max_iter):
+            stats["iterations"] += 1
             g, jac = _static_residual(rod, th, lam * force_full, lam * moment_full)
             ab = np.zeros((3, N))
             ab[0, 1:] = np.diag(jac, 1)

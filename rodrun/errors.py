@@ -49,6 +49,12 @@ class ViewerUsageError(ViewerError):
     exit_code = 2
 
 
+class ConvergenceError(RodrunError):
+    """An iterative solve (statics' Newton continuation) did not converge: says so, exit 3."""
+
+    exit_code = 3
+
+
 class DataError(RodrunError, ValueError):
     """Unusable measured data for `rodrun fit` (names the file, row and column)."""
 

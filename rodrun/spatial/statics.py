@@ -28,7 +28,7 @@ _EPS = 1e-6
 @dataclass(frozen=True)
 class StaticsResult:
     """Equilibrium: q (N, 4), nodes (N+1, 3) m; converged, Newton iterations (all increments),
-    residual max |g| (N m) at the end, load fraction reached (1.0 when converged)."""
+    residual max |g| (N m) of the full-load equations at q, load fraction reached (1.0 when converged)."""
 
     q: np.ndarray
     nodes: np.ndarray
@@ -136,10 +136,9 @@ def static_equilibrium(rod: SpatialRod, u=None, f_ext=None, l_ext=None, q_guess=
         step *= 0.5
         if step < 1e-5:
             break
-    g = static_residual(rod, q, u, f_ext, l_ext, lam)
+    residual = float(np.max(np.abs(static_residual(rod, q, u, f_ext, l_ext))))  # of the full-load equations
     return StaticsResult(q=q, nodes=sm.node_positions(rod, q), converged=lam >= 1.0, iterations=iters,
-                         residual=float(np.max(np.abs(static_residual(rod, q, u, f_ext, l_ext)))) if lam >= 1.0
-                         else float(np.max(np.abs(g))), load=float(lam))
+                         residual=residual, load=float(lam))
 
 
 def reduced_mass_matrix(rod: SpatialRod, q) -> np.ndarray:

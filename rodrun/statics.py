@@ -1,0 +1,49 @@
+"""Static equilibrium of either rod kind behind one entry point (``rodrun statics``).
+
+One function per kind: rodrun.analysis.static_equilibrium (planar, theta) and
+rodrun.spatial.statics.static_equilibrium (spatial, quaternions); :func:`solve` dispatches on the rod
+and returns the same record for both, the fields of ``rodrun statics --json``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .errors import ConvergenceError, ParameterError
+from .model import RodParams, node_positions
+
+
+def solve(rod, u=None, f_ext=None, l_ext=None) -> dict[str, Any]:
+    """{"s" (N+1,) m, "nodes" (N+1, 2 | 3) m, "converged", "iterations", "residual" (N m)} of the rod's
+    equilibrium under its gravity, the actuators' constant inputs u (m,), dead node forces f_ext
+    (N, 2 | 3) on nodes 1..N and dead link moments l_ext (N,) planar / (N, 3) spatial."""
+    s = rod.h * np.arange(rod.N + 1)
+    if isinstance(rod, RodParams):
+        from .analysis import _static_residual, static_equilibrium
+
+        stats: dict = {}
+        try:
+            theta = static_equilibrium(rod, u, f_ext, l_ext, stats=stats)
+        except ParameterError:
+            return {"s": s, "nodes": None, "converged": False, "iterations": stats.get("iterations", 0),
+                    "residual": float("nan")}
+        force = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
+        moment = (rod.structure.B @ np.asarray(u, float) if u is not None else 0.0) + (
+            0.0 if l_ext is None else np.asarray(l_ext, float))
+        g, _ = _static_residual(rod, theta, force, np.zeros(rod.N) + moment)
+        return {"s": s, "nodes": node_positions(rod, theta), "converged": True, "iterations": stats["iterations"],
+                "residual": float(np.abs(g).max())}
+    from .spatial.statics import static_equilibrium as spatial_equilibrium
+
+    res = spatial_equilibrium(rod, u, f_ext, l_ext)
+    return {"s": s, "nodes": res.nodes, "converged": res.converged, "iterations": res.iterations,
+            "residual": res.residual}
+
+
+def require_converged(result: dict[str, Any]) -> dict[str, Any]:
+    """The result, or ConvergenceError (exit 3) saying the continuation did not converge."""
+    if not result["converged"]:
+        raise ConvergenceError(f"statics: Newton continuation did not converge (residual {result['residual']:.3g} N m)")
+    return result
