@@ -94,6 +94,13 @@ def _is_whole(value) -> bool:
     return bool(np.isfinite(f)) and f == int(f)
 
 
+def lumped_node_mass(N: int, h: float, rhoA: float) -> np.ndarray:
+    """(N,) kg at nodes 1..N: h rhoA, half of it at the free tip (eq. 8; the spatial rod's too)."""
+    mass = np.full(N, h * rhoA)
+    mass[-1] *= 0.5
+    return mass
+
+
 @dataclass(frozen=True)
 class RodParams:
     """Constants of one discrete rod (paper Table I); validated on construction.
@@ -173,9 +180,7 @@ class RodParams:
     @cached_property
     def node_mass(self) -> np.ndarray:
         """(N,) kg, nodes 1..N: h rhoA, with half of it at the free tip (eq. 8)."""
-        mass = np.full(self.N, self.h * self.rhoA)
-        mass[-1] *= 0.5
-        return mass
+        return lumped_node_mass(self.N, self.h, self.rhoA)
 
     @cached_property
     def structure(self) -> "_KKTStructure":

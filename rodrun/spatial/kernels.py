@@ -135,19 +135,6 @@ def _qexp(vx, vy, vz):
 
 
 @_jit
-def quat_step(q, v, scale, out):
-    """out[j] = q[j] (x) exp(scale v[j]) renormalized (the group update of every integrator)."""
-    for j in range(q.shape[0]):
-        e0, e1, e2, e3 = _qexp(scale * v[j, 0], scale * v[j, 1], scale * v[j, 2])
-        a0, a1, a2, a3 = _qmul(q[j, 0], q[j, 1], q[j, 2], q[j, 3], e0, e1, e2, e3)
-        n = 1.0 / math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
-        out[j, 0] = a0 * n
-        out[j, 1] = a1 * n
-        out[j, 2] = a2 * n
-        out[j, 3] = a3 * n
-
-
-@_jit
 def geometry(q, qb, fac):
     """R_j, R_rel,j = R_{j-1}^T R_j (R_{-1}: the base frame qb) and phi_j = log(R_rel,j) into fac."""
     pw, px, py, pz = qb[0], qb[1], qb[2], qb[3]
@@ -167,10 +154,11 @@ def geometry(q, qb, fac):
 
 @_jit_inline
 def _beta(t):
-    """beta(t) = 1/t^2 - (1 + cos t) / (2 t sin t) of J_r^{-1} (series below 1e-2)."""
-    if t < 1e-2:
+    """beta(t) = 1/t^2 - (1 + cos t) / (2 t sin t) of J_r^{-1}; below 0.1 its series (next term
+    t^8 / 47900160 < 3e-15 relative there), which saves a sin and a cos per joint."""
+    if t < 0.1:
         t2 = t * t
-        return 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
+        return 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 / 1209600.0))
     return 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
 
 

@@ -15,7 +15,7 @@ from functools import cached_property
 import numpy as np
 
 from ..errors import ParameterError
-from ..model import _is_whole, _non_negative, _positive
+from ..model import _is_whole, _non_negative, _positive, lumped_node_mass
 from . import kernels as _k
 
 #: Body axes of the default actuators: both bending axes (d1, d2) at the tip link and the mid link.
@@ -187,9 +187,7 @@ class SpatialRod:
     @cached_property
     def node_mass(self) -> np.ndarray:
         """(N,) kg, nodes 1..N: h rhoA, half at the tip."""
-        mass = np.full(self.N, self.h * self.rhoA)
-        mass[-1] *= 0.5
-        return mass
+        return lumped_node_mass(self.N, self.h, self.rhoA)
 
     @cached_property
     def inertia(self) -> np.ndarray:
