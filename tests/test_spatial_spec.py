@@ -74,3 +74,24 @@ def test_statics_entry_point_both_kinds():
     with pytest.raises(ConvergenceError, match="did not converge") as e:
         require_converged(bad)
     assert e.value.exit_code == 3
+
+
+def test_loads_map_to_arrays_for_both_kinds():
+    from rodrun.spatial.spec import Load, load_arrays
+
+    rod = SpatialModel(rhoI=1e-5, N=10).rod()
+    loads = [Load(at="tip", force=(0.0, 0.1, 0.2), moment=(0.01, 0.0, 0.0)), Load(at="mid", force=(1.0, 0.0, 0.0)),
+             Load(at=1.0, force=(0.0, 0.0, 0.1))]
+    f, lm = load_arrays(loads, rod)
+    assert np.allclose(f[9], [0.0, 0.1, 0.3]) and np.allclose(f[4], [1.0, 0, 0]) and np.allclose(lm[9], [0.01, 0, 0])
+    assert np.abs(f).sum() == pytest.approx(1.4) and np.abs(lm).sum() == pytest.approx(0.01)
+    planar = RodParams(N=10)
+    f2, l2 = load_arrays([Load(at=3, force=(0.5, -0.5), moment=0.02)], planar)
+    assert f2.shape == (10, 2) and np.allclose(f2[2], [0.5, -0.5]) and l2[2] == 0.02 and l2.sum() == 0.02
+    with pytest.raises(SpecError, match=r"loads\[0\].force"):
+        load_arrays([Load(at="tip", force=(1.0, 2.0))], rod)
+    with pytest.raises(SpecError, match=r"loads\[0\].moment"):
+        load_arrays([Load(at="tip", force=(1.0, 2.0), moment=(0.0, 0.0, 1.0))], planar)
+    # the statics of the mapped loads: a tip force and moment held by the rod
+    res = require_converged(solve(rod, f_ext=f, l_ext=lm))
+    assert res["residual"] < 1e-9 and res["nodes"][-1, 2] < rod.L

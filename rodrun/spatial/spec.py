@@ -136,3 +136,38 @@ class SpatialModel(_Section):
                               actuators=None if acts is None else tuple(acts))
         except ParameterError as e:
             raise SpecError(f"model: {e}") from None
+
+
+class Load(_Section):
+    """A static load on the plant, applied throughout (top-level ``loads``, both rod kinds): a dead force on
+    a node and an optional dead moment on the link ending there, world frame."""
+
+    at: Placement = Field(description="The node (force) and the link ending at it (moment): 'tip', 'mid', a fraction or 1..N.")
+    force: tuple[Float, ...] = Field(min_length=2, max_length=3, description="N: [fx, fy] planar, [fx, fy, fz] spatial.")
+    moment: Float | Vec3 | None = Field(None, description="N m: a scalar (about +z) planar, [mx, my, mz] spatial; null: none.")
+
+
+def load_arrays(loads, rod) -> tuple:
+    """(f_ext (N, d), l_ext) of a ``loads`` list on a rod (d = 2 planar, l_ext (N,); d = 3 spatial,
+    l_ext (N, 3)); loads at the same place add. Wrong sizes for the rod's kind fail naming the entry."""
+    import numpy as np
+
+    from ..experiment import place
+    from .model import SpatialRod
+
+    spatial = isinstance(rod, SpatialRod)
+    d = 3 if spatial else 2
+    f = np.zeros((rod.N, d))
+    lm = np.zeros((rod.N, 3)) if spatial else np.zeros(rod.N)
+    for i, ld in enumerate(loads):
+        k = place(ld.at, rod.N, f"loads[{i}].at") - 1
+        if len(ld.force) != d:
+            raise SpecError(f"loads[{i}].force: a {'spatial' if spatial else 'planar'} rod takes {d} components, "
+                            f"got {list(ld.force)}")
+        f[k] += ld.force
+        if ld.moment is not None:
+            if spatial != isinstance(ld.moment, tuple):
+                raise SpecError(f"loads[{i}].moment: a {'spatial rod takes [mx, my, mz]' if spatial else 'planar rod takes a scalar'}, "
+                                f"got {ld.moment!r}")
+            lm[k] += ld.moment
+    return f, lm
