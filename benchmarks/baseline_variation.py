@@ -2,24 +2,25 @@
 
     python benchmarks/baseline_variation.py configs/circle.yaml --set sim.duration=0.6
     python benchmarks/baseline_variation.py configs/circle.yaml --set sim.duration=0.6 --write baselines/circle.json
+    python benchmarks/baseline_variation.py --regenerate      # every baselines/*.json, each from its own spec and set
 
 Round-off variants (what may differ between machines, BLAS/numba/numpy versions and solver rewrites
-of equal exactness): the base run, a repeat (must be identical), model.base.theta moved by +-1..4 ulp
-(2.2e-16 .. 8.9e-16 rad) and RODRUN_NO_JIT=1 (the kernels as plain Python: other operation order).
-Each run is put on its S-shape branch (``shape_branch``: the sign of the mid-arc point's offset from
-the base-to-tip chord, averaged over the metrics window); the circle task has two steady branches and
-the perturbations land on either.
+of equal exactness): the base run, a repeat (must be identical), ``model.base.theta`` and
+``plant.scale.density`` each moved by -8..+8 ulp (one at a time), and RODRUN_NO_JIT=1 (the kernels
+as plain Python; ~40x slower, so only at the points --no-jit-points names). Each run is put on its
+S-shape branch (``shape_branch``: the sign of the mid-arc point's offset from the base-to-tip chord,
+averaged over the metrics window); the circle task has two steady branches and the perturbations
+land on either.
 
-The rule (printed, and written into the baseline's "rule"):
-  * per branch, the reference value is the midpoint of the round-off variants' range, and h the half-range;
-  * rel_tol = 3 max_branch(h / |ref|), rounded up to one significant digit, at least 1e-3 (10x the
-    1e-4 reproduction of the checked-in value on another machine, 2.5x the NO_JIT difference);
-    settle_time gets abs_tol = 3 max_branch(h), rounded up, at least 10 control periods (it is where the
-    error last crosses the threshold, a single sample time);
-  * status, steps, window_samples exact; sim_time 1e-9 s; torque_peak, torque_peak_time (start-up
-    transient), wall_time, realtime_factor (machine) not checked.
-Method variants (sim.method=euler, sim.dt halved) and the regression probes (controller.outer.alpha=30,
-controller.outer.k=60 for sliding mode; kp=1200, kd=60 for PD) are printed against the reference of the branch they land on, not covered.
+The rule (rodrun.metrics.baselines.TOLERANCE_RULE, printed and written into the baseline's "rule"):
+per branch the value is the midpoint of the round-off variants' range and h its half-range; then
+rel_tol_b = max(SAFETY h_b / |value_b|, REL_FLOOR) per branch b, rounded up to two significant digits
+(settle_time: abs_tol_b = max(SAFETY h_b, 10 control periods)), SAFETY = 3, REL_FLOOR = 1e-3 (a branch
+with fewer than 5 variants takes the widest spread of all); status, steps and window_samples
+exact, sim_time 1e-9 s; torque_peak(_time), wall_time, realtime_factor not checked.
+The regression probes (controller.outer.k=70, controller.outer.alpha=30, plant.scale.stiffness=0.855
+for sliding mode; kp, kd -25 % for PD) and method variants (euler, dt/2) are then checked against
+the derived baseline and the table says which metrics catch them.
 """
 
 from __future__ import annotations
@@ -35,36 +36,41 @@ from pathlib import Path
 
 import numpy as np
 
-from rodrun.metrics import NUMERIC_METRICS, UNCHECKED_METRICS, metrics_from_run, validate_baseline
+from rodrun.metrics import (NUMERIC_METRICS, TOLERANCE_RULE, UNCHECKED_METRICS, check, conditions_of,
+                            derive_baseline, metrics_from_run, write_baseline)
 from rodrun.sim import simulate
 from rodrun.spec import dump_resolved, load_spec
 
-ULPS = (1, -1, 2, -2, 3, -3, 4, -4)
-PROBES = {  # method variants, then regression probes (about -25 % of one gain) per outer-loop kind
+ROOT = Path(__file__).resolve().parents[1]
+ULPS = tuple(k for i in range(1, 9) for k in (i, -i))  # +-1..8 ulp
+PERTURBED = ("model.base.theta", "plant.scale.density")  # each moved alone
+PROBES = {  # method variants (not round-off: printed, not covered)
     "euler": ["sim.method=euler"],
     "dt_half": ["sim.dt=5e-05"],
 }
-GAIN_PROBES = {
-    "sliding_mode": {"alpha30": ["controller.outer.alpha=30"], "k60": ["controller.outer.k=60"]},
-    "pd": {"kp1200": ["controller.outer.kp=1200"], "kd60": ["controller.outer.kd=60"]},
+GAIN_PROBES = {  # what a user would call a change: the check must catch each
+    "sliding_mode": {"k70": ["controller.outer.k=70"], "alpha30": ["controller.outer.alpha=30"],
+                     "stiff0.855": ["plant.scale.stiffness=0.855"]},
+    "pd": {"kp1200": ["controller.outer.kp=1200"], "kd60": ["controller.outer.kd=60"],
+           "stiff0.855": ["plant.scale.stiffness=0.855"]},
 }
-REL_FLOOR = 1e-3
-SAFETY = 3.0
-SETTLE_FLOOR_PERIODS = 10
 CONTINUOUS = [m for m in NUMERIC_METRICS if m not in UNCHECKED_METRICS
               and m not in ("sim_time", "steps", "window_samples")]
-RULE = ("round-off rule (benchmarks/baseline_variation.py): per S-shape branch the value is the midpoint of the "
-        "range over the round-off variants (base, repeat, model.base.theta +-1..4 ulp, RODRUN_NO_JIT=1); rel_tol = "
-        f"{SAFETY:g} x the largest relative half-range over the branches, rounded up to one digit, at least "
-        f"{REL_FLOOR:g}; settle_time abs_tol = {SAFETY:g} x its largest half-range, at least "
-        f"{SETTLE_FLOOR_PERIODS} control periods; status, steps, window_samples exact; sim_time 1e-9 s; "
-        "torque_peak(_time), wall_time, realtime_factor not checked (start-up transient, machine)")
+RULE = TOLERANCE_RULE
 
 
-def ulp_theta(theta: float, k: int) -> float:
+def ulp_step(x: float, k: int) -> float:
+    """x moved by k units in the last place (k < 0: down)."""
     for _ in range(abs(k)):
-        theta = float(np.nextafter(theta, math.inf if k > 0 else -math.inf))
-    return theta
+        x = float(np.nextafter(x, math.inf if k > 0 else -math.inf))
+    return x
+
+
+def field_value(exp, dotted: str) -> float:
+    obj = exp
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return float(obj)
 
 
 def run(spec_path: str, overrides: list[str]) -> dict:
@@ -81,140 +87,126 @@ def run_no_jit(spec_path: str, overrides: list[str]) -> dict:
         return json.loads((Path(tmp) / "run" / "metrics.json").read_text())
 
 
-def round_up(x: float) -> float:
-    """x rounded up to one significant digit (0 stays 0)."""
-    if x <= 0:
-        return 0.0
-    e = math.floor(math.log10(x))
-    return float(f"{math.ceil(x / 10**e - 1e-9) * 10**e:.1g}")
-
-
 def pct(v: float | None, ref: float | None) -> str:
+    """v relative to ref in %; "-" both null, "=v" when ref is null (e.g. a probe on a branch no variant took)."""
     if v is None or ref is None:
-        return "-" if v is None and ref is None else f"{v!r}"
+        return "-" if v is None and ref is None else "null" if v is None else f"={v:.4g}"
     if ref == 0:
         return "0" if v == 0 else f"{v:+.3g}"
     return f"{(v - ref) / abs(ref) * 100:+.3g}%"
 
 
+def short_name(dotted: str) -> str:
+    return dotted.rsplit(".", 1)[-1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("spec")
+    ap.add_argument("spec", nargs="?")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--write", metavar="BASELINE.json", help="write the baseline with the derived tolerances")
-    ap.add_argument("--no-jit", action=argparse.BooleanOptionalAction, default=True,
-                    help="include the RODRUN_NO_JIT=1 variant (default on)")
+    ap.add_argument("--regenerate", action="store_true", help="re-derive every baselines/*.json from the spec "
+                    "and set it names (run from the repository root)")
+    ap.add_argument("--ulps", type=int, default=8, help="perturb by -ULPS..+ULPS ulp (default 8)")
+    ap.add_argument("--no-jit-points", default="base,theta+1ulp,theta-1ulp,density+1ulp,density-1ulp",
+                    help="variants also run with RODRUN_NO_JIT=1 (comma-separated; '' for none)")
+    ap.add_argument("--dump", metavar="RESULTS.json", help="also save every run's metrics (to re-derive with "
+                    "--load); with --regenerate a directory, one file per baseline")
+    ap.add_argument("--load", metavar="RESULTS.json", help="derive from saved metrics instead of running")
     args = ap.parse_args()
-    exp = load_spec(args.spec, args.overrides)
-    theta0 = float(exp.model.base.theta)
+    if args.regenerate:
+        for path in sorted((ROOT / "baselines").glob("*.json")):
+            data = json.loads(path.read_text())
+            print(f"== {path.name}: {data['spec']} {' '.join(data.get('set', []))}", flush=True)
+            dump = Path(args.dump) / path.name if args.dump else None
+            derive(data["spec"], list(data.get("set", [])), str(path.relative_to(ROOT)), args, dump)
+        return
+    if not args.spec:
+        ap.error("give a SPEC, or --regenerate")
+    derive(args.spec, args.overrides, args.write, args, args.dump)
+
+
+def measure(spec: str, overrides: list[str], exp, ulps: int, no_jit_points: str) -> tuple[dict, dict]:
+    """(round-off variants {name: metrics}, probes {name: metrics})."""
     variants: dict[str, list[str]] = {"base": [], "repeat": []}
-    for k in ULPS:
-        variants[f"theta{k:+d}ulp"] = [f"model.base.theta={ulp_theta(theta0, k)!r}"]
+    for dotted in PERTURBED:
+        x0 = field_value(exp, dotted)
+        for k in (k for k in ULPS if abs(k) <= ulps):
+            variants[f"{short_name(dotted)}{k:+d}ulp"] = [f"{dotted}={ulp_step(x0, k)!r}"]
     results: dict[str, dict] = {}
     for name, extra in variants.items():
-        results[name] = run(args.spec, args.overrides + extra)
+        results[name] = run(spec, overrides + extra)
         print(f"  ran {name}: {results[name]['shape_branch']}", file=sys.stderr, flush=True)
-    if args.no_jit:
-        results["no_jit"] = run_no_jit(args.spec, args.overrides)
-        print(f"  ran no_jit: {results['no_jit']['shape_branch']}", file=sys.stderr, flush=True)
+    for name in filter(None, no_jit_points.split(",")):
+        results[f"nojit:{name}"] = run_no_jit(spec, overrides + variants[name])
+        print(f"  ran nojit:{name}: {results[f'nojit:{name}']['shape_branch']}", file=sys.stderr, flush=True)
     probes = {}
     for name, extra in {**PROBES, **GAIN_PROBES.get(exp.controller.outer.kind, {})}.items():
-        probes[name] = run(args.spec, args.overrides + extra)
+        probes[name] = run(spec, overrides + extra)
         print(f"  ran {name}: {probes[name]['shape_branch']}", file=sys.stderr, flush=True)
+    timing = ("wall_time", "realtime_factor")
+    assert {k: v for k, v in results["repeat"].items() if k not in timing} == \
+        {k: v for k, v in results["base"].items() if k not in timing}, "repeat differs"
+    return results, probes
 
-    assert results["repeat"] == {**results["base"], "wall_time": results["repeat"]["wall_time"],
-                                 "realtime_factor": results["repeat"]["realtime_factor"]}, "repeat differs"
+
+def derive(spec: str, overrides: list[str], write: str | None, args, dump: str | Path | None) -> None:
+    exp = load_spec(spec, overrides)
+    if args.load:
+        saved = json.loads(Path(args.load).read_text())
+        results, probes = saved["variants"], saved["probes"]
+    else:
+        results, probes = measure(spec, overrides, exp, args.ulps, args.no_jit_points)
+    if dump:
+        Path(dump).write_text(json.dumps({"variants": results, "probes": probes}, indent=1) + "\n")
+
     branches: dict[str, list[str]] = {}
     for name, m in results.items():
         branches.setdefault(str(m["shape_branch"]), []).append(name)
-
-    ref: dict[str, dict[str, float | None]] = {b: {} for b in branches}
-    half: dict[str, dict[str, float]] = {b: {} for b in branches}
-    skipped: dict[str, str] = {}
+    ref = {b: {} for b in branches}
+    print("branches: " + "; ".join(f"{b} ({len(n)} runs): {', '.join(n)}" for b, n in branches.items()))
+    print(f"\n{'metric':<22}" + "".join(f"{b + ' value':>16}{'half-range':>12}" for b in branches)
+          + "".join(f"{n:>12}" for n in probes))
     for key in CONTINUOUS:
+        row = f"{key:<22}"
         for b, names in branches.items():
             vals = [results[n].get(key) for n in names]
-            if all(v is None for v in vals):
-                ref[b][key], half[b][key] = None, 0.0
-            elif any(v is None for v in vals):
-                skipped[key] = f"null in some round-off variants of branch {b}"
-            else:
-                lo, hi = min(vals), max(vals)
-                ref[b][key], half[b][key] = (lo + hi) / 2, (hi - lo) / 2
+            if any(v is None for v in vals):
+                row += f"{'null':>16}{'':>12}"
+                ref[b][key] = None
+                continue
+            mid, half = (min(vals) + max(vals)) / 2, (max(vals) - min(vals)) / 2
+            ref[b][key] = mid
+            row += f"{mid:>16.6g}{(f'+-{half / abs(mid) * 100:.2g} %' if mid else '0'):>12}"
+        for n, m in probes.items():
+            row += f"{pct(m.get(key), ref.get(str(m['shape_branch']), {}).get(key)):>12}"
+        print(row)
+    print("probe branches: " + ", ".join(f"{n} {m['shape_branch']}" for n, m in probes.items()))
 
-    # -- table: every variant against the reference of its branch
-    names = list(results) + list(probes)
-    print(f"branches: " + "; ".join(f"{b}: {', '.join(n)}" for b, n in branches.items()))
-    print(f"{'metric':<22}{'branch ref':>14}" + "".join(f"{n[:11]:>12}" for n in names))
-    for key in CONTINUOUS:
-        for b in branches:
-            row = f"{key:<22}{b + ' ' + ('-' if ref[b].get(key) is None else f'{ref[b][key]:.5g}'):>14}"
-            for n in names:
-                m = results.get(n) or probes[n]
-                row += f"{(pct(m.get(key), ref[b].get(key)) if str(m['shape_branch']) == b else ''):>12}"
-            print(row)
-    print("status: " + ", ".join(f"{n} {(results.get(n) or probes[n])['status']}" for n in names))
-    print("branch: " + ", ".join(f"{n} {(results.get(n) or probes[n])['shape_branch']}" for n in names))
-
-    # -- tolerances by the rule
-    control_dt = float(exp.resolved.control_dt)
-    entries: dict[str, dict] = {"status": {"value": results["base"]["status"],
-                                           "why": "must match exactly: every round-off variant " + results["base"]["status"]}}
-    print("\nderived tolerances:")
-    for key in CONTINUOUS:
-        if key in skipped:
-            print(f"  {key}: not checked ({skipped[key]})")
-            continue
-        values = {b: ref[b][key] for b in branches}
-        spread = ", ".join(
-            f"{b} +-{half[b][key] / abs(ref[b][key]) * 100:.2g} % ({len(branches[b])} runs)" if ref[b][key] else
-            f"{b} {'exactly 0' if ref[b][key] == 0 and half[b][key] == 0 else 'null'} ({len(branches[b])} runs)"
-            for b in branches)
-        probe_txt = ", ".join(f"{n} {pct(p.get(key), ref.get(str(p['shape_branch']), {}).get(key))} on "
-                              f"{p['shape_branch']}" for n, p in probes.items() if str(p["shape_branch"]) in ref)
-        if all(v is None for v in values.values()):
-            entry = {"values": values, "abs_tol": 0.0, "rel_tol": 0.0, "why": f"null in every round-off variant ({spread})"}
-        elif key == "settle_time":
-            h = max(half[b][key] for b in branches)
-            tol = max(round_up(SAFETY * h), SETTLE_FLOOR_PERIODS * control_dt)
-            entry = {"values": values, "abs_tol": tol, "rel_tol": 0.0,
-                     "why": f"round-off half-range {spread}; abs_tol = max({SAFETY:g} x {h:.3g} s rounded up, "
-                            f"{SETTLE_FLOOR_PERIODS} control periods); method variants and probes: {probe_txt}"}
-        elif all(v == 0 for v in values.values()) and all(half[b][key] == 0 for b in branches):
-            entry = {"values": values, "abs_tol": 0.0, "rel_tol": 0.0,
-                     "why": f"exactly 0 in every round-off variant ({spread}), e.g. PD logs s as zeros"}
-        else:
-            r = max(half[b][key] / abs(ref[b][key]) for b in branches if ref[b][key])
-            rel = max(round_up(SAFETY * r), REL_FLOOR)
-            entry = {"values": values, "abs_tol": 0.0, "rel_tol": rel,
-                     "why": f"round-off half-range {spread}; rel_tol = max({SAFETY:g} x {r:.2g} rounded up, "
-                            f"{REL_FLOOR:g}); method variants and probes: {probe_txt}"}
-        entries[key] = entry
-        print(f"  {key}: abs_tol {entry['abs_tol']:g}, rel_tol {entry['rel_tol']:g}  ({entry['why']})")
-    base = results["base"]
-    entries["steps"] = {"value": base["steps"], "abs_tol": 0, "rel_tol": 0.0, "why": "exact: sim.duration / sim.dt plant steps"}
-    entries["window_samples"] = {"value": base["window_samples"], "abs_tol": 0, "rel_tol": 0.0,
-                                 "why": "exact: the logged samples in the metrics window"}
-    entries["sim_time"] = {"value": base["sim_time"], "abs_tol": 1e-9, "rel_tol": 0.0,
-                           "why": "the run must reach sim.duration; 1e-9 s absorbs the summation of the step"}
-    for key in ("tip_error_rms", "torque_max"):
-        if key in entries and entries[key]["rel_tol"] >= 0.1:
-            print(f"WARNING: {key} rel_tol {entries[key]['rel_tol']} cannot catch a 10 % change", file=sys.stderr)
-    if args.write:
-        data = {
-            "spec": args.spec,
-            "set": list(args.overrides),
-            "note": (f"{args.spec} with {' '.join(args.overrides) or 'no overrides'}; written by "
-                     f"python benchmarks/baseline_variation.py {args.spec} "
-                     + " ".join(f"--set {o}" for o in args.overrides) + f" --write {args.write}. "
-                     "Branches: " + "; ".join(f"{b} ({', '.join(n)})" for b, n in branches.items())),
-            "rule": RULE,
-            "branches": {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()},
-            "metrics": entries,
-        }
-        validate_baseline(data, args.write)
-        Path(args.write).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-        print(f"wrote {args.write}")
+    context = {key: "probes (relative to their branch): " + ", ".join(
+        f"{n} {pct(p.get(key), ref.get(str(p['shape_branch']), {}).get(key))}" for n, p in probes.items()
+        if str(p["shape_branch"]) in ref) for key in CONTINUOUS}
+    note = (f"{spec} with {' '.join(overrides) or 'no overrides'}; regenerate: python benchmarks/baseline_variation.py "
+            f"{spec} " + " ".join(f"--set {o}" for o in overrides) + f" --write {write or 'FILE'} (or --regenerate). "
+            "Branches: " + "; ".join(f"{b} ({', '.join(n)})" for b, n in branches.items()))
+    data = derive_baseline(results, control_dt=float(exp.resolved.control_dt), spec=spec, sets=overrides,
+                           conditions=conditions_of(exp, results["base"]), note=note, context=context)
+    print("\nderived tolerances (" + RULE.split(":")[0] + "):")
+    for key, entry in data["metrics"].items():
+        if key != "status":
+            print(f"  {key}: abs_tol {entry['abs_tol']}, rel_tol {entry['rel_tol']}")
+    print("\ncheck of every variant and probe against it:")
+    for name, m in {**results, **probes}.items():
+        report = check(m, data)
+        verdict = "pass" if report.passed else "FAIL " + ", ".join(r.metric for r in report.failures)
+        print(f"  {name:<18} {m['shape_branch']:<10} {verdict}")
+        if name in results and not report.passed:
+            print(f"WARNING: round-off variant {name} fails its own baseline", file=sys.stderr)
+        if name in GAIN_PROBES.get(exp.controller.outer.kind, {}) and report.passed:
+            print(f"WARNING: the check does not catch {name}", file=sys.stderr)
+    if write:
+        write_baseline(write, data)
+        print(f"wrote {write}")
 
 
 if __name__ == "__main__":

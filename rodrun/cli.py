@@ -13,7 +13,12 @@ written; 3 the run diverged; 130 interrupted (SIGINT/SIGTERM at any moment,
 one line on stderr, the run's log finalized if one was started).
 
 Signals are handled from the first line of :func:`main` (rodrun.signals), before
-any heavy import; a closed stdout (``rodrun schema | head -1``) ends quietly with 0.
+any heavy import; a closed stdout (``rodrun schema | head -1``) ends quietly with 0 (or
+with the verdict `check` had already reached).
+
+Nothing here patches typer or rich, and the module keeps no state: help pages are click's
+plain ones (``rich_markup_mode=None``: no type column, so flags show no ``<bool>``), and the
+tables go through :func:`_console`, whose closed-pipe hook is rich's documented subclass point.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from typing import Annotated, Callable, Optional, Sequence
 import typer
 
 from . import __version__
-from .errors import LogError, ParameterError, RodrunError, SpecError, ViewerError, ViewerUsageError
+from .errors import (DataError, Interrupted, LogError, ParameterError, RodrunError, SpecError, ViewerError,
+                     ViewerUsageError)
 
 app = typer.Typer(
     name="rodrun",
@@ -38,12 +44,13 @@ app = typer.Typer(
     "error (the stderr line says which); 2 bad input (spec, --set, option, file, log); 3 the run diverged; "
     "130 interrupted (SIGINT/SIGTERM).",
     add_completion=True,
+    rich_markup_mode=None,  # click's plain help: flags show no type column (typer's rich help says <bool>)
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 _PREFIX: dict[type, str] = {SpecError: "spec error", ParameterError: "parameter error", LogError: "log error",
-                            ViewerError: "viewer error"}
+                            ViewerError: "viewer error", DataError: "data error", Interrupted: "interrupted"}
 
 
 def _prefix(err: RodrunError) -> str:
@@ -78,8 +85,11 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
         raise _fail("spec error", f"not valid YAML: {err}", SpecError.exit_code) from None
     except KeyboardInterrupt:  # not from rodrun's handlers (they never raise): e.g. a library's own
         raise _fail("interrupted", "KeyboardInterrupt", 130) from None
-    except BrokenPipeError:
-        raise
+    except BrokenPipeError:  # the reader of stdout went away (| head -1): a quiet end
+        from . import signals
+
+        signals.stdout_closed()
+        raise typer.Exit(0) from None
     except MemoryError:
         if os.environ.get("RODRUN_DEBUG"):
             raise
@@ -98,6 +108,35 @@ def _run_cli(fn: Callable[[], int | None]) -> None:
                     "(its output is complete)", 130)
     if code:
         raise typer.Exit(code)
+
+
+def _console(**kwargs):
+    """A rich Console for the tables that raises BrokenPipeError when stdout's reader goes away.
+
+    rich's own ``on_broken_pipe`` ends the process with exit 1; its docstring names a subclass as
+    the way to change that. The error then takes the one path every closed pipe takes
+    (:func:`_run_cli`, :func:`_shown`).
+    """
+    from rich.console import Console
+
+    class _PipeConsole(Console):
+        def on_broken_pipe(self) -> None:
+            raise BrokenPipeError("stdout closed")
+
+    return _PipeConsole(**kwargs)
+
+
+def _shown(code: int, show: Callable[[], None]) -> int:
+    """Print a decided outcome and return its exit code: a closed stdout (``| head -1``) does not
+    turn a regression (1) into a quiet 0."""
+    try:
+        show()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        from . import signals
+
+        signals.stdout_closed()
+    return code
 
 
 def _version(value: bool) -> None:
@@ -271,7 +310,7 @@ def modes(
 # ---------------------------------------------------------------- info
 @app.command()
 def info(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap) or its run directory.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     allow_truncated: Annotated[
         bool, typer.Option("--allow-truncated", help="Summarize the readable part of a truncated or unfinished log.")
@@ -291,7 +330,7 @@ def info(
 # -------------------------------------------------------------- replay
 @app.command()
 def replay(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap); only this file is read, nothing is re-simulated.")],
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap) or its run directory; only the log is read, nothing is re-simulated.")],
     save: Annotated[Optional[Path], typer.Option("--save", metavar="OUT.rrd", help="Write a Rerun recording file.")] = None,
     serve: Annotated[bool, typer.Option("--serve", help="Serve the web viewer on localhost until Ctrl-C.")] = False,
     connect: Annotated[Optional[str], typer.Option("--connect", metavar="URL", help="Send to a running viewer, "
@@ -335,10 +374,13 @@ def replay(
 
 
 # ------------------------------------------------- metrics, check, plot
-def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tuple[dict, str]:
-    """(metrics, source) of a run log (recomputed from the MCAP), a run directory, a run's
-    metrics.json (taken as written), or of a fresh run of a spec."""
-    from .metrics import metrics_from_log
+def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None,
+                 admit: Callable[[dict], None] = lambda conditions: None) -> tuple[dict, str, dict]:
+    """(metrics, source, run conditions) of a run log (recomputed from the MCAP), a run directory, a run's
+    metrics.json (taken as written), or of a fresh run of a spec. ``admit(conditions)`` may refuse the run
+    before its metrics are computed (a spec: before it runs)."""
+    from .metrics import conditions_of, metrics_from_log
+    from .runs import run_conditions
 
     is_run = target.suffix in (".mcap", ".json") or target.is_dir()
     if is_run:
@@ -347,17 +389,25 @@ def _run_metrics(target: Path, overrides: Sequence[str], out: Path | None) -> tu
         if target.suffix == ".json":
             from .runs import load_metrics
 
-            return load_metrics(target)[1], str(target)
+            values = load_metrics(target)[1]
+            conditions = run_conditions(target, values)
+            admit(conditions)
+            return values, str(target), conditions
         from .runs import resolve_run
 
         mcap = resolve_run(target) if target.is_dir() else target
-        return metrics_from_log(mcap), str(mcap)  # one chunk at a time
+        conditions = run_conditions(mcap)
+        admit(conditions)
+        values = metrics_from_log(mcap)  # one chunk at a time
+        return values, str(mcap), run_conditions(mcap, values)
     from .runner import run_sim
     from .spec import load_spec
 
-    outcome = run_sim(load_spec(target, list(overrides)), out=out)
+    exp = load_spec(target, list(overrides))
+    admit(conditions_of(exp))
+    outcome = run_sim(exp, out=out)
     print(f"ran {target} -> {outcome.run_dir}", file=sys.stderr)
-    return outcome.metrics, str(outcome.run_dir)
+    return outcome.metrics, str(outcome.run_dir), conditions_of(exp, outcome.metrics)
 
 
 AllowTruncated = Annotated[bool, typer.Option("--allow-truncated", help="Use the readable part of a truncated "
@@ -377,16 +427,13 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from rich.console import Console
-
-        from .metrics import METRIC_DOCS, explain_table, metrics_from_log, metrics_json, metrics_table
+        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table
 
         if explain:
             if as_json:
-                docs = [dict(zip(("metric", "unit", "window", "definition"), row)) for row in METRIC_DOCS]
-                print(json.dumps(docs, indent=2))
+                print(json.dumps(explain_rows(), indent=2))
             else:
-                Console().print(explain_table())
+                _console().print(explain_table())
             if run is None:
                 return
         if run is None:
@@ -399,7 +446,7 @@ def metrics(
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:
-            Console().print(metrics_table(values, title=str(run)))
+            _console().print(metrics_table(values, title=str(run)))
 
     _run_cli(body)
 
@@ -421,36 +468,39 @@ def check(
     Given a SPEC, runs it first with the baseline's "set" overrides, then any --set.
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
     Metrics kept per S-shape branch are compared with the values of the branch the run
-    took (its shape_branch, named in the table).
+    took (its shape_branch, named in the table). A run under other conditions than the
+    baseline's (sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
+    exit 2 ("not comparable", naming the field), not reported as a regression.
     """
 
     def body() -> int:
-        from rich.console import Console
-
+        from .metrics import assert_comparable, load_baseline, report_table, update_baseline
         from .metrics import check as check_metrics
-        from .metrics import load_baseline, report_table, update_baseline
 
-        creating = update and not baseline.exists()
+        creating = update and not baseline.exists() and not baseline.is_symlink()
         base = {} if creating else load_baseline(baseline)  # a bad baseline fails before any simulation
         is_spec = not (target.suffix in (".mcap", ".json") or target.is_dir())
         overrides = [*base.get("set", []), *(set_ or [])] if is_spec else list(set_ or [])
-        values, source = _run_metrics(target, overrides, out)
-        console = Console()
+        # another duration, step, N or window: refused (exit 2) before anything runs, not a regression
+        values, source, conditions = _run_metrics(
+            target, overrides, out, lambda conds: assert_comparable(base, conds, run=str(target), source=str(baseline)))
+        console = _console()
         if update:
             new, notes = update_baseline(baseline, values, spec=str(target) if is_spec else None,
-                                         sets=overrides if is_spec else [], source=source)
+                                         sets=overrides if is_spec else [], source=source, conditions=conditions)
             console.print(report_table(check_metrics(values, new), title=f"{'created' if creating else 'updated'} {baseline}"))
             for line in notes:
                 print(line)
             return 0
         report = check_metrics(values, base)
-        global _VERDICT
-        _VERDICT = 0 if report.passed else 1  # decided before printing: a closed pipe must not hide it
-        console.print(report_table(report, title=f"{target} vs {baseline}"))
         fails = report.failures
         branch = f" (branch {report.branch})" if report.known_branches else ""
-        print(f"PASS{branch}" if report.passed else f"REGRESSION{branch}: {', '.join(r.metric for r in fails)}")
-        return 0 if report.passed else 1
+
+        def show() -> None:
+            console.print(report_table(report, title=f"{target} vs {baseline}"))
+            print(f"PASS{branch}" if report.passed else f"REGRESSION{branch}: {', '.join(r.metric for r in fails)}")
+
+        return _shown(0 if report.passed else 1, show)  # decided before printing: a closed pipe must not hide it
 
     _run_cli(body)
 
@@ -499,21 +549,25 @@ def plot(
 
 # ------------------------------------------------- sweeps and the runs they leave
 def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, scheduler: str | None,
-           resume: Path | None, logs: bool, quiet: bool) -> int:
+           resume: Path | None, logs: bool, quiet: bool, perturb: list[str]) -> int:
     from .sweep import SweepError, SweepProgress, load_sweep, resume_sweep, run_sweep
 
     if resume is not None and out is not None:
         raise SweepError("--out and --resume: --resume DIR continues the sweep in DIR; give one of them")
     if resume is None and sweep_file is None:
         raise SweepError("give a SWEEP file, or --resume DIR")
+    if resume is not None and perturb:
+        raise SweepError("--perturb and --resume: a resumed sweep keeps its own perturbations")
     bar = SweepProgress() if not quiet and sys.stderr.isatty() else None
     kwargs = dict(workers=workers, scheduler=scheduler or None, logs=logs,
-                  on_start=bar.start if bar else None, on_result=bar.result if bar else None)
+                  on_start=bar.start if bar else None, on_result=bar.result if bar else None,
+                  say=None if quiet else lambda line: print(f"sweep: {line}", file=sys.stderr))
     try:
         if resume is not None:
             outcome = resume_sweep(resume, sweep_file, **kwargs)
         else:
-            outcome = run_sweep(load_sweep(sweep_file), out, **kwargs)
+            outcome = run_sweep(load_sweep(sweep_file, perturb={"fields": perturb} if perturb else None), out,
+                                **kwargs)
     finally:
         if bar is not None:
             bar.stop()
@@ -521,13 +575,15 @@ def _sweep(sweep_file: Path | None, out: Path | None, workers: int | None, sched
     if not quiet:
         for line in outcome.report():
             print(f"  {line}")
+    if outcome.note():
+        print(outcome.note(), file=sys.stderr)
     return outcome.exit_code
 
 
 @app.command()
 def sweep(
     sweep_file: Annotated[Optional[Path], typer.Argument(metavar="SWEEP", help="Sweep file (YAML): base spec, "
-                          "set, grid, zip, random, repeats. Leave out with --resume.")] = None,
+                          "set, grid, zip, random, repeats, perturb. Leave out with --resume.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Sweep directory to create (new or empty; "
                    "default runs/sweeps/<name>/<YYYYmmdd-HHMMSS>/).")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Local worker processes "
@@ -539,18 +595,23 @@ def sweep(
                       "completed and diverged points are kept, the others run.")] = None,
     no_logs: Annotated[bool, typer.Option("--no-logs", help="Keep only spec.resolved.yaml and metrics.json per "
                        "point (no run.mcap), for very large studies.")] = False,
+    perturb: Annotated[Optional[list[str]], typer.Option("--perturb", metavar="FIELD", help="Run every point again "
+                       "with FIELD (a float spec field, e.g. observer.initial.tip_angle) 1 ulp down and 1 ulp up, "
+                       "and mark the cells whose outcome or shape branch changes (repeatable; replaces the "
+                       "sweep file's perturb).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the sweep directory.")] = False,
 ) -> None:
     """Run every point of a sweep (grid x zip x random samples x repeats), each a normal run.
 
-    Every point is validated before anything runs. Writes DIR/summary.csv and
-    DIR/summary.parquet (swept values, status, message, every metric) and one run
-    directory per point. Exit code 0 every point ran (completed or diverged), 1 some
-    point raised (status error) or internal error, 2 bad sweep or point (nothing run),
-    130 interrupted (the summary holds the points that finished; --resume DIR runs the rest).
+    Every point is validated before anything runs, and the disk the logs take is estimated.
+    Writes DIR/summary.csv and DIR/summary.parquet (swept values, status, message, every
+    metric) and one run directory per point. Exit code 0 every point ran (completed or
+    diverged), 1 some point raised (status error), the cluster was lost, or internal error,
+    2 bad sweep or point (nothing run), 130 interrupted (the summary holds the points that
+    finished; --resume DIR runs the rest).
     """
 
-    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet))
+    _run_cli(lambda: _sweep(sweep_file, out, workers, scheduler, resume, not no_logs, quiet, perturb or []))
 
 
 @app.command("runs")
@@ -561,15 +622,13 @@ def runs_command(
     """List the runs under DIR: name, start, status, what differs, tip error, wall time."""
 
     def body() -> None:
-        from rich.console import Console
-
         from .runs import list_runs, runs_json, runs_table
 
         rows = list_runs(directory)
         if as_json:
             sys.stdout.write(runs_json(rows))
         else:
-            Console(width=200).print(runs_table(rows, title=f"{len(rows)} runs under {directory}"))
+            _console(width=200).print(runs_table(rows, title=f"{len(rows)} runs under {directory}"))
 
     _run_cli(body)
 
@@ -583,8 +642,6 @@ def compare(
     """Metrics of several runs side by side, with relative differences to the first."""
 
     def body() -> None:
-        from rich.console import Console
-
         from .runs import compare as compare_runs
         from .runs import compare_table
 
@@ -592,7 +649,7 @@ def compare(
         if as_json:
             print(json.dumps(result, indent=2))
         else:
-            Console(width=200).print(compare_table(result))
+            _console(width=200).print(compare_table(result))
 
     _run_cli(body)
 
@@ -604,7 +661,15 @@ def export(
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output file or directory "
                    "(default: run.csv / run.parquet beside the run.mcap).")] = None,
 ) -> None:
-    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ..."""
+    """Every channel of a run as one wide table: a row per logged tick, t, then plant.theta.0, ...
+
+    Columns are CHANNEL.FIELD.K, K the 0-based index into the logged array:
+    plant.theta.K is link K+1, plant.x.K / plant.y.K node K (0 = the base),
+    control.u.K the input of actuator K+1 (entry K+1 of model.actuators;
+    a fit CSV's u1..um count from 1, and `rodrun fit` reads control.u.K too:
+    an exported run is a fit input as it is). A target that is not a regular
+    file (/dev/null, a FIFO) or is a run's own file is refused (exit 2).
+    """
 
     def body() -> None:
         from .runs import export_run
@@ -614,64 +679,15 @@ def export(
     _run_cli(body)
 
 
-def _flags_without_metavar() -> None:
-    """Typer >= 0.16 shows a ``<bool>`` type column for on/off flags; a flag takes no value, so none."""
-    from typer.core import TyperOption
-
-    show = getattr(TyperOption, "display_type_rich", None)
-    if show is None or getattr(show, "_rodrun", False):
-        return
-
-    def display_type_rich(self, ctx):  # noqa: ANN001 - typer's signature
-        return None if self.is_flag and self.metavar is None else show(self, ctx)
-
-    display_type_rich._rodrun = True
-    TyperOption.display_type_rich = display_type_rich
-
-
-_flags_without_metavar()
-
-_PIPE_CLOSED = False
-_VERDICT = 0  # the exit code a command has already decided on (check: 1 = regression), kept if stdout closes
-
-
-def _quiet_broken_pipe_in_rich() -> None:
-    """rich (help pages, tables) ends with SystemExit(1) when the reader of stdout goes away; note it,
-    so :func:`main` makes it the quiet exit 0 of every other closed pipe."""
-    from rich.console import Console
-
-    original = Console.on_broken_pipe
-    if getattr(original, "_rodrun", False):
-        return
-
-    def on_broken_pipe(self) -> None:  # noqa: ANN001 - rich's signature
-        global _PIPE_CLOSED
-        _PIPE_CLOSED = True
-        original(self)
-
-    on_broken_pipe._rodrun = True
-    Console.on_broken_pipe = on_broken_pipe
-
-
-_quiet_broken_pipe_in_rich()
-
-
 # ----------------------------------------------------------------- fit
-def _fit_errors() -> None:
-    from .errors import DataError
-
-    _PREFIX.setdefault(DataError, "data error")
-
-
-_fit_errors()
-
-
 @app.command()
 def fit(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML): its model is fitted, its sim.method and "
                                          "sim.dt simulate it.")],
     data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
-                                         "x@<s>,y@<s> (arc-length fraction s); or a rodrun run.mcap.")],
+                                         "x@<s>,y@<s> (arc-length fraction s), markers in m unless a column says "
+                                         "x<k>[mm]; an exported run's control.u.<i>, plant.x.<k>, plant.y.<k> "
+                                         "(numbered from 0) as they are; or a rodrun run.mcap.")],
     params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
                       "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
@@ -683,6 +699,14 @@ def fit(
     set_: SetOpt = None,
     max_evaluations: Annotated[int, typer.Option("--max-evaluations", help="Limit on the optimizer's residual "
                                "evaluations (open-loop simulations besides the Jacobians'); reaching it exits 3.")] = 100,
+    force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out (replacing its fit.json, "
+                     "fitted.yaml, fit.png) and run a fit beyond the step budget.")] = False,
+    static: Annotated[bool, typer.Option("--static", help="Quasi-static data: each row (inputs u1..um, markers; "
+                      "no t) is an equilibrium of the model, warm-started from the previous row.")] = False,
+    units: Annotated[Optional[str], typer.Option("--units", metavar="m|mm", help="Unit of the marker columns of "
+                     "--static data that do not say it in the header (x20[mm]); never guessed.")] = None,
+    validate: Annotated[Optional[Path], typer.Option("--validate", metavar="VAL.csv", help="Held-out --static "
+                        "rows: the fitted model's tip RMSE on them.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,
 ) -> None:
     """Fit model parameters to measured open-loop data: writes fit.json, fitted.yaml and fit.png.
@@ -690,8 +714,9 @@ def fit(
     Least squares of simulated vs measured marker positions (scipy trust-region reflective,
     parameters scaled by their spec values; forward-difference sensitivities through the
     model's integrator). Exit code 0 converged, 2 bad input (spec, data, --params, --out;
-    nothing written), 3 the optimizer did not converge (fit.json and fit.png say why; no
-    fitted.yaml), 1 internal or I/O error.
+    nothing written; also a fit beyond the step budget without --force), 3 the optimizer did
+    not converge (fit.json and fit.png say why; no fitted.yaml), 130 interrupted (nothing
+    written), 1 internal or I/O error.
     """
 
     def body() -> int:
@@ -699,7 +724,8 @@ def fit(
 
         progress = None if quiet or not sys.stderr.isatty() else (lambda line: print(line, file=sys.stderr))
         outcome = run_fit(spec, data, params, out=out, initial=initial, overrides=set_ or [],
-                          max_evaluations=max_evaluations, progress=progress)
+                          max_evaluations=max_evaluations, force=force, static=static, units=units,
+                          validate=validate, progress=progress)
         print(outcome.out_dir)
         if not quiet:
             for line in report_lines(outcome):
@@ -721,19 +747,19 @@ def main() -> None:
             signals.block_at_exit()  # a signal from here on is reported below or dropped, never fatal
     except BrokenPipeError:
         signals.stdout_closed()
-        sys.exit(_VERDICT)
+        sys.exit(0)
     except SystemExit as done:
-        # click turns a BrokenPipeError (EPIPE) anywhere in a command or its --help into exit 1 and
+        # click turns a BrokenPipeError (EPIPE) in its own output (--help, usage) into exit 1 and
         # wraps the streams in PacifyFlushWrapper: that marks a reader that went away, a quiet end
-        if type(sys.stdout).__name__ == "PacifyFlushWrapper" or _PIPE_CLOSED:
+        if type(sys.stdout).__name__ == "PacifyFlushWrapper":
             signals.stdout_closed()
-            sys.exit(_VERDICT)
+            sys.exit(0)
         if sys.stdout is not None:  # a pipe closed during the final flush is a quiet end too
             try:
                 sys.stdout.flush()
             except BrokenPipeError:
                 signals.stdout_closed()
-                sys.exit(_VERDICT)
+                sys.exit(done.code)
         if signals.requested() is not None and done.code in (0, None):  # arrived after the last check
             print(f"interrupted: {signals.describe()} received after the command finished (its output is "
                   "complete)", file=sys.stderr)

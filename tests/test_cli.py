@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -19,39 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from typer.testing import CliRunner
 
-from rodrun.cli import app
+from conftest import CIRCLE, ENV, ROOT, invoke, rodrun
+from conftest import one_line as assert_one_line_error
 from rodrun.log import read_run
 from rodrun.metrics import metrics_from_run
 from rodrun.spec import dump_resolved, load_spec, spec_hash
 
-ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
-CIRCLE = ROOT / "configs" / "circle.yaml"
 SHORT = ["--set", "sim.duration=0.02", "--set", "metrics.window=[0.0, null]"]
-
-
-# the subprocesses import THIS checkout's rodrun, whatever checkout the editable install points at
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-
-
-def rodrun(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    """A real `python -m rodrun` process."""
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout, env=ENV)
-
-
-def invoke(*args: str) -> "CliRunner.Result":
-    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
-
-
-def assert_one_line_error(stderr: str, *needles: str) -> None:
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 # ----------------------------------------------------------- bad input: subprocess
@@ -89,7 +64,7 @@ def test_subprocess_bad_inputs_exit_2_and_leave_nothing(tmp_path):
         ("", ["observer.sensed_nodes=[25]"], ["observer.sensed_nodes[0]: 25 is not in 1..N = 1..20"]),
         ("", ["plant.N=abc"], ["plant.N: Input should be a valid integer", "(got 'abc')"]),
         ("", ["plant.initial.tip_angle=0.1"], ["--set plant.initial.tip_angle:", "tip_angle is a field of plant.initial.shape arc, not of straight"]),
-        ("- just\n- a list\n", [], ["expected a mapping of spec fields"]),
+        ("- just\n- a list\n", [], ["not a rodrun spec: expected a mapping of fields"]),
     ],
 )
 def test_bad_inputs_through_the_cli(tmp_path, yaml_text, sets, needles):
@@ -299,8 +274,8 @@ def test_rerun_save_to_a_bad_path_fails_before_the_run(tmp_path):
     afile.write_text("x")
     out = tmp_path / "run"
     result = invoke("sim", CIRCLE, *SHORT, "--rerun", f"save={afile / 'x.rrd'}", "--out", out)
-    assert result.exit_code == 1, result.stderr
-    assert_one_line_error(result.stderr, "viewer error:", str(afile / "x.rrd"), "is not a directory")
+    assert result.exit_code == 2, result.stderr  # a path rodrun cannot write: bad input (issue 18)
+    assert_one_line_error(result.stderr, "error:", str(afile / "x.rrd"), f"{afile} is not a directory")
     assert not out.exists()  # no half-written run directory
 
 
@@ -402,3 +377,23 @@ def test_a_failing_optional_sink_does_not_cost_the_run(tmp_path, capsys):
     assert "warning: Flaky stopped: viewer went away" in capsys.readouterr().err
     assert read_run(tmp_path / "run" / "run.mcap").end.status == "completed"
     assert (tmp_path / "run" / "metrics.json").exists()
+
+
+def test_every_run_argument_takes_the_run_directory_or_its_log(tmp_path):
+    """CLARIFICATIONS: RUN arguments accept a run directory or its run.mcap; the same log is read either way."""
+    run_dir = tmp_path / "run"
+    res = invoke("sim", CIRCLE, *SHORT, "--out", run_dir, "-q")
+    assert res.exit_code == 0, res.stderr
+    log = run_dir / "run.mcap"
+    for target in (run_dir, log):
+        info = invoke("info", target, "--json")
+        assert info.exit_code == 0, info.stderr
+        assert json.loads(info.stdout)["path"] == str(log)
+        rrd = tmp_path / f"{target.name}.rrd"
+        saved = invoke("replay", target, "--save", rrd)
+        assert saved.exit_code == 0, saved.stderr
+        assert rrd.stat().st_size > 0
+        csv = tmp_path / f"{target.name}.csv"
+        assert invoke("export", target, "--to", "csv", "-o", csv).exit_code == 0
+    assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "run.mcap.csv").read_bytes()
+    assert read_run(run_dir).channels["/output"]["error"].shape == read_run(log).channels["/output"]["error"].shape

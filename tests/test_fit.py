@@ -13,22 +13,17 @@ run.mcap.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from conftest import ENV, ROOT, rodrun
 from rodrun import fit as F
 from rodrun.errors import DataError, ParameterError
 from rodrun.model import RodParams, node_positions
 from rodrun.profiles import Chirp
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 
 TRUTH = {"model.EI": 0.12, "model.BI": 0.004, "model.rhoA": 0.9}
 TRUE_ROD = RodParams(EI=0.12, BI=0.004, rhoA=0.9, N=10, actuators=(10, 5))
@@ -58,8 +53,9 @@ def noisy(data: F.MeasuredData, rng: np.random.Generator, sigma: float = NOISE) 
                           data.positions + sigma * rng.standard_normal(data.positions.shape), data.measured)
 
 
-def fit(data, names=THREE, rod=SPEC_ROD, **kw) -> F.FitResult:
-    return F.fit_model(rod, data, F.parse_parameters(names, rod, data), dt=DT, **kw)
+def fit(data, names=THREE, rod=SPEC_ROD, discretization=False, **kw) -> F.FitResult:
+    """A fit of the short tests (without the discretization bias estimate: tests/test_fit_bias.py)."""
+    return F.fit_model(rod, data, F.parse_parameters(names, rod, data), dt=DT, discretization=discretization, **kw)
 
 
 def truth(names=THREE) -> np.ndarray:
@@ -87,20 +83,26 @@ def test_noise_free_recovery_through_csv(tmp_path, clean):
     assert res.iterations >= 2 and res.counter.simulations >= res.iterations * 4
 
 
-def test_recovers_the_plant_of_a_closed_loop_run_log(tmp_path):
-    """Data from rodrun sim (the closed loop of sim.py with a plant at the true parameters),
-    markers at tip and mid node, sensed at 2 kHz (sample-and-hold over 5 control ticks):
-    the fit of the model recovers the plant to 1e-6."""
+def _closed_loop_run(tmp_path, extra: str = "", duration: float = 0.1):
+    """A closed-loop rodrun sim of the N = 10 plant at the true parameters (model at the spec's)."""
     from rodrun.runner import run_sim
     from rodrun.spec import load_spec
 
     spec = tmp_path / "cl.yaml"
     spec.write_text("name: cl\nmodel: {EI: 0.14, BI: 0.003, rhoA: 0.8, N: 10, actuators: [10, 5]}\n"
                     "plant: {EI: 0.12, BI: 0.004, rhoA: 0.9}\nobserver: {sensed_nodes: [10, 5]}\n"
-                    "sensors: {rate_hz: 2000}\nsim: {duration: 0.2, dt: 1.0e-4}\n")
+                    f"{extra}sim: {{duration: {duration}, dt: 1.0e-4}}\n")
     outcome = run_sim(load_spec(spec), out=tmp_path / "run")
     assert outcome.result.end.status == "completed"
-    data = F.load_data(tmp_path / "run" / "run.mcap")
+    return tmp_path / "run"
+
+
+def test_recovers_the_plant_of_a_closed_loop_run_log(tmp_path):
+    """Data from rodrun sim (the closed loop of sim.py with a plant at the true parameters),
+    markers at tip and mid node, sensed at 2 kHz (sample-and-hold over 5 control ticks):
+    the fit of the model recovers the plant to 1e-6."""
+    run = _closed_loop_run(tmp_path, "sensors: {rate_hz: 2000}\n", duration=0.2)
+    data = F.load_data(run / "run.mcap")
     assert [m.label for m in data.markers] == ["@1.0", "@0.5"]
     assert data.samples == 400 and len(data.t) == 2000  # held sensor rows count once
     rod = SPEC_ROD
@@ -239,7 +241,10 @@ def test_a_diverging_simulation_is_held_and_reported():
         ("t,u1,u2\n0,0,0\n", "no marker columns"),
         ("t,u1,u2,x10\n0,0,0,0\n", "missing column y10 (column x10 needs it)"),
         ("t,u1,u2,x@1.5,y@1.5\n0,0,0,0,0.275\n", "column x@1.5: the arc-length fraction must be in (0, 1]"),
-        ("t,u1,u2,x10,y10,pressure\n0,0,0,0,0.275,1\n", "column 6 is not one of t, u<j>"),
+        ("t,u1,u2,x10,y10,pressure\n0,0,0,0,0.275,1\n", "column 6 ('pressure') is not one of t, u<j>"),  # names it
+        ("t,u1,u2,x10,y10,root:x:0:0\n0,0,0,0,0.275,1\n", "column 6 (<10 characters, not shown>) is not one of"),
+        ("t,control.u.0,u1,x10,y10\n0,0,0,0,0.275\n", "column u1 gives the torque of actuator 1 like column 2"),
+        ("t,u1,u2,plant.x.0,plant.y.0,plant.x.2,plant.y.2\n0,0,0,0,0,0,0.275\n", "missing column plant.x.1"),
         ("t,u1,u2,x10,y10,x010\n0,0,0,0,0.275,0\n", "column x010 measures the same marker as column 4"),
         ("t,u1,u2,x@0.5,y@0.5,x@.5\n0,0,0,0,0.1,0\n", "column x@.5 measures the same marker as column 4"),
         ("t,u1,u2,x10,y10\n0,0,0,0,0.275\n0.002,0,0,0,0.275\n0.001,0,0,0,0.275\n",
@@ -294,9 +299,6 @@ def test_parameter_scales_and_bounds(clean):
 
 
 # ---------------------------------------------------------------- command line
-def rodrun(*args, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rodrun", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=300, env=ENV)
 
 
 @pytest.fixture()
@@ -426,3 +428,146 @@ def test_fitted_spec_data_writes_every_model_kind():
     model = parse_spec(out).resolved.model
     assert (model.EI, model.base[2], model.gravity, model.L) == (0.125, 1.5, (0.0, -9.7), 0.28)
     assert "gain" not in yaml.safe_dump(out)  # no spec field for it (reported in fitted.yaml's header)
+
+
+# ---------------------------------------------------------------- exported runs, units, closed loop
+def test_an_exported_run_is_fit_input_without_renaming(tmp_path):
+    """`rodrun export RUN --to csv` writes t, plant.x.<k>, plant.y.<k> (plant nodes 0..Np),
+    control.u.<i> (actuator i + 1) beside every other channel: the fit reads it as it is, takes
+    the plant nodes as markers (fractions k / Np), ignores the rest, and recovers the plant to
+    1e-6 as from the run log; the data come from a closed-loop run, and the report says so."""
+    from rodrun.runs import export_run
+
+    run = _closed_loop_run(tmp_path)
+    csv_path = export_run(run, "csv")
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert {"t", "control.u.0", "control.u.1", "plant.x.10", "plant.y.0"} <= set(header)
+    data = F.load_data(csv_path)
+    assert [m.label for m in data.markers] == ["0"] + [f"@{k / 10!r}" for k in range(1, 11)]
+    assert data.m == 2 and data.samples == 1000 and data.closed_loop is not None
+    res = F.fit_model(SPEC_ROD, data, F.parse_parameters(THREE, SPEC_ROD, data), dt=1e-4, discretization=False)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, truth(), rtol=1e-6)
+    assert any("closed-loop run" in w for w in res.warnings), res.warnings
+    from_log = F.load_data(run / "run.mcap")
+    assert from_log.closed_loop is not None and "task_space" in from_log.closed_loop
+
+
+def test_an_exported_open_loop_run_with_nan_references_is_read(tmp_path):
+    """An open-loop run logs no reference (NaN columns in its export): unused columns are not parsed,
+    and nothing calls it closed-loop."""
+    from rodrun.runner import run_sim
+    from rodrun.runs import export_run
+    from rodrun.spec import load_spec
+
+    spec = tmp_path / "ol.yaml"
+    spec.write_text("name: ol\nmodel: {N: 10, actuators: [10, 5]}\nobserver: {sensed_nodes: [10]}\n"
+                    "controller: {kind: open_loop, torque: {kind: chirp, f0: 1.0, f1: 20.0, duration: 0.05, "
+                    "amplitude: [0.02, 0.0]}}\nsim: {duration: 0.05, dt: 1.0e-4}\n")
+    assert run_sim(load_spec(spec), out=tmp_path / "run").result.end.status == "completed"
+    csv_path = export_run(tmp_path / "run", "csv")
+    assert "nan" in csv_path.read_text().splitlines()[1]
+    data = F.load_data(csv_path)
+    assert data.closed_loop is None and len(data.markers) == 11
+    assert F.load_data(tmp_path / "run" / "run.mcap").closed_loop is None
+
+
+def test_markers_in_millimetres_are_refused(tmp_path, clean):
+    """Data in mm put the tip ~275 units from the base: out of the rod's reach (exit 2), no fit."""
+    mm = F.MeasuredData("mm.csv", clean.t, clean.u, clean.markers, 1e3 * clean.positions, clean.measured)
+    path = F.write_csv(mm, tmp_path / "mm.csv")
+    with pytest.raises(DataError, match=r"row 1, marker x10,y10: .* out of the rod's reach .*millimetres"):
+        F.check_data(F.load_data(path), SPEC_ROD)
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(SPEC_YAML)
+    proc = rodrun("fit", spec, path, "--params", THREE, "--out", tmp_path / "fit", cwd=tmp_path)
+    assert proc.returncode == 2 and "out of the rod's reach" in proc.stderr and not (tmp_path / "fit").exists()
+
+
+# ---------------------------------------------------------------- bounded, interruptible (issue 18 items 7, 10)
+def test_absurd_times_are_refused_not_diverged(tmp_path, files):
+    """t = 1e300 needs 1e303 steps per simulation: bad data (exit 2), not a diverging fit (3)."""
+    spec, _ = files
+    bad = tmp_path / "t.csv"
+    bad.write_text("t,u1,u2,x10,y10\n0,0,0,0,0.275\n1e300,0,0,0,0.275\n")
+    proc = rodrun("fit", spec, bad, "--params", THREE, "--out", tmp_path / "fit", "--force", cwd=tmp_path)
+    assert proc.returncode == 2 and "no fit could end" in proc.stderr and "column t" in proc.stderr, proc.stderr
+    assert not (tmp_path / "fit").exists()
+
+
+def test_the_step_budget_refuses_long_fits_unless_forced(tmp_path, clean, files):
+    spec, data = files
+    long = F.MeasuredData("long", np.array([0.0, 1e6]), clean.u[:2], clean.markers, clean.positions[:2],
+                          np.ones(2, dtype=bool))
+    with pytest.raises(Exception, match=r"more than the limit of 2e\+08 .*or --force"):
+        F.budget.check_budget(long, SPEC_ROD, 3, DT, 100)
+    n, total = F.budget.check_budget(clean, SPEC_ROD, 3, DT, 100)
+    assert n == len(T) - 1 and total == n * (100 * 4 + 1 + 12)
+    proc = rodrun("fit", spec, data, "--params", THREE, "--set", "sim.dt=1e-12", "--out", tmp_path / "fit",
+                  cwd=tmp_path)
+    assert proc.returncode == 2 and "integration steps, more than the limit" in proc.stderr, proc.stderr
+    assert not (tmp_path / "fit").exists()
+
+
+def test_data_rows_are_capped(tmp_path, clean, monkeypatch):
+    path = F.write_csv(clean, tmp_path / "d.csv")
+    monkeypatch.setattr(F.data, "MAX_ROWS", 100)
+    with pytest.raises(DataError, match=r"fit data .*: more than 100 data rows \(line 102\), the limit of this input"):
+        F.load_data(path)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_fit_with_nothing_written(tmp_path, files, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec, data = files
+    out = tmp_path / "fit"
+    proc = subprocess.Popen([sys.executable, "-m", "rodrun", "fit", str(spec), str(data), "--params", THREE,
+                             "--set", "sim.dt=2e-6", "--out", str(out)], cwd=tmp_path, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (out / ".fit.claim").exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.5)  # inside the fit's simulations
+        proc.send_signal(getattr(signal, sig))
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert stderr.strip().startswith("interrupted:") and len(stderr.strip().splitlines()) == 1, stderr
+    assert not out.exists()  # the directory the fit made is gone: no "{}" fit.json, no claim
+
+
+def test_force_replaces_a_previous_fit(tmp_path, files):
+    spec, data = files
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "fit.json").write_text("{}")
+    (out / "fitted.yaml").write_text("stale: true\n")
+    (out / "notes.txt").write_text("mine")
+    proc = rodrun("fit", spec, data, "--params", THREE, "--out", out, "--max-evaluations", "1", "--force",
+                  cwd=tmp_path)
+    assert proc.returncode == 3, proc.stderr
+    assert json.loads((out / "fit.json").read_text())["converged"] is False
+    assert not (out / "fitted.yaml").exists() and (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == ["fit.json", "fit.png", "notes.txt"]
+
+
+def test_a_long_file_is_refused_before_it_is_parsed(tmp_path, monkeypatch):
+    """More rows than the limit (here 1,000 for 20,000 lines): refused by counting lines, without the
+    whole file's cells parsed (a 1e7-row CSV took 60 s and 7.5 GB; now 6.6 s and 0.53 GB, measured)."""
+    import rodrun.profiles as P
+
+    path = tmp_path / "long.csv"
+    path.write_text("t,u1,u2,x10,y10\n" + "".join(f"{i * 1e-3!r},0,0,0,0.275\n" for i in range(20_000)))
+    monkeypatch.setattr(F.data, "MAX_ROWS", 1_000)
+    parsed = []
+    monkeypatch.setattr(P, "_number", lambda cell: parsed.append(cell) or float(cell))
+    with pytest.raises(DataError, match=r"more than 1000 data rows \(line 1002\)"):
+        F.load_data(path)
+    assert not parsed
