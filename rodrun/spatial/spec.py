@@ -7,7 +7,8 @@ form. :meth:`SpatialModel.rod` builds the :class:`~rodrun.spatial.model.SpatialR
 the constants is there (one place), and :meth:`SpatialModel.derived` is what ``validate`` prints.
 
 Precedence of the constants: a value given outright, else the one derived from ``section``, else the
-default (EI, BI, rhoA, L, N: the planar rod's; GJ = EI / 1.3, BJ = BI GJ / EI, rhoJ = 2 rhoI).
+default (EI, BI, rhoA, L, N: the planar rod's; GJ = EI / 1.3, BJ = BI GJ / EI, rhoJ = 2 rhoI; with an
+EI pair, EI there is the pair's mean).
 """
 
 from __future__ import annotations
