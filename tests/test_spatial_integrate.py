@@ -109,7 +109,7 @@ def test_convergence_order_against_a_converged_reference(method):
     assert abs(slope - {"ros2": 2, "euler": 1}[method]) < 0.3, (slope, errs)
 
 
-@pytest.mark.parametrize("N", [20, 40, 80])
+@pytest.mark.parametrize("N", [20, 40, pytest.param(80, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("method", ["ros2", "euler"])
 def test_stiff_rod_stable_at_dt_1e4_with_torsion(N, method):
     """The paper's rod (EI = 0.14, BI = 0.003, GJ = EI/1.3, rhoI = 0, rhoJ small) at dt = 1e-4: its

@@ -68,7 +68,7 @@ def dense_kkt(rod, q, w=(0.0, 0.0, 0.0)):
 
 
 @pytest.mark.parametrize("N", [1, 2, 3, 7, 20, 97, 640])
-@pytest.mark.parametrize("c", [0.0, 1e-5, 1e-3])
+@pytest.mark.parametrize("c", [pytest.param(0.0, marks=pytest.mark.slow), 1e-5, 1e-3])
 def test_on_solve_equals_dense_solve(N, c):
     """O(N) elimination == numpy's dense LU of the same 9N x 9N system (+ the implicit term of a
     step c = gamma dt), 1e-12 in the max-norm relative to each solution column.
@@ -100,6 +100,12 @@ def test_on_solve_equals_dense_solve(N, c):
     if c == 0.0:  # accelerations(): rhs, factorization and solve in one call
         z = sm.accelerations(rod, q, om)
         assert max_rel(z.ravel(), np.linalg.solve(K, sm.kkt_rhs(rod, q, om))) < 1e-12
+
+
+@pytest.mark.parametrize("N", [1, 3, 20, 97])
+def test_on_solve_equals_dense_solve_without_implicit_term(N):
+    """c = 0 (the forward dynamics' own matrix) at the fast sizes; N = 640 in the slow set above."""
+    test_on_solve_equals_dense_solve(N, 0.0)
 
 
 def test_solve_with_rhoI_zero():
