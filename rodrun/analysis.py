@@ -38,6 +38,7 @@ def static_equilibrium(
     load_steps: int = 1,
     max_rotation: float = 0.3,
     extra=None,
+    stats: dict | None = None,
 ) -> np.ndarray:
     """Equilibrium link angles (N,) rad under gravity, torques u (m,), node forces
     f_ext (N, 2) on nodes 1..N and link moments l_ext (N,), by Newton's method.
@@ -52,7 +53,8 @@ def static_equilibrium(
 
     ``extra(theta, lam) -> (g (N,), dg/dtheta (N, N))``: configuration-dependent loads at load
     factor lam (e.g. tendons, rodrun.tendons.tendon_statics) added to the residual; the Newton
-    steps are then dense solves.
+    steps are then dense solves. ``stats``, when given, receives the number of Newton iterations
+    over all increments (``iterations``).
     """
     N = rod.N
     force_full = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
@@ -64,8 +66,12 @@ def static_equilibrium(
     theta = np.full(N, rod.base[2]) if theta_guess is None else np.array(theta_guess, float)
     scale = rod.k * max(1.0, np.abs(theta).max())
 
+    stats = {} if stats is None else stats
+    stats["iterations"] = 0
+
     def newton(th, lam):
         for _ in range(max_iter):
+            stats["iterations"] += 1
             g, jac = _static_residual(rod, th, lam * force_full, lam * moment_full)
             if extra is not None:
                 g_x, jac_x = extra(th, lam)
