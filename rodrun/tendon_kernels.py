@@ -44,28 +44,24 @@ def _node_angle(theta, consts, j):
 
 
 @_jit_inline
-def _segment(theta, consts, off, k, j):
-    """d_j of tendon k (x_{j+1} - x_j), its length and the angles phi_j, phi_{j+1}."""
+def _segment(consts, off, k, j, sa, ca, sb, cb):
+    """d_j of tendon k (x_{j+1} - x_j) and its length, from sin/cos of phi_j (sa, ca) and phi_{j+1} (sb, cb).
+
+    The loops carry phi_{j+1}'s sin/cos to the next segment: one sin/cos per point."""
     h = consts[H]
-    a = _node_angle(theta, consts, j)
-    b = theta[j]
     r0 = off[k, j]
     r1 = off[k, j + 1]
-    sa = math.sin(a)
-    ca = math.cos(a)
-    sb = math.sin(b)
-    cb = math.cos(b)
     # r1 n_{j+1} - r0 n_j first: exactly zero for a straight stretch of constant offset
     dx = h * cb + (r0 * sa - r1 * sb)
     dy = h * sb + (r1 * cb - r0 * ca)
-    return dx, dy, math.sqrt(dx * dx + dy * dy), sa, ca, sb, cb
+    return dx, dy, math.sqrt(dx * dx + dy * dy)
 
 
 @_jit_inline
-def _segment_gradient(theta, consts, off, k, j):
+def _segment_gradient(consts, off, k, j, sa, ca, sb, cb):
     """|d_j| of tendon k and its derivatives by phi_{j+1} and phi_j (dd/dphi_{j+1} = h n_{j+1} - r1 t_{j+1},
     dd/dphi_j = r0 t_j)."""
-    dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+    dx, dy, ln = _segment(consts, off, k, j, sa, ca, sb, cb)
     ux = dx / ln
     uy = dy / ln
     h = consts[H]
@@ -84,8 +80,16 @@ def planar_lengths(theta, consts, off, first, last, lengths, jac):
         lengths[k] = 0.0
         for i in range(N):
             jac[k, i] = 0.0
+        a = _node_angle(theta, consts, first[k])
+        sa = math.sin(a)
+        ca = math.cos(a)
         for j in range(first[k], last[k]):
-            ln, gb, ga = _segment_gradient(theta, consts, off, k, j)
+            b = theta[j]
+            sb = math.sin(b)
+            cb = math.cos(b)
+            ln, gb, ga = _segment_gradient(consts, off, k, j, sa, ca, sb, cb)
+            sa = sb
+            ca = cb
             lengths[k] += ln
             jac[k, j] += gb
             if j > 0:
@@ -100,8 +104,16 @@ def planar_input_matrix(theta, consts, off, first, last, Bu):
     for k in range(first.shape[0]):
         for i in range(N):
             Bu[i, k] = 0.0
+        a = _node_angle(theta, consts, first[k])
+        sa = math.sin(a)
+        ca = math.cos(a)
         for j in range(first[k], last[k]):
-            ln, gb, ga = _segment_gradient(theta, consts, off, k, j)
+            b = theta[j]
+            sb = math.sin(b)
+            cb = math.cos(b)
+            ln, gb, ga = _segment_gradient(consts, off, k, j, sa, ca, sb, cb)
+            sa = sb
+            ca = cb
             Bu[j, k] -= gb
             if j > 0:
                 Bu[j - 1, k] -= ga
@@ -119,9 +131,17 @@ def planar_loads(theta, consts, off, first, last, tension, f_out, l_out):
         e = last[k]
         pux = 0.0  # u_{j-1}
         puy = 0.0
+        a = _node_angle(theta, consts, s)
+        sa = math.sin(a)  # of phi_j
+        ca = math.cos(a)
         for j in range(s, e + 1):
+            sb = 0.0
+            cb = 0.0
             if j < e:
-                dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+                b = theta[j]
+                sb = math.sin(b)
+                cb = math.cos(b)
+                dx, dy, ln = _segment(consts, off, k, j, sa, ca, sb, cb)
                 ux = dx / ln
                 uy = dy / ln
             else:
@@ -130,13 +150,14 @@ def planar_loads(theta, consts, off, first, last, tension, f_out, l_out):
             if j > 0:
                 fx = T * (ux - pux)
                 fy = T * (uy - puy)
-                phi = theta[j - 1]
                 r = off[k, j]
                 f_out[j - 1, 0] += fx
                 f_out[j - 1, 1] += fy
-                l_out[j - 1] += r * (-math.sin(phi) * fy - math.cos(phi) * fx)
+                l_out[j - 1] += r * (-sa * fy - ca * fx)
             pux = ux
             puy = uy
+            sa = sb
+            ca = cb
 
 
 @_jit
@@ -164,8 +185,18 @@ def planar_length_hessian(theta, consts, off, first, last, weight, hess):
         wk = weight[k]
         if wk == 0.0:
             continue
+        a = _node_angle(theta, consts, first[k])
+        sa_next = math.sin(a)
+        ca_next = math.cos(a)
         for j in range(first[k], last[k]):
-            dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+            sa = sa_next
+            ca = ca_next
+            b = theta[j]
+            sb = math.sin(b)
+            cb = math.cos(b)
+            sa_next = sb
+            ca_next = cb
+            dx, dy, ln = _segment(consts, off, k, j, sa, ca, sb, cb)
             ux = dx / ln
             uy = dy / ln
             r0 = off[k, j]
