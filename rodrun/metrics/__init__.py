@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from ..geometry import interpolate_polyline, mid_offsets
 from .baselines import (CONDITIONS, NEW_BASELINE_RULE, REL_FLOOR, SAFETY, SETTLE_FLOOR_PERIODS, TOLERANCE_RULE,
-                        BaselineWriteError, CheckReport, CheckRow, NotComparableError, assert_comparable,
+                        CheckReport, CheckRow, NotComparableError, assert_comparable,
                         baseline_branches, check, conditions_of, derive_baseline, load_baseline, new_baseline,
                         report_table, round_up, tolerance, update_baseline, validate_baseline, write_baseline)
 from .definitions import (BRANCHED_METRICS, DEFAULT_WINDOW, METRIC_DOCS, METRICS, NUMERIC_METRICS, REDUCERS,
@@ -39,7 +39,7 @@ from .streaming import (GROUP_ROWS, MetricsAccumulator, MetricsRecorder, compute
 __all__ = [
     "BRANCHED_METRICS", "CONDITIONS", "DEFAULT_WINDOW", "GROUP_ROWS", "METRICS", "METRIC_DOCS", "NEW_BASELINE_RULE",
     "NUMERIC_METRICS", "REDUCERS", "REL_FLOOR", "SAFETY", "SETTLE_FLOOR_PERIODS", "SETTLE_HOLD_FRACTION", "SETTLE_THRESHOLD",
-    "STRAIGHT_FRACTION", "TOLERANCE_RULE", "UNCHECKED_METRICS", "UNITS", "BaselineError", "BaselineWriteError",
+    "STRAIGHT_FRACTION", "TOLERANCE_RULE", "UNCHECKED_METRICS", "UNITS", "BaselineError",
     "CheckReport", "CheckRow", "Metric", "MetricsAccumulator", "MetricsRecorder", "NotComparableError",
     "assert_comparable", "baseline_branches", "check", "compute_metrics", "conditions_of", "derive_baseline",
     "estimation_error", "experiment_of", "explain_markdown", "explain_rows", "explain_table", "interpolate_polyline",

@@ -26,10 +26,9 @@ from typing import Annotated, Any, Literal, Mapping, Optional, Union
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..errors import RodrunError
 from .definitions import BRANCHED_METRICS, BY_NAME, NUMERIC_METRICS, UNCHECKED_METRICS, BaselineError, fmt_value
 
-__all__ = ["BaselineError", "BaselineWriteError", "CONDITIONS", "CheckReport", "CheckRow", "NEW_BASELINE_RULE",
+__all__ = ["BaselineError", "CONDITIONS", "CheckReport", "CheckRow", "NEW_BASELINE_RULE",
            "NotComparableError", "REL_FLOOR", "SAFETY", "SETTLE_FLOOR_PERIODS", "TOLERANCE_RULE", "assert_comparable",
            "baseline_branches", "check", "conditions_of", "derive_baseline", "load_baseline", "new_baseline",
            "report_table", "round_up", "tolerance", "update_baseline", "validate_baseline", "write_baseline"]
@@ -39,12 +38,6 @@ MAX_BASELINE_BYTES = 1 << 20
 
 class NotComparableError(BaselineError):
     """The run was made under other conditions (duration, step, N, window) than the baseline's numbers."""
-
-
-class BaselineWriteError(RodrunError):
-    """A baseline could not be written (disk full, ``ulimit -f``, permissions): names the file."""
-
-    exit_code = 1
 
 
 # ------------------------------------------------------------------ the rules
@@ -58,7 +51,7 @@ TOLERANCE_RULE = (
     "those points uncompiled (RODRUN_NO_JIT=1); put each run on its S-shape branch; per branch b and metric the "
     "value v_b is the midpoint of the variants' range and h_b its half-range (a branch with fewer than "
     f"{MIN_BRANCH_RUNS} variants takes the largest h/|v| of all branches); rel_tol_b = max({SAFETY:g} h_b / |v_b|, "
-    f"{REL_FLOOR:g}) rounded up to one digit; settle_time (a threshold-crossing time) abs_tol_b = "
+    f"{REL_FLOOR:g}) rounded up to two significant digits; settle_time (a threshold-crossing time) abs_tol_b = "
     f"max({SAFETY:g} h_b, {SETTLE_FLOOR_PERIODS} control periods) rounded up; a metric null or exactly 0 in every "
     "variant must stay so; status, steps, window_samples exact; sim_time to 1e-9 s; torque_peak(_time) "
     "(start-up transient), wall_time, realtime_factor (machine) not checked")
@@ -77,11 +70,11 @@ NEW_BASELINE_RULE = (
 
 
 def round_up(x: float) -> float:
-    """x rounded up to one significant digit (0 stays 0)."""
+    """x rounded up to two significant digits (0 stays 0)."""
     if x <= 0:
         return 0.0
-    e = math.floor(math.log10(x))
-    return float(f"{math.ceil(x / 10**e - 1e-9) * 10**e:.1g}")
+    e = math.floor(math.log10(x)) - 1
+    return float(f"{math.ceil(x / 10**e - 1e-9) * 10**e:.2g}")
 
 
 # ------------------------------------------------------------------ the file (pydantic models)
@@ -204,15 +197,12 @@ def load_baseline(path: str | Path) -> dict:
 
 
 def write_baseline(path: str | Path, data: Mapping) -> Path:
-    """Write a baseline atomically (rodrun.safeio.write_atomically: the old file stays whole if the write
-    fails); BaselineWriteError naming ``path`` on any write error."""
+    """Write a baseline atomically (rodrun.safeio.write_atomically: only a regular file or a new one, the old
+    file whole if the write fails, every write error naming ``path``)."""
     from ..safeio import write_atomically
 
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
-    try:
-        return write_atomically(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-    except OSError as exc:
-        raise BaselineWriteError(f"cannot write baseline {path}: {exc.strerror or exc}") from None
+    return write_atomically(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"), "check --update")
 
 
 # ------------------------------------------------------------------ conditions (comparability)
