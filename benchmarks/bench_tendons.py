@@ -2,7 +2,7 @@
 
     python benchmarks/bench_tendons.py [--repeats 7] [--clock cpu]
 
-Bounded allocation (rodrun.tendon_kernels.bounded_allocation), m = 2, 3, 6 inputs, output size 2
+Bounded allocation (rodrun.kernels.tendons.bounded_allocation), m = 2, 3, 6 inputs, output size 2
 (3 for m = 6), half the cases with active bounds: per call inside compiled code (a compiled loop of
 calls, so no Python call overhead), beside scipy.optimize.lsq_linear (bvls) on the same stacked
 problems from Python and the unbounded damped pseudo-inverse of eq. (13) (rodrun.control) from
@@ -34,7 +34,7 @@ def main() -> None:
     from numba import njit
     from scipy.optimize import lsq_linear
 
-    from rodrun import tendon_kernels as tk
+    from rodrun.kernels import tendons as tk
     from rodrun.control import damped_pseudo_inverse
 
     @njit(cache=False)

@@ -84,6 +84,8 @@ TABLE: tuple[Field, ...] = (
     Field("/control", "s", lambda d: d.m, "m/s", "sliding variable e_dot + alpha e (zeros for PD)"),
     Field("/control", "ydd0", lambda d: d.m, "m/s^2", "drift output acceleration (eq. 12)"),
     Field("/control", "J", lambda d: d.m * d.m, "", "dynamic Jacobian, row-major (eq. 12)"),
+    Field("/control", "active", lambda d: d.m, "", "input at a bound: -1 lower, +1 upper, 0 free (tendon limits, "
+          "torque limits)"),
 )
 
 #: channel -> its fields, in TABLE order

@@ -213,7 +213,7 @@ def estimate_run_bytes(experiment: Any) -> tuple[int, int]:
 
     The field widths are those of :data:`rodrun.channels.CHANNELS` (theta, theta_dot, x, y of the
     plant and of the model, sensed positions and velocities, r, r_dot, r_ddot, y, y_dot, y_true,
-    error, u, u_cmd, a, s, ydd0 and J).
+    error, u, u_cmd, a, s, ydd0, active and J).
     """
     res = experiment.resolved
     n_ticks = res.n_ticks
@@ -221,7 +221,7 @@ def estimate_run_bytes(experiment: Any) -> tuple[int, int]:
     n_p, n_m = res.plant.N, res.model.N
     m = res.m
     k = len(res.sensed_model)
-    floats = 2 * n_p + 2 * (n_p + 1) + 2 * n_m + 2 * (n_m + 1) + 4 * k + 3 * m + 4 * m + 5 * m + m * m + 6
+    floats = 2 * n_p + 2 * (n_p + 1) + 2 * n_m + 2 * (n_m + 1) + 4 * k + 3 * m + 4 * m + 6 * m + m * m + 6
     return -(-n_ticks // every), 8 * floats + 6 * _RECORD_OVERHEAD
 
 

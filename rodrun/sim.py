@@ -64,9 +64,10 @@ def simulate(
     "python" (the same tick's functions uncompiled: the same arithmetic, slow).
     sinks: block sinks (``write_block``); a per-tick sink (``write(t, sample)``) is adapted.
     """
-    if exp.resolved.tendons_model is not None:  # before any sink starts: nothing is written
-        raise SpecError("model.tendons: the closed-loop tick takes no tendon inputs yet (issue 20); "
-                        "rodrun validate and the tendon statics (rodrun.tendons.tendon_statics) do")
+    res = exp.resolved
+    if res.tendons_model is not None and res.m != exp.controller.output.m:  # before any sink starts
+        raise SpecError(f"model.tendons: a run needs as many tendons as output components ({exp.controller.output.m} "
+                        f"for {exp.controller.output.kind}), got {res.m} (the channel table has one size m for both)")
     plan = prepare(exp)  # everything fixed for the run, before any sink starts
     if engine not in ("auto", "compiled", "python"):
         raise ValueError(f"simulate: engine must be 'auto', 'compiled' or 'python', got {engine!r}")

@@ -46,6 +46,7 @@ from .errors import ParameterError
 from .integrate import _GAMMA
 from .kernels._jit import jit, jit_inline, uncompiled
 from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv, observer_forces, outer_law
+from .kernels.tendons import alloc_work_size, bounded_allocation
 from .kernels.rods import (
     rod_angle,
     rod_factor,
@@ -58,6 +59,7 @@ from .kernels.rods import (
 )
 from .model import _singular
 from .outputs import OutputMap
+from .tendons import kernel_record
 
 METHOD_CODES = {"ros2": 0, "euler": 1}
 #: TickParams.outer beyond the compiled laws' codes
@@ -87,6 +89,7 @@ PARAMS: tuple[tuple[str, str, str], ...] = (
     ("sub", "int", "plant steps per tick"),
     ("has_lag", "int", "1: first-order actuator lag"),
     ("has_limit", "int", "1: torque limits"),
+    ("bounded", "int", "1: one-sided bounded inputs (tendons): bounded allocation, inputs clamped to [lo, hi]"),
     ("noise_p", "int", "1: position noise"),
     ("noise_v", "int", "1: velocity noise"),
     ("Tc", "float", "control period, s"),
@@ -106,6 +109,8 @@ PARAMS: tuple[tuple[str, str, str], ...] = (
     ("sensed_p", "ints", "(k,) sensed plant node numbers"),
     ("sensed_m", "ints", "(k,) sensed model node numbers"),
     ("limit", "floats", "(m,) torque limits, or (0,)"),
+    ("lo", "floats", "(m,) lower input bounds (tendons: T_min, N), or (0,)"),
+    ("hi", "floats", "(m,) upper input bounds (tendons: T_max, N; inf: none), or (0,)"),
     ("d_t0", "floats", "(nd,) disturbance start times, s"),
     ("d_t1", "floats", "(nd,) disturbance end times, s"),
     ("d_node", "ints", "(nd,) 0-based plant node index into nodes 1..Np"),
@@ -117,7 +122,7 @@ TickParams = namedtuple("TickParams", [name for name, _, _ in PARAMS])
 TickState = namedtuple("TickState", "theta theta_dot est est_dot u_applied z_pos z_vel y_meas y_dot_meas status")
 #: the tick's scratch arrays (allocated once per engine)
 TickWork = namedtuple("TickWork", "fac_p fac_m fac2_p fac2_m work_p work_m th1 w1 e_th1 e_w1 p_pl v_pl p_est v_est "
-                      "g f_ext no_force no_u y_true e e_dot a s ydd0 J res u_cmd")
+                      "g f_ext no_force no_u y_true e e_dot a s ydd0 J res u_cmd active alloc free")
 
 _CONVERT = {
     "int": int,
@@ -228,7 +233,8 @@ def prepare(exp) -> Plan:
     layout = Layout(lengths)
     Tc, dt, lag = res.control_dt, exp.sim.dt, ctrl.actuator_lag
     params = pack(
-        plant=plant.structure.pack, model=model.structure.pack, rec=layout.offsets(),
+        plant=kernel_record(plant, res.tendons_plant), model=kernel_record(model, res.tendons_model),
+        rec=layout.offsets(),
         method=METHOD_CODES[exp.sim.method], outer=code,
         smooth=SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0,
         consistent=not open_loop and ctrl.linearization == "consistent", angle=out_model.with_angle,
@@ -240,6 +246,9 @@ def prepare(exp) -> Plan:
         decay=np.exp(-dt / lag) if lag is not None else 0.0, bound=exp.sim.divergence_bound,
         g1=gains[0], g2=gains[1], g3=gains[2], sensed_p=sensed_plant, sensed_m=sensed_model,
         limit=np.empty(0) if res.torque_limit is None else res.torque_limit,
+        bounded=res.tendons_model is not None,
+        lo=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 0],
+        hi=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 1],
         d_t0=np.array([x.t_start for x in exp.disturbances], float).reshape(nd),
         d_t1=np.array([x.t_end for x in exp.disturbances], float).reshape(nd),
         d_node=np.array([node - 1 for node in res.disturbance_nodes], np.int64).reshape(nd),
@@ -269,7 +278,7 @@ def _work(P: TickParams, m: int, d: int) -> TickWork:
         np.empty((Np + 1, d)), np.empty((Np + 1, d)), np.empty((Nm + 1, d)), np.empty((Nm + 1, d)),
         np.zeros((Nm, d)), np.zeros((Np, d)), np.empty((0, d)), np.empty(0),
         np.empty(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, m)),
-        np.empty(m), np.zeros(m))
+        np.empty(m), np.zeros(m), np.zeros(m, np.int8), np.empty(alloc_work_size(m)), np.empty(m, np.int64))
 
 
 # ------------------------------------------------------------------ the tick
@@ -370,10 +379,23 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             return rows
         for c in range(m):
             W.res[c] = W.a[c] - W.ydd0[c]
-        damped_pinv(W.J, W.res, P.beta, W.u_cmd)
-    if P.has_limit != 0:
+        if P.bounded != 0:  # one-sided inputs: min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
+            bounded_allocation(W.J, W.res, P.lo, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
+        else:
+            damped_pinv(W.J, W.res, P.beta, W.u_cmd)
+    if P.bounded != 0:  # the plant never receives a tension outside the limits (never negative)
         for c in range(m):
-            W.u_cmd[c] = min(max(W.u_cmd[c], -P.limit[c]), P.limit[c])
+            x = W.u_cmd[c]
+            if x < P.lo[c]:  # a profile below T_min (the allocation itself stays inside)
+                W.u_cmd[c] = P.lo[c]
+            elif x > P.hi[c]:
+                W.u_cmd[c] = P.hi[c]
+            W.active[c] = -1 if W.u_cmd[c] <= P.lo[c] else (1 if W.u_cmd[c] >= P.hi[c] else 0)
+    elif P.has_limit != 0:
+        for c in range(m):
+            x = W.u_cmd[c]
+            W.u_cmd[c] = min(max(x, -P.limit[c]), P.limit[c])
+            W.active[c] = -1 if x < -P.limit[c] else (1 if x > P.limit[c] else 0)
     # fac_m holds the estimate's geometry (from the step or the factorization of the linearization)
     rod_positions(mo, W.fac_m, W.p_est)
     if n % P.log_every == 0:
@@ -478,6 +500,7 @@ def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
         out[row, L.control_a + c] = W.a[c]
         out[row, L.control_s + c] = W.s[c]
         out[row, L.control_ydd0 + c] = W.ydd0[c]
+        out[row, L.control_active + c] = W.active[c]
     _copy_rows(out, row, L.control_J, W.J)
 
 

@@ -1,6 +1,6 @@
 """Routed tendons (issue 20): routing, spacer-disk loads, path lengths, statics, bounded allocation.
 
-Pure: arrays and frozen records in, arrays out; the arithmetic is rodrun.tendon_kernels (its
+Pure: arrays and frozen records in, arrays out; the arithmetic is rodrun.kernels.tendons (its
 docstring has the geometry). The spec classes that describe tendons are in rodrun.tendon_spec.
 
 Planar conventions (CLARIFICATIONS "Tendons"): a signed offset, > 0 on the left of the rod, so a
@@ -26,7 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from . import tendon_kernels as _tk
+from .kernels import tendons as _tk
 from .errors import ParameterError
 
 
@@ -220,6 +220,18 @@ def routing_points(rod, routing: Routing, theta) -> np.ndarray:
     out = np.empty((routing.m, rod.N + 1, 2))
     _tk.planar_points(th, c, rod.base[0], rod.base[1], off, s, e, out)
     return out
+
+
+def kernel_record(rod, routing: Routing | None):
+    """The rod in the rod-kernel contract (rodrun.kernels.rods): its PlanarRod without tendons, else a
+    PlanarTendonRod (its own Bu array, rewritten by the kernels at every state)."""
+    st = rod.structure
+    if routing is None:
+        return st.pack
+    if routing.N != rod.N or routing.spatial:
+        raise ValueError(f"the routing is for N = {routing.N} links, the rod has {rod.N}")
+    return _tk.PlanarTendonRod(st.consts, st.node_mass, st.gravity_force, np.zeros((rod.N, routing.m)),
+                               np.array(rod.base), _f64(routing.offsets), routing.first, routing.last)
 
 
 # ------------------------------------------------------------------ displacement-driven tendons

@@ -136,8 +136,87 @@ def test_validate_prints_the_routing_and_sim_refuses_before_writing(tmp_path):
     out = CliRunner().invoke(app, ["validate", str(spec)], catch_exceptions=False)
     assert out.exit_code == 0, out.output
     assert "#   - points: 0..3\n#     offsets_m: [0.01, 0.01, 0.01, 0.01]\n" in out.output
-    run_dir = tmp_path / "run"
+    run_dir = tmp_path / "run"  # one tendon, output tip_position (2 components): refused before writing
     out = CliRunner().invoke(app, ["sim", str(spec), "--out", str(run_dir)], catch_exceptions=False)
     assert out.exit_code == 2
-    assert "model.tendons: the closed-loop tick takes no tendon inputs yet" in out.output
+    assert "model.tendons: a run needs as many tendons as output components (2 for tip_position), got 1" in out.output
     assert not run_dir.exists()
+
+
+# ------------------------------------------------------------------ tendon rods in the closed loop (rodrun.stepper)
+TWO = {"N": 20, "tendons": [{"offset": 0.01, "limits": [0.5, 40.0]}, {"offset": 0.01, "end": "mid", "limits": [0.0, 40.0]}]}
+
+
+def test_open_loop_tendon_run_matches_the_time_exact_dynamics():
+    """The compiled tick's plant with tendon inputs against Radau on the spacer-disk loads; negative profile
+    values reach the plant as T_min (logged as an active lower bound)."""
+    from scipy.integrate import solve_ivp
+
+    from rodrun.model import accelerations
+    from rodrun.sim import simulate
+
+    errors = []
+    for dt in (1e-4, 5e-5):
+        exp = parse_spec({"model": TWO, "controller": {**OPEN, "torque": {"kind": "constant", "level": [5.0, -3.0]}},
+                          "sim": {"duration": 0.05, "dt": dt}})
+        ch = simulate(exp).channels
+        np.testing.assert_array_equal(ch["/control"]["u"], [[5.0, 0.0]] * len(ch["/control"]["u"]))
+        np.testing.assert_array_equal(ch["/control"]["active"][:, 1], -1.0)
+        rod, R = exp.resolved.plant, exp.resolved.tendons_plant
+        N = rod.N
+
+        def rhs(t, y):
+            f, mom = td.loads(rod, R, y[:N], [5.0, 0.0])
+            return np.concatenate([y[N:], accelerations(rod, y[:N], y[N:], f_ext=f, l_ext=mom).theta_ddot])
+
+        t_end = ch["/plant"]["t"][-1]
+        ref = solve_ivp(rhs, (0.0, t_end), np.concatenate([np.full(N, rod.base[2]), np.zeros(N)]), method="Radau",
+                        rtol=1e-10, atol=1e-12).y[:N, -1]
+        tip = np.array([ch["/plant"]["x"][-1, -1], ch["/plant"]["y"][-1, -1]])
+        errors.append(np.linalg.norm(tip - node_positions(rod, ref)[-1]))
+    assert errors[0] < 1e-7 and errors[1] < errors[0] / 3, errors  # second order in dt (measured 3.1e-8, 7.8e-9)
+
+
+def _closed(point, duration=0.6):
+    return parse_spec({"model": TWO, "controller": {"kind": "task_space", "outer": {"kind": "pd", "kp": 400.0, "kd": 40.0}},
+                       "reference": {"kind": "setpoint", "point": [float(point[0]), float(point[1])]},
+                       "observer": {"sensed_nodes": ["tip", "mid"]}, "sim": {"duration": duration}})
+
+
+def test_closed_loop_allocates_bounded_tensions():
+    """A reachable set-point (the statics at T = [3, 2] N) is tracked with tensions inside their limits; one that
+    needs a tendon to push keeps the inputs at their bounds (logged per tick)."""
+    from rodrun.sim import simulate
+
+    rod = _closed((0.0, 0.2)).resolved.model
+    target = node_positions(rod, td.tendon_statics(rod, _closed((0.0, 0.2)).resolved.tendons_model,
+                                                   tensions=[3.0, 2.0]))[-1]
+    ch = simulate(_closed(target, 1.0)).channels  # measured: 0.21 mm at 1 s, still falling
+    u, active = ch["/control"]["u"], ch["/control"]["active"]
+    assert np.all(u[:, 0] >= 0.5) and np.all(u[:, 1] >= 0.0) and np.all(u <= 40.0)
+    assert np.linalg.norm(ch["/output"]["error"][-1]) < 1e-3
+    np.testing.assert_array_equal(active[:, 0] == -1, u[:, 0] == 0.5)
+    ch = simulate(_closed((0.05, 0.25), 0.2)).channels  # to the right: only a pushing tendon gets there
+    u, active = ch["/control"]["u"], ch["/control"]["active"]
+    assert np.all(u[:, 0] >= 0.5) and np.all(u[:, 1] >= 0.0)
+    assert np.any(active != 0, axis=1).mean() > 0.9
+    assert np.linalg.norm(ch["/output"]["error"][-1]) > 0.05
+
+
+def test_tendon_tick_compiled_equals_python_engine():
+    from rodrun.sim import simulate
+
+    exp = parse_spec({"model": TWO, "controller": {"kind": "task_space"}, "reference": {"kind": "setpoint",
+                      "point": [-0.02, 0.26]}, "sim": {"duration": 0.02}})
+    a, b = simulate(exp, engine="compiled"), simulate(exp, engine="python")
+    for name, fields in a.channels.items():
+        for f, x in fields.items():
+            np.testing.assert_array_equal(x, b.channels[name][f], err_msg=f"{name}.{f}")
+
+
+def test_a_run_needs_as_many_tendons_as_outputs(tmp_path):
+    from rodrun.sim import simulate
+
+    exp = parse_spec({"model": {"N": 10, "tendons": [{"offset": 0.01}, {"offset": -0.01}, {"offset": 0.01, "end": 5}]}})
+    with pytest.raises(SpecError, match="a run needs as many tendons as output components"):
+        simulate(exp)

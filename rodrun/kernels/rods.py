@@ -43,9 +43,12 @@ from .planar import (
     planar_velocities,
     planar_work_size,
 )
+from .tendons import PlanarTendonRod, tendon_output_map, tendon_step, tendon_work_size
 
 #: the kernel sets: record type -> (kind name, node dimension d)
-KINDS = {PlanarRod: ("planar", 2)}
+KINDS = {PlanarRod: ("planar", 2), PlanarTendonRod: ("planar", 2)}
+#: the planar kernel set serves both records for the geometry (the tendon record adds the routing)
+_PLANAR = (PlanarRod, PlanarTendonRod)
 
 
 def _kind_error(rod):
@@ -53,49 +56,55 @@ def _kind_error(rod):
 
 
 def rod_work_size(rod, m):
+    if isinstance(rod, PlanarTendonRod):
+        return tendon_work_size(rod, m)
     if isinstance(rod, PlanarRod):
         return planar_work_size(rod, m)
     raise _kind_error(rod)
 
 
 def rod_factor(rod):
-    if isinstance(rod, PlanarRod):
+    if isinstance(rod, _PLANAR):
         return np.empty((rod.node_mass.shape[0], NF))
     raise _kind_error(rod)
 
 
 def rod_geometry(rod, q, fac):
-    if isinstance(rod, PlanarRod):
+    if isinstance(rod, _PLANAR):
         return planar_geometry(rod, q, fac)
     raise _kind_error(rod)
 
 
 def rod_positions(rod, fac, out):
-    if isinstance(rod, PlanarRod):
+    if isinstance(rod, _PLANAR):
         return planar_positions(rod, fac, out)
     raise _kind_error(rod)
 
 
 def rod_velocities(rod, fac, v, out):
-    if isinstance(rod, PlanarRod):
+    if isinstance(rod, _PLANAR):
         return planar_velocities(rod, fac, v, out)
     raise _kind_error(rod)
 
 
 def rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    if isinstance(rod, PlanarTendonRod):
+        return tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     if isinstance(rod, PlanarRod):
         return planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     raise _kind_error(rod)
 
 
 def rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    if isinstance(rod, PlanarTendonRod):
+        return tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     if isinstance(rod, PlanarRod):
         return planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     raise _kind_error(rod)
 
 
 def rod_angle(rod, q, v, node):
-    if isinstance(rod, PlanarRod):
+    if isinstance(rod, _PLANAR):
         return q[node - 1], v[node - 1]
     raise _kind_error(rod)
 
@@ -106,43 +115,53 @@ if ENABLED:
     def _is(rod, cls) -> bool:
         return getattr(rod, "instance_class", None) is cls
 
+    def _planar(rod) -> bool:
+        return any(_is(rod, cls) for cls in _PLANAR)
+
     @overload(rod_work_size, jit_options={"cache": True, "nogil": True})
     def _ov_work_size(rod, m):
+        if _is(rod, PlanarTendonRod):
+            return lambda rod, m: tendon_work_size(rod, m)
         if _is(rod, PlanarRod):
             return lambda rod, m: planar_work_size(rod, m)
 
     @overload(rod_factor, jit_options={"cache": True, "nogil": True})
     def _ov_factor(rod):
-        if _is(rod, PlanarRod):
+        if _planar(rod):
             return lambda rod: np.empty((rod.node_mass.shape[0], NF))
 
     @overload(rod_geometry, jit_options={"cache": True, "nogil": True})
     def _ov_geometry(rod, q, fac):
-        if _is(rod, PlanarRod):
+        if _planar(rod):
             return lambda rod, q, fac: planar_geometry(rod, q, fac)
 
     @overload(rod_positions, jit_options={"cache": True, "nogil": True})
     def _ov_positions(rod, fac, out):
-        if _is(rod, PlanarRod):
+        if _planar(rod):
             return lambda rod, fac, out: planar_positions(rod, fac, out)
 
     @overload(rod_velocities, jit_options={"cache": True, "nogil": True})
     def _ov_velocities(rod, fac, v, out):
-        if _is(rod, PlanarRod):
+        if _planar(rod):
             return lambda rod, fac, v, out: planar_velocities(rod, fac, v, out)
 
     @overload(rod_step, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+        if _is(rod, PlanarTendonRod):
+            return tendon_step.py_func
         if _is(rod, PlanarRod):
             return planar_step.py_func
 
     @overload(rod_output_map, jit_options={"cache": True, "nogil": True})
     def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+        if _is(rod, PlanarTendonRod):
+            return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
+                    tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
         if _is(rod, PlanarRod):
             return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
                     planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
 
     @overload(rod_angle, jit_options={"cache": True, "nogil": True})
     def _ov_angle(rod, q, v, node):
-        if _is(rod, PlanarRod):
+        if _planar(rod):
             return lambda rod, q, v, node: (q[node - 1], v[node - 1])

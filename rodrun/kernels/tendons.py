@@ -1,4 +1,5 @@
-"""Compiled (numba) kernels of routed tendons on the planar rod and of the bounded input allocation.
+"""Compiled (numba) kernels of routed tendons and of the bounded input allocation; the tendon-driven planar
+rod's kernel set of the rod-kernel contract (``PlanarTendonRod``, rodrun.kernels.rods).
 
 The same pattern as rodrun.kernels (whose ``_jit`` and cache locator these use): one
 implementation, arrays in and arrays out, plain Python under ``RODRUN_NO_JIT=1``, no bounds
@@ -31,10 +32,12 @@ forces and moments about the nodes (the spatial rod's parametrization is its own
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
-from .kernels import H, THETA0, _jit, _jit_inline
+from ._jit import jit as _jit, jit_inline as _jit_inline
+from .planar import H, THETA0, planar_output_map, planar_step, planar_work_size
 
 
 @_jit_inline
@@ -459,3 +462,36 @@ def spatial_loads(pos, frames, off, ang, first, last, tension, f_out, m_out, len
             puz = uz
             if j < e:
                 x0, y0, z0, ox, oy, oz = x1, y1, z1, ox1, oy1, oz1
+
+
+# ------------------------------------------------------------------ the tendon-driven planar rod's kernel set
+#: A planar rod driven by tendons, in the rod-kernel contract (rodrun.kernels.rods): PlanarRod's fields, its
+#: input matrix Bu (N, m) rewritten at every state as -L^T (the tendons' moment arms per newton), and the
+#: routing: off (m, N+1) signed offsets m at nodes 0..N, first, last (m,) int64 routing points.
+PlanarTendonRod = namedtuple("PlanarTendonRod", ["consts", "node_mass", "grav", "Bu", "base", "off", "first", "last"])
+
+
+@_jit
+def tendon_work_size(rod, m):
+    """planar_work_size and m more: the step's clamped tensions."""
+    return planar_work_size(rod, m) + m
+
+
+@_jit_inline
+def tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    """planar_step with the tendons' input matrix at q (their moment arms frozen over the step) and the
+    tensions u clamped at zero (a tendon never pushes; NaN stays NaN, for the divergence check)."""
+    planar_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.Bu)
+    m = u.shape[0]
+    n = work.shape[0] - m
+    uc = work[n:]
+    for k in range(m):
+        uc[k] = 0.0 if u[k] < 0.0 else u[k]
+    return planar_step(rod, method, fac, mode, q, v, h, c, uc, f_ext, q1, v1, work, fac2)
+
+
+@_jit
+def tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    """planar_output_map with the tendons' input matrix at q: J is the output's response per newton."""
+    planar_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.Bu)
+    return planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
