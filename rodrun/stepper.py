@@ -11,7 +11,9 @@ record offsets the tick writes to). :meth:`Plan.engine` returns an :class:`Engin
     outer loop   a, s = eq. (14) (PD) or eq. (15) (sliding mode, sgn smoothed by erf/tanh/sat/none)
     inner loop   ydd0, J at the estimate (eq. 12): of the model's own step of Tc (consistent)
                  or of the instantaneous KKT system (the paper's form)
-                 u = (J^T J + beta I)^-1 J^T (a - ydd0) (eq. 13), clipped to the torque limits
+                 u = (J^T J + beta I)^-1 J^T (a - ydd0) (eq. 13), clipped to the torque limits;
+                 tendons: min |J u - (a - ydd0)|^2 + beta |u - T_min|^2, T_min <= u <= T_max (exact,
+                 kernels.tendons.bounded_allocation), the bounds held logged in /control.active
     observer     one model step of Tc driven by u and the virtual forces of eq. (16)
     plant        Tc/dt steps with u held (ZOH), first-order actuator lag, disturbances
     check        |theta_dot| <= divergence_bound for plant and estimate (NaN fails it)

@@ -54,7 +54,8 @@ def synthetic(error: np.ndarray, u: np.ndarray | None = None, s: np.ndarray | No
         "/estimate": {"t": t, "theta": np.zeros((T, Nm)), "theta_dot": np.zeros((T, Nm)), "x": ex, "y": ey},
         "/reference": {"t": t, "r": zeros, "r_dot": zeros, "r_ddot": zeros},
         "/output": {"t": t, "y": error, "y_dot": zeros, "y_true": error, "error": error},
-        "/control": {"t": t, "u": u, "u_cmd": u, "a": zeros, "s": s, "ydd0": zeros, "J": np.zeros((T, m * m))},
+        "/control": {"t": t, "u": u, "u_cmd": u, "a": zeros, "s": s, "ydd0": zeros, "J": np.zeros((T, m * m)),
+                     "active": zeros},
     }
 
 

@@ -51,7 +51,8 @@ def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml
             "/sensors": {"position": np.array([x[-1], y[-1]]), "velocity": zeros},
             "/reference": {"r": r, "r_dot": zeros, "r_ddot": zeros},
             "/output": {"y": r + e, "y_dot": zeros, "y_true": r + e, "error": e},
-            "/control": {"u": u, "u_cmd": u, "a": zeros, "s": zeros, "ydd0": zeros, "J": np.zeros(4)},
+            "/control": {"u": u, "u_cmd": u, "a": zeros, "s": zeros, "ydd0": zeros, "J": np.zeros(4),
+                         "active": zeros},
         }
         sink.write(float(t), sample)
     sink.finish(RunEnd("completed", float(t_all[-1]), 0.1, t_all.size * 20))

@@ -47,7 +47,7 @@ def synthetic_run(n_links: int = N, duration: float = 0.5, dt: float = 1e-3, see
         "/reference": {"r": r, "r_dot": np.gradient(r, dt, axis=0), "r_ddot": np.zeros_like(r)},
         "/output": {"y": y_true, "y_dot": np.zeros_like(r), "y_true": y_true, "error": e},
         "/control": {"u": u, "u_cmd": u, "a": np.zeros_like(r), "s": 5 * e, "ydd0": np.zeros_like(r),
-                     "J": np.tile(np.eye(2).ravel(), (T, 1))},
+                     "J": np.tile(np.eye(2).ravel(), (T, 1)), "active": np.zeros_like(r)},
     }
     for name in ch:
         assert set(ch[name]) == set(CHANNELS[name])
