@@ -310,7 +310,7 @@ def modes(
 # ---------------------------------------------------------------- info
 @app.command()
 def info(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap).")],
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap) or its run directory.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     allow_truncated: Annotated[
         bool, typer.Option("--allow-truncated", help="Summarize the readable part of a truncated or unfinished log.")
@@ -330,7 +330,7 @@ def info(
 # -------------------------------------------------------------- replay
 @app.command()
 def replay(
-    run: Annotated[Path, typer.Argument(help="A run log (run.mcap); only this file is read, nothing is re-simulated.")],
+    run: Annotated[Path, typer.Argument(help="A run log (run.mcap) or its run directory; only the log is read, nothing is re-simulated.")],
     save: Annotated[Optional[Path], typer.Option("--save", metavar="OUT.rrd", help="Write a Rerun recording file.")] = None,
     serve: Annotated[bool, typer.Option("--serve", help="Serve the web viewer on localhost until Ctrl-C.")] = False,
     connect: Annotated[Optional[str], typer.Option("--connect", metavar="URL", help="Send to a running viewer, "
@@ -685,7 +685,9 @@ def fit(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML): its model is fitted, its sim.method and "
                                          "sim.dt simulate it.")],
     data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
-                                         "x@<s>,y@<s> (arc-length fraction s); or a rodrun run.mcap.")],
+                                         "x@<s>,y@<s> (arc-length fraction s), markers in m unless a column says "
+                                         "x<k>[mm]; an exported run's control.u.<i>, plant.x.<k>, plant.y.<k> "
+                                         "(numbered from 0) as they are; or a rodrun run.mcap.")],
     params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
                       "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],

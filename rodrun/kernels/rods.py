@@ -118,29 +118,29 @@ if ENABLED:
     def _planar(rod) -> bool:
         return any(_is(rod, cls) for cls in _PLANAR)
 
-    @overload(rod_work_size, jit_options={"cache": True, "nogil": True})
+    @overload(rod_work_size, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_work_size(rod, m):
         if _is(rod, PlanarTendonRod):
             return lambda rod, m: tendon_work_size(rod, m)
         if _is(rod, PlanarRod):
             return lambda rod, m: planar_work_size(rod, m)
 
-    @overload(rod_factor, jit_options={"cache": True, "nogil": True})
+    @overload(rod_factor, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_factor(rod):
         if _planar(rod):
             return lambda rod: np.empty((rod.node_mass.shape[0], NF))
 
-    @overload(rod_geometry, jit_options={"cache": True, "nogil": True})
+    @overload(rod_geometry, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_geometry(rod, q, fac):
         if _planar(rod):
             return lambda rod, q, fac: planar_geometry(rod, q, fac)
 
-    @overload(rod_positions, jit_options={"cache": True, "nogil": True})
+    @overload(rod_positions, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_positions(rod, fac, out):
         if _planar(rod):
             return lambda rod, fac, out: planar_positions(rod, fac, out)
 
-    @overload(rod_velocities, jit_options={"cache": True, "nogil": True})
+    @overload(rod_velocities, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_velocities(rod, fac, v, out):
         if _planar(rod):
             return lambda rod, fac, v, out: planar_velocities(rod, fac, v, out)
@@ -152,7 +152,7 @@ if ENABLED:
         if _is(rod, PlanarRod):
             return planar_step.py_func
 
-    @overload(rod_output_map, jit_options={"cache": True, "nogil": True})
+    @overload(rod_output_map, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
         if _is(rod, PlanarTendonRod):
             return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
@@ -161,7 +161,7 @@ if ENABLED:
             return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
                     planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
 
-    @overload(rod_angle, jit_options={"cache": True, "nogil": True})
+    @overload(rod_angle, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_angle(rod, q, v, node):
         if _planar(rod):
             return lambda rod, q, v, node: (q[node - 1], v[node - 1])
