@@ -75,14 +75,19 @@ def _segment_gradient(consts, off, k, j, sa, ca, sb, cb):
     return ln, gb, ga
 
 
-@_jit
-def planar_lengths(theta, consts, off, first, last, lengths, jac):
-    """Path lengths l (nt,) m and their Jacobian L = dl/dtheta (nt, N) m/rad (overwritten)."""
+@_jit_inline
+def _length_gradients(theta, consts, off, first, last, lengths, with_lengths, G, transposed):
+    """dl_k/dtheta of every tendon into G: G[k, i] (nt, N), or -G[i, k] (N, nt) when transposed (overwritten);
+    the path lengths into lengths (nt,) when with_lengths."""
     N = theta.shape[0]
     for k in range(first.shape[0]):
-        lengths[k] = 0.0
+        if with_lengths:
+            lengths[k] = 0.0
         for i in range(N):
-            jac[k, i] = 0.0
+            if transposed:
+                G[i, k] = 0.0
+            else:
+                G[k, i] = 0.0
         a = _node_angle(theta, consts, first[k])
         sa = math.sin(a)
         ca = math.cos(a)
@@ -93,33 +98,29 @@ def planar_lengths(theta, consts, off, first, last, lengths, jac):
             ln, gb, ga = _segment_gradient(consts, off, k, j, sa, ca, sb, cb)
             sa = sb
             ca = cb
-            lengths[k] += ln
-            jac[k, j] += gb
-            if j > 0:
-                jac[k, j - 1] += ga
+            if with_lengths:
+                lengths[k] += ln
+            if transposed:
+                G[j, k] -= gb
+                if j > 0:
+                    G[j - 1, k] -= ga
+            else:
+                G[k, j] += gb
+                if j > 0:
+                    G[k, j - 1] += ga
+
+
+@_jit
+def planar_lengths(theta, consts, off, first, last, lengths, jac):
+    """Path lengths l (nt,) m and their Jacobian L = dl/dtheta (nt, N) m/rad (overwritten)."""
+    _length_gradients(theta, consts, off, first, last, lengths, True, jac, False)
 
 
 @_jit
 def planar_input_matrix(theta, consts, off, first, last, Bu):
     """Bu (N, nt) = -L^T (overwritten): link-angle generalized force per newton of each tendon, the input
-    matrix of tendon actuators (the rod-kernel contract's Bu; point moments have unit columns)."""
-    N = theta.shape[0]
-    for k in range(first.shape[0]):
-        for i in range(N):
-            Bu[i, k] = 0.0
-        a = _node_angle(theta, consts, first[k])
-        sa = math.sin(a)
-        ca = math.cos(a)
-        for j in range(first[k], last[k]):
-            b = theta[j]
-            sb = math.sin(b)
-            cb = math.cos(b)
-            ln, gb, ga = _segment_gradient(consts, off, k, j, sa, ca, sb, cb)
-            sa = sb
-            ca = cb
-            Bu[j, k] -= gb
-            if j > 0:
-                Bu[j - 1, k] -= ga
+    matrix of tendon actuators (the rod-kernel contract's Bu; point moments have unit columns). No allocation."""
+    _length_gradients(theta, consts, off, first, last, consts, False, Bu, True)
 
 
 @_jit
