@@ -1,4 +1,5 @@
-"""Compiled (numba) kernels of routed tendons on the planar rod and of the bounded input allocation.
+"""Compiled (numba) kernels of routed tendons and of the bounded input allocation; the tendon-driven planar
+rod's kernel set of the rod-kernel contract (``PlanarTendonRod``, rodrun.kernels.rods).
 
 The same pattern as rodrun.kernels (whose ``_jit`` and cache locator these use): one
 implementation, arrays in and arrays out, plain Python under ``RODRUN_NO_JIT=1``, no bounds
@@ -31,10 +32,12 @@ forces and moments about the nodes (the spatial rod's parametrization is its own
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
-from .kernels import H, THETA0, _jit, _jit_inline
+from ._jit import jit as _jit, jit_inline as _jit_inline
+from .planar import H, THETA0, planar_output_map, planar_step, planar_work_size
 
 
 @_jit_inline
@@ -44,28 +47,24 @@ def _node_angle(theta, consts, j):
 
 
 @_jit_inline
-def _segment(theta, consts, off, k, j):
-    """d_j of tendon k (x_{j+1} - x_j), its length and the angles phi_j, phi_{j+1}."""
+def _segment(consts, off, k, j, sa, ca, sb, cb):
+    """d_j of tendon k (x_{j+1} - x_j) and its length, from sin/cos of phi_j (sa, ca) and phi_{j+1} (sb, cb).
+
+    The loops carry phi_{j+1}'s sin/cos to the next segment: one sin/cos per point."""
     h = consts[H]
-    a = _node_angle(theta, consts, j)
-    b = theta[j]
     r0 = off[k, j]
     r1 = off[k, j + 1]
-    sa = math.sin(a)
-    ca = math.cos(a)
-    sb = math.sin(b)
-    cb = math.cos(b)
     # r1 n_{j+1} - r0 n_j first: exactly zero for a straight stretch of constant offset
     dx = h * cb + (r0 * sa - r1 * sb)
     dy = h * sb + (r1 * cb - r0 * ca)
-    return dx, dy, math.sqrt(dx * dx + dy * dy), sa, ca, sb, cb
+    return dx, dy, math.sqrt(dx * dx + dy * dy)
 
 
 @_jit_inline
-def _segment_gradient(theta, consts, off, k, j):
+def _segment_gradient(consts, off, k, j, sa, ca, sb, cb):
     """|d_j| of tendon k and its derivatives by phi_{j+1} and phi_j (dd/dphi_{j+1} = h n_{j+1} - r1 t_{j+1},
     dd/dphi_j = r0 t_j)."""
-    dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+    dx, dy, ln = _segment(consts, off, k, j, sa, ca, sb, cb)
     ux = dx / ln
     uy = dy / ln
     h = consts[H]
@@ -76,35 +75,52 @@ def _segment_gradient(theta, consts, off, k, j):
     return ln, gb, ga
 
 
+@_jit_inline
+def _length_gradients(theta, consts, off, first, last, lengths, with_lengths, G, transposed):
+    """dl_k/dtheta of every tendon into G: G[k, i] (nt, N), or -G[i, k] (N, nt) when transposed (overwritten);
+    the path lengths into lengths (nt,) when with_lengths."""
+    N = theta.shape[0]
+    for k in range(first.shape[0]):
+        if with_lengths:
+            lengths[k] = 0.0
+        for i in range(N):
+            if transposed:
+                G[i, k] = 0.0
+            else:
+                G[k, i] = 0.0
+        a = _node_angle(theta, consts, first[k])
+        sa = math.sin(a)
+        ca = math.cos(a)
+        for j in range(first[k], last[k]):
+            b = theta[j]
+            sb = math.sin(b)
+            cb = math.cos(b)
+            ln, gb, ga = _segment_gradient(consts, off, k, j, sa, ca, sb, cb)
+            sa = sb
+            ca = cb
+            if with_lengths:
+                lengths[k] += ln
+            if transposed:
+                G[j, k] -= gb
+                if j > 0:
+                    G[j - 1, k] -= ga
+            else:
+                G[k, j] += gb
+                if j > 0:
+                    G[k, j - 1] += ga
+
+
 @_jit
 def planar_lengths(theta, consts, off, first, last, lengths, jac):
     """Path lengths l (nt,) m and their Jacobian L = dl/dtheta (nt, N) m/rad (overwritten)."""
-    N = theta.shape[0]
-    for k in range(first.shape[0]):
-        lengths[k] = 0.0
-        for i in range(N):
-            jac[k, i] = 0.0
-        for j in range(first[k], last[k]):
-            ln, gb, ga = _segment_gradient(theta, consts, off, k, j)
-            lengths[k] += ln
-            jac[k, j] += gb
-            if j > 0:
-                jac[k, j - 1] += ga
+    _length_gradients(theta, consts, off, first, last, lengths, True, jac, False)
 
 
 @_jit
 def planar_input_matrix(theta, consts, off, first, last, Bu):
     """Bu (N, nt) = -L^T (overwritten): link-angle generalized force per newton of each tendon, the input
-    matrix of tendon actuators (the rod-kernel contract's Bu; point moments have unit columns)."""
-    N = theta.shape[0]
-    for k in range(first.shape[0]):
-        for i in range(N):
-            Bu[i, k] = 0.0
-        for j in range(first[k], last[k]):
-            ln, gb, ga = _segment_gradient(theta, consts, off, k, j)
-            Bu[j, k] -= gb
-            if j > 0:
-                Bu[j - 1, k] -= ga
+    matrix of tendon actuators (the rod-kernel contract's Bu; point moments have unit columns). No allocation."""
+    _length_gradients(theta, consts, off, first, last, consts, False, Bu, True)
 
 
 @_jit
@@ -119,9 +135,17 @@ def planar_loads(theta, consts, off, first, last, tension, f_out, l_out):
         e = last[k]
         pux = 0.0  # u_{j-1}
         puy = 0.0
+        a = _node_angle(theta, consts, s)
+        sa = math.sin(a)  # of phi_j
+        ca = math.cos(a)
         for j in range(s, e + 1):
+            sb = 0.0
+            cb = 0.0
             if j < e:
-                dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+                b = theta[j]
+                sb = math.sin(b)
+                cb = math.cos(b)
+                dx, dy, ln = _segment(consts, off, k, j, sa, ca, sb, cb)
                 ux = dx / ln
                 uy = dy / ln
             else:
@@ -130,13 +154,14 @@ def planar_loads(theta, consts, off, first, last, tension, f_out, l_out):
             if j > 0:
                 fx = T * (ux - pux)
                 fy = T * (uy - puy)
-                phi = theta[j - 1]
                 r = off[k, j]
                 f_out[j - 1, 0] += fx
                 f_out[j - 1, 1] += fy
-                l_out[j - 1] += r * (-math.sin(phi) * fy - math.cos(phi) * fx)
+                l_out[j - 1] += r * (-sa * fy - ca * fx)
             pux = ux
             puy = uy
+            sa = sb
+            ca = cb
 
 
 @_jit
@@ -164,8 +189,18 @@ def planar_length_hessian(theta, consts, off, first, last, weight, hess):
         wk = weight[k]
         if wk == 0.0:
             continue
+        a = _node_angle(theta, consts, first[k])
+        sa_next = math.sin(a)
+        ca_next = math.cos(a)
         for j in range(first[k], last[k]):
-            dx, dy, ln, sa, ca, sb, cb = _segment(theta, consts, off, k, j)
+            sa = sa_next
+            ca = ca_next
+            b = theta[j]
+            sb = math.sin(b)
+            cb = math.cos(b)
+            sa_next = sb
+            ca_next = cb
+            dx, dy, ln = _segment(consts, off, k, j, sa, ca, sb, cb)
             ux = dx / ln
             uy = dy / ln
             r0 = off[k, j]
@@ -428,3 +463,36 @@ def spatial_loads(pos, frames, off, ang, first, last, tension, f_out, m_out, len
             puz = uz
             if j < e:
                 x0, y0, z0, ox, oy, oz = x1, y1, z1, ox1, oy1, oz1
+
+
+# ------------------------------------------------------------------ the tendon-driven planar rod's kernel set
+#: A planar rod driven by tendons, in the rod-kernel contract (rodrun.kernels.rods): PlanarRod's fields, its
+#: input matrix Bu (N, m) rewritten at every state as -L^T (the tendons' moment arms per newton), and the
+#: routing: off (m, N+1) signed offsets m at nodes 0..N, first, last (m,) int64 routing points.
+PlanarTendonRod = namedtuple("PlanarTendonRod", ["consts", "node_mass", "grav", "Bu", "base", "off", "first", "last"])
+
+
+@_jit
+def tendon_work_size(rod, m):
+    """planar_work_size and m more: the step's clamped tensions."""
+    return planar_work_size(rod, m) + m
+
+
+@_jit_inline
+def tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    """planar_step with the tendons' input matrix at q (their moment arms frozen over the step) and the
+    tensions u clamped at zero (a tendon never pushes; NaN stays NaN, for the divergence check)."""
+    planar_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.Bu)
+    m = u.shape[0]
+    n = work.shape[0] - m
+    uc = work[n:]
+    for k in range(m):
+        uc[k] = 0.0 if u[k] < 0.0 else u[k]
+    return planar_step(rod, method, fac, mode, q, v, h, c, uc, f_ext, q1, v1, work, fac2)
+
+
+@_jit
+def tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    """planar_output_map with the tendons' input matrix at q: J is the output's response per newton."""
+    planar_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.Bu)
+    return planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
