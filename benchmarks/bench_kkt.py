@@ -120,7 +120,7 @@ def bench_size(N: int, repeats: int, rng) -> dict:
     rhs_m = np.zeros((5 * N, 1 + rod.m))
     rhs_m[:, 0] = rhs
     rhs_m[st.th, 1:] = st.B
-    args = (theta, theta_dot, st.consts, st.node_mass, st.gravity_force, st.act, u, kernels.EMPTY2, kernels.EMPTY1)
+    args = (theta, theta_dot, st.consts, st.node_mass, st.gravity_force, st.B, u, kernels.EMPTY2, kernels.EMPTY1)
 
     def loop(fn):
         def run(n):
