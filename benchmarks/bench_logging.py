@@ -14,18 +14,31 @@ and prints microseconds per tick (wall, and CPU of this process) with min-max ov
 --repeats, plus the file sizes. The payload encoding for the stock writers is done
 before the clock starts (it favours them).
 
+--settings: the lossless levers of the block writer on the same ticks (zstd level, lz4,
+none, chunk length in simulated time), each on the calling thread (threaded=False, so
+the process CPU is the whole writer cost, compression included): file size, ratio to
+the uncompressed log, CPU us per tick.
+--e2e R: end-to-end wall time of `rodrun sim configs/circle.yaml --set sim.duration=2`
+(one fresh process each, R interleaved rounds) with the zstd levels of --e2e-levels.
+
     python benchmarks/bench_logging.py [--duration 0.5] [--repeats 3]
+    python benchmarks/bench_logging.py --settings [--duration 0.5] [--repeats 3]
+    python benchmarks/bench_logging.py --e2e 5 [--e2e-levels -3 1]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+import rodrun.log.writer as mcap_writer
 from rodrun.channels import CHANNELS, RunEnd, layout
 from rodrun.log import McapSink, _ChannelEncoder, channel_schema, message_name
 from rodrun.sim import simulate
@@ -52,15 +65,90 @@ def timed(fn):
     return time.perf_counter() - w0, time.process_time() - c0
 
 
+def median_range(xs):
+    xs = sorted(xs)
+    return f"{xs[len(xs) // 2]:6.2f} ({xs[0]:.2f}-{xs[-1]:.2f})"
+
+
+# (label, compression, zstd level, simulated seconds per chunk); the first row is the default
+SETTINGS = [("zstd -3, 0.1 s chunks (default)", "zstd", -3, 0.1), ("zstd -1, 0.1 s", "zstd", -1, 0.1),
+            ("zstd 1, 0.1 s", "zstd", 1, 0.1), ("zstd 3, 0.1 s", "zstd", 3, 0.1), ("lz4, 0.1 s", "lz4", None, 0.1),
+            ("zstd -3, 0.5 s chunks", "zstd", -3, 0.5), ("zstd 1, 0.5 s chunks", "zstd", 1, 0.5),
+            ("none, 0.1 s", "none", None, 0.1)]
+
+
+def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
+    """File size and writer CPU per tick of each lossless setting (module constants patched)."""
+    T = t.shape[0]
+    level0, chunk0 = mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS
+    rows = []
+    try:
+        for label, comp, level, chunk_s in SETTINGS:
+            mcap_writer._ZSTD_LEVEL = level0 if level is None else level
+            mcap_writer._CHUNK_NS = round(chunk_s * 1e9)
+            path = tmp / "setting.mcap"
+            cpus = []
+            for _ in range(repeats):
+                c0 = time.process_time()
+                s = McapSink(path, compression=comp, chunk_size=1 << 30, threaded=False)
+                s.start(res.info)
+                for i in range(0, T, 100):
+                    s.write_block(t[i : i + 100], data[i : i + 100])
+                s.finish(end)
+                s.close()
+                cpus.append((time.process_time() - c0) / T * 1e6)
+            rows.append((label, path.stat().st_size, cpus))
+    finally:
+        mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS = level0, chunk0
+    raw = rows[-1][1]
+    print(f"{T} ticks ({t[-1]:.2f} s simulated), block writer on the calling thread; CPU us per tick, median "
+          f"(min-max) of {repeats}")
+    for label, size, cpus in rows:
+        print(f"  {label:<32} {size / 2**20:7.2f} MiB  {size / 2**20 / t[-1]:6.2f} MiB/s sim  ratio "
+              f"{raw / size:5.3f}  vs default {size / rows[0][1] - 1:+6.1%}  cpu {median_range(cpus)}")
+
+
+_SIM = ("import sys, rodrun.log.writer as w; w._ZSTD_LEVEL = int(sys.argv[1]); "
+        "sys.argv = ['rodrun', 'sim', sys.argv[2], '--set', 'sim.duration=2', '--out', sys.argv[3], '--force', '-q']; "
+        "from rodrun.__main__ import main; main()")
+
+
+def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
+    """Wall time of whole `rodrun sim` commands (2 s of the circle), the levels interleaved."""
+    walls: dict[int, list[float]] = {lv: [] for lv in levels}
+    sizes: dict[int, int] = {}
+    for _ in range(rounds):
+        for lv in levels:
+            out = tmp / f"e2e{lv}"
+            w0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", _SIM, str(lv), str(ROOT / "configs" / "circle.yaml"), str(out)],
+                           check=True, stdout=subprocess.DEVNULL)
+            walls[lv].append(time.perf_counter() - w0)
+            sizes[lv] = (out / "run.mcap").stat().st_size
+    print(f"`rodrun sim configs/circle.yaml --set sim.duration=2`, wall s, median (min-max) of {rounds} interleaved; "
+          f"load average {os.getloadavg()[0]:.2f}")
+    for lv in levels:
+        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   run.mcap {sizes[lv] / 2**20:.2f} MiB")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=0.5)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--settings", action="store_true", help="the lossless size levers instead of the writers")
+    ap.add_argument("--e2e", type=int, default=0, metavar="R", help="R rounds of whole 2 s `rodrun sim` runs")
+    ap.add_argument("--e2e-levels", type=int, nargs="+", default=[-3, 1])
     args = ap.parse_args()
+    if args.e2e:
+        e2e(args.e2e, args.e2e_levels, Path(tempfile.mkdtemp()))
+        return
     res, lay, t, data = record(args.duration)
     T = t.shape[0]
     end = RunEnd("completed", float(t[-1]), 1.0, T)
     tmp = Path(tempfile.mkdtemp())
+    if args.settings:
+        settings(res, t, data, end, args.repeats, tmp)
+        return
     encoders = {ch: _ChannelEncoder(ch, fields) for ch, fields in CHANNELS.items()}
     payloads = [[encoders[ch].encode(float(t[i]), {f: data[i, sl] for f, sl in lay.slices[ch].items()})
                  for ch in CHANNELS] for i in range(T)]

@@ -458,15 +458,19 @@ def test_generic_decoder_path_matches(tmp_path):
 
 
 def test_real_run_round_trip_and_rerun_from_log(tmp_path):
-    """A (very short) closed-loop circle run: the log equals SimResult exactly, and the
-    spec attached to the log alone re-runs it to byte-identical messages."""
+    """A short closed-loop circle run over three chunks (0.1 s each), written as `rodrun sim`
+    writes it (block writer, writer thread, the default zstd level): our reader and the
+    streaming series equal SimResult exactly, the stock mcap reader (CRCs validated) decodes
+    every message to the same values, and the spec attached to the log alone re-runs it to
+    byte-identical messages."""
     from pathlib import Path
 
+    from rodrun.log.series import read_metric_series, series_of
     from rodrun.sim import simulate
     from rodrun.spec import dump_resolved, load_spec, spec_hash
 
     config = Path(__file__).resolve().parents[1] / "configs" / "circle.yaml"
-    spec = load_spec(config, ["sim.duration=0.003"])
+    spec = load_spec(config, ["sim.duration=0.25"])
     first = tmp_path / "first.mcap"
     with McapSink(first) as sink:
         result = simulate(spec, [sink], name=spec.name, spec_yaml=dump_resolved(spec))
@@ -477,6 +481,24 @@ def test_real_run_round_trip_and_rerun_from_log(tmp_path):
         assert list(run.channels[topic]) == list(fields)
         for name, arr in fields.items():
             np.testing.assert_array_equal(run.channels[topic][name], arr, err_msg=f"{topic} {name}")
+    streamed = read_metric_series(first).channels
+    for topic, fields in series_of(result.channels).items():
+        for name, arr in fields.items():
+            np.testing.assert_array_equal(streamed[topic][name], arr, err_msg=f"series {topic} {name}")
+    with open(first, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        chunk_indexes = reader.get_summary().chunk_indexes
+        assert len(chunk_indexes) == 3 and {ci.compression for ci in chunk_indexes} == {"zstd"}
+        seen = dict.fromkeys(CHANNELS, 0)
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=list(CHANNELS)):
+            k = seen[channel.topic]
+            got = result.channels[channel.topic]
+            assert decoded.t == got["t"][k] and message.log_time == round(got["t"][k] * 1e9)
+            for name in CHANNELS[channel.topic]:
+                np.testing.assert_array_equal(np.asarray(getattr(decoded, name)), got[name][k].reshape(-1),
+                                              err_msg=f"{channel.topic} {name} tick {k}")
+            seen[channel.topic] = k + 1
+        assert seen == dict.fromkeys(CHANNELS, len(result.channels["/plant"]["t"]))
 
     again = load_spec(first)  # the attached resolved spec
     second = tmp_path / "second.mcap"
