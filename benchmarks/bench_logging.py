@@ -4,7 +4,7 @@ Records the paper circle (configs/circle.yaml, N = 20, every tick) once in memor
 writes the same ticks (6 messages per tick, the protobuf payloads of rodrun.log) with
 
   rodrun block     McapSink.write_block, blocks of 100 ticks (what `rodrun sim` does),
-                   zstd level 1, chunks <= 0.1 s of simulated time, writer thread on
+                   zstd (rodrun.log.writer._ZSTD_LEVEL), chunks <= 0.1 s of simulated time, writer thread on
   rodrun block 1t  the same on the calling thread only (threaded=False)
   rodrun per-tick  McapSink.write (the per-tick path kept for per-tick callers)
   stock mcap       mcap.writer.Writer, zstd, add_message per message (payloads pre-encoded)
@@ -18,7 +18,7 @@ before the clock starts (it favours them).
 none, chunk length in simulated time), each on the calling thread (threaded=False, so
 the process CPU is the whole writer cost, compression included): file size, ratio to
 the uncompressed log, CPU us per tick.
---e2e R: end-to-end wall time of `rodrun sim configs/circle.yaml --set sim.duration=2`
+--e2e R: end-to-end wall and CPU time of `rodrun sim configs/circle.yaml --set sim.duration=2`
 (one fresh process each, R interleaved rounds) with the zstd levels of --e2e-levels.
 
     python benchmarks/bench_logging.py [--duration 0.5] [--repeats 3]
@@ -70,11 +70,9 @@ def median_range(xs):
     return f"{xs[len(xs) // 2]:6.2f} ({xs[0]:.2f}-{xs[-1]:.2f})"
 
 
-# (label, compression, zstd level, simulated seconds per chunk); the first row is the default
-SETTINGS = [("zstd -3, 0.1 s chunks (default)", "zstd", -3, 0.1), ("zstd -1, 0.1 s", "zstd", -1, 0.1),
-            ("zstd 1, 0.1 s", "zstd", 1, 0.1), ("zstd 3, 0.1 s", "zstd", 3, 0.1), ("lz4, 0.1 s", "lz4", None, 0.1),
-            ("zstd -3, 0.5 s chunks", "zstd", -3, 0.5), ("zstd 1, 0.5 s chunks", "zstd", 1, 0.5),
-            ("none, 0.1 s", "none", None, 0.1)]
+# (compression, zstd level, simulated seconds per chunk); "none" last (the uncompressed size)
+SETTINGS = [("zstd", -3, 0.1), ("zstd", -1, 0.1), ("zstd", 1, 0.1), ("zstd", 3, 0.1), ("lz4", None, 0.1),
+            ("zstd", -1, 0.5), ("zstd", 1, 0.5), ("none", None, 0.1)]
 
 
 def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
@@ -83,7 +81,10 @@ def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
     level0, chunk0 = mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS
     rows = []
     try:
-        for label, comp, level, chunk_s in SETTINGS:
+        for comp, level, chunk_s in SETTINGS:
+            label = f"{comp}{'' if level is None else f' {level}'}, {chunk_s:g} s chunks"
+            if comp == "zstd" and level == level0 and chunk_s == mcap_writer.CHUNK_SECONDS:
+                label, default = label + " (default)", len(rows)
             mcap_writer._ZSTD_LEVEL = level0 if level is None else level
             mcap_writer._CHUNK_NS = round(chunk_s * 1e9)
             path = tmp / "setting.mcap"
@@ -100,12 +101,12 @@ def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
             rows.append((label, path.stat().st_size, cpus))
     finally:
         mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS = level0, chunk0
-    raw = rows[-1][1]
+    raw, ref = rows[-1][1], rows[default][1]
     print(f"{T} ticks ({t[-1]:.2f} s simulated), block writer on the calling thread; CPU us per tick, median "
           f"(min-max) of {repeats}")
     for label, size, cpus in rows:
         print(f"  {label:<32} {size / 2**20:7.2f} MiB  {size / 2**20 / t[-1]:6.2f} MiB/s sim  ratio "
-              f"{raw / size:5.3f}  vs default {size / rows[0][1] - 1:+6.1%}  cpu {median_range(cpus)}")
+              f"{raw / size:5.3f}  vs default {size / ref - 1:+6.1%}  cpu {median_range(cpus)}")
 
 
 _SIM = ("import sys, rodrun.log.writer as w; w._ZSTD_LEVEL = int(sys.argv[1]); "
@@ -115,20 +116,27 @@ _SIM = ("import sys, rodrun.log.writer as w; w._ZSTD_LEVEL = int(sys.argv[1]); "
 
 def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
     """Wall time of whole `rodrun sim` commands (2 s of the circle), the levels interleaved."""
+    import resource
+
     walls: dict[int, list[float]] = {lv: [] for lv in levels}
+    cpus: dict[int, list[float]] = {lv: [] for lv in levels}
     sizes: dict[int, int] = {}
+    load0 = os.getloadavg()[0]
     for _ in range(rounds):
         for lv in levels:
             out = tmp / f"e2e{lv}"
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             w0 = time.perf_counter()
             subprocess.run([sys.executable, "-c", _SIM, str(lv), str(ROOT / "configs" / "circle.yaml"), str(out)],
                            check=True, stdout=subprocess.DEVNULL)
             walls[lv].append(time.perf_counter() - w0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus[lv].append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
             sizes[lv] = (out / "run.mcap").stat().st_size
     print(f"`rodrun sim configs/circle.yaml --set sim.duration=2`, wall s, median (min-max) of {rounds} interleaved; "
-          f"load average {os.getloadavg()[0]:.2f}")
+          f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after; CPU = user + sys of the child, all threads")
     for lv in levels:
-        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   run.mcap {sizes[lv] / 2**20:.2f} MiB")
+        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   cpu {median_range(cpus[lv])} s   run.mcap {sizes[lv] / 2**20:.2f} MiB")
 
 
 def main() -> None:

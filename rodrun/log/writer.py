@@ -58,10 +58,13 @@ from .schema import (
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31 bytes = 9 record framing + 22
 _INDEX_HEADER = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, records length
-# zstd fast mode -3: measured on the paper circle 6.5 us CPU per tick for the whole block writer vs 11.1 at
-# level 1 (files 7.97 vs 7.49 MiB per 0.5 s, +6 %; level 3 is ~2.3x slower than level 1): logging must stay
-# well under the loop's ~13 us per tick (benchmarks/bench_logging.py)
-_ZSTD_LEVEL = -3
+# zstd level -1 (issue 18 item 18; `benchmarks/bench_logging.py --settings`, 0.5 s of the paper circle,
+# writer CPU per tick on one thread / file): -3 5.9 us / 7.97 MiB, -1 7.7 us / 7.75 MiB (-2.7 %),
+# 1 9.8 us / 7.49 MiB (-6.1 %), 3 17.1 us / 7.41 MiB (-7.1 %), lz4 6.3 us / 7.94 MiB. The float64 payloads
+# are near incompressible (9.34 MiB uncompressed: ratio 1.21 at -1, 1.29 even at level 9), so -1 takes the
+# cheap ~40 % of what zstd can find and leaves the rest, which would cost the writer thread 2-3x more
+# CPU on the 2 cores the simulation shares with it. Any zstd decoder reads any level.
+_ZSTD_LEVEL = -1
 #: simulated time per chunk at most (McapSink.write_block): a killed run keeps all but the open chunk
 CHUNK_SECONDS = 0.1
 _CHUNK_NS = round(CHUNK_SECONDS * 1e9)
