@@ -15,7 +15,7 @@ and prints microseconds per tick (wall, and CPU of this process) with min-max ov
 before the clock starts (it favours them).
 
 --settings: the lossless levers of the block writer on the same ticks (zstd level, lz4,
-none, chunk length in simulated time), each on the calling thread (threaded=False, so
+none, chunk length in simulated time; no byte cap on chunks), each on the calling thread (threaded=False, so
 the process CPU is the whole writer cost, compression included): file size, ratio to
 the uncompressed log, CPU us per tick.
 --e2e R: end-to-end wall and CPU time of `rodrun sim configs/circle.yaml --set sim.duration=2`
@@ -23,7 +23,7 @@ the uncompressed log, CPU us per tick.
 
     python benchmarks/bench_logging.py [--duration 0.5] [--repeats 3]
     python benchmarks/bench_logging.py --settings [--duration 0.5] [--repeats 3]
-    python benchmarks/bench_logging.py --e2e 5 [--e2e-levels -3 1]
+    python benchmarks/bench_logging.py --e2e 5 [--e2e-levels -3 -1 1]
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
     """File size and writer CPU per tick of each lossless setting (module constants patched)."""
     T = t.shape[0]
     level0, chunk0 = mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS
-    rows = []
+    rows, default = [], 0  # default: the row of the writer's own setting (else the first)
     try:
         for comp, level, chunk_s in SETTINGS:
             label = f"{comp}{'' if level is None else f' {level}'}, {chunk_s:g} s chunks"
@@ -115,7 +115,7 @@ _SIM = ("import sys, rodrun.log.writer as w; w._ZSTD_LEVEL = int(sys.argv[1]); "
 
 
 def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
-    """Wall time of whole `rodrun sim` commands (2 s of the circle), the levels interleaved."""
+    """Wall and CPU time of whole `rodrun sim` commands (2 s of the circle), the levels interleaved."""
     import resource
 
     walls: dict[int, list[float]] = {lv: [] for lv in levels}
@@ -136,7 +136,8 @@ def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
     print(f"`rodrun sim configs/circle.yaml --set sim.duration=2`, wall s, median (min-max) of {rounds} interleaved; "
           f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after; CPU = user + sys of the child, all threads")
     for lv in levels:
-        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   cpu {median_range(cpus[lv])} s   run.mcap {sizes[lv] / 2**20:.2f} MiB")
+        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   cpu {median_range(cpus[lv])} s   "
+              f"run.mcap {sizes[lv] / 2**20:.2f} MiB")
 
 
 def main() -> None:
@@ -145,7 +146,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--settings", action="store_true", help="the lossless size levers instead of the writers")
     ap.add_argument("--e2e", type=int, default=0, metavar="R", help="R rounds of whole 2 s `rodrun sim` runs")
-    ap.add_argument("--e2e-levels", type=int, nargs="+", default=[-3, 1])
+    ap.add_argument("--e2e-levels", type=int, nargs="+", default=[-3, -1])
     args = ap.parse_args()
     if args.e2e:
         e2e(args.e2e, args.e2e_levels, Path(tempfile.mkdtemp()))
