@@ -4,7 +4,7 @@ Records the paper circle (configs/circle.yaml, N = 20, every tick) once in memor
 writes the same ticks (6 messages per tick, the protobuf payloads of rodrun.log) with
 
   rodrun block     McapSink.write_block, blocks of 100 ticks (what `rodrun sim` does),
-                   zstd level 1, chunks <= 0.1 s of simulated time, writer thread on
+                   zstd (rodrun.log.writer._ZSTD_LEVEL), chunks <= 0.1 s of simulated time, writer thread on
   rodrun block 1t  the same on the calling thread only (threaded=False)
   rodrun per-tick  McapSink.write (the per-tick path kept for per-tick callers)
   stock mcap       mcap.writer.Writer, zstd, add_message per message (payloads pre-encoded)
@@ -14,18 +14,31 @@ and prints microseconds per tick (wall, and CPU of this process) with min-max ov
 --repeats, plus the file sizes. The payload encoding for the stock writers is done
 before the clock starts (it favours them).
 
+--settings: the lossless levers of the block writer on the same ticks (zstd level, lz4,
+none, chunk length in simulated time; no byte cap on chunks), each on the calling thread (threaded=False, so
+the process CPU is the whole writer cost, compression included): file size, ratio to
+the uncompressed log, CPU us per tick.
+--e2e R: end-to-end wall and CPU time of `rodrun sim configs/circle.yaml --set sim.duration=2`
+(one fresh process each, R interleaved rounds) with the zstd levels of --e2e-levels.
+
     python benchmarks/bench_logging.py [--duration 0.5] [--repeats 3]
+    python benchmarks/bench_logging.py --settings [--duration 0.5] [--repeats 3]
+    python benchmarks/bench_logging.py --e2e 5 [--e2e-levels -3 -1 1]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+import rodrun.log.writer as mcap_writer
 from rodrun.channels import CHANNELS, RunEnd, layout
 from rodrun.log import McapSink, _ChannelEncoder, channel_schema, message_name
 from rodrun.sim import simulate
@@ -52,15 +65,99 @@ def timed(fn):
     return time.perf_counter() - w0, time.process_time() - c0
 
 
+def median_range(xs):
+    xs = sorted(xs)
+    return f"{xs[len(xs) // 2]:6.2f} ({xs[0]:.2f}-{xs[-1]:.2f})"
+
+
+# (compression, zstd level, simulated seconds per chunk); "none" last (the uncompressed size)
+SETTINGS = [("zstd", -3, 0.1), ("zstd", -1, 0.1), ("zstd", 1, 0.1), ("zstd", 3, 0.1), ("lz4", None, 0.1),
+            ("zstd", -1, 0.5), ("zstd", 1, 0.5), ("none", None, 0.1)]
+
+
+def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
+    """File size and writer CPU per tick of each lossless setting (module constants patched)."""
+    T = t.shape[0]
+    level0, chunk0 = mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS
+    rows, default = [], 0  # default: the row of the writer's own setting (else the first)
+    try:
+        for comp, level, chunk_s in SETTINGS:
+            label = f"{comp}{'' if level is None else f' {level}'}, {chunk_s:g} s chunks"
+            if comp == "zstd" and level == level0 and chunk_s == mcap_writer.CHUNK_SECONDS:
+                label, default = label + " (default)", len(rows)
+            mcap_writer._ZSTD_LEVEL = level0 if level is None else level
+            mcap_writer._CHUNK_NS = round(chunk_s * 1e9)
+            path = tmp / "setting.mcap"
+            cpus = []
+            for _ in range(repeats):
+                c0 = time.process_time()
+                s = McapSink(path, compression=comp, chunk_size=1 << 30, threaded=False)
+                s.start(res.info)
+                for i in range(0, T, 100):
+                    s.write_block(t[i : i + 100], data[i : i + 100])
+                s.finish(end)
+                s.close()
+                cpus.append((time.process_time() - c0) / T * 1e6)
+            rows.append((label, path.stat().st_size, cpus))
+    finally:
+        mcap_writer._ZSTD_LEVEL, mcap_writer._CHUNK_NS = level0, chunk0
+    raw, ref = rows[-1][1], rows[default][1]
+    print(f"{T} ticks ({t[-1]:.2f} s simulated), block writer on the calling thread; CPU us per tick, median "
+          f"(min-max) of {repeats}")
+    for label, size, cpus in rows:
+        print(f"  {label:<32} {size / 2**20:7.2f} MiB  {size / 2**20 / t[-1]:6.2f} MiB/s sim  ratio "
+              f"{raw / size:5.3f}  vs default {size / ref - 1:+6.1%}  cpu {median_range(cpus)}")
+
+
+_SIM = ("import sys, rodrun.log.writer as w; w._ZSTD_LEVEL = int(sys.argv[1]); "
+        "sys.argv = ['rodrun', 'sim', sys.argv[2], '--set', 'sim.duration=2', '--out', sys.argv[3], '--force', '-q']; "
+        "from rodrun.__main__ import main; main()")
+
+
+def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
+    """Wall and CPU time of whole `rodrun sim` commands (2 s of the circle), the levels interleaved."""
+    import resource
+
+    walls: dict[int, list[float]] = {lv: [] for lv in levels}
+    cpus: dict[int, list[float]] = {lv: [] for lv in levels}
+    sizes: dict[int, int] = {}
+    load0 = os.getloadavg()[0]
+    for _ in range(rounds):
+        for lv in levels:
+            out = tmp / f"e2e{lv}"
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            w0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", _SIM, str(lv), str(ROOT / "configs" / "circle.yaml"), str(out)],
+                           check=True, stdout=subprocess.DEVNULL)
+            walls[lv].append(time.perf_counter() - w0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus[lv].append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
+            sizes[lv] = (out / "run.mcap").stat().st_size
+    print(f"`rodrun sim configs/circle.yaml --set sim.duration=2`, wall s, median (min-max) of {rounds} interleaved; "
+          f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after; CPU = user + sys of the child, all threads")
+    for lv in levels:
+        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   cpu {median_range(cpus[lv])} s   "
+              f"run.mcap {sizes[lv] / 2**20:.2f} MiB")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=0.5)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--settings", action="store_true", help="the lossless size levers instead of the writers")
+    ap.add_argument("--e2e", type=int, default=0, metavar="R", help="R rounds of whole 2 s `rodrun sim` runs")
+    ap.add_argument("--e2e-levels", type=int, nargs="+", default=[-3, -1])
     args = ap.parse_args()
+    if args.e2e:
+        e2e(args.e2e, args.e2e_levels, Path(tempfile.mkdtemp()))
+        return
     res, lay, t, data = record(args.duration)
     T = t.shape[0]
     end = RunEnd("completed", float(t[-1]), 1.0, T)
     tmp = Path(tempfile.mkdtemp())
+    if args.settings:
+        settings(res, t, data, end, args.repeats, tmp)
+        return
     encoders = {ch: _ChannelEncoder(ch, fields) for ch, fields in CHANNELS.items()}
     payloads = [[encoders[ch].encode(float(t[i]), {f: data[i, sl] for f, sl in lay.slices[ch].items()})
                  for ch in CHANNELS] for i in range(T)]
