@@ -23,7 +23,7 @@ links 1..N and nodes 0..N as in the paper.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields as dc_fields
+from dataclasses import dataclass, field as dc_field, fields as dc_fields
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
@@ -36,6 +36,7 @@ from .control import OUTER_LOOPS, SlidingMode
 from .errors import ParameterError, SpecError
 from .model import RodParams
 from .schema_walk import tag_of
+from .spatial.spec import Load, SpatialModel, load_arrays
 
 Int = Annotated[int, Strict()]  # rejects booleans and strings ("20")
 Float = Annotated[float, Strict()]  # accepts integers, rejects booleans and strings
@@ -92,6 +93,8 @@ class Base(Section):
 class Rod(Section):
     """A discrete Kirchhoff rod (paper Table I). Defaults are the paper's prototype."""
 
+    # excluded from dumps: a planar spec's resolved YAML (and its hash) reads as before the spatial rod
+    kind: Literal["planar"] = Field("planar", exclude=True, description="Rod kind: planar (this) or spatial.")
     EI: Float = Field(_rod_default("EI"), gt=0, description="Bending stiffness, N m^2.")
     BI: Float = Field(_rod_default("BI"), ge=0, description="Kelvin-Voigt bending damping (eq. 3), N m^2 s.")
     rhoA: Float = Field(_rod_default("rhoA"), gt=0, description="Mass per unit length, kg/m.")
@@ -107,12 +110,15 @@ class Rod(Section):
     tendons: tuple[_tendons.TendonEntry, ...] = Field((), max_length=64, description=_tendons.TENDONS_HELP)
 
 
+AnyRod = union_of((Rod, SpatialModel), "planar")
+
+
 class Scale(Section):
     """Multiplicative plant/model mismatch (the paper: density x1.1, stiffness and damping x0.9)."""
 
-    density: Float = Field(1.0, gt=0, description="Factor on rhoA and rhoI, dimensionless.")
-    stiffness: Float = Field(1.0, gt=0, description="Factor on EI, dimensionless.")
-    damping: Float = Field(1.0, ge=0, description="Factor on BI, dimensionless.")
+    density: Float = Field(1.0, gt=0, description="Factor on rhoA and rhoI (spatial: and rhoJ), dimensionless.")
+    stiffness: Float = Field(1.0, gt=0, description="Factor on EI (spatial: and GJ), dimensionless.")
+    damping: Float = Field(1.0, ge=0, description="Factor on BI (spatial: and BJ), dimensionless.")
 
 
 # ----------------------------------------------------------- initial states
@@ -156,6 +162,12 @@ class Plant(Section):
     BI: Float | None = Field(None, ge=0, description="Bending damping outright, N m^2 s; null = model.BI x scale.damping.")
     rhoA: Float | None = Field(None, gt=0, description="Mass per length outright, kg/m; null = model.rhoA x scale.density.")
     rhoI: Float | None = Field(None, ge=0, description="Rotary inertia per length outright, kg m; null = model.rhoI x scale.density.")
+    GJ: Float | None = Field(None, gt=0, description="Spatial rods: torsional stiffness outright, N m^2; "
+                             "null = model GJ x scale.stiffness.")
+    BJ: Float | None = Field(None, ge=0, description="Spatial rods: torsional damping outright, N m^2 s; "
+                             "null = model BJ x scale.damping.")
+    rhoJ: Float | None = Field(None, gt=0, description="Spatial rods: rotary inertia per length about d3 outright, "
+                               "kg m; null = model rhoJ x scale.density.")
     L: Float | None = Field(None, gt=0, description="Length outright, m; null = model.L.")
     N: Int | None = Field(None, ge=1, le=100_000, description="Number of links; null = model.N.")
     base: Base | None = Field(None, description="Base pose; null = model.base.")
@@ -330,26 +342,29 @@ class Resolved:
 
     model: RodParams  # the rod the controller and observer believe in
     plant: RodParams  # the simulated robot
-    sensed_model: tuple[int, ...]  # model node numbers 1..Nm
-    sensed_plant: tuple[int, ...]  # the same arc-length on the plant, 1..Np
-    output_node_model: int  # 1..Nm
-    output_node_plant: int  # 1..Np
-    disturbance_nodes: tuple[int, ...]  # plant node numbers 1..Np, one per disturbance
-    torque_limit: tuple[float, ...] | None  # N m, one per actuator (m,)
-    n_steps: int  # plant steps in the run
-    substeps: int  # plant steps per control tick
-    control_dt: float  # s
-    n_ticks: int  # control ticks in the run
-    sensor_every: int  # control ticks per sensor sample
-    reference: Any  # the r(t) the loop tracks (a rodrun.references object, RampIn-wrapped if asked); None: none
-    torque_profile: Any  # open_loop: the u(t) profile for the model's m actuators (rodrun.profiles); else None
-    plant_theta0: tuple[float, ...]  # (Np,) rad
-    plant_theta_dot0: tuple[float, ...]  # (Np,) rad/s
-    observer_theta0: tuple[float, ...]  # (Nm,) rad
-    observer_theta_dot0: tuple[float, ...]  # (Nm,) rad/s
+    sensed_model: tuple[int, ...] = None  # model node numbers 1..Nm
+    sensed_plant: tuple[int, ...] = None  # the same arc-length on the plant, 1..Np
+    output_node_model: int = None  # 1..Nm
+    output_node_plant: int = None  # 1..Np
+    disturbance_nodes: tuple[int, ...] = None  # plant node numbers 1..Np, one per disturbance
+    torque_limit: tuple[float, ...] | None = None  # N m, one per actuator (m,)
+    n_steps: int = None  # plant steps in the run
+    substeps: int = None  # plant steps per control tick
+    control_dt: float = None  # s
+    n_ticks: int = None  # control ticks in the run
+    sensor_every: int = None  # control ticks per sensor sample
+    reference: Any = None  # the r(t) the loop tracks (a rodrun.references object, RampIn-wrapped if asked); None: none
+    torque_profile: Any = None  # open_loop: the u(t) profile for the model's m actuators (rodrun.profiles); else None
+    plant_theta0: tuple[float, ...] = None  # (Np,) rad
+    plant_theta_dot0: tuple[float, ...] = None  # (Np,) rad/s
+    observer_theta0: tuple[float, ...] = None  # (Nm,) rad
+    observer_theta_dot0: tuple[float, ...] = None  # (Nm,) rad/s
     warnings: tuple[str, ...] = ()
     tendons_model: Any = None  # rodrun.tendons.Routing of model.tendons, or None: point moments
     tendons_plant: Any = None  # the plant's (plant.tendons, else the model's at the same fractions)
+    loads: Any = dc_field(default=None, compare=False)  # arrays, derived from exp.loads: (f_ext (Np, d) N on nodes 1..Np, l_ext (Np,) | (Np, 3) N m) of the spec's loads on the plant
+    constants: Any = None  # spatial rods: {"model": ..., "plant": ...} resolved constants (SpatialModel.derived)
+    rods_only: bool = False  # resolved for statics/modes: the controller, observer and time grid were not checked
 
     @property
     def m(self) -> int:
@@ -358,6 +373,9 @@ class Resolved:
 
     def summary(self) -> dict[str, Any]:
         """The derived values as plain data (rodrun validate prints them)."""
+        if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
+            return _plain({**self.constants, "model.actuators": [[k, list(ax)] for k, ax in self.model.actuators],
+                "loads": {"f_ext": self.loads[0].tolist(), "l_ext": self.loads[1].tolist()} if self.loads else None})
         out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
                "model.actuators": self.model.actuators if self.tendons_model is None else "the tendons"}
         if self.tendons_model is not None:  # the point-moment links do not act
@@ -370,16 +388,16 @@ class Resolved:
         return _plain(out)
 
 
-_NOT_SHOWN = ("model", "plant", "reference", "torque_profile", "plant_theta0", "plant_theta_dot0", "observer_theta0",
+_NOT_SHOWN = ("model", "plant", "loads", "constants", "rods_only", "reference", "torque_profile", "plant_theta0", "plant_theta_dot0", "observer_theta0",
               "observer_theta_dot0", "tendons_model", "tendons_plant")
 
 
 def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (tuple, list)):
+    if isinstance(value, (tuple, list, np.ndarray)):
         return [_plain(v) for v in value]
-    return value
+    return value.item() if isinstance(value, np.generic) else value
 
 
 class Experiment(Section):
@@ -391,13 +409,16 @@ class Experiment(Section):
         description="Run name (directory under runs/); default: the spec file's stem.",
     )
     seed: Int = Field(0, ge=0, description="Seed of numpy.random.Generator (sensor noise).")
-    model: Rod = Field(default_factory=Rod, description="The rod the controller and observer believe in (Table I).")
+    model: AnyRod = Field(default_factory=Rod, description="The rod the controller and observer believe in (Table I); "
+                          "kind planar (default) or spatial.")
     plant: Plant = Field(default_factory=Plant, description="The simulated robot: the model with these changes.")
     observer: Observer = Field(default_factory=Observer, description="Observer, eq. (16).")
     controller: AnyController = Field(default_factory=Controller, description="Controller: the task-space loop, "
                                       "eqs. (12)-(15), or open-loop torques.")
     sensors: Sensors = Field(default_factory=Sensors, description="Sensors: noise and rate.")
     disturbances: tuple[Disturbance, ...] = Field((), max_length=1000, description="External forces on plant nodes.")
+    loads: tuple[Load, ...] = Field((), max_length=1000, description="Static dead loads on the plant, world frame, "
+                                    "throughout (used by rodrun statics; rodrun sim does not apply them yet).")
     reference: Reference | None = Field(default_factory=_refs.Circle, description="Reference trajectory of the output; "
                                         "null = none (open-loop runs only; their default).")
     sim: Sim = Field(default_factory=Sim, description="Time integration.")
@@ -412,7 +433,8 @@ class Experiment(Section):
     def _open_loop_has_no_default_reference(cls, data: Any) -> Any:
         m = data.get("model") if isinstance(data, dict) else None
         has_tendons = bool(m.get("tendons") if isinstance(m, dict) else getattr(m, "tendons", None))
-        if has_tendons and "controller" not in data:  # CLARIFICATIONS: tendon rods default to zero inputs
+        spatial = (m.get("kind") if isinstance(m, dict) else getattr(m, "kind", None)) == "spatial"
+        if (has_tendons or spatial) and "controller" not in data:  # CLARIFICATIONS: tendon rods default to zero inputs
             data = {**data, "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.0]}}}
         c = data.get("controller") if isinstance(data, dict) else None
         kind = c.get("kind") if isinstance(c, dict) else getattr(c, "kind", None)
@@ -428,7 +450,7 @@ class Experiment(Section):
         return value.isoformat() if isinstance(value, (datetime.date, datetime.datetime)) else value
 
     def model_post_init(self, context: Any) -> None:
-        self._resolved = resolve(self)
+        self._resolved = resolve(self, rods_only=bool(isinstance(context, dict) and context.get("rods_only")))
 
     @property
     def resolved(self) -> Resolved:
@@ -568,10 +590,15 @@ def _plant_rod(err: _Errors, exp: Experiment, model: RodParams) -> RodParams | N
         base=model.base if p.base is None else p.base.pose(), gravity=model.gravity if p.gravity is None else p.gravity)
 
 
-def resolve(exp: Experiment) -> Resolved:
-    """Every derived value and cross-field check of an experiment; SpecError lists all problems."""
+def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
+    """Every derived value and cross-field check of an experiment; SpecError lists all problems.
+
+    rods_only: only the rod sections (model, plant, loads): what rodrun statics and modes read;
+    a spatial rod is always resolved so (its closed loop does not exist yet)."""
     from .integrate import METHODS
 
+    if isinstance(exp.model, SpatialModel):
+        return _resolve_spatial(exp)
     err = _Errors()
     m_, c, sim, out = exp.model, exp.controller, exp.sim, exp.controller.output
     if sim.method not in METHODS:
@@ -583,6 +610,15 @@ def resolve(exp: Experiment) -> Resolved:
     plant = model and _plant_rod(err, exp, model)
     tend_m, tend_p = (model and plant and _resolve_tendons(err, exp, model, plant)) or (None, None)
     m_in = model and (model.m if tend_m is None else tend_m.m)  # inputs: the tendons when present, else the moments
+    for name in ("GJ", "BJ", "rhoJ"):
+        if getattr(exp.plant, name) is not None:
+            err.append(f"plant.{name}: only a spatial rod (model.kind: spatial) has it, got {getattr(exp.plant, name)}")
+    loads = plant and err(load_arrays, exp.loads, plant)
+    if rods_only:
+        if err:
+            raise SpecError("\n".join(err))
+        return Resolved(model=model, plant=plant, tendons_model=tend_m, tendons_plant=tend_p, loads=loads,
+                        rods_only=True)
     # --- time grid
     n_steps = _steps(sim.duration, sim.dt)
     if sim.dt > sim.duration:
@@ -662,7 +698,48 @@ def resolve(exp: Experiment) -> Resolved:
         substeps=substeps, control_dt=control_dt, n_ticks=n_steps // substeps, sensor_every=sensor_every,
         reference=reference, torque_profile=profile, plant_theta0=tuple(th0w0[0]), plant_theta_dot0=tuple(th0w0[1]),
         observer_theta0=tuple(eth0ew0[0]), observer_theta_dot0=tuple(eth0ew0[1]), warnings=tuple(warnings),
-        tendons_model=tend_m, tendons_plant=tend_p)
+        tendons_model=tend_m, tendons_plant=tend_p, loads=loads)
+
+
+def _resolve_spatial(exp: Experiment) -> Resolved:
+    """The rod sections of a spatial rod: model and plant SpatialRods (plant = model x plant.scale, values
+    outright, its own N) and the loads on the plant; the closed-loop sections are not read (no spatial loop yet)."""
+    m_, p, s = exp.model, exp.plant, exp.plant.scale
+    err = _Errors()
+    for name in ("base", "actuators", "gravity", "tendons"):
+        if getattr(p, name) is not None:
+            err.append(f"plant.{name}: a spatial plant takes the model's (set model.{name}), got {getattr(p, name)!r}")
+    if p.initial != Straight():
+        err.append("plant.initial: a spatial plant starts straight, at rest (other initial states: not yet)")
+    if m_.section is not None:
+        err(m_.section.constants)
+    model = err(m_.rod)
+    if err:
+        raise SpecError("\n".join(err))
+    c = m_.derived()
+    factor = {"EI": "stiffness", "GJ": "stiffness", "BI": "damping", "BJ": "damping", "rhoA": "density",
+              "rhoI": "density", "rhoJ": "density"}
+    own = {}
+    for name, f in factor.items():
+        outright, k = getattr(p, name), getattr(s, f)
+        if outright is not None and k != 1.0:
+            err.append(f"plant.{name}: set outright ({outright}) while plant.scale.{f} = {k}; set plant.scale.{f} "
+                       f"to 1 or drop plant.{name}")
+        if name == "EI":
+            own[name] = (outright, outright) if outright is not None else (c["EI1"] * k, c["EI2"] * k)
+        else:
+            own[name] = outright if outright is not None else c[name] * k
+    if err:
+        raise SpecError("\n".join(err))
+    plant_model = m_.model_copy(update={**own, "section": None, "L": c["L"] if p.L is None else p.L,
+                                        "N": c["N"] if p.N is None else p.N})
+    try:
+        plant = plant_model.rod()
+    except SpecError as e:
+        raise SpecError(str(e).replace("model", "plant", 1)) from None
+    loads = load_arrays(exp.loads, plant)
+    return Resolved(model=model, plant=plant, loads=loads, rods_only=True,
+                    constants={"model": c, "plant": plant_model.derived()})
 
 
 def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: RodParams):

@@ -43,6 +43,19 @@ class PythonPathWarning(UserWarning):
     """A component has no compiled form: it is called from Python every tick (same tick, slower)."""
 
 
+def refuse_unsimulable(exp: Experiment) -> None:
+    """SpecError (exit 2) for a spec the closed loop cannot run yet: tendons, a spatial rod, loads."""
+    if exp.resolved.constants is not None:
+        raise SpecError("model.kind: spatial: the spatial closed loop / simulation is not available yet (issue 19); "
+                        "rodrun validate, statics and modes take spatial rods")
+    if exp.resolved.tendons_model is not None:
+        raise SpecError("model.tendons: the closed-loop tick takes no tendon inputs yet (issue 20); "
+                        "rodrun validate and the tendon statics (rodrun.tendons.tendon_statics) do")
+    if exp.loads:
+        raise SpecError("loads: rodrun sim does not apply static loads yet (rodrun statics does); "
+                        "use disturbances for forces during a run")
+
+
 def simulate(
     exp: Experiment,
     sinks: Sequence[Sink] = (),
@@ -64,10 +77,8 @@ def simulate(
     "python" (the same tick's functions uncompiled: the same arithmetic, slow).
     sinks: block sinks (``write_block``); a per-tick sink (``write(t, sample)``) is adapted.
     """
-    if exp.resolved.tendons_model is not None:  # before any sink starts: nothing is written
-        raise SpecError("model.tendons: the closed-loop tick takes no tendon inputs yet (issue 20); "
-                        "rodrun validate and the tendon statics (rodrun.tendons.tendon_statics) do")
-    plan = prepare(exp)  # everything fixed for the run, before any sink starts
+    refuse_unsimulable(exp)  # before any sink starts: nothing is written
+    plan = prepare(exp)
     if engine not in ("auto", "compiled", "python"):
         raise ValueError(f"simulate: engine must be 'auto', 'compiled' or 'python', got {engine!r}")
     if engine == "compiled" and not _kern.ENABLED:

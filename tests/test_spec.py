@@ -415,7 +415,7 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
     "data, message",
     [
         ({"model": {"N": 0}}, "model.N: Input should be greater than or equal to 1 (got 0)"),
-        ({"model": {"foo": 1}}, "model.foo: unknown field (expected one of: EI, BI, rhoA, rhoI, L, N, base, actuators, gravity, tendons)"),
+        ({"model": {"foo": 1}}, "model.foo: unknown field (expected one of: kind, EI, BI, rhoA, rhoI, L, N, base, actuators, gravity, tendons)"),
         ({"model": {"EI": "stiff"}}, "model.EI: Input should be a valid number (got 'stiff')"),
         ({"model": {"actuators": [25, 10]}}, "model.actuators[0]: 25 is not in 1..N = 1..20"),
         ({"model": {"actuators": [10, 10]}}, "model.actuators: [10, 10] map to the same link/node twice on N = 20"),
@@ -577,6 +577,8 @@ def test_every_field_has_a_default_except_data_that_has_none():
         # a tendon routing's data: helical turns, converging end offset, the table, the shorthand's segments
         "HelicalRouting": ["turns"], "ConvergingRouting": ["end_offset"], "TableRouting": ["offset"],
         "TendonSegments": ["segments", "offsets"],
+        # the spatial rod's data: a section's material and size, an actuator's link, a load's place and force
+        "CrossSection": ["E", "density", "outer_radius"], "MomentActuator": ["at"], "Load": ["at", "force"],
     }
 
 
