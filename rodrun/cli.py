@@ -307,6 +307,73 @@ def modes(
     _run_cli(body)
 
 
+# -------------------------------------------------------------- statics
+def _inputs(text: str | None, m: int, tensions: bool):
+    """--input U1,U2,... as (m,) floats (None: zero inputs); a bad one fails naming the option (exit 2)."""
+    import numpy as np
+
+    if text is None:
+        return None
+    try:
+        u = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise ParameterError(f"--input {text!r}: not a comma-separated list of numbers") from None
+    if u.shape != (m,) or not np.all(np.isfinite(u)):
+        raise ParameterError(f"--input {text!r}: needs {m} finite values (one per actuator, in actuator order)")
+    if tensions and np.any(u < 0):
+        raise ParameterError(f"--input {text!r}: tendon tensions must be >= 0 N (a tendon never pushes)")
+    return u
+
+
+@app.command()
+def statics(
+    spec: Annotated[Optional[Path], typer.Argument(help="Spec (YAML or run.mcap); default: the paper's rod.")] = None,
+    set_: SetOpt = None,
+    input_: Annotated[Optional[str], typer.Option("--input", metavar="U1,U2,...", help="Constant actuator inputs "
+                      "in actuator order: moments N m, or tendon tensions N (>= 0); default zero.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print only the JSON {s, nodes, converged, iterations, "
+                                          "residual}.")] = False,
+    figure: Annotated[Optional[Path], typer.Option("-o", "--output", help="Write the equilibrium shape to this "
+                                                   "figure (PNG, PDF, SVG).")] = None,
+) -> None:
+    """Static equilibrium of the spec's PLANT under its gravity, the spec's loads and constant inputs.
+
+    Reads only the rod sections (name, model, plant, loads). Exit code 0 converged, 2 bad spec or
+    option, 3 the Newton continuation did not converge."""
+
+    def body() -> None:
+        import numpy as np
+
+        from .spec import load_rods
+        from .statics import require_converged, solve
+
+        exp = load_rods(spec, set_ or [])
+        res = exp.resolved
+        routing = res.tendons_plant
+        u = _inputs(input_, res.plant.m if routing is None else routing.m, routing is not None)
+        f_ext, l_ext = res.loads
+        out = require_converged(solve(res.plant, u, f_ext, l_ext, routing=routing))
+        nodes = np.asarray(out["nodes"])
+        if figure is not None:
+            from .statics_plot import statics_figure
+
+            statics_figure(figure, nodes, f"{exp.name}: static equilibrium of the plant")
+        if as_json:
+            print(json.dumps({k: (np.asarray(v).tolist() if k in ("s", "nodes") else v) for k, v in out.items()}))
+            return
+        p = res.plant
+        axis = np.array(p.base_direction) if nodes.shape[1] == 3 else np.array([math.cos(p.base[2]), math.sin(p.base[2])])
+        straight = nodes[0] + np.outer(out["s"], axis / np.linalg.norm(axis))
+        print(f"plant: {'spatial' if nodes.shape[1] == 3 else 'planar'}, N = {res.plant.N}, L = {res.plant.L:g} m")
+        print(f"tip position: {np.array2string(nodes[-1], precision=6)} m")
+        print(f"max deflection from the straight rod: {np.linalg.norm(nodes - straight, axis=1).max():.6g} m")
+        print(f"iterations: {out['iterations']}, residual {out['residual']:.3g} N m")
+        if figure is not None:
+            print(f"figure: {figure}")
+
+    _run_cli(body)
+
+
 # ---------------------------------------------------------------- info
 @app.command()
 def info(

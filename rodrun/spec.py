@@ -219,14 +219,14 @@ def format_validation_error(err: ValidationError, data: Any = None) -> str:
 
 
 # ------------------------------------------------------------------ loading
-def parse_spec(data: Any, source: str = "spec") -> Experiment:
+def parse_spec(data: Any, source: str = "spec", rods_only: bool = False) -> Experiment:
     """Validate a raw mapping into an Experiment (SpecError listing every problem)."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise SpecError(f"{source}: expected a mapping of spec fields at the top level, got {type(data).__name__}")
     try:
-        return Experiment.model_validate(data)
+        return Experiment.model_validate(data, context={"rods_only": rods_only})
     except ValidationError as err:
         raise SpecError(format_validation_error(err, data)) from None
 
@@ -236,6 +236,21 @@ def load(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -
     data = {} if path is None else read_spec_data(path)
     notes = apply_overrides(data, list(overrides or ()))
     return parse_spec(data, str(path) if path is not None else "spec"), notes
+
+
+#: the rod sections: what rodrun statics and modes read (CLARIFICATIONS "Spatial rod")
+ROD_KEYS = ("name", "model", "plant", "loads")
+
+
+def load_rods(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -> Experiment:
+    """The spec's rod sections only (name, model, plant, loads), resolved without the controller,
+    reference, observer or time grid: those are dropped unread, so their checks never fail here."""
+    data = {} if path is None else read_spec_data(path)
+    apply_overrides(data, list(overrides or ()))
+    source = str(path) if path is not None else "spec"
+    if not isinstance(data, dict):
+        return parse_spec(data, source)  # the one message for a non-mapping
+    return parse_spec({k: v for k, v in data.items() if k in ROD_KEYS}, source, rods_only=True)
 
 
 def load_spec(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -> Experiment:

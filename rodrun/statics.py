@@ -15,24 +15,33 @@ from .errors import ConvergenceError, ParameterError
 from .model import RodParams, node_positions
 
 
-def solve(rod, u=None, f_ext=None, l_ext=None) -> dict[str, Any]:
+def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
     """{"s" (N+1,) m, "nodes" (N+1, 2 | 3) m, "converged", "iterations", "residual" (N m)} of the rod's
     equilibrium under its gravity, the actuators' constant inputs u (m,), dead node forces f_ext
-    (N, 2 | 3) on nodes 1..N and dead link moments l_ext (N,) planar / (N, 3) spatial."""
+    (N, 2 | 3) on nodes 1..N and dead link moments l_ext (N,) planar / (N, 3) spatial.
+    routing: a planar rod's tendons (rodrun.tendons.Routing); u are then their tensions, N >= 0."""
     s = rod.h * np.arange(rod.N + 1)
     if isinstance(rod, RodParams):
-        from .analysis import _static_residual, static_equilibrium
+        from .analysis import _static_residual
+        from .tendons import _tensions, actuator_statics, generalized_forces
 
         stats: dict = {}
         try:
-            theta = static_equilibrium(rod, u, f_ext, l_ext, stats=stats)
-        except ParameterError:
+            theta = actuator_statics(rod, u, routing, f_ext=f_ext, l_ext=l_ext, stats=stats)
+        except ConvergenceError:
+            raise
+        except ParameterError as err:
+            if str(err).startswith("--input"):  # bad inputs, not a failed continuation
+                raise
             return {"s": s, "nodes": None, "converged": False, "iterations": stats.get("iterations", 0),
                     "residual": float("nan")}
         force = np.outer(rod.node_mass, rod.gravity) + (0.0 if f_ext is None else np.asarray(f_ext, float))
-        moment = (rod.structure.B @ np.asarray(u, float) if u is not None else 0.0) + (
-            0.0 if l_ext is None else np.asarray(l_ext, float))
-        g, _ = _static_residual(rod, theta, force, np.zeros(rod.N) + moment)
+        moment = np.zeros(rod.N) + (0.0 if l_ext is None else np.asarray(l_ext, float))
+        if routing is None:
+            moment = moment + (rod.structure.B @ np.asarray(u, float) if u is not None else 0.0)
+        elif u is not None:  # the tendons' generalized forces at the solution, full tension
+            moment = moment + generalized_forces(rod, routing, theta, np.maximum(_tensions(routing, u), 0.0))
+        g, _ = _static_residual(rod, theta, force, moment)
         return {"s": s, "nodes": node_positions(rod, theta), "converged": True, "iterations": stats["iterations"],
                 "residual": float(np.abs(g).max())}
     from .spatial.statics import static_equilibrium as spatial_equilibrium
