@@ -287,19 +287,32 @@ def modes(
     set_: SetOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON {frequencies_hz, damping_ratios}.")] = False,
 ) -> None:
-    """Natural frequencies and damping ratios of the spec's PLANT about its static equilibrium."""
+    """Natural frequencies (undamped, ascending) and damping ratios of the spec's PLANT about its static
+    equilibrium under gravity; spatial rods: both bending families and torsion. Reads only the rod sections."""
 
     def body() -> None:
-        from .analysis import modal_analysis
-        from .spec import load_spec
+        from .spec import load_rods
 
-        plant = load_spec(spec, set_ or []).resolved.plant
-        freqs, zetas = modal_analysis(plant)
+        exp = load_rods(spec, set_ or [])
+        plant = exp.resolved.plant
+        if exp.resolved.constants is None:
+            from .analysis import modal_analysis
+
+            freqs, zetas = modal_analysis(plant)
+            about = (f"plant: N = {plant.N}, L = {plant.L:g} m, EI = {plant.EI:g} N m^2, BI = {plant.BI:g} N m^2 s, "
+                     f"rhoA = {plant.rhoA:g} kg/m, gravity = {list(plant.gravity)} m/s^2")
+        else:
+            from .spatial.statics import modal_analysis as spatial_modes
+
+            freqs, zetas = spatial_modes(plant)
+            c = exp.resolved.constants["plant"]
+            about = (f"plant: spatial, N = {plant.N}, L = {plant.L:g} m, EI = ({c['EI1']:g}, {c['EI2']:g}) N m^2, "
+                     f"GJ = {c['GJ']:g} N m^2, rhoA = {c['rhoA']:g} kg/m, rhoJ = {c['rhoJ']:g} kg m, "
+                     f"gravity = {list(plant.gravity)} m/s^2")
         if as_json:
             print(json.dumps({"frequencies_hz": _finite_or_none(freqs), "damping_ratios": _finite_or_none(zetas)}))
             return
-        print(f"plant: N = {plant.N}, L = {plant.L:g} m, EI = {plant.EI:g} N m^2, BI = {plant.BI:g} N m^2 s, "
-              f"rhoA = {plant.rhoA:g} kg/m, gravity = {list(plant.gravity)} m/s^2")
+        print(about)
         print(f"{'mode':>4}  {'frequency (Hz)':>14}  {'damping ratio':>13}")
         for i, (f, z) in enumerate(zip(freqs, zetas), start=1):
             print(f"{i:>4}  {f:>14.6g}  {z:>13.4g}")
