@@ -362,7 +362,8 @@ class Resolved:
     warnings: tuple[str, ...] = ()
     tendons_model: Any = None  # rodrun.tendons.Routing of model.tendons, or None: point moments
     tendons_plant: Any = None  # the plant's (plant.tendons, else the model's at the same fractions)
-    loads: Any = dc_field(default=None, compare=False)  # arrays, derived from exp.loads: (f_ext (Np, d) N on nodes 1..Np, l_ext (Np,) | (Np, 3) N m) of the spec's loads on the plant
+    # the spec's loads on the plant: (f_ext (Np, d) N on nodes 1..Np, l_ext (Np,) | (Np, 3) N m); arrays, not compared
+    loads: Any = dc_field(default=None, compare=False)
     constants: Any = None  # spatial rods: {"model": ..., "plant": ...} resolved constants (SpatialModel.derived)
     rods_only: bool = False  # resolved for statics/modes: the controller, observer and time grid were not checked
 
@@ -375,12 +376,14 @@ class Resolved:
         """The derived values as plain data (rodrun validate prints them)."""
         if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
             return _plain({**self.constants, "model.actuators": [[k, list(ax)] for k, ax in self.model.actuators],
-                "loads": {"f_ext": self.loads[0].tolist(), "l_ext": self.loads[1].tolist()} if self.loads else None})
+                            "loads (plant node, force, moment)": _load_rows(self.loads)})
         out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
                "model.actuators": self.model.actuators if self.tendons_model is None else "the tendons"}
         if self.tendons_model is not None:  # the point-moment links do not act
             out["plant"]["actuators"] = "the tendons"
         out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
+        if self.loads is not None and _load_rows(self.loads):
+            out["loads (plant node, force, moment)"] = _load_rows(self.loads)
         for rod in ("model", "plant"):
             routing = getattr(self, f"tendons_{rod}")
             if routing is not None:  # the routing per link: each tendon's points and offsets
@@ -388,8 +391,14 @@ class Resolved:
         return _plain(out)
 
 
-_NOT_SHOWN = ("model", "plant", "loads", "constants", "rods_only", "reference", "torque_profile", "plant_theta0", "plant_theta_dot0", "observer_theta0",
-              "observer_theta_dot0", "tendons_model", "tendons_plant")
+_NOT_SHOWN = ("model", "plant", "loads", "constants", "rods_only", "reference", "torque_profile", "plant_theta0",
+              "plant_theta_dot0", "observer_theta0", "observer_theta_dot0", "tendons_model", "tendons_plant")
+
+
+def _load_rows(loads) -> list:
+    """The nonzero rows of (f_ext, l_ext) as [node 1..N, force, moment]."""
+    f, lm = loads
+    return [[k + 1, f[k], lm[k]] for k in range(len(f)) if np.any(f[k] != 0) or np.any(lm[k] != 0)]
 
 
 def _plain(value: Any) -> Any:
