@@ -28,10 +28,8 @@ def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
         stats: dict = {}
         try:
             theta = actuator_statics(rod, u, routing, f_ext=f_ext, l_ext=l_ext, stats=stats)
-        except ConvergenceError:
-            raise
         except ParameterError as err:
-            if str(err).startswith("--input"):  # bad inputs, not a failed continuation
+            if str(err).startswith("--input"):  # bad inputs (tendons.actuator_statics), not a failed continuation
                 raise
             return {"s": s, "nodes": None, "converged": False, "iterations": stats.get("iterations", 0),
                     "residual": float("nan")}
