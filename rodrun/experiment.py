@@ -36,6 +36,7 @@ from .control import OUTER_LOOPS, SlidingMode
 from .errors import ParameterError, SpecError
 from .model import RodParams
 from .schema_walk import tag_of
+from .placement import PLACEMENT_HELP, place  # noqa: F401 - re-exported (rodrun.experiment.place)
 from .spatial.spec import Load, SpatialModel, load_arrays
 
 Int = Annotated[int, Strict()]  # rejects booleans and strings ("20")
@@ -45,7 +46,6 @@ Vec2 = tuple[Float, Float]
 #: A place on the rod: 'tip', 'mid', an arc-length fraction written with a decimal point
 #: (0.5, 1.0), or an integer link/node number. Mapped by :func:`place` (ties toward the tip).
 Placement = Union[Literal["tip", "mid"], Int, Float]
-PLACEMENT_HELP = "'tip', 'mid', an arc-length fraction in [0, 1] (e.g. 0.5) or a number 1..N"
 
 
 def _rod_default(name: str) -> Any:
@@ -486,27 +486,6 @@ def replace(section: Any, **changes: Any) -> Any:
 
 
 # --------------------------------------------------------------- resolution
-def place(value: Any, N: int, where: str, lowest: int = 1) -> int:
-    """A placement (see :data:`Placement`) as a link/node number in lowest..N.
-
-    A fraction f maps to the nearest node, floor(f N + 1/2) (ties toward the tip),
-    clipped to lowest..N; an integer must already lie in lowest..N.
-    """
-    if value == "tip":
-        return N
-    if value == "mid":
-        value = 0.5
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SpecError(f"{where}: {value!r} is not a placement ({PLACEMENT_HELP})")
-    if isinstance(value, float):
-        if not 0.0 <= value <= 1.0:
-            raise SpecError(f"{where}: fraction {value!r} is not in [0, 1] (integers are link/node numbers)")
-        return int(min(max(math.floor(value * N + 0.5), lowest), N))
-    if not lowest <= value <= N:
-        raise SpecError(f"{where}: {value} is not in {lowest}..N = {lowest}..{N}")
-    return int(value)
-
-
 def _same_place(number: int, n_from: int, n_to: int, lowest: int = 1) -> int:
     """The node at the same arc-length fraction on a rod of n_to links (ties toward the tip)."""
     return int(min(max(math.floor(number * n_to / n_from + 0.5), lowest), n_to))

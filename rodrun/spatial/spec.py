@@ -113,7 +113,7 @@ class SpatialModel(_Section):
     def rod(self, N: int | None = None):
         """The SpatialRod (N overrides the section's, e.g. a plant's own N); errors name the field."""
         from ..errors import ParameterError
-        from ..experiment import place
+        from ..placement import place
         from .model import SpatialRod
 
         c = self.derived()
@@ -153,7 +153,7 @@ def load_arrays(loads, rod) -> tuple:
     l_ext (N, 3)); loads at the same place add. Wrong sizes for the rod's kind fail naming the entry."""
     import numpy as np
 
-    from ..experiment import place
+    from ..placement import place
     from .model import SpatialRod
 
     spatial = isinstance(rod, SpatialRod)
