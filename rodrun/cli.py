@@ -357,9 +357,14 @@ def statics(
     def body() -> None:
         import numpy as np
 
+        from .safeio import check_output_target
         from .spec import load_rods
         from .statics import require_converged, solve
 
+        if figure is not None:  # before the solve: a bad target or format is bad input, nothing computed
+            if figure.suffix.lower() not in (".png", ".svg", ".pdf"):
+                raise ParameterError(f"statics -o: {figure.name!r} is not a .png, .svg or .pdf figure")
+            check_output_target(figure, "statics figure")
         exp = load_rods(spec, set_ or [])
         res = exp.resolved
         routing = res.tendons_plant

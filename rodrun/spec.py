@@ -48,6 +48,8 @@ SPEC_KEYS = tuple(Experiment.model_fields)  # a spec's top-level sections (what 
 def read_spec_data(path: str | Path) -> dict:
     """The raw spec mapping of a YAML file, or of the resolved spec attached to a run's MCAP."""
     path = Path(path)
+    if path.is_dir() and (path / "run.mcap").is_file():  # a run directory: its log (as every RUN argument)
+        path = path / "run.mcap"
     if path.suffix == ".mcap":
         from .log import read_run  # the log helper's reader
 

@@ -573,6 +573,9 @@ def load_sweep(path: str | Path, *, text: str | None = None, base: str | Path | 
             if not _is_float(unswept[f]):
                 raise _fail(source, "perturb.fields", f"{f} is not a number field of the base spec "
                             f"(got {short(unswept[f])})")
+            if isinstance(unswept[f], int):  # the typed dump: an int is an integer field (model.N)
+                raise _fail(source, "perturb.fields", f"{f} is an integer field: an ulp of it is not a number "
+                            f"it can take (perturb a float field)")
 
     combos: list[list[tuple[str, Any]]] = [[]]
     for a in (a for a in axes if a.kind == "grid"):

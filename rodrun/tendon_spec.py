@@ -162,6 +162,12 @@ def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int |
 
     starts = [at(t.start, 0, f"{where}[{k}].start") for k, t in enumerate(tendons)]
     ends = [at(t.end, 1, f"{where}[{k}].end") for k, t in enumerate(tendons)]
+    for i, e in enumerate(entries):  # a shorthand's segments run base to tip: their ends strictly increase
+        if isinstance(e, TendonSegments):
+            links = [at(v, 1, f"{where}[{i}].segments[{j}]") for j, v in enumerate(e.segments)]
+            if any(b <= a for a, b in zip(links, links[1:])):
+                raise SpecError(f"{where}[{i}].segments: the segment ends must run base to tip (links strictly "
+                                f"increasing), got links {links}")
     try:
         return planar_routing(N, tendons, starts, ends)
     except ParameterError as err:  # 'tendons[k]...' -> 'model.tendons[k]...'

@@ -154,3 +154,15 @@ def test_spatial_spec_errors_name_the_field(tmp_path):
                                             "plant": {"EI": 0.1, "scale": {"stiffness": 0.9}}}, "b.yaml"))
     assert r.exit_code == 2
     assert_one_line_error(r.stderr, "plant.EI", "scale.stiffness")
+
+
+def test_a_figure_of_another_format_is_refused_before_the_solve_and_a_run_directory_is_a_spec(tmp_path):
+    bad = invoke("statics", CIRCLE, "-o", tmp_path / "shape.xyz")
+    assert bad.exit_code == 2 and not (tmp_path / "shape.xyz").exists()
+    assert_one_line_error(bad.stderr, "statics -o", "shape.xyz")
+    run_dir = tmp_path / "run"
+    assert invoke("sim", CIRCLE, "--set", "sim.duration=0.01", "--out", run_dir, "-q").exit_code == 0
+    from_dir = invoke("statics", run_dir, "--json")
+    from_yaml = invoke("statics", CIRCLE, "--json")
+    assert from_dir.exit_code == 0, from_dir.stderr
+    assert json.loads(from_dir.stdout)["nodes"] == json.loads(from_yaml.stdout)["nodes"]

@@ -400,6 +400,7 @@ def test_perturbed_points_move_the_fields_by_ulps(tmp_path):
     ({"fields": ["sim.duration"]}, "sim.duration is fixed by set"),
     ({"fields": ["controller.outer.kind"]}, "controller.outer.kind is not a number field of the base spec"),
     ({"fields": ["plant.scale.nope"]}, "plant.scale.nope is not a number field"),
+    ({"fields": ["model.N"]}, "model.N is an integer field"),
     ({"fields": []}, "perturb.fields: Tuple should have at least 1 item"),
     ({"fields": ["plant.scale.damping"], "ulps": [1, 1]}, "ulps: duplicate entries"),
 ])

@@ -58,6 +58,13 @@ def test_segments_shorthand_expands_segment_major():
     np.testing.assert_array_equal(R.limits[:, 0], 1.0)
 
 
+def test_segments_shorthand_refuses_segment_ends_out_of_order():
+    for segments in (["tip", "mid"], [0.5, 0.5]):
+        with pytest.raises(SpecError, match=r"model.tendons\[0\].segments: the segment ends must run base to tip"):
+            experiment([{"kind": "segments", "segments": segments, "offsets": [0.01]}],
+                       controller={**OPEN, "torque": {"kind": "constant", "level": [0.0]}})
+
+
 @pytest.mark.parametrize("tendons, plant, message", [
     ([{"offset": 0.01, "routing": {"kind": "helical", "turns": 1.0}}], None,
      "model.tendons[0].routing: helical routing needs a spatial rod"),
