@@ -281,6 +281,10 @@ def _finite_or_none(values) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in values]
 
 
+#: the largest dense eigenproblem `rodrun modes` builds (~4 s at this size; 3000 took 34 s)
+MODES_MAX_UNKNOWNS = 1500
+
+
 @app.command()
 def modes(
     spec: Annotated[Optional[Path], typer.Argument(help="Spec (YAML or run.mcap); default: the paper's rod.")] = None,
@@ -295,6 +299,11 @@ def modes(
 
         exp = load_rods(spec, set_ or [])
         plant = exp.resolved.plant
+        unknowns = plant.N * (1 if exp.resolved.constants is None else 3)  # the dense eigenproblem's size
+        if unknowns > MODES_MAX_UNKNOWNS:  # O(n^2) memory, O(n^3) time: refused before it is built
+            raise ParameterError(f"plant.N: modes solves a dense eigenproblem of {unknowns} unknowns (N = {plant.N}); "
+                                 f"at most {MODES_MAX_UNKNOWNS} (planar N <= {MODES_MAX_UNKNOWNS}, spatial "
+                                 f"N <= {MODES_MAX_UNKNOWNS // 3})")
         if exp.resolved.constants is None:
             from .analysis import modal_analysis
 

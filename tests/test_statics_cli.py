@@ -166,3 +166,13 @@ def test_a_figure_of_another_format_is_refused_before_the_solve_and_a_run_direct
     from_yaml = invoke("statics", CIRCLE, "--json")
     assert from_dir.exit_code == 0, from_dir.stderr
     assert json.loads(from_dir.stdout)["nodes"] == json.loads(from_yaml.stdout)["nodes"]
+
+
+def test_modes_refuses_an_eigenproblem_too_large_to_build(tmp_path):
+    from rodrun.cli import MODES_MAX_UNKNOWNS
+
+    spatial = write(tmp_path, {"name": "big", "model": {"kind": "spatial", "N": MODES_MAX_UNKNOWNS // 3 + 1, "rhoI": 2e-5}})
+    for spec, sets in ((spatial, []), (CIRCLE, ["--set", f"model.N={MODES_MAX_UNKNOWNS + 1}", "--set", "plant.N=null"])):
+        res = invoke("modes", spec, *sets, "--json")
+        assert res.exit_code == 2 and res.stdout == ""
+        assert_one_line_error(res.stderr, "plant.N: modes solves a dense eigenproblem")
