@@ -10,8 +10,9 @@ with the times in ``channels[name]["t"]`` (T,) s.
 The channels, their fields, sizes and units are declared once, in :data:`TABLE` (the table
 below is generated from it; :data:`CHANNELS`, :func:`field_lengths`, :class:`Layout`, the
 stepper's record offsets (:class:`RecordOffsets`), the MCAP schemas and the export columns all
-derive from it). Sizes are functions of the run's dimensions (:class:`Dims`: plant and model
-links, outputs m, sensed nodes k, node dimension d of the rod kind).
+derive from it). Sizes are expressions in the run's dimensions (:class:`Dims`: plant and model
+links Np, Nm, outputs m, inputs nu, sensed nodes k, node dimension d of the rod kind); a field of
+one rod kind only has size 0 in the other's runs.
 
 {table}
 
@@ -44,47 +45,79 @@ class Dims:
 
     N_plant: int
     N_model: int
-    m: int  # outputs (= inputs)
+    m: int  # outputs
     k: int  # sensed nodes
-    d: int = 2  # node coordinates (the rod kind's dimension)
+    kind: str = "planar"  # the rod kind: planar (d = 2) or spatial (d = 3)
+    n_u: int | None = None  # inputs (actuators); None: as many as the outputs
+
+    @property
+    def d(self) -> int:
+        """Node coordinates of the rod kind."""
+        return 3 if self.kind == "spatial" else 2
+
+    def names(self) -> dict[str, int]:
+        """The names a Field's size expression uses."""
+        return {"Np": self.N_plant, "Nm": self.N_model, "m": self.m, "k": self.k, "d": self.d,
+                "nu": self.m if self.n_u is None else self.n_u}
+
+
+BOTH, PLANAR, SPATIAL = ("planar", "spatial"), ("planar",), ("spatial",)
 
 
 @dataclass(frozen=True)
 class Field:
-    """One field of one channel: its size per tick as a function of the run's Dims, unit, meaning."""
+    """One field of one channel: its size per tick (an expression in Np, Nm, m outputs, nu inputs, k sensed
+    nodes, d node coordinates), unit, meaning, and the rod kinds that have it (size 0 for the others: the
+    field is in every schema, empty in the runs of other kinds)."""
 
     channel: str
     name: str
-    size: Callable[[Dims], int]
+    size_expr: str
     unit: str
     meaning: str
+    kinds: tuple[str, ...] = BOTH
+
+    def size(self, dims: Dims) -> int:
+        if dims.kind not in self.kinds:
+            return 0
+        return int(eval(self.size_expr, {"__builtins__": {}}, dims.names()))  # noqa: S307 (the table's own literals)
 
 
+# New fields go at the end of their channel: the protobuf field numbers follow this order (old logs stay readable).
 TABLE: tuple[Field, ...] = (
-    Field("/plant", "theta", lambda d: d.N_plant, "rad", "plant link angles (links 1..Np)"),
-    Field("/plant", "theta_dot", lambda d: d.N_plant, "rad/s", "plant link rates"),
-    Field("/plant", "x", lambda d: d.N_plant + 1, "m", "plant node positions p_0..p_N, x"),
-    Field("/plant", "y", lambda d: d.N_plant + 1, "m", "plant node positions, y"),
-    Field("/estimate", "theta", lambda d: d.N_model, "rad", "observer estimate (model rod) link angles"),
-    Field("/estimate", "theta_dot", lambda d: d.N_model, "rad/s", "estimated link rates"),
-    Field("/estimate", "x", lambda d: d.N_model + 1, "m", "estimated node positions, x"),
-    Field("/estimate", "y", lambda d: d.N_model + 1, "m", "estimated node positions, y"),
-    Field("/sensors", "position", lambda d: d.d * d.k, "m", "measured [x, y] of each sensed node (noise included)"),
-    Field("/sensors", "velocity", lambda d: d.d * d.k, "m/s", "measured velocities of the sensed nodes"),
-    Field("/reference", "r", lambda d: d.m, "m", "reference output"),
-    Field("/reference", "r_dot", lambda d: d.m, "m/s", "its rate"),
-    Field("/reference", "r_ddot", lambda d: d.m, "m/s^2", "its acceleration (feed-forward)"),
-    Field("/output", "y", lambda d: d.m, "m", "measured output (from the sensors), used by the outer loop"),
-    Field("/output", "y_dot", lambda d: d.m, "m/s", "measured output rate"),
-    Field("/output", "y_true", lambda d: d.m, "m", "the plant's true output (no noise)"),
-    Field("/output", "error", lambda d: d.m, "m", "y_true - r"),
-    Field("/control", "u", lambda d: d.m, "N m", "input applied to the plant (after limit and lag)"),
-    Field("/control", "u_cmd", lambda d: d.m, "N m", "input the controller commanded"),
-    Field("/control", "a", lambda d: d.m, "m/s^2", "commanded output acceleration (eq. 14/15)"),
-    Field("/control", "s", lambda d: d.m, "m/s", "sliding variable e_dot + alpha e (zeros for PD)"),
-    Field("/control", "ydd0", lambda d: d.m, "m/s^2", "drift output acceleration (eq. 12)"),
-    Field("/control", "J", lambda d: d.m * d.m, "", "dynamic Jacobian, row-major (eq. 12)"),
-    Field("/control", "active", lambda d: d.m, "", "input at a bound: -1 lower, +1 upper, 0 free (tendon limits, "
+    Field("/plant", "theta", "Np", "rad", "plant link angles (links 1..Np)", PLANAR),
+    Field("/plant", "theta_dot", "Np", "rad/s", "plant link rates", PLANAR),
+    Field("/plant", "x", "Np+1", "m", "plant node positions p_0..p_N, x"),
+    Field("/plant", "y", "Np+1", "m", "plant node positions, y"),
+    Field("/plant", "z", "Np+1", "m", "plant node positions, z", SPATIAL),
+    Field("/plant", "quat", "4*Np", "", "plant link orientations, unit quaternions (w, x, y, z) per link, body to "
+          "world", SPATIAL),
+    Field("/plant", "omega", "3*Np", "rad/s", "plant link angular velocities, body frame, 3 per link", SPATIAL),
+    Field("/estimate", "theta", "Nm", "rad", "observer estimate (model rod) link angles", PLANAR),
+    Field("/estimate", "theta_dot", "Nm", "rad/s", "estimated link rates", PLANAR),
+    Field("/estimate", "x", "Nm+1", "m", "estimated node positions, x"),
+    Field("/estimate", "y", "Nm+1", "m", "estimated node positions, y"),
+    Field("/estimate", "z", "Nm+1", "m", "estimated node positions, z", SPATIAL),
+    Field("/estimate", "quat", "4*Nm", "", "estimated link orientations (w, x, y, z) per link", SPATIAL),
+    Field("/estimate", "omega", "3*Nm", "rad/s", "estimated link angular velocities, body frame", SPATIAL),
+    Field("/sensors", "position", "d*k", "m", "measured position ([x, y] or [x, y, z]) of each sensed node "
+          "(noise included)"),
+    Field("/sensors", "velocity", "d*k", "m/s", "measured velocities of the sensed nodes"),
+    Field("/reference", "r", "m", "m", "reference output"),
+    Field("/reference", "r_dot", "m", "m/s", "its rate"),
+    Field("/reference", "r_ddot", "m", "m/s^2", "its acceleration (feed-forward)"),
+    Field("/output", "y", "m", "m", "measured output (from the sensors), used by the outer loop"),
+    Field("/output", "y_dot", "m", "m/s", "measured output rate"),
+    Field("/output", "y_true", "m", "m", "the plant's true output (no noise)"),
+    Field("/output", "error", "m", "m", "y_true - r"),
+    Field("/control", "u", "nu", "N m | N", "input applied to the plant (after limit and lag): moments, N m, or "
+          "tendon tensions, N"),
+    Field("/control", "u_cmd", "nu", "N m | N", "input the controller commanded"),
+    Field("/control", "a", "m", "m/s^2", "commanded output acceleration (eq. 14/15)"),
+    Field("/control", "s", "m", "m/s", "sliding variable e_dot + alpha e (zeros for PD)"),
+    Field("/control", "ydd0", "m", "m/s^2", "drift output acceleration (eq. 12)"),
+    Field("/control", "J", "m*nu", "", "dynamic Jacobian (m outputs x nu inputs), row-major (eq. 12)"),
+    Field("/control", "active", "nu", "", "input at a bound: -1 lower, +1 upper, 0 free (tendon limits, "
           "torque limits)"),
 )
 
@@ -107,28 +140,16 @@ RecordOffsets = namedtuple("RecordOffsets", [_offset_name(f.channel, f.name) for
 
 def table_text() -> str:
     """The channel table as text (the module docstring's)."""
-    rows = [("Channel", "field", "size", "unit", "meaning")]
-    sizes = {"N_plant": "Np", "N_model": "Nm"}
+    rows = [("Channel", "field", "size", "unit", "kinds", "meaning")]
     last = None
     for f in TABLE:
-        size = _size_text(f.size, sizes)
-        rows.append((f.channel if f.channel != last else "", f.name, size, f.unit, f.meaning))
+        kinds = "" if f.kinds == BOTH else " ".join(f.kinds)
+        rows.append((f.channel if f.channel != last else "", f.name, f"({f.size_expr},)", f.unit, kinds, f.meaning))
         last = f.channel
-    w = [max(len(r[i]) for r in rows) for i in range(4)]
-    lines = ["  ".join(r[i].ljust(w[i]) for i in range(4)) + "  " + r[4] for r in rows]
-    lines.insert(1, "  ".join("-" * w[i] for i in range(4)) + "  " + "-" * 40)
+    w = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = ["  ".join(r[i].ljust(w[i]) for i in range(5)) + "  " + r[5] for r in rows]
+    lines.insert(1, "  ".join("-" * w[i] for i in range(5)) + "  " + "-" * 40)
     return "\n".join(line.rstrip() for line in lines)
-
-
-def _size_text(size, names) -> str:
-    """A size function shown symbolically (evaluated on marker dimensions)."""
-    probe = Dims(N_plant=1000, N_model=100000, m=10, k=1000000, d=2)
-    n = size(probe)
-    for value, text in ((100000, "Nm"), (1000, "Np"), (10, "m"), (100, "m*m"), (2000000, "2k"),
-                        (1001, "Np+1"), (100001, "Nm+1")):
-        if n == value:
-            return f"({text},)"
-    return f"({n},)"  # pragma: no cover
 
 
 __doc__ = __doc__.replace("{table}", table_text())
@@ -159,6 +180,18 @@ class RunInfo:
     duration: float  # s
     method: str
     spec_yaml: str = ""  # resolved spec, when the run came from a spec
+    kind: str = "planar"  # the rod kind (planar | spatial); spatial runs: base = the base position (x, y, z)
+    n_u: int | None = None  # inputs (actuators or tendons); None: m (as many as the outputs)
+
+    @property
+    def inputs(self) -> int:
+        """Number of inputs (nu)."""
+        return self.m if self.n_u is None else self.n_u
+
+    @property
+    def d(self) -> int:
+        """Node coordinates: 2 planar, 3 spatial."""
+        return 3 if self.kind == "spatial" else 2
 
 
 @dataclass
@@ -188,7 +221,8 @@ class Sink(Protocol):
 
 
 def dims(info: RunInfo) -> Dims:
-    return Dims(N_plant=info.N_plant, N_model=info.N_model, m=info.m, k=len(info.sensed_nodes_model))
+    return Dims(N_plant=info.N_plant, N_model=info.N_model, m=info.m, k=len(info.sensed_nodes_model), kind=info.kind,
+                n_u=info.n_u)
 
 
 def field_lengths(info: RunInfo) -> dict[str, dict[str, int]]:

@@ -129,19 +129,27 @@ class Straight(Section):
 
 
 class Arc(Section):
-    """Constant-curvature arc: theta_i - theta_0 = tip_angle (i - 1)/(N - 1)."""
+    """Constant-curvature arc: theta_i - theta_0 = tip_angle (i - 1)/(N - 1); spatial rods: link i turned by
+    tip_angle (i - 1)/(N - 1) about a world axis, at rest."""
 
     shape: Literal["arc"] = Field("arc", description="Initial shape.")
-    tip_angle: Float = Field(0.3, description="Angle of the last link relative to theta_0, rad.")
-    theta_dot: tuple[Float, ...] | None = Field(None, description="Initial link rates (N,), rad/s; null = at rest.")
+    tip_angle: Float = Field(0.3, description="Angle of the last link relative to theta_0 (the base frame), rad.")
+    theta_dot: tuple[Float, ...] | None = Field(None, description="Initial link rates (N,), rad/s; null = at rest "
+                                                "(planar rods only).")
+    axis: tuple[Float, Float, Float] | None = Field(None, description="Spatial rods: the world axis the arc bends "
+                                                    "about; null: the base's d1. Planar rods: null (about +z).")
 
 
 class Explicit(Section):
-    """Explicit link angles and rates."""
+    """Explicit link angles and rates (planar), or link quaternions and body angular velocities (spatial)."""
 
     shape: Literal["explicit"] = Field("explicit", description="Initial shape.")
-    theta: tuple[Float, ...] = Field(description="Link angles theta_1..theta_N (N,), rad.")
-    theta_dot: tuple[Float, ...] | None = Field(None, description="Link rates (N,), rad/s; null = at rest.")
+    theta: tuple[Float, ...] | None = Field(None, description="Planar: link angles theta_1..theta_N (N,), rad.")
+    theta_dot: tuple[Float, ...] | None = Field(None, description="Planar: link rates (N,), rad/s; null = at rest.")
+    quat: tuple[Float, ...] | None = Field(None, description="Spatial: link orientations, unit quaternions (w, x, y, "
+                                           "z) body to world, 4 per link (4N,); normalized.")
+    omega: tuple[Float, ...] | None = Field(None, description="Spatial: body angular velocities, 3 per link (3N,), "
+                                            "rad/s; null = at rest.")
 
 
 INITIAL_SHAPES = (Straight, Arc, Explicit)
@@ -277,7 +285,11 @@ class Disturbance(Section):
     """A constant force on one plant node over [t_start, t_end)."""
 
     node: Placement = Field(description=f"Plant node ({PLACEMENT_HELP}, plant numbering).")
-    force: Vec2 = Field(description="Force (fx, fy), N.")
+    force: tuple[Float, ...] = Field(min_length=2, max_length=3, description="Force, N: (fx, fy) planar, "
+                                     "(fx, fy, fz) spatial; world frame.")
+    moment: Float | tuple[Float, Float, Float] | None = Field(None, description="Moment on the link ending at the "
+                                                              "node, N m: a scalar (about +z) planar, (mx, my, mz) "
+                                                              "spatial; world frame; null = none.")
     t_start: Float = Field(0.0, ge=0, description="Start time, s.")
     t_end: Float = Field(description="End time (exclusive), s; after t_start.")
 
@@ -288,7 +300,27 @@ class Disturbance(Section):
         return self
 
 
-Reference = union_of(tuple(_refs.REFERENCES.values()), "circle")
+import contextvars as _contextvars  # noqa: E402
+
+from . import references_spatial as _refs3  # noqa: E402
+
+#: the rod kind of the Experiment being validated (set by its before-validator): selects the planar or the
+#: spatial reference classes for the same ``kind`` names
+_ROD_KIND: _contextvars.ContextVar[str] = _contextvars.ContextVar("rodrun_rod_kind", default="planar")
+_SPATIAL_REFS = tuple(_refs3.SPATIAL_REFERENCES.values())
+
+
+def _reference_tag(value: Any) -> str:
+    if isinstance(value, dict):
+        kind = value.get("kind", "circle")
+        return f"spatial:{kind}" if _ROD_KIND.get() == "spatial" else kind
+    kind = getattr(value, "kind", "circle")
+    return f"spatial:{kind}" if isinstance(value, _SPATIAL_REFS) else kind
+
+
+Reference = Annotated[Union[tuple(  # type: ignore[misc]
+    [Annotated[c, Tag(tag_of(c, "kind"))] for c in _refs.REFERENCES.values()]
+    + [Annotated[c, Tag("spatial:" + tag_of(c, "kind"))] for c in _SPATIAL_REFS])], Discriminator(_reference_tag)]
 
 
 # ------------------------------------------------------------ run settings
@@ -443,6 +475,9 @@ class Experiment(Section):
         m = data.get("model") if isinstance(data, dict) else None
         has_tendons = bool(m.get("tendons") if isinstance(m, dict) else getattr(m, "tendons", None))
         spatial = (m.get("kind") if isinstance(m, dict) else getattr(m, "kind", None)) == "spatial"
+        _ROD_KIND.set("spatial" if spatial else "planar")
+        if spatial and "controller" in data and "reference" not in data:  # issue 21's circle, not the planar one
+            data = {**data, "reference": {"kind": "circle"}}
         if (has_tendons or spatial) and "controller" not in data:  # CLARIFICATIONS: tendon rods default to zero inputs
             data = {**data, "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.0]}}}
         c = data.get("controller") if isinstance(data, dict) else None
@@ -520,8 +555,46 @@ def initial_state(rod: RodParams, ic: Any, where: str) -> tuple[np.ndarray, np.n
     if isinstance(ic, Straight):
         return np.full(N, theta0), np.zeros(N)
     if isinstance(ic, Arc):
+        if ic.axis is not None:
+            raise SpecError(f"{where}.axis: a planar arc bends about +z (axis is for spatial rods), got {list(ic.axis)}")
         return theta0 + ic.tip_angle * np.arange(N) / max(N - 1, 1), vec(ic.theta_dot, "theta_dot")
+    if ic.quat is not None or ic.omega is not None:
+        raise SpecError(f"{where}.quat: quaternions and omega are for spatial rods; a planar rod takes theta")
+    if ic.theta is None:
+        raise SpecError(f"{where}.theta: an explicit planar state needs theta (N,), got null")
     return vec(ic.theta, "theta"), vec(ic.theta_dot, "theta_dot")
+
+
+def spatial_initial_state(rod, ic: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """(q (4N,), omega (3N,)) of an initial condition on a spatial rod: straight along the base frame, an arc
+    about a world axis (default the base's d1), or explicit quaternions (normalized) and body rates."""
+    from .spatial.model import arc_state, straight_state
+
+    N = rod.N
+    if isinstance(ic, Straight):
+        q, om = straight_state(rod)
+    elif isinstance(ic, Arc):
+        if ic.theta_dot is not None:
+            raise SpecError(f"{where}.theta_dot: a spatial arc starts at rest (use shape explicit with omega)")
+        axis = ic.axis if ic.axis is not None else rod.base_normal
+        if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) == 0:
+            raise SpecError(f"{where}.axis: must be a non-zero vector, got {list(axis)}")
+        q, om = arc_state(rod, axis, ic.tip_angle)
+    else:
+        if ic.theta is not None or ic.theta_dot is not None:
+            raise SpecError(f"{where}.theta: a spatial rod takes quat (4N,) and omega (3N,), not theta")
+        if ic.quat is None or len(ic.quat) != 4 * N:
+            raise SpecError(f"{where}.quat: needs {4 * N} values (4 per link), got "
+                            f"{'null' if ic.quat is None else len(ic.quat)}")
+        q = np.asarray(ic.quat, float).reshape(N, 4)
+        norms = np.linalg.norm(q, axis=1)
+        if not np.all(norms > 1e-9):
+            raise SpecError(f"{where}.quat: link {int(np.argmin(norms)) + 1}'s quaternion is zero")
+        q = q / norms[:, None]
+        if ic.omega is not None and len(ic.omega) != 3 * N:
+            raise SpecError(f"{where}.omega: needs {3 * N} values (3 per link), got {len(ic.omega)}")
+        om = np.zeros((N, 3)) if ic.omega is None else np.asarray(ic.omega, float).reshape(N, 3)
+    return np.ascontiguousarray(q).reshape(4 * N), np.ascontiguousarray(om).reshape(3 * N)
 
 
 class _Errors(list):
@@ -586,7 +659,7 @@ def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
     from .integrate import METHODS
 
     if isinstance(exp.model, SpatialModel):
-        return _resolve_spatial(exp)
+        return _resolve_spatial(exp, rods_only)
     err = _Errors()
     m_, c, sim, out = exp.model, exp.controller, exp.sim, exp.controller.output
     if sim.method not in METHODS:
@@ -608,23 +681,7 @@ def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
         return Resolved(model=model, plant=plant, tendons_model=tend_m, tendons_plant=tend_p, loads=loads,
                         rods_only=True)
     # --- time grid
-    n_steps = _steps(sim.duration, sim.dt)
-    if sim.dt > sim.duration:
-        err.append(f"sim.dt: step {sim.dt:g} s is longer than sim.duration = {sim.duration:g} s")
-    elif not sim.duration / sim.dt <= MAX_STEPS:
-        err.append(f"sim.duration: {sim.duration:g} s is more than {MAX_STEPS:.0e} steps sim.dt = {sim.dt:g} s "
-                   "(shorten sim.duration or lengthen sim.dt)")
-    elif n_steps is None:
-        err.append(f"sim.duration: {sim.duration:g} s is not a whole number of steps sim.dt = {sim.dt:g} s")
-    substeps = 1 if c.rate_hz is None else _steps(1.0 / c.rate_hz, sim.dt)
-    if substeps is None:
-        err.append(f"controller.rate_hz: period 1/{c.rate_hz:g} s is not a whole number of plant steps "
-                   f"(sim.dt = {sim.dt:g} s)")
-    control_dt = (substeps or 1) * sim.dt
-    sensor_every = 1 if exp.sensors.rate_hz is None else _steps(1.0 / exp.sensors.rate_hz, control_dt)
-    if sensor_every is None:
-        err.append(f"sensors.rate_hz: {exp.sensors.rate_hz:g} Hz must divide the control rate "
-                   f"{1.0 / control_dt:g} Hz (a whole number >= 1 of control ticks per sample)")
+    n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
     # --- controller and placements
     if out.kind == "node_position" and out.node is None:
         err.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
@@ -649,6 +706,7 @@ def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
             out_model = err(out.node_on, model.N)
     dist_nodes = tuple(err(place, d.node, plant.N, f"disturbances[{i}].node")
                        for i, d in enumerate(exp.disturbances)) if plant else ()
+    _disturbance_checks(err, exp, 2)
     if plant and sensed:
         sensed_plant = tuple(_same_place(s, model.N, plant.N) for s in sensed)
     if plant and out_model:
@@ -689,16 +747,15 @@ def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
         tendons_model=tend_m, tendons_plant=tend_p, loads=loads)
 
 
-def _resolve_spatial(exp: Experiment) -> Resolved:
-    """The rod sections of a spatial rod: model and plant SpatialRods (plant = model x plant.scale, values
-    outright, its own N) and the loads on the plant; the closed-loop sections are not read (no spatial loop yet)."""
+def _resolve_spatial(exp: Experiment, rods_only: bool = False) -> Resolved:
+    """A spatial rod: model and plant SpatialRods (plant = model x plant.scale, values outright, its own N),
+    the loads on the plant, and (unless rods_only) the closed-loop sections as in the plane: the output a
+    node's position (m = 3), inputs the model's moment actuators, 3D references, spatial initial states."""
     m_, p, s = exp.model, exp.plant, exp.plant.scale
     err = _Errors()
     for name in ("base", "actuators", "gravity", "tendons"):
         if getattr(p, name) is not None:
             err.append(f"plant.{name}: a spatial plant takes the model's (set model.{name}), got {getattr(p, name)!r}")
-    if p.initial != Straight():
-        err.append("plant.initial: a spatial plant starts straight, at rest (other initial states: not yet)")
     if m_.section is not None:
         err(m_.section.constants)
     model = err(m_.rod)
@@ -726,8 +783,103 @@ def _resolve_spatial(exp: Experiment) -> Resolved:
     except SpecError as e:
         raise SpecError(str(e).replace("model", "plant", 1)) from None
     loads = load_arrays(exp.loads, plant)
-    return Resolved(model=model, plant=plant, loads=loads, rods_only=True,
-                    constants={"model": c, "plant": plant_model.derived()})
+    constants = {"model": c, "plant": plant_model.derived()}
+    if rods_only:
+        return Resolved(model=model, plant=plant, loads=loads, rods_only=True, constants=constants)
+    return _resolve_spatial_loop(exp, model, plant, loads, constants)
+
+
+def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants) -> Resolved:
+    """The closed-loop sections of a spatial rod (see _resolve_spatial)."""
+    err = _Errors()
+    c, sim, out = exp.controller, exp.sim, exp.controller.output
+    from .integrate import METHODS
+
+    if sim.method not in METHODS:
+        err.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
+    n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
+    m_in = model.m
+    if out.kind == "tip_pose":
+        err.append("controller.output.kind: tip_pose is planar (a link angle); a spatial output is tip_position or "
+                   "node_position (m = 3)")
+    if out.kind == "node_position" and out.node is None:
+        err.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
+    if out.kind != "node_position" and out.node is not None:
+        err.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
+    limit = (c.torque_limit,) * m_in if isinstance(c.torque_limit, float) else c.torque_limit
+    if limit is not None and len(limit) != m_in:
+        err.append(f"controller.torque_limit: needs 1 or {m_in} values (one per input), got {list(limit)}")
+    profile = None
+    if c.kind == "open_loop":
+        profile = err(lambda: _profiles.stack(c.torque).resolve(m_in))
+    sensed = err.places(exp.observer.sensed_nodes, model.N, "observer.sensed_nodes")
+    out_model = None
+    if out.kind != "tip_pose" and not (out.kind == "node_position" and out.node is None):
+        out_model = err(out.node_on, model.N)
+    dist_nodes = tuple(err(place, d.node, plant.N, f"disturbances[{i}].node") for i, d in enumerate(exp.disturbances))
+    _disturbance_checks(err, exp, 3)
+    sensed_plant = tuple(_same_place(s_, model.N, plant.N) for s_ in sensed) if sensed else None
+    out_plant = _same_place(out_model, model.N, plant.N) if out_model else None
+    q0w0 = err(spatial_initial_state, plant, exp.plant.initial, "plant.initial")
+    eq0ew0 = err(spatial_initial_state, model, exp.observer.initial, "observer.initial")
+    ref = reference = exp.reference
+    if ref is None:
+        if c.kind != "open_loop":
+            err.append("reference: the task_space controller needs a reference to track, got null")
+    elif not isinstance(ref, _SPATIAL_REFS):
+        err.append(f"reference: a spatial rod needs a 3D reference, got the planar {type(ref).__name__}")
+    elif q0w0 and out_plant:
+        if ref.ramp_in is not None:
+            from .spatial.model import node_positions
+
+            start = node_positions(plant, q0w0[0].reshape(plant.N, 4))[out_plant]
+            reference = err(_refs.RampIn, ref, start=tuple(float(v) for v in start), duration=ref.ramp_in)
+        if reference is not None and n_steps is not None:
+            err(_refs.check_reachable, reference, np.array(plant.base_position), plant.L * out_plant / plant.N,
+                out_plant, sim.duration, control_dt)
+    if err:
+        raise SpecError("\n".join(err))
+    return Resolved(
+        model=model, plant=plant, sensed_model=sensed, sensed_plant=sensed_plant, output_node_model=out_model,
+        output_node_plant=out_plant, disturbance_nodes=dist_nodes, torque_limit=limit, n_steps=n_steps,
+        substeps=substeps, control_dt=control_dt, n_ticks=n_steps // substeps, sensor_every=sensor_every,
+        reference=reference, torque_profile=profile, plant_theta0=tuple(q0w0[0]), plant_theta_dot0=tuple(q0w0[1]),
+        observer_theta0=tuple(eq0ew0[0]), observer_theta_dot0=tuple(eq0ew0[1]), loads=loads, constants=constants)
+
+
+def _time_grid(err: "_Errors", exp: Experiment) -> tuple:
+    """(plant steps, plant steps per control tick, control period, control ticks per sensor sample) of the
+    sim, controller.rate_hz and sensors.rate_hz sections (None where invalid: errors recorded)."""
+    sim, c = exp.sim, exp.controller
+    n_steps = _steps(sim.duration, sim.dt)
+    if sim.dt > sim.duration:
+        err.append(f"sim.dt: step {sim.dt:g} s is longer than sim.duration = {sim.duration:g} s")
+    elif not sim.duration / sim.dt <= MAX_STEPS:
+        err.append(f"sim.duration: {sim.duration:g} s is more than {MAX_STEPS:.0e} steps sim.dt = {sim.dt:g} s "
+                   "(shorten sim.duration or lengthen sim.dt)")
+    elif n_steps is None:
+        err.append(f"sim.duration: {sim.duration:g} s is not a whole number of steps sim.dt = {sim.dt:g} s")
+    substeps = 1 if c.rate_hz is None else _steps(1.0 / c.rate_hz, sim.dt)
+    if substeps is None:
+        err.append(f"controller.rate_hz: period 1/{c.rate_hz:g} s is not a whole number of plant steps "
+                   f"(sim.dt = {sim.dt:g} s)")
+    control_dt = (substeps or 1) * sim.dt
+    sensor_every = 1 if exp.sensors.rate_hz is None else _steps(1.0 / exp.sensors.rate_hz, control_dt)
+    if sensor_every is None:
+        err.append(f"sensors.rate_hz: {exp.sensors.rate_hz:g} Hz must divide the control rate "
+                   f"{1.0 / control_dt:g} Hz (a whole number >= 1 of control ticks per sample)")
+    return n_steps, substeps, control_dt, sensor_every
+
+
+def _disturbance_checks(err: "_Errors", exp: Experiment, d: int) -> None:
+    """A disturbance's force has d components and its moment is a scalar (planar) or a 3-vector (spatial)."""
+    for i, x in enumerate(exp.disturbances):
+        if len(x.force) != d:
+            err.append(f"disturbances[{i}].force: a {'spatial' if d == 3 else 'planar'} rod takes {d} components, "
+                       f"got {list(x.force)}")
+        if x.moment is not None and isinstance(x.moment, tuple) != (d == 3):
+            err.append(f"disturbances[{i}].moment: a {'spatial rod takes [mx, my, mz]' if d == 3 else 'planar rod takes a scalar'}, "
+                       f"got {x.moment!r}")
 
 
 def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: RodParams):

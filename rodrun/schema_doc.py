@@ -33,7 +33,8 @@ def markdown_reference() -> str:
         seen.add(cls)
         doc = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
         tag = _tag(cls)
-        lines.extend([f"## `{path}`" + (f" ({tag[0]} `{tag[1]}`)" if tag else ""), "", doc, "",
+        rods = ", spatial rods" if cls.__module__.endswith("references_spatial") else ""  # same kinds as the plane's
+        lines.extend([f"## `{path}`" + (f" ({tag[0]} `{tag[1]}`{rods})" if tag else ""), "", doc, "",
                       "| field | type | default | description |", "|---|---|---|---|"])
         nested: list[tuple[type, str]] = []
         for name, f in _fields(cls).items():

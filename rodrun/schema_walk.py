@@ -124,6 +124,13 @@ def _format_loc(loc: tuple, root: type) -> str:
     return _walk_loc(loc, root)[0]
 
 
+def _loc_tag(cls: type, field: str) -> str:
+    """A union member's tag as pydantic reports it: the spatial references (the same kinds as the plane's)
+    are tagged 'spatial:<kind>' (rodrun.experiment.Reference)."""
+    tag = tag_of(cls, field)
+    return f"spatial:{tag}" if cls.__module__.endswith("references_spatial") else tag
+
+
 def _walk_loc(loc: tuple, root: type) -> tuple[str, list[type]]:
     """(dotted path, the section classes at its end) of a pydantic error location below ``root``."""
     parts: list[str] = []
@@ -135,7 +142,7 @@ def _walk_loc(loc: tuple, root: type) -> tuple[str, list[type]]:
         el = str(el)
         fields = next((_fields(c) for c in current if el in _fields(c)), None) if len(current) == 1 else None
         if fields is None and len(current) > 1:
-            tagged = [c for c in current if _tag_field(current) and tag_of(c, _tag_field(current)) == el]
+            tagged = [c for c in current if _tag_field(current) and _loc_tag(c, _tag_field(current)) == el]
             if tagged:
                 current = tagged  # a union member's tag: pick it, print nothing
                 continue

@@ -44,18 +44,10 @@ class PythonPathWarning(UserWarning):
 
 
 def refuse_unsimulable(exp: Experiment) -> None:
-    """SpecError (exit 2) for a spec the closed loop cannot run yet: a spatial rod, static loads, or a tendon
-    count other than the output's."""
-    if exp.resolved.constants is not None:
-        raise SpecError("model.kind: spatial: the spatial closed loop / simulation is not available yet (issue 19); "
-                        "rodrun validate, statics and modes take spatial rods")
+    """SpecError (exit 2) for a spec the closed loop cannot run yet: tendons on a spatial rod."""
     res = exp.resolved
-    if res.tendons_model is not None and res.m != exp.controller.output.m:
-        raise SpecError(f"model.tendons: a run needs as many tendons as output components ({exp.controller.output.m} "
-                        f"for {exp.controller.output.kind}), got {res.m} (the channel table has one size m for both)")
-    if exp.loads:
-        raise SpecError("loads: rodrun sim does not apply static loads yet (rodrun statics does); "
-                        "use disturbances for forces during a run")
+    if res.constants is not None and res.tendons_model is not None:
+        raise SpecError("model.tendons: tendons on a spatial rod are not simulated yet (rodrun statics takes them)")
 
 
 def simulate(

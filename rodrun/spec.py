@@ -24,6 +24,8 @@ without an import cycle.
 
 from __future__ import annotations
 
+import contextvars
+
 import dataclasses
 import hashlib
 import re
@@ -114,7 +116,26 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> list[
 
 
 def _set_path(data: dict, path: str, value: Any, notes: list[str]) -> None:
-    _walk(path, _split_path(path), Experiment, data, "", value, notes)
+    model = data.get("model")
+    token = _ROD_KIND.set(model.get("kind", "planar") if isinstance(model, dict) else "planar")
+    try:
+        _walk(path, _split_path(path), Experiment, data, "", value, notes)
+    finally:
+        _ROD_KIND.reset(token)
+
+
+#: the rod kind of the spec being overridden: its reference is a planar or a spatial one (the same kinds)
+_ROD_KIND: contextvars.ContextVar[str] = contextvars.ContextVar("rodrun_set_rod_kind", default="planar")
+
+
+def _for_rod_kind(members: list[type]) -> list[type]:
+    """The union members of the spec's rod kind (the spatial references share the planar ones' kind names)."""
+    spatial = [m for m in members if m.__module__.endswith("references_spatial")]
+    if not spatial:
+        return members
+    if _ROD_KIND.get() == "spatial":
+        return spatial
+    return [m for m in members if m not in spatial]
 
 
 def _walk(path: str, parts: list, cls: type, node: dict, where: str, value: Any, notes: list[str]) -> None:
@@ -148,7 +169,7 @@ def _walk(path: str, parts: list, cls: type, node: dict, where: str, value: Any,
             raise SpecError(f"--set {path}: {here} is a value, not a section (got a path below it)")
         _walk(path, rest, _member(members, seq[idx], None), seq[idx], here, value, notes)
         return
-    members = _sections_in(field.annotation)
+    members = _for_rod_kind(_sections_in(field.annotation))
     if not members:
         raise SpecError(f"--set {path}: {here} is a value, not a section (got a path below it)")
     child = node.get(key)

@@ -113,10 +113,11 @@ PARAMS: tuple[tuple[str, str, str], ...] = (
     ("limit", "floats", "(m,) torque limits, or (0,)"),
     ("lo", "floats", "(m,) lower input bounds (tendons: T_min, N), or (0,)"),
     ("hi", "floats", "(m,) upper input bounds (tendons: T_max, N; inf: none), or (0,)"),
+    ("loads", "floats", "(Np, w) the static loads on the plant (load rows: node force, link moment), or (0, w)"),
     ("d_t0", "floats", "(nd,) disturbance start times, s"),
     ("d_t1", "floats", "(nd,) disturbance end times, s"),
     ("d_node", "ints", "(nd,) 0-based plant node index into nodes 1..Np"),
-    ("d_force", "floats", "(nd, d) disturbance forces, N"),
+    ("d_force", "floats", "(nd, w) disturbance load rows: force (d), N, and moment, N m"),
 )
 TickParams = namedtuple("TickParams", [name for name, _, _ in PARAMS])
 
@@ -154,9 +155,11 @@ class Plan:
     Tc: float
     log_every: int
     sens_every: int
-    m: int
+    m: int  # outputs
+    nu: int  # inputs
     k: int
     d: int  # node coordinates
+    kind: str  # the rod kind
     sensed_model: np.ndarray  # (k,) model node numbers 1..Nm
     sensed_plant: np.ndarray  # (k,) plant node numbers 1..Np
     noise_per_sample: int  # normal draws per sensor sample
@@ -171,16 +174,7 @@ class Plan:
         return self.params.bound
 
     def run_info(self, name: str, spec_yaml: str) -> RunInfo:
-        exp, res = self.exp, self.exp.resolved
-        plant, model = res.plant, res.model
-        return RunInfo(
-            name=name, seed=exp.seed, N_plant=plant.N, N_model=model.N, L_plant=plant.L, L_model=model.L,
-            base=plant.base, actuators_plant=plant.actuators, actuators_model=model.actuators,
-            sensed_nodes_plant=tuple(int(i) for i in self.sensed_plant),
-            sensed_nodes_model=tuple(int(i) for i in self.sensed_model),
-            output=exp.controller.output.kind, m=self.m, dt=exp.sim.dt, control_dt=self.Tc,
-            duration=exp.sim.duration, method=exp.sim.method, spec_yaml=spec_yaml,
-        )
+        return _run_info(self.exp, self.kind, self.m, self.nu, self.sensed_plant, self.sensed_model, name, spec_yaml)
 
     def recorded_ticks(self, n0: int, n1: int) -> int:
         """Number of ticks n in [n0, n1) with n % log_every == 0."""
@@ -199,13 +193,18 @@ def prepare(exp) -> Plan:
     if exp.sim.method not in METHOD_CODES:
         raise ParameterError(f"sim.method: {exp.sim.method!r} is a validation integrator (rodrun.integrate), not "
                              f"one of the closed loop's: {', '.join(METHOD_CODES)}")
-    out_model = OutputMap(model, res.output_node_model, ctrl.output.m == 3)
-    out_plant = OutputMap(plant, res.output_node_plant, out_model.with_angle)
-    m, d = out_model.m, 2
+    kind, d, width = rod_kind(plant)
+    if kind == "spatial":  # the output is a node's position (m = 3); no tip angle
+        node_m, node_p, with_angle, m = res.output_node_model, res.output_node_plant, False, 3
+    else:
+        out_model = OutputMap(model, res.output_node_model, ctrl.output.m == 3)
+        out_plant = OutputMap(plant, res.output_node_plant, out_model.with_angle)
+        node_m, node_p, with_angle, m = out_model.node, out_plant.node, out_model.with_angle, out_model.m
+    nu = res.m  # inputs: the tendons, else the point moments
     sensed_model = np.array(res.sensed_model, dtype=np.int64)
     sensed_plant = np.array(res.sensed_plant, dtype=np.int64)
     k = len(sensed_model)
-    hits = np.flatnonzero(sensed_model == out_model.node)
+    hits = np.flatnonzero(sensed_model == node_m)
     out_sensed = int(hits[0]) if hits.size else -1
     nd = len(exp.disturbances)
     pn, vn = float(sens.position_noise), float(sens.velocity_noise)
@@ -228,19 +227,17 @@ def prepare(exp) -> Plan:
         gains = (outer.alpha, outer.k, outer.c)
     elif isinstance(outer, PD):
         gains = (outer.kp, outer.kd, 0.0)
-    lengths = field_lengths(RunInfo(
-        name="", seed=0, N_plant=plant.N, N_model=model.N, L_plant=plant.L, L_model=model.L, base=plant.base,
-        actuators_plant=plant.actuators, actuators_model=model.actuators, sensed_nodes_plant=tuple(sensed_plant),
-        sensed_nodes_model=tuple(sensed_model), output="", m=m, dt=0.0, control_dt=0.0, duration=0.0, method=""))
+    lengths = field_lengths(_run_info(exp, kind, m, nu, sensed_plant, sensed_model))
     layout = Layout(lengths)
     Tc, dt, lag = res.control_dt, exp.sim.dt, ctrl.actuator_lag
+    base_loads = _base_loads(res.loads, plant.N, width)
     params = pack(
         plant=kernel_record(plant, res.tendons_plant), model=kernel_record(model, res.tendons_model),
         rec=layout.offsets(),
         method=METHOD_CODES[exp.sim.method], outer=code,
         smooth=SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0,
-        consistent=not open_loop and ctrl.linearization == "consistent", angle=out_model.with_angle,
-        node_m=out_model.node, node_p=out_plant.node, out_sensed=out_sensed, sens_every=res.sensor_every,
+        consistent=not open_loop and ctrl.linearization == "consistent", angle=with_angle,
+        node_m=node_m, node_p=node_p, out_sensed=out_sensed, sens_every=res.sensor_every,
         log_every=exp.log.every, sub=res.substeps, has_lag=lag is not None, has_limit=res.torque_limit is not None,
         noise_p=pn != 0.0, noise_v=vn != 0.0,
         Tc=Tc, dt=dt, cM=_GAMMA * Tc, cP=_GAMMA * dt,  # ROS2's c = gamma h (integrate._Ros2Step)
@@ -251,36 +248,86 @@ def prepare(exp) -> Plan:
         bounded=res.tendons_model is not None,
         lo=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 0],
         hi=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 1],
+        loads=base_loads,
         d_t0=np.array([x.t_start for x in exp.disturbances], float).reshape(nd),
         d_t1=np.array([x.t_end for x in exp.disturbances], float).reshape(nd),
         d_node=np.array([node - 1 for node in res.disturbance_nodes], np.int64).reshape(nd),
-        d_force=np.array([np.asarray(x.force, float) for x in exp.disturbances], float).reshape(nd, d),
+        d_force=np.array([_disturbance_row(x, d, width) for x in exp.disturbances], float).reshape(nd, width),
     )
     return Plan(exp=exp, n_ticks=res.n_ticks, Tc=Tc, log_every=exp.log.every, sens_every=res.sensor_every, m=m,
-                k=k, d=d, sensed_model=sensed_model, sensed_plant=sensed_plant, noise_per_sample=per, params=params,
-                layout=layout, law=law, profile=getattr(res, "torque_profile", None) if open_loop else None,
-                lengths=lengths)
+                nu=nu, k=k, d=d, kind=kind, sensed_model=sensed_model, sensed_plant=sensed_plant,
+                noise_per_sample=per, params=params, layout=layout, law=law,
+                profile=getattr(res, "torque_profile", None) if open_loop else None, lengths=lengths)
+
+
+def rod_kind(rod) -> tuple[str, int, int]:
+    """(kind, node dimension d, load width) of a resolved rod: a load row is a node force (d) and a link
+    moment (planar: a scalar about +z; spatial: 3 components), world frame."""
+    from .spatial.model import SpatialRod
+
+    return ("spatial", 3, 6) if isinstance(rod, SpatialRod) else ("planar", 2, 3)
+
+
+def _run_info(exp, kind, m, nu, sensed_plant, sensed_model, name: str = "", spec_yaml: str = "") -> RunInfo:
+    res = exp.resolved
+    plant, model = res.plant, res.model
+    if kind == "spatial":
+        base = tuple(float(v) for v in plant.base_position)
+        acts_p = tuple(int(lk) for lk, _ in plant.actuators)
+        acts_m = tuple(int(lk) for lk, _ in model.actuators)
+    else:
+        base, acts_p, acts_m = plant.base, plant.actuators, model.actuators
+    return RunInfo(
+        name=name, seed=exp.seed, N_plant=plant.N, N_model=model.N, L_plant=plant.L, L_model=model.L, base=base,
+        actuators_plant=acts_p, actuators_model=acts_m, sensed_nodes_plant=tuple(int(i) for i in sensed_plant),
+        sensed_nodes_model=tuple(int(i) for i in sensed_model), output=exp.controller.output.kind, m=m,
+        dt=exp.sim.dt, control_dt=res.control_dt, duration=exp.sim.duration, method=exp.sim.method,
+        spec_yaml=spec_yaml, kind=kind, n_u=None if nu == m else nu)
+
+
+def _base_loads(loads, N: int, width: int) -> np.ndarray:
+    """The spec's static loads on the plant as load rows (N, width), or (0, width) when there are none."""
+    if loads is None:
+        return np.zeros((0, width))
+    f, lm = loads
+    d = f.shape[1]
+    out = np.zeros((N, width))
+    out[:, :d] = f
+    out[:, d:] = np.asarray(lm, float).reshape(N, width - d)
+    return out if np.any(out != 0) else np.zeros((0, width))
+
+
+def _disturbance_row(x, d: int, width: int) -> np.ndarray:
+    """A disturbance's load row: its force (d) and its moment (planar scalar, spatial 3; 0 when absent)."""
+    row = np.zeros(width)
+    row[:d] = x.force
+    moment = getattr(x, "moment", None)
+    if moment is not None:
+        row[d:] = moment
+    return row
 
 
 def _state(plan: Plan) -> TickState:
+    """The initial state: the rods' q, v (planar theta, theta_dot; spatial quaternions (4N,), body rates (3N,))."""
     res = plan.exp.resolved
-    m, k, d = plan.m, plan.k, plan.d
+    m, nu, k, d = plan.m, plan.nu, plan.k, plan.d
     return TickState(np.array(res.plant_theta0, float), np.array(res.plant_theta_dot0, float),
-                     np.array(res.observer_theta0, float), np.array(res.observer_theta_dot0, float), np.zeros(m),
+                     np.array(res.observer_theta0, float), np.array(res.observer_theta_dot0, float), np.zeros(nu),
                      np.zeros((k, d)), np.zeros((k, d)), np.zeros(m), np.zeros(m), np.zeros(5, np.int64))
 
 
-def _work(P: TickParams, m: int, d: int) -> TickWork:
+def _work(P: TickParams, S: TickState, m: int, nu: int, d: int, width: int) -> TickWork:
+    """Scratch of one engine: m outputs, nu inputs, d node coordinates, load rows of width."""
     pl, mo = P.plant, P.model
     Np, Nm = pl.node_mass.shape[0], mo.node_mass.shape[0]
     return TickWork(
         rod_factor(pl), rod_factor(mo), rod_factor(pl), rod_factor(mo),
-        np.empty(uncompiled(rod_work_size)(pl, m)), np.empty(uncompiled(rod_work_size)(mo, m)),
-        np.empty(Np), np.empty(Np), np.empty(Nm), np.empty(Nm),
+        np.empty(uncompiled(rod_work_size)(pl, nu)), np.empty(uncompiled(rod_work_size)(mo, nu)),
+        np.empty_like(S.theta), np.empty_like(S.theta_dot), np.empty_like(S.est), np.empty_like(S.est_dot),
         np.empty((Np + 1, d)), np.empty((Np + 1, d)), np.empty((Nm + 1, d)), np.empty((Nm + 1, d)),
-        np.zeros((Nm, d)), np.zeros((Np, d)), np.empty((0, d)), np.empty(0),
-        np.empty(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, m)),
-        np.empty(m), np.zeros(m), np.zeros(m, np.int8), np.empty(alloc_work_size(m)), np.empty(m, np.int64))
+        np.zeros((Nm, width)), np.zeros((Np, width)), np.empty((0, width)), np.empty(0),
+        np.empty(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, nu)),
+        np.empty(m), np.zeros(nu), np.zeros(nu, np.int8), np.empty(alloc_work_size(nu)), np.empty(nu, np.int64))
 
 
 # ------------------------------------------------------------------ the tick
@@ -352,19 +399,20 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
     limits, the record row, the observer step, the plant's sub-steps, the divergence check. Returns the
     rows written so far; a failure is left in S.status (code != 0, ticks = i + 1)."""
     mo, pl = P.model, P.plant
-    m = W.u_cmd.shape[0]
-    d = W.p_pl.shape[1]
-    k = P.sensed_p.shape[0]
+    m = W.u_cmd.shape[0]  # inputs
+    my = W.a.shape[0]  # outputs
+    width = W.f_ext.shape[1]  # a load row: node force, link moment
     Tc = P.Tc
     have = False
     if P.outer == OPEN_LOOP:  # u from a profile on the tick grid; no outer loop, no linearization
         for c in range(m):
             W.u_cmd[c] = u_profile[i, c]
-            W.a[c] = 0.0
-            W.s[c] = 0.0
-            W.ydd0[c] = 0.0
-            for r in range(m):
-                W.J[c, r] = 0.0
+        for r in range(my):
+            W.a[r] = 0.0
+            W.s[r] = 0.0
+            W.ydd0[r] = 0.0
+            for c in range(m):
+                W.J[r, c] = 0.0
         rod_geometry(mo, S.est, W.fac_m)
     else:
         if P.consistent != 0:  # the model's free step of Tc: its factor is shared with the observer step
@@ -379,8 +427,8 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
         if info != 0:
             _fail(S, i, rows, SINGULAR, info)
             return rows
-        for c in range(m):
-            W.res[c] = W.a[c] - W.ydd0[c]
+        for r in range(my):
+            W.res[r] = W.a[r] - W.ydd0[r]
         if P.bounded != 0:  # one-sided inputs: min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
             bounded_allocation(W.J, W.res, P.lo, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
         else:
@@ -424,13 +472,15 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
                 S.u_applied[c] = W.u_cmd[c] + (S.u_applied[c] - W.u_cmd[c]) * P.decay
             else:
                 S.u_applied[c] = W.u_cmd[c]
-        active = False
+        active = P.loads.shape[0] > 0  # static loads throughout, disturbances over their windows
+        if active:
+            W.f_ext[:, :] = P.loads
         for q in range(nd):
             if P.d_t0[q] <= tj and tj < P.d_t1[q]:
                 if not active:
                     W.f_ext[:, :] = 0.0
                     active = True
-                for c in range(d):
+                for c in range(width):
                     W.f_ext[P.d_node[q], c] += P.d_force[q, c]
         info = rod_step(pl, P.method, W.fac_p, 1 if jj == 0 else 0, S.theta, S.theta_dot, P.dt, P.cP, S.u_applied,
                         W.f_ext if active else W.no_force, W.th1, W.w1, W.work_p, W.fac2_p)
@@ -476,20 +526,28 @@ def _copy_rows(out, row, o, x):
 
 @jit_internal
 def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
-    """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets)."""
+    """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets; the
+    rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z)."""
     t_out[row] = t
-    _copy(out, row, L.plant_theta, S.theta)
-    _copy(out, row, L.plant_theta_dot, S.theta_dot)
+    if W.p_pl.shape[1] == 2:
+        _copy(out, row, L.plant_theta, S.theta)
+        _copy(out, row, L.plant_theta_dot, S.theta_dot)
+        _copy(out, row, L.estimate_theta, S.est)
+        _copy(out, row, L.estimate_theta_dot, S.est_dot)
+    else:
+        _copy(out, row, L.plant_quat, S.theta)
+        _copy(out, row, L.plant_omega, S.theta_dot)
+        _copy(out, row, L.estimate_quat, S.est)
+        _copy(out, row, L.estimate_omega, S.est_dot)
+        _copy_col(out, row, L.plant_z, W.p_pl, 2)
+        _copy_col(out, row, L.estimate_z, W.p_est, 2)
     _copy_col(out, row, L.plant_x, W.p_pl, 0)
     _copy_col(out, row, L.plant_y, W.p_pl, 1)
-    _copy(out, row, L.estimate_theta, S.est)
-    _copy(out, row, L.estimate_theta_dot, S.est_dot)
     _copy_col(out, row, L.estimate_x, W.p_est, 0)
     _copy_col(out, row, L.estimate_y, W.p_est, 1)
     _copy_rows(out, row, L.sensors_position, S.z_pos)
     _copy_rows(out, row, L.sensors_velocity, S.z_vel)
-    m = W.u_cmd.shape[0]
-    for c in range(m):
+    for c in range(W.a.shape[0]):
         out[row, L.reference_r + c] = ref[i, 0, c]
         out[row, L.reference_r_dot + c] = ref[i, 1, c]
         out[row, L.reference_r_ddot + c] = ref[i, 2, c]
@@ -497,11 +555,12 @@ def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
         out[row, L.output_y_dot + c] = S.y_dot_meas[c]
         out[row, L.output_y_true + c] = W.y_true[c]
         out[row, L.output_error + c] = W.y_true[c] - ref[i, 0, c]
-        out[row, L.control_u + c] = S.u_applied[c] if has_lag else W.u_cmd[c]
-        out[row, L.control_u_cmd + c] = W.u_cmd[c]
         out[row, L.control_a + c] = W.a[c]
         out[row, L.control_s + c] = W.s[c]
         out[row, L.control_ydd0 + c] = W.ydd0[c]
+    for c in range(W.u_cmd.shape[0]):
+        out[row, L.control_u + c] = S.u_applied[c] if has_lag else W.u_cmd[c]
+        out[row, L.control_u_cmd + c] = W.u_cmd[c]
         out[row, L.control_active + c] = W.active[c]
     _copy_rows(out, row, L.control_J, W.J)
 
@@ -561,12 +620,12 @@ class Engine:
         self.compiled = compiled
         P = plan.params
         self.state = _state(plan)
-        self.work = _work(P, plan.m, plan.d)
+        self.work = _work(P, self.state, plan.m, plan.nu, plan.d, rod_kind(plan.exp.resolved.plant)[2])
         self.rng = np.random.default_rng(plan.exp.seed)
         self.reference = plan.exp.resolved.reference
         fns = (advance_ticks, hook_sense, hook_act)
         self._advance, self._sense, self._act = fns if compiled else tuple(uncompiled(f) for f in fns)
-        self._no_profile = np.empty((0, plan.m))
+        self._no_profile = np.empty((0, plan.nu))
         if compiled:  # an empty call: loads (or compiles) the machine code now, before the run's clock starts
             self.advance(0, 0, np.empty(1), np.empty((1, plan.layout.width)))
 
@@ -585,7 +644,7 @@ class Engine:
             ref[:] = np.nan  # an open-loop run without a reference logs r (and the error) as NaN
         u_profile = self._no_profile
         if p.profile is not None:
-            u_profile = np.ascontiguousarray(p.profile.sample(tn), dtype=np.float64).reshape(n1 - n0, p.m)
+            u_profile = np.ascontiguousarray(p.profile.sample(tn), dtype=np.float64).reshape(n1 - n0, p.nu)
         e = p.sens_every
         n_samples = (n1 + e - 1) // e - (n0 + e - 1) // e
         noise = self.rng.standard_normal((n_samples, p.noise_per_sample)) if p.noise_per_sample else np.empty((0, 0))

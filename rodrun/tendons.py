@@ -225,6 +225,14 @@ def routing_points(rod, routing: Routing, theta) -> np.ndarray:
 def kernel_record(rod, routing: Routing | None):
     """The rod in the rod-kernel contract (rodrun.kernels.rods): its PlanarRod without tendons, else a
     PlanarTendonRod (its own Bu array, rewritten by the kernels at every state)."""
+    from .spatial.model import SpatialRod
+
+    if isinstance(rod, SpatialRod):
+        from .kernels.spatial import spatial_record
+
+        if routing is not None:
+            raise ValueError("tendons on a spatial rod in the closed loop: not yet")
+        return spatial_record(rod)
     st = rod.structure
     if routing is None:
         return st.pack

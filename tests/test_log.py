@@ -36,6 +36,8 @@ SPEC = "name: fake\nseed: 7\nplant:\n  N: 6\nmodel:\n  N: 4\n"
 def field_length(topic: str, name: str) -> int:
     n = NP if topic == "/plant" else NM
     if topic in ("/plant", "/estimate"):
+        if name in ("z", "quat", "omega"):  # the spatial rod's fields: empty in a planar run
+            return 0
         return n + 1 if name in ("x", "y") else n
     if topic == "/sensors":
         return 2 * K

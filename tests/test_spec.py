@@ -439,7 +439,7 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
         ({"sensors": {"position_noise": -1e-3}}, "sensors.position_noise: Input should be greater than or equal to 0 (got -0.001)"),
         ({"disturbances": [{"node": 21, "force": [0, 1], "t_end": 1}]}, "disturbances[0].node: 21 is not in 1..N = 1..20"),
         ({"disturbances": [{"node": 2, "force": [0, 1], "t_start": 1, "t_end": 0.5}]}, "disturbances[0]: t_end 0.5 s must be after t_start = 1.0 s"),
-        ({"disturbances": [{"node": 2, "force": [0, 1], "t_end": 1, "f": 2}]}, "disturbances[0].f: unknown field (expected one of: node, force, t_start, t_end)"),
+        ({"disturbances": [{"node": 2, "force": [0, 1], "t_end": 1, "f": 2}]}, "disturbances[0].f: unknown field (expected one of: node, force, moment, t_start, t_end)"),
         ({"reference": {"kind": "spiral"}}, "reference.kind: unknown kind 'spiral'"),
         ({"reference": {"kind": "circle", "radius": 0}}, "reference: Circle.radius must be > 0 (m), got 0"),
         ({"reference": {"kind": "circle", "radius": 0.03, "foo": 1}}, "reference.foo: unknown field (expected one of: angle, ramp_in, center, radius, frequency, phase, direction, kind)"),
@@ -566,9 +566,10 @@ def test_every_field_has_a_default_except_data_that_has_none():
     """Only the data of explicit states, waypoints, CSV files and disturbances is required."""
     required = {name: d.get("required", []) for name, d in json_schema()["$defs"].items() if d.get("required")}
     assert required == {
-        "Explicit": ["theta"],
-        "Waypoints": ["times", "points"],
-        "CsvTrajectory": ["path"],
+        # the planar and the spatial references share class names: the schema qualifies them by module
+        "rodrun__references__Waypoints": ["times", "points"], "rodrun__references__CsvTrajectory": ["path"],
+        "rodrun__references_spatial__Waypoints": ["times", "points"],
+        "rodrun__references_spatial__CsvTrajectory": ["path"],
         "Disturbance": ["node", "force", "t_end"],
         "OpenLoop": ["torque"],  # and the profiles' data (below): an experiment defines them
         "Step": ["time", "level"], "Ramp": ["t_end", "end"], "Sine": ["amplitude", "frequency"],

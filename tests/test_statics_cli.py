@@ -136,15 +136,6 @@ def test_validate_prints_the_constants_derived_from_section(tmp_path):
     assert derived["plant"]["GJ"] == pytest.approx(0.9 * E / (2 * (1 + nu)) * 2 * I, rel=1e-12)
 
 
-def test_sim_refuses_a_spatial_rod_before_writing(tmp_path):
-    spec = write(tmp_path, {"model": {"kind": "spatial", "N": 8, "rhoJ": 1e-5}})
-    out = tmp_path / "run"
-    r = invoke("sim", spec, "--out", out)
-    assert r.exit_code == 2
-    assert_one_line_error(r.stderr, "model.kind", "spatial", "not available yet")
-    assert not out.exists()
-
-
 def test_spatial_spec_errors_name_the_field(tmp_path):
     r = invoke("validate", write(tmp_path, {"model": {"kind": "spatial", "rhoJ": 1e-5},
                                             "loads": [{"at": "tip", "force": [1.0, 0.0]}]}))

@@ -136,18 +136,22 @@ def test_set_walks_into_tendons(tmp_path):
         load(spec, ["model.tendons[0].foo=1"])
 
 
-def test_validate_prints_the_routing_and_sim_refuses_before_writing(tmp_path):
+def test_validate_prints_the_routing_and_sim_runs_one_tendon_with_two_outputs(tmp_path):
     spec = tmp_path / "t.yaml"
     spec.write_text("model:\n  N: 4\n  tendons:\n    - {offset: 0.01, end: 3}\ncontroller:\n  kind: open_loop\n"
-                    "  torque: {kind: constant, level: [1.0]}\n")
+                    "  torque: {kind: constant, level: [1.0]}\nsim: {duration: 0.01}\n")
     out = CliRunner().invoke(app, ["validate", str(spec)], catch_exceptions=False)
     assert out.exit_code == 0, out.output
     assert "#   - points: 0..3\n#     offsets_m: [0.01, 0.01, 0.01, 0.01]\n" in out.output
-    run_dir = tmp_path / "run"  # one tendon, output tip_position (2 components): refused before writing
+    run_dir = tmp_path / "run"  # one tendon (nu = 1), output tip_position (m = 2): the channel table has both sizes
     out = CliRunner().invoke(app, ["sim", str(spec), "--out", str(run_dir)], catch_exceptions=False)
-    assert out.exit_code == 2
-    assert "model.tendons: a run needs as many tendons as output components (2 for tip_position), got 1" in out.output
-    assert not run_dir.exists()
+    assert out.exit_code == 0, out.output
+    from rodrun.log import read_run
+
+    run = read_run(run_dir / "run.mcap")
+    assert run.info.inputs == 1 and run.info.m == 2
+    assert run.channels["/control"]["u"].shape == (100, 1) and run.channels["/control"]["J"].shape == (100, 2)
+    assert np.all(run.channels["/control"]["u"] == 1.0)
 
 
 # ------------------------------------------------------------------ tendon rods in the closed loop (rodrun.stepper)
@@ -221,9 +225,20 @@ def test_tendon_tick_compiled_equals_python_engine():
             np.testing.assert_array_equal(x, b.channels[name][f], err_msg=f"{name}.{f}")
 
 
-def test_a_run_needs_as_many_tendons_as_outputs(tmp_path):
+def test_three_tendons_track_two_outputs_with_the_bounded_allocation():
+    """nu = 3 tendons, m = 2 outputs (a rectangular J, 2 x 3): the loop runs, every tension within its limits
+    and at least one tendon slack at its pretension at some tick (one-sided inputs)."""
     from rodrun.sim import simulate
 
-    exp = parse_spec({"model": {"N": 10, "tendons": [{"offset": 0.01}, {"offset": -0.01}, {"offset": 0.01, "end": 5}]}})
-    with pytest.raises(SpecError, match="a run needs as many tendons as output components"):
-        simulate(exp)
+    exp = parse_spec({"model": {"N": 10, "tendons": [{"offset": 0.01, "limits": [0.5, 50.0]},
+                                                     {"offset": -0.01, "limits": [0.5, 50.0]},
+                                                     {"offset": 0.01, "end": 5, "limits": [0.5, 50.0]}]},
+                      "reference": {"kind": "setpoint", "point": [0.02, 0.26]}, "sim": {"duration": 0.05}})
+    res = simulate(exp)
+    assert res.end.status == "completed", res.end.message
+    u, J = res.channels["/control"]["u"], res.channels["/control"]["J"]
+    assert u.shape[1] == 3 and J.shape[1] == 6
+    assert np.all(u >= 0.5) and np.all(u <= 50.0)
+    assert np.any(res.channels["/control"]["active"] == -1)
+
+

@@ -113,7 +113,7 @@ def damped_pinv(J, res, beta, u):
 
 @_jit
 def observer_forces(sensed, p_est, v_est, z_pos, z_vel, Lp, Ld, g):
-    """g (N, d) = virtual forces of eq. (16) on nodes 1..N: Ld (z_dot - p~dot) + Lp (z - p~) at the
+    """g (N, w) load rows: the virtual forces of eq. (16) in its first d columns (moments 0) on nodes 1..N: Ld (z_dot - p~dot) + Lp (z - p~) at the
     sensed nodes (sensed (k,) distinct node numbers 1..N; p_est, v_est (N+1, d); z_pos, z_vel (k, d)), 0
     elsewhere."""
     for j in range(g.shape[0]):
@@ -121,5 +121,5 @@ def observer_forces(sensed, p_est, v_est, z_pos, z_vel, Lp, Ld, g):
             g[j, c] = 0.0
     for j in range(sensed.shape[0]):
         idx = sensed[j]
-        for c in range(g.shape[1]):
+        for c in range(p_est.shape[1]):
             g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])

@@ -837,12 +837,14 @@ def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2
     """One step of the integrator (method 0 ros2, c = gamma h; 1 euler) into q1, v1: 0 or the solver's info.
 
     mode: what fac already holds at q (0 nothing, 1 the geometry cache, 2 the step's whole factor); the
-    factor of the step's implicit matrix is left in fac. f_ext (N, 2) node forces or (0, 2)."""
+    factor of the step's implicit matrix is left in fac. f_ext (N, 3) load rows (node force fx, fy, N; the
+    link's moment, N m) or (0, 3) for none."""
+    lm = np.empty(0) if f_ext.shape[0] == 0 else np.ascontiguousarray(f_ext[:, 2])
     if method == 0:
         info = ros2_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, c, u, f_ext,
-                                 np.empty(0), q1, v1, work, fac2)
+                                 lm, q1, v1, work, fac2)
         return abs(info)
-    return euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, u, f_ext, np.empty(0),
+    return euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, u, f_ext, lm,
                               q1, v1, work)
 
 

@@ -403,6 +403,8 @@ def _run_info(md: Mapping[str, str], spec_yaml: str, path: Path) -> RunInfo:
         if f.name == "spec_yaml":
             continue
         key = f"info.{f.name}"
+        if key not in md and f.default is not dataclasses.MISSING:  # a field newer than the log (kind, n_u)
+            continue
         if key not in md:
             raise LogError(f"MCAP log {path}: metadata '{METADATA_RUN}' lacks {key!r}")
         try:
