@@ -43,10 +43,23 @@ from .planar import (
     planar_velocities,
     planar_work_size,
 )
+from .spatial import (
+    SPATIAL_LOAD_WIDTH,
+    SPATIAL_NF,
+    SpatialRodK,
+    spatial_geometry,
+    spatial_output_map,
+    spatial_positions,
+    spatial_step,
+    spatial_velocities,
+    spatial_work_size,
+)
 from .tendons import PlanarTendonRod, tendon_output_map, tendon_step, tendon_work_size
 
 #: the kernel sets: record type -> (kind name, node dimension d)
-KINDS = {PlanarRod: ("planar", 2), PlanarTendonRod: ("planar", 2)}
+KINDS = {PlanarRod: ("planar", 2), PlanarTendonRod: ("planar", 2), SpatialRodK: ("spatial", 3)}
+#: load columns per node of f_ext (rod_load_width): planar a force (2), spatial a force and a moment (6)
+PLANAR_LOAD_WIDTH = 2
 #: the planar kernel set serves both records for the geometry (the tendon record adds the routing)
 _PLANAR = (PlanarRod, PlanarTendonRod)
 
@@ -55,7 +68,17 @@ def _kind_error(rod):
     return TypeError(f"no rod kernel set for {type(rod).__name__}")
 
 
+def rod_load_width(rod):
+    if isinstance(rod, _PLANAR):
+        return PLANAR_LOAD_WIDTH
+    if isinstance(rod, SpatialRodK):
+        return SPATIAL_LOAD_WIDTH
+    raise _kind_error(rod)
+
+
 def rod_work_size(rod, m):
+    if isinstance(rod, SpatialRodK):
+        return spatial_work_size(rod, m)
     if isinstance(rod, PlanarTendonRod):
         return tendon_work_size(rod, m)
     if isinstance(rod, PlanarRod):
@@ -66,28 +89,38 @@ def rod_work_size(rod, m):
 def rod_factor(rod):
     if isinstance(rod, _PLANAR):
         return np.empty((rod.node_mass.shape[0], NF))
+    if isinstance(rod, SpatialRodK):
+        return np.empty((rod.node_mass.shape[0], SPATIAL_NF))
     raise _kind_error(rod)
 
 
 def rod_geometry(rod, q, fac):
     if isinstance(rod, _PLANAR):
         return planar_geometry(rod, q, fac)
+    if isinstance(rod, SpatialRodK):
+        return spatial_geometry(rod, q, fac)
     raise _kind_error(rod)
 
 
 def rod_positions(rod, fac, out):
     if isinstance(rod, _PLANAR):
         return planar_positions(rod, fac, out)
+    if isinstance(rod, SpatialRodK):
+        return spatial_positions(rod, fac, out)
     raise _kind_error(rod)
 
 
 def rod_velocities(rod, fac, v, out):
     if isinstance(rod, _PLANAR):
         return planar_velocities(rod, fac, v, out)
+    if isinstance(rod, SpatialRodK):
+        return spatial_velocities(rod, fac, v, out)
     raise _kind_error(rod)
 
 
 def rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    if isinstance(rod, SpatialRodK):
+        return spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     if isinstance(rod, PlanarTendonRod):
         return tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     if isinstance(rod, PlanarRod):
@@ -96,6 +129,8 @@ def rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
 
 
 def rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    if isinstance(rod, SpatialRodK):
+        return spatial_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     if isinstance(rod, PlanarTendonRod):
         return tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     if isinstance(rod, PlanarRod):
@@ -106,6 +141,8 @@ def rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle
 def rod_angle(rod, q, v, node):
     if isinstance(rod, _PLANAR):
         return q[node - 1], v[node - 1]
+    if isinstance(rod, SpatialRodK):
+        return 0.0, 0.0
     raise _kind_error(rod)
 
 
@@ -118,8 +155,17 @@ if ENABLED:
     def _planar(rod) -> bool:
         return any(_is(rod, cls) for cls in _PLANAR)
 
+    @overload(rod_load_width, jit_options={"cache": True, "nogil": True}, inline="always")
+    def _ov_load_width(rod):
+        if _planar(rod):
+            return lambda rod: PLANAR_LOAD_WIDTH
+        if _is(rod, SpatialRodK):
+            return lambda rod: SPATIAL_LOAD_WIDTH
+
     @overload(rod_work_size, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_work_size(rod, m):
+        if _is(rod, SpatialRodK):
+            return lambda rod, m: spatial_work_size(rod, m)
         if _is(rod, PlanarTendonRod):
             return lambda rod, m: tendon_work_size(rod, m)
         if _is(rod, PlanarRod):
@@ -129,24 +175,35 @@ if ENABLED:
     def _ov_factor(rod):
         if _planar(rod):
             return lambda rod: np.empty((rod.node_mass.shape[0], NF))
+        if _is(rod, SpatialRodK):
+            return lambda rod: np.empty((rod.node_mass.shape[0], SPATIAL_NF))
 
     @overload(rod_geometry, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_geometry(rod, q, fac):
         if _planar(rod):
             return lambda rod, q, fac: planar_geometry(rod, q, fac)
+        if _is(rod, SpatialRodK):
+            return lambda rod, q, fac: spatial_geometry(rod, q, fac)
 
     @overload(rod_positions, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_positions(rod, fac, out):
         if _planar(rod):
             return lambda rod, fac, out: planar_positions(rod, fac, out)
+        if _is(rod, SpatialRodK):
+            return lambda rod, fac, out: spatial_positions(rod, fac, out)
 
     @overload(rod_velocities, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_velocities(rod, fac, v, out):
         if _planar(rod):
             return lambda rod, fac, v, out: planar_velocities(rod, fac, v, out)
+        if _is(rod, SpatialRodK):
+            return lambda rod, fac, v, out: spatial_velocities(rod, fac, v, out)
 
     @overload(rod_step, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+        if _is(rod, SpatialRodK):
+            return (lambda rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2:
+                    spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2))
         if _is(rod, PlanarTendonRod):
             return tendon_step.py_func
         if _is(rod, PlanarRod):
@@ -154,6 +211,9 @@ if ENABLED:
 
     @overload(rod_output_map, jit_options={"cache": True, "nogil": True}, inline="always")
     def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+        if _is(rod, SpatialRodK):
+            return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
+                    spatial_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
         if _is(rod, PlanarTendonRod):
             return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
                     tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
@@ -165,3 +225,5 @@ if ENABLED:
     def _ov_angle(rod, q, v, node):
         if _planar(rod):
             return lambda rod, q, v, node: (q[node - 1], v[node - 1])
+        if _is(rod, SpatialRodK):
+            return lambda rod, q, v, node: (0.0, 0.0)

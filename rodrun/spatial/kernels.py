@@ -167,10 +167,15 @@ def _beta(t):
 def _rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, extra, eo, use_extra, out):
     """Interleaved right-hand side of the KKT system (module docstring), (9N,), from fac's geometry.
 
-    extra: an extra body moment extra[eo + 3 j + a] when use_extra (an offset into a work array).
+    f_ext: dead world node forces (N, 3), or (N, 6) with dead world link moments in columns 3:6 (the
+    rod-kernel contract's load rows), or empty; l_ext: dead world link moments (N, 3) or empty (both
+    given: their sum). extra: an extra body moment extra[eo + 3 j + a] when use_extra (an offset
+    into a work array).
     """
     N = om.shape[0]
     h = consts[H]
+    has_l = l_ext.shape[0] > 0
+    has_fl = f_ext.shape[0] > 0 and f_ext.shape[1] == 6
     k1, k2, k3 = consts[KD], consts[KD + 1], consts[KD + 2]
     b1, b2, b3 = consts[DD], consts[DD + 1], consts[DD + 2]
     J1, J2, J3 = consts[JD], consts[JD + 1], consts[JD + 2]
@@ -194,10 +199,15 @@ def _rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, extra, eo, use_extra
         out[o + 6] = -(w2 * L3 - w3 * L2)
         out[o + 7] = -(w3 * L1 - w1 * L3)
         out[o + 8] = -(w1 * L2 - w2 * L1)
-        if l_ext.shape[0] > 0:  # dead world moments to the body frame: R^T l
+        if has_l or has_fl:  # dead world moments to the body frame: R^T l
+            if has_l and has_fl:
+                l0, l1, l2 = l_ext[j, 0] + f_ext[j, 3], l_ext[j, 1] + f_ext[j, 4], l_ext[j, 2] + f_ext[j, 5]
+            elif has_l:
+                l0, l1, l2 = l_ext[j, 0], l_ext[j, 1], l_ext[j, 2]
+            else:
+                l0, l1, l2 = f_ext[j, 3], f_ext[j, 4], f_ext[j, 5]
             for a in range(3):
-                out[o + 6 + a] += (fac[j, R + a] * l_ext[j, 0] + fac[j, R + 3 + a] * l_ext[j, 1]
-                                   + fac[j, R + 6 + a] * l_ext[j, 2])
+                out[o + 6 + a] += fac[j, R + a] * l0 + fac[j, R + 3 + a] * l1 + fac[j, R + 6 + a] * l2
         if use_extra:
             for a in range(3):
                 out[o + 6 + a] += extra[eo + 3 * j + a]

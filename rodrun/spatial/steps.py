@@ -54,7 +54,18 @@ def ros2_advance(fac, fac2, consts, node_mass, grav, act, axes, qb, q, om, dt, c
 
     fac, fac2 (N, NF): the step-start factor of M + cC + c^2 K_W and stage 2's (work);
     work: (ROS2_WORK N,). Returns 0, or -(j + 1) / (j + 1) for a singular stage-1 / stage-2 pivot.
+    f_ext: dead world node forces (N, 3), or (N, 6) with dead world link moments in columns 3:6
+    (rodrun.spatial.kernels._rhs), or empty; l_ext (N, 3) dead world link moments or empty.
     """
+    return ros2_advance_mode(fac, fac2, 0, consts, node_mass, grav, act, axes, qb, q, om, dt, c, u, f_ext, l_ext,
+                             q_out, om_out, work)
+
+
+@_jit
+def ros2_advance_mode(fac, fac2, mode, consts, node_mass, grav, act, axes, qb, q, om, dt, c, u, f_ext, l_ext,
+                      q_out, om_out, work):
+    """ros2_advance with what fac already holds at q: mode 0 nothing, 1 the geometry (R, R_rel, phi),
+    2 the whole factor of M + cC + c^2 K_W (the same c). Same arithmetic in every mode."""
     N = q.shape[0]
     h = consts[H]
     k1, k2, k3 = consts[KD], consts[KD + 1], consts[KD + 2]
@@ -64,13 +75,17 @@ def ros2_advance(fac, fac2, consts, node_mass, grav, act, axes, qb, q, om, dt, c
     z = work  # [0, 9N)
     K1T, K1W, ST, RT, RW, MRW, MW = 9 * N, 12 * N, 15 * N, 18 * N, 21 * N, 24 * N, 27 * N
     omf = om.reshape(3 * N)
-    _k.geometry(q, qb, fac)
+    if mode == 0:
+        _k.geometry(q, qb, fac)
     _k._joint_flat(fac, -c * k1, -c * k2, -c * k3, omf, 0, work, ST, False)
     _k._rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, work, ST, True, z)
-    info = _k._factor(fac, consts, node_mass, w1, w2, w3, z)
-    if info != 0:
-        return -info
-    _k._sweep_out(fac, h, z, 0)
+    if mode == 2:  # the elimination of _factor's loop, from the stored rows: the same operations
+        _k._solve(fac, h, z, 0)
+    else:
+        info = _k._factor(fac, consts, node_mass, w1, w2, w3, z)
+        if info != 0:
+            return -info
+        _k._sweep_out(fac, h, z, 0)
     for j in range(N):
         for a in range(3):
             k1w = z[9 * j + 6 + a]
@@ -110,19 +125,32 @@ def ros2_advance(fac, fac2, consts, node_mass, grav, act, axes, qb, q, om, dt, c
 @_jit
 def euler_advance(fac, consts, node_mass, grav, act, axes, qb, q, om, dt, u, f_ext, l_ext, q_out, om_out, work):
     """One linearly-implicit Euler step into q_out, om_out; work (EULER_WORK N,). Returns 0 or j + 1."""
+    return euler_advance_mode(fac, 0, consts, node_mass, grav, act, axes, qb, q, om, dt, u, f_ext, l_ext, q_out,
+                              om_out, work)
+
+
+@_jit
+def euler_advance_mode(fac, mode, consts, node_mass, grav, act, axes, qb, q, om, dt, u, f_ext, l_ext, q_out,
+                       om_out, work):
+    """euler_advance with what fac already holds at q (the modes of ros2_advance_mode; 2: the factor
+    of M + dt C + dt^2 K_W)."""
     N = q.shape[0]
     h = consts[H]
     k1, k2, k3 = consts[KD], consts[KD + 1], consts[KD + 2]
     z = work
     ST = 9 * N
-    _k.geometry(q, qb, fac)
+    if mode == 0:
+        _k.geometry(q, qb, fac)
     _k._joint_flat(fac, -dt * k1, -dt * k2, -dt * k3, om.reshape(3 * N), 0, work, ST, False)
     _k._rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, work, ST, True, z)
-    info = _k._factor(fac, consts, node_mass, dt * consts[DD] + dt * dt * k1, dt * consts[DD + 1] + dt * dt * k2,
-                      dt * consts[DD + 2] + dt * dt * k3, z)
-    if info != 0:
-        return info
-    _k._sweep_out(fac, h, z, 0)
+    if mode == 2:
+        _k._solve(fac, h, z, 0)
+    else:
+        info = _k._factor(fac, consts, node_mass, dt * consts[DD] + dt * dt * k1,
+                          dt * consts[DD + 1] + dt * dt * k2, dt * consts[DD + 2] + dt * dt * k3, z)
+        if info != 0:
+            return info
+        _k._sweep_out(fac, h, z, 0)
     for j in range(N):
         for a in range(3):
             v = om[j, a] + dt * z[9 * j + 6 + a]

@@ -1,0 +1,366 @@
+"""The spatial rod's kernel set of the rod-kernel contract (rodrun.kernels.rods; issues 19 and 21).
+
+The arithmetic of the rod is rodrun.spatial.kernels (geometry, right-hand side, O(N) factor and
+solve) and rodrun.spatial.steps (ROS2 and Euler on the group); this module packs a rod into the
+contract's record and adds the output map of eq. (12) in 3D.
+
+Contract state: ``q`` (4N,) unit quaternions (w, x, y, z per link, body -> world) and ``v`` (3N,)
+body angular velocities, flat (reshaped to (N, 4), (N, 3) inside); nodes 0..N in d = 3 (node 0 the
+base); ``fac`` (N, NF = 60) the geometry (R, R_rel, phi) and the O(N) elimination's rows. Loads
+``f_ext`` (N, 6) per node/link (``rod_load_width`` = 6): columns 0:3 a dead world force on node
+j+1, 3:6 a dead world moment on link j+1; or (0, 6) for none. Inputs ``u`` (m,) are the record's
+follower point moments: input k is a body moment about ``axes[k]`` (the link's own frame) on link
+``act[k]``, expressed in the link's frame at every evaluation (rodrun.spatial.kernels._rhs).
+
+The output is the position of node ``node`` (1..N): m_y = 3 (no angle component: ``angle`` is
+ignored). Its velocity is y_dot = h sum_{j < node} R_j (Omega_j x e3) = h sum (Omega_2 d1 - Omega_1 d2).
+
+Consistent output map (of the step (q, v) -> (q1, v1) just taken with u = 0 and no f_ext, ``fac`` its
+factor), y_dot_{n+1} = y_dot_n + h (ydd0 + J u): ydd0 = (y_dot(q1, v1) - y_dot(q, v)) / h, and J the
+step's sensitivity to u, the planar formulas (rodrun.kernels.planar ``ros2_output_sensitivity_w``,
+``euler_output_map``) lifted with 3x3 blocks:
+
+- ROS2: dk1w = W^-1 [0; B], dk1t = c dk1w; the stage state moves by dq_s = h dk1t (body rotation
+  vectors), dOmega_s = h dk1w; stage 2 linearized with the geometry frozen at the step start (the
+  W-method's M_eff, C = G^T (D/h) G, K_W = G^T (K/h) G of the factor): M da_s = B - K_W dq_s - C dOmega_s,
+  dk2w = W^-1 [0; B - K_W dq_s - C dOmega_s - 2 M dk1w - c K_W (dOmega_s - 2 dk1t)],
+  dk2t = dOmega_s - 2 dk1t + c dk2w; the end of the step moves by
+  delta = h (3/2 dk1t + 1/2 dk2t) (body rotation of q1), dOmega = h (3/2 dk1w + 1/2 dk2w);
+- Euler: dOmega = h W^-1 [0; B], delta = h dOmega;
+
+and J = (sum_{j < node} h [R1_j (dOmega_j x e3) + R1_j (delta_j x (Omega1_j x e3))]) / h with the
+output's velocity Jacobians at the step's end (q1, v1). The rotation increment enters through
+q1 = q exp(h inc) as delta = d(h inc) (the right Jacobian of exp, I + O(h |inc|), taken as I, as the
+planar step's additive angle update is): exact in a plane.
+
+Instantaneous (consistent = 0): fac is refactored at q with no implicit term (W = M) and
+ydd0 = pdd of the node with u = 0 (gravity and the record's static loads), J = the node's pdd per
+unit input (eq. 12 in 3D).
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+
+from ..spatial.kernels import DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _rhs, _solve, _sweep_out, geometry
+from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
+from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
+
+#: One spatial rod in the kernels' packed form (rodrun.spatial.model._Structure): consts (10,) [h, K/h (3),
+#: D/h (3), Jd (3)], node_mass (N,) kg, grav (N, 3) N (constant node forces: gravity and static dead
+#: forces), act (m,) int64 0-based link of each input, axes (m, 3) its unit body axis (follower moments),
+#: qb (4,) the base quaternion, p0 (3,) m the base position, lw (N, 3) N m constant dead world link
+#: moments (static loads) or (0, 3).
+SpatialRodK = namedtuple("SpatialRodK", ["consts", "node_mass", "grav", "act", "axes", "qb", "p0", "lw"])
+
+#: node coordinates; load columns per node/link (force 3 + moment 3); factor row length
+SPATIAL_DIM = 3
+SPATIAL_LOAD_WIDTH = 6
+SPATIAL_NF = NF
+
+
+def _static(name: str, value, N: int) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    try:
+        a = np.broadcast_to(a, (N, 3))
+    except ValueError:
+        raise ValueError(f"{name} must be (N, 3) = ({N}, 3) world vectors, got shape {a.shape}") from None
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return a
+
+
+def spatial_record(rod, static_f=None, static_l=None) -> SpatialRodK:
+    """The contract record of a SpatialRod (rodrun.spatial.model), with constant static loads folded in:
+    static_f (N, 3) dead world node forces on nodes 1..N (added to gravity), static_l (N, 3) dead world
+    link moments on links 1..N (applied at every right-hand-side evaluation, stage 2 included)."""
+    st = rod.structure
+    N = int(st.node_mass.shape[0])
+    grav = np.array(st.gravity_force, dtype=np.float64)
+    if static_f is not None:
+        grav = grav + _static("static_f", static_f, N)
+    lw = np.empty((0, 3)) if static_l is None else np.array(_static("static_l", static_l, N), dtype=np.float64)
+    return SpatialRodK(
+        consts=np.ascontiguousarray(st.consts, dtype=np.float64),
+        node_mass=np.ascontiguousarray(st.node_mass, dtype=np.float64),
+        grav=np.ascontiguousarray(grav),
+        act=np.ascontiguousarray(st.act, dtype=np.int64),
+        axes=np.ascontiguousarray(st.axes, dtype=np.float64).reshape(-1, 3),
+        qb=np.ascontiguousarray(st.qb, dtype=np.float64),
+        p0=np.ascontiguousarray(st.p0, dtype=np.float64),
+        lw=np.ascontiguousarray(lw),
+    )
+
+
+# ------------------------------------------------------------------ work layout of the output maps
+@_jit_internal
+def _map_work_size(N, m):
+    """The consistent ROS2 map: m KKT vectors (9N) + 11 blocks of m (N, 3) vectors + _mass_flat's 3N."""
+    return 9 * N * m + 33 * N * m + 3 * N
+
+
+@_jit_internal
+def spatial_work_size(rod, m):
+    """Length of the work array spatial_step / spatial_output_map need (N links, m inputs)."""
+    N = rod.node_mass.shape[0]
+    return max(ROS2_WORK * N, EULER_WORK * N, _map_work_size(N, m), 9 * N * (m + 1))
+
+
+# ------------------------------------------------------------------ geometry and nodes
+@_jit_internal
+def spatial_geometry(rod, q, fac):
+    """The state's geometry cache in fac (R, R_rel, phi of every link): read by positions, velocities, step."""
+    N = fac.shape[0]
+    geometry(q.reshape((N, 4)), rod.qb, fac)
+
+
+@_jit_internal
+def spatial_positions(rod, fac, out):
+    """Node positions (N+1, 3) from the geometry cache: p_{j+1} = p_j + h d3_j (rodrun.spatial.kernels.
+    node_positions' arithmetic, with d3 read from R)."""
+    h = rod.consts[H]
+    p0 = rod.p0
+    out[0, 0], out[0, 1], out[0, 2] = p0[0], p0[1], p0[2]
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    for j in range(fac.shape[0]):
+        a0 += fac[j, R + 2]
+        a1 += fac[j, R + 5]
+        a2 += fac[j, R + 8]
+        out[j + 1, 0] = p0[0] + h * a0
+        out[j + 1, 1] = p0[1] + h * a1
+        out[j + 1, 2] = p0[2] + h * a2
+
+
+@_jit_internal
+def spatial_velocities(rod, fac, v, out):
+    """Node velocities (N+1, 3) from the geometry cache and the body rates v (3N,), base at rest
+    (rodrun.spatial.kernels.node_velocities' arithmetic)."""
+    h = rod.consts[H]
+    out[0, 0] = 0.0
+    out[0, 1] = 0.0
+    out[0, 2] = 0.0
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    for j in range(fac.shape[0]):
+        w1, w2 = v[3 * j], v[3 * j + 1]
+        a0 += -w1 * fac[j, R + 1] + w2 * fac[j, R + 0]
+        a1 += -w1 * fac[j, R + 4] + w2 * fac[j, R + 3]
+        a2 += -w1 * fac[j, R + 7] + w2 * fac[j, R + 6]
+        out[j + 1, 0] = h * a0
+        out[j + 1, 1] = h * a1
+        out[j + 1, 2] = h * a2
+
+
+# ------------------------------------------------------------------ the step
+@_jit_internal
+def spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    """One step of the integrator (method 0 ros2, c = gamma h; 1 euler) into q1 (4N,), v1 (3N,): 0 or the
+    link of the failing pivot.
+
+    mode: what fac already holds at q (0 nothing, 1 the geometry cache, 2 the step's whole factor: same
+    state, same h); the factor of the step's implicit matrix is left in fac. f_ext (N, 6) dead world
+    forces and moments, or (0, 6); the record's static moments lw are added to its moments."""
+    N = fac.shape[0]
+    qm = q.reshape((N, 4))
+    om = v.reshape((N, 3))
+    qo = q1.reshape((N, 4))
+    oo = v1.reshape((N, 3))
+    if method == 0:
+        info = ros2_advance_mode(fac, fac2, mode, rod.consts, rod.node_mass, rod.grav, rod.act, rod.axes, rod.qb, qm,
+                                 om, h, c, u, f_ext, rod.lw, qo, oo, work)
+        return abs(info)
+    return euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.act, rod.axes, rod.qb, qm, om, h,
+                              u, f_ext, rod.lw, qo, oo, work)
+
+
+# ------------------------------------------------------------------ output maps (eq. 12)
+@_jit_inline
+def _inputs_into(rod, work, base, N):
+    """The m input columns [0; B] (follower moments on the moment rows) as KKT vectors at base + col 9N."""
+    m = rod.act.shape[0]
+    for i in range(9 * N * m):
+        work[base + i] = 0.0
+    for col in range(m):
+        o = base + col * 9 * N + 9 * rod.act[col] + 6
+        for a in range(3):
+            work[o + a] = rod.axes[col, a]
+
+
+@_jit_internal
+def _step_output(rod, fac, v, q1, v1, h, node, work, DW, DT, m, ydd0, J):
+    """ydd0 = (y_dot(q1, v1) - y_dot(q, v)) / h (y_dot(q, v) from fac's R: spatial_velocities' arithmetic;
+    y_dot(q1, v1): node_velocities'), J (3, m) from the step-end increments dOmega, delta of each input
+    (work[DW + col 3N + 3j + a], work[DT + ...]) with the velocity Jacobians at (q1, v1)."""
+    N = fac.shape[0]
+    hl = rod.consts[H]
+    for r in range(3):
+        for col in range(m):
+            J[r, col] = 0.0
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    b0 = 0.0
+    b1 = 0.0
+    b2 = 0.0
+    for j in range(node):
+        w, x, y, z = q1[4 * j], q1[4 * j + 1], q1[4 * j + 2], q1[4 * j + 3]
+        # d1, d2, d3 of R(q1_j) (rodrun.spatial.kernels._qmat_into)
+        e00 = 1.0 - 2.0 * (y * y + z * z)
+        e01 = 2.0 * (x * y - w * z)
+        e02 = 2.0 * (x * z + w * y)
+        e10 = 2.0 * (x * y + w * z)
+        e11 = 1.0 - 2.0 * (x * x + z * z)
+        e12 = 2.0 * (y * z - w * x)
+        e20 = 2.0 * (x * z - w * y)
+        e21 = 2.0 * (y * z + w * x)
+        e22 = 1.0 - 2.0 * (x * x + y * y)
+        o1, o2 = v1[3 * j], v1[3 * j + 1]
+        a0 += -o1 * e01 + o2 * e00
+        a1 += -o1 * e11 + o2 * e10
+        a2 += -o1 * e21 + o2 * e20
+        u1, u2 = v[3 * j], v[3 * j + 1]
+        b0 += -u1 * fac[j, R + 1] + u2 * fac[j, R + 0]
+        b1 += -u1 * fac[j, R + 4] + u2 * fac[j, R + 3]
+        b2 += -u1 * fac[j, R + 7] + u2 * fac[j, R + 6]
+        for col in range(m):
+            k = 3 * N * col + 3 * j
+            dw1, dw2 = work[DW + k], work[DW + k + 1]
+            t1, t2, t3 = work[DT + k], work[DT + k + 1], work[DT + k + 2]
+            # R1 (dOmega x e3) + R1 (delta x (Omega1 x e3)) = (dw2 + t3 o1) d1 + (-dw1 + t3 o2) d2 - (t1 o1 + t2 o2) d3
+            c1 = dw2 + t3 * o1
+            c2 = -dw1 + t3 * o2
+            c3 = -(t1 * o1 + t2 * o2)
+            J[0, col] += hl * (c1 * e00 + c2 * e01 + c3 * e02)
+            J[1, col] += hl * (c1 * e10 + c2 * e11 + c3 * e12)
+            J[2, col] += hl * (c1 * e20 + c2 * e21 + c3 * e22)
+    for r in range(3):
+        for col in range(m):
+            J[r, col] /= h
+    ydd0[0] = (hl * a0 - hl * b0) / h
+    ydd0[1] = (hl * a1 - hl * b1) / h
+    ydd0[2] = (hl * a2 - hl * b2) / h
+
+
+@_jit_internal
+def _ros2_increments(rod, fac, h, c, work, m):
+    """The consistent ROS2 map's per-input step-end increments (module docstring) from the step's factor
+    fac; returns the offsets (DW, DT) of dOmega and delta in work (m blocks of 3N each)."""
+    N = fac.shape[0]
+    consts = rod.consts
+    hl = consts[H]
+    k1, k2, k3 = consts[KD], consts[KD + 1], consts[KD + 2]
+    b1, b2, b3 = consts[DD], consts[DD + 1], consts[DD + 2]
+    S = 9 * N  # stride of the m KKT vectors at [0, 9 N m)
+    nm = 3 * N * m  # m (N, 3) vectors per block, block col at + col 3N
+    o = S * m
+    K1W, K1T, TS, WS, RTm, ST = o, o + nm, o + 2 * nm, o + 3 * nm, o + 4 * nm, o + 5 * nm
+    SW, MK, SR, MRW, K2W = o + 6 * nm, o + 7 * nm, o + 8 * nm, o + 9 * nm, o + 10 * nm
+    MW = o + 11 * nm  # 3N: _mass_flat's work
+    # dk1w = Omega rows of W^-1 [0; B]
+    _inputs_into(rod, work, 0, N)
+    for col in range(m):
+        _solve(fac, hl, work, col * S)
+    for col in range(m):
+        for i in range(3 * N):
+            q = col * 3 * N + i
+            k1w = work[col * S + 9 * (i // 3) + 6 + i % 3]
+            work[K1W + q] = k1w
+            work[K1T + q] = c * k1w
+            work[TS + q] = h * work[K1T + q]
+            work[WS + q] = h * k1w
+            work[RTm + q] = work[WS + q] - 2.0 * work[K1T + q]
+    for col in range(m):
+        co = col * 3 * N
+        _joint_flat(fac, k1, k2, k3, work, TS + co, work, ST + co, False)
+        _joint_flat(fac, b1, b2, b3, work, WS + co, work, SW + co, False)
+        _mass_flat(fac, consts, rod.node_mass, work, K1W + co, work, MK + co, MW)
+        _joint_flat(fac, c * k1, c * k2, c * k3, work, RTm + co, work, SR + co, False)
+    # dk2w = Omega rows of W^-1 [0; B - K_W dq_s - C dOmega_s - 2 M dk1w - c K_W drt]
+    _inputs_into(rod, work, 0, N)
+    for col in range(m):
+        for i in range(3 * N):
+            q = col * 3 * N + i
+            r = col * S + 9 * (i // 3) + 6 + i % 3
+            work[MRW + q] = (work[r] - work[ST + q] - work[SW + q] - 2.0 * work[MK + q]) - work[SR + q]
+            work[r] = work[MRW + q]
+        _solve(fac, hl, work, col * S)
+    for col in range(m):
+        for i in range(3 * N):
+            q = col * 3 * N + i
+            k2w = work[col * S + 9 * (i // 3) + 6 + i % 3]
+            k2t = work[RTm + q] + c * k2w
+            work[TS + q] = h * (1.5 * work[K1T + q] + 0.5 * k2t)  # delta
+            work[WS + q] = h * (1.5 * work[K1W + q] + 0.5 * k2w)  # dOmega
+    return WS, TS
+
+
+@_jit_internal
+def _euler_increments(rod, fac, h, work, m):
+    """The consistent Euler map's step-end increments: dOmega = h W^-1 [0; B], delta = h dOmega."""
+    N = fac.shape[0]
+    hl = rod.consts[H]
+    S = 9 * N
+    DW = S * m
+    DT = DW + 3 * N * m
+    _inputs_into(rod, work, 0, N)
+    for col in range(m):
+        _solve(fac, hl, work, col * S)
+        for i in range(3 * N):
+            q = col * 3 * N + i
+            dw = h * work[col * S + 9 * (i // 3) + 6 + i % 3]
+            work[DW + q] = dw
+            work[DT + q] = h * dw
+    return DW, DT
+
+
+@_jit_internal
+def _instantaneous_map(rod, fac, q, v, node, ydd0, J, work):
+    """ydd0, J of eq. (12) from the KKT system at (q, v), W = M (fac refactored): 0 or the pivot's link."""
+    N = fac.shape[0]
+    m = rod.act.shape[0]
+    hl = rod.consts[H]
+    geometry(q.reshape((N, 4)), rod.qb, fac)
+    _rhs(fac, v.reshape((N, 3)), rod.consts, rod.grav, rod.act, rod.axes, np.empty(0), np.empty((0, 3)), rod.lw,
+         work, 0, False, work)
+    _inputs_into(rod, work, 9 * N, N)
+    info = _factor(fac, rod.consts, rod.node_mass, 0.0, 0.0, 0.0, work)
+    if info != 0:
+        return info
+    _sweep_out(fac, hl, work, 0)
+    for col in range(m):
+        _solve(fac, hl, work, 9 * N * (1 + col))
+    o = 9 * (node - 1) + 3
+    for a in range(3):
+        ydd0[a] = work[o + a]
+        for col in range(m):
+            J[a, col] = work[9 * N * (1 + col) + o + a]
+    return 0
+
+
+@_jit_internal
+def spatial_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
+    """ydd0 (3,), J (3, m) of eq. (12) for the position of node (1..N) (module docstring; angle ignored).
+
+    consistent: of the step (q, v) -> (q1, v1) that spatial_step just took with u = 0 and no loads (fac:
+    its factor; fac is not changed); else of the instantaneous KKT system at (q, v) (fac is refactored).
+    Returns 0 or the factorization's info."""
+    m = rod.act.shape[0]
+    if not consistent:
+        return _instantaneous_map(rod, fac, q, v, node, ydd0, J, work)
+    if method == 0:
+        DW, DT = _ros2_increments(rod, fac, h, c, work, m)
+    else:
+        DW, DT = _euler_increments(rod, fac, h, work, m)
+    _step_output(rod, fac, v, q1, v1, h, node, work, DW, DT, m, ydd0, J)
+    return 0
+
+
+@_jit_internal
+def spatial_angle(rod, q, v, node):
+    """No angle component for the spatial rod's outputs (never called: tip_pose is planar)."""
+    return 0.0, 0.0
