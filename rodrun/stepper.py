@@ -50,9 +50,11 @@ from .kernels._jit import jit, jit_inline, jit_internal, uncompiled
 from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv, observer_forces, outer_law
 from .kernels.tendons import alloc_work_size, bounded_allocation
 from .kernels.rods import (
+    KINDS,
     rod_angle,
     rod_factor,
     rod_geometry,
+    rod_load_width,
     rod_output_map,
     rod_positions,
     rod_step,
@@ -193,7 +195,9 @@ def prepare(exp) -> Plan:
     if exp.sim.method not in METHOD_CODES:
         raise ParameterError(f"sim.method: {exp.sim.method!r} is a validation integrator (rodrun.integrate), not "
                              f"one of the closed loop's: {', '.join(METHOD_CODES)}")
-    kind, d, width = rod_kind(plant)
+    rec_p, rec_m = kernel_record(plant, res.tendons_plant), kernel_record(model, res.tendons_model)
+    kind, d = KINDS[type(rec_p)]
+    width = uncompiled(rod_load_width)(rec_p)
     if kind == "spatial":  # the output is a node's position (m = 3); no tip angle
         node_m, node_p, with_angle, m = res.output_node_model, res.output_node_plant, False, 3
     else:
@@ -232,8 +236,7 @@ def prepare(exp) -> Plan:
     Tc, dt, lag = res.control_dt, exp.sim.dt, ctrl.actuator_lag
     base_loads = _base_loads(res.loads, plant.N, width)
     params = pack(
-        plant=kernel_record(plant, res.tendons_plant), model=kernel_record(model, res.tendons_model),
-        rec=layout.offsets(),
+        plant=rec_p, model=rec_m, rec=layout.offsets(),
         method=METHOD_CODES[exp.sim.method], outer=code,
         smooth=SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0,
         consistent=not open_loop and ctrl.linearization == "consistent", angle=with_angle,
@@ -258,14 +261,6 @@ def prepare(exp) -> Plan:
                 nu=nu, k=k, d=d, kind=kind, sensed_model=sensed_model, sensed_plant=sensed_plant,
                 noise_per_sample=per, params=params, layout=layout, law=law,
                 profile=getattr(res, "torque_profile", None) if open_loop else None, lengths=lengths)
-
-
-def rod_kind(rod) -> tuple[str, int, int]:
-    """(kind, node dimension d, load width) of a resolved rod: a load row is a node force (d) and a link
-    moment (planar: a scalar about +z; spatial: 3 components), world frame."""
-    from .spatial.model import SpatialRod
-
-    return ("spatial", 3, 6) if isinstance(rod, SpatialRod) else ("planar", 2, 3)
 
 
 def _run_info(exp, kind, m, nu, sensed_plant, sensed_model, name: str = "", spec_yaml: str = "") -> RunInfo:
@@ -461,6 +456,7 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
         return rows
     for j in range(S.est.shape[0]):
         S.est[j] = W.e_th1[j]
+    for j in range(S.est_dot.shape[0]):
         S.est_dot[j] = W.e_w1[j]
     # --- plant: sub steps with u held (ZOH), optional first-order actuator lag, disturbances
     t = n * Tc
@@ -489,6 +485,7 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             return rows
         for j in range(S.theta.shape[0]):
             S.theta[j] = W.th1[j]
+        for j in range(S.theta_dot.shape[0]):
             S.theta_dot[j] = W.w1[j]
         S.status[S_STEPS] += 1
     # NaN fails every comparison
@@ -620,7 +617,7 @@ class Engine:
         self.compiled = compiled
         P = plan.params
         self.state = _state(plan)
-        self.work = _work(P, self.state, plan.m, plan.nu, plan.d, rod_kind(plan.exp.resolved.plant)[2])
+        self.work = _work(P, self.state, plan.m, plan.nu, plan.d, uncompiled(rod_load_width)(P.plant))
         self.rng = np.random.default_rng(plan.exp.seed)
         self.reference = plan.exp.resolved.reference
         fns = (advance_ticks, hook_sense, hook_act)

@@ -60,3 +60,57 @@ def test_planar_disturbance_shapes_are_checked(bad, needle):
     with pytest.raises(SpecError) as e:
         parse_spec({"disturbances": [{"node": "tip", "t_end": 0.1, **bad}]})
     assert needle in str(e.value)
+
+
+# ------------------------------------------------------------------ spatial rods in the closed-loop tick
+SPATIAL = {"kind": "spatial", "N": 8, "rhoI": 2e-5, "BI": 0.02}
+
+
+def test_spatial_open_loop_run_is_the_library_integration_bit_for_bit():
+    """rodrun sim's tick (the rod-kernel contract) against rodrun.spatial.integrate.integrate_fixed (the
+    library loop): the same step arithmetic, so equal bits over the whole run, with moments and a load."""
+    from rodrun.spatial.integrate import integrate_fixed
+    from rodrun.spatial.model import straight_state
+
+    u = [0.02, -0.01, 0.004, 0.0]
+    for method in ("ros2", "euler"):
+        exp = parse_spec({"model": SPATIAL, "controller": {"kind": "open_loop", "torque": {"kind": "constant",
+                                                                                         "level": u}},
+                          "loads": [{"at": "tip", "force": [0.1, 0.0, -0.2], "moment": [0.0, 0.01, 0.003]}],
+                          "sim": {"duration": 0.02, "method": method}})
+        res = simulate(exp)
+        assert res.end.status == "completed"
+        rod = exp.resolved.plant
+        f, lm = exp.resolved.loads
+        q0, om0 = straight_state(rod)
+        _, qs, oms = integrate_fixed(rod, q0, om0, 1e-4, 0.02, method, u=u, f_ext=f, l_ext=lm)
+        pl = res.channels["/plant"]
+        T = pl["quat"].shape[0]
+        assert np.array_equal(pl["quat"], qs[:T].reshape(T, -1)), method
+        assert np.array_equal(pl["omega"], oms[:T].reshape(T, -1)), method
+        assert pl["theta"].shape == (T, 0)
+
+
+def test_spatial_static_loads_settle_to_the_statics_solution():
+    loads = [{"at": "tip", "force": [0.3, -0.2, 0.0], "moment": [0.0, 0.0, 0.004]}, {"at": "mid", "force": [0, 0.2, 0]}]
+    exp = parse_spec({"model": {**SPATIAL, "gravity": [0.0, 0.0, -9.81]}, "loads": loads,
+                      "sim": {"duration": 1.5}, "log": {"every": 100}})
+    res = simulate(exp)
+    assert res.end.status == "completed", res.end.message
+    f, lm = exp.resolved.loads
+    ref = solve(exp.resolved.plant, f_ext=f, l_ext=lm)
+    assert ref["converged"]
+    assert np.linalg.norm(ref["nodes"][-1] - [0.0, 0.0, exp.resolved.plant.L]) > 0.05 * exp.resolved.plant.L
+    assert np.max(np.abs(_settled(res.channels) - ref["nodes"])) < 1e-6
+
+
+@pytest.mark.parametrize("bad, needle", [
+    ({"force": [0.1, 0.0]}, "disturbances[0].force: a spatial rod takes 3 components"),
+    ({"force": [0.1, 0.0, 0.0], "moment": 1.0}, "disturbances[0].moment: a spatial rod takes [mx, my, mz]"),
+])
+def test_spatial_disturbance_shapes_are_checked(bad, needle):
+    from rodrun.errors import SpecError
+
+    with pytest.raises(SpecError) as e:
+        parse_spec({"model": SPATIAL, "controller": {}, "disturbances": [{"node": "tip", "t_end": 0.1, **bad}]})
+    assert needle in str(e.value)

@@ -191,4 +191,4 @@ def test_positions_and_velocities_are_the_library_nodes(rng):
 def test_planar_load_width():
     from rodrun.model import RodParams
 
-    assert rods.rod_load_width(RodParams(N=5).structure.pack) == 2
+    assert rods.rod_load_width(RodParams(N=5).structure.pack) == 3

@@ -58,8 +58,9 @@ from .tendons import PlanarTendonRod, tendon_output_map, tendon_step, tendon_wor
 
 #: the kernel sets: record type -> (kind name, node dimension d)
 KINDS = {PlanarRod: ("planar", 2), PlanarTendonRod: ("planar", 2), SpatialRodK: ("spatial", 3)}
-#: load columns per node of f_ext (rod_load_width): planar a force (2), spatial a force and a moment (6)
-PLANAR_LOAD_WIDTH = 2
+#: load columns per node of f_ext (rod_load_width): planar a force (2) and the link's moment (1), spatial a
+#: force and a moment (6)
+PLANAR_LOAD_WIDTH = 3
 #: the planar kernel set serves both records for the geometry (the tendon record adds the routing)
 _PLANAR = (PlanarRod, PlanarTendonRod)
 
