@@ -30,8 +30,8 @@ step's sensitivity to u, the planar formulas (rodrun.kernels.planar ``ros2_outpu
 
 and J = (sum_{j < node} h [R1_j (dOmega_j x e3) + R1_j (delta_j x (Omega1_j x e3))]) / h with the
 output's velocity Jacobians at the step's end (q1, v1). The rotation increment enters through
-q1 = q exp(h inc) as delta = d(h inc) (the right Jacobian of exp, I + O(h |inc|), taken as I, as the
-planar step's additive angle update is): exact in a plane.
+q1 = q exp(h inc) as the body rotation delta = J_r(h inc) d(h inc) (J_r the right Jacobian of exp,
+h inc = log(q^* q1) per link; I in a plane, where the planar update is additive).
 
 Instantaneous (consistent = 0): fac is refactored at q with no implicit term (W = M) and
 ydd0 = pdd of the node with u = 0 (gravity and the record's static loads), J = the node's pdd per
@@ -40,11 +40,14 @@ unit input (eq. 12 in 3D).
 
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 
 import numpy as np
 
-from ..spatial.kernels import DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _rhs, _solve, _sweep_out, geometry
+from ..spatial.kernels import (
+    DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmul, _rhs, _solve, _sweep_out, geometry,
+)
 from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
 from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 
@@ -191,11 +194,22 @@ def _inputs_into(rod, work, base, N):
             work[o + a] = rod.axes[col, a]
 
 
+@_jit_inline
+def _jr_coefficients(t2):
+    """(1 - cos t) / t^2 and (t - sin t) / t^3 of the right Jacobian of exp at |th|^2 = t2 (series below
+    t = 0.01: next terms t^6 / 40320, t^6 / 362880, < 3e-17)."""
+    if t2 < 1e-4:
+        return 0.5 - t2 * (1.0 / 24.0 - t2 / 720.0), 1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 / 5040.0)
+    t = math.sqrt(t2)
+    return (1.0 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+
+
 @_jit_internal
-def _step_output(rod, fac, v, q1, v1, h, node, work, DW, DT, m, ydd0, J):
+def _step_output(rod, fac, q, v, q1, v1, h, node, work, DW, DT, m, ydd0, J):
     """ydd0 = (y_dot(q1, v1) - y_dot(q, v)) / h (y_dot(q, v) from fac's R: spatial_velocities' arithmetic;
-    y_dot(q1, v1): node_velocities'), J (3, m) from the step-end increments dOmega, delta of each input
-    (work[DW + col 3N + 3j + a], work[DT + ...]) with the velocity Jacobians at (q1, v1)."""
+    y_dot(q1, v1): node_velocities'), J (3, m) from the step-end increments dOmega and s = d(h inc) of each
+    input (work[DW + col 3N + 3j + a], work[DT + ...]) with the velocity Jacobians at (q1, v1); the body
+    rotation of q1 = q exp(h inc) is delta = J_r(h inc) s."""
     N = fac.shape[0]
     hl = rod.consts[H]
     for r in range(3):
@@ -219,6 +233,11 @@ def _step_output(rod, fac, v, q1, v1, h, node, work, DW, DT, m, ydd0, J):
         e20 = 2.0 * (x * z - w * y)
         e21 = 2.0 * (y * z + w * x)
         e22 = 1.0 - 2.0 * (x * x + y * y)
+        # the step's rotation of link j, th = log(q_j^* q1_j), and the coefficients of the right Jacobian of
+        # exp: J_r(th) x = x - ca th x x + cb th x (th x x)
+        r0, r1, r2, r3 = _qmul(q[4 * j], -q[4 * j + 1], -q[4 * j + 2], -q[4 * j + 3], w, x, y, z)
+        p1, p2, p3 = _qlog(r0, r1, r2, r3)
+        ca, cb = _jr_coefficients(p1 * p1 + p2 * p2 + p3 * p3)
         o1, o2 = v1[3 * j], v1[3 * j + 1]
         a0 += -o1 * e01 + o2 * e00
         a1 += -o1 * e11 + o2 * e10
@@ -230,7 +249,11 @@ def _step_output(rod, fac, v, q1, v1, h, node, work, DW, DT, m, ydd0, J):
         for col in range(m):
             k = 3 * N * col + 3 * j
             dw1, dw2 = work[DW + k], work[DW + k + 1]
-            t1, t2, t3 = work[DT + k], work[DT + k + 1], work[DT + k + 2]
+            s1, s2, s3 = work[DT + k], work[DT + k + 1], work[DT + k + 2]
+            x1, x2, x3 = p2 * s3 - p3 * s2, p3 * s1 - p1 * s3, p1 * s2 - p2 * s1  # th x s
+            t1 = s1 - ca * x1 + cb * (p2 * x3 - p3 * x2)  # delta = J_r(th) s
+            t2 = s2 - ca * x2 + cb * (p3 * x1 - p1 * x3)
+            t3 = s3 - ca * x3 + cb * (p1 * x2 - p2 * x1)
             # R1 (dOmega x e3) + R1 (delta x (Omega1 x e3)) = (dw2 + t3 o1) d1 + (-dw1 + t3 o2) d2 - (t1 o1 + t2 o2) d3
             c1 = dw2 + t3 * o1
             c2 = -dw1 + t3 * o2
@@ -356,7 +379,7 @@ def spatial_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, a
         DW, DT = _ros2_increments(rod, fac, h, c, work, m)
     else:
         DW, DT = _euler_increments(rod, fac, h, work, m)
-    _step_output(rod, fac, v, q1, v1, h, node, work, DW, DT, m, ydd0, J)
+    _step_output(rod, fac, q, v, q1, v1, h, node, work, DW, DT, m, ydd0, J)
     return 0
 
 
