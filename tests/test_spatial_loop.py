@@ -1,0 +1,87 @@
+"""The paper's closed loop on spatial rods (issue 21): in a plane it is the planar loop; 3D tracking.
+
+The in-plane comparison runs two different arithmetics (the spatial kernels with quaternions, the planar ones
+with angles) of the same discrete model, so it is compared over a horizon short enough that round-off cannot
+grow (CLARIFICATIONS: the PD start-up amplifies ~1e6 per 100 ticks; 50 ticks of sliding mode stay far below).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rodrun.sim import simulate
+from rodrun.spec import parse_spec
+
+# the planar circle task and its spatial twin: rod along +y, d1 = +z (the plane's normal), d2 = +x; the
+# moments about d1 are the planar point moments; the circle in the x-y plane
+PLANAR = {"model": {"N": 10}, "plant": {"scale": {"density": 1.1, "stiffness": 0.9, "damping": 0.9}},
+          "sim": {"duration": 0.005}}
+SPATIAL_MODEL = {"kind": "spatial", "N": 10, "EI": 0.14, "rhoA": 0.8, "rhoI": 0.0, "rhoJ": 1e-6,
+                 "base": {"position": [0.0, 0.0, 0.0], "direction": [0.0, 1.0, 0.0], "normal": [0.0, 0.0, 1.0]},
+                 "actuators": [{"at": "tip", "axes": ["d1"]}, {"at": "mid", "axes": ["d1"]}]}
+
+
+def _twin(planar_extra=None, spatial_ref=None, **spatial_extra):
+    p = parse_spec({**PLANAR, **(planar_extra or {})})
+    ref = p.reference
+    s = parse_spec({**PLANAR, "model": SPATIAL_MODEL, "controller": {},
+                    "reference": spatial_ref or {"kind": "circle", "center": [ref.center[0], ref.center[1], 0.0],
+                                                 "radius": ref.radius, "frequency": ref.frequency,
+                                                 "axes": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]},
+                    **spatial_extra})
+    return p, s
+
+
+@pytest.mark.parametrize("method, linearization", [("ros2", "consistent"), ("euler", "consistent"),
+                                                   ("ros2", "instantaneous")])
+def test_in_plane_spatial_loop_is_the_planar_loop(method, linearization):
+    """50 ticks of the paper's circle (10 % mismatch, tip-only sensing, observer from an arc): plant nodes to
+    1e-9 m, inputs to 1e-9 relative, z at round-off (< 1e-15 m)."""
+    extra = {"sim": {"duration": 0.005, "method": method}, "controller": {"linearization": linearization}}
+    p, s = _twin(extra, **extra)
+    a, b = simulate(p).channels, simulate(s).channels
+    assert a["/plant"]["x"].shape == b["/plant"]["x"].shape == (50, 11)
+    for fld in ("x", "y"):
+        assert np.max(np.abs(a["/plant"][fld] - b["/plant"][fld])) < 1e-9, fld
+        assert np.max(np.abs(a["/estimate"][fld] - b["/estimate"][fld])) < 1e-9, fld
+    assert np.max(np.abs(b["/plant"]["z"])) < 1e-15  # round-off of the quaternion products only
+    ua, ub = a["/control"]["u"], b["/control"]["u"]
+    assert np.max(np.abs(ua - ub)) < 1e-9 * np.max(np.abs(ua))
+    assert np.max(np.abs(a["/output"]["error"] - b["/output"]["error"][:, :2])) < 1e-9
+
+
+def _tip_rms(channels, t0):
+    out = channels["/output"]
+    keep = out["t"] >= t0 - 1e-12
+    e = out["error"][keep]
+    assert e.shape[1] == 3
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+
+
+@pytest.mark.parametrize("change", [
+    {},  # the shipped task, shortened
+    {"model": {"N": 40}},  # N-independence of the consistent form at dt = 1e-4
+    {"plant": {"N": 40}},  # a finer plant than the model
+    {"model": {"gravity": [3.0, -5.0, -7.0]}},  # gravity in any direction (model and plant)
+    {"sensors": {"position_noise": 1e-5, "velocity_noise": 1e-3}},
+    {"plant": {"scale": {"density": 1.2, "stiffness": 0.85, "damping": 0.8}}},
+])
+def test_spatial_circle_tracks_in_3d(change):
+    """configs/spatial/circle.yaml over [0.3, 0.6] s: the 3D tip error RMS within the README's bound
+    (0.5 mm, issue 21; the shipped task measures 0.04 mm over [0.3, 2] s)."""
+    import yaml
+    from pathlib import Path
+
+    spec = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "spatial" / "circle.yaml").read_text())
+    for section, fields in change.items():
+        for k, v in fields.items():
+            if isinstance(v, dict):
+                spec[section].setdefault(k, {}).update(v)
+            else:
+                spec.setdefault(section, {})[k] = v
+    spec["sim"]["duration"] = 0.6
+    spec["metrics"] = {"window": [0.3, 0.6]}
+    res = simulate(parse_spec(spec))
+    assert res.end.status == "completed", res.end.message
+    assert _tip_rms(res.channels, 0.3) < 0.5e-3
