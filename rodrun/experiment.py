@@ -407,8 +407,11 @@ class Resolved:
     def summary(self) -> dict[str, Any]:
         """The derived values as plain data (rodrun validate prints them)."""
         if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
-            return _plain({**self.constants, "model.actuators": [[k, list(ax)] for k, ax in self.model.actuators],
-                            "loads (plant node, force, moment)": _load_rows(self.loads)})
+            out = {**self.constants, "model.actuators": [[k, list(ax)] for k, ax in self.model.actuators],
+                   "loads (plant node, force, moment)": _load_rows(self.loads)}
+            if not self.rods_only:  # the closed loop's derived values, as for a planar rod
+                out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
+            return _plain(out)
         out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
                "model.actuators": self.model.actuators if self.tendons_model is None else "the tendons"}
         if self.tendons_model is not None:  # the point-moment links do not act
