@@ -1,19 +1,25 @@
 """The rod-kernel contract: what the closed-loop stepper needs from a rod kind (docs/architecture.md).
 
-A rod kind is a *kernel set*: a packed-constants record (a namedtuple of float64/int64 arrays,
-``PlanarRod`` for the planar rod) and the functions below. The stepper (rodrun.stepper) calls only
-these dispatch functions; numba picks the kernel set from the record's type when it compiles the
-stepper (one cached specialization of the stepper per kind), the uncompiled path
+A rod kind is a *kernel set*: a packed-constants record (a namedtuple of float64/int64 arrays:
+``PlanarRod``, ``PlanarTendonRod``, ``SpatialRodK`` of rodrun.kernels.spatial) and the functions
+below. The stepper (rodrun.stepper) calls only these dispatch functions; numba picks the kernel set
+from the record's type when it compiles the stepper (one cached specialization of the stepper per kind), the uncompiled path
 (rodrun.kernels._jit.uncompiled) picks it with ``isinstance``. Adding a kind: a module with its
 record and kernels, and one branch per function here (a stub line and an overload line).
 
-State: ``q`` (nq,) and ``v`` (nv,) float64 (planar: theta, theta_dot, nq = nv = N). Nodes 0..N in
-d dimensions (planar d = 2); node forces ``f_ext`` (N, d) on nodes 1..N, or (0, d) for none.
-``fac``: the kind's per-state factor/geometry (planar: (N, NF)); ``work``: float64 scratch of
-``rod_work_size(rod, m)``. Inputs ``u`` (m,) act through the record's input matrix (the actuator
-model: planar point moments today, tendon tensions next), never through unit moments hard-coded here.
+State: ``q`` (nq,) and ``v`` (nv,) float64 (planar: theta, theta_dot, nq = nv = N; spatial:
+unit quaternions w x y z per link, nq = 4N, and body angular velocities, nv = 3N). Nodes 0..N in
+d dimensions (planar d = 2, spatial 3). Loads ``f_ext`` (N, rod_load_width(rod)) on nodes/links
+1..N, or (0, width) for none: planar a node force (2); spatial (6) a dead world force on node j+1
+(columns 0:3) and a dead world moment on link j+1 (3:6). ``fac``: the kind's per-state
+factor/geometry (planar (N, 13), spatial (N, 60)); ``work``: float64 scratch of
+``rod_work_size(rod, m)``. Inputs ``u`` (m,) act through the record's input model (planar: the
+input matrix ``Bu``, point moments or tendon moment arms; spatial: follower point moments,
+``act``/``axes``), never through unit moments hard-coded here. Spatial outputs are node positions
+(ydd0 (3,), J (3, m)); ``angle`` is ignored and ``rod_angle`` returns (0, 0).
 
     rod_work_size(rod, m) -> int
+    rod_load_width(rod) -> int                      columns of f_ext per node (planar 2, spatial 6)
     rod_factor(rod) -> fac                          a new (uninitialized) factor array
     rod_geometry(rod, q, fac)                       fill fac's geometry cache at q
     rod_positions(rod, fac, out (N+1, d))           node positions from the cache
