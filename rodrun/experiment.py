@@ -375,8 +375,11 @@ class Resolved:
     def summary(self) -> dict[str, Any]:
         """The derived values as plain data (rodrun validate prints them)."""
         if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
-            return _plain({**self.constants, "model.actuators": [[k, list(ax)] for k, ax in self.model.actuators],
-                            "loads (plant node, force, moment)": _load_rows(self.loads)})
+            acts = ([[k, list(ax)] for k, ax in self.model.actuators] if self.tendons_model is None else "the tendons")
+            out = {**self.constants, "model.actuators": acts, "loads (plant node, force, moment)": _load_rows(self.loads)}
+            out.update({f"{rod}.tendons": _tendons.routing_summary(getattr(self, f"tendons_{rod}"))
+                        for rod in ("model", "plant") if getattr(self, f"tendons_{rod}") is not None})
+            return _plain(out)
         out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
                "model.actuators": self.model.actuators if self.tendons_model is None else "the tendons"}
         if self.tendons_model is not None:  # the point-moment links do not act
@@ -694,7 +697,7 @@ def _resolve_spatial(exp: Experiment) -> Resolved:
     outright, its own N) and the loads on the plant; the closed-loop sections are not read (no spatial loop yet)."""
     m_, p, s = exp.model, exp.plant, exp.plant.scale
     err = _Errors()
-    for name in ("base", "actuators", "gravity", "tendons"):
+    for name in ("base", "actuators", "gravity"):
         if getattr(p, name) is not None:
             err.append(f"plant.{name}: a spatial plant takes the model's (set model.{name}), got {getattr(p, name)!r}")
     if p.initial != Straight():
@@ -726,24 +729,28 @@ def _resolve_spatial(exp: Experiment) -> Resolved:
     except SpecError as e:
         raise SpecError(str(e).replace("model", "plant", 1)) from None
     loads = load_arrays(exp.loads, plant)
-    return Resolved(model=model, plant=plant, loads=loads, rods_only=True,
+    tend_m, tend_p = _resolve_tendons(err, exp, model, plant, spatial=True)
+    if err:
+        raise SpecError("\n".join(err))
+    return Resolved(model=model, plant=plant, loads=loads, rods_only=True, tendons_model=tend_m, tendons_plant=tend_p,
                     constants={"model": c, "plant": plant_model.derived()})
 
 
-def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: RodParams):
-    """(model routing, plant routing) of the rod sections' tendons; (None, None) without tendons."""
+def _resolve_tendons(err: _Errors, exp: Experiment, model, plant, spatial: bool = False):
+    """(model routing, plant routing) of the rod sections' tendons on the model and plant rods (their
+    N; spatial: SpatialRods); (None, None) without tendons."""
     entries, own = exp.model.tendons, exp.plant.tendons
     if not entries:
         if own:
             err.append("plant.tendons: the model has no tendons (model.tendons is empty)")
         return None, None
-    tend_m = err(_tendons.planar, entries, model.N, "model.tendons", place)
+    tend_m = err(_tendons.routing_of, entries, model.N, "model.tendons", place, spatial=spatial)
     if tend_m is None and own is None:  # reported once, as the model's
         return None, None
     if own is not None:
-        tend_p = err(_tendons.planar, own, plant.N, "plant.tendons", place)
+        tend_p = err(_tendons.routing_of, own, plant.N, "plant.tendons", place, spatial=spatial)
     else:
-        tend_p = err(_tendons.planar, entries, plant.N, "plant.tendons", place, from_N=model.N)
+        tend_p = err(_tendons.routing_of, entries, plant.N, "plant.tendons", place, from_N=model.N, spatial=spatial)
     if tend_m is not None and tend_p is not None and tend_p.m != tend_m.m:
         err.append(f"plant.tendons: {tend_p.m} tendons but model.tendons has {tend_m.m}")
     return tend_m, tend_p

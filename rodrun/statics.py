@@ -19,7 +19,7 @@ def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
     """{"s" (N+1,) m, "nodes" (N+1, 2 | 3) m, "converged", "iterations", "residual" (N m)} of the rod's
     equilibrium under its gravity, the actuators' constant inputs u (m,), dead node forces f_ext
     (N, 2 | 3) on nodes 1..N and dead link moments l_ext (N,) planar / (N, 3) spatial.
-    routing: a planar rod's tendons (rodrun.tendons.Routing); u are then their tensions, N >= 0."""
+    routing: the rod's tendons (rodrun.tendons.Routing); u are then their tensions, N >= 0."""
     s = rod.h * np.arange(rod.N + 1)
     if isinstance(rod, RodParams):
         from .analysis import _static_residual
@@ -44,7 +44,13 @@ def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
                 "residual": float(np.abs(g).max())}
     from .spatial.statics import static_equilibrium as spatial_equilibrium
 
-    res = spatial_equilibrium(rod, u, f_ext, l_ext)
+    if routing is None:
+        res = spatial_equilibrium(rod, u, f_ext, l_ext)
+    else:  # the tendons are the actuators: no follower moments
+        T = np.zeros(routing.m) if u is None else np.asarray(u, float)
+        if T.shape != (routing.m,) or not np.all(np.isfinite(T)) or np.any(T < 0):
+            raise ParameterError(f"--input: needs {routing.m} finite tendon tensions >= 0 N, got {T.tolist()}")
+        res = spatial_equilibrium(rod, None, f_ext, l_ext, routing=routing, tensions=T)
     return {"s": s, "nodes": res.nodes, "converged": res.converged, "iterations": res.iterations,
             "residual": res.residual}
 

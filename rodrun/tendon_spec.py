@@ -15,7 +15,7 @@ from typing import Annotated, Any, Callable, Literal, Union
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
 from .errors import ParameterError, SpecError
-from .tendons import Routing, planar_routing
+from .tendons import Routing, planar_routing, spatial_routing
 
 Int = Annotated[int, Strict()]
 Float = Annotated[float, Strict()]
@@ -145,10 +145,12 @@ def expand(entries) -> tuple[Tendon, ...]:
     return tuple(out)
 
 
-def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int | None = None) -> Routing:
-    """The Routing of spec entries on a rod of N links. ``place(value, N, where, lowest)`` maps
-    placements (rodrun.experiment.place); from_N: the entries are another rod's (the model's, for the
-    plant), so integer link numbers move to the same arc-length fraction."""
+def routing_of(entries, N: int, where: str, place: Callable[..., int], from_N: int | None = None,
+               spatial: bool = False) -> Routing:
+    """The Routing of spec entries on a rod of N links (planar; spatial=True: a spatial rod's, offsets
+    >= 0 at their angles). ``place(value, N, where, lowest)`` maps placements
+    (rodrun.experiment.place); from_N: the entries are another rod's (the model's, for the plant), so
+    integer link numbers move to the same arc-length fraction."""
     tendons = expand(entries)
 
     def at(value, lowest, field):
@@ -169,14 +171,19 @@ def planar(entries, N: int, where: str, place: Callable[..., int], from_N: int |
                 raise SpecError(f"{where}[{i}].segments: the segment ends must run base to tip (links strictly "
                                 f"increasing), got links {links}")
     try:
-        return planar_routing(N, tendons, starts, ends)
+        return (spatial_routing if spatial else planar_routing)(N, tendons, starts, ends)
     except ParameterError as err:  # 'tendons[k]...' -> 'model.tendons[k]...'
         raise SpecError(f"{where}{str(err)[len('tendons'):]}" if str(err).startswith("tendons") else f"{where}: {err}") from None
 
 
 def routing_summary(routing: Routing) -> list[dict[str, Any]]:
     """Per tendon: its routing points (node numbers; point j on link j, 0 the base), the offset at each
-    and the tension limits (rodrun validate)."""
-    return [{"points": f"{pts[0][0]}..{pts[-1][0]}", "offsets_m": [round(r, 12) for _, r in pts],
-             "limits_N": [float(lim[0]), float(lim[1]) if lim[1] < float("inf") else None]}
-            for pts, lim in zip(routing.per_link(), routing.limits)]
+    (spatial: and the angle, rad from d1 toward d2) and the tension limits (rodrun validate)."""
+    out = []
+    for k, (pts, lim) in enumerate(zip(routing.per_link(), routing.limits)):
+        row = {"points": f"{pts[0][0]}..{pts[-1][0]}", "offsets_m": [round(r, 12) for _, r in pts]}
+        if routing.spatial:
+            row["angles_rad"] = [round(float(routing.angles[k, j]), 12) for j, _ in pts]
+        row["limits_N"] = [float(lim[0]), float(lim[1]) if lim[1] < float("inf") else None]
+        out.append(row)
+    return out

@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, Strict
 
+from .. import tendon_spec as _tendons
 from ..errors import SpecError
 
 Int = Annotated[int, Strict()]
@@ -92,6 +93,9 @@ class SpatialModel(_Section):
     actuators: Literal["bending"] | tuple[MomentActuator, ...] = Field(
         "bending", description="Follower moment inputs; 'bending': d1 and d2 at the tip and the mid link "
                                "(order tip d1, tip d2, mid d1, mid d2).")
+    tendons: tuple[_tendons.TendonEntry, ...] = Field((), max_length=64, description=_tendons.TENDONS_HELP + " Spatial: "
+                                                      "offset >= 0 at angle (rad, from d1 toward d2); the tendons "
+                                                      "replace the moment actuators.")
 
     def derived(self) -> dict[str, Any]:
         """The rod's constants after section derivation and defaults (what validate prints)."""

@@ -10,6 +10,13 @@ forces). Unknowns: body-frame rotations delta_j, q_j <- q_j exp(delta_j). g_j de
 j-1, j, j+1 only (dead forces' distal sums are constant), so the Jacobian is block tridiagonal: it
 is taken by central differences (eps = 1e-6 rad, truncation ~1e-12 relative, round-off ~1e-10),
 three interleaved colours of links at once (18 residuals), and solved banded, O(N).
+
+Tendons (issue 20): their spacer-disk loads (rodrun.tendons.spatial_loads) depend on the shape, so
+they are evaluated at the current q inside g (tensions times the continuation's load fraction). The
+Jacobian keeps its band: F_j = T (u_j - u_{j-1}) at point j depends on links j-1, j, j+1 (segment j
+runs from point j to j+1: h d3_{j+1} + offsets in the frames of links j and j+1, translation-free),
+its moment about node j likewise, and the distal sums telescope, sum_{k >= j} F_k = -T u_{j-1}
+(links j-1, j). The loads are -T dl/dx, the gradient of T l(q): conservative, a symmetric Jacobian.
 """
 
 from __future__ import annotations
@@ -38,12 +45,36 @@ class StaticsResult:
     load: float
 
 
-def static_residual(rod: SpatialRod, q, u=None, f_ext=None, l_ext=None, scale: float = 1.0) -> np.ndarray:
-    """g (N, 3) N m of the module docstring, every load (gravity included) times scale."""
+def routing_frames(rod: SpatialRod, q) -> np.ndarray:
+    """(N+1, 3, 3): the material frame at each routing point, the base's at point 0, link j's at point j."""
+    return np.concatenate([rod.base_matrix[None], sm.quat_matrix(q)])
+
+
+def tendon_loads(rod: SpatialRod, routing, q, T) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame node forces (N, 3) N on nodes 1..N and link moments (N, 3) N m of tensions T (m,) N
+    of a spatial routing (rodrun.tendons.Routing) on the rod at q."""
+    from ..tendons import spatial_loads
+
+    if not routing.spatial or routing.N != rod.N:
+        raise ValueError(f"the routing is for a {'spatial' if routing.spatial else 'planar'} rod of N = {routing.N} "
+                         f"links, not this spatial rod of {rod.N}")
+    f, mom, _ = spatial_loads(routing, sm.node_positions(rod, q), routing_frames(rod, q), T)
+    return f, mom
+
+
+def static_residual(rod: SpatialRod, q, u=None, f_ext=None, l_ext=None, scale: float = 1.0,
+                    tendons=None) -> np.ndarray:
+    """g (N, 3) N m of the module docstring, every load (gravity included) times scale; tendons:
+    (routing, tensions (m,) N), their loads at q with the tensions times scale."""
     N = rod.N
     uu = None if u is None else scale * np.asarray(u, float)
-    r = sm.kkt_rhs(rod, q, np.zeros((N, 3)), uu, None if f_ext is None else scale * np.asarray(f_ext, float),
-                   None if l_ext is None else scale * np.asarray(l_ext, float)).reshape(N, 9)
+    fe = None if f_ext is None else scale * np.asarray(f_ext, float)
+    le = None if l_ext is None else scale * np.asarray(l_ext, float)
+    if tendons is not None:
+        ft, mt = tendon_loads(rod, tendons[0], q, scale * np.asarray(tendons[1], float))
+        fe = ft if fe is None else fe + ft
+        le = mt if le is None else le + mt
+    r = sm.kkt_rhs(rod, q, np.zeros((N, 3)), uu, fe, le).reshape(N, 9)
     tau = r[:, 6:]
     f = r[:, 3:6] - (1.0 - scale) * rod.structure.gravity_force  # gravity times scale too
     distal = np.cumsum(f[::-1], axis=0)[::-1]
@@ -91,20 +122,24 @@ def _dense(ab: np.ndarray) -> np.ndarray:
 
 
 def static_equilibrium(rod: SpatialRod, u=None, f_ext=None, l_ext=None, q_guess=None, tol: float = 1e-10,
-                       max_iter: int = 40, max_rotation: float = 0.3) -> StaticsResult:
-    """Equilibrium under gravity, follower inputs u (m,), dead node forces f_ext (N, 3) on nodes 1..N and
-    dead link moments l_ext (N, 3) (world frame), by Newton with load continuation from q_guess
+                       max_iter: int = 40, max_rotation: float = 0.3, routing=None, tensions=None) -> StaticsResult:
+    """Equilibrium under gravity, follower inputs u (m,), dead node forces f_ext (N, 3) on nodes 1..N,
+    dead link moments l_ext (N, 3) (world frame) and the tendons of a spatial ``routing`` at
+    ``tensions`` (m,) N (negative ones count as zero), by Newton with load continuation from q_guess
     (default: straight). An increment is accepted when Newton converges (max |g| <= tol EI_max / L,
     or a step below 1e-13 rad) and no link turns by more than max_rotation over it; else halved,
     down to 1e-5 of the load: then converged=False with the last accepted state (the caller says so).
     """
     q = sm.straight_state(rod)[0] if q_guess is None else np.array(q_guess, float)
+    if (routing is None) != (tensions is None):
+        raise ValueError("spatial statics: give a routing and its tensions together")
+    tendons = None if routing is None else (routing, np.maximum(np.asarray(tensions, float), 0.0))
     gscale = max(rod.EI1, rod.EI2, rod.GJ) / rod.L
     iters = 0
 
     def newton(q0, lam):
         nonlocal iters
-        res = lambda qq: static_residual(rod, qq, u, f_ext, l_ext, lam)  # noqa: E731
+        res = lambda qq: static_residual(rod, qq, u, f_ext, l_ext, lam, tendons)  # noqa: E731
         qq = q0
         for _ in range(max_iter):
             g = res(qq)
@@ -136,7 +171,7 @@ def static_equilibrium(rod: SpatialRod, u=None, f_ext=None, l_ext=None, q_guess=
         step *= 0.5
         if step < 1e-5:
             break
-    residual = float(np.max(np.abs(static_residual(rod, q, u, f_ext, l_ext))))  # of the full-load equations
+    residual = float(np.max(np.abs(static_residual(rod, q, u, f_ext, l_ext, 1.0, tendons))))  # full load
     return StaticsResult(q=q, nodes=sm.node_positions(rod, q), converged=lam >= 1.0, iterations=iters,
                          residual=residual, load=float(lam))
 
