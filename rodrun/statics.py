@@ -47,10 +47,10 @@ def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
     if routing is None:
         res = spatial_equilibrium(rod, u, f_ext, l_ext)
     else:  # the tendons are the actuators: no follower moments
-        T = np.zeros(routing.m) if u is None else np.asarray(u, float)
-        if T.shape != (routing.m,) or not np.all(np.isfinite(T)) or np.any(T < 0):
-            raise ParameterError(f"--input: needs {routing.m} finite tendon tensions >= 0 N, got {T.tolist()}")
-        res = spatial_equilibrium(rod, None, f_ext, l_ext, routing=routing, tensions=T)
+        from .tendons import actuator_inputs
+
+        res = spatial_equilibrium(rod, None, f_ext, l_ext, routing=routing,
+                                  tensions=actuator_inputs(routing.m, u, tensions=True))
     return {"s": s, "nodes": res.nodes, "converged": res.converged, "iterations": res.iterations,
             "residual": res.residual}
 

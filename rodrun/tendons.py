@@ -347,15 +347,20 @@ def actuator_statics(rod, inputs=None, routing: Routing | None = None, **kwargs)
     >= 0 with one; None = zero inputs. kwargs go to rodrun.analysis.static_equilibrium."""
     from .analysis import static_equilibrium
 
-    m = rod.m if routing is None else routing.m
+    u = actuator_inputs(rod.m if routing is None else routing.m, inputs, tensions=routing is not None)
+    if routing is None:
+        return static_equilibrium(rod, u=u, **kwargs)
+    return tendon_statics(rod, routing, tensions=u, **kwargs)
+
+
+def actuator_inputs(m: int, inputs, tensions: bool) -> np.ndarray:
+    """Constant inputs (m,) in actuator order (None: zero), checked: m finite values, tensions >= 0 N."""
     u = np.zeros(m) if inputs is None else np.asarray(inputs, float).reshape(-1)
     if u.shape != (m,) or not np.all(np.isfinite(u)):
         raise ParameterError(f"--input: needs {m} finite values (one per actuator), got {np.asarray(inputs).tolist()}")
-    if routing is None:
-        return static_equilibrium(rod, u=u, **kwargs)
-    if np.any(u < 0):
+    if tensions and np.any(u < 0):
         raise ParameterError(f"--input: tendon tensions must be >= 0 N (a tendon never pushes), got {u.tolist()}")
-    return tendon_statics(rod, routing, tensions=u, **kwargs)
+    return u
 
 
 # ------------------------------------------------------------------ bounded allocation

@@ -560,6 +560,9 @@ def test_every_shipped_spec_validates_against_the_emitted_json_schema():
             parse_spec(bad)
     assert validator.is_valid({"controller": {"output": "tip_pose"}})
     assert validator.is_valid({"controller": {"output": {"kind": "node_position", "node": "mid"}}})
+    for model in ({"N": 20}, {"tendons": [{"offset": 0.01}]}):  # no kind: the planar rod only (oneOf: exactly one)
+        assert validator.is_valid({"model": model}) and not validator.is_valid({"model": {**model, "kind": "spatial",
+                                                                                         "base": {"x": 0.0}}})
 
 
 def test_every_field_has_a_default_except_data_that_has_none():
@@ -579,6 +582,7 @@ def test_every_field_has_a_default_except_data_that_has_none():
         "TendonSegments": ["segments", "offsets"],
         # the spatial rod's data: a section's material and size, an actuator's link, a load's place and force
         "CrossSection": ["E", "density", "outer_radius"], "MomentActuator": ["at"], "Load": ["at", "force"],
+        "SpatialModel": ["kind"],  # the tag of the non-default rod kind (absent: planar), for the schema's oneOf
     }
 
 

@@ -73,8 +73,16 @@ class MomentActuator(_Section):
         ("d1", "d2"), min_length=1, max_length=3, description="Body axes: d1, d2, d3 or a vector in the link frame.")
 
 
+def _kind_is_required(schema: dict) -> None:
+    """JSON Schema: a spatial model states its kind (an absent kind is the planar rod), so that an editor's
+    oneOf over the rod kinds matches one of them."""
+    schema["required"] = ["kind", *schema.get("required", [])]
+
+
 class SpatialModel(_Section):
     """A spatial (3D) discrete Kirchhoff rod (issue 19)."""
+
+    model_config = ConfigDict(json_schema_extra=_kind_is_required)
 
     kind: Literal["spatial"] = Field("spatial", description="Rod kind.")
     N: Int | None = Field(None, ge=1, le=100_000, description="Links; null: the planar default (20).")
