@@ -17,7 +17,7 @@ import yaml
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
-from conftest import invoke
+from conftest import ROOT, invoke
 from conftest import one_line as assert_one_line_error
 from rodrun import tendons as td
 from rodrun.errors import SpecError
@@ -30,6 +30,7 @@ from rodrun.spec import parse_spec
 # issue 20's arc: E 200 GPa, rod radius 1 mm, L 0.5 m, offset 15.06 mm, T 15 N -> kappa 1.438 1/m
 EI_ARC = 200e9 * np.pi * 1e-3**4 / 4
 L_ARC, R_ARC, T_ARC = 0.5, 15.06e-3, 15.0
+TWO_SEGMENT = ROOT / "configs" / "tendon" / "two_segment.yaml"
 
 
 def tendon(offset, angle=0.0, kind="straight", **routing):
@@ -325,7 +326,7 @@ def test_bad_tendons_are_one_line_exit_2(tmp_path, model, plant, field, needle):
 def test_statics_cli_takes_the_tensions_in_list_order(tmp_path):
     """--input T1..T6 on the two-segment robot: one tendon of segment 1 at 5 N bends only up to 0.2 m
     (the second segment stays straight, tangent to the first's end); the wrong count exits 2."""
-    spec = "configs/tendon/two_segment.yaml"
+    spec = TWO_SEGMENT
     r = invoke("statics", spec, "--json", "--input", "5,0,0,0,0,0")
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
@@ -341,3 +342,17 @@ def test_statics_cli_takes_the_tensions_in_list_order(tmp_path):
     assert_one_line_error(bad.stderr, "--input", "needs 6 finite values")
     v = invoke("validate", spec)
     assert v.exit_code == 0 and "angles_rad" in v.stdout and "model.actuators: the tendons" in v.stdout
+
+
+def test_the_two_segment_robot_resolves_for_sim_which_refuses_it_before_writing(tmp_path):
+    """No controller: open loop at zero tensions, six inputs (CLARIFICATIONS); the closed loop is resolved
+    (validate) and rodrun sim refuses spatial tendons in one line before writing anything (not simulated yet)."""
+    exp = parse_spec(yaml.safe_load(TWO_SEGMENT.read_text()))
+    res = exp.resolved
+    assert exp.controller.kind == "open_loop" and res.m == 6 and not res.rods_only
+    np.testing.assert_array_equal(res.torque_profile.sample(np.array([0.0, 1.0])), 0.0)
+    out = tmp_path / "run"
+    r = invoke("sim", TWO_SEGMENT, "--out", out)
+    assert r.exit_code == 2
+    assert_one_line_error(r.stderr, "model.tendons", "not simulated yet")
+    assert not out.exists()
