@@ -25,7 +25,7 @@ from rodrun.spatial import model as sm
 from rodrun.spatial.model import SpatialRod
 from rodrun.spatial.statics import (_dense, routing_frames, static_equilibrium, static_jacobian, static_residual,
                                     tendon_loads)
-from rodrun.spec import parse_spec
+from rodrun.spec import load_spec, parse_spec
 
 # issue 20's arc: E 200 GPa, rod radius 1 mm, L 0.5 m, offset 15.06 mm, T 15 N -> kappa 1.438 1/m
 EI_ARC = 200e9 * np.pi * 1e-3**4 / 4
@@ -347,7 +347,7 @@ def test_statics_cli_takes_the_tensions_in_list_order(tmp_path):
 def test_the_two_segment_robot_resolves_for_sim_which_refuses_it_before_writing(tmp_path):
     """No controller: open loop at zero tensions, six inputs (CLARIFICATIONS); the closed loop is resolved
     (validate) and rodrun sim refuses spatial tendons in one line before writing anything (not simulated yet)."""
-    exp = parse_spec(yaml.safe_load(TWO_SEGMENT.read_text()))
+    exp = load_spec(TWO_SEGMENT)
     res = exp.resolved
     assert exp.controller.kind == "open_loop" and res.m == 6 and not res.rods_only
     np.testing.assert_array_equal(res.torque_profile.sample(np.array([0.0, 1.0])), 0.0)

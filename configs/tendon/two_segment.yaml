@@ -11,7 +11,7 @@ model:
   kind: spatial
   N: 20
   L: 0.4
-  section: {E: 54.0e9, nu: 0.3, density: 6450.0, outer_radius: 0.0007}  # EI, GJ (the masses: below)
+  section: {E: 5.4e+10, nu: 0.3, density: 6450.0, outer_radius: 0.0007}  # EI, GJ (the masses: below)
   rhoA: 0.0215  # kg/m: backbone + 0.2 g disks every 20 mm
   rhoI: 4.0e-7  # kg m
   rhoJ: 8.0e-7  # kg m
