@@ -407,8 +407,10 @@ class Resolved:
     def summary(self) -> dict[str, Any]:
         """The derived values as plain data (rodrun validate prints them)."""
         if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
-            out = {**self.constants, "model.actuators": [[k, list(ax)] for k, ax in self.model.actuators],
-                   "loads (plant node, force, moment)": _load_rows(self.loads)}
+            acts = ([[k, list(ax)] for k, ax in self.model.actuators] if self.tendons_model is None else "the tendons")
+            out = {**self.constants, "model.actuators": acts, "loads (plant node, force, moment)": _load_rows(self.loads)}
+            out.update({f"{rod}.tendons": _tendons.routing_summary(getattr(self, f"tendons_{rod}"))
+                        for rod in ("model", "plant") if getattr(self, f"tendons_{rod}") is not None})
             if not self.rods_only:  # the closed loop's derived values, as for a planar rod
                 out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
             return _plain(out)
@@ -756,7 +758,7 @@ def _resolve_spatial(exp: Experiment, rods_only: bool = False) -> Resolved:
     node's position (m = 3), inputs the model's moment actuators, 3D references, spatial initial states."""
     m_, p, s = exp.model, exp.plant, exp.plant.scale
     err = _Errors()
-    for name in ("base", "actuators", "gravity", "tendons"):
+    for name in ("base", "actuators", "gravity"):
         if getattr(p, name) is not None:
             err.append(f"plant.{name}: a spatial plant takes the model's (set model.{name}), got {getattr(p, name)!r}")
     if m_.section is not None:
@@ -786,14 +788,18 @@ def _resolve_spatial(exp: Experiment, rods_only: bool = False) -> Resolved:
     except SpecError as e:
         raise SpecError(str(e).replace("model", "plant", 1)) from None
     loads = load_arrays(exp.loads, plant)
+    tendons = _resolve_tendons(err, exp, model, plant, spatial=True)
+    if err:
+        raise SpecError("\n".join(err))
     constants = {"model": c, "plant": plant_model.derived()}
     if rods_only:
-        return Resolved(model=model, plant=plant, loads=loads, rods_only=True, constants=constants)
-    return _resolve_spatial_loop(exp, model, plant, loads, constants)
+        return Resolved(model=model, plant=plant, loads=loads, rods_only=True, constants=constants,
+                        tendons_model=tendons[0], tendons_plant=tendons[1])
+    return _resolve_spatial_loop(exp, model, plant, loads, constants, tendons)
 
 
-def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants) -> Resolved:
-    """The closed-loop sections of a spatial rod (see _resolve_spatial)."""
+def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants, tendons=(None, None)) -> Resolved:
+    """The closed-loop sections of a spatial rod (see _resolve_spatial); tendons: (model, plant) routings."""
     err = _Errors()
     c, sim, out = exp.controller, exp.sim, exp.controller.output
     from .integrate import METHODS
@@ -801,7 +807,7 @@ def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants) -> Re
     if sim.method not in METHODS:
         err.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
     n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
-    m_in = model.m
+    m_in = model.m if tendons[0] is None else tendons[0].m  # the tendons are the inputs when present
     if out.kind == "tip_pose":
         err.append("controller.output.kind: tip_pose is planar (a link angle); a spatial output is tip_position or "
                    "node_position (m = 3)")
@@ -810,7 +816,9 @@ def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants) -> Re
     if out.kind != "node_position" and out.node is not None:
         err.append(f"controller.output.node: only used with kind node_position, not {out.kind}")
     limit = (c.torque_limit,) * m_in if isinstance(c.torque_limit, float) else c.torque_limit
-    if limit is not None and len(limit) != m_in:
+    if limit is not None and tendons[0] is not None:
+        err.append("controller.torque_limit: tendon inputs have their own limits (model.tendons[k].limits)")
+    elif limit is not None and len(limit) != m_in:
         err.append(f"controller.torque_limit: needs 1 or {m_in} values (one per input), got {list(limit)}")
     profile = None
     if c.kind == "open_loop":
@@ -847,7 +855,8 @@ def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants) -> Re
         output_node_plant=out_plant, disturbance_nodes=dist_nodes, torque_limit=limit, n_steps=n_steps,
         substeps=substeps, control_dt=control_dt, n_ticks=n_steps // substeps, sensor_every=sensor_every,
         reference=reference, torque_profile=profile, plant_theta0=tuple(q0w0[0]), plant_theta_dot0=tuple(q0w0[1]),
-        observer_theta0=tuple(eq0ew0[0]), observer_theta_dot0=tuple(eq0ew0[1]), loads=loads, constants=constants)
+        observer_theta0=tuple(eq0ew0[0]), observer_theta_dot0=tuple(eq0ew0[1]), loads=loads, constants=constants,
+        tendons_model=tendons[0], tendons_plant=tendons[1])
 
 
 def _time_grid(err: "_Errors", exp: Experiment) -> tuple:
@@ -885,20 +894,21 @@ def _disturbance_checks(err: "_Errors", exp: Experiment, d: int) -> None:
                        f"got {x.moment!r}")
 
 
-def _resolve_tendons(err: _Errors, exp: Experiment, model: RodParams, plant: RodParams):
-    """(model routing, plant routing) of the rod sections' tendons; (None, None) without tendons."""
+def _resolve_tendons(err: _Errors, exp: Experiment, model, plant, spatial: bool = False):
+    """(model routing, plant routing) of the rod sections' tendons on the model and plant rods (their
+    N; spatial: SpatialRods); (None, None) without tendons."""
     entries, own = exp.model.tendons, exp.plant.tendons
     if not entries:
         if own:
             err.append("plant.tendons: the model has no tendons (model.tendons is empty)")
         return None, None
-    tend_m = err(_tendons.planar, entries, model.N, "model.tendons", place)
+    tend_m = err(_tendons.routing_of, entries, model.N, "model.tendons", place, spatial=spatial)
     if tend_m is None and own is None:  # reported once, as the model's
         return None, None
     if own is not None:
-        tend_p = err(_tendons.planar, own, plant.N, "plant.tendons", place)
+        tend_p = err(_tendons.routing_of, own, plant.N, "plant.tendons", place, spatial=spatial)
     else:
-        tend_p = err(_tendons.planar, entries, plant.N, "plant.tendons", place, from_N=model.N)
+        tend_p = err(_tendons.routing_of, entries, plant.N, "plant.tendons", place, from_N=model.N, spatial=spatial)
     if tend_m is not None and tend_p is not None and tend_p.m != tend_m.m:
         err.append(f"plant.tendons: {tend_p.m} tendons but model.tendons has {tend_m.m}")
     return tend_m, tend_p
