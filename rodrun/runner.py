@@ -519,9 +519,6 @@ def run_sim(
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
-    from .sim import refuse_unsimulable
-
-    refuse_unsimulable(spec)  # a spatial rod, tendons, loads: refused before anything is created
     from .metrics import MetricsRecorder, metric_settings, metrics_json
     from .sim import simulate
 

@@ -43,13 +43,6 @@ class PythonPathWarning(UserWarning):
     """A component has no compiled form: it is called from Python every tick (same tick, slower)."""
 
 
-def refuse_unsimulable(exp: Experiment) -> None:
-    """SpecError (exit 2) for a spec the closed loop cannot run yet: tendons on a spatial rod."""
-    res = exp.resolved
-    if res.constants is not None and res.tendons_model is not None:
-        raise SpecError("model.tendons: tendons on a spatial rod are not simulated yet (rodrun statics takes them)")
-
-
 def simulate(
     exp: Experiment,
     sinks: Sequence[Sink] = (),
@@ -71,7 +64,6 @@ def simulate(
     "python" (the same tick's functions uncompiled: the same arithmetic, slow).
     sinks: block sinks (``write_block``); a per-tick sink (``write(t, sample)``) is adapted.
     """
-    refuse_unsimulable(exp)  # before any sink starts: nothing is written
     plan = prepare(exp)  # everything fixed for the run
     if engine not in ("auto", "compiled", "python"):
         raise ValueError(f"simulate: engine must be 'auto', 'compiled' or 'python', got {engine!r}")

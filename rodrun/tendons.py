@@ -230,9 +230,7 @@ def kernel_record(rod, routing: Routing | None):
     if isinstance(rod, SpatialRod):
         from .kernels.spatial import spatial_record
 
-        if routing is not None:
-            raise ValueError("tendons on a spatial rod in the closed loop: not yet")
-        return spatial_record(rod)
+        return spatial_record(rod, routing=routing)
     st = rod.structure
     if routing is None:
         return st.pack

@@ -344,15 +344,30 @@ def test_statics_cli_takes_the_tensions_in_list_order(tmp_path):
     assert v.exit_code == 0 and "angles_rad" in v.stdout and "model.actuators: the tendons" in v.stdout
 
 
-def test_the_two_segment_robot_resolves_for_sim_which_refuses_it_before_writing(tmp_path):
-    """No controller: open loop at zero tensions, six inputs (CLARIFICATIONS); the closed loop is resolved
-    (validate) and rodrun sim refuses spatial tendons in one line before writing anything (not simulated yet)."""
+def test_the_two_segment_robot_runs_open_loop_and_settles_to_its_statics(tmp_path):
+    """No controller: open loop at zero tensions, six inputs (CLARIFICATIONS). With constant tensions and
+    more damping (BI 2e-3: it settles within 3 s) the tick's tendon loads (frozen over each step at its
+    start) bring the plant to the equilibrium rodrun statics finds by Newton on the static equations (the
+    shape-dependent loads inside the residual): an independent code path. The tensions below T_min reach
+    the plant as T_min (logged as the active lower bound)."""
+    from rodrun.sim import simulate
+    from rodrun.spec import load_spec as load
+    from rodrun.statics import solve
+
     exp = load_spec(TWO_SEGMENT)
     res = exp.resolved
     assert exp.controller.kind == "open_loop" and res.m == 6 and not res.rods_only
     np.testing.assert_array_equal(res.torque_profile.sample(np.array([0.0, 1.0])), 0.0)
-    out = tmp_path / "run"
-    r = invoke("sim", TWO_SEGMENT, "--out", out)
-    assert r.exit_code == 2
-    assert_one_line_error(r.stderr, "model.tendons", "not simulated yet")
-    assert not out.exists()
+    T = [3.0, 0.0, 0.5, 0.5, 2.0, 0.5]
+    exp = load(TWO_SEGMENT, ["controller.kind=open_loop", f"controller.torque.level={T}", "model.BI=2e-3", "sim.duration=3.0", "log.every=100"])
+    run = simulate(exp)
+    assert run.end.status == "completed", run.end.message
+    u = run.channels["/control"]["u"]
+    np.testing.assert_array_equal(u[-1], [3.0, 0.5, 0.5, 0.5, 2.0, 0.5])
+    assert np.all(run.channels["/control"]["active"][:, 1] == -1)
+    ref = solve(exp.resolved.plant, u=u[-1], routing=exp.resolved.tendons_plant)
+    assert ref["converged"]
+    pl = run.channels["/plant"]
+    nodes = np.stack([pl["x"][-1], pl["y"][-1], pl["z"][-1]], axis=1)
+    assert np.linalg.norm(ref["nodes"][-1] - [0.0, 0.0, 0.4]) > 0.02  # a real bend
+    assert np.max(np.abs(nodes - ref["nodes"])) < 1e-7  # the decay left after 3 s: measured 3.7e-9 m (1.8e-5 at 1.5 s)

@@ -48,6 +48,7 @@ import numpy as np
 from ..spatial.kernels import (
     DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmul, _rhs, _solve, _sweep_out, geometry,
 )
+from .tendons import spatial_loads as _spatial_tendon_loads
 from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
 from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 
@@ -56,7 +57,12 @@ from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 #: forces), act (m,) int64 0-based link of each input, axes (m, 3) its unit body axis (follower moments),
 #: qb (4,) the base quaternion, p0 (3,) m the base position, lw (N, 3) N m constant dead world link
 #: moments (static loads) or (0, 3).
-SpatialRodK = namedtuple("SpatialRodK", ["consts", "node_mass", "grav", "act", "axes", "qb", "p0", "lw"])
+#: Tendons (issue 20): off, ang (nt, N+1) offset m and angle rad at the routing points (nodes 0..N), first,
+#: last (nt,) int64 routing points, and B (nt, N, 6) the loads per newton of each tendon at the current state
+#: (world force on node j+1, world moment on link j+1; rewritten by the step and the output map); the inputs
+#: u are then the tensions (act, axes empty). Without tendons nt = 0: the inputs are the point moments.
+SpatialRodK = namedtuple("SpatialRodK", ["consts", "node_mass", "grav", "act", "axes", "qb", "p0", "lw",
+                                         "off", "ang", "first", "last", "B"])
 
 #: node coordinates; load columns per node/link (force 3 + moment 3); factor row length
 SPATIAL_DIM = 3
@@ -75,12 +81,18 @@ def _static(name: str, value, N: int) -> np.ndarray:
     return a
 
 
-def spatial_record(rod, static_f=None, static_l=None) -> SpatialRodK:
+def spatial_record(rod, static_f=None, static_l=None, routing=None) -> SpatialRodK:
     """The contract record of a SpatialRod (rodrun.spatial.model), with constant static loads folded in:
     static_f (N, 3) dead world node forces on nodes 1..N (added to gravity), static_l (N, 3) dead world
-    link moments on links 1..N (applied at every right-hand-side evaluation, stage 2 included)."""
+    link moments on links 1..N (applied at every right-hand-side evaluation, stage 2 included).
+    routing: a spatial rodrun.tendons.Routing: the tendons are the inputs (tensions, N), else the
+    rod's point moments."""
     st = rod.structure
     N = int(st.node_mass.shape[0])
+    if routing is not None and (not routing.spatial or routing.N != N):
+        raise ValueError(f"the routing is for a {'spatial' if routing.spatial else 'planar'} rod of N = "
+                         f"{routing.N} links, not this spatial rod of {N}")
+    nt = 0 if routing is None else routing.m
     grav = np.array(st.gravity_force, dtype=np.float64)
     if static_f is not None:
         grav = grav + _static("static_f", static_f, N)
@@ -89,11 +101,16 @@ def spatial_record(rod, static_f=None, static_l=None) -> SpatialRodK:
         consts=np.ascontiguousarray(st.consts, dtype=np.float64),
         node_mass=np.ascontiguousarray(st.node_mass, dtype=np.float64),
         grav=np.ascontiguousarray(grav),
-        act=np.ascontiguousarray(st.act, dtype=np.int64),
-        axes=np.ascontiguousarray(st.axes, dtype=np.float64).reshape(-1, 3),
+        act=np.ascontiguousarray(st.act if routing is None else np.empty(0), dtype=np.int64),
+        axes=np.ascontiguousarray(st.axes if routing is None else np.empty((0, 3)), dtype=np.float64).reshape(-1, 3),
         qb=np.ascontiguousarray(st.qb, dtype=np.float64),
         p0=np.ascontiguousarray(st.p0, dtype=np.float64),
         lw=np.ascontiguousarray(lw),
+        off=np.ascontiguousarray(np.empty((0, N + 1)) if routing is None else routing.offsets, dtype=np.float64),
+        ang=np.ascontiguousarray(np.empty((0, N + 1)) if routing is None else routing.angles, dtype=np.float64),
+        first=np.ascontiguousarray(np.empty(0) if routing is None else routing.first, dtype=np.int64),
+        last=np.ascontiguousarray(np.empty(0) if routing is None else routing.last, dtype=np.int64),
+        B=np.zeros((nt, N, 6)),
     )
 
 
@@ -173,6 +190,9 @@ def spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac
     om = v.reshape((N, 3))
     qo = q1.reshape((N, 4))
     oo = v1.reshape((N, 3))
+    if rod.first.shape[0] > 0 and u.shape[0] > 0:  # tendons: their loads at q (frozen over the step) join
+        f_ext = _tendon_loads(rod, q, u, f_ext)  # f_ext; no moment inputs (u empty: zero tensions)
+        u = u[:0]
     if method == 0:
         info = ros2_advance_mode(fac, fac2, mode, rod.consts, rod.node_mass, rod.grav, rod.act, rod.axes, rod.qb, qm,
                                  om, h, c, u, f_ext, rod.lw, qo, oo, work)
@@ -182,16 +202,92 @@ def spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac
 
 
 # ------------------------------------------------------------------ output maps (eq. 12)
+@_jit_internal
+def _n_inputs(rod):
+    """Inputs: the tendons, else the point moments."""
+    return rod.first.shape[0] if rod.first.shape[0] > 0 else rod.act.shape[0]
+
+
 @_jit_inline
-def _inputs_into(rod, work, base, N):
-    """The m input columns [0; B] (follower moments on the moment rows) as KKT vectors at base + col 9N."""
-    m = rod.act.shape[0]
+def _inputs_into(rod, fac, work, base, N):
+    """The m input columns [0; B] as KKT vectors at base + col 9N: follower moments on the moment rows, or
+    the tendons' loads per newton (rod.B at fac's state: world forces on the force rows, the world moments
+    in the link's frame, R^T m, on the moment rows)."""
+    m = _n_inputs(rod)
     for i in range(9 * N * m):
         work[base + i] = 0.0
+    if rod.first.shape[0] > 0:
+        for col in range(m):
+            for j in range(N):
+                o = base + col * 9 * N + 9 * j
+                for a in range(3):
+                    work[o + 3 + a] = rod.B[col, j, a]
+                    work[o + 6 + a] = (fac[j, R + a] * rod.B[col, j, 3] + fac[j, R + 3 + a] * rod.B[col, j, 4]
+                                       + fac[j, R + 6 + a] * rod.B[col, j, 5])
+        return
     for col in range(m):
         o = base + col * 9 * N + 9 * rod.act[col] + 6
         for a in range(3):
             work[o + a] = rod.axes[col, a]
+
+
+@_jit_internal
+def _tendon_columns(rod, q):
+    """rod.B at the state q (4N,): each tendon's spacer-disk loads per newton (rodrun.kernels.tendons.
+    spatial_loads, linear in the tension), from the node positions and the frames at the routing points
+    (the base's at point 0, link j's at point j)."""
+    N = rod.node_mass.shape[0]
+    h = rod.consts[H]
+    pos = np.empty((N + 1, 3))
+    fr = np.empty((N + 1, 3, 3))
+    _qmat(rod.qb[0], rod.qb[1], rod.qb[2], rod.qb[3], fr, 0)
+    for a in range(3):
+        pos[0, a] = rod.p0[a]
+    for j in range(N):
+        _qmat(q[4 * j], q[4 * j + 1], q[4 * j + 2], q[4 * j + 3], fr, j + 1)
+        for a in range(3):
+            pos[j + 1, a] = pos[j, a] + h * fr[j + 1, a, 2]
+    one = np.ones(1)
+    ln = np.empty(1)
+    for k in range(rod.first.shape[0]):
+        for j in range(N):
+            for a in range(6):
+                rod.B[k, j, a] = 0.0
+        _spatial_tendon_loads(pos, fr, rod.off[k:k + 1], rod.ang[k:k + 1], rod.first[k:k + 1], rod.last[k:k + 1],
+                              one, rod.B[k, :, 0:3], rod.B[k, :, 3:6], ln)
+
+
+@_jit_inline
+def _qmat(w, x, y, z, out, i):
+    """out[i] = R(q) (3, 3), columns d1, d2, d3 (rodrun.spatial.kernels._qmat_into's formulas)."""
+    out[i, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    out[i, 0, 1] = 2.0 * (x * y - w * z)
+    out[i, 0, 2] = 2.0 * (x * z + w * y)
+    out[i, 1, 0] = 2.0 * (x * y + w * z)
+    out[i, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    out[i, 1, 2] = 2.0 * (y * z - w * x)
+    out[i, 2, 0] = 2.0 * (x * z - w * y)
+    out[i, 2, 1] = 2.0 * (y * z + w * x)
+    out[i, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@_jit_internal
+def _tendon_loads(rod, q, u, f_ext):
+    """f_ext (N, 6) plus the tendons' loads at q for the tensions u (clamped at zero: a tendon never
+    pushes; NaN stays NaN for the divergence check), as a new (N, 6) array."""
+    N = rod.node_mass.shape[0]
+    _tendon_columns(rod, q)
+    out = np.zeros((N, 6))
+    if f_ext.shape[0] > 0:
+        for j in range(N):
+            for a in range(6):
+                out[j, a] = f_ext[j, a]
+    for k in range(rod.first.shape[0]):
+        T = 0.0 if u[k] < 0.0 else u[k]
+        for j in range(N):
+            for a in range(6):
+                out[j, a] += T * rod.B[k, j, a]
+    return out
 
 
 @_jit_inline
@@ -285,7 +381,7 @@ def _ros2_increments(rod, fac, h, c, work, m):
     SW, MK, SR, MRW, K2W = o + 6 * nm, o + 7 * nm, o + 8 * nm, o + 9 * nm, o + 10 * nm
     MW = o + 11 * nm  # 3N: _mass_flat's work
     # dk1w = Omega rows of W^-1 [0; B]
-    _inputs_into(rod, work, 0, N)
+    _inputs_into(rod, fac, work, 0, N)
     for col in range(m):
         _solve(fac, hl, work, col * S)
     for col in range(m):
@@ -304,7 +400,7 @@ def _ros2_increments(rod, fac, h, c, work, m):
         _mass_flat(fac, consts, rod.node_mass, work, K1W + co, work, MK + co, MW)
         _joint_flat(fac, c * k1, c * k2, c * k3, work, RTm + co, work, SR + co, False)
     # dk2w = Omega rows of W^-1 [0; B - K_W dq_s - C dOmega_s - 2 M dk1w - c K_W drt]
-    _inputs_into(rod, work, 0, N)
+    _inputs_into(rod, fac, work, 0, N)
     for col in range(m):
         for i in range(3 * N):
             q = col * 3 * N + i
@@ -330,7 +426,7 @@ def _euler_increments(rod, fac, h, work, m):
     S = 9 * N
     DW = S * m
     DT = DW + 3 * N * m
-    _inputs_into(rod, work, 0, N)
+    _inputs_into(rod, fac, work, 0, N)
     for col in range(m):
         _solve(fac, hl, work, col * S)
         for i in range(3 * N):
@@ -345,12 +441,12 @@ def _euler_increments(rod, fac, h, work, m):
 def _instantaneous_map(rod, fac, q, v, node, ydd0, J, work):
     """ydd0, J of eq. (12) from the KKT system at (q, v), W = M (fac refactored): 0 or the pivot's link."""
     N = fac.shape[0]
-    m = rod.act.shape[0]
+    m = _n_inputs(rod)
     hl = rod.consts[H]
     geometry(q.reshape((N, 4)), rod.qb, fac)
     _rhs(fac, v.reshape((N, 3)), rod.consts, rod.grav, rod.act, rod.axes, np.empty(0), np.empty((0, 3)), rod.lw,
          work, 0, False, work)
-    _inputs_into(rod, work, 9 * N, N)
+    _inputs_into(rod, fac, work, 9 * N, N)
     info = _factor(fac, rod.consts, rod.node_mass, 0.0, 0.0, 0.0, work)
     if info != 0:
         return info
@@ -372,7 +468,9 @@ def spatial_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, a
     consistent: of the step (q, v) -> (q1, v1) that spatial_step just took with u = 0 and no loads (fac:
     its factor; fac is not changed); else of the instantaneous KKT system at (q, v) (fac is refactored).
     Returns 0 or the factorization's info."""
-    m = rod.act.shape[0]
+    m = _n_inputs(rod)
+    if rod.first.shape[0] > 0:  # the tendons' loads per newton at q (the step's start)
+        _tendon_columns(rod, q)
     if not consistent:
         return _instantaneous_map(rod, fac, q, v, node, ydd0, J, work)
     if method == 0:
