@@ -85,3 +85,20 @@ def test_spatial_circle_tracks_in_3d(change):
     res = simulate(parse_spec(spec))
     assert res.end.status == "completed", res.end.message
     assert _tip_rms(res.channels, 0.3) < 0.5e-3
+
+
+def test_tendon_robot_circles_with_one_sided_tensions():
+    """configs/spatial/tdcr_circle.yaml to 1.5 s (window [1, 1.5] s): 3D tip RMS within the issue's 1 mm
+    (the shipped 3 s run measures 0.034 mm over [1, 3] s), every applied tension within [0.5, 20] N, and
+    the allocation holding tendons at T_min (one-sided inputs at work)."""
+    from pathlib import Path
+
+    from rodrun.spec import load_spec
+
+    spec = Path(__file__).resolve().parents[1] / "configs" / "spatial" / "tdcr_circle.yaml"
+    res = simulate(load_spec(spec, ["sim.duration=1.5", "metrics.window=[1.0, 1.5]"]))
+    assert res.end.status == "completed", res.end.message
+    assert _tip_rms(res.channels, 1.0) < 1e-3
+    u, active = res.channels["/control"]["u"], res.channels["/control"]["active"]
+    assert u.shape[1] == 6 and np.all(u >= 0.5) and np.all(u <= 20.0)
+    assert np.any(active == -1)
