@@ -6,10 +6,13 @@ need small per-tick series, so :func:`read_metric_series` decodes one MCAP chunk
 (at most ``rodrun.log.CHUNK_SECONDS`` of simulated time) and keeps, per recorded tick:
 
 - ``/output``: t, error (m,)          (tracking error metrics, settle time)
-- ``/control``: t, u (m,), s (m,)     (torque and sliding metrics)
-- ``/derived``: t, estimation_d2, mid_offset, polyline_length (1 each): the big per-node
-  fields (/plant and /estimate x, y) reduced row by row (rodrun.geometry), so the numbers equal
-  those computed from the whole arrays.
+- ``/control``: t, u (nu,), s (m,)    (torque and sliding metrics)
+- ``/derived``: t, estimation_d2, mid_offset (planar runs only), polyline_length (1 each): the big
+  per-node fields (/plant and /estimate x, y, and z of a spatial run) reduced row by row
+  (rodrun.geometry), so the numbers equal those computed from the whole arrays.
+
+Which coordinates a polyline has is decided by the run's rod kind (``RunInfo.kind``; a log
+written before it had the field reads as planar), passed in as ``kind``.
 
 The result has the shape of a LoggedRun (info, end, metadata, spec_yaml, metrics,
 channels), so ``rodrun.metrics.metrics_from_run`` takes it as is. :func:`series_of` is the
@@ -32,13 +35,17 @@ import numpy as np
 from mcap.reader import make_reader
 
 from ..errors import LogError
-from ..geometry import mid_offsets, node_distances_sq, polyline_lengths
+from ..geometry import mid_offsets, node_distances_sq, points, polyline_lengths
 from . import reader as _log
 from . import schema as _schema
 
 #: the fields kept whole: (channel, fields)
 KEPT: dict[str, tuple[str, ...]] = {"/output": ("error",), "/control": ("u", "s")}
 DERIVED = "/derived"
+
+
+#: the node coordinates of each rod kind (RunInfo.kind): the fields of /plant and /estimate a polyline takes
+COORDS: dict[str, tuple[str, ...]] = {"planar": ("x", "y"), "spatial": ("x", "y", "z")}
 
 
 def _field(channels: Mapping, name: str, fld: str) -> np.ndarray | None:
@@ -52,46 +59,64 @@ def _as_2d(a: np.ndarray) -> np.ndarray:
     return a.reshape(a.shape[0], -1)
 
 
-def estimation_error(channels: Mapping) -> tuple[np.ndarray, np.ndarray] | None:
+def _coords(kind: str) -> tuple[str, ...]:
+    if kind not in COORDS:
+        raise ValueError(f"rod kind must be one of {', '.join(COORDS)}, got {kind!r}")
+    return COORDS[kind]
+
+
+def polylines(channels: Mapping, name: str, kind: str = "planar") -> np.ndarray | None:
+    """The node positions (T, n+1, d) of channel ``name`` (/plant or /estimate) of a run of rod ``kind``, or
+    None if one of its coordinate fields is absent. A planar run's channels with a non-empty z (a spatial
+    run read as planar) are refused: the kind comes from the run (RunInfo.kind), never guessed."""
+    coords = [_field(channels, name, c) for c in _coords(kind)]
+    if any(c is None for c in coords):
+        return None
+    z = _field(channels, name, "z")
+    if kind == "planar" and z is not None and z.size:
+        raise ValueError(f"{name}.z has {_as_2d(z).shape[1]} columns: a spatial run, pass kind='spatial'")
+    return points([_as_2d(c) for c in coords])
+
+
+def estimation_error(channels: Mapping, kind: str = "planar") -> tuple[np.ndarray, np.ndarray] | None:
     """(t (T,), per-sample mean squared node distance (T,) m^2) between plant and estimate.
 
     Compared at the model's nodes 1..Nm (arc-length fractions j/Nm) with the
-    plant polyline interpolated there, so Np != Nm is fine. None if either
+    plant polyline interpolated there, so Np != Nm is fine; the node distance is
+    in the plane (x, y) or in space (x, y, z) by the rod ``kind``. None if either
     channel is absent.
     """
     derived = channels.get(DERIVED, {})  # precomputed per tick (a series read back)
     if "estimation_d2" in derived:
         return derived["t"], derived["estimation_d2"]
-    px, py = _field(channels, "/plant", "x"), _field(channels, "/plant", "y")
-    ex, ey = _field(channels, "/estimate", "x"), _field(channels, "/estimate", "y")
+    p, e = polylines(channels, "/plant", kind), polylines(channels, "/estimate", kind)
     t = _field(channels, "/estimate", "t")
     if t is None:
         t = _field(channels, "/plant", "t")
-    if px is None or py is None or ex is None or ey is None or t is None:
+    if p is None or e is None or t is None:
         return None
-    px, py, ex, ey = _as_2d(px), _as_2d(py), _as_2d(ex), _as_2d(ey)
-    T = min(px.shape[0], ex.shape[0], t.shape[0])
-    return t[:T], node_distances_sq(px[:T], py[:T], ex[:T], ey[:T])
+    T = min(p.shape[0], e.shape[0], t.shape[0])
+    return t[:T], node_distances_sq(p[:T], e[:T])
 
 
-def series_of(channels: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
-    """The metric series (module docstring) of a channels dict (T rows)."""
+def series_of(channels: Mapping[str, Mapping[str, np.ndarray]], kind: str = "planar") -> dict[str, dict[str, np.ndarray]]:
+    """The metric series (module docstring) of a channels dict (T rows) of a run of rod ``kind``
+    (RunInfo.kind). mid_offset is planar only: a spatial run's series has none."""
     out: dict[str, dict[str, np.ndarray]] = {}
     for ch, fields in KEPT.items():
         if ch in channels:
             out[ch] = {"t": np.asarray(channels[ch]["t"]), **{f: channels[ch][f] for f in fields if f in channels[ch]}}
     derived: dict[str, np.ndarray] = dict(channels.get(DERIVED, {}))  # already reduced (a series read back)
-    est = estimation_error(channels)
+    est = estimation_error(channels, kind)
     if est is not None:
         derived["t"], derived["estimation_d2"] = est
-    pl = channels.get("/plant")
-    if pl is not None and "x" in pl and "y" in pl:
-        px, py = np.atleast_2d(pl["x"]), np.atleast_2d(pl["y"])
-        derived.setdefault("t", np.asarray(pl["t"]))
+    p = polylines(channels, "/plant", kind)
+    if p is not None:
+        derived.setdefault("t", np.asarray(channels["/plant"]["t"]))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            if px.shape[1] >= 3:
-                derived["mid_offset"] = mid_offsets(px, py)
-            derived["polyline_length"] = polyline_lengths(px, py)
+            if kind == "planar" and p.shape[1] >= 3:
+                derived["mid_offset"] = mid_offsets(p[..., 0], p[..., 1])
+            derived["polyline_length"] = polyline_lengths(p)
     if derived:
         out[DERIVED] = derived
     return out
@@ -145,9 +170,9 @@ def read_metric_series(path: str | os.PathLike, *, allow_truncated: bool = False
         if not allow_truncated:
             raise
         run = _log.read_run(path, allow_truncated=True)
-        run.channels = series_of(run.channels)
+        run.channels = series_of(run.channels, run.info.kind)
         return run
-    parts = [series_of(chunk) for chunk in iter_chunks(path)]
+    parts = [series_of(chunk, head.info.kind) for chunk in iter_chunks(path)]
     head.channels = _concat(parts) if parts else {}
     return head
 
@@ -178,5 +203,7 @@ def read_head(path: Path) -> "_log.LoggedRun":
     if _schema.METADATA_RUN not in metadata:
         raise LogError(f"MCAP log {path} has no '{_schema.METADATA_RUN}' metadata: not a rodrun log")
     info = _log._run_info(metadata[_schema.METADATA_RUN], spec_yaml, path)
+    if info.kind not in COORDS:
+        raise LogError(f"MCAP log {path}: metadata info.kind is {info.kind!r}, expected one of {', '.join(COORDS)}")
     end = _log._run_end(metadata[_schema.METADATA_END], path) if _schema.METADATA_END in metadata else None
     return _log.LoggedRun(path=path, info=info, end=end, metadata=metadata, spec_yaml=spec_yaml, metrics=metrics)

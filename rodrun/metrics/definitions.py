@@ -63,14 +63,14 @@ class Metric:
 
 METRICS: tuple[Metric, ...] = (
     Metric("tip_error_rms", "m", "window", "rms", "tip_error",
-           "sqrt(mean |e|^2) over the window samples; e = position part (first two components) of /output.error "
-           "= y_true - r, the true output (no sensor noise) minus the reference: the tip for tip_position and "
-           "tip_pose, the chosen node for node_position"),
+           "sqrt(mean |e|^2) over the window samples; e = position part of /output.error = y_true - r, the true "
+           "output (no sensor noise) minus the reference: the tip for tip_position and tip_pose, the chosen node for "
+           "node_position; x, y (the first two components) for a planar rod, x, y, z for a spatial one"),
     Metric("tip_error_max", "m", "window", "max", "tip_error",
            "max |e| over the window samples (e as for tip_error_rms)"),
     Metric("tip_angle_error_rms", "rad", "window", "rms", "tip_angle_error",
            "sqrt(mean e_a^2) over the window samples; e_a = angle component of /output.error (tip link angle minus "
-           "reference angle, as the controller sees it, not wrapped); tip_pose output only, null otherwise"),
+           "reference angle, as the controller sees it, not wrapped); tip_pose output only (planar), null otherwise"),
     Metric("tip_angle_error_max", "rad", "window", "max", "tip_angle_error",
            "max |e_a| over the window samples (tip_pose output only)"),
     Metric("settle_time", "s", "run start to window end", "settle", "tip_error",
@@ -79,8 +79,9 @@ METRICS: tuple[Metric, ...] = (
            "(10 % of the window length when the reference has no period) before the window end, else null with "
            "the reason; 0 when |e| never exceeds the threshold"),
     Metric("torque_rms", "N m", "window", "rms", "torque",
-           "sqrt(mean u_j^2) over the window samples and all actuators j (pooled); u = /control.u, the torque "
-           "applied to the plant (after limit and lag)"),
+           "sqrt(mean u_j^2) over the window samples and all inputs j = 1..nu (pooled); u = /control.u, the input "
+           "applied to the plant (after limit and lag): moments, N m, or tendon tensions, N (the unit of the "
+           "torque metrics is then N)"),
     Metric("torque_max", "N m", "window", "max", "torque",
            "max |u_j| over the window samples and actuators: the steady-state peak (compare torque_peak)"),
     Metric("torque_peak", "N m", "whole run", "peak", "torque",
@@ -93,18 +94,20 @@ METRICS: tuple[Metric, ...] = (
     Metric("estimation_error_rms", "m", "window", "sqrt_mean", "estimation_d2",
            "sqrt(mean over window samples and model nodes j = 1..Nm of |p_plant(j/Nm) - p_est,j|^2): every "
            "estimated node, not only the sensed ones, against the plant polyline interpolated at the same "
-           "arc-length fraction (Np may differ from Nm); the shared base node 0 is left out"),
+           "arc-length fraction (Np may differ from Nm), distances in x, y (planar) or x, y, z (spatial); the "
+           "shared base node 0 is left out"),
     Metric("sliding_rms", "m/s", "window", "rms", "sliding",
            "sqrt(mean s_i^2) over the window samples and outputs; s = /control.s = e_dot + alpha e of the sliding-"
            "mode loop (eq. 15; rad/s for the angle of tip_pose); 0 for PD, which logs s as zeros"),
     Metric("mid_offset", "m", "window", "mean", "mid_offset",
            "mean over the window samples of the signed distance of the plant's mid-arc point (arc-length fraction "
-           "0.5) from the base-to-tip chord, > 0 when it lies to the left looking from base to tip"),
+           "0.5) from the base-to-tip chord, > 0 when it lies to the left looking from base to tip; planar only "
+           "(null for a spatial rod: in space the offset has no side)"),
     Metric("shape_branch", "", "window", "branch", "mid_offset",
            "the steady shape the run took: mid-left / mid-right by the sign of mid_offset; straight when "
            "|mid_offset| <= 1 % of the rod length; mixed when the per-sample offset is beyond that band on both "
            "sides inside the window (the run changed branch); `rodrun check` compares each branch with its own "
-           "values", baseline=""),
+           "values; planar only (null for a spatial rod, whose baseline keeps plain values)", baseline=""),
     Metric("status", "", "run", "end", "status", "completed, diverged or interrupted (how the run ended)",
            baseline="match"),
     Metric("sim_time", "s", "run", "end", "sim_time", "simulated time reached", baseline="reach"),
@@ -119,13 +122,34 @@ METRICS: tuple[Metric, ...] = (
 )
 
 BY_NAME: dict[str, Metric] = {m.name: m for m in METRICS}
+
+#: the sources whose unit is the input's: N m for moments, N for tendon tensions
+INPUT_SOURCES = ("torque", "torque_rate")
+#: the unit of an input by the rod's actuators (:func:`rodrun.metrics.streaming.input_kind`)
+INPUT_UNITS = {"moments": "N m", "tensions": "N"}
+
+
+def units(inputs: str = "moments") -> dict[str, str]:
+    """{metric: unit} of a run whose inputs are ``inputs`` (moments or tensions, a key of INPUT_UNITS)."""
+    return {m.name: (m.unit.replace(INPUT_UNITS["moments"], INPUT_UNITS[inputs], 1) if m.source in INPUT_SOURCES
+                     else m.unit) for m in METRICS}
+
+
+def error_parts(kind: str, columns: int) -> tuple[int, int | None]:
+    """(position components, angle column or None) of /output.error of a run of rod ``kind`` (RunInfo.kind)
+    with ``columns`` outputs: the one place this is decided. A spatial output (tip_position, node_position)
+    is x, y, z and has no angle; a planar one is x, y, and tip_pose (3 outputs) adds the tip angle, column 2."""
+    if kind == "spatial":
+        return 3, None
+    return 2, (2 if columns >= 3 else None)
+
 assert all(m.reducer in REDUCERS and m.baseline in BASELINE_KINDS for m in METRICS)
 
 #: (name, unit, window, definition) of every metric: `rodrun metrics --explain --json`.
 METRIC_DOCS: tuple[tuple[str, str, str, str], ...] = tuple((m.name, m.unit, m.window, m.definition) for m in METRICS)
 #: Numeric metric names that a baseline may check (besides "status").
 NUMERIC_METRICS: tuple[str, ...] = tuple(m.name for m in METRICS if m.baseline not in ("", "match"))
-UNITS: dict[str, str] = {m.name: m.unit for m in METRICS}
+UNITS: dict[str, str] = units()
 #: Metrics whose baseline values are kept per S-shape branch (the run's ``shape_branch`` picks them).
 BRANCHED_METRICS: tuple[str, ...] = tuple(m.name for m in METRICS if m.baseline == "branch")
 #: Left out of a baseline: the start-up transient's peak (chaotic) and the machine-dependent timings.
@@ -163,8 +187,9 @@ def fmt_value(value: Any) -> str:
     return str(value)
 
 
-def metrics_table(metrics: Mapping, title: str = "metrics"):
-    """A rich Table of a metrics dict: metric, value, unit, note (why a value is null)."""
+def metrics_table(metrics: Mapping, title: str = "metrics", unit_of: Mapping[str, str] | None = None):
+    """A rich Table of a metrics dict: metric, value, unit (``unit_of``, default :data:`UNITS`: moments),
+    note (why a value is null)."""
     from rich.table import Table
 
     table = Table(title=title)
@@ -174,13 +199,20 @@ def metrics_table(metrics: Mapping, title: str = "metrics"):
     for name, value in metrics.items():
         if name == "reasons":
             continue
-        table.add_row(name, fmt_value(value), UNITS.get(name, ""), reasons.get(name, ""))
+        table.add_row(name, fmt_value(value), (unit_of or UNITS).get(name, ""), reasons.get(name, ""))
     return table
 
 
+def _unit_text(m: Metric) -> str:
+    """The unit column of the explain tables: '1' for dimensionless, both units for an input's metric."""
+    tension = units("tensions")[m.name]
+    return (m.unit or "1") + (f" (tendons: {tension})" if tension != m.unit else "")
+
+
 def explain_rows() -> list[dict[str, str]]:
-    """One dict per metric: metric, unit, window, reducer, definition (``metrics --explain --json``)."""
-    return [{"metric": m.name, "unit": m.unit, "window": m.window, "reducer": m.reducer,
+    """One dict per metric: metric, unit, unit_tendons (the unit in a run with tendons), window, reducer,
+    definition (``metrics --explain --json``)."""
+    return [{"metric": m.name, "unit": m.unit, "unit_tendons": units("tensions")[m.name], "window": m.window, "reducer": m.reducer,
              "definition": m.definition} for m in METRICS]
 
 
@@ -192,7 +224,7 @@ def explain_table(title: str = "metrics: definition, unit, window"):
     for col in ("metric", "unit", "window", "reducer", "definition"):
         table.add_column(col, overflow="fold", no_wrap=col in ("metric", "unit", "reducer"))
     for m in METRICS:
-        table.add_row(m.name, m.unit or "1", m.window or "-", m.reducer, m.definition)
+        table.add_row(m.name, _unit_text(m), m.window or "-", m.reducer, m.definition)
     table.caption = ("window = the spec's metrics.window [t0, t1] (default [0.3 s, end of run]); "
                      "a null metric comes with its reason in reasons[name]")
     return table
@@ -202,6 +234,6 @@ def explain_markdown() -> str:
     """:data:`METRICS` as a Markdown table (the README's metrics section; a test keeps them equal)."""
     lines = ["| metric | unit | window | reducer | definition |", "|---|---|---|---|---|"]
     for m in METRICS:
-        lines.append(f"| `{m.name}` | {m.unit or '1'} | {m.window or '-'} | {m.reducer} | "
+        lines.append(f"| `{m.name}` | {_unit_text(m)} | {m.window or '-'} | {m.reducer} | "
                      f"{m.definition.replace('|', chr(92) + '|')} |")
     return "\n".join(lines) + "\n"

@@ -23,7 +23,7 @@ from ..errors import RodrunError
 from ..fmt import seconds as _seconds
 from ..log.series import estimation_error, series_of
 from .definitions import (DEFAULT_WINDOW, METRICS, SETTLE_HOLD_FRACTION, SETTLE_THRESHOLD, STRAIGHT_FRACTION,
-                          normalize_window)
+                          error_parts, normalize_window, units)
 
 #: rows per summation group of :class:`MetricsAccumulator` (sums are formed per group, then added in
 #: order, so the result does not depend on how the run was split into blocks or chunks)
@@ -31,7 +31,7 @@ GROUP_ROWS = 4096
 
 #: the per-tick series a metric's ``source`` names: (channel, field of the metric series it comes from)
 SOURCES: dict[str, tuple[str, str]] = {
-    "tip_error": ("/output", "error"),  # |e| of the position part
+    "tip_error": ("/output", "error"),  # |e| of the position part (definitions.error_parts)
     "tip_angle_error": ("/output", "error"),  # |e_a|, tip_pose only
     "torque": ("/control", "u"),
     "torque_rate": ("/control", "u"),  # forward differences of consecutive window samples
@@ -41,7 +41,7 @@ SOURCES: dict[str, tuple[str, str]] = {
 }
 
 __all__ = ["GROUP_ROWS", "SOURCES", "MetricsAccumulator", "MetricsRecorder", "compute_metrics", "estimation_error", "experiment_of",
-           "metric_settings", "metrics_from_log", "metrics_from_run", "metrics_json", "reference_period", "settle",
+           "input_kind", "metric_settings", "run_units", "metrics_from_log", "metrics_from_run", "metrics_json", "reference_period", "settle",
            "settle_time", "shape_branch"]
 
 
@@ -140,6 +140,7 @@ def compute_metrics(
     *,
     settle_threshold: float = SETTLE_THRESHOLD,
     settle_hold: float | None = None,
+    kind: str = "planar",
 ) -> dict:
     """Metrics of one run (every definition in rodrun.metrics.definitions.METRICS).
 
@@ -147,12 +148,13 @@ def compute_metrics(
     (T,) s per channel (layout of :mod:`rodrun.channels`), or the metric series
     of :mod:`rodrun.log.series` (``/derived``). end: how the run ended. window:
     (t0, t1) s, t1 None = end. settle_threshold (m) and settle_hold (s; None =
-    10 % of the window length) define settle_time, see :func:`settle`. Returns a
+    10 % of the window length) define settle_time, see :func:`settle`. kind: the rod
+    kind of the run (RunInfo.kind: planar or spatial). Returns a
     flat dict of floats, ints, strings and None, plus ``reasons`` {metric: why it
     is None}. Never raises on a short, diverged or non-finite run.
     """
-    acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold)
-    acc.add(series_of(channels))
+    acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold, kind=kind)
+    acc.add(series_of(channels, kind))
     return acc.result(end)
 
 
@@ -248,7 +250,9 @@ class MetricsAccumulator:
     ``add(part)`` takes ``part[channel][field]`` arrays of consecutive rows in the
     layout of :func:`rodrun.log.series.series_of` (``/output``: t, error;
     ``/control``: t, u, s; ``/derived``: t, estimation_d2, mid_offset,
-    polyline_length), any number of rows per call; ``result(end)`` returns the
+    polyline_length) of a run of rod ``kind`` (RunInfo.kind: which columns of the
+    error are the position, rodrun.metrics.definitions.error_parts; mid_offset and
+    shape_branch are planar only), any number of rows per call; ``result(end)`` returns the
     metrics dict. Memory is O(GROUP_ROWS), whatever the run's length: per source of
     :data:`SOURCES` a :class:`_Window`, the settle state (last sample above the
     threshold and the one after it), the torque peak and its time, the previous
@@ -256,8 +260,12 @@ class MetricsAccumulator:
     """
 
     def __init__(self, window: tuple[float, float | None] | Any = DEFAULT_WINDOW, *,
-                 settle_threshold: float = SETTLE_THRESHOLD, settle_hold: float | None = None) -> None:
+                 settle_threshold: float = SETTLE_THRESHOLD, settle_hold: float | None = None,
+                 kind: str = "planar") -> None:
+        if kind not in ("planar", "spatial"):
+            raise ValueError(f"rod kind must be planar or spatial, got {kind!r}")
         self.window = normalize_window(window)
+        self.kind = kind
         self.threshold = float(settle_threshold)
         self.hold = settle_hold
         self._streams = {"/output": _Stream(("error",)), "/control": _Stream(("u", "s")),
@@ -299,17 +307,18 @@ class MetricsAccumulator:
         self._no_reference = self._no_reference and bool(np.all(np.isnan(err)))
         w = err[_window_mask(t, self.window)]
         self._err_all.add(w, squares=False)
+        pos, angle = error_parts(self.kind, err.shape[1])
         if self._err_all.finite and w.shape[0]:
-            norm = np.sqrt(np.sum(np.square(w[:, :2]), axis=1))
+            norm = np.sqrt(np.sum(np.square(w[:, :pos]), axis=1))
             self._src["tip_error"].add(norm[:, None])
-            if w.shape[1] >= 3:
-                self._src["tip_angle_error"].add(np.abs(w[:, 2:3]))
+            if angle is not None:
+                self._src["tip_angle_error"].add(np.abs(w[:, angle:angle + 1]))
         # settle: every sample up to the window end
         keep = t <= self.window[1] if self.window[1] is not None else np.ones(t.size, bool)
         tk = t[keep]
         if tk.size == 0:
             return
-        norm_all = np.sqrt(np.sum(np.square(err[keep, :2]), axis=1))
+        norm_all = np.sqrt(np.sum(np.square(err[keep, :pos]), axis=1))
         self._settle_rows += tk.size
         if self._settle_first_t is None:
             self._settle_first_t = float(tk[0])
@@ -402,16 +411,18 @@ class MetricsAccumulator:
         ch, fld = SOURCES[source]
         if ch == "/output":
             why = self._why_window(ch, fld, self._err_all, status)
-            if not why and source == "tip_angle_error" and self._err_cols < 3:
-                why = "the output has no angle (only controller.output tip_pose has one)"
+            if not why and source == "tip_angle_error" and error_parts(self.kind, self._err_cols)[1] is None:
+                why = "the output has no angle (only the planar controller.output tip_pose has one)"
             return why
         if source == "estimation_d2":
             if fld not in self._seen[ch]:
-                return "channels /plant or /estimate x, y not logged"
+                return f"channels /plant or /estimate {'x, y, z' if self.kind == 'spatial' else 'x, y'} not logged"
             if self._src[source].rows == 0:
                 return f"no samples in window {self._window_txt()} (status {status})"
             return "" if self._src[source].finite else f"non-finite node positions in window {self._window_txt()}"
         if source == "mid_offset":
+            if self.kind == "spatial":
+                return "planar only (a spatial rod's mid point has no side of the base-to-tip chord)"
             if "mid_offset" in self._seen[ch]:
                 return (self._why_window(ch, fld, self._src[source], status)
                         or self._why_window(ch, "polyline_length", self._length, status))
@@ -507,19 +518,24 @@ class MetricsRecorder:
     """
 
     def __init__(self, window, settle_threshold: float, settle_hold: float | None) -> None:
-        self._acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold)
+        self._settings = (window, settle_threshold, settle_hold)
+        self._acc: MetricsAccumulator | None = None
         self._layout = None
+        self._kind = "planar"
 
     def start(self, info) -> None:
         from ..channels import layout
 
         self._layout = layout(info)
+        self._kind = info.kind
+        window, threshold, hold = self._settings
+        self._acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=info.kind)
 
     def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
         chans = self._layout.view(data)
         for ch in chans.values():
             ch["t"] = t
-        self._acc.add(series_of(chans))
+        self._acc.add(series_of(chans, self._kind))
 
     def finish(self, end) -> None:
         pass
@@ -545,6 +561,25 @@ def _experiment_of_text(text: str):
         return experiment_from_yaml(text)
     except RodrunError:
         return None
+
+
+def input_kind(exp: Any) -> str:
+    """What a run's inputs are (a key of rodrun.metrics.definitions.INPUT_UNITS): "tensions" when its rod has
+    tendons, else "moments" (also when the experiment is unknown, None)."""
+    resolved = getattr(exp, "resolved", None) if exp is not None else None
+    return "tensions" if getattr(resolved, "tendons_model", None) is not None else "moments"
+
+
+def run_units(path: str | Path) -> dict[str, str]:
+    """{metric: unit} of a run log: the torque metrics in N for a rod with tendons (its recorded spec), else
+    N m (also when the log has no readable head or spec)."""
+    from ..errors import LogError
+    from ..log.series import read_head
+
+    try:
+        return units(input_kind(experiment_of(read_head(Path(path)))))
+    except LogError:
+        return units()
 
 
 def metric_settings(exp: Any, window: tuple[float, float | None] | None = None
@@ -578,8 +613,8 @@ def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None)
     chunk by chunk, :func:`metrics_from_log`) and this function give identical numbers.
     """
     window, threshold, hold = metric_settings(experiment_of(run), window)
-    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold)
-    acc.add(series_of(run.channels))
+    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=run.info.kind)
+    acc.add(series_of(run.channels, run.info.kind))
     return acc.result(_end_of(run.end, acc.last_time()))
 
 
@@ -599,9 +634,9 @@ def metrics_from_log(path: str | Path, window: tuple[float, float | None] | None
     except LogError:
         return metrics_from_run(read_run(path, allow_truncated=allow_truncated), window)
     window, threshold, hold = metric_settings(experiment_of(head), window)
-    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold)
+    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=head.info.kind)
     for chunk in iter_chunks(path):
-        acc.add(series_of(chunk))
+        acc.add(series_of(chunk, head.info.kind))
     return acc.result(_end_of(head.end, acc.last_time()))
 
 
