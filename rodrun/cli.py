@@ -521,7 +521,7 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table
+        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table, run_units
 
         if explain:
             if as_json:
@@ -535,12 +535,12 @@ def metrics(
         from .runs import resolve_run
 
         win = None if window is None else (window[0], None if math.isinf(window[1]) else window[1])
-        values = metrics_from_log(resolve_run(run) if run.is_dir() else run, win,  # one chunk at a time
-                                  allow_truncated=allow_truncated)
+        path = resolve_run(run) if run.is_dir() else run
+        values = metrics_from_log(path, win, allow_truncated=allow_truncated)  # one chunk at a time
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:
-            _console().print(metrics_table(values, title=str(run)))
+            _console().print(metrics_table(values, title=str(run), unit_of=run_units(path)))
 
     _run_cli(body)
 
@@ -563,7 +563,7 @@ def check(
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
     Metrics kept per S-shape branch are compared with the values of the branch the run
     took (its shape_branch, named in the table). A run under other conditions than the
-    baseline's (sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
+    baseline's (model.kind, sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
     exit 2 ("not comparable", naming the field), not reported as a regression.
     """
 

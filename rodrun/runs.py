@@ -68,15 +68,25 @@ MAX_SPEC_BYTES = 1 << 20
 MAX_SWEEP_BYTES = 64 << 20  # sweep.json lists every point of a sweep
 
 
-@functools.lru_cache(maxsize=1)
-def _defaults() -> dict[str, Any]:
-    """The default experiment's resolved fields, flattened (computed once per process)."""
+#: the smallest spec of a spatial rod (rhoI has no default: a spatial rod needs some rotary inertia); a spatial
+#: run's listing is against its defaults, the model section against SpatialModel's own (rhoI included)
+_SPATIAL_MINIMAL = {"model": {"kind": "spatial", "rhoI": 2e-5}, "controller": {}}
+
+
+@functools.lru_cache(maxsize=2)
+def _defaults(kind: str = "planar") -> dict[str, Any]:
+    """The default experiment's resolved fields of a rod kind, flattened (computed once per process and kind)."""
     try:
         import yaml
 
-        from .spec import dump_resolved, load_spec
+        from .spec import dump_resolved, load_spec, parse_spec
 
-        return _flatten(yaml.safe_load(dump_resolved(load_spec(None))))
+        if kind != "spatial":
+            return _flatten(yaml.safe_load(dump_resolved(load_spec(None))))
+        from .spatial.spec import SpatialModel
+
+        base = _flatten(yaml.safe_load(dump_resolved(parse_spec(dict(_SPATIAL_MINIMAL), "spatial defaults"))))
+        return {**base, **_flatten({"model": SpatialModel().model_dump(mode="json")})}
     except Exception:  # noqa: BLE001 - no diff column rather than no listing
         return {}
 
@@ -86,7 +96,9 @@ def _changes(spec: dict | None) -> str:
 
     if not isinstance(spec, dict):
         return ""
-    flat, base = _flatten(spec), _defaults()
+    model = spec.get("model")
+    flat = _flatten(spec)
+    base = _defaults("spatial" if isinstance(model, dict) and model.get("kind") == "spatial" else "planar")
     if not base:
         return ""
     diffs = [f"{k}={yaml_value(v)}" for k, v in flat.items() if k not in ("name",) and base.get(k, object()) != v]
@@ -235,15 +247,13 @@ def load_metrics(target: str | Path) -> tuple[str, dict]:
     return str(target), data
 
 
-def run_conditions(target: str | Path, metrics: dict | None = None) -> dict[str, Any]:
-    """The run conditions (rodrun.metrics.CONDITIONS) of a run directory, run.mcap or metrics.json: from the
-    spec recorded with it (the log's attachment, else spec.resolved.yaml beside it) and the metrics' window.
-    Conditions that cannot be found are left out."""
+def _experiment(target: str | Path):
+    """The resolved experiment of a run directory, run.mcap or metrics.json: from the spec recorded with it (the
+    log's attachment, else spec.resolved.yaml beside it); None if it cannot be found or read."""
     from .errors import LogError
-    from .metrics import conditions_of, experiment_of
+    from .metrics import experiment_of
 
     p = Path(target)
-    exp = None
     mcap = p if p.suffix == ".mcap" else p / "run.mcap" if p.is_dir() else p.parent / "run.mcap"
     if mcap.is_file():
         from .log.series import read_head
@@ -252,16 +262,26 @@ def run_conditions(target: str | Path, metrics: dict | None = None) -> dict[str,
             exp = experiment_of(read_head(mcap))
         except LogError:
             exp = None
-    if exp is None:
-        spec = (p if p.is_dir() else p.parent) / "spec.resolved.yaml"
-        if spec.is_file():
-            from .spec import experiment_from_yaml
+        if exp is not None:
+            return exp
+    spec = (p if p.is_dir() else p.parent) / "spec.resolved.yaml"
+    if spec.is_file():
+        from .spec import experiment_from_yaml
 
-            try:
-                exp = experiment_from_yaml(_read_text(spec, MAX_SPEC_BYTES))
-            except RodrunError:
-                exp = None
-    return conditions_of(exp, metrics)
+        try:
+            return experiment_from_yaml(_read_text(spec, MAX_SPEC_BYTES))
+        except RodrunError:
+            return None
+    return None
+
+
+def run_conditions(target: str | Path, metrics: dict | None = None) -> dict[str, Any]:
+    """The run conditions (rodrun.metrics.CONDITIONS) of a run directory, run.mcap or metrics.json: from the
+    spec recorded with it (:func:`_experiment`) and the metrics' window. Conditions that cannot be found are
+    left out."""
+    from .metrics import conditions_of
+
+    return conditions_of(_experiment(target), metrics)
 
 
 def _relative(v: Any, v0: Any) -> float | None:
@@ -273,12 +293,13 @@ def _relative(v: Any, v0: Any) -> float | None:
 
 
 def compare(targets: Sequence[str | Path]) -> dict:
-    """{"runs": [labels], "metrics": {name: {"values": [...], "relative": [None, rel2, ...]}}}.
+    """{"runs": [labels], "metrics": {name: {"values": [...], "relative": [None, rel2, ...]}}, "units": {name: unit}}.
 
     Metrics: the numeric ones and status, in the order of the first run, then any the others add.
-    relative: (v_i - v_1) / |v_1| (None where either is missing or v_1 = 0 != v_i).
+    relative: (v_i - v_1) / |v_1| (None where either is missing or v_1 = 0 != v_i). units: each metric's
+    unit in these runs (the torque metrics "N m | N" when moment and tendon runs are compared).
     """
-    from .metrics import NUMERIC_METRICS
+    from .metrics import NUMERIC_METRICS, input_kind, units
 
     if not targets:
         raise RunsError("compare needs at least one run")
@@ -290,13 +311,13 @@ def compare(targets: Sequence[str | Path]) -> dict:
     for name in names:
         values = [d.get(name) for _, d in loaded]
         table[name] = {"values": values, "relative": [None] + [_relative(v, values[0]) for v in values[1:]]}
-    return {"runs": [label for label, _ in loaded], "metrics": table}
+    per_run = [units(input_kind(_experiment(t))) for t in targets]  # N m for moments, N for tendon tensions
+    unit = {n: " | ".join(dict.fromkeys(u.get(n, "") for u in per_run)) for n in names}
+    return {"runs": [label for label, _ in loaded], "metrics": table, "units": {n: u for n, u in unit.items() if u}}
 
 
 def compare_table(result: dict):
     from rich.table import Table
-
-    from .metrics import UNITS
 
     table = Table(title="compare (relative to the first run)")
     table.add_column("metric")
@@ -309,7 +330,7 @@ def compare_table(result: dict):
             if i > 0 and rel is not None and isinstance(v, (int, float)) and name != "status":
                 text += f" ({100 * rel:+.3g} %)"
             cells.append(text)
-        unit = UNITS.get(name, "")
+        unit = result.get("units", {}).get(name, "")
         table.add_row(f"{name} ({unit})" if unit else name, *cells)
     return table
 

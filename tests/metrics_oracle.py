@@ -1,6 +1,8 @@
 """An independent oracle of the run metrics: each metric of the README's table written again in plain
 numpy over the whole logged arrays (``/output.error``, ``/control.u`` and ``.s``, ``/plant`` and
-``/estimate`` x, y), with no rodrun metric code (no accumulator, series, geometry or settle helper).
+``/estimate`` x, y, and z of a spatial rod), with no rodrun metric code (no accumulator, series, geometry
+or settle helper). ``kind`` is the run's rod kind as the test knows it (planar: the error's position is
+x, y and a third component is tip_pose's angle; spatial: x, y, z, no angle, no mid offset).
 
 The streaming accumulator (rodrun.metrics.MetricsAccumulator) must agree with it to round-off of
 the summation order (tests/test_metrics_streaming.py). Where the definition is a formula on the
@@ -27,11 +29,12 @@ STRAIGHT = 0.01  # of the rod length: the band of the "straight" shape
 
 
 def oracle_metrics(channels: Mapping, end: RunEnd, window=WINDOW, *, settle_threshold: float = THRESHOLD,
-                   settle_hold: float | None = None) -> dict:
+                   settle_hold: float | None = None, kind: str = "planar") -> dict:
+    assert kind in ("planar", "spatial")
     t0 = float(window[0])
     t1 = None if len(window) < 2 or window[1] is None else float(window[1])
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _metrics(channels, end, t0, t1, settle_threshold, settle_hold)
+        return _metrics(channels, end, t0, t1, settle_threshold, settle_hold, kind == "spatial")
 
 
 def _arr(channels, ch, fld):
@@ -41,14 +44,23 @@ def _arr(channels, ch, fld):
     return a.reshape(a.shape[0], -1)
 
 
-def _at_fraction(x: np.ndarray, y: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points (T,) of the polylines (T, n+1) at arc-length fraction s: nodes are equally spaced in arc length."""
-    idx = np.arange(x.shape[1], dtype=np.float64)
-    pos = s * (x.shape[1] - 1)
-    return (np.array([np.interp(pos, idx, row) for row in x]), np.array([np.interp(pos, idx, row) for row in y]))
+def _at_fraction(*coords_and_s) -> tuple[np.ndarray, ...]:
+    """Points (T,) per coordinate of the polylines (T, n+1) each at arc-length fraction s (the last argument):
+    nodes are equally spaced in arc length."""
+    *coords, s = coords_and_s
+    idx = np.arange(coords[0].shape[1], dtype=np.float64)
+    pos = s * (coords[0].shape[1] - 1)
+    return tuple(np.array([np.interp(pos, idx, row) for row in c]) for c in coords)
 
 
-def _metrics(channels, end, t0, t1, thr, hold) -> dict:
+def _position_norm(e: np.ndarray, spatial: bool) -> np.ndarray:
+    """|position part| of error rows: x, y (planar), x, y, z (spatial)."""
+    if spatial:
+        return np.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2 + e[:, 2] ** 2)
+    return np.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2)
+
+
+def _metrics(channels, end, t0, t1, thr, hold, spatial) -> dict:
     out: dict[str, Any] = {}
     reasons: dict[str, str] = {}
     win_txt = f"[{t0!r}, {'end' if t1 is None else repr(t1)}] s"
@@ -87,16 +99,16 @@ def _metrics(channels, end, t0, t1, thr, hold) -> dict:
             put(name, None, why)
     else:
         e = got[0]
-        norm = np.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2)
+        norm = _position_norm(e, spatial)
         samples = norm.size
         put("tip_error_rms", math.sqrt(float(np.mean(norm ** 2))))
         put("tip_error_max", float(norm.max()))
-        if e.shape[1] >= 3:
+        if not spatial and e.shape[1] >= 3:
             put("tip_angle_error_rms", math.sqrt(float(np.mean(e[:, 2] ** 2))))
             put("tip_angle_error_max", float(np.abs(e[:, 2]).max()))
         else:
             for name in ("tip_angle_error_rms", "tip_angle_error_max"):
-                put(name, None, "the output has no angle (only controller.output tip_pose has one)")
+                put(name, None, "the output has no angle (only the planar controller.output tip_pose has one)")
 
     # settle time: every sample from the start to the window end
     e, t = _arr(channels, "/output", "error"), _arr(channels, "/output", "t")
@@ -105,7 +117,7 @@ def _metrics(channels, end, t0, t1, thr, hold) -> dict:
     else:
         t = t[:, 0][: e.shape[0]]
         keep = t <= t1 if t1 is not None else np.ones(t.size, bool)
-        tk, nk = t[keep], np.sqrt(e[keep, 0] ** 2 + e[keep, 1] ** 2)
+        tk, nk = t[keep], _position_norm(e[keep], spatial)
         if not np.isfinite(nk).all():
             put("settle_time", None, "no reference to track" if np.isnan(e).all() else "non-finite samples of /output.error")
         elif tk.size == 0 or tk[-1] < t0:
@@ -161,21 +173,22 @@ def _metrics(channels, end, t0, t1, thr, hold) -> dict:
             put("torque_peak", float(mag[k]))
             put("torque_peak_time", float(tu[k, 0]))
 
-    # estimation error: model nodes j = 1..Nm against the plant at fraction j/Nm
-    px, py = _arr(channels, "/plant", "x"), _arr(channels, "/plant", "y")
-    ex, ey = _arr(channels, "/estimate", "x"), _arr(channels, "/estimate", "y")
+    # estimation error: model nodes j = 1..Nm against the plant at fraction j/Nm, in x, y (and z in space)
+    names = ("x", "y", "z") if spatial else ("x", "y")
+    pc = [_arr(channels, "/plant", c) for c in names]
+    ec = [_arr(channels, "/estimate", c) for c in names]
     te = _arr(channels, "/estimate", "t")
     te = te if te is not None else _arr(channels, "/plant", "t")
-    if px is None or py is None or ex is None or ey is None or te is None:
-        put("estimation_error_rms", None, "channels /plant or /estimate x, y not logged")
+    if any(a is None for a in pc + ec) or te is None:
+        put("estimation_error_rms", None, f"channels /plant or /estimate {', '.join(names)} not logged")
     else:
-        T = min(px.shape[0], ex.shape[0], te.shape[0])
+        T = min(pc[0].shape[0], ec[0].shape[0], te.shape[0])
         m = in_window(te[:T, 0])
-        nm = ex.shape[1] - 1
+        nm = ec[0].shape[1] - 1
         d2 = np.zeros(int(m.sum()))
         for j in range(1, nm + 1):
-            qx, qy = _at_fraction(px[:T][m], py[:T][m], j / nm)
-            d2 += ((qx - ex[:T][m][:, j]) ** 2 + (qy - ey[:T][m][:, j]) ** 2) / nm
+            q = _at_fraction(*(a[:T][m] for a in pc), j / nm)
+            d2 += sum((q[c] - ec[c][:T][m][:, j]) ** 2 for c in range(len(names))) / nm
         if not m.any():
             put("estimation_error_rms", None, f"no samples in window {win_txt} (status {end.status})")
         elif not np.isfinite(d2).all():
@@ -186,10 +199,15 @@ def _metrics(channels, end, t0, t1, thr, hold) -> dict:
     got, why = windowed("/control", "s")
     put("sliding_rms", None if got is None else math.sqrt(float(np.mean(got[0] ** 2))), why)
 
-    # the S-shape branch: the mid-arc point's signed distance from the base-to-tip chord
+    # the S-shape branch: the mid-arc point's signed distance from the base-to-tip chord (planar only)
     gx, why_x = windowed("/plant", "x")
     gy, why_y = windowed("/plant", "y")
-    if gx is None or gy is None or gx[0].shape[1] < 3:
+    if spatial:
+        why = "planar only (a spatial rod's mid point has no side of the base-to-tip chord)"
+        put("mid_offset", None, why)
+        out["shape_branch"] = None
+        reasons["shape_branch"] = why
+    elif gx is None or gy is None or gx[0].shape[1] < 3:
         why = why_x or why_y or "the plant has fewer than 2 links: no mid point"
         put("mid_offset", None, why)
         out["shape_branch"] = None

@@ -421,6 +421,8 @@ def write_mcap(path, channels, end, spec_yaml=""):
     T = channels["/output"]["t"].size
     full = dict(channels)
     full["/sensors"] = {"t": channels["/output"]["t"], "position": np.zeros((T, 2)), "velocity": np.zeros((T, 2))}
+    for c in CHANNELS:  # the fields of the other rod kind (spatial z, quat, omega): empty
+        full[c] = {**{f: np.zeros((T, 0)) for f in CHANNELS[c]}, **full[c]}
     with McapSink(path) as sink:
         sink.start(info)
         for k in range(T):

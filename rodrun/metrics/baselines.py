@@ -10,8 +10,8 @@ the values of the branch it took (``shape_branch``).
 Tolerances come from a measured round-off spread by :data:`TOLERANCE_RULE`
 (:func:`derive_baseline`, run by benchmarks/baseline_variation.py), or, for a baseline made from
 one run by ``check --update``, by :data:`NEW_BASELINE_RULE`. A baseline also records the run
-conditions its numbers depend on (:data:`CONDITIONS`: duration, step, N, window); a run under
-other conditions is refused (:class:`NotComparableError`, exit 2), not reported as a regression.
+conditions its numbers depend on (:data:`CONDITIONS`: rod kind, duration, step, N, window); a run
+under other conditions is refused (:class:`NotComparableError`, exit 2), not reported as a regression.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ MAX_BASELINE_BYTES = 1 << 20
 
 
 class NotComparableError(BaselineError):
-    """The run was made under other conditions (duration, step, N, window) than the baseline's numbers."""
+    """The run was made under other conditions (rod kind, duration, step, N, window) than the baseline's numbers."""
 
 
 # ------------------------------------------------------------------ the rules
@@ -207,7 +207,9 @@ def write_baseline(path: str | Path, data: Mapping) -> Path:
 
 # ------------------------------------------------------------------ conditions (comparability)
 #: the run conditions a baseline's numbers depend on: a run under other ones is not comparable
-CONDITIONS: tuple[str, ...] = ("sim.duration", "sim.dt", "model.N", "plant.N", "metrics.window")
+CONDITIONS: tuple[str, ...] = ("model.kind", "sim.duration", "sim.dt", "model.N", "plant.N", "metrics.window")
+#: the value of a condition that a baseline written before it was a condition implies (those are all planar)
+IMPLIED_CONDITIONS: dict[str, Any] = {"model.kind": "planar"}
 
 
 def conditions_of(exp: Any, metrics: Mapping | None = None) -> dict[str, Any]:
@@ -215,6 +217,7 @@ def conditions_of(exp: Any, metrics: Mapping | None = None) -> dict[str, Any]:
     window as used)."""
     out: dict[str, Any] = {}
     if exp is not None:
+        out["model.kind"] = str(exp.model.kind)
         out["sim.duration"] = float(exp.sim.duration)
         out["sim.dt"] = float(exp.sim.dt)
         out["model.N"] = int(exp.model.N)
@@ -234,8 +237,10 @@ def _same(a: Any, b: Any) -> bool:
 
 
 def assert_comparable(baseline: Mapping, conditions: Mapping[str, Any], *, run: str, source: str) -> None:
-    """NotComparableError (exit 2) naming the first condition of the baseline that the run does not share."""
-    for key, expected in baseline.get("conditions", {}).items():
+    """NotComparableError (exit 2) naming the first condition of the baseline that the run does not share (a
+    baseline without model.kind is of a planar rod: :data:`IMPLIED_CONDITIONS`)."""
+    given = baseline.get("conditions", {})
+    for key, expected in {**{k: v for k, v in IMPLIED_CONDITIONS.items() if k not in given}, **given}.items():
         if key in conditions and not _same(conditions[key], expected):
             raise NotComparableError(
                 f"{run} is not comparable with baseline {source}: {key} is {fmt_value(conditions[key])} in the run, "

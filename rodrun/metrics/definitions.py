@@ -224,9 +224,10 @@ def explain_table(title: str = "metrics: definition, unit, window"):
     for col in ("metric", "unit", "window", "reducer", "definition"):
         table.add_column(col, overflow="fold", no_wrap=col in ("metric", "unit", "reducer"))
     for m in METRICS:
-        table.add_row(m.name, _unit_text(m), m.window or "-", m.reducer, m.definition)
+        table.add_row(m.name, m.unit or "1", m.window or "-", m.reducer, m.definition)
     table.caption = ("window = the spec's metrics.window [t0, t1] (default [0.3 s, end of run]); "
-                     "a null metric comes with its reason in reasons[name]")
+                     "a null metric comes with its reason in reasons[name]; the torque metrics of a rod with "
+                     f"tendons are tensions: {INPUT_UNITS['tensions']} (rates {INPUT_UNITS['tensions']}/s)")
     return table
 
 
