@@ -591,8 +591,9 @@ def _write_text(path: Path, text: str) -> None:
 
 def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:
     """(quantity, value with unit) rows of the short table `rodrun sim` prints."""
-    from .metrics import UNITS
+    from .metrics import experiment_of, input_kind, units
 
+    unit_of = units(input_kind(experiment_of(outcome.result)))  # N m for moments, N for tendon tensions
     end = outcome.result.end
     rows = [("status", end.status + (f" ({end.message})" if end.message else ""))]
     rows.append(("simulated", f"{end.sim_time:.4g} s in {end.wall_time:.3g} s wall, {end.steps} steps"))
@@ -607,5 +608,5 @@ def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:
                 rows.append((name, "-" + note))
                 said_by.setdefault(why, name)
             else:
-                rows.append((name, f"{value:.4g} {UNITS.get(name, '')}".rstrip()))
+                rows.append((name, f"{value:.4g} {unit_of.get(name, '')}".rstrip()))
     return rows

@@ -7,7 +7,8 @@
 ``compare(targets)``  metrics side by side, with relative differences to the first.
 ``export_run(run)``   every channel of a run as one wide table: one row per logged tick, a
                       ``t`` column and one column per scalar (``plant.theta.0``, ...,
-                      ``control.J.3``), as CSV or Parquet.
+                      ``control.J.3``; a spatial run's ``plant.z.<k>``, ``plant.quat.<j>``,
+                      ``plant.omega.<j>``; fields empty for the rod kind give none), as CSV or Parquet.
 
 ``RUN`` arguments accept a run directory or its ``run.mcap``. Every file read here (metrics.json,
 spec.resolved.yaml, sweep.json) goes through rodrun.safeio's reader: regular files only, size-capped,
@@ -350,7 +351,8 @@ def channel_table(run) -> tuple[list[str], list[np.ndarray]]:
         tc = np.asarray(chans[ch]["t"], dtype=float)
         if tc.shape != t.shape or not np.array_equal(tc, t):
             raise RunsError(f"{getattr(run, 'path', 'run')}: channel {ch} is not logged at the ticks of {order[0]}")
-        fields = CHANNELS.get(ch) or tuple(f for f in chans[ch] if f != "t")
+        # the channel table's fields in order (empty ones give no column; a log's schema may predate some)
+        fields = [f for f in CHANNELS[ch] if f in chans[ch]] if ch in CHANNELS else [f for f in chans[ch] if f != "t"]
         for f in fields:
             a = np.asarray(chans[ch][f], dtype=float)
             a = a.reshape(a.shape[0], -1)

@@ -136,10 +136,11 @@ def test_spatial_baseline_keeps_plain_values_and_planar_baselines_are_not_compar
     changed = {**m, "torque_rms": m["torque_rms"] * 1.05}
     assert [r.metric for r in check(changed, base).failures] == ["torque_rms"]
     assert CONDITIONS[0] == "model.kind"
-    old = {"conditions": {"sim.duration": 0.6}}  # a baseline written before model.kind was a condition: planar
+    old = {"conditions": {"sim.duration": 0.6}, "metrics": base["metrics"]}  # written before model.kind: planar
     with pytest.raises(NotComparableError, match="model.kind is spatial in the run, planar in the baseline"):
         assert_comparable(old, {"model.kind": "spatial", "sim.duration": 0.6}, run="r", source="b")
     assert_comparable(old, {"model.kind": "planar", "sim.duration": 0.6}, run="r", source="b")
+    assert_comparable({}, {"model.kind": "spatial"}, run="r", source="b")  # check --update creating one
 
 
 # ---------------------------------------------------------------- a real spatial run

@@ -240,7 +240,8 @@ def assert_comparable(baseline: Mapping, conditions: Mapping[str, Any], *, run: 
     """NotComparableError (exit 2) naming the first condition of the baseline that the run does not share (a
     baseline without model.kind is of a planar rod: :data:`IMPLIED_CONDITIONS`)."""
     given = baseline.get("conditions", {})
-    for key, expected in {**{k: v for k, v in IMPLIED_CONDITIONS.items() if k not in given}, **given}.items():
+    implied = IMPLIED_CONDITIONS if baseline.get("metrics") else {}  # none for a baseline still to be created
+    for key, expected in {**{k: v for k, v in implied.items() if k not in given}, **given}.items():
         if key in conditions and not _same(conditions[key], expected):
             raise NotComparableError(
                 f"{run} is not comparable with baseline {source}: {key} is {fmt_value(conditions[key])} in the run, "
