@@ -33,7 +33,9 @@ def interpolate_points(p: np.ndarray, fractions: np.ndarray) -> np.ndarray:
         return p[:, [0] * len(pos)]
     k = np.clip(np.floor(pos).astype(int), 0, n - 1)
     w = (pos - k)[None, :, None]
-    return (1.0 - w) * p[:, k] + w * p[:, k + 1]
+    # C order: indexing the middle axis gives another layout, and a reduction's summation order follows
+    # the layout; row-major keeps every per-row sum the same whatever the number of rows (chunks = whole run)
+    return np.ascontiguousarray((1.0 - w) * p[:, k] + w * p[:, k + 1])
 
 
 def interpolate_polyline(x: np.ndarray, y: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +61,7 @@ def mid_offsets(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def _norms(v: np.ndarray) -> np.ndarray:
     """|v| over the last axis (d = 2 or 3) by hypot: a zero z leaves the planar value unchanged, bit for bit."""
     out = np.hypot(v[..., 0], v[..., 1])
-    return np.hypot(out, v[..., 2]) if v.shape[-1] == 3 else out
+    return np.ascontiguousarray(np.hypot(out, v[..., 2]) if v.shape[-1] == 3 else out)
 
 
 def polyline_lengths(p: np.ndarray) -> np.ndarray:
@@ -78,4 +80,4 @@ def node_distances_sq(p: np.ndarray, e: np.ndarray) -> np.ndarray:
     sq = np.square(diff[..., 0]) + np.square(diff[..., 1])  # in the order of the planar sum
     if diff.shape[-1] == 3:
         sq = sq + np.square(diff[..., 2])
-    return np.mean(sq, axis=1)
+    return np.mean(np.ascontiguousarray(sq), axis=1)  # row-major: per-row sums independent of the row count

@@ -65,6 +65,18 @@ def test_a_polyline_in_a_plane_of_space_gives_the_planar_numbers_bit_for_bit():
         points((x,))
 
 
+@pytest.mark.parametrize("d", [2, 3])
+def test_per_row_geometry_does_not_depend_on_how_the_rows_are_split(d):
+    """The metric series are reduced chunk by chunk from a log and whole in memory: bit-identical rows."""
+    rng = np.random.default_rng(d)
+    p, e = rng.normal(size=(2500, 21, d)), rng.normal(size=(2500, 21, d))
+    parts = [(0, 1000), (1000, 2000), (2000, 2500), (2500, 2500)]
+    for fn in (lambda a, b: node_distances_sq(a, b), lambda a, b: polyline_lengths(a)):
+        whole = fn(p, e)
+        assert np.array_equal(whole, np.concatenate([fn(p[i:j], e[i:j]) for i, j in parts]))
+        assert np.array_equal(whole[:7], [fn(p[i:i + 1], e[i:i + 1])[0] for i in range(7)])
+
+
 def test_error_parts_decide_position_and_angle_by_the_rod_kind():
     assert error_parts("planar", 2) == (2, None)  # tip_position, node_position
     assert error_parts("planar", 3) == (2, 2)  # tip_pose: x, y, angle
