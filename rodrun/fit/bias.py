@@ -20,7 +20,9 @@ last at N = 10 and 20; tests compare it with a full re-fit at 2N).
 
 The finer model: N -> 2N links, actuator on link a -> link 2a (the same distal end, so 'tip' and
 'mid' stay where they were), node markers k -> arc-length fraction k/N, an explicit initial shape
-with each angle (and rate) repeated twice (the same polyline).
+with each angle (and rate) repeated twice (the same polyline). A spatial rod the same way: follower moments
+on link a -> 2a about the same body axis, explicit quaternions and body rates repeated; its constants are
+re-derived from the spec section at 2N (rodrun.fit.openloop.apply_parameters).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 
 from ..model import RodParams
 from .data import Marker
-from .openloop import InitialState
+from .openloop import InitialState, is_spatial
 
 #: refinement factor of the finer model and the convergence order in 1/N (measured: module docstring)
 FACTOR = 2
@@ -68,7 +70,10 @@ class Discretization:
 
 
 def finer_rod(rod: RodParams, factor: int = FACTOR) -> RodParams:
-    """The same rod in ``factor`` N links, actuators at the same distal link ends."""
+    """The same rod in ``factor`` N links, actuators at the same distal link ends (a spatial rod's
+    follower moments: link a -> factor a, the same body axis)."""
+    if is_spatial(rod):
+        return rod.replace(N=factor * rod.N, actuators=tuple((factor * a, ax) for a, ax in rod.actuators))
     return rod.replace(N=factor * rod.N, actuators=tuple(factor * a for a in rod.actuators))
 
 
@@ -78,10 +83,8 @@ def finer_markers(markers: tuple[Marker, ...], N: int) -> tuple[Marker, ...]:
 
 
 def finer_initial(initial: InitialState, factor: int = FACTOR) -> InitialState:
-    """The initial state on the finer rod: explicit angles and rates repeated (the same shape)."""
-    rep = lambda v: None if v is None else tuple(np.repeat(np.asarray(v, float), factor))  # noqa: E731
-    return InitialState(initial.kind, tip_angle=initial.tip_angle, theta=rep(initial.theta),
-                        theta_dot=rep(initial.theta_dot))
+    """The initial state on the finer rod: explicit angles (quaternions) and rates repeated (the same shape)."""
+    return initial.finer(factor)
 
 
 def chord_refit(residual_fine: Callable[[np.ndarray], tuple[np.ndarray, float | None]], x0: np.ndarray,

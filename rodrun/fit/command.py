@@ -7,11 +7,10 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from ..errors import Interrupted, ParameterError, SpecError
-from ..model import RodParams
 from .budget import check_budget, check_static_budget
 from .data import check_data, load_data, load_static_data
 from .lsq import fit_model
-from .openloop import InitialState, parse_parameters
+from .openloop import InitialState, is_spatial, parse_parameters
 from .report import FitOutcome, write_outputs
 from .static import check_static_parameters, predictor
 from .static import validate as validate_static
@@ -22,12 +21,13 @@ INITIAL_CHOICES = ("spec", "straight", "from-data")
 CLAIM = ".fit.claim"
 
 
-def model_rod(spec) -> RodParams:
-    """The model rod of a validated spec (what the controller and observer believe in)."""
+def model_rod(spec):
+    """The model rod of a validated spec (what the controller and observer believe in): a planar RodParams
+    or a spatial SpatialRod."""
     return spec.resolved.model
 
 
-def initial_from_spec(spec, choice: str, rod: RodParams) -> InitialState:
+def initial_from_spec(spec, choice: str, rod) -> InitialState:
     """The InitialState of ``--initial`` (spec: the spec's plant.initial, for the model rod)."""
     if choice not in INITIAL_CHOICES:
         raise ParameterError(f"--initial must be one of {', '.join(INITIAL_CHOICES)}, got {choice!r}")
@@ -37,6 +37,8 @@ def initial_from_spec(spec, choice: str, rod: RodParams) -> InitialState:
         return InitialState("from-data")
     ic = spec.plant.initial
     shape = getattr(ic, "shape", "straight")
+    if is_spatial(rod):
+        return _spatial_initial(ic, shape, rod)
     rates = getattr(ic, "theta_dot", None)
     if rates is not None and len(rates) != rod.N:
         raise SpecError(f"plant.initial.theta_dot: needs {rod.N} values for the model rod, got {len(rates)}")
@@ -48,6 +50,17 @@ def initial_from_spec(spec, choice: str, rod: RodParams) -> InitialState:
         return InitialState("explicit", theta=tuple(ic.theta), theta_dot=rates)
     return InitialState("straight")
 
+
+def _spatial_initial(ic, shape: str, rod) -> InitialState:
+    """The spec's plant.initial on the spatial model rod (checked as the sim checks it, naming the field)."""
+    from ..experiment import spatial_initial_state
+
+    q, om = spatial_initial_state(rod, ic, "plant.initial")  # the sim's checks (lengths, a zero quaternion)
+    if shape == "arc":
+        return InitialState("arc", tip_angle=float(ic.tip_angle), axis=None if ic.axis is None else tuple(ic.axis))
+    if shape == "explicit":
+        return InitialState("explicit", quat=tuple(q), omega=tuple(om))
+    return InitialState("straight")
 
 
 def run_fit(
@@ -92,6 +105,10 @@ def run_fit(
         raise ParameterError(f"{'--units' if units is not None else '--validate'} needs --static (dynamic data "
                              "are in metres unless a column says [mm])")
     held_out = None
+    spatial = is_spatial(rod)
+    if static and spatial:
+        raise ParameterError("--static: quasi-static fits take planar rods only yet (a spatial rod's rows would be "
+                             "equilibria of rodrun.spatial.statics; fit its open-loop dynamics without --static)")
     if static:
         if initial != "spec":
             raise ParameterError("--initial does not apply to --static (each row is an equilibrium, the first "
@@ -139,7 +156,8 @@ def run_fit(
             try:
                 result = fit_model(rod, data, plist, method=spec.sim.method, dt=spec.sim.dt, initial=init,
                                    max_nfev=max_evaluations, progress=progress, stop=stop,
-                                   predict=predictor(data.u, stop) if static else None)
+                                   predict=predictor(data.u, stop) if static else None,
+                                   section=spec.model if spatial else None)
                 checked = (validate_static(rod, plist, result.value, held_out)
                            if held_out is not None and result.converged else None)
             except Interrupted:

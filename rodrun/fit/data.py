@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..model import RodParams
 from ..profiles import read_csv_table
 
 
@@ -23,7 +22,7 @@ class Marker:
     node: int | None = None
     fraction: float | None = None
 
-    def position_on(self, rod: RodParams) -> tuple[int, float]:
+    def position_on(self, rod) -> tuple[int, float]:
         """(lo, w): the marker is p_lo + w (p_{lo+1} - p_lo) on the rod's nodes p_0..p_N."""
         if self.node is not None:
             if not 0 <= self.node <= rod.N:
@@ -43,8 +42,9 @@ class MeasuredData:
     """Open-loop measurements on one time grid.
 
     t: (T,) s, strictly increasing; u: (T, m) N m, row i acting over [t_i, t_{i+1});
-    positions: (T, k, 2) m, marker j's (x, y) at t_i; measured: (T,) bool, the rows whose
-    positions count (all for CSV data; the fresh sensor samples of a run log).
+    positions: (T, k, d) m, marker j's (x, y) (planar, d = 2) or (x, y, z) (spatial, d = 3) at t_i;
+    measured: (T,) bool, the rows whose positions count (all for CSV data; the fresh sensor samples
+    of a run log).
     """
 
     source: str
@@ -62,6 +62,11 @@ class MeasuredData:
         return self.u.shape[1]
 
     @property
+    def d(self) -> int:
+        """Coordinates per marker: 2 (x, y) or 3 (x, y, z)."""
+        return self.positions.shape[2]
+
+    @property
     def samples(self) -> int:
         """Number of measured time samples."""
         return int(self.measured.sum())
@@ -71,15 +76,15 @@ class MeasuredData:
         return float(self.t[-1] - self.t[0])
 
 
-_COLUMN = re.compile(r"^(?:(t)|u([1-9][0-9]*)|([xy])([0-9]+)|([xy])@([0-9.eE+-]+)"
-                     r"|control\.u\.([0-9]+)|plant\.([xy])\.([0-9]+))$")
+_COLUMN = re.compile(r"^(?:(t)|u([1-9][0-9]*)|([xyz])([0-9]+)|([xyz])@([0-9.eE+-]+)"
+                     r"|control\.u\.([0-9]+)|plant\.([xyz])\.([0-9]+))$")
 _EXPORTED = re.compile(r"^([a-z]+)\.([a-z_0-9]+)\.[0-9]+$")  # rodrun export's channel.field.i
 #: the fit's limit on data rows (over 8 min at 1 kHz; the residual vector and the simulated markers
 #: scale with it: a 1e7-row CSV took 60 s and 7.5 GB before parsing ended)
 MAX_ROWS = 500_000
 #: a marker farther than this many rod lengths from the base is out of any shape's reach
 REACH_FACTOR = 1.5
-_NAMES = "t, u<j>, x<k>, y<k>, x@<s>, y@<s>, control.u.<i>, plant.x.<k>, plant.y.<k>"
+_NAMES = "t, u<j>, x<k>, y<k>(, z<k>), x@<s>, y@<s>(, z@<s>), control.u.<i>, plant.x.<k>, plant.y.<k>(, plant.z.<k>)"
 #: length units of marker columns: a header suffix ``x20[mm]`` or the --units option (metres per unit)
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3}
 _UNIT = re.compile(r"\s*\[(m|mm)\]$")
@@ -135,9 +140,9 @@ def _read_header(names: tuple[str, ...], here: str, need_t: bool = True) -> _Hea
         unit = _UNIT.search(name)
         if unit is not None:
             name = name[:unit.start()]
-            if not re.match(r"^(?:[xy][0-9@]|plant\.[xy]\.)", name):
+            if not re.match(r"^(?:[xyz][0-9@]|plant\.[xyz]\.)", name):
                 raise DataError(f"{here}: column {col + 1} ({_shown(name)}): a unit [{unit.group(1)}] is for "
-                                f"marker columns (x<k>, y<k>, x@<s>, y@<s>, plant.x.<k>, plant.y.<k>)")
+                                f"marker columns (x<k>, y<k>, z<k>, x@<s>, ..., plant.x.<k>, ...)")
             h.units[col] = LENGTH_UNITS[unit.group(1)]
         match = _COLUMN.match(name)
         if match is None:
@@ -172,16 +177,17 @@ def _read_header(names: tuple[str, ...], here: str, need_t: bool = True) -> _Hea
             _add_axis(h.xy, ("fraction", repr(s)), "@" + frac, axis_f, col, name, here)
     if h.plant:  # rodrun export's plant nodes 0..Np: the points at arc-length fraction k / Np
         n_p = max(k for _, k in h.plant)
+        plant_axes = "xyz" if any(a == "z" for a, _ in h.plant) else "xy"  # a spatial run's export: plant.z.<k>
         for k in range(n_p + 1):
-            for axis in "xy":
+            for axis in plant_axes:
                 if (axis, k) not in h.plant:
-                    raise DataError(f"{here}: missing column plant.{axis}.{k} (plant.x.<k>, plant.y.<k> are the "
-                                    f"plant's nodes 0..{n_p}, as rodrun export writes them)")
+                    raise DataError(f"{here}: missing column plant.{axis}.{k} (plant.{'/'.join(plant_axes)}.<k> "
+                                    f"are the plant's nodes 0..{n_p}, as rodrun export writes them)")
         if n_p < 1:
             raise DataError(f"{here}: plant.x.<k>, plant.y.<k> need nodes 0..Np with Np >= 1")
         for k in range(n_p + 1):
             key, label = (("node", "0"), "0") if k == 0 else (("fraction", repr(k / n_p)), f"@{k / n_p!r}")
-            for axis in "xy":
+            for axis in plant_axes:
                 _add_axis(h.xy, key, label, axis, h.plant[(axis, k)], f"plant.{axis}.{k}", here)
     if not h.u:
         raise DataError(f"{here}: missing torque columns u1..um (N m; or rodrun export's control.u.0..)")
@@ -191,13 +197,15 @@ def _read_header(names: tuple[str, ...], here: str, need_t: bool = True) -> _Hea
                         f"control.u.0..control.u.<m-1>)")
     if not h.xy:
         raise DataError(f"{here}: no marker columns (x<k>,y<k> for model node k, x@<s>,y@<s>, or plant.x.<k>,"
-                        f"plant.y.<k>)")
+                        f"plant.y.<k>; a spatial rod's with z<k>, z@<s>, plant.z.<k>)")
+    three = next((e["label"] for e in h.xy.values() if "z" in e), None)  # 3D markers (a spatial rod's)
     for (kind, key), axes in h.xy.items():
         label = axes["label"]
-        for axis in ("x", "y"):
+        for axis in ("x", "y", "z") if three is not None else ("x", "y"):
             if axis not in axes:
-                have = "x" if axis == "y" else "y"
-                raise DataError(f"{here}: missing column {axis}{label} (column {have}{label} needs it)")
+                have = next(a for a in "xyz" if a in axes and a != axis)
+                why = f"column z{three} makes the markers 3D" if axis == "z" else f"column {have}{label} needs it"
+                raise DataError(f"{here}: missing column {axis}{label} ({why})")
     return h
 
 
@@ -232,16 +240,16 @@ def _data_from_csv(path: Path, *, static: bool = False, units: str | None = None
     for (kind, key), axes in h.xy.items():
         markers.append(Marker(axes["label"], node=int(key)) if kind == "node" else
                        Marker(axes["label"], fraction=float(key)))
-        cols.append((pos[axes["x"]], pos[axes["y"]]))
+        cols.append(tuple(pos[axes[a]] for a in "xyz" if a in axes))
     T = d.shape[0]
     if T < (1 if static else 2):
         raise DataError(f"{what} {str(path)!r}: needs at least {1 if static else 2} data rows, got {T}")
     u = np.ascontiguousarray(d[:, [pos[h.u[j]] for j in range(1, len(h.u) + 1)]])
-    positions = np.stack([d[:, list(c)] for c in cols], axis=1)  # (T, k, 2)
+    positions = np.stack([d[:, list(c)] for c in cols], axis=1)  # (T, k, d)
     accel = d[:, [pos[c] for c in h.accel]]
     closed = ("the data come from a closed-loop run (its control.a columns are not zero)"
               if accel.size and np.any(accel != 0) else None)
-    notes = ("columns of rodrun export: control.u.<i> is actuator i + 1, plant.x.<k>, plant.y.<k> plant node k "
+    notes = ("columns of rodrun export: control.u.<i> is actuator i + 1, plant.x.<k>, plant.y.<k>(, plant.z.<k>) plant node k "
              f"(arc-length fraction k / {max(k for _, k in h.plant)})",) if h.plant else ()
     t = np.arange(T, dtype=float) if static else d[:, pos[h.t]].copy()
     return MeasuredData(source=str(path), t=t, u=u, markers=tuple(markers), positions=np.ascontiguousarray(positions),
@@ -272,10 +280,10 @@ def _data_from_run(path: Path) -> MeasuredData:
     if len(ctrl["t"]) != len(t) or not np.array_equal(ctrl["t"], t):
         raise DataError(f"{where}: /sensors and /control are not logged on the same ticks")
     pos = np.asarray(sens["position"], float)
-    k = len(info.sensed_nodes_plant)
-    if pos.shape[1] != 2 * k:
-        raise DataError(f"{where}: /sensors position has {pos.shape[1]} values per tick, expected 2 x {k} sensed nodes")
-    positions = pos.reshape(len(t), k, 2)
+    k, d = len(info.sensed_nodes_plant), info.d
+    if pos.shape[1] != d * k:
+        raise DataError(f"{where}: /sensors position has {pos.shape[1]} values per tick, expected {d} x {k} sensed nodes")
+    positions = pos.reshape(len(t), k, d)
     u = np.ascontiguousarray(ctrl["u"], dtype=float)
     for name, arr in (("t", t), ("/sensors position", positions), ("/control u", u)):
         if not np.all(np.isfinite(arr)):
@@ -314,31 +322,54 @@ def _controller_of(spec_yaml: str) -> str | None:
     return f"the data come from a closed-loop run (controller {kind}, outer loop {outer.get('kind', 'default')})"
 
 
-def check_data(data: MeasuredData, rod: RodParams) -> None:
+def check_data(data: MeasuredData, rod) -> None:
     """The data fits the model: one torque column per actuator, markers on the rod and within its reach
-    (REACH_FACTOR L of the base: even a rod 50 % longer than the model's reaches no farther)."""
+    (REACH_FACTOR L of the base: even a rod 50 % longer than the model's reaches no farther), 3D markers
+    (x, y, z) for a spatial rod and planar ones (x, y) for a planar rod."""
+    from ..spatial.model import SpatialRod
+
+    spatial = isinstance(rod, SpatialRod)
     if data.m != rod.m:
+        acts = ("inputs in the order of model.actuators, " + ", ".join(f"link {a} {_axis_name(ax)}"
+                                                                     for a, ax in rod.actuators)
+                if spatial else f"links {list(rod.actuators)}")
         raise DataError(f"fit data {data.source!r}: has {data.m} torque column(s) u1..u{data.m} but the model has "
-                        f"{rod.m} actuator(s) (links {list(rod.actuators)})")
+                        f"{rod.m} actuator(s) ({acts})")
+    label = data.markers[0].label if data.markers else "0"
+    if spatial and data.d != 3:
+        raise DataError(f"fit data {data.source!r}: the model is a spatial rod: its markers need x{label},y{label},"
+                        f"z{label} columns (3D positions, m); these data have no z")
+    if not spatial and data.d != 2:
+        raise DataError(f"fit data {data.source!r}: column z{label}: z columns are a spatial rod's markers; the "
+                        f"model is planar (model.kind: spatial for a 3D rod)")
     for mk in data.markers:
         mk.position_on(rod)
     reach = REACH_FACTOR * rod.L
-    dist = np.hypot(data.positions[..., 0] - rod.base[0], data.positions[..., 1] - rod.base[1])  # (T, k)
+    base = np.asarray(rod.base_position if spatial else rod.base[:2], float)
+    dist = np.linalg.norm(data.positions - base, axis=2)  # (T, k)
     if dist.size and not np.max(dist) <= reach:
         i, j = np.unravel_index(int(np.argmax(dist)), dist.shape)
         mk = data.markers[j]
-        raise DataError(f"fit data {data.source!r} row {i + 1}, marker x{mk.label},y{mk.label}: "
-                        f"({data.positions[i, j, 0]:.6g}, {data.positions[i, j, 1]:.6g}) is {dist[i, j]:.4g} m from "
+        names = ",".join(f"{a}{mk.label}" for a in "xyz"[:data.d])
+        where = ", ".join(f"{v:.6g}" for v in data.positions[i, j])
+        raise DataError(f"fit data {data.source!r} row {i + 1}, marker {names}: ({where}) is {dist[i, j]:.4g} m from "
                         f"the base, out of the rod's reach ({REACH_FACTOR:g} L = {reach:.4g} m): positions are in "
                         f"metres (millimetres? divide by 1000)")
 
+
+def _axis_name(axis) -> str:
+    """d1, d2, d3 for a body axis along one of them, else the vector."""
+    for k, e in enumerate(np.eye(3)):
+        if np.allclose(axis, e):
+            return f"d{k + 1}"
+    return "[" + ", ".join(f"{v:.3g}" for v in axis) + "]"
 
 
 def write_csv(data: MeasuredData, path: str | Path) -> Path:
     """Write measured data in the CSV form :func:`load_data` reads (17 significant digits: exact)."""
     names = ["t"] + [f"u{j + 1}" for j in range(data.m)]
     for mk in data.markers:
-        names += [f"x{mk.label}", f"y{mk.label}"]
+        names += [f"{a}{mk.label}" for a in "xyz"[:data.d]]
     cols = [data.t[:, None], data.u, data.positions.reshape(len(data.t), -1)]
     table = np.concatenate(cols, axis=1)
     with open(path, "w", encoding="utf-8") as f:

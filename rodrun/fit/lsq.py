@@ -10,11 +10,11 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..errors import DataError, Interrupted, ParameterError
-from ..integrate import get_integrator
 from ..model import RodParams
 from .bias import Discretization, bias_from_shift, bias_warnings, chord_refit, finer_initial, finer_markers, finer_rod
 from .data import MeasuredData, check_data
-from .openloop import DIVERGENCE_BOUND, InitialState, Parameter, SimCounter, apply_parameters, simulate_markers
+from .openloop import (DIVERGENCE_BOUND, InitialState, Parameter, SimCounter, apply_parameters, integrator_for,
+                       simulate_markers)
 
 #: forward-difference step of the sensitivities in the scaled parameters x = p / s (rodrun.fit docstring)
 FD_STEP = 1e-7
@@ -36,7 +36,7 @@ class FitResult:
     rms_initial: float  # m, at the starting values
     sigma: float  # m, residual standard deviation sqrt(|r|^2 / (n - p))
     samples: int  # measured time samples
-    residuals: int  # residual components (samples x markers x 2)
+    residuals: int  # residual components (samples x markers x d)
     iterations: int  # Jacobian evaluations (one per trust-region iteration)
     function_evaluations: int
     condition_number: float  # of the scaled Jacobian at the optimum (inf: rank deficient)
@@ -101,6 +101,7 @@ def fit_model(
     discretization: bool = True,
     stop: Callable[[], bool] | None = None,
     predict: Callable | None = None,
+    section=None,
 ) -> FitResult:
     """Fit ``params`` of the model ``rod`` to ``data`` (see the module docstring).
 
@@ -111,7 +112,9 @@ def fit_model(
     converged fit, one to six simulations of a 2N-link model. ``stop()`` is asked before every
     simulation and between chunks of long ones: True raises Interrupted (rodrun.errors).
     ``predict(model, markers, initial) -> (positions (T, k, 2), failed_at)`` replaces the open-loop
-    simulation (rodrun.fit.static's equilibria of the rows).
+    simulation (rodrun.fit.static's equilibria of the rows). ``rod`` may be a spatial SpatialRod (markers
+    (T, k, 3)); ``section``: its spec section (rodrun.spatial.spec.SpatialModel), from which the fitted
+    constants are re-derived (rodrun.fit.openloop.apply_parameters; None: the rod's constants as given).
     """
     from scipy.optimize import least_squares
 
@@ -121,14 +124,14 @@ def fit_model(
         raise ParameterError("fit: no parameters to fit")
     if not (np.isfinite(dt) and dt > 0):
         raise ParameterError(f"sim.dt must be > 0 s, got {dt!r}")
-    integrator = get_integrator(method)
+    integrator = integrator_for(rod, method)
     scale = np.array([p.scale for p in params])
     x0 = np.array([p.spec_value for p in params]) / scale
     lower = np.array([p.lower for p in params]) / scale
     if np.any(x0 < lower):
         bad = params[int(np.flatnonzero(x0 < lower)[0])]
         raise ParameterError(f"{bad.path}: the spec value {bad.spec_value!r} is below the bound {bad.lower:g}")
-    n_res = data.samples * len(data.markers) * 2
+    n_res = data.samples * len(data.markers) * data.d
     if n_res <= len(params):
         raise DataError(f"fit data {data.source!r}: {n_res} residuals cannot determine {len(params)} parameters")
     measured = data.positions[data.measured]
@@ -137,7 +140,7 @@ def fit_model(
     cache: dict[bytes, tuple[np.ndarray, np.ndarray, float | None]] = {}
 
     def simulate(x: np.ndarray, base: RodParams = rod, markers=data.markers, init: InitialState = initial):
-        model = apply_parameters(base, params, x * scale)
+        model = apply_parameters(base, params, x * scale, section)
         if predict is not None:
             counter.simulations += 1
             return predict(model, markers, init)
@@ -196,7 +199,7 @@ def fit_model(
                    "continuation failed): no fit")
     elif diverged is not None:
         message = (f"the model's open-loop simulation diverges at t = {diverged:.6g} s with the final parameters "
-                   f"(|theta_dot| > {DIVERGENCE_BOUND:g} rad/s or a failed solve): no fit")
+                   f"(link rates beyond {DIVERGENCE_BOUND:g} rad/s or a failed solve): no fit")
     elif sol.status == 0:
         message = f"the limit of {max_nfev} residual evaluations was reached before the tolerances were met"
     elif sol.status < 0:

@@ -11,22 +11,27 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import SpecError
-from ..model import RodParams
 from ..safeio import write_atomically
 from .data import MeasuredData
 from .lsq import FitResult
 from .openloop import Parameter
 
 
-def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray, rod: RodParams) -> dict:
+def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray, rod) -> dict:
     """A copy of the raw spec mapping with the fitted model values written in (actuator gains and
-    offsets have no spec field: they are left out and reported in the file's header)."""
+    offsets have no spec field: they are left out and reported in the file's header). A spatial rod's
+    model.EI1 / model.EI2 are written as the pair ``model.EI: [EI1, EI2]``."""
     data = copy.deepcopy(raw)
     model = data.setdefault("model", {})
     if not isinstance(model, dict):
         raise SpecError("model: expected a mapping in the spec to write the fitted values into")
+    pair = {p.path: float(v) for p, v in zip(params, values) if p.path in ("model.EI1", "model.EI2")}
+    if pair:  # a spatial rod's EI pair (about d1, d2): the other one as the model has it
+        model["EI"] = [pair.get("model.EI1", float(rod.EI1)), pair.get("model.EI2", float(rod.EI2))]
     for p, v in zip(params, values):
         v = float(v)
+        if p.path in pair:
+            continue
         if p.path.startswith("model.base."):
             base = model.get("base")
             if not isinstance(base, dict):
@@ -57,7 +62,7 @@ class FitOutcome:
         return 0 if self.result.converged else 3
 
 
-def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: dict | None, rod: RodParams,
+def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: dict | None, rod,
                   spec_path: Path | None = None, spec_name: str = "", validation: dict | None = None) -> list[Path]:
     """Write fit.json, fit.png and (when converged and a raw spec is given) fitted.yaml; ``validation``
     (``--static --validate``) goes into fit.json."""
@@ -100,20 +105,21 @@ def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: 
 
 
 def plot_fit(path: Path, result: FitResult, data: MeasuredData, max_markers: int = 3) -> Path:
-    """fit.png: per marker x(t), y(t) measured vs simulated before/after; the residual after (mm)."""
+    """fit.png: per marker x(t), y(t) (, z(t)) measured vs simulated before/after; the residual after (mm)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    k = min(len(data.markers), max_markers)
-    fig, axes = plt.subplots(2 * k + 1, 1, figsize=(9, 2.0 * (2 * k + 1) + 0.5), sharex=True, squeeze=False)
+    k, d = min(len(data.markers), max_markers), data.d
+    coords = "xyz"[:d]
+    fig, axes = plt.subplots(d * k + 1, 1, figsize=(9, 2.0 * (d * k + 1) + 0.5), sharex=True, squeeze=False)
     axes = axes[:, 0]
     t = data.t
     sel = data.measured
     for j in range(k):
-        for a, axis in enumerate("xy"):
-            ax = axes[2 * j + a]
+        for a, axis in enumerate(coords):
+            ax = axes[d * j + a]
             ax.plot(t[sel], 1e3 * data.positions[sel, j, a], ".", ms=2, color="0.5", label="measured")
             ax.plot(t, 1e3 * result.positions_initial[:, j, a], "--", lw=1, color="tab:orange", label="before (spec)")
             ax.plot(t, 1e3 * result.positions_fitted[:, j, a], "-", lw=1, color="tab:blue", label="after (fitted)")
@@ -122,12 +128,12 @@ def plot_fit(path: Path, result: FitResult, data: MeasuredData, max_markers: int
                 ax.legend(loc="upper right", fontsize=8, ncol=3)
     ax = axes[-1]
     for j in range(k):
-        for a, axis in enumerate("xy"):
+        for a, axis in enumerate(coords):
             ax.plot(t[sel], 1e3 * (result.positions_fitted[sel, j, a] - data.positions[sel, j, a]), lw=0.8,
                     label=f"{axis}{data.markers[j].label}")
     ax.set_ylabel("residual (mm)")
     ax.set_xlabel("row (an equilibrium each)" if data.static else "t (s)")
-    ax.legend(loc="upper right", fontsize=8, ncol=2 * k)
+    ax.legend(loc="upper right", fontsize=8, ncol=d * k)
     status = "converged" if result.converged else "NOT converged"
     fig.suptitle(f"rodrun fit ({status}): rms residual {1e3 * result.rms_initial:.3g} -> "
                  f"{1e3 * result.rms_residual:.3g} mm; "
