@@ -64,15 +64,17 @@ and the open-loop simulation), :mod:`.lsq` (least squares, standard errors), :mo
 from __future__ import annotations
 
 from .data import Marker, MeasuredData, check_data, load_data, load_static_data, write_csv
-from .openloop import (DIVERGENCE_BOUND, FITTABLE, InitialState, ModelState, Parameter, SimCounter,
-                       apply_parameters, open_loop_data, parse_parameters, simulate_markers, step_counts)
+from .openloop import (DIVERGENCE_BOUND, FITTABLE, FITTABLE_SPATIAL, InitialState, ModelState, Parameter, SimCounter,
+                       apply_parameters, integrator_for, is_spatial, open_loop_data, parse_parameters,
+                       simulate_markers, step_counts)
 from .lsq import FD_STEP, FitResult, fit_model
 from .report import FitOutcome, fitted_spec_data, plot_fit, report_lines, write_outputs
 from . import bias, budget, data, static
 from .command import INITIAL_CHOICES, initial_from_spec, model_rod, run_fit
 
-__all__ = ["bias", "budget", "data", "static", "load_static_data", "DIVERGENCE_BOUND", "FD_STEP", "FITTABLE", "INITIAL_CHOICES", "FitOutcome", "FitResult", "InitialState",
+__all__ = ["bias", "budget", "data", "static", "load_static_data", "DIVERGENCE_BOUND", "FD_STEP", "FITTABLE", "FITTABLE_SPATIAL",
+           "INITIAL_CHOICES", "FitOutcome", "FitResult", "InitialState",
            "Marker", "MeasuredData", "ModelState", "Parameter", "SimCounter", "apply_parameters", "check_data",
-           "fit_model", "fitted_spec_data", "initial_from_spec", "load_data", "model_rod", "open_loop_data",
+           "fit_model", "fitted_spec_data", "initial_from_spec", "integrator_for", "is_spatial", "load_data", "model_rod", "open_loop_data",
            "parse_parameters", "plot_fit", "report_lines", "run_fit", "simulate_markers", "step_counts",
            "write_csv", "write_outputs"]
