@@ -780,11 +780,13 @@ def fit(
                                          "sim.dt simulate it.")],
     data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
                                          "x@<s>,y@<s> (arc-length fraction s), markers in m unless a column says "
-                                         "x<k>[mm]; an exported run's control.u.<i>, plant.x.<k>, plant.y.<k> "
-                                         "(numbered from 0) as they are; or a rodrun run.mcap.")],
+                                         "x<k>[mm]; a spatial rod's markers x<k>,y<k>,z<k>; an exported run's control.u.<i>, "
+                                         "plant.x|y(|z).<k> (numbered from 0) as they are; or a rodrun run.mcap.")],
     params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
-                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
+                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>, markers.offset.x|y; spatial rods: "
+                      "model.EI or model.EI1|EI2, model.GJ, model.BI, model.BJ, model.rhoA, model.rhoI, model.rhoJ, "
+                      "model.L, actuators.gain|offset.<k>, markers.offset.x|y|z).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
                                                 "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
     initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "
