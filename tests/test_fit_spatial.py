@@ -403,3 +403,20 @@ def test_spatial_sweep_tip_metrics_are_3d(small_spatial_sweep):
         norm = np.linalg.norm(err[(t >= 0.05 - 1e-12) & (t <= 0.1 + 1e-12)], axis=1)
         assert row["tip_error_rms"] == pytest.approx(float(np.sqrt(np.mean(norm ** 2))), rel=1e-9)
         assert row["tip_error_max"] == pytest.approx(float(norm.max()), rel=1e-9)
+
+
+def test_initial_state_from_data_on_a_spatial_rod():
+    """A robot held still under the first torque row before the record starts: --initial from-data (the
+    spatial statics' equilibrium under u_0) fits it to 1e-6; a straight start cannot."""
+    prof = Stack((Chirp(f0=1.0, f1=25.0, duration=0.5, amplitude=[0.01], offset=[0.02]),
+                  Constant(level=[-0.01]), Constant(level=[0.0, 0.0])))
+    init = F.InitialState("from-data")
+    data = F.open_loop_data(true_section().rod(), prof, T, TIP, dt=DT, initial=init)
+    start = F.InitialState("straight").state(F.ModelState(SPEC.rod(), np.ones(4), np.zeros(4)), data.u[0])
+    assert not np.allclose(F.openloop.spatial_marker_positions(SPEC.rod(), start[0][None], TIP)[0], data.positions[0],
+                           atol=1e-3)  # the held shape is not the straight rod
+    good = fit(data, initial=init)
+    assert good.converged and good.rms_residual < 1e-9, good.message
+    np.testing.assert_allclose(good.value, truth(), rtol=1e-6)
+    bad = fit(data, initial=F.InitialState("straight"))
+    assert bad.rms_residual > 1e-4

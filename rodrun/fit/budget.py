@@ -22,7 +22,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError, SpecError
-from ..model import RodParams
 from .bias import CHORD_ITERATIONS, FACTOR
 from .data import MeasuredData
 
@@ -52,7 +51,7 @@ def steps_per_simulation(t: np.ndarray, dt: float) -> float:
         return float(np.sum(np.maximum(1.0, np.ceil(np.diff(t) / dt * (1.0 - 1e-9)))))
 
 
-def check_budget(data: MeasuredData, rod: RodParams, n_params: int, dt: float, max_evaluations: int, *,
+def check_budget(data: MeasuredData, rod, n_params: int, dt: float, max_evaluations: int, *,
                  discretization: bool = True, force: bool = False) -> tuple[float, float]:
     """Refuse a fit that cannot end or would exceed the budget; returns (steps per simulation, total)."""
     from ..runner import _available_memory, _human
@@ -73,8 +72,10 @@ def check_budget(data: MeasuredData, rod: RodParams, n_params: int, dt: float, m
                         f"{MAX_STEPS / STEPS_PER_SECOND / 60:.0f} min): shorten the data, raise sim.dt, lower "
                         f"--max-evaluations, or --force")
     n_fine = FACTOR * rod.N if discretization else rod.N
-    residuals = data.samples * len(data.markers) * 2
-    need = 8 * (len(data.t) * (3 * (n_fine + 1) + 12 * len(data.markers)) + residuals * (n_params + 8))
+    residuals = data.samples * len(data.markers) * data.d
+    # per row: the states (N planar; 4N quaternions and 3N tangents spatial) and the nodes (N+1) x d
+    per_row = (3 * (n_fine + 1)) if data.d == 2 else (10 * n_fine + 3 * (n_fine + 1))
+    need = 8 * (len(data.t) * (per_row + 12 * len(data.markers)) + residuals * (n_params + 8))
     memory = _available_memory()
     if memory is not None and need > memory:
         raise DataError(f"fit data {data.source!r}: {len(data.t)} rows x {len(data.markers)} markers need about "

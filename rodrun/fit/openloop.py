@@ -426,9 +426,9 @@ def marker_positions(rod: RodParams, thetas: np.ndarray, markers: Sequence[Marke
 def spatial_marker_positions(rod, qs: np.ndarray, markers: Sequence[Marker]) -> np.ndarray:
     """(T, k, 3) m: the markers on a spatial rod's polyline for link quaternions qs (T, N, 4): p_0 the base,
     p_i = p_{i-1} + h d3_i (rodrun.spatial.model.node_positions, all samples at once)."""
-    from ..spatial.model import quat_matrix
-
-    d3 = quat_matrix(qs)[..., :, 2]  # (T, N, 3): the links' tangents
+    w, x, y, z = (qs[..., i] for i in range(4))
+    # (T, N, 3): the links' tangents d3, the third column of rodrun.spatial.model.quat_matrix (its expressions)
+    d3 = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)
     p0 = np.asarray(rod.base_position, float)
     px = np.concatenate([np.broadcast_to(p0, (len(qs), 1, 3)), p0 + rod.h * np.cumsum(d3, axis=1)], axis=1)
     return _on_polyline(px, markers, rod)
