@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, Strict
 
+from .. import tendon_spec as _tendons
 from ..errors import SpecError
 
 Int = Annotated[int, Strict()]
@@ -72,8 +73,16 @@ class MomentActuator(_Section):
         ("d1", "d2"), min_length=1, max_length=3, description="Body axes: d1, d2, d3 or a vector in the link frame.")
 
 
+def _kind_is_required(schema: dict) -> None:
+    """JSON Schema: a spatial model states its kind (an absent kind is the planar rod), so that an editor's
+    oneOf over the rod kinds matches one of them."""
+    schema["required"] = ["kind", *schema.get("required", [])]
+
+
 class SpatialModel(_Section):
     """A spatial (3D) discrete Kirchhoff rod (issue 19)."""
+
+    model_config = ConfigDict(json_schema_extra=_kind_is_required)
 
     kind: Literal["spatial"] = Field("spatial", description="Rod kind.")
     N: Int | None = Field(None, ge=1, le=100_000, description="Links; null: the planar default (20).")
@@ -92,6 +101,9 @@ class SpatialModel(_Section):
     actuators: Literal["bending"] | tuple[MomentActuator, ...] = Field(
         "bending", description="Follower moment inputs; 'bending': d1 and d2 at the tip and the mid link "
                                "(order tip d1, tip d2, mid d1, mid d2).")
+    tendons: tuple[_tendons.TendonEntry, ...] = Field((), max_length=64, description=_tendons.TENDONS_HELP + " Spatial: "
+                                                      "offset >= 0 at angle (rad, from d1 toward d2); the tendons "
+                                                      "replace the moment actuators.")
 
     def derived(self) -> dict[str, Any]:
         """The rod's constants after section derivation and defaults (what validate prints)."""
