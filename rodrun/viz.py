@@ -10,7 +10,10 @@ timeline ``sim_time``:
 * :func:`replay` reads only the MCAP (``rodrun.log.read_run``), never
   re-simulates, and sends the whole (windowed) run as a few column batches.
 
-Entity paths (2D scene in the rod's plane, m; logged per frame unless noted)
+Planar runs: the entity paths below (2D scene in the rod's plane, m; logged per frame
+unless noted). Spatial runs (``RunInfo.kind == "spatial"``): a 3D scene, mapped by
+:mod:`rodrun.viz3d` (its docstring lists its paths); the helpers both share are in
+:mod:`rodrun.viz_common`.
 
 ======================== ============= ==============================================
 path                     archetype     content
@@ -58,119 +61,26 @@ import numpy as np
 
 from .channels import RunEnd, RunInfo, Sample, layout, write_rows
 from .errors import LogError, ViewerError, ViewerUsageError
+from .viz_common import (ACTUATED_COLOR, ESTIMATE_COLOR, OUTPUT_COMPONENTS, PALETTE, PATH_POINTS,  # noqa: F401
+                         PLANT_COLOR, REFERENCE_COLOR, SENSOR_COLOR, TIMELINE, TRACE_COLOR, TRACE_POINTS,
+                         TRACE_SECONDS, TraceHistory, _rr, estimation_errors, output_components, path_strip,
+                         reference_path_columns, rod_points, select_window, strips_column, trace_strips)
 
-TIMELINE = "sim_time"
 APPLICATION_ID = "rodrun"
-TRACE_SECONDS = 0.5  # s of output-point trace shown behind the tip
-TRACE_POINTS = 40  # at most this many points per trace strip
-PATH_POINTS = 2000  # at most this many points in the reference path strip
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
 
 Mode = Literal["spawn", "connect", "serve", "save"]
 MODES: tuple[str, ...] = ("spawn", "connect", "serve", "save")
 
-# colours (RGB)
-PLANT_COLOR = (70, 130, 230)
-ESTIMATE_COLOR = (240, 150, 40)
-ACTUATED_COLOR = (220, 40, 60)
-SENSOR_COLOR = (40, 190, 90)
-REFERENCE_COLOR = (150, 150, 150)
-TRACE_COLOR = (170, 90, 220)
-
-OUTPUT_COMPONENTS = {"tip_position": ("x", "y"), "node_position": ("x", "y"), "tip_pose": ("x", "y", "angle")}
-
-
-def _rr():
-    import rerun as rr  # imported lazily: `rodrun --help` should not pay for it
-
-    return rr
-
-
-# ------------------------------------------------------------------ pure parts
-def output_components(info: RunInfo) -> tuple[str, ...]:
-    """Names of the output components (x, y[, angle]) for ``info.output``, length ``info.m``."""
-    names = OUTPUT_COMPONENTS.get(info.output, ())
-    if len(names) != info.m:
-        names = tuple(f"y{j}" for j in range(info.m))
-    return names
-
-
-def rod_points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Node positions x, y (T, N+1) m -> (T, N+1, 2) points."""
-    return np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
-
-
-def estimation_errors(
-    plant: np.ndarray, estimate: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Observer errors per frame.
-
-    plant: (T, Np+1, 2), estimate: (T, Nm+1, 2) node positions, m. Returns
-    (tip (T,), shape (T,)): the tip distance |p_Np - p_Nm| and the RMS over
-    model nodes 1..Nm of the distance to the plant polyline at the same
-    arc-length fraction -- per frame, the square root of
-    :func:`rodrun.metrics.estimation_error` (the estimation_error_rms metric).
-    """
-    from .metrics import interpolate_polyline
-
-    tip = np.linalg.norm(plant[:, -1] - estimate[:, -1], axis=-1)
-    n_m = estimate.shape[1] - 1
-    if n_m < 1:
-        return tip, np.zeros(len(tip))
-    ix, iy = interpolate_polyline(plant[..., 0], plant[..., 1], np.arange(1, n_m + 1) / n_m)
-    d2 = np.square(ix - estimate[:, 1:, 0]) + np.square(iy - estimate[:, 1:, 1])
-    return tip, np.sqrt(np.mean(d2, axis=1))
-
-
-def trace_strips(t: np.ndarray, points: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray]:
-    """Trailing traces for frames ``first..T-1``.
-
-    t: (T,) s non-decreasing, points: (T, 2). For each frame k >= first, the
-    points with t in [t_k - TRACE_SECONDS, t_k], subsampled to at most
-    TRACE_POINTS (always including both ends). Returns (flat points (P, 2),
-    lengths (T - first,)) ready for a partitioned LineStrips2D column.
-    """
-    k = np.arange(first, len(t))
-    start = np.searchsorted(t, t[k] - TRACE_SECONDS, side="left")
-    span = k - start
-    n = np.minimum(TRACE_POINTS, span + 1)
-    offsets = np.concatenate([[0], np.cumsum(n)[:-1]])
-    j = np.arange(int(n.sum())) - np.repeat(offsets, n)  # 0..n_k-1 within each strip
-    denom = np.repeat(np.maximum(n - 1, 1), n)
-    idx = np.repeat(start, n) + np.rint(j * np.repeat(span, n) / denom).astype(int)
-    return points[idx], n
-
-
-def path_strip(points: np.ndarray) -> np.ndarray:
-    """(T, 2) -> at most PATH_POINTS points along the path (both ends kept)."""
-    if len(points) <= PATH_POINTS:
-        return points
-    idx = np.rint(np.linspace(0, len(points) - 1, PATH_POINTS)).astype(int)
-    return points[idx]
-
-
-def select_window(
-    channels: Mapping[str, Mapping[str, np.ndarray]], t_from: float | None, t_to: float | None
-) -> dict[str, dict[str, np.ndarray]]:
-    """Rows with t_from <= t <= t_to of every channel (None = open end)."""
-    if t_from is not None and t_to is not None and t_to < t_from:
-        raise LogError(f"--to {t_to} s is before --from {t_from} s")
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for name, fields in channels.items():
-        t = np.asarray(fields["t"])
-        keep = np.ones(len(t), bool)
-        if t_from is not None:
-            keep &= t >= t_from
-        if t_to is not None:
-            keep &= t <= t_to
-        out[name] = {f: np.asarray(a)[keep] for f, a in fields.items()}
-    return out
-
 
 # ------------------------------------------------------------------ Rerun mapping
 def log_static(rec, info: RunInfo) -> None:
-    """Styles and names that do not change over a run (static, logged once)."""
+    """Styles and names that do not change over a run (static, logged once); spatial runs: rodrun.viz3d."""
+    if info.kind == "spatial":
+        from . import viz3d
+
+        return viz3d.log_static(rec, info)
     rr = _rr()
     pt = rr.Radius.ui_points
     rec.log("/world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
@@ -212,7 +122,7 @@ def _series(info: RunInfo) -> list[tuple[str, str, tuple[int, int, int]]]:
         out.append((f"/plots/tip/{c}", f"tip {c}", PLANT_COLOR))
         out.append((f"/plots/tip/{c}_ref", f"reference {c}", REFERENCE_COLOR))
     out.append(("/plots/error/norm", "|y - r| (m)", ACTUATED_COLOR))
-    palette = [(70, 130, 230), (220, 40, 60), (40, 190, 90), (240, 150, 40), (150, 90, 220)]
+    palette = PALETTE
     for j, link in enumerate(info.actuators_plant):
         out.append((f"/plots/torque/link_{link}", f"u link {link} (N m)", palette[j % len(palette)]))
     for j, c in enumerate(comps):
@@ -222,47 +132,13 @@ def _series(info: RunInfo) -> list[tuple[str, str, tuple[int, int, int]]]:
     return out
 
 
-@dataclass
-class TraceHistory:
-    """Output-point and reference positions of frames already sent (live streaming)."""
-
-    t: np.ndarray
-    tip: np.ndarray  # (H, 2) m
-    ref: np.ndarray  # (H, 2) m
-
-    @classmethod
-    def empty(cls) -> "TraceHistory":
-        return cls(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
-
-
-def _strips_column(points: np.ndarray, strip_lengths: np.ndarray, strips_per_row: int = 1):
-    """A LineStrips2D:strips column built straight in Arrow (rerun's per-strip Python path is slow).
-
-    points: (P, 2) m, all strips back to back; strip_lengths: (S,) points per
-    strip; strips_per_row: strips in each frame (S must be a multiple).
-    """
-    import pyarrow as pa
-
-    rr = _rr()
-    from rerun.components import LineStrip2DBatch
-
-    arrow_type = LineStrip2DBatch._ARROW_DATATYPE  # list<fixed_size_list<float32 not null>[2] not null>
-    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1))
-    inner = pa.FixedSizeListArray.from_arrays(flat, type=arrow_type.value_type)
-    offsets = np.concatenate([[0], np.cumsum(strip_lengths)]).astype(np.int32)
-    strips = pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
-    rows = len(strip_lengths) // strips_per_row
-    return rr.ComponentColumn(
-        rr.LineStrips2D.descriptor_strips(), LineStrip2DBatch(strips), lengths=np.full(rows, strips_per_row)
-    )
-
-
 def log_frames(
     rec,
     info: RunInfo,
     channels: Mapping[str, Mapping[str, np.ndarray]],
     *,
     history: TraceHistory | None = None,
+    frames: int = 0,
 ) -> TraceHistory:
     """THE mapping: send T frames of stacked samples column-wise on ``sim_time``.
 
@@ -271,7 +147,16 @@ def log_frames(
     frames already sent, so traces continue across calls; with ``history=None``
     (replay) the reference path is logged once as a static strip instead of a
     per-frame growing one. Returns the history extended by these frames.
+    Spatial runs (``info.kind``) go to :func:`rodrun.viz3d.log_frames`, which also takes
+    ``frames`` (material frames of every frames-th link; 0 off; planar runs: 0 only).
     """
+    if info.kind == "spatial":
+        from . import viz3d
+
+        return viz3d.log_frames(rec, info, channels, history=history, frames=frames)
+    from .viz3d import check_frames
+
+    check_frames(frames, info.kind)
     rr = _rr()
     t = np.asarray(channels["/plant"]["t"], float)
     T = len(t)
@@ -288,13 +173,13 @@ def log_frames(
     plant = rod_points(channels["/plant"]["x"], channels["/plant"]["y"])  # (T, Np+1, 2)
     estimate = rod_points(channels["/estimate"]["x"], channels["/estimate"]["y"])
     n_p, n_m = plant.shape[1], estimate.shape[1]
-    send("/world/plant", [_strips_column(plant.reshape(-1, 2), np.full(T, n_p))])
+    send("/world/plant", [strips_column(plant.reshape(-1, 2), np.full(T, n_p))])
     send("/world/plant/nodes", rr.Points2D.columns(positions=plant.reshape(-1, 2)).partition(np.full(T, n_p)))
     links = np.asarray(info.actuators_plant, int)
     if len(links):
         act = np.stack([plant[:, links - 1], plant[:, links]], axis=2)  # (T, a, 2 nodes, 2)
-        send("/world/plant/actuated", [_strips_column(act.reshape(-1, 2), np.full(T * len(links), 2), len(links))])
-    send("/world/estimate", [_strips_column(estimate.reshape(-1, 2), np.full(T, n_m))])
+        send("/world/plant/actuated", [strips_column(act.reshape(-1, 2), np.full(T * len(links), 2), len(links))])
+    send("/world/estimate", [strips_column(estimate.reshape(-1, 2), np.full(T, n_m))])
     send("/world/estimate/nodes", rr.Points2D.columns(positions=estimate.reshape(-1, 2)).partition(np.full(T, n_m)))
     sensed = np.asarray(channels["/sensors"]["position"], float)
     if sensed.shape[1]:
@@ -308,16 +193,10 @@ def log_frames(
     send("/world/reference", rr.Points2D.columns(positions=r[:, :2]))
 
     hist = history if history is not None else TraceHistory.empty()
-    all_t = np.concatenate([hist.t, t])
-    all_tip = np.concatenate([hist.tip, y_true[:, :2]])
-    all_ref = np.concatenate([hist.ref, r[:, :2]])
-    pts, lengths = trace_strips(all_t, all_tip, len(hist.t))
-    send("/world/tip_trace", [_strips_column(pts, lengths)])
-    if history is None:
-        rec.log("/world/reference/path", rr.LineStrips2D(strips=[path_strip(r[:, :2])]), static=True)
-    else:
-        strips = [path_strip(all_ref[: len(hist.t) + k + 1]) for k in range(T)]
-        send("/world/reference/path", [_strips_column(np.concatenate(strips), np.array([len(p) for p in strips]))])
+    new = hist.extended(t, y_true[:, :2], r[:, :2])
+    pts, lengths = trace_strips(new.t, new.tip, len(hist.t))
+    send("/world/tip_trace", [strips_column(pts, lengths)])
+    reference_path_columns(send, rec, r[:, :2], hist, live=history is not None)
 
     for j, c in enumerate(output_components(info)):
         scalars(f"/plots/tip/{c}", y_true[:, j])
@@ -333,7 +212,7 @@ def log_frames(
     tip_err, shape_err = estimation_errors(plant, estimate)
     scalars("/plots/estimation/tip", tip_err)
     scalars("/plots/estimation/shape", shape_err)
-    return TraceHistory(all_t, all_tip, all_ref)
+    return new
 
 
 def log_end(rec, end: RunEnd) -> None:
@@ -345,9 +224,10 @@ def log_end(rec, end: RunEnd) -> None:
     rec.log("/run/status", _rr().TextLog(text, level=level), static=True)
 
 
-def log_run(rec, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]], end: RunEnd | None) -> None:
+def log_run(rec, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]], end: RunEnd | None, *,
+            frames: int = 0) -> None:
     """A whole finished run (replay): every frame column-wise, static reference path, end status."""
-    log_frames(rec, info, channels)
+    log_frames(rec, info, channels, frames=frames)
     if end is not None:
         log_end(rec, end)
     else:
@@ -355,7 +235,11 @@ def log_run(rec, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]]
 
 
 def default_blueprint(info: RunInfo):
-    """2D rod view on the left, time-series views stacked on the right."""
+    """2D rod view on the left, time-series views stacked on the right (spatial runs: rodrun.viz3d.blueprint)."""
+    if info.kind == "spatial":
+        from .viz3d import blueprint
+
+        return blueprint(info)
     import rerun.blueprint as rrb
 
     L = max(info.L_plant, info.L_model)
@@ -708,7 +592,8 @@ class RerunSink:
 
     mode/target: as :func:`open_recording`. Construction fails (ViewerError)
     before the run when spawn cannot work (no display or no viewer binary) or
-    the target is unusable (see :func:`check_target`).
+    the target is unusable (see :func:`check_target`). material_frames: spatial runs,
+    draw the material frame of every k-th plant link (0: off; see rodrun.viz3d).
     """
 
     def __init__(
@@ -721,9 +606,13 @@ class RerunSink:
         web_port: int = DEFAULT_WEB_PORT,
         grpc_port: int = DEFAULT_GRPC_PORT,
         bind: str | None = None,
+        material_frames: int = 0,
     ):
+        from .viz3d import check_frames
+
         if mode not in MODES:
             raise ViewerUsageError(f"rerun mode {mode!r} is not one of {', '.join(MODES)}")
+        self.material_frames = check_frames(material_frames)
         if not (fps > 0 and np.isfinite(fps)):
             raise ViewerUsageError(f"rerun fps must be a positive number, got {fps}")
         if mode == "spawn":  # fail before the run starts, not at its first sample
@@ -750,8 +639,12 @@ class RerunSink:
         self.sends = 0
 
     def start(self, info: RunInfo) -> None:
+        from .viz3d import check_frames
+
+        check_frames(self.material_frames, info.kind)
         self._info = info
         self._layout = layout(info)
+        self._history = TraceHistory.empty(info.d)
         self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port,
                                          bind=self.bind)
         if self.connection.url and self.mode == "serve":
@@ -784,7 +677,8 @@ class RerunSink:
             }
             for name, fields in first.items()
         }
-        self._history = log_frames(self.connection.rec, self._info, stacked, history=self._history)
+        self._history = log_frames(self.connection.rec, self._info, stacked, history=self._history,
+                                   frames=self.material_frames)
         self.frames_sent += len(self._frames)
         self.sends += 1
         self._frames = []
@@ -823,18 +717,23 @@ def replay(
     block: bool = True,
     bind: str | None = None,
     allow_truncated: bool = False,
+    material_frames: int = 0,
 ) -> Connection:
     """Log a finished run to Rerun from its MCAP alone (never re-simulates).
 
     allow_truncated: replay what a killed run's log holds (every complete chunk), as `rodrun info`.
+    material_frames: spatial runs, the material frame of every k-th plant link (0: off).
     mode None = spawn when a display and the viewer exist, else ViewerError.
     t_from/t_to (s) select a window of sim time. In serve mode with ``block``
     the call serves until Ctrl-C. Raises LogError (MCAP) / ViewerError (Rerun).
     """
     from .log import read_run
+    from .viz3d import check_frames
 
+    check_frames(material_frames)
     mode = resolve_mode(mode)
     run = read_run(path, allow_truncated=allow_truncated)
+    check_frames(material_frames, run.info.kind)
     missing = [name for name in _REQUIRED if name not in run.channels]
     if missing:
         raise LogError(f"{path}: MCAP log has no {', '.join(missing)} channel(s); cannot replay")
@@ -846,7 +745,7 @@ def replay(
         raise LogError(f"{path}: no samples in the window [{t_from}, {t_to}] s (run covers {_span(run.channels)})")
     conn = open_recording(run.info, mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind)
     try:
-        log_run(conn.rec, run.info, channels, run.end)
+        log_run(conn.rec, run.info, channels, run.end, frames=material_frames)
         conn.rec.flush()
     except BaseException:
         conn.close()

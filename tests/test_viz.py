@@ -50,6 +50,8 @@ def synthetic_run(n_links: int = N, duration: float = 0.5, dt: float = 1e-3, see
                      "J": np.tile(np.eye(2).ravel(), (T, 1)), "active": np.zeros_like(r)},
     }
     for name in ch:
+        for f in set(CHANNELS[name]) - set(ch[name]):  # the spatial-only fields: empty in a planar run
+            ch[name][f] = np.zeros((T, 0))
         assert set(ch[name]) == set(CHANNELS[name])
         ch[name]["t"] = t
     info = RunInfo(name="synthetic", seed=seed, N_plant=n_links, N_model=n_links, L_plant=L, L_model=L,
