@@ -162,9 +162,13 @@ SetOpt = Annotated[
 ]
 
 
+FramesOpt = Annotated[int, typer.Option("--frames", metavar="K", help="Rerun, spatial runs: draw the material "
+                      "frame (d1 red, d2 green, d3 blue) of every K-th plant link and the tip link; 0 = off.")]
+
+
 # ----------------------------------------------------------------- sim
 def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None,
-         *, force: bool = False, bind: str | None = None, name: str | None = None) -> int:
+         *, force: bool = False, bind: str | None = None, name: str | None = None, frames: int = 0) -> int:
     from .runner import run_name, run_sim, summary_rows
     from .spec import load_spec
 
@@ -175,12 +179,17 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
         mode, target = parse_rerun_option(rerun)  # a bad --rerun value fails before the spec is read
     if bind is not None and (rerun is None or mode != "serve"):
         raise ViewerUsageError("--bind applies to --rerun serve only")
+    if frames and rerun is None:
+        raise ViewerUsageError("--frames applies to --rerun only")
     spec = load_spec(spec_path, list(overrides))
     named = [o for o in overrides if o.partition("=")[0].strip() == "name"]
     if name is not None or (overrides and not named):  # variants get their own name (plots, rodrun runs)
         spec = spec.replace(name=name if name is not None else run_name(spec.name, list(overrides)))
     if rerun is not None:
-        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind))
+        from .viz3d import check_frames
+
+        check_frames(frames, getattr(spec.model, "kind", "planar"))  # before the run: a planar rod has no frames
+        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind, material_frames=frames))
     progress = not quiet and sys.stderr.isatty()
     from . import signals
 
@@ -219,6 +228,7 @@ def sim(
                     "listens on (default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Run name (runs/<name>/...; labels in plots). "
                     "Default: the spec's name, plus a short digest of the --set overrides when there are any.")] = None,
+    frames: FramesOpt = 0,
 ) -> None:
     """Run one experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
@@ -228,7 +238,7 @@ def sim(
     started, is finalized with status interrupted).
     """
 
-    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind, name=name))
+    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind, name=name, frames=frames))
 
 
 # ------------------------------------------------------------ validate
@@ -438,6 +448,7 @@ def replay(
                     "(default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
     allow_truncated: Annotated[bool, typer.Option("--allow-truncated", help="Replay what a killed run's log holds "
                                "(every complete chunk) instead of refusing it.")] = False,
+    frames: FramesOpt = 0,
 ) -> None:
     """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time.
 
@@ -458,7 +469,8 @@ def replay(
         if bind is not None and mode != "serve":
             raise ViewerUsageError("--bind applies to --serve only")
         conn = replay_run(run, mode=mode, target=target, t_from=t_from, t_to=t_to,
-                          web_port=web_port, grpc_port=grpc_port, bind=bind, allow_truncated=allow_truncated)
+                          web_port=web_port, grpc_port=grpc_port, bind=bind, allow_truncated=allow_truncated,
+                          material_frames=frames)
         if conn.mode == "save":
             print(conn.path)
         elif conn.mode in ("connect", "spawn"):

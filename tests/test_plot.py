@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from rodrun.channels import RunEnd, RunInfo
+from rodrun.channels import CHANNELS, RunEnd, RunInfo
 from rodrun.log import McapSink, read_run
 import rodrun.plot as plot
 from rodrun.plot import PlotError, plot_runs, reference_period
@@ -54,6 +54,8 @@ def write_synthetic_run(path, *, N=6, sign=1.0, duration=0.5, dt=2e-3, spec_yaml
             "/control": {"u": u, "u_cmd": u, "a": zeros, "s": zeros, "ydd0": zeros, "J": np.zeros(4),
                          "active": zeros},
         }
+        for name, fields in CHANNELS.items():  # the spatial-only fields: empty in a planar run
+            sample[name].update({f: np.zeros(0) for f in fields if f not in sample[name]})
         sink.write(float(t), sample)
     sink.finish(RunEnd("completed", float(t_all[-1]), 0.1, t_all.size * 20))
     sink.close()
