@@ -214,10 +214,14 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
     return path
 
 
-def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
+def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI, *,
+                 inputs: tuple[Sequence[str], str] | None = None) -> Path:
+    """One panel per input u_j. inputs: (the panels' labels, unit) when the runs say what their inputs
+    are (spatial runs: rodrun.viz3d.input_labels); None: planar torques on the runs' actuated links."""
     m = max((_get(r, "/control", "u").shape[1] for r in runs if _get(r, "/control", "u") is not None),
             default=1)
-    fig = _new_figure(4.0, dpi)
+    unit = inputs[1] if inputs is not None else "N m"
+    fig = _new_figure(max(4.0, 1.4 * m), dpi)
     axes = fig.subplots(m, 1, sharex=True, squeeze=False)[:, 0]
     links: list[list[int | None]] = [[] for _ in range(m)]  # per axis: each run's actuator link
     for i, (run, label) in enumerate(zip(runs, labels)):
@@ -231,6 +235,10 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
             link = f"link {acts[j]}" if j < len(acts) else "link ?"
             axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=link)
     for j, ax in enumerate(axes):
+        if inputs is not None:
+            name, _, where = (inputs[0][j] if j < len(inputs[0]) else f"u{j}").partition(" ")
+            ax.set_ylabel(f"{name} ({unit})" + (f"\n{where}" if where else ""), fontsize=7)
+            continue
         known = {k for k in links[j] if k is not None}
         same = len(known) == 1 and None not in links[j]
         ax.set_ylabel(f"$\\tau_{j + 1}$" + (f" (link {next(iter(known))})" if same else "") + " (N m)", fontsize=8)
@@ -242,7 +250,7 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
     t_view = min(_view_start(r) for r in runs)
     for j, ax in enumerate(axes):
         ax.grid(True, alpha=0.3)
-        steady, peak = [], 0.0
+        steady, peak, n_all = [], 0.0, 0
         for run in runs:
             t, u = _get(run, "/control", "t"), _get(run, "/control", "u")
             if t is None or u is None or j >= u.shape[1]:
@@ -252,13 +260,15 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
             if uj.size:
                 peak = max(peak, float(np.max(np.abs(uj))))
                 steady.append(uj[tj >= t_view])
+                n_all += uj.size
         steady = np.concatenate(steady) if steady else np.array([])
-        if steady.size:
+        # a start-up peak is a short part of a run: a run that ends before the metrics window has no steady part
+        if steady.size >= max(2, 0.1 * n_all):
             lo, hi = float(steady.min()), float(steady.max())
             pad = 0.15 * max(hi - lo, 1e-9)
             if peak > max(abs(lo), abs(hi)) + 2 * pad:
                 ax.set_ylim(lo - pad, hi + pad)
-                ax.text(0.01, 0.03, f"start-up peak {peak:.3g} N m clipped", transform=ax.transAxes,
+                ax.text(0.01, 0.03, f"start-up peak {peak:.3g} {unit} clipped", transform=ax.transAxes,
                         fontsize=7, va="bottom", color="0.35",
                         bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.0))
     _mark_disturbances(axes, runs)
@@ -270,14 +280,22 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
 
 def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | Path, *,
               fmt: str = "png", dpi: float | None = None) -> list[Path]:
-    """Write shapes.FMT, tracking.FMT and torques.FMT for one or several runs into out_dir.
+    """Write shapes.FMT, tracking.FMT and torques.FMT for one or several runs into out_dir; spatial runs
+    (RunInfo.kind): shapes.FMT, tracking.FMT and inputs.FMT (rodrun.plot3d).
 
     labels: one per run (None -> :func:`run_labels`: the name plus the differing spec
     fields). fmt: png, svg or pdf; dpi: resolution (PNG; default 150). Returns the paths.
+    Planar and spatial runs are not overlaid (PlotError).
     """
     runs = list(runs)
     if not runs:
         raise PlotError("plot: no runs given")
+    kinds = [getattr(r.info, "kind", "planar") for r in runs]
+    if len(set(kinds)) > 1:
+        raise PlotError("plot: cannot overlay planar and spatial runs ("
+                        + ", ".join(f"{getattr(r.info, 'name', '?')}: {k}" for r, k in zip(runs, kinds)) + ")")
+    spatial = kinds[0] == "spatial"
+    names = ("shapes", "tracking", "inputs" if spatial else "torques")
     fmt = str(fmt).lower().lstrip(".")
     if fmt not in FORMATS:
         raise PlotError(f"plot: --format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -294,8 +312,17 @@ def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | 
     if blocker is not None and not blocker.is_dir():
         raise PlotError(f"plot: output directory {out} cannot be created: {blocker} is a file")
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("shapes", "tracking", "torques"):  # all three refused before any is drawn
+    for name in names:  # all three refused before any is drawn
         check_output_target(out / f"{name}.{fmt}", "plot -o")
+    if spatial:
+        from . import plot3d
+        from .viz3d import input_labels
+
+        return [
+            plot3d.plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
+            plot3d.plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),
+            plot_torques(runs, labels, out / f"inputs.{fmt}", dpi, inputs=input_labels(runs[0].info)),
+        ]
     return [
         plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
         plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),

@@ -105,26 +105,25 @@ def load_forces(info: RunInfo) -> list[tuple[int, np.ndarray, float, float]]:
     return [(k, f, a, b) for k, f, a, b in out if f.shape == (3,) and np.any(f != 0)]
 
 
-def input_names(info: RunInfo) -> list[str]:
-    """Series names of the inputs u_0..u_{nu-1}: the tendon number (N), or the actuated link and axis (N m)."""
+def input_labels(info: RunInfo) -> tuple[list[str], str]:
+    """(label of each input u_0..u_{nu-1}, unit) of a spatial run: the tendon number (N), or the actuated
+    link and its body axis (N m; the axis from the run's spec when it resolves, else the link alone)."""
     exp = _experiment(info)
-    tendons = bool(exp is not None and getattr(exp.model, "tendons", ()))
-    if tendons:
-        return [f"tension {j} (N)" for j in range(info.inputs)]
+    if exp is not None and getattr(exp.model, "tendons", ()):
+        return [f"tension {j}" for j in range(info.inputs)], "N"
     axes: list[str] = []
     try:
-        acts = exp.resolved.plant.actuators if exp is not None else ()
-        for _, axis in acts:
+        for _, axis in (exp.resolved.plant.actuators if exp is not None else ()):
             basis = [k for k in range(3) if np.allclose(axis, np.eye(3)[k])]
-            axes.append(f"d{basis[0] + 1}" if basis else "axis " + ",".join(f"{a:g}" for a in axis))
+            axes.append(f"d{basis[0] + 1}" if basis else "axis (" + ", ".join(f"{a:.3g}" for a in axis) + ")")
     except Exception:  # noqa: BLE001 - an old log's spec may not resolve: links alone then
         axes = []
-    names = []
+    labels = []
     for j in range(info.inputs):
         link = f" link {info.actuators_plant[j]}" if j < len(info.actuators_plant) else ""
         axis = f" {axes[j]}" if j < len(axes) else ""
-        names.append(f"u{j}{link}{axis} (N m)")
-    return names
+        labels.append(f"u{j}{link}{axis}")
+    return labels, "N m"
 
 
 def series(info: RunInfo) -> list[tuple[str, str, tuple[int, int, int]]]:
@@ -137,8 +136,9 @@ def series(info: RunInfo) -> list[tuple[str, str, tuple[int, int, int]]]:
     for j, c in enumerate(comps):
         out.append((f"/plots/error/{c}", f"error {c} (m)", PALETTE[j % len(PALETTE)]))
     out.append(("/plots/error/norm", "|y - r| (m)", (60, 60, 60)))
-    for j, name in enumerate(input_names(info)):
-        out.append((f"/plots/inputs/u{j}", name, PALETTE[j % len(PALETTE)]))
+    labels, unit = input_labels(info)
+    for j, label in enumerate(labels):
+        out.append((f"/plots/inputs/u{j}", f"{label} ({unit})", PALETTE[j % len(PALETTE)]))
     for j, c in enumerate(comps):
         out.append((f"/plots/sliding/{c}", f"s {c}", PALETTE[j % len(PALETTE)]))
     out.append(("/plots/estimation/tip", "tip estimation error (m)", ESTIMATE_COLOR))
