@@ -1,0 +1,272 @@
+"""Rerun (live stream and replay) and `rodrun plot` on REAL spatial runs: a short run of the shipped 3D circle
+task (with a static load and a disturbance) simulated by `rodrun sim`, read back by the real MCAP reader,
+its .rrd files read back with rerun's own RrdReader."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from typer.testing import CliRunner  # noqa: E402
+
+from rodrun import viz, viz3d  # noqa: E402
+from rodrun.cli import app  # noqa: E402
+from rodrun.log import read_run  # noqa: E402
+from test_viz import read_rrd, synthetic_run, write_mcap  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CIRCLE = ROOT / "configs" / "spatial" / "circle.yaml"
+DURATION = 0.05  # s: 500 ticks at dt = 1e-4
+LOAD = (0.0, 0.4, 0.0)  # N, static, on the tip node
+DIST = (0.8, 0.0, 0.0)  # N, on the mid node over [DIST_T0, DIST_T1)
+DIST_T0, DIST_T1 = 0.01, 0.03
+FRAMES = 5  # material frames of links 5, 10, 15, 20
+
+SPATIAL_ENTITIES = {
+    "/world", "/world/plant", "/world/plant/nodes", "/world/plant/actuated", "/world/plant/frames",
+    "/world/estimate", "/world/estimate/nodes", "/world/sensors", "/world/reference", "/world/reference/path",
+    "/world/tip_trace", "/world/loads",
+    *(f"/plots/tip/{c}{s}" for c in "xyz" for s in ("", "_ref")), *(f"/plots/error/{c}" for c in "xyz"),
+    "/plots/error/norm", *(f"/plots/inputs/u{j}" for j in range(4)), *(f"/plots/sliding/{c}" for c in "xyz"),
+    "/plots/estimation/tip", "/plots/estimation/shape",
+}
+
+
+@pytest.fixture(scope="module")
+def spatial_run(tmp_path_factory):
+    """(run directory, live .rrd): `rodrun sim` of the 3D circle task streaming to a file (--rerun save)."""
+    tmp = tmp_path_factory.mktemp("spatial")
+    live = tmp / "live.rrd"
+    res = CliRunner().invoke(app, [
+        "sim", str(CIRCLE), "--out", str(tmp / "run"), "-q", "--rerun", f"save={live}", "--frames", str(FRAMES),
+        "--set", f"sim.duration={DURATION}",
+        "--set", f"loads=[{{at: tip, force: {list(LOAD)}}}]",
+        "--set", f"disturbances=[{{node: mid, force: {list(DIST)}, t_start: {DIST_T0}, t_end: {DIST_T1}}}]",
+    ])
+    assert res.exit_code == 0, res.output
+    return tmp / "run", live
+
+
+@pytest.fixture(scope="module")
+def replayed(spatial_run, tmp_path_factory):
+    """(the run read back by the real reader, its replay --save --frames read back by RrdReader, .rrd path)."""
+    run_dir, _ = spatial_run
+    out = tmp_path_factory.mktemp("replay") / "replay.rrd"
+    res = CliRunner().invoke(app, ["replay", str(run_dir), "--save", str(out), "--frames", str(FRAMES)])
+    assert res.exit_code == 0, res.output
+    return read_run(run_dir / "run.mcap"), read_rrd(out), out
+
+
+def _views(path: Path) -> dict[str, str]:
+    """Space origin -> view class ("2D", "3D", "TimeSeries") of a recording's default blueprint."""
+    reader = rr.chunk.RrdReader(path)
+    store = reader.stream(store=reader.blueprints()[0]).collect()
+    views = {}
+    for chunk in store.stream():
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if "ViewBlueprint:class_identifier" in names:
+            kind = batch.column(names.index("ViewBlueprint:class_identifier")).to_pylist()[-1][0]
+            origin = batch.column(names.index("ViewBlueprint:space_origin")).to_pylist()[-1][0]
+            views[origin] = kind
+    return views
+
+
+def test_replay_of_a_spatial_run_is_a_3d_scene_of_the_logged_state(replayed):
+    run, data, out = replayed
+    ch, info = run.channels, run.info
+    assert info.kind == "spatial" and info.m == 3 and info.inputs == 4
+    assert SPATIAL_ENTITIES | {"/run/status"} <= set(data)
+    t = ch["/plant"]["t"]
+    T, n = len(t), info.N_plant + 1
+    t_ns, strips = data["/world/plant"]["LineStrips3D:strips"]
+    np.testing.assert_array_equal(t_ns, np.rint(t * 1e9).astype(np.int64))  # one frame per logged sample
+    assert all(len(row) == 1 for row in strips)
+    pts = np.array([row[0] for row in strips])
+    assert pts.shape == (T, n, 3)
+    for c, name in enumerate("xyz"):  # float32 storage: ~1e-8 m at 0.3 m
+        np.testing.assert_allclose(pts[..., c], ch["/plant"][name], rtol=0, atol=1e-7)
+    _, est = data["/world/estimate"]["LineStrips3D:strips"]
+    np.testing.assert_allclose(np.array([row[0] for row in est])[..., 2], ch["/estimate"]["z"], atol=1e-7)
+    _, nodes = data["/world/plant/nodes"]["Points3D:positions"]
+    np.testing.assert_allclose(np.array(nodes), pts, atol=0)
+    _, sensed = data["/world/sensors"]["Points3D:positions"]
+    np.testing.assert_allclose(np.array(sensed).reshape(T, 3), ch["/sensors"]["position"], atol=1e-7)
+    _, ref = data["/world/reference"]["Points3D:positions"]
+    np.testing.assert_allclose(np.array(ref).reshape(T, 3), ch["/reference"]["r"], atol=1e-7)
+    # the actuated links (tip and mid, two inputs each) drawn once each: p_{i-1} -> p_i
+    _, act = data["/world/plant/actuated"]["LineStrips3D:strips"]
+    a = np.array(act)  # (T, 2 links, 2 nodes, 3)
+    assert a.shape == (T, 2, 2, 3)
+    np.testing.assert_allclose(a[:, 0, 1], pts[:, 10], atol=0)
+    np.testing.assert_allclose(a[:, 1, 1], pts[:, 20], atol=0)
+    # the reference path: one static strip on replay, the logged r
+    t_static, path = data["/world/reference/path"]["LineStrips3D:strips"]
+    assert t_static is None and len(path) == 1
+    np.testing.assert_allclose(np.array(path[0][0]), ch["/reference"]["r"], atol=1e-7)
+    # the tip trace ends at the current true output
+    _, trace = data["/world/tip_trace"]["LineStrips3D:strips"]
+    np.testing.assert_allclose(np.array([row[0][-1] for row in trace]), ch["/output"]["y_true"], atol=1e-7)
+    # time series: float64 scalars, the logged values exactly
+    for c, name in enumerate("xyz"):
+        for entity, values in ((f"/plots/error/{name}", ch["/output"]["error"]),
+                               (f"/plots/tip/{name}", ch["/output"]["y_true"]),
+                               (f"/plots/tip/{name}_ref", ch["/reference"]["r"]),
+                               (f"/plots/sliding/{name}", ch["/control"]["s"])):
+            _, rows = data[entity]["Scalars:scalars"]
+            np.testing.assert_array_equal(np.array(rows)[:, 0], values[:, c])
+    for j in range(4):
+        _, rows = data[f"/plots/inputs/u{j}"]["Scalars:scalars"]
+        np.testing.assert_array_equal(np.array(rows)[:, 0], ch["/control"]["u"][:, j])
+    _, names = data["/plots/inputs/u1"]["SeriesLines:names"]
+    assert names == [["u1 link 20 d2 (N m)"]]  # the spec's default actuators: tip d1, tip d2, mid d1, mid d2
+    # estimation error: model and plant both N = 20, so the RMS is over the node distances 1..N directly
+    d = np.stack([ch["/plant"][c] - ch["/estimate"][c] for c in "xyz"], axis=-1)[:, 1:]
+    _, shape = data["/plots/estimation/shape"]["Scalars:scalars"]
+    np.testing.assert_allclose(np.array(shape)[:, 0], np.sqrt(np.mean(np.sum(d**2, axis=-1), axis=1)), rtol=1e-12)
+    # a 3D view for the world, time series beside it; +z up
+    views = _views(out)
+    assert views["/world"] == "3D" and "2D" not in views.values()
+    assert {views[o] for o in ("/plots/tip", "/plots/error", "/plots/inputs", "/plots/sliding")} == {"TimeSeries"}
+    assert data["/world"]["ViewCoordinates:xyz"][0] is None  # static
+
+
+def test_material_frames_are_the_logged_quaternions(replayed):
+    """d3 of each drawn link is its tangent (p_i - p_{i-1}) / h; d1, d2, d3 orthonormal; at the link's midpoint."""
+    run, data, _ = replayed
+    ch, info = run.channels, run.info
+    pts = np.stack([ch["/plant"][c] for c in "xyz"], axis=-1)  # (T, N+1, 3)
+    T, N = pts.shape[0], info.N_plant
+    links = viz3d.frame_links(N, FRAMES)
+    np.testing.assert_array_equal(links, [4, 9, 14, 19])  # 0-based links 5, 10, 15, 20
+    _, vec = data["/world/plant/frames"]["Arrows3D:vectors"]
+    _, org = data["/world/plant/frames"]["Arrows3D:origins"]
+    v = np.array(vec).reshape(T, len(links), 3, 3)  # (frame, link, d1 d2 d3, xyz)
+    o = np.array(org).reshape(T, len(links), 3, 3)
+    length = np.linalg.norm(v, axis=-1)
+    np.testing.assert_allclose(length, length[0, 0, 0], rtol=1e-6)
+    u = v / length[..., None]
+    np.testing.assert_allclose(np.einsum("tlai,tlbi->tlab", u, u), np.broadcast_to(np.eye(3), (T, len(links), 3, 3)),
+                               atol=1e-6)  # float32 arrows
+    h = info.L_plant / N
+    tangent = (pts[:, links + 1] - pts[:, links]) / h  # the node recursion p_i = p_{i-1} + h d3_i
+    np.testing.assert_allclose(u[:, :, 2], tangent, atol=1e-5)
+    np.testing.assert_allclose(o[:, :, 0], 0.5 * (pts[:, links] + pts[:, links + 1]), atol=1e-7)
+    _, colors = data["/world/plant/frames"]["Arrows3D:colors"]
+    assert len(colors[0]) == 3 * len(links)
+
+
+def test_load_arrows_follow_the_loaded_nodes_while_the_loads_act(replayed):
+    run, data, _ = replayed
+    ch, info = run.channels, run.info
+    t = ch["/plant"]["t"]
+    pts = np.stack([ch["/plant"][c] for c in "xyz"], axis=-1)
+    _, vec = data["/world/loads"]["Arrows3D:vectors"]
+    _, org = data["/world/loads"]["Arrows3D:origins"]
+    scale = viz3d.LOAD_ARROW * info.L_plant / max(np.linalg.norm(LOAD), np.linalg.norm(DIST))
+    mid = round(info.N_plant / 2)
+    for k in range(len(t)):
+        on = DIST_T0 <= t[k] < DIST_T1
+        assert len(vec[k]) == (2 if on else 1), t[k]
+        np.testing.assert_allclose(vec[k][0], np.multiply(LOAD, scale), rtol=1e-6)  # the static load: always
+        np.testing.assert_allclose(org[k][0], pts[k, info.N_plant], atol=1e-7)
+        if on:
+            np.testing.assert_allclose(vec[k][1], np.multiply(DIST, scale), rtol=1e-6)
+            np.testing.assert_allclose(org[k][1], pts[k, mid], atol=1e-7)
+
+
+def test_live_stream_of_a_spatial_run_has_the_replay_layout(spatial_run, replayed):
+    run_dir, live_path = spatial_run
+    run, replay_data, _ = replayed
+    live = read_rrd(live_path)
+    assert set(live) == set(replay_data)
+    t = run.channels["/plant"]["t"]
+    t_ns, strips = live["/world/plant"]["LineStrips3D:strips"]
+    times = t_ns / 1e9
+    expected = [t[0]] + [t[np.searchsorted(t, k / 60 - 1e-12)] for k in range(1, int(t[-1] * 60) + 1)] + [t[-1]]
+    np.testing.assert_allclose(times, expected, atol=1e-9)  # 60 frames per simulated second, plus the last
+    for tk, row in zip(times, strips):
+        k = int(np.argmin(np.abs(t - tk)))
+        np.testing.assert_allclose(np.array(row[0])[:, 2], run.channels["/plant"]["z"][k], atol=1e-7)
+    _, path = live["/world/reference/path"]["LineStrips3D:strips"]  # grows frame by frame when live
+    assert [len(p[0]) for p in path] == list(range(1, len(times) + 1))
+    _, frames = live["/world/plant/frames"]["Arrows3D:vectors"]
+    assert [len(f) for f in frames] == [3 * 4] * len(times)
+    assert _views(live_path)["/world"] == "3D"
+
+
+def test_plot_of_a_spatial_run_writes_3d_shapes_tracking_per_axis_and_inputs(spatial_run, tmp_path, monkeypatch):
+    from matplotlib import image as mpimg
+
+    import rodrun.plot3d as plot3d
+
+    drawn = []
+    real = plot3d.rod_axes
+    monkeypatch.setattr(plot3d, "rod_axes", lambda fig, **kw: drawn.append(real(fig, **kw)) or drawn[-1])
+    run_dir, _ = spatial_run
+    res = CliRunner().invoke(app, ["plot", str(run_dir), "-o", str(tmp_path / "fig")])
+    assert res.exit_code == 0, res.output
+    paths = [Path(p) for p in res.output.split()]
+    assert [p.name for p in paths] == ["shapes.png", "tracking.png", "inputs.png"]
+    for p in paths:
+        assert p.stat().st_size > 10_000 and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        img = mpimg.imread(p)
+        assert img.shape[1] >= 1000 and img[..., :3].std() > 0.01  # 7 in at 150 dpi, not blank
+    run = read_run(run_dir / "run.mcap")
+    pl = run.channels["/plant"]
+    (ax3, proj), = drawn
+    assert [(a.get_xlabel(), a.get_ylabel()) for a in proj] == [("x (m)", "y (m)"), ("x (m)", "z (m)"),
+                                                                ("y (m)", "z (m)")]
+    # the latest snapshot is the last sample, seen in each projection
+    for ax, (i, j) in zip(proj, ("xy", "xz", "yz")):
+        rods = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-" and len(ln.get_xdata()) == run.info.N_plant + 1]
+        assert len(rods) == plot3d.SNAPSHOTS
+        np.testing.assert_array_equal(rods[-1].get_xdata(), pl[i][-1])
+        np.testing.assert_array_equal(rods[-1].get_ydata(), pl[j][-1])
+    assert len([ln for ln in ax3.get_lines() if ln.get_linestyle() == "--"]) == plot3d.SNAPSHOTS  # the estimates
+
+
+def test_plot_refuses_to_overlay_planar_and_spatial_runs(spatial_run, tmp_path):
+    info, end, ch = synthetic_run(duration=0.02)
+    planar = write_mcap(tmp_path / "planar.mcap", info, end, ch)
+    run_dir, _ = spatial_run
+    res = CliRunner().invoke(app, ["plot", str(planar), str(run_dir), "-o", str(tmp_path / "fig")])
+    assert res.exit_code == 2 and "cannot overlay planar and spatial runs" in res.output
+    assert not (tmp_path / "fig" / "shapes.png").exists()
+
+
+def test_material_frames_are_refused_for_planar_runs_before_anything_is_written(tmp_path):
+    info, end, ch = synthetic_run(duration=0.02)
+    planar = write_mcap(tmp_path / "planar.mcap", info, end, ch)
+    out = tmp_path / "x.rrd"
+    runner = CliRunner()
+    res = runner.invoke(app, ["replay", str(planar), "--save", str(out), "--frames", "2"])
+    assert res.exit_code == 2 and "spatial runs only" in res.output and not out.exists()
+    res = runner.invoke(app, ["replay", str(planar), "--save", str(out), "--frames", "-1"])
+    assert res.exit_code == 2 and "--frames must be an integer >= 0" in res.output
+    paper = ROOT / "configs" / "circle.yaml"
+    res = runner.invoke(app, ["sim", str(paper), "--out", str(tmp_path / "run"), "--rerun", f"save={out}",
+                              "--frames", "2"])
+    assert res.exit_code == 2 and "spatial runs only" in res.output
+    assert not (tmp_path / "run").exists() and not out.exists()
+    res = runner.invoke(app, ["sim", str(paper), "--out", str(tmp_path / "run"), "--frames", "2"])
+    assert res.exit_code == 2 and "--frames applies to --rerun only" in res.output
+    # planar replay without frames: still the 2D scene
+    viz.replay(planar, mode="save", target=str(out))
+    assert set(_views(out).values()) == {"2D", "TimeSeries"}
+
+
+def test_frame_links_and_output_components():
+    np.testing.assert_array_equal(viz3d.frame_links(20, 1), np.arange(20))
+    np.testing.assert_array_equal(viz3d.frame_links(20, 6), [5, 11, 17, 19])  # and the tip link
+    assert viz3d.frame_links(20, 0).size == 0
+    assert viz3d.frame_links(3, 10).tolist() == [2]
+    info, _, _ = synthetic_run(duration=0.01)
+    assert viz.output_components(info) == ("x", "y")
+    from dataclasses import replace
+
+    assert viz.output_components(replace(info, kind="spatial", m=3)) == ("x", "y", "z")
