@@ -20,6 +20,11 @@ path                     archetype     content
 /world/reference         Points3D      current reference point r
 /world/reference/path    LineStrips3D  reference path: static on replay, the path so far live
 /world/tip_trace         LineStrips3D  output point's trace over the last TRACE_SECONDS
+/world/tendons           LineStrips3D  tendon runs (routing points x_j = p_j + r_j (cos a_j d1_j + sin a_j d2_j),
+                                       the base's frame at point 0, link j's at point j, as the tendon
+                                       loads), one strip per tendon, coloured by its tension u_k: blue
+                                       (0) to red (the largest upper limit, else the batch's largest
+                                       tension), grey when slack (u_k <= 0); runs with tendons only
 /world/loads             Arrows3D      forces of the spec's static loads (always) and disturbances
                                        (while active) at their plant nodes, scaled so the largest
                                        is LOAD_ARROW x L long (only for runs that have some)
@@ -33,7 +38,7 @@ path                     archetype     content
 ======================== ============= ==============================================
 
 :func:`blueprint` puts the 3D view beside a column of time-series views. Moments of loads are not
-drawn; tendons are not drawn yet (the spatial closed loop runs point moments).
+drawn.
 """
 
 from __future__ import annotations
@@ -51,6 +56,8 @@ from .viz_common import (ACTUATED_COLOR, ESTIMATE_COLOR, PALETTE, PLANT_COLOR, R
 
 FRAME_COLORS = ((225, 45, 45), (45, 175, 65), (45, 95, 225))  # d1, d2, d3
 LOAD_COLOR = (235, 120, 0)
+SLACK_COLOR = (160, 160, 160)
+TENSION_COLORS = ((60, 110, 225), (230, 40, 40))  # zero tension, full scale: linear in between
 FRAME_ARROW = 0.8  # material-frame arrows: this fraction of the spacing between drawn links (at most L/10)
 LOAD_ARROW = 0.25  # the largest load arrow: this fraction of the plant's length
 
@@ -103,6 +110,51 @@ def load_forces(info: RunInfo) -> list[tuple[int, np.ndarray, float, float]]:
         out.append((place(dist.node, info.N_plant, f"disturbances[{i}].node"), np.asarray(dist.force, float),
                     float(dist.t_start), float(dist.t_end)))
     return [(k, f, a, b) for k, f, a, b in out if f.shape == (3,) and np.any(f != 0)]
+
+
+def tendon_routing(info: RunInfo):
+    """(the plant's spatial tendon routing, rodrun.tendons.Routing; its base frame (3, 3)) from the run's
+    spec, or None (no spec, no tendons, or a spec that does not resolve)."""
+    exp = _experiment(info)
+    if exp is None or not getattr(exp.model, "tendons", ()):
+        return None
+    try:
+        res = exp.resolved
+        routing, base = res.tendons_plant, np.asarray(res.plant.base_matrix, float)
+    except Exception:  # noqa: BLE001 - an old log's spec may not resolve: no tendons drawn then
+        return None
+    return (routing, base) if routing is not None and routing.spatial else None
+
+
+def tendon_points(routing, base_matrix: np.ndarray, nodes: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """Routing points (T, m, N+1, 3) m of a spatial routing on the plant's frames: x_j = p_j + r_j (cos a_j
+    d1_j + sin a_j d2_j) with the base's frame at point 0 and link j's at point j (the frames of the
+    tendon loads, rodrun.spatial.statics.routing_frames); NaN outside each tendon's points.
+
+    nodes (T, N+1, 3) m, quat (T, 4N) (w, x, y, z) per link."""
+    from .spatial.model import quat_matrix
+
+    T, n1 = nodes.shape[:2]
+    frames = np.empty((T, n1, 3, 3))
+    frames[:, 0] = base_matrix
+    frames[:, 1:] = quat_matrix(np.asarray(quat, float).reshape(T, n1 - 1, 4))
+    off, ang = np.asarray(routing.offsets, float), np.asarray(routing.angles, float)  # (m, N+1)
+    radial = (np.cos(ang)[None, :, :, None] * frames[:, None, :, :, 0]
+              + np.sin(ang)[None, :, :, None] * frames[:, None, :, :, 1])  # (T, m, N+1, 3)
+    pts = nodes[:, None] + off[None, :, :, None] * radial
+    j = np.arange(n1)
+    outside = (j[None, :] < routing.first[:, None]) | (j[None, :] > routing.last[:, None])  # (m, N+1)
+    pts[:, outside] = np.nan
+    return pts
+
+
+def tension_colors(tension: np.ndarray, scale: float) -> np.ndarray:
+    """(..., 3) uint8 colours of tensions (...,) N: TENSION_COLORS over [0, scale], SLACK_COLOR at or below 0."""
+    f = np.clip(np.asarray(tension, float) / max(scale, 1e-300), 0.0, 1.0)[..., None]
+    lo, hi = (np.array(c, float) for c in TENSION_COLORS)
+    out = np.rint((1.0 - f) * lo + f * hi)
+    out[np.asarray(tension) <= 0] = SLACK_COLOR
+    return out.astype(np.uint8)
 
 
 def input_labels(info: RunInfo) -> tuple[list[str], str]:
@@ -163,6 +215,7 @@ def log_static(rec, info: RunInfo) -> None:
         "/world/reference/path": rr.LineStrips3D.from_fields(colors=REFERENCE_COLOR, radii=pt(1.0)),
         "/world/tip_trace": rr.LineStrips3D.from_fields(colors=TRACE_COLOR, radii=pt(1.5)),
         "/world/loads": rr.Arrows3D.from_fields(colors=LOAD_COLOR, radii=pt(2.0)),
+        "/world/tendons": rr.LineStrips3D.from_fields(radii=pt(1.5)),
     }
     for path, archetype in styles.items():
         rec.log(path, archetype, static=True)
@@ -216,6 +269,9 @@ def log_frames(
     sensed = np.asarray(channels["/sensors"]["position"], float)
     if sensed.shape[1]:
         points("/world/sensors", sensed, sensed.shape[1] // 3)
+    tendons = tendon_routing(info)
+    if tendons is not None:
+        _log_tendons(send, plant, np.asarray(pl["quat"], float), np.asarray(channels["/control"]["u"], float), *tendons)
     forces = load_forces(info)
     if forces:
         _log_loads(send, info, plant, t, forces)
@@ -260,6 +316,21 @@ def _log_material_frames(send, info: RunInfo, plant: np.ndarray, quat: np.ndarra
     colors = np.tile(np.array(FRAME_COLORS, np.uint8), (T * len(links), 1))
     send("/world/plant/frames", rr.Arrows3D.columns(vectors=vectors.reshape(-1, 3), origins=origins.reshape(-1, 3),
                                                     colors=colors).partition(np.full(T, 3 * len(links))))
+
+
+def _log_tendons(send, plant: np.ndarray, quat: np.ndarray, u: np.ndarray, routing, base_matrix) -> None:
+    rr = _rr()
+    T, m = plant.shape[0], routing.m
+    pts = tendon_points(routing, base_matrix, plant, quat)  # (T, m, N+1, 3)
+    first, last = np.asarray(routing.first), np.asarray(routing.last)
+    strips = np.concatenate([pts[:, k, first[k]: last[k] + 1] for k in range(m)], axis=1)  # (T, sum n_k, 3)
+    lengths = np.tile(last - first + 1, T)
+    upper = np.asarray(routing.limits, float)[:, 1]
+    finite = upper[np.isfinite(upper)]
+    scale = float(finite.max()) if finite.size else float(np.max(u[:, :m], initial=0.0))
+    colors = tension_colors(u[:, :m], scale).reshape(-1, 3)
+    send("/world/tendons", [strips_column(strips.reshape(-1, 3), lengths, m),
+                            *rr.LineStrips3D.columns(colors=colors).partition(np.full(T, m))])
 
 
 def _log_loads(send, info: RunInfo, plant: np.ndarray, t: np.ndarray, forces) -> None:

@@ -270,3 +270,58 @@ def test_frame_links_and_output_components():
     from dataclasses import replace
 
     assert viz.output_components(replace(info, kind="spatial", m=3)) == ("x", "y", "z")
+
+
+def test_tendons_are_drawn_along_their_routing_coloured_by_tension(tmp_path):
+    """Spatial tendon runs are not simulated yet (rodrun sim refuses them): a run of the shipped two-segment
+    robot's shapes (constant-curvature arcs, the rod's own node recursion) with given tensions, mapped
+    like a replay. The drawn tendon polylines have the path lengths of the tendon-load kernel
+    (rodrun.tendons.spatial_loads, from its own routing points), and their colours follow the tensions."""
+    from rodrun.channels import CHANNELS, RunEnd, RunInfo
+    from rodrun.spatial import model as sm
+    from rodrun.spatial.statics import routing_frames
+    from rodrun.spec import dump_resolved, load_spec
+    from rodrun.tendons import spatial_loads
+    from test_viz import channels_to_rrd
+
+    exp = load_spec(ROOT / "configs" / "tendon" / "two_segment.yaml", [])
+    rod, routing = exp.resolved.plant, exp.resolved.tendons_plant
+    T, N, m = 6, rod.N, routing.m
+    t = np.arange(T) * 1e-3
+    qs = [sm.arc_state(rod, (np.cos(a), np.sin(a), 0.0), 0.2 + 0.5 * k / T)[0] for k, a in enumerate(np.linspace(0, 3, T))]
+    nodes = np.array([sm.node_positions(rod, q) for q in qs])
+    u = np.tile(np.array([20.0, 0.5, 0.0, 10.0, -1.0, 5.0]), (T, 1))
+    ch = {name: {f: np.zeros((T, 0)) for f in fs} for name, fs in CHANNELS.items()}
+    ch["/plant"].update(x=nodes[..., 0], y=nodes[..., 1], z=nodes[..., 2], quat=np.array(qs).reshape(T, -1),
+                        omega=np.zeros((T, 3 * N)))
+    ch["/estimate"].update(ch["/plant"])
+    tip = nodes[:, -1]
+    ch["/sensors"].update(position=tip, velocity=np.zeros_like(tip))
+    for f in ("r", "r_dot", "r_ddot"):
+        ch["/reference"][f] = tip if f == "r" else np.zeros_like(tip)
+    ch["/output"].update(y=tip, y_dot=np.zeros_like(tip), y_true=tip, error=np.zeros_like(tip))
+    ch["/control"].update(u=u, u_cmd=u, active=np.zeros_like(u), a=np.zeros((T, 3)), s=np.zeros((T, 3)),
+                          ydd0=np.zeros((T, 3)), J=np.zeros((T, 3 * m)))
+    for name in ch:
+        ch[name]["t"] = t
+    info = RunInfo(name="tendons", seed=0, N_plant=N, N_model=N, L_plant=rod.L, L_model=rod.L, base=(0.0, 0.0, 0.0),
+                   actuators_plant=(), actuators_model=(), sensed_nodes_plant=(N,), sensed_nodes_model=(N,),
+                   output="tip_position", m=3, dt=1e-4, control_dt=1e-3, duration=float(t[-1]), method="ros2",
+                   spec_yaml=dump_resolved(exp), kind="spatial", n_u=m)
+    data = read_rrd(channels_to_rrd(tmp_path, info, RunEnd("completed", float(t[-1]), 0.0, T), ch))
+    _, strips = data["/world/tendons"]["LineStrips3D:strips"]
+    _, colors = data["/world/tendons"]["LineStrips3D:colors"]
+    for k in range(T):
+        assert [len(s) for s in strips[k]] == [11, 11, 11, 21, 21, 21]  # segment 1 to link 10, segment 2 to the tip
+        _, _, lengths = spatial_loads(routing, nodes[k], routing_frames(rod, qs[k]), u[k])
+        drawn = [np.sum(np.linalg.norm(np.diff(np.array(s, float), axis=0), axis=1)) for s in strips[k]]
+        np.testing.assert_allclose(drawn, lengths, rtol=1e-6)  # float32 points
+        # the first point of each tendon: at the base on its routing radius, at its angle from d1 toward d2
+        np.testing.assert_allclose(strips[k][0][0], [0.0, 0.01, 0.0], atol=1e-8)  # 90 deg: +y
+    rgba = np.array([[(c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255] for c in colors[0]])
+    np.testing.assert_array_equal(rgba[0], viz3d.TENSION_COLORS[1])  # 20 N: the upper limit, full scale
+    np.testing.assert_array_equal(rgba[2], viz3d.SLACK_COLOR)  # 0 N and -1 N: slack
+    np.testing.assert_array_equal(rgba[4], viz3d.SLACK_COLOR)
+    np.testing.assert_array_equal(rgba[3], np.rint(np.add(viz3d.TENSION_COLORS[0], viz3d.TENSION_COLORS[1]) / 2))
+    _, names = data["/plots/inputs/u5"]["SeriesLines:names"]
+    assert names == [["tension 5 (N)"]]
