@@ -450,7 +450,8 @@ def replay(
                                "(every complete chunk) instead of refusing it.")] = False,
     frames: FramesOpt = 0,
 ) -> None:
-    """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time.
+    """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time
+    (spatial runs: a 3D view; --frames K adds material frames).
 
     Without a mode flag the native viewer is spawned when a display is available;
     otherwise it exits 1 saying to use --save or --serve. Ctrl-C ends --serve (exit 0).
@@ -627,7 +628,8 @@ def plot(
                                                  "(default 150).")] = None,
     allow_truncated: AllowTruncated = False,
 ) -> None:
-    """Paper-style figures: shapes (snapshots), tracking (x, y, error, tip angle), torques.
+    """Paper-style figures: shapes (snapshots), tracking (x, y, error, tip angle), torques; spatial runs:
+    shapes (3D snapshots with x-y, x-z, y-z projections), tracking (x, y, z, error), inputs.
 
     Given one sweep directory: heatmaps (two numeric axes), lines (one axis) or box plots
     (repeats, random samples) of --metric over the swept values, in DIR/figures/.
