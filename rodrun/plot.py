@@ -39,8 +39,8 @@ from matplotlib.colors import Normalize
 from .metrics import experiment_of, reference_period
 from .plot_common import (COLORS, DPI, FALLBACK_PERIOD, FORMATS, SHADE, SNAPSHOTS, WIDTH, PlotError,  # noqa: F401
                           _frame, _get, _mark_disturbances, _new_figure, _only, _run_legend, _snapshot_indices,
-                          _style, _view_start, disturbance_windows)
-from .safeio import check_output_target, write_atomically
+                          _style, _view_start, disturbance_windows, save_figure, time_colorbar)
+from .safeio import check_output_target
 
 LABEL_CHARS = 80  # longest automatic label
 SHAPE_PANEL_HEIGHT = 2.9  # in: the drawing height of a shapes panel (4 in figure minus title and legend)
@@ -151,13 +151,8 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
     panels = sum(SHAPE_PANEL_HEIGHT * w / h for w, h in spans if h > 0)
     fig.set_size_inches(min(WIDTH, max(MIN_SHAPES_WIDTH, panels + SHAPES_MARGIN * n + SHAPES_BAR)), 4.0)
     if last_norm is not None:
-        from matplotlib.cm import ScalarMappable
-
-        bar = fig.colorbar(ScalarMappable(norm=last_norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
-        bar.set_label("time of the plant shape (s)", fontsize=8)
-        bar.ax.tick_params(labelsize=7)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+        time_colorbar(fig, last_norm, axes)
+    return save_figure(fig, path)
 
 
 def _has_angle(run: Any) -> bool:
@@ -210,8 +205,7 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
                     loc="upper right")
     ax_e.legend(*_only(ax_e, lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
     _run_legend(fig, ax_x, labels, extra=("reference",))
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+    return save_figure(fig, path)
 
 
 def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI, *,
@@ -274,8 +268,7 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
     _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
     _run_legend(fig, axes[0], labels)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+    return save_figure(fig, path)
 
 
 def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | Path, *,

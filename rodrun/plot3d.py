@@ -25,8 +25,7 @@ from matplotlib.colors import Normalize
 
 from .metrics import experiment_of, reference_period
 from .plot_common import (COLORS, DPI, FALLBACK_PERIOD, SHADE, SNAPSHOTS, WIDTH, _get, _mark_disturbances,
-                          _only, _run_legend, _snapshot_indices, _style)
-from .safeio import write_atomically
+                          _only, _run_legend, _snapshot_indices, _style, save_figure, time_colorbar)
 from .statics_plot import draw_rod, frame_rod_axes, rod_axes
 
 SHAPES_HEIGHT = 6.0  # in per run
@@ -56,7 +55,8 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
         norm = None
         if len(idx):
             norm = Normalize(float(t[idx[0]]), float(t[idx[-1]]) if len(idx) > 1 else float(t[idx[0]]) + 1e-9)
-        sensed = [k for k in getattr(run.info, "sensed_nodes_plant", ()) if plant is not None and 0 <= k < plant.shape[1]]
+        n_nodes = plant.shape[1] if plant is not None else 0
+        sensed = [k for k in getattr(run.info, "sensed_nodes_plant", ()) if 0 <= k < n_nodes]
         for j, k in enumerate(idx):
             color = SHADE(norm(float(t[k])))
             draw_rod(ax3, proj, plant[k], "-", color=color, lw=1.6, label="plant" if j == 0 else None)
@@ -83,13 +83,8 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
         if handles:
             sub.legend(handles, texts, loc="outside lower center", fontsize=7, ncol=len(texts), frameon=False)
         if norm is not None:
-            from matplotlib.cm import ScalarMappable
-
-            bar = sub.colorbar(ScalarMappable(norm=norm, cmap=SHADE), ax=list(proj), shrink=0.8, pad=0.02)
-            bar.set_label("time of the plant shape (s)", fontsize=7)
-            bar.ax.tick_params(labelsize=6)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+            time_colorbar(sub, norm, proj, fontsize=7)
+    return save_figure(fig, path)
 
 
 def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
@@ -123,5 +118,4 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
     axes[3].set_yscale("log")
     axes[3].legend(*_only(axes[3], lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
     _run_legend(fig, axes[0], labels, extra=("reference",))
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+    return save_figure(fig, path)

@@ -3,6 +3,7 @@ sizes, colours, the channel accessor, snapshot instants, time-panel decorations 
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -11,6 +12,7 @@ from matplotlib.figure import Figure
 
 from .errors import RodrunError
 from .metrics import experiment_of
+from .safeio import write_atomically
 
 DPI = 150
 WIDTH = 7.0  # in
@@ -115,3 +117,18 @@ def _run_legend(fig, ax, labels: Sequence[str], extra: tuple[str, ...] = ()) -> 
     wide = max((len(t) for t in texts), default=0) > 40
     fig.legend(handles, texts, loc="outside lower center", fontsize=7, ncol=1 if wide else min(len(texts), 4),
                frameon=False)
+
+
+def time_colorbar(fig, norm, axes: Sequence[Any], fontsize: float = 8) -> None:
+    """The colour bar of the snapshots' times (SHADE over ``norm``) beside ``axes`` of ``fig`` (or a SubFigure)."""
+    from matplotlib.cm import ScalarMappable
+
+    bar = fig.colorbar(ScalarMappable(norm=norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
+    bar.set_label("time of the plant shape (s)", fontsize=fontsize)
+    bar.ax.tick_params(labelsize=fontsize - 1)
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` atomically, the format from its suffix (``plot -o``)."""
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
+    return path

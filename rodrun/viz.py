@@ -61,10 +61,12 @@ import numpy as np
 
 from .channels import RunEnd, RunInfo, Sample, layout, write_rows
 from .errors import LogError, ViewerError, ViewerUsageError
+# the shared parts; re-exported names (TIMELINE, TRACE_*, colours, select_window, ...) keep rodrun.viz's API
 from .viz_common import (ACTUATED_COLOR, ESTIMATE_COLOR, OUTPUT_COMPONENTS, PALETTE, PATH_POINTS,  # noqa: F401
                          PLANT_COLOR, REFERENCE_COLOR, SENSOR_COLOR, TIMELINE, TRACE_COLOR, TRACE_POINTS,
-                         TRACE_SECONDS, TraceHistory, _rr, estimation_errors, output_components, path_strip,
-                         reference_path_columns, rod_points, select_window, strips_column, trace_strips)
+                         TRACE_SECONDS, TraceHistory, _rr, estimation_errors, log_sliding_and_estimation,
+                         log_traces, output_components, path_strip, rod_points, select_window, senders,
+                         strips_column, trace_strips)
 
 APPLICATION_ID = "rodrun"
 DEFAULT_GRPC_PORT = 9876
@@ -162,13 +164,7 @@ def log_frames(
     T = len(t)
     if T == 0:
         return history if history is not None else TraceHistory.empty()
-    idx = [rr.TimeColumn(TIMELINE, duration=t)]
-
-    def send(path: str, columns) -> None:
-        rec.send_columns(path, indexes=idx, columns=columns, strict=True)
-
-    def scalars(path: str, values: np.ndarray) -> None:
-        send(path, rr.Scalars.columns(scalars=np.asarray(values, float)))
+    send, scalars = senders(rec, t)
 
     plant = rod_points(channels["/plant"]["x"], channels["/plant"]["y"])  # (T, Np+1, 2)
     estimate = rod_points(channels["/estimate"]["x"], channels["/estimate"]["y"])
@@ -192,11 +188,7 @@ def log_frames(
     y_true = np.asarray(channels["/output"]["y_true"], float)
     send("/world/reference", rr.Points2D.columns(positions=r[:, :2]))
 
-    hist = history if history is not None else TraceHistory.empty()
-    new = hist.extended(t, y_true[:, :2], r[:, :2])
-    pts, lengths = trace_strips(new.t, new.tip, len(hist.t))
-    send("/world/tip_trace", [strips_column(pts, lengths)])
-    reference_path_columns(send, rec, r[:, :2], hist, live=history is not None)
+    new = log_traces(send, rec, t, y_true[:, :2], r[:, :2], history)
 
     for j, c in enumerate(output_components(info)):
         scalars(f"/plots/tip/{c}", y_true[:, j])
@@ -206,12 +198,7 @@ def log_frames(
     u = np.asarray(channels["/control"]["u"], float)
     for j, link in enumerate(info.actuators_plant[: u.shape[1]]):
         scalars(f"/plots/torque/link_{link}", u[:, j])
-    s = np.asarray(channels["/control"]["s"], float)
-    for j, c in enumerate(output_components(info)[: s.shape[1]]):
-        scalars(f"/plots/sliding/{c}", s[:, j])
-    tip_err, shape_err = estimation_errors(plant, estimate)
-    scalars("/plots/estimation/tip", tip_err)
-    scalars("/plots/estimation/shape", shape_err)
+    log_sliding_and_estimation(scalars, info, channels, plant, estimate)
     return new
 
 

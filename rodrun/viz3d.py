@@ -51,8 +51,8 @@ import numpy as np
 from .channels import RunInfo
 from .errors import ViewerUsageError
 from .viz_common import (ACTUATED_COLOR, ESTIMATE_COLOR, PALETTE, PLANT_COLOR, REFERENCE_COLOR, SENSOR_COLOR,
-                         TIMELINE, TRACE_COLOR, TraceHistory, _rr, estimation_errors, output_components,
-                         reference_path_columns, rod_points, strips_column, trace_strips)
+                         TRACE_COLOR, TraceHistory, _rr, log_sliding_and_estimation, log_traces, output_components,
+                         rod_points, senders, strips_column)
 
 FRAME_COLORS = ((225, 45, 45), (45, 175, 65), (45, 95, 225))  # d1, d2, d3
 LOAD_COLOR = (235, 120, 0)
@@ -241,13 +241,7 @@ def log_frames(
     T = len(t)
     if T == 0:
         return history if history is not None else TraceHistory.empty(3)
-    idx = [rr.TimeColumn(TIMELINE, duration=t)]
-
-    def send(path: str, columns) -> None:
-        rec.send_columns(path, indexes=idx, columns=columns, strict=True)
-
-    def scalars(path: str, values: np.ndarray) -> None:
-        send(path, rr.Scalars.columns(scalars=np.asarray(values, float)))
+    send, scalars = senders(rec, t)
 
     def points(path: str, pts: np.ndarray, per_frame: int) -> None:
         send(path, rr.Points3D.columns(positions=pts.reshape(-1, 3)).partition(np.full(T, per_frame)))
@@ -279,11 +273,7 @@ def log_frames(
     r = np.asarray(channels["/reference"]["r"], float)
     y_true = np.asarray(channels["/output"]["y_true"], float)
     send("/world/reference", rr.Points3D.columns(positions=r[:, :3]))
-    hist = history if history is not None else TraceHistory.empty(3)
-    new = hist.extended(t, y_true[:, :3], r[:, :3])
-    pts, lengths = trace_strips(new.t, new.tip, len(hist.t))
-    send("/world/tip_trace", [strips_column(pts, lengths)])
-    reference_path_columns(send, rec, r[:, :3], hist, live=history is not None)
+    new = log_traces(send, rec, t, y_true[:, :3], r[:, :3], history)
 
     comps = output_components(info)
     error = np.asarray(channels["/output"]["error"], float)
@@ -295,12 +285,7 @@ def log_frames(
     u = np.asarray(channels["/control"]["u"], float)
     for j in range(u.shape[1]):
         scalars(f"/plots/inputs/u{j}", u[:, j])
-    s = np.asarray(channels["/control"]["s"], float)
-    for j, c in enumerate(comps[: s.shape[1]]):
-        scalars(f"/plots/sliding/{c}", s[:, j])
-    tip_err, shape_err = estimation_errors(plant, estimate)
-    scalars("/plots/estimation/tip", tip_err)
-    scalars("/plots/estimation/shape", shape_err)
+    log_sliding_and_estimation(scalars, info, channels, plant, estimate)
     return new
 
 

@@ -168,18 +168,51 @@ def strips_column(points: np.ndarray, strip_lengths: np.ndarray, strips_per_row:
     return rr.ComponentColumn(archetype.descriptor_strips(), batch(strips), lengths=np.full(rows, strips_per_row))
 
 
-def reference_path_columns(send, rec, r: np.ndarray, hist: TraceHistory, live: bool) -> None:
-    """The reference path: one static strip on replay (``live`` False), the path so far per frame live.
+def senders(rec, t: np.ndarray):
+    """(send(path, columns), scalars(path, values (T,))) sending column batches to ``rec`` on the
+    :data:`TIMELINE` column of the frame times t (T,) s."""
+    rr = _rr()
+    idx = [rr.TimeColumn(TIMELINE, duration=t)]
 
-    r: (T, d) reference points of these frames; hist: the history before them; send(path, columns).
+    def send(path: str, columns) -> None:
+        rec.send_columns(path, indexes=idx, columns=columns, strict=True)
+
+    def scalars(path: str, values: np.ndarray) -> None:
+        send(path, rr.Scalars.columns(scalars=np.asarray(values, float)))
+
+    return send, scalars
+
+
+def log_traces(send, rec, t: np.ndarray, tip: np.ndarray, ref: np.ndarray,
+               history: TraceHistory | None) -> TraceHistory:
+    """The output point's trailing trace (/world/tip_trace) and the reference path (/world/reference/path)
+    of frames at t (T,) s with output points tip (T, d) and reference points ref (T, d).
+
+    history None (replay): the path is one static strip of these frames; else (live) the path so far,
+    per frame, and the traces continue the history's. Returns the history extended by these frames.
     """
     rr = _rr()
+    hist = history if history is not None else TraceHistory.empty(tip.shape[1])
+    new = hist.extended(t, tip, ref)
+    pts, lengths = trace_strips(new.t, new.tip, len(hist.t))
+    send("/world/tip_trace", [strips_column(pts, lengths)])
     path = "/world/reference/path"
-    if not live:
-        strip = path_strip(r)
-        archetype = rr.LineStrips2D if r.shape[1] == 2 else rr.LineStrips3D
-        rec.log(path, archetype(strips=[strip]), static=True)
-        return
-    all_ref = np.concatenate([hist.ref, r])
-    strips = [path_strip(all_ref[: len(hist.t) + k + 1]) for k in range(len(r))]
-    send(path, [strips_column(np.concatenate(strips), np.array([len(p) for p in strips]))])
+    if history is None:
+        archetype = rr.LineStrips2D if ref.shape[1] == 2 else rr.LineStrips3D
+        rec.log(path, archetype(strips=[path_strip(ref)]), static=True)
+    else:
+        strips = [path_strip(new.ref[: len(hist.t) + k + 1]) for k in range(len(t))]
+        send(path, [strips_column(np.concatenate(strips), np.array([len(p) for p in strips]))])
+    return new
+
+
+def log_sliding_and_estimation(scalars, info: RunInfo, channels: Mapping[str, Mapping[str, np.ndarray]],
+                               plant: np.ndarray, estimate: np.ndarray) -> None:
+    """The sliding variables per output component (/plots/sliding/<c>) and the observer's errors
+    (/plots/estimation/tip, /shape) of frames with node positions plant (T, Np+1, d), estimate (T, Nm+1, d)."""
+    s = np.asarray(channels["/control"]["s"], float)
+    for j, c in enumerate(output_components(info)[: s.shape[1]]):
+        scalars(f"/plots/sliding/{c}", s[:, j])
+    tip_err, shape_err = estimation_errors(plant, estimate)
+    scalars("/plots/estimation/tip", tip_err)
+    scalars("/plots/estimation/shape", shape_err)

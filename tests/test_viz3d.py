@@ -223,7 +223,8 @@ def test_plot_of_a_spatial_run_writes_3d_shapes_tracking_per_axis_and_inputs(spa
                                                                 ("y (m)", "z (m)")]
     # the latest snapshot is the last sample, seen in each projection
     for ax, (i, j) in zip(proj, ("xy", "xz", "yz")):
-        rods = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-" and len(ln.get_xdata()) == run.info.N_plant + 1]
+        rods = [ln for ln in ax.get_lines()
+                if ln.get_linestyle() == "-" and len(ln.get_xdata()) == run.info.N_plant + 1]
         assert len(rods) == plot3d.SNAPSHOTS
         np.testing.assert_array_equal(rods[-1].get_xdata(), pl[i][-1])
         np.testing.assert_array_equal(rods[-1].get_ydata(), pl[j][-1])
@@ -288,7 +289,8 @@ def test_tendons_are_drawn_along_their_routing_coloured_by_tension(tmp_path):
     rod, routing = exp.resolved.plant, exp.resolved.tendons_plant
     T, N, m = 6, rod.N, routing.m
     t = np.arange(T) * 1e-3
-    qs = [sm.arc_state(rod, (np.cos(a), np.sin(a), 0.0), 0.2 + 0.5 * k / T)[0] for k, a in enumerate(np.linspace(0, 3, T))]
+    qs = [sm.arc_state(rod, (np.cos(a), np.sin(a), 0.0), 0.2 + 0.5 * k / T)[0]
+          for k, a in enumerate(np.linspace(0, 3, T))]
     nodes = np.array([sm.node_positions(rod, q) for q in qs])
     u = np.tile(np.array([20.0, 0.5, 0.0, 10.0, -1.0, 5.0]), (T, 1))
     ch = {name: {f: np.zeros((T, 0)) for f in fs} for name, fs in CHANNELS.items()}
