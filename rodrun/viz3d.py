@@ -158,11 +158,13 @@ def tension_colors(tension: np.ndarray, scale: float) -> np.ndarray:
 
 
 def input_labels(info: RunInfo) -> tuple[list[str], str]:
-    """(label of each input u_0..u_{nu-1}, unit) of a spatial run: the tendon number (N), or the actuated
-    link and its body axis (N m; the axis from the run's spec when it resolves, else the link alone)."""
+    """(label of each input u_0..u_{nu-1}, unit) of a spatial run: the tendon number and its termination link
+    (N), or the actuated link and its body axis (N m; the axis from the run's spec when it resolves, else the link alone)."""
     exp = _experiment(info)
     if exp is not None and getattr(exp.model, "tendons", ()):
-        return [f"tension {j}" for j in range(info.inputs)], "N"
+        tendons = tendon_routing(info)
+        last = tendons[0].last if tendons is not None else ()
+        return [f"T{j}" + (f" to link {last[j]}" if j < len(last) else "") for j in range(info.inputs)], "N"
     axes: list[str] = []
     try:
         for _, axis in (exp.resolved.plant.actuators if exp is not None else ()):

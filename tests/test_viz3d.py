@@ -273,11 +273,47 @@ def test_frame_links_and_output_components():
     assert viz.output_components(replace(info, kind="spatial", m=3)) == ("x", "y", "z")
 
 
-def test_tendons_are_drawn_along_their_routing_coloured_by_tension(tmp_path):
-    """Spatial tendon runs are not simulated yet (rodrun sim refuses them): a run of the shipped two-segment
-    robot's shapes (constant-curvature arcs, the rod's own node recursion) with given tensions, mapped
-    like a replay. The drawn tendon polylines have the path lengths of the tendon-load kernel
-    (rodrun.tendons.spatial_loads, from its own routing points), and their colours follow the tensions."""
+def test_tendons_of_a_real_tendon_run_follow_the_logged_state(tmp_path):
+    """`rodrun sim` of the shipped tendon robot task, replayed: each frame's tendon polylines have the path
+    lengths the tendon-load kernel (rodrun.tendons.spatial_loads, from its own routing points) gives for
+    the logged plant state, and their colours follow the logged tensions (all within [0.5, 20] N here)."""
+    from rodrun.spatial.statics import routing_frames
+    from rodrun.spec import load_spec
+    from rodrun.tendons import spatial_loads
+
+    spec = ROOT / "configs" / "spatial" / "tdcr_circle.yaml"
+    runner = CliRunner()
+    res = runner.invoke(app, ["sim", str(spec), "--out", str(tmp_path / "run"), "-q", "--set", "sim.duration=0.01"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["replay", str(tmp_path / "run"), "--save", str(tmp_path / "r.rrd")])
+    assert res.exit_code == 0, res.output
+    run, data = read_run(tmp_path / "run" / "run.mcap"), read_rrd(tmp_path / "r.rrd")
+    exp = load_spec(spec, [])
+    rod, routing = exp.resolved.plant, exp.resolved.tendons_plant
+    ch = run.channels
+    T, N = len(ch["/plant"]["t"]), rod.N
+    nodes = np.stack([ch["/plant"][c] for c in "xyz"], axis=-1)
+    q = ch["/plant"]["quat"].reshape(T, N, 4)
+    u = ch["/control"]["u"]
+    _, strips = data["/world/tendons"]["LineStrips3D:strips"]
+    _, colors = data["/world/tendons"]["LineStrips3D:colors"]
+    assert len(strips) == T
+    for k in range(0, T, 7):
+        assert [len(s) for s in strips[k]] == [11, 11, 11, 21, 21, 21]
+        _, _, lengths = spatial_loads(routing, nodes[k], routing_frames(rod, q[k]), u[k])
+        drawn = [np.sum(np.linalg.norm(np.diff(np.array(s, float), axis=0), axis=1)) for s in strips[k]]
+        np.testing.assert_allclose(drawn, lengths, rtol=1e-6)  # float32 points
+        red = np.array([(c >> 24) & 255 for c in colors[k]])
+        f = np.clip(u[k] / 20.0, 0, 1)  # the upper limit is the full scale
+        np.testing.assert_allclose(red, (1 - f) * viz3d.TENSION_COLORS[0][0] + f * viz3d.TENSION_COLORS[1][0], atol=0.5)
+    _, names = data["/plots/inputs/u3"]["SeriesLines:names"]
+    assert names == [["T3 to link 20 (N)"]]
+
+
+def test_tendon_colours_and_routing_of_given_shapes(tmp_path):
+    """The two-segment robot's shapes (constant-curvature arcs, the rod's own node recursion) with given
+    tensions (slack ones included, which a run within its limits never has), mapped like a replay: the
+    polylines' lengths are the tendon-load kernel's, colours full scale at the upper limit, grey when slack."""
     from rodrun.channels import CHANNELS, RunEnd, RunInfo
     from rodrun.spatial import model as sm
     from rodrun.spatial.statics import routing_frames
@@ -326,4 +362,4 @@ def test_tendons_are_drawn_along_their_routing_coloured_by_tension(tmp_path):
     np.testing.assert_array_equal(rgba[4], viz3d.SLACK_COLOR)
     np.testing.assert_array_equal(rgba[3], np.rint(np.add(viz3d.TENSION_COLORS[0], viz3d.TENSION_COLORS[1]) / 2))
     _, names = data["/plots/inputs/u5"]["SeriesLines:names"]
-    assert names == [["tension 5 (N)"]]
+    assert names == [["T5 to link 20 (N)"]]
