@@ -77,26 +77,27 @@ def hat(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def rucker_webster(K, L, R0, tendons, n_guess=None):
-    """Shape of the Kirchhoff rod (stiffness K = diag(EI1, EI2, GJ), length L, clamped with frame R0 at
-    the origin) under tendons from the base to the tip: Rucker and Webster's continuous model with v = e3.
+def rucker_webster(K, L, R0, tendons):
+    """Node positions p(s) of the Kirchhoff rod (stiffness K = diag(EI1, EI2, GJ), length L, clamped with
+    frame R0 at the origin) under tendons from the base: Rucker and Webster's continuous model with v = e3.
 
-    Each tendon is (T, r, dr, ddr): tension N and its body-frame routing r(s) (m) with derivatives. With
-    body-frame force n and curvature u (m = K u), the tendon tangent q = e3 + u x r + r', tau = q / |q|,
-    and its distributed force on the rod f = T (u x tau + P (u' x r + u x r' + r'') / |q|) (P = I -
-    tau tau^T) and moment r x f, the equilibrium n' = -u x n - f, K u' = -u x K u - e3 x n - r x f is
-    linear in u' (solved at each s). Boundary values: R, p at 0; at the tip the terminations' point loads
-    n(L) = -sum T tau, K u(L) = -sum T r x tau. Shooting on (n(0), u(0)) with fsolve, integrated by
-    solve_ivp (rtol 1e-11). Returns the dense solution of y = [p, R (row-major), n, u]."""
-    Kinv = np.linalg.inv(K)
+    Each tendon is (T, r, dr, ddr, s_end): tension N, its body-frame routing r(s) (m) with derivatives,
+    and its termination (m; L: the tip). With body-frame force n and curvature u (m = K u), the tendon
+    tangent q = e3 + u x r + r', tau = q / |q|, its distributed force on the rod f = T (u x tau +
+    P (u' x r + u x r' + r'') / |q|) (P = I - tau tau^T) and moment r x f, the equilibrium
+    n' = -u x n - f, K u' = -u x K u - e3 x n - r x f is linear in u' (solved at each s). Boundary
+    values: R, p at 0; a termination's point load F = -T tau (and moment r x F) makes n and K u jump
+    by -F and -r x F going outward, and at the tip n(L) = sum F, K u(L) = sum r x F. Shooting on
+    (n(0), u(0)) with fsolve, integrated piecewise between terminations by solve_ivp (DOP853, rtol 1e-11)."""
     e3 = np.array([0.0, 0.0, 1.0])
+    ends = sorted({t[4] for t in tendons})
 
-    def rhs(s, y):
+    def rhs(s, y, active):
         Rm, n, u = y[3:12].reshape(3, 3), y[12:15], y[15:18]
         A = K.copy()
         b = -np.cross(u, K @ u) - np.cross(e3, n)
         fs = []
-        for T, r, dr, ddr in tendons:
+        for T, r, dr, ddr, _ in active:
             rs, drs, ddrs = r(s), dr(s), ddr(s)
             q = e3 + np.cross(u, rs) + drs
             nq = np.linalg.norm(q)
@@ -107,33 +108,51 @@ def rucker_webster(K, L, R0, tendons, n_guess=None):
             b -= np.cross(rs, f0)
             fs.append((T, rs, P, f0))
         du = np.linalg.solve(A, b)
-        f = sum(f0 + T * P @ np.cross(du, rs) for T, rs, P, f0 in fs)
+        f = sum((f0 + T * P @ np.cross(du, rs) for T, rs, P, f0 in fs), np.zeros(3))
         return np.concatenate([Rm @ e3, (Rm @ hat(u)).ravel(), -np.cross(u, n) - f, du])
 
-    def tip_loads(u):
+    def termination_loads(u, s):
         n, m = np.zeros(3), np.zeros(3)
-        for T, r, dr, _ in tendons:
-            q = e3 + np.cross(u, r(L)) + dr(L)
-            tau = q / np.linalg.norm(q)
-            n -= T * tau
-            m -= T * np.cross(r(L), tau)
+        for T, r, dr, _, end in tendons:
+            if end == s:
+                q = e3 + np.cross(u, r(s)) + dr(s)
+                tau = q / np.linalg.norm(q)
+                n -= T * tau
+                m -= T * np.cross(r(s), tau)
         return n, m
 
     def shoot(x, dense=False):
-        y0 = np.concatenate([np.zeros(3), R0.ravel(), x[:3], x[3:]])
-        return solve_ivp(rhs, (0.0, L), y0, rtol=1e-11, atol=1e-13, dense_output=dense)
+        y = np.concatenate([np.zeros(3), R0.ravel(), x[:3], x[3:]])
+        pieces, s0 = [], 0.0
+        for end in ends:
+            active = [t for t in tendons if t[4] >= end]
+            sol = solve_ivp(rhs, (s0, end), y, args=(active,), method="DOP853", rtol=1e-11, atol=1e-13,
+                            dense_output=dense)
+            pieces.append((s0, end, sol))
+            y = sol.y[:, -1].copy()
+            if end < L:  # outward of a termination: its point load no longer in n and m
+                n, m = termination_loads(y[15:18], end)
+                y[12:15] -= n
+                y[15:18] = np.linalg.solve(K, K @ y[15:18] - m)
+            s0 = end
+        return pieces, y
 
     def miss(x):
-        y = shoot(x).y[:, -1]
-        n, m = tip_loads(y[15:18])
+        y = shoot(x)[1]
+        n, m = termination_loads(y[15:18], L)
         return np.concatenate([y[12:15] - n, K @ y[15:18] - m])
 
-    # start: the straight rod's tip loads carried to the base (the terminations' pull and moment)
-    n0 = -sum(T for T, *_ in tendons) * e3 if n_guess is None else n_guess
-    u0 = -Kinv @ sum(T * np.cross(r(0.0), e3) for T, r, *_ in tendons)
+    # start: the straight rod's termination loads carried to the base
+    n0 = -sum(T for T, *_ in tendons) * e3
+    u0 = -np.linalg.solve(K, sum(T * np.cross(r(0.0), e3) for T, r, *_ in tendons))
     x = fsolve(miss, np.concatenate([n0, u0]), xtol=1e-13)
     assert np.abs(miss(x)).max() < 1e-8, miss(x)
-    return shoot(x, dense=True)
+    pieces = shoot(x, dense=True)[0]
+
+    def positions(s):
+        return np.array([next(sol for a, b, sol in pieces if a <= si <= b).sol(si)[:3] for si in np.atleast_1d(s)])
+
+    return positions
 
 
 def routed(kind, L):
@@ -156,33 +175,55 @@ def test_rucker_webster_reference_reproduces_the_arc():
     rod = arc_rod(1)
     K = np.diag(rod.stiffness)
     c = np.array([np.cos(0.7), np.sin(0.7), 0.0])
-    sol = rucker_webster(K, L_ARC, rod.base_matrix, [(T_ARC, lambda s: R_ARC * c, lambda s: 0 * c, lambda s: 0 * c)])
+    shape = rucker_webster(K, L_ARC, rod.base_matrix, [(T_ARC, lambda s: R_ARC * c, lambda s: 0 * c, lambda s: 0 * c,
+                                                        L_ARC)])
     tip = arc_tip(rod, T_ARC * R_ARC / EI_ARC, 0.7)
-    assert np.abs(sol.y[:3, -1] - tip).max() < 1e-9
+    assert np.abs(shape(L_ARC)[0] - tip).max() < 1e-9
+
+
+def straight(r, angle):
+    c = np.array([np.cos(angle), np.sin(angle), 0.0])
+    return lambda s: r * c, lambda s: 0.0 * c, lambda s: 0.0 * c
+
+
+def rw_case(kind, N):
+    """(rod, routing, tensions, the reference's tendons) of one comparison. helical, converging: one
+    tendon base to tip on issue 20's arc rod; two_segment: the shipped robot's backbone (E 54 GPa, 0.7 mm,
+    2 x 0.2 m) with a segment-1 tendon at -30 deg (3 N, ending at 0.2 m) and a segment-2 tendon at 210 deg
+    (1.5 N, to the tip): a non-planar shape through an interior termination."""
+    if kind == "two_segment":
+        EI = 54e9 * np.pi * 0.0007**4 / 4
+        rod = SpatialRod.isotropic(EI=EI, GJ=EI / 1.3, N=N, L=0.4, rhoI=4e-7, rhoJ=8e-7)
+        angles, T = (-np.pi / 6, 7 * np.pi / 6), [3.0, 1.5]
+        R = td.spatial_routing(N, [tendon(0.01, a) for a in angles], [0, 0], [N // 2, N])
+        return rod, R, T, [(T[0], *straight(0.01, angles[0]), 0.2), (T[1], *straight(0.01, angles[1]), 0.4)]
+    rod = arc_rod(N)
+    T = 12.0 if kind == "helical" else T_ARC
+    spec, r, dr, ddr = routed(kind, L_ARC)
+    return rod, td.spatial_routing(N, [spec], [0], [N]), [T], [(T, r, dr, ddr, L_ARC)]
 
 
 def _routed_errors(kind, Ns):
-    T = 12.0 if kind == "helical" else T_ARC
     errors, sol = [], None
     for N in Ns:
-        rod = arc_rod(N)
-        spec, r, dr, ddr = routed(kind, L_ARC)
-        res = static_equilibrium(rod, routing=td.spatial_routing(N, [spec], [0], [N]), tensions=[T])
+        rod, R, T, continuum = rw_case(kind, N)
+        res = static_equilibrium(rod, routing=R, tensions=T)
         assert res.converged
         if sol is None:
-            sol = rucker_webster(np.diag(rod.stiffness), L_ARC, rod.base_matrix, [(T, r, dr, ddr)])
-            deflection = np.linalg.norm(sol.y[:3, -1] - [0.0, 0.0, L_ARC]) / L_ARC
-        exact = sol.sol(rod.h * np.arange(N + 1))[:3].T
-        errors.append(np.abs(res.nodes - exact).max() / L_ARC)
+            sol = rucker_webster(np.diag(rod.stiffness), rod.L, rod.base_matrix, continuum)
+            deflection = np.linalg.norm(sol(rod.L)[0] - [0.0, 0.0, rod.L]) / rod.L
+        exact = sol(rod.h * np.arange(N + 1))
+        errors.append(np.abs(res.nodes - exact).max() / rod.L)
     return errors, deflection
 
 
-@pytest.mark.parametrize("kind", ["helical", "converging"])
+@pytest.mark.parametrize("kind", ["helical", "converging", "two_segment"])
 def test_routed_tendon_converges_to_rucker_webster(kind):
-    """Spacer-disk tendons (helical: half a turn; converging 20 -> 5 mm) against the continuum: every node
-    within 1 % of L at N = 160, the error falling with N; tip deflections 17 % and 35 % of L."""
+    """Spacer-disk tendons (helical: half a turn; converging 20 -> 5 mm; two segments) against the
+    continuum: every node within 1 % of L at N = 160, the error falling with N; tip deflections 17 %,
+    35 % and 38 % of L."""
     errors, deflection = _routed_errors(kind, (40, 80, 160))
-    assert 0.15 < deflection < 0.5, deflection
+    assert 0.15 < deflection < 0.6, deflection
     assert errors[-1] < 1e-2, errors
     assert errors[0] > errors[1] > errors[2], errors
 
