@@ -4,7 +4,7 @@
 # 20 mm, three tendons per segment on a 10 mm routing radius at 90, -30 and 210 degrees (from d1 toward
 # d2). Inputs: the six tensions (N) in list order, segment 1's three (ending at 0.2 m), then segment 2's
 # (ending at the tip). N = 20 links puts a routing point on every disk (h = 20 mm): the spacer-disk
-# model is the robot's own. Gravity off (the paper's benchmark is horizontal-plane-free of it).
+# model is the robot's own. Gravity off.
 # rodrun validate / statics / modes read it; with no controller, rodrun sim runs it open loop at zero inputs.
 name: tendon_two_segment
 model:
