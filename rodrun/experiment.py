@@ -411,6 +411,8 @@ class Resolved:
             out = {**self.constants, "model.actuators": acts, "loads (plant node, force, moment)": _load_rows(self.loads)}
             out.update({f"{rod}.tendons": _tendons.routing_summary(getattr(self, f"tendons_{rod}"))
                         for rod in ("model", "plant") if getattr(self, f"tendons_{rod}") is not None})
+            if not self.rods_only:  # the closed loop's derived values, as for a planar rod
+                out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
             return _plain(out)
         out = {"plant": {f.name: getattr(self.plant, f.name) for f in dc_fields(RodParams)},
                "model.actuators": self.model.actuators if self.tendons_model is None else "the tendons"}
