@@ -371,3 +371,27 @@ def test_input_matrix_is_the_actuator_model(rng):
                     kernels.EMPTY1, base)
     assert np.allclose(out[4::5] - base[4::5], Bu @ u, rtol=0, atol=1e-15)
     assert np.array_equal(out[np.arange(5 * N) % 5 != 4], base[np.arange(5 * N) % 5 != 4])
+
+
+@pytest.mark.skipif(not kernels.ENABLED, reason="numba disabled: nothing cached")
+def test_cached_kernels_are_stamped_with_every_kernel_source():
+    """A cached kernel contains the machine code of the kernels it calls from other files, so its cache
+    stamp covers all of them: the stepper's and the spatial steps' stamps are the hash of every source
+    file with compiled code (rodrun.kernels._jit.kernels_stamp), not of their own file only."""
+    import hashlib
+
+    from rodrun import stepper
+    from rodrun.spatial import steps
+
+    J = sys.modules["rodrun.kernels._jit"]
+    files = J.kernel_sources()
+    names = {os.path.relpath(p, J._PACKAGE_DIR) for p in files}
+    assert {"stepper.py", "kernels/planar.py", "kernels/rods.py", "spatial/kernels.py", "spatial/steps.py"} <= names
+    digest = hashlib.sha256()
+    for p in files:
+        digest.update(os.path.relpath(p, J._PACKAGE_DIR).encode())
+        with open(p, "rb") as f:
+            digest.update(f.read())
+    assert J.kernels_stamp() == digest.hexdigest()
+    for fn in (stepper.advance_ticks, steps.ros2_advance):
+        assert fn._cache._impl.locator.get_source_stamp() == J.kernels_stamp()

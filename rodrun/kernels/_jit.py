@@ -13,7 +13,8 @@ depend on the library and the CPU.
 
 The compiled code is cached on disk outside the package (``CACHE_DIR``: NUMBA_CACHE_DIR when set,
 else $XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba), so that an uninstall leaves no
-``__pycache__`` behind.
+``__pycache__`` behind, and stamped with the contents of all the package's kernel sources
+(:func:`kernels_stamp`), since a cached kernel contains the code of the kernels it calls.
 """
 
 from __future__ import annotations
@@ -46,16 +47,51 @@ except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
 _PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # rodrun/
 
 
+_STAMP: list = []
+
+
+def kernel_sources() -> list[str]:
+    """The package's source files with compiled code (those that mention ``jit``), sorted."""
+    out = []
+    for root, dirs, files in os.walk(_PACKAGE_DIR):
+        dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = os.path.join(root, name)
+                with open(path, "rb") as f:
+                    if b"jit" in f.read():
+                        out.append(path)
+    return out
+
+
+def kernels_stamp() -> str:
+    """One freshness stamp for every cached kernel of the package: a hash of all of kernel_sources().
+
+    numba stamps a cached function with its own file only, but its machine code contains the kernels
+    it calls from other files (the stepper contains the rods' kernels, the spatial steps the spatial
+    factorization): with per-file stamps, editing a callee leaves its callers' cached code stale (a
+    silent mismatch between compiled and uncompiled results). Computed once per process."""
+    if not _STAMP:
+        import hashlib
+
+        digest = hashlib.sha256()
+        for path in kernel_sources():
+            digest.update(os.path.relpath(path, _PACKAGE_DIR).encode())
+            with open(path, "rb") as f:
+                digest.update(f.read())
+        _STAMP.append(digest.hexdigest())
+    return _STAMP[0]
+
+
 def _install_cache_locator() -> None:
-    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched).
+    """Send numba's cache of this package's functions to CACHE_DIR (only rodrun's files; others untouched),
+    stamped with kernels_stamp() (any kernel source edited: every kernel recompiles).
 
     A locator class ahead of numba's own in its search list (numba.core.caching). Should a
     numba version lack that hook, all numba caching of the process goes to CACHE_DIR instead.
     """
     from numba.core import caching, config
 
-    if config.CACHE_DIR:  # NUMBA_CACHE_DIR set: numba's own user-provided locator already uses it
-        return
     try:
         base = caching.UserProvidedCacheLocator
         classes = caching.CacheImpl._locator_classes
@@ -68,6 +104,9 @@ def _install_cache_locator() -> None:
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
             self._cache_path = os.path.join(CACHE_DIR, self.get_suitable_cache_subpath(py_file))
+
+        def get_source_stamp(self):
+            return kernels_stamp()
 
         @classmethod
         def from_function(cls, py_func, py_file):

@@ -36,6 +36,8 @@ h inc = log(q^* q1) per link; I in a plane, where the planar update is additive)
 Instantaneous (consistent = 0): fac is refactored at q with no implicit term (W = M) and
 ydd0 = pdd of the node with u = 0 (gravity and the record's static loads), J = the node's pdd per
 unit input (eq. 12 in 3D).
+
+Cost per call: benchmarks/bench_spatial_kernels.py.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ from collections import namedtuple
 import numpy as np
 
 from ..spatial.kernels import (
-    DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmul, _rhs, _solve, _sweep_out, geometry,
+    DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmul, _rhs, _solve_rows, _sweep_out, geometry,
 )
 from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
 from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
@@ -100,15 +102,17 @@ def spatial_record(rod, static_f=None, static_l=None) -> SpatialRodK:
 # ------------------------------------------------------------------ work layout of the output maps
 @_jit_internal
 def _map_work_size(N, m):
-    """The consistent ROS2 map: m KKT vectors (9N) + 11 blocks of m (N, 3) vectors + _mass_flat's 3N."""
-    return 9 * N * m + 33 * N * m + 3 * N
+    """The consistent ROS2 map: m KKT vectors (9N) + 5 blocks of m (N, 3) vectors + _mass_flat's 3N."""
+    return 9 * N * m + 15 * N * m + 3 * N
 
 
 @_jit_internal
 def spatial_work_size(rod, m):
-    """Length of the work array spatial_step / spatial_output_map need (N links, m inputs)."""
+    """Length of the work array spatial_step / spatial_output_map need (N links, m inputs; at least the
+    record's own inputs, whatever m the caller counts: the map's columns are the record's inputs)."""
     N = rod.node_mass.shape[0]
-    return max(ROS2_WORK * N, EULER_WORK * N, _map_work_size(N, m), 9 * N * (m + 1))
+    mm = max(m, rod.act.shape[0])
+    return max(ROS2_WORK * N, EULER_WORK * N, _map_work_size(N, mm), 9 * N * (mm + 1))
 
 
 # ------------------------------------------------------------------ geometry and nodes
@@ -272,54 +276,54 @@ def _step_output(rod, fac, q, v, q1, v1, h, node, work, DW, DT, m, ydd0, J):
 @_jit_internal
 def _ros2_increments(rod, fac, h, c, work, m):
     """The consistent ROS2 map's per-input step-end increments (module docstring) from the step's factor
-    fac; returns the offsets (DW, DT) of dOmega and delta in work (m blocks of 3N each)."""
+    fac; returns the offsets (DW, DT) of dOmega and s = d(h inc) in work (m blocks of 3N each).
+
+    The stage-1 increments are all proportional to dk1w (dq_s = h c dk1w, dOmega_s = h dk1w,
+    drt = (h - 2c) dk1w), so K_W dq_s + C dOmega_s + c K_W drt is one joints' operator G^T diag(g) G dk1w,
+    g = (h c + c (h - 2c)) K/h + h D/h."""
     N = fac.shape[0]
     consts = rod.consts
     hl = consts[H]
-    k1, k2, k3 = consts[KD], consts[KD + 1], consts[KD + 2]
-    b1, b2, b3 = consts[DD], consts[DD + 1], consts[DD + 2]
     S = 9 * N  # stride of the m KKT vectors at [0, 9 N m)
     nm = 3 * N * m  # m (N, 3) vectors per block, block col at + col 3N
     o = S * m
-    K1W, K1T, TS, WS, RTm, ST = o, o + nm, o + 2 * nm, o + 3 * nm, o + 4 * nm, o + 5 * nm
-    SW, MK, SR, MRW, K2W = o + 6 * nm, o + 7 * nm, o + 8 * nm, o + 9 * nm, o + 10 * nm
-    MW = o + 11 * nm  # 3N: _mass_flat's work
+    K1W, GK, MK, DT, DW = o, o + nm, o + 2 * nm, o + 3 * nm, o + 4 * nm
+    MW = o + 5 * nm  # 3N: _mass_flat's work
+    ck = h * c + c * (h - 2.0 * c)
+    g1 = ck * consts[KD] + h * consts[DD]
+    g2 = ck * consts[KD + 1] + h * consts[DD + 1]
+    g3 = ck * consts[KD + 2] + h * consts[DD + 2]
     # dk1w = Omega rows of W^-1 [0; B]
     _inputs_into(rod, work, 0, N)
+    _solve_rows(fac, hl, work, 0, m, S)
     for col in range(m):
-        _solve(fac, hl, work, col * S)
-    for col in range(m):
-        for i in range(3 * N):
-            q = col * 3 * N + i
-            k1w = work[col * S + 9 * (i // 3) + 6 + i % 3]
-            work[K1W + q] = k1w
-            work[K1T + q] = c * k1w
-            work[TS + q] = h * work[K1T + q]
-            work[WS + q] = h * k1w
-            work[RTm + q] = work[WS + q] - 2.0 * work[K1T + q]
+        for j in range(N):
+            for a in range(3):
+                work[K1W + col * 3 * N + 3 * j + a] = work[col * S + 9 * j + 6 + a]
     for col in range(m):
         co = col * 3 * N
-        _joint_flat(fac, k1, k2, k3, work, TS + co, work, ST + co, False)
-        _joint_flat(fac, b1, b2, b3, work, WS + co, work, SW + co, False)
+        _joint_flat(fac, g1, g2, g3, work, K1W + co, work, GK + co, False)
         _mass_flat(fac, consts, rod.node_mass, work, K1W + co, work, MK + co, MW)
-        _joint_flat(fac, c * k1, c * k2, c * k3, work, RTm + co, work, SR + co, False)
-    # dk2w = Omega rows of W^-1 [0; B - K_W dq_s - C dOmega_s - 2 M dk1w - c K_W drt]
+    # dk2w = Omega rows of W^-1 [0; B - G^T diag(g) G dk1w - 2 M dk1w]
     _inputs_into(rod, work, 0, N)
     for col in range(m):
-        for i in range(3 * N):
-            q = col * 3 * N + i
-            r = col * S + 9 * (i // 3) + 6 + i % 3
-            work[MRW + q] = (work[r] - work[ST + q] - work[SW + q] - 2.0 * work[MK + q]) - work[SR + q]
-            work[r] = work[MRW + q]
-        _solve(fac, hl, work, col * S)
+        for j in range(N):
+            for a in range(3):
+                q = col * 3 * N + 3 * j + a
+                r = col * S + 9 * j + 6 + a
+                work[r] = work[r] - work[GK + q] - 2.0 * work[MK + q]
+    _solve_rows(fac, hl, work, 0, m, S)
+    cm = h - 2.0 * c
     for col in range(m):
-        for i in range(3 * N):
-            q = col * 3 * N + i
-            k2w = work[col * S + 9 * (i // 3) + 6 + i % 3]
-            k2t = work[RTm + q] + c * k2w
-            work[TS + q] = h * (1.5 * work[K1T + q] + 0.5 * k2t)  # delta
-            work[WS + q] = h * (1.5 * work[K1W + q] + 0.5 * k2w)  # dOmega
-    return WS, TS
+        for j in range(N):
+            for a in range(3):
+                q = col * 3 * N + 3 * j + a
+                k1w = work[K1W + q]
+                k2w = work[col * S + 9 * j + 6 + a]
+                k2t = cm * k1w + c * k2w
+                work[DT + q] = h * (1.5 * (c * k1w) + 0.5 * k2t)  # s = d(h inc)
+                work[DW + q] = h * (1.5 * k1w + 0.5 * k2w)  # dOmega
+    return DW, DT
 
 
 @_jit_internal
@@ -331,8 +335,8 @@ def _euler_increments(rod, fac, h, work, m):
     DW = S * m
     DT = DW + 3 * N * m
     _inputs_into(rod, work, 0, N)
+    _solve_rows(fac, hl, work, 0, m, S)
     for col in range(m):
-        _solve(fac, hl, work, col * S)
         for i in range(3 * N):
             q = col * 3 * N + i
             dw = h * work[col * S + 9 * (i // 3) + 6 + i % 3]
@@ -355,8 +359,7 @@ def _instantaneous_map(rod, fac, q, v, node, ydd0, J, work):
     if info != 0:
         return info
     _sweep_out(fac, hl, work, 0)
-    for col in range(m):
-        _solve(fac, hl, work, 9 * N * (1 + col))
+    _solve_rows(fac, hl, work, 9 * N, m, 9 * N)
     o = 9 * (node - 1) + 3
     for a in range(3):
         ydd0[a] = work[o + a]

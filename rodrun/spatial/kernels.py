@@ -122,13 +122,14 @@ def _qlog(w, x, y, z):
 
 @_jit_inline
 def _qexp(vx, vy, vz):
-    """Unit quaternion of the rotation vector v."""
+    """Unit quaternion of the rotation vector v. Below |v| = 0.01 (a step's rotation: dt |Omega|) the
+    series of cos(t/2) and sin(t/2)/t (next terms t^6/46080, t^6/645120 < 3e-17): no libm calls."""
     t2 = vx * vx + vy * vy + vz * vz
-    t = math.sqrt(t2)
-    if t < 1e-6:
-        c = 1.0 - t2 / 8.0
-        sf = 0.5 - t2 / 48.0
+    if t2 < 1e-4:
+        c = 1.0 - t2 * (1.0 / 8.0 - t2 / 384.0)
+        sf = 0.5 - t2 * (1.0 / 48.0 - t2 / 3840.0)
     else:
+        t = math.sqrt(t2)
         c = math.cos(0.5 * t)
         sf = math.sin(0.5 * t) / t
     return c, sf * vx, sf * vy, sf * vz
@@ -293,154 +294,213 @@ def _factor(fac, consts, node_mass, w1, w2, w3, x):
     """Tip-to-base elimination from fac's geometry with implicit weights W = diag(w1, w2, w3).
 
     When x (9N,) is not empty, its tip-to-base sweep is done in the same loop. Returns 0, or
-    j + 1 for the first Sigma_j that is not positive definite (or NaN).
+    j + 1 for the first Sigma_j that is not positive definite (or NaN). Scalar locals throughout
+    (no 3x3 arrays: a third of the time), symmetric blocks (P, S, Sigma) computed once per pair.
     """
     N = fac.shape[0]
     h = consts[H]
     solve = x.shape[0] > 0
-    P = np.zeros((3, 3))
-    Q = np.zeros((3, 3))
-    S = np.zeros((3, 3))
-    A = np.zeros((3, 3))
-    Mp = np.empty((3, 3))
-    V = np.empty((3, 3))
-    Sg = np.empty((3, 3))
-    Si = np.empty((3, 3))
-    E = np.empty((3, 3))
-    Y = np.empty((3, 3))
-    Wd = np.empty(3)
-    Wd[0], Wd[1], Wd[2] = w1, w2, w3
     implicit = w1 != 0.0 or w2 != 0.0 or w3 != 0.0
+    J1 = consts[JD] + w1
+    J2 = consts[JD + 1] + w2
+    J3 = consts[JD + 2] + w3
+    # the outboard chain's Schur complement on (pdd_j, Omega_dot_j): P, S symmetric, Q full
+    p00 = p01 = p02 = p11 = p12 = p22 = 0.0
+    q00 = q01 = q02 = q10 = q11 = q12 = q20 = q21 = q22 = 0.0
+    s00 = s01 = s02 = s11 = s12 = s22 = 0.0
     for j in range(N - 1, -1, -1):
-        for a in range(3):
-            A[a, 0] = -h * fac[j, R + 3 * a + 1]
-            A[a, 1] = h * fac[j, R + 3 * a]
-        for a in range(3):
-            for b in range(3):
-                Mp[a, b] = P[a, b]
-            Mp[a, a] += node_mass[j]
-        for a in range(3):
-            for b in range(3):
-                V[a, b] = Mp[a, 0] * A[0, b] + Mp[a, 1] * A[1, b] + Mp[a, 2] * A[2, b] + Q[a, b]
-        for a in range(3):
-            for b in range(3):
-                Sg[a, b] = (S[a, b] + A[0, a] * V[0, b] + A[1, a] * V[1, b] + A[2, a] * V[2, b]
-                            + Q[0, a] * A[0, b] + Q[1, a] * A[1, b] + Q[2, a] * A[2, b])
-            Sg[a, a] += consts[JD + a] + Wd[a]
-        if implicit and j < N - 1:  # + R_rel,j+1 W R_rel,j+1^T
-            for a in range(3):
-                for b in range(3):
-                    Sg[a, b] += (fac[j + 1, RREL + 3 * a] * w1 * fac[j + 1, RREL + 3 * b]
-                                 + fac[j + 1, RREL + 3 * a + 1] * w2 * fac[j + 1, RREL + 3 * b + 1]
-                                 + fac[j + 1, RREL + 3 * a + 2] * w3 * fac[j + 1, RREL + 3 * b + 2])
-        # Cholesky of the symmetric part, then the inverse
-        s00 = Sg[0, 0]
-        if not s00 > 0.0:
+        mj = node_mass[j]
+        # A = h [-d2, d1, 0]
+        a00 = -h * fac[j, R + 1]
+        a10 = -h * fac[j, R + 4]
+        a20 = -h * fac[j, R + 7]
+        a01 = h * fac[j, R + 0]
+        a11 = h * fac[j, R + 3]
+        a21 = h * fac[j, R + 6]
+        m00 = p00 + mj
+        m01 = p01
+        m02 = p02
+        m11 = p11 + mj
+        m12 = p12
+        m22 = p22 + mj
+        # V = Mp A + Q (A's third column is zero)
+        v00 = m00 * a00 + m01 * a10 + m02 * a20 + q00
+        v10 = m01 * a00 + m11 * a10 + m12 * a20 + q10
+        v20 = m02 * a00 + m12 * a10 + m22 * a20 + q20
+        v01 = m00 * a01 + m01 * a11 + m02 * a21 + q01
+        v11 = m01 * a01 + m11 * a11 + m12 * a21 + q11
+        v21 = m02 * a01 + m12 * a11 + m22 * a21 + q21
+        v02, v12, v22 = q02, q12, q22
+        # Sigma = S + A^T V + Q^T A + Jd + W (+ R_rel,j+1 W R_rel,j+1^T)
+        g00 = s00 + (a00 * v00 + a10 * v10 + a20 * v20) + (q00 * a00 + q10 * a10 + q20 * a20) + J1
+        g01 = s01 + (a00 * v01 + a10 * v11 + a20 * v21) + (q00 * a01 + q10 * a11 + q20 * a21)
+        g02 = s02 + (a00 * v02 + a10 * v12 + a20 * v22)
+        g11 = s11 + (a01 * v01 + a11 * v11 + a21 * v21) + (q01 * a01 + q11 * a11 + q21 * a21) + J2
+        g12 = s12 + (a01 * v02 + a11 * v12 + a21 * v22)
+        g22 = s22 + J3
+        if implicit and j < N - 1:
+            n = j + 1
+            r00, r01, r02 = fac[n, RREL + 0], fac[n, RREL + 1], fac[n, RREL + 2]
+            r10, r11, r12 = fac[n, RREL + 3], fac[n, RREL + 4], fac[n, RREL + 5]
+            r20, r21, r22 = fac[n, RREL + 6], fac[n, RREL + 7], fac[n, RREL + 8]
+            g00 += r00 * w1 * r00 + r01 * w2 * r01 + r02 * w3 * r02
+            g01 += r00 * w1 * r10 + r01 * w2 * r11 + r02 * w3 * r12
+            g02 += r00 * w1 * r20 + r01 * w2 * r21 + r02 * w3 * r22
+            g11 += r10 * w1 * r10 + r11 * w2 * r11 + r12 * w3 * r12
+            g12 += r10 * w1 * r20 + r11 * w2 * r21 + r12 * w3 * r22
+            g22 += r20 * w1 * r20 + r21 * w2 * r21 + r22 * w3 * r22
+        # Cholesky, then the inverse
+        if not g00 > 0.0:
             return j + 1
-        l00 = math.sqrt(s00)
-        l10 = 0.5 * (Sg[1, 0] + Sg[0, 1]) / l00
-        l20 = 0.5 * (Sg[2, 0] + Sg[0, 2]) / l00
-        s11 = Sg[1, 1] - l10 * l10
-        if not s11 > 0.0:
+        l00 = math.sqrt(g00)
+        l10 = g01 / l00
+        l20 = g02 / l00
+        t11 = g11 - l10 * l10
+        if not t11 > 0.0:
             return j + 1
-        l11 = math.sqrt(s11)
-        l21 = (0.5 * (Sg[2, 1] + Sg[1, 2]) - l20 * l10) / l11
-        s22 = Sg[2, 2] - l20 * l20 - l21 * l21
-        if not s22 > 0.0:
+        l11 = math.sqrt(t11)
+        l21 = (g12 - l20 * l10) / l11
+        t22 = g22 - l20 * l20 - l21 * l21
+        if not t22 > 0.0:
             return j + 1
-        l22 = math.sqrt(s22)
-        # L^-1 (lower triangular)
+        l22 = math.sqrt(t22)
         i00 = 1.0 / l00
         i11 = 1.0 / l11
         i22 = 1.0 / l22
         i10 = -l10 * i00 * i11
         i21 = -l21 * i11 * i22
         i20 = -(l20 * i00 + l21 * i10) * i22
-        # Sigma^-1 = L^-T L^-1
-        Si[0, 0] = i00 * i00 + i10 * i10 + i20 * i20
-        Si[0, 1] = i10 * i11 + i20 * i21
-        Si[0, 2] = i20 * i22
-        Si[1, 1] = i11 * i11 + i21 * i21
-        Si[1, 2] = i21 * i22
-        Si[2, 2] = i22 * i22
-        Si[1, 0] = Si[0, 1]
-        Si[2, 0] = Si[0, 2]
-        Si[2, 1] = Si[1, 2]
-        for a in range(3):
-            for b in range(3):
-                fac[j, MP + 3 * a + b] = Mp[a, b]
-                fac[j, VV + 3 * a + b] = V[a, b]
-                fac[j, QQ + 3 * a + b] = Q[a, b]
-                fac[j, SI + 3 * a + b] = Si[a, b]
-            fac[j, WW + a] = Wd[a]
+        si00 = i00 * i00 + i10 * i10 + i20 * i20
+        si01 = i10 * i11 + i20 * i21
+        si02 = i20 * i22
+        si11 = i11 * i11 + i21 * i21
+        si12 = i21 * i22
+        si22 = i22 * i22
+        fac[j, MP + 0], fac[j, MP + 1], fac[j, MP + 2] = m00, m01, m02
+        fac[j, MP + 3], fac[j, MP + 4], fac[j, MP + 5] = m01, m11, m12
+        fac[j, MP + 6], fac[j, MP + 7], fac[j, MP + 8] = m02, m12, m22
+        fac[j, VV + 0], fac[j, VV + 1], fac[j, VV + 2] = v00, v01, v02
+        fac[j, VV + 3], fac[j, VV + 4], fac[j, VV + 5] = v10, v11, v12
+        fac[j, VV + 6], fac[j, VV + 7], fac[j, VV + 8] = v20, v21, v22
+        fac[j, QQ + 0], fac[j, QQ + 1], fac[j, QQ + 2] = q00, q01, q02
+        fac[j, QQ + 3], fac[j, QQ + 4], fac[j, QQ + 5] = q10, q11, q12
+        fac[j, QQ + 6], fac[j, QQ + 7], fac[j, QQ + 8] = q20, q21, q22
+        fac[j, SI + 0], fac[j, SI + 1], fac[j, SI + 2] = si00, si01, si02
+        fac[j, SI + 3], fac[j, SI + 4], fac[j, SI + 5] = si01, si11, si12
+        fac[j, SI + 6], fac[j, SI + 7], fac[j, SI + 8] = si02, si12, si22
+        fac[j, WW], fac[j, WW + 1], fac[j, WW + 2] = w1, w2, w3
         if j > 0:
-            # Y = Si V^T; P = Mp - V Y
-            for a in range(3):
-                for b in range(3):
-                    Y[a, b] = Si[a, 0] * V[b, 0] + Si[a, 1] * V[b, 1] + Si[a, 2] * V[b, 2]
-            for a in range(3):
-                for b in range(3):
-                    P[a, b] = Mp[a, b] - (V[a, 0] * Y[0, b] + V[a, 1] * Y[1, b] + V[a, 2] * Y[2, b])
+            # Y = Sigma^-1 V^T (Y[a, b] = sum_c Si[a, c] V[b, c]); P = Mp - V Y (symmetric)
+            y00 = si00 * v00 + si01 * v01 + si02 * v02
+            y01 = si00 * v10 + si01 * v11 + si02 * v12
+            y02 = si00 * v20 + si01 * v21 + si02 * v22
+            y10 = si01 * v00 + si11 * v01 + si12 * v02
+            y11 = si01 * v10 + si11 * v11 + si12 * v12
+            y12 = si01 * v20 + si11 * v21 + si12 * v22
+            y20 = si02 * v00 + si12 * v01 + si22 * v02
+            y21 = si02 * v10 + si12 * v11 + si22 * v12
+            y22 = si02 * v20 + si12 * v21 + si22 * v22
+            p00 = m00 - (v00 * y00 + v01 * y10 + v02 * y20)
+            p01 = m01 - (v00 * y01 + v01 * y11 + v02 * y21)
+            p02 = m02 - (v00 * y02 + v01 * y12 + v02 * y22)
+            p11 = m11 - (v10 * y01 + v11 * y11 + v12 * y21)
+            p12 = m12 - (v10 * y02 + v11 * y12 + v12 * y22)
+            p22 = m22 - (v20 * y02 + v21 * y12 + v22 * y22)
             if implicit:
-                for a in range(3):  # E = -R_rel,j W
-                    for b in range(3):
-                        E[a, b] = -fac[j, RREL + 3 * a + b] * Wd[b]
-                for a in range(3):  # Y = Si E^T
-                    for b in range(3):
-                        Y[a, b] = Si[a, 0] * E[b, 0] + Si[a, 1] * E[b, 1] + Si[a, 2] * E[b, 2]
-                for a in range(3):
-                    for b in range(3):
-                        Q[a, b] = -(V[a, 0] * Y[0, b] + V[a, 1] * Y[1, b] + V[a, 2] * Y[2, b])
-                        S[a, b] = -(E[a, 0] * Y[0, b] + E[a, 1] * Y[1, b] + E[a, 2] * Y[2, b])
+                # E = -R_rel,j W; Z = Sigma^-1 E^T (Z[a, b] = sum_c Si[a, c] E[b, c]); Q = -V Z, S = -E Z
+                e00, e01, e02 = -fac[j, RREL + 0] * w1, -fac[j, RREL + 1] * w2, -fac[j, RREL + 2] * w3
+                e10, e11, e12 = -fac[j, RREL + 3] * w1, -fac[j, RREL + 4] * w2, -fac[j, RREL + 5] * w3
+                e20, e21, e22 = -fac[j, RREL + 6] * w1, -fac[j, RREL + 7] * w2, -fac[j, RREL + 8] * w3
+                z00 = si00 * e00 + si01 * e01 + si02 * e02
+                z01 = si00 * e10 + si01 * e11 + si02 * e12
+                z02 = si00 * e20 + si01 * e21 + si02 * e22
+                z10 = si01 * e00 + si11 * e01 + si12 * e02
+                z11 = si01 * e10 + si11 * e11 + si12 * e12
+                z12 = si01 * e20 + si11 * e21 + si12 * e22
+                z20 = si02 * e00 + si12 * e01 + si22 * e02
+                z21 = si02 * e10 + si12 * e11 + si22 * e12
+                z22 = si02 * e20 + si12 * e21 + si22 * e22
+                q00 = -(v00 * z00 + v01 * z10 + v02 * z20)
+                q01 = -(v00 * z01 + v01 * z11 + v02 * z21)
+                q02 = -(v00 * z02 + v01 * z12 + v02 * z22)
+                q10 = -(v10 * z00 + v11 * z10 + v12 * z20)
+                q11 = -(v10 * z01 + v11 * z11 + v12 * z21)
+                q12 = -(v10 * z02 + v11 * z12 + v12 * z22)
+                q20 = -(v20 * z00 + v21 * z10 + v22 * z20)
+                q21 = -(v20 * z01 + v21 * z11 + v22 * z21)
+                q22 = -(v20 * z02 + v21 * z12 + v22 * z22)
+                s00 = -(e00 * z00 + e01 * z10 + e02 * z20)
+                s01 = -(e00 * z01 + e01 * z11 + e02 * z21)
+                s02 = -(e00 * z02 + e01 * z12 + e02 * z22)
+                s11 = -(e10 * z01 + e11 * z11 + e12 * z21)
+                s12 = -(e10 * z02 + e11 * z12 + e12 * z22)
+                s22 = -(e20 * z02 + e21 * z12 + e22 * z22)
             if solve:
                 _eliminate(fac, j, h, x, 9 * j)
     return 0
 
 
+@_jit_inline
+def _sweep_block(fac, h, x, o, j):
+    """Block j of the base-to-tip sweep at offset o (its right-hand side reduced by the tip-to-base sweep),
+    with link j-1's solved p, Omega_dot read from x[o - 6 : o] (p_{-1} = 0, w_{-1} = 0 for j = 0)."""
+    if j > 0:
+        c0 = x[o] - x[o - 6]
+        c1 = x[o + 1] - x[o - 5]
+        c2 = x[o + 2] - x[o - 4]
+    else:
+        c0 = x[o]
+        c1 = x[o + 1]
+        c2 = x[o + 2]
+    f0, f1, f2 = x[o + 3], x[o + 4], x[o + 5]
+    r0 = x[o + 6] + (-h * fac[j, R + 1]) * f0 + (-h * fac[j, R + 4]) * f1 + (-h * fac[j, R + 7]) * f2
+    r1 = x[o + 7] + h * fac[j, R + 0] * f0 + h * fac[j, R + 3] * f1 + h * fac[j, R + 6] * f2
+    r2 = x[o + 8]
+    r0 += fac[j, VV + 0] * c0 + fac[j, VV + 3] * c1 + fac[j, VV + 6] * c2
+    r1 += fac[j, VV + 1] * c0 + fac[j, VV + 4] * c1 + fac[j, VV + 7] * c2
+    r2 += fac[j, VV + 2] * c0 + fac[j, VV + 5] * c1 + fac[j, VV + 8] * c2
+    if j > 0:  # - E^T w_{j-1} = W R_rel^T w_{j-1}
+        wp0, wp1, wp2 = x[o - 3], x[o - 2], x[o - 1]
+        r0 += fac[j, WW] * (fac[j, RREL + 0] * wp0 + fac[j, RREL + 3] * wp1 + fac[j, RREL + 6] * wp2)
+        r1 += fac[j, WW + 1] * (fac[j, RREL + 1] * wp0 + fac[j, RREL + 4] * wp1 + fac[j, RREL + 7] * wp2)
+        r2 += fac[j, WW + 2] * (fac[j, RREL + 2] * wp0 + fac[j, RREL + 5] * wp1 + fac[j, RREL + 8] * wp2)
+    w0 = fac[j, SI + 0] * r0 + fac[j, SI + 1] * r1 + fac[j, SI + 2] * r2
+    w1 = fac[j, SI + 3] * r0 + fac[j, SI + 4] * r1 + fac[j, SI + 5] * r2
+    w2 = fac[j, SI + 6] * r0 + fac[j, SI + 7] * r1 + fac[j, SI + 8] * r2
+    # p = A w - rc'
+    p0 = -h * fac[j, R + 1] * w0 + h * fac[j, R + 0] * w1 - c0
+    p1 = -h * fac[j, R + 4] * w0 + h * fac[j, R + 3] * w1 - c1
+    p2 = -h * fac[j, R + 7] * w0 + h * fac[j, R + 6] * w1 - c2
+    for a in range(3):
+        x[o + a] = (fac[j, MP + 3 * a] * p0 + fac[j, MP + 3 * a + 1] * p1 + fac[j, MP + 3 * a + 2] * p2
+                    + fac[j, QQ + 3 * a] * w0 + fac[j, QQ + 3 * a + 1] * w1 + fac[j, QQ + 3 * a + 2] * w2
+                    - x[o + 3 + a])
+    x[o + 3] = p0
+    x[o + 4] = p1
+    x[o + 5] = p2
+    x[o + 6] = w0
+    x[o + 7] = w1
+    x[o + 8] = w2
+
+
 @_jit
 def _sweep_out(fac, h, x, base):
     """Base-to-tip sweep of the right-hand side stored at x[base : base + 9N] (p_{-1} = 0, w_{-1} = 0)."""
+    for j in range(fac.shape[0]):
+        _sweep_block(fac, h, x, base + 9 * j, j)
+
+
+@_jit
+def _solve_rows(fac, h, x, base, nr, stride):
+    """_solve of nr right-hand sides stored at x[base + r stride] (r < nr), link by link: the same operations
+    per right-hand side as _solve (the same bits), the nr dependency chains overlapping in the CPU."""
     N = fac.shape[0]
-    pp0 = 0.0
-    pp1 = 0.0
-    pp2 = 0.0
-    wp0 = 0.0
-    wp1 = 0.0
-    wp2 = 0.0
+    for j in range(N - 1, 0, -1):
+        for r in range(nr):
+            _eliminate(fac, j, h, x, base + r * stride + 9 * j)
     for j in range(N):
-        o = base + 9 * j
-        c0 = x[o] - pp0
-        c1 = x[o + 1] - pp1
-        c2 = x[o + 2] - pp2
-        f0, f1, f2 = x[o + 3], x[o + 4], x[o + 5]
-        r0 = x[o + 6] + (-h * fac[j, R + 1]) * f0 + (-h * fac[j, R + 4]) * f1 + (-h * fac[j, R + 7]) * f2
-        r1 = x[o + 7] + h * fac[j, R + 0] * f0 + h * fac[j, R + 3] * f1 + h * fac[j, R + 6] * f2
-        r2 = x[o + 8]
-        r0 += fac[j, VV + 0] * c0 + fac[j, VV + 3] * c1 + fac[j, VV + 6] * c2
-        r1 += fac[j, VV + 1] * c0 + fac[j, VV + 4] * c1 + fac[j, VV + 7] * c2
-        r2 += fac[j, VV + 2] * c0 + fac[j, VV + 5] * c1 + fac[j, VV + 8] * c2
-        if j > 0:  # - E^T w_{j-1} = W R_rel^T w_{j-1}
-            r0 += fac[j, WW] * (fac[j, RREL + 0] * wp0 + fac[j, RREL + 3] * wp1 + fac[j, RREL + 6] * wp2)
-            r1 += fac[j, WW + 1] * (fac[j, RREL + 1] * wp0 + fac[j, RREL + 4] * wp1 + fac[j, RREL + 7] * wp2)
-            r2 += fac[j, WW + 2] * (fac[j, RREL + 2] * wp0 + fac[j, RREL + 5] * wp1 + fac[j, RREL + 8] * wp2)
-        w0 = fac[j, SI + 0] * r0 + fac[j, SI + 1] * r1 + fac[j, SI + 2] * r2
-        w1 = fac[j, SI + 3] * r0 + fac[j, SI + 4] * r1 + fac[j, SI + 5] * r2
-        w2 = fac[j, SI + 6] * r0 + fac[j, SI + 7] * r1 + fac[j, SI + 8] * r2
-        # p = A w - rc'
-        p0 = -h * fac[j, R + 1] * w0 + h * fac[j, R + 0] * w1 - c0
-        p1 = -h * fac[j, R + 4] * w0 + h * fac[j, R + 3] * w1 - c1
-        p2 = -h * fac[j, R + 7] * w0 + h * fac[j, R + 6] * w1 - c2
-        for a in range(3):
-            x[o + a] = (fac[j, MP + 3 * a] * p0 + fac[j, MP + 3 * a + 1] * p1 + fac[j, MP + 3 * a + 2] * p2
-                        + fac[j, QQ + 3 * a] * w0 + fac[j, QQ + 3 * a + 1] * w1 + fac[j, QQ + 3 * a + 2] * w2
-                        - x[o + 3 + a])
-        x[o + 3] = p0
-        x[o + 4] = p1
-        x[o + 5] = p2
-        x[o + 6] = w0
-        x[o + 7] = w1
-        x[o + 8] = w2
-        pp0, pp1, pp2, wp0, wp1, wp2 = p0, p1, p2, w0, w1, w2
+        for r in range(nr):
+            _sweep_block(fac, h, x, base + r * stride + 9 * j, j)
 
 
 @_jit

@@ -18,6 +18,10 @@ correction is needed at order 2):
 In a plane (every rotation about one fixed axis) the rotations commute and this is the planar
 arithmetic. Euler: (M + dt C + dt^2 K_W) a = F_n - dt K_W om_n, om_{n+1} = om_n + dt a,
 q_{n+1} = q_n exp(dt om_{n+1}). Quaternions are renormalized after each update.
+
+``ros2_advance_mode`` / ``euler_advance_mode`` take what the factor array already holds at q (the
+rod-kernel contract's modes, rodrun.kernels.spatial): 0 nothing, 1 the geometry, 2 the stage-1
+factorization (the same bits as mode 0).
 """
 
 from __future__ import annotations
