@@ -275,3 +275,20 @@ def test_a_planar_log_written_before_the_rod_kind_still_reads(tmp_path):
                                   for c in CHANNELS if c in run.channels for f in CHANNELS[c] if f in run.channels[c])
     res = invoke("check", OLD_PLANAR, "--baseline", ROOT / "baselines" / "circle.json")
     assert res.exit_code == 2 and "sim.duration is 0.004" in res.stderr  # comparable in kind, not in duration
+
+
+def test_a_spatial_tendon_run_reports_tensions_in_newtons(tmp_path):
+    spec = load_spec(ROOT / "configs" / "spatial" / "tdcr_circle.yaml", ["sim.duration=0.02", "metrics.window=[0.0, null]"])
+    outcome = run_sim(spec, out=tmp_path / "t")
+    run = read_run(outcome.run_dir / "run.mcap")
+    assert run.info.kind == "spatial" and run.info.inputs == 6  # two segments of three tendons
+    window, threshold, hold = metric_settings(spec)
+    assert_agree(metrics_from_log(outcome.run_dir / "run.mcap"),
+                 oracle_metrics(run.channels, run.end, window, settle_threshold=threshold, settle_hold=hold,
+                                kind="spatial"))
+    res = invoke("metrics", outcome.run_dir)
+    assert res.exit_code == 0
+    rows = {line.split("│")[1].strip(): line.split("│")[3].strip() for line in res.stdout.splitlines()
+            if line.count("│") >= 4}
+    assert (rows["torque_rms"], rows["torque_rate_rms"], rows["tip_error_rms"]) == ("N", "N/s", "m")
+    assert compare([outcome.run_dir])["units"]["torque_max"] == "N"
