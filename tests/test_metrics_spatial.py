@@ -292,3 +292,22 @@ def test_a_spatial_tendon_run_reports_tensions_in_newtons(tmp_path):
             if line.count("│") >= 4}
     assert (rows["torque_rms"], rows["torque_rate_rms"], rows["tip_error_rms"]) == ("N", "N/s", "m")
     assert compare([outcome.run_dir])["units"]["torque_max"] == "N"
+
+
+def test_a_derived_baseline_of_spatial_variants_keeps_plain_values():
+    from rodrun.metrics import check, derive_baseline
+
+    ch = spatial_channels()
+    end = RunEnd("completed", float(ch["/output"]["t"][-1]), 0.5, 9000)
+    variants = {}
+    for k, scale in enumerate((1.0, 1.0 + 1e-6, 1.0 - 1e-6)):
+        scaled = {**ch, "/output": {**ch["/output"], "error": ch["/output"]["error"] * scale}}
+        variants[f"v{k}"] = compute_metrics(scaled, end, kind="spatial")
+    base = derive_baseline(variants, control_dt=1e-3, conditions={"model.kind": "spatial"})
+    entry = base["metrics"]["tip_error_rms"]
+    assert "values" not in entry and "branches" not in base
+    assert entry["value"] == pytest.approx(variants["v0"]["tip_error_rms"], rel=1e-6)
+    assert entry["rel_tol"] == pytest.approx(1e-3)  # the floor: a spread of 1e-6 x 3 is below it
+    assert check(variants["v1"], base).passed
+    worse = {**variants["v0"], "tip_error_rms": variants["v0"]["tip_error_rms"] * 1.01}
+    assert [r.metric for r in check(worse, base).failures] == ["tip_error_rms"]

@@ -454,9 +454,24 @@ def derive_baseline(variants: Mapping[str, Mapping], *, control_dt: float, spec:
         entries[key] = entry
     some = next(iter(variants.values()))
     entries.update(_fixed_entries(some))
-    return _assemble(spec, sets, note, TOLERANCE_RULE,
-                     {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()},
-                     conditions or {}, entries, "derived baseline")
+    described = {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()}
+    if set(branches) == {"None"}:  # no S-shape branch (a spatial rod): plain values, no per-branch ones
+        entries = {k: _unbranched(e) for k, e in entries.items()}
+        described = {}
+    elif "None" in branches:
+        raise BaselineError(f"the round-off variants {', '.join(branches['None'])} have no shape_branch while others "
+                            "have one: no baseline")
+    return _assemble(spec, sets, note, TOLERANCE_RULE, described, conditions or {}, entries, "derived baseline")
+
+
+def _unbranched(entry: dict) -> dict:
+    """An entry of the one pseudo-branch "None" as a plain entry: value, and plain tolerances."""
+    if "values" not in entry:
+        return entry
+    out = {"value": entry["values"]["None"]}
+    out.update({k: v["None"] if k in ("abs_tol", "rel_tol") and isinstance(v, dict) else v
+                for k, v in entry.items() if k != "values"})
+    return out
 
 
 def update_baseline(path: str | Path, metrics: Mapping, *, spec: str | None = None,
