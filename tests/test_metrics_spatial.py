@@ -311,3 +311,22 @@ def test_a_derived_baseline_of_spatial_variants_keeps_plain_values():
     assert check(variants["v1"], base).passed
     worse = {**variants["v0"], "tip_error_rms": variants["v0"]["tip_error_rms"] * 1.01}
     assert [r.metric for r in check(worse, base).failures] == ["tip_error_rms"]
+
+
+def test_a_spatial_open_loop_run_without_a_reference(tmp_path):
+    """The smallest spatial spec: open loop, zero inputs, no reference; the observer starts on an arc."""
+    spec = parse_spec({"name": "ol", "model": {"kind": "spatial", "rhoI": 2e-5, "N": 8}, "sim": {"duration": 0.01},
+                       "metrics": {"window": [0.0, None]}})
+    outcome = run_sim(spec, out=tmp_path / "ol")
+    run = read_run(outcome.run_dir / "run.mcap")
+    m = metrics_from_log(outcome.run_dir / "run.mcap")
+    window, threshold, hold = metric_settings(spec)
+    assert_agree(m, oracle_metrics(run.channels, run.end, window, settle_threshold=threshold, settle_hold=hold,
+                                   kind="spatial"))
+    assert m["tip_error_rms"] is None and m["reasons"]["tip_error_rms"].startswith("no reference to track")
+    assert m["torque_rms"] == 0.0
+    # same N: the estimation error is the plain node distance over nodes 1..N, x y z
+    P = np.stack([run.channels["/plant"][c] for c in "xyz"], axis=-1)
+    E = np.stack([run.channels["/estimate"][c] for c in "xyz"], axis=-1)
+    direct = np.sqrt(np.mean(np.sum((P[:, 1:] - E[:, 1:]) ** 2, axis=-1)))
+    assert m["estimation_error_rms"] == pytest.approx(direct, rel=1e-12) and direct > 0.01
