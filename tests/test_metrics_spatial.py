@@ -89,7 +89,8 @@ def test_units_of_tendon_runs_are_newtons():
     assert u["torque_peak_time"] == "s" and u["tip_error_rms"] == "m" and units()["torque_rms"] == "N m"
     tendons = parse_spec({"model": {"N": 10, "tendons": [{"offset": 0.01}]},
                           "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [1.0]}}})
-    assert input_kind(tendons) == "tensions" and input_kind(load_spec(None)) == "moments" and input_kind(None) == "moments"
+    assert input_kind(tendons) == "tensions"
+    assert input_kind(load_spec(None)) == input_kind(None) == "moments"
 
 
 # ---------------------------------------------------------------- synthetic spatial channels
@@ -102,8 +103,8 @@ def spatial_channels(T=900, Np=6, Nm=3, dt=1e-3, seed=5):
     wobble = 0.01 * np.sin(2 * np.pi * 3 * t)[:, None]
     px, py, pz = 0.3 * s ** 2 + wobble * s, 0.2 * s ** 2 - wobble * s, np.tile(s, (T, 1)) * 0.99
     se = np.linspace(0.0, 0.2, Nm + 1)
-    ex, ey, ez = (0.3 * se ** 2 + rng.normal(size=(T, Nm + 1)) * 1e-3, 0.2 * se ** 2 + rng.normal(size=(T, Nm + 1)) * 1e-3,
-                  se * 0.99 + rng.normal(size=(T, Nm + 1)) * 1e-3)
+    noise = rng.normal(size=(3, T, Nm + 1)) * 1e-3
+    ex, ey, ez = 0.3 * se ** 2 + noise[0], 0.2 * se ** 2 + noise[1], se * 0.99 + noise[2]
     err = np.column_stack([1e-3 * np.exp(-t / 0.1), 2e-4 * np.ones(T), 3e-3 * np.exp(-t / 0.2)])
     u = rng.normal(size=(T, 4))
     z3 = np.zeros((T, 3))
@@ -206,7 +207,8 @@ def test_real_spatial_run_exports_its_3d_columns_exactly(spatial_run, tmp_path):
         assert sum(h.startswith(f"{rod}.omega.") for h in header) == 3 * N
         assert not any(h.startswith((f"{rod}.theta.", f"{rod}.theta_dot.")) for h in header)  # empty: no columns
     assert sum(h.startswith("sensors.position.") for h in header) == 3  # tip only, x y z
-    assert sum(h.startswith("control.u.") for h in header) == 4 and sum(h.startswith("control.J.") for h in header) == 12
+    assert sum(h.startswith("control.u.") for h in header) == 4
+    assert sum(h.startswith("control.J.") for h in header) == 12  # 3 outputs x 4 inputs
     assert values.shape == (n, len(header)) and table.num_rows == n
     for k, name in enumerate(header):
         if name == "t":
@@ -278,7 +280,8 @@ def test_a_planar_log_written_before_the_rod_kind_still_reads(tmp_path):
 
 
 def test_a_spatial_tendon_run_reports_tensions_in_newtons(tmp_path):
-    spec = load_spec(ROOT / "configs" / "spatial" / "tdcr_circle.yaml", ["sim.duration=0.02", "metrics.window=[0.0, null]"])
+    spec = load_spec(ROOT / "configs" / "spatial" / "tdcr_circle.yaml",
+                     ["sim.duration=0.02", "metrics.window=[0.0, null]"])
     outcome = run_sim(spec, out=tmp_path / "t")
     run = read_run(outcome.run_dir / "run.mcap")
     assert run.info.kind == "spatial" and run.info.inputs == 6  # two segments of three tendons

@@ -99,7 +99,8 @@ def estimation_error(channels: Mapping, kind: str = "planar") -> tuple[np.ndarra
     return t[:T], node_distances_sq(p[:T], e[:T])
 
 
-def series_of(channels: Mapping[str, Mapping[str, np.ndarray]], kind: str = "planar") -> dict[str, dict[str, np.ndarray]]:
+def series_of(channels: Mapping[str, Mapping[str, np.ndarray]],
+              kind: str = "planar") -> dict[str, dict[str, np.ndarray]]:
     """The metric series (module docstring) of a channels dict (T rows) of a run of rod ``kind``
     (RunInfo.kind). mid_offset is planar only: a spatial run's series has none."""
     out: dict[str, dict[str, np.ndarray]] = {}

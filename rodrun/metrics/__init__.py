@@ -34,11 +34,11 @@ from .baselines import (CONDITIONS, NEW_BASELINE_RULE, REL_FLOOR, SAFETY, SETTLE
                         report_table, round_up, tolerance, update_baseline, validate_baseline, write_baseline)
 from .definitions import (BRANCHED_METRICS, DEFAULT_WINDOW, METRIC_DOCS, METRICS, NUMERIC_METRICS, REDUCERS,
                           SETTLE_HOLD_FRACTION, SETTLE_THRESHOLD, STRAIGHT_FRACTION, UNCHECKED_METRICS, UNITS,
-                          INPUT_UNITS, BaselineError, Metric, error_parts, explain_markdown, explain_rows, explain_table,
-                          metrics_table, normalize_window, units)
+                          INPUT_UNITS, BaselineError, Metric, error_parts, explain_markdown, explain_rows,
+                          explain_table, metrics_table, normalize_window, units)
 from .streaming import (GROUP_ROWS, MetricsAccumulator, MetricsRecorder, compute_metrics, estimation_error,
-                        experiment_of, input_kind, metric_settings, metrics_from_log, metrics_from_run, metrics_json,
-                        reference_period, run_units, settle, settle_time, shape_branch)
+                        experiment_of, input_kind, metric_settings, metrics_from_log, metrics_from_run,
+                        metrics_json, reference_period, run_units, settle, settle_time, shape_branch)
 
 __all__ = [
     "BRANCHED_METRICS", "CONDITIONS", "DEFAULT_WINDOW", "GROUP_ROWS", "INPUT_UNITS", "METRICS", "METRIC_DOCS", "NEW_BASELINE_RULE",

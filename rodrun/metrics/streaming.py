@@ -40,9 +40,9 @@ SOURCES: dict[str, tuple[str, str]] = {
     "mid_offset": ("/derived", "mid_offset"),
 }
 
-__all__ = ["GROUP_ROWS", "SOURCES", "MetricsAccumulator", "MetricsRecorder", "compute_metrics", "estimation_error", "experiment_of",
-           "input_kind", "metric_settings", "run_units", "metrics_from_log", "metrics_from_run", "metrics_json", "reference_period", "settle",
-           "settle_time", "shape_branch"]
+__all__ = ["GROUP_ROWS", "SOURCES", "MetricsAccumulator", "MetricsRecorder", "compute_metrics", "estimation_error",
+           "experiment_of", "input_kind", "metric_settings", "metrics_from_log", "metrics_from_run",
+           "metrics_json", "reference_period", "run_units", "settle", "settle_time", "shape_branch"]
 
 
 def _as_2d(a: np.ndarray) -> np.ndarray:
