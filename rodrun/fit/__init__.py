@@ -18,6 +18,13 @@ Measured data (:func:`load_data`)
       rows (sample-and-hold at ``sensors.rate_hz``) count once, at the time they were
       taken; the torques stay on every tick.
 
+Spatial rods (``model.kind: spatial``)
+    The same, in 3D: markers ``x<k>,y<k>,z<k>`` / ``x@<s>,y@<s>,z@<s>`` (an export's ``plant.z.<k>``, a
+    spatial run's /sensors, 3 per node), inputs the moments in the order of ``model.actuators``; the model
+    is integrated with rodrun.spatial.integrate.integrate_fixed and its constants re-derived from the
+    spec section (GJ, BJ, rhoJ follow fitted EI, BI, rhoI unless given; rodrun.fit.openloop.
+    apply_parameters). Parameters: FITTABLE_SPATIAL; one of the other kind is refused by name.
+
 Simulation (:func:`simulate_markers`)
     From the initial state at t_0, each data interval [t_i, t_{i+1}) is integrated with
     the model's integrator in n_i = ceil((t_{i+1} - t_i) / dt) equal steps (dt: the
