@@ -420,3 +420,11 @@ def test_initial_state_from_data_on_a_spatial_rod():
     np.testing.assert_allclose(good.value, truth(), rtol=1e-6)
     bad = fit(data, initial=F.InitialState("straight"))
     assert bad.rms_residual > 1e-4
+
+
+def test_a_spatial_tendon_robot_is_refused_in_one_line(spatial_run, tmp_path):
+    r = invoke("fit", ROOT / "configs" / "spatial" / "tdcr_circle.yaml", spatial_run / "run.csv", "--params",
+               "model.EI", "--out", tmp_path / "fit")
+    assert r.exit_code == 2
+    one_line(r.stderr, "model.tendons", "point-moment inputs only")
+    assert not (tmp_path / "fit").exists()
