@@ -5,9 +5,10 @@
     python benchmarks/baseline_variation.py --regenerate      # every baselines/*.json, each from its own spec and set
 
 Round-off variants (what may differ between machines, BLAS/numba/numpy versions and solver rewrites
-of equal exactness): the base run, a repeat (must be identical), ``model.base.theta`` and
-``plant.scale.density`` each moved by -8..+8 ulp (one at a time), and RODRUN_NO_JIT=1 (the kernels
-as plain Python; ~40x slower, so only at the points --no-jit-points names). Each run is put on its
+of equal exactness): the base run, a repeat (must be identical), ``model.base.theta`` (spatial rods:
+``model.rhoA``) and ``plant.scale.density`` each moved by -8..+8 ulp (one at a time), and RODRUN_NO_JIT=1
+(the kernels as plain Python; ~40x slower, so only at the points --no-jit-points names; none for spatial
+rods by default). A spatial run has one branch (``shape_branch`` is planar-only: null). Each run is put on its
 S-shape branch (``shape_branch``: the sign of the mid-arc point's offset from the base-to-tip chord,
 averaged over the metrics window); the circle task has two steady branches and the perturbations
 land on either.
@@ -43,7 +44,10 @@ from rodrun.spec import dump_resolved, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 ULPS = tuple(k for i in range(1, 9) for k in (i, -i))  # +-1..8 ulp
-PERTURBED = ("model.base.theta", "plant.scale.density")  # each moved alone
+#: moved alone, by rod kind (a spatial rod has no base angle: its mass per length instead)
+PERTURBED = {"planar": ("model.base.theta", "plant.scale.density"), "spatial": ("model.rhoA", "plant.scale.density")}
+#: the variants also run uncompiled by default, by rod kind (an uncompiled spatial run of seconds takes hours)
+NO_JIT_POINTS = {"planar": "base,theta+1ulp,theta-1ulp,density+1ulp,density-1ulp", "spatial": ""}
 PROBES = {  # method variants (not round-off: printed, not covered)
     "euler": ["sim.method=euler"],
     "dt_half": ["sim.dt=5e-05"],
@@ -108,8 +112,9 @@ def main() -> None:
     ap.add_argument("--regenerate", action="store_true", help="re-derive every baselines/*.json from the spec "
                     "and set it names (run from the repository root)")
     ap.add_argument("--ulps", type=int, default=8, help="perturb by -ULPS..+ULPS ulp (default 8)")
-    ap.add_argument("--no-jit-points", default="base,theta+1ulp,theta-1ulp,density+1ulp,density-1ulp",
-                    help="variants also run with RODRUN_NO_JIT=1 (comma-separated; '' for none)")
+    ap.add_argument("--no-jit-points", default=None,
+                    help="variants also run with RODRUN_NO_JIT=1 (comma-separated; '' for none; default by rod kind: "
+                    f"planar {NO_JIT_POINTS['planar']}, spatial none)")
     ap.add_argument("--dump", metavar="RESULTS.json", help="also save every run's metrics (to re-derive with "
                     "--load); with --regenerate a directory, one file per baseline")
     ap.add_argument("--load", metavar="RESULTS.json", help="derive from saved metrics instead of running")
@@ -129,7 +134,10 @@ def main() -> None:
 def measure(spec: str, overrides: list[str], exp, ulps: int, no_jit_points: str) -> tuple[dict, dict]:
     """(round-off variants {name: metrics}, probes {name: metrics})."""
     variants: dict[str, list[str]] = {"base": [], "repeat": []}
-    for dotted in PERTURBED:
+    kind = getattr(exp.model, "kind", "planar")
+    if no_jit_points is None:
+        no_jit_points = NO_JIT_POINTS[kind]
+    for dotted in PERTURBED[kind]:
         x0 = field_value(exp, dotted)
         for k in (k for k in ULPS if abs(k) <= ulps):
             variants[f"{short_name(dotted)}{k:+d}ulp"] = [f"{dotted}={ulp_step(x0, k)!r}"]
@@ -199,7 +207,7 @@ def derive(spec: str, overrides: list[str], write: str | None, args, dump: str |
     for name, m in {**results, **probes}.items():
         report = check(m, data)
         verdict = "pass" if report.passed else "FAIL " + ", ".join(r.metric for r in report.failures)
-        print(f"  {name:<18} {m['shape_branch']:<10} {verdict}")
+        print(f"  {name:<18} {str(m['shape_branch']):<10} {verdict}")
         if name in results and not report.passed:
             print(f"WARNING: round-off variant {name} fails its own baseline", file=sys.stderr)
         if name in GAIN_PROBES.get(exp.controller.outer.kind, {}) and report.passed:

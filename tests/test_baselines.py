@@ -243,3 +243,32 @@ def test_baselines_and_metrics_that_are_not_files_or_too_deep_are_exit_2(short_r
         assert res.exit_code == 2, (args, res.output)
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and str(bad) in lines[0] and "Traceback" not in res.stderr, (args, lines)
+
+
+# ------------------------------------------------------------------ the spatial tasks (issue 21)
+SPATIAL = {"spatial_circle": "configs/spatial/circle.yaml", "tdcr_circle": "configs/spatial/tdcr_circle.yaml"}
+
+
+@pytest.mark.parametrize("name", SPATIAL)
+def test_spatial_baseline_is_of_the_shipped_config_and_passes(tmp_path, name):
+    """Baselines of the configs as shipped (no overrides), tolerances by the round-off rule (no S-shape
+    branches on these tasks: plain values); an unchanged build passes."""
+    base = load_baseline(ROOT / "baselines" / f"{name}.json")
+    assert base["spec"] == SPATIAL[name] and base["set"] == [] and base["rule"] == TOLERANCE_RULE
+    assert base["conditions"]["model.kind"] == "spatial"
+    for metric in ("tip_error_rms", "tip_error_max", "torque_rms", "estimation_error_rms"):
+        entry = base["metrics"][metric]
+        assert 0 < tolerance(entry, entry["value"], None) <= 0.05 * abs(entry["value"]), metric
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["check", str(ROOT / SPATIAL[name]), "--baseline",
+                                   str(ROOT / "baselines" / f"{name}.json"), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert metrics_from_run(read_run(out / "run.mcap")) == json.loads((out / "metrics.json").read_text())
+
+
+def test_a_detuned_spatial_loop_fails_its_baseline(tmp_path):
+    res = CliRunner().invoke(app, ["check", str(ROOT / SPATIAL["spatial_circle"]), "--baseline",
+                                   str(ROOT / "baselines" / "spatial_circle.json"), "--out", str(tmp_path / "r"),
+                                   "--set", "controller.outer.k=70"])
+    assert res.exit_code == 1, res.output
+    assert "tip_error_rms" in regressed(res)

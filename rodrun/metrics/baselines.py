@@ -453,10 +453,18 @@ def derive_baseline(variants: Mapping[str, Mapping], *, control_dt: float, spec:
             entry["why"] += f"; {context[key]}"
         entries[key] = entry
     some = next(iter(variants.values()))
+    if all(m.get("shape_branch") is None for m in variants.values()):  # no branches (a spatial rod): plain values
+        for entry in entries.values():
+            if "values" in entry:
+                entry["value"] = entry.pop("values")["None"]
+                for key in ("abs_tol", "rel_tol"):
+                    if isinstance(entry[key], dict):
+                        entry[key] = entry[key]["None"]
+        described = {}
+    else:
+        described = {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()}
     entries.update(_fixed_entries(some))
-    return _assemble(spec, sets, note, TOLERANCE_RULE,
-                     {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()},
-                     conditions or {}, entries, "derived baseline")
+    return _assemble(spec, sets, note, TOLERANCE_RULE, described, conditions or {}, entries, "derived baseline")
 
 
 def update_baseline(path: str | Path, metrics: Mapping, *, spec: str | None = None,
