@@ -162,9 +162,13 @@ SetOpt = Annotated[
 ]
 
 
+FramesOpt = Annotated[int, typer.Option("--frames", metavar="K", help="Rerun, spatial runs: draw the material "
+                      "frame (d1 red, d2 green, d3 blue) of every K-th plant link and the tip link; 0 = off.")]
+
+
 # ----------------------------------------------------------------- sim
 def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: bool, rerun: str | None = None,
-         *, force: bool = False, bind: str | None = None, name: str | None = None) -> int:
+         *, force: bool = False, bind: str | None = None, name: str | None = None, frames: int = 0) -> int:
     from .runner import run_name, run_sim, summary_rows
     from .spec import load_spec
 
@@ -175,12 +179,17 @@ def _sim(spec_path: Path, overrides: Sequence[str], out: Path | None, quiet: boo
         mode, target = parse_rerun_option(rerun)  # a bad --rerun value fails before the spec is read
     if bind is not None and (rerun is None or mode != "serve"):
         raise ViewerUsageError("--bind applies to --rerun serve only")
+    if frames and rerun is None:
+        raise ViewerUsageError("--frames applies to --rerun only")
     spec = load_spec(spec_path, list(overrides))
     named = [o for o in overrides if o.partition("=")[0].strip() == "name"]
     if name is not None or (overrides and not named):  # variants get their own name (plots, rodrun runs)
         spec = spec.replace(name=name if name is not None else run_name(spec.name, list(overrides)))
     if rerun is not None:
-        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind))
+        from .viz3d import check_frames
+
+        check_frames(frames, getattr(spec.model, "kind", "planar"))  # before the run: a planar rod has no frames
+        sinks.append(RerunSink(mode, target, fps=spec.rerun.fps, bind=bind, material_frames=frames))
     progress = not quiet and sys.stderr.isatty()
     from . import signals
 
@@ -219,6 +228,7 @@ def sim(
                     "listens on (default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Run name (runs/<name>/...; labels in plots). "
                     "Default: the spec's name, plus a short digest of the --set overrides when there are any.")] = None,
+    frames: FramesOpt = 0,
 ) -> None:
     """Run one experiment: writes run.mcap, spec.resolved.yaml and metrics.json.
 
@@ -228,7 +238,7 @@ def sim(
     started, is finalized with status interrupted).
     """
 
-    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind, name=name))
+    _run_cli(lambda: _sim(spec, set_ or [], out, quiet, rerun, force=force, bind=bind, name=name, frames=frames))
 
 
 # ------------------------------------------------------------ validate
@@ -438,8 +448,10 @@ def replay(
                     "(default 127.0.0.1, this machine only; e.g. 0.0.0.0 exposes it to the network).")] = None,
     allow_truncated: Annotated[bool, typer.Option("--allow-truncated", help="Replay what a killed run's log holds "
                                "(every complete chunk) instead of refusing it.")] = False,
+    frames: FramesOpt = 0,
 ) -> None:
-    """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time.
+    """Replay a logged run in Rerun: rod shapes, estimate, reference and time series on sim_time
+    (spatial runs: a 3D view; --frames K adds material frames).
 
     Without a mode flag the native viewer is spawned when a display is available;
     otherwise it exits 1 saying to use --save or --serve. Ctrl-C ends --serve (exit 0).
@@ -458,7 +470,8 @@ def replay(
         if bind is not None and mode != "serve":
             raise ViewerUsageError("--bind applies to --serve only")
         conn = replay_run(run, mode=mode, target=target, t_from=t_from, t_to=t_to,
-                          web_port=web_port, grpc_port=grpc_port, bind=bind, allow_truncated=allow_truncated)
+                          web_port=web_port, grpc_port=grpc_port, bind=bind, allow_truncated=allow_truncated,
+                          material_frames=frames)
         if conn.mode == "save":
             print(conn.path)
         elif conn.mode in ("connect", "spawn"):
@@ -521,7 +534,7 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table
+        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table, run_units
 
         if explain:
             if as_json:
@@ -535,12 +548,12 @@ def metrics(
         from .runs import resolve_run
 
         win = None if window is None else (window[0], None if math.isinf(window[1]) else window[1])
-        values = metrics_from_log(resolve_run(run) if run.is_dir() else run, win,  # one chunk at a time
-                                  allow_truncated=allow_truncated)
+        path = resolve_run(run) if run.is_dir() else run
+        values = metrics_from_log(path, win, allow_truncated=allow_truncated)  # one chunk at a time
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:
-            _console().print(metrics_table(values, title=str(run)))
+            _console().print(metrics_table(values, title=str(run), unit_of=run_units(path)))
 
     _run_cli(body)
 
@@ -563,7 +576,7 @@ def check(
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
     Metrics kept per S-shape branch are compared with the values of the branch the run
     took (its shape_branch, named in the table). A run under other conditions than the
-    baseline's (sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
+    baseline's (model.kind, sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
     exit 2 ("not comparable", naming the field), not reported as a regression.
     """
 
@@ -615,7 +628,8 @@ def plot(
                                                  "(default 150).")] = None,
     allow_truncated: AllowTruncated = False,
 ) -> None:
-    """Paper-style figures: shapes (snapshots), tracking (x, y, error, tip angle), torques.
+    """Paper-style figures: shapes (snapshots), tracking (x, y, error, tip angle), torques; spatial runs:
+    shapes (3D snapshots with x-y, x-z, y-z projections), tracking (x, y, z, error), inputs.
 
     Given one sweep directory: heatmaps (two numeric axes), lines (one axis) or box plots
     (repeats, random samples) of --metric over the swept values, in DIR/figures/.
@@ -780,11 +794,13 @@ def fit(
                                          "sim.dt simulate it.")],
     data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
                                          "x@<s>,y@<s> (arc-length fraction s), markers in m unless a column says "
-                                         "x<k>[mm]; an exported run's control.u.<i>, plant.x.<k>, plant.y.<k> "
-                                         "(numbered from 0) as they are; or a rodrun run.mcap.")],
+                                         "x<k>[mm]; a spatial rod's markers x<k>,y<k>,z<k>; an exported run's control.u.<i>, "
+                                         "plant.x|y(|z).<k> (numbered from 0) as they are; or a rodrun run.mcap.")],
     params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
-                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
+                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>, markers.offset.x|y; spatial rods: "
+                      "model.EI or model.EI1|EI2, model.GJ, model.BI, model.BJ, model.rhoA, model.rhoI, model.rhoJ, "
+                      "model.L, actuators.gain|offset.<k>, markers.offset.x|y|z).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
                                                 "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
     initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "

@@ -43,21 +43,6 @@ class PythonPathWarning(UserWarning):
     """A component has no compiled form: it is called from Python every tick (same tick, slower)."""
 
 
-def refuse_unsimulable(exp: Experiment) -> None:
-    """SpecError (exit 2) for a spec the closed loop cannot run yet: a spatial rod, static loads, or a tendon
-    count other than the output's."""
-    if exp.resolved.constants is not None:
-        raise SpecError("model.kind: spatial: the spatial closed loop / simulation is not available yet (issue 19); "
-                        "rodrun validate, statics and modes take spatial rods")
-    res = exp.resolved
-    if res.tendons_model is not None and res.m != exp.controller.output.m:
-        raise SpecError(f"model.tendons: a run needs as many tendons as output components ({exp.controller.output.m} "
-                        f"for {exp.controller.output.kind}), got {res.m} (the channel table has one size m for both)")
-    if exp.loads:
-        raise SpecError("loads: rodrun sim does not apply static loads yet (rodrun statics does); "
-                        "use disturbances for forces during a run")
-
-
 def simulate(
     exp: Experiment,
     sinks: Sequence[Sink] = (),
@@ -79,7 +64,6 @@ def simulate(
     "python" (the same tick's functions uncompiled: the same arithmetic, slow).
     sinks: block sinks (``write_block``); a per-tick sink (``write(t, sample)``) is adapted.
     """
-    refuse_unsimulable(exp)  # before any sink starts: nothing is written
     plan = prepare(exp)  # everything fixed for the run
     if engine not in ("auto", "compiled", "python"):
         raise ValueError(f"simulate: engine must be 'auto', 'compiled' or 'python', got {engine!r}")
