@@ -656,8 +656,9 @@ class Engine:
             return Advance(ticks, rows)
         t = (n0 + ticks - 1) * p.Tc  # ticks counts the failed/diverged tick too
         if code == DIVERGED:
+            rate = "theta_dot" if p.kind == "planar" else "omega"  # the link rates: angles' or body angular velocities
             return Advance(ticks, rows, "diverged",
-                           f"state left the bound |theta_dot| <= {p.bound:g} rad/s at t = {t + p.Tc:.6g} s", t + p.Tc)
+                           f"state left the bound |{rate}| <= {p.bound:g} rad/s at t = {t + p.Tc:.6g} s", t + p.Tc)
         return Advance(ticks - 1, rows, "diverged",
                        f"numerical failure at t = {t:.6g} s: {_singular(int(st[S_INFO]))}", t)
 
