@@ -453,25 +453,21 @@ def derive_baseline(variants: Mapping[str, Mapping], *, control_dt: float, spec:
             entry["why"] += f"; {context[key]}"
         entries[key] = entry
     some = next(iter(variants.values()))
-    entries.update(_fixed_entries(some))
-    described = {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()}
-    if set(branches) == {"None"}:  # no S-shape branch (a spatial rod): plain values, no per-branch ones
-        entries = {k: _unbranched(e) for k, e in entries.items()}
+    if all(m.get("shape_branch") is None for m in variants.values()):  # no branches (a spatial rod): plain values
+        for entry in entries.values():
+            if "values" in entry:
+                entry["value"] = entry.pop("values")["None"]
+                for key in ("abs_tol", "rel_tol"):
+                    if isinstance(entry[key], dict):
+                        entry[key] = entry[key]["None"]
         described = {}
     elif "None" in branches:
         raise BaselineError(f"the round-off variants {', '.join(branches['None'])} have no shape_branch while others "
                             "have one: no baseline")
+    else:
+        described = {b: f"midpoint of the round-off variants {', '.join(n)}" for b, n in branches.items()}
+    entries.update(_fixed_entries(some))
     return _assemble(spec, sets, note, TOLERANCE_RULE, described, conditions or {}, entries, "derived baseline")
-
-
-def _unbranched(entry: dict) -> dict:
-    """An entry of the one pseudo-branch "None" as a plain entry: value, and plain tolerances."""
-    if "values" not in entry:
-        return entry
-    out = {"value": entry["values"]["None"]}
-    out.update({k: v["None"] if k in ("abs_tol", "rel_tol") and isinstance(v, dict) else v
-                for k, v in entry.items() if k != "values"})
-    return out
 
 
 def update_baseline(path: str | Path, metrics: Mapping, *, spec: str | None = None,
