@@ -297,6 +297,9 @@ def test_equilibrium_residual_is_zero_and_tensions_below_zero_count_as_zero():
     res = static_equilibrium(rod, routing=R, tensions=T)
     assert res.converged and res.residual < 1e-10
     assert np.abs(static_residual(rod, res.q, tendons=(R, T))).max() < 1e-10
+    # conservative loads (T times a path length's gradient): the Jacobian at an equilibrium is symmetric
+    J = _dense(static_jacobian(rod, res.q, lambda qq: static_residual(rod, qq, tendons=(R, T))))
+    assert np.abs(J - J.T).max() < 1e-6 * np.abs(J).max()
     grav_only = static_equilibrium(rod)
     slack = static_equilibrium(rod, routing=R, tensions=[-3.0, 0.0, 0.0])
     np.testing.assert_array_equal(slack.nodes, grav_only.nodes)

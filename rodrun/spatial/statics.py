@@ -16,7 +16,8 @@ they are evaluated at the current q inside g (tensions times the continuation's 
 Jacobian keeps its band: F_j = T (u_j - u_{j-1}) at point j depends on links j-1, j, j+1 (segment j
 runs from point j to j+1: h d3_{j+1} + offsets in the frames of links j and j+1, translation-free),
 its moment about node j likewise, and the distal sums telescope, sum_{k >= j} F_k = -T u_{j-1}
-(links j-1, j). The loads are -T dl/dx, the gradient of T l(q): conservative, a symmetric Jacobian.
+(links j-1, j). The loads are -T dl/dx, the gradient of T l(q): conservative (the Jacobian is symmetric
+at an equilibrium, where the group's bracket term g . [a, b] / 2 vanishes).
 """
 
 from __future__ import annotations
