@@ -34,20 +34,14 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from matplotlib.colors import LinearSegmentedColormap, Normalize
-from matplotlib.figure import Figure
+from matplotlib.colors import Normalize
 
-from .errors import RodrunError
 from .metrics import experiment_of, reference_period
-from .safeio import check_output_target, write_atomically
+from .plot_common import (COLORS, DPI, FALLBACK_PERIOD, FORMATS, SHADE, SNAPSHOTS, WIDTH, PlotError,  # noqa: F401
+                          _frame, _get, _mark_disturbances, _new_figure, _only, _run_legend, _snapshot_indices,
+                          _style, _view_start, disturbance_windows, save_figure, time_colorbar)
+from .safeio import check_output_target
 
-DPI = 150
-WIDTH = 7.0  # in
-SNAPSHOTS = 8  # shapes drawn over one period
-FALLBACK_PERIOD = 0.2  # s, when the spec has no reference frequency
-COLORS = ("C0", "C3", "C2", "C1", "C4", "C5", "C6", "C7")
-FORMATS = ("png", "svg", "pdf")
-SHADE = LinearSegmentedColormap.from_list("rodrun_time", [(0.72, 0.76, 0.9), (0.1, 0.2, 0.6)])
 LABEL_CHARS = 80  # longest automatic label
 SHAPE_PANEL_HEIGHT = 2.9  # in: the drawing height of a shapes panel (4 in figure minus title and legend)
 SHAPES_MARGIN = 0.75  # in per shapes panel: its y-axis label and ticks
@@ -55,12 +49,6 @@ SHAPES_BAR = 1.0  # in: the colour bar of the shapes figure and its label
 MIN_SHAPES_WIDTH = 3.0  # in
 
 __all__ = ["FORMATS", "PlotError", "plot_runs", "reference_period", "run_labels", "split_labels"]
-
-
-class PlotError(RodrunError, ValueError):
-    """Bad plot request (no runs, label count mismatch, unknown format)."""
-
-    exit_code = 2
 
 
 def split_labels(labels: Sequence[str] | None) -> list[str] | None:
@@ -106,73 +94,6 @@ def run_labels(runs: Sequence[Any]) -> list[str]:
     if len(set(labels)) < len(labels):
         labels = [f"{lab} #{i + 1}" for i, lab in enumerate(labels)]
     return labels
-
-
-def _get(run: Any, channel: str, fld: str) -> np.ndarray | None:
-    ch = run.channels.get(channel)
-    if ch is None or fld not in ch:
-        return None
-    a = np.asarray(ch[fld], dtype=float)
-    return a.reshape(a.shape[0], -1) if fld != "t" else a
-
-
-def _style(ax, xlabel: str, ylabel: str) -> None:
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
-
-
-def _new_figure(height: float, dpi: float = DPI) -> Figure:
-    return Figure(figsize=(WIDTH, height), dpi=dpi, layout="constrained")
-
-
-def _snapshot_indices(t: np.ndarray, period: float) -> np.ndarray:
-    """Indices of SNAPSHOTS samples evenly spread over the last ``period`` of t."""
-    finite = np.flatnonzero(np.isfinite(t))
-    if finite.size == 0:
-        return np.array([], dtype=int)
-    t_end = t[finite[-1]]
-    start = max(t[finite[0]], t_end - period)
-    targets = np.linspace(start, t_end, SNAPSHOTS, endpoint=False) + (t_end - start) / SNAPSHOTS
-    return np.unique(np.clip(np.searchsorted(t, targets), 0, finite[-1]))
-
-
-def _view_start(run: Any) -> float:
-    """Start of the metrics window recorded in the run's spec (default 0.3 s), capped to the run's end."""
-    from .metrics import DEFAULT_WINDOW
-
-    exp = experiment_of(run)
-    t0 = exp.metrics.window[0] if exp is not None else DEFAULT_WINDOW[0]
-    t = _get(run, "/control", "t")
-    return min(t0, float(t[-1])) if t is not None and t.size else t0
-
-
-def disturbance_windows(run: Any) -> list[tuple[float, float]]:
-    """[t_start, t_end) s of each disturbance in the run's spec (empty without spec or disturbances)."""
-    exp = experiment_of(run)
-    return [(float(d.t_start), float(d.t_end)) for d in getattr(exp, "disturbances", ())] if exp is not None else []
-
-
-def _mark_disturbances(axes: Sequence[Any], runs: Sequence[Any]) -> None:
-    spans = sorted({w for run in runs for w in disturbance_windows(run)})
-    for ax in axes:
-        for i, (a, b) in enumerate(spans):
-            ax.axvspan(a, b, color="orange", alpha=0.15, lw=0, label="disturbance" if i == 0 else None)
-
-
-def _frame(ax, xs: list[np.ndarray], ys: list[np.ndarray], pad: float = 0.06) -> None:
-    """Equal-aspect limits around the drawn points (the rod, the path), not a fixed box."""
-    x = np.concatenate([np.ravel(a) for a in xs]) if xs else np.array([])
-    y = np.concatenate([np.ravel(a) for a in ys]) if ys else np.array([])
-    ok = np.isfinite(x) & np.isfinite(y)
-    if not ok.any():
-        return
-    x, y = x[ok], y[ok]
-    span = max(x.max() - x.min(), y.max() - y.min(), 1e-6)
-    m = pad * span
-    ax.set_xlim(x.min() - m, x.max() + m)
-    ax.set_ylim(y.min() - m, y.max() + m)
-    ax.set_aspect("equal", adjustable="box")
 
 
 def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
@@ -230,41 +151,13 @@ def plot_shapes(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: flo
     panels = sum(SHAPE_PANEL_HEIGHT * w / h for w, h in spans if h > 0)
     fig.set_size_inches(min(WIDTH, max(MIN_SHAPES_WIDTH, panels + SHAPES_MARGIN * n + SHAPES_BAR)), 4.0)
     if last_norm is not None:
-        from matplotlib.cm import ScalarMappable
-
-        bar = fig.colorbar(ScalarMappable(norm=last_norm, cmap=SHADE), ax=list(axes), shrink=0.8, pad=0.02)
-        bar.set_label("time of the plant shape (s)", fontsize=8)
-        bar.ax.tick_params(labelsize=7)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+        time_colorbar(fig, last_norm, axes)
+    return save_figure(fig, path)
 
 
 def _has_angle(run: Any) -> bool:
     err = _get(run, "/output", "error")
     return err is not None and err.shape[1] >= 3
-
-
-def _only(ax, keep, unique: bool = False) -> tuple[list, list]:
-    """(handles, labels) of an axis' legend entries whose label passes ``keep``."""
-    pairs = [(h, lab) for h, lab in zip(*ax.get_legend_handles_labels()) if keep(lab)]
-    if unique:
-        pairs = list({lab: (h, lab) for h, lab in pairs}.values())
-    return [h for h, _ in pairs], [lab for _, lab in pairs]
-
-
-def _run_legend(fig, ax, labels: Sequence[str], extra: tuple[str, ...] = ()) -> None:
-    """One legend of the runs' colours (and ``extra`` entries of ``ax``) below the panels."""
-    from matplotlib.lines import Line2D
-
-    handles = [Line2D([], [], color=COLORS[i % len(COLORS)], lw=1.5) for i in range(len(labels))]
-    texts = list(labels)
-    for h, lab in zip(*ax.get_legend_handles_labels()):
-        if lab in extra and lab not in texts:
-            handles.insert(0, h)
-            texts.insert(0, lab)
-    wide = max((len(t) for t in texts), default=0) > 40
-    fig.legend(handles, texts, loc="outside lower center", fontsize=7, ncol=1 if wide else min(len(texts), 4),
-               frameon=False)
 
 
 def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
@@ -312,14 +205,17 @@ def plot_tracking(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: f
                     loc="upper right")
     ax_e.legend(*_only(ax_e, lambda lab: lab.startswith("settle threshold")), fontsize=7, loc="upper right")
     _run_legend(fig, ax_x, labels, extra=("reference",))
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+    return save_figure(fig, path)
 
 
-def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI) -> Path:
+def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: float = DPI, *,
+                 inputs: tuple[Sequence[str], str] | None = None) -> Path:
+    """One panel per input u_j. inputs: (the panels' labels, unit) when the runs say what their inputs
+    are (spatial runs: rodrun.viz3d.input_labels); None: planar torques on the runs' actuated links."""
     m = max((_get(r, "/control", "u").shape[1] for r in runs if _get(r, "/control", "u") is not None),
             default=1)
-    fig = _new_figure(4.0, dpi)
+    unit = inputs[1] if inputs is not None else "N m"
+    fig = _new_figure(max(4.0, 1.4 * m), dpi)
     axes = fig.subplots(m, 1, sharex=True, squeeze=False)[:, 0]
     links: list[list[int | None]] = [[] for _ in range(m)]  # per axis: each run's actuator link
     for i, (run, label) in enumerate(zip(runs, labels)):
@@ -333,6 +229,10 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
             link = f"link {acts[j]}" if j < len(acts) else "link ?"
             axes[j].plot(t, u[:, j], color=COLORS[i % len(COLORS)], lw=1.0, label=link)
     for j, ax in enumerate(axes):
+        if inputs is not None:
+            name, _, where = (inputs[0][j] if j < len(inputs[0]) else f"u{j}").partition(" ")
+            ax.set_ylabel(f"{name} ({unit})" + (f"\n{where}" if where else ""), fontsize=7)
+            continue
         known = {k for k in links[j] if k is not None}
         same = len(known) == 1 and None not in links[j]
         ax.set_ylabel(f"$\\tau_{j + 1}$" + (f" (link {next(iter(known))})" if same else "") + " (N m)", fontsize=8)
@@ -344,7 +244,7 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
     t_view = min(_view_start(r) for r in runs)
     for j, ax in enumerate(axes):
         ax.grid(True, alpha=0.3)
-        steady, peak = [], 0.0
+        steady, peak, n_all = [], 0.0, 0
         for run in runs:
             t, u = _get(run, "/control", "t"), _get(run, "/control", "u")
             if t is None or u is None or j >= u.shape[1]:
@@ -354,32 +254,41 @@ def plot_torques(runs: Sequence[Any], labels: Sequence[str], path: Path, dpi: fl
             if uj.size:
                 peak = max(peak, float(np.max(np.abs(uj))))
                 steady.append(uj[tj >= t_view])
+                n_all += uj.size
         steady = np.concatenate(steady) if steady else np.array([])
-        if steady.size:
+        # a start-up peak is a short part of a run: a run that ends before the metrics window has no steady part
+        if steady.size >= max(2, 0.1 * n_all):
             lo, hi = float(steady.min()), float(steady.max())
             pad = 0.15 * max(hi - lo, 1e-9)
             if peak > max(abs(lo), abs(hi)) + 2 * pad:
                 ax.set_ylim(lo - pad, hi + pad)
-                ax.text(0.01, 0.03, f"start-up peak {peak:.3g} N m clipped", transform=ax.transAxes,
+                ax.text(0.01, 0.03, f"start-up peak {peak:.3g} {unit} clipped", transform=ax.transAxes,
                         fontsize=7, va="bottom", color="0.35",
                         bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.0))
     _mark_disturbances(axes, runs)
     axes[-1].set_xlabel("time (s)")
     _run_legend(fig, axes[0], labels)
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:] or None), "plot -o")
-    return path
+    return save_figure(fig, path)
 
 
 def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | Path, *,
               fmt: str = "png", dpi: float | None = None) -> list[Path]:
-    """Write shapes.FMT, tracking.FMT and torques.FMT for one or several runs into out_dir.
+    """Write shapes.FMT, tracking.FMT and torques.FMT for one or several runs into out_dir; spatial runs
+    (RunInfo.kind): shapes.FMT, tracking.FMT and inputs.FMT (rodrun.plot3d).
 
     labels: one per run (None -> :func:`run_labels`: the name plus the differing spec
     fields). fmt: png, svg or pdf; dpi: resolution (PNG; default 150). Returns the paths.
+    Planar and spatial runs are not overlaid (PlotError).
     """
     runs = list(runs)
     if not runs:
         raise PlotError("plot: no runs given")
+    kinds = [getattr(r.info, "kind", "planar") for r in runs]
+    if len(set(kinds)) > 1:
+        raise PlotError("plot: cannot overlay planar and spatial runs ("
+                        + ", ".join(f"{getattr(r.info, 'name', '?')}: {k}" for r, k in zip(runs, kinds)) + ")")
+    spatial = kinds[0] == "spatial"
+    names = ("shapes", "tracking", "inputs" if spatial else "torques")
     fmt = str(fmt).lower().lstrip(".")
     if fmt not in FORMATS:
         raise PlotError(f"plot: --format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -396,8 +305,17 @@ def plot_runs(runs: Sequence[Any], labels: Sequence[str] | None, out_dir: str | 
     if blocker is not None and not blocker.is_dir():
         raise PlotError(f"plot: output directory {out} cannot be created: {blocker} is a file")
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("shapes", "tracking", "torques"):  # all three refused before any is drawn
+    for name in names:  # all three refused before any is drawn
         check_output_target(out / f"{name}.{fmt}", "plot -o")
+    if spatial:
+        from . import plot3d
+        from .viz3d import input_labels
+
+        return [
+            plot3d.plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
+            plot3d.plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),
+            plot_torques(runs, labels, out / f"inputs.{fmt}", dpi, inputs=input_labels(runs[0].info)),
+        ]
     return [
         plot_shapes(runs, labels, out / f"shapes.{fmt}", dpi),
         plot_tracking(runs, labels, out / f"tracking.{fmt}", dpi),

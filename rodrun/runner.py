@@ -519,9 +519,6 @@ def run_sim(
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
-    from .sim import refuse_unsimulable
-
-    refuse_unsimulable(spec)  # a spatial rod, tendons, loads: refused before anything is created
     from .metrics import MetricsRecorder, metric_settings, metrics_json
     from .sim import simulate
 
@@ -591,8 +588,9 @@ def _write_text(path: Path, text: str) -> None:
 
 def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:
     """(quantity, value with unit) rows of the short table `rodrun sim` prints."""
-    from .metrics import UNITS
+    from .metrics import experiment_of, input_kind, units
 
+    unit_of = units(input_kind(experiment_of(outcome.result)))  # N m for moments, N for tendon tensions
     end = outcome.result.end
     rows = [("status", end.status + (f" ({end.message})" if end.message else ""))]
     rows.append(("simulated", f"{end.sim_time:.4g} s in {end.wall_time:.3g} s wall, {end.steps} steps"))
@@ -607,5 +605,5 @@ def summary_rows(outcome: RunOutcome) -> list[tuple[str, str]]:
                 rows.append((name, "-" + note))
                 said_by.setdefault(why, name)
             else:
-                rows.append((name, f"{value:.4g} {UNITS.get(name, '')}".rstrip()))
+                rows.append((name, f"{value:.4g} {unit_of.get(name, '')}".rstrip()))
     return rows
