@@ -3,7 +3,8 @@
 :func:`plot_runs` takes runs read back from their MCAP logs
 (``rodrun.log.read_run``; anything with ``.info``, ``.channels`` in the
 :mod:`rodrun.channels` layout works, e.g. a ``SimResult``) and writes three
-figures (``fmt`` png, svg or pdf):
+figures (``fmt`` png, svg or pdf) -- for planar runs; spatial runs get ``shapes``, ``tracking`` and
+``inputs`` of :mod:`rodrun.plot3d` (3D views with projections, per-axis tracking):
 
 ``shapes``    one panel per run: plant shapes (and, dashed, the observer's
               estimate) at evenly spaced instants over the last reference period

@@ -58,7 +58,7 @@ FRAME_COLORS = ((225, 45, 45), (45, 175, 65), (45, 95, 225))  # d1, d2, d3
 LOAD_COLOR = (235, 120, 0)
 SLACK_COLOR = (160, 160, 160)
 TENSION_COLORS = ((60, 110, 225), (230, 40, 40))  # zero tension, full scale: linear in between
-FRAME_ARROW = 0.8  # material-frame arrows: this fraction of the spacing between drawn links (at most L/10)
+FRAME_ARROW = 0.8  # material-frame arrows: this fraction of the spacing between drawn links (at most of N/10 links)
 LOAD_ARROW = 0.25  # the largest load arrow: this fraction of the plant's length
 
 
@@ -114,16 +114,12 @@ def load_forces(info: RunInfo) -> list[tuple[int, np.ndarray, float, float]]:
 
 def tendon_routing(info: RunInfo):
     """(the plant's spatial tendon routing, rodrun.tendons.Routing; its base frame (3, 3)) from the run's
-    spec, or None (no spec, no tendons, or a spec that does not resolve)."""
+    spec, or None (no valid spec, or no tendons)."""
     exp = _experiment(info)
-    if exp is None or not getattr(exp.model, "tendons", ()):
+    routing = exp.resolved.tendons_plant if exp is not None else None
+    if routing is None or not routing.spatial:
         return None
-    try:
-        res = exp.resolved
-        routing, base = res.tendons_plant, np.asarray(res.plant.base_matrix, float)
-    except Exception:  # noqa: BLE001 - an old log's spec may not resolve: no tendons drawn then
-        return None
-    return (routing, base) if routing is not None and routing.spatial else None
+    return routing, np.asarray(exp.resolved.plant.base_matrix, float)
 
 
 def tendon_points(routing, base_matrix: np.ndarray, nodes: np.ndarray, quat: np.ndarray) -> np.ndarray:
@@ -159,19 +155,17 @@ def tension_colors(tension: np.ndarray, scale: float) -> np.ndarray:
 
 def input_labels(info: RunInfo) -> tuple[list[str], str]:
     """(label of each input u_0..u_{nu-1}, unit) of a spatial run: the tendon number and its termination link
-    (N), or the actuated link and its body axis (N m; the axis from the run's spec when it resolves, else the link alone)."""
-    exp = _experiment(info)
-    if exp is not None and getattr(exp.model, "tendons", ()):
-        tendons = tendon_routing(info)
-        last = tendons[0].last if tendons is not None else ()
+    (N), or the actuated link and its body axis (N m; the axis from the run's spec, else the link alone)."""
+    tendons = tendon_routing(info)
+    if tendons is not None:
+        last = tendons[0].last
         return [f"T{j}" + (f" to link {last[j]}" if j < len(last) else "") for j in range(info.inputs)], "N"
+    exp = _experiment(info)
     axes: list[str] = []
-    try:
-        for _, axis in (exp.resolved.plant.actuators if exp is not None else ()):
-            basis = [k for k in range(3) if np.allclose(axis, np.eye(3)[k])]
-            axes.append(f"d{basis[0] + 1}" if basis else "axis (" + ", ".join(f"{a:.3g}" for a in axis) + ")")
-    except Exception:  # noqa: BLE001 - an old log's spec may not resolve: links alone then
-        axes = []
+    acts = exp.resolved.plant.actuators if exp is not None else ()  # ((link, axis in the link frame), ...)
+    for _, axis in acts:
+        basis = [k for k in range(3) if np.allclose(axis, np.eye(3)[k])]
+        axes.append(f"d{basis[0] + 1}" if basis else "axis (" + ", ".join(f"{a:.3g}" for a in axis) + ")")
     labels = []
     for j in range(info.inputs):
         link = f" link {info.actuators_plant[j]}" if j < len(info.actuators_plant) else ""
@@ -216,9 +210,11 @@ def log_static(rec, info: RunInfo) -> None:
         "/world/reference": rr.Points3D.from_fields(colors=REFERENCE_COLOR, radii=pt(5.5)),
         "/world/reference/path": rr.LineStrips3D.from_fields(colors=REFERENCE_COLOR, radii=pt(1.0)),
         "/world/tip_trace": rr.LineStrips3D.from_fields(colors=TRACE_COLOR, radii=pt(1.5)),
-        "/world/loads": rr.Arrows3D.from_fields(colors=LOAD_COLOR, radii=pt(2.0)),
-        "/world/tendons": rr.LineStrips3D.from_fields(radii=pt(1.5)),
     }
+    if load_forces(info):  # only the runs that draw them get these entities
+        styles["/world/loads"] = rr.Arrows3D.from_fields(colors=LOAD_COLOR, radii=pt(2.0))
+    if tendon_routing(info) is not None:
+        styles["/world/tendons"] = rr.LineStrips3D.from_fields(radii=pt(1.5))
     for path, archetype in styles.items():
         rec.log(path, archetype, static=True)
     for path, name, color in series(info):
