@@ -534,7 +534,7 @@ def metrics(
     """Recompute a run's metrics from its MCAP log (tracking error, torques, estimation error, ...)."""
 
     def body() -> None:
-        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table
+        from .metrics import explain_rows, explain_table, metrics_from_log, metrics_json, metrics_table, run_units
 
         if explain:
             if as_json:
@@ -548,12 +548,12 @@ def metrics(
         from .runs import resolve_run
 
         win = None if window is None else (window[0], None if math.isinf(window[1]) else window[1])
-        values = metrics_from_log(resolve_run(run) if run.is_dir() else run, win,  # one chunk at a time
-                                  allow_truncated=allow_truncated)
+        path = resolve_run(run) if run.is_dir() else run
+        values = metrics_from_log(path, win, allow_truncated=allow_truncated)  # one chunk at a time
         if as_json:
             sys.stdout.write(metrics_json(values))
         else:
-            _console().print(metrics_table(values, title=str(run)))
+            _console().print(metrics_table(values, title=str(run), unit_of=run_units(path)))
 
     _run_cli(body)
 
@@ -576,7 +576,7 @@ def check(
     A metric passes if |now - value| <= max(abs_tol, rel_tol |value|); status must match.
     Metrics kept per S-shape branch are compared with the values of the branch the run
     took (its shape_branch, named in the table). A run under other conditions than the
-    baseline's (sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
+    baseline's (model.kind, sim.duration, sim.dt, model.N, plant.N, metrics.window) is refused with
     exit 2 ("not comparable", naming the field), not reported as a regression.
     """
 
@@ -794,11 +794,13 @@ def fit(
                                          "sim.dt simulate it.")],
     data: Annotated[Path, typer.Argument(help="Measured data: CSV with header t,u1..um,x<k>,y<k> (node k) or "
                                          "x@<s>,y@<s> (arc-length fraction s), markers in m unless a column says "
-                                         "x<k>[mm]; an exported run's control.u.<i>, plant.x.<k>, plant.y.<k> "
-                                         "(numbered from 0) as they are; or a rodrun run.mcap.")],
+                                         "x<k>[mm]; a spatial rod's markers x<k>,y<k>,z<k>; an exported run's control.u.<i>, "
+                                         "plant.x|y(|z).<k> (numbered from 0) as they are; or a rodrun run.mcap.")],
     params: Annotated[str, typer.Option("--params", metavar="P1,P2,...", help="Parameters to fit, e.g. "
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
-                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>).")],
+                      "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>, markers.offset.x|y; spatial rods: "
+                      "model.EI or model.EI1|EI2, model.GJ, model.BI, model.BJ, model.rhoA, model.rhoI, model.rhoJ, "
+                      "model.L, actuators.gain|offset.<k>, markers.offset.x|y|z).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
                                                 "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
     initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "
