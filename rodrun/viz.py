@@ -77,12 +77,12 @@ MODES: tuple[str, ...] = ("spawn", "connect", "serve", "save")
 
 
 # ------------------------------------------------------------------ Rerun mapping
-def log_static(rec, info: RunInfo) -> None:
+def log_static(rec, info: RunInfo, *, frames: int = 0) -> None:
     """Styles and names that do not change over a run (static, logged once); spatial runs: rodrun.viz3d."""
     if info.kind == "spatial":
         from . import viz3d
 
-        return viz3d.log_static(rec, info)
+        return viz3d.log_static(rec, info, frames=frames)
     rr = _rr()
     pt = rr.Radius.ui_points
     rec.log("/world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
@@ -436,6 +436,7 @@ def open_recording(
     grpc_port: int = DEFAULT_GRPC_PORT,
     open_browser: bool = False,
     bind: str | None = None,
+    material_frames: int = 0,
 ) -> Connection:
     """Create a RecordingStream, attach the sink for ``mode`` and send the blueprint + statics.
 
@@ -443,7 +444,7 @@ def open_recording(
     = gRPC URL, default rerun+http://127.0.0.1:9876/proxy), serve (web viewer
     on ``web_port`` plus gRPC on ``grpc_port``, both listening on ``bind``, default
     127.0.0.1 only: :class:`ViewerServer`; another address prints a warning), save
-    (target = .rrd path).
+    (target = .rrd path). material_frames: the spatial runs' frames option (rodrun.viz3d).
     """
     # before any RecordingStream exists (a failed one warns on stderr when dropped)
     check_target(mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind)
@@ -494,7 +495,7 @@ def open_recording(
         conn.close()
         raise ViewerError(f"Rerun {mode} failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from exc
     rec.send_recording_name(info.name)
-    log_static(rec, info)
+    log_static(rec, info, frames=material_frames)
     return conn
 
 
@@ -633,7 +634,7 @@ class RerunSink:
         self._layout = layout(info)
         self._history = TraceHistory.empty(info.d)
         self.connection = open_recording(info, self.mode, self.target, web_port=self.web_port, grpc_port=self.grpc_port,
-                                         bind=self.bind)
+                                         bind=self.bind, material_frames=self.material_frames)
         if self.connection.url and self.mode == "serve":
             print(f"Rerun web viewer: {self.connection.url}", file=sys.stderr, flush=True)
 
@@ -730,7 +731,8 @@ def replay(
     channels = select_window(run.channels, t_from, t_to)
     if len(channels["/plant"]["t"]) == 0:
         raise LogError(f"{path}: no samples in the window [{t_from}, {t_to}] s (run covers {_span(run.channels)})")
-    conn = open_recording(run.info, mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind)
+    conn = open_recording(run.info, mode, target, web_port=web_port, grpc_port=grpc_port, bind=bind,
+                          material_frames=material_frames)
     try:
         log_run(conn.rec, run.info, channels, run.end, frames=material_frames)
         conn.rec.flush()

@@ -194,8 +194,9 @@ def series(info: RunInfo) -> list[tuple[str, str, tuple[int, int, int]]]:
     return out
 
 
-def log_static(rec, info: RunInfo) -> None:
-    """Styles and names that do not change over a spatial run (static, logged once)."""
+def log_static(rec, info: RunInfo, *, frames: int = 0) -> None:
+    """Styles and names that do not change over a spatial run (static, logged once); frames: the material
+    frames are drawn (their entity exists only then)."""
     rr = _rr()
     pt = rr.Radius.ui_points
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -203,7 +204,6 @@ def log_static(rec, info: RunInfo) -> None:
         "/world/plant": rr.LineStrips3D.from_fields(colors=PLANT_COLOR, radii=pt(2.5)),
         "/world/plant/nodes": rr.Points3D.from_fields(colors=PLANT_COLOR, radii=pt(3.5)),
         "/world/plant/actuated": rr.LineStrips3D.from_fields(colors=ACTUATED_COLOR, radii=pt(5.0)),
-        "/world/plant/frames": rr.Arrows3D.from_fields(radii=pt(1.2)),
         "/world/estimate": rr.LineStrips3D.from_fields(colors=ESTIMATE_COLOR, radii=pt(1.5)),
         "/world/estimate/nodes": rr.Points3D.from_fields(colors=ESTIMATE_COLOR, radii=pt(2.5)),
         "/world/sensors": rr.Points3D.from_fields(colors=SENSOR_COLOR, radii=pt(4.0)),
@@ -211,7 +211,9 @@ def log_static(rec, info: RunInfo) -> None:
         "/world/reference/path": rr.LineStrips3D.from_fields(colors=REFERENCE_COLOR, radii=pt(1.0)),
         "/world/tip_trace": rr.LineStrips3D.from_fields(colors=TRACE_COLOR, radii=pt(1.5)),
     }
-    if load_forces(info):  # only the runs that draw them get these entities
+    if frames:  # only the runs that draw them get these entities
+        styles["/world/plant/frames"] = rr.Arrows3D.from_fields(radii=pt(1.2))
+    if load_forces(info):
         styles["/world/loads"] = rr.Arrows3D.from_fields(colors=LOAD_COLOR, radii=pt(2.0))
     if tendon_routing(info) is not None:
         styles["/world/tendons"] = rr.LineStrips3D.from_fields(radii=pt(1.5))

@@ -135,6 +135,15 @@ def test_replay_of_a_spatial_run_is_a_3d_scene_of_the_logged_state(replayed):
     assert data["/world"]["ViewCoordinates:xyz"][0] is None  # static
 
 
+def test_without_frames_or_tendons_their_entities_are_absent(spatial_run, tmp_path):
+    run_dir, _ = spatial_run
+    out = tmp_path / "plain.rrd"
+    viz.replay(run_dir / "run.mcap", mode="save", target=str(out))
+    entities = set(read_rrd(out))
+    assert SPATIAL_ENTITIES - {"/world/plant/frames"} <= entities
+    assert "/world/plant/frames" not in entities and "/world/tendons" not in entities
+
+
 def test_material_frames_are_the_logged_quaternions(replayed):
     """d3 of each drawn link is its tangent (p_i - p_{i-1}) / h; d1, d2, d3 orthonormal; at the link's midpoint."""
     run, data, _ = replayed
