@@ -102,3 +102,83 @@ def test_tendon_robot_circles_with_one_sided_tensions():
     u, active = res.channels["/control"]["u"], res.channels["/control"]["active"]
     assert u.shape[1] == 6 and np.all(u >= 0.5) and np.all(u <= 20.0)
     assert np.any(active == -1)
+
+
+def test_in_plane_spatial_circle_over_the_whole_run_has_the_planar_metrics_of_its_branch():
+    """configs/circle.yaml (0.6 s, the baseline's set) and its spatial twin: over the whole run round-off
+    picks one of the task's two S-shape branches (issue 17; the two arithmetics differ in the last bits), so
+    the twin's metrics are compared with the planar baseline's values of the branch it took, within the
+    baseline's round-off tolerances."""
+    from pathlib import Path
+
+    from rodrun.geometry import mid_offsets
+    from rodrun.metrics import load_baseline, tolerance
+    from rodrun.metrics.streaming import compute_metrics, shape_branch
+    from rodrun.spec import load_spec
+
+    root = Path(__file__).resolve().parents[1]
+    base = load_baseline(root / "baselines" / "circle.json")
+    planar = load_spec(root / "configs" / "circle.yaml", base["set"])
+    ref = planar.reference
+    spatial = parse_spec({"model": {**SPATIAL_MODEL, "N": 20}, "plant": {"scale": {"density": 1.1, "stiffness": 0.9,
+                                                                                   "damping": 0.9}},
+                          "observer": {"sensed_nodes": ["tip"]}, "controller": {},
+                          "reference": {"kind": "circle", "center": [ref.center[0], ref.center[1], 0.0],
+                                        "radius": ref.radius, "frequency": ref.frequency,
+                                        "axes": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]},
+                          "sim": {"duration": 0.6}})
+    res = simulate(spatial)
+    pl = res.channels["/plant"]
+    keep = pl["t"] >= 0.3 - 1e-12
+    branch = shape_branch(mid_offsets(pl["x"][keep], pl["y"][keep]), spatial.resolved.plant.L)
+    assert branch in base["branches"], branch
+    m = compute_metrics(res.channels, res.end, (0.3, None), kind="spatial")
+    for metric in ("tip_error_rms", "tip_error_max", "torque_rms", "torque_max", "torque_rate_rms",
+                   "estimation_error_rms", "settle_time"):
+        entry = base["metrics"][metric]
+        value = entry["values"][branch]
+        assert abs(m[metric] - value) <= tolerance(entry, value, branch), (metric, m[metric], value)
+    # sliding_rms is a mean over the outputs: the twin's third (z) component is 0, so it is sqrt(2/3) of the planar
+    entry = base["metrics"]["sliding_rms"]
+    value = entry["values"][branch] * np.sqrt(2.0 / 3.0)
+    assert abs(m["sliding_rms"] - value) <= tolerance(entry, value, branch)
+
+
+@pytest.mark.parametrize("name, change, bound", [
+    ("pd", {"controller": {"outer": {"kind": "pd"}}}, 6e-3),  # eq. (14): the planar PD circle measures 4.5 mm
+    ("instantaneous", {"controller": {"linearization": "instantaneous"}}, 0.5e-3),
+    ("sampled 5 kHz", {"controller": {"rate_hz": 5000.0}}, 0.5e-3),
+    ("actuator lag", {"controller": {"actuator_lag": 5e-4}}, 0.5e-3),
+    ("torque limit", {"controller": {"torque_limit": 5.0}}, 0.5e-3),
+    ("sensors 1 kHz", {"sensors": {"rate_hz": 1000.0}}, 0.5e-3),
+    ("euler", {"sim": {"method": "euler"}}, 0.5e-3),
+    ("disturbance", {"disturbances": [{"node": "mid", "force": [0.5, 0.0, 0.0], "moment": [0.0, 0.01, 0.0],
+                                       "t_start": 0.35, "t_end": 0.45}]}, 0.5e-3),
+])
+def test_everything_the_planar_loop_has_works_in_3d(name, change, bound):
+    """The spatial circle (0.6 s, window [0.3, 0.6] s) with each feature of the planar loop: measured 4.2 mm
+    (PD), 0.10 (instantaneous), 0.065 (5 kHz ZOH), 0.058 (lag), 0.059 (limit 5 N m), 0.44 (1 kHz sensing),
+    0.052 (euler), 0.059 mm (disturbance)."""
+    import copy
+    from pathlib import Path
+
+    import yaml
+
+    spec = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "spatial" / "circle.yaml").read_text())
+    spec = copy.deepcopy(spec)
+    for section, fields in change.items():
+        if not isinstance(fields, dict):
+            spec[section] = fields
+            continue
+        for k, v in fields.items():
+            if isinstance(v, dict):
+                spec[section].setdefault(k, {}).update(v)
+            else:
+                spec.setdefault(section, {})[k] = v
+    spec["sim"]["duration"] = 0.6
+    res = simulate(parse_spec(spec))
+    assert res.end.status == "completed", res.end.message
+    assert _tip_rms(res.channels, 0.3) < bound
+    if name == "torque limit":
+        u = res.channels["/control"]["u"]
+        assert np.max(np.abs(u)) <= 5.0 and np.any(res.channels["/control"]["active"] != 0)
