@@ -426,5 +426,5 @@ def test_a_spatial_tendon_robot_is_refused_in_one_line(spatial_run, tmp_path):
     r = invoke("fit", ROOT / "configs" / "spatial" / "tdcr_circle.yaml", spatial_run / "run.csv", "--params",
                "model.EI", "--out", tmp_path / "fit")
     assert r.exit_code == 2
-    one_line(r.stderr, "model.tendons", "point-moment inputs only")
+    one_line(r.stderr, "model.tendons", "planar tendon robots only")
     assert not (tmp_path / "fit").exists()

@@ -123,14 +123,3 @@ def test_the_static_budget_refuses_huge_fits_unless_forced():
     with pytest.raises(Exception, match=r"equilibria, more than the limit of 2e\+06 .*or --force"):
         F.budget.check_static_budget(rows, 3, 100)
     assert F.budget.check_static_budget(rows, 3, 100, force=True) == 413 * 10_000
-
-
-def test_a_tendon_robot_is_refused_not_fitted_as_moments(tmp_path):
-    """Its inputs are tensions; fitting them as point moments would be silently wrong."""
-    spec = tmp_path / "t.yaml"
-    spec.write_text("model:\n  N: 10\n  tendons:\n    - {offset: 0.01}\ncontroller: {kind: open_loop, "
-                    "torque: {kind: constant, level: [0.0]}}\n")
-    data = write(tmp_path / "d.csv", slow_motion(5))
-    with pytest.raises(ParameterError, match="model.tendons: rodrun fit takes point-moment inputs only"):
-        F.run_fit(spec, data, "model.EI", static=True, out=tmp_path / "f")
-    assert not (tmp_path / "f").exists()

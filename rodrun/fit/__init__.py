@@ -65,6 +65,7 @@ Modules: :mod:`.data` (measured data: CSV, run logs, markers), :mod:`.openloop` 
 and the open-loop simulation), :mod:`.lsq` (least squares, standard errors), :mod:`.report`
 (fit.json, fitted.yaml, fit.png, the printed summary), :mod:`.bias` (the discretization bias),
 :mod:`.budget` (bounds before a fit starts), :mod:`.static` (``--static``: rows of equilibria),
+:mod:`.tendon` (planar tendon robots: tensions as inputs, routing offsets, the sim's open loop),
 :mod:`.command` (``rodrun fit``: checks, bounds, signals, outputs).
 """
 
@@ -76,10 +77,11 @@ from .openloop import (DIVERGENCE_BOUND, FITTABLE, FITTABLE_SPATIAL, InitialStat
                        simulate_markers, step_counts)
 from .lsq import FD_STEP, FitResult, fit_model
 from .report import FitOutcome, fitted_spec_data, plot_fit, report_lines, write_outputs
-from . import bias, budget, data, static
+from . import bias, budget, data, static, tendon
+from .tendon import TendonRod, tendon_rod
 from .command import INITIAL_CHOICES, initial_from_spec, model_rod, run_fit
 
-__all__ = ["bias", "budget", "data", "static", "load_static_data", "DIVERGENCE_BOUND", "FD_STEP", "FITTABLE", "FITTABLE_SPATIAL",
+__all__ = ["bias", "budget", "data", "static", "tendon", "TendonRod", "tendon_rod", "load_static_data", "DIVERGENCE_BOUND", "FD_STEP", "FITTABLE", "FITTABLE_SPATIAL",
            "INITIAL_CHOICES", "FitOutcome", "FitResult", "InitialState",
            "Marker", "MeasuredData", "ModelState", "Parameter", "SimCounter", "apply_parameters", "check_data",
            "fit_model", "fitted_spec_data", "initial_from_spec", "integrator_for", "is_spatial", "load_data", "model_rod", "open_loop_data",

@@ -13,6 +13,7 @@ from .lsq import fit_model
 from .openloop import InitialState, is_spatial, parse_parameters
 from .report import FitOutcome, write_outputs
 from .static import check_static_parameters, predictor
+from .tendon import check_grid, is_tendon, refuse_spatial, tendon_rod
 from .static import validate as validate_static
 
 #: initial-state choices of ``rodrun fit --initial``
@@ -21,9 +22,14 @@ INITIAL_CHOICES = ("spec", "straight", "from-data")
 CLAIM = ".fit.claim"
 
 
-def model_rod(spec):
-    """The model rod of a validated spec (what the controller and observer believe in): a planar RodParams
-    or a spatial SpatialRod."""
+def model_rod(spec, raw: dict | None = None):
+    """The model rod of a validated spec (what the controller and observer believe in): a planar RodParams,
+    a spatial SpatialRod, or a planar tendon robot's rodrun.fit.tendon.TendonRod (raw: the spec mapping, the
+    template of its open-loop simulation); a spatial tendon robot is refused (ParameterError)."""
+    if getattr(spec.resolved, "tendons_model", None) is not None:  # the inputs are tensions, not moments
+        if is_spatial(spec.resolved.model):
+            refuse_spatial(spec)
+        return tendon_rod(spec, raw)
     return spec.resolved.model
 
 
@@ -95,10 +101,7 @@ def run_fit(
     raw = read_spec_data(spec_path)
     apply_overrides(raw, list(overrides))
     spec = parse_spec(copy.deepcopy(raw), str(spec_path))
-    rod = model_rod(spec)
-    if getattr(spec.resolved, "tendons_model", None) is not None:  # inputs would be tensions, not moments
-        raise ParameterError("model.tendons: rodrun fit takes point-moment inputs only yet (a tendon robot's "
-                             "tensions or pulls are not fitted; rodrun.fit.static.inputs_for is where they join)")
+    rod = model_rod(spec, raw)
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
         raise ParameterError(f"--max-evaluations must be an integer >= 1, got {max_evaluations!r}")
     if not static and (units is not None or validate is not None):
@@ -127,6 +130,8 @@ def run_fit(
         check_data(data, rod)
         plist = parse_parameters(params, rod, data)
         init = initial_from_spec(spec, initial, rod)
+        if is_tendon(rod):  # the sim's open loop runs it: one control tick per row
+            check_grid(data.t, spec.sim.dt)
         check_budget(data, rod, len(plist), spec.sim.dt, max_evaluations, force=force)
     out_dir = check_out_dir(Path(out), force) if out is not None else default_run_dir("fit", root=Path("runs") / spec.name)
     made = [p for p in (out_dir, *out_dir.parents) if not p.exists()]  # what to remove if stopped

@@ -329,6 +329,9 @@ def check_data(data: MeasuredData, rod) -> None:
     from ..spatial.model import SpatialRod
 
     spatial = isinstance(rod, SpatialRod)
+    if data.m != rod.m and hasattr(rod, "routing"):  # a tendon robot (rodrun.fit.tendon.TendonRod)
+        raise DataError(f"fit data {data.source!r}: has {data.m} input column(s) u1..u{data.m} but the model has "
+                        f"{rod.m} tendon(s) (tensions, N, in model.tendons order)")
     if data.m != rod.m:
         acts = ("inputs in the order of model.actuators, " + ", ".join(f"link {a} {_axis_name(ax)}"
                                                                      for a, ax in rod.actuators)

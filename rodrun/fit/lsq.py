@@ -13,6 +13,7 @@ from ..errors import DataError, Interrupted, ParameterError
 from ..model import RodParams
 from .bias import Discretization, bias_from_shift, bias_warnings, chord_refit, finer_initial, finer_markers, finer_rod
 from .data import MeasuredData, check_data
+from .tendon import check_grid, is_tendon
 from .openloop import (DIVERGENCE_BOUND, InitialState, Parameter, SimCounter, apply_parameters, integrator_for,
                        simulate_markers)
 
@@ -124,6 +125,8 @@ def fit_model(
         raise ParameterError("fit: no parameters to fit")
     if not (np.isfinite(dt) and dt > 0):
         raise ParameterError(f"sim.dt must be > 0 s, got {dt!r}")
+    if is_tendon(rod) and predict is None:  # the sim's open loop: one control tick per row
+        check_grid(data.t, dt)
     integrator = integrator_for(rod, method)
     scale = np.array([p.scale for p in params])
     x0 = np.array([p.spec_value for p in params]) / scale

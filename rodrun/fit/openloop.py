@@ -12,6 +12,7 @@ from ..errors import Interrupted, ParameterError
 from ..integrate import get_integrator, integrate_fixed
 from ..model import RodParams
 from .data import Marker, MeasuredData
+from .tendon import OFFSET_NAME, TickLoop, initial_equilibrium, is_tendon, offset_parameter
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
 DIVERGENCE_BOUND = 1e5
@@ -62,6 +63,8 @@ _ACTUATOR = re.compile(r"^actuators\.(gain|offset)\.([1-9][0-9]*)$")
 #: a constant offset of every measured marker (a motion-capture frame that is not the base's), m
 MARKER_OFFSET = ("markers.offset.x", "markers.offset.y", "markers.offset.z")
 FITTABLE = (*_MODEL_FIELDS, "actuators.gain.<k>", "actuators.offset.<k>", *MARKER_OFFSET[:2])
+#: a planar tendon robot's (rodrun.fit.tendon): the rod's, the tension gains and offsets, the routing offsets
+FITTABLE_TENDON = (*FITTABLE, OFFSET_NAME)
 FITTABLE_SPATIAL = (*_SPATIAL_FIELDS, "actuators.gain.<k>", "actuators.offset.<k>", *MARKER_OFFSET)
 
 
@@ -111,7 +114,7 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         raise ParameterError(f"--params: name at least one parameter (one of: {', '.join(FITTABLE)})")
     spatial = is_spatial(rod)
     fields = _SPATIAL_FIELDS if spatial else _MODEL_FIELDS
-    fittable = FITTABLE_SPATIAL if spatial else FITTABLE
+    fittable = FITTABLE_SPATIAL if spatial else FITTABLE_TENDON if is_tendon(rod) else FITTABLE
     if spatial and "model.EI" in names and ({"model.EI1", "model.EI2"} & set(names)):
         raise ParameterError("--params: model.EI (both bending axes) and model.EI1/model.EI2 (the pair) overlap: "
                              "give one or the other")
@@ -136,6 +139,10 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         if name in MARKER_OFFSET:
             out.append(Parameter(name, 0.0, rod.L, -np.inf, "m"))
             continue
+        routed = offset_parameter(name, rod)  # model.tendons.<k>.offset (signed, m; scale: |spec value|, else h)
+        if routed is not None:
+            out.append(Parameter(name, routed[1], abs(routed[1]) or rod.h, -np.inf, "m"))
+            continue
         match = _ACTUATOR.match(name)
         if match is None:
             raise ParameterError(f"--params: {name!r} is not a fittable parameter (one of: {', '.join(fittable)})")
@@ -146,7 +153,8 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
             out.append(Parameter(name, 1.0, 1.0, 0.0, "-"))
         else:
             umax = float(np.max(np.abs(data.u[:, k - 1]))) if data is not None else 0.0
-            out.append(Parameter(name, 0.0, 0.1 * umax if umax > 0 else 1e-3, -np.inf, "N m"))
+            out.append(Parameter(name, 0.0, 0.1 * umax if umax > 0 else 1e-3, -np.inf,
+                                 "N" if is_tendon(rod) else "N m"))
     return out
 
 
@@ -177,11 +185,14 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
     spatial = is_spatial(base)
     changes: dict[str, Any] = {}
     gain, offset, shift = np.ones(base.m), np.zeros(base.m), np.zeros(3 if spatial else 2)
+    routed: dict[int, float] = {}  # a tendon robot's routing offsets by tendon (0-based)
     if not spatial:
         bx, g = list(base.base), list(base.gravity)
     for p, v in zip(params, values):
         v = float(v)
-        if p.path in MARKER_OFFSET:
+        if p.path.startswith("model.tendons."):
+            routed[offset_parameter(p.path, base)[0]] = v
+        elif p.path in MARKER_OFFSET:
             shift[MARKER_OFFSET.index(p.path)] = v
         elif p.path.startswith("actuators."):
             kind, k = _ACTUATOR.match(p.path).groups()
@@ -198,7 +209,8 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
             changes[p.path.split(".", 1)[1]] = v
     if spatial and changes:
         return ModelState(_spatial_rod(base, section, changes), gain, offset, shift)
-    return ModelState(base.replace(**changes) if changes else base, gain, offset, shift)
+    rod = base.replace(**changes) if changes else base
+    return ModelState(rod.with_offsets(routed) if routed else rod, gain, offset, shift)
 
 
 _SPATIAL_CONSTANTS = ("EI1", "EI2", "GJ", "BI", "BJ", "rhoA", "rhoI", "rhoJ", "L")
@@ -251,6 +263,8 @@ class InitialState:
             return theta0 + self.tip_angle * np.arange(N) / max(N - 1, 1), rate
         if self.kind == "explicit":
             return np.asarray(self.theta, float), rate
+        if is_tendon(rod):  # the equilibrium under the first row's tensions
+            return initial_equilibrium(model, u0), np.zeros(N)
         from ..analysis import static_equilibrium
 
         return static_equilibrium(rod, u=model.gain * u0 + model.offset), np.zeros(N)
@@ -325,7 +339,13 @@ class SpatialMethod:
 
 
 def integrator_for(rod, method: str):
-    """The integrator the fit steps ``rod`` with: rodrun.integrate's (planar) or a SpatialMethod."""
+    """The integrator the fit steps ``rod`` with: rodrun.integrate's (planar), a SpatialMethod, or a tendon
+    robot's TickLoop (the sim's open loop, rodrun.fit.tendon)."""
+    if is_tendon(rod):
+        if method not in ("ros2", "euler"):
+            raise ParameterError(f"sim.method: a tendon rod is fitted with the sim's plant step (ros2 or euler), "
+                                 f"got {method!r}")
+        return TickLoop(method)
     return SpatialMethod(method) if is_spatial(rod) else get_integrator(method)
 
 
@@ -358,6 +378,9 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     n_sub = step_counts(t, dt)
     for mk in markers:  # a marker off the model fails before the simulation
         mk.position_on(rod)
+    if isinstance(integrator, TickLoop):  # a tendon robot: the sim's open loop over the whole record
+        thetas, diverged = integrator.simulate(model, theta0, theta_dot0, t, u, dt, counter, stop)
+        return marker_positions(rod, thetas, markers) + model.marker_offset, diverged
 
     T = len(t)
     th, om = np.asarray(theta0, float), np.asarray(theta_dot0, float)

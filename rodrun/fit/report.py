@@ -19,7 +19,8 @@ from .openloop import Parameter
 
 def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray, rod) -> dict:
     """A copy of the raw spec mapping with the fitted model values written in (actuator gains and
-    offsets have no spec field: they are left out and reported in the file's header). A spatial rod's
+    offsets have no spec field: they are left out and reported in the file's header; a tendon's
+    ``model.tendons.<k>.offset`` goes into the k-th entry of model.tendons). A spatial rod's
     model.EI1 / model.EI2 are written as the pair ``model.EI: [EI1, EI2]``."""
     data = copy.deepcopy(raw)
     model = data.setdefault("model", {})
@@ -41,6 +42,12 @@ def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray,
             g = list(model.get("gravity") or rod.gravity)
             g[("x", "y").index(p.path.rsplit(".", 1)[1])] = v
             model["gravity"] = [float(c) for c in g]
+        elif p.path.startswith("model.tendons."):  # model.tendons.<k>.offset: the k-th entry (straight)
+            entries = model.get("tendons")
+            k = int(p.path.split(".")[2])
+            if not isinstance(entries, list) or len(entries) < k or not isinstance(entries[k - 1], dict):
+                raise SpecError(f"model.tendons: expected a list of {k} or more mappings to write {p.path} into")
+            entries[k - 1]["offset"] = v
         elif p.path.startswith("model."):
             model[p.path.split(".", 1)[1]] = v
     return data

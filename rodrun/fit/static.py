@@ -11,8 +11,8 @@ whose equilibrium is not found ends the prediction there (the markers held, like
 simulation). ``--validate VAL.csv``: the tip RMSE (Euclidean, after the fitted offset) on held-out rows.
 
 Inputs: :func:`inputs_for` is the one place where a row's input columns become loads of the statics.
-Today: point moments u<j> (N m) on ``model.actuators`` through the fitted gains and offsets; a tendon
-robot's tensions or pulls add their class there. Units of the marker columns are explicit (the
+Point moments u<j> (N m) on ``model.actuators`` through the fitted gains and offsets, or a planar tendon
+robot's tensions u<k> (N, rodrun.fit.tendon). Units of the marker columns are explicit (the
 header's ``x20[mm]`` or ``--units mm``; rodrun.fit.data), never guessed.
 """
 
@@ -28,6 +28,7 @@ from ..errors import Interrupted, ParameterError
 from ..model import RodParams
 from .data import Marker, MeasuredData
 from .openloop import ModelState, Parameter, apply_parameters, marker_positions
+from .tendon import TendonInputs, is_tendon
 
 #: parameters that do not enter the statics (damping, rotary inertia)
 NOT_STATIC = ("model.BI", "model.rhoI")
@@ -45,10 +46,11 @@ class MomentInputs:
         return static_equilibrium(model.rod, u=model.gain * u_row + model.offset, theta_guess=theta_guess)
 
 
-def inputs_for(rod: RodParams) -> MomentInputs:
-    """How a row's inputs load this rod: the one place (a tendon routing, rodrun.tendons.tendon_statics with
-    tensions or pulls, is the next kind; the discretization bias then needs the routing at 2N too)."""
-    return MomentInputs()
+def inputs_for(rod: RodParams) -> MomentInputs | TendonInputs:
+    """How a row's inputs load this rod: the one place. Point moments, or a planar tendon robot's tensions
+    (rodrun.fit.tendon.TendonRod: rodrun.tendons.tendon_statics; its finer model of the discretization bias
+    carries the routing at 2N). Displacement-driven tendons (pulls) are not fitted yet."""
+    return TendonInputs() if is_tendon(rod) else MomentInputs()
 
 
 def check_static_parameters(params: Sequence[Parameter], rod: RodParams) -> None:

@@ -1,0 +1,263 @@
+"""Tendon robots in ``rodrun fit`` (issue 20, "Statics and fitting"): planar rods with ``model.tendons``.
+
+The inputs are the tensions, N, in tendon list order (the CSV's u<k>, an export's control.u.<k-1>).
+The tension the model receives is the plant's: T_k = clamp(g_k u_k + c_k, T_min, T_max) with the gain
+``actuators.gain.<k>`` (1), the offset ``actuators.offset.<k>`` (0 N) and the tendon's limits; a
+tendon never pushes. Beside the rod's parameters a fit takes ``model.tendons.<k>.offset`` (k = 1..nt,
+the signed routing offset, m, of a straight tendon; other routing kinds and the ``segments`` shorthand
+are refused by name: their offset is a profile, not one number).
+
+Dynamic fits run the sim's own compiled open loop (rodrun.stepper's tick, the arithmetic of the
+``rodrun sim`` plant: the tendons' moment arms at each step's start, rodrun.kernels.tendons.tendon_step)
+with the model rod and the fitted routing as the plant, each data row's tensions held for one control
+tick. So the rows must lie on a uniform grid whose spacing is a whole number of ``sim.dt`` steps (an
+export of a run is); other grids are refused in one line. Static fits (``--static``) solve each row with
+rodrun.tendons.tendon_statics (rodrun.fit.static.inputs_for).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import re
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import DataError, Interrupted, ParameterError
+from ..model import RodParams
+
+#: a tendon's routing offset: ``model.tendons.<k>.offset``, k = 1..nt (list order)
+OFFSET = re.compile(r"^model\.tendons\.([1-9][0-9]*)\.offset$")
+OFFSET_NAME = "model.tendons.<k>.offset"
+#: relative tolerance of the data grid (uniform spacing, a whole number of sim.dt steps)
+GRID_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class TendonRod:
+    """A planar model rod with its routed tendons: the fit's rod when the spec has ``model.tendons``.
+
+    rod: the RodParams (its fields and derived constants are this object's: ``N``, ``L``, ``h``, ``base``,
+    ...); tendons: the spec's tendons (rodrun.tendon_spec.Tendon, expanded, list order); starts, ends:
+    their first routing points (0 = the base) and termination links on ``rod``; template: the spec
+    mapping whose open-loop experiment runs the dynamic fit (:class:`TickLoop`); shorthand: some entry was
+    a ``segments`` shorthand. ``m`` is the number of tendons (the inputs)."""
+
+    rod: RodParams
+    tendons: tuple
+    starts: tuple[int, ...]
+    ends: tuple[int, ...]
+    template: dict | None = None
+    shorthand: bool = False
+
+    def __post_init__(self) -> None:
+        from ..tendons import planar_routing
+
+        object.__setattr__(self, "routing", planar_routing(self.rod.N, self.tendons, self.starts, self.ends))
+
+    def __getattr__(self, name: str) -> Any:  # the rod's fields and constants (N, L, h, base, gravity, EI, ...)
+        if name.startswith("_") or name in ("rod", "routing"):
+            raise AttributeError(name)
+        return getattr(self.rod, name)
+
+    @property
+    def m(self) -> int:
+        return len(self.tendons)
+
+    def replace(self, **changes) -> "TendonRod":
+        """The rod with changed fields; a new N moves every start and end to the same arc length
+        (factor N' / N, a whole number: rodrun.fit.bias's finer model). ``actuators`` is ignored: the
+        tendons are the actuators."""
+        changes.pop("actuators", None)
+        f = changes.get("N", self.rod.N) / self.rod.N
+        if f != int(f):
+            raise ParameterError(f"a tendon rod refines by a whole factor, got N {self.rod.N} -> {changes['N']}")
+        f = int(f)
+        return dataclasses.replace(self, rod=self.rod.replace(**changes), starts=tuple(f * s for s in self.starts),
+                                   ends=tuple(f * e for e in self.ends))
+
+    def with_offsets(self, offsets: dict[int, float]) -> "TendonRod":
+        """Tendon k (0-based) at offset offsets[k] m (straight routing)."""
+        if not offsets:
+            return self
+        tendons = tuple(t.model_copy(update={"offset": offsets[k]}) if k in offsets else t
+                        for k, t in enumerate(self.tendons))
+        return dataclasses.replace(self, tendons=tendons)
+
+    def tensions(self, u: np.ndarray) -> np.ndarray:
+        """The tensions the plant receives for inputs u (..., m): clamped to the limits [T_min, T_max]."""
+        lim = self.routing.limits
+        return np.clip(u, lim[:, 0], lim[:, 1])
+
+
+def is_tendon(rod) -> bool:
+    return isinstance(rod, TendonRod)
+
+
+def tendon_rod(spec, raw: dict | None) -> TendonRod:
+    """The TendonRod of a validated planar spec with ``model.tendons`` (raw: its mapping, the template of
+    the dynamic fit's open-loop experiment)."""
+    from ..tendon_spec import TendonSegments, expand
+
+    res = spec.resolved
+    routing = res.tendons_model
+    entries = spec.model.tendons
+    return TendonRod(res.model, expand(entries), tuple(int(s) for s in routing.first),
+                     tuple(int(e) for e in routing.last), template=copy.deepcopy(raw),
+                     shorthand=any(isinstance(e, TendonSegments) for e in entries))
+
+
+def offset_parameter(name: str, rod) -> tuple[int, float] | None:
+    """(k 0-based, spec offset m) of ``model.tendons.<k>.offset``; None for another name; ParameterError for
+    a rod without tendons, a k out of range or a routing whose offset is not one number."""
+    match = OFFSET.match(name)
+    if match is None:
+        return None
+    if not is_tendon(rod):
+        raise ParameterError(f"--params: {name}: the model has no tendons (model.tendons is empty"
+                             + ("; spatial tendon robots are not fitted yet)" if hasattr(rod, "base_position") else ")"))
+    k = int(match.group(1))
+    if k > rod.m:
+        raise ParameterError(f"--params: {name}: tendon {k} is not in 1..{rod.m} (model.tendons in list order)")
+    if rod.shorthand:
+        raise ParameterError(f"--params: {name}: model.tendons uses the segments shorthand (offsets shared by "
+                             "segments); write the tendons one by one to fit an offset")
+    kind = getattr(rod.tendons[k - 1].routing, "kind", "straight")
+    if kind != "straight":
+        raise ParameterError(f"--params: {name}: tendon {k} has {kind} routing; only a straight tendon's offset "
+                             "(one constant) is fitted")
+    return k - 1, float(rod.tendons[k - 1].offset)
+
+
+def check_grid(t: np.ndarray, dt: float) -> int:
+    """Control-tick steps s: the data times lie on a uniform grid of spacing s dt (DataError otherwise)."""
+    span = np.diff(np.asarray(t, float))
+    step = float(t[-1] - t[0]) / len(span)
+    s = int(round(step / dt))
+    if s < 1 or not np.all(np.abs(span - step) <= GRID_TOL * step) or abs(step - s * dt) > GRID_TOL * step:
+        raise DataError(f"fit data: a tendon rod is simulated by the sim's open loop, one control tick per row: the "
+                        f"rows must be uniformly spaced by a whole number of sim.dt = {dt:g} s (spacing "
+                        f"{span.min():.6g}..{span.max():.6g} s)")
+    return s
+
+
+class _Rows:
+    """An open-loop profile of precomputed rows on the tick grid (Engine.advance samples it at n Tc)."""
+
+    def __init__(self, u: np.ndarray, Tc: float) -> None:
+        self.u, self.Tc = u, Tc
+
+    def sample(self, tn: np.ndarray) -> np.ndarray:
+        return self.u[np.rint(tn / self.Tc).astype(np.int64)]
+
+
+class TickLoop:
+    """The sim's compiled open loop (rodrun.stepper.prepare / Engine) as the fit's integrator of a
+    TendonRod: the plant's kernel record replaced by the model's with the fitted routing, one control
+    tick of s sim.dt steps per data row, no sensor noise, loads or disturbances (as the point-moment fit)."""
+
+    def __init__(self, method: str) -> None:
+        self.method = method
+        self._plans: dict[tuple[int, int], Any] = {}
+
+    def _plan(self, rod: TendonRod, substeps: int, dt: float):
+        from ..spec import parse_spec
+        from ..stepper import prepare
+        from .openloop import DIVERGENCE_BOUND
+
+        key = (rod.N, substeps)
+        if key not in self._plans:
+            if rod.template is None:
+                raise ParameterError("tendon fit: the TendonRod has no spec template (rodrun.fit.tendon.tendon_rod)")
+            raw = copy.deepcopy(rod.template)
+            for section in ("controller", "reference", "disturbances", "loads", "sensors", "log", "plant"):
+                raw.pop(section, None)
+            raw["model"] = {**raw.get("model", {}), "N": rod.N}
+            raw["plant"] = {"N": rod.N}
+            raw["controller"] = {"kind": "open_loop", "rate_hz": 1.0 / (substeps * dt),
+                                 "torque": {"kind": "constant", "level": [0.0] * rod.m}}
+            raw["sim"] = {**raw.get("sim", {}), "dt": dt, "method": self.method, "duration": substeps * dt,
+                          "divergence_bound": DIVERGENCE_BOUND}
+            plan = prepare(parse_spec(raw, "tendon fit"))
+            if plan.nu != rod.m or plan.params.sub != substeps:
+                raise ParameterError(f"tendon fit: the open-loop plan has {plan.nu} inputs and {plan.params.sub} "
+                                     f"steps per tick, expected {rod.m} and {substeps}")
+            self._plans[key] = plan
+        return self._plans[key]
+
+    def simulate(self, model, theta0, theta_dot0, t: np.ndarray, u: np.ndarray, dt: float, counter=None, stop=None):
+        """(link angles (T, N) at the data times, t_diverged or None, index of the last good row)."""
+        from ..tendons import kernel_record
+        from .openloop import CHUNK_STEPS
+
+        rod = model.rod
+        s = check_grid(t, dt)
+        plan = self._plan(rod, s, dt)
+        T = len(t)
+        applied = np.ascontiguousarray(u * model.gain[None, :] + model.offset[None, :], dtype=np.float64)
+        plan = dataclasses.replace(plan, params=plan.params._replace(plant=kernel_record(rod.rod, rod.routing)),
+                                   profile=_Rows(applied, plan.Tc))
+        from ..stepper import Engine
+
+        eng = Engine(plan)
+        S = eng.state
+        S.theta[:], S.theta_dot[:] = theta0, theta_dot0
+        S.est[:], S.est_dot[:] = theta0, theta_dot0
+        sl = plan.layout.slices["/plant"]["theta"]
+        thetas = np.empty((T, rod.N))
+        per = max(1, CHUNK_STEPS // s)
+        n = 0
+        diverged, good = None, T - 1
+        while n < T:
+            n1 = min(T, n + per)
+            out = np.empty((n1 - n, plan.layout.width))
+            adv = eng.advance(n, n1, np.empty(n1 - n), out)
+            thetas[n:n + adv.rows] = out[:adv.rows, sl]
+            if adv.status != "running":
+                good = n + adv.rows - 1
+                thetas[good + 1:] = thetas[good]
+                diverged = float(t[min(good + 1, T - 1)])
+                break
+            n = n1
+            if stop is not None and stop():
+                raise Interrupted("the fit was stopped")
+        if counter is not None:
+            counter.simulations += 1
+            counter.simulated_seconds += float(t[good] - t[0])
+            counter.steps += s * good
+        return thetas, diverged
+
+
+def initial_equilibrium(model, u0: np.ndarray) -> np.ndarray:
+    """--initial from-data on a tendon rod: the equilibrium under the first row's tensions (N,) rad."""
+    from ..tendons import tendon_statics
+
+    rod = model.rod
+    return tendon_statics(rod.rod, rod.routing, tensions=rod.tensions(model.gain * u0 + model.offset))
+
+
+@dataclass(frozen=True)
+class TendonInputs:
+    """A static row's inputs as tensions (N) of the model's tendons, through the fitted gains and offsets,
+    clamped to the limits (rodrun.tendons.tendon_statics)."""
+
+    describe: str = "tendon tensions u<k> (N) in model.tendons order"
+
+    def equilibrium(self, model, u_row: np.ndarray, theta_guess: np.ndarray | None) -> np.ndarray:
+        from ..tendons import tendon_statics
+
+        rod = model.rod
+        return tendon_statics(rod.rod, rod.routing, tensions=rod.tensions(model.gain * u_row + model.offset),
+                              theta_guess=theta_guess)
+
+
+def refuse_spatial(spec) -> None:
+    """A spatial tendon robot: not fitted yet (one line)."""
+    raise ParameterError("model.tendons: rodrun fit takes planar tendon robots only yet (a spatial tendon robot's "
+                         "tensions are not fitted; fit its point-moment form or the planar rod)")
+
+
+__all__: Sequence[str] = ("OFFSET", "OFFSET_NAME", "TendonRod", "TickLoop", "TendonInputs", "check_grid", "is_tendon",
+                          "tendon_rod", "offset_parameter", "initial_equilibrium", "refuse_spatial")
