@@ -150,6 +150,22 @@ def test_cli_recovers_offsets_and_gains_without_noise(run, tmp_path, spec, data,
     assert fitted.resolved.model.EI == pytest.approx(TRUTH["model.EI"], rel=1e-6)
 
 
+def test_the_bias_model_is_the_plant_at_2N(tmp_path):
+    """The discretization bias re-fits at 2N with every tendon's start and end at the same arc length: for
+    data of an N = 16 plant (the same spec at 16 links) the N = 8 fit's offset from the plant's values is
+    the shift of its own bias estimate (p_N - p_16 = bias / 2, to the chord's 1e-3 settling)."""
+    (tmp_path / "p16.yaml").write_text(PLANT.replace("N: 8", "N: 16"))
+    assert invoke("sim", tmp_path / "p16.yaml", "--out", tmp_path / "run", "-q").exit_code == 0
+    assert invoke("export", tmp_path / "run", "-o", tmp_path / "run.csv").exit_code == 0
+    spec, rod = spec_rod(MODEL)
+    data = F.load_data(tmp_path / "run.csv")
+    res = F.fit_model(rod, data, F.parse_parameters(OFFSETS, rod, data), dt=spec.sim.dt)
+    assert res.converged and res.discretization.converged, res.message
+    offset = res.value - truth(OFFSETS)
+    assert np.all(np.abs(offset) > 5e-3 * np.abs(truth(OFFSETS)))  # a real bias: +12 %, +1.0 %, -1.9 %
+    np.testing.assert_allclose(offset, -res.discretization.shift, rtol=1e-3)
+
+
 def test_noisy_markers_within_three_standard_errors(run):
     """0.1 mm marker noise on all 9 nodes: EI and both offsets within 3 standard errors of the plant's."""
     spec, rod = spec_rod(MODEL)
