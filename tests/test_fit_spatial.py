@@ -422,9 +422,10 @@ def test_initial_state_from_data_on_a_spatial_rod():
     assert bad.rms_residual > 1e-4
 
 
-def test_a_spatial_tendon_robot_is_refused_in_one_line(spatial_run, tmp_path):
+def test_a_spatial_tendon_robot_takes_tensions_not_moments(spatial_run, tmp_path):
+    """Its inputs are its six tensions (rodrun.fit.tendon): four moment columns are refused in one line."""
     r = invoke("fit", ROOT / "configs" / "spatial" / "tdcr_circle.yaml", spatial_run / "run.csv", "--params",
                "model.EI", "--out", tmp_path / "fit")
     assert r.exit_code == 2
-    one_line(r.stderr, "model.tendons", "planar tendon robots only")
+    one_line(r.stderr, "4 input column(s)", "6 tendon(s)")
     assert not (tmp_path / "fit").exists()

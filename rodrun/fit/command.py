@@ -13,7 +13,7 @@ from .lsq import fit_model
 from .openloop import InitialState, is_spatial, parse_parameters
 from .report import FitOutcome, write_outputs
 from .static import check_static_parameters, predictor
-from .tendon import check_grid, is_tendon, refuse_spatial, tendon_rod
+from .tendon import check_grid, is_tendon, tendon_rod
 from .static import validate as validate_static
 
 #: initial-state choices of ``rodrun fit --initial``
@@ -25,10 +25,8 @@ CLAIM = ".fit.claim"
 def model_rod(spec, raw: dict | None = None):
     """The model rod of a validated spec (what the controller and observer believe in): a planar RodParams,
     a spatial SpatialRod, or a planar tendon robot's rodrun.fit.tendon.TendonRod (raw: the spec mapping, the
-    template of its open-loop simulation); a spatial tendon robot is refused (ParameterError)."""
+    template of its open-loop simulation), planar or spatial."""
     if getattr(spec.resolved, "tendons_model", None) is not None:  # the inputs are tensions, not moments
-        if is_spatial(spec.resolved.model):
-            refuse_spatial(spec)
         return tendon_rod(spec, raw)
     return spec.resolved.model
 

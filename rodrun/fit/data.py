@@ -328,7 +328,7 @@ def check_data(data: MeasuredData, rod) -> None:
     (x, y, z) for a spatial rod and planar ones (x, y) for a planar rod."""
     from ..spatial.model import SpatialRod
 
-    spatial = isinstance(rod, SpatialRod)
+    spatial = isinstance(getattr(rod, "rod", rod), SpatialRod)  # a TendonRod: its rod's kind
     if data.m != rod.m and hasattr(rod, "routing"):  # a tendon robot (rodrun.fit.tendon.TendonRod)
         raise DataError(f"fit data {data.source!r}: has {data.m} input column(s) u1..u{data.m} but the model has "
                         f"{rod.m} tendon(s) (tensions, N, in model.tendons order)")

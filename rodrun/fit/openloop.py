@@ -63,8 +63,6 @@ _ACTUATOR = re.compile(r"^actuators\.(gain|offset)\.([1-9][0-9]*)$")
 #: a constant offset of every measured marker (a motion-capture frame that is not the base's), m
 MARKER_OFFSET = ("markers.offset.x", "markers.offset.y", "markers.offset.z")
 FITTABLE = (*_MODEL_FIELDS, "actuators.gain.<k>", "actuators.offset.<k>", *MARKER_OFFSET[:2])
-#: a planar tendon robot's (rodrun.fit.tendon): the rod's, the tension gains and offsets, the routing offsets
-FITTABLE_TENDON = (*FITTABLE, OFFSET_NAME)
 FITTABLE_SPATIAL = (*_SPATIAL_FIELDS, "actuators.gain.<k>", "actuators.offset.<k>", *MARKER_OFFSET)
 
 
@@ -72,7 +70,7 @@ def is_spatial(rod) -> bool:
     """The rod is a spatial one (rodrun.spatial.model.SpatialRod), not a planar RodParams."""
     from ..spatial.model import SpatialRod
 
-    return isinstance(rod, SpatialRod)
+    return isinstance(getattr(rod, "rod", rod), SpatialRod)  # a TendonRod: its rod's kind
 
 
 def _current(rod, path: str) -> float:
@@ -114,7 +112,7 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         raise ParameterError(f"--params: name at least one parameter (one of: {', '.join(FITTABLE)})")
     spatial = is_spatial(rod)
     fields = _SPATIAL_FIELDS if spatial else _MODEL_FIELDS
-    fittable = FITTABLE_SPATIAL if spatial else FITTABLE_TENDON if is_tendon(rod) else FITTABLE
+    fittable = (FITTABLE_SPATIAL if spatial else FITTABLE) + ((OFFSET_NAME,) if is_tendon(rod) else ())
     if spatial and "model.EI" in names and ({"model.EI1", "model.EI2"} & set(names)):
         raise ParameterError("--params: model.EI (both bending axes) and model.EI1/model.EI2 (the pair) overlap: "
                              "give one or the other")
@@ -141,7 +139,7 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
             continue
         routed = offset_parameter(name, rod)  # model.tendons.<k>.offset (signed, m; scale: |spec value|, else h)
         if routed is not None:
-            out.append(Parameter(name, routed[1], abs(routed[1]) or rod.h, -np.inf, "m"))
+            out.append(Parameter(name, routed[1], abs(routed[1]) or rod.h, 0.0 if spatial else -np.inf, "m"))
             continue
         match = _ACTUATOR.match(name)
         if match is None:
@@ -208,8 +206,9 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
         else:
             changes[p.path.split(".", 1)[1]] = v
     if spatial and changes:
-        return ModelState(_spatial_rod(base, section, changes), gain, offset, shift)
-    rod = base.replace(**changes) if changes else base
+        rod = _spatial_rod(base, section, changes)
+    else:
+        rod = base.replace(**changes) if changes else base
     return ModelState(rod.with_offsets(routed) if routed else rod, gain, offset, shift)
 
 
@@ -272,7 +271,7 @@ class InitialState:
     def _spatial(self, model: ModelState, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         from ..spatial.model import arc_state, straight_state
 
-        rod = model.rod
+        rod = getattr(model.rod, "rod", model.rod)  # a tendon robot's SpatialRod
         if self.kind == "straight":
             return straight_state(rod)
         if self.kind == "arc":
@@ -280,6 +279,8 @@ class InitialState:
         if self.kind == "explicit":
             om = np.zeros((rod.N, 3)) if self.omega is None else np.asarray(self.omega, float).reshape(rod.N, 3)
             return np.asarray(self.quat, float).reshape(rod.N, 4), om
+        if is_tendon(model.rod):  # the equilibrium under the first row's tensions
+            return initial_equilibrium(model, u0), np.zeros((rod.N, 3))
         from ..spatial.statics import static_equilibrium
 
         eq = static_equilibrium(rod, u=model.gain * u0 + model.offset)
@@ -379,8 +380,9 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     for mk in markers:  # a marker off the model fails before the simulation
         mk.position_on(rod)
     if isinstance(integrator, TickLoop):  # a tendon robot: the sim's open loop over the whole record
-        thetas, diverged = integrator.simulate(model, theta0, theta_dot0, t, u, dt, counter, stop)
-        return marker_positions(rod, thetas, markers) + model.marker_offset, diverged
+        states, diverged = integrator.simulate(model, theta0, theta_dot0, t, u, dt, counter, stop)
+        positions = spatial_marker_positions if is_spatial(rod) else marker_positions
+        return positions(rod, states, markers) + model.marker_offset, diverged
 
     T = len(t)
     th, om = np.asarray(theta0, float), np.asarray(theta_dot0, float)

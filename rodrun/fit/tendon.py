@@ -37,9 +37,9 @@ GRID_TOL = 1e-9
 
 @dataclass(frozen=True)
 class TendonRod:
-    """A planar model rod with its routed tendons: the fit's rod when the spec has ``model.tendons``.
+    """A model rod with its routed tendons: the fit's rod when the spec has ``model.tendons``.
 
-    rod: the RodParams (its fields and derived constants are this object's: ``N``, ``L``, ``h``, ``base``,
+    rod: the RodParams or spatial SpatialRod (its fields and derived constants are this object's: ``N``, ``L``, ``h``, ``base``,
     ...); tendons: the spec's tendons (rodrun.tendon_spec.Tendon, expanded, list order); starts, ends:
     their first routing points (0 = the base) and termination links on ``rod``; template: the spec
     mapping whose open-loop experiment runs the dynamic fit (:class:`TickLoop`); shorthand: some entry was
@@ -53,12 +53,18 @@ class TendonRod:
     shorthand: bool = False
 
     def __post_init__(self) -> None:
-        from ..tendons import planar_routing
+        from ..tendons import planar_routing, spatial_routing
 
-        object.__setattr__(self, "routing", planar_routing(self.rod.N, self.tendons, self.starts, self.ends))
+        make = spatial_routing if self.spatial else planar_routing
+        object.__setattr__(self, "routing", make(self.rod.N, self.tendons, self.starts, self.ends))
+
+    @property
+    def spatial(self) -> bool:
+        """The rod is a spatial SpatialRod (offsets >= 0 at their angles), not a planar RodParams."""
+        return not isinstance(self.rod, RodParams)
 
     def __getattr__(self, name: str) -> Any:  # the rod's fields and constants (N, L, h, base, gravity, EI, ...)
-        if name.startswith("_") or name in ("rod", "routing"):
+        if name.startswith("_") or name in ("rod", "routing", "spatial"):
             raise AttributeError(name)
         return getattr(self.rod, name)
 
@@ -97,7 +103,7 @@ def is_tendon(rod) -> bool:
 
 
 def tendon_rod(spec, raw: dict | None) -> TendonRod:
-    """The TendonRod of a validated planar spec with ``model.tendons`` (raw: its mapping, the template of
+    """The TendonRod of a validated (planar or spatial) spec with ``model.tendons`` (raw: its mapping, the template of
     the dynamic fit's open-loop experiment)."""
     from ..tendon_spec import TendonSegments, expand
 
@@ -116,8 +122,7 @@ def offset_parameter(name: str, rod) -> tuple[int, float] | None:
     if match is None:
         return None
     if not is_tendon(rod):
-        raise ParameterError(f"--params: {name}: the model has no tendons (model.tendons is empty"
-                             + ("; spatial tendon robots are not fitted yet)" if hasattr(rod, "base_position") else ")"))
+        raise ParameterError(f"--params: {name}: the model has no tendons (model.tendons is empty)")
     k = int(match.group(1))
     if k > rod.m:
         raise ParameterError(f"--params: {name}: tendon {k} is not in 1..{rod.m} (model.tendons in list order)")
@@ -125,9 +130,9 @@ def offset_parameter(name: str, rod) -> tuple[int, float] | None:
         raise ParameterError(f"--params: {name}: model.tendons uses the segments shorthand (offsets shared by "
                              "segments); write the tendons one by one to fit an offset")
     kind = getattr(rod.tendons[k - 1].routing, "kind", "straight")
-    if kind != "straight":
-        raise ParameterError(f"--params: {name}: tendon {k} has {kind} routing; only a straight tendon's offset "
-                             "(one constant) is fitted")
+    if kind not in ("straight", "helical"):  # helical (spatial): a constant offset too, the angle turns
+        raise ParameterError(f"--params: {name}: tendon {k} has {kind} routing; only a straight (or helical) "
+                             "tendon's offset (one constant) is fitted")
     return k - 1, float(rod.tendons[k - 1].offset)
 
 
@@ -203,10 +208,11 @@ class TickLoop:
 
         eng = Engine(plan)
         S = eng.state
-        S.theta[:], S.theta_dot[:] = theta0, theta_dot0
-        S.est[:], S.est_dot[:] = theta0, theta_dot0
-        sl = plan.layout.slices["/plant"]["theta"]
-        thetas = np.empty((T, rod.N))
+        q0, v0 = np.ravel(theta0), np.ravel(theta_dot0)  # spatial: quaternions (4N,), body rates (3N,)
+        S.theta[:], S.theta_dot[:] = q0, v0
+        S.est[:], S.est_dot[:] = q0, v0
+        sl = plan.layout.slices["/plant"]["quat" if rod.spatial else "theta"]
+        thetas = np.empty((T, sl.stop - sl.start))
         per = max(1, CHUNK_STEPS // s)
         n = 0
         diverged, good = None, T - 1
@@ -227,15 +233,27 @@ class TickLoop:
             counter.simulations += 1
             counter.simulated_seconds += float(t[good] - t[0])
             counter.steps += s * good
+        if rod.spatial:  # quaternions (T, N, 4)
+            return thetas.reshape(T, rod.N, 4), diverged
         return thetas, diverged
 
 
 def initial_equilibrium(model, u0: np.ndarray) -> np.ndarray:
-    """--initial from-data on a tendon rod: the equilibrium under the first row's tensions (N,) rad."""
+    """--initial from-data on a tendon rod: the equilibrium under the first row's tensions: link angles (N,)
+    rad, or a spatial rod's quaternions (N, 4)."""
     from ..tendons import tendon_statics
 
     rod = model.rod
-    return tendon_statics(rod.rod, rod.routing, tensions=rod.tensions(model.gain * u0 + model.offset))
+    T = rod.tensions(model.gain * u0 + model.offset)
+    if not rod.spatial:
+        return tendon_statics(rod.rod, rod.routing, tensions=T)
+    from ..spatial.statics import static_equilibrium
+
+    eq = static_equilibrium(rod.rod, routing=rod.routing, tensions=T)
+    if not eq.converged:
+        raise ParameterError(f"--initial from-data: no static equilibrium of the model under the first row's "
+                             f"tensions (the Newton continuation reached {eq.load:.0%} of the load)")
+    return eq.q
 
 
 @dataclass(frozen=True)
@@ -253,11 +271,5 @@ class TendonInputs:
                               theta_guess=theta_guess)
 
 
-def refuse_spatial(spec) -> None:
-    """A spatial tendon robot: not fitted yet (one line)."""
-    raise ParameterError("model.tendons: rodrun fit takes planar tendon robots only yet (a spatial tendon robot's "
-                         "tensions are not fitted; fit its point-moment form or the planar rod)")
-
-
 __all__: Sequence[str] = ("OFFSET", "OFFSET_NAME", "TendonRod", "TickLoop", "TendonInputs", "check_grid", "is_tendon",
-                          "tendon_rod", "offset_parameter", "initial_equilibrium", "refuse_spatial")
+                          "tendon_rod", "offset_parameter", "initial_equilibrium")
