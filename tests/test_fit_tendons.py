@@ -309,3 +309,71 @@ def test_api_refusals_name_the_parameter():
     with pytest.raises(DataError, match="uniformly spaced"):
         F.tendon.check_grid(np.array([0.0, 1e-3, 2.5e-3]), 1e-4)
     assert F.tendon.check_grid(np.round(np.arange(5) * 1e-3, 12), 1e-4) == 10
+
+
+# ---------------------------------------------------------------- spatial tendon robots
+SPATIAL = """name: sptendon
+model:
+  kind: spatial
+  N: 6
+  EI: 0.12
+  BI: 0.004
+  rhoA: 0.9
+  rhoI: 2.0e-5
+  tendons:
+    - {offset: 0.012, angle: 1.5707963267948966}
+    - {offset: 0.010, angle: -0.5235987755982988}
+    - {offset: 0.010, angle: 3.6651914291880923, end: mid}
+controller:
+  kind: open_loop
+  rate_hz: 1000.0
+  torque:
+    - {kind: chirp, f0: 1.0, f1: 20.0, duration: 0.2, amplitude: [2.0]}
+    - {kind: sine, frequency: 7.0, amplitude: [1.5]}
+    - {kind: sine, frequency: 11.0, amplitude: [1.0]}
+sim: {duration: 0.2, dt: 1.0e-4}
+"""
+SPATIAL_NAMES = "model.EI,model.tendons.1.offset,actuators.gain.3"
+
+
+@pytest.fixture(scope="module")
+def spatial_run(tmp_path_factory):
+    """`rodrun sim` of a spatial rod with three tendons at 90, -30, 210 deg (the third to the mid link), its
+    export with tendon 3's tensions divided by 1.25, and a model spec (EI 0.14, tendon 1 at 10 mm)."""
+    d = tmp_path_factory.mktemp("spatial_tendon_run")
+    (d / "plant.yaml").write_text(SPATIAL)
+    (d / "model.yaml").write_text(SPATIAL.replace("EI: 0.12", "EI: 0.14").replace("offset: 0.012", "offset: 0.010"))
+    assert invoke("sim", d / "plant.yaml", "--out", d / "run", "-q").exit_code == 0
+    assert invoke("export", d / "run", "-o", d / "run.csv").exit_code == 0
+    data = F.load_data(d / "run.csv")
+    F.write_csv(F.MeasuredData("g", data.t, data.u / np.array([1.0, 1.0, 1.25]), data.markers, data.positions,
+                               data.measured), d / "gains.csv")
+    return d
+
+
+def test_spatial_fit_simulation_is_the_sim_plant(spatial_run):
+    spec, rod = spec_rod(SPATIAL)
+    assert rod.spatial and rod.routing.spatial
+    data = F.load_data(spatial_run / "run.csv")
+    assert data.d == 3 and np.ptp(data.positions[:, -1, :2], axis=0).min() > 1e-3  # the tip bends in x and y
+    model = F.ModelState(rod, np.ones(3), np.zeros(3))
+    q0, om0 = F.InitialState("straight").state(model, data.u[0])
+    pos, div = F.simulate_markers(model, F.integrator_for(rod, "ros2"), q0, om0, data.t, data.u, data.markers,
+                                  spec.sim.dt)
+    assert div is None
+    np.testing.assert_allclose(pos, data.positions, rtol=0, atol=1e-15)
+
+
+def test_cli_recovers_a_spatial_tendon_robot(spatial_run, tmp_path):
+    """EI, tendon 1's offset and tendon 3's tension gain (1.25) to 1e-6; fitted.yaml keeps the angle."""
+    out = tmp_path / "fit"
+    r = invoke("fit", spatial_run / "model.yaml", spatial_run / "gains.csv", "--params", SPATIAL_NAMES, "--out", out)
+    assert r.exit_code == 0, r.output
+    report = json.loads((out / "fit.json").read_text())
+    got = np.array([report["parameters"][n]["value"] for n in SPATIAL_NAMES.split(",")])
+    np.testing.assert_allclose(got, [0.12, 0.012, 1.25], rtol=1e-6)
+    assert report["discretization"]["finer_N"] == 12
+    from rodrun.spec import load_spec
+
+    tendon = load_spec(out / "fitted.yaml").model.tendons[0]
+    assert tendon.offset == pytest.approx(0.012, rel=1e-6) and tendon.angle == pytest.approx(np.pi / 2)
