@@ -257,12 +257,13 @@ def test_cli_static_tendon_fit_with_a_marker_offset(tmp_path):
                                                                                             "offset: 0.010"))
     names = OFFSETS + ",markers.offset.x,markers.offset.y"
     r = invoke("fit", "--static", tmp_path / "m.yaml", tmp_path / "rows.csv", "--params", names, "--out",
-               tmp_path / "fit")
+               tmp_path / "fit", "--validate", tmp_path / "rows.csv")
     assert r.exit_code == 0, r.output
     report = json.loads((tmp_path / "fit" / "fit.json").read_text())
     got = np.array([report["parameters"][n]["value"] for n in names.split(",")])
     # the markers' millimetre digits (17 significant) limit it: 1e-6 relative
     np.testing.assert_allclose(got, [*truth(OFFSETS), *shift], rtol=1e-6)
+    assert report["validation"]["tip_rmse"] < 1e-9  # the same rows held out: the fitted model reproduces them
 
 
 # ---------------------------------------------------------------- refusals
@@ -377,3 +378,22 @@ def test_cli_recovers_a_spatial_tendon_robot(spatial_run, tmp_path):
 
     tendon = load_spec(out / "fitted.yaml").model.tendons[0]
     assert tendon.offset == pytest.approx(0.012, rel=1e-6) and tendon.angle == pytest.approx(np.pi / 2)
+
+
+@pytest.mark.parametrize("text", [STATIC_PLANT, SPATIAL])
+def test_initial_from_data_is_the_tendon_equilibrium(text):
+    """--initial from-data: at rest in the equilibrium under the first row's tensions (gain 1.25 applied),
+    the shape rodrun.statics.solve gives for those tensions (to its Newton tolerance)."""
+    from rodrun.spatial.model import node_positions as spatial_nodes
+    from rodrun.model import node_positions
+    from rodrun.statics import solve
+
+    _, rod = spec_rod(text)
+    u0 = np.array([2.0, 1.0, 0.5])[:rod.m]
+    model = F.ModelState(rod, np.full(rod.m, 1.25), np.zeros(rod.m))
+    q, rate = F.InitialState("from-data").state(model, u0)
+    assert not np.any(rate)
+    nodes = (spatial_nodes if rod.spatial else node_positions)(rod.rod, q)
+    expected = solve(rod.rod, u=1.25 * u0, routing=rod.routing)["nodes"]
+    assert np.abs(nodes[-1] - nodes[0]).max() > 1e-3
+    np.testing.assert_allclose(nodes, expected, rtol=0, atol=1e-10)
