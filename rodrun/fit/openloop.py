@@ -346,7 +346,7 @@ def integrator_for(rod, method: str):
         if method not in ("ros2", "euler"):
             raise ParameterError(f"sim.method: a tendon rod is fitted with the sim's plant step (ros2 or euler), "
                                  f"got {method!r}")
-        return TickLoop(method)
+        return TickLoop(method, DIVERGENCE_BOUND, CHUNK_STEPS)
     return SpatialMethod(method) if is_spatial(rod) else get_integrator(method)
 
 

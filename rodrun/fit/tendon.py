@@ -1,17 +1,19 @@
-"""Tendon robots in ``rodrun fit`` (issue 20, "Statics and fitting"): planar rods with ``model.tendons``.
+"""Tendon robots in ``rodrun fit`` (issue 20, "Statics and fitting"): rods with ``model.tendons``.
 
 The inputs are the tensions, N, in tendon list order (the CSV's u<k>, an export's control.u.<k-1>).
 The tension the model receives is the plant's: T_k = clamp(g_k u_k + c_k, T_min, T_max) with the gain
 ``actuators.gain.<k>`` (1), the offset ``actuators.offset.<k>`` (0 N) and the tendon's limits; a
 tendon never pushes. Beside the rod's parameters a fit takes ``model.tendons.<k>.offset`` (k = 1..nt,
-the signed routing offset, m, of a straight tendon; other routing kinds and the ``segments`` shorthand
+the routing offset, m, of a straight tendon (or a helical one: its offset is constant too); planar
+signed, spatial >= 0 at the tendon's angle; converging and table routing and the ``segments`` shorthand
 are refused by name: their offset is a profile, not one number).
 
 Dynamic fits run the sim's own compiled open loop (rodrun.stepper's tick, the arithmetic of the
 ``rodrun sim`` plant: the tendons' moment arms at each step's start, rodrun.kernels.tendons.tendon_step)
 with the model rod and the fitted routing as the plant, each data row's tensions held for one control
 tick. So the rows must lie on a uniform grid whose spacing is a whole number of ``sim.dt`` steps (an
-export of a run is); other grids are refused in one line. Static fits (``--static``) solve each row with
+export of a run is); other grids are refused in one line. Planar and spatial rods alike (the stepper's
+kernel record of either kind). Static fits (``--static``, planar) solve each row with
 rodrun.tendons.tendon_statics (rodrun.fit.static.inputs_for).
 """
 
@@ -39,8 +41,8 @@ GRID_TOL = 1e-9
 class TendonRod:
     """A model rod with its routed tendons: the fit's rod when the spec has ``model.tendons``.
 
-    rod: the RodParams or spatial SpatialRod (its fields and derived constants are this object's: ``N``, ``L``, ``h``, ``base``,
-    ...); tendons: the spec's tendons (rodrun.tendon_spec.Tendon, expanded, list order); starts, ends:
+    rod: the RodParams or spatial SpatialRod (its fields and derived constants are this object's: ``N``,
+    ``L``, ``h``, ``base``, ...); tendons: the spec's tendons (rodrun.tendon_spec.Tendon, expanded, list order); starts, ends:
     their first routing points (0 = the base) and termination links on ``rod``; template: the spec
     mapping whose open-loop experiment runs the dynamic fit (:class:`TickLoop`); shorthand: some entry was
     a ``segments`` shorthand. ``m`` is the number of tendons (the inputs)."""
@@ -163,14 +165,14 @@ class TickLoop:
     TendonRod: the plant's kernel record replaced by the model's with the fitted routing, one control
     tick of s sim.dt steps per data row, no sensor noise, loads or disturbances (as the point-moment fit)."""
 
-    def __init__(self, method: str) -> None:
+    def __init__(self, method: str, bound: float, chunk_steps: int) -> None:
         self.method = method
+        self.bound, self.chunk_steps = bound, chunk_steps  # rodrun.fit.openloop's DIVERGENCE_BOUND, CHUNK_STEPS
         self._plans: dict[tuple[int, int], Any] = {}
 
     def _plan(self, rod: TendonRod, substeps: int, dt: float):
         from ..spec import parse_spec
         from ..stepper import prepare
-        from .openloop import DIVERGENCE_BOUND
 
         key = (rod.N, substeps)
         if key not in self._plans:
@@ -184,7 +186,7 @@ class TickLoop:
             raw["controller"] = {"kind": "open_loop", "rate_hz": 1.0 / (substeps * dt),
                                  "torque": {"kind": "constant", "level": [0.0] * rod.m}}
             raw["sim"] = {**raw.get("sim", {}), "dt": dt, "method": self.method, "duration": substeps * dt,
-                          "divergence_bound": DIVERGENCE_BOUND}
+                          "divergence_bound": self.bound}
             plan = prepare(parse_spec(raw, "tendon fit"))
             if plan.nu != rod.m or plan.params.sub != substeps:
                 raise ParameterError(f"tendon fit: the open-loop plan has {plan.nu} inputs and {plan.params.sub} "
@@ -193,9 +195,9 @@ class TickLoop:
         return self._plans[key]
 
     def simulate(self, model, theta0, theta_dot0, t: np.ndarray, u: np.ndarray, dt: float, counter=None, stop=None):
-        """(link angles (T, N) at the data times, t_diverged or None, index of the last good row)."""
+        """(states at the data times: link angles (T, N) or quaternions (T, N, 4), t_diverged or None); from a
+        diverged or failed tick on the last good state is held. u (T, m): the data's tensions (ZOH per row)."""
         from ..tendons import kernel_record
-        from .openloop import CHUNK_STEPS
 
         rod = model.rod
         s = check_grid(t, dt)
@@ -213,7 +215,7 @@ class TickLoop:
         S.est[:], S.est_dot[:] = q0, v0
         sl = plan.layout.slices["/plant"]["quat" if rod.spatial else "theta"]
         thetas = np.empty((T, sl.stop - sl.start))
-        per = max(1, CHUNK_STEPS // s)
+        per = max(1, self.chunk_steps // s)  # ticks per compiled call: a stop request is seen between them
         n = 0
         diverged, good = None, T - 1
         while n < T:
