@@ -800,7 +800,8 @@ def fit(
                       "model.EI,model.BI,model.rhoA (also model.rhoI, model.L, model.gravity.x|y, "
                       "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>, markers.offset.x|y; spatial rods: "
                       "model.EI or model.EI1|EI2, model.GJ, model.BI, model.BJ, model.rhoA, model.rhoI, model.rhoJ, "
-                      "model.L, actuators.gain|offset.<k>, markers.offset.x|y|z).")],
+                      "model.L, actuators.gain|offset.<k>, markers.offset.x|y|z; a rod with model.tendons: its inputs u<k> are "
+                      "tensions, N, and model.tendons.<k>.offset fits a straight tendon's offset).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
                                                 "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
     initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "
