@@ -12,6 +12,7 @@ from ..errors import Interrupted, ParameterError
 from ..integrate import get_integrator, integrate_fixed
 from ..model import RodParams
 from .data import Marker, MeasuredData
+from .tendon import OFFSET_NAME, TickLoop, initial_equilibrium, is_tendon, offset_parameter
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
 DIVERGENCE_BOUND = 1e5
@@ -69,7 +70,7 @@ def is_spatial(rod) -> bool:
     """The rod is a spatial one (rodrun.spatial.model.SpatialRod), not a planar RodParams."""
     from ..spatial.model import SpatialRod
 
-    return isinstance(rod, SpatialRod)
+    return isinstance(getattr(rod, "rod", rod), SpatialRod)  # a TendonRod: its rod's kind
 
 
 def _current(rod, path: str) -> float:
@@ -111,7 +112,7 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         raise ParameterError(f"--params: name at least one parameter (one of: {', '.join(FITTABLE)})")
     spatial = is_spatial(rod)
     fields = _SPATIAL_FIELDS if spatial else _MODEL_FIELDS
-    fittable = FITTABLE_SPATIAL if spatial else FITTABLE
+    fittable = (FITTABLE_SPATIAL if spatial else FITTABLE) + ((OFFSET_NAME,) if is_tendon(rod) else ())
     if spatial and "model.EI" in names and ({"model.EI1", "model.EI2"} & set(names)):
         raise ParameterError("--params: model.EI (both bending axes) and model.EI1/model.EI2 (the pair) overlap: "
                              "give one or the other")
@@ -136,6 +137,10 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         if name in MARKER_OFFSET:
             out.append(Parameter(name, 0.0, rod.L, -np.inf, "m"))
             continue
+        routed = offset_parameter(name, rod)  # model.tendons.<k>.offset (signed, m; scale: |spec value|, else h)
+        if routed is not None:
+            out.append(Parameter(name, routed[1], abs(routed[1]) or rod.h, 0.0 if spatial else -np.inf, "m"))
+            continue
         match = _ACTUATOR.match(name)
         if match is None:
             raise ParameterError(f"--params: {name!r} is not a fittable parameter (one of: {', '.join(fittable)})")
@@ -146,7 +151,8 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
             out.append(Parameter(name, 1.0, 1.0, 0.0, "-"))
         else:
             umax = float(np.max(np.abs(data.u[:, k - 1]))) if data is not None else 0.0
-            out.append(Parameter(name, 0.0, 0.1 * umax if umax > 0 else 1e-3, -np.inf, "N m"))
+            out.append(Parameter(name, 0.0, 0.1 * umax if umax > 0 else 1e-3, -np.inf,
+                                 "N" if is_tendon(rod) else "N m"))
     return out
 
 
@@ -177,11 +183,14 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
     spatial = is_spatial(base)
     changes: dict[str, Any] = {}
     gain, offset, shift = np.ones(base.m), np.zeros(base.m), np.zeros(3 if spatial else 2)
+    routed: dict[int, float] = {}  # a tendon robot's routing offsets by tendon (0-based)
     if not spatial:
         bx, g = list(base.base), list(base.gravity)
     for p, v in zip(params, values):
         v = float(v)
-        if p.path in MARKER_OFFSET:
+        if p.path.startswith("model.tendons."):
+            routed[offset_parameter(p.path, base)[0]] = v
+        elif p.path in MARKER_OFFSET:
             shift[MARKER_OFFSET.index(p.path)] = v
         elif p.path.startswith("actuators."):
             kind, k = _ACTUATOR.match(p.path).groups()
@@ -197,8 +206,10 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
         else:
             changes[p.path.split(".", 1)[1]] = v
     if spatial and changes:
-        return ModelState(_spatial_rod(base, section, changes), gain, offset, shift)
-    return ModelState(base.replace(**changes) if changes else base, gain, offset, shift)
+        rod = _spatial_rod(base, section, changes)
+    else:
+        rod = base.replace(**changes) if changes else base
+    return ModelState(rod.with_offsets(routed) if routed else rod, gain, offset, shift)
 
 
 _SPATIAL_CONSTANTS = ("EI1", "EI2", "GJ", "BI", "BJ", "rhoA", "rhoI", "rhoJ", "L")
@@ -251,6 +262,8 @@ class InitialState:
             return theta0 + self.tip_angle * np.arange(N) / max(N - 1, 1), rate
         if self.kind == "explicit":
             return np.asarray(self.theta, float), rate
+        if is_tendon(rod):  # the equilibrium under the first row's tensions
+            return initial_equilibrium(model, u0), np.zeros(N)
         from ..analysis import static_equilibrium
 
         return static_equilibrium(rod, u=model.gain * u0 + model.offset), np.zeros(N)
@@ -258,7 +271,7 @@ class InitialState:
     def _spatial(self, model: ModelState, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         from ..spatial.model import arc_state, straight_state
 
-        rod = model.rod
+        rod = getattr(model.rod, "rod", model.rod)  # a tendon robot's SpatialRod
         if self.kind == "straight":
             return straight_state(rod)
         if self.kind == "arc":
@@ -266,6 +279,8 @@ class InitialState:
         if self.kind == "explicit":
             om = np.zeros((rod.N, 3)) if self.omega is None else np.asarray(self.omega, float).reshape(rod.N, 3)
             return np.asarray(self.quat, float).reshape(rod.N, 4), om
+        if is_tendon(model.rod):  # the equilibrium under the first row's tensions
+            return initial_equilibrium(model, u0), np.zeros((rod.N, 3))
         from ..spatial.statics import static_equilibrium
 
         eq = static_equilibrium(rod, u=model.gain * u0 + model.offset)
@@ -325,7 +340,13 @@ class SpatialMethod:
 
 
 def integrator_for(rod, method: str):
-    """The integrator the fit steps ``rod`` with: rodrun.integrate's (planar) or a SpatialMethod."""
+    """The integrator the fit steps ``rod`` with: rodrun.integrate's (planar), a SpatialMethod, or a tendon
+    robot's TickLoop (the sim's open loop, rodrun.fit.tendon)."""
+    if is_tendon(rod):
+        if method not in ("ros2", "euler"):
+            raise ParameterError(f"sim.method: a tendon rod is fitted with the sim's plant step (ros2 or euler), "
+                                 f"got {method!r}")
+        return TickLoop(method, DIVERGENCE_BOUND, CHUNK_STEPS)
     return SpatialMethod(method) if is_spatial(rod) else get_integrator(method)
 
 
@@ -358,6 +379,10 @@ def simulate_markers(model: ModelState, integrator, theta0: np.ndarray, theta_do
     n_sub = step_counts(t, dt)
     for mk in markers:  # a marker off the model fails before the simulation
         mk.position_on(rod)
+    if isinstance(integrator, TickLoop):  # a tendon robot: the sim's open loop over the whole record
+        states, diverged = integrator.simulate(model, theta0, theta_dot0, t, u, dt, counter, stop)
+        positions = spatial_marker_positions if is_spatial(rod) else marker_positions
+        return positions(rod, states, markers) + model.marker_offset, diverged
 
     T = len(t)
     th, om = np.asarray(theta0, float), np.asarray(theta_dot0, float)
