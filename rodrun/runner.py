@@ -519,7 +519,7 @@ def run_sim(
     finalized as far as it goes.
     """
     from .log import McapSink  # imported before any file exists: a broken install fails cleanly
-    from .metrics import MetricsRecorder, metric_settings, metrics_json
+    from .metrics import MetricsRecorder, allocation_of, metric_settings, metrics_json
     from .sim import simulate
 
     experiment = spec  # validated and resolved when loaded
@@ -544,7 +544,8 @@ def run_sim(
     with StopFlag() as flag, notice:  # the whole run and its finalization: a signal is recorded, never raised
         try:
             # the metrics accumulated while the run streams, no per-tick array kept (rodrun.log.series)
-            series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)))
+            series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)),
+                                     allocation=allocation_of(experiment))
             result = simulate(experiment, [*sinks, series], name=spec.name, spec_yaml=spec_yaml, stop=stop or flag,
                               record=record)
             metrics = series.metrics(result.end)

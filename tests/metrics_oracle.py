@@ -26,15 +26,59 @@ WINDOW = (0.3, None)  # the documented default window
 THRESHOLD = 1e-3  # m, the documented default settle threshold
 HOLD_FRACTION = 0.1  # of the window: the settle hold without a reference period
 STRAIGHT = 0.01  # of the rod length: the band of the "straight" shape
+UNREACHABLE_RTOL = 0.01  # of |a - ydd0|: how much more than the unbounded allocation a bounded tick may miss
+NO_BOUNDS = "no bounded inputs (point moments without controller.torque_limit), or the run's spec is unknown"
 
 
 def oracle_metrics(channels: Mapping, end: RunEnd, window=WINDOW, *, settle_threshold: float = THRESHOLD,
-                   settle_hold: float | None = None, kind: str = "planar") -> dict:
+                   settle_hold: float | None = None, kind: str = "planar", allocation=None) -> dict:
+    """allocation: (beta, u_ref) of the run's bounded inputs as the test knows them (tendons: u_ref = T_min;
+    torque limits: 0), or the reason unreachable_ticks is null (None: no bounds)."""
     assert kind in ("planar", "spatial")
     t0 = float(window[0])
     t1 = None if len(window) < 2 or window[1] is None else float(window[1])
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _metrics(channels, end, t0, t1, settle_threshold, settle_hold, kind == "spatial")
+        out = _metrics(channels, end, t0, t1, settle_threshold, settle_hold, kind == "spatial")
+        count, why = _unreachable(channels, end, t0, t1, allocation)
+        extra = {"unreachable_ticks": None if why else count[0], "unreachable_fraction": None if why else count[0] / count[1]}
+        if why:
+            out["reasons"].update(unreachable_ticks=why, unreachable_fraction=why)
+    # the table's order: the unreachable metrics come before status
+    keys = list(out)
+    at = keys.index("status")
+    return {**{k: out[k] for k in keys[:at]}, **extra, **{k: out[k] for k in keys[at:]}}
+
+
+def _unreachable(channels, end, t0, t1, allocation):
+    """((unreachable count, window samples) or None, why None): per window sample of /control, an input at a
+    bound and |J u_cmd - r| above the unbounded damped allocation's miss by more than UNREACHABLE_RTOL |r|,
+    r = a - ydd0. The unbounded solution: least squares of the stacked system [J; sqrt(beta) I] u =
+    [r; sqrt(beta) u_ref] (numpy lstsq, not the normal equations)."""
+    if allocation is None or isinstance(allocation, str):
+        return None, allocation or NO_BOUNDS
+    beta, u_ref = float(allocation[0]), np.asarray(allocation[1], dtype=np.float64)
+    got = {f: _arr(channels, "/control", f) for f in ("t", "J", "u_cmd", "a", "ydd0", "active")}
+    for f, v in got.items():
+        if v is None:
+            return None, f"channel /control.{f} not logged"
+    t = got["t"][:, 0]
+    m = (t >= t0) & (t <= t1) if t1 is not None else t >= t0
+    win_txt = f"[{t0!r}, {'end' if t1 is None else repr(t1)}] s"
+    if not m.any():
+        return None, f"no samples in window {win_txt} (status {end.status})"
+    if not all(np.isfinite(v[m]).all() for v in got.values()):
+        return None, f"non-finite samples of /control in window {win_txt}"
+    nu = got["u_cmd"].shape[1]
+    count = 0
+    for k in np.flatnonzero(m):
+        J = got["J"][k].reshape(-1, nu)
+        r = got["a"][k] - got["ydd0"][k]
+        A = np.vstack([J, math.sqrt(beta) * np.eye(nu)])
+        b = np.concatenate([r, math.sqrt(beta) * u_ref])
+        u_star = np.linalg.lstsq(A, b, rcond=None)[0]
+        excess = np.linalg.norm(J @ got["u_cmd"][k] - r) - np.linalg.norm(J @ u_star - r)
+        count += bool(np.any(got["active"][k] != 0) and excess > UNREACHABLE_RTOL * np.linalg.norm(r))
+    return (count, int(m.sum())), ""
 
 
 def _arr(channels, ch, fld):

@@ -40,7 +40,7 @@ CONFIGS = {
     "open_loop": ("configs/openloop_chirp.yaml", []),
 }
 EXACT = ("tip_error_max", "tip_angle_error_max", "torque_max", "torque_peak", "torque_peak_time", "settle_time",
-         "sim_time", "wall_time", "realtime_factor", "steps", "window_samples")
+         "sim_time", "wall_time", "realtime_factor", "steps", "window_samples", "unreachable_ticks")
 
 
 def assert_agree(new: dict, ref: dict, offsets: np.ndarray | None = None) -> None:
@@ -116,7 +116,8 @@ def test_streamed_run_log_recompute_agree_exactly(tmp_path):
 
 
 def _synthetic(T, rng, m=2):
-    """Channels of a made-up run: error crossing the settle threshold, noisy torques."""
+    """Channels of a made-up run: error crossing the settle threshold, noisy torques, a random allocation record
+    (J, u_cmd, a, ydd0, active: some ticks unreachable under ALLOCATION, most not)."""
     t = np.arange(T) * 1e-3
     err = np.column_stack([2e-3 * np.exp(-t / 0.5) * np.cos(40 * t), 1e-3 * np.exp(-t) + 1e-5 * rng.standard_normal(T)])
     u = rng.standard_normal((T, m))
@@ -124,12 +125,19 @@ def _synthetic(T, rng, m=2):
     x = np.tile(np.linspace(0, 0.2, 5), (T, 1)) * 0.1
     y = np.tile(np.linspace(0, 0.2, 5), (T, 1))
     x[:, 2] += 0.01 * np.sin(3 * t)
-    return {"/output": {"t": t, "error": err}, "/control": {"t": t, "u": u, "s": s},
+    J = rng.standard_normal((T, m * m))
+    a, ydd0 = rng.standard_normal((T, m)), rng.standard_normal((T, m))
+    u_star = np.stack([np.linalg.solve(J[k].reshape(m, m), a[k] - ydd0[k]) for k in range(T)])
+    u_cmd = u_star + rng.uniform(0, 0.03, (T, 1)) * rng.standard_normal((T, m)) * np.abs(u_star).max(axis=1, keepdims=True)
+    active = rng.integers(-1, 2, (T, m)).astype(float)
+    return {"/output": {"t": t, "error": err},
+            "/control": {"t": t, "u": u, "s": s, "J": J, "u_cmd": u_cmd, "a": a, "ydd0": ydd0, "active": active},
             "/plant": {"t": t, "x": x, "y": y}, "/estimate": {"t": t, "x": x + 1e-4, "y": y}}
 
 
 @pytest.mark.parametrize("case", ["plain", "nan_late", "nan_before_window", "window_end", "short", "repeated_t"])
 def test_edge_cases_equal_the_oracle(case):
+    allocation = (1e-6, np.array([0.1, -0.2]))  # nearly undamped: u_cmd's 0-3 % perturbation misses by as much
     rng = np.random.default_rng(7)
     T = 3 * GROUP_ROWS + 17
     ch = _synthetic(T, rng)
@@ -137,6 +145,7 @@ def test_edge_cases_equal_the_oracle(case):
     if case == "nan_late":
         ch["/control"]["u"][T - 5, 1] = np.nan
         ch["/output"]["error"][T - 3, 0] = np.inf
+        ch["/control"]["J"][T - 7, 3] = np.nan
     elif case == "nan_before_window":
         ch["/control"]["u"][10, 0] = np.nan  # the whole-run torque peak becomes undefined, the window metrics not
     elif case == "window_end":
@@ -148,8 +157,8 @@ def test_edge_cases_equal_the_oracle(case):
         ch["/control"]["t"][GROUP_ROWS + 1] = ch["/control"]["t"][GROUP_ROWS]  # across a group boundary
     end = RunEnd("completed", float(ch["/output"]["t"][-1]), 1.0, T)
     for hold in (None, 0.05, 20.0):
-        ref = oracle_metrics(ch, end, window, settle_hold=hold)
-        acc = MetricsAccumulator(window, settle_hold=hold)
+        ref = oracle_metrics(ch, end, window, settle_hold=hold, allocation=allocation)
+        acc = MetricsAccumulator(window, settle_hold=hold, allocation=allocation)
         series = series_of(ch)
         for a in range(0, T, 999):
             acc.add({c: {f: v[a:a + 999] for f, v in fl.items()} for c, fl in series.items()})
@@ -157,4 +166,5 @@ def test_edge_cases_equal_the_oracle(case):
         assert_agree(new, ref, series["/derived"]["mid_offset"])
         if case == "plain" and hold != 20.0:  # every metric defined (no angle output): the sums are compared
             assert set(ref["reasons"]) == {"tip_angle_error_rms", "tip_angle_error_max"}
+            assert 0.1 < ref["unreachable_fraction"] < 0.8  # both kinds of tick occur (measured 0.63)
             assert math.isfinite(ref["settle_time"]) and ref["settle_time"] > 0.3

@@ -6,7 +6,8 @@ need small per-tick series, so :func:`read_metric_series` decodes one MCAP chunk
 (at most ``rodrun.log.CHUNK_SECONDS`` of simulated time) and keeps, per recorded tick:
 
 - ``/output``: t, error (m,)          (tracking error metrics, settle time)
-- ``/control``: t, u (nu,), s (m,)    (torque and sliding metrics)
+- ``/control``: t, u (nu,), s (m,); J (m*nu,), u_cmd, active (nu,), a, ydd0 (m,)    (torque, sliding,
+  unreachable metrics)
 - ``/derived``: t, estimation_d2, mid_offset (planar runs only), polyline_length (1 each): the big
   per-node fields (/plant and /estimate x, y, and z of a spatial run) reduced row by row
   (rodrun.geometry), so the numbers equal those computed from the whole arrays.
@@ -40,7 +41,7 @@ from . import reader as _log
 from . import schema as _schema
 
 #: the fields kept whole: (channel, fields)
-KEPT: dict[str, tuple[str, ...]] = {"/output": ("error",), "/control": ("u", "s")}
+KEPT: dict[str, tuple[str, ...]] = {"/output": ("error",), "/control": ("u", "s", "J", "u_cmd", "a", "ydd0", "active")}
 DERIVED = "/derived"
 
 

@@ -19,6 +19,8 @@ DEFAULT_WINDOW: tuple[float, float | None] = (0.3, None)
 SETTLE_THRESHOLD = 1e-3  # m, the default of spec.metrics.settle_threshold
 SETTLE_HOLD_FRACTION = 0.1  # of the window length: the hold of settle_time when the reference has no period
 STRAIGHT_FRACTION = 0.01  # |mid_offset| up to this fraction of the rod length: no S-shape branch ("straight")
+#: a tick's request is unreachable when the bounds cost more than this fraction of |a - ydd0| (unreachable_ticks)
+UNREACHABLE_RTOL = 1e-2
 
 
 class BaselineError(RodrunError, ValueError):
@@ -42,6 +44,8 @@ REDUCERS: dict[str, str] = {
     "end": "the run's end record",
     "ratio": "sim_time / wall_time of the end record",
     "window": "the window as used",
+    "unreachable": "number of window samples of /control whose request was unreachable",
+    "unreachable_fraction": "unreachable samples / window samples of /control",
 }
 
 #: how a baseline treats a metric: "branch" values per S-shape branch, tolerance by the round-off rule;
@@ -108,6 +112,16 @@ METRICS: tuple[Metric, ...] = (
            "|mid_offset| <= 1 % of the rod length; mixed when the per-sample offset is beyond that band on both "
            "sides inside the window (the run changed branch); `rodrun check` compares each branch with its own "
            "values; planar only (null for a spatial rod, whose baseline keeps plain values)", baseline=""),
+    Metric("unreachable_ticks", "", "window", "unreachable", "unreachable",
+           "number of logged ticks (window samples of /control, every log.every-th) whose requested output "
+           "acceleration was not reachable within the input bounds: some input at a bound (/control.active != 0) and "
+           "|J u_cmd - (a - ydd0)| - |J u* - (a - ydd0)| > 1 % of |a - ydd0|, with u* = u_ref + (J^T J + beta I)^-1 "
+           "J^T (a - ydd0 - J u_ref) the same damped allocation without bounds (eq. 13; u_ref = T_min for tendons, "
+           "0 for moments), so the damping's own residual does not count; tendon runs (bounded allocation) and "
+           "moment runs with controller.torque_limit (clipped) alike; null without input bounds or open loop",
+           baseline="no"),
+    Metric("unreachable_fraction", "", "window", "unreachable_fraction", "unreachable",
+           "unreachable_ticks / window samples of /control (null as unreachable_ticks)", baseline="no"),
     Metric("status", "", "run", "end", "status", "completed, diverged or interrupted (how the run ended)",
            baseline="match"),
     Metric("sim_time", "s", "run", "end", "sim_time", "simulated time reached", baseline="reach"),

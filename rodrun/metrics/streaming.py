@@ -23,7 +23,7 @@ from ..errors import RodrunError
 from ..fmt import seconds as _seconds
 from ..log.series import estimation_error, series_of
 from .definitions import (DEFAULT_WINDOW, METRICS, SETTLE_HOLD_FRACTION, SETTLE_THRESHOLD, STRAIGHT_FRACTION,
-                          error_parts, normalize_window, units)
+                          UNREACHABLE_RTOL, error_parts, normalize_window, units)
 
 #: rows per summation group of :class:`MetricsAccumulator` (sums are formed per group, then added in
 #: order, so the result does not depend on how the run was split into blocks or chunks)
@@ -38,10 +38,16 @@ SOURCES: dict[str, tuple[str, str]] = {
     "sliding": ("/control", "s"),
     "estimation_d2": ("/derived", "estimation_d2"),
     "mid_offset": ("/derived", "mid_offset"),
+    "unreachable": ("/control", "J"),  # with u_cmd, a, ydd0, active (ALLOCATION_FIELDS)
 }
 
-__all__ = ["GROUP_ROWS", "SOURCES", "MetricsAccumulator", "MetricsRecorder", "compute_metrics", "estimation_error",
-           "experiment_of", "input_kind", "metric_settings", "metrics_from_log", "metrics_from_run",
+#: the /control fields unreachable_ticks is formed from
+ALLOCATION_FIELDS = ("J", "u_cmd", "a", "ydd0", "active")
+#: why unreachable_ticks is null when a run's allocation is not given (rodrun.metrics.allocation_of: None)
+NO_BOUNDS = "no bounded inputs (point moments without controller.torque_limit), or the run's spec is unknown"
+
+__all__ = ["ALLOCATION_FIELDS", "GROUP_ROWS", "NO_BOUNDS", "SOURCES", "MetricsAccumulator", "MetricsRecorder",
+           "allocation_of", "compute_metrics", "estimation_error", "experiment_of", "unreachable", "input_kind", "metric_settings", "metrics_from_log", "metrics_from_run",
            "metrics_json", "reference_period", "run_units", "settle", "settle_time", "shape_branch"]
 
 
@@ -132,6 +138,26 @@ def _branch(mean: float, highest: float, lowest: float, rod_length: float) -> st
     return "mid-left" if mean > 0 else "mid-right"
 
 
+def unreachable(J: np.ndarray, u_cmd: np.ndarray, a: np.ndarray, ydd0: np.ndarray, active: np.ndarray,
+                beta: float, u_ref: np.ndarray, rtol: float = UNREACHABLE_RTOL) -> np.ndarray:
+    """(T,) bool: the ticks whose requested output acceleration was not reachable (the table's unreachable_ticks).
+
+    J (T, my*nu) row-major, u_cmd, active (T, nu), a, ydd0 (T, my) as /control logs them; beta > 0 the
+    allocation's damping, u_ref (nu,) its reference (T_min for tendons, 0 for moments). A tick is unreachable
+    when an input is at a bound and the commanded input misses r = a - ydd0 by more than the unbounded damped
+    solution u* = u_ref + (J^T J + beta I)^-1 J^T (r - J u_ref) does, by over ``rtol`` |r|. Row by row (one
+    row's numbers do not depend on the others)."""
+    T, nu = u_cmd.shape
+    J = J.reshape(T, -1, nu)
+    r = a - ydd0
+    H = np.sum(J[:, :, :, None] * J[:, :, None, :], axis=1) + beta * np.eye(nu)
+    rhs = np.sum(J * (r - np.sum(J * u_ref, axis=2))[:, :, None], axis=1)
+    u_star = u_ref + np.linalg.solve(H, rhs[:, :, None])[:, :, 0]
+    miss = np.sqrt(np.sum(np.square(np.sum(J * u_cmd[:, None, :], axis=2) - r), axis=1))
+    miss_star = np.sqrt(np.sum(np.square(np.sum(J * u_star[:, None, :], axis=2) - r), axis=1))
+    return np.any(active != 0, axis=1) & (miss - miss_star > rtol * np.sqrt(np.sum(np.square(r), axis=1)))
+
+
 # ------------------------------------------------------------------ main entry
 def compute_metrics(
     channels: Mapping[str, Mapping[str, np.ndarray]],
@@ -141,6 +167,7 @@ def compute_metrics(
     settle_threshold: float = SETTLE_THRESHOLD,
     settle_hold: float | None = None,
     kind: str = "planar",
+    allocation: tuple[float, np.ndarray] | str | None = None,
 ) -> dict:
     """Metrics of one run (every definition in rodrun.metrics.definitions.METRICS).
 
@@ -149,11 +176,13 @@ def compute_metrics(
     of :mod:`rodrun.log.series` (``/derived``). end: how the run ended. window:
     (t0, t1) s, t1 None = end. settle_threshold (m) and settle_hold (s; None =
     10 % of the window length) define settle_time, see :func:`settle`. kind: the rod
-    kind of the run (RunInfo.kind: planar or spatial). Returns a
+    kind of the run (RunInfo.kind: planar or spatial). allocation: (beta, u_ref) of its bounded inputs,
+    or why it has none (:func:`allocation_of`; None: :data:`NO_BOUNDS`). Returns a
     flat dict of floats, ints, strings and None, plus ``reasons`` {metric: why it
     is None}. Never raises on a short, diverged or non-finite run.
     """
-    acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold, kind=kind)
+    acc = MetricsAccumulator(window, settle_threshold=settle_threshold, settle_hold=settle_hold, kind=kind,
+                             allocation=allocation)
     acc.add(series_of(channels, kind))
     return acc.result(end)
 
@@ -261,14 +290,18 @@ class MetricsAccumulator:
 
     def __init__(self, window: tuple[float, float | None] | Any = DEFAULT_WINDOW, *,
                  settle_threshold: float = SETTLE_THRESHOLD, settle_hold: float | None = None,
-                 kind: str = "planar") -> None:
+                 kind: str = "planar", allocation: tuple[float, np.ndarray] | str | None = None) -> None:
         if kind not in ("planar", "spatial"):
             raise ValueError(f"rod kind must be planar or spatial, got {kind!r}")
         self.window = normalize_window(window)
         self.kind = kind
         self.threshold = float(settle_threshold)
         self.hold = settle_hold
-        self._streams = {"/output": _Stream(("error",)), "/control": _Stream(("u", "s")),
+        self._alloc = allocation if allocation is not None else NO_BOUNDS
+        if not isinstance(self._alloc, str):
+            self._alloc = (float(self._alloc[0]), np.asarray(self._alloc[1], dtype=np.float64).ravel())
+        self._unreach = [0, 0, True]  # window rows, unreachable rows, all finite
+        self._streams = {"/output": _Stream(("error",)), "/control": _Stream(("u", "s", *ALLOCATION_FIELDS)),
                          "/derived": _Stream(("estimation_d2", "mid_offset", "polyline_length"))}
         self._seen: dict[str, set[str]] = {ch: set() for ch in self._streams}
         self._fns = {"/output": self._output, "/control": self._control, "/derived": self._derived}
@@ -364,6 +397,13 @@ class MetricsAccumulator:
                 self._u_prev = (float(tw[-1]), w[-1].copy())
         if "s" in g:
             self._src["sliding"].add(g["s"][mask])
+        if not isinstance(self._alloc, str) and all(f in g for f in ALLOCATION_FIELDS) and mask.any():
+            w = {f: g[f][mask] for f in ALLOCATION_FIELDS}
+            self._unreach[0] += int(mask.sum())
+            if self._unreach[2] and not all(np.all(np.isfinite(v)) for v in w.values()):
+                self._unreach[2] = False
+            if self._unreach[2]:
+                self._unreach[1] += int(np.count_nonzero(unreachable(**w, beta=self._alloc[0], u_ref=self._alloc[1])))
 
     def _derived(self, g: dict[str, np.ndarray]) -> None:
         mask = _window_mask(g["t"], self.window)
@@ -428,6 +468,15 @@ class MetricsAccumulator:
                         or self._why_window(ch, "polyline_length", self._length, status))
             return ("the plant has fewer than 2 links: no mid point" if "polyline_length" in self._seen[ch]
                     else "channel /plant.x not logged")
+        if source == "unreachable":
+            if isinstance(self._alloc, str):
+                return self._alloc
+            missing = [f for f in ALLOCATION_FIELDS if f not in self._seen[ch]]
+            if missing:
+                return f"channel /control.{missing[0]} not logged"
+            if self._unreach[0] == 0:
+                return f"no samples in window {self._window_txt()} (status {status})"
+            return "" if self._unreach[2] else f"non-finite samples of /control in window {self._window_txt()}"
         if source == "torque_rate":
             why = self._why_window(ch, fld, self._src["torque"], status)
             if not why and self._src["torque"].rows < 2:
@@ -455,6 +504,10 @@ class MetricsAccumulator:
                 put(m.name, None if why else _WINDOW_REDUCERS[m.reducer](self._src[m.source]), why)
             elif m.reducer == "count":
                 out[m.name] = 0 if self._why(m.source, status) else self._src[m.source].rows
+            elif m.reducer in ("unreachable", "unreachable_fraction"):
+                why = self._why(m.source, status)
+                rows, count = self._unreach[0], self._unreach[1]
+                put(m.name, None if why else (count if m.reducer == "unreachable" else count / rows), why)
             elif m.reducer == "settle":
                 put(m.name, *self._settle_time(status))
             elif m.reducer in ("peak", "peak_time"):
@@ -517,8 +570,10 @@ class MetricsRecorder:
     for the experiment; ``metrics(end)`` after the run.
     """
 
-    def __init__(self, window, settle_threshold: float, settle_hold: float | None) -> None:
+    def __init__(self, window, settle_threshold: float, settle_hold: float | None,
+                 allocation: tuple[float, np.ndarray] | str | None = None) -> None:
         self._settings = (window, settle_threshold, settle_hold)
+        self._allocation = allocation
         self._acc: MetricsAccumulator | None = None
         self._layout = None
         self._kind = "planar"
@@ -529,7 +584,8 @@ class MetricsRecorder:
         self._layout = layout(info)
         self._kind = info.kind
         window, threshold, hold = self._settings
-        self._acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=info.kind)
+        self._acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=info.kind,
+                                       allocation=self._allocation)
 
     def write_block(self, t: np.ndarray, data: np.ndarray) -> None:
         chans = self._layout.view(data)
@@ -582,6 +638,22 @@ def run_units(path: str | Path) -> dict[str, str]:
         return units()
 
 
+def allocation_of(exp: Any) -> tuple[float, np.ndarray] | str | None:
+    """(beta, u_ref) of a run's bounded inputs (unreachable_ticks): tendons (T_min, the bounded allocation's
+    reference) or moments with controller.torque_limit (0: the damped pseudo-inverse, clipped); the reason
+    when an open-loop run has bounds; None (:data:`NO_BOUNDS`) without bounds or an experiment."""
+    res = getattr(exp, "resolved", None) if exp is not None else None
+    if res is None:
+        return None
+    tendons = getattr(res, "tendons_model", None)
+    if tendons is None and res.torque_limit is None:
+        return None
+    if getattr(exp.controller, "kind", "task_space") == "open_loop":
+        return "open loop: the inputs come from a profile, nothing is requested of the outputs"
+    u_ref = np.asarray(tendons.limits[:, 0], float) if tendons is not None else np.zeros(len(res.torque_limit))
+    return float(exp.controller.beta), u_ref
+
+
 def metric_settings(exp: Any, window: tuple[float, float | None] | None = None
                     ) -> tuple[tuple[float, float | None], float, float | None]:
     """(window, settle threshold m, settle hold s or None) of an experiment (None: the defaults).
@@ -612,8 +684,10 @@ def metrics_from_run(run: Any, window: tuple[float, float | None] | None = None)
     :class:`rodrun.log.series.MetricsRecorder`), ``rodrun metrics`` (the log read
     chunk by chunk, :func:`metrics_from_log`) and this function give identical numbers.
     """
-    window, threshold, hold = metric_settings(experiment_of(run), window)
-    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=run.info.kind)
+    exp = experiment_of(run)
+    window, threshold, hold = metric_settings(exp, window)
+    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=run.info.kind,
+                             allocation=allocation_of(exp))
     acc.add(series_of(run.channels, run.info.kind))
     return acc.result(_end_of(run.end, acc.last_time()))
 
@@ -633,8 +707,10 @@ def metrics_from_log(path: str | Path, window: tuple[float, float | None] | None
         head = read_head(Path(path))
     except LogError:
         return metrics_from_run(read_run(path, allow_truncated=allow_truncated), window)
-    window, threshold, hold = metric_settings(experiment_of(head), window)
-    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=head.info.kind)
+    exp = experiment_of(head)
+    window, threshold, hold = metric_settings(exp, window)
+    acc = MetricsAccumulator(window, settle_threshold=threshold, settle_hold=hold, kind=head.info.kind,
+                             allocation=allocation_of(exp))
     for chunk in iter_chunks(path):
         acc.add(series_of(chunk, head.info.kind))
     return acc.result(_end_of(head.end, acc.last_time()))
