@@ -76,8 +76,10 @@ def test_constant_error_rms_equals_max():
     assert m["window_samples"] == 701  # t = 0.300 .. 1.000 s
     assert m["status"] == "completed"
     assert m["realtime_factor"] == pytest.approx(1.0 / 0.5)
-    # only the angle metrics are missing (a tip_position output has no angle), each with its reason
-    assert set(m["reasons"]) == {"tip_angle_error_rms", "tip_angle_error_max"}
+    # only the angle metrics (a tip_position output has no angle) and the unreachable ones (no allocation given)
+    # are missing, each with its reason
+    assert set(m["reasons"]) == {"tip_angle_error_rms", "tip_angle_error_max", "unreachable_ticks",
+                                 "unreachable_fraction"}
     assert m["tip_angle_error_rms"] is None and "no angle" in m["reasons"]["tip_angle_error_rms"]
 
 

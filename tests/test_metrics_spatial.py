@@ -264,9 +264,10 @@ def test_a_planar_log_written_before_the_rod_kind_still_reads(tmp_path):
     assert "z" not in run.channels["/plant"]  # its schema predates the spatial fields
     again = metrics_from_log(OLD_PLANAR)
     logged = run.metrics  # what that version logged: the same numbers, to the last bit (reason texts have moved)
-    assert {k: v for k, v in json.loads(json.dumps(again)).items() if k != "reasons"} == \
+    newer = {"unreachable_ticks", "unreachable_fraction"}  # metrics added since (null: moments without limits)
+    assert {k: v for k, v in json.loads(json.dumps(again)).items() if k not in ("reasons", *newer)} == \
         {k: v for k, v in logged.items() if k != "reasons"}
-    assert again["reasons"].keys() == logged["reasons"].keys()
+    assert again["reasons"].keys() == logged["reasons"].keys() | newer
     window, threshold, hold = metric_settings(None, (0.0, None))
     ref = oracle_metrics(run.channels, run.end, window, settle_threshold=threshold, settle_hold=hold)
     assert_agree(again, ref, series_of(run.channels)["/derived"]["mid_offset"])
@@ -288,7 +289,7 @@ def test_a_spatial_tendon_run_reports_tensions_in_newtons(tmp_path):
     window, threshold, hold = metric_settings(spec)
     assert_agree(metrics_from_log(outcome.run_dir / "run.mcap"),
                  oracle_metrics(run.channels, run.end, window, settle_threshold=threshold, settle_hold=hold,
-                                kind="spatial"))
+                                kind="spatial", allocation=(1e-4, np.full(6, 0.5))))  # beta, T_min of the config
     res = invoke("metrics", outcome.run_dir)
     assert res.exit_code == 0
     rows = {line.split("│")[1].strip(): line.split("│")[3].strip() for line in res.stdout.splitlines()
