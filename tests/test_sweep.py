@@ -181,6 +181,8 @@ def test_serial_sweep_matches_an_independent_run_of_each_point(serial, tmp_path)
     with open(outcome.out_dir / "summary.csv", newline="") as f:
         table = list(csv.DictReader(f))
     assert [float(r["tip_error_rms"]) for r in table] == [r["tip_error_rms"] for r in rows]
+    # every metric is a column, the newer ones too (null here: moments without torque limits)
+    assert rows[3]["unreachable_ticks"] is None and table[3]["unreachable_ticks"] == ""
     assert (outcome.out_dir / "sweep.yaml").read_text() == Path(outcome.sweep.source).read_text()
 
 
