@@ -37,12 +37,13 @@ from .definitions import (BRANCHED_METRICS, DEFAULT_WINDOW, METRIC_DOCS, METRICS
                           UNREACHABLE_RTOL,
                           INPUT_UNITS, BaselineError, Metric, error_parts, explain_markdown, explain_rows,
                           explain_table, metrics_table, normalize_window, units)
-from .streaming import (GROUP_ROWS, NO_BOUNDS, MetricsAccumulator, MetricsRecorder, allocation_of, compute_metrics, estimation_error,
-                        experiment_of, input_kind, metric_settings, metrics_from_log, metrics_from_run,
+from .streaming import (GROUP_ROWS, NO_BOUNDS, MetricsAccumulator, MetricsRecorder, allocation_of, compute_metrics,
+                        estimation_error, experiment_of, input_kind, metric_settings, metrics_from_log, metrics_from_run,
                         metrics_json, reference_period, run_units, settle, settle_time, shape_branch)
 
 __all__ = [
-    "BRANCHED_METRICS", "NO_BOUNDS", "allocation_of", "UNREACHABLE_RTOL", "CONDITIONS", "DEFAULT_WINDOW", "GROUP_ROWS", "INPUT_UNITS", "METRICS", "METRIC_DOCS", "NEW_BASELINE_RULE",
+    "BRANCHED_METRICS", "NO_BOUNDS", "UNREACHABLE_RTOL", "allocation_of", "CONDITIONS", "DEFAULT_WINDOW",
+    "GROUP_ROWS", "INPUT_UNITS", "METRICS", "METRIC_DOCS", "NEW_BASELINE_RULE",
     "NUMERIC_METRICS", "REDUCERS", "REL_FLOOR", "SAFETY", "SETTLE_FLOOR_PERIODS", "SETTLE_HOLD_FRACTION", "SETTLE_THRESHOLD",
     "STRAIGHT_FRACTION", "TOLERANCE_RULE", "UNCHECKED_METRICS", "UNITS", "BaselineError",
     "CheckReport", "CheckRow", "Metric", "MetricsAccumulator", "MetricsRecorder", "NotComparableError",

@@ -47,8 +47,9 @@ ALLOCATION_FIELDS = ("J", "u_cmd", "a", "ydd0", "active")
 NO_BOUNDS = "no bounded inputs (point moments without controller.torque_limit), or the run's spec is unknown"
 
 __all__ = ["ALLOCATION_FIELDS", "GROUP_ROWS", "NO_BOUNDS", "SOURCES", "MetricsAccumulator", "MetricsRecorder",
-           "allocation_of", "compute_metrics", "estimation_error", "experiment_of", "unreachable", "input_kind", "metric_settings", "metrics_from_log", "metrics_from_run",
-           "metrics_json", "reference_period", "run_units", "settle", "settle_time", "shape_branch"]
+           "allocation_of", "compute_metrics", "estimation_error", "experiment_of", "input_kind", "metric_settings",
+           "metrics_from_log", "metrics_from_run", "metrics_json", "reference_period", "run_units", "settle",
+           "settle_time", "shape_branch", "unreachable"]
 
 
 def _as_2d(a: np.ndarray) -> np.ndarray:
@@ -281,7 +282,9 @@ class MetricsAccumulator:
     ``/control``: t, u, s; ``/derived``: t, estimation_d2, mid_offset,
     polyline_length) of a run of rod ``kind`` (RunInfo.kind: which columns of the
     error are the position, rodrun.metrics.definitions.error_parts; mid_offset and
-    shape_branch are planar only), any number of rows per call; ``result(end)`` returns the
+    shape_branch are planar only), any number of rows per call; ``allocation`` (beta, u_ref) of its
+    bounded inputs or why it has none (:func:`allocation_of`; None: :data:`NO_BOUNDS`) for
+    unreachable_ticks (/control J, u_cmd, a, ydd0, active); ``result(end)`` returns the
     metrics dict. Memory is O(GROUP_ROWS), whatever the run's length: per source of
     :data:`SOURCES` a :class:`_Window`, the settle state (last sample above the
     threshold and the one after it), the torque peak and its time, the previous
@@ -403,7 +406,8 @@ class MetricsAccumulator:
             if self._unreach[2] and not all(np.all(np.isfinite(v)) for v in w.values()):
                 self._unreach[2] = False
             if self._unreach[2]:
-                self._unreach[1] += int(np.count_nonzero(unreachable(**w, beta=self._alloc[0], u_ref=self._alloc[1])))
+                hit = unreachable(**w, beta=self._alloc[0], u_ref=self._alloc[1])
+                self._unreach[1] += int(np.count_nonzero(hit))
 
     def _derived(self, g: dict[str, np.ndarray]) -> None:
         mask = _window_mask(g["t"], self.window)
