@@ -28,6 +28,17 @@ fresh subprocess per checkout, alternating, so both see the same machine load.
 
 wall time of a 1-tick ``python -m rodrun sim configs/circle.yaml`` (start-up to the first step,
 plus the one tick and finishing the run directory; warm numba cache), alternating with DIR if given.
+
+    python benchmarks/bench_closed_loop.py --spatial [--repeats 3]
+
+(issue 21) the spatial closed loop: ``rodrun sim configs/spatial/circle.yaml`` (N = 20, full log) and
+``configs/spatial/tdcr_circle.yaml`` run in-process through ``rodrun.runner.run_sim`` (the command's
+own path: run directory, MCAP log, streamed metrics): the real-time factor as the run's metrics.json
+reports it (wall clock) and by the process CPU clock (all threads: the log's writer thread too), the
+same without the log (``log=False``) and the bare loop (``simulate``, no sinks); then the per-tick
+budget (CPU us per control tick) replayed from a recorded run's states (benchmarks/_spatial_loop.py):
+plant step, model free step + output map, allocation (damped pseudo-inverse, or the bounded
+allocation of the tendons with its bound count), observer step, logging (full log - no log).
 """
 
 from __future__ import annotations
@@ -190,6 +201,130 @@ def speed(repeats: int) -> None:
           f"(target: within 10 % of the full-log figure above)")
 
 
+SPATIAL_CONFIGS = ("configs/spatial/circle.yaml", "configs/spatial/tdcr_circle.yaml")
+
+
+def _cpu_run(fn):
+    """(result, wall s, CPU s of the process: all threads) of fn()."""
+    import time
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _spatial_budget(cfg: str, repeats: int) -> dict:
+    """CPU us per tick of the loop's pieces, replayed on the recorded states of 0.5 s of the run."""
+    import time
+
+    import _spatial_loop as sl
+
+    from rodrun.kernels import uncompiled
+    from rodrun.kernels.rods import rod_factor, rod_work_size
+    from rodrun.kernels.tendons import alloc_work_size
+    from rodrun.spec import load_spec
+    from rodrun.stepper import prepare
+
+    short = load_spec(cfg, ["sim.duration=0.5"])
+    ch = simulate(short, record=True).channels
+    plan = prepare(short)
+    P = plan.params
+    pl, mo = P.plant, P.model
+    nu, my = plan.nu, plan.m
+    Np, Nm = pl.node_mass.shape[0], mo.node_mass.shape[0]
+    K = len(ch["/control"]["t"])
+    Qp, Vp = np.ascontiguousarray(ch["/plant"]["quat"]), np.ascontiguousarray(ch["/plant"]["omega"])
+    Qm, Vm = np.ascontiguousarray(ch["/estimate"]["quat"]), np.ascontiguousarray(ch["/estimate"]["omega"])
+    U = np.ascontiguousarray(ch["/control"]["u"])
+    Js = np.ascontiguousarray(ch["/control"]["J"]).reshape(K, my, nu)
+    R = np.ascontiguousarray(ch["/control"]["a"] - ch["/control"]["ydd0"])
+    k = plan.k
+    Zp = np.ascontiguousarray(ch["/sensors"]["position"]).reshape(K, k, 3)
+    Zv = np.ascontiguousarray(ch["/sensors"]["velocity"]).reshape(K, k, 3)
+    fac, fac2 = rod_factor(pl), rod_factor(pl)
+    facm, fac2m = rod_factor(mo), rod_factor(mo)
+    size = uncompiled(rod_work_size)
+    work_p, work_m = np.empty(size(pl, nu)), np.empty(size(mo, nu))
+    q1, v1, q2, v2 = np.empty(4 * Nm), np.empty(3 * Nm), np.empty(4 * Nm), np.empty(3 * Nm)
+    qp1, vp1 = np.empty(4 * Np), np.empty(3 * Np)
+    no_u, no_f, g = np.empty(0), np.empty((0, 6)), np.zeros((Nm, 6))
+    ydd0, J = np.empty(my), np.empty((my, nu))
+    p_est, v_est = np.empty((Nm + 1, 3)), np.empty((Nm + 1, 3))
+    u = np.empty(nu)
+    active, alloc, free = np.zeros(nu, np.int8), np.empty(alloc_work_size(nu)), np.empty(nu, np.int64)
+    counts = np.zeros(K, np.int64)
+
+    def cpu(fn):
+        fn()  # compile / warm
+        best = []
+        for _ in range(repeats):
+            c0 = time.process_time()
+            fn()
+            best.append((time.process_time() - c0) / K * 1e6)
+        return sorted(best)[len(best) // 2]
+
+    m_args = (mo, P.method, facm, fac2m, Qm, Vm, P.Tc, P.cM, no_u, no_f, P.node_m, q1, v1, ydd0, J, work_m)
+    o_args = (P.sensed_m, Zp, Zv, U, P.Lp, P.Ld, p_est, v_est, g, q2, v2)
+    out = {
+        "plant step (geometry + 1 step)": cpu(lambda: sl.plant_loop(pl, P.method, fac, fac2, Qp, Vp, U, P.dt, P.cP,
+                                                                    no_f, qp1, vp1, work_p)),
+        "model free step + output map": cpu(lambda: sl.model_loop(*m_args, False, *o_args)),
+    }
+    both = cpu(lambda: sl.model_loop(*m_args, True, *o_args))
+    if P.bounded:
+        out["allocation (bounded)"] = cpu(lambda: sl.bounded_loop(Js, R, P.lo, P.hi, P.beta, u, active, alloc, free,
+                                                                  counts))
+        out["  inputs at a bound, mean"] = float(counts.mean())
+    else:
+        out["allocation (damped pinv)"] = cpu(lambda: sl.pinv_loop(Js, R, P.beta, u))
+    out["observer step (nodes, eq. 16, step mode 2)"] = both - out["model free step + output map"]
+    return out
+
+
+def spatial(repeats: int) -> None:
+    """The spatial closed loop as `rodrun sim` runs it (module docstring)."""
+    import os
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    tmp = Path(tempfile.mkdtemp())
+    print(f"load average {os.getloadavg()[0]:.2f} (2 cores); CPU clock = process_time of all threads")
+    for cfg in SPATIAL_CONFIGS:
+        exp = load_spec(cfg, [])
+        simulate(load_spec(cfg, ["sim.duration=0.001"]), record=False)  # load the compiled code
+        T, ticks = exp.sim.duration, exp.resolved.n_ticks
+        res = {"full": [], "nolog": [], "loop": []}
+        for r in range(repeats):
+            oc, wall, c = _cpu_run(lambda: run_sim(exp, out=tmp / f"{exp.name}{r}", log=True, record=False))
+            res["full"].append((oc.metrics["realtime_factor"], T / c, c / ticks * 1e6))
+            oc, wall, c = _cpu_run(lambda: run_sim(exp, out=tmp / f"{exp.name}{r}n", log=False, record=False))
+            res["nolog"].append((oc.metrics["realtime_factor"], T / c, c / ticks * 1e6))
+            _, wall, c = _cpu_run(lambda: simulate(exp, record=False))
+            res["loop"].append((T / wall, T / c, c / ticks * 1e6))
+        print(f"\n{cfg} (N = {exp.resolved.model.N}, {ticks} ticks, dt = Tc = {exp.sim.dt:g} s), median of {repeats}")
+        for key, label in (("full", "rodrun sim, full log"), ("nolog", "rodrun sim, no log  "),
+                           ("loop", "simulate, no sinks  ")):
+            rows = res[key]
+            print(f"  {label}  RTF wall {_spread([x[0] for x in rows])}  RTF cpu {_spread([x[1] for x in rows])}"
+                  f"  cpu us/tick {_spread([x[2] for x in rows])}")
+        med = {key: sorted(x[2] for x in rows)[len(rows) // 2] for key, rows in res.items()}
+        budget = _spatial_budget(cfg, repeats)
+        print("  per-tick budget, CPU us per control tick (replayed on 0.5 s of recorded states)")
+        for name, v in budget.items():
+            print(f"    {name:<44} {v:7.2f}")
+        pieces = sum(v for name, v in budget.items() if not name.startswith("  "))
+        print(f"    {'sensing, outer loop, record rows, blocks (rest)':<44} {med['loop'] - pieces:7.2f}")
+        print(f"    {'streamed metrics, run directory':<44} {med['nolog'] - med['loop']:7.2f}")
+        print(f"    {'logging (full MCAP log: encode, zstd, crc, write)':<44} {med['full'] - med['nolog']:7.2f}")
+        print(f"    {'whole tick, full log':<44} {med['full']:7.2f}   (2x real time: <= {0.5e6 * exp.sim.dt * 1:.0f})")
+    print(f"\nload average {os.getloadavg()[0]:.2f}")
+
+
 def _worker(clock: str) -> None:
     """One round of the N = 20 real-time factors for the rodrun on sys.path; prints JSON."""
     import json
@@ -297,6 +432,7 @@ def main() -> None:
     ap.add_argument("--forms", action="store_true", help="also compare the linearization forms at N = 20, 40")
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--speed", action="store_true", help="issue 11 speed figures only")
+    ap.add_argument("--spatial", action="store_true", help="issue 21: the spatial closed loops' speed and budget")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="pyinstrument headline, per-tick path vs compiled")
     ap.add_argument("--compare-with", default=None, help="another checkout: N = 20 RTF of both, alternating")
@@ -315,6 +451,9 @@ def main() -> None:
         return
     if args.profile:
         profile_headline()
+        return
+    if args.spatial:
+        spatial(args.repeats)
         return
     if args.speed:
         speed(args.repeats)
