@@ -29,7 +29,7 @@ fresh subprocess per checkout, alternating, so both see the same machine load.
 wall time of a 1-tick ``python -m rodrun sim configs/circle.yaml`` (start-up to the first step,
 plus the one tick and finishing the run directory; warm numba cache), alternating with DIR if given.
 
-    python benchmarks/bench_closed_loop.py --spatial [--repeats 3]
+    python benchmarks/bench_closed_loop.py --spatial [--repeats 3] [--block-seconds S]
 
 (issue 21) the spatial closed loop: ``rodrun sim configs/spatial/circle.yaml`` (N = 20, full log) and
 ``configs/spatial/tdcr_circle.yaml`` run in-process through ``rodrun.runner.run_sim`` (the command's
@@ -205,12 +205,12 @@ SPATIAL_CONFIGS = ("configs/spatial/circle.yaml", "configs/spatial/tdcr_circle.y
 
 
 def _cpu_run(fn):
-    """(result, wall s, CPU s of the process: all threads) of fn()."""
+    """(result, wall s, CPU s of the process: all threads, CPU s of the calling thread) of fn()."""
     import time
 
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
     out = fn()
-    return out, time.perf_counter() - t0, time.process_time() - c0
+    return out, time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
 
 
 def _spatial_budget(cfg: str, repeats: int) -> dict:
@@ -281,15 +281,20 @@ def _spatial_budget(cfg: str, repeats: int) -> dict:
     return out
 
 
-def spatial(repeats: int) -> None:
-    """The spatial closed loop as `rodrun sim` runs it (module docstring)."""
+def spatial(repeats: int, block_seconds: float | None = None) -> None:
+    """The spatial closed loop as `rodrun sim` runs it (module docstring); block_seconds: the driver's block
+    of simulated time (rodrun.sim.BLOCK_SECONDS) for this process, to show the sinks' per-block cost."""
     import os
     import sys
     import tempfile
     from pathlib import Path
 
+    from rodrun import sim as _sim
     from rodrun.runner import run_sim
     from rodrun.spec import load_spec
+
+    if block_seconds is not None:
+        _sim.BLOCK_SECONDS = block_seconds
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     tmp = Path(tempfile.mkdtemp())
@@ -300,18 +305,25 @@ def spatial(repeats: int) -> None:
         T, ticks = exp.sim.duration, exp.resolved.n_ticks
         res = {"full": [], "nolog": [], "loop": []}
         for r in range(repeats):
-            oc, wall, c = _cpu_run(lambda: run_sim(exp, out=tmp / f"{exp.name}{r}", log=True, record=False))
-            res["full"].append((oc.metrics["realtime_factor"], T / c, c / ticks * 1e6))
-            oc, wall, c = _cpu_run(lambda: run_sim(exp, out=tmp / f"{exp.name}{r}n", log=False, record=False))
-            res["nolog"].append((oc.metrics["realtime_factor"], T / c, c / ticks * 1e6))
-            _, wall, c = _cpu_run(lambda: simulate(exp, record=False))
-            res["loop"].append((T / wall, T / c, c / ticks * 1e6))
-        print(f"\n{cfg} (N = {exp.resolved.model.N}, {ticks} ticks, dt = Tc = {exp.sim.dt:g} s), median of {repeats}")
+            oc, wall, c, m = _cpu_run(lambda: run_sim(exp, out=tmp / f"{exp.name}{r}", log=True, record=False))
+            res["full"].append((oc.metrics["realtime_factor"], T / c, c / ticks * 1e6, T / m))
+            oc, wall, c, m = _cpu_run(lambda: run_sim(exp, out=tmp / f"{exp.name}{r}n", log=False, record=False))
+            res["nolog"].append((oc.metrics["realtime_factor"], T / c, c / ticks * 1e6, T / m))
+            _, wall, c, m = _cpu_run(lambda: simulate(exp, record=False))
+            res["loop"].append((T / wall, T / c, c / ticks * 1e6, T / m))
+        print(f"\n{cfg} (N = {exp.resolved.model.N}, {ticks} ticks, dt = Tc = {exp.sim.dt:g} s, blocks of "
+              f"{_sim.BLOCK_SECONDS:g} s), median (min-max) of {repeats}")
+        print("  RTF wall: as the run's metrics.json reports it; RTF cpu: by the process CPU clock (all threads);")
+        print("  RTF main: by the calling thread's CPU clock (the MCAP writer thread excluded: on a 2-core machine")
+        print("  otherwise idle it overlaps the loop, so this is the wall clock's figure there)")
         for key, label in (("full", "rodrun sim, full log"), ("nolog", "rodrun sim, no log  "),
                            ("loop", "simulate, no sinks  ")):
             rows = res[key]
-            print(f"  {label}  RTF wall {_spread([x[0] for x in rows])}  RTF cpu {_spread([x[1] for x in rows])}"
-                  f"  cpu us/tick {_spread([x[2] for x in rows])}")
+            f = [sorted(x[i] for x in rows) for i in range(4)]
+            mid = len(rows) // 2
+            print(f"  {label}  RTF wall {f[0][mid]:.2f} ({f[0][0]:.2f}-{f[0][-1]:.2f})  cpu {f[1][mid]:.2f} "
+                  f"({f[1][0]:.2f}-{f[1][-1]:.2f})  main {f[3][mid]:.2f} ({f[3][0]:.2f}-{f[3][-1]:.2f})  "
+                  f"cpu us/tick {f[2][mid]:.1f}")
         med = {key: sorted(x[2] for x in rows)[len(rows) // 2] for key, rows in res.items()}
         budget = _spatial_budget(cfg, repeats)
         print("  per-tick budget, CPU us per control tick (replayed on 0.5 s of recorded states)")
@@ -433,6 +445,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--speed", action="store_true", help="issue 11 speed figures only")
     ap.add_argument("--spatial", action="store_true", help="issue 21: the spatial closed loops' speed and budget")
+    ap.add_argument("--block-seconds", type=float, default=None,
+                    help="with --spatial: rodrun.sim.BLOCK_SECONDS for this run (default: as shipped)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="pyinstrument headline, per-tick path vs compiled")
     ap.add_argument("--compare-with", default=None, help="another checkout: N = 20 RTF of both, alternating")
@@ -453,7 +467,7 @@ def main() -> None:
         profile_headline()
         return
     if args.spatial:
-        spatial(args.repeats)
+        spatial(args.repeats, args.block_seconds)
         return
     if args.speed:
         speed(args.repeats)

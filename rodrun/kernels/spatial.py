@@ -50,7 +50,7 @@ import numpy as np
 from ..spatial.kernels import (
     DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmul, _rhs, _solve_rows, _sweep_out, geometry,
 )
-from .tendons import spatial_loads as _spatial_tendon_loads
+from .tendons import angle_cs as _angle_cs, spatial_loads_cs as _spatial_tendon_loads
 from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
 from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 
@@ -63,8 +63,10 @@ from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 #: last (nt,) int64 routing points, and B (nt, N, 6) the loads per newton of each tendon at the current state
 #: (world force on node j+1, world moment on link j+1; rewritten by the step and the output map); the inputs
 #: u are then the tensions (act, axes empty). Without tendons nt = 0: the inputs are the point moments.
+#: cs (nt, N+1, 2): cos and sin of ang (tendons.angle_cs, once); Bq (4N,): the state q that B was computed at
+#: (NaN: none yet; the output map and the observer step ask for the columns at the same state: computed once).
 SpatialRodK = namedtuple("SpatialRodK", ["consts", "node_mass", "grav", "act", "axes", "qb", "p0", "lw",
-                                         "off", "ang", "first", "last", "B"])
+                                         "off", "ang", "first", "last", "B", "cs", "Bq"])
 
 #: node coordinates; load columns per node/link (force 3 + moment 3); factor row length
 SPATIAL_DIM = 3
@@ -99,6 +101,9 @@ def spatial_record(rod, static_f=None, static_l=None, routing=None) -> SpatialRo
     if static_f is not None:
         grav = grav + _static("static_f", static_f, N)
     lw = np.empty((0, 3)) if static_l is None else np.array(_static("static_l", static_l, N), dtype=np.float64)
+    ang = np.ascontiguousarray(np.empty((0, N + 1)) if routing is None else routing.angles, dtype=np.float64)
+    cs = np.empty((nt, N + 1, 2))
+    _angle_cs(ang, cs)
     return SpatialRodK(
         consts=np.ascontiguousarray(st.consts, dtype=np.float64),
         node_mass=np.ascontiguousarray(st.node_mass, dtype=np.float64),
@@ -109,10 +114,12 @@ def spatial_record(rod, static_f=None, static_l=None, routing=None) -> SpatialRo
         p0=np.ascontiguousarray(st.p0, dtype=np.float64),
         lw=np.ascontiguousarray(lw),
         off=np.ascontiguousarray(np.empty((0, N + 1)) if routing is None else routing.offsets, dtype=np.float64),
-        ang=np.ascontiguousarray(np.empty((0, N + 1)) if routing is None else routing.angles, dtype=np.float64),
+        ang=ang,
         first=np.ascontiguousarray(np.empty(0) if routing is None else routing.first, dtype=np.int64),
         last=np.ascontiguousarray(np.empty(0) if routing is None else routing.last, dtype=np.int64),
         B=np.zeros((nt, N, 6)),
+        cs=cs,
+        Bq=np.full(4 * N, np.nan),
     )
 
 
@@ -239,8 +246,15 @@ def _inputs_into(rod, fac, work, base, N):
 def _tendon_columns(rod, q):
     """rod.B at the state q (4N,): each tendon's spacer-disk loads per newton (rodrun.kernels.tendons.
     spatial_loads, linear in the tension), from the node positions and the frames at the routing points
-    (the base's at point 0, link j's at point j)."""
+    (the base's at point 0, link j's at point j). Kept when q is the state of the last call (rod.Bq)."""
     N = rod.node_mass.shape[0]
+    same = True
+    for i in range(4 * N):
+        if not q[i] == rod.Bq[i]:  # NaN (none yet, or a NaN state) is never the same
+            same = False
+            break
+    if same:
+        return
     h = rod.consts[H]
     pos = np.empty((N + 1, 3))
     fr = np.empty((N + 1, 3, 3))
@@ -257,8 +271,10 @@ def _tendon_columns(rod, q):
         for j in range(N):
             for a in range(6):
                 rod.B[k, j, a] = 0.0
-        _spatial_tendon_loads(pos, fr, rod.off[k:k + 1], rod.ang[k:k + 1], rod.first[k:k + 1], rod.last[k:k + 1],
+        _spatial_tendon_loads(pos, fr, rod.off[k:k + 1], rod.cs[k:k + 1], rod.first[k:k + 1], rod.last[k:k + 1],
                               one, rod.B[k, :, 0:3], rod.B[k, :, 3:6], ln)
+    for i in range(4 * N):
+        rod.Bq[i] = q[i]
 
 
 @_jit_inline

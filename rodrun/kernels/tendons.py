@@ -400,15 +400,25 @@ def bounded_allocation(J, a, u_ref, lo, hi, damping, u, state, work, free):
 
 # ------------------------------------------------------------------ spatial routing (any rod parametrization)
 @_jit_inline
-def _spatial_point(pos, frames, off, ang, k, j):
-    """x_j = p_j + r (cos a d1_j + sin a d2_j) and the offset vector x_j - p_j (frames[j] columns d1, d2, d3)."""
+def _spatial_point(pos, frames, off, cs, k, j):
+    """x_j = p_j + r (cos a d1_j + sin a d2_j) and the offset vector x_j - p_j (frames[j] columns d1, d2, d3;
+    cs[k, j] = cos a, sin a: angle_cs)."""
     r = off[k, j]
-    ca = math.cos(ang[k, j])
-    sa = math.sin(ang[k, j])
+    ca = cs[k, j, 0]
+    sa = cs[k, j, 1]
     ox = r * (ca * frames[j, 0, 0] + sa * frames[j, 0, 1])
     oy = r * (ca * frames[j, 1, 0] + sa * frames[j, 1, 1])
     oz = r * (ca * frames[j, 2, 0] + sa * frames[j, 2, 1])
     return pos[j, 0] + ox, pos[j, 1] + oy, pos[j, 2] + oz, ox, oy, oz
+
+
+@_jit
+def angle_cs(ang, out):
+    """out[k, j] = cos, sin of the routing angles ang (nt, N+1) (constants of a routing: computed once)."""
+    for k in range(ang.shape[0]):
+        for j in range(ang.shape[1]):
+            out[k, j, 0] = math.cos(ang[k, j])
+            out[k, j, 1] = math.sin(ang[k, j])
 
 
 @_jit
@@ -421,6 +431,14 @@ def spatial_loads(pos, frames, off, ang, first, last, tension, f_out, m_out, len
     (x_j - p_j) x F_j about node j to m_out (N, 3) N m; lengths (nt,) receive the path lengths.
     Tensions below zero count as zero.
     """
+    cs = np.empty((ang.shape[0], ang.shape[1], 2))
+    angle_cs(ang, cs)
+    spatial_loads_cs(pos, frames, off, cs, first, last, tension, f_out, m_out, lengths)
+
+
+@_jit
+def spatial_loads_cs(pos, frames, off, cs, first, last, tension, f_out, m_out, lengths):
+    """spatial_loads with the angles' cos and sin given (cs (nt, N+1, 2), angle_cs): no trigonometry."""
     for k in range(first.shape[0]):
         T = tension[k]
         if T < 0.0:
@@ -431,11 +449,11 @@ def spatial_loads(pos, frames, off, ang, first, last, tension, f_out, m_out, len
         pux = 0.0
         puy = 0.0
         puz = 0.0
-        x0, y0, z0, ox, oy, oz = _spatial_point(pos, frames, off, ang, k, s)
+        x0, y0, z0, ox, oy, oz = _spatial_point(pos, frames, off, cs, k, s)
         x1, y1, z1, ox1, oy1, oz1 = x0, y0, z0, ox, oy, oz
         for j in range(s, e + 1):
             if j < e:
-                x1, y1, z1, ox1, oy1, oz1 = _spatial_point(pos, frames, off, ang, k, j + 1)
+                x1, y1, z1, ox1, oy1, oz1 = _spatial_point(pos, frames, off, cs, k, j + 1)
                 dx = x1 - x0
                 dy = y1 - y0
                 dz = z1 - z0
