@@ -38,7 +38,8 @@ reports it (wall clock) and by the process CPU clock (all threads: the log's wri
 same without the log (``log=False``) and the bare loop (``simulate``, no sinks); then the per-tick
 budget (CPU us per control tick) replayed from a recorded run's states (benchmarks/_spatial_loop.py):
 plant step, model free step + output map, allocation (damped pseudo-inverse, or the bounded
-allocation of the tendons with its bound count), observer step, logging (full log - no log).
+allocation of the tendons with its bound count), observer step, logging (full log - no log). Baseline in
+the same run: the planar paper circle (configs/circle.yaml) through the same path.
 """
 
 from __future__ import annotations
@@ -334,7 +335,20 @@ def spatial(repeats: int, block_seconds: float | None = None) -> None:
         print(f"    {'streamed metrics, run directory':<44} {med['nolog'] - med['loop']:7.2f}")
         print(f"    {'logging (full MCAP log: encode, zstd, crc, write)':<44} {med['full'] - med['nolog']:7.2f}")
         print(f"    {'whole tick, full log':<44} {med['full']:7.2f}   (2x real time: <= {0.5e6 * exp.sim.dt * 1:.0f})")
-    print(f"\nload average {os.getloadavg()[0]:.2f}")
+    # baseline in the same run: the planar paper circle through the same path (its quiet-machine figures are in
+    # the README's speed table), so the spatial figures can be read against a known one under this load
+    planar = load_spec("configs/circle.yaml", [])
+    simulate(load_spec("configs/circle.yaml", ["sim.duration=0.001"]), record=False)
+    rows = []
+    for r in range(repeats):
+        oc, wall, c, m = _cpu_run(lambda: run_sim(planar, out=tmp / f"planar{r}", log=True, record=False))
+        rows.append((oc.metrics["realtime_factor"], planar.sim.duration / c, planar.sim.duration / m))
+    f = [sorted(x[i] for x in rows) for i in range(3)]
+    mid = len(rows) // 2
+    print(f"\nbaseline: configs/circle.yaml (planar, N = 20), rodrun sim, full log  RTF wall {f[0][mid]:.2f} "
+          f"({f[0][0]:.2f}-{f[0][-1]:.2f})  cpu {f[1][mid]:.2f} ({f[1][0]:.2f}-{f[1][-1]:.2f})  main {f[2][mid]:.2f} "
+          f"({f[2][0]:.2f}-{f[2][-1]:.2f})")
+    print(f"load average {os.getloadavg()[0]:.2f}")
 
 
 def _worker(clock: str) -> None:
