@@ -377,3 +377,40 @@ def test_output_map_compiled_equals_uncompiled(method, rng):
         b = output_map(K, method, consistent, q, om, 1e-3, 7, fn=(py_step, py_map))
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_tendon_columns_kept_for_their_state_are_the_fresh_ones(rng):
+    """The spatial tendon record keeps its columns (rod.B) for the state they were computed at (rod.Bq): an
+    output map after maps at other states, and a step at the state of the last map, give the bits of a
+    fresh record's (compiled path; the same calls as the stepper's: map, then the observer step)."""
+    from rodrun.spec import load_spec
+    from rodrun.tendons import kernel_record
+
+    res = load_spec("configs/spatial/tdcr_circle.yaml", []).resolved
+    rod, routing = res.model, res.tendons_model
+
+    def fresh():
+        return kernel_record(rod, routing)
+
+    K = fresh()
+    assert np.isnan(K.Bq).all()
+    nt, h, c = K.first.shape[0], 1e-4, _GAMMA * 1e-4
+    states = [flat(*random_state(rod, rng, spread=0.05, rate=1.0)) for _ in range(2)]
+    u = np.full(nt, 3.0)
+
+    def map_and_step(rec, q, v):
+        fac, fac2, work, q1, v1 = scratch(rec, nt)
+        ydd0, J = np.empty(3), np.empty((3, nt))
+        c_step(rec, 0, fac, 0, q, v, h, c, np.empty(0), np.empty((0, 6)), q1, v1, work, fac2)
+        c_map(rec, 0, True, fac, q, v, q1, v1, h, c, rod.N, False, ydd0, J, work)
+        c_step(rec, 0, fac, 2, q, v, h, c, u, np.empty((0, 6)), q1, v1, work, fac2)
+        return ydd0, J, q1, v1
+
+    for i in (0, 1, 1, 0):  # new state, the same again (kept), another, back
+        q, v = states[i]
+        got = map_and_step(K, q, v)
+        ref = map_and_step(fresh(), q, v)
+        np.testing.assert_array_equal(K.Bq, q)
+        for a, b in zip(got, ref):
+            np.testing.assert_array_equal(a, b)
+        assert np.abs(K.B).max() > 0.1  # the columns are loads per newton: not zero
