@@ -334,7 +334,7 @@ def spatial(repeats: int, block_seconds: float | None = None) -> None:
         print(f"    {'sensing, outer loop, record rows, blocks (rest)':<44} {med['loop'] - pieces:7.2f}")
         print(f"    {'streamed metrics, run directory':<44} {med['nolog'] - med['loop']:7.2f}")
         print(f"    {'logging (full MCAP log: encode, zstd, crc, write)':<44} {med['full'] - med['nolog']:7.2f}")
-        print(f"    {'whole tick, full log':<44} {med['full']:7.2f}   (2x real time: <= {0.5e6 * exp.sim.dt * 1:.0f})")
+        print(f"    {'whole tick, full log':<44} {med['full']:7.2f}   (2x real time: <= {0.5e6 * exp.resolved.control_dt:.0f})")
     # baseline in the same run: the planar paper circle through the same path (its quiet-machine figures are in
     # the README's speed table), so the spatial figures can be read against a known one under this load
     planar = load_spec("configs/circle.yaml", [])
