@@ -35,7 +35,7 @@ from . import kernels as _kern
 from .stepper import prepare
 
 #: simulated time (s) and ticks per block, at most: the stop() latency and the block buffer size
-BLOCK_SECONDS = 0.01
+BLOCK_SECONDS = 0.05
 BLOCK_TICKS = 1024
 
 

@@ -124,7 +124,7 @@ def test_divergence_reported_by_both_engines_at_the_same_tick():
 
 
 def test_stop_is_polled_between_blocks():
-    """stop() is polled before every block (sim.BLOCK_SECONDS = 0.01 s = 100 ticks here)."""
+    """stop() is polled before every block (sim.BLOCK_SECONDS = 0.05 s = 500 ticks here)."""
     from rodrun import sim
 
     calls = iter(range(10**9))
