@@ -69,7 +69,7 @@ def _tip_rms(channels, t0):
 ])
 def test_spatial_circle_tracks_in_3d(change):
     """configs/spatial/circle.yaml over [0.3, 0.6] s: the 3D tip error RMS within the README's bound
-    (0.5 mm, issue 21; the shipped task measures 0.04 mm over [0.3, 2] s)."""
+    (0.5 mm, issue 21; the shipped task measures 0.050 mm over [0.3, 2] s)."""
     import yaml
     from pathlib import Path
 
