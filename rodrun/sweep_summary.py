@@ -236,7 +236,9 @@ def read_summary(out_dir: Path) -> list[dict]:
         raise SweepError(f"{out_dir}: no summary.parquet (not a sweep directory, or no point finished)")
     data = read_user_file(path, "summary", SweepError, max_bytes=MAX_SUMMARY_BYTES)
     try:
-        return pq.read_table(pa.BufferReader(data)).to_pylist()
+        # no reader threads (CPU or I/O pool): a pool thread still alive at interpreter exit aborts the process
+        # ("terminate called without an active exception", apache/arrow#34314), seen at `rodrun plot`'s exit
+        return pq.read_table(pa.BufferReader(data), use_threads=False, pre_buffer=False).to_pylist()
     except Exception as err:  # noqa: BLE001 - any unreadable file is bad input
         raise SweepError(f"{path}: unreadable parquet ({' '.join(str(err).split())[:120]})") from None
 
