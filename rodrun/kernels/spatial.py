@@ -48,7 +48,8 @@ from collections import namedtuple
 import numpy as np
 
 from ..spatial.kernels import (
-    DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmul, _rhs, _solve_rows, _sweep_out, geometry,
+    DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmat_into, _qmul, _rhs, _solve_rows, _sweep_out,
+    geometry,
 )
 from .tendons import angle_cs as _angle_cs, spatial_loads_cs as _spatial_tendon_loads
 from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
@@ -257,14 +258,15 @@ def _tendon_columns(rod, q):
         return
     h = rod.consts[H]
     pos = np.empty((N + 1, 3))
-    fr = np.empty((N + 1, 3, 3))
-    _qmat(rod.qb[0], rod.qb[1], rod.qb[2], rod.qb[3], fr, 0)
+    fr9 = np.empty((N + 1, 9))  # row-major 3x3 per point (the geometry's rotation formula)
+    _qmat_into(rod.qb[0], rod.qb[1], rod.qb[2], rod.qb[3], fr9, 0, 0)
     for a in range(3):
         pos[0, a] = rod.p0[a]
     for j in range(N):
-        _qmat(q[4 * j], q[4 * j + 1], q[4 * j + 2], q[4 * j + 3], fr, j + 1)
+        _qmat_into(q[4 * j], q[4 * j + 1], q[4 * j + 2], q[4 * j + 3], fr9, j + 1, 0)
         for a in range(3):
-            pos[j + 1, a] = pos[j, a] + h * fr[j + 1, a, 2]
+            pos[j + 1, a] = pos[j, a] + h * fr9[j + 1, 3 * a + 2]
+    fr = fr9.reshape((N + 1, 3, 3))
     one = np.ones(1)
     ln = np.empty(1)
     for k in range(rod.first.shape[0]):
@@ -275,20 +277,6 @@ def _tendon_columns(rod, q):
                               one, rod.B[k, :, 0:3], rod.B[k, :, 3:6], ln)
     for i in range(4 * N):
         rod.Bq[i] = q[i]
-
-
-@_jit_inline
-def _qmat(w, x, y, z, out, i):
-    """out[i] = R(q) (3, 3), columns d1, d2, d3 (rodrun.spatial.kernels._qmat_into's formulas)."""
-    out[i, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    out[i, 0, 1] = 2.0 * (x * y - w * z)
-    out[i, 0, 2] = 2.0 * (x * z + w * y)
-    out[i, 1, 0] = 2.0 * (x * y + w * z)
-    out[i, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    out[i, 1, 2] = 2.0 * (y * z - w * x)
-    out[i, 2, 0] = 2.0 * (x * z - w * y)
-    out[i, 2, 1] = 2.0 * (y * z + w * x)
-    out[i, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
 @_jit_internal
