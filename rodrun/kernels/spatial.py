@@ -48,8 +48,8 @@ from collections import namedtuple
 import numpy as np
 
 from ..spatial.kernels import (
-    DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmat_into, _qmul, _rhs, _solve_rows, _sweep_out,
-    geometry,
+    DD, H, KD, NF, NO_ACT, R, _factor, _joint_flat, _mass_flat, _qlog, _qmat_into, _qmul, _rhs, _solve_rows,
+    _solve_w_rows, _sweep_out, geometry,
 )
 from .tendons import angle_cs as _angle_cs, spatial_loads_cs as _spatial_tendon_loads
 from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
@@ -395,7 +395,7 @@ def _ros2_increments(rod, fac, h, c, work, m):
     g3 = ck * consts[KD + 2] + h * consts[DD + 2]
     # dk1w = Omega rows of W^-1 [0; B]
     _inputs_into(rod, fac, work, 0, N)
-    _solve_rows(fac, hl, work, 0, m, S)
+    _solve_w_rows(fac, hl, work, 0, m, S, rod.act)  # no constraint rows; a point moment: one nonzero block
     for col in range(m):
         for j in range(N):
             for a in range(3):
@@ -412,7 +412,7 @@ def _ros2_increments(rod, fac, h, c, work, m):
                 q = col * 3 * N + 3 * j + a
                 r = col * S + 9 * j + 6 + a
                 work[r] = work[r] - work[GK + q] - 2.0 * work[MK + q]
-    _solve_rows(fac, hl, work, 0, m, S)
+    _solve_w_rows(fac, hl, work, 0, m, S, NO_ACT)
     cm = h - 2.0 * c
     for col in range(m):
         for j in range(N):
@@ -435,7 +435,7 @@ def _euler_increments(rod, fac, h, work, m):
     DW = S * m
     DT = DW + 3 * N * m
     _inputs_into(rod, fac, work, 0, N)
-    _solve_rows(fac, hl, work, 0, m, S)
+    _solve_w_rows(fac, hl, work, 0, m, S, rod.act)
     for col in range(m):
         for i in range(3 * N):
             q = col * 3 * N + i

@@ -82,6 +82,7 @@ NF = 60
 
 EMPTY1 = np.empty(0)
 EMPTY2 = np.empty((0, 3))
+NO_ACT = np.empty(0, dtype=np.int64)  # _solve_w_rows: no column known to have a single nonzero block
 
 
 # ------------------------------------------------------------------ quaternions
@@ -262,26 +263,35 @@ def kkt_rhs(q, qb, om, consts, grav, act, axes, u, f_ext, l_ext, extra, fac, out
 
 # ------------------------------------------------------------------ O(N) solve
 @_jit_inline
-def _eliminate(fac, j, h, x, o):
-    """Tip-to-base step for block j > 0 at offset o = 9 j: block j-1's rows minus block j's solution."""
+def _eliminate(fac, j, h, x, o, rc):
+    """Tip-to-base step for block j > 0 at offset o = 9 j: block j-1's rows minus block j's solution.
+
+    rc False: the right-hand side has no constraint rows (zero in every block; the elimination never writes
+    them), so V^T rc and Mp rc are skipped: structurally zero terms, the same values (up to the sign of an
+    exact zero)."""
     r0 = x[o + 6] + (-h * fac[j, R + 1]) * x[o + 3] + (-h * fac[j, R + 4]) * x[o + 4] + (-h * fac[j, R + 7]) * x[o + 5]
     r1 = x[o + 7] + h * fac[j, R + 0] * x[o + 3] + h * fac[j, R + 3] * x[o + 4] + h * fac[j, R + 6] * x[o + 5]
     r2 = x[o + 8]
-    for b in range(3):  # + V^T rc
-        t = fac[j, VV + b] * x[o] + fac[j, VV + 3 + b] * x[o + 1] + fac[j, VV + 6 + b] * x[o + 2]
-        if b == 0:
-            r0 += t
-        elif b == 1:
-            r1 += t
-        else:
-            r2 += t
+    if rc:
+        for b in range(3):  # + V^T rc
+            t = fac[j, VV + b] * x[o] + fac[j, VV + 3 + b] * x[o + 1] + fac[j, VV + 6 + b] * x[o + 2]
+            if b == 0:
+                r0 += t
+            elif b == 1:
+                r1 += t
+            else:
+                r2 += t
     y0 = fac[j, SI + 0] * r0 + fac[j, SI + 1] * r1 + fac[j, SI + 2] * r2
     y1 = fac[j, SI + 3] * r0 + fac[j, SI + 4] * r1 + fac[j, SI + 5] * r2
     y2 = fac[j, SI + 6] * r0 + fac[j, SI + 7] * r1 + fac[j, SI + 8] * r2
     for a in range(3):  # rf_{j-1} -= V y - Mp rc - rf
-        x[o - 6 + a] -= (fac[j, VV + 3 * a] * y0 + fac[j, VV + 3 * a + 1] * y1 + fac[j, VV + 3 * a + 2] * y2
-                         - (fac[j, MP + 3 * a] * x[o] + fac[j, MP + 3 * a + 1] * x[o + 1]
-                            + fac[j, MP + 3 * a + 2] * x[o + 2]) - x[o + 3 + a])
+        if rc:
+            x[o - 6 + a] -= (fac[j, VV + 3 * a] * y0 + fac[j, VV + 3 * a + 1] * y1 + fac[j, VV + 3 * a + 2] * y2
+                             - (fac[j, MP + 3 * a] * x[o] + fac[j, MP + 3 * a + 1] * x[o + 1]
+                                + fac[j, MP + 3 * a + 2] * x[o + 2]) - x[o + 3 + a])
+        else:
+            x[o - 6 + a] -= (fac[j, VV + 3 * a] * y0 + fac[j, VV + 3 * a + 1] * y1 + fac[j, VV + 3 * a + 2] * y2
+                             - x[o + 3 + a])
     z0 = fac[j, WW] * y0  # rt_{j-1} -= E y = -R_rel W y
     z1 = fac[j, WW + 1] * y1
     z2 = fac[j, WW + 2] * y2
@@ -436,29 +446,42 @@ def _factor(fac, consts, node_mass, w1, w2, w3, x):
                 s12 = -(e10 * z02 + e11 * z12 + e12 * z22)
                 s22 = -(e20 * z02 + e21 * z12 + e22 * z22)
             if solve:
-                _eliminate(fac, j, h, x, 9 * j)
+                _eliminate(fac, j, h, x, 9 * j, True)
     return 0
 
 
 @_jit_inline
-def _sweep_block(fac, h, x, o, j):
+def _sweep_block(fac, h, x, o, j, rc, lam):
     """Block j of the base-to-tip sweep at offset o (its right-hand side reduced by the tip-to-base sweep),
-    with link j-1's solved p, Omega_dot read from x[o - 6 : o] (p_{-1} = 0, w_{-1} = 0 for j = 0)."""
-    if j > 0:
-        c0 = x[o] - x[o - 6]
-        c1 = x[o + 1] - x[o - 5]
-        c2 = x[o + 2] - x[o - 4]
+    with link j-1's solved p, Omega_dot read from x[o - 6 : o] (p_{-1} = 0, w_{-1} = 0 for j = 0).
+
+    rc False: no constraint rows in the right-hand side (as in _eliminate; x[o : o + 3] is not read);
+    lam False: lambda is not wanted (x[o : o + 3] is not written): the steps read Omega_dot alone."""
+    if rc:
+        if j > 0:
+            c0 = x[o] - x[o - 6]
+            c1 = x[o + 1] - x[o - 5]
+            c2 = x[o + 2] - x[o - 4]
+        else:
+            c0 = x[o]
+            c1 = x[o + 1]
+            c2 = x[o + 2]
+    elif j > 0:
+        c0 = -x[o - 6]
+        c1 = -x[o - 5]
+        c2 = -x[o - 4]
     else:
-        c0 = x[o]
-        c1 = x[o + 1]
-        c2 = x[o + 2]
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
     f0, f1, f2 = x[o + 3], x[o + 4], x[o + 5]
     r0 = x[o + 6] + (-h * fac[j, R + 1]) * f0 + (-h * fac[j, R + 4]) * f1 + (-h * fac[j, R + 7]) * f2
     r1 = x[o + 7] + h * fac[j, R + 0] * f0 + h * fac[j, R + 3] * f1 + h * fac[j, R + 6] * f2
     r2 = x[o + 8]
-    r0 += fac[j, VV + 0] * c0 + fac[j, VV + 3] * c1 + fac[j, VV + 6] * c2
-    r1 += fac[j, VV + 1] * c0 + fac[j, VV + 4] * c1 + fac[j, VV + 7] * c2
-    r2 += fac[j, VV + 2] * c0 + fac[j, VV + 5] * c1 + fac[j, VV + 8] * c2
+    if rc or j > 0:
+        r0 += fac[j, VV + 0] * c0 + fac[j, VV + 3] * c1 + fac[j, VV + 6] * c2
+        r1 += fac[j, VV + 1] * c0 + fac[j, VV + 4] * c1 + fac[j, VV + 7] * c2
+        r2 += fac[j, VV + 2] * c0 + fac[j, VV + 5] * c1 + fac[j, VV + 8] * c2
     if j > 0:  # - E^T w_{j-1} = W R_rel^T w_{j-1}
         wp0, wp1, wp2 = x[o - 3], x[o - 2], x[o - 1]
         r0 += fac[j, WW] * (fac[j, RREL + 0] * wp0 + fac[j, RREL + 3] * wp1 + fac[j, RREL + 6] * wp2)
@@ -471,10 +494,11 @@ def _sweep_block(fac, h, x, o, j):
     p0 = -h * fac[j, R + 1] * w0 + h * fac[j, R + 0] * w1 - c0
     p1 = -h * fac[j, R + 4] * w0 + h * fac[j, R + 3] * w1 - c1
     p2 = -h * fac[j, R + 7] * w0 + h * fac[j, R + 6] * w1 - c2
-    for a in range(3):
-        x[o + a] = (fac[j, MP + 3 * a] * p0 + fac[j, MP + 3 * a + 1] * p1 + fac[j, MP + 3 * a + 2] * p2
-                    + fac[j, QQ + 3 * a] * w0 + fac[j, QQ + 3 * a + 1] * w1 + fac[j, QQ + 3 * a + 2] * w2
-                    - x[o + 3 + a])
+    if lam:
+        for a in range(3):
+            x[o + a] = (fac[j, MP + 3 * a] * p0 + fac[j, MP + 3 * a + 1] * p1 + fac[j, MP + 3 * a + 2] * p2
+                        + fac[j, QQ + 3 * a] * w0 + fac[j, QQ + 3 * a + 1] * w1 + fac[j, QQ + 3 * a + 2] * w2
+                        - x[o + 3 + a])
     x[o + 3] = p0
     x[o + 4] = p1
     x[o + 5] = p2
@@ -487,7 +511,15 @@ def _sweep_block(fac, h, x, o, j):
 def _sweep_out(fac, h, x, base):
     """Base-to-tip sweep of the right-hand side stored at x[base : base + 9N] (p_{-1} = 0, w_{-1} = 0)."""
     for j in range(fac.shape[0]):
-        _sweep_block(fac, h, x, base + 9 * j, j)
+        _sweep_block(fac, h, x, base + 9 * j, j, True, True)
+
+
+@_jit
+def _sweep_out_w(fac, h, x, base):
+    """_sweep_out without lambda (x's constraint rows keep the tip-to-base sweep's values): pdd and
+    Omega_dot, the same bits."""
+    for j in range(fac.shape[0]):
+        _sweep_block(fac, h, x, base + 9 * j, j, True, False)
 
 
 @_jit
@@ -497,18 +529,45 @@ def _solve_rows(fac, h, x, base, nr, stride):
     N = fac.shape[0]
     for j in range(N - 1, 0, -1):
         for r in range(nr):
-            _eliminate(fac, j, h, x, base + r * stride + 9 * j)
+            _eliminate(fac, j, h, x, base + r * stride + 9 * j, True)
     for j in range(N):
         for r in range(nr):
-            _sweep_block(fac, h, x, base + r * stride + 9 * j, j)
+            _sweep_block(fac, h, x, base + r * stride + 9 * j, j, True, True)
+
+
+@_jit
+def _solve_w_rows(fac, h, x, base, nr, stride, act):
+    """_solve_rows of right-hand sides without constraint rows (force and moment rows only; their constraint
+    rows are neither read nor written), for pdd and Omega_dot alone (no lambda): the same values as
+    _solve_rows (up to the sign of an exact zero) with the structurally zero work skipped. act: (nr,) the
+    link of each right-hand side's only nonzero block (a point moment: the elimination above it is of
+    zeros), or empty: any."""
+    N = fac.shape[0]
+    some = act.shape[0] > 0
+    for j in range(N - 1, 0, -1):
+        for r in range(nr):
+            if some and j > act[r]:
+                continue
+            _eliminate(fac, j, h, x, base + r * stride + 9 * j, False)
+    for j in range(N):
+        for r in range(nr):
+            _sweep_block(fac, h, x, base + r * stride + 9 * j, j, False, False)
 
 
 @_jit
 def _solve(fac, h, x, base):
     """Solve in place for one interleaved right-hand side at x[base : base + 9N]."""
     for j in range(fac.shape[0] - 1, 0, -1):
-        _eliminate(fac, j, h, x, base + 9 * j)
+        _eliminate(fac, j, h, x, base + 9 * j, True)
     _sweep_out(fac, h, x, base)
+
+
+@_jit
+def _solve_w(fac, h, x, base):
+    """_solve for pdd and Omega_dot alone (no lambda: the constraint rows keep the tip-to-base values)."""
+    for j in range(fac.shape[0] - 1, 0, -1):
+        _eliminate(fac, j, h, x, base + 9 * j, True)
+    _sweep_out_w(fac, h, x, base)
 
 
 @_jit

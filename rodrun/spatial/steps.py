@@ -84,12 +84,12 @@ def ros2_advance_mode(fac, fac2, mode, consts, node_mass, grav, act, axes, qb, q
     _k._joint_flat(fac, -c * k1, -c * k2, -c * k3, omf, 0, work, ST, False)
     _k._rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, work, ST, True, z)
     if mode == 2:  # the elimination of _factor's loop, from the stored rows: the same operations
-        _k._solve(fac, h, z, 0)
+        _k._solve_w(fac, h, z, 0)
     else:
         info = _k._factor(fac, consts, node_mass, w1, w2, w3, z)
         if info != 0:
             return -info
-        _k._sweep_out(fac, h, z, 0)
+        _k._sweep_out_w(fac, h, z, 0)
     for j in range(N):
         for a in range(3):
             k1w = z[9 * j + 6 + a]
@@ -103,19 +103,18 @@ def ros2_advance_mode(fac, fac2, mode, consts, node_mass, grav, act, axes, qb, q
     info = _k._factor(fac2, consts, node_mass, 0.0, 0.0, 0.0, z)
     if info != 0:
         return info
-    _k._sweep_out(fac2, h, z, 0)
+    _k._sweep_out_w(fac2, h, z, 0)
     for j in range(N):
         for a in range(3):
             work[RT + 3 * j + a] = om_out[j, a] - 2.0 * work[K1T + 3 * j + a]
             work[RW + 3 * j + a] = z[9 * j + 6 + a] - 2.0 * work[K1W + 3 * j + a]
     _k._mass_flat(fac, consts, node_mass, work, RW, work, MRW, MW)
     _k._joint_flat(fac, c * k1, c * k2, c * k3, work, RT, work, ST, False)
-    for i in range(9 * N):
-        z[i] = 0.0
-    for j in range(N):
+    for j in range(N):  # [0; M rw - c K_W rt]: zero forces (the constraint rows are not read: _solve_w_rows)
         for a in range(3):
+            z[9 * j + 3 + a] = 0.0
             z[9 * j + 6 + a] = work[MRW + 3 * j + a] - work[ST + 3 * j + a]
-    _k._solve(fac, h, z, 0)
+    _k._solve_w_rows(fac, h, z, 0, 1, 9 * N, _k.NO_ACT)
     for j in range(N):
         for a in range(3):
             k2w = z[9 * j + 6 + a]
@@ -148,13 +147,13 @@ def euler_advance_mode(fac, mode, consts, node_mass, grav, act, axes, qb, q, om,
     _k._joint_flat(fac, -dt * k1, -dt * k2, -dt * k3, om.reshape(3 * N), 0, work, ST, False)
     _k._rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, work, ST, True, z)
     if mode == 2:
-        _k._solve(fac, h, z, 0)
+        _k._solve_w(fac, h, z, 0)
     else:
         info = _k._factor(fac, consts, node_mass, dt * consts[DD] + dt * dt * k1,
                           dt * consts[DD + 1] + dt * dt * k2, dt * consts[DD + 2] + dt * dt * k3, z)
         if info != 0:
             return info
-        _k._sweep_out(fac, h, z, 0)
+        _k._sweep_out_w(fac, h, z, 0)
     for j in range(N):
         for a in range(3):
             v = om[j, a] + dt * z[9 * j + 6 + a]
