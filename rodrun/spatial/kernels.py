@@ -110,13 +110,24 @@ def _qmat_into(w, x, y, z, out, j, o):
 
 @_jit_inline
 def _qlog(w, x, y, z):
-    """Rotation vector of the unit quaternion (w, x, y, z), angle in [0, pi]."""
+    """Rotation vector of the unit quaternion (w, x, y, z), angle th in [0, pi]: f (x, y, z), f = th / s,
+    s = |(x, y, z)| = sin(th/2), th = 2 atan2(s, w).
+
+    Below s = 1/4 (th < 0.505: every joint and step rotation of the shipped tasks) no libm call: with
+    tau = s / (1 + w) = tan(th/4) (|q| = 1) <= 0.1271, th = 4 atan(tau) and f = 4 / (1 + w) atan(tau) / tau,
+    atan(tau) / tau = sum_k (-tau^2)^k / (2k + 1) through k = 8 (truncation < tau^18 / 19 < 4e-18). Agrees
+    with the atan2 form to round-off (tests/test_spatial_arithmetic.py: within a few ulp of numpy's
+    arctan2 on [0, 0.505])."""
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        f = 2.0 / w
+    s2 = x * x + y * y + z * z
+    if s2 < 0.0625:
+        d = 1.0 / (1.0 + w)
+        u = s2 * d * d
+        f = 4.0 * d * (1.0 - u * (1.0 / 3.0 - u * (1.0 / 5.0 - u * (1.0 / 7.0 - u * (1.0 / 9.0 - u * (
+            1.0 / 11.0 - u * (1.0 / 13.0 - u * (1.0 / 15.0 - u * (1.0 / 17.0)))))))))
     else:
+        s = math.sqrt(s2)
         f = 2.0 * math.atan2(s, w) / s
     return f * x, f * y, f * z
 
@@ -155,13 +166,17 @@ def geometry(q, qb, fac):
 
 
 @_jit_inline
-def _beta(t):
-    """beta(t) = 1/t^2 - (1 + cos t) / (2 t sin t) of J_r^{-1}; below 0.1 its series (next term
-    t^8 / 47900160 < 3e-15 relative there), which saves a sin and a cos per joint."""
-    if t < 0.1:
-        t2 = t * t
-        return 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 / 1209600.0))
-    return 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
+def _beta(t2):
+    """beta(t) = 1/t^2 - (1 + cos t) / (2 t sin t) of J_r^{-1} at t^2 = t2. Below t = 1/2 its series
+    beta = sum_{n >= 1} |B_2n| t^(2n - 2) / (2n)! (B_2n Bernoulli numbers: cot's series) through t^14
+    (next term 8.6e-15 t^16 < 1.4e-19, 1.6e-18 relative): no sqrt, sin, cos there (the shipped circle's
+    joints reach 0.22 rad). beta enters the joint moment only as beta phi x (phi x K phi), t^2 / 12 of it."""
+    if t2 < 0.25:
+        return 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 * (1.0 / 1209600.0 + t2 * (
+            1.0 / 47900160.0 + t2 * (691.0 / 1307674368000.0 + t2 * (1.0 / 74724249600.0 + t2 * (
+                3617.0 / 10670622842880000.0)))))))
+    t = math.sqrt(t2)
+    return 1.0 / t2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
 
 
 # ------------------------------------------------------------------ right-hand side
@@ -217,8 +232,7 @@ def _rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, extra, eo, use_extra
         o = 9 * j
         p1, p2, p3 = fac[j, PHI], fac[j, PHI + 1], fac[j, PHI + 2]
         g1, g2, g3 = k1 * p1, k2 * p2, k3 * p3  # K phi / h
-        t = math.sqrt(p1 * p1 + p2 * p2 + p3 * p3)
-        be = _beta(t)
+        be = _beta(p1 * p1 + p2 * p2 + p3 * p3)
         x1 = p2 * g3 - p3 * g2  # phi x K phi
         x2 = p3 * g1 - p1 * g3
         x3 = p1 * g2 - p2 * g1
