@@ -10,8 +10,10 @@ with the word ``base`` for node 0.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Any, Callable, Literal, Union
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
 from .errors import ParameterError, SpecError
@@ -69,6 +71,43 @@ Routing = Annotated[Union[tuple(Annotated[c, Tag(c.model_fields["kind"].default)
 Limits = tuple[Annotated[Float, Field(ge=0)], Annotated[Float, Field(gt=0)] | None]
 
 
+class TensionDrive(_Section):
+    """The inputs are the tensions, N (the default)."""
+
+    kind: Literal["tension"] = Field("tension", description="Drive kind: tension (inputs N) or displacement (inputs m).")
+
+
+class DisplacementDrive(_Section):
+    """A position-controlled servo pulls the tendon by d (m); the tendon is a spring that goes slack:
+    T = max(0, pretension + k_t (d + l(q) - l0)) (rodrun.tendons, whose docstring has the sign), l0 its
+    straight path length in the rod. k_t is given, or E area / l0 of the tendon's material."""
+
+    kind: Literal["displacement"] = Field("displacement", description="Drive kind (give it).")
+    k_t: Float | None = Field(None, gt=0, description="Tendon stiffness, N/m (> 0); or give E and area instead.")
+    E: Float | None = Field(None, gt=0, description="Young's modulus of the tendon, Pa: k_t = E area / l0.")
+    area: Float | None = Field(None, gt=0, description="Cross-section of the tendon, m^2: k_t = E area / l0.")
+    pretension: Float = Field(0.0, ge=0, description="Tension at zero pull on the straight rod, N (>= 0).")
+
+    @model_validator(mode="after")
+    def _stiffness(self) -> "DisplacementDrive":
+        if self.k_t is not None and (self.E is not None or self.area is not None):
+            raise ValueError("k_t: give k_t or E and area (k_t = E area / l0), not both")
+        if self.k_t is None and (self.E is None or self.area is None):
+            raise ValueError("k_t: a displacement drive needs k_t (N/m), or E (Pa) and area (m^2)")
+        return self
+
+
+def _drive_tag(value: Any) -> str:
+    return value.get("kind", "tension") if isinstance(value, dict) else getattr(value, "kind", "tension")
+
+
+Drive = Annotated[Union[Annotated[TensionDrive, Tag("tension")], Annotated[DisplacementDrive, Tag("displacement")]],
+                  Discriminator(_drive_tag)]
+DRIVE_HELP = ("How the tendon is driven: {kind: tension} (inputs N) or {kind: displacement, k_t (N/m) | E (Pa) "
+              "and area (m^2), pretension (N)} (inputs: pull displacements, m); one kind per rod; null: tension "
+              "(model), the model's tendon's drive (plant.tendons).")
+
+
 def _check_limits(limits: tuple) -> None:
     if limits[1] is not None and not limits[1] > limits[0]:
         raise ValueError(f"limits: T_max {limits[1]} N must exceed T_min {limits[0]} N")
@@ -87,6 +126,7 @@ class Tendon(_Section):
     routing: Routing = Field(default_factory=StraightRouting, description="Routing: straight, helical, converging or table.")
     limits: Limits = Field((0.0, None), description="Tension limits [T_min, T_max], N (T_min >= 0: the pretension; "
                            "T_max null: none).")
+    drive: Drive | None = Field(None, description=DRIVE_HELP)
 
     @model_validator(mode="after")
     def _consistent(self) -> "Tendon":
@@ -112,6 +152,7 @@ class TendonSegments(_Section):
     angles: tuple[Float, ...] | None = Field(None, min_length=1, max_length=64,
                                              description="Angle of each tendon of a segment, rad (spatial only).")
     limits: Limits = Field((0.0, None), description="Tension limits [T_min, T_max] of every tendon, N.")
+    drive: Drive | None = Field(None, description="The drive of every tendon of the shorthand: " + DRIVE_HELP)
 
     @model_validator(mode="after")
     def _consistent(self) -> "TendonSegments":
@@ -122,7 +163,7 @@ class TendonSegments(_Section):
 
     def expand(self) -> tuple[Tendon, ...]:
         angles = self.angles or (0.0,) * len(self.offsets)
-        return tuple(Tendon(offset=r, angle=a, end=e, limits=self.limits)
+        return tuple(Tendon(offset=r, angle=a, end=e, limits=self.limits, drive=self.drive)
                      for e in self.segments for r, a in zip(self.offsets, angles))
 
 
@@ -132,9 +173,10 @@ def _entry_tag(value: Any) -> str:
 
 TendonEntry = Annotated[Union[Annotated[Tendon, Tag("tendon")], Annotated[TendonSegments, Tag("segments")]],
                         Discriminator(_entry_tag)]
-TENDONS_HELP = ("Routed tendons, the rod's actuators in list order when given (inputs: tensions, N): "
-                "{offset, angle, start, end, routing: {kind: straight | helical | converging | table}, limits}, "
-                "or the shorthand {kind: segments, segments, offsets, angles, limits}.")
+TENDONS_HELP = ("Routed tendons, the rod's actuators in list order when given (inputs: tensions, N, or pull "
+                "displacements, m, of displacement-driven tendons): "
+                "{offset, angle, start, end, routing: {kind: straight | helical | converging | table}, limits, drive}, "
+                "or the shorthand {kind: segments, segments, offsets, angles, limits, drive}.")
 
 
 def expand(entries) -> tuple[Tendon, ...]:
@@ -146,11 +188,12 @@ def expand(entries) -> tuple[Tendon, ...]:
 
 
 def routing_of(entries, N: int, where: str, place: Callable[..., int], from_N: int | None = None,
-               spatial: bool = False) -> Routing:
+               spatial: bool = False, inherit: Routing | None = None) -> Routing:
     """The Routing of spec entries on a rod of N links (planar; spatial=True: a spatial rod's, offsets
     >= 0 at their angles). ``place(value, N, where, lowest)`` maps placements
     (rodrun.experiment.place); from_N: the entries are another rod's (the model's, for the plant), so
-    integer link numbers move to the same arc-length fraction."""
+    integer link numbers move to the same arc-length fraction. inherit: the model's Routing, whose
+    drives the tendons without a ``drive`` keep (the plant's); without it they are tension-driven."""
     tendons = expand(entries)
 
     def at(value, lowest, field):
@@ -171,9 +214,37 @@ def routing_of(entries, N: int, where: str, place: Callable[..., int], from_N: i
                 raise SpecError(f"{where}[{i}].segments: the segment ends must run base to tip (links strictly "
                                 f"increasing), got links {links}")
     try:
-        return (spatial_routing if spatial else planar_routing)(N, tendons, starts, ends)
+        routing = (spatial_routing if spatial else planar_routing)(N, tendons, starts, ends)
     except ParameterError as err:  # 'tendons[k]...' -> 'model.tendons[k]...'
         raise SpecError(f"{where}{str(err)[len('tendons'):]}" if str(err).startswith("tendons") else f"{where}: {err}") from None
+    return _with_drives(routing, tendons, where, inherit)
+
+
+def _with_drives(routing: Routing, tendons, where: str, inherit: Routing | None) -> Routing:
+    """The routing with its tendons' drives (rodrun.tendons.Routing's drive fields); one kind per rod."""
+    rows = []  # per tendon: (kind, k_t, E area, pretension); NaN where the other stiffness is given
+    for k, t in enumerate(tendons):
+        d = t.drive
+        if d is None and inherit is not None and k < inherit.m and inherit.drive != "tension":
+            rows.append((inherit.drive, *(float(a[k]) for a in (inherit.k_t, inherit.EA, inherit.pretension))))
+        elif d is None or d.kind == "tension":
+            rows.append(("tension", np.nan, np.nan, 0.0))
+        else:
+            rows.append(("displacement", np.nan if d.k_t is None else d.k_t,
+                         np.nan if d.E is None else d.E * d.area, d.pretension))
+    kinds = [r[0] for r in rows]
+    if len(set(kinds)) > 1:
+        k = kinds.index(next(x for x in kinds if x != kinds[0]))
+        raise SpecError(f"{where}[{k}].drive: all tendons of a rod share one drive kind; tendon 0 is "
+                        f"{kinds[0]}-driven, tendon {k} {kinds[k]}-driven")
+    if kinds[0] == "tension":
+        return routing
+    for k, t in enumerate(tendons):
+        if tuple(t.limits) != (0.0, None):
+            raise SpecError(f"{where}[{k}].limits: tension limits are for tension-driven tendons; a displacement "
+                            f"drive's tension is max(0, pretension + k_t (d + l - l0)), got {list(t.limits)}")
+    kt, ea, t0 = (np.array([r[i] for r in rows], float) for i in (1, 2, 3))
+    return dataclasses.replace(routing, drive="displacement", k_t=kt, EA=ea, pretension=t0)
 
 
 def routing_summary(routing: Routing) -> list[dict[str, Any]]:

@@ -72,7 +72,9 @@ class Routing:
     """The tendons of one rod of N links: offsets (m, N+1) m and angles (m, N+1) rad (from d1 toward d2;
     zero on a planar rod, whose offsets are signed) at nodes 0..N (0 off each tendon's points),
     first/last routing point (m,) (0 = the base; last = the termination link), tension limits (m, 2) N
-    (T_max may be inf)."""
+    (T_max may be inf). drive: "tension" (the inputs are tensions) or "displacement" (pulls, m; the
+    spec's drive: k_t (m,) N/m, or NaN where EA (m,) N = E area gives k_t = EA / l0; pretension (m,) N;
+    all None for tension drives; rodrun.tendons.routing_drive makes the DisplacementDrive on a rod)."""
 
     offsets: np.ndarray
     angles: np.ndarray
@@ -80,6 +82,10 @@ class Routing:
     last: np.ndarray
     limits: np.ndarray
     spatial: bool = False
+    drive: str = "tension"
+    k_t: np.ndarray | None = None
+    EA: np.ndarray | None = None
+    pretension: np.ndarray | None = None
 
     @property
     def m(self) -> int:
@@ -170,7 +176,12 @@ def path_lengths(rod, routing: Routing, theta) -> tuple[np.ndarray, np.ndarray]:
 
 
 def straight_lengths(rod, routing: Routing) -> np.ndarray:
-    """l0 (m,) m: the path lengths with every link along the base (the straight rod)."""
+    """l0 (m,) m: the path lengths with every link along the base (the straight rod), planar or spatial."""
+    if routing.spatial:
+        from .spatial.model import straight_state
+        from .spatial.statics import tendon_lengths
+
+        return tendon_lengths(rod, routing, straight_state(rod)[0])
     return path_lengths(rod, routing, np.full(rod.N, rod.base[2]))[0]
 
 
@@ -256,11 +267,25 @@ class DisplacementDrive:
 
 
 def displacement_drive(rod, routing: Routing, k_t, T0=0.0) -> DisplacementDrive:
+    """The drive of stiffness k_t (m,) N/m and pretension offsets T0 (m,) N >= 0 of the routing's tendons
+    on a planar or spatial rod (l0: straight_lengths)."""
     k = np.broadcast_to(np.asarray(k_t, float), (routing.m,)).copy()
+    t0 = np.broadcast_to(np.asarray(T0, float), (routing.m,)).copy()
     if not np.all(np.isfinite(k)) or np.any(k <= 0):
         raise ParameterError(f"tendon k_t must be positive finite N/m, got {k.tolist()}")
-    return DisplacementDrive(k_t=k, T0=np.broadcast_to(np.asarray(T0, float), (routing.m,)).copy(),
-                             l0=straight_lengths(rod, routing))
+    if not np.all(np.isfinite(t0)) or np.any(t0 < 0):
+        raise ParameterError(f"tendon pretension must be finite and >= 0 N, got {t0.tolist()}")
+    return DisplacementDrive(k_t=k, T0=t0, l0=straight_lengths(rod, routing))
+
+
+def routing_drive(rod, routing: Routing | None) -> DisplacementDrive | None:
+    """The DisplacementDrive of a displacement-driven routing on its rod (k_t = EA / l0 where the spec
+    gave E and area), None for tension-driven tendons (or none)."""
+    if routing is None or routing.drive != "displacement":
+        return None
+    l0 = straight_lengths(rod, routing)
+    k = np.where(np.isnan(routing.k_t), routing.EA / l0, routing.k_t)
+    return displacement_drive(rod, routing, k, routing.pretension)
 
 
 def tendon_stiffness(rod, routing: Routing, theta, T, drive: DisplacementDrive | None = None):

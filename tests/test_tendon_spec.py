@@ -15,8 +15,9 @@ from rodrun.model import node_positions
 OPEN = {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.0]}}
 
 
-def experiment(tendons, plant=None, controller=OPEN, N=10, **model):
-    return parse_spec({"model": {"N": N, "tendons": tendons, **model}, "plant": plant or {}, "controller": controller})
+def experiment(tendons, plant=None, controller=OPEN, N=10, sim=None, **model):
+    return parse_spec({"model": {"N": N, "tendons": tendons, **model}, "plant": plant or {}, "controller": controller,
+                       **({} if sim is None else {"sim": sim})})
 
 
 def test_tendons_are_the_inputs_in_list_order():
@@ -33,7 +34,8 @@ def test_tendons_are_the_inputs_in_list_order():
     np.testing.assert_allclose(R.offsets[2, 2:9], [0, 1 / 600, 1 / 300, 0.005, 1 / 300, 1 / 600, 0], atol=1e-17)
     np.testing.assert_array_equal(R.limits, [[0.5, 20.0], [0.0, np.inf], [0.0, np.inf]])
     summary = res.summary()
-    assert summary["model.tendons"][0] == {"points": "0..10", "offsets_m": [0.01] * 11, "limits_N": [0.5, 20.0]}
+    assert summary["model.tendons"][0] == {"points": "0..10", "offsets_m": [0.01] * 11, "limits_N": [0.5, 20.0],
+                                            "drive": "tension"}
     assert summary["model.actuators"] == "the tendons"
 
 
@@ -242,3 +244,75 @@ def test_three_tendons_track_two_outputs_with_the_bounded_allocation():
     assert np.any(res.channels["/control"]["active"] == -1)
 
 
+
+
+# ------------------------------------------------------------------ displacement drives (model.tendons[k].drive)
+DISP = {"kind": "displacement", "k_t": 2.0e4, "pretension": 1.5}
+
+
+def test_displacement_drive_resolves_k_t_and_pretension_and_validate_prints_it():
+    exp = experiment([{"offset": 0.01, "drive": DISP},
+                      {"offset": -0.01, "end": "mid", "drive": {"kind": "displacement", "E": 200e9, "area": 7.07e-8}}],
+                     sim={"method": "euler"}, controller={**OPEN, "torque": {"kind": "constant", "level": [0.0, 0.0]}})
+    res = exp.resolved
+    assert res.tendons_model.drive == res.tendons_plant.drive == "displacement"
+    drive = res.drive_model
+    l0 = td.straight_lengths(res.model, res.tendons_model)
+    np.testing.assert_array_equal(drive.l0, l0)
+    # straight rod, straight routing: l0 is the routed length of the rod (0.55 m and 0.275 m, the paper's L)
+    np.testing.assert_allclose(l0, [res.model.L, res.model.L / 2], rtol=1e-14)
+    np.testing.assert_array_equal(drive.k_t, [2.0e4, 200e9 * 7.07e-8 / l0[1]])
+    np.testing.assert_array_equal(drive.T0, [1.5, 0.0])
+    rows = res.summary()["model.tendons"]
+    assert rows[0]["drive"] == {"kind": "displacement", "k_t_N_per_m": 2.0e4, "pretension_N": 1.5, "l0_m": l0[0]}
+    assert experiment([{"offset": 0.01}]).resolved.drive_model is None
+
+
+def test_plant_inherits_the_model_drive_unless_plant_tendons_says_otherwise():
+    res = experiment([{"offset": 0.01, "drive": DISP}], plant={"N": 20}, sim={"method": "euler"}).resolved
+    np.testing.assert_array_equal(res.drive_plant.k_t, [2.0e4])
+    res = experiment([{"offset": 0.01, "drive": DISP}], plant={"tendons": [{"offset": 0.012}]}, sim={"method": "euler"}).resolved
+    np.testing.assert_array_equal(res.drive_plant.T0, [1.5])  # no drive given: the model's tendon's
+    res = experiment([{"offset": 0.01, "drive": DISP}], sim={"method": "euler"},
+                     plant={"tendons": [{"offset": 0.012, "drive": {**DISP, "k_t": 3.0e4}}]}).resolved
+    np.testing.assert_array_equal(res.drive_plant.k_t, [3.0e4])
+    np.testing.assert_array_equal(res.drive_model.k_t, [2.0e4])
+
+
+def test_segments_shorthand_carries_its_drive():
+    res = experiment([{"kind": "segments", "segments": [0.5, "tip"], "offsets": [0.01, -0.01], "drive": DISP}],
+                     sim={"method": "euler"}).resolved
+    np.testing.assert_array_equal(res.drive_model.k_t, [2.0e4] * 4)
+
+
+@pytest.mark.parametrize("tendons, plant, message", [
+    ([{"offset": 0.01, "drive": {"kind": "displacement", "k_t": -1.0}}], None,
+     "model.tendons[0].drive.k_t: Input should be greater than 0"),
+    ([{"offset": 0.01, "drive": {"kind": "displacement", "k_t": 1e4, "E": 1e9, "area": 1e-8}}], None,
+     "model.tendons[0].drive: k_t: give k_t or E and area"),
+    ([{"offset": 0.01, "drive": {"kind": "displacement", "E": 1e9}}], None,
+     "model.tendons[0].drive: k_t: a displacement drive needs k_t (N/m), or E (Pa) and area"),
+    ([{"offset": 0.01, "drive": {"kind": "displacement", "k_t": 1e4, "pretension": -1.0}}], None,
+     "model.tendons[0].drive.pretension: Input should be greater than or equal to 0"),
+    ([{"offset": 0.01, "drive": DISP}, {"offset": -0.01}], None,
+     "model.tendons[1].drive: all tendons of a rod share one drive kind; tendon 0 is displacement-driven"),
+    ([{"offset": 0.01, "drive": DISP}], {"tendons": [{"offset": 0.01, "drive": {"kind": "tension"}}]},
+     "plant.tendons[0].drive: the plant's tendons are tension-driven, the model's displacement-driven"),
+    ([{"offset": 0.01, "drive": DISP, "limits": [1.0, 5.0]}], None,
+     "model.tendons[0].limits: tension limits are for tension-driven tendons"),
+])
+def test_bad_drives_name_the_field(tendons, plant, message):
+    with pytest.raises(SpecError) as err:
+        experiment(tendons, plant, sim={"method": "euler"}).resolved
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_displacement_drives_run_open_loop_with_the_euler_step():
+    with pytest.raises(SpecError, match=r"sim.method: displacement-driven tendons \(model.tendons\[0\].drive\) step "
+                       "with euler"):
+        experiment([{"offset": 0.01, "drive": DISP}]).resolved
+    closed = {"kind": "task_space"}
+    with pytest.raises(SpecError, match=r"model.tendons\[0\].drive: a closed loop on displacement-driven tendons is "
+                       "not supported"):
+        parse_spec({"model": {"N": 10, "tendons": [{"offset": 0.01, "drive": DISP}]}, "sim": {"method": "euler"},
+                    "controller": closed, "reference": {"kind": "circle"}}).resolved

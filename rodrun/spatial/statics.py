@@ -54,13 +54,22 @@ def routing_frames(rod: SpatialRod, q) -> np.ndarray:
 def tendon_loads(rod: SpatialRod, routing, q, T) -> tuple[np.ndarray, np.ndarray]:
     """World-frame node forces (N, 3) N on nodes 1..N and link moments (N, 3) N m of tensions T (m,) N
     of a spatial routing (rodrun.tendons.Routing) on the rod at q."""
+    f, mom, _ = _spatial_tendons(rod, routing, q, T)
+    return f, mom
+
+
+def tendon_lengths(rod: SpatialRod, routing, q) -> np.ndarray:
+    """The path lengths l (m,) m of a spatial routing's tendons through their routing points at q."""
+    return _spatial_tendons(rod, routing, q, np.zeros(routing.m))[2]
+
+
+def _spatial_tendons(rod, routing, q, T):
     from ..tendons import spatial_loads
 
     if not routing.spatial or routing.N != rod.N:
         raise ValueError(f"the routing is for a {'spatial' if routing.spatial else 'planar'} rod of N = {routing.N} "
                          f"links, not this spatial rod of {rod.N}")
-    f, mom, _ = spatial_loads(routing, sm.node_positions(rod, q), routing_frames(rod, q), T)
-    return f, mom
+    return spatial_loads(routing, sm.node_positions(rod, q), routing_frames(rod, q), T)
 
 
 def static_residual(rod: SpatialRod, q, u=None, f_ext=None, l_ext=None, scale: float = 1.0,
