@@ -177,11 +177,10 @@ def path_lengths(rod, routing: Routing, theta) -> tuple[np.ndarray, np.ndarray]:
 
 def straight_lengths(rod, routing: Routing) -> np.ndarray:
     """l0 (m,) m: the path lengths with every link along the base (the straight rod), planar or spatial."""
-    if routing.spatial:
-        from .spatial.model import straight_state
-        from .spatial.statics import tendon_lengths
-
-        return tendon_lengths(rod, routing, straight_state(rod)[0])
+    if routing.spatial:  # every frame the base's, node j at p0 + j h d3
+        R = np.asarray(rod.base_matrix, float)
+        pos = np.asarray(rod.base_position, float) + rod.h * np.arange(rod.N + 1)[:, None] * R[:, 2]
+        return spatial_loads(routing, pos, np.broadcast_to(R, (rod.N + 1, 3, 3)), 0.0)[2]
     return path_lengths(rod, routing, np.full(rod.N, rod.base[2]))[0]
 
 
