@@ -111,8 +111,9 @@ TABLE: tuple[Field, ...] = (
     Field("/output", "y_true", "m", "m", "the plant's true output (no noise)"),
     Field("/output", "error", "m", "m", "y_true - r"),
     Field("/control", "u", "nu", "N m | N", "input applied to the plant (after limit and lag): moments, N m, or "
-          "tendon tensions, N"),
-    Field("/control", "u_cmd", "nu", "N m | N", "input the controller commanded"),
+          "tendon tensions, N (displacement drives: the tensions the drive gives at the plant's state)"),
+    Field("/control", "u_cmd", "nu", "N m | N | m", "input the controller commanded (displacement drives: the "
+          "pulls, m)"),
     Field("/control", "a", "m", "m/s^2", "commanded output acceleration (eq. 14/15)"),
     Field("/control", "s", "m", "m/s", "sliding variable e_dot + alpha e (zeros for PD)"),
     Field("/control", "ydd0", "m", "m/s^2", "drift output acceleration (eq. 12)"),

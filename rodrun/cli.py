@@ -340,7 +340,7 @@ def modes(
 
 
 # -------------------------------------------------------------- statics
-def _inputs(text: str | None, m: int, tensions: bool):
+def _inputs(text: str | None, m: int, tensions: bool, what: str = "one per actuator, in actuator order"):
     """--input U1,U2,... as (m,) floats (None: zero inputs); a bad one fails naming the option (exit 2)."""
     import numpy as np
 
@@ -351,7 +351,7 @@ def _inputs(text: str | None, m: int, tensions: bool):
     except ValueError:
         raise ParameterError(f"--input {text!r}: not a comma-separated list of numbers") from None
     if u.shape != (m,) or not np.all(np.isfinite(u)):
-        raise ParameterError(f"--input {text!r}: needs {m} finite values (one per actuator, in actuator order)")
+        raise ParameterError(f"--input {text!r}: needs {m} finite values ({what})")
     if tensions and np.any(u < 0):
         raise ParameterError(f"--input {text!r}: tendon tensions must be >= 0 N (a tendon never pushes)")
     return u
@@ -362,9 +362,11 @@ def statics(
     spec: Annotated[Optional[Path], typer.Argument(help="Spec (YAML or run.mcap); default: the paper's rod.")] = None,
     set_: SetOpt = None,
     input_: Annotated[Optional[str], typer.Option("--input", metavar="U1,U2,...", help="Constant actuator inputs "
-                      "in actuator order: moments N m, or tendon tensions N (>= 0); default zero.")] = None,
+                      "in actuator order: moments N m, or tendon tensions N (>= 0), or the pull displacements m "
+                      "of displacement-driven tendons (model.tendons[k].drive); default zero.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print only the JSON {s, nodes, converged, iterations, "
-                                          "residual}.")] = False,
+                                          "residual} (displacement drives: and tensions N, slack: the "
+                                          "0-based tendons at zero tension).")] = False,
     figure: Annotated[Optional[Path], typer.Option("-o", "--output", help="Write the equilibrium shape to this "
                                                    "figure (PNG, PDF, SVG).")] = None,
 ) -> None:
@@ -386,10 +388,12 @@ def statics(
             check_output_target(figure, "statics figure")
         exp = load_rods(spec, set_ or [])
         res = exp.resolved
-        routing = res.tendons_plant
-        u = _inputs(input_, res.plant.m if routing is None else routing.m, routing is not None)
+        routing, drive = res.tendons_plant, res.drive_plant
+        u = _inputs(input_, res.plant.m if routing is None else routing.m, routing is not None and drive is None,
+                    "one per actuator, in actuator order" if drive is None else
+                    "pull displacements, m, one per tendon (model.tendons[k].drive)")
         f_ext, l_ext = res.loads
-        out = require_converged(solve(res.plant, u, f_ext, l_ext, routing=routing))
+        out = require_converged(solve(res.plant, u, f_ext, l_ext, routing=routing, drive=drive))
         nodes = np.asarray(out["nodes"])
         if figure is not None:
             from .statics_plot import statics_figure
@@ -405,6 +409,9 @@ def statics(
         print(f"tip position: {np.array2string(nodes[-1], precision=6)} m")
         print(f"max deflection from the straight rod: {np.linalg.norm(nodes - straight, axis=1).max():.6g} m")
         print(f"iterations: {out['iterations']}, residual {out['residual']:.3g} N m")
+        if drive is not None:
+            print(f"tendon tensions: {np.array2string(np.asarray(out['tensions']), precision=6)} N"
+                  + (f" (slack: tendons {out['slack']})" if out["slack"] else ""))
         if figure is not None:
             print(f"figure: {figure}")
 

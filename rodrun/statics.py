@@ -15,19 +15,30 @@ from .errors import ConvergenceError, ParameterError
 from .model import RodParams, node_positions
 
 
-def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
+def solve(rod, u=None, f_ext=None, l_ext=None, routing=None, drive=None) -> dict[str, Any]:
     """{"s" (N+1,) m, "nodes" (N+1, 2 | 3) m, "converged", "iterations", "residual" (N m)} of the rod's
     equilibrium under its gravity, the actuators' constant inputs u (m,), dead node forces f_ext
     (N, 2 | 3) on nodes 1..N and dead link moments l_ext (N,) planar / (N, 3) spatial.
-    routing: the rod's tendons (rodrun.tendons.Routing); u are then their tensions, N >= 0."""
+    routing: the rod's tendons (rodrun.tendons.Routing); u are then their tensions, N >= 0, or with
+    their drive (rodrun.tendons.DisplacementDrive) the pulls, m: the record then also has "tensions"
+    (m,) N at the equilibrium and "slack" (the 0-based numbers of the tendons at zero tension)."""
+    out = _solve(rod, u, f_ext, l_ext, routing, drive)
+    tensions = out.pop("tensions", None)
+    if drive is not None:
+        out["tensions"] = None if tensions is None else [float(t) for t in tensions]
+        out["slack"] = None if tensions is None else [k for k, t in enumerate(tensions) if not t > 0.0]
+    return out
+
+
+def _solve(rod, u, f_ext, l_ext, routing, drive) -> dict[str, Any]:
     s = rod.h * np.arange(rod.N + 1)
     if isinstance(rod, RodParams):
         from .analysis import _static_residual
-        from .tendons import _tensions, actuator_statics, generalized_forces
+        from .tendons import _tensions, actuator_statics, generalized_forces, path_lengths
 
         stats: dict = {}
         try:
-            theta = actuator_statics(rod, u, routing, f_ext=f_ext, l_ext=l_ext, stats=stats)
+            theta = actuator_statics(rod, u, routing, drive, f_ext=f_ext, l_ext=l_ext, stats=stats)
         except ParameterError as err:
             if str(err).startswith("--input"):  # bad inputs (tendons.actuator_statics), not a failed continuation
                 raise
@@ -37,11 +48,14 @@ def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
         moment = np.zeros(rod.N) + (0.0 if l_ext is None else np.asarray(l_ext, float))
         if routing is None:
             moment = moment + (rod.structure.B @ np.asarray(u, float) if u is not None else 0.0)
-        elif u is not None:  # the tendons' generalized forces at the solution, full tension
-            moment = moment + generalized_forces(rod, routing, theta, np.maximum(_tensions(routing, u), 0.0))
+        tensions = None
+        if routing is not None:  # the tendons' generalized forces at the solution, full tension (pull)
+            tensions = (np.maximum(_tensions(routing, 0.0 if u is None else u), 0.0) if drive is None else
+                        drive.tensions(path_lengths(rod, routing, theta)[0], 0.0 if u is None else u))
+            moment = moment + generalized_forces(rod, routing, theta, tensions)
         g, _ = _static_residual(rod, theta, force, moment)
         return {"s": s, "nodes": node_positions(rod, theta), "converged": True, "iterations": stats["iterations"],
-                "residual": float(np.abs(g).max())}
+                "residual": float(np.abs(g).max()), "tensions": tensions}
     from .spatial.statics import static_equilibrium as spatial_equilibrium
 
     if routing is None:
@@ -49,10 +63,11 @@ def solve(rod, u=None, f_ext=None, l_ext=None, routing=None) -> dict[str, Any]:
     else:  # the tendons are the actuators: no follower moments
         from .tendons import actuator_inputs
 
-        res = spatial_equilibrium(rod, None, f_ext, l_ext, routing=routing,
-                                  tensions=actuator_inputs(routing.m, u, tensions=True))
+        x = actuator_inputs(routing.m, u, tensions=drive is None)
+        res = spatial_equilibrium(rod, None, f_ext, l_ext, routing=routing, drive=drive,
+                                  **({"tensions": x} if drive is None else {"displacements": x}))
     return {"s": s, "nodes": res.nodes, "converged": res.converged, "iterations": res.iterations,
-            "residual": res.residual}
+            "residual": res.residual, "tensions": res.tensions}
 
 
 def require_converged(result: dict[str, Any]) -> dict[str, Any]:

@@ -52,6 +52,7 @@ from .kernels.tendons import alloc_work_size, bounded_allocation
 from .kernels.rods import (
     KINDS,
     rod_angle,
+    rod_applied,
     rod_factor,
     rod_geometry,
     rod_load_width,
@@ -195,7 +196,8 @@ def prepare(exp) -> Plan:
     if exp.sim.method not in METHOD_CODES:
         raise ParameterError(f"sim.method: {exp.sim.method!r} is a validation integrator (rodrun.integrate), not "
                              f"one of the closed loop's: {', '.join(METHOD_CODES)}")
-    rec_p, rec_m = kernel_record(plant, res.tendons_plant), kernel_record(model, res.tendons_model)
+    rec_p = kernel_record(plant, res.tendons_plant, res.drive_plant)  # drives: the inputs are pulls, m
+    rec_m = kernel_record(model, res.tendons_model, res.drive_model)
     kind, d = KINDS[type(rec_p)]
     width = uncompiled(rod_load_width)(rec_p)
     if kind == "spatial":  # the output is a node's position (m = 3); no tip angle
@@ -248,7 +250,7 @@ def prepare(exp) -> Plan:
         decay=np.exp(-dt / lag) if lag is not None else 0.0, bound=exp.sim.divergence_bound,
         g1=gains[0], g2=gains[1], g3=gains[2], sensed_p=sensed_plant, sensed_m=sensed_model,
         limit=np.empty(0) if res.torque_limit is None else res.torque_limit,
-        bounded=res.tendons_model is not None,
+        bounded=res.tendons_model is not None and res.drive_model is None,  # pulls are not clamped
         lo=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 0],
         hi=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 1],
         loads=base_loads,
@@ -444,7 +446,7 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
     # fac_m holds the estimate's geometry (from the step or the factorization of the linearization)
     rod_positions(mo, W.fac_m, W.p_est)
     if n % P.log_every == 0:
-        _record(P.rec, S, W, ref, i, n * Tc, P.has_lag != 0, t_out, out, rows)
+        _record(P.rec, P.plant, S, W, ref, i, n * Tc, P.has_lag != 0, t_out, out, rows)
         rows += 1
     # --- observer: one model step driven by u and the virtual forces (eq. 16)
     rod_velocities(mo, W.fac_m, S.est_dot, W.v_est)
@@ -522,9 +524,10 @@ def _copy_rows(out, row, o, x):
 
 
 @jit_internal
-def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
+def _record(L, pl, S, W, ref, i, t, has_lag, t_out, out, row):
     """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets; the
-    rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z)."""
+    rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z). /control u:
+    the input the plant pl sees (rod_applied: a displacement drive's tensions at the plant's state)."""
     t_out[row] = t
     if W.p_pl.shape[1] == 2:
         _copy(out, row, L.plant_theta, S.theta)
@@ -559,6 +562,7 @@ def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
         out[row, L.control_u + c] = S.u_applied[c] if has_lag else W.u_cmd[c]
         out[row, L.control_u_cmd + c] = W.u_cmd[c]
         out[row, L.control_active + c] = W.active[c]
+    rod_applied(pl, S.theta, out[row, L.control_u : L.control_u + W.u_cmd.shape[0]])
     _copy_rows(out, row, L.control_J, W.J)
 
 

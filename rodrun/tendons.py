@@ -232,22 +232,26 @@ def routing_points(rod, routing: Routing, theta) -> np.ndarray:
     return out
 
 
-def kernel_record(rod, routing: Routing | None):
+def kernel_record(rod, routing: Routing | None, drive: "DisplacementDrive | None" = None):
     """The rod in the rod-kernel contract (rodrun.kernels.rods): its PlanarRod without tendons, else a
-    PlanarTendonRod (its own Bu array, rewritten by the kernels at every state)."""
+    PlanarTendonRod (its own Bu array, rewritten by the kernels at every state); drive: the tendons'
+    DisplacementDrive (routing_drive): the inputs are then pulls, m, and the kernels' step takes the
+    drive's tensions and stiffness."""
     from .spatial.model import SpatialRod
 
     if isinstance(rod, SpatialRod):
         from .kernels.spatial import spatial_record
 
-        return spatial_record(rod, routing=routing)
+        return spatial_record(rod, routing=routing, drive=drive)
     st = rod.structure
     if routing is None:
         return st.pack
     if routing.N != rod.N or routing.spatial:
         raise ValueError(f"the routing is for N = {routing.N} links, the rod has {rod.N}")
+    kt, t0, l0 = ((np.empty(0),) * 3 if drive is None else (_f64(drive.k_t), _f64(drive.T0), _f64(drive.l0)))
     return _tk.PlanarTendonRod(st.consts, st.node_mass, st.gravity_force, np.zeros((rod.N, routing.m)),
-                               np.array(rod.base), _f64(routing.offsets), routing.first, routing.last)
+                               np.array(rod.base), _f64(routing.offsets), routing.first, routing.last,
+                               kt, t0, l0, np.zeros(routing.m))
 
 
 # ------------------------------------------------------------------ displacement-driven tendons
@@ -261,8 +265,13 @@ class DisplacementDrive:
     l0: np.ndarray
 
     def tensions(self, lengths, d) -> np.ndarray:
-        """T = max(0, T0 + k_t (d + l - l0)) (m,) N for pulls d (m,) m at path lengths l (m,) m."""
-        return np.maximum(0.0, self.T0 + self.k_t * (np.asarray(d, float) + np.asarray(lengths, float) - self.l0))
+        """T = max(0, T0 + k_t (d + l - l0)) (m,) N for pulls d (m,) m at path lengths l (m,) m
+        (rodrun.kernels.tendons.drive_tensions, the kernels' arithmetic)."""
+        m = self.k_t.shape[0]
+        out = np.empty(m)
+        _tk.drive_tensions(self.k_t, self.T0, self.l0, _f64(np.broadcast_to(np.asarray(lengths, float), (m,))),
+                           _f64(np.broadcast_to(np.asarray(d, float), (m,))), out)
+        return out
 
 
 def displacement_drive(rod, routing: Routing, k_t, T0=0.0) -> DisplacementDrive:
@@ -371,15 +380,20 @@ def tendon_statics(rod, routing: Routing, tensions=None, displacements=None, dri
     return static_equilibrium(rod, extra=extra, **kwargs)
 
 
-def actuator_statics(rod, inputs=None, routing: Routing | None = None, **kwargs) -> np.ndarray:
+def actuator_statics(rod, inputs=None, routing: Routing | None = None, drive: DisplacementDrive | None = None,
+                     **kwargs) -> np.ndarray:
     """Equilibrium link angles (N,) rad of a planar rod under constant inputs in actuator order
     (what `rodrun statics --input` gives): point moments (m,) N m without a routing, tensions (m,) N
-    >= 0 with one; None = zero inputs. kwargs go to rodrun.analysis.static_equilibrium."""
+    >= 0 with one, pull displacements (m,) m with its drive; None = zero inputs. kwargs go to
+    rodrun.analysis.static_equilibrium."""
     from .analysis import static_equilibrium
 
-    u = actuator_inputs(rod.m if routing is None else routing.m, inputs, tensions=routing is not None)
+    u = actuator_inputs(rod.m if routing is None else routing.m, inputs,
+                        tensions=routing is not None and drive is None)
     if routing is None:
         return static_equilibrium(rod, u=u, **kwargs)
+    if drive is not None:
+        return tendon_statics(rod, routing, displacements=u, drive=drive, **kwargs)
     return tendon_statics(rod, routing, tensions=u, **kwargs)
 
 

@@ -32,6 +32,8 @@ input matrix ``Bu``, point moments or tendon moment arms; spatial: follower poin
         ydd0 (my,), J (my, m) of eq. (12) for the output at node (+ angle): of the step just taken with
         u = 0 (consistent) or of the instantaneous system (fac refactored)
     rod_angle(rod, q, v, node) -> (angle, rate)    the output's extra component (tip_pose)
+    rod_applied(rod, q, u)                          u (m,) in place: the input as the rod sees it at q (a
+        displacement drive's tensions, N, for pulls u, m; otherwise u unchanged)
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from .spatial import (
     SPATIAL_LOAD_WIDTH,
     SPATIAL_NF,
     SpatialRodK,
+    spatial_applied,
     spatial_geometry,
     spatial_output_map,
     spatial_positions,
@@ -60,7 +63,7 @@ from .spatial import (
     spatial_velocities,
     spatial_work_size,
 )
-from .tendons import PlanarTendonRod, tendon_output_map, tendon_step, tendon_work_size
+from .tendons import PlanarTendonRod, tendon_applied, tendon_output_map, tendon_step, tendon_work_size
 
 #: the kernel sets: record type -> (kind name, node dimension d)
 KINDS = {PlanarRod: ("planar", 2), PlanarTendonRod: ("planar", 2), SpatialRodK: ("spatial", 3)}
@@ -153,6 +156,16 @@ def rod_angle(rod, q, v, node):
     raise _kind_error(rod)
 
 
+def rod_applied(rod, q, u):
+    if isinstance(rod, SpatialRodK):
+        return spatial_applied(rod, q, u)
+    if isinstance(rod, PlanarTendonRod):
+        return tendon_applied(rod, q, u)
+    if isinstance(rod, PlanarRod):
+        return None
+    raise _kind_error(rod)
+
+
 if ENABLED:
     from numba.extending import overload
 
@@ -234,3 +247,12 @@ if ENABLED:
             return lambda rod, q, v, node: (q[node - 1], v[node - 1])
         if _is(rod, SpatialRodK):
             return lambda rod, q, v, node: (0.0, 0.0)
+
+    @overload(rod_applied, jit_options={"cache": True, "nogil": True}, inline="always")
+    def _ov_applied(rod, q, u):
+        if _is(rod, SpatialRodK):
+            return lambda rod, q, u: spatial_applied(rod, q, u)
+        if _is(rod, PlanarTendonRod):
+            return lambda rod, q, u: tendon_applied(rod, q, u)
+        if _is(rod, PlanarRod):
+            return lambda rod, q, u: None

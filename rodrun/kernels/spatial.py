@@ -51,8 +51,9 @@ from ..spatial.kernels import (
     DD, H, KD, NF, R, _factor, _joint_flat, _mass_flat, _qlog, _qmat_into, _qmul, _rhs, _solve_rows, _sweep_out,
     geometry,
 )
-from .tendons import angle_cs as _angle_cs, spatial_loads_cs as _spatial_tendon_loads
-from ..spatial.steps import EULER_WORK, ROS2_WORK, euler_advance_mode, ros2_advance_mode
+from .tendons import angle_cs as _angle_cs, drive_correction, drive_tensions, drive_work_size, \
+    spatial_loads_cs as _spatial_tendon_loads
+from ..spatial.steps import EULER_WORK, ROS2_WORK, _group_update, euler_advance_mode, ros2_advance_mode
 from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 
 #: One spatial rod in the kernels' packed form (rodrun.spatial.model._Structure): consts (10,) [h, K/h (3),
@@ -66,8 +67,10 @@ from ._jit import jit_inline as _jit_inline, jit_internal as _jit_internal
 #: u are then the tensions (act, axes empty). Without tendons nt = 0: the inputs are the point moments.
 #: cs (nt, N+1, 2): cos and sin of ang (tendons.angle_cs, once); Bq (4N,): the state q that B was computed at
 #: (NaN: none yet; the output map and the observer step ask for the columns at the same state: computed once).
+#: Displacement drives (issue 20): kt, T0, l0 (nt,) (rodrun.tendons.DisplacementDrive; (0,) for tension
+#: inputs) and ln (nt,) the path lengths at Bq (computed with B); the inputs u are then the pulls, m.
 SpatialRodK = namedtuple("SpatialRodK", ["consts", "node_mass", "grav", "act", "axes", "qb", "p0", "lw",
-                                         "off", "ang", "first", "last", "B", "cs", "Bq"])
+                                         "off", "ang", "first", "last", "B", "cs", "Bq", "kt", "T0", "l0", "ln"])
 
 #: node coordinates; load columns per node/link (force 3 + moment 3); factor row length
 SPATIAL_DIM = 3
@@ -86,12 +89,12 @@ def _static(name: str, value, N: int) -> np.ndarray:
     return a
 
 
-def spatial_record(rod, static_f=None, static_l=None, routing=None) -> SpatialRodK:
+def spatial_record(rod, static_f=None, static_l=None, routing=None, drive=None) -> SpatialRodK:
     """The contract record of a SpatialRod (rodrun.spatial.model), with constant static loads folded in:
     static_f (N, 3) dead world node forces on nodes 1..N (added to gravity), static_l (N, 3) dead world
     link moments on links 1..N (applied at every right-hand-side evaluation, stage 2 included).
     routing: a spatial rodrun.tendons.Routing: the tendons are the inputs (tensions, N), else the
-    rod's point moments."""
+    rod's point moments; drive: its rodrun.tendons.DisplacementDrive (the inputs are then pulls, m)."""
     st = rod.structure
     N = int(st.node_mass.shape[0])
     if routing is not None and (not routing.spatial or routing.N != N):
@@ -121,7 +124,16 @@ def spatial_record(rod, static_f=None, static_l=None, routing=None) -> SpatialRo
         B=np.zeros((nt, N, 6)),
         cs=cs,
         Bq=np.full(4 * N, np.nan),
+        **_drive_fields(drive, nt),
     )
+
+
+def _drive_fields(drive, nt: int) -> dict:
+    """The record's kt, T0, l0, ln of a DisplacementDrive of nt tendons (or none: empty)."""
+    if drive is None:
+        return {"kt": np.empty(0), "T0": np.empty(0), "l0": np.empty(0), "ln": np.zeros(nt)}
+    return {name: np.ascontiguousarray(getattr(drive, attr), dtype=np.float64)
+            for name, attr in (("kt", "k_t"), ("T0", "T0"), ("l0", "l0"))} | {"ln": np.zeros(nt)}
 
 
 # ------------------------------------------------------------------ work layout of the output maps
@@ -132,12 +144,20 @@ def _map_work_size(N, m):
 
 
 @_jit_internal
-def spatial_work_size(rod, m):
-    """Length of the work array spatial_step / spatial_output_map need (N links, m inputs; at least the
-    record's own inputs, whatever m the caller counts: the map's columns are the record's inputs)."""
+def _base_work_size(rod, m):
     N = rod.node_mass.shape[0]
     mm = max(m, _n_inputs(rod))
     return max(ROS2_WORK * N, EULER_WORK * N, _map_work_size(N, mm), 9 * N * (mm + 1))
+
+
+@_jit_internal
+def spatial_work_size(rod, m):
+    """Length of the work array spatial_step / spatial_output_map need (N links, m inputs; at least the
+    record's own inputs, whatever m the caller counts: the map's columns are the record's inputs), and the
+    drive's scratch after it (_drive_step)."""
+    N = rod.node_mass.shape[0]
+    nt = rod.first.shape[0]
+    return _base_work_size(rod, m) + 9 * N * nt + 3 * N + nt * nt + 4 * nt + drive_work_size(nt)
 
 
 # ------------------------------------------------------------------ geometry and nodes
@@ -202,8 +222,13 @@ def spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac
     om = v.reshape((N, 3))
     qo = q1.reshape((N, 4))
     oo = v1.reshape((N, 3))
+    if rod.kt.shape[0] > 0 and u.shape[0] > 0:  # displacement drives
+        return _drive_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     if rod.first.shape[0] > 0 and u.shape[0] > 0:  # tendons: their loads at q (frozen over the step) join
-        f_ext = _tendon_loads(rod, q, u, f_ext)  # f_ext; no moment inputs (u empty: zero tensions)
+        T = work[_base_work_size(rod, u.shape[0]):][: u.shape[0]]  # f_ext; no moment inputs (u empty: zero tensions)
+        for k in range(u.shape[0]):
+            T[k] = 0.0 if u[k] < 0.0 else u[k]  # a tendon never pushes; NaN stays NaN (the divergence check)
+        f_ext = _tendon_loads(rod, q, T, f_ext)
         u = u[:0]
     if method == 0:
         info = ros2_advance_mode(fac, fac2, mode, rod.consts, rod.node_mass, rod.grav, rod.act, rod.axes, rod.qb, qm,
@@ -268,21 +293,112 @@ def _tendon_columns(rod, q):
             pos[j + 1, a] = pos[j, a] + h * fr9[j + 1, 3 * a + 2]
     fr = fr9.reshape((N + 1, 3, 3))
     one = np.ones(1)
-    ln = np.empty(1)
     for k in range(rod.first.shape[0]):
         for j in range(N):
             for a in range(6):
                 rod.B[k, j, a] = 0.0
         _spatial_tendon_loads(pos, fr, rod.off[k:k + 1], rod.cs[k:k + 1], rod.first[k:k + 1], rod.last[k:k + 1],
-                              one, rod.B[k, :, 0:3], rod.B[k, :, 3:6], ln)
+                              one, rod.B[k, :, 0:3], rod.B[k, :, 3:6], rod.ln[k:k + 1])
     for i in range(4 * N):
         rod.Bq[i] = q[i]
 
 
 @_jit_internal
+def _tendon_power(rod, fac, k, x, o, st):
+    """G_k . x: the power of tendon k's loads per newton (rod.B[k]) under body rates x (3N) read at
+    x[o + st j + a] (fac: the geometry at rod.B's state): sum_j F_j . p_dot_{j+1} + M_j . (R_j x_j), the
+    node velocities p_dot_{j+1} = p_dot_j + h (x_j2 d1 - x_j1 d2) (spatial_velocities). Minus the rate
+    of the tendon's path length: the loads are -dl/dq per newton."""
+    hl = rod.consts[H]
+    p0 = 0.0
+    p1 = 0.0
+    p2 = 0.0
+    s = 0.0
+    for j in range(fac.shape[0]):
+        x0, x1, x2 = x[o + st * j], x[o + st * j + 1], x[o + st * j + 2]
+        p0 += hl * (-x0 * fac[j, R + 1] + x1 * fac[j, R + 0])
+        p1 += hl * (-x0 * fac[j, R + 4] + x1 * fac[j, R + 3])
+        p2 += hl * (-x0 * fac[j, R + 7] + x1 * fac[j, R + 6])
+        s += rod.B[k, j, 0] * p0 + rod.B[k, j, 1] * p1 + rod.B[k, j, 2] * p2
+        for a in range(3):
+            s += rod.B[k, j, 3 + a] * (fac[j, R + 3 * a] * x0 + fac[j, R + 3 * a + 1] * x1 + fac[j, R + 3 * a + 2] * x2)
+    return s
+
+
+@_jit_internal
+def _drive_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
+    """spatial_step with displacement drives: the tensions T = max(0, T0 + kt (u + l(q) - l0)) at q; the
+    Euler step takes the drive's stiffness implicitly like the rod's (rodrun.kernels.tendons.tendon_step
+    in 3D: the loads at T_eff = T - h kt G.Omega_n, G.x = _tendon_power, and the rank-nt term
+    h^2 G diag(kt) G^T by drive_correction on the Omega rows); ROS2 takes the tensions frozen (the spec
+    refuses it)."""
+    N = fac.shape[0]
+    m = u.shape[0]
+    hl = rod.consts[H]
+    S = 9 * N
+    b = _base_work_size(rod, m)
+    Y, OM, GtY = b, b + S * m, b + S * m + 3 * N
+    T = work[GtY + m * m : GtY + m * m + m]
+    uc = work[GtY + m * m + m : GtY + m * m + 2 * m]
+    GtA = work[GtY + m * m + 2 * m : GtY + m * m + 3 * m]
+    cc = work[GtY + m * m + 3 * m : GtY + m * m + 4 * m]
+    dw = work[GtY + m * m + 4 * m :]
+    _tendon_columns(rod, q)
+    if mode == 0:
+        geometry(q.reshape((N, 4)), rod.qb, fac)
+        mode = 1
+    drive_tensions(rod.kt, rod.T0, rod.l0, rod.ln, u, T)
+    for k in range(m):
+        uc[k] = T[k]
+        if method == 1 and T[k] > 0.0:
+            uc[k] -= h * rod.kt[k] * _tendon_power(rod, fac, k, v, 0, 3)
+    fe = _tendon_loads(rod, q, uc, f_ext)
+    qm = q.reshape((N, 4))
+    om = v.reshape((N, 3))
+    qo = q1.reshape((N, 4))
+    oo = v1.reshape((N, 3))
+    if method == 0:
+        return abs(ros2_advance_mode(fac, fac2, mode, rod.consts, rod.node_mass, rod.grav, rod.act, rod.axes, rod.qb,
+                                     qm, om, h, c, u[:0], fe, rod.lw, qo, oo, work))
+    info = euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.act, rod.axes, rod.qb, qm, om, h,
+                              u[:0], fe, rod.lw, qo, oo, work)
+    if info != 0:
+        return info
+    for k in range(m):  # G^T a0 from the Omega rows of the step's solution z = work[:9N]
+        GtA[k] = _tendon_power(rod, fac, k, work, 6, 9)
+    _inputs_into(rod, fac, work, Y, N)  # Y = W^-1 [0; B] (fac: the step's factor and the geometry at q)
+    _solve_rows(fac, hl, work, Y, m, S)
+    G = work[GtY : GtY + m * m].reshape((m, m))
+    for k in range(m):
+        for l in range(m):
+            G[k, l] = _tendon_power(rod, fac, k, work, Y + l * S + 6, 9)
+    if not drive_correction(rod.kt, T, h, GtA, G, cc, dw, np.empty(2 * m, np.int64)):
+        return N
+    for j in range(N):
+        for a in range(3):
+            s = work[9 * j + 6 + a]
+            for l in range(m):
+                s -= work[Y + l * S + 9 * j + 6 + a] * cc[l]
+            w1 = om[j, a] + h * s
+            oo[j, a] = w1
+            work[OM + 3 * j + a] = w1
+    _group_update(qm, work, OM, h, qo)
+    return 0
+
+
+@_jit_internal
+def spatial_applied(rod, q, u):
+    """u (m,) in place: the tensions the tendons see at q (a displacement drive's, N; u stays otherwise)."""
+    if rod.kt.shape[0] == 0:
+        return
+    _tendon_columns(rod, q)
+    drive_tensions(rod.kt, rod.T0, rod.l0, rod.ln, u, u)
+
+
+@_jit_internal
 def _tendon_loads(rod, q, u, f_ext):
-    """f_ext (N, 6) plus the tendons' loads at q for the tensions u (clamped at zero: a tendon never
-    pushes; NaN stays NaN for the divergence check), as a new (N, 6) array."""
+    """f_ext (N, 6) plus the tendons' loads at q for the tensions u (as given: the callers clamp tension
+    inputs at zero), as a new (N, 6) array."""
     N = rod.node_mass.shape[0]
     _tendon_columns(rod, q)
     out = np.zeros((N, 6))
@@ -291,7 +407,7 @@ def _tendon_loads(rod, q, u, f_ext):
             for a in range(6):
                 out[j, a] = f_ext[j, a]
     for k in range(rod.first.shape[0]):
-        T = 0.0 if u[k] < 0.0 else u[k]
+        T = u[k]
         for j in range(N):
             for a in range(6):
                 out[j, a] += T * rod.B[k, j, a]

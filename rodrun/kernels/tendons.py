@@ -37,7 +37,7 @@ from collections import namedtuple
 import numpy as np
 
 from ._jit import jit as _jit, jit_inline as _jit_inline
-from .planar import H, THETA0, planar_output_map, planar_step, planar_work_size
+from .planar import H, THETA0, _solve_theta, planar_output_map, planar_step, planar_work_size
 
 
 @_jit_inline
@@ -483,30 +483,130 @@ def spatial_loads_cs(pos, frames, off, cs, first, last, tension, f_out, m_out, l
                 x0, y0, z0, ox, oy, oz = x1, y1, z1, ox1, oy1, oz1
 
 
+# ------------------------------------------------------------------ displacement drives (both rod kinds)
+@_jit
+def drive_tensions(kt, T0, l0, lengths, d, out):
+    """out (nt,) = max(0, T0 + kt (d + l - l0)) N: the tensions of displacement-driven tendons at path
+    lengths l (nt,) m for pulls d (nt,) m (rodrun.tendons' docstring has the law; NaN stays NaN)."""
+    for k in range(kt.shape[0]):
+        T = T0[k] + kt[k] * (d[k] + lengths[k] - l0[k])
+        out[k] = 0.0 if T < 0.0 else T
+
+
+@_jit
+def drive_work_size(m):
+    """Scratch of drive_correction for m tendons."""
+    return 3 * m * m + 4 * m
+
+
+@_jit_inline
+def drive_correction(kt, T, h, GtA, GtY, c, work, free):
+    """The Euler step's implicit drive stiffness by the Woodbury identity: c (m,) solves
+    (diag(1 / (h^2 kt)) + G^T Y) c = G^T a0 over the taut tendons (T > 0; c = 0 for the slack ones),
+    G the tendons' generalized forces per newton, a0 the step's accelerations without the rank-r term
+    h^2 G diag(kt) G^T, Y = W^-1 G; then a = a0 - Y c. GtA (m,), GtY (m, m); work
+    (drive_work_size(m),), free (m,) int64. Returns False if the small system is not positive definite."""
+    m = kt.shape[0]
+    Hm = work[: m * m].reshape((m, m))
+    Lf = work[m * m : 2 * m * m].reshape((m, m))
+    y = work[2 * m * m : 2 * m * m + m]
+    st = free[m:]
+    for i in range(m):
+        c[i] = 0.0
+        st[i] = 0 if T[i] > 0.0 else 1
+        for j in range(m):
+            Hm[i, j] = GtY[i, j]
+        if T[i] > 0.0:
+            Hm[i, i] += 1.0 / (h * h * kt[i])
+    return _free_solve(Hm, GtA, c, st, m, Lf, y, free[:m])
+
+
 # ------------------------------------------------------------------ the tendon-driven planar rod's kernel set
 #: A planar rod driven by tendons, in the rod-kernel contract (rodrun.kernels.rods): PlanarRod's fields, its
 #: input matrix Bu (N, m) rewritten at every state as -L^T (the tendons' moment arms per newton), and the
 #: routing: off (m, N+1) signed offsets m at nodes 0..N, first, last (m,) int64 routing points.
-PlanarTendonRod = namedtuple("PlanarTendonRod", ["consts", "node_mass", "grav", "Bu", "base", "off", "first", "last"])
+#: Displacement drives (issue 20): kt, T0, l0 (m,) (rodrun.tendons.DisplacementDrive; (0,) for tension
+#: inputs), ln (m,) the path lengths at the step's state (scratch); the inputs u are then the pulls, m.
+PlanarTendonRod = namedtuple("PlanarTendonRod", ["consts", "node_mass", "grav", "Bu", "base", "off", "first", "last",
+                                                 "kt", "T0", "l0", "ln"])
 
 
 @_jit
 def tendon_work_size(rod, m):
-    """planar_work_size and m more: the step's clamped tensions."""
-    return planar_work_size(rod, m) + m
+    """planar_work_size and the step's tensions (m), the drive's columns Y (N m), products and scratch."""
+    N = rod.node_mass.shape[0]
+    return planar_work_size(rod, m) + 5 * N + N * m + m * m + 2 * m + drive_work_size(m)
 
 
 @_jit_inline
 def tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
     """planar_step with the tendons' input matrix at q (their moment arms frozen over the step) and the
-    tensions u clamped at zero (a tendon never pushes; NaN stays NaN, for the divergence check)."""
-    planar_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.Bu)
+    tensions u clamped at zero (a tendon never pushes; NaN stays NaN, for the divergence check).
+
+    Displacement drives (rod.kt non-empty): u are the pulls; the tensions are the drive's at q, and the
+    Euler step (method 1) treats the drive's stiffness implicitly like the rod's (rodrun.tendons.euler_step:
+    (M_eff + h D + h^2 (K + L^T kt L)) a = F_n - L^T T_eff, T_eff = T + h kt L w, over the taut tendons),
+    the rank-m term by drive_correction; ROS2 takes the tensions frozen (the spec refuses it)."""
     m = u.shape[0]
-    n = work.shape[0] - m
-    uc = work[n:]
+    N = q.shape[0]
+    n = planar_work_size(rod, m)
+    uc = work[n : n + m]
+    if rod.kt.shape[0] == 0:
+        planar_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.Bu)
+        for k in range(m):
+            uc[k] = 0.0 if u[k] < 0.0 else u[k]
+        return planar_step(rod, method, fac, mode, q, v, h, c, uc, f_ext, q1, v1, work, fac2)
+    _length_gradients(q, rod.consts, rod.off, rod.first, rod.last, rod.ln, True, rod.Bu, True)
+    T = work[n + m : n + 2 * m]
+    drive_tensions(rod.kt, rod.T0, rod.l0, rod.ln, u, T)
     for k in range(m):
-        uc[k] = 0.0 if u[k] < 0.0 else u[k]
-    return planar_step(rod, method, fac, mode, q, v, h, c, uc, f_ext, q1, v1, work, fac2)
+        uc[k] = T[k]
+        if method == 1 and T[k] > 0.0:  # + h kt (L w), L w = -Bu^T w: the tension at the step's end, linearized
+            s = 0.0
+            for i in range(N):
+                s -= rod.Bu[i, k] * v[i]
+            uc[k] += h * rod.kt[k] * s
+    info = planar_step(rod, method, fac, mode, q, v, h, c, uc, f_ext, q1, v1, work, fac2)
+    if info != 0 or method != 1:
+        return info
+    o = n + 2 * m
+    x = work[o : o + 5 * N]
+    Y = work[o + 5 * N : o + 5 * N + N * m].reshape((N, m))
+    GtY = work[o + 5 * N + N * m : o + 5 * N + N * m + m * m].reshape((m, m))
+    GtA = work[o + 5 * N + N * m + m * m : o + 5 * N + N * m + m * m + m]
+    cc = work[o + 5 * N + N * m + m * m + m : o + 5 * N + N * m + m * m + 2 * m]
+    dw = work[o + 5 * N + N * m + m * m + 2 * m :]
+    for k in range(m):  # G^T a0 (a0: the theta rows of the step's solution z = work[:5N])
+        s = 0.0
+        for i in range(N):
+            s += rod.Bu[i, k] * work[5 * i + 4]
+        GtA[k] = s
+    _solve_theta(fac, rod.Bu, x, Y)  # Y = W^-1 G (theta rows; fac: the step's factor)
+    for k in range(m):
+        for l in range(m):
+            s = 0.0
+            for i in range(N):
+                s += rod.Bu[i, k] * Y[i, l]
+            GtY[k, l] = s
+    if not drive_correction(rod.kt, T, h, GtA, GtY, cc, dw, np.empty(2 * m, np.int64)):
+        return N
+    for i in range(N):
+        s = work[5 * i + 4]
+        for k in range(m):
+            s -= Y[i, k] * cc[k]
+        v1[i] = v[i] + h * s
+        q1[i] = q[i] + h * v1[i]
+    return 0
+
+
+@_jit_inline
+def tendon_applied(rod, q, u):
+    """u (m,) in place: the tensions the tendons see at q (a displacement drive's, N; u stays for tension
+    inputs: the stepper has clamped them)."""
+    if rod.kt.shape[0] == 0:
+        return
+    _length_gradients(q, rod.consts, rod.off, rod.first, rod.last, rod.ln, True, rod.Bu, True)
+    drive_tensions(rod.kt, rod.T0, rod.l0, rod.ln, u, u)
 
 
 @_jit

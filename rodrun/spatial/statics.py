@@ -36,7 +36,8 @@ _EPS = 1e-6
 @dataclass(frozen=True)
 class StaticsResult:
     """Equilibrium: q (N, 4), nodes (N+1, 3) m; converged, Newton iterations (all increments),
-    residual max |g| (N m) of the full-load equations at q, load fraction reached (1.0 when converged)."""
+    residual max |g| (N m) of the full-load equations at q, load fraction reached (1.0 when converged),
+    the tendons' tensions at q."""
 
     q: np.ndarray
     nodes: np.ndarray
@@ -44,6 +45,7 @@ class StaticsResult:
     iterations: int
     residual: float
     load: float
+    tensions: np.ndarray | None = None  # (m,) N of the tendons at q (a drive's), or None without tendons
 
 
 def routing_frames(rod: SpatialRod, q) -> np.ndarray:
@@ -72,6 +74,34 @@ def _spatial_tendons(rod, routing, q, T):
     return spatial_loads(routing, sm.node_positions(rod, q), routing_frames(rod, q), T)
 
 
+def tendon_gradients(rod: SpatialRod, routing, q) -> tuple[np.ndarray, np.ndarray]:
+    """l (m,) m and dl/d(delta) (m, N, 3) m/rad: the path lengths and their gradient in the body-frame
+    rotations delta_j of the links (q_j <- q_j exp(delta_j)), from the loads per newton: the spacer-disk
+    loads are -T dl/dq, so dl/d(delta) is minus their generalized forces (load_forces)."""
+    ln = tendon_lengths(rod, routing, q)
+    grad = np.empty((routing.m, rod.N, 3))
+    for k in range(routing.m):
+        f, mom = tendon_loads(rod, routing, q, np.eye(routing.m)[k])
+        grad[k] = -load_forces(rod, q, f, mom)
+    return ln, grad
+
+
+def load_forces(rod: SpatialRod, q, f, mom) -> np.ndarray:
+    """The generalized forces (N, 3) on the body rotations of dead world node forces f (N, 3) on nodes
+    1..N and link moments mom (N, 3): R_j^T mom_j + A_j^T sum_{k >= j} f_k (the module docstring's g)."""
+    Rm = sm.quat_matrix(q)
+    return np.einsum("jab,ja->jb", Rm, np.asarray(mom, float)) + _distal_moments(rod, Rm, np.asarray(f, float))
+
+
+def _distal_moments(rod: SpatialRod, Rm, f) -> np.ndarray:
+    """A_j^T sum_{k >= j} f_k (N, 3), A^T = h [-d2, d1, 0]^T: the node forces' moments on the links."""
+    distal = np.cumsum(f[::-1], axis=0)[::-1]
+    out = np.zeros((rod.N, 3))
+    out[:, 0] = -rod.h * np.sum(Rm[:, :, 1] * distal, axis=1)
+    out[:, 1] = rod.h * np.sum(Rm[:, :, 0] * distal, axis=1)
+    return out
+
+
 def static_residual(rod: SpatialRod, q, u=None, f_ext=None, l_ext=None, scale: float = 1.0,
                     tendons=None) -> np.ndarray:
     """g (N, 3) N m of the module docstring, every load (gravity included) times scale; tendons:
@@ -87,14 +117,7 @@ def static_residual(rod: SpatialRod, q, u=None, f_ext=None, l_ext=None, scale: f
     r = sm.kkt_rhs(rod, q, np.zeros((N, 3)), uu, fe, le).reshape(N, 9)
     tau = r[:, 6:]
     f = r[:, 3:6] - (1.0 - scale) * rod.structure.gravity_force  # gravity times scale too
-    distal = np.cumsum(f[::-1], axis=0)[::-1]
-    Rm = sm.quat_matrix(q)
-    d1, d2 = Rm[:, :, 0], Rm[:, :, 1]
-    h = rod.h
-    g = tau.copy()
-    g[:, 0] += -h * np.sum(d2 * distal, axis=1)  # A^T = h [-d2, d1, 0]^T
-    g[:, 1] += h * np.sum(d1 * distal, axis=1)
-    return g
+    return tau + _distal_moments(rod, sm.quat_matrix(q), f)
 
 
 def _rotate(q, delta):
@@ -132,41 +155,64 @@ def _dense(ab: np.ndarray) -> np.ndarray:
 
 
 def static_equilibrium(rod: SpatialRod, u=None, f_ext=None, l_ext=None, q_guess=None, tol: float = 1e-10,
-                       max_iter: int = 40, max_rotation: float = 0.3, routing=None, tensions=None) -> StaticsResult:
+                       max_iter: int = 40, max_rotation: float = 0.3, routing=None, tensions=None,
+                       displacements=None, drive=None) -> StaticsResult:
     """Equilibrium under gravity, follower inputs u (m,), dead node forces f_ext (N, 3) on nodes 1..N,
     dead link moments l_ext (N, 3) (world frame) and the tendons of a spatial ``routing`` at
-    ``tensions`` (m,) N (negative ones count as zero), by Newton with load continuation from q_guess
-    (default: straight). An increment is accepted when Newton converges (max |g| <= tol EI_max / L,
-    or a step below 1e-13 rad) and no link turns by more than max_rotation over it; else halved,
-    down to 1e-5 of the load: then converged=False with the last accepted state (the caller says so).
+    ``tensions`` (m,) N (negative ones count as zero) or pulled by ``displacements`` (m,) m through
+    their ``drive`` (rodrun.tendons.DisplacementDrive: T = max(0, T0 + k_t (d + l(q) - l0)), the pulls
+    times the load fraction), by Newton with load continuation from q_guess (default: straight). An
+    increment is accepted when Newton converges (max |g| <= tol EI_max / L, or a step below 1e-13 rad)
+    and no link turns by more than max_rotation over it; else halved, down to 1e-5 of the load: then
+    converged=False with the last accepted state (the caller says so).
+
+    With a drive the tensions depend on the whole shape: the banded Jacobian is taken at the iterate's
+    tensions, and the drive's rank-m part -sum k_t G_k G_k^T (G_k = -dl_k/d(delta), taut tendons) is
+    added by the Woodbury identity (m + 1 banded solves).
     """
     q = sm.straight_state(rod)[0] if q_guess is None else np.array(q_guess, float)
-    if (routing is None) != (tensions is None):
-        raise ValueError("spatial statics: give a routing and its tensions together")
-    tendons = None if routing is None else (routing, np.maximum(np.asarray(tensions, float), 0.0))
+    if routing is not None and (tensions is None) == (displacements is None):
+        raise ValueError("spatial statics: give the routing's tensions or its displacements (one of them)")
+    if (routing is None) != (tensions is None and displacements is None) or (displacements is None) != (drive is None):
+        raise ValueError("spatial statics: give a routing with its tensions, or with displacements and their drive")
+    fixed = None if tensions is None else np.maximum(np.asarray(tensions, float), 0.0)
+    d = None if displacements is None else np.broadcast_to(np.asarray(displacements, float), (routing.m,))
     gscale = max(rod.EI1, rod.EI2, rod.GJ) / rod.L
     iters = 0
 
+    def tendons_at(qq, lam):
+        """(routing, tensions) at qq, and the drive's columns sqrt(k_t) G (3N, r) of the taut tendons."""
+        if routing is None:
+            return None, None
+        if d is None:
+            return (routing, fixed), None
+        ln, grad = tendon_gradients(rod, routing, qq)
+        T = drive.tensions(ln, lam * d)
+        taut = T > 0.0
+        return (routing, T / lam), (np.sqrt(drive.k_t[taut])[:, None] * grad[taut].reshape(-1, 3 * rod.N)).T
+
     def newton(q0, lam):
         nonlocal iters
-        res = lambda qq: static_residual(rod, qq, u, f_ext, l_ext, lam, tendons)  # noqa: E731
         qq = q0
         for _ in range(max_iter):
+            tendons, V = tendons_at(qq, lam)
+            res = lambda x: static_residual(rod, x, u, f_ext, l_ext, lam, tendons)  # noqa: E731
             g = res(qq)
             if np.max(np.abs(g)) <= tol * gscale:
                 return qq
             iters += 1
             ab = static_jacobian(rod, qq, res)
             try:
-                d = solve_banded((5, 5), ab, -g.ravel())
+                step = _banded_low_rank_solve(ab, V, -g.ravel())
             except (np.linalg.LinAlgError, ValueError):
                 return None
-            if not np.all(np.isfinite(d)) or np.max(np.abs(d)) > 2.0:
+            if not np.all(np.isfinite(step)) or np.max(np.abs(step)) > 2.0:
                 return None
-            qq = _rotate(qq, d.reshape(-1, 3))
-            if np.max(np.abs(d)) < 1e-13:
+            qq = _rotate(qq, step.reshape(-1, 3))
+            if np.max(np.abs(step)) < 1e-13:
                 return qq
-        return qq if np.max(np.abs(res(qq))) <= tol * gscale else None
+        tendons, _ = tendons_at(qq, lam)
+        return qq if np.max(np.abs(static_residual(rod, qq, u, f_ext, l_ext, lam, tendons))) <= tol * gscale else None
 
     lam, step = 0.0, 0.25
     while lam < 1.0:
@@ -181,9 +227,20 @@ def static_equilibrium(rod: SpatialRod, u=None, f_ext=None, l_ext=None, q_guess=
         step *= 0.5
         if step < 1e-5:
             break
+    tendons, _ = tendons_at(q, 1.0)
     residual = float(np.max(np.abs(static_residual(rod, q, u, f_ext, l_ext, 1.0, tendons))))  # full load
     return StaticsResult(q=q, nodes=sm.node_positions(rod, q), converged=lam >= 1.0, iterations=iters,
-                         residual=residual, load=float(lam))
+                         residual=residual, load=float(lam), tensions=None if tendons is None else tendons[1])
+
+
+def _banded_low_rank_solve(ab, V, b) -> np.ndarray:
+    """x with (A - V V^T) x = b, A banded (11, n) for solve_banded((5, 5)), V (n, r) or None: Woodbury,
+    x = y + Z (I - V^T Z)^-1 V^T y with y = A^-1 b, Z = A^-1 V."""
+    if V is None or V.shape[1] == 0:
+        return solve_banded((5, 5), ab, b)
+    yz = solve_banded((5, 5), ab, np.column_stack([b, V]))
+    y, Z = yz[:, 0], yz[:, 1:]
+    return y + Z @ np.linalg.solve(np.eye(V.shape[1]) - V.T @ Z, V.T @ y)
 
 
 def reduced_mass_matrix(rod: SpatialRod, q) -> np.ndarray:
