@@ -399,12 +399,12 @@ class Resolved:
     @property
     def drive_model(self):
         """The model's rodrun.tendons.DisplacementDrive (inputs: pulls, m), or None (tensions or moments)."""
-        return _tendon_drive(self.model, self.tendons_model)
+        return _tendons.routing_drive(self.model, self.tendons_model)
 
     @property
     def drive_plant(self):
         """The plant's DisplacementDrive, or None."""
-        return _tendon_drive(self.plant, self.tendons_plant)
+        return _tendons.routing_drive(self.plant, self.tendons_plant)
     # the spec's loads on the plant: (f_ext (Np, d) N on nodes 1..Np, l_ext (Np,) | (Np, 3) N m); arrays, not compared
     loads: Any = dc_field(default=None, compare=False)
     constants: Any = None  # spatial rods: {"model": ..., "plant": ...} resolved constants (SpatialModel.derived)
@@ -420,7 +420,7 @@ class Resolved:
         if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
             acts = ([[k, list(ax)] for k, ax in self.model.actuators] if self.tendons_model is None else "the tendons")
             out = {**self.constants, "model.actuators": acts, "loads (plant node, force, moment)": _load_rows(self.loads)}
-            out.update({f"{rod}.tendons": _routing_rows(getattr(self, rod), getattr(self, f"tendons_{rod}"))
+            out.update({f"{rod}.tendons": _tendons.routing_summary(getattr(self, f"tendons_{rod}"), getattr(self, rod))
                         for rod in ("model", "plant") if getattr(self, f"tendons_{rod}") is not None})
             if not self.rods_only:  # the closed loop's derived values, as for a planar rod
                 out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
@@ -435,29 +435,12 @@ class Resolved:
         for rod in ("model", "plant"):
             routing = getattr(self, f"tendons_{rod}")
             if routing is not None:  # the routing per link: each tendon's points and offsets
-                out[f"{rod}.tendons"] = _routing_rows(getattr(self, rod), routing)
+                out[f"{rod}.tendons"] = _tendons.routing_summary(routing, getattr(self, rod))
         return _plain(out)
 
 
 _NOT_SHOWN = ("model", "plant", "loads", "constants", "rods_only", "reference", "torque_profile", "plant_theta0",
               "plant_theta_dot0", "observer_theta0", "observer_theta_dot0", "tendons_model", "tendons_plant")
-
-
-def _tendon_drive(rod, routing):
-    from .tendons import routing_drive
-
-    return routing_drive(rod, routing)
-
-
-def _routing_rows(rod, routing) -> list:
-    """routing_summary's rows with each tendon's drive (rodrun validate)."""
-    rows = _tendons.routing_summary(routing)
-    drive = _tendon_drive(rod, routing)
-    for k, row in enumerate(rows):
-        row["drive"] = "tension" if drive is None else {
-            "kind": "displacement", "k_t_N_per_m": float(drive.k_t[k]), "pretension_N": float(drive.T0[k]),
-            "l0_m": float(drive.l0[k])}
-    return rows
 
 
 def _load_rows(loads) -> list:
@@ -659,7 +642,7 @@ def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
                         rods_only=True)
     # --- time grid
     n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
-    _drive_checks(err, exp, tend_m)
+    err.extend(_tendons.drive_problems(tend_m, exp.controller.kind, exp.sim.method))
     # --- controller and placements
     if out.kind == "node_position" and out.node is None:
         err.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
@@ -780,7 +763,7 @@ def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants, tendo
     if sim.method not in METHODS:
         err.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
     n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
-    _drive_checks(err, exp, tendons[0])
+    err.extend(_tendons.drive_problems(tendons[0], exp.controller.kind, exp.sim.method))
     m_in = model.m if tendons[0] is None else tendons[0].m  # the tendons are the inputs when present
     if out.kind == "tip_pose":
         err.append("controller.output.kind: tip_pose is planar (a link angle); a spatial output is tip_position or "
@@ -890,16 +873,3 @@ def _resolve_tendons(err: _Errors, exp: Experiment, model, plant, spatial: bool 
                    f"{tend_m.drive}-driven (the inputs must mean the same for both)")
     return tend_m, tend_p
 
-
-def _drive_checks(err: "_Errors", exp: Experiment, routing) -> None:
-    """A displacement-driven rod runs open loop with the Euler step (docs/design-notes.md, "Displacement
-    drives"): the drive's stiffness is implicit in the Euler step; the closed loop's J through the drive
-    is not built."""
-    if routing is None or routing.drive != "displacement":
-        return
-    if exp.controller.kind != "open_loop":
-        err.append("model.tendons[0].drive: a closed loop on displacement-driven tendons is not supported (its J "
-                   "would be the output's response to the pulls); use controller.kind open_loop or tension drives")
-    if exp.sim.method != "euler":
-        err.append(f"sim.method: displacement-driven tendons (model.tendons[0].drive) step with euler (the drive's "
-                   f"stiffness is implicit in the Euler step), got {exp.sim.method}")

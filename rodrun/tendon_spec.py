@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
 from .errors import ParameterError, SpecError
-from .tendons import Routing, planar_routing, spatial_routing
+from .tendons import Routing, planar_routing, routing_drive, spatial_routing
 
 Int = Annotated[int, Strict()]
 Float = Annotated[float, Strict()]
@@ -247,14 +247,36 @@ def _with_drives(routing: Routing, tendons, where: str, inherit: Routing | None)
     return dataclasses.replace(routing, drive="displacement", k_t=kt, EA=ea, pretension=t0)
 
 
-def routing_summary(routing: Routing) -> list[dict[str, Any]]:
+def routing_summary(routing: Routing, rod=None) -> list[dict[str, Any]]:
     """Per tendon: its routing points (node numbers; point j on link j, 0 the base), the offset at each
-    (spatial: and the angle, rad from d1 toward d2) and the tension limits (rodrun validate)."""
+    (spatial: and the angle, rad from d1 toward d2), the tension limits and, given its rod, the drive
+    (k_t, pretension and l0 of a displacement drive) (rodrun validate)."""
+    drive = None if rod is None else routing_drive(rod, routing)
     out = []
     for k, (pts, lim) in enumerate(zip(routing.per_link(), routing.limits)):
         row = {"points": f"{pts[0][0]}..{pts[-1][0]}", "offsets_m": [round(r, 12) for _, r in pts]}
         if routing.spatial:
             row["angles_rad"] = [round(float(routing.angles[k, j]), 12) for j, _ in pts]
         row["limits_N"] = [float(lim[0]), float(lim[1]) if lim[1] < float("inf") else None]
+        if rod is not None:
+            row["drive"] = "tension" if drive is None else {
+                "kind": "displacement", "k_t_N_per_m": float(drive.k_t[k]), "pretension_N": float(drive.T0[k]),
+                "l0_m": float(drive.l0[k])}
         out.append(row)
+    return out
+
+
+def drive_problems(routing: Routing | None, controller_kind: str, method: str) -> list[str]:
+    """Why a run cannot take the rod's displacement drives (docs/design-notes.md, "Displacement drives"):
+    the closed loop's J through the drive is not built, and the drive's stiffness is implicit in the
+    Euler step only."""
+    if routing is None or routing.drive != "displacement":
+        return []
+    out = []
+    if controller_kind != "open_loop":
+        out.append("model.tendons[0].drive: a closed loop on displacement-driven tendons is not supported (its J "
+                   "would be the output's response to the pulls); use controller.kind open_loop or tension drives")
+    if method != "euler":
+        out.append(f"sim.method: displacement-driven tendons (model.tendons[0].drive) step with euler (the drive's "
+                   f"stiffness is implicit in the Euler step), got {method}")
     return out

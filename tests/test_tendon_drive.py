@@ -221,10 +221,10 @@ def test_open_loop_planar_run_with_constant_pulls_settles_to_the_displacement_st
     from rodrun.statics import solve
 
     drive = {"kind": "displacement", "k_t": 3000.0, "pretension": 0.2}
-    exp = parse_spec({"model": {"N": 10, "L": 0.3, "EI": 0.05, "BI": 0.02, "gravity": [0.0, -9.81],
+    exp = parse_spec({"model": {"N": 10, "L": 0.3, "EI": 0.05, "BI": 0.007, "gravity": [0.0, -9.81],
                                 "tendons": [{"offset": 0.01, "drive": drive}, {"offset": -0.01, "end": "mid", "drive": drive}]},
                       "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.002, -0.003]}},
-                      "sim": {"method": "euler", "dt": 1e-4, "duration": 1.5}, "log": {"every": 100}})
+                      "sim": {"method": "euler", "dt": 1e-4, "duration": 2.5}, "log": {"every": 100}})
     run = simulate(exp)
     assert run.end.status == "completed", run.end.message
     res = exp.resolved
@@ -233,7 +233,7 @@ def test_open_loop_planar_run_with_constant_pulls_settles_to_the_displacement_st
     pl, ctl = run.channels["/plant"], run.channels["/control"]
     nodes = np.stack([pl["x"][-1], pl["y"][-1]], axis=1)
     assert np.abs(ref["nodes"][-1] - ref["nodes"][0]).min() > 0.01
-    assert np.max(np.abs(nodes - ref["nodes"])) < 1e-9
+    assert np.max(np.abs(nodes - ref["nodes"])) < 1e-9  # the decay left after 2.5 s: 1.6e-10 m (library step)
     np.testing.assert_array_equal(ctl["u_cmd"][-1], [0.002, -0.003])
     np.testing.assert_allclose(ctl["u"][-1], ref["tensions"], rtol=1e-7)
     assert ctl["u"][-1][1] == 0.0

@@ -117,6 +117,12 @@ def planar_lengths(theta, consts, off, first, last, lengths, jac):
 
 
 @_jit
+def planar_lengths_input_matrix(theta, consts, off, first, last, lengths, Bu):
+    """planar_input_matrix and the path lengths (nt,) m (overwritten)."""
+    _length_gradients(theta, consts, off, first, last, lengths, True, Bu, True)
+
+
+@_jit
 def planar_input_matrix(theta, consts, off, first, last, Bu):
     """Bu (N, nt) = -L^T (overwritten): link-angle generalized force per newton of each tendon, the input
     matrix of tendon actuators (the rod-kernel contract's Bu; point moments have unit columns). No allocation."""
@@ -556,7 +562,7 @@ def tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2
         for k in range(m):
             uc[k] = 0.0 if u[k] < 0.0 else u[k]
         return planar_step(rod, method, fac, mode, q, v, h, c, uc, f_ext, q1, v1, work, fac2)
-    _length_gradients(q, rod.consts, rod.off, rod.first, rod.last, rod.ln, True, rod.Bu, True)
+    planar_lengths_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.ln, rod.Bu)
     T = work[n + m : n + 2 * m]
     drive_tensions(rod.kt, rod.T0, rod.l0, rod.ln, u, T)
     for k in range(m):
@@ -605,7 +611,7 @@ def tendon_applied(rod, q, u):
     inputs: the stepper has clamped them)."""
     if rod.kt.shape[0] == 0:
         return
-    _length_gradients(q, rod.consts, rod.off, rod.first, rod.last, rod.ln, True, rod.Bu, True)
+    planar_lengths_input_matrix(q, rod.consts, rod.off, rod.first, rod.last, rod.ln, rod.Bu)
     drive_tensions(rod.kt, rod.T0, rod.l0, rod.ln, u, u)
 
 
