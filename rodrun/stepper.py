@@ -469,12 +469,16 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             else:
                 S.u_applied[c] = W.u_cmd[c]
         active = P.loads.shape[0] > 0  # static loads throughout, disturbances over their windows
-        if active:
-            W.f_ext[:, :] = P.loads
+        if active:  # loops, not f_ext[:, :] = loads (a broadcast compiles its shape check's message)
+            for j in range(P.loads.shape[0]):
+                for c in range(width):
+                    W.f_ext[j, c] = P.loads[j, c]
         for q in range(nd):
             if P.d_t0[q] <= tj and tj < P.d_t1[q]:
                 if not active:
-                    W.f_ext[:, :] = 0.0
+                    for j in range(W.f_ext.shape[0]):
+                        for c in range(width):
+                            W.f_ext[j, c] = 0.0
                     active = True
                 for c in range(width):
                     W.f_ext[P.d_node[q], c] += P.d_force[q, c]

@@ -123,16 +123,44 @@ if ENABLED:
     _install_cache_locator()
 
 
+_KERNEL_DISPATCHER: list = []
+
+
+def _kernel_dispatcher():
+    """numba's CPU dispatcher, except that a call from compiled code is typed with the arguments' plain
+    types: a constant argument (``f(x, 0)``, or a variable that is still the constant 0 when numba first
+    types the call, like a loop's counter) would otherwise compile a second specialization of the whole
+    kernel for ``Literal[int](0)`` besides the one for int64 (the stepper's act and sense compiled twice)."""
+    if not _KERNEL_DISPATCHER:
+        from numba.core import types as nt
+        from numba.core.registry import CPUDispatcher
+
+        class KernelDispatcher(CPUDispatcher):
+            def get_call_template(self, args, kws):
+                return super().get_call_template(tuple(nt.unliteral(a) for a in args),
+                                                 {k: nt.unliteral(v) for k, v in kws.items()})
+
+        _KERNEL_DISPATCHER.append(KernelDispatcher)
+    return _KERNEL_DISPATCHER[0]
+
+
+def _kernel(fn, **options):
+    """A cached nopython kernel of fn (numba's njit(cache=True, nogil=True, **options), typed as above)."""
+    disp = _kernel_dispatcher()(py_func=fn, locals={}, targetoptions=dict(nopython=True, nogil=True, **options))
+    disp.enable_caching()
+    return disp
+
+
 def jit(fn):
     """njit(cache=True, nogil=True) when numba is available; the plain Python function otherwise."""
-    return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
+    return _kernel(fn) if _njit is not None else fn
 
 
 def jit_internal(fn):
     """jit for a kernel called only from compiled code: no CPython wrapper is built (building the wrapper that
     unboxes a record argument costs a large part of a kernel's compile time). The Python side calls its
     uncompiled twin, or a jit kernel that calls it."""
-    return _njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn) if _njit is not None else fn
+    return _kernel(fn, no_cpython_wrapper=True, no_cfunc_wrapper=True) if _njit is not None else fn
 
 
 def jit_inline(fn):

@@ -156,79 +156,82 @@ def rod_angle(rod, q, v, node):
 if ENABLED:
     from numba.extending import overload
 
+    # The overloads that select a kernel return that kernel's own Python function, compiled once as the
+    # call's implementation (inline="never": an inlined overload is compiled *and* then inlined, the IR
+    # inliner's copy of planar_step also tripped numba's NumbaIRAssumptionWarning); the one-line ones are
+    # inlined.
+    _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+    _LINE = {"cache": True, "nogil": True}
+
     def _is(rod, cls) -> bool:
         return getattr(rod, "instance_class", None) is cls
 
     def _planar(rod) -> bool:
         return any(_is(rod, cls) for cls in _PLANAR)
 
-    @overload(rod_load_width, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_load_width, jit_options=_LINE, inline="always")
     def _ov_load_width(rod):
         if _planar(rod):
             return lambda rod: PLANAR_LOAD_WIDTH
         if _is(rod, SpatialRodK):
             return lambda rod: SPATIAL_LOAD_WIDTH
 
-    @overload(rod_work_size, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_work_size, jit_options=_CALL)
     def _ov_work_size(rod, m):
         if _is(rod, SpatialRodK):
-            return lambda rod, m: spatial_work_size(rod, m)
+            return spatial_work_size.py_func
         if _is(rod, PlanarTendonRod):
-            return lambda rod, m: tendon_work_size(rod, m)
+            return tendon_work_size.py_func
         if _is(rod, PlanarRod):
-            return lambda rod, m: planar_work_size(rod, m)
+            return planar_work_size.py_func
 
-    @overload(rod_factor, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_factor, jit_options=_LINE, inline="always")
     def _ov_factor(rod):
         if _planar(rod):
             return lambda rod: np.empty((rod.node_mass.shape[0], NF))
         if _is(rod, SpatialRodK):
             return lambda rod: np.empty((rod.node_mass.shape[0], SPATIAL_NF))
 
-    @overload(rod_geometry, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_geometry, jit_options=_CALL)
     def _ov_geometry(rod, q, fac):
         if _planar(rod):
-            return lambda rod, q, fac: planar_geometry(rod, q, fac)
+            return planar_geometry.py_func
         if _is(rod, SpatialRodK):
-            return lambda rod, q, fac: spatial_geometry(rod, q, fac)
+            return spatial_geometry.py_func
 
-    @overload(rod_positions, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_positions, jit_options=_CALL)
     def _ov_positions(rod, fac, out):
         if _planar(rod):
-            return lambda rod, fac, out: planar_positions(rod, fac, out)
+            return planar_positions.py_func
         if _is(rod, SpatialRodK):
-            return lambda rod, fac, out: spatial_positions(rod, fac, out)
+            return spatial_positions.py_func
 
-    @overload(rod_velocities, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_velocities, jit_options=_CALL)
     def _ov_velocities(rod, fac, v, out):
         if _planar(rod):
-            return lambda rod, fac, v, out: planar_velocities(rod, fac, v, out)
+            return planar_velocities.py_func
         if _is(rod, SpatialRodK):
-            return lambda rod, fac, v, out: spatial_velocities(rod, fac, v, out)
+            return spatial_velocities.py_func
 
-    @overload(rod_step, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_step, jit_options=_CALL)
     def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
         if _is(rod, SpatialRodK):
-            return (lambda rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2:
-                    spatial_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2))
+            return spatial_step.py_func
         if _is(rod, PlanarTendonRod):
             return tendon_step.py_func
         if _is(rod, PlanarRod):
             return planar_step.py_func
 
-    @overload(rod_output_map, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_output_map, jit_options=_CALL)
     def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
         if _is(rod, SpatialRodK):
-            return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
-                    spatial_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
+            return spatial_output_map.py_func
         if _is(rod, PlanarTendonRod):
-            return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
-                    tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
+            return tendon_output_map.py_func
         if _is(rod, PlanarRod):
-            return (lambda rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work:
-                    planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work))
+            return planar_output_map.py_func
 
-    @overload(rod_angle, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_angle, jit_options=_LINE, inline="always")
     def _ov_angle(rod, q, v, node):
         if _planar(rod):
             return lambda rod, q, v, node: (q[node - 1], v[node - 1])
