@@ -210,7 +210,10 @@ class Sink(Protocol):
 
     ``write_block(t, data)``: t (K,) s and data (K, W) float64 in the layout of
     ``layout(info)`` (module docstring); both are only valid during the call
-    (the simulator reuses the buffers): copy what you keep.
+    (the simulator reuses the buffers): copy what you keep. ``simulate`` calls ``write_block`` from one
+    worker thread (rodrun.sim: in order, one call at a time), ``start`` and ``finish`` from its caller's
+    thread; an optional ``drain()`` (finish pending work, e.g. the log's last chunks) before the run's
+    wall clock stops.
     """
 
     def start(self, info: RunInfo) -> None: ...

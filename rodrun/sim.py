@@ -25,7 +25,9 @@ reduce the other, so on two cores the log's encoding and the streamed metrics ov
 simulation instead of adding to it. Every sink still sees every block in order, one call at a
 time; ``start`` and ``finish`` run on the caller's thread; a sink's exception stops the run at the
 next block boundary and is raised from ``simulate``. ``sink_thread=False`` calls the sinks on the
-caller's thread (the same blocks, the same results).
+caller's thread (the same blocks, the same results). A sink's optional ``drain()`` (the MCAP
+writer's: its last chunks written) is called before the wall clock stops, so the run's wall time
+covers the loop, the sinks' work and finishing the log.
 """
 
 from __future__ import annotations
@@ -207,6 +209,10 @@ def simulate(
             n += adv.ticks
             t = n * Tc
         pipe.close()  # every block through the sinks (and a sink's exception raised here)
+        for snk in targets:  # their pending work (the log's last chunks) counts in the wall time
+            drain = getattr(snk, "drain", None)
+            if callable(drain):
+                drain()
     finally:
         pipe.stop()
     wall = time.perf_counter() - wall0

@@ -765,6 +765,17 @@ class McapSink:
             parts.append(flat.tobytes())
         return parts
 
+    def drain(self) -> None:
+        """Write the open chunk and wait until every chunk is in the file (``simulate`` calls it before it
+        reads the run's wall clock: the run's wall time covers finishing the log)."""
+        if self._writer is None or self._end is not None:
+            return
+        try:
+            self._writer.flush_chunk()
+            self._writer.drain()
+        except OSError as e:
+            raise LogWriteError(f"cannot write MCAP log {self.path}: {e.strerror or e}") from None
+
     def finish(self, end: RunEnd) -> None:
         if self._writer is None or self._end is not None:
             return
