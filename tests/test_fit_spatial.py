@@ -340,7 +340,7 @@ def test_data_of_the_wrong_dimension_exit_2(spatial_run, tmp_path):
     one_line(r.stderr, "z columns are a spatial rod's markers")
     r = invoke("fit", d / "model.yaml", d / "run.csv", "--params", "model.EI", "--static", "--out", tmp_path / "e")
     assert r.exit_code == 2
-    one_line(r.stderr, "--static", "planar rods only")
+    one_line(r.stderr, "column t", "static data have no time column")  # --static takes spatial rods too
     two = tmp_path / "two.csv"
     two.write_text("t,u1,u2,x6,y6,z6\n0,0,0,0,0,0.275\n0.001,0,0,0,0,0.275\n")
     with pytest.raises(DataError, match=r"2 torque column\(s\) .* 4 actuator\(s\) \(inputs in the order of "

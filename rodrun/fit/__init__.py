@@ -38,7 +38,8 @@ Least squares (:func:`fit_model`)
     r = simulated - measured marker coordinates, all samples stacked, in the variables
     x_j = p_j / s_j with s_j the parameter's spec value (or the stated scale of a
     parameter whose spec value is 0). Lower bound 0 for positive parameters (EI, rhoA,
-    L, gains; BI and rhoI >= 0). Sensitivities: forward finite differences through the
+    L, gains; BI and rhoI >= 0). Sensitivities: the marker offsets' columns exactly (r is linear
+    in them: no simulation), the others by forward finite differences through the
     integrator, one extra open-loop simulation per parameter and Jacobian, with the step
     FD_STEP = 1e-7 in x (the simulation is a smooth function of the parameters at fixed
     steps; measured against central differences: <= 1e-6 relative error per column at 1e-7

@@ -107,9 +107,6 @@ def run_fit(
                              "are in metres unless a column says [mm])")
     held_out = None
     spatial = is_spatial(rod)
-    if static and spatial:
-        raise ParameterError("--static: quasi-static fits take planar rods only yet (a spatial rod's rows would be "
-                             "equilibria of rodrun.spatial.statics; fit its open-loop dynamics without --static)")
     if static:
         if initial != "spec":
             raise ParameterError("--initial does not apply to --static (each row is an equilibrium, the first "
@@ -161,7 +158,7 @@ def run_fit(
                                    max_nfev=max_evaluations, progress=progress, stop=stop,
                                    predict=predictor(data.u, stop) if static else None,
                                    section=spec.model if spatial else None)
-                checked = (validate_static(rod, plist, result.value, held_out)
+                checked = (validate_static(rod, plist, result.value, held_out, spec.model if spatial else None)
                            if held_out is not None and result.converged else None)
             except Interrupted:
                 raise Interrupted(f"{signals.describe() or 'a signal'} received: the fit stopped, nothing written "

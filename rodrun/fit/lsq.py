@@ -14,8 +14,8 @@ from ..model import RodParams
 from .bias import Discretization, bias_from_shift, bias_warnings, chord_refit, finer_initial, finer_markers, finer_rod
 from .data import MeasuredData, check_data
 from .tendon import check_grid, is_tendon
-from .openloop import (DIVERGENCE_BOUND, InitialState, Parameter, SimCounter, apply_parameters, integrator_for,
-                       simulate_markers)
+from .openloop import (DIVERGENCE_BOUND, MARKER_OFFSET, InitialState, Parameter, SimCounter, apply_parameters,
+                       integrator_for, simulate_markers)
 
 #: forward-difference step of the sensitivities in the scaled parameters x = p / s (rodrun.fit docstring)
 FD_STEP = 1e-7
@@ -175,6 +175,11 @@ def fit_model(
         f0 = residual(x)
         J = np.empty((f0.size, x.size))
         for j in range(x.size):
+            if params[j].path in MARKER_OFFSET:  # r is linear in the frame's offset: its column is exact
+                col = np.zeros((int(data.measured.sum()), len(data.markers), data.d))
+                col[:, :, MARKER_OFFSET.index(params[j].path)] = scale[j]
+                J[:, j] = col.ravel()
+                continue
             h = FD_STEP * max(1.0, abs(x[j]))
             xj = x.copy()
             xj[j] += h  # forward: always inside the lower-bounded box

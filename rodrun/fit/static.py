@@ -27,11 +27,11 @@ from ..analysis import static_equilibrium
 from ..errors import Interrupted, ParameterError
 from ..model import RodParams
 from .data import Marker, MeasuredData
-from .openloop import ModelState, Parameter, apply_parameters, marker_positions
+from .openloop import ModelState, Parameter, apply_parameters, is_spatial, marker_positions, spatial_marker_positions
 from .tendon import TendonInputs, is_tendon
 
-#: parameters that do not enter the statics (damping, rotary inertia)
-NOT_STATIC = ("model.BI", "model.rhoI")
+#: parameters that do not enter the statics (damping, rotary inertia; a spatial rod's twist ones too)
+NOT_STATIC = ("model.BI", "model.rhoI", "model.BJ", "model.rhoJ")
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,10 @@ class MomentInputs:
     def equilibrium(self, model: ModelState, u_row: np.ndarray, theta_guess: np.ndarray | None) -> np.ndarray:
         """The row's equilibrium link angles (N,) rad (ParameterError when none is found)."""
         return static_equilibrium(model.rod, u=model.gain * u_row + model.offset, theta_guess=theta_guess)
+
+    def spatial_loads(self, model: ModelState, u_row: np.ndarray) -> dict:
+        """A spatial row's loads as rodrun.spatial.statics.static_equilibrium's keywords: follower moments."""
+        return {"u": model.gain * u_row + model.offset}
 
 
 def inputs_for(rod: RodParams) -> MomentInputs | TendonInputs:
@@ -66,10 +70,13 @@ def check_static_parameters(params: Sequence[Parameter], rod: RodParams) -> None
 
 def static_markers(model: ModelState, u: np.ndarray, markers: Sequence[Marker],
                    stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, float | None]:
-    """(positions (T, k, 2) m, failed row index or None): the equilibrium of every row of inputs u (T, m),
+    """(positions (T, k, d) m, failed row index or None): the equilibrium of every row of inputs u (T, m),
     each warm-started from the previous one; from a failed row on the markers are held."""
     rod = model.rod
     inputs = inputs_for(rod)
+    if is_spatial(rod):
+        qs, failed = spatial_rows(model, inputs, u, stop)
+        return spatial_marker_positions(rod, qs, markers) + model.marker_offset, failed
     T = len(u)
     thetas = np.empty((T, rod.N))
     th = None
@@ -87,6 +94,34 @@ def static_markers(model: ModelState, u: np.ndarray, markers: Sequence[Marker],
     return marker_positions(rod, thetas, markers) + model.marker_offset, failed
 
 
+def spatial_rows(model: ModelState, inputs, u: np.ndarray, stop: Callable[[], bool] | None = None,
+                 solver=None) -> tuple[np.ndarray, float | None]:
+    """(link quaternions (T, N, 4), failed row index or None) of a spatial rod's rows (rodrun.fit.rows:
+    chord Newton along the rows, the load continuation of rodrun.spatial.statics where it fails; ``solver``:
+    a rodrun.fit.rows.RowSolver of the rod, to read its counts)."""
+    from ..spatial.model import straight_state
+    from ..spatial.statics import static_equilibrium as spatial_equilibrium, static_residual
+    from .rows import RowSolver
+
+    rod = getattr(model.rod, "rod", model.rod)  # a tendon robot's SpatialRod
+    solver = RowSolver(rod) if solver is None else solver
+    T = len(u)
+    qs = np.empty((T, rod.N, 4))
+    q = straight_state(rod)[0]
+    for i in range(T):
+        if stop is not None and i % 64 == 0 and stop():
+            raise Interrupted("the fit was stopped")
+        loads = inputs.spatial_loads(model, u[i])
+        tendons = None if "routing" not in loads else (loads["routing"], np.maximum(loads["tensions"], 0.0))
+        q_new = solver.solve(lambda qq: static_residual(rod, qq, loads.get("u"), None, None, 1.0, tendons), q,
+                             lambda guess: spatial_equilibrium(rod, q_guess=guess, **loads))
+        if q_new is None:
+            qs[i:] = qs[i - 1] if i else q
+            return qs, float(i)
+        qs[i] = q = q_new
+    return qs, None
+
+
 def predictor(u: np.ndarray, stop: Callable[[], bool] | None = None):
     """The ``predict(model, markers, initial)`` of :func:`rodrun.fit.lsq.fit_model` for static rows u."""
     return lambda model, markers, initial: static_markers(model, u, markers, stop)
@@ -97,9 +132,11 @@ def tip_marker(markers: Sequence[Marker], N: int) -> int:
     return int(np.argmax([m.node / N if m.node is not None else m.fraction for m in markers]))
 
 
-def validate(rod: RodParams, params: Sequence[Parameter], values: np.ndarray, val: MeasuredData) -> dict:
-    """The fitted model on held-out static rows: tip RMSE (Euclidean, after the fitted marker offset)."""
-    pos, failed = static_markers(apply_parameters(rod, params, values), val.u, val.markers)
+def validate(rod: RodParams, params: Sequence[Parameter], values: np.ndarray, val: MeasuredData,
+             section=None) -> dict:
+    """The fitted model on held-out static rows: tip RMSE (Euclidean, after the fitted marker offset);
+    ``section``: a spatial rod's spec section (its constants re-derived as in the fit, apply_parameters)."""
+    pos, failed = static_markers(apply_parameters(rod, params, values, section), val.u, val.markers)
     j = tip_marker(val.markers, rod.N)
     err = np.linalg.norm(pos - val.positions, axis=2)  # (T, k) m
     rows = len(val.t) if failed is None else int(failed)

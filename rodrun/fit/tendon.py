@@ -272,6 +272,11 @@ class TendonInputs:
         return tendon_statics(rod.rod, rod.routing, tensions=rod.tensions(model.gain * u_row + model.offset),
                               theta_guess=theta_guess)
 
+    def spatial_loads(self, model, u_row: np.ndarray) -> dict:
+        """A spatial row's loads as rodrun.spatial.statics.static_equilibrium's keywords: the routing, tensions."""
+        rod = model.rod
+        return {"routing": rod.routing, "tensions": rod.tensions(model.gain * u_row + model.offset)}
+
 
 __all__: Sequence[str] = ("OFFSET", "OFFSET_NAME", "TendonRod", "TickLoop", "TendonInputs", "check_grid", "is_tendon",
                           "tendon_rod", "offset_parameter", "initial_equilibrium")

@@ -1,0 +1,107 @@
+"""Spatial equilibria of a sequence of static rows (``rodrun fit --static`` on a spatial rod).
+
+Row i's equilibrium solves the equations of rodrun.spatial.statics (g(q) = 0, its static_residual with
+the row's loads at full strength), warm-started from row i - 1's equilibrium. The rows of a slow
+motion are close, so the previous row's banded Jacobian (rodrun.spatial.statics.static_jacobian, 18
+residuals by coloured central differences: most of a Newton step's cost) is a good one for the next
+row too: the steps are chord (simplified Newton) steps with the Jacobian kept while each step
+reduces max |g| by :data:`CONTRACTION` or more, and taken afresh at the current state when one does
+not (then a full Newton step, quadratic from there). A row is converged at max |g| <= :data:`TOL`
+max(EI1, EI2, GJ) / L (rodrun.spatial.statics' scale, 100 times tighter than its default: the
+fit's finite differences of 1e-7 in the parameters difference these shapes) or a step below 1e-13
+rad. A row that does not converge this way (a fresh Jacobian's step that does not reduce |g|, a
+link turning more than :data:`MAX_STEP` rad in one step, a non-finite step) is solved by
+rodrun.spatial.statics.static_equilibrium from the previous row's shape (its load continuation);
+if that fails too the row has no equilibrium (None).
+
+Measured (benchmarks/bench_fit.py --static-spatial): ~3 residuals and a fresh Jacobian every few
+rows per row of a slow motion, against 8 Newton steps with a Jacobian each in static_equilibrium's
+continuation from the same guess.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from scipy.linalg import solve_banded
+
+#: relative tolerance of a row's max |g| (see the module docstring)
+TOL = 1e-12
+#: a chord step must reduce max |g| by this factor, else the Jacobian is taken afresh
+CONTRACTION = 0.25
+#: the largest link rotation (rad) of one step before the row goes to the load continuation
+MAX_STEP = 0.3
+#: steps per row at most before the continuation takes over
+MAX_STEPS = 30
+
+
+class RowSolver:
+    """Equilibria of consecutive rows on one spatial rod, the last Jacobian kept between rows.
+
+    ``solve(residual, q_guess, fallback)``: residual(q) -> g (N, 3) at full load; fallback(q_guess) ->
+    rodrun.spatial.statics.StaticsResult (the load continuation). Returns q (N, 4), or None when no
+    equilibrium was found. ``counts`` holds residuals, jacobians, fallbacks over all rows."""
+
+    def __init__(self, rod) -> None:
+        self.rod = rod
+        self.scale = TOL * max(rod.EI1, rod.EI2, rod.GJ) / rod.L
+        self.ab: np.ndarray | None = None
+        self.counts = {"rows": 0, "residuals": 0, "jacobians": 0, "fallbacks": 0}
+
+    def _jacobian(self, q: np.ndarray, residual: Callable) -> np.ndarray:
+        from ..spatial.statics import static_jacobian
+
+        self.counts["jacobians"] += 1
+        self.counts["residuals"] += 18
+        return static_jacobian(self.rod, q, residual)
+
+    def _newton(self, residual: Callable, q: np.ndarray) -> np.ndarray | None:
+        from ..spatial.statics import _rotate
+
+        g = residual(q)
+        self.counts["residuals"] += 1
+        err = float(np.max(np.abs(g)))
+        fresh = False
+        for _ in range(MAX_STEPS):
+            if err <= self.scale:
+                return q
+            if self.ab is None:
+                self.ab, fresh = self._jacobian(q, residual), True
+            try:
+                d = solve_banded((5, 5), self.ab, -g.ravel())
+            except (np.linalg.LinAlgError, ValueError):
+                d = np.full(g.size, np.nan)
+            if not np.all(np.isfinite(d)) or np.max(np.abs(d)) > MAX_STEP:
+                if fresh:
+                    return None
+                self.ab = None  # a stale Jacobian's step: try again with a fresh one
+                continue
+            q1 = _rotate(q, d.reshape(-1, 3))
+            g1 = residual(q1)
+            self.counts["residuals"] += 1
+            err1 = float(np.max(np.abs(g1)))
+            if np.max(np.abs(d)) < 1e-13 and err1 <= max(err, self.scale):
+                return q1
+            if err1 > CONTRACTION * err:  # too slow for a chord: a fresh Jacobian (at q1 if it improved)
+                if fresh and err1 >= err:
+                    return None
+                self.ab = None
+                if err1 >= err:
+                    continue
+            else:
+                fresh = False
+            q, g, err = q1, g1, err1
+        return None
+
+    def solve(self, residual: Callable, q_guess: np.ndarray, fallback: Callable) -> np.ndarray | None:
+        self.counts["rows"] += 1
+        q = self._newton(residual, q_guess)
+        if q is not None:
+            return q
+        self.counts["fallbacks"] += 1
+        self.ab = None
+        eq = fallback(q_guess)
+        if not eq.converged:
+            return None
+        return self._newton(residual, eq.q)  # to the row tolerance from the continuation's answer
