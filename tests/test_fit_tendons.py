@@ -269,8 +269,10 @@ def test_cli_static_tendon_fit_with_a_marker_offset(tmp_path):
 # ---------------------------------------------------------------- refusals
 @pytest.mark.parametrize("edit, params, needles", [
     (None, "model.tendons.3.offset", ("model.tendons.3.offset", "tendon 3 is not in 1..2")),
-    (("{offset: 0.010}", "{offset: 0.010, routing: {kind: converging, end_offset: 0.005}}"),
-     "model.tendons.1.offset", ("model.tendons.1.offset", "converging routing")),
+    (None, "model.tendons.1.routing.end_offset", ("model.tendons.1.routing.end_offset", "straight routing",
+                                                  "model.tendons.1.offset")),
+    (None, "model.tendons.1.drive.k_t", ("model.tendons.1.drive.k_t", "tension-driven")),
+    (None, "model.tendons.1.angle", ("model.tendons.1.angle", "not a fittable tendon parameter")),
     (("    - {offset: 0.010}\n    - {offset: -0.009, end: mid}\n",
       "    - {kind: segments, segments: [mid, tip], offsets: [0.01]}\n"),
      "model.tendons.1.offset", ("model.tendons.1.offset", "segments shorthand")),

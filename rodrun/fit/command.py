@@ -95,10 +95,12 @@ def run_fit(
     from .. import signals
     from ..runner import check_out_dir, default_run_dir
     from ..spec import apply_overrides, parse_spec, read_spec_data
+    from .report import rod_sections
 
     raw = read_spec_data(spec_path)
     apply_overrides(raw, list(overrides))
-    spec = parse_spec(copy.deepcopy(raw), str(spec_path))
+    # --static reads the rod sections only, as rodrun statics does (no controller, sim or time-grid checks)
+    spec = parse_spec(copy.deepcopy(rod_sections(raw) if static else raw), str(spec_path), rods_only=static)
     rod = model_rod(spec, raw)
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
         raise ParameterError(f"--max-evaluations must be an integer >= 1, got {max_evaluations!r}")
@@ -111,16 +113,23 @@ def run_fit(
         if initial != "spec":
             raise ParameterError("--initial does not apply to --static (each row is an equilibrium, the first "
                                  "one found from the straight rod)")
-        data = load_static_data(data_path, units)
+        pulls = is_tendon(rod) and rod.drive is not None  # displacement-driven: the inputs are lengths
+        if pulls and spatial:
+            raise ParameterError("--static: a spatial rod with displacement-driven tendons needs spatial displacement "
+                                 "statics, not in the library yet (fit its tensions, or a planar model)")
+        data = load_static_data(data_path, units, pulls=pulls)
         check_data(data, rod)
         plist = parse_parameters(params, rod, data)
         check_static_parameters(plist, rod)
         if validate is not None:
-            held_out = load_static_data(validate, units)
+            held_out = load_static_data(validate, units, pulls=pulls)
             check_data(held_out, rod)
         init = InitialState("straight")
         check_static_budget(data, len(plist), max_evaluations, force=force)
     else:
+        if is_tendon(rod) and rod.drive is not None:
+            raise ParameterError("fit: displacement-driven tendons (model.tendons[0].drive) are fitted from static rows "
+                                 "(--static) only yet")
         data = load_data(data_path)
         check_data(data, rod)
         plist = parse_parameters(params, rod, data)
@@ -164,7 +173,7 @@ def run_fit(
                 raise Interrupted(f"{signals.describe() or 'a signal'} received: the fit stopped, nothing written "
                                   f"to {out_dir}") from None
             files = write_outputs(out_dir, result, data, raw=raw, rod=rod, spec_path=Path(spec_path),
-                                  spec_name=str(spec_path), validation=checked)
+                                  spec_name=str(spec_path), validation=checked, rods_only=static)
     except BaseException:
         withdraw()  # stopped or failed before its outputs: the claim and the directories it made go
         raise

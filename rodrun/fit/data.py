@@ -98,10 +98,12 @@ def load_data(path: str | Path) -> MeasuredData:
     return _data_from_csv(path)
 
 
-def load_static_data(path: str | Path, units: str | None = None) -> MeasuredData:
+def load_static_data(path: str | Path, units: str | None = None, pulls: bool = False) -> MeasuredData:
     """Quasi-static data (``rodrun fit --static``): a CSV of rows of inputs and marker positions, each row
-    an equilibrium, marker units explicit in the header (``x20[mm]``) or given by ``units``."""
-    return _data_from_csv(Path(path), static=True, units=units)
+    an equilibrium, marker units explicit in the header (``x20[mm]``) or given by ``units``. ``pulls``: the
+    inputs are displacement-driven tendons' pulls, lengths too (``u1[mm]`` or ``units``; stored in m);
+    otherwise a length unit on an input column is refused (tensions are N, moments N m)."""
+    return _data_from_csv(Path(path), static=True, units=units, pulls=pulls)
 
 
 def _shown(name: str) -> str:
@@ -140,9 +142,9 @@ def _read_header(names: tuple[str, ...], here: str, need_t: bool = True) -> _Hea
         unit = _UNIT.search(name)
         if unit is not None:
             name = name[:unit.start()]
-            if not re.match(r"^(?:[xyz][0-9@]|plant\.[xyz]\.)", name):
+            if not re.match(r"^(?:[xyz][0-9@]|plant\.[xyz]\.|u[1-9])", name):
                 raise DataError(f"{here}: column {col + 1} ({_shown(name)}): a unit [{unit.group(1)}] is for "
-                                f"marker columns (x<k>, y<k>, z<k>, x@<s>, ..., plant.x.<k>, ...)")
+                                f"marker columns (x<k>, y<k>, z<k>, x@<s>, ..., plant.x.<k>, ...) and tendon pulls u<k>")
             h.units[col] = LENGTH_UNITS[unit.group(1)]
         match = _COLUMN.match(name)
         if match is None:
@@ -209,7 +211,7 @@ def _read_header(names: tuple[str, ...], here: str, need_t: bool = True) -> _Hea
     return h
 
 
-def _data_from_csv(path: Path, *, static: bool = False, units: str | None = None) -> MeasuredData:
+def _data_from_csv(path: Path, *, static: bool = False, units: str | None = None, pulls: bool = False) -> MeasuredData:
     """Data of a CSV file. ``static``: each row an equilibrium, no t column, marker units explicit (a
     ``[m]``/``[mm]`` header suffix or ``units``); otherwise marker columns without a unit are metres."""
     what = "static fit data" if static else "fit data"
@@ -236,6 +238,21 @@ def _data_from_csv(path: Path, *, static: bool = False, units: str | None = None
             raise DataError(f"{what} {str(path)!r}: column {table.names[pos[col]]} has no unit: write it in the "
                             f"header ({table.names[pos[col]]}[mm] or [m]) or give --units mm|m (never guessed)")
         d[:, pos[col]] *= given if given is not None else LENGTH_UNITS[units or "m"]
+    for j, col in h.u.items():  # inputs: pulls are lengths (stated, like the markers); tensions, moments are not
+        given = h.units.get(col)
+        name = table.names[pos[col]]
+        if not pulls and given is not None:
+            raise DataError(f"{what} {str(path)!r}: column {name}: the inputs are tensions (N) or moments (N m), "
+                            "not lengths (a unit is for the pulls of displacement-driven tendons)")
+        if pulls:
+            if given is not None and units is not None and given != LENGTH_UNITS[units]:
+                raise DataError(f"{what} {str(path)!r}: column {name} says its unit in the header, unlike --units "
+                                f"{units}")
+            if given is None and units is None:
+                raise DataError(f"{what} {str(path)!r}: column {name}: the tendons are displacement-driven, so u{j} "
+                                f"is a pull (a length) without a unit: write it in the header ({name}[mm] or [m]) or "
+                                "give --units mm|m (never guessed)")
+            d[:, pos[col]] *= given if given is not None else LENGTH_UNITS[units]
     markers, cols = [], []
     for (kind, key), axes in h.xy.items():
         markers.append(Marker(axes["label"], node=int(key)) if kind == "node" else

@@ -12,7 +12,8 @@ from ..errors import Interrupted, ParameterError
 from ..integrate import get_integrator, integrate_fixed
 from ..model import RodParams
 from .data import Marker, MeasuredData
-from .tendon import OFFSET_NAME, TickLoop, initial_equilibrium, is_tendon, offset_parameter
+from .tendon import TickLoop, initial_equilibrium, is_tendon
+from .tendon_params import NAMES as TENDON_NAMES, check_overlap, tendon_field
 
 #: |theta_dot| (rad/s) beyond which a trial simulation counts as diverged (sim.divergence_bound's default)
 DIVERGENCE_BOUND = 1e5
@@ -103,7 +104,8 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
     Scale: the spec value; for a spec value of 0: rhoI -> rhoA h^2 / 12 (a link's inertia
     about its centre per length, the natural size of the rotary term), gravity -> 9.81 m/s^2,
     base x/y -> L, base angle -> 1 rad, actuator offset -> 10 % of the data's largest |u_k|
-    (1e-3 N m if it is 0), marker offset (spec value 0) -> L.
+    (1e-3 N m if it is 0), marker offset (spec value 0) -> L, a tendon offset -> h; a displacement
+    drive's pretension at least k_t x 1 mm (rodrun.fit.tendon_params).
     """
     if isinstance(names, str):
         names = [n.strip() for n in names.split(",")]
@@ -112,7 +114,7 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         raise ParameterError(f"--params: name at least one parameter (one of: {', '.join(FITTABLE)})")
     spatial = is_spatial(rod)
     fields = _SPATIAL_FIELDS if spatial else _MODEL_FIELDS
-    fittable = (FITTABLE_SPATIAL if spatial else FITTABLE) + ((OFFSET_NAME,) if is_tendon(rod) else ())
+    fittable = (FITTABLE_SPATIAL if spatial else FITTABLE) + (TENDON_NAMES if is_tendon(rod) else ())
     if spatial and "model.EI" in names and ({"model.EI1", "model.EI2"} & set(names)):
         raise ParameterError("--params: model.EI (both bending axes) and model.EI1/model.EI2 (the pair) overlap: "
                              "give one or the other")
@@ -137,9 +139,13 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
         if name in MARKER_OFFSET:
             out.append(Parameter(name, 0.0, rod.L, -np.inf, "m"))
             continue
-        routed = offset_parameter(name, rod)  # model.tendons.<k>.offset (signed, m; scale: |spec value|, else h)
-        if routed is not None:
-            out.append(Parameter(name, routed[1], abs(routed[1]) or rod.h, 0.0 if spatial else -np.inf, "m"))
+        routed = tendon_field(name, rod)  # model.tendons.<k>.<field> (rodrun.fit.tendon_params)
+        if routed is not None:  # scale: |spec value|, else h (offsets); a pretension's at least k_t x 1 mm
+            if routed.field == "pretension":  # (the tension of a millimetre's pull: a small one is seen against it)
+                size = max(abs(routed.value), rod.drive.k_t[routed.k] * 1e-3)
+            else:
+                size = abs(routed.value) or rod.h
+            out.append(Parameter(name, routed.value, size, routed.lower, routed.unit))
             continue
         match = _ACTUATOR.match(name)
         if match is None:
@@ -151,8 +157,11 @@ def parse_parameters(names: Sequence[str] | str, rod, data: MeasuredData | None 
             out.append(Parameter(name, 1.0, 1.0, 0.0, "-"))
         else:
             umax = float(np.max(np.abs(data.u[:, k - 1]))) if data is not None else 0.0
-            out.append(Parameter(name, 0.0, 0.1 * umax if umax > 0 else 1e-3, -np.inf,
-                                 "N" if is_tendon(rod) else "N m"))
+            unit = ("m" if rod.drive is not None else "N") if is_tendon(rod) else "N m"  # a pull's offset: m
+            out.append(Parameter(name, 0.0, 0.1 * umax if umax > 0 else 1e-3, -np.inf, unit))
+    if is_tendon(rod):
+        check_overlap([tendon_field(p.path, rod) for p in out if p.path.startswith("model.tendons.")],
+                      [p.path for p in out if p.path.startswith("model.tendons.")])
     return out
 
 
@@ -183,13 +192,14 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
     spatial = is_spatial(base)
     changes: dict[str, Any] = {}
     gain, offset, shift = np.ones(base.m), np.zeros(base.m), np.zeros(3 if spatial else 2)
-    routed: dict[int, float] = {}  # a tendon robot's routing offsets by tendon (0-based)
+    routed: dict[tuple, float] = {}  # a tendon robot's parameters by (tendon 0-based, field, table entry)
     if not spatial:
         bx, g = list(base.base), list(base.gravity)
     for p, v in zip(params, values):
         v = float(v)
         if p.path.startswith("model.tendons."):
-            routed[offset_parameter(p.path, base)[0]] = v
+            f = tendon_field(p.path, base)
+            routed[(f.k, f.field, f.j)] = v
         elif p.path in MARKER_OFFSET:
             shift[MARKER_OFFSET.index(p.path)] = v
         elif p.path.startswith("actuators."):
@@ -209,7 +219,7 @@ def apply_parameters(base, params: Sequence[Parameter], values: np.ndarray, sect
         rod = _spatial_rod(base, section, changes)
     else:
         rod = base.replace(**changes) if changes else base
-    return ModelState(rod.with_offsets(routed) if routed else rod, gain, offset, shift)
+    return ModelState(rod.with_tendon_values(routed) if routed else rod, gain, offset, shift)
 
 
 _SPATIAL_CONSTANTS = ("EI1", "EI2", "GJ", "BI", "BJ", "rhoA", "rhoI", "rhoJ", "L")

@@ -15,13 +15,14 @@ from ..safeio import write_atomically
 from .data import MeasuredData
 from .lsq import FitResult
 from .openloop import Parameter
+from .tendon_params import tendon_field, write_back
 
 
 def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray, rod) -> dict:
     """A copy of the raw spec mapping with the fitted model values written in (actuator gains and
     offsets have no spec field: they are left out and reported in the file's header; a tendon's
-    ``model.tendons.<k>.offset`` goes into the k-th entry of model.tendons). A spatial rod's
-    model.EI1 / model.EI2 are written as the pair ``model.EI: [EI1, EI2]``."""
+    ``model.tendons.<k>.<field>`` goes into the k-th entry of model.tendons, rodrun.fit.tendon_params).
+    A spatial rod's model.EI1 / model.EI2 are written as the pair ``model.EI: [EI1, EI2]``."""
     data = copy.deepcopy(raw)
     model = data.setdefault("model", {})
     if not isinstance(model, dict):
@@ -42,12 +43,8 @@ def fitted_spec_data(raw: dict, params: Sequence[Parameter], values: np.ndarray,
             g = list(model.get("gravity") or rod.gravity)
             g[("x", "y").index(p.path.rsplit(".", 1)[1])] = v
             model["gravity"] = [float(c) for c in g]
-        elif p.path.startswith("model.tendons."):  # model.tendons.<k>.offset: the k-th entry (straight)
-            entries = model.get("tendons")
-            k = int(p.path.split(".")[2])
-            if not isinstance(entries, list) or len(entries) < k or not isinstance(entries[k - 1], dict):
-                raise SpecError(f"model.tendons: expected a list of {k} or more mappings to write {p.path} into")
-            entries[k - 1]["offset"] = v
+        elif p.path.startswith("model.tendons."):  # the k-th entry's field (rodrun.fit.tendon_params)
+            write_back(model.get("tendons"), tendon_field(p.path, rod), v, p.path)
         elif p.path.startswith("model."):
             model[p.path.split(".", 1)[1]] = v
     return data
@@ -69,10 +66,19 @@ class FitOutcome:
         return 0 if self.result.converged else 3
 
 
+def rod_sections(raw: dict) -> dict:
+    """The rod sections of a raw spec mapping (rodrun.spec.ROD_KEYS: what statics read)."""
+    from ..spec import ROD_KEYS
+
+    return {k: v for k, v in raw.items() if k in ROD_KEYS} if isinstance(raw, dict) else raw
+
+
 def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: dict | None, rod,
-                  spec_path: Path | None = None, spec_name: str = "", validation: dict | None = None) -> list[Path]:
+                  spec_path: Path | None = None, spec_name: str = "", validation: dict | None = None,
+                  rods_only: bool = False) -> list[Path]:
     """Write fit.json, fit.png and (when converged and a raw spec is given) fitted.yaml; ``validation``
-    (``--static --validate``) goes into fit.json."""
+    (``--static --validate``) goes into fit.json. ``rods_only``: fitted.yaml is checked as a spec's rod
+    sections (a static fit's: what rodrun statics reads), else as a whole spec (ready for rodrun sim)."""
     import yaml
 
     from ..spec import parse_spec
@@ -88,7 +94,8 @@ def write_outputs(out_dir: Path, result: FitResult, data: MeasuredData, *, raw: 
         report["validation"] = validation
     if raw is not None and result.converged:
         fitted = fitted_spec_data(raw, result.params, result.value, rod)
-        parse_spec(copy.deepcopy(fitted), "fitted spec")  # the file must be ready for rodrun sim
+        parse_spec(copy.deepcopy(rod_sections(fitted) if rods_only else fitted), "fitted spec",
+                   rods_only=rods_only)  # the file must be ready for rodrun sim (statics)
         header = [f"# rodrun fit of {spec_name} to {data.source}: fitted values (value +- stderr)"]
         disc = result.discretization
         bias = disc.bias if disc is not None else [float("nan")] * len(result.params)

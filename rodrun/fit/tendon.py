@@ -1,20 +1,20 @@
 """Tendon robots in ``rodrun fit`` (issue 20, "Statics and fitting"): rods with ``model.tendons``.
 
-The inputs are the tensions, N, in tendon list order (the CSV's u<k>, an export's control.u.<k-1>).
-The tension the model receives is the plant's: T_k = clamp(g_k u_k + c_k, T_min, T_max) with the gain
-``actuators.gain.<k>`` (1), the offset ``actuators.offset.<k>`` (0 N) and the tendon's limits; a
-tendon never pushes. Beside the rod's parameters a fit takes ``model.tendons.<k>.offset`` (k = 1..nt,
-the routing offset, m, of a straight tendon (or a helical one: its offset is constant too); planar
-signed, spatial >= 0 at the tendon's angle; converging and table routing and the ``segments`` shorthand
-are refused by name: their offset is a profile, not one number).
+The inputs are the tensions, N, in tendon list order (the CSV's u<k>, an export's control.u.<k-1>), or
+the pulls of displacement-driven tendons (m; ``--static`` only: rodrun.fit.static). A tension the model
+receives is the plant's: T_k = clamp(g_k u_k + c_k, T_min, T_max) with the gain ``actuators.gain.<k>``
+(1), the offset ``actuators.offset.<k>`` (0 N) and the tendon's limits; a tendon never pushes (a pull
+d_k becomes g_k d_k + c_k, c_k in m: the servo's zero). Beside the rod's parameters a fit takes the
+tendons' own (rodrun.fit.tendon_params: offsets of every routing kind, a table's entries or scale, a
+displacement drive's k_t and pretension).
 
 Dynamic fits run the sim's own compiled open loop (rodrun.stepper's tick, the arithmetic of the
 ``rodrun sim`` plant: the tendons' moment arms at each step's start, rodrun.kernels.tendons.tendon_step)
 with the model rod and the fitted routing as the plant, each data row's tensions held for one control
 tick. So the rows must lie on a uniform grid whose spacing is a whole number of ``sim.dt`` steps (an
 export of a run is); other grids are refused in one line. Planar and spatial rods alike (the stepper's
-kernel record of either kind). Static fits (``--static``, planar) solve each row with
-rodrun.tendons.tendon_statics (rodrun.fit.static.inputs_for).
+kernel record of either kind). Static fits (``--static``) solve each row with
+rodrun.tendons.tendon_statics (planar) or rodrun.spatial.statics (rodrun.fit.static.inputs_for).
 """
 
 from __future__ import annotations
@@ -30,9 +30,6 @@ import numpy as np
 from ..errors import DataError, Interrupted, ParameterError
 from ..model import RodParams
 
-#: a tendon's routing offset: ``model.tendons.<k>.offset``, k = 1..nt (list order)
-OFFSET = re.compile(r"^model\.tendons\.([1-9][0-9]*)\.offset$")
-OFFSET_NAME = "model.tendons.<k>.offset"
 #: relative tolerance of the data grid (uniform spacing, a whole number of sim.dt steps)
 GRID_TOL = 1e-9
 
@@ -55,10 +52,14 @@ class TendonRod:
     shorthand: bool = False
 
     def __post_init__(self) -> None:
-        from ..tendons import planar_routing, spatial_routing
+        from ..tendon_spec import _with_drives
+        from ..tendons import planar_routing, routing_drive, spatial_routing
 
         make = spatial_routing if self.spatial else planar_routing
-        object.__setattr__(self, "routing", make(self.rod.N, self.tendons, self.starts, self.ends))
+        routing = _with_drives(make(self.rod.N, self.tendons, self.starts, self.ends), self.tendons,
+                               "model.tendons", None)  # the spec's drives (one kind per rod)
+        object.__setattr__(self, "routing", routing)
+        object.__setattr__(self, "drive", routing_drive(self.rod, routing))  # DisplacementDrive or None
 
     @property
     def spatial(self) -> bool:
@@ -66,7 +67,7 @@ class TendonRod:
         return not isinstance(self.rod, RodParams)
 
     def __getattr__(self, name: str) -> Any:  # the rod's fields and constants (N, L, h, base, gravity, EI, ...)
-        if name.startswith("_") or name in ("rod", "routing", "spatial"):
+        if name.startswith("_") or name in ("rod", "routing", "spatial", "drive"):
             raise AttributeError(name)
         return getattr(self.rod, name)
 
@@ -86,13 +87,15 @@ class TendonRod:
         return dataclasses.replace(self, rod=self.rod.replace(**changes), starts=tuple(f * s for s in self.starts),
                                    ends=tuple(f * e for e in self.ends))
 
-    def with_offsets(self, offsets: dict[int, float]) -> "TendonRod":
-        """Tendon k (0-based) at offset offsets[k] m (straight routing)."""
-        if not offsets:
+    def with_tendon_values(self, values: dict) -> "TendonRod":
+        """The rod with tendon parameters written in: values keyed (k 0-based, field, table entry) as
+        rodrun.fit.tendon_params.TendonField names them (offsets, end offsets, table entries or scale,
+        a displacement drive's k_t and pretension)."""
+        from .tendon_params import updated_tendons
+
+        if not values:
             return self
-        tendons = tuple(t.model_copy(update={"offset": offsets[k]}) if k in offsets else t
-                        for k, t in enumerate(self.tendons))
-        return dataclasses.replace(self, tendons=tendons)
+        return dataclasses.replace(self, tendons=updated_tendons(self.tendons, values))
 
     def tensions(self, u: np.ndarray) -> np.ndarray:
         """The tensions the plant receives for inputs u (..., m): clamped to the limits [T_min, T_max]."""
@@ -115,27 +118,6 @@ def tendon_rod(spec, raw: dict | None) -> TendonRod:
     return TendonRod(res.model, expand(entries), tuple(int(s) for s in routing.first),
                      tuple(int(e) for e in routing.last), template=copy.deepcopy(raw),
                      shorthand=any(isinstance(e, TendonSegments) for e in entries))
-
-
-def offset_parameter(name: str, rod) -> tuple[int, float] | None:
-    """(k 0-based, spec offset m) of ``model.tendons.<k>.offset``; None for another name; ParameterError for
-    a rod without tendons, a k out of range or a routing whose offset is not one number."""
-    match = OFFSET.match(name)
-    if match is None:
-        return None
-    if not is_tendon(rod):
-        raise ParameterError(f"--params: {name}: the model has no tendons (model.tendons is empty)")
-    k = int(match.group(1))
-    if k > rod.m:
-        raise ParameterError(f"--params: {name}: tendon {k} is not in 1..{rod.m} (model.tendons in list order)")
-    if rod.shorthand:
-        raise ParameterError(f"--params: {name}: model.tendons uses the segments shorthand (offsets shared by "
-                             "segments); write the tendons one by one to fit an offset")
-    kind = getattr(rod.tendons[k - 1].routing, "kind", "straight")
-    if kind not in ("straight", "helical"):  # helical (spatial): a constant offset too, the angle turns
-        raise ParameterError(f"--params: {name}: tendon {k} has {kind} routing; only a straight (or helical) "
-                             "tendon's offset (one constant) is fitted")
-    return k - 1, float(rod.tendons[k - 1].offset)
 
 
 def check_grid(t: np.ndarray, dt: float) -> int:
@@ -263,20 +245,26 @@ class TendonInputs:
     """A static row's inputs as tensions (N) of the model's tendons, through the fitted gains and offsets,
     clamped to the limits (rodrun.tendons.tendon_statics)."""
 
-    describe: str = "tendon tensions u<k> (N) in model.tendons order"
+    describe: str = "tendon tensions u<k> (N), or pulls (m) of displacement-driven tendons, in model.tendons order"
 
     def equilibrium(self, model, u_row: np.ndarray, theta_guess: np.ndarray | None) -> np.ndarray:
         from ..tendons import tendon_statics
 
         rod = model.rod
+        if rod.drive is not None:  # pulls (m) of displacement-driven tendons
+            return tendon_statics(rod.rod, rod.routing, displacements=model.gain * u_row + model.offset,
+                                  drive=rod.drive, theta_guess=theta_guess)
         return tendon_statics(rod.rod, rod.routing, tensions=rod.tensions(model.gain * u_row + model.offset),
                               theta_guess=theta_guess)
 
     def spatial_loads(self, model, u_row: np.ndarray) -> dict:
         """A spatial row's loads as rodrun.spatial.statics.static_equilibrium's keywords: the routing, tensions."""
         rod = model.rod
+        if rod.drive is not None:
+            raise ParameterError("fit --static: spatial statics of displacement-driven tendons are not in the library "
+                                 "yet (rodrun.spatial.statics takes tensions)")
         return {"routing": rod.routing, "tensions": rod.tensions(model.gain * u_row + model.offset)}
 
 
-__all__: Sequence[str] = ("OFFSET", "OFFSET_NAME", "TendonRod", "TickLoop", "TendonInputs", "check_grid", "is_tendon",
-                          "tendon_rod", "offset_parameter", "initial_equilibrium")
+__all__: Sequence[str] = ("TendonRod", "TickLoop", "TendonInputs", "check_grid", "is_tendon", "tendon_rod",
+                          "initial_equilibrium")
