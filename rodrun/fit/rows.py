@@ -1,12 +1,13 @@
 """Spatial equilibria of a sequence of static rows (``rodrun fit --static`` on a spatial rod).
 
 Row i's equilibrium solves the equations of rodrun.spatial.statics (g(q) = 0, its static_residual with
-the row's loads at full strength), warm-started from row i - 1's equilibrium. The rows of a slow
-motion are close, so the previous row's banded Jacobian (rodrun.spatial.statics.static_jacobian, 18
-residuals by coloured central differences: most of a Newton step's cost) is a good one for the next
-row too: the steps are chord (simplified Newton) steps with the Jacobian kept while each step
-reduces max |g| by :data:`CONTRACTION` or more, and taken afresh at the current state when one does
-not (then a full Newton step, quadratic from there). A row is converged at max |g| <= :data:`TOL`
+the row's loads at full strength), warm-started from the previous rows: the guess is row i - 1's
+equilibrium turned once more by each link's turn from row i - 2 to i - 1 (rodrun.fit.static.extrapolated;
+row i - 1's itself if Newton fails from there). The rows of a slow motion are close, so an earlier row's
+banded Jacobian (rodrun.spatial.statics.static_jacobian, 18 residuals by coloured central differences:
+most of a Newton step's cost) is a good one for the next rows too: the steps are chord (simplified
+Newton) steps with the Jacobian kept while each step reduces max |g| by :data:`CONTRACTION` or more,
+and taken afresh at the current state when one does not (then a full Newton step). A row is converged at max |g| <= :data:`TOL`
 max(EI1, EI2, GJ) / L (rodrun.spatial.statics' scale, 100 times tighter than its default: the
 fit's finite differences of 1e-7 in the parameters difference these shapes) or a step below 1e-13
 rad. A row that does not converge this way (a fresh Jacobian's step that does not reduce |g|, a
@@ -14,9 +15,10 @@ link turning more than :data:`MAX_STEP` rad in one step, a non-finite step) is s
 rodrun.spatial.statics.static_equilibrium from the previous row's shape (its load continuation);
 if that fails too the row has no equilibrium (None).
 
-Measured (benchmarks/bench_fit.py --static-spatial): ~3 residuals and a fresh Jacobian every few
-rows per row of a slow motion, against 8 Newton steps with a Jacobian each in static_equilibrium's
-continuation from the same guess.
+Measured (300 rows of benchmarks/bench_fit_static.py --spatial's motion, N = 10): 4.0 residuals per row
+and 2 Jacobians in all (CONTRACTION 0.1; 0.25 kept stale Jacobians: 6.1 residuals per row; the previous row
+as the guess instead of the extrapolation: 9.1), against 8 Newton steps with a Jacobian each (~150
+residuals) in static_equilibrium's continuation from the previous row.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from scipy.linalg import solve_banded
 #: relative tolerance of a row's max |g| (see the module docstring)
 TOL = 1e-12
 #: a chord step must reduce max |g| by this factor, else the Jacobian is taken afresh
-CONTRACTION = 0.25
+CONTRACTION = 0.1
 #: the largest link rotation (rad) of one step before the row goes to the load continuation
 MAX_STEP = 0.3
 #: steps per row at most before the continuation takes over
@@ -94,11 +96,20 @@ class RowSolver:
             q, g, err = q1, g1, err1
         return None
 
-    def solve(self, residual: Callable, q_guess: np.ndarray, fallback: Callable) -> np.ndarray | None:
+    def solve(self, residual: Callable, q_guess: np.ndarray, fallback: Callable,
+              q_prev: np.ndarray | None = None) -> np.ndarray | None:
+        """The row's equilibrium from q_guess (an extrapolation of the last rows), else from q_prev (the
+        previous row's), else by the fallback (the load continuation) from q_prev."""
         self.counts["rows"] += 1
         q = self._newton(residual, q_guess)
         if q is not None:
             return q
+        if q_prev is not None and q_prev is not q_guess:
+            self.ab = None
+            q = self._newton(residual, q_prev)
+            if q is not None:
+                return q
+            q_guess = q_prev
         self.counts["fallbacks"] += 1
         self.ab = None
         eq = fallback(q_guess)

@@ -113,13 +113,24 @@ def spatial_rows(model: ModelState, inputs, u: np.ndarray, stop: Callable[[], bo
             raise Interrupted("the fit was stopped")
         loads = inputs.spatial_loads(model, u[i])
         tendons = None if "routing" not in loads else (loads["routing"], np.maximum(loads["tensions"], 0.0))
-        q_new = solver.solve(lambda qq: static_residual(rod, qq, loads.get("u"), None, None, 1.0, tendons), q,
-                             lambda guess: spatial_equilibrium(rod, q_guess=guess, **loads))
+        q_new = solver.solve(lambda qq: static_residual(rod, qq, loads.get("u"), None, None, 1.0, tendons),
+                             extrapolated(qs[i - 2], q) if i >= 2 else q,
+                             lambda guess: spatial_equilibrium(rod, q_guess=guess, **loads), q_prev=q)
         if q_new is None:
             qs[i:] = qs[i - 1] if i else q
             return qs, float(i)
         qs[i] = q = q_new
     return qs, None
+
+
+def extrapolated(q2: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """The next row's guess from the last two rows' link quaternions (N, 4): q1 turned once more by each
+    link's body-frame turn from q2 to q1 (linear extrapolation on the rotation group)."""
+    from ..spatial.model import quat_mul
+
+    turn = quat_mul(q2 * np.array([1.0, -1.0, -1.0, -1.0]), q1)  # q2^-1 q1
+    out = quat_mul(q1, turn)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def predictor(u: np.ndarray, stop: Callable[[], bool] | None = None):
