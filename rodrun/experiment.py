@@ -395,6 +395,16 @@ class Resolved:
     warnings: tuple[str, ...] = ()
     tendons_model: Any = None  # rodrun.tendons.Routing of model.tendons, or None: point moments
     tendons_plant: Any = None  # the plant's (plant.tendons, else the model's at the same fractions)
+
+    @property
+    def drive_model(self):
+        """The model's rodrun.tendons.DisplacementDrive (inputs: pulls, m), or None (tensions or moments)."""
+        return _tendons.routing_drive(self.model, self.tendons_model)
+
+    @property
+    def drive_plant(self):
+        """The plant's DisplacementDrive, or None."""
+        return _tendons.routing_drive(self.plant, self.tendons_plant)
     # the spec's loads on the plant: (f_ext (Np, d) N on nodes 1..Np, l_ext (Np,) | (Np, 3) N m); arrays, not compared
     loads: Any = dc_field(default=None, compare=False)
     constants: Any = None  # spatial rods: {"model": ..., "plant": ...} resolved constants (SpatialModel.derived)
@@ -410,7 +420,7 @@ class Resolved:
         if self.constants is not None:  # a spatial rod: its constants, incl. those derived from model.section
             acts = ([[k, list(ax)] for k, ax in self.model.actuators] if self.tendons_model is None else "the tendons")
             out = {**self.constants, "model.actuators": acts, "loads (plant node, force, moment)": _load_rows(self.loads)}
-            out.update({f"{rod}.tendons": _tendons.routing_summary(getattr(self, f"tendons_{rod}"))
+            out.update({f"{rod}.tendons": _tendons.routing_summary(getattr(self, f"tendons_{rod}"), getattr(self, rod))
                         for rod in ("model", "plant") if getattr(self, f"tendons_{rod}") is not None})
             if not self.rods_only:  # the closed loop's derived values, as for a planar rod
                 out.update({f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in _NOT_SHOWN})
@@ -425,7 +435,7 @@ class Resolved:
         for rod in ("model", "plant"):
             routing = getattr(self, f"tendons_{rod}")
             if routing is not None:  # the routing per link: each tendon's points and offsets
-                out[f"{rod}.tendons"] = _tendons.routing_summary(routing)
+                out[f"{rod}.tendons"] = _tendons.routing_summary(routing, getattr(self, rod))
         return _plain(out)
 
 
@@ -632,6 +642,7 @@ def resolve(exp: Experiment, rods_only: bool = False) -> Resolved:
                         rods_only=True)
     # --- time grid
     n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
+    err.extend(_tendons.drive_problems(tend_m, exp.controller.kind, exp.sim.method))
     # --- controller and placements
     if out.kind == "node_position" and out.node is None:
         err.append("controller.output.node: node_position needs a node (a model node 1..N, 'tip', 'mid' or a fraction)")
@@ -752,6 +763,7 @@ def _resolve_spatial_loop(exp: Experiment, model, plant, loads, constants, tendo
     if sim.method not in METHODS:
         err.append(f"sim.method: unknown integrator {sim.method!r} (expected one of: {', '.join(METHODS)})")
     n_steps, substeps, control_dt, sensor_every = _time_grid(err, exp)
+    err.extend(_tendons.drive_problems(tendons[0], exp.controller.kind, exp.sim.method))
     m_in = model.m if tendons[0] is None else tendons[0].m  # the tendons are the inputs when present
     if out.kind == "tip_pose":
         err.append("controller.output.kind: tip_pose is planar (a link angle); a spatial output is tip_position or "
@@ -851,9 +863,13 @@ def _resolve_tendons(err: _Errors, exp: Experiment, model, plant, spatial: bool 
     if tend_m is None and own is None:  # reported once, as the model's
         return None, None
     if own is not None:
-        tend_p = err(_tendons.routing_of, own, plant.N, "plant.tendons", place, spatial=spatial)
+        tend_p = err(_tendons.routing_of, own, plant.N, "plant.tendons", place, spatial=spatial, inherit=tend_m)
     else:
         tend_p = err(_tendons.routing_of, entries, plant.N, "plant.tendons", place, from_N=model.N, spatial=spatial)
     if tend_m is not None and tend_p is not None and tend_p.m != tend_m.m:
         err.append(f"plant.tendons: {tend_p.m} tendons but model.tendons has {tend_m.m}")
+    elif tend_m is not None and tend_p is not None and tend_p.drive != tend_m.drive:
+        err.append(f"plant.tendons[0].drive: the plant's tendons are {tend_p.drive}-driven, the model's "
+                   f"{tend_m.drive}-driven (the inputs must mean the same for both)")
     return tend_m, tend_p
+
