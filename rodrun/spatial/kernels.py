@@ -44,7 +44,7 @@ the SPD reduced matrix), block j's solve is
     lambda = Mp p + Q w - rf
 
 and it hands inward P = Mp - V Sigma^-1 V^T, Q = -V Sigma^-1 E^T, S = -E Sigma^-1 E^T
-(E = E_{j-1}). Sigma is inverted by its Cholesky factor: a non-positive pivot (or NaN) is reported
+(E = E_{j-1}). Sigma is inverted by its LDL^T factors: a non-positive pivot (or NaN) is reported
 as singular; no pivoting.
 
 Factor storage ``fac`` (N, NF) float64, one row per link (column offsets below, 3x3 blocks
@@ -373,33 +373,30 @@ def _factor(fac, consts, node_mass, w1, w2, w3, x):
             g11 += r10 * w1 * r10 + r11 * w2 * r11 + r12 * w3 * r12
             g12 += r10 * w1 * r20 + r11 * w2 * r21 + r12 * w3 * r22
             g22 += r20 * w1 * r20 + r21 * w2 * r21 + r22 * w3 * r22
-        # Cholesky, then the inverse
+        # LDL^T (the pivots d0, d1, d2 are Cholesky's squared: the same positivity test, no square roots), then
+        # the inverse L^-T D^-1 L^-1
         if not g00 > 0.0:
             return j + 1
-        l00 = math.sqrt(g00)
-        l10 = g01 / l00
-        l20 = g02 / l00
-        t11 = g11 - l10 * l10
-        if not t11 > 0.0:
+        i0 = 1.0 / g00
+        l10 = g01 * i0
+        l20 = g02 * i0
+        d1 = g11 - l10 * g01
+        if not d1 > 0.0:
             return j + 1
-        l11 = math.sqrt(t11)
-        l21 = (g12 - l20 * l10) / l11
-        t22 = g22 - l20 * l20 - l21 * l21
-        if not t22 > 0.0:
+        i1 = 1.0 / d1
+        e12 = g12 - l20 * g01  # l21 d1
+        l21 = e12 * i1
+        d2 = g22 - l20 * g02 - l21 * e12
+        if not d2 > 0.0:
             return j + 1
-        l22 = math.sqrt(t22)
-        i00 = 1.0 / l00
-        i11 = 1.0 / l11
-        i22 = 1.0 / l22
-        i10 = -l10 * i00 * i11
-        i21 = -l21 * i11 * i22
-        i20 = -(l20 * i00 + l21 * i10) * i22
-        si00 = i00 * i00 + i10 * i10 + i20 * i20
-        si01 = i10 * i11 + i20 * i21
-        si02 = i20 * i22
-        si11 = i11 * i11 + i21 * i21
-        si12 = i21 * i22
-        si22 = i22 * i22
+        i2 = 1.0 / d2
+        n20 = l10 * l21 - l20  # L^-1 = [[1, 0, 0], [-l10, 1, 0], [n20, -l21, 1]]
+        si02 = n20 * i2
+        si12 = -l21 * i2
+        si22 = i2
+        si01 = -l10 * i1 + n20 * si12
+        si11 = i1 - l21 * si12
+        si00 = i0 + l10 * l10 * i1 + n20 * si02
         fac[j, MP + 0], fac[j, MP + 1], fac[j, MP + 2] = m00, m01, m02
         fac[j, MP + 3], fac[j, MP + 4], fac[j, MP + 5] = m01, m11, m12
         fac[j, MP + 6], fac[j, MP + 7], fac[j, MP + 8] = m02, m12, m22
