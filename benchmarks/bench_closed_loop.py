@@ -39,7 +39,14 @@ same without the log (``log=False``) and the bare loop (``simulate``, no sinks);
 budget (CPU us per control tick) replayed from a recorded run's states (benchmarks/_spatial_loop.py):
 plant step, model free step + output map, allocation (damped pseudo-inverse, or the bounded
 allocation of the tendons with its bound count), observer step, logging (full log - no log). Baseline in
-the same run: the planar paper circle (configs/circle.yaml) through the same path.
+the same run: the planar paper circle (configs/circle.yaml) through the same path. The tendon robot's
+budget row "allocation (bounded)" is the tendon allocation's cost per tick (issue 21, "Speed").
+
+    python benchmarks/bench_closed_loop.py --spatial --compare-with DIR [--repeats 3]
+
+the spatial tasks in this checkout and DIR (e.g. ``git worktree add /tmp/before <commit>``), one
+subprocess per checkout and round, alternating: the bare loop's CPU us per tick and the full-log
+``run_sim`` real-time factor (wall as metrics.json reports it, and by the process CPU clock).
 """
 
 from __future__ import annotations
@@ -367,6 +374,55 @@ def _worker(clock: str) -> None:
     print(json.dumps({"nolog": nolog[k], "log": log[k]}))
 
 
+def _spatial_worker() -> None:
+    """One round of the spatial tasks (SPATIAL_CONFIGS) for the rodrun on sys.path; prints JSON: per config the
+    bare loop's CPU us per tick (simulate without sinks, best of 2) and the full-log run_sim's RTF as the run
+    reports it (wall) and by the process CPU clock."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    tmp = Path(tempfile.mkdtemp())
+    out = {}
+    for cfg in SPATIAL_CONFIGS:
+        simulate(load_spec(cfg, ["sim.duration=0.001"]), record=False)  # load the compiled code
+        exp = load_spec(cfg, [])
+        ticks, T = exp.resolved.n_ticks, exp.sim.duration
+        loop = min(_cpu_run(lambda: simulate(exp, record=False))[2] for _ in range(2)) / ticks * 1e6
+        oc, _, c, _ = _cpu_run(lambda: run_sim(exp, out=tmp / exp.name, log=True, record=False))
+        out[cfg] = {"loop": loop, "wall": oc.metrics["realtime_factor"], "cpu": T / c}
+    print(json.dumps(out))
+
+
+def compare_spatial(compare_with, repeats: int) -> None:
+    """--spatial --compare-with DIR: _spatial_worker of this checkout and DIR, one subprocess each per round,
+    alternating."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    trees = _trees(compare_with)
+    res = {label: [] for label in trees}
+    print(f"load average {os.getloadavg()[0]:.2f}; spatial tasks, one subprocess per checkout and round, alternating")
+    for _ in range(repeats):
+        for label, tree in trees.items():
+            out = subprocess.run([sys.executable, str(Path_of(__file__)), "--worker", "--spatial"], cwd=tree,
+                                 env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
+                                 check=True).stdout
+            res[label].append(json.loads(out.strip().splitlines()[-1]))
+    for cfg in SPATIAL_CONFIGS:
+        print(cfg)
+        for label in trees:
+            rows = [r[cfg] for r in res[label]]
+            print(f"  {label:<6} bare loop CPU us/tick {_spread([x['loop'] for x in rows])}; rodrun sim, full log: "
+                  f"RTF wall {_spread([x['wall'] for x in rows])}, cpu {_spread([x['cpu'] for x in rows])}")
+    print(f"at load average {os.getloadavg()[0]:.2f}")
+
+
 def _trees(compare_with):
     from pathlib import Path
 
@@ -463,16 +519,20 @@ def main() -> None:
                     help="with --spatial: rodrun.sim.BLOCK_SECONDS for this run (default: as shipped)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="pyinstrument headline, per-tick path vs compiled")
-    ap.add_argument("--compare-with", default=None, help="another checkout: N = 20 RTF of both, alternating")
+    ap.add_argument("--compare-with", default=None, help="another checkout: N = 20 RTF of both, alternating "
+                    "(with --spatial: the spatial tasks' bare loop and full-log RTF)")
     ap.add_argument("--startup", action="store_true", help="start-up to the first step (with --compare-with: both)")
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        _worker(args.clock)
+        _spatial_worker() if args.spatial else _worker(args.clock)
         return
     if args.startup:
         startup(args.compare_with, args.repeats)
+        return
+    if args.compare_with and args.spatial:
+        compare_spatial(args.compare_with, args.repeats)
         return
     if args.compare_with:
         compare(args.compare_with, args.repeats, args.clock)
