@@ -1,5 +1,9 @@
 """Open-loop torque profiles u(t) (N m) for the m actuators of a rod.
 
+The unit is the inputs' (the field docs below say N m, the point moments'): a rod with tendons takes
+tensions, N, in tendon list order, and with displacement-driven tendons (``model.tendons[k].drive``)
+pulls, m (the kernels compute the tensions from the drive every step).
+
 Every profile is a frozen dataclass with
 
 ``evaluate(t) -> (m,)``

@@ -213,18 +213,23 @@ def test_the_drive_stiffness_is_implicit_the_step_is_the_tension_step_at_its_end
 
 
 # ------------------------------------------------------------------ open-loop runs
+def _planar_run(duration, profile, log_every=100):
+    from rodrun.spec import parse_spec
+
+    drive = {"kind": "displacement", "k_t": 3000.0, "pretension": 0.2}
+    return parse_spec({"model": {"N": 10, "L": 0.3, "EI": 0.05, "BI": 0.007, "gravity": [0.0, -9.81],
+                                 "tendons": [{"offset": 0.01, "drive": drive}, {"offset": -0.01, "end": "mid", "drive": drive}]},
+                       "controller": {"kind": "open_loop", "torque": profile},
+                       "sim": {"method": "euler", "dt": 1e-4, "duration": duration}, "log": {"every": log_every}})
+
+
 def test_open_loop_planar_run_with_constant_pulls_settles_to_the_displacement_statics():
     """A planar rod with two displacement-driven tendons, constant pulls (one slack): the run's last state
     is the Newton statics of the pulls; /control u logs the drive's tensions, u_cmd the pulls."""
     from rodrun.sim import simulate
-    from rodrun.spec import parse_spec
     from rodrun.statics import solve
 
-    drive = {"kind": "displacement", "k_t": 3000.0, "pretension": 0.2}
-    exp = parse_spec({"model": {"N": 10, "L": 0.3, "EI": 0.05, "BI": 0.007, "gravity": [0.0, -9.81],
-                                "tendons": [{"offset": 0.01, "drive": drive}, {"offset": -0.01, "end": "mid", "drive": drive}]},
-                      "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.002, -0.003]}},
-                      "sim": {"method": "euler", "dt": 1e-4, "duration": 2.5}, "log": {"every": 100}})
+    exp = _planar_run(2.5, {"kind": "constant", "level": [0.002, -0.003]})
     run = simulate(exp)
     assert run.end.status == "completed", run.end.message
     res = exp.resolved
@@ -237,6 +242,20 @@ def test_open_loop_planar_run_with_constant_pulls_settles_to_the_displacement_st
     np.testing.assert_array_equal(ctl["u_cmd"][-1], [0.002, -0.003])
     np.testing.assert_allclose(ctl["u"][-1], ref["tensions"], rtol=1e-7)
     assert ctl["u"][-1][1] == 0.0
+
+
+def test_drive_runs_compiled_equal_the_python_engine():
+    """The drive's step and logging in the compiled tick and its uncompiled twin: the same bits (a sine pull
+    that takes the second tendon through slack and taut, 300 ticks)."""
+    from rodrun.sim import simulate
+    from test_stepper import _assert_identical
+
+    exp = _planar_run(0.03, {"kind": "sine", "amplitude": [0.002, 0.004], "frequency": 30.0}, log_every=1)
+    a, b = simulate(exp, engine="compiled"), simulate(exp, engine="python")
+    assert a.end.status == "completed"
+    T = a.channels["/control"]["u"]
+    assert np.any(T[:, 1] == 0.0) and np.any(T[:, 1] > 0.0)
+    _assert_identical(a, b)
 
 
 def test_the_servo_robot_settles_to_its_displacement_statics():
