@@ -47,8 +47,17 @@ from .control import PD, SlidingMode
 from .errors import ParameterError
 from .integrate import _GAMMA
 from .kernels._jit import jit, jit_inline, jit_internal, uncompiled
-from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv, observer_forces, outer_law
-from .kernels.tendons import alloc_work_size, bounded_allocation
+from .kernels.control import (
+    BOUNDED,
+    OUTER_CODES,
+    PINV,
+    SMOOTHING_CODES,
+    allocate,
+    bounded_inputs,
+    observer_forces,
+    outer_law,
+)
+from .kernels.tendons import alloc_work_size
 from .kernels.rods import (
     KINDS,
     rod_angle,
@@ -74,7 +83,8 @@ OK, DIVERGED, SINGULAR = 0, 1, 2
 
 #: The run's parameter pack, declared once: (name, type, meaning). ``int``/``float`` are scalars,
 #: ``ints``/``floats`` arrays (int64/float64), ``rod`` a kernel-set record, ``offsets`` the channel
-#: table's record offsets. :class:`TickParams` is the namedtuple of these names (compiled code reads
+#: table's record offsets, ``token`` a compile-time choice (its type selects the kernel: numba compiles
+#: only the chosen one, once per choice). :class:`TickParams` is the namedtuple of these names (compiled code reads
 #: ``P.name``); :func:`pack` builds it by name, converting each value to its declared type.
 PARAMS: tuple[tuple[str, str, str], ...] = (
     ("plant", "rod", "the plant's kernel-set record (rodrun.kernels.rods)"),
@@ -93,7 +103,8 @@ PARAMS: tuple[tuple[str, str, str], ...] = (
     ("sub", "int", "plant steps per tick"),
     ("has_lag", "int", "1: first-order actuator lag"),
     ("has_limit", "int", "1: torque limits"),
-    ("bounded", "int", "1: one-sided bounded inputs (tendons): bounded allocation, inputs clamped to [lo, hi]"),
+    ("alloc", "token", "input allocation (kernels.control.allocate): PINV (eq. 13), or BOUNDED for one-sided bounded "
+     "inputs (tendons): the bounded allocation, inputs clamped to [lo, hi]"),
     ("noise_p", "int", "1: position noise"),
     ("noise_v", "int", "1: velocity noise"),
     ("Tc", "float", "control period, s"),
@@ -136,6 +147,7 @@ _CONVERT = {
     "floats": lambda v: np.ascontiguousarray(v, dtype=np.float64),
     "rod": lambda v: v,
     "offsets": lambda v: v,
+    "token": lambda v: v,
 }
 
 
@@ -248,7 +260,7 @@ def prepare(exp) -> Plan:
         decay=np.exp(-dt / lag) if lag is not None else 0.0, bound=exp.sim.divergence_bound,
         g1=gains[0], g2=gains[1], g3=gains[2], sensed_p=sensed_plant, sensed_m=sensed_model,
         limit=np.empty(0) if res.torque_limit is None else res.torque_limit,
-        bounded=res.tendons_model is not None,
+        alloc=PINV if res.tendons_model is None else BOUNDED,
         lo=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 0],
         hi=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 1],
         loads=base_loads,
@@ -424,11 +436,9 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             return rows
         for r in range(my):
             W.res[r] = W.a[r] - W.ydd0[r]
-        if P.bounded != 0:  # one-sided inputs: min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
-            bounded_allocation(W.J, W.res, P.lo, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
-        else:
-            damped_pinv(W.J, W.res, P.beta, W.u_cmd)
-    if P.bounded != 0:  # the plant never receives a tension outside the limits (never negative)
+        # eq. (13), or for one-sided inputs min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
+        allocate(P.alloc, W.J, W.res, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
+    if bounded_inputs(P.alloc):  # the plant never receives a tension outside the limits (never negative)
         for c in range(m):
             x = W.u_cmd[c]
             if x < P.lo[c]:  # a profile below T_min (the allocation itself stays inside)

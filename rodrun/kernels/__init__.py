@@ -12,6 +12,7 @@ The names below are the planar kernels, as ``rodrun.kernels`` has always exporte
 """
 
 from ._jit import CACHE_DIR, ENABLED, jit as _jit, jit_inline as _jit_inline, uncompiled  # noqa: F401
+from ._jit import jit_internal as _jit_internal  # noqa: F401
 from .planar import *  # noqa: F401,F403
 from .planar import (  # noqa: F401 (private names used by rodrun.model / rodrun.integrate and tests)
     _factor,

@@ -10,10 +10,12 @@ it in the last digit on ~17 % of arguments).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
-from ._jit import jit_inline as _jit
+from ._jit import ENABLED, jit_inline as _jit
+from .tendons import bounded_allocation
 
 #: outer-loop codes of outer_law (controller.outer.kind) and smoothing codes of smooth_sign1
 OUTER_CODES = {"pd": 0, "sliding_mode": 1}
@@ -123,3 +125,46 @@ def observer_forces(sensed, p_est, v_est, z_pos, z_vel, Lp, Ld, g):
         idx = sensed[j]
         for c in range(p_est.shape[1]):
             g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])
+
+
+# ------------------------------------------------------------------ input allocation, chosen per run
+#: The closed loop's input allocation (the stepper's TickParams.alloc), a token whose *type* is the choice:
+#: numba compiles the stepper once per choice with only that kernel (the circle never compiles the
+#: bounded allocation); the uncompiled path tells them apart with isinstance.
+DampedPinv = namedtuple("DampedPinv", [])
+BoundedAllocation = namedtuple("BoundedAllocation", [])
+PINV, BOUNDED = DampedPinv(), BoundedAllocation()
+
+
+def allocate(alloc, J, res, lo, hi, beta, u, active, work, free):
+    """u (m,) for r = res (my,) = a - ydd0: PINV, the damped pseudo-inverse of eq. (13); BOUNDED (one-sided
+    bounded inputs, tendons), min |J u - r|^2 + beta |u - lo|^2 subject to lo <= u <= hi
+    (kernels.tendons.bounded_allocation; active (m,) int8, work, free: its state and scratch)."""
+    if isinstance(alloc, BoundedAllocation):
+        bounded_allocation(J, res, lo, lo, hi, beta, u, active, work, free)
+    else:
+        damped_pinv(J, res, beta, u)
+
+
+def bounded_inputs(alloc):
+    """True for the bounded allocation (the inputs are clamped to [lo, hi] and their bounds logged)."""
+    return isinstance(alloc, BoundedAllocation)
+
+
+if ENABLED:
+    from numba.extending import overload
+
+    _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+
+    @overload(allocate, jit_options=_CALL)
+    def _ov_allocate(alloc, J, res, lo, hi, beta, u, active, work, free):
+        if getattr(alloc, "instance_class", None) is BoundedAllocation:
+            return (lambda alloc, J, res, lo, hi, beta, u, active, work, free:
+                    bounded_allocation(J, res, lo, lo, hi, beta, u, active, work, free))
+        if getattr(alloc, "instance_class", None) is DampedPinv:
+            return lambda alloc, J, res, lo, hi, beta, u, active, work, free: damped_pinv(J, res, beta, u)
+
+    @overload(bounded_inputs, jit_options={"cache": True, "nogil": True}, inline="always")
+    def _ov_bounded_inputs(alloc):
+        flag = getattr(alloc, "instance_class", None) is BoundedAllocation
+        return lambda alloc: flag

@@ -60,7 +60,7 @@ import math
 
 import numpy as np
 
-from ..kernels import _jit, _jit_inline
+from ..kernels import _jit, _jit_inline, _jit_internal
 
 # packed per-rod scalars (model.SpatialRod.consts): h; K / h (3); D / h (3); Jd (3)
 H = 0
@@ -164,7 +164,7 @@ def _beta(t):
 
 
 # ------------------------------------------------------------------ right-hand side
-@_jit
+@_jit_internal
 def _rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, extra, eo, use_extra, out):
     """Interleaved right-hand side of the KKT system (module docstring), (9N,), from fac's geometry.
 
@@ -289,7 +289,7 @@ def _eliminate(fac, j, h, x, o):
         x[o - 3 + a] += fac[j, RREL + 3 * a] * z0 + fac[j, RREL + 3 * a + 1] * z1 + fac[j, RREL + 3 * a + 2] * z2
 
 
-@_jit
+@_jit_internal
 def _factor(fac, consts, node_mass, w1, w2, w3, x):
     """Tip-to-base elimination from fac's geometry with implicit weights W = diag(w1, w2, w3).
 
@@ -483,14 +483,14 @@ def _sweep_block(fac, h, x, o, j):
     x[o + 8] = w2
 
 
-@_jit
+@_jit_internal
 def _sweep_out(fac, h, x, base):
     """Base-to-tip sweep of the right-hand side stored at x[base : base + 9N] (p_{-1} = 0, w_{-1} = 0)."""
     for j in range(fac.shape[0]):
         _sweep_block(fac, h, x, base + 9 * j, j)
 
 
-@_jit
+@_jit_internal
 def _solve_rows(fac, h, x, base, nr, stride):
     """_solve of nr right-hand sides stored at x[base + r stride] (r < nr), link by link: the same operations
     per right-hand side as _solve (the same bits), the nr dependency chains overlapping in the CPU."""
@@ -503,7 +503,7 @@ def _solve_rows(fac, h, x, base, nr, stride):
             _sweep_block(fac, h, x, base + r * stride + 9 * j, j)
 
 
-@_jit
+@_jit_internal
 def _solve(fac, h, x, base):
     """Solve in place for one interleaved right-hand side at x[base : base + 9N]."""
     for j in range(fac.shape[0] - 1, 0, -1):
@@ -539,7 +539,7 @@ def accelerations(q, qb, om, consts, node_mass, grav, act, axes, u, f_ext, l_ext
 
 
 # ------------------------------------------------------------------ vector operations
-@_jit
+@_jit_internal
 def _mass_flat(fac, consts, node_mass, x, xo, out, oo, mo):
     """out[oo + 3j + a] = (M_eff x)_j, x (N, 3) flat at x[xo:], from fac's R; x[mo : mo + 3N] is work."""
     N = fac.shape[0]
@@ -567,7 +567,7 @@ def _mass_flat(fac, consts, node_mass, x, xo, out, oo, mo):
         out[oo + 3 * i + 2] = consts[JD + 2] * x[xo + 3 * i + 2]
 
 
-@_jit
+@_jit_internal
 def _joint_flat(fac, g1, g2, g3, x, xo, out, oo, accumulate):
     """out (+)= G^T diag(g) G x (the joints' linear operator at fac's R_rel), x (N, 3) flat at x[xo:]."""
     N = fac.shape[0]

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from ..kernels import _jit
+from ..kernels import _jit, _jit_internal
 from . import kernels as _k
 from .kernels import DD, H, KD, NF
 
@@ -38,7 +38,7 @@ ROS2_WORK = 30  # work per link (float64) of ros2_advance
 EULER_WORK = 12
 
 
-@_jit
+@_jit_internal
 def _group_update(q, inc, io, scale, out):
     """out[j] = q[j] exp(scale inc[io + 3 j : io + 3 j + 3]), renormalized."""
     for j in range(q.shape[0]):
@@ -65,7 +65,7 @@ def ros2_advance(fac, fac2, consts, node_mass, grav, act, axes, qb, q, om, dt, c
                              q_out, om_out, work)
 
 
-@_jit
+@_jit_internal
 def ros2_advance_mode(fac, fac2, mode, consts, node_mass, grav, act, axes, qb, q, om, dt, c, u, f_ext, l_ext,
                       q_out, om_out, work):
     """ros2_advance with what fac already holds at q: mode 0 nothing, 1 the geometry (R, R_rel, phi),
@@ -133,7 +133,7 @@ def euler_advance(fac, consts, node_mass, grav, act, axes, qb, q, om, dt, u, f_e
                               om_out, work)
 
 
-@_jit
+@_jit_internal
 def euler_advance_mode(fac, mode, consts, node_mass, grav, act, axes, qb, q, om, dt, u, f_ext, l_ext, q_out,
                        om_out, work):
     """euler_advance with what fac already holds at q (the modes of ros2_advance_mode; 2: the factor
