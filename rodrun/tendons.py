@@ -72,7 +72,9 @@ class Routing:
     """The tendons of one rod of N links: offsets (m, N+1) m and angles (m, N+1) rad (from d1 toward d2;
     zero on a planar rod, whose offsets are signed) at nodes 0..N (0 off each tendon's points),
     first/last routing point (m,) (0 = the base; last = the termination link), tension limits (m, 2) N
-    (T_max may be inf)."""
+    (T_max may be inf). drive: "tension" (the inputs are tensions) or "displacement" (pulls, m; the
+    spec's drive: k_t (m,) N/m, or NaN where EA (m,) N = E area gives k_t = EA / l0; pretension (m,) N;
+    all None for tension drives; rodrun.tendons.routing_drive makes the DisplacementDrive on a rod)."""
 
     offsets: np.ndarray
     angles: np.ndarray
@@ -80,6 +82,10 @@ class Routing:
     last: np.ndarray
     limits: np.ndarray
     spatial: bool = False
+    drive: str = "tension"
+    k_t: np.ndarray | None = None
+    EA: np.ndarray | None = None
+    pretension: np.ndarray | None = None
 
     @property
     def m(self) -> int:
@@ -170,7 +176,11 @@ def path_lengths(rod, routing: Routing, theta) -> tuple[np.ndarray, np.ndarray]:
 
 
 def straight_lengths(rod, routing: Routing) -> np.ndarray:
-    """l0 (m,) m: the path lengths with every link along the base (the straight rod)."""
+    """l0 (m,) m: the path lengths with every link along the base (the straight rod), planar or spatial."""
+    if routing.spatial:  # every frame the base's, node j at p0 + j h d3
+        R = np.asarray(rod.base_matrix, float)
+        pos = np.asarray(rod.base_position, float) + rod.h * np.arange(rod.N + 1)[:, None] * R[:, 2]
+        return spatial_loads(routing, pos, np.broadcast_to(R, (rod.N + 1, 3, 3)), 0.0)[2]
     return path_lengths(rod, routing, np.full(rod.N, rod.base[2]))[0]
 
 
@@ -222,22 +232,26 @@ def routing_points(rod, routing: Routing, theta) -> np.ndarray:
     return out
 
 
-def kernel_record(rod, routing: Routing | None):
+def kernel_record(rod, routing: Routing | None, drive: "DisplacementDrive | None" = None):
     """The rod in the rod-kernel contract (rodrun.kernels.rods): its PlanarRod without tendons, else a
-    PlanarTendonRod (its own Bu array, rewritten by the kernels at every state)."""
+    PlanarTendonRod (its own Bu array, rewritten by the kernels at every state); drive: the tendons'
+    DisplacementDrive (routing_drive): the inputs are then pulls, m, and the kernels' step takes the
+    drive's tensions and stiffness."""
     from .spatial.model import SpatialRod
 
     if isinstance(rod, SpatialRod):
         from .kernels.spatial import spatial_record
 
-        return spatial_record(rod, routing=routing)
+        return spatial_record(rod, routing=routing, drive=drive)
     st = rod.structure
     if routing is None:
         return st.pack
     if routing.N != rod.N or routing.spatial:
         raise ValueError(f"the routing is for N = {routing.N} links, the rod has {rod.N}")
+    kt, t0, l0 = ((np.empty(0),) * 3 if drive is None else (_f64(drive.k_t), _f64(drive.T0), _f64(drive.l0)))
     return _tk.PlanarTendonRod(st.consts, st.node_mass, st.gravity_force, np.zeros((rod.N, routing.m)),
-                               np.array(rod.base), _f64(routing.offsets), routing.first, routing.last)
+                               np.array(rod.base), _f64(routing.offsets), routing.first, routing.last,
+                               kt, t0, l0, np.zeros(routing.m))
 
 
 # ------------------------------------------------------------------ displacement-driven tendons
@@ -251,16 +265,35 @@ class DisplacementDrive:
     l0: np.ndarray
 
     def tensions(self, lengths, d) -> np.ndarray:
-        """T = max(0, T0 + k_t (d + l - l0)) (m,) N for pulls d (m,) m at path lengths l (m,) m."""
-        return np.maximum(0.0, self.T0 + self.k_t * (np.asarray(d, float) + np.asarray(lengths, float) - self.l0))
+        """T = max(0, T0 + k_t (d + l - l0)) (m,) N for pulls d (m,) m at path lengths l (m,) m
+        (rodrun.kernels.tendons.drive_tensions, the kernels' arithmetic)."""
+        m = self.k_t.shape[0]
+        out = np.empty(m)
+        _tk.drive_tensions(self.k_t, self.T0, self.l0, _f64(np.broadcast_to(np.asarray(lengths, float), (m,))),
+                           _f64(np.broadcast_to(np.asarray(d, float), (m,))), out)
+        return out
 
 
 def displacement_drive(rod, routing: Routing, k_t, T0=0.0) -> DisplacementDrive:
+    """The drive of stiffness k_t (m,) N/m and pretension offsets T0 (m,) N >= 0 of the routing's tendons
+    on a planar or spatial rod (l0: straight_lengths)."""
     k = np.broadcast_to(np.asarray(k_t, float), (routing.m,)).copy()
+    t0 = np.broadcast_to(np.asarray(T0, float), (routing.m,)).copy()
     if not np.all(np.isfinite(k)) or np.any(k <= 0):
         raise ParameterError(f"tendon k_t must be positive finite N/m, got {k.tolist()}")
-    return DisplacementDrive(k_t=k, T0=np.broadcast_to(np.asarray(T0, float), (routing.m,)).copy(),
-                             l0=straight_lengths(rod, routing))
+    if not np.all(np.isfinite(t0)) or np.any(t0 < 0):
+        raise ParameterError(f"tendon pretension must be finite and >= 0 N, got {t0.tolist()}")
+    return DisplacementDrive(k_t=k, T0=t0, l0=straight_lengths(rod, routing))
+
+
+def routing_drive(rod, routing: Routing | None) -> DisplacementDrive | None:
+    """The DisplacementDrive of a displacement-driven routing on its rod (k_t = EA / l0 where the spec
+    gave E and area), None for tension-driven tendons (or none)."""
+    if routing is None or routing.drive != "displacement":
+        return None
+    l0 = straight_lengths(rod, routing)
+    k = np.where(np.isnan(routing.k_t), routing.EA / l0, routing.k_t)
+    return displacement_drive(rod, routing, k, routing.pretension)
 
 
 def tendon_stiffness(rod, routing: Routing, theta, T, drive: DisplacementDrive | None = None):
@@ -347,15 +380,20 @@ def tendon_statics(rod, routing: Routing, tensions=None, displacements=None, dri
     return static_equilibrium(rod, extra=extra, **kwargs)
 
 
-def actuator_statics(rod, inputs=None, routing: Routing | None = None, **kwargs) -> np.ndarray:
+def actuator_statics(rod, inputs=None, routing: Routing | None = None, drive: DisplacementDrive | None = None,
+                     **kwargs) -> np.ndarray:
     """Equilibrium link angles (N,) rad of a planar rod under constant inputs in actuator order
     (what `rodrun statics --input` gives): point moments (m,) N m without a routing, tensions (m,) N
-    >= 0 with one; None = zero inputs. kwargs go to rodrun.analysis.static_equilibrium."""
+    >= 0 with one, pull displacements (m,) m with its drive; None = zero inputs. kwargs go to
+    rodrun.analysis.static_equilibrium."""
     from .analysis import static_equilibrium
 
-    u = actuator_inputs(rod.m if routing is None else routing.m, inputs, tensions=routing is not None)
+    u = actuator_inputs(rod.m if routing is None else routing.m, inputs,
+                        tensions=routing is not None and drive is None)
     if routing is None:
         return static_equilibrium(rod, u=u, **kwargs)
+    if drive is not None:
+        return tendon_statics(rod, routing, displacements=u, drive=drive, **kwargs)
     return tendon_statics(rod, routing, tensions=u, **kwargs)
 
 
