@@ -124,13 +124,26 @@ if ENABLED:
 
 
 _KERNEL_DISPATCHER: list = []
+#: while numba compiles a rodrun kernel: one entry per kernel being compiled (nested: the callees a caller's
+#: typing compiles), True for a kernel called only from compiled code (jit_internal)
+_LINKED_ONLY: list = []
 
 
 def _kernel_dispatcher():
-    """numba's CPU dispatcher, except that a call from compiled code is typed with the arguments' plain
-    types: a constant argument (``f(x, 0)``, or a variable that is still the constant 0 when numba first
-    types the call, like a loop's counter) would otherwise compile a second specialization of the whole
-    kernel for ``Literal[int](0)`` besides the one for int64 (the stepper's act and sense compiled twice)."""
+    """numba's CPU dispatcher with two changes to how rodrun's kernels compile (the machine code is the same
+    arithmetic; see docs/design-notes.md, "First run"):
+
+    - a call from compiled code is typed with the arguments' plain types: a constant argument (``f(x, 0)``,
+      or a variable that is still the constant 0 when numba first types the call, like a loop's counter)
+      would otherwise compile a second specialization of the whole kernel for ``Literal[int](0)`` besides
+      the one for int64 (the stepper's act and sense compiled twice);
+    - a kernel called only from compiled code (jit_internal) skips LLVM's module optimization of its own
+      library: numba links every callee's module into each caller's and optimizes the caller's whole
+      module again (inlining across them), so optimizing each callee's module first repeated the work at
+      every level of the call tree. Its functions keep numba's per-function optimization; the kernel
+      called from Python (e.g. the stepper's advance_ticks) optimizes the whole linked module once, as
+      before. (A numba-internal hook, CPUCodeLibrary._optimize_final_module; without it, nothing changes.)
+    """
     if not _KERNEL_DISPATCHER:
         from numba.core import types as nt
         from numba.core.registry import CPUDispatcher
@@ -140,8 +153,36 @@ def _kernel_dispatcher():
                 return super().get_call_template(tuple(nt.unliteral(a) for a in args),
                                                  {k: nt.unliteral(v) for k, v in kws.items()})
 
+            def compile(self, sig):
+                _LINKED_ONLY.append(bool(self.targetoptions.get("no_cpython_wrapper")))
+                try:
+                    return super().compile(sig)
+                finally:
+                    _LINKED_ONLY.pop()
+
+        _skip_linked_only_module_optimization()
         _KERNEL_DISPATCHER.append(KernelDispatcher)
     return _KERNEL_DISPATCHER[0]
+
+
+def _skip_linked_only_module_optimization() -> None:
+    """Module optimization of a library only when its kernel is not a jit_internal one (see above)."""
+    try:
+        from numba.core.codegen import CPUCodeLibrary
+
+        full = CPUCodeLibrary._optimize_final_module
+    except (ImportError, AttributeError):  # pragma: no cover - another numba layout: optimize every module
+        return
+    if getattr(full, "_rodrun", False):
+        return
+
+    def _optimize_final_module(self):
+        if _LINKED_ONLY and _LINKED_ONLY[-1]:
+            return  # linked into its callers, whose module optimization covers it
+        full(self)
+
+    _optimize_final_module._rodrun = True
+    CPUCodeLibrary._optimize_final_module = _optimize_final_module
 
 
 def _kernel(fn, **options):
@@ -158,8 +199,10 @@ def jit(fn):
 
 def jit_internal(fn):
     """jit for a kernel called only from compiled code: no CPython wrapper is built (building the wrapper that
-    unboxes a record argument costs a large part of a kernel's compile time). The Python side calls its
-    uncompiled twin, or a jit kernel that calls it."""
+    unboxes a record argument costs a large part of a kernel's compile time) and its library is optimized
+    with its callers' (above). The Python side calls its uncompiled twin, or a jit kernel that calls it; never
+    the kernel itself, nor through a module attribute in a kernel's source (``mod.kernel(...)``: the
+    uncompiled twin replaces global names only, and calling a kernel without its wrapper from Python crashes)."""
     return _kernel(fn, no_cpython_wrapper=True, no_cfunc_wrapper=True) if _njit is not None else fn
 
 

@@ -165,7 +165,7 @@ def _beta(t):
 
 
 # ------------------------------------------------------------------ right-hand side
-@_jit_internal
+@_jit
 def _rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, extra, eo, use_extra, out):
     """Interleaved right-hand side of the KKT system (module docstring), (9N,), from fac's geometry.
 
@@ -299,7 +299,7 @@ def _eliminate(fac, j, h, x, o, rc):
         x[o - 3 + a] += fac[j, RREL + 3 * a] * z0 + fac[j, RREL + 3 * a + 1] * z1 + fac[j, RREL + 3 * a + 2] * z2
 
 
-@_jit_internal
+@_jit
 def _factor(fac, consts, node_mass, w1, w2, w3, x):
     """Tip-to-base elimination from fac's geometry with implicit weights W = diag(w1, w2, w3).
 
@@ -598,7 +598,7 @@ def accelerations(q, qb, om, consts, node_mass, grav, act, axes, u, f_ext, l_ext
 
 
 # ------------------------------------------------------------------ vector operations
-@_jit_internal
+@_jit
 def _mass_flat(fac, consts, node_mass, x, xo, out, oo, mo):
     """out[oo + 3j + a] = (M_eff x)_j, x (N, 3) flat at x[xo:], from fac's R; x[mo : mo + 3N] is work."""
     N = fac.shape[0]
@@ -626,7 +626,7 @@ def _mass_flat(fac, consts, node_mass, x, xo, out, oo, mo):
         out[oo + 3 * i + 2] = consts[JD + 2] * x[xo + 3 * i + 2]
 
 
-@_jit_internal
+@_jit
 def _joint_flat(fac, g1, g2, g3, x, xo, out, oo, accumulate):
     """out (+)= G^T diag(g) G x (the joints' linear operator at fac's R_rel), x (N, 3) flat at x[xo:]."""
     N = fac.shape[0]
