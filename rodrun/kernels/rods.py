@@ -251,11 +251,11 @@ if ENABLED:
         if _is(rod, SpatialRodK):
             return lambda rod, q, v, node: (0.0, 0.0)
 
-    @overload(rod_applied, jit_options={"cache": True, "nogil": True}, inline="always")
+    @overload(rod_applied, jit_options=_CALL)
     def _ov_applied(rod, q, u):
         if _is(rod, SpatialRodK):
-            return lambda rod, q, u: spatial_applied(rod, q, u)
+            return spatial_applied.py_func
         if _is(rod, PlanarTendonRod):
-            return lambda rod, q, u: tendon_applied(rod, q, u)
+            return tendon_applied.py_func
         if _is(rod, PlanarRod):
             return lambda rod, q, u: None
