@@ -44,7 +44,7 @@ the SPD reduced matrix), block j's solve is
     lambda = Mp p + Q w - rf
 
 and it hands inward P = Mp - V Sigma^-1 V^T, Q = -V Sigma^-1 E^T, S = -E Sigma^-1 E^T
-(E = E_{j-1}). Sigma is inverted by its Cholesky factor: a non-positive pivot (or NaN) is reported
+(E = E_{j-1}). Sigma is inverted by its LDL^T factors: a non-positive pivot (or NaN) is reported
 as singular; no pivoting.
 
 Factor storage ``fac`` (N, NF) float64, one row per link (column offsets below, 3x3 blocks
@@ -110,13 +110,24 @@ def _qmat_into(w, x, y, z, out, j, o):
 
 @_jit_inline
 def _qlog(w, x, y, z):
-    """Rotation vector of the unit quaternion (w, x, y, z), angle in [0, pi]."""
+    """Rotation vector of the unit quaternion (w, x, y, z), angle th in [0, pi]: f (x, y, z), f = th / s,
+    s = |(x, y, z)| = sin(th/2), th = 2 atan2(s, w).
+
+    Below s = 1/4 (th < 0.505: every joint and step rotation of the shipped tasks) no libm call: with
+    tau = s / (1 + w) = tan(th/4) (|q| = 1) <= 0.1271, th = 4 atan(tau) and f = 4 / (1 + w) atan(tau) / tau,
+    atan(tau) / tau = sum_k (-tau^2)^k / (2k + 1) through k = 8 (truncation < tau^18 / 19 < 4e-18). Agrees
+    with the atan2 form to round-off (tests/test_spatial_arithmetic.py: within a few ulp of numpy's
+    arctan2 on [0, 0.505])."""
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        f = 2.0 / w
+    s2 = x * x + y * y + z * z
+    if s2 < 0.0625:
+        d = 1.0 / (1.0 + w)
+        u = s2 * d * d
+        f = 4.0 * d * (1.0 - u * (1.0 / 3.0 - u * (1.0 / 5.0 - u * (1.0 / 7.0 - u * (1.0 / 9.0 - u * (
+            1.0 / 11.0 - u * (1.0 / 13.0 - u * (1.0 / 15.0 - u * (1.0 / 17.0)))))))))
     else:
+        s = math.sqrt(s2)
         f = 2.0 * math.atan2(s, w) / s
     return f * x, f * y, f * z
 
@@ -155,13 +166,17 @@ def geometry(q, qb, fac):
 
 
 @_jit_inline
-def _beta(t):
-    """beta(t) = 1/t^2 - (1 + cos t) / (2 t sin t) of J_r^{-1}; below 0.1 its series (next term
-    t^8 / 47900160 < 3e-15 relative there), which saves a sin and a cos per joint."""
-    if t < 0.1:
-        t2 = t * t
-        return 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 / 1209600.0))
-    return 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
+def _beta(t2):
+    """beta(t) = 1/t^2 - (1 + cos t) / (2 t sin t) of J_r^{-1} at t^2 = t2. Below t = 1/2 its series
+    beta = sum_{n >= 1} |B_2n| t^(2n - 2) / (2n)! (B_2n Bernoulli numbers: cot's series) through t^14
+    (next term 8.6e-15 t^16 < 1.4e-19, 1.6e-18 relative): no sqrt, sin, cos there (the shipped circle's
+    joints reach 0.22 rad). beta enters the joint moment only as beta phi x (phi x K phi), t^2 / 12 of it."""
+    if t2 < 0.25:
+        return 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 * (1.0 / 1209600.0 + t2 * (
+            1.0 / 47900160.0 + t2 * (691.0 / 1307674368000.0 + t2 * (1.0 / 74724249600.0 + t2 * (
+                3617.0 / 10670622842880000.0)))))))
+    t = math.sqrt(t2)
+    return 1.0 / t2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
 
 
 # ------------------------------------------------------------------ right-hand side
@@ -217,8 +232,7 @@ def _rhs(fac, om, consts, grav, act, axes, u, f_ext, l_ext, extra, eo, use_extra
         o = 9 * j
         p1, p2, p3 = fac[j, PHI], fac[j, PHI + 1], fac[j, PHI + 2]
         g1, g2, g3 = k1 * p1, k2 * p2, k3 * p3  # K phi / h
-        t = math.sqrt(p1 * p1 + p2 * p2 + p3 * p3)
-        be = _beta(t)
+        be = _beta(p1 * p1 + p2 * p2 + p3 * p3)
         x1 = p2 * g3 - p3 * g2  # phi x K phi
         x2 = p3 * g1 - p1 * g3
         x3 = p1 * g2 - p2 * g1
@@ -359,33 +373,30 @@ def _factor(fac, consts, node_mass, w1, w2, w3, x):
             g11 += r10 * w1 * r10 + r11 * w2 * r11 + r12 * w3 * r12
             g12 += r10 * w1 * r20 + r11 * w2 * r21 + r12 * w3 * r22
             g22 += r20 * w1 * r20 + r21 * w2 * r21 + r22 * w3 * r22
-        # Cholesky, then the inverse
+        # LDL^T (the pivots d0, d1, d2 are Cholesky's squared: the same positivity test, no square roots), then
+        # the inverse L^-T D^-1 L^-1
         if not g00 > 0.0:
             return j + 1
-        l00 = math.sqrt(g00)
-        l10 = g01 / l00
-        l20 = g02 / l00
-        t11 = g11 - l10 * l10
-        if not t11 > 0.0:
+        i0 = 1.0 / g00
+        l10 = g01 * i0
+        l20 = g02 * i0
+        d1 = g11 - l10 * g01
+        if not d1 > 0.0:
             return j + 1
-        l11 = math.sqrt(t11)
-        l21 = (g12 - l20 * l10) / l11
-        t22 = g22 - l20 * l20 - l21 * l21
-        if not t22 > 0.0:
+        i1 = 1.0 / d1
+        e12 = g12 - l20 * g01  # l21 d1
+        l21 = e12 * i1
+        d2 = g22 - l20 * g02 - l21 * e12
+        if not d2 > 0.0:
             return j + 1
-        l22 = math.sqrt(t22)
-        i00 = 1.0 / l00
-        i11 = 1.0 / l11
-        i22 = 1.0 / l22
-        i10 = -l10 * i00 * i11
-        i21 = -l21 * i11 * i22
-        i20 = -(l20 * i00 + l21 * i10) * i22
-        si00 = i00 * i00 + i10 * i10 + i20 * i20
-        si01 = i10 * i11 + i20 * i21
-        si02 = i20 * i22
-        si11 = i11 * i11 + i21 * i21
-        si12 = i21 * i22
-        si22 = i22 * i22
+        i2 = 1.0 / d2
+        n20 = l10 * l21 - l20  # L^-1 = [[1, 0, 0], [-l10, 1, 0], [n20, -l21, 1]]
+        si02 = n20 * i2
+        si12 = -l21 * i2
+        si22 = i2
+        si01 = -l10 * i1 + n20 * si12
+        si11 = i1 - l21 * si12
+        si00 = i0 + l10 * l10 * i1 + n20 * si02
         fac[j, MP + 0], fac[j, MP + 1], fac[j, MP + 2] = m00, m01, m02
         fac[j, MP + 3], fac[j, MP + 4], fac[j, MP + 5] = m01, m11, m12
         fac[j, MP + 6], fac[j, MP + 7], fac[j, MP + 8] = m02, m12, m22
