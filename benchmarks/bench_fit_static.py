@@ -15,7 +15,7 @@ The rows are written as CSV files (pulls u<k>[mm] or tensions u<k>, markers x<k>
 `rodrun fit --static` command in this process. The data are the plant's equilibria solved row by row with the
 fit's own row solvers at the true values (the tests check those against the library's statics from the
 straight rod). Baseline printed beside it, same run: the cost of one equilibrium warm-started from the
-previous row (what the fit does) and solved from the straight rod (without the warm start), on 50 rows.
+previous rows (what the fit does) and solved from the straight rod (without the warm start), on 50 rows.
 
     python benchmarks/bench_fit_static.py [--rows 3000] [--validate-rows 500] [--spatial] [--N 20]
 """
@@ -120,14 +120,16 @@ def main() -> None:
           f"N = {N}, tip and mid markers in mm, 0.1 mm noise ({time.perf_counter() - t0:.3g} s to make)")
 
     # baseline: one equilibrium warm-started from the previous row vs from the straight rod (50 rows)
-    u = smooth_inputs(args.rows, m, top, np.random.default_rng(1))[:50]
+    u = smooth_inputs(args.rows, m, top, np.random.default_rng(1))[:51]
     t0 = time.perf_counter()
-    F.static.static_markers(truth_model, u, markers)
-    warm = (time.perf_counter() - t0) / len(u)
-    t0 = time.perf_counter()
-    for row in u:
+    for row in u[1:]:
         F.static.static_markers(truth_model, row[None, :], markers)
-    cold = (time.perf_counter() - t0) / len(u)
+    cold = (time.perf_counter() - t0) / 50
+    t0 = time.perf_counter()
+    F.static.static_markers(truth_model, u[:1], markers)
+    t1 = time.perf_counter()
+    F.static.static_markers(truth_model, u, markers)
+    warm = (time.perf_counter() - t1 - (t1 - t0)) / 50  # rows 2..51 (the first one is a cold one)
     print(f"one equilibrium: warm-started from the previous row {1e3 * warm:.3g} ms, from the straight rod "
           f"{1e3 * cold:.3g} ms")
 

@@ -801,7 +801,9 @@ def fit(
                       "model.base.x|y|theta, actuators.gain.<k>, actuators.offset.<k>, markers.offset.x|y; spatial rods: "
                       "model.EI or model.EI1|EI2, model.GJ, model.BI, model.BJ, model.rhoA, model.rhoI, model.rhoJ, "
                       "model.L, actuators.gain|offset.<k>, markers.offset.x|y|z; a rod with model.tendons: its inputs u<k> are "
-                      "tensions, N, and model.tendons.<k>.offset fits a straight tendon's offset).")],
+                      "tensions, N (pulls, m, if displacement-driven), and model.tendons.<k>.offset, .routing.end_offset, "
+                      ".routing.offset.<j>, .routing.offset_scale, .drive.k_t, .drive.pretension fit the tendons: "
+                      "rodrun.fit.tendon_params).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Output directory, new or empty "
                                                 "(default runs/<name>/fit/<YYYYmmdd-HHMMSS>/).")] = None,
     initial: Annotated[str, typer.Option("--initial", metavar="spec|straight|from-data", help="State at the first "
@@ -814,8 +816,9 @@ def fit(
                      "fitted.yaml, fit.png) and run a fit beyond the step budget.")] = False,
     static: Annotated[bool, typer.Option("--static", help="Quasi-static data: each row (inputs u1..um, markers; "
                       "no t) is an equilibrium of the model, warm-started from the previous row.")] = False,
-    units: Annotated[Optional[str], typer.Option("--units", metavar="m|mm", help="Unit of the marker columns of "
-                     "--static data that do not say it in the header (x20[mm]); never guessed.")] = None,
+    units: Annotated[Optional[str], typer.Option("--units", metavar="m|mm", help="Unit of the marker columns (and "
+                     "displacement-driven tendons' pulls u<k>) of --static data that do not say it in the header "
+                     "(x20[mm], u1[mm]); never guessed.")] = None,
     validate: Annotated[Optional[Path], typer.Option("--validate", metavar="VAL.csv", help="Held-out --static "
                         "rows: the fitted model's tip RMSE on them.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the output directory.")] = False,

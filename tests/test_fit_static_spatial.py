@@ -196,3 +196,45 @@ def test_planar_rows_for_a_spatial_rod_exit_2(clean, tmp_path):
                tmp_path / "fit")
     assert r.exit_code == 2, r.output
     one_line(r.stderr, "spatial rod", "x8,y8,z8")
+
+
+MOMENTS = """name: spmoments
+model:
+  kind: spatial
+  N: 8
+  EI: 0.12
+  rhoA: 0.9
+  rhoI: 2.0e-5
+  gravity: [0.0, -9.81, 0.0]
+"""
+CONVERGING = PLANT.replace("{offset: 0.012, angle: 1.5707963267948966}",
+                           "{offset: 0.012, angle: 1.5707963267948966, routing: {kind: converging, end_offset: 0.006}}")
+
+
+@pytest.mark.parametrize("plant, model, names, truth, m", [
+    (MOMENTS, MOMENTS.replace("EI: 0.12", "EI: 0.14"), "model.EI" + FRAME, [0.12, 2e-3, -1e-3, 3e-3], 4),
+    (CONVERGING, CONVERGING.replace("EI: 0.12", "EI: 0.14").replace("end_offset: 0.006", "end_offset: 0.008"),
+     "model.EI,model.tendons.1.offset,model.tendons.1.routing.end_offset", [0.12, 0.012, 0.006], 3),
+])
+def test_spatial_rows_of_moments_and_of_converging_tendons(plant, model, names, truth, m):
+    """Follower moments on the default actuators (tip and mid, about d1 and d2; with the 3D frame shift), and a
+    converging tendon's two end offsets: recovered from static rows of rodrun.statics.solve to 1e-6."""
+    from rodrun.spec import parse_spec
+    from rodrun.statics import solve
+
+    s = np.linspace(0.0, 1.0, 14)
+    if m == 4:
+        u = 0.02 * np.stack([np.sin(2 * np.pi * s), np.cos(2 * np.pi * s) - 1, np.sin(np.pi * s), 0.5 * s], axis=1)
+        rod = parse_spec(yaml.safe_load(plant), "t", rods_only=True).resolved.model
+        fit_rod = parse_spec(yaml.safe_load(model), "t", rods_only=True).resolved.model
+        section = parse_spec(yaml.safe_load(model), "t", rods_only=True).model
+        nodes = np.array([solve(rod, u=row)["nodes"] for row in u])
+        data = rows(u, nodes, truth[1:])
+    else:
+        u = tensions(14)
+        data = rows(u, plant_nodes(u, plant))
+        fit_rod, section = spec_rod(model), parse_spec(yaml.safe_load(model), "t", rods_only=True).model
+    res = F.fit_model(fit_rod, data, F.parse_parameters(names, fit_rod, data), predict=F.static.predictor(data.u),
+                      discretization=False, section=section)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, truth, rtol=1e-6)

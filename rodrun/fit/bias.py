@@ -88,11 +88,12 @@ def finer_initial(initial: InitialState, factor: int = FACTOR) -> InitialState:
 
 
 def chord_refit(residual_fine: Callable[[np.ndarray], tuple[np.ndarray, float | None]], x0: np.ndarray,
-                J: np.ndarray, identifiable: np.ndarray) -> tuple[np.ndarray | None, int, bool, str]:
+                J: np.ndarray, identifiable: np.ndarray, static: bool = False) -> tuple[np.ndarray | None, int, bool, str]:
     """(x at the finer model's optimum, simulations, settled, note) by chord iterations with J;
     x is None when the finer model's simulation diverges (the note says where).
 
-    ``residual_fine(x)`` -> (r, t_diverged); parameters not ``identifiable`` are held.
+    ``residual_fine(x)`` -> (r, t_diverged); parameters not ``identifiable`` are held. ``static``: the
+    data are rows of equilibria (t_diverged is then the row index of the first one not found).
     """
     cols = np.flatnonzero(identifiable)
     x = x0.copy()
@@ -101,7 +102,9 @@ def chord_refit(residual_fine: Callable[[np.ndarray], tuple[np.ndarray, float | 
         r, diverged = residual_fine(x)
         sims += 1
         if diverged is not None:
-            return None, sims, False, f"the N-refined model's simulation diverges at t = {diverged:.6g} s"
+            return None, sims, False, (f"the N-refined model has no equilibrium for row {int(diverged) + 1} (or a "
+                                       "chord step left the parameters' range)" if static else
+                                       f"the N-refined model's simulation diverges at t = {diverged:.6g} s")
         step = np.linalg.lstsq(J[:, cols], -r, rcond=None)[0]
         x[cols] += step
         if np.all(np.abs(step) <= 1e-3 * np.maximum(np.abs(x - x0)[cols], 1e-12)):

@@ -239,7 +239,8 @@ def fit_model(
     if discretization and converged:
         fine = {"base": finer_rod(rod), "markers": finer_markers(data.markers, rod.N), "init": finer_initial(initial)}
         ident = np.isfinite(stderr)
-        x_fine, sims, settled, note = chord_refit(lambda x: evaluate(x, **fine)[1:], sol.x, np.asarray(J), ident)
+        x_fine, sims, settled, note = chord_refit(lambda x: evaluate(x, **fine)[1:], sol.x, np.asarray(J), ident,
+                                                 static=data.static)
         shift = np.full(len(params), np.nan) if x_fine is None else np.where(ident, (x_fine - sol.x) * scale, np.nan)
         disc = Discretization(rod.N, fine["base"].N, shift, bias_from_shift(shift), sims, settled, note)
         warnings += bias_warnings(names, [p.unit for p in params], value, stderr, disc)
