@@ -198,15 +198,7 @@ def test_planar_rows_for_a_spatial_rod_exit_2(clean, tmp_path):
     one_line(r.stderr, "spatial rod", "x8,y8,z8")
 
 
-MOMENTS = """name: spmoments
-model:
-  kind: spatial
-  N: 8
-  EI: 0.12
-  rhoA: 0.9
-  rhoI: 2.0e-5
-  gravity: [0.0, -9.81, 0.0]
-"""
+MOMENTS = PLANT.split("  tendons:")[0].replace("spstatic", "spmoments")  # the rod with its default actuators
 CONVERGING = PLANT.replace("{offset: 0.012, angle: 1.5707963267948966}",
                            "{offset: 0.012, angle: 1.5707963267948966, routing: {kind: converging, end_offset: 0.006}}")
 
