@@ -44,7 +44,7 @@ NOISE = 1e-4  # m per coordinate
 def spec_rod(text: str):
     from rodrun.spec import parse_spec
 
-    return F.model_rod(parse_spec(yaml.safe_load(text), "test"), yaml.safe_load(text))
+    return F.model_rod(parse_spec(yaml.safe_load(text), "test", rods_only=True), yaml.safe_load(text))
 
 
 def truth(names: str) -> np.ndarray:
@@ -230,3 +230,34 @@ def test_spatial_rows_of_moments_and_of_converging_tendons(plant, model, names, 
                       discretization=False, section=section)
     assert res.converged, res.message
     np.testing.assert_allclose(res.value, truth, rtol=1e-6)
+
+
+DRIVEN = PLANT.replace("}\n", ", drive: {kind: displacement, k_t: 2000.0, pretension: 1.0}}\n")
+D_NAMES = "model.tendons.1.drive.k_t,model.tendons.1.drive.pretension"
+
+
+def test_spatial_pulls_rows_and_k_t_pretension_recovered():
+    """Displacement-driven tendons on the spatial rod: the row solver (the drive's rank-m Jacobian part by
+    Woodbury) finds rodrun.statics.solve's equilibria (continuation from straight, every row) to 1e-10 m, with
+    tendon 3 slack on some rows; tendon 1's k_t and pretension recovered from 2600 N/m, 0.6 N to 1e-6."""
+    from rodrun.spatial.model import node_positions
+    from rodrun.statics import solve
+
+    rod = spec_rod(DRIVEN)
+    assert rod.drive is not None and rod.routing.spatial
+    s = np.linspace(0.0, 1.0, 12)
+    u = np.stack([4e-3 * (1 - np.cos(2 * np.pi * s)), 2e-3 * s, 2e-3 * np.sin(2 * np.pi * s)], axis=1)
+    sols = [solve(rod.rod, u=row, routing=rod.routing, drive=rod.drive) for row in u]
+    assert all(x["converged"] for x in sols) and 0 < sum(2 in x["slack"] for x in sols) < len(u)
+    nodes = np.array([x["nodes"] for x in sols])
+    qs, failed = F.static.spatial_rows(F.ModelState(rod, np.ones(3), np.zeros(3)), F.static.inputs_for(rod), u)
+    assert failed is None
+    np.testing.assert_allclose(np.array([node_positions(rod.rod, q) for q in qs]), nodes, rtol=0, atol=1e-10)
+    model = spec_rod(DRIVEN.replace("k_t: 2000.0, pretension: 1.0}}\n    - {offset: 0.010, angle: -0.5",
+                                    "k_t: 2600.0, pretension: 0.6}}\n    - {offset: 0.010, angle: -0.5", 1))
+    assert model.drive.k_t[0] == 2600.0 and model.drive.k_t[1] == 2000.0
+    data = rows(u, nodes)
+    res = F.fit_model(model, data, F.parse_parameters(D_NAMES, model, data), predict=F.static.predictor(data.u),
+                      discretization=False)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, [2000.0, 1.0], rtol=1e-6)

@@ -114,9 +114,6 @@ def run_fit(
             raise ParameterError("--initial does not apply to --static (each row is an equilibrium, the first "
                                  "one found from the straight rod)")
         pulls = is_tendon(rod) and rod.drive is not None  # displacement-driven: the inputs are lengths
-        if pulls and spatial:
-            raise ParameterError("--static: a spatial rod with displacement-driven tendons needs spatial displacement "
-                                 "statics, not in the library yet (fit its tensions, or a planar model)")
         data = load_static_data(data_path, units, pulls=pulls)
         check_data(data, rod)
         plist = parse_parameters(params, rod, data)

@@ -100,8 +100,8 @@ def spatial_rows(model: ModelState, inputs, u: np.ndarray, stop: Callable[[], bo
     chord Newton along the rows, the load continuation of rodrun.spatial.statics where it fails; ``solver``:
     a rodrun.fit.rows.RowSolver of the rod, to read its counts)."""
     from ..spatial.model import straight_state
-    from ..spatial.statics import static_equilibrium as spatial_equilibrium, static_residual
-    from .rows import RowSolver
+    from ..spatial.statics import static_equilibrium as spatial_equilibrium
+    from .rows import RowSolver, row_equations
 
     rod = getattr(model.rod, "rod", model.rod)  # a tendon robot's SpatialRod
     solver = RowSolver(rod) if solver is None else solver
@@ -112,9 +112,7 @@ def spatial_rows(model: ModelState, inputs, u: np.ndarray, stop: Callable[[], bo
         if stop is not None and i % 64 == 0 and stop():
             raise Interrupted("the fit was stopped")
         loads = inputs.spatial_loads(model, u[i])
-        tendons = None if "routing" not in loads else (loads["routing"], np.maximum(loads["tensions"], 0.0))
-        q_new = solver.solve(lambda qq: static_residual(rod, qq, loads.get("u"), None, None, 1.0, tendons),
-                             extrapolated(qs[i - 2], q) if i >= 2 else q,
+        q_new = solver.solve(row_equations(rod, loads), extrapolated(qs[i - 2], q) if i >= 2 else q,
                              lambda guess: spatial_equilibrium(rod, q_guess=guess, **loads), q_prev=q)
         if q_new is None:
             qs[i:] = qs[i - 1] if i else q

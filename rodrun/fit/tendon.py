@@ -258,11 +258,11 @@ class TendonInputs:
                               theta_guess=theta_guess)
 
     def spatial_loads(self, model, u_row: np.ndarray) -> dict:
-        """A spatial row's loads as rodrun.spatial.statics.static_equilibrium's keywords: the routing, tensions."""
+        """A spatial row's loads as rodrun.spatial.statics.static_equilibrium's keywords: the routing with the
+        tensions, or with the pulls and the drive."""
         rod = model.rod
-        if rod.drive is not None:
-            raise ParameterError("fit --static: spatial statics of displacement-driven tendons are not in the library "
-                                 "yet (rodrun.spatial.statics takes tensions)")
+        if rod.drive is not None:  # pulls (m) through the drive
+            return {"routing": rod.routing, "displacements": model.gain * u_row + model.offset, "drive": rod.drive}
         return {"routing": rod.routing, "tensions": rod.tensions(model.gain * u_row + model.offset)}
 
 
