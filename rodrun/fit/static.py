@@ -4,16 +4,19 @@ Real tendon robots are identified from slow servo motions recorded with motion c
 inputs and marker positions. Row i is predicted by ``rodrun.analysis.static_equilibrium`` with that
 row's inputs (gravity included), warm-started from row i - 1's equilibrium (the rows of a slow motion
 are close, so the Newton continuation starts next to its answer and stays on the branch the motion
-follows); the marker positions on the model's polyline plus the optional constant marker offset
-(``markers.offset.x|y``: a mocap frame that is not the base's) are fitted by the same least squares,
+follows); on a spatial rod by rodrun.fit.rows (the equations of rodrun.spatial.statics, chord Newton
+along the rows from an extrapolation of the last two). The marker positions on the model's polyline
+plus the optional constant marker offset (``markers.offset.x|y``, ``|z`` spatial: a mocap frame that is
+not the base's) are fitted by the same least squares,
 standard errors and discretization bias as the dynamic fit (rodrun.fit.lsq, rodrun.fit.bias). A row
 whose equilibrium is not found ends the prediction there (the markers held, like a diverged
 simulation). ``--validate VAL.csv``: the tip RMSE (Euclidean, after the fitted offset) on held-out rows.
 
 Inputs: :func:`inputs_for` is the one place where a row's input columns become loads of the statics.
-Point moments u<j> (N m) on ``model.actuators`` through the fitted gains and offsets, or a planar tendon
-robot's tensions u<k> (N, rodrun.fit.tendon). Units of the marker columns are explicit (the
-header's ``x20[mm]`` or ``--units mm``; rodrun.fit.data), never guessed.
+Point moments u<j> (N m) on ``model.actuators`` through the fitted gains and offsets, or a tendon
+robot's tensions u<k> (N) or pulls (m, displacement drives; rodrun.fit.tendon). Units of the marker
+columns and of pulls are explicit (the header's ``x20[mm]``, ``u1[mm]`` or ``--units mm``;
+rodrun.fit.data), never guessed.
 """
 
 from __future__ import annotations
@@ -51,9 +54,9 @@ class MomentInputs:
 
 
 def inputs_for(rod: RodParams) -> MomentInputs | TendonInputs:
-    """How a row's inputs load this rod: the one place. Point moments, or a planar tendon robot's tensions
-    (rodrun.fit.tendon.TendonRod: rodrun.tendons.tendon_statics; its finer model of the discretization bias
-    carries the routing at 2N). Displacement-driven tendons (pulls) are not fitted yet."""
+    """How a row's inputs load this rod: the one place. Point moments, or a tendon robot's tensions or pulls
+    (rodrun.fit.tendon.TendonRod: rodrun.tendons.tendon_statics, spatial rodrun.fit.rows; its finer model
+    of the discretization bias carries the routing and the drive at 2N)."""
     return TendonInputs() if is_tendon(rod) else MomentInputs()
 
 
