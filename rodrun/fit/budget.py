@@ -12,7 +12,9 @@ each of n = sum_i max(1, ceil((t_{i+1} - t_i) / sim.dt)) integration steps (rodr
   is refused whatever the options: it could not end.
 * a static fit (``--static``): S x rows equilibria beyond :data:`MAX_EQUILIBRIA` need ``--force``
   (measured ~3 ms per warm-started equilibrium at N = 20-40 under load: 2e6 is about 1.5 h of the worst
-  case; a typical fit of a few thousand rows takes ~30 evaluations, 1/14 of it).
+  case; a typical fit of a few thousand rows takes ~30 evaluations, 1/14 of it). A spatial row costs more
+  (benchmarks/bench_fit_static.py: 21 ms at N = 10 under load 6, about 12 h of the worst case): the same
+  count is kept, so the realistic case (3000 rows, 23 evaluations, 25 min) runs without --force.
 * the memory of the simulated markers and of the Jacobian against the available memory (the same
   reading as ``rodrun sim``'s check).
 """
@@ -40,8 +42,8 @@ def check_static_budget(data: MeasuredData, n_params: int, max_evaluations: int,
     total = float(sims) * len(data.t)
     if total > MAX_EQUILIBRIA and not force:
         raise SpecError(f"fit --static: up to {sims} evaluations x {len(data.t)} rows = {total:.3g} equilibria, more "
-                        f"than the limit of {MAX_EQUILIBRIA:.0e} (about 1.5 h): fewer rows, lower --max-evaluations, "
-                        f"or --force")
+                        f"than the limit of {MAX_EQUILIBRIA:.0e} (about 1.5 h planar, longer spatial): fewer rows, "
+                        f"lower --max-evaluations, or --force")
     return total
 
 
