@@ -44,7 +44,7 @@ NOISE = 1e-4  # m per coordinate
 def spec_rod(text: str):
     from rodrun.spec import parse_spec
 
-    return F.model_rod(parse_spec(yaml.safe_load(text), "test"), yaml.safe_load(text))
+    return F.model_rod(parse_spec(yaml.safe_load(text), "test", rods_only=True), yaml.safe_load(text))
 
 
 def truth(names: str) -> np.ndarray:
@@ -196,3 +196,68 @@ def test_planar_rows_for_a_spatial_rod_exit_2(clean, tmp_path):
                tmp_path / "fit")
     assert r.exit_code == 2, r.output
     one_line(r.stderr, "spatial rod", "x8,y8,z8")
+
+
+MOMENTS = PLANT.split("  tendons:")[0].replace("spstatic", "spmoments")  # the rod with its default actuators
+CONVERGING = PLANT.replace("{offset: 0.012, angle: 1.5707963267948966}",
+                           "{offset: 0.012, angle: 1.5707963267948966, routing: {kind: converging, end_offset: 0.006}}")
+
+
+@pytest.mark.parametrize("plant, model, names, truth, m", [
+    (MOMENTS, MOMENTS.replace("EI: 0.12", "EI: 0.14"), "model.EI" + FRAME, [0.12, 2e-3, -1e-3, 3e-3], 4),
+    (CONVERGING, CONVERGING.replace("EI: 0.12", "EI: 0.14").replace("end_offset: 0.006", "end_offset: 0.008"),
+     "model.EI,model.tendons.1.offset,model.tendons.1.routing.end_offset", [0.12, 0.012, 0.006], 3),
+])
+def test_spatial_rows_of_moments_and_of_converging_tendons(plant, model, names, truth, m):
+    """Follower moments on the default actuators (tip and mid, about d1 and d2; with the 3D frame shift), and a
+    converging tendon's two end offsets: recovered from static rows of rodrun.statics.solve to 1e-6."""
+    from rodrun.spec import parse_spec
+    from rodrun.statics import solve
+
+    s = np.linspace(0.0, 1.0, 14)
+    if m == 4:
+        u = 0.02 * np.stack([np.sin(2 * np.pi * s), np.cos(2 * np.pi * s) - 1, np.sin(np.pi * s), 0.5 * s], axis=1)
+        rod = parse_spec(yaml.safe_load(plant), "t", rods_only=True).resolved.model
+        fit_rod = parse_spec(yaml.safe_load(model), "t", rods_only=True).resolved.model
+        section = parse_spec(yaml.safe_load(model), "t", rods_only=True).model
+        nodes = np.array([solve(rod, u=row)["nodes"] for row in u])
+        data = rows(u, nodes, truth[1:])
+    else:
+        u = tensions(14)
+        data = rows(u, plant_nodes(u, plant))
+        fit_rod, section = spec_rod(model), parse_spec(yaml.safe_load(model), "t", rods_only=True).model
+    res = F.fit_model(fit_rod, data, F.parse_parameters(names, fit_rod, data), predict=F.static.predictor(data.u),
+                      discretization=False, section=section)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, truth, rtol=1e-6)
+
+
+DRIVEN = PLANT.replace("}\n", ", drive: {kind: displacement, k_t: 2000.0, pretension: 1.0}}\n")
+D_NAMES = "model.tendons.1.drive.k_t,model.tendons.1.drive.pretension"
+
+
+def test_spatial_pulls_rows_and_k_t_pretension_recovered():
+    """Displacement-driven tendons on the spatial rod: the row solver (the drive's rank-m Jacobian part by
+    Woodbury) finds rodrun.statics.solve's equilibria (continuation from straight, every row) to 1e-10 m, with
+    tendon 3 slack on some rows; tendon 1's k_t and pretension recovered from 2600 N/m, 0.6 N to 1e-6."""
+    from rodrun.spatial.model import node_positions
+    from rodrun.statics import solve
+
+    rod = spec_rod(DRIVEN)
+    assert rod.drive is not None and rod.routing.spatial
+    s = np.linspace(0.0, 1.0, 12)
+    u = np.stack([4e-3 * (1 - np.cos(2 * np.pi * s)), 2e-3 * s, 2e-3 * np.sin(2 * np.pi * s)], axis=1)
+    sols = [solve(rod.rod, u=row, routing=rod.routing, drive=rod.drive) for row in u]
+    assert all(x["converged"] for x in sols) and 0 < sum(2 in x["slack"] for x in sols) < len(u)
+    nodes = np.array([x["nodes"] for x in sols])
+    qs, failed = F.static.spatial_rows(F.ModelState(rod, np.ones(3), np.zeros(3)), F.static.inputs_for(rod), u)
+    assert failed is None
+    np.testing.assert_allclose(np.array([node_positions(rod.rod, q) for q in qs]), nodes, rtol=0, atol=1e-10)
+    model = spec_rod(DRIVEN.replace("k_t: 2000.0, pretension: 1.0}}\n    - {offset: 0.010, angle: -0.5",
+                                    "k_t: 2600.0, pretension: 0.6}}\n    - {offset: 0.010, angle: -0.5", 1))
+    assert model.drive.k_t[0] == 2600.0 and model.drive.k_t[1] == 2000.0
+    data = rows(u, nodes)
+    res = F.fit_model(model, data, F.parse_parameters(D_NAMES, model, data), predict=F.static.predictor(data.u),
+                      discretization=False)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.value, [2000.0, 1.0], rtol=1e-6)
