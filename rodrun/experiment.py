@@ -475,7 +475,7 @@ class Experiment(Section):
     sensors: Sensors = Field(default_factory=Sensors, description="Sensors: noise and rate.")
     disturbances: tuple[Disturbance, ...] = Field((), max_length=1000, description="External forces on plant nodes.")
     loads: tuple[Load, ...] = Field((), max_length=1000, description="Static dead loads on the plant, world frame, "
-                                    "throughout (used by rodrun statics; rodrun sim does not apply them yet).")
+                                    "throughout (rodrun statics and rodrun sim apply them).")
     reference: Reference | None = Field(default_factory=_refs.Circle, description="Reference trajectory of the output; "
                                         "null = none (open-loop runs only; their default).")
     sim: Sim = Field(default_factory=Sim, description="Time integration.")
@@ -489,13 +489,18 @@ class Experiment(Section):
     @classmethod
     def _open_loop_has_no_default_reference(cls, data: Any) -> Any:
         m = data.get("model") if isinstance(data, dict) else None
-        has_tendons = bool(m.get("tendons") if isinstance(m, dict) else getattr(m, "tendons", None))
+        tendons = m.get("tendons") if isinstance(m, dict) else getattr(m, "tendons", None)
+        has_tendons = bool(tendons)
         spatial = (m.get("kind") if isinstance(m, dict) else getattr(m, "kind", None)) == "spatial"
         _ROD_KIND.set("spatial" if spatial else "planar")
         if spatial and "controller" in data and "reference" not in data:  # issue 21's circle, not the planar one
             data = {**data, "reference": {"kind": "circle"}}
         if (has_tendons or spatial) and "controller" not in data:  # CLARIFICATIONS: tendon rods default to zero inputs
             data = {**data, "controller": {"kind": "open_loop", "torque": {"kind": "constant", "level": [0.0]}}}
+        if _tendons.displacement_driven(tendons):
+            s = data.get("sim")  # the drive's stiffness is implicit in the Euler step only: its default there
+            if s is None or (isinstance(s, dict) and "method" not in s):
+                data = {**data, "sim": {**(s or {}), "method": "euler"}}
         c = data.get("controller") if isinstance(data, dict) else None
         kind = c.get("kind") if isinstance(c, dict) else getattr(c, "kind", None)
         if kind == "open_loop" and "reference" not in data:

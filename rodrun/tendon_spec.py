@@ -266,6 +266,15 @@ def routing_summary(routing: Routing, rod=None) -> list[dict[str, Any]]:
     return out
 
 
+def displacement_driven(entries: Any) -> bool:
+    """Whether raw or parsed ``model.tendons`` entries ask for displacement drives (before validation: the
+    spec's defaults that depend on it, e.g. ``sim.method: euler``)."""
+    def kind(e: Any) -> Any:
+        d = e.get("drive") if isinstance(e, dict) else getattr(e, "drive", None)
+        return d.get("kind") if isinstance(d, dict) else getattr(d, "kind", None)
+    return isinstance(entries, (list, tuple)) and any(kind(e) == "displacement" for e in entries)
+
+
 def drive_problems(routing: Routing | None, controller_kind: str, method: str) -> list[str]:
     """Why a run cannot take the rod's displacement drives (docs/design-notes.md, "Displacement drives"):
     the closed loop's J through the drive is not built, and the drive's stiffness is implicit in the

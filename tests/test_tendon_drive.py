@@ -317,3 +317,19 @@ def test_statics_cli_refuses_bad_pulls_and_drives_in_one_line(tmp_path, drive, i
     out = invoke("statics", _planar_spec(tmp_path, drive), "--input", inputs)
     assert out.exit_code == 2
     assert_one_line_error(out.stderr, *needles)
+
+
+def test_a_rod_sections_only_drive_spec_simulates_with_euler_and_an_explicit_ros2_is_refused(tmp_path):
+    """CLARIFICATIONS: a spec with only rod sections is valid for every rod kind; displacement drives step
+    with Euler only, so that is their default method, and asking for ros2 is one line naming sim.method."""
+    from rodrun.spec import load_spec
+
+    spec = _planar_spec(tmp_path, {"kind": "displacement", "k_t": 4000.0, "pretension": 0.5})
+    exp = load_spec(spec, [])
+    assert exp.sim.method == "euler" and exp.controller.kind == "open_loop"
+    out = invoke("validate", spec, "--set", "sim.method=ros2")
+    assert out.exit_code == 2
+    assert_one_line_error(out.stderr, "sim.method", "euler", "ros2")
+    ran = invoke("sim", spec, "--set", "sim.duration=0.01", "--out", tmp_path / "run")
+    assert ran.exit_code == 0, ran.stderr
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["status"] == "completed"
