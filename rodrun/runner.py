@@ -342,8 +342,9 @@ class ProgressSink:
 
 
 #: what the first run after installing or changing rodrun spends compiling the numba kernels (measured
-#: 30-70 s on 2 shared cores: `rodrun sim configs/circle.yaml --set sim.duration=0.05` with empty
-#: NUMBA_CACHE_DIR and XDG_CACHE_HOME); said once, when numba starts compiling one of rodrun's functions
+#: 28 s CPU for configs/circle.yaml, 58 s for configs/spatial/circle.yaml: benchmarks/bench_first_run.py,
+#: `rodrun sim SPEC --set sim.duration=0.05` with empty NUMBA_CACHE_DIR and XDG_CACHE_HOME); said once,
+#: when numba starts compiling one of rodrun's functions
 COMPILE_NOTICE = ("compiling rodrun's numba kernels (first run after installing or changing rodrun, "
                   "about 30-60 s; cached in {cache} for later runs)...")
 
