@@ -500,6 +500,7 @@ def run_sim(
     runs_root: Path = RUNS_ROOT,
     log: bool = True,
     record: bool = True,
+    sink_thread: bool = True,
 ) -> RunOutcome:
     """Run one experiment into a run directory; returns its path, the result and the metrics.
 
@@ -513,6 +514,7 @@ def run_sim(
     record: keep every sample in ``outcome.result.channels`` (library callers); False (``rodrun sim``):
     only the per-tick series the metrics need (rodrun.log.series), so memory does not grow with
     every sample of the run.
+    sink_thread: the sinks on simulate's worker thread (rodrun.sim), False: on the caller's thread.
     Raises SpecError before creating anything if the spec cannot be built, or if its samples
     cannot fit in memory or its log on the disk (:func:`check_resources`). A file write that
     fails (a full disk, ``ulimit -f``) raises LogWriteError naming the file, after the log was
@@ -547,7 +549,7 @@ def run_sim(
             series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)),
                                      allocation=allocation_of(experiment))
             result = simulate(experiment, [*sinks, series], name=spec.name, spec_yaml=spec_yaml, stop=stop or flag,
-                              record=record)
+                              record=record, sink_thread=sink_thread)
             metrics = series.metrics(result.end)
             if mcap is not None:
                 mcap.write_metrics(metrics)

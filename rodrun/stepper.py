@@ -46,8 +46,8 @@ from .channels import Layout, RunInfo, field_lengths
 from .control import PD, SlidingMode
 from .errors import ParameterError
 from .integrate import _GAMMA
-from .kernels._jit import jit, jit_inline, jit_internal, uncompiled
-from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv, observer_forces, outer_law
+from .kernels._jit import jit, jit_inline, jit_noref, uncompiled
+from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv_w, observer_forces, outer_law
 from .kernels.tendons import alloc_work_size, bounded_allocation
 from .kernels.rods import (
     KINDS,
@@ -326,7 +326,7 @@ def _work(P: TickParams, S: TickState, m: int, nu: int, d: int, width: int) -> T
 
 
 # ------------------------------------------------------------------ the tick
-@jit_internal
+@jit_noref
 def sense(P, S, W, n, i, ref, noise, noise_row):
     """Tick n (row i of ref (T, 3, m) and of the block), up to the outer law: the plant's nodes, the sensor
     sample (every sens_every ticks), the measured and true outputs, e = y - r and e_dot; returns the next
@@ -388,7 +388,7 @@ def _fail(S, i, rows, code, info):
     S.status[S_INFO] = info
 
 
-@jit_internal
+@jit_noref
 def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
     """Tick n after the outer law (W.a, W.s set): linearization (eq. 12), damped pseudo-inverse (eq. 13),
     limits, the record row, the observer step, the plant's sub-steps, the divergence check. Returns the
@@ -427,7 +427,7 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
         if P.bounded != 0:  # one-sided inputs: min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
             bounded_allocation(W.J, W.res, P.lo, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
         else:
-            damped_pinv(W.J, W.res, P.beta, W.u_cmd)
+            damped_pinv_w(W.J, W.res, P.beta, W.u_cmd, W.alloc)  # alloc: >= m (m + 1) scratch
     if P.bounded != 0:  # the plant never receives a tension outside the limits (never negative)
         for c in range(m):
             x = W.u_cmd[c]
@@ -469,12 +469,16 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             else:
                 S.u_applied[c] = W.u_cmd[c]
         active = P.loads.shape[0] > 0  # static loads throughout, disturbances over their windows
-        if active:
-            W.f_ext[:, :] = P.loads
+        if active:  # element by element: no array-expression temporaries (act is compiled without NRT)
+            for j in range(P.loads.shape[0]):
+                for c in range(width):
+                    W.f_ext[j, c] = P.loads[j, c]
         for q in range(nd):
             if P.d_t0[q] <= tj and tj < P.d_t1[q]:
                 if not active:
-                    W.f_ext[:, :] = 0.0
+                    for j in range(W.f_ext.shape[0]):
+                        for c in range(width):
+                            W.f_ext[j, c] = 0.0
                     active = True
                 for c in range(width):
                     W.f_ext[P.d_node[q], c] += P.d_force[q, c]
@@ -521,7 +525,7 @@ def _copy_rows(out, row, o, x):
             out[row, o + n * j + c] = x[j, c]
 
 
-@jit_internal
+@jit_noref
 def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
     """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets; the
     rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z)."""

@@ -125,14 +125,27 @@ if ENABLED:
 
 def jit(fn):
     """njit(cache=True, nogil=True) when numba is available; the plain Python function otherwise."""
-    return _njit(cache=True, nogil=True)(fn) if _njit is not None else fn
+    return _njit(cache=True, nogil=True, _nrt=True)(fn) if _njit is not None else fn
 
 
 def jit_internal(fn):
     """jit for a kernel called only from compiled code: no CPython wrapper is built (building the wrapper that
     unboxes a record argument costs a large part of a kernel's compile time). The Python side calls its
     uncompiled twin, or a jit kernel that calls it."""
-    return _njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn) if _njit is not None else fn
+    return (_njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=True)(fn)
+            if _njit is not None else fn)
+
+
+def jit_noref(fn):
+    """jit_internal compiled without reference counting (numba's ``_nrt=False``), for a kernel called only from
+    compiled code that allocates no array itself (the kernels it calls may). numba otherwise increments and
+    decrements, atomically, the reference count of every array a function receives (each array of a record
+    argument too) on every call: a call taking a rod record and ten arrays costs ~30 atomic operations,
+    which added up to ~20 % of a closed-loop tick. The caller keeps the arrays alive for the call. A kernel
+    it calls inherits the setting unless it sets its own: ``jit`` and ``jit_internal`` say ``_nrt=True``, so
+    they may allocate whoever calls them; ``jit_inline`` helpers are compiled into their caller."""
+    return (_njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False)(fn)
+            if _njit is not None else fn)
 
 
 def jit_inline(fn):

@@ -58,7 +58,15 @@ def outer_law(kind, smooth, g1, g2, g3, e, e_dot, ref, n, a, s):
 
 @_jit
 def damped_pinv(J, res, beta, u):
-    """u = (J^T J + beta I)^-1 J^T res, eq. (13); J (my, m), res (my,), u (m,).
+    """u = (J^T J + beta I)^-1 J^T res, eq. (13); J (my, m), res (my,), u (m,) (damped_pinv_w, its scratch here)."""
+    m = J.shape[1]
+    damped_pinv_w(J, res, beta, u, np.empty(0) if m == 2 else np.zeros(m * (m + 1)))
+
+
+@_jit
+def damped_pinv_w(J, res, beta, u, A):
+    """damped_pinv with its scratch given (no allocation): A (>= m (m + 1),) holds [J^T J + beta I | J^T res]
+    row-major for m != 2 (unused for m = 2).
 
     m = 2: the closed form (Cramer's rule); else Gaussian elimination with partial pivoting.
     """
@@ -80,35 +88,35 @@ def damped_pinv(J, res, beta, u):
         u[0] = (a22 * b0 - a12 * b1) / det
         u[1] = (a11 * b1 - a12 * b0) / det
         return
-    A = np.zeros((m, m + 1))  # [J^T J + beta I | J^T res]
+    w = m + 1  # A[i, j] at A[i * w + j]
     for i in range(m):
         for j in range(m):
             acc = 0.0
             for r in range(my):
                 acc += J[r, i] * J[r, j]
-            A[i, j] = acc
-        A[i, i] += beta
+            A[i * w + j] = acc
+        A[i * w + i] += beta
         acc = 0.0
         for r in range(my):
             acc += J[r, i] * res[r]
-        A[i, m] = acc
+        A[i * w + m] = acc
     for col in range(m):
         p = col
         for r in range(col + 1, m):
-            if abs(A[r, col]) > abs(A[p, col]):
+            if abs(A[r * w + col]) > abs(A[p * w + col]):
                 p = r
         if p != col:
             for j in range(m + 1):
-                A[col, j], A[p, j] = A[p, j], A[col, j]
+                A[col * w + j], A[p * w + j] = A[p * w + j], A[col * w + j]
         for r in range(col + 1, m):
-            f = A[r, col] / A[col, col]
+            f = A[r * w + col] / A[col * w + col]
             for j in range(col, m + 1):
-                A[r, j] -= f * A[col, j]
+                A[r * w + j] -= f * A[col * w + j]
     for i in range(m - 1, -1, -1):
-        acc = A[i, m]
+        acc = A[i * w + m]
         for j in range(i + 1, m):
-            acc -= A[i, j] * u[j]
-        u[i] = acc / A[i, i]
+            acc -= A[i * w + j] * u[j]
+        u[i] = acc / A[i * w + i]
 
 
 @_jit

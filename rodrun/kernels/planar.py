@@ -54,7 +54,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import jit as _jit, jit_inline as _jit_inline, jit_internal as _jit_internal
+from ._jit import jit as _jit, jit_inline as _jit_inline, jit_internal as _jit_internal, jit_noref as _jit_noref
 
 
 # packed per-rod scalars (model._KKTStructure.consts)
@@ -74,6 +74,7 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, 
     """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out[:5N].
 
     extra: an extra link moment extra[eo + j] when use_extra (offsets into a work array: no view).
+    l_ext (N,) link moments, or empty: then f_ext's third column when it has one (load rows (N, 3)).
 
     sin/cos of theta: computed and stored in fac's SN, CS columns when trig, else read from them.
     gamma_j = h theta_dot_j^2 (cos, sin); node force = gravity + f_ext; link moment = joint
@@ -112,6 +113,9 @@ def _rhs(fac, trig, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, 
     if l_ext.shape[0] > 0:
         for j in range(N):
             out[5 * j + 4] += l_ext[j]
+    elif f_ext.shape[0] > 0 and f_ext.shape[1] > 2:  # load rows (N, 3): the link moment in column 2
+        for j in range(N):
+            out[5 * j + 4] += f_ext[j, 2]
     if use_extra:
         for j in range(N):
             out[5 * j + 4] += extra[eo + j]
@@ -460,7 +464,7 @@ def ros2_advance(fac, have_fac, consts, node_mass, grav, Bu, theta, theta_dot, d
                              f_ext, l_ext, th_out, w_out, work, fac2)
 
 
-@_jit_internal
+@_jit_noref
 def ros2_advance_mode(fac, mode, consts, node_mass, grav, Bu, theta, theta_dot, dt, c, u, f_ext, l_ext,
                       th_out, w_out, work, fac2):
     """ros2_advance with what fac already holds at theta: mode 0 nothing, 1 sin/cos (SN, CS columns,
@@ -567,7 +571,7 @@ def ros2_output_sensitivity(fac, consts, node_mass, Bu, theta, theta_dot, th1, w
                               ydd0, Jy, np.empty(sensitivity_work_size(N, m)))
 
 
-@_jit_internal
+@_jit_noref
 def ros2_output_sensitivity_w(fac, consts, node_mass, Bu, theta, theta_dot, th1, w1, dt, c, node, with_angle,
                               ydd0, Jy, work):
     """The rest of integrate._Ros2Step.output_map after the free step (theta, theta_dot) -> (th1, w1).
@@ -680,7 +684,7 @@ def euler_advance(fac, have_fac, consts, node_mass, grav, Bu, theta, theta_dot, 
                               f_ext, l_ext, th_out, w_out, work)
 
 
-@_jit_internal
+@_jit_noref
 def euler_advance_mode(fac, mode, consts, node_mass, grav, Bu, theta, theta_dot, dt, u, f_ext, l_ext,
                        th_out, w_out, work):
     """euler_advance with what fac already holds at theta (the modes of ros2_advance_mode)."""
@@ -832,14 +836,14 @@ def planar_velocities(rod, fac, v, out):
     node_velocities_sc(fac, v, rod.consts, out)
 
 
-@_jit_internal
+@_jit_noref
 def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
     """One step of the integrator (method 0 ros2, c = gamma h; 1 euler) into q1, v1: 0 or the solver's info.
 
     mode: what fac already holds at q (0 nothing, 1 the geometry cache, 2 the step's whole factor); the
     factor of the step's implicit matrix is left in fac. f_ext (N, 3) load rows (node force fx, fy, N; the
     link's moment, N m) or (0, 3) for none."""
-    lm = np.empty(0) if f_ext.shape[0] == 0 else np.ascontiguousarray(f_ext[:, 2])
+    lm = work[:0]  # no l_ext: the link moments are f_ext's third column (_rhs); no allocation (jit_noref)
     if method == 0:
         info = ros2_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, c, u, f_ext,
                                  lm, q1, v1, work, fac2)

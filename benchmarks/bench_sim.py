@@ -1,0 +1,134 @@
+"""The speed users see (issue 17 item 7): `rodrun sim` against the benchmark's full-log figure, and where the time goes.
+
+    python benchmarks/bench_sim.py [--sizes 20 80] [--repeats 5] [--duration 2.0]
+
+For the paper circle (configs/circle.yaml, `model.N` and `plant.N` set to each size) the same process
+runs, interleaved, ``repeats`` times each:
+
+- bare: ``simulate(exp, [], record=False)``, the loop alone (no sink);
+- full log: ``simulate(exp, [McapSink])`` + ``close()``, the full-log figure of
+  ``bench_closed_loop.py --speed``;
+- rodrun sim: ``rodrun.runner.run_sim(exp, record=False)``, the command's own path (run directory,
+  MCAP log, streamed metrics, metrics.json); its ``realtime_factor`` is what metrics.json reports;
+- the same two with ``sink_thread=False`` (the sinks on the caller's thread, as before the sink thread).
+
+Each by three clocks: wall (the real-time factor users see; meaningful only on a quiet machine),
+the process CPU clock (all threads: the sink thread and the MCAP writer thread too) and the main
+thread's CPU clock (the loop). Then the CPU us per tick of every sink's ``write_block`` (on the sink
+thread) and of the MCAP writer thread (process CPU - main - sinks). On a shared machine compare the CPU
+figures; the wall figures need a quiet one. Prints the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from rodrun.log import McapSink
+from rodrun.metrics import MetricsRecorder
+from rodrun.runner import run_sim
+from rodrun.sim import simulate
+from rodrun.spec import load_spec
+
+SPEC = "configs/circle.yaml"
+
+
+class _Timed:
+    """Accumulates the thread CPU time of a class's write_block (the sink thread's work per sink)."""
+
+    def __init__(self, cls):
+        self.cls, self.orig, self.total = cls, cls.write_block, 0.0
+        timed = self
+
+        def write_block(sink, t, data):
+            c = time.thread_time()
+            try:
+                return timed.orig(sink, t, data)
+            finally:
+                timed.total += time.thread_time() - c
+
+        cls.write_block = write_block
+
+    def take(self) -> float:
+        out, self.total = self.total, 0.0
+        return out
+
+
+def _clocks(fn):
+    w, c, m = time.perf_counter(), time.process_time(), time.thread_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.process_time() - c, time.thread_time() - m
+
+
+def _spread(xs) -> str:
+    xs = sorted(xs)
+    return f"{statistics.median(xs):7.2f} ({xs[0]:.2f}-{xs[-1]:.2f})"
+
+
+def bench(N: int, repeats: int, duration: float) -> None:
+    sets = [f"model.N={N}", f"plant.N={N}", f"sim.duration={duration}"]
+    exp = load_spec(SPEC, sets)
+    simulate(load_spec(SPEC, [*sets[:2], "sim.duration=0.001"]), record=False)  # load the compiled code
+    ticks = exp.resolved.n_ticks
+    tmp = Path(tempfile.mkdtemp())
+    timers = {"McapSink": _Timed(McapSink), "MetricsRecorder": _Timed(MetricsRecorder)}
+    rows: dict[str, list] = {}
+    sink_cpu: dict[str, list] = {}
+
+    def add(key, clocks, rtf=None, sinks=()):
+        _, wall, cpu, main = clocks
+        rows.setdefault(key, []).append((duration / wall, wall / ticks * 1e6, cpu / ticks * 1e6, main / ticks * 1e6,
+                                         rtf))
+        for name in sinks:
+            sink_cpu.setdefault((key, name), []).append(timers[name].take() / ticks * 1e6)
+        for t in timers.values():
+            t.take()
+
+    for r in range(repeats):
+        add("bare loop", _clocks(lambda: simulate(exp, [], record=False)))
+        for threaded in (True, False):
+            tag = "" if threaded else ", sinks on the caller's thread"
+
+            def full_log():
+                sink = McapSink(tmp / f"log{r}{threaded}.mcap")
+                simulate(exp, [sink], record=False, sink_thread=threaded)
+                sink.close()
+
+            add("full log" + tag, _clocks(full_log), sinks=("McapSink",))
+            out = _clocks(lambda: run_sim(exp, out=tmp / f"sim{r}{threaded}", record=False, sink_thread=threaded))
+            add("rodrun sim" + tag, out, out[0].metrics["realtime_factor"], sinks=("McapSink", "MetricsRecorder"))
+    print(f"N = {N} (model and plant), {duration:g} s, {ticks} ticks; median (min-max) of {repeats}")
+    print(f"  {'run':<42} {'RTF wall':>19} {'us/tick wall':>19} {'CPU all threads':>19} {'CPU main thread':>19}")
+    for key, vals in rows.items():
+        cols = [_spread([v[i] for v in vals]) for i in range(4)]
+        print(f"  {key:<42} {cols[0]:>19} {cols[1]:>19} {cols[2]:>19} {cols[3]:>19}")
+        if vals[0][4] is not None:
+            print(f"  {'  its metrics.json realtime_factor':<42} {_spread([v[4] for v in vals]):>19}")
+    print("  CPU us per tick of the sinks' write_block (on the sink thread unless said otherwise):")
+    for (key, name), vals in sink_cpu.items():
+        print(f"    {key:<42} {name:<16} {_spread(vals)}")
+    for key in ("full log", "rodrun sim"):
+        cpu = statistics.median(v[2] for v in rows[key])
+        main = statistics.median(v[3] for v in rows[key])
+        sinks = sum(statistics.median(v) for (k, _), v in sink_cpu.items() if k == key)
+        print(f"    {key:<42} {'writer thread':<16} {cpu - main - sinks:7.2f} (process - main - sinks, medians)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 80])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=2.0)
+    args = ap.parse_args()
+    print("load average before:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
+    for N in args.sizes:
+        bench(N, args.repeats, args.duration)
+    print("load average after:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
+
+
+if __name__ == "__main__":
+    main()
