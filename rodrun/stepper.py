@@ -47,11 +47,21 @@ from .control import PD, SlidingMode
 from .errors import ParameterError
 from .integrate import _GAMMA
 from .kernels._jit import jit, jit_inline, jit_noref, uncompiled
-from .kernels.control import OUTER_CODES, SMOOTHING_CODES, damped_pinv_w, observer_forces, outer_law
-from .kernels.tendons import alloc_work_size, bounded_allocation
+from .kernels.control import (
+    BOUNDED,
+    OUTER_CODES,
+    PINV,
+    SMOOTHING_CODES,
+    allocate,
+    bounded_inputs,
+    observer_forces,
+    outer_law,
+)
+from .kernels.tendons import alloc_work_size
 from .kernels.rods import (
     KINDS,
     rod_angle,
+    rod_applied,
     rod_factor,
     rod_geometry,
     rod_load_width,
@@ -74,7 +84,8 @@ OK, DIVERGED, SINGULAR = 0, 1, 2
 
 #: The run's parameter pack, declared once: (name, type, meaning). ``int``/``float`` are scalars,
 #: ``ints``/``floats`` arrays (int64/float64), ``rod`` a kernel-set record, ``offsets`` the channel
-#: table's record offsets. :class:`TickParams` is the namedtuple of these names (compiled code reads
+#: table's record offsets, ``token`` a compile-time choice (its type selects the kernel: numba compiles
+#: only the chosen one, once per choice). :class:`TickParams` is the namedtuple of these names (compiled code reads
 #: ``P.name``); :func:`pack` builds it by name, converting each value to its declared type.
 PARAMS: tuple[tuple[str, str, str], ...] = (
     ("plant", "rod", "the plant's kernel-set record (rodrun.kernels.rods)"),
@@ -93,7 +104,8 @@ PARAMS: tuple[tuple[str, str, str], ...] = (
     ("sub", "int", "plant steps per tick"),
     ("has_lag", "int", "1: first-order actuator lag"),
     ("has_limit", "int", "1: torque limits"),
-    ("bounded", "int", "1: one-sided bounded inputs (tendons): bounded allocation, inputs clamped to [lo, hi]"),
+    ("alloc", "token", "input allocation (kernels.control.allocate): PINV (eq. 13), or BOUNDED for one-sided bounded "
+     "inputs (tendons): the bounded allocation, inputs clamped to [lo, hi]"),
     ("noise_p", "int", "1: position noise"),
     ("noise_v", "int", "1: velocity noise"),
     ("Tc", "float", "control period, s"),
@@ -136,6 +148,7 @@ _CONVERT = {
     "floats": lambda v: np.ascontiguousarray(v, dtype=np.float64),
     "rod": lambda v: v,
     "offsets": lambda v: v,
+    "token": lambda v: v,
 }
 
 
@@ -195,7 +208,8 @@ def prepare(exp) -> Plan:
     if exp.sim.method not in METHOD_CODES:
         raise ParameterError(f"sim.method: {exp.sim.method!r} is a validation integrator (rodrun.integrate), not "
                              f"one of the closed loop's: {', '.join(METHOD_CODES)}")
-    rec_p, rec_m = kernel_record(plant, res.tendons_plant), kernel_record(model, res.tendons_model)
+    rec_p = kernel_record(plant, res.tendons_plant, res.drive_plant)  # drives: the inputs are pulls, m
+    rec_m = kernel_record(model, res.tendons_model, res.drive_model)
     kind, d = KINDS[type(rec_p)]
     width = uncompiled(rod_load_width)(rec_p)
     if kind == "spatial":  # the output is a node's position (m = 3); no tip angle
@@ -248,7 +262,7 @@ def prepare(exp) -> Plan:
         decay=np.exp(-dt / lag) if lag is not None else 0.0, bound=exp.sim.divergence_bound,
         g1=gains[0], g2=gains[1], g3=gains[2], sensed_p=sensed_plant, sensed_m=sensed_model,
         limit=np.empty(0) if res.torque_limit is None else res.torque_limit,
-        bounded=res.tendons_model is not None,
+        alloc=BOUNDED if res.tendons_model is not None and res.drive_model is None else PINV,  # pulls: unclamped
         lo=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 0],
         hi=np.empty(0) if res.tendons_model is None else res.tendons_model.limits[:, 1],
         loads=base_loads,
@@ -424,11 +438,9 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             return rows
         for r in range(my):
             W.res[r] = W.a[r] - W.ydd0[r]
-        if P.bounded != 0:  # one-sided inputs: min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
-            bounded_allocation(W.J, W.res, P.lo, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
-        else:
-            damped_pinv_w(W.J, W.res, P.beta, W.u_cmd, W.alloc)  # alloc: >= m (m + 1) scratch
-    if P.bounded != 0:  # the plant never receives a tension outside the limits (never negative)
+        # eq. (13), or for one-sided inputs min |J u - res|^2 + beta |u - T_min|^2, T_min <= u <= T_max
+        allocate(P.alloc, W.J, W.res, P.lo, P.hi, P.beta, W.u_cmd, W.active, W.alloc, W.free)
+    if bounded_inputs(P.alloc):  # the plant never receives a tension outside the limits (never negative)
         for c in range(m):
             x = W.u_cmd[c]
             if x < P.lo[c]:  # a profile below T_min (the allocation itself stays inside)
@@ -444,7 +456,7 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
     # fac_m holds the estimate's geometry (from the step or the factorization of the linearization)
     rod_positions(mo, W.fac_m, W.p_est)
     if n % P.log_every == 0:
-        _record(P.rec, S, W, ref, i, n * Tc, P.has_lag != 0, t_out, out, rows)
+        _record(P.rec, P.plant, S, W, ref, i, n * Tc, P.has_lag != 0, t_out, out, rows)
         rows += 1
     # --- observer: one model step driven by u and the virtual forces (eq. 16)
     rod_velocities(mo, W.fac_m, S.est_dot, W.v_est)
@@ -469,7 +481,7 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
             else:
                 S.u_applied[c] = W.u_cmd[c]
         active = P.loads.shape[0] > 0  # static loads throughout, disturbances over their windows
-        if active:  # element by element: no array-expression temporaries (act is compiled without NRT)
+        if active:  # loops, not f_ext[:, :] = loads (a broadcast compiles its shape check's message)
             for j in range(P.loads.shape[0]):
                 for c in range(width):
                     W.f_ext[j, c] = P.loads[j, c]
@@ -526,9 +538,10 @@ def _copy_rows(out, row, o, x):
 
 
 @jit_noref
-def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
+def _record(L, pl, S, W, ref, i, t, has_lag, t_out, out, row):
     """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets; the
-    rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z)."""
+    rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z). /control u:
+    the input the plant pl sees (rod_applied: a displacement drive's tensions at the plant's state)."""
     t_out[row] = t
     if W.p_pl.shape[1] == 2:
         _copy(out, row, L.plant_theta, S.theta)
@@ -563,6 +576,7 @@ def _record(L, S, W, ref, i, t, has_lag, t_out, out, row):
         out[row, L.control_u + c] = S.u_applied[c] if has_lag else W.u_cmd[c]
         out[row, L.control_u_cmd + c] = W.u_cmd[c]
         out[row, L.control_active + c] = W.active[c]
+    rod_applied(pl, S.theta, out[row, L.control_u : L.control_u + W.u_cmd.shape[0]])
     _copy_rows(out, row, L.control_J, W.J)
 
 

@@ -14,8 +14,8 @@ from ..model import RodParams
 from .bias import Discretization, bias_from_shift, bias_warnings, chord_refit, finer_initial, finer_markers, finer_rod
 from .data import MeasuredData, check_data
 from .tendon import check_grid, is_tendon
-from .openloop import (DIVERGENCE_BOUND, InitialState, Parameter, SimCounter, apply_parameters, integrator_for,
-                       simulate_markers)
+from .openloop import (DIVERGENCE_BOUND, MARKER_OFFSET, InitialState, Parameter, SimCounter, apply_parameters,
+                       integrator_for, simulate_markers)
 
 #: forward-difference step of the sensitivities in the scaled parameters x = p / s (rodrun.fit docstring)
 FD_STEP = 1e-7
@@ -175,6 +175,11 @@ def fit_model(
         f0 = residual(x)
         J = np.empty((f0.size, x.size))
         for j in range(x.size):
+            if params[j].path in MARKER_OFFSET:  # r is linear in the frame's offset: its column is exact
+                col = np.zeros((int(data.measured.sum()), len(data.markers), data.d))
+                col[:, :, MARKER_OFFSET.index(params[j].path)] = scale[j]
+                J[:, j] = col.ravel()
+                continue
             h = FD_STEP * max(1.0, abs(x[j]))
             xj = x.copy()
             xj[j] += h  # forward: always inside the lower-bounded box
@@ -234,7 +239,8 @@ def fit_model(
     if discretization and converged:
         fine = {"base": finer_rod(rod), "markers": finer_markers(data.markers, rod.N), "init": finer_initial(initial)}
         ident = np.isfinite(stderr)
-        x_fine, sims, settled, note = chord_refit(lambda x: evaluate(x, **fine)[1:], sol.x, np.asarray(J), ident)
+        x_fine, sims, settled, note = chord_refit(lambda x: evaluate(x, **fine)[1:], sol.x, np.asarray(J), ident,
+                                                 static=data.static)
         shift = np.full(len(params), np.nan) if x_fine is None else np.where(ident, (x_fine - sol.x) * scale, np.nan)
         disc = Discretization(rod.N, fine["base"].N, shift, bias_from_shift(shift), sims, settled, note)
         warnings += bias_warnings(names, [p.unit for p in params], value, stderr, disc)
