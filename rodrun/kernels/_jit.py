@@ -194,7 +194,7 @@ def _kernel(fn, **options):
 
 def jit(fn):
     """njit(cache=True, nogil=True) when numba is available; the plain Python function otherwise."""
-    return _kernel(fn) if _njit is not None else fn
+    return _kernel(fn, _nrt=True) if _njit is not None else fn
 
 
 def jit_internal(fn):
@@ -203,7 +203,18 @@ def jit_internal(fn):
     with its callers' (above). The Python side calls its uncompiled twin, or a jit kernel that calls it; never
     the kernel itself, nor through a module attribute in a kernel's source (``mod.kernel(...)``: the
     uncompiled twin replaces global names only, and calling a kernel without its wrapper from Python crashes)."""
-    return _kernel(fn, no_cpython_wrapper=True, no_cfunc_wrapper=True) if _njit is not None else fn
+    return _kernel(fn, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=True) if _njit is not None else fn
+
+
+def jit_noref(fn):
+    """jit_internal compiled without reference counting (numba's ``_nrt=False``), for a kernel called only from
+    compiled code that allocates no array itself (the kernels it calls may). numba otherwise increments and
+    decrements, atomically, the reference count of every array a function receives (each array of a record
+    argument too) on every call: a call taking a rod record and ten arrays costs ~30 atomic operations,
+    which added up to ~20 % of a closed-loop tick. The caller keeps the arrays alive for the call. A kernel
+    it calls inherits the setting unless it sets its own: ``jit`` and ``jit_internal`` say ``_nrt=True``, so
+    they may allocate whoever calls them; ``jit_inline`` helpers are compiled into their caller."""
+    return _kernel(fn, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False) if _njit is not None else fn
 
 
 def jit_inline(fn):
