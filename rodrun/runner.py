@@ -342,8 +342,9 @@ class ProgressSink:
 
 
 #: what the first run after installing or changing rodrun spends compiling the numba kernels (measured
-#: 30-70 s on 2 shared cores: `rodrun sim configs/circle.yaml --set sim.duration=0.05` with empty
-#: NUMBA_CACHE_DIR and XDG_CACHE_HOME); said once, when numba starts compiling one of rodrun's functions
+#: 28 s CPU for configs/circle.yaml, 58 s for configs/spatial/circle.yaml: benchmarks/bench_first_run.py,
+#: `rodrun sim SPEC --set sim.duration=0.05` with empty NUMBA_CACHE_DIR and XDG_CACHE_HOME); said once,
+#: when numba starts compiling one of rodrun's functions
 COMPILE_NOTICE = ("compiling rodrun's numba kernels (first run after installing or changing rodrun, "
                   "about 30-60 s; cached in {cache} for later runs)...")
 
@@ -500,6 +501,7 @@ def run_sim(
     runs_root: Path = RUNS_ROOT,
     log: bool = True,
     record: bool = True,
+    sink_thread: bool = True,
 ) -> RunOutcome:
     """Run one experiment into a run directory; returns its path, the result and the metrics.
 
@@ -513,6 +515,7 @@ def run_sim(
     record: keep every sample in ``outcome.result.channels`` (library callers); False (``rodrun sim``):
     only the per-tick series the metrics need (rodrun.log.series), so memory does not grow with
     every sample of the run.
+    sink_thread: the sinks on simulate's worker thread (rodrun.sim), False: on the caller's thread.
     Raises SpecError before creating anything if the spec cannot be built, or if its samples
     cannot fit in memory or its log on the disk (:func:`check_resources`). A file write that
     fails (a full disk, ``ulimit -f``) raises LogWriteError naming the file, after the log was
@@ -547,7 +550,7 @@ def run_sim(
             series = MetricsRecorder(*metric_settings(experiment, tuple(spec.metrics.window)),
                                      allocation=allocation_of(experiment))
             result = simulate(experiment, [*sinks, series], name=spec.name, spec_yaml=spec_yaml, stop=stop or flag,
-                              record=record)
+                              record=record, sink_thread=sink_thread)
             metrics = series.metrics(result.end)
             if mcap is not None:
                 mcap.write_metrics(metrics)

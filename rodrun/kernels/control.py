@@ -10,10 +10,12 @@ it in the last digit on ~17 % of arguments).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
-from ._jit import jit_inline as _jit
+from ._jit import ENABLED, jit_inline as _jit
+from .tendons import bounded_allocation
 
 #: outer-loop codes of outer_law (controller.outer.kind) and smoothing codes of smooth_sign1
 OUTER_CODES = {"pd": 0, "sliding_mode": 1}
@@ -58,7 +60,15 @@ def outer_law(kind, smooth, g1, g2, g3, e, e_dot, ref, n, a, s):
 
 @_jit
 def damped_pinv(J, res, beta, u):
-    """u = (J^T J + beta I)^-1 J^T res, eq. (13); J (my, m), res (my,), u (m,).
+    """u = (J^T J + beta I)^-1 J^T res, eq. (13); J (my, m), res (my,), u (m,) (damped_pinv_w, its scratch here)."""
+    m = J.shape[1]
+    damped_pinv_w(J, res, beta, u, np.empty(0) if m == 2 else np.zeros(m * (m + 1)))
+
+
+@_jit
+def damped_pinv_w(J, res, beta, u, A):
+    """damped_pinv with its scratch given (no allocation): A (>= m (m + 1),) holds [J^T J + beta I | J^T res]
+    row-major for m != 2 (unused for m = 2).
 
     m = 2: the closed form (Cramer's rule); else Gaussian elimination with partial pivoting.
     """
@@ -80,35 +90,35 @@ def damped_pinv(J, res, beta, u):
         u[0] = (a22 * b0 - a12 * b1) / det
         u[1] = (a11 * b1 - a12 * b0) / det
         return
-    A = np.zeros((m, m + 1))  # [J^T J + beta I | J^T res]
+    w = m + 1  # A[i, j] at A[i * w + j]
     for i in range(m):
         for j in range(m):
             acc = 0.0
             for r in range(my):
                 acc += J[r, i] * J[r, j]
-            A[i, j] = acc
-        A[i, i] += beta
+            A[i * w + j] = acc
+        A[i * w + i] += beta
         acc = 0.0
         for r in range(my):
             acc += J[r, i] * res[r]
-        A[i, m] = acc
+        A[i * w + m] = acc
     for col in range(m):
         p = col
         for r in range(col + 1, m):
-            if abs(A[r, col]) > abs(A[p, col]):
+            if abs(A[r * w + col]) > abs(A[p * w + col]):
                 p = r
         if p != col:
             for j in range(m + 1):
-                A[col, j], A[p, j] = A[p, j], A[col, j]
+                A[col * w + j], A[p * w + j] = A[p * w + j], A[col * w + j]
         for r in range(col + 1, m):
-            f = A[r, col] / A[col, col]
+            f = A[r * w + col] / A[col * w + col]
             for j in range(col, m + 1):
-                A[r, j] -= f * A[col, j]
+                A[r * w + j] -= f * A[col * w + j]
     for i in range(m - 1, -1, -1):
-        acc = A[i, m]
+        acc = A[i * w + m]
         for j in range(i + 1, m):
-            acc -= A[i, j] * u[j]
-        u[i] = acc / A[i, i]
+            acc -= A[i * w + j] * u[j]
+        u[i] = acc / A[i * w + i]
 
 
 @_jit
@@ -123,3 +133,46 @@ def observer_forces(sensed, p_est, v_est, z_pos, z_vel, Lp, Ld, g):
         idx = sensed[j]
         for c in range(p_est.shape[1]):
             g[idx - 1, c] = Ld * (z_vel[j, c] - v_est[idx, c]) + Lp * (z_pos[j, c] - p_est[idx, c])
+
+
+# ------------------------------------------------------------------ input allocation, chosen per run
+#: The closed loop's input allocation (the stepper's TickParams.alloc), a token whose *type* is the choice:
+#: numba compiles the stepper once per choice with only that kernel (the circle never compiles the
+#: bounded allocation); the uncompiled path tells them apart with isinstance.
+DampedPinv = namedtuple("DampedPinv", [])
+BoundedAllocation = namedtuple("BoundedAllocation", [])
+PINV, BOUNDED = DampedPinv(), BoundedAllocation()
+
+
+def allocate(alloc, J, res, lo, hi, beta, u, active, work, free):
+    """u (m,) for r = res (my,) = a - ydd0: PINV, the damped pseudo-inverse of eq. (13); BOUNDED (one-sided
+    bounded inputs, tendons), min |J u - r|^2 + beta |u - lo|^2 subject to lo <= u <= hi
+    (kernels.tendons.bounded_allocation; active (m,) int8, work, free: its state and scratch)."""
+    if isinstance(alloc, BoundedAllocation):
+        bounded_allocation(J, res, lo, lo, hi, beta, u, active, work, free)
+    else:  # work (>= m (m + 1)) is damped_pinv_w's scratch: no allocation (the stepper's act is jit_noref)
+        damped_pinv_w(J, res, beta, u, work)
+
+
+def bounded_inputs(alloc):
+    """True for the bounded allocation (the inputs are clamped to [lo, hi] and their bounds logged)."""
+    return isinstance(alloc, BoundedAllocation)
+
+
+if ENABLED:
+    from numba.extending import overload
+
+    _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+
+    @overload(allocate, jit_options=_CALL)
+    def _ov_allocate(alloc, J, res, lo, hi, beta, u, active, work, free):
+        if getattr(alloc, "instance_class", None) is BoundedAllocation:
+            return (lambda alloc, J, res, lo, hi, beta, u, active, work, free:
+                    bounded_allocation(J, res, lo, lo, hi, beta, u, active, work, free))
+        if getattr(alloc, "instance_class", None) is DampedPinv:
+            return lambda alloc, J, res, lo, hi, beta, u, active, work, free: damped_pinv_w(J, res, beta, u, work)
+
+    @overload(bounded_inputs, jit_options={"cache": True, "nogil": True}, inline="always")
+    def _ov_bounded_inputs(alloc):
+        flag = getattr(alloc, "instance_class", None) is BoundedAllocation
+        return lambda alloc: flag
