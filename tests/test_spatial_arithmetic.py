@@ -22,26 +22,46 @@ from test_spatial_contract import spatial_rod
 
 EPS = np.finfo(float).eps
 
-if ENABLED:
+
+def _compiled(fn):
+    """fn compiled by numba (a thin caller: the kernels below have no Python wrapper), or itself uncompiled."""
+    if not ENABLED:
+        return fn
     import numba
 
-    @numba.njit
-    def c_qlog_many(Q, out):
-        for i in range(Q.shape[0]):
-            out[i, 0], out[i, 1], out[i, 2] = k._qlog(Q[i, 0], Q[i, 1], Q[i, 2], Q[i, 3])
+    return numba.njit(fn)
 
-    @numba.njit
-    def c_beta_many(T2, out):
-        for i in range(T2.shape[0]):
-            out[i] = k._beta(T2[i])
-else:
-    def c_qlog_many(Q, out):
-        for i in range(Q.shape[0]):
-            out[i] = k._qlog(*Q[i])
 
-    def c_beta_many(T2, out):
-        for i in range(T2.shape[0]):
-            out[i] = k._beta(T2[i])
+@_compiled
+def c_qlog_many(Q, out):
+    for i in range(Q.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = k._qlog(Q[i, 0], Q[i, 1], Q[i, 2], Q[i, 3])
+
+
+@_compiled
+def c_beta_many(T2, out):
+    for i in range(T2.shape[0]):
+        out[i] = k._beta(T2[i])
+
+
+@_compiled
+def c_solve_rows(fac, h, x, nr, stride):
+    k._solve_rows(fac, h, x, 0, nr, stride)
+
+
+@_compiled
+def c_solve_w_rows(fac, h, x, nr, stride, act):
+    k._solve_w_rows(fac, h, x, 0, nr, stride, act)
+
+
+@_compiled
+def c_solve(fac, h, x):
+    k._solve(fac, h, x, 0)
+
+
+@_compiled
+def c_solve_w(fac, h, x):
+    k._solve_w(fac, h, x, 0)
 
 
 def unit_quaternions(rng, angles):
@@ -134,15 +154,15 @@ def test_structurally_skipped_solves_equal_the_full_solve(implicit, rng):
     act = np.array([N - 1, 4, 0, -1, -1], dtype=np.int64)
     x = _zero_constraint_rhs(rng, N, len(act), act)
     full = x.copy()
-    k._solve_rows(fac, h, full, 0, len(act), 9 * N)
+    c_solve_rows(fac, h, full, len(act), 9 * N)
     for acts in (np.where(act >= 0, act, N - 1), k.NO_ACT):
         got = x.copy()
-        k._solve_w_rows(fac, h, got, 0, len(act), 9 * N, acts)
+        c_solve_w_rows(fac, h, got, len(act), 9 * N, acts)
         np.testing.assert_array_equal(got.reshape(-1, N, 9)[:, :, 3:], full.reshape(-1, N, 9)[:, :, 3:])
     # one right-hand side with constraint rows (a step's stage 1): _solve_w == _solve on pdd, Omega_dot
     y = rng.normal(size=9 * N)
     ref = y.copy()
-    k._solve(fac, h, ref, 0)
-    k._solve_w(fac, h, y, 0)
+    c_solve(fac, h, ref)
+    c_solve_w(fac, h, y)
     np.testing.assert_array_equal(y.reshape(N, 9)[:, 3:], ref.reshape(N, 9)[:, 3:])
 
