@@ -20,6 +20,7 @@ else $XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba), so that an unins
 from __future__ import annotations
 
 import os
+import threading
 import types
 
 
@@ -124,9 +125,16 @@ if ENABLED:
 
 
 _KERNEL_DISPATCHER: list = []
-#: while numba compiles a rodrun kernel: one entry per kernel being compiled (nested: the callees a caller's
-#: typing compiles), True for a kernel called only from compiled code (jit_internal)
-_LINKED_ONLY: list = []
+#: per thread, while numba compiles a rodrun kernel: one entry per kernel being compiled (nested: the callees a
+#: caller's typing compiles), True for a kernel called only from compiled code (jit_internal)
+_COMPILING = threading.local()
+
+
+def _linked_only() -> list:
+    stack = getattr(_COMPILING, "stack", None)
+    if stack is None:
+        stack = _COMPILING.stack = []
+    return stack
 
 
 def _kernel_dispatcher():
@@ -154,11 +162,12 @@ def _kernel_dispatcher():
                                                  {k: nt.unliteral(v) for k, v in kws.items()})
 
             def compile(self, sig):
-                _LINKED_ONLY.append(bool(self.targetoptions.get("no_cpython_wrapper")))
+                stack = _linked_only()
+                stack.append(bool(self.targetoptions.get("no_cpython_wrapper")))
                 try:
                     return super().compile(sig)
                 finally:
-                    _LINKED_ONLY.pop()
+                    stack.pop()
 
         _skip_linked_only_module_optimization()
         _KERNEL_DISPATCHER.append(KernelDispatcher)
@@ -177,7 +186,8 @@ def _skip_linked_only_module_optimization() -> None:
         return
 
     def _optimize_final_module(self):
-        if _LINKED_ONLY and _LINKED_ONLY[-1]:
+        stack = _linked_only()
+        if stack and stack[-1]:
             return  # linked into its callers, whose module optimization covers it
         full(self)
 

@@ -60,7 +60,7 @@ import math
 
 import numpy as np
 
-from ..kernels import _jit, _jit_inline, _jit_internal
+from ..kernels import _jit, _jit_inline
 
 # packed per-rod scalars (model.SpatialRod.consts): h; K / h (3); D / h (3); Jd (3)
 H = 0
@@ -518,7 +518,7 @@ def _sweep_block(fac, h, x, o, j, rc, lam):
     x[o + 8] = w2
 
 
-@_jit_internal
+@_jit
 def _sweep_out(fac, h, x, base):
     """Base-to-tip sweep of the right-hand side stored at x[base : base + 9N] (p_{-1} = 0, w_{-1} = 0)."""
     for j in range(fac.shape[0]):
@@ -533,7 +533,7 @@ def _sweep_out_w(fac, h, x, base):
         _sweep_block(fac, h, x, base + 9 * j, j, True, False)
 
 
-@_jit_internal
+@_jit
 def _solve_rows(fac, h, x, base, nr, stride):
     """_solve of nr right-hand sides stored at x[base + r stride] (r < nr), link by link: the same operations
     per right-hand side as _solve (the same bits), the nr dependency chains overlapping in the CPU."""
@@ -565,7 +565,7 @@ def _solve_w_rows(fac, h, x, base, nr, stride, act):
             _sweep_block(fac, h, x, base + r * stride + 9 * j, j, False, False)
 
 
-@_jit_internal
+@_jit
 def _solve(fac, h, x, base):
     """Solve in place for one interleaved right-hand side at x[base : base + 9N]."""
     for j in range(fac.shape[0] - 1, 0, -1):
