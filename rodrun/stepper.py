@@ -46,7 +46,7 @@ from .channels import Layout, RunInfo, field_lengths
 from .control import PD, SlidingMode
 from .errors import ParameterError
 from .integrate import _GAMMA
-from .kernels._jit import jit, jit_inline, jit_internal, uncompiled
+from .kernels._jit import jit, jit_inline, jit_noref, uncompiled
 from .kernels.control import (
     BOUNDED,
     OUTER_CODES,
@@ -340,7 +340,7 @@ def _work(P: TickParams, S: TickState, m: int, nu: int, d: int, width: int) -> T
 
 
 # ------------------------------------------------------------------ the tick
-@jit_internal
+@jit_noref
 def sense(P, S, W, n, i, ref, noise, noise_row):
     """Tick n (row i of ref (T, 3, m) and of the block), up to the outer law: the plant's nodes, the sensor
     sample (every sens_every ticks), the measured and true outputs, e = y - r and e_dot; returns the next
@@ -402,7 +402,7 @@ def _fail(S, i, rows, code, info):
     S.status[S_INFO] = info
 
 
-@jit_internal
+@jit_noref
 def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
     """Tick n after the outer law (W.a, W.s set): linearization (eq. 12), damped pseudo-inverse (eq. 13),
     limits, the record row, the observer step, the plant's sub-steps, the divergence check. Returns the
@@ -537,7 +537,7 @@ def _copy_rows(out, row, o, x):
             out[row, o + n * j + c] = x[j, c]
 
 
-@jit_internal
+@jit_noref
 def _record(L, pl, S, W, ref, i, t, has_lag, t_out, out, row):
     """Row `row` of the block: every field of the channel table at its offset (L: RecordOffsets; the
     rod kind's state fields: planar theta, theta_dot; spatial quat, omega and the nodes' z). /control u:

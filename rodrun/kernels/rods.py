@@ -173,7 +173,10 @@ if ENABLED:
     # call's implementation (inline="never": an inlined overload is compiled *and* then inlined, the IR
     # inliner's copy of planar_step also tripped numba's NumbaIRAssumptionWarning); the one-line ones are
     # inlined.
-    _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+    # _nrt said explicitly: an implementation does not inherit its caller's (the stepper's act is compiled
+    # without reference counting, rodrun.kernels._jit.jit_noref); the steps allocate nothing, so they too
+    _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": True}
+    _STEP = {**_CALL, "_nrt": False}
     _LINE = {"cache": True, "nogil": True}
 
     def _is(rod, cls) -> bool:
@@ -226,7 +229,7 @@ if ENABLED:
         if _is(rod, SpatialRodK):
             return spatial_velocities.py_func
 
-    @overload(rod_step, jit_options=_CALL)
+    @overload(rod_step, jit_options=_STEP)
     def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
         if _is(rod, SpatialRodK):
             return spatial_step.py_func
