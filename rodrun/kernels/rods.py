@@ -174,9 +174,9 @@ if ENABLED:
     # inliner's copy of planar_step also tripped numba's NumbaIRAssumptionWarning); the one-line ones are
     # inlined.
     # _nrt said explicitly: an implementation does not inherit its caller's (the stepper's act is compiled
-    # without reference counting, rodrun.kernels._jit.jit_noref); the steps allocate nothing, so they too
+    # without reference counting, rodrun.kernels._jit.jit_noref), so it may allocate (a displacement drive's
+    # tendon step does)
     _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": True}
-    _STEP = {**_CALL, "_nrt": False}
     _LINE = {"cache": True, "nogil": True}
 
     def _is(rod, cls) -> bool:
@@ -229,7 +229,7 @@ if ENABLED:
         if _is(rod, SpatialRodK):
             return spatial_velocities.py_func
 
-    @overload(rod_step, jit_options=_STEP)
+    @overload(rod_step, jit_options=_CALL)
     def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
         if _is(rod, SpatialRodK):
             return spatial_step.py_func
