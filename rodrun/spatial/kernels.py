@@ -525,7 +525,7 @@ def _sweep_out(fac, h, x, base):
         _sweep_block(fac, h, x, base + 9 * j, j, True, True)
 
 
-@_jit  # with a Python wrapper: the steps (and their uncompiled twins) call it as _k.<name>
+@_jit
 def _sweep_out_w(fac, h, x, base):
     """_sweep_out without lambda (x's constraint rows keep the tip-to-base sweep's values): pdd and
     Omega_dot, the same bits."""
@@ -546,7 +546,7 @@ def _solve_rows(fac, h, x, base, nr, stride):
             _sweep_block(fac, h, x, base + r * stride + 9 * j, j, True, True)
 
 
-@_jit  # with a Python wrapper: the steps (and their uncompiled twins) call it as _k.<name>
+@_jit
 def _solve_w_rows(fac, h, x, base, nr, stride, act):
     """_solve_rows of right-hand sides without constraint rows (force and moment rows only; their constraint
     rows are neither read nor written), for pdd and Omega_dot alone (no lambda): the same values as
@@ -573,7 +573,7 @@ def _solve(fac, h, x, base):
     _sweep_out(fac, h, x, base)
 
 
-@_jit  # with a Python wrapper: the steps (and their uncompiled twins) call it as _k.<name>
+@_jit
 def _solve_w(fac, h, x, base):
     """_solve for pdd and Omega_dot alone (no lambda: the constraint rows keep the tip-to-base values)."""
     for j in range(fac.shape[0] - 1, 0, -1):
