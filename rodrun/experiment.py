@@ -331,7 +331,7 @@ class Sim(Section):
     duration: Float = Field(2.0, gt=0, description="Simulated time, s (a whole number of steps dt).")
     dt: Float = Field(1.0e-4, gt=0, description="Plant step, s.")
     method: str = Field("ros2", description="Integrator (rodrun.integrate.METHODS): ros2 (Rosenbrock-W, 2nd order, "
-                        "default), euler (linearly implicit, 1st order), radau (scipy's adaptive Radau IIA at tight "
+                        "default; euler for displacement-driven tendons), euler (linearly implicit, 1st order), radau (scipy's adaptive Radau IIA at tight "
                         "tolerances: a slow reference for validation).")
     divergence_bound: Float = Field(
         1.0e5, gt=0, description="|theta_dot| beyond which the run counts as diverged, rad/s "

@@ -310,7 +310,8 @@ def test_bad_drives_name_the_field(tendons, plant, message):
 def test_displacement_drives_run_open_loop_with_the_euler_step():
     with pytest.raises(SpecError, match=r"sim.method: displacement-driven tendons \(model.tendons\[0\].drive\) step "
                        "with euler"):
-        experiment([{"offset": 0.01, "drive": DISP}]).resolved
+        experiment([{"offset": 0.01, "drive": DISP}], sim={"method": "ros2"}).resolved
+    assert experiment([{"offset": 0.01, "drive": DISP}]).sim.method == "euler"  # the default for drives
     closed = {"kind": "task_space"}
     with pytest.raises(SpecError, match=r"model.tendons\[0\].drive: a closed loop on displacement-driven tendons is "
                        "not supported"):
