@@ -97,12 +97,15 @@ class DisplacementDrive(_Section):
         return self
 
 
-def _drive_tag(value: Any) -> str:
-    return value.get("kind", "tension") if isinstance(value, dict) else getattr(value, "kind", "tension")
+def _kind_or(default: str) -> Callable[[Any], str]:
+    """The discriminator of a union tagged by ``kind``, ``default`` when a raw or parsed value has none."""
+    def tag(value: Any) -> str:
+        return value.get("kind", default) if isinstance(value, dict) else getattr(value, "kind", default)
+    return tag
 
 
 Drive = Annotated[Union[Annotated[TensionDrive, Tag("tension")], Annotated[DisplacementDrive, Tag("displacement")]],
-                  Discriminator(_drive_tag)]
+                  Discriminator(_kind_or("tension"))]
 DRIVE_HELP = ("How the tendon is driven: {kind: tension} (inputs N) or {kind: displacement, k_t (N/m) | E (Pa) "
               "and area (m^2), pretension (N)} (inputs: pull displacements, m); one kind per rod; null: tension "
               "(model), the model's tendon's drive (plant.tendons).")
@@ -167,12 +170,8 @@ class TendonSegments(_Section):
                      for e in self.segments for r, a in zip(self.offsets, angles))
 
 
-def _entry_tag(value: Any) -> str:
-    return value.get("kind", "tendon") if isinstance(value, dict) else getattr(value, "kind", "tendon")
-
-
 TendonEntry = Annotated[Union[Annotated[Tendon, Tag("tendon")], Annotated[TendonSegments, Tag("segments")]],
-                        Discriminator(_entry_tag)]
+                        Discriminator(_kind_or("tendon"))]
 TENDONS_HELP = ("Routed tendons, the rod's actuators in list order when given (inputs: tensions, N, or pull "
                 "displacements, m, of displacement-driven tendons): "
                 "{offset, angle, start, end, routing: {kind: straight | helical | converging | table}, limits, drive}, "

@@ -258,6 +258,7 @@ def test_drive_runs_compiled_equal_the_python_engine():
     _assert_identical(a, b)
 
 
+@pytest.mark.slow  # 3 s of the spatial robot plus its own stepper's compile: ~65 s from empty caches
 def test_the_servo_robot_settles_to_its_displacement_statics():
     """configs/tendon/two_segment_servo.yaml (the spatial two-segment robot, steel tendons pulled by servos):
     its open-loop run settles to `rodrun statics --input` of its pulls; the tensions logged are the statics'."""
