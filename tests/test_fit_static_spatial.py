@@ -133,6 +133,7 @@ def test_cli_recovers_a_spatial_tendon_robot_from_static_rows(clean, tmp_path):
     assert "validation" in r.output and "tip RMSE" in r.output
 
 
+@pytest.mark.slow  # 13 s: the planar static fit's noise test stays in the default suite
 def test_noisy_rows_within_three_standard_errors_and_validation_at_the_noise(tmp_path):
     """0.1 mm per coordinate on two markers, 30 rows: EI, the offset and the 3D shift within 3 stderr; the
     held-out tip RMSE (Euclidean) is the noise's sqrt(3) sigma (the fitted model's own error is far below)."""

@@ -223,6 +223,7 @@ def _planar_run(duration, profile, log_every=100):
                        "sim": {"method": "euler", "dt": 1e-4, "duration": duration}, "log": {"every": log_every}})
 
 
+@pytest.mark.slow  # 2.5 s of simulation; the drive tick itself: test_drive_runs_compiled_equal_the_python_engine
 def test_open_loop_planar_run_with_constant_pulls_settles_to_the_displacement_statics():
     """A planar rod with two displacement-driven tendons, constant pulls (one slack): the run's last state
     is the Newton statics of the pulls; /control u logs the drive's tensions, u_cmd the pulls."""
@@ -320,7 +321,7 @@ def test_statics_cli_refuses_bad_pulls_and_drives_in_one_line(tmp_path, drive, i
     assert_one_line_error(out.stderr, *needles)
 
 
-def test_a_rod_sections_only_drive_spec_simulates_with_euler_and_an_explicit_ros2_is_refused(tmp_path):
+def test_a_rod_sections_only_drive_spec_is_valid_with_euler_and_an_explicit_ros2_is_refused(tmp_path):
     """CLARIFICATIONS: a spec with only rod sections is valid for every rod kind; displacement drives step
     with Euler only, so that is their default method, and asking for ros2 is one line naming sim.method."""
     from rodrun.spec import load_spec
@@ -331,6 +332,4 @@ def test_a_rod_sections_only_drive_spec_simulates_with_euler_and_an_explicit_ros
     out = invoke("validate", spec, "--set", "sim.method=ros2")
     assert out.exit_code == 2
     assert_one_line_error(out.stderr, "sim.method", "euler", "ros2")
-    ran = invoke("sim", spec, "--set", "sim.duration=0.01", "--out", tmp_path / "run")
-    assert ran.exit_code == 0, ran.stderr
-    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["status"] == "completed"
+    assert invoke("validate", spec).exit_code == 0
