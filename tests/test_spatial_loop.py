@@ -59,6 +59,27 @@ def _tip_rms(channels, t0):
     return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
 
 
+def _spatial_circle(change):
+    """configs/spatial/circle.yaml with ``change`` merged in (a section's dict fields updated, other values
+    replaced), 0.6 s."""
+    from pathlib import Path
+
+    import yaml
+
+    spec = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "spatial" / "circle.yaml").read_text())
+    for section, fields in change.items():
+        if not isinstance(fields, dict):
+            spec[section] = fields
+            continue
+        for k, v in fields.items():
+            if isinstance(v, dict):
+                spec[section].setdefault(k, {}).update(v)
+            else:
+                spec.setdefault(section, {})[k] = v
+    spec["sim"]["duration"] = 0.6
+    return spec
+
+
 @pytest.mark.parametrize("change", [
     {},  # the shipped task, shortened
     {"model": {"N": 40}},  # N-independence of the consistent form at dt = 1e-4
@@ -70,17 +91,7 @@ def _tip_rms(channels, t0):
 def test_spatial_circle_tracks_in_3d(change):
     """configs/spatial/circle.yaml over [0.3, 0.6] s: the 3D tip error RMS within the README's bound
     (0.5 mm, issue 21; the shipped task measures 0.050 mm over [0.3, 2] s)."""
-    import yaml
-    from pathlib import Path
-
-    spec = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "spatial" / "circle.yaml").read_text())
-    for section, fields in change.items():
-        for k, v in fields.items():
-            if isinstance(v, dict):
-                spec[section].setdefault(k, {}).update(v)
-            else:
-                spec.setdefault(section, {})[k] = v
-    spec["sim"]["duration"] = 0.6
+    spec = _spatial_circle(change)
     spec["metrics"] = {"window": [0.3, 0.6]}
     res = simulate(parse_spec(spec))
     assert res.end.status == "completed", res.end.message
@@ -159,24 +170,7 @@ def test_everything_the_planar_loop_has_works_in_3d(name, change, bound):
     """The spatial circle (0.6 s, window [0.3, 0.6] s) with each feature of the planar loop: measured 4.2 mm
     (PD), 0.10 (instantaneous), 0.065 (5 kHz ZOH), 0.058 (lag), 0.059 (limit 5 N m), 0.44 (1 kHz sensing),
     0.052 (euler), 0.059 mm (disturbance)."""
-    import copy
-    from pathlib import Path
-
-    import yaml
-
-    spec = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "spatial" / "circle.yaml").read_text())
-    spec = copy.deepcopy(spec)
-    for section, fields in change.items():
-        if not isinstance(fields, dict):
-            spec[section] = fields
-            continue
-        for k, v in fields.items():
-            if isinstance(v, dict):
-                spec[section].setdefault(k, {}).update(v)
-            else:
-                spec.setdefault(section, {})[k] = v
-    spec["sim"]["duration"] = 0.6
-    res = simulate(parse_spec(spec))
+    res = simulate(parse_spec(_spatial_circle(change)))
     assert res.end.status == "completed", res.end.message
     assert _tip_rms(res.channels, 0.3) < bound
     if name == "torque limit":
