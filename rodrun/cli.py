@@ -23,6 +23,7 @@ tables go through :func:`_console`, whose closed-pipe hook is rich's documented 
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -866,6 +867,10 @@ def main() -> None:
             app()
         finally:
             signals.block_at_exit()  # a signal from here on is reported below or dropped, never fatal
+            # the interpreter's exit would otherwise walk every object the imports made (numba's types and
+            # templates, pydantic's schemas) in its final garbage collections: ~0.4 s of a 1.8 s warm run
+            # (docs/design-notes.md, "Warm start-up"); the command has closed its files by now
+            gc.freeze()
     except BrokenPipeError:
         signals.stdout_closed()
         sys.exit(0)

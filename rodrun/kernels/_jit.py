@@ -199,7 +199,27 @@ def _kernel(fn, **options):
     """A cached nopython kernel of fn (numba's njit(cache=True, nogil=True, **options), typed as above)."""
     disp = _kernel_dispatcher()(py_func=fn, locals={}, targetoptions=dict(nopython=True, nogil=True, **options))
     disp.enable_caching()
+    disp._cache.__class__ = _kernel_cache_class()
     return disp
+
+
+_KERNEL_CACHE: list = []
+
+
+def _kernel_cache_class():
+    if not _KERNEL_CACHE:
+        from numba.core.caching import FunctionCache
+
+        class KernelCache(FunctionCache):
+            def load_overload(self, sig, target_context):
+                from numba.core.runtime import rtsys
+
+                rtsys.initialize(target_context)
+                with self._guard_against_spurious_io_errors():
+                    return self._load_overload(sig, target_context)
+
+        _KERNEL_CACHE.append(KernelCache)
+    return _KERNEL_CACHE[0]
 
 
 def jit(fn):
