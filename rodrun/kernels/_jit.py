@@ -126,7 +126,8 @@ if ENABLED:
 
 _KERNEL_DISPATCHER: list = []
 #: per thread, while numba compiles a rodrun kernel: one entry per kernel being compiled (nested: the callees a
-#: caller's typing compiles), True for a kernel called only from compiled code (jit_internal)
+#: caller's typing compiles): the kernel's qualified name for a kernel called only from compiled code
+#: (jit_internal, jit_noref: no CPython wrapper), else ""
 _COMPILING = threading.local()
 
 
@@ -151,6 +152,14 @@ def _kernel_dispatcher():
       every level of the call tree. Its functions keep numba's per-function optimization; the kernel
       called from Python (e.g. the stepper's advance_ticks) optimizes the whole linked module once, as
       before. (A numba-internal hook, CPUCodeLibrary._optimize_final_module; without it, nothing changes.)
+    - a library without an entry point of its own (a kernel without CPython wrapper, an overload's
+      implementation) that is finalized while a rodrun kernel compiles gets no machine code until something
+      asks for a function's address: nothing calls that code (every caller links the library's IR into its
+      own module, which is optimized and code-generated as a whole), so each level of the call tree
+      generated the machine code of everything below it again (the stepper's act: 1 s of 27). Its disk
+      cache keeps the IR (numba's bitcode form), all a caller needs. (CPUCodeLibrary._finalize_final_module,
+      serialize_using_object_code, JITCodeLibrary.get_pointer_to_function, JITCPUCodegen.set_env; see
+      _needs_own_code for what is finalized as before.)
     """
     if not _KERNEL_DISPATCHER:
         from numba.core import types as nt
@@ -163,7 +172,8 @@ def _kernel_dispatcher():
 
             def compile(self, sig):
                 stack = _linked_only()
-                stack.append(bool(self.targetoptions.get("no_cpython_wrapper")))
+                linked = self.targetoptions.get("no_cpython_wrapper")
+                stack.append(self.py_func.__qualname__ if linked else "")
                 try:
                     return super().compile(sig)
                 finally:
@@ -175,11 +185,17 @@ def _kernel_dispatcher():
 
 
 def _skip_linked_only_module_optimization() -> None:
-    """Module optimization of a library only when its kernel is not a jit_internal one (see above)."""
+    """Module optimization and machine code of a library only when needed (see _kernel_dispatcher)."""
     try:
-        from numba.core.codegen import CPUCodeLibrary
+        from numba.core.codegen import CPUCodeLibrary, JITCodeLibrary, JITCPUCodegen
 
         full = CPUCodeLibrary._optimize_final_module
+        finalize = CPUCodeLibrary._finalize_final_module
+        serialize = CPUCodeLibrary.serialize_using_object_code
+        pointer = JITCodeLibrary.get_pointer_to_function
+        full_set_env = JITCPUCodegen.set_env
+        CPUCodeLibrary._finalize_dynamic_globals, CPUCodeLibrary._verify_declare_only_symbols  # noqa: B018
+        CPUCodeLibrary.serialize_using_bitcode  # noqa: B018
     except (ImportError, AttributeError):  # pragma: no cover - another numba layout: optimize every module
         return
     if getattr(full, "_rodrun", False):
@@ -191,8 +207,56 @@ def _skip_linked_only_module_optimization() -> None:
             return  # linked into its callers, whose module optimization covers it
         full(self)
 
-    _optimize_final_module._rodrun = True
+    def _finalize_final_module(self):
+        if not _linked_only() or getattr(self, "_compiled_object", None) or _needs_own_code(self._final_module):
+            return finalize(self)  # (a compiled object: loaded from the disk cache as machine code)
+        # linked into its callers only: checked as any library, its machine code deferred until asked for
+        self._finalize_dynamic_globals()
+        self._verify_declare_only_symbols()
+        self._rodrun_deferred = True
+        self._finalized = True
+
+    def get_pointer_to_function(self, name):
+        if getattr(self, "_rodrun_deferred", False):
+            fn = next((f for f in self._final_module.functions if f.name == name), None)
+            if fn is None or fn.is_declaration:
+                return 0  # what numba answers for a symbol the library does not define (no wrapper)
+            self._rodrun_deferred = False  # machine code asked for after all: generate it now
+            finalize(self)
+        return pointer(self, name)
+
+    def serialize_using_object_code(self):
+        if getattr(self, "_rodrun_deferred", False):
+            return self.serialize_using_bitcode()  # no object code exists; a caller needs the IR only
+        return serialize(self)
+
+    def set_env(self, env_name, env):
+        if self._engine.get_global_value_address(env_name):
+            full_set_env(self, env_name, env)
+        # else: a deferred library's environment, which none of its code reads (_needs_own_code)
+
+    for fn in (_optimize_final_module, _finalize_final_module, get_pointer_to_function,
+               serialize_using_object_code, set_env):
+        fn._rodrun = True
     CPUCodeLibrary._optimize_final_module = _optimize_final_module
+    CPUCodeLibrary._finalize_final_module = _finalize_final_module
+    CPUCodeLibrary.serialize_using_object_code = serialize_using_object_code
+    JITCodeLibrary.get_pointer_to_function = get_pointer_to_function
+    JITCPUCodegen.set_env = set_env
+
+
+def _needs_own_code(module) -> bool:
+    """Whether a library finalized while a rodrun kernel compiles needs machine code now: it defines an
+    entry point of its own (a CPython or C wrapper, external linkage: what it links in from callees is
+    linkonce_odr), has unresolved recursive references (numba fills them in at run time) or code that reads
+    a NumbaEnv environment (set in the engine's copy of the module)."""
+    for f in module.functions:
+        if f.is_declaration:
+            if f.name.startswith(".numba.unresolved$"):
+                return True
+        elif f.linkage.name == "external" and f.name.startswith(("_ZN7cpython", "cfunc.")):
+            return True
+    return any("@_ZN08NumbaEnv" in line and not line.startswith("@") for line in str(module).splitlines())
 
 
 def _kernel(fn, **options):
@@ -223,8 +287,10 @@ def _kernel_cache_class():
 
 
 def jit(fn):
-    """njit(cache=True, nogil=True) when numba is available; the plain Python function otherwise."""
-    return _kernel(fn, _nrt=True) if _njit is not None else fn
+    """njit(cache=True, nogil=True) when numba is available; the plain Python function otherwise. No cfunc
+    wrapper (numba's C-ABI entry point for passing a kernel as a first-class function value, which rodrun
+    never does): building and compiling it cost ~3 % of a first run."""
+    return _kernel(fn, _nrt=True, no_cfunc_wrapper=True) if _njit is not None else fn
 
 
 def jit_internal(fn):
