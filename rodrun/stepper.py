@@ -59,7 +59,13 @@ from .kernels.control import (
 )
 from .kernels.tendons import alloc_work_size
 from .kernels.rods import (
+    CONSISTENT,
+    EULER,
+    INSTANTANEOUS,
     KINDS,
+    ROS2,
+    PlanarRod,
+    is_consistent,
     rod_angle,
     rod_applied,
     rod_factor,
@@ -91,10 +97,12 @@ PARAMS: tuple[tuple[str, str, str], ...] = (
     ("plant", "rod", "the plant's kernel-set record (rodrun.kernels.rods)"),
     ("model", "rod", "the model's record (observer and linearization)"),
     ("rec", "offsets", "first column of every channel field in a block row (channels.RecordOffsets)"),
-    ("method", "int", "integrator: 0 ros2, 1 euler"),
+    ("method", "token", "integrator: ROS2 or EULER (kernels.rods' scheme tokens) when plant and model are "
+     "PlanarRod records, else the code 0 ros2, 1 euler"),
     ("outer", "int", "outer loop: 0 PD, 1 sliding mode, -1 a Python law (per-tick hook), -2 open loop"),
     ("smooth", "int", "smoothing of sgn (kernels.control.SMOOTHING_CODES)"),
-    ("consistent", "int", "1: ydd0, J of the model's step (consistent); 0: instantaneous (eq. 12)"),
+    ("consistent", "token", "ydd0, J of the model's step (CONSISTENT, or True) or of the instantaneous system "
+     "(eq. 12; INSTANTANEOUS, or False); the tokens when plant and model are PlanarRod records"),
     ("angle", "int", "1: the output has the link angle as a third component (tip_pose)"),
     ("node_m", "int", "output node of the model, 1..Nm"),
     ("node_p", "int", "output node of the plant, 1..Np"),
@@ -249,11 +257,15 @@ def prepare(exp) -> Plan:
     layout = Layout(lengths)
     Tc, dt, lag = res.control_dt, exp.sim.dt, ctrl.actuator_lag
     base_loads = _base_loads(res.loads, plant.N, width)
+    consistent = not open_loop and ctrl.linearization == "consistent"
+    method, consistent = METHOD_CODES[exp.sim.method], bool(consistent)
+    if type(rec_p) is PlanarRod and type(rec_m) is PlanarRod:  # compile only the chosen branches (kernels.rods)
+        method, consistent = (ROS2, EULER)[method], CONSISTENT if consistent else INSTANTANEOUS
     params = pack(
         plant=rec_p, model=rec_m, rec=layout.offsets(),
-        method=METHOD_CODES[exp.sim.method], outer=code,
+        method=method, outer=code,
         smooth=SMOOTHING_CODES[outer.smoothing] if isinstance(outer, SlidingMode) else 0,
-        consistent=not open_loop and ctrl.linearization == "consistent", angle=with_angle,
+        consistent=consistent, angle=with_angle,
         node_m=node_m, node_p=node_p, out_sensed=out_sensed, sens_every=res.sensor_every,
         log_every=exp.log.every, sub=res.substeps, has_lag=lag is not None, has_limit=res.torque_limit is not None,
         noise_p=pn != 0.0, noise_v=vn != 0.0,
@@ -424,14 +436,14 @@ def act(P, S, W, n, i, ref, u_profile, t_out, out, rows):
                 W.J[r, c] = 0.0
         rod_geometry(mo, S.est, W.fac_m)
     else:
-        if P.consistent != 0:  # the model's free step of Tc: its factor is shared with the observer step
+        if is_consistent(P.consistent):  # the model's free step of Tc: its factor is shared with the observer step
             info = rod_step(mo, P.method, W.fac_m, 0, S.est, S.est_dot, Tc, P.cM, W.no_u, W.no_force, W.e_th1,
                             W.e_w1, W.work_m, W.fac2_m)
             if info != 0:
                 _fail(S, i, rows, SINGULAR, info)
                 return rows
             have = True
-        info = rod_output_map(mo, P.method, P.consistent != 0, W.fac_m, S.est, S.est_dot, W.e_th1, W.e_w1, Tc,
+        info = rod_output_map(mo, P.method, P.consistent, W.fac_m, S.est, S.est_dot, W.e_th1, W.e_w1, Tc,
                               P.cM, P.node_m, P.angle != 0, W.ydd0, W.J, W.work_m)
         if info != 0:
             _fail(S, i, rows, SINGULAR, info)

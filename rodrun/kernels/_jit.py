@@ -126,8 +126,7 @@ if ENABLED:
 
 _KERNEL_DISPATCHER: list = []
 #: per thread, while numba compiles a rodrun kernel: one entry per kernel being compiled (nested: the callees a
-#: caller's typing compiles): the kernel's qualified name for a kernel called only from compiled code
-#: (jit_internal, jit_noref: no CPython wrapper), else ""
+#: caller's typing compiles), True for a kernel called only from compiled code (jit_internal, jit_noref)
 _COMPILING = threading.local()
 
 
@@ -172,8 +171,7 @@ def _kernel_dispatcher():
 
             def compile(self, sig):
                 stack = _linked_only()
-                linked = self.targetoptions.get("no_cpython_wrapper")
-                stack.append(self.py_func.__qualname__ if linked else "")
+                stack.append(bool(self.targetoptions.get("no_cpython_wrapper")))
                 try:
                     return super().compile(sig)
                 finally:
@@ -263,7 +261,9 @@ def _kernel(fn, **options):
     """A cached nopython kernel of fn (numba's njit(cache=True, nogil=True, **options), typed as above)."""
     disp = _kernel_dispatcher()(py_func=fn, locals={}, targetoptions=dict(nopython=True, nogil=True, **options))
     disp.enable_caching()
-    disp._cache.__class__ = _kernel_cache_class()
+    cache = _kernel_cache_class()
+    if cache is not None:
+        disp._cache = cache(fn)
     return disp
 
 
@@ -271,13 +271,26 @@ _KERNEL_CACHE: list = []
 
 
 def _kernel_cache_class():
+    """numba's FunctionCache, loading a cached kernel without refreshing the target context first.
+
+    numba's load_overload calls target_context.refresh(), which imports and registers every lowering
+    implementation numba has (numpy's linalg, random, typed containers, ...; scipy.linalg's BLAS bindings
+    among them): ~0.5 s of a 2 s warm start-up, for machine code that is already compiled. Loading needs
+    only the runtime (NRT) it links against; a compile that follows a load (a cache miss) refreshes the
+    context itself, as before (numba.core.compiler.compile_extra). None when numba lacks these internals:
+    the stock cache then."""
     if not _KERNEL_CACHE:
-        from numba.core.caching import FunctionCache
+        try:
+            from numba.core.caching import FunctionCache
+            from numba.core.runtime import rtsys
+
+            FunctionCache._load_overload, FunctionCache._guard_against_spurious_io_errors  # noqa: B018
+        except (ImportError, AttributeError):  # pragma: no cover - another numba layout
+            _KERNEL_CACHE.append(None)
+            return None
 
         class KernelCache(FunctionCache):
             def load_overload(self, sig, target_context):
-                from numba.core.runtime import rtsys
-
                 rtsys.initialize(target_context)
                 with self._guard_against_spurious_io_errors():
                     return self._load_overload(sig, target_context)

@@ -25,18 +25,28 @@ input matrix ``Bu``, point moments or tendon moment arms; spatial: follower poin
     rod_positions(rod, fac, out (N+1, d))           node positions from the cache
     rod_velocities(rod, fac, v, out (N+1, d))       node velocities
     rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2) -> info
-        one implicit step (method 0 ros2 with c = gamma h, 1 euler) into q1, v1; mode: 0 fac holds
+        one implicit step (method 0 or ROS2: ros2 with c = gamma h, 1 or EULER: euler; a token for a
+        PlanarRod only, see scheme tokens below) into q1, v1; mode: 0 fac holds
         nothing, 1 the geometry at q, 2 the step's whole factor; leaves the step's factor in fac;
         info 0 or the (positive) number of the link whose pivot failed
     rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work) -> info
         ydd0 (my,), J (my, m) of eq. (12) for the output at node (+ angle): of the step just taken with
-        u = 0 (consistent) or of the instantaneous system (fac refactored)
+        u = 0 (consistent: true or CONSISTENT) or of the instantaneous system (false or INSTANTANEOUS; fac
+        refactored)
     rod_angle(rod, q, v, node) -> (angle, rate)    the output's extra component (tip_pose)
     rod_applied(rod, q, u)                          u (m,) in place: the input as the rod sees it at q (a
         displacement drive's tensions, N, for pulls u, m; otherwise u unchanged)
+
+Scheme tokens: for a PlanarRod the integrator and the linearization may be compile-time tokens (ROS2 /
+EULER, CONSISTENT / INSTANTANEOUS) instead of run-time values; their *type* selects the planar kernel
+branch (planar_ros2_step, planar_kkt_output_map, ...), so a stepper compiled for the paper's ros2 +
+consistent run compiles neither the Euler step nor the two other linearizations (~20 % of its first
+compile). ``is_consistent(x)`` reads either form. The other kinds take the run-time values.
 """
 
 from __future__ import annotations
+
+from collections import namedtuple
 
 import numpy as np
 
@@ -45,8 +55,13 @@ from .planar import (
     NF,
     PlanarRod,
     planar_geometry,
+    planar_euler_output_map,
+    planar_euler_step,
+    planar_kkt_output_map,
     planar_output_map,
     planar_positions,
+    planar_ros2_output_map,
+    planar_ros2_step,
     planar_step,
     planar_velocities,
     planar_work_size,
@@ -72,6 +87,25 @@ KINDS = {PlanarRod: ("planar", 2), PlanarTendonRod: ("planar", 2), SpatialRodK: 
 PLANAR_LOAD_WIDTH = 3
 #: the planar kernel set serves both records for the geometry (the tendon record adds the routing)
 _PLANAR = (PlanarRod, PlanarTendonRod)
+
+
+Ros2 = namedtuple("Ros2", [])
+Euler = namedtuple("Euler", [])
+Consistent = namedtuple("Consistent", [])
+Instantaneous = namedtuple("Instantaneous", [])
+#: the scheme tokens (module docstring); their run-time codes: method 0 ros2, 1 euler; consistent 1, 0
+ROS2, EULER, CONSISTENT, INSTANTANEOUS = Ros2(), Euler(), Consistent(), Instantaneous()
+_CODES = {Ros2: 0, Euler: 1, Consistent: 1, Instantaneous: 0}
+
+
+def scheme_code(x):
+    """The run-time value of a method or linearization: a token's code, anything else as it is."""
+    return _CODES.get(type(x), x)
+
+
+def is_consistent(x):
+    """True for the consistent linearization (CONSISTENT, or a true run-time value)."""
+    return bool(scheme_code(x))
 
 
 def _kind_error(rod):
@@ -134,7 +168,7 @@ def rod_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
     if isinstance(rod, PlanarTendonRod):
         return tendon_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     if isinstance(rod, PlanarRod):
-        return planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
+        return planar_step(rod, scheme_code(method), fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     raise _kind_error(rod)
 
 
@@ -144,7 +178,8 @@ def rod_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle
     if isinstance(rod, PlanarTendonRod):
         return tendon_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     if isinstance(rod, PlanarRod):
-        return planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
+        return planar_output_map(rod, scheme_code(method), is_consistent(consistent), fac, q, v, q1, v1, h, c, node,
+                                 angle, ydd0, J, work)
     raise _kind_error(rod)
 
 
@@ -236,6 +271,10 @@ if ENABLED:
         if _is(rod, PlanarTendonRod):
             return tendon_step.py_func
         if _is(rod, PlanarRod):
+            if _is(method, Ros2):
+                return planar_ros2_step.py_func
+            if _is(method, Euler):
+                return planar_euler_step.py_func
             return planar_step.py_func
 
     @overload(rod_output_map, jit_options=_CALL)
@@ -245,7 +284,20 @@ if ENABLED:
         if _is(rod, PlanarTendonRod):
             return tendon_output_map.py_func
         if _is(rod, PlanarRod):
+            if _is(consistent, Instantaneous):
+                return planar_kkt_output_map.py_func
+            if _is(consistent, Consistent) and _is(method, Ros2):
+                return planar_ros2_output_map.py_func
+            if _is(consistent, Consistent) and _is(method, Euler):
+                return planar_euler_output_map.py_func
             return planar_output_map.py_func
+
+    @overload(is_consistent, jit_options=_LINE, inline="always")
+    def _ov_is_consistent(x):
+        if _is(x, Consistent) or _is(x, Instantaneous):
+            flag = _is(x, Consistent)
+            return lambda x: flag
+        return lambda x: x != 0
 
     @overload(rod_angle, jit_options=_LINE, inline="always")
     def _ov_angle(rod, q, v, node):
