@@ -12,6 +12,12 @@ so wall = CPU on an idle machine); the targets are the wall times on a quiet mac
 warm start-up <= 1.5 s. The load average is printed before and after.
 
     python benchmarks/bench_first_run.py [--repeats 3] [--specs configs/circle.yaml configs/spatial/circle.yaml]
+
+--breakdown: one first run per spec in a child process (empty caches) with a numba ``numba:compile``
+listener: the process CPU time of each compiled function exclusive of the functions its compile
+compiled (inclusive beside it), and the time spent holding LLVM's lock; the functions above 0.05 s.
+
+    python benchmarks/bench_first_run.py --breakdown [--specs configs/circle.yaml]
 """
 
 from __future__ import annotations
@@ -41,6 +47,66 @@ def _child(cmd: list[str], env: dict) -> tuple[float, float]:
     return wall, usage.ru_utime + usage.ru_stime
 
 
+_BREAKDOWN = r"""
+import collections, runpy, sys, time
+from numba.core import event
+
+rows = collections.defaultdict(lambda: [0, 0.0, 0.0])  # function -> [compiles, inclusive, exclusive] CPU s
+stack, llvm = [], [0.0, 0.0]
+
+
+class Compiles(event.Listener):
+    def on_start(self, ev):
+        f = ev.data["dispatcher"].py_func
+        stack.append([f"{f.__module__}.{f.__qualname__}", time.process_time(), 0.0])
+
+    def on_end(self, ev):
+        name, t0, inner = stack.pop()
+        dt = time.process_time() - t0
+        row = rows[name]
+        row[0] += 1
+        row[1] += dt
+        row[2] += dt - inner
+        if stack:
+            stack[-1][2] += dt
+
+
+class Llvm(event.Listener):
+    def on_start(self, ev):
+        llvm[1] = time.process_time()
+
+    def on_end(self, ev):
+        llvm[0] += time.process_time() - llvm[1]
+
+
+event.register("numba:compile", Compiles())
+event.register("numba:llvm_lock", Llvm())
+t0 = time.process_time()
+sys.argv = ["rodrun", *sys.argv[1:]]
+try:
+    runpy.run_module("rodrun", run_name="__main__")
+except SystemExit as done:
+    if done.code not in (0, None):
+        raise
+total = time.process_time() - t0
+print(f"  process CPU {total:.2f} s, in numba compiles {sum(r[2] for r in rows.values()):.2f} s, "
+      f"holding LLVM's lock {llvm[0]:.2f} s, {sum(r[0] for r in rows.values())} compiles")
+print(f"  {'exclusive s':>11} {'inclusive s':>11} {'n':>3}  function")
+for name, (n, inc, exc) in sorted(rows.items(), key=lambda kv: -kv[1][2]):
+    if exc >= 0.05:
+        print(f"  {exc:11.2f} {inc:11.2f} {n:3d}  {name}")
+"""
+
+
+def _breakdown(specs: list[str]) -> None:
+    for spec in specs:
+        with tempfile.TemporaryDirectory() as tmp:
+            env = {**os.environ, "NUMBA_CACHE_DIR": f"{tmp}/numba", "XDG_CACHE_HOME": f"{tmp}/xdg"}
+            print(f"{spec} (first run, empty caches; load average {os.getloadavg()[0]:.2f})", flush=True)
+            subprocess.run([sys.executable, "-c", _BREAKDOWN, "sim", spec, "-q", "--set", "sim.duration=0.05",
+                            "--out", f"{tmp}/run"], cwd=ROOT, env=env, check=True, stdout=None)
+
+
 def _spread(xs: list[float]) -> str:
     s = sorted(xs)
     return f"{s[len(s) // 2]:6.2f} ({s[0]:.2f}-{s[-1]:.2f})"
@@ -50,7 +116,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--specs", nargs="+", default=["configs/circle.yaml", "configs/spatial/circle.yaml"])
+    ap.add_argument("--breakdown", action="store_true", help="per-function compile time of one first run")
     args = ap.parse_args()
+    if args.breakdown:
+        _breakdown(args.specs)
+        return
     print(f"load average {os.getloadavg()[0]:.2f}; python {sys.version.split()[0]}; {args.repeats} rounds")
     rows = []
     for spec in args.specs:
