@@ -842,8 +842,7 @@ def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2
 
     mode: what fac already holds at q (0 nothing, 1 the geometry cache, 2 the step's whole factor); the
     factor of the step's implicit matrix is left in fac. f_ext (N, 3) load rows (node force fx, fy, N; the
-    link's moment, N m) or (0, 3) for none. planar_ros2_step and planar_euler_step are its two branches,
-    which the rod contract calls directly when the method is a compile-time token (rodrun.kernels.rods)."""
+    link's moment, N m) or (0, 3) for none. Branches: planar_ros2/euler_step (for a token: kernels.rods)."""
     if method == 0:
         return planar_ros2_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
     return planar_euler_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2)
@@ -853,17 +852,15 @@ def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2
 def planar_ros2_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
     """planar_step with method 0 (ros2); method is not read."""
     lm = work[:0]  # no l_ext: the link moments are f_ext's third column (_rhs); no allocation (jit_noref)
-    info = ros2_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, c, u, f_ext,
-                             lm, q1, v1, work, fac2)
-    return abs(info)
+    return abs(ros2_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, c, u, f_ext,
+                                 lm, q1, v1, work, fac2))
 
 
 @_jit_noref
 def planar_euler_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
     """planar_step with method 1 (euler); method and c are not read."""
-    lm = work[:0]
-    return euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, u, f_ext, lm,
-                              q1, v1, work)
+    return euler_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, u, f_ext,
+                              work[:0], q1, v1, work)
 
 
 @_jit_internal
@@ -872,9 +869,7 @@ def planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, an
 
     consistent: of the step (q, v) -> (q1, v1) that planar_step just took with u = 0 (fac: its factor),
     y_dot_{n+1} = y_dot_n + h (ydd0 + J u); else of the instantaneous KKT system at q (fac is
-    refactored). Returns 0 or the factorization's info. Its three branches (planar_kkt_output_map,
-    planar_ros2_output_map, planar_euler_output_map) are what the rod contract calls directly when the
-    method and the linearization are compile-time tokens (rodrun.kernels.rods)."""
+    refactored). Returns 0 or the factorization's info. Branches: planar_kkt/ros2/euler_output_map."""
     if not consistent:
         return planar_kkt_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     if method == 0:
@@ -895,8 +890,7 @@ def planar_kkt_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node
 @_jit_internal
 def planar_ros2_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
     """planar_output_map of the ros2 step just taken (consistent, method 0); method, consistent not read."""
-    ros2_output_sensitivity_w(fac, rod.consts, rod.node_mass, rod.Bu, q, v, q1, v1, h, c, node, angle, ydd0, J,
-                              work)
+    ros2_output_sensitivity_w(fac, rod.consts, rod.node_mass, rod.Bu, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     return 0
 
 
