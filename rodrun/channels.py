@@ -37,6 +37,14 @@ from typing import Callable, Literal, Mapping, Protocol
 
 import numpy as np
 
+#: chunk compressions of the MCAP log (``log.compression``; :class:`rodrun.log.McapSink`)
+LOG_COMPRESSIONS = ("none", "zstd", "lz4")
+#: the default: none. The logged float64 states are near incompressible (zstd -1 gives ratio 1.21 on the
+#: planar circle, 1.11 on the spatial one), yet compressing costs the MCAP writer thread ~8 us per tick at
+#: N = 20, 40 % of the run's CPU and more than the rest of the log path together, on the 2 cores the loop
+#: shares with it (`benchmarks/bench_sim.py`; docs/design-notes.md, "Log compression").
+DEFAULT_LOG_COMPRESSION = "none"
+
 
 
 @dataclass(frozen=True)

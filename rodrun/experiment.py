@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, S
 from . import profiles as _profiles
 from . import references as _refs
 from . import tendon_spec as _tendons
+from .channels import DEFAULT_LOG_COMPRESSION, LOG_COMPRESSIONS
 from .control import OUTER_LOOPS, SlidingMode
 from .errors import ParameterError, SpecError
 from .model import RodParams
@@ -359,6 +360,10 @@ class Log(Section):
     """MCAP logging."""
 
     every: Int = Field(1, ge=1, description="Record every k-th control tick, dimensionless.")
+    compression: Literal[LOG_COMPRESSIONS] = Field(
+        DEFAULT_LOG_COMPRESSION, description="Chunk compression of run.mcap: none (default: the logged float64 "
+        "states are near incompressible, zstd saves 10-20 % of the file for ~40 % more CPU per tick), zstd "
+        "(level -1) or lz4. Any MCAP reader reads all three.")
 
 
 class Rerun(Section):

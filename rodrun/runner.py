@@ -202,9 +202,9 @@ def run_name(base: str, overrides: list[str] | tuple[str, ...]) -> str:
 
 
 # ------------------------------------------------------------ resource check
-#: zstd compresses a rodrun log by well under this factor (measured ~1.3-2x on the configs);
-#: the disk check divides the raw size by it, so it refuses only runs that cannot fit
-LOG_COMPRESSION_BOUND = 4.0
+#: each compression shrinks a rodrun log by well under this factor (zstd -1 measured 1.1-1.3x on the
+#: configs); the disk check divides the raw size by it, so it refuses only runs that cannot fit
+LOG_COMPRESSION_BOUND = {"none": 1.0, "zstd": 4.0, "lz4": 4.0}
 _RECORD_OVERHEAD = 40  # bytes per message record: opcode, length, channel, sequence, times, tags
 
 
@@ -273,8 +273,9 @@ def check_resources(experiment: Any, run_dir: Path, *, log: bool = True, record:
         free = shutil.disk_usage(anchor).free
     except OSError:
         return
-    if raw / LOG_COMPRESSION_BOUND > free:
-        raise SpecError(f"{what}: the log needs at least {_human(raw / LOG_COMPRESSION_BOUND)}, more than the "
+    least = raw / LOG_COMPRESSION_BOUND[experiment.log.compression]
+    if least > free:
+        raise SpecError(f"{what}: the log needs at least {_human(least)}, more than the "
                         f"{_human(free)} free at {anchor} (shorten sim.duration or raise log.every)")
 
 
@@ -530,7 +531,7 @@ def run_sim(
     run_dir = check_out_dir(out, force) if out is not None else default_run_dir(spec.name, runs_root)
     check_resources(experiment, run_dir, log=log, record=record)
 
-    mcap = McapSink(run_dir / "run.mcap") if log else None
+    mcap = McapSink(run_dir / "run.mcap", compression=spec.log.compression) if log else None
 
     def claimed(final: Path) -> None:  # an automatic directory may have moved on to a suffix
         if mcap is not None:

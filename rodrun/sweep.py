@@ -131,14 +131,15 @@ def _check_disk(sweep: Sweep, specs: Sequence, indices: Sequence[int], out_dir: 
     if not logs or not indices:
         return
     raw = disk_estimate([specs[i] for i in indices], logs)
+    least = sum(disk_estimate([specs[i]], logs) / LOG_COMPRESSION_BOUND[specs[i].log.compression] for i in indices)
     anchor = next((p for p in (out_dir, *out_dir.parents) if p.exists()), Path("."))
     try:
         free = shutil.disk_usage(anchor).free
     except OSError:
         free = None
-    if free is not None and raw / LOG_COMPRESSION_BOUND > free:
+    if free is not None and least > free:
         raise SweepError(f"sweep {sweep.source}: the logs of {len(indices)} points need at least "
-                         f"{_human(raw / LOG_COMPRESSION_BOUND)} (up to {_human(raw)}), more than the {_human(free)} "
+                         f"{_human(least)} (up to {_human(raw)}), more than the {_human(free)} "
                          f"free at {anchor}; --no-logs keeps only metrics, or split the sweep")
     if say is not None:
         room = f", {_human(free)} free" if free is not None else ""

@@ -102,7 +102,7 @@ def logged(tmp_path):
     t, chans = fake_run()
     path = tmp_path / "run.mcap"
     metrics = {"rmse": 1.25e-3, "max_error": np.float64(0.01), "per_axis": np.array([1.0, 2.0]), "bad": math.inf}
-    write_run(path, t, chans, metrics=metrics)
+    write_run(path, t, chans, metrics=metrics, compression="zstd")  # compressed chunks (the default is none)
     return path, t, chans
 
 
@@ -391,7 +391,7 @@ def test_summarize(logged):
 
 def test_other_compressions_and_bad_options(tmp_path):
     t, chans = fake_run(ticks=10)
-    for comp in ("lz4", "none"):
+    for comp in ("lz4", "zstd"):
         path = tmp_path / f"{comp}.mcap"
         write_run(path, t, chans, compression=comp)
         np.testing.assert_array_equal(read_run(path).channels["/output"]["error"], chans["/output"]["error"])
@@ -461,7 +461,7 @@ def test_generic_decoder_path_matches(tmp_path):
 
 def test_real_run_round_trip_and_rerun_from_log(tmp_path):
     """A short closed-loop circle run over three chunks (0.1 s each), written as `rodrun sim`
-    writes it (block writer, writer thread, the default zstd level): our reader and the
+    writes it (block writer, writer thread, the default compression: none): our reader and the
     streaming series equal SimResult exactly, the stock mcap reader (CRCs validated) decodes
     every message to the same values, and the spec attached to the log alone re-runs it to
     byte-identical messages."""
@@ -490,7 +490,7 @@ def test_real_run_round_trip_and_rerun_from_log(tmp_path):
     with open(first, "rb") as f:
         reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         chunk_indexes = reader.get_summary().chunk_indexes
-        assert len(chunk_indexes) == 3 and {ci.compression for ci in chunk_indexes} == {"zstd"}
+        assert len(chunk_indexes) == 3 and {ci.compression for ci in chunk_indexes} == {""}  # MCAP's "none"
         seen = dict.fromkeys(CHANNELS, 0)
         for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=list(CHANNELS)):
             k = seen[channel.topic]
@@ -513,6 +513,26 @@ def test_real_run_round_trip_and_rerun_from_log(tmp_path):
 
     assert len(payloads(first)) == 6 * len(result.channels["/plant"]["t"]) > 0
     assert payloads(first) == payloads(second)
+
+
+def test_run_sim_writes_the_spec_compression(tmp_path):
+    """`log.compression` reaches the run's log: `rodrun sim`'s path with zstd and with the default
+    (none) writes chunks of that compression holding the same channel messages."""
+    from pathlib import Path
+
+    from rodrun.runner import run_sim
+    from rodrun.spec import load_spec
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "circle.yaml"
+    logs = {}
+    for comp in ("zstd", "none"):
+        spec = load_spec(config, ["sim.duration=0.02", f"log.compression={comp}"])
+        logs[comp] = run_sim(spec, out=tmp_path / comp, record=False).run_dir / "run.mcap"
+        with open(logs[comp], "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            assert {ci.compression for ci in reader.get_summary().chunk_indexes} == {"" if comp == "none" else comp}
+            logs[comp] = [(ch.topic, m.log_time, m.data) for _, ch, m in reader.iter_messages(topics=list(CHANNELS))]
+    assert len(logs["none"]) == 6 * 200 and logs["zstd"] == logs["none"]  # /metrics differs: its wall time
 
 
 @pytest.mark.parametrize("repeat_in_summary", [True, False])

@@ -455,6 +455,7 @@ def test_csv_reference_path_is_relative_to_the_spec(tmp_path):
         ({"sim": {"method": "rk4"}}, "sim.method: unknown integrator 'rk4' (expected one of: "),
         ({"metrics": {"window": [0.5, 0.2]}}, "metrics.window: end 0.2 s must be after start 0.5 s"),
         ({"log": {"every": 0}}, "log.every: Input should be greater than or equal to 1 (got 0)"),
+        ({"log": {"compression": "gzip"}}, "log.compression: Input should be 'none', 'zstd' or 'lz4' (got 'gzip')"),
         ({"name": "../escape"}, "name: String should match pattern"),
         ({"seed": "x"}, "seed: Input should be a valid integer"),
     ],

@@ -27,7 +27,8 @@ One ``.mcap`` file per run (https://mcap.dev/spec). Layout:
   steps, message, end time.
 - attachment ``spec.resolved.yaml`` (``application/yaml``): the resolved spec,
   enough to re-run the experiment.
-- chunked (``chunk_size`` bytes before compression), zstd-compressed (level -1),
+- chunked (``chunk_size`` bytes before compression), uncompressed by default (``log.compression``:
+  zstd level -1 or lz4 on request),
   with summary, statistics, chunk/message/metadata/attachment indexes and
   summary offsets. Written by a lean chunk writer (:class:`_ChunkedWriter`) on
   top of mcap's record classes: a run's tick has a fixed byte layout

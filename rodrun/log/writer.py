@@ -34,7 +34,7 @@ from mcap.records import (
 )
 
 from .. import __version__
-from ..channels import CHANNELS, Layout, RunEnd, RunInfo, Sample, field_lengths
+from ..channels import CHANNELS, DEFAULT_LOG_COMPRESSION, Layout, RunEnd, RunInfo, Sample, field_lengths
 from ..errors import LogError, LogWriteError, ParameterError
 from .schema import (
     _COMPRESSIONS,
@@ -600,12 +600,12 @@ class McapSink:
     ``rodrun.end`` record (``read_run(...).end is None``).
 
     ``path``: output file (parent directories are created).
-    ``compression``: 'zstd' (default), 'lz4' or 'none'.
+    ``compression``: 'none' (default: :data:`rodrun.channels.DEFAULT_LOG_COMPRESSION`), 'zstd' (level -1) or 'lz4'.
     ``chunk_size``: bytes of message records per chunk before compression.
     ``threaded``: compress and write chunks on a writer thread (overlapping the simulation).
     """
 
-    def __init__(self, path: str | os.PathLike, *, compression: str = "zstd", chunk_size: int = 4 << 20,
+    def __init__(self, path: str | os.PathLike, *, compression: str = DEFAULT_LOG_COMPRESSION, chunk_size: int = 4 << 20,
                  threaded: bool = True):
         if compression not in _COMPRESSIONS:
             raise ParameterError(f"McapSink compression must be one of {list(_COMPRESSIONS)}, got {compression!r}")
