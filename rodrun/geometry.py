@@ -15,6 +15,11 @@ from typing import Sequence
 import numpy as np
 
 
+def as_2d(a: np.ndarray) -> np.ndarray:
+    """Per-sample values (T, ...) -> (T, n); (T,) -> (T, 1); also for T = 0 (a salvaged log with no complete tick)."""
+    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=np.int64)) if a.ndim > 1 else 1)
+
+
 def points(coords: Sequence[np.ndarray]) -> np.ndarray:
     """Coordinate arrays x, y(, z), each (T, n+1), -> polylines (T, n+1, d) float64."""
     if len(coords) not in (2, 3):

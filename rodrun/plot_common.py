@@ -11,6 +11,7 @@ from matplotlib.colors import LinearSegmentedColormap
 from matplotlib.figure import Figure
 
 from .errors import RodrunError
+from .geometry import as_2d
 from .metrics import experiment_of
 from .safeio import write_atomically
 
@@ -34,7 +35,7 @@ def _get(run: Any, channel: str, fld: str) -> np.ndarray | None:
     if ch is None or fld not in ch:
         return None
     a = np.asarray(ch[fld], dtype=float)
-    return a.reshape(a.shape[0], -1) if fld != "t" else a
+    return as_2d(a) if fld != "t" else a
 
 
 def _style(ax, xlabel: str, ylabel: str) -> None:

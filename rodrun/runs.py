@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import RodrunError
+from .geometry import as_2d
 
 __all__ = ["RunsError", "RunRow", "list_runs", "compare", "export_run", "channel_table", "resolve_run"]
 
@@ -354,8 +355,7 @@ def channel_table(run) -> tuple[list[str], list[np.ndarray]]:
         # the channel table's fields in order (empty ones give no column; a log's schema may predate some)
         fields = [f for f in CHANNELS[ch] if f in chans[ch]] if ch in CHANNELS else [f for f in chans[ch] if f != "t"]
         for f in fields:
-            a = np.asarray(chans[ch][f], dtype=float)
-            a = a.reshape(a.shape[0], -1)
+            a = as_2d(np.asarray(chans[ch][f], dtype=float))
             for i in range(a.shape[1]):
                 names.append(f"{ch.strip('/').replace('/', '.')}.{f}.{i}")
                 cols.append(a[:, i])

@@ -36,7 +36,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from ..errors import LogError
-from ..geometry import mid_offsets, node_distances_sq, points, polyline_lengths
+from ..geometry import as_2d, mid_offsets, node_distances_sq, points, polyline_lengths
 from . import reader as _log
 from . import schema as _schema
 
@@ -56,10 +56,6 @@ def _field(channels: Mapping, name: str, fld: str) -> np.ndarray | None:
     return np.asarray(ch[fld], dtype=np.float64)
 
 
-def _as_2d(a: np.ndarray) -> np.ndarray:
-    return a.reshape(a.shape[0], -1)
-
-
 def _coords(kind: str) -> tuple[str, ...]:
     if kind not in COORDS:
         raise ValueError(f"rod kind must be one of {', '.join(COORDS)}, got {kind!r}")
@@ -75,8 +71,8 @@ def polylines(channels: Mapping, name: str, kind: str = "planar") -> np.ndarray 
         return None
     z = _field(channels, name, "z")
     if kind == "planar" and z is not None and z.size:
-        raise ValueError(f"{name}.z has {_as_2d(z).shape[1]} columns: a spatial run, pass kind='spatial'")
-    return points([_as_2d(c) for c in coords])
+        raise ValueError(f"{name}.z has {as_2d(z).shape[1]} columns: a spatial run, pass kind='spatial'")
+    return points([as_2d(c) for c in coords])
 
 
 def estimation_error(channels: Mapping, kind: str = "planar") -> tuple[np.ndarray, np.ndarray] | None:

@@ -146,8 +146,11 @@ class _TickBlock:
         self.dtypes = [_F64] * len(self.fields)
         self.stamp_dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": size})
         vals = [(f"{topic}.{fname}", n, off) for (topic, fname, n), off in zip(self.fields, self.field_offsets) if n]
-        self.value_dtype = np.dtype({"names": [v[0] for v in vals], "formats": [(_F64, (v[1],)) for v in vals],
+        # every non-empty field's values as one opaque item of 8 n bytes ("V8n"): numpy copies a void item
+        # with one memcpy, twice as fast as (n,) float64 items at the unaligned offsets of the tick
+        self.value_dtype = np.dtype({"names": [v[0] for v in vals], "formats": [f"V{8 * v[1]}" for v in vals],
                                      "offsets": [v[2] for v in vals], "itemsize": size})
+        self.source_dtype: np.dtype | None = None  # the same fields in a block row (set_source)
         self._stamps = [topic for topic, _, _ in channels]
         # join template: constants at the even places, the tick's arrays go to [1::2]
         self.parts: list[Any] = [None] * (2 * len(consts) - 1)
@@ -156,13 +159,21 @@ class _TickBlock:
         self.ticks: list[tuple[int, int, float, bytes]] = []  # committed ticks: (ns, seq, t, bytes)
         self.trigger = 1  # ticks after which the writer must seal/flush (set by the writer)
 
-    def encode_block(self, ns: np.ndarray, seq0: int, t: np.ndarray, columns: list[tuple[str, np.ndarray]]
+    def set_source(self, columns: Mapping[str, slice], width: int) -> None:
+        """Where each non-empty field's values sit in a row of the blocks :meth:`encode_block` gets:
+        columns {"topic.field": column slice} of (K, width) float64 blocks."""
+        names = list(self.value_dtype.names)
+        self.source_dtype = np.dtype({"names": names, "formats": [self.value_dtype.fields[n][0] for n in names],
+                                      "offsets": [8 * columns[n].start for n in names], "itemsize": 8 * width})
+
+    def encode_block(self, ns: np.ndarray, seq0: int, t: np.ndarray, data: np.ndarray
                      ) -> tuple[bytes, list[tuple[int, np.ndarray, np.ndarray]], int, int]:
         """K ticks at once as a sealed segment (records, [(cid, ns, offsets)], t0, t1) -- the bytes
         of K :meth:`take`-joined ticks, built by numpy: the constant template tiled, then the stamps
-        and every field's (K, n) values written through strided structured views.
+        written through a strided structured view and every field's values copied, as one void item
+        per field and tick, from the block's rows.
 
-        columns: ("topic.field", (K, n) float64 values) for every non-empty field.
+        data: (K, width) C-contiguous float64 rows, the fields where :meth:`set_source` put them.
         """
         K = ns.shape[0]
         buf = np.empty((K, self.size), dtype=np.uint8)
@@ -175,10 +186,8 @@ class _TickBlock:
             view[f"{topic}#log"] = ns
             view[f"{topic}#pub"] = ns
             view[f"{topic}#t"] = t
-        vview = flat.view(self.value_dtype)
-        for name, values in columns:
-            vview[name] = values
-        del view, vview
+        np.copyto(flat.view(self.value_dtype), data.reshape(-1).view(np.uint8).view(self.source_dtype))
+        del view
         offsets = np.arange(K, dtype=np.int64) * self.size
         entries = [(cid, ns, offsets + off) for cid, off in self.records]
         return memoryview(flat), entries, int(ns[0]), int(ns[-1])
@@ -444,19 +453,28 @@ class _ChunkedWriter:
                 self._pool = None
 
     def _write_chunk(self, parts, t0, t1, index_bytes, index_offsets, counts, pos) -> None:
-        """Join and compress one chunk's records; write the chunk record and its message indexes."""
-        records = parts[0] if len(parts) == 1 else b"".join(parts)
-        compressed = self._compress(records) if self._compress is not None else records
+        """Compress one chunk's records (joined) or, uncompressed, take its parts as they are (no copy);
+        write the chunk record and its message indexes."""
+        if self._compress is not None:
+            records = parts[0] if len(parts) == 1 else b"".join(parts)
+            n, crc = len(records), zlib.crc32(records)
+            body = [self._compress(records)]
+        else:
+            body, n, crc = parts, 0, 0
+            for part in parts:
+                n += len(part)  # (memoryviews of bytes: len is the byte count)
+                crc = zlib.crc32(part, crc)
         compression = (self._compression if self._compress is not None else "").encode()
-        n = len(records)
+        size = sum(len(b) for b in body)
         # the Chunk record (mcap.records.Chunk.write) framed here: no copy of the data into a builder
-        head = struct.pack("<BQQQQI", Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + len(compressed),
-                           t0, t1, n, zlib.crc32(records)) + struct.pack("<I", len(compression)) + compression + \
-            struct.pack("<Q", len(compressed))
-        chunk_len = len(head) + len(compressed)
+        head = struct.pack("<BQQQQI", Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + size,
+                           t0, t1, n, crc) + struct.pack("<I", len(compression)) + compression + \
+            struct.pack("<Q", size)
+        chunk_len = len(head) + size
         chunk_offset = self._f.tell()
         self._f.write(head)
-        self._f.write(compressed)
+        for b in body:
+            self._f.write(b)
         index_start = chunk_offset + chunk_len
         self._f.write(index_bytes)
         self._f.flush()  # a killed run keeps every chunk written so far
@@ -474,7 +492,7 @@ class _ChunkedWriter:
                 message_index_offsets={cid: index_start + off for cid, off in index_offsets.items()},
                 message_index_length=pos,
                 compression=compression.decode(),
-                compressed_size=len(compressed),
+                compressed_size=size,
                 uncompressed_size=n,
             )
         )
@@ -655,8 +673,8 @@ class McapSink:
         )
         w.prologue_end = self._file.tell()
         self._layout = Layout(field_lengths(info))
-        self._block_columns = [(f"{topic}.{fname}", self._layout.slices[topic][fname])
-                               for topic, fname, n in self._block.fields if n]
+        self._block.set_source({f"{topic}.{fname}": self._layout.slices[topic][fname]
+                                for topic, fname, n in self._block.fields if n}, self._layout.width)
         self._chunk_window = None
         self._writer = w
 
@@ -721,7 +739,7 @@ class McapSink:
         if w is None:
             raise LogError(f"McapSink.write_block on {self.path}: sink is not started or already closed")
         t = np.asarray(t, dtype=_F64)
-        data = np.asarray(data, dtype=_F64)
+        data = np.ascontiguousarray(data, dtype=_F64)
         K = t.shape[0]
         if data.ndim != 2 or data.shape != (K, self._layout.width):
             raise LogError(f"McapSink.write_block on {self.path}: data of shape {data.shape}, expected "
@@ -732,7 +750,6 @@ class McapSink:
         if ns[0] < 0:
             raise LogError(f"MCAP log time must be >= 0 s, got t = {float(t[0])!r}")
         ns = ns.astype("<u8")
-        cols = self._block_columns
         window = (ns // _CHUNK_NS).astype(np.int64)
         cuts = np.flatnonzero(np.diff(window)) + 1
         try:
@@ -740,8 +757,7 @@ class McapSink:
                 if self._chunk_window is not None and window[lo] != self._chunk_window and not w.open_chunk_empty:
                     w.flush_chunk()
                 self._chunk_window = int(window[lo])
-                seg = block.encode_block(ns[lo:hi], self._seq, t[lo:hi],
-                                         [(name, data[lo:hi, sl]) for name, sl in cols])
+                seg = block.encode_block(ns[lo:hi], self._seq, t[lo:hi], data[lo:hi])
                 w.add_segment(seg)
                 self._seq += int(hi - lo)
         except OSError as e:

@@ -21,6 +21,7 @@ import numpy as np
 from ..channels import RunEnd
 from ..errors import RodrunError
 from ..fmt import seconds as _seconds
+from ..geometry import as_2d
 from ..log.series import estimation_error, series_of
 from .definitions import (DEFAULT_WINDOW, METRICS, SETTLE_HOLD_FRACTION, SETTLE_THRESHOLD, STRAIGHT_FRACTION,
                           UNREACHABLE_RTOL, error_parts, normalize_window, units)
@@ -50,10 +51,6 @@ __all__ = ["ALLOCATION_FIELDS", "GROUP_ROWS", "NO_BOUNDS", "SOURCES", "MetricsAc
            "allocation_of", "compute_metrics", "estimation_error", "experiment_of", "input_kind", "metric_settings",
            "metrics_from_log", "metrics_from_run", "metrics_json", "reference_period", "run_units", "settle",
            "settle_time", "shape_branch", "unreachable"]
-
-
-def _as_2d(a: np.ndarray) -> np.ndarray:
-    return a.reshape(a.shape[0], -1)
 
 
 def _window_mask(t: np.ndarray, window: tuple[float, float | None]) -> np.ndarray:
@@ -201,7 +198,7 @@ class _Stream:
     def add(self, part: Mapping[str, np.ndarray], fn) -> None:
         # copies: a sink's block is only valid during its write_block call
         t = np.array(part["t"], dtype=np.float64)
-        cols = {f: _as_2d(np.array(part[f], dtype=np.float64)) for f in self.fields if f in part}
+        cols = {f: as_2d(np.array(part[f], dtype=np.float64)) for f in self.fields if f in part}
         n = min([t.shape[0], *(c.shape[0] for c in cols.values())])
         if n == 0:
             return
