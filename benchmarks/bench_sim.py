@@ -1,6 +1,6 @@
 """The speed users see (issue 17 item 7): `rodrun sim` against the benchmark's full-log figure, and where the time goes.
 
-    python benchmarks/bench_sim.py [--sizes 20 80] [--repeats 5] [--duration 2.0]
+    python benchmarks/bench_sim.py [--sizes 20 80] [--repeats 5] [--duration 2.0] [--spec SPEC] [--compression C]
 
 For the paper circle (configs/circle.yaml, `model.N` and `plant.N` set to each size) the same process
 runs, interleaved, ``repeats`` times each:
@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from rodrun.channels import LOG_COMPRESSIONS
 from rodrun.log import McapSink
 from rodrun.metrics import MetricsRecorder
 from rodrun.runner import run_sim
@@ -69,10 +70,11 @@ def _spread(xs) -> str:
     return f"{statistics.median(xs):7.2f} ({xs[0]:.2f}-{xs[-1]:.2f})"
 
 
-def bench(N: int, repeats: int, duration: float) -> None:
-    sets = [f"model.N={N}", f"plant.N={N}", f"sim.duration={duration}"]
-    exp = load_spec(SPEC, sets)
-    simulate(load_spec(SPEC, [*sets[:2], "sim.duration=0.001"]), record=False)  # load the compiled code
+def bench(spec: str, N: int | None, repeats: int, duration: float, compression: str | None) -> None:
+    sizes = [f"model.N={N}", f"plant.N={N}"] if N is not None else []
+    sets = [*sizes, f"sim.duration={duration}", *([f"log.compression={compression}"] if compression else [])]
+    exp = load_spec(spec, sets)
+    simulate(load_spec(spec, [*sizes, "sim.duration=0.001"]), record=False)  # load the compiled code
     ticks = exp.resolved.n_ticks
     tmp = Path(tempfile.mkdtemp())
     timers = {"McapSink": _Timed(McapSink), "MetricsRecorder": _Timed(MetricsRecorder)}
@@ -94,14 +96,16 @@ def bench(N: int, repeats: int, duration: float) -> None:
             tag = "" if threaded else ", sinks on the caller's thread"
 
             def full_log():
-                sink = McapSink(tmp / f"log{r}{threaded}.mcap")
+                sink = McapSink(tmp / f"log{r}{threaded}.mcap", compression=exp.log.compression)
                 simulate(exp, [sink], record=False, sink_thread=threaded)
                 sink.close()
 
             add("full log" + tag, _clocks(full_log), sinks=("McapSink",))
             out = _clocks(lambda: run_sim(exp, out=tmp / f"sim{r}{threaded}", record=False, sink_thread=threaded))
             add("rodrun sim" + tag, out, out[0].metrics["realtime_factor"], sinks=("McapSink", "MetricsRecorder"))
-    print(f"N = {N} (model and plant), {duration:g} s, {ticks} ticks; median (min-max) of {repeats}")
+    size = f"N = {N} (model and plant)" if N is not None else f"N = {exp.model.N} (the spec's)"
+    print(f"{spec}, {size}, {duration:g} s, {ticks} ticks, log.compression {exp.log.compression}; "
+          f"median (min-max) of {repeats}")
     print(f"  {'run':<42} {'RTF wall':>19} {'us/tick wall':>19} {'CPU all threads':>19} {'CPU main thread':>19}")
     for key, vals in rows.items():
         cols = [_spread([v[i] for v in vals]) for i in range(4)]
@@ -120,13 +124,18 @@ def bench(N: int, repeats: int, duration: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 80])
+    ap.add_argument("--spec", default=SPEC, help="experiment spec (default: the paper circle)")
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="model.N = plant.N values (default: 20 and 80 for the paper circle, the spec's N otherwise)")
+    ap.add_argument("--compression", choices=LOG_COMPRESSIONS, default=None,
+                    help="log.compression of the runs (default: the spec's)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--duration", type=float, default=2.0)
     args = ap.parse_args()
     print("load average before:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
-    for N in args.sizes:
-        bench(N, args.repeats, args.duration)
+    sizes = args.sizes if args.sizes is not None else ([20, 80] if args.spec == SPEC else [None])
+    for N in sizes:
+        bench(args.spec, N, args.repeats, args.duration, args.compression)
     print("load average after:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 

@@ -32,15 +32,23 @@ def interpolate_points(p: np.ndarray, fractions: np.ndarray) -> np.ndarray:
 
     A point at fraction s lies on link ceil(s n) at the linear position s n - floor(s n).
     """
+    p = np.asarray(p, dtype=np.float64)
     n = p.shape[1] - 1
     pos = np.asarray(fractions, dtype=np.float64) * n
     if n == 0:
         return p[:, [0] * len(pos)]
     k = np.clip(np.floor(pos).astype(int), 0, n - 1)
     w = (pos - k)[None, :, None]
-    # C order: indexing the middle axis gives another layout, and a reduction's summation order follows
-    # the layout; row-major keeps every per-row sum the same whatever the number of rows (chunks = whole run)
-    return np.ascontiguousarray((1.0 - w) * p[:, k] + w * p[:, k + 1])
+    # (1 - w) p_k + w p_k+1 with the products and the sum in place on np.take's copies (half the time of the
+    # expression's temporaries, the same operations). C order, as np.take returns it: a reduction's summation
+    # order follows the layout; row-major keeps every per-row sum the same whatever the number of rows
+    # (chunks = whole run)
+    a = np.take(p, k, axis=1)
+    b = np.take(p, k + 1, axis=1)
+    a *= 1.0 - w
+    b *= w
+    a += b
+    return a
 
 
 def interpolate_polyline(x: np.ndarray, y: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
