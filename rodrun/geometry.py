@@ -10,6 +10,7 @@ in the plane: a spatial polyline has no "left of the chord").
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 
 def as_2d(a: np.ndarray) -> np.ndarray:
     """Per-sample values (T, ...) -> (T, n); (T,) -> (T, 1); also for T = 0 (a salvaged log with no complete tick)."""
-    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=np.int64)) if a.ndim > 1 else 1)
+    return a.reshape(a.shape[0], math.prod(a.shape[1:]))
 
 
 def points(coords: Sequence[np.ndarray]) -> np.ndarray:
