@@ -433,7 +433,7 @@ def test_check_resources_against_free_disk(tmp_path, monkeypatch):
 
 
 def test_file_size_limit_names_the_file_and_finalizes_the_log(tmp_path):
-    limit = 6 << 20  # room for the first chunks (4 MiB of records each, zstd) but not the whole run
+    limit = 6 << 20  # room for the first chunks (0.1 s, ~1.6 MB each, uncompressed) but not the whole run (~16 MB)
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "rodrun", "sim", str(CIRCLE), "--set", "sim.duration=1.0",
                            "--out", str(out), "-q"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
