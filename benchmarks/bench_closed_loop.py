@@ -181,7 +181,7 @@ def speed(repeats: int) -> None:
     print(f"  observer step (shares the factor, ~ one step)  ~{step - noop:.2f}")
     rest = wall_loop / ticks * 1e6 - wall_plant / ticks * 1e6 - 2 * (step - noop) - (sens - noop)
     print(f"  outer loop, sensing, pinv, recording rows (rest)  {rest:7.2f}")
-    print(f"  logging (full MCAP, zstd)       {(wall_log - wall_loop) / ticks * 1e6:7.2f}")
+    print(f"  logging (full MCAP log)         {(wall_log - wall_loop) / ticks * 1e6:7.2f}")
     # memory and start-up of the command
     rss = {}
     for dur in (2, 60):
@@ -340,7 +340,7 @@ def spatial(repeats: int, block_seconds: float | None = None) -> None:
         pieces = sum(v for name, v in budget.items() if not name.startswith("  "))
         print(f"    {'sensing, outer loop, record rows, blocks (rest)':<44} {med['loop'] - pieces:7.2f}")
         print(f"    {'streamed metrics, run directory':<44} {med['nolog'] - med['loop']:7.2f}")
-        print(f"    {'logging (full MCAP log: encode, zstd, crc, write)':<44} {med['full'] - med['nolog']:7.2f}")
+        print(f"    {'logging (full MCAP log: encode, crc, write)':<44} {med['full'] - med['nolog']:7.2f}")
         print(f"    {'whole tick, full log':<44} {med['full']:7.2f}   (2x real time: <= {0.5e6 * exp.resolved.control_dt:.0f})")
     # baseline in the same run: the planar paper circle through the same path (its quiet-machine figures are in
     # the README's speed table), so the spatial figures can be read against a known one under this load

@@ -4,7 +4,8 @@ Records the paper circle (configs/circle.yaml, N = 20, every tick) once in memor
 writes the same ticks (6 messages per tick, the protobuf payloads of rodrun.log) with
 
   rodrun block     McapSink.write_block, blocks of 100 ticks (what `rodrun sim` does),
-                   zstd (rodrun.log.writer._ZSTD_LEVEL), chunks <= 0.1 s of simulated time, writer thread on
+                   zstd (rodrun.log.writer._ZSTD_LEVEL; `rodrun sim` writes uncompressed by default, log.compression),
+                   chunks <= 0.1 s of simulated time, writer thread on
   rodrun block 1t  the same on the calling thread only (threaded=False)
   rodrun per-tick  McapSink.write (the per-tick path kept for per-tick callers)
   stock mcap       mcap.writer.Writer, zstd, add_message per message (payloads pre-encoded)
@@ -19,11 +20,11 @@ none, chunk length in simulated time; no byte cap on chunks), each on the callin
 the process CPU is the whole writer cost, compression included): file size, ratio to
 the uncompressed log, CPU us per tick.
 --e2e R: end-to-end wall and CPU time of `rodrun sim configs/circle.yaml --set sim.duration=2`
-(one fresh process each, R interleaved rounds) with the zstd levels of --e2e-levels.
+(one fresh process each, R interleaved rounds) uncompressed and with the zstd levels of --e2e-levels.
 
     python benchmarks/bench_logging.py [--duration 0.5] [--repeats 3]
     python benchmarks/bench_logging.py --settings [--duration 0.5] [--repeats 3]
-    python benchmarks/bench_logging.py --e2e 5 [--e2e-levels -3 -1 1]
+    python benchmarks/bench_logging.py --e2e 5 [--e2e-levels none -3 -1 1]
 """
 
 from __future__ import annotations
@@ -109,25 +110,27 @@ def settings(res, t, data, end, repeats: int, tmp: Path) -> None:
               f"{raw / size:5.3f}  vs default {size / ref - 1:+6.1%}  cpu {median_range(cpus)}")
 
 
-_SIM = ("import sys, rodrun.log.writer as w; w._ZSTD_LEVEL = int(sys.argv[1]); "
-        "sys.argv = ['rodrun', 'sim', sys.argv[2], '--set', 'sim.duration=2', '--out', sys.argv[3], '--force', '-q']; "
+# argv[1]: a zstd level, or "none" (log.compression=none, `rodrun sim`'s default)
+_SIM = ("import sys, rodrun.log.writer as w; lv = sys.argv[1]; w._ZSTD_LEVEL = 0 if lv == 'none' else int(lv); "
+        "sys.argv = ['rodrun', 'sim', sys.argv[2], '--set', 'sim.duration=2', '--set', "
+        "'log.compression=' + ('none' if lv == 'none' else 'zstd'), '--out', sys.argv[3], '--force', '-q']; "
         "from rodrun.__main__ import main; main()")
 
 
-def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
+def e2e(rounds: int, levels: list[str], tmp: Path) -> None:
     """Wall and CPU time of whole `rodrun sim` commands (2 s of the circle), the levels interleaved."""
     import resource
 
-    walls: dict[int, list[float]] = {lv: [] for lv in levels}
-    cpus: dict[int, list[float]] = {lv: [] for lv in levels}
-    sizes: dict[int, int] = {}
+    walls: dict[str, list[float]] = {lv: [] for lv in levels}
+    cpus: dict[str, list[float]] = {lv: [] for lv in levels}
+    sizes: dict[str, int] = {}
     load0 = os.getloadavg()[0]
     for _ in range(rounds):
         for lv in levels:
             out = tmp / f"e2e{lv}"
             r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             w0 = time.perf_counter()
-            subprocess.run([sys.executable, "-c", _SIM, str(lv), str(ROOT / "configs" / "circle.yaml"), str(out)],
+            subprocess.run([sys.executable, "-c", _SIM, lv, str(ROOT / "configs" / "circle.yaml"), str(out)],
                            check=True, stdout=subprocess.DEVNULL)
             walls[lv].append(time.perf_counter() - w0)
             r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -136,7 +139,7 @@ def e2e(rounds: int, levels: list[int], tmp: Path) -> None:
     print(f"`rodrun sim configs/circle.yaml --set sim.duration=2`, wall s, median (min-max) of {rounds} interleaved; "
           f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after; CPU = user + sys of the child, all threads")
     for lv in levels:
-        print(f"  zstd {lv:>3}: wall {median_range(walls[lv])} s   cpu {median_range(cpus[lv])} s   "
+        print(f"  {'none' if lv == 'none' else 'zstd ' + lv:>8}: wall {median_range(walls[lv])} s   cpu {median_range(cpus[lv])} s   "
               f"run.mcap {sizes[lv] / 2**20:.2f} MiB")
 
 
@@ -146,7 +149,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--settings", action="store_true", help="the lossless size levers instead of the writers")
     ap.add_argument("--e2e", type=int, default=0, metavar="R", help="R rounds of whole 2 s `rodrun sim` runs")
-    ap.add_argument("--e2e-levels", type=int, nargs="+", default=[-3, -1])
+    ap.add_argument("--e2e-levels", nargs="+", default=["none", "-1"], help="zstd levels, or none")
     args = ap.parse_args()
     if args.e2e:
         e2e(args.e2e, args.e2e_levels, Path(tempfile.mkdtemp()))
@@ -165,7 +168,7 @@ def main() -> None:
 
     def rodrun_block(threaded):
         def run():
-            s = McapSink(tmp / f"block{int(threaded)}.mcap", threaded=threaded)
+            s = McapSink(tmp / f"block{int(threaded)}.mcap", compression="zstd", threaded=threaded)
             s.start(res.info)
             for i in range(0, T, 100):
                 s.write_block(t[i : i + 100], data[i : i + 100])
@@ -174,7 +177,7 @@ def main() -> None:
         return run
 
     def rodrun_tick():
-        s = McapSink(tmp / "tick.mcap", threaded=False)
+        s = McapSink(tmp / "tick.mcap", compression="zstd", threaded=False)
         s.start(res.info)
         for i in range(T):
             s.write(float(t[i]), lay.sample(data[i]))
