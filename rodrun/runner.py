@@ -205,24 +205,26 @@ def run_name(base: str, overrides: list[str] | tuple[str, ...]) -> str:
 #: each compression shrinks a rodrun log by well under this factor (zstd -1 measured 1.1-1.3x on the
 #: configs); the disk check divides the raw size by it, so it refuses only runs that cannot fit
 LOG_COMPRESSION_BOUND = {"none": 1.0, "zstd": 4.0, "lz4": 4.0}
-_RECORD_OVERHEAD = 40  # bytes per message record: opcode, length, channel, sequence, times, tags
+_RECORD_OVERHEAD = 40  # bytes per message record: opcode, length, channel, sequence, times, tags, its t
+_INDEX_ENTRY = 16  # bytes per message in the chunk's message index (log time, offset)
+_FIELD_KEY = 4  # bytes per non-empty field at most: protobuf key and length varint
 
 
 def estimate_run_bytes(experiment: Any) -> tuple[int, int]:
-    """(logged ticks, raw bytes per logged tick) of a run: its in-memory samples and (uncompressed) log.
+    """(logged ticks, bytes per logged tick) of a run: an upper bound of both its in-memory samples and its
+    uncompressed log.
 
-    The field widths are those of :data:`rodrun.channels.CHANNELS` (theta, theta_dot, x, y of the
-    plant and of the model, sensed positions and velocities, r, r_dot, r_ddot, y, y_dot, y_true,
-    error, u, u_cmd, a, s, ydd0, active and J).
+    Derived from the run's block layout (:func:`rodrun.stepper.prepare`: the channel table's field sizes for
+    this rod kind and these dimensions), one float64 per column, plus each message's framing, its key bytes
+    and its message index entry.
     """
-    res = experiment.resolved
-    n_ticks = res.n_ticks
-    every = experiment.log.every
-    n_p, n_m = res.plant.N, res.model.N
-    m = res.m
-    k = len(res.sensed_model)
-    floats = 2 * n_p + 2 * (n_p + 1) + 2 * n_m + 2 * (n_m + 1) + 4 * k + 3 * m + 4 * m + 6 * m + m * m + 6
-    return -(-n_ticks // every), 8 * floats + 6 * _RECORD_OVERHEAD
+    from .channels import CHANNELS
+    from .stepper import prepare
+
+    plan = prepare(experiment)
+    fields = sum(1 for lengths in plan.lengths.values() for n in lengths.values() if n)
+    per_tick = 8 * plan.layout.width + len(CHANNELS) * (_RECORD_OVERHEAD + _INDEX_ENTRY) + _FIELD_KEY * fields
+    return -(-plan.n_ticks // experiment.log.every), per_tick
 
 
 def _human(n: float) -> str:

@@ -418,6 +418,20 @@ def test_absurd_duration_is_bad_input_naming_the_field(tmp_path):
     assert not (tmp_path / "huge").exists()
 
 
+@pytest.mark.parametrize("config", ["circle.yaml", "spatial/circle.yaml", "spatial/tdcr_circle.yaml"])
+def test_run_bytes_estimate_bounds_the_log_tightly(tmp_path, config):
+    """The resource checks' estimate comes from the run's own block layout (the spatial fields too: it
+    was the planar field list, half the spatial circle's log) and bounds the uncompressed log within 3 %
+    (a 0.1 s run: ~2-4 MB of ticks beside ~20 kB of schemas, spec and summary)."""
+    from rodrun import runner
+    from rodrun.spec import load_spec
+
+    exp = load_spec(ROOT / "configs" / config, ["sim.duration=0.1"])
+    ticks, per_tick = runner.estimate_run_bytes(exp)
+    size = (runner.run_sim(exp, out=tmp_path / "r", record=False).run_dir / "run.mcap").stat().st_size
+    assert ticks == 1000 and 0.97 * ticks * per_tick <= size <= ticks * per_tick
+
+
 def test_check_resources_against_free_disk(tmp_path, monkeypatch):
     from rodrun import runner
     from rodrun.spec import load_spec

@@ -313,7 +313,7 @@ def test_out_must_be_new_or_empty_and_resume_needs_a_sweep_dir(tmp_path):
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     # 20 s simulated per point (seconds of wall time even at the compiled loop's speed): the next point
-    # is surely running 0.3 s after one finished
+    # is surely running 1 s after one finished (0.3 s was too short for a worker under load to start one)
     path = write_sweep(tmp_path, {"set": {"sim.duration": 20.0, "metrics.window": [0.01, None]},
                                   "grid": {"plant.scale.stiffness": [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]}})
     out = tmp_path / "out"
@@ -324,7 +324,7 @@ def test_sigint_leaves_a_readable_summary_and_finalized_logs(tmp_path, workers):
     while time.monotonic() < deadline and not (journal.exists() and journal.read_text().count("\n") >= 1):
         time.sleep(0.05)
     assert proc.poll() is None, proc.communicate()
-    time.sleep(0.3)  # the next point(s) are running now
+    time.sleep(1.0)  # the next point(s) are running now
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
