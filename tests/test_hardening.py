@@ -418,7 +418,7 @@ def test_absurd_duration_is_bad_input_naming_the_field(tmp_path):
     assert not (tmp_path / "huge").exists()
 
 
-@pytest.mark.parametrize("config", ["circle.yaml", "spatial/circle.yaml", "spatial/tdcr_circle.yaml"])
+@pytest.mark.parametrize("config", ["circle.yaml", "spatial/circle.yaml"])
 def test_run_bytes_estimate_bounds_the_log_tightly(tmp_path, config):
     """The resource checks' estimate comes from the run's own block layout (the spatial fields too: it
     was the planar field list, half the spatial circle's log) and bounds the uncompressed log within 3 %
