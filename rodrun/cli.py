@@ -869,7 +869,7 @@ def main() -> None:
             signals.block_at_exit()  # a signal from here on is reported below or dropped, never fatal
             # the interpreter's exit would otherwise walk every object the imports made (numba's types and
             # templates, pydantic's schemas) in its final garbage collections: ~0.4 s of a 1.8 s warm run
-            # (docs/design-notes.md, "Warm start-up"); the command has closed its files by now
+            # (docs/design-notes.md, "First run and warm start-up, continued"); its files are closed by now
             gc.freeze()
     except BrokenPipeError:
         signals.stdout_closed()
