@@ -850,10 +850,9 @@ def planar_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2
 
 @_jit_noref
 def planar_ros2_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
-    """planar_step with method 0 (ros2); method is not read."""
-    lm = work[:0]  # no l_ext: the link moments are f_ext's third column (_rhs); no allocation (jit_noref)
+    """planar_step with method 0 (ros2); method is not read. No l_ext: the link moments are f_ext's column 2."""
     return abs(ros2_advance_mode(fac, mode, rod.consts, rod.node_mass, rod.grav, rod.Bu, q, v, h, c, u, f_ext,
-                                 lm, q1, v1, work, fac2))
+                                 work[:0], q1, v1, work, fac2))
 
 
 @_jit_noref
