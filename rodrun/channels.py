@@ -46,7 +46,6 @@ LOG_COMPRESSIONS = ("none", "zstd", "lz4")
 DEFAULT_LOG_COMPRESSION = "none"
 
 
-
 @dataclass(frozen=True)
 class Dims:
     """The sizes a run's fields depend on."""

@@ -623,8 +623,8 @@ class McapSink:
     ``threaded``: compress and write chunks on a writer thread (overlapping the simulation).
     """
 
-    def __init__(self, path: str | os.PathLike, *, compression: str = DEFAULT_LOG_COMPRESSION, chunk_size: int = 4 << 20,
-                 threaded: bool = True):
+    def __init__(self, path: str | os.PathLike, *, compression: str = DEFAULT_LOG_COMPRESSION,
+                 chunk_size: int = 4 << 20, threaded: bool = True):
         if compression not in _COMPRESSIONS:
             raise ParameterError(f"McapSink compression must be one of {list(_COMPRESSIONS)}, got {compression!r}")
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
