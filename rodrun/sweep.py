@@ -130,8 +130,9 @@ def _check_disk(sweep: Sweep, specs: Sequence, indices: Sequence[int], out_dir: 
 
     if not logs or not indices:
         return
-    raw = disk_estimate([specs[i] for i in indices], logs)
-    least = sum(disk_estimate([specs[i]], logs) / LOG_COMPRESSION_BOUND[specs[i].log.compression] for i in indices)
+    sizes = {i: disk_estimate([specs[i]], logs) for i in indices}  # each point's raw log, estimated once
+    raw = sum(sizes.values())
+    least = sum(size / LOG_COMPRESSION_BOUND[specs[i].log.compression] for i, size in sizes.items())
     anchor = next((p for p in (out_dir, *out_dir.parents) if p.exists()), Path("."))
     try:
         free = shutil.disk_usage(anchor).free

@@ -16,7 +16,7 @@ import numpy as np
 from google.protobuf import descriptor_pb2
 
 from .. import __version__
-from ..channels import LOG_COMPRESSIONS, RunInfo
+from ..channels import RunInfo
 from ..errors import LogError
 
 METRICS_TOPIC = "/metrics"
@@ -26,7 +26,6 @@ SPEC_ATTACHMENT = "spec.resolved.yaml"
 SPEC_MEDIA_TYPE = "application/yaml"
 SCHEMA_PACKAGE = "rodrun"
 
-_COMPRESSIONS = LOG_COMPRESSIONS
 _MAGIC = b"\x89MCAP0\r\n"
 _F64 = np.dtype("<f8")
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}

@@ -34,10 +34,10 @@ from mcap.records import (
 )
 
 from .. import __version__
-from ..channels import CHANNELS, DEFAULT_LOG_COMPRESSION, Layout, RunEnd, RunInfo, Sample, field_lengths
+from ..channels import (CHANNELS, DEFAULT_LOG_COMPRESSION, LOG_COMPRESSIONS, Layout, RunEnd, RunInfo, Sample,
+                        field_lengths)
 from ..errors import LogError, LogWriteError, ParameterError
 from .schema import (
-    _COMPRESSIONS,
     _F64,
     _MAGIC,
     _METRICS_JSONSCHEMA,
@@ -625,8 +625,8 @@ class McapSink:
 
     def __init__(self, path: str | os.PathLike, *, compression: str = DEFAULT_LOG_COMPRESSION,
                  chunk_size: int = 4 << 20, threaded: bool = True):
-        if compression not in _COMPRESSIONS:
-            raise ParameterError(f"McapSink compression must be one of {list(_COMPRESSIONS)}, got {compression!r}")
+        if compression not in LOG_COMPRESSIONS:
+            raise ParameterError(f"McapSink compression must be one of {list(LOG_COMPRESSIONS)}, got {compression!r}")
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
             raise ParameterError(f"McapSink chunk_size must be a positive int (bytes), got {chunk_size!r}")
         self.path = Path(path)
