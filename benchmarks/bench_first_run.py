@@ -3,7 +3,10 @@
 Per spec (default: the planar paper circle and the spatial circle), each round in fresh processes:
 
   first run   `python -m rodrun sim SPEC --set sim.duration=0.05` with NUMBA_CACHE_DIR and
-              XDG_CACHE_HOME pointing at new empty directories (numba compiles every kernel the run uses)
+              XDG_CACHE_HOME pointing at new empty directories: what a newcomer's first run costs
+              after `pip install`, which built the kernels of configs/circle.yaml
+              (rodrun/prebuilt-kernels, loaded where they match); --no-prebuilt: without them
+              (RODRUN_PREBUILT_DIR pointing nowhere), numba compiles every kernel the run uses
   warm        the same command again with those (now filled) caches
 
 and prints the wall time and the child's CPU time (user + sys, os.wait4), median and min-max over
@@ -12,6 +15,7 @@ so wall = CPU on an idle machine); the targets are the wall times on a quiet mac
 warm start-up <= 1.5 s. The load average is printed before and after.
 
     python benchmarks/bench_first_run.py [--repeats 3] [--specs configs/circle.yaml configs/spatial/circle.yaml]
+                                         [--no-prebuilt]
 
 --breakdown: one first run per spec in a child process (empty caches) with a numba ``numba:compile``
 listener: the process CPU time of each compiled function exclusive of the functions its compile
@@ -98,10 +102,10 @@ for name, (n, inc, exc) in sorted(rows.items(), key=lambda kv: -kv[1][2]):
 """
 
 
-def _breakdown(specs: list[str]) -> None:
+def _breakdown(specs: list[str], extra: dict) -> None:
     for spec in specs:
         with tempfile.TemporaryDirectory() as tmp:
-            env = {**os.environ, "NUMBA_CACHE_DIR": f"{tmp}/numba", "XDG_CACHE_HOME": f"{tmp}/xdg"}
+            env = {**os.environ, "NUMBA_CACHE_DIR": f"{tmp}/numba", "XDG_CACHE_HOME": f"{tmp}/xdg", **extra}
             print(f"{spec} (first run, empty caches; load average {os.getloadavg()[0]:.2f})", flush=True)
             subprocess.run([sys.executable, "-c", _BREAKDOWN, "sim", spec, "-q", "--set", "sim.duration=0.05",
                             "--out", f"{tmp}/run"], cwd=ROOT, env=env, check=True, stdout=None)
@@ -117,17 +121,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--specs", nargs="+", default=["configs/circle.yaml", "configs/spatial/circle.yaml"])
     ap.add_argument("--breakdown", action="store_true", help="per-function compile time of one first run")
+    ap.add_argument("--no-prebuilt", action="store_true", help="without the kernels built at install")
     args = ap.parse_args()
+    prebuilt = ROOT / "rodrun" / "prebuilt-kernels"
+    extra = {"RODRUN_PREBUILT_DIR": str(ROOT / "no-prebuilt-kernels")} if args.no_prebuilt else {}
     if args.breakdown:
-        _breakdown(args.specs)
+        _breakdown(args.specs, extra)
         return
-    print(f"load average {os.getloadavg()[0]:.2f}; python {sys.version.split()[0]}; {args.repeats} rounds")
+    print(f"load average {os.getloadavg()[0]:.2f}; python {sys.version.split()[0]}; {args.repeats} rounds; "
+          + ("without the prebuilt kernels" if args.no_prebuilt else
+             f"prebuilt kernels: {'present' if prebuilt.is_dir() else 'none (RODRUN_PREBUILD=0 at install?)'}"))
     rows = []
     for spec in args.specs:
         first_w, first_c, warm_w, warm_c = [], [], [], []
         for r in range(args.repeats):
             with tempfile.TemporaryDirectory() as tmp:
-                env = {"NUMBA_CACHE_DIR": f"{tmp}/numba", "XDG_CACHE_HOME": f"{tmp}/xdg"}
+                env = {"NUMBA_CACHE_DIR": f"{tmp}/numba", "XDG_CACHE_HOME": f"{tmp}/xdg", **extra}
                 cmd = [sys.executable, "-m", "rodrun", "sim", spec, "-q", "--set", "sim.duration=0.05"]
                 w, c = _child([*cmd, "--out", f"{tmp}/first"], env)
                 first_w.append(w)

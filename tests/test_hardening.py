@@ -905,7 +905,8 @@ def test_first_run_on_a_terminal_says_it_is_compiling(tmp_path):
     """`rodrun sim` on a terminal with empty kernel caches prints the notice, once, and runs."""
     import pty
 
-    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "XDG_CACHE_HOME": str(tmp_path / "xdg"),
+           "RODRUN_PREBUILT_DIR": str(tmp_path / "none")}  # nor the kernels built at install
     parent, child = pty.openpty()
     proc = subprocess.Popen([sys.executable, "-m", "rodrun", "sim", CIRCLE, "--set", "sim.duration=0.05", "--out",
                              tmp_path / "run"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=child, env=env)

@@ -14,7 +14,9 @@ depend on the library and the CPU.
 The compiled code is cached on disk outside the package (``CACHE_DIR``: NUMBA_CACHE_DIR when set,
 else $XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba), so that an uninstall leaves no
 ``__pycache__`` behind, and stamped with the contents of all the package's kernel sources
-(:func:`kernels_stamp`), since a cached kernel contains the code of the kernels it calls.
+(:func:`kernels_stamp`), since a cached kernel contains the code of the kernels it calls. A kernel
+that cache lacks is loaded from ``PREBUILT_DIR``, the kernels built while pip installed rodrun
+(rodrun.kernels.prebuild), if they were built for this source, numba and CPU.
 """
 
 from __future__ import annotations
@@ -35,6 +37,15 @@ def _user_cache_dir() -> str:
 #: ``pip uninstall`` turn the directory into a namespace package that shadows a later editable install.
 CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR", "").strip() or _user_cache_dir()
 
+_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # rodrun/
+
+#: The kernels built at install (rodrun.kernels.prebuild, which the build backend runs while pip builds the
+#: wheel): a read-only numba cache laid out by package directory (<dir relative to rodrun>/<numba's files>),
+#: from which a kernel loads when CACHE_DIR lacks it. RODRUN_PREBUILT_DIR sets another (tests; a directory
+#: that does not exist: none); "" looks up none (the prebuild itself).
+PREBUILT_DIR = (os.environ.get("RODRUN_PREBUILT_DIR", "").strip()
+                or os.path.join(_PACKAGE_DIR, "prebuilt-kernels"))
+
 try:
     if os.environ.get("RODRUN_NO_JIT", "").strip() not in ("", "0"):
         raise ImportError("RODRUN_NO_JIT is set")
@@ -44,8 +55,6 @@ try:
 except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
     _njit = None
     ENABLED = False
-
-_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # rodrun/
 
 
 _STAMP: list = []
@@ -108,6 +117,13 @@ def _install_cache_locator() -> None:
 
         def get_source_stamp(self):
             return kernels_stamp()
+
+        def get_prebuilt_path(self):
+            """Where PREBUILT_DIR keeps this file's kernels (None: no prebuilt kernels are looked up)."""
+            if not PREBUILT_DIR:
+                return None
+            return os.path.join(PREBUILT_DIR, os.path.relpath(os.path.dirname(os.path.abspath(self._py_file)),
+                                                              _PACKAGE_DIR))
 
         @classmethod
         def from_function(cls, py_func, py_file):
@@ -278,13 +294,15 @@ def _kernel_cache_class():
     among them): ~0.5 s of a 2 s warm start-up, for machine code that is already compiled. Loading needs
     only the runtime (NRT) it links against; a compile that follows a load (a cache miss) refreshes the
     context itself, as before (numba.core.compiler.compile_extra). None when numba lacks these internals:
-    the stock cache then."""
+    the stock cache then. A kernel the user cache lacks is looked up in PREBUILT_DIR (the kernels built at
+    install), which is never written to."""
     if not _KERNEL_CACHE:
         try:
-            from numba.core.caching import FunctionCache
+            from numba.core.caching import FunctionCache, IndexDataCacheFile
             from numba.core.runtime import rtsys
 
             FunctionCache._load_overload, FunctionCache._guard_against_spurious_io_errors  # noqa: B018
+            FunctionCache._index_key, FunctionCache._impl_class.rebuild  # noqa: B018
         except (ImportError, AttributeError):  # pragma: no cover - another numba layout
             _KERNEL_CACHE.append(None)
             return None
@@ -293,7 +311,19 @@ def _kernel_cache_class():
             def load_overload(self, sig, target_context):
                 rtsys.initialize(target_context)
                 with self._guard_against_spurious_io_errors():
-                    return self._load_overload(sig, target_context)
+                    return self._load_overload(sig, target_context) or self._load_prebuilt(sig, target_context)
+
+            def _load_prebuilt(self, sig, target_context):
+                """The kernel built at install (PREBUILT_DIR), read as numba reads its own cache: the same
+                index key (signature, CPU name and features, bytecode) and source stamp, so that machine code
+                built for another CPU, numba or source is not found."""
+                locator = self._impl.locator
+                path = getattr(locator, "get_prebuilt_path", lambda: None)() if self._enabled else None
+                if path is None:
+                    return None
+                prebuilt = IndexDataCacheFile(path, self._impl.filename_base, locator.get_source_stamp())
+                data = prebuilt.load(self._index_key(sig, target_context.codegen()))
+                return None if data is None else self._impl.rebuild(target_context, data)
 
         _KERNEL_CACHE.append(KernelCache)
     return _KERNEL_CACHE[0]
