@@ -5,7 +5,8 @@ While pip builds the wheel (``pip install .``, ``pip install -e .``), on the mac
 in a child process with a new empty numba cache, which writes ``rodrun/prebuilt-kernels`` (package data, so in
 the wheel; in the source tree for an editable install). A newcomer's first ``rodrun sim configs/circle.yaml``
 then loads its machine code instead of compiling it (~30 s). The build environment gets what compiling
-imports: those of the project's dependencies (pyproject.toml) named in _PREBUILD_IMPORTS.
+imports: those of the project's dependencies (pyproject.toml) named in _PREBUILD_IMPORTS, at the versions
+already installed in the target environment where there are any.
 
 RODRUN_PREBUILD=0 skips it (nothing else changes: the first run compiles). A prebuild that fails warns and
 leaves no ``rodrun/prebuilt-kernels``; the install goes on.
@@ -13,11 +14,13 @@ leaves no ``rodrun/prebuilt-kernels``; the install goes on.
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import re
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import tomllib
 
@@ -41,13 +44,29 @@ def _enabled() -> bool:
     return os.environ.get("RODRUN_PREBUILD", "").strip() != "0"
 
 
+def _installed() -> dict[str, str]:
+    """name -> version of the distributions in the environment being installed into (pip's build environment
+    runs this interpreter, whose sysconfig paths are that environment's, with its site-packages off sys.path)."""
+    paths = sysconfig.get_paths()
+    dists = importlib.metadata.distributions(path=sorted({paths["purelib"], paths["platlib"]}))
+    return {d.metadata["Name"].lower(): d.version for d in dists if d.metadata["Name"]}
+
+
 def _prebuild_requires() -> list[str]:
-    """The project's requirements (pyproject.toml) of the distributions in _PREBUILD_IMPORTS."""
+    """The project's requirements (pyproject.toml) of the distributions in _PREBUILD_IMPORTS, each pinned to the
+    version already installed where rodrun is being installed (which pip keeps when it satisfies rodrun's
+    requirement): numba's cache index is per numba version, so kernels built with another would not load."""
     if not _enabled():
         return []
     with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
         deps = tomllib.load(f)["project"]["dependencies"]
-    return [d for d in deps if re.match(r"[A-Za-z0-9_.-]+", d).group(0).lower() in _PREBUILD_IMPORTS]
+    installed = _installed()
+    out = []
+    for dep in deps:
+        name = re.match(r"[A-Za-z0-9_.-]+", dep).group(0).lower()
+        if name in _PREBUILD_IMPORTS:
+            out.append(f"{name}=={installed[name]}" if name in installed else dep)
+    return out
 
 
 def _prebuild() -> None:

@@ -3,6 +3,7 @@ rodrun.kernels._jit, and the build backend that runs it (buildtools/rodrun_build
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.util
 import json
 import os
@@ -117,15 +118,19 @@ def _backend():
 
 
 def test_build_backend_asks_for_what_the_prebuild_imports(monkeypatch):
-    """The build environment gets the project's own requirement strings of numpy, numba, scipy, pydantic and
-    pyyaml (what compiling imports), none with RODRUN_PREBUILD=0; the specs it builds exist."""
+    """The build environment gets numpy, numba, scipy, pydantic and pyyaml (what compiling imports): pinned to
+    the versions installed where rodrun is installed (here: this environment), else the project's own
+    requirement strings; none with RODRUN_PREBUILD=0. The specs it builds exist."""
     backend = _backend()
     with open(ROOT / "pyproject.toml", "rb") as f:
         deps = tomllib.load(f)["project"]["dependencies"]
+    names = ("numpy", "numba", "scipy", "pydantic", "pyyaml")
+    project = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower(): d for d in deps}
     monkeypatch.delenv("RODRUN_PREBUILD", raising=False)
-    want = [d for d in deps if d.split(">")[0].split("=")[0].split("<")[0].strip().lower() in
-            ("numpy", "numba", "scipy", "pydantic", "pyyaml")]
-    assert len(want) == 5 and backend._prebuild_requires() == want
+    assert backend._prebuild_requires() == [f"{n}=={importlib.metadata.version(n)}" for n in project if n in names]
+    monkeypatch.setattr(backend, "_installed", lambda: {"numba": "0.61.2"})  # an environment with numba only
+    assert backend._prebuild_requires() == [("numba==0.61.2" if n == "numba" else project[n])
+                                            for n in project if n in names]
     assert all((ROOT / s).is_file() for s in backend.PREBUILT_SPECS)
     monkeypatch.setenv("RODRUN_PREBUILD", "0")
     assert backend._prebuild_requires() == []
