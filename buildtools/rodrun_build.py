@@ -79,7 +79,7 @@ def _prebuild() -> None:
     with tempfile.TemporaryDirectory(prefix="rodrun-prebuild-") as cache:
         env["NUMBA_CACHE_DIR"] = cache
         cmd = [sys.executable, "-m", "rodrun.kernels.prebuild", OUT, *PREBUILT_SPECS]
-        print("rodrun: building the kernels of " + ", ".join(PREBUILT_SPECS) + " (~30 s)", file=sys.stderr)
+        print("rodrun: building the kernels of " + ", ".join(PREBUILT_SPECS) + " (a minute or so)", file=sys.stderr)
         done = subprocess.run(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     print(done.stdout.strip(), file=sys.stderr)
     if done.returncode != 0:
