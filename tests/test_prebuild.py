@@ -73,7 +73,8 @@ sig = advance_ticks.signatures[0]
 found = {}
 for name in sys.argv[2:]:
     jit.PREBUILT_DIR = name
-    found[name] = jit._kernel_cache_class()(advance_ticks.py_func)._load_prebuilt(sig, advance_ticks.targetctx) is not None
+    cache = jit._kernel_cache_class()(advance_ticks.py_func)
+    found[name] = cache._load_prebuilt(sig, advance_ticks.targetctx) is not None
 print(json.dumps({"compiled": compiled, "same": blocks[0] == blocks[1], "ticks": blocks[0][0], "found": found}))
 """
 
@@ -107,6 +108,16 @@ def test_kernels_built_at_install_load_without_compiling_and_only_where_they_mat
     assert got["ticks"] == 200 and got["same"]
     assert got["found"] == {str(out): True, str(other_source): False, str(other_cpu): False}
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*")} == before
+
+
+def test_prebuild_of_a_spec_that_does_not_load_fails_in_one_line(tmp_path):
+    out = tmp_path / "prebuilt"
+    res = subprocess.run([sys.executable, "-m", "rodrun.kernels.prebuild", str(out), str(tmp_path / "none.yaml")],
+                         env=_env(NUMBA_CACHE_DIR=tmp_path / "build"), capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines() == [f"rodrun.kernels.prebuild: spec '{tmp_path / 'none.yaml'}': cannot read: "
+                                               "file not found"]
+    assert not out.exists()
 
 
 def _backend():

@@ -62,7 +62,13 @@ def main(argv: list[str]) -> int:
     if len(argv) < 2:
         print("usage: python -m rodrun.kernels.prebuild OUT SPEC [SPEC ...]", file=sys.stderr)
         return 2
-    files = prebuild(argv[0], argv[1:])
+    from ..errors import RodrunError
+
+    try:
+        files = prebuild(argv[0], argv[1:])
+    except (RodrunError, OSError) as err:  # a spec that does not load, OUT not writable: one line
+        print(f"rodrun.kernels.prebuild: {err}", file=sys.stderr)
+        return 1
     size = sum(os.path.getsize(os.path.join(argv[0], f)) for f in files)
     print(f"rodrun: {len(files)} prebuilt kernel files ({size / 1e6:.1f} MB) in {argv[0]}")
     return 0
