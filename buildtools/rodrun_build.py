@@ -4,9 +4,9 @@ While pip builds the wheel (``pip install .``, ``pip install -e .``), on the mac
 ``build_wheel`` and ``build_editable`` first run ``python -m rodrun.kernels.prebuild`` on PREBUILT_SPECS
 in a child process with a new empty numba cache, which writes ``rodrun/prebuilt-kernels`` (package data,
 so in the wheel; in the source tree for an editable install). A newcomer's first
-``rodrun sim configs/circle.yaml`` then loads its machine code instead of compiling it (~30 s). The build environment gets what compiling
-imports: those of the project's dependencies (pyproject.toml) named in _PREBUILD_IMPORTS, at the versions
-already installed in the target environment where there are any.
+``rodrun sim configs/circle.yaml`` then loads its machine code instead of compiling it (~30 s). The build
+environment gets what compiling imports: those of the project's dependencies (pyproject.toml) named in
+_PREBUILD_IMPORTS, at the versions already installed in the target environment where there are any.
 
 RODRUN_PREBUILD=0 skips it (nothing else changes: the first run compiles). A prebuild that fails warns and
 leaves no ``rodrun/prebuilt-kernels``; the install goes on.

@@ -115,8 +115,8 @@ def test_prebuild_of_a_spec_that_does_not_load_fails_in_one_line(tmp_path):
     res = subprocess.run([sys.executable, "-m", "rodrun.kernels.prebuild", str(out), str(tmp_path / "none.yaml")],
                          env=_env(NUMBA_CACHE_DIR=tmp_path / "build"), capture_output=True, text=True, timeout=300)
     assert res.returncode == 1
-    assert res.stderr.strip().splitlines() == [f"rodrun.kernels.prebuild: spec '{tmp_path / 'none.yaml'}': cannot read: "
-                                               "file not found"]
+    want = f"rodrun.kernels.prebuild: spec '{tmp_path / 'none.yaml'}': cannot read: file not found"
+    assert res.stderr.strip().splitlines() == [want]
     assert not out.exists()
 
 
