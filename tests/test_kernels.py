@@ -387,6 +387,7 @@ def test_cached_kernels_are_stamped_with_every_kernel_source():
     files = J.kernel_sources()
     names = {os.path.relpath(p, J._PACKAGE_DIR) for p in files}
     assert {"stepper.py", "kernels/planar.py", "kernels/rods.py", "spatial/kernels.py", "spatial/steps.py"} <= names
+    assert "kernels/prebuild.py" not in names  # it runs a compile but holds no compiled code
     digest = hashlib.sha256()
     for p in files:
         digest.update(os.path.relpath(p, J._PACKAGE_DIR).encode())

@@ -60,13 +60,18 @@ except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
 _STAMP: list = []
 
 
+#: sources that mention jit but hold no compiled code: the prebuild only runs a compile (editing it must not
+#: make every cached and prebuilt kernel stale)
+_NOT_KERNEL_SOURCES = (os.path.join(_PACKAGE_DIR, "kernels", "prebuild.py"),)
+
+
 def kernel_sources() -> list[str]:
     """The package's source files with compiled code (those that mention ``jit``), sorted."""
     out = []
     for root, dirs, files in os.walk(_PACKAGE_DIR):
         dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
         for name in sorted(files):
-            if name.endswith(".py"):
+            if name.endswith(".py") and os.path.join(root, name) not in _NOT_KERNEL_SOURCES:
                 path = os.path.join(root, name)
                 with open(path, "rb") as f:
                     if b"jit" in f.read():
