@@ -8,8 +8,9 @@ so in the wheel; in the source tree for an editable install). A newcomer's first
 environment gets what compiling imports: those of the project's dependencies (pyproject.toml) named in
 _PREBUILD_IMPORTS, at the versions already installed in the target environment where there are any.
 
-RODRUN_PREBUILD=0 skips it (nothing else changes: the first run compiles). A prebuild that fails warns and
-leaves no ``rodrun/prebuilt-kernels``; the install goes on.
+RODRUN_PREBUILD=0 skips it (nothing else changes: the first run compiles). A ``rodrun/prebuilt-kernels`` built
+for the same source, numba, CPU and specs is kept (the README's two installs compile once). A prebuild that
+fails warns and leaves no ``rodrun/prebuilt-kernels``; the install goes on.
 """
 
 from __future__ import annotations
@@ -73,7 +74,6 @@ def _prebuild() -> None:
     """rodrun/prebuilt-kernels from PREBUILT_SPECS, compiled in a child process into an empty numba cache."""
     if not _enabled():
         return
-    shutil.rmtree(OUT, ignore_errors=True)  # never a stale one: a failed build leaves none
     env = {k: v for k, v in os.environ.items() if k not in ("RODRUN_NO_JIT", "RODRUN_PREBUILT_DIR")}
     env["PYTHONPATH"] = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)
     with tempfile.TemporaryDirectory(prefix="rodrun-prebuild-") as cache:

@@ -93,6 +93,10 @@ def test_kernels_built_at_install_load_without_compiling_and_only_where_they_mat
     assert any(p.startswith("stepper.advance_ticks-") for p in indexes), indexes
     assert any(p.startswith(os.path.join("kernels", "planar.")) for p in indexes), indexes
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    again = subprocess.run([sys.executable, "-m", "rodrun.kernels.prebuild", str(out), CIRCLE], cwd=tmp_path,
+                           env=_env(NUMBA_CACHE_DIR=tmp_path / "again"), capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0 and "up to date: kept" in again.stdout, again.stderr  # built for the same
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*")} == before
 
     other_source = tmp_path / "other-source"
     _rewrite_indexes(out, other_source, lambda stamp, ov: ("another source", ov))
@@ -108,6 +112,28 @@ def test_kernels_built_at_install_load_without_compiling_and_only_where_they_mat
     assert got["ticks"] == 200 and got["same"]
     assert got["found"] == {str(out): True, str(other_source): False, str(other_cpu): False}
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*")} == before
+
+
+def test_a_prebuild_is_up_to_date_only_for_the_same_source_numba_cpu_and_specs(tmp_path):
+    from rodrun.kernels import prebuild
+
+    spec = tmp_path / "circle.yaml"
+    shutil.copy(CIRCLE, spec)
+    (tmp_path / "out").mkdir()
+    manifest = tmp_path / "out" / prebuild.MANIFEST
+    assert not prebuild.up_to_date(str(tmp_path / "out"), [str(spec)])  # no manifest
+    now = prebuild.built_for([str(spec)])
+    assert now["stamp"] == sys.modules["rodrun.kernels._jit"].kernels_stamp() and now["cpu"][1]
+    manifest.write_text(json.dumps(now))
+    assert prebuild.up_to_date(str(tmp_path / "out"), [str(spec)])
+    for key, value in (("stamp", "another source"), ("numba", "0.1"), ("cpu", ["x", "another-cpu", ""])):
+        manifest.write_text(json.dumps({**now, key: value}))
+        assert not prebuild.up_to_date(str(tmp_path / "out"), [str(spec)]), key
+    manifest.write_text(json.dumps(now))
+    spec.write_text(spec.read_text() + "\n# edited\n")
+    assert not prebuild.up_to_date(str(tmp_path / "out"), [str(spec)])
+    manifest.write_text("{not json")
+    assert not prebuild.up_to_date(str(tmp_path / "out"), [str(spec)])
 
 
 def test_prebuild_of_a_spec_that_does_not_load_fails_in_one_line(tmp_path):

@@ -6,7 +6,8 @@ compiles the closed loop of each SPEC (``Plan.engine()``: every kernel the stepp
 experiment's rod kinds and choices, the same specializations ``rodrun sim SPEC`` compiles) into the
 numba cache ``CACHE_DIR``, which the caller points at a new empty directory (NUMBA_CACHE_DIR), and
 copies that cache to OUT (the package's ``rodrun/prebuilt-kernels``), one directory per package directory
-(``OUT/<dir relative to rodrun>/<numba's index and data files>``).
+(``OUT/<dir relative to rodrun>/<numba's index and data files>``), with ``OUT/built-for.json``: what they
+were built for (source stamp, numba, CPU, the specs). An OUT built for the same is kept as it is.
 
 At run time :mod:`rodrun.kernels._jit` loads a kernel from there when the user's cache lacks it, by
 numba's own index key and rodrun's source stamp: code built for another CPU, numba version or kernel
@@ -17,13 +18,44 @@ by ``pip uninstall``; nothing writes to it at run time.
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import shutil
 import sys
 
 
-def prebuild(out: str, specs: list[str]) -> list[str]:
-    """Compile the closed loops of ``specs`` into CACHE_DIR and copy it to ``out`` (replaced); the files copied."""
+#: in OUT: what its kernels were built for (a second install of the same source on the same machine, e.g. the
+#: README's two commands, reuses them)
+MANIFEST = "built-for.json"
+
+
+def built_for(specs: list[str]) -> dict:
+    """What a prebuild of ``specs`` here would be built for: the kernel sources' stamp, numba's version, the
+    CPU (numba's codegen magic tuple, as in its index keys) and the specs' contents."""
+    import numba
+    from numba.core.registry import cpu_target
+
+    _jit = importlib.import_module("rodrun.kernels._jit")
+    contents = []
+    for spec in specs:
+        with open(spec, encoding="utf-8") as f:
+            contents.append(f.read())
+    return {"stamp": _jit.kernels_stamp(), "numba": numba.__version__,
+            "cpu": list(cpu_target.target_context.codegen().magic_tuple()), "specs": contents}
+
+
+def up_to_date(out: str, specs: list[str]) -> bool:
+    """Whether ``out`` holds a prebuild of ``specs`` for this source, numba and CPU (its MANIFEST says so)."""
+    try:
+        with open(os.path.join(out, MANIFEST), encoding="utf-8") as f:
+            return json.load(f) == built_for(specs)
+    except (OSError, ValueError):
+        return False
+
+
+def prebuild(out: str, specs: list[str]) -> tuple[list[str], bool]:
+    """Compile the closed loops of ``specs`` into CACHE_DIR and copy it to ``out`` (replaced), unless ``out`` is
+    up to date: (the kernel files in ``out``, whether they were built now)."""
     from numba.core.caching import _CacheLocator
 
     from ..spec import load_spec
@@ -33,6 +65,9 @@ def prebuild(out: str, specs: list[str]) -> list[str]:
 
     if not _jit.ENABLED:
         raise SystemExit("rodrun.kernels.prebuild: numba is off (RODRUN_NO_JIT or no numba): nothing to build")
+    if up_to_date(out, specs):
+        return sorted(os.path.relpath(os.path.join(d, f), out) for d, _, files in os.walk(out) for f in files
+                      if f.endswith((".nbi", ".nbc"))), False
     if any(files for _, _, files in os.walk(_jit.CACHE_DIR)):  # (numba makes the empty directories at import)
         raise SystemExit(f"rodrun.kernels.prebuild: NUMBA_CACHE_DIR {_jit.CACHE_DIR} is not empty (it must hold "
                          "only the kernels this run compiles)")
@@ -52,10 +87,12 @@ def prebuild(out: str, specs: list[str]) -> list[str]:
                 os.makedirs(dst, exist_ok=True)
                 shutil.copy2(os.path.join(src, name), dst)
                 copied.append(os.path.relpath(os.path.join(dst, name), staging))
-    shutil.rmtree(out, ignore_errors=True)
     os.makedirs(staging, exist_ok=True)
+    with open(os.path.join(staging, MANIFEST), "w", encoding="utf-8") as f:
+        json.dump(built_for(specs), f)
+    shutil.rmtree(out, ignore_errors=True)
     os.replace(staging, out)
-    return copied
+    return copied, True
 
 
 def main(argv: list[str]) -> int:
@@ -65,12 +102,13 @@ def main(argv: list[str]) -> int:
     from ..errors import RodrunError
 
     try:
-        files = prebuild(argv[0], argv[1:])
+        files, built = prebuild(argv[0], argv[1:])
     except (RodrunError, OSError) as err:  # a spec that does not load, OUT not writable: one line
         print(f"rodrun.kernels.prebuild: {err}", file=sys.stderr)
         return 1
     size = sum(os.path.getsize(os.path.join(argv[0], f)) for f in files)
-    print(f"rodrun: {len(files)} prebuilt kernel files ({size / 1e6:.1f} MB) in {argv[0]}")
+    what = "" if built else ", up to date: kept"
+    print(f"rodrun: {len(files)} prebuilt kernel files ({size / 1e6:.1f} MB) in {argv[0]}{what}")
     return 0
 
 
