@@ -9,13 +9,16 @@ environment gets what compiling imports: those of the project's dependencies (py
 _PREBUILD_IMPORTS, at the versions already installed in the target environment where there are any.
 
 RODRUN_PREBUILD=0 skips it (nothing else changes: the first run compiles). A ``rodrun/prebuilt-kernels`` built
-for the same source, numba, CPU and specs is kept (the README's two installs compile once). A prebuild that
+for the same source, numba, CPU and specs is kept, without a build environment for it (the README's second
+install costs what it did before the prebuild). A prebuild that
 fails warns and leaves no ``rodrun/prebuilt-kernels``; the install goes on.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
+import importlib.util
+import json
 import os
 import re
 import shutil
@@ -57,7 +60,7 @@ def _prebuild_requires() -> list[str]:
     """The project's requirements (pyproject.toml) of the distributions in _PREBUILD_IMPORTS, each pinned to the
     version already installed where rodrun is being installed (which pip keeps when it satisfies rodrun's
     requirement): numba's cache index is per numba version, so kernels built with another would not load."""
-    if not _enabled():
+    if not _enabled() or _up_to_date():
         return []
     with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
         deps = tomllib.load(f)["project"]["dependencies"]
@@ -70,9 +73,33 @@ def _prebuild_requires() -> list[str]:
     return out
 
 
+def _up_to_date() -> bool:
+    """Whether rodrun/prebuilt-kernels was built for this source, this machine, the specs and the numba installed
+    where rodrun is being installed (its built-for.json, rodrun.kernels.prebuild): then neither a build
+    environment with numba nor a compile is needed. Read without numba (rodrun/kernels/stamp.py by its path)."""
+    try:
+        with open(os.path.join(OUT, "built-for.json"), encoding="utf-8") as f:
+            built = json.load(f)
+        spec = importlib.util.spec_from_file_location("_rodrun_stamp", os.path.join(ROOT, "rodrun", "kernels",
+                                                                                     "stamp.py"))
+        stamp = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(stamp)
+        texts = []
+        for name in PREBUILT_SPECS:
+            with open(os.path.join(ROOT, name), encoding="utf-8") as f:
+                texts.append(f.read())
+        return (built["stamp"] == stamp.kernels_stamp(os.path.join(ROOT, "rodrun")) and built["host"] == stamp.host_id()
+                and built["numba"] == _installed().get("numba") and built["specs"] == texts)
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def _prebuild() -> None:
     """rodrun/prebuilt-kernels from PREBUILT_SPECS, compiled in a child process into an empty numba cache."""
     if not _enabled():
+        return
+    if _up_to_date():
+        print("rodrun: the kernels built at install are up to date: kept", file=sys.stderr)
         return
     env = {k: v for k, v in os.environ.items() if k not in ("RODRUN_NO_JIT", "RODRUN_PREBUILT_DIR")}
     env["PYTHONPATH"] = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)

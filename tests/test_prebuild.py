@@ -164,6 +164,7 @@ def test_build_backend_asks_for_what_the_prebuild_imports(monkeypatch):
     names = ("numpy", "numba", "scipy", "pydantic", "pyyaml")
     project = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower(): d for d in deps}
     monkeypatch.delenv("RODRUN_PREBUILD", raising=False)
+    monkeypatch.setattr(backend, "_up_to_date", lambda: False)
     assert backend._prebuild_requires() == [f"{n}=={importlib.metadata.version(n)}" for n in project if n in names]
     monkeypatch.setattr(backend, "_installed", lambda: {"numba": "0.61.2"})  # an environment with numba only
     assert backend._prebuild_requires() == [("numba==0.61.2" if n == "numba" else project[n])
@@ -171,6 +172,28 @@ def test_build_backend_asks_for_what_the_prebuild_imports(monkeypatch):
     assert all((ROOT / s).is_file() for s in backend.PREBUILT_SPECS)
     monkeypatch.setenv("RODRUN_PREBUILD", "0")
     assert backend._prebuild_requires() == []
+
+
+def test_build_backend_keeps_kernels_built_for_the_same_without_a_build_environment(tmp_path, monkeypatch):
+    """The backend reads built-for.json without numba (rodrun/kernels/stamp.py by path) and agrees with the
+    prebuild's own record: up to date, it asks for no build environment and runs no prebuild; another
+    source stamp, host, numba version or spec text, or no record, is not up to date."""
+    from rodrun.kernels import prebuild
+
+    backend = _backend()
+    monkeypatch.delenv("RODRUN_PREBUILD", raising=False)
+    monkeypatch.setattr(backend, "OUT", str(tmp_path))
+    built = prebuild.built_for([str(ROOT / s) for s in backend.PREBUILT_SPECS])
+    assert not backend._up_to_date()  # no record
+    (tmp_path / prebuild.MANIFEST).write_text(json.dumps(built))
+    assert backend._up_to_date() and backend._prebuild_requires() == []
+    calls = []
+    monkeypatch.setattr(backend.subprocess, "run", lambda *a, **k: calls.append(a))
+    backend._prebuild()
+    assert calls == [] and (tmp_path / prebuild.MANIFEST).exists()
+    for key, value in (("stamp", "x"), ("host", "x"), ("numba", "0.1"), ("specs", ["x"])):
+        (tmp_path / prebuild.MANIFEST).write_text(json.dumps({**built, key: value}))
+        assert not backend._up_to_date(), key
 
 
 @pytest.mark.slow

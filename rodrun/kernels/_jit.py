@@ -25,6 +25,8 @@ import os
 import threading
 import types
 
+from . import stamp as _stamp
+
 
 def _user_cache_dir() -> str:
     """$XDG_CACHE_HOME/rodrun/numba, else ~/.cache/rodrun/numba."""
@@ -60,41 +62,17 @@ except ImportError:  # pragma: no cover - exercised with RODRUN_NO_JIT=1
 _STAMP: list = []
 
 
-#: sources that mention jit but hold no compiled code: the prebuild only runs a compile (editing it must not
-#: make every cached and prebuilt kernel stale)
-_NOT_KERNEL_SOURCES = (os.path.join(_PACKAGE_DIR, "kernels", "prebuild.py"),)
-
-
 def kernel_sources() -> list[str]:
-    """The package's source files with compiled code (those that mention ``jit``), sorted."""
-    out = []
-    for root, dirs, files in os.walk(_PACKAGE_DIR):
-        dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
-        for name in sorted(files):
-            if name.endswith(".py") and os.path.join(root, name) not in _NOT_KERNEL_SOURCES:
-                path = os.path.join(root, name)
-                with open(path, "rb") as f:
-                    if b"jit" in f.read():
-                        out.append(path)
-    return out
+    """The package's source files with compiled code (those that mention ``jit``), sorted (.stamp)."""
+    return _stamp.kernel_sources(_PACKAGE_DIR)
 
 
 def kernels_stamp() -> str:
-    """One freshness stamp for every cached kernel of the package: a hash of all of kernel_sources().
-
-    numba stamps a cached function with its own file only, but its machine code contains the kernels
-    it calls from other files (the stepper contains the rods' kernels, the spatial steps the spatial
-    factorization): with per-file stamps, editing a callee leaves its callers' cached code stale (a
-    silent mismatch between compiled and uncompiled results). Computed once per process."""
+    """One freshness stamp for every cached kernel of the package: a hash of all of kernel_sources()
+    (.stamp.kernels_stamp: a cached kernel contains the code of the kernels it calls from other files).
+    Computed once per process."""
     if not _STAMP:
-        import hashlib
-
-        digest = hashlib.sha256()
-        for path in kernel_sources():
-            digest.update(os.path.relpath(path, _PACKAGE_DIR).encode())
-            with open(path, "rb") as f:
-                digest.update(f.read())
-        _STAMP.append(digest.hexdigest())
+        _STAMP.append(_stamp.kernels_stamp(_PACKAGE_DIR))
     return _STAMP[0]
 
 

@@ -31,16 +31,19 @@ MANIFEST = "built-for.json"
 
 def built_for(specs: list[str]) -> dict:
     """What a prebuild of ``specs`` here would be built for: the kernel sources' stamp, numba's version, the
-    CPU (numba's codegen magic tuple, as in its index keys) and the specs' contents."""
+    CPU (numba's codegen magic tuple, as in its index keys; and the OS's description, .stamp.host_id, which
+    the build backend reads without numba) and the specs' contents."""
     import numba
     from numba.core.registry import cpu_target
+
+    from .stamp import host_id
 
     _jit = importlib.import_module("rodrun.kernels._jit")
     contents = []
     for spec in specs:
         with open(spec, encoding="utf-8") as f:
             contents.append(f.read())
-    return {"stamp": _jit.kernels_stamp(), "numba": numba.__version__,
+    return {"stamp": _jit.kernels_stamp(), "numba": numba.__version__, "host": host_id(),
             "cpu": list(cpu_target.target_context.codegen().magic_tuple()), "specs": contents}
 
 
