@@ -78,19 +78,16 @@ def _up_to_date() -> bool:
     where rodrun is being installed (its built-for.json, rodrun.kernels.prebuild): then neither a build
     environment with numba nor a compile is needed. Read without numba (rodrun/kernels/stamp.py by its path)."""
     try:
-        with open(os.path.join(OUT, "built-for.json"), encoding="utf-8") as f:
-            built = json.load(f)
         spec = importlib.util.spec_from_file_location("_rodrun_stamp", os.path.join(ROOT, "rodrun", "kernels",
                                                                                      "stamp.py"))
         stamp = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(stamp)
-        texts = []
-        for name in PREBUILT_SPECS:
-            with open(os.path.join(ROOT, name), encoding="utf-8") as f:
-                texts.append(f.read())
-        return (built["stamp"] == stamp.kernels_stamp(os.path.join(ROOT, "rodrun")) and built["host"] == stamp.host_id()
-                and built["numba"] == _installed().get("numba") and built["specs"] == texts)
-    except (OSError, ValueError, KeyError, TypeError):
+        with open(os.path.join(OUT, stamp.MANIFEST), encoding="utf-8") as f:
+            built = json.load(f)
+        now = stamp.built_record([os.path.join(ROOT, name) for name in PREBUILT_SPECS], _installed().get("numba"),
+                                 os.path.join(ROOT, "rodrun"))
+        return {key: built.get(key) for key in now} == now
+    except (OSError, ValueError, AttributeError):
         return False
 
 

@@ -39,7 +39,7 @@ def _user_cache_dir() -> str:
 #: ``pip uninstall`` turn the directory into a namespace package that shadows a later editable install.
 CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR", "").strip() or _user_cache_dir()
 
-_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # rodrun/
+_PACKAGE_DIR = _stamp.PACKAGE_DIR  # rodrun/
 
 #: The kernels built at install (rodrun.kernels.prebuild, which the build backend runs while pip builds the
 #: wheel): a read-only numba cache laid out by package directory (<dir relative to rodrun>/<numba's files>),

@@ -23,28 +23,21 @@ import os
 import shutil
 import sys
 
+from . import stamp as _stamp
 
-#: in OUT: what its kernels were built for (a second install of the same source on the same machine, e.g. the
-#: README's two commands, reuses them)
-MANIFEST = "built-for.json"
+
+MANIFEST = _stamp.MANIFEST
 
 
 def built_for(specs: list[str]) -> dict:
-    """What a prebuild of ``specs`` here would be built for: the kernel sources' stamp, numba's version, the
-    CPU (numba's codegen magic tuple, as in its index keys; and the OS's description, .stamp.host_id, which
-    the build backend reads without numba) and the specs' contents."""
+    """What a prebuild of ``specs`` here would be built for: .stamp.built_record (the kernel sources' stamp,
+    numba's version, the OS's CPU description, which the build backend reads without numba, the specs'
+    contents) and numba's CPU (its codegen magic tuple, as in its index keys)."""
     import numba
     from numba.core.registry import cpu_target
 
-    from .stamp import host_id
-
-    _jit = importlib.import_module("rodrun.kernels._jit")
-    contents = []
-    for spec in specs:
-        with open(spec, encoding="utf-8") as f:
-            contents.append(f.read())
-    return {"stamp": _jit.kernels_stamp(), "numba": numba.__version__, "host": host_id(),
-            "cpu": list(cpu_target.target_context.codegen().magic_tuple()), "specs": contents}
+    return {**_stamp.built_record(specs, numba.__version__),
+            "cpu": list(cpu_target.target_context.codegen().magic_tuple())}
 
 
 def up_to_date(out: str, specs: list[str]) -> bool:

@@ -13,6 +13,9 @@ import os
 import platform
 
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # rodrun/
+#: in the prebuilt directory: what its kernels were built for (:func:`built_record`; a second install of the
+#: same source on the same machine, e.g. the README's two commands, reuses them)
+MANIFEST = "built-for.json"
 
 #: sources that mention jit but hold no compiled code: the prebuild only runs a compile (editing it must not
 #: make every cached and prebuilt kernel stale)
@@ -64,3 +67,14 @@ def host_id() -> str:
     except OSError:
         pass
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def built_record(specs: list[str], numba_version: str | None, package_dir: str = PACKAGE_DIR) -> dict:
+    """What kernels built here from ``specs`` (paths) with that numba are built for, as far as it is known
+    without numba: the kernel sources' stamp, numba's version, :func:`host_id` and the specs' contents
+    (rodrun.kernels.prebuild adds numba's own CPU description)."""
+    contents = []
+    for spec in specs:
+        with open(spec, encoding="utf-8") as f:
+            contents.append(f.read())
+    return {"stamp": kernels_stamp(package_dir), "numba": numba_version, "host": host_id(), "specs": contents}
