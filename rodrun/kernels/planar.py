@@ -69,7 +69,7 @@ EMPTY2 = np.empty((0, 2))
 
 
 # ------------------------------------------------------------------ O(N) KKT solve of eq. (11)
-@_jit_internal
+@_jit_noref
 def _rhs(fac, trig, theta, theta_dot, consts, grav, Bu, u, f_ext, l_ext, extra, eo, use_extra, out):
     """Right-hand side [F; gamma] + [B; 0] u of eq. (11), interleaved (5N,), into out[:5N].
 
@@ -818,19 +818,19 @@ def planar_work_size(rod, m):
     return max(ROS2_WORK * N, EULER_WORK * N, sensitivity_work_size(N, m))
 
 
-@_jit_internal
+@_jit_noref
 def planar_geometry(rod, q, fac):
     """The state's geometry cache in fac (sin, cos of every theta): read by positions, velocities, step."""
     _trig(q, fac)
 
 
-@_jit_internal
+@_jit_noref
 def planar_positions(rod, fac, out):
     """Node positions (N+1, 2) from the geometry cache (eq. 6)."""
     node_positions_sc(fac, rod.consts, rod.base[0], rod.base[1], out)
 
 
-@_jit_internal
+@_jit_noref
 def planar_velocities(rod, fac, v, out):
     """Node velocities (N+1, 2) from the geometry cache and the link rates v."""
     node_velocities_sc(fac, v, rod.consts, out)
@@ -862,7 +862,7 @@ def planar_euler_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work
                               work[:0], q1, v1, work)
 
 
-@_jit_internal
+@_jit_noref
 def planar_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
     """ydd0, J of eq. (12) for the output (position of node, + the angle of link node if angle).
 
@@ -886,14 +886,14 @@ def planar_kkt_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node
     return info
 
 
-@_jit_internal
+@_jit_noref
 def planar_ros2_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
     """planar_output_map of the ros2 step just taken (consistent, method 0); method, consistent not read."""
     ros2_output_sensitivity_w(fac, rod.consts, rod.node_mass, rod.Bu, q, v, q1, v1, h, c, node, angle, ydd0, J, work)
     return 0
 
 
-@_jit_internal
+@_jit_noref
 def planar_euler_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
     """planar_output_map of the euler step just taken (consistent, method 1); method, consistent not read."""
     euler_output_map(fac, rod.consts, rod.Bu, q, v, q1, v1, h, node, angle, ydd0, J)

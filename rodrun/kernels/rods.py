@@ -208,10 +208,13 @@ if ENABLED:
     # call's implementation (inline="never": an inlined overload is compiled *and* then inlined, the IR
     # inliner's copy of planar_step also tripped numba's NumbaIRAssumptionWarning); the one-line ones are
     # inlined.
-    # _nrt said explicitly: an implementation does not inherit its caller's (the stepper's act is compiled
-    # without reference counting, rodrun.kernels._jit.jit_noref), so it may allocate (a displacement drive's
-    # tendon step does)
+    # Reference counting as the kernel's own decorator says (rodrun.kernels._jit): an implementation takes
+    # the overload's options, not its kernel's, so each dispatch function is registered twice, without
+    # reference counting (_NOREF) for a jit_noref kernel and with it (_CALL) for the others, which may
+    # allocate (a displacement drive's tendon step does). With _nrt=True the planar kernels' calls cost
+    # ~10 atomic reference-count operations each, ~5 % of a planar closed-loop tick (issue 17 item 7).
     _CALL = {"cache": True, "nogil": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": True}
+    _NOREF = {**_CALL, "_nrt": False}
     _LINE = {"cache": True, "nogil": True}
 
     def _is(rod, cls) -> bool:
@@ -220,6 +223,49 @@ if ENABLED:
     def _planar(rod) -> bool:
         return any(_is(rod, cls) for cls in _PLANAR)
 
+    def _kind(rod, planar, tendon, spatial):
+        """The kernel of the rod's kind, or None (no kernel set: numba reports the failed typing)."""
+        if _is(rod, SpatialRodK):
+            return spatial
+        if _is(rod, PlanarTendonRod):
+            return tendon
+        if _is(rod, PlanarRod):
+            return planar
+        return None
+
+    def _dispatch(fn, select):
+        """Overloads of the dispatch function fn: select(*types) -> the kernel, its Python function the
+        implementation, compiled with reference counting unless the kernel's decorator is jit_noref."""
+        for noref, options in ((True, _NOREF), (False, _CALL)):
+            def typer(*args, _noref=noref):
+                kernel = select(*args)
+                if kernel is not None and (kernel.targetoptions.get("_nrt") is False) == _noref:
+                    return kernel.py_func
+                return None
+
+            overload(fn, jit_options=options, strict=False)(typer)
+
+    def _step(rod, method, *_):
+        planar = planar_ros2_step if _is(method, Ros2) else planar_euler_step if _is(method, Euler) else planar_step
+        return _kind(rod, planar, tendon_step, spatial_step)
+
+    def _output_map(rod, method, consistent, *_):
+        planar = planar_output_map
+        if _is(consistent, Instantaneous):
+            planar = planar_kkt_output_map
+        elif _is(consistent, Consistent) and _is(method, Ros2):
+            planar = planar_ros2_output_map
+        elif _is(consistent, Consistent) and _is(method, Euler):
+            planar = planar_euler_output_map
+        return _kind(rod, planar, tendon_output_map, spatial_output_map)
+
+    _dispatch(rod_work_size, lambda rod, m: _kind(rod, planar_work_size, tendon_work_size, spatial_work_size))
+    _dispatch(rod_geometry, lambda rod, *_: _kind(rod, planar_geometry, planar_geometry, spatial_geometry))
+    _dispatch(rod_positions, lambda rod, *_: _kind(rod, planar_positions, planar_positions, spatial_positions))
+    _dispatch(rod_velocities, lambda rod, *_: _kind(rod, planar_velocities, planar_velocities, spatial_velocities))
+    _dispatch(rod_step, _step)
+    _dispatch(rod_output_map, _output_map)
+
     @overload(rod_load_width, jit_options=_LINE, inline="always")
     def _ov_load_width(rod):
         if _planar(rod):
@@ -227,70 +273,12 @@ if ENABLED:
         if _is(rod, SpatialRodK):
             return lambda rod: SPATIAL_LOAD_WIDTH
 
-    @overload(rod_work_size, jit_options=_CALL)
-    def _ov_work_size(rod, m):
-        if _is(rod, SpatialRodK):
-            return spatial_work_size.py_func
-        if _is(rod, PlanarTendonRod):
-            return tendon_work_size.py_func
-        if _is(rod, PlanarRod):
-            return planar_work_size.py_func
-
     @overload(rod_factor, jit_options=_LINE, inline="always")
     def _ov_factor(rod):
         if _planar(rod):
             return lambda rod: np.empty((rod.node_mass.shape[0], NF))
         if _is(rod, SpatialRodK):
             return lambda rod: np.empty((rod.node_mass.shape[0], SPATIAL_NF))
-
-    @overload(rod_geometry, jit_options=_CALL)
-    def _ov_geometry(rod, q, fac):
-        if _planar(rod):
-            return planar_geometry.py_func
-        if _is(rod, SpatialRodK):
-            return spatial_geometry.py_func
-
-    @overload(rod_positions, jit_options=_CALL)
-    def _ov_positions(rod, fac, out):
-        if _planar(rod):
-            return planar_positions.py_func
-        if _is(rod, SpatialRodK):
-            return spatial_positions.py_func
-
-    @overload(rod_velocities, jit_options=_CALL)
-    def _ov_velocities(rod, fac, v, out):
-        if _planar(rod):
-            return planar_velocities.py_func
-        if _is(rod, SpatialRodK):
-            return spatial_velocities.py_func
-
-    @overload(rod_step, jit_options=_CALL)
-    def _ov_step(rod, method, fac, mode, q, v, h, c, u, f_ext, q1, v1, work, fac2):
-        if _is(rod, SpatialRodK):
-            return spatial_step.py_func
-        if _is(rod, PlanarTendonRod):
-            return tendon_step.py_func
-        if _is(rod, PlanarRod):
-            if _is(method, Ros2):
-                return planar_ros2_step.py_func
-            if _is(method, Euler):
-                return planar_euler_step.py_func
-            return planar_step.py_func
-
-    @overload(rod_output_map, jit_options=_CALL)
-    def _ov_output_map(rod, method, consistent, fac, q, v, q1, v1, h, c, node, angle, ydd0, J, work):
-        if _is(rod, SpatialRodK):
-            return spatial_output_map.py_func
-        if _is(rod, PlanarTendonRod):
-            return tendon_output_map.py_func
-        if _is(rod, PlanarRod):
-            if _is(consistent, Instantaneous):
-                return planar_kkt_output_map.py_func
-            if _is(consistent, Consistent) and _is(method, Ros2):
-                return planar_ros2_output_map.py_func
-            if _is(consistent, Consistent) and _is(method, Euler):
-                return planar_euler_output_map.py_func
-            return planar_output_map.py_func
 
     @overload(is_consistent, jit_options=_LINE, inline="always")
     def _ov_is_consistent(x):
@@ -306,11 +294,9 @@ if ENABLED:
         if _is(rod, SpatialRodK):
             return lambda rod, q, v, node: (0.0, 0.0)
 
-    @overload(rod_applied, jit_options=_CALL)
-    def _ov_applied(rod, q, u):
-        if _is(rod, SpatialRodK):
-            return spatial_applied.py_func
-        if _is(rod, PlanarTendonRod):
-            return tendon_applied.py_func
+    @overload(rod_applied, jit_options=_LINE, inline="always")
+    def _ov_planar_applied(rod, q, u):
         if _is(rod, PlanarRod):
             return lambda rod, q, u: None
+
+    _dispatch(rod_applied, lambda rod, *_: _kind(rod, None, tendon_applied, spatial_applied))
