@@ -1,6 +1,7 @@
 """The speed users see (issue 17 item 7): `rodrun sim` against the benchmark's full-log figure, and where the time goes.
 
     python benchmarks/bench_sim.py [--sizes 20 80] [--repeats 5] [--duration 2.0] [--spec SPEC] [--compression C]
+    python benchmarks/bench_sim.py --compare-with DIR [--sizes 20] [--rounds 300] [--duration 0.1] [--spec SPEC]
 
 For the paper circle (configs/circle.yaml, `model.N` and `plant.N` set to each size) the same process
 runs, interleaved, ``repeats`` times each:
@@ -17,6 +18,14 @@ the process CPU clock (all threads: the sink thread and the MCAP writer thread t
 thread's CPU clock (the loop). Then the CPU us per tick of every sink's ``write_block`` (on the sink
 thread) and of the MCAP writer thread (process CPU - main - sinks). On a shared machine compare the CPU
 figures; the wall figures need a quiet one. Prints the load average before and after.
+
+``--compare-with DIR``: the bare loop's main-thread CPU us per tick of this checkout and of DIR (another
+checkout, e.g. ``git worktree add /tmp/before <commit>``; each run with its own kernels, not the ones built at
+install) in two long-lived worker processes, one short run (``--duration``) each in turn, ``--rounds`` times,
+the order alternating: both see the same host at nearly the same moment, so on a shared machine whose speed
+drifts by 1.5x within minutes the paired ratio still resolves a few per cent (A/A: 1.00 +- 0.02, quartiles).
+Two versions in *one* process are no comparison: the second one loaded ran 1.3-1.4x slower than the first,
+whichever it was.
 """
 
 from __future__ import annotations
@@ -24,6 +33,8 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -122,6 +133,50 @@ def bench(spec: str, N: int | None, repeats: int, duration: float, compression: 
         print(f"    {key:<42} {'writer thread':<16} {cpu - main - sinks:7.2f} (process - main - sinks, medians)")
 
 
+_WORKER = r"""
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from rodrun.sim import simulate
+from rodrun.spec import load_spec
+sets = sys.argv[4:]
+simulate(load_spec(sys.argv[2], sets + ["sim.duration=0.001"]), record=False)  # load the compiled code
+exp = load_spec(sys.argv[2], sets + ["sim.duration=" + sys.argv[3]])
+print("ready", flush=True)
+for _ in sys.stdin:
+    t = time.thread_time()
+    simulate(exp, record=False)
+    print((time.thread_time() - t) / exp.resolved.n_ticks * 1e6, flush=True)
+"""
+
+
+def compare(dirs: list[str], spec: str, N: int | None, rounds: int, duration: float) -> None:
+    """--compare-with: the bare loop of each checkout in its own worker, runs interleaved (module docstring)."""
+    sets = [f"model.N={N}", f"plant.N={N}"] if N is not None else []
+    env = dict(os.environ, RODRUN_PREBUILT_DIR="")  # each checkout's own kernels (the user cache)
+    workers = [subprocess.Popen([sys.executable, "-c", _WORKER, d, str(Path(spec).resolve()), str(duration), *sets],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=d, env=env)
+               for d in dirs]
+    for w in workers:
+        if w.stdout.readline().strip() != "ready":
+            raise SystemExit(f"bench_sim: a worker failed to start (exit {w.wait()})")
+    res: list[list[float]] = [[] for _ in dirs]
+    for r in range(rounds):
+        for k in (range(len(dirs)) if r % 2 == 0 else reversed(range(len(dirs)))):
+            workers[k].stdin.write("go\n")
+            workers[k].stdin.flush()
+            res[k].append(float(workers[k].stdout.readline()))
+    for w in workers:
+        w.stdin.close()
+        w.wait()
+    size = f"N = {N}" if N is not None else "the spec's N"
+    print(f"{spec}, {size}, bare loop, CPU us per tick of the main thread, {rounds} interleaved runs of {duration:g} s")
+    for d, v in zip(dirs, res):
+        print(f"  {d:<40} median {statistics.median(v):8.2f}  min {min(v):8.2f}")
+    q = sorted(a / b for a, b in zip(res[0], res[1]))
+    print(f"  this checkout / {dirs[1]}, paired: median {statistics.median(q):.3f} (quartiles {q[len(q) // 4]:.3f}-"
+          f"{q[3 * len(q) // 4]:.3f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--spec", default=SPEC, help="experiment spec (default: the paper circle)")
@@ -130,12 +185,20 @@ def main() -> None:
     ap.add_argument("--compression", choices=LOG_COMPRESSIONS, default=None,
                     help="log.compression of the runs (default: the spec's)")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--duration", type=float, default=None, help="simulated s per run (default 2.0; 0.1 with "
+                    "--compare-with)")
+    ap.add_argument("--compare-with", default=None, metavar="DIR",
+                    help="another checkout: the bare loop of both, interleaved (module docstring)")
+    ap.add_argument("--rounds", type=int, default=300, help="--compare-with: runs of each checkout")
     args = ap.parse_args()
     print("load average before:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     sizes = args.sizes if args.sizes is not None else ([20, 80] if args.spec == SPEC else [None])
     for N in sizes:
-        bench(args.spec, N, args.repeats, args.duration, args.compression)
+        if args.compare_with:
+            here = str(Path(__file__).resolve().parents[1])
+            compare([here, str(Path(args.compare_with).resolve())], args.spec, N, args.rounds, args.duration or 0.1)
+        else:
+            bench(args.spec, N, args.repeats, args.duration or 2.0, args.compression)
     print("load average after:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 
