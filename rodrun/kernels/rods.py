@@ -5,7 +5,8 @@ A rod kind is a *kernel set*: a packed-constants record (a namedtuple of float64
 below. The stepper (rodrun.stepper) calls only these dispatch functions; numba picks the kernel set
 from the record's type when it compiles the stepper (one cached specialization of the stepper per kind), the uncompiled path
 (rodrun.kernels._jit.uncompiled) picks it with ``isinstance``. Adding a kind: a module with its
-record and kernels, and one branch per function here (a stub line and an overload line).
+record and kernels, and one branch per function here (a stub line, and its kernel in the overload's
+``_kind`` call; the kernel's own decorator says whether it is compiled with reference counting).
 
 State: ``q`` (nq,) and ``v`` (nv,) float64 (planar: theta, theta_dot, nq = nv = N; spatial:
 unit quaternions w x y z per link, nq = 4N, and body angular velocities, nv = 3N). Nodes 0..N in
